@@ -1,0 +1,1 @@
+"""Asset export: one textured, part-labelled vehicle asset per track as .glb and .usd."""

@@ -1,0 +1,50 @@
+"""Argument groups and the error boundary shared by every command-line entry point.
+
+Commands raise :class:`perceive.errors.InputError` for bad input; :func:`run_command` turns it into
+one line on stderr and exit status 2, and Ctrl-C into status 130 (outputs are written atomically, so
+nothing half-written is left).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Callable
+
+from perceive.errors import EXIT_BAD_INPUT, EXIT_INTERRUPTED, InputError
+from perceive.log import setup_logging
+
+
+def add_verbosity_args(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("output")
+    g.add_argument("-q", "--quiet", action="store_true", help="only warnings and errors; no progress bars")
+    g.add_argument("-v", "--verbose", action="count", default=0, help="more detail (debug messages)")
+
+
+def add_selection_args(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("frame selection")
+    g.add_argument("--start", type=int, default=0, metavar="S", help="first frame index to use (default 0)")
+    g.add_argument("--stride", type=int, default=1, metavar="K", help="use every K-th frame (default 1)")
+    g.add_argument("--max-frames", type=int, default=None, metavar="N", help="stop after N frames")
+
+
+def add_camera_args(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("camera")
+    g.add_argument("--intrinsics", metavar="FILE",
+                   help="KITTI calib (P2), or JSON/YAML with K (or fx, fy, cx, cy), optional dist, width, height")
+    g.add_argument("--fov", type=float, metavar="DEG",
+                   help="horizontal field of view in degrees, principal point at the centre")
+
+
+def run_command(prog: str, func: Callable[[argparse.Namespace], int | None], args: argparse.Namespace) -> int:
+    """Run a command function behind the user-facing error boundary and return its exit status."""
+    setup_logging(getattr(args, "verbose", 0), getattr(args, "quiet", False))
+    try:
+        rc = func(args)
+        return 0 if rc is None else int(rc)
+    except InputError as e:
+        print(f"{prog}: error: {e}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        print(f"{prog}: interrupted; partial outputs were discarded", file=sys.stderr)
+        return EXIT_INTERRUPTED

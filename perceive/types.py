@@ -1,0 +1,428 @@
+"""Typed containers passed between the stages, and the conventions every stage follows.
+
+Data flows one way: ``perceive`` -> ``tracking`` -> ``assets_out`` -> ``scenes``. Each stage
+boundary has one frozen dataclass here; arrays between stages are numpy (never torch tensors).
+
+Conventions (written once, here)
+--------------------------------
+Camera frame (OpenCV)::
+
+               z (forward, optical axis)
+              /
+             /
+            o------> x (right)
+            |
+            |
+            v y (down)
+
+    Units are metres. Pixel coordinates (u, v): u to the right, v down, and the centre of the
+    pixel in column c, row r is at (u, v) = (c, r), as in OpenCV (so ``cx`` is near
+    ``(width - 1) / 2``).
+
+World frame: Z up, metres, right-handed. Where the camera defines it (first frame of a video),
+the world origin lies on the ground plane below the first camera centre, X along the first
+camera's forward direction projected on the ground, Y to its left.
+
+Vehicle (object) frame::
+
+                  z (up)
+                  |   x (forward, towards the front bumper)
+                  |  /
+                  | /
+      y (left) <--o          origin: centre of the bottom face of the vehicle's 3D box
+                                     (the ground contact plane), metres
+
+    Length is along x, width along y, height along z.
+
+KITTI boxes (bottom centre in the rectified camera frame, ``ry`` rotation about camera y, length
+along the object's x when ``ry = 0`` points along camera x) are converted at the I/O edge only.
+
+Transforms are 4x4 float64 homogeneous matrices named ``T_a_from_b``: ``p_a = T_a_from_b @ p_b``.
+Rotations inside the code are 3x3 matrices or quaternions in **xyzw** order (scipy's order).
+Conversion to USD (``Gf.Quatf(w, x, y, z)``) or glTF (Y-up) happens only in ``assets_out`` and
+``scenes``.
+
+Images are RGB uint8 arrays of shape (H, W, 3) inside the code; OpenCV's BGR is converted at the
+edge (reading and writing files). Label maps are (H, W) integer arrays.
+
+UV coordinates are in [0, 1] with the origin at the **top-left** of the texture atlas image, u to
+the right and v down (texel ``(row, col) = (v * H, u * W)``), which is glTF's convention. USD's
+``st`` has t up: ``st = (u, 1 - v)``, converted in ``assets_out``.
+
+Parts: 18 parts named in :data:`PART_NAMES`. In meshes a face's part is an index into
+:data:`PART_NAMES` (0..17); in per-pixel label maps the part id is that index + 1 and 0 is
+background (19 classes).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+PART_NAMES: tuple[str, ...] = (
+    "front_face",
+    "hood",
+    "front_windshield",
+    "roof",
+    "rear_windshield",
+    "trunk",
+    "rear_face",
+    "left_front_fender",
+    "right_front_fender",
+    "left_doors",
+    "right_doors",
+    "left_rear_quarter",
+    "right_rear_quarter",
+    "chassis",
+    "wheel_front_left",
+    "wheel_front_right",
+    "wheel_rear_left",
+    "wheel_rear_right",
+)
+"""The 18 vehicle parts (paper §4: integral, universal, unique). Index = mesh part id."""
+
+NUM_PARTS = len(PART_NAMES)
+NUM_PART_CLASSES = NUM_PARTS + 1
+"""Per-pixel part classes: 0 background, 1..18 = PART_NAMES index + 1."""
+
+VEHICLE_TYPES: tuple[str, ...] = ("coupe", "hatchback", "notchback", "suv", "mpv", "pickup", "van")
+"""Vehicle types: the paper's five plus pickup and van."""
+
+
+def _frozen_array(a: np.ndarray | None, dtype=None) -> np.ndarray | None:
+    """Copy-free read-only view so a frozen dataclass is frozen all the way down."""
+    if a is None:
+        return None
+    arr = np.asarray(a, dtype=dtype)
+    if arr.flags.writeable:
+        arr = arr.view()
+        arr.flags.writeable = False
+    return arr
+
+
+def _freeze_fields(obj, names_dtypes: dict[str, object]) -> None:
+    for name, dtype in names_dtypes.items():
+        object.__setattr__(obj, name, _frozen_array(getattr(obj, name), dtype))
+
+
+# --------------------------------------------------------------------------------------------
+# Camera and frames
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class CameraIntrinsics:
+    """Pinhole camera with optional OpenCV distortion."""
+
+    fx: float
+    """Focal length along x, pixels."""
+    fy: float
+    """Focal length along y, pixels."""
+    cx: float
+    """Principal point x, pixels (pixel-centre convention of OpenCV)."""
+    cy: float
+    """Principal point y, pixels."""
+    width: int
+    """Image width, pixels."""
+    height: int
+    """Image height, pixels."""
+    dist: tuple[float, ...] | None = None
+    """OpenCV distortion coefficients (k1, k2, p1, p2[, k3, ...]); None for an undistorted image."""
+
+    def __post_init__(self) -> None:
+        for name in ("fx", "fy", "cx", "cy"):
+            object.__setattr__(self, name, float(getattr(self, name)))
+        for name in ("width", "height"):
+            object.__setattr__(self, name, int(getattr(self, name)))
+        if not (self.fx > 0 and self.fy > 0):
+            raise ValueError(f"focal lengths must be positive, got fx={self.fx}, fy={self.fy}")
+        if not (self.width > 0 and self.height > 0):
+            raise ValueError(f"image size must be positive, got {self.width}x{self.height}")
+        if self.dist is not None:
+            object.__setattr__(self, "dist", tuple(float(d) for d in self.dist))
+            if not any(self.dist):
+                object.__setattr__(self, "dist", None)
+
+    @property
+    def K(self) -> np.ndarray:
+        """(3, 3) float64 camera matrix."""
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+    @property
+    def size(self) -> tuple[int, int]:
+        """(width, height) in pixels."""
+        return (self.width, self.height)
+
+    @property
+    def hfov_deg(self) -> float:
+        """Horizontal field of view, degrees."""
+        return float(np.degrees(2.0 * np.arctan(self.width / (2.0 * self.fx))))
+
+
+@dataclass(frozen=True)
+class Frame:
+    """One image of the input stream."""
+
+    index: int
+    """Index of the frame in its source (video frame number or position in the folder), from 0."""
+    time_s: float
+    """Timestamp in seconds from the start of the source (index / fps for video)."""
+    image: np.ndarray
+    """(H, W, 3) uint8 RGB."""
+    camera: CameraIntrinsics
+    """Intrinsics of this image (already undistorted when the source had distortion)."""
+
+    def __post_init__(self) -> None:
+        _freeze_fields(self, {"image": np.uint8})
+        if self.image.ndim != 3 or self.image.shape[2] != 3:
+            raise ValueError(f"frame image must be HxWx3, got shape {self.image.shape}")
+
+
+# --------------------------------------------------------------------------------------------
+# Vehicle model geometry
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class VehicleMesh:
+    """A triangle mesh with the template's topology: part labels and a UV atlas."""
+
+    vertices: np.ndarray
+    """(V, 3) float32, vehicle frame, metres."""
+    faces: np.ndarray
+    """(F, 3) int32 vertex indices, counter-clockwise seen from outside (outward normals)."""
+    face_part: np.ndarray
+    """(F,) int16 part index into PART_NAMES (0..17)."""
+    uv: np.ndarray
+    """(U, 2) float32 atlas coordinates in [0, 1], origin top-left, v down."""
+    uv_faces: np.ndarray
+    """(F, 3) int32 indices into ``uv`` per face corner (charts are cut at part seams)."""
+
+    def __post_init__(self) -> None:
+        _freeze_fields(
+            self,
+            {"vertices": np.float32, "faces": np.int32, "face_part": np.int16, "uv": np.float32,
+             "uv_faces": np.int32},
+        )
+        f = len(self.faces)
+        if self.faces.shape != (f, 3) or self.uv_faces.shape != (f, 3) or self.face_part.shape != (f,):
+            raise ValueError("faces, uv_faces and face_part must describe the same faces")
+
+    @property
+    def part_names(self) -> tuple[str, ...]:
+        return PART_NAMES
+
+
+# --------------------------------------------------------------------------------------------
+# Perception: detection -> dense correspondences -> fit -> texture
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Detection:
+    """A 2D vehicle detection."""
+
+    box_xyxy: np.ndarray
+    """(4,) float32 (x1, y1, x2, y2), image pixels."""
+    score: float
+    """Confidence in [0, 1]."""
+    label: str
+    """Detector class name: 'car', 'bus' or 'truck'."""
+    detector: str
+    """Backend that produced it ('ssd-mobilenet', 'permo', 'gt')."""
+
+    def __post_init__(self) -> None:
+        _freeze_fields(self, {"box_xyxy": np.float32})
+
+
+@dataclass(frozen=True)
+class DenseCorrespondence:
+    """Decoded per-box output of the dense head (the raw network tensors stay in ``perceive``)."""
+
+    detection: Detection
+    """The box this was computed for."""
+    box_xyxy: np.ndarray
+    """(4,) float32 image-pixel region the maps below cover (the detection box, padded)."""
+    mask: np.ndarray
+    """(h, w) bool instance mask over ``box_xyxy`` (h, w = region size in pixels, rounded)."""
+    part: np.ndarray
+    """(h, w) uint8 part class per pixel (0 background, 1..18 parts)."""
+    uv: np.ndarray
+    """(h, w, 2) float32 UV of the pixel in its part's chart, atlas coordinates; NaN off-vehicle."""
+    type_probs: np.ndarray
+    """(7,) float32 probabilities over VEHICLE_TYPES."""
+    position_cam: np.ndarray | None = None
+    """(3,) float64 initial 3D position of the vehicle-frame origin, camera frame, metres."""
+
+    def __post_init__(self) -> None:
+        _freeze_fields(
+            self,
+            {"box_xyxy": np.float32, "mask": bool, "part": np.uint8, "uv": np.float32,
+             "type_probs": np.float32, "position_cam": np.float64},
+        )
+
+    @property
+    def vehicle_type(self) -> str:
+        return VEHICLE_TYPES[int(np.argmax(self.type_probs))]
+
+
+@dataclass(frozen=True)
+class VehicleFit:
+    """Pose and shape of one vehicle fitted in one image."""
+
+    T_cam_from_vehicle: np.ndarray
+    """(4, 4) float64 rigid transform, vehicle frame -> camera frame."""
+    shape_coeffs: np.ndarray
+    """(r,) float32 PCA coefficients s (paper eq. 2), in units of standard deviations."""
+    dimensions_lwh: np.ndarray
+    """(3,) float32 length, width, height of the fitted mesh's 3D box, metres."""
+    vehicle_type: str
+    """One of VEHICLE_TYPES."""
+    mesh: VehicleMesh
+    """Fitted mesh in the vehicle frame (template topology)."""
+    confidence: float
+    """In [0, 1]: detection score combined with fit quality."""
+    residuals: dict[str, float] = field(default_factory=dict)
+    """Final energy terms by name ('Ec', 'Es', 'Er', 'E'), unitless."""
+    detection: Detection | None = None
+    """The 2D detection this fit came from."""
+
+    def __post_init__(self) -> None:
+        _freeze_fields(self, {"T_cam_from_vehicle": np.float64, "shape_coeffs": np.float32,
+                              "dimensions_lwh": np.float32})
+        if self.vehicle_type not in VEHICLE_TYPES:
+            raise ValueError(f"unknown vehicle type {self.vehicle_type!r}")
+
+
+@dataclass(frozen=True)
+class VehicleTexture:
+    """A vehicle's texture atlas and how much of it was observed."""
+
+    atlas: np.ndarray
+    """(Ht, Wt, 3) uint8 RGB texture atlas in the template's UV layout."""
+    confidence: np.ndarray
+    """(Ht, Wt) float32 in [0, 1]: 1 observed head-on, 0 filled from the prior."""
+    source: np.ndarray
+    """(Ht, Wt) uint8 stage that filled each texel: 0 empty, 1 visible, 2 part, 3 symmetric, 4 prior."""
+
+    def __post_init__(self) -> None:
+        _freeze_fields(self, {"atlas": np.uint8, "confidence": np.float32, "source": np.uint8})
+
+
+@dataclass(frozen=True)
+class TexturedVehicle:
+    """A fitted vehicle with its texture."""
+
+    fit: VehicleFit
+    texture: VehicleTexture | None
+    """None when texturing was switched off."""
+
+
+@dataclass(frozen=True)
+class FramePerception:
+    """Everything perception found in one frame: the input to tracking."""
+
+    frame_index: int
+    """Frame.index of the source frame."""
+    time_s: float
+    """Frame.time_s."""
+    camera: CameraIntrinsics
+    """Intrinsics the fits were made with."""
+    vehicles: tuple[TexturedVehicle, ...]
+    """One entry per reconstructed vehicle, in detection-score order."""
+    T_world_from_cam: np.ndarray | None = None
+    """(4, 4) float64 camera pose in the world frame if ego-motion is known, else None."""
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "vehicles", tuple(self.vehicles))
+        _freeze_fields(self, {"T_world_from_cam": np.float64})
+
+
+# --------------------------------------------------------------------------------------------
+# Tracking -> assets -> scenes
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Track:
+    """One vehicle followed over time, in the world frame."""
+
+    track_id: int
+    """Unique, from 1."""
+    frame_indices: np.ndarray
+    """(K,) int64 frame indices where the track has a state, increasing."""
+    times_s: np.ndarray
+    """(K,) float64 timestamps, seconds."""
+    translations: np.ndarray
+    """(K, 3) float64 vehicle-frame origin in the world frame, metres."""
+    quaternions_xyzw: np.ndarray
+    """(K, 4) float64 rotation world <- vehicle, xyzw, unit norm."""
+    observed: np.ndarray
+    """(K,) bool: True where a detection was associated, False where the state is predicted."""
+    vehicle_type: str
+    """One of VEHICLE_TYPES (majority over the track)."""
+    shape_coeffs: np.ndarray
+    """(r,) float32 fused PCA coefficients, one shape for the whole track."""
+    dimensions_lwh: np.ndarray
+    """(3,) float32 length, width, height, metres."""
+    mesh: VehicleMesh
+    """Fused mesh, vehicle frame."""
+    texture: VehicleTexture | None
+    """Fused texture, or None."""
+    confidence: float
+    """In [0, 1]."""
+
+    def __post_init__(self) -> None:
+        _freeze_fields(self, {"frame_indices": np.int64, "times_s": np.float64, "translations": np.float64,
+                              "quaternions_xyzw": np.float64, "observed": bool, "shape_coeffs": np.float32,
+                              "dimensions_lwh": np.float32})
+        k = len(self.frame_indices)
+        if (self.times_s.shape != (k,) or self.translations.shape != (k, 3)
+                or self.quaternions_xyzw.shape != (k, 4) or self.observed.shape != (k,)):
+            raise ValueError("track arrays must all have one row per frame index")
+        if k > 1 and np.any(np.diff(self.frame_indices) <= 0):
+            raise ValueError("track frame indices must be strictly increasing")
+        if self.vehicle_type not in VEHICLE_TYPES:
+            raise ValueError(f"unknown vehicle type {self.vehicle_type!r}")
+
+
+@dataclass(frozen=True)
+class SceneAsset:
+    """A vehicle asset written to disk (one per track)."""
+
+    track_id: int
+    """Track.track_id."""
+    glb_path: str
+    """Path of the .glb asset, relative to the scene file's folder."""
+    usd_path: str
+    """Path of the .usd asset, relative to the scene file's folder."""
+
+
+@dataclass(frozen=True)
+class TrafficScene:
+    """A captured traffic scene: the input of the exporters."""
+
+    fps: float
+    """Frames per second of the source; time code = frame index."""
+    frame_indices: np.ndarray
+    """(N,) int64 frame indices covered, increasing."""
+    camera: CameraIntrinsics
+    """Intrinsics of the recording camera."""
+    T_world_from_cam: np.ndarray
+    """(N, 4, 4) float64 camera pose per frame index (constant for a static camera)."""
+    tracks: tuple[Track, ...]
+    """All tracks."""
+    ground_z: float = 0.0
+    """Height of the ground plane (z = ground_z) in the world frame, metres."""
+    source: str = ""
+    """Human-readable description of the input (file name)."""
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "tracks", tuple(self.tracks))
+        _freeze_fields(self, {"frame_indices": np.int64, "T_world_from_cam": np.float64})
+        n = len(self.frame_indices)
+        if self.T_world_from_cam.shape != (n, 4, 4):
+            raise ValueError("T_world_from_cam must hold one 4x4 pose per frame index")
+        if self.fps <= 0:
+            raise ValueError("fps must be positive")

@@ -1,0 +1,21 @@
+"""Shared fixtures: the location of ../shared/testdata and a skip when it is absent."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
+
+REPO = Path(__file__).resolve().parents[1]
+TESTDATA = Path(os.environ.get("PERMO_TESTDATA", REPO.parent / "shared" / "testdata"))
+
+
+@pytest.fixture(scope="session")
+def testdata() -> Path:
+    """Path of the shared real test data; tests using it skip with a reason where it is absent."""
+    if not TESTDATA.is_dir():
+        pytest.skip(f"external test data not found at {TESTDATA} (set PERMO_TESTDATA or check out ../shared)")
+    return TESTDATA

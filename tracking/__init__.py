@@ -1,0 +1,1 @@
+"""Tracking: links per-frame vehicle fits into world-frame tracks, fuses shape and texture."""
