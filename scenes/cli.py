@@ -15,6 +15,7 @@ from perceive.cli_common import run_command
 # (subcommand module, one-line summary used before the module is imported)
 PERMO_SUBCOMMANDS: tuple[str, ...] = (
     "perceive.probe_cli",
+    "scenes.scene_cli",
 )
 
 

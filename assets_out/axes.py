@@ -1,0 +1,57 @@
+"""Axis and quaternion conversions at the export edge (conventions in :mod:`perceive.types`).
+
+Inside the code the world is Z up and quaternions are xyzw. Two foreign conventions meet here:
+
+* USD stores quaternions as ``Gf.Quatf(w, x, y, z)`` (real part first); our USD stages declare
+  ``upAxis = Z`` so points and translations pass through unchanged.
+* glTF 2.0 is Y up (+Y up, right-handed, metres). We map a Z-up point ``(x, y, z)`` to the Y-up
+  point ``(x, z, -y)``: a rotation of -90 degrees about X. This is the mapping Blender's glTF
+  importer inverts, so a glTF written here arrives in Blender with our world coordinates.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+R_YUP_FROM_ZUP = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
+"""(3, 3) proper rotation taking Z-up coordinates to glTF's Y-up ones: (x, y, z) -> (x, z, -y)."""
+
+
+def zup_to_yup(points: np.ndarray) -> np.ndarray:
+    """Z-up points or vectors (..., 3) -> glTF Y-up (..., 3), same dtype family (float64 out)."""
+    p = np.asarray(points, dtype=np.float64)
+    return p @ R_YUP_FROM_ZUP.T
+
+
+def quat_zup_to_yup(q_xyzw: np.ndarray) -> np.ndarray:
+    """Rotations (..., 4) xyzw expressed in Z-up axes -> the same rotations in glTF Y-up axes.
+
+    Conjugating a rotation by the proper rotation C (R' = C R C^T) rotates its axis by C and keeps
+    its angle, so the quaternion's vector part is mapped like a point and w is unchanged.
+    """
+    q = np.asarray(q_xyzw, dtype=np.float64)
+    out = np.empty_like(q)
+    out[..., :3] = zup_to_yup(q[..., :3])
+    out[..., 3] = q[..., 3]
+    return out
+
+
+def yup_to_zup(points: np.ndarray) -> np.ndarray:
+    """Inverse of :func:`zup_to_yup` (used when reading a glTF back)."""
+    return np.asarray(points, dtype=np.float64) @ R_YUP_FROM_ZUP
+
+
+def quat_yup_to_zup(q_xyzw: np.ndarray) -> np.ndarray:
+    """Inverse of :func:`quat_zup_to_yup`."""
+    q = np.asarray(q_xyzw, dtype=np.float64)
+    out = np.empty_like(q)
+    out[..., :3] = yup_to_zup(q[..., :3])
+    out[..., 3] = q[..., 3]
+    return out
+
+
+def quat_xyzw_to_wxyz(q_xyzw: np.ndarray) -> tuple[float, float, float, float]:
+    """One xyzw quaternion -> the (w, x, y, z) tuple USD's ``Gf.Quatf``/``Gf.Quatd`` take, normalised."""
+    q = np.asarray(q_xyzw, dtype=np.float64)
+    q = q / np.linalg.norm(q)
+    return (float(q[3]), float(q[0]), float(q[1]), float(q[2]))

@@ -1,0 +1,45 @@
+"""Per-vehicle asset metadata, one JSON-serialisable dict written into every asset format.
+
+The same dict goes into the glTF node's ``extras``, the USD root prim's ``customData['permo']`` and
+the scene files, so a tool can read a vehicle's type, size and provenance from any of them.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from perceive.types import PART_NAMES, Track
+
+METADATA_VERSION = 1
+
+
+def asset_name(track: Track) -> str:
+    """Stable file and prim name of a track's asset (``track_<id>``): a valid USD identifier."""
+    return f"track_{int(track.track_id)}"
+
+
+def asset_metadata(track: Track) -> dict:
+    """Type, dimensions (m), confidence and source frames of one track's vehicle asset.
+
+    ``source_frames`` are the frame indices where a detection was associated (the observations the
+    shape and texture were fused from); ``frame_range`` spans all states, predicted ones included.
+    """
+    mesh = track.mesh
+    parts_present = sorted({int(p) for p in np.unique(mesh.face_part)})
+    meta = {
+        "metadata_version": METADATA_VERSION,
+        "track_id": int(track.track_id),
+        "vehicle_type": track.vehicle_type,
+        "dimensions_lwh_m": [round(float(d), 6) for d in track.dimensions_lwh],
+        "confidence": round(float(track.confidence), 6),
+        "source_frames": [int(f) for f in track.frame_indices[track.observed]],
+        "frame_range": [int(track.frame_indices[0]), int(track.frame_indices[-1])] if len(track.frame_indices) else [],
+        "shape_coeffs": [round(float(s), 6) for s in track.shape_coeffs],
+        "parts": [PART_NAMES[p] for p in parts_present],
+        "num_vertices": int(len(mesh.vertices)),
+        "num_faces": int(len(mesh.faces)),
+        "textured": track.texture is not None,
+    }
+    if track.texture is not None:
+        meta["texture_observed_fraction"] = round(float(np.mean(track.texture.confidence > 0)), 6)
+    return meta

@@ -1,0 +1,70 @@
+"""Checks of written scene files: USD through usd-core's UsdValidation, OpenSCENARIO against the
+ASAM schema, glTF binaries by parsing their structure."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from perceive.errors import InputError
+
+
+def usd_validation_errors(stage_or_path) -> list[str]:
+    """Messages of every UsdValidation error (not warnings) on a stage, with all validators loaded.
+
+    usd-core 26.11 has no usdchecker/ComplianceChecker; this is its replacement.
+    """
+    from pxr import Usd, UsdValidation
+
+    stage = stage_or_path if isinstance(stage_or_path, Usd.Stage) else Usd.Stage.Open(str(stage_or_path))
+    ctx = UsdValidation.ValidationContext(UsdValidation.ValidationRegistry().GetOrLoadAllValidators())
+    return [f"{e.GetName()}: {e.GetMessage()}" for e in ctx.Validate(stage)
+            if e.GetType() == UsdValidation.ValidationErrorType.Error]
+
+
+def glb_errors(path: str | os.PathLike) -> list[str]:
+    """Structural problems of a .glb: header, chunks, and every accessor inside its buffer view."""
+    from assets_out.gltf_builder import read_glb
+
+    try:
+        doc, binary = read_glb(Path(path).read_bytes())
+    except ValueError as e:
+        return [str(e)]
+    errors = []
+    if doc.get("asset", {}).get("version") != "2.0":
+        errors.append("asset.version is not 2.0")
+    views = doc.get("bufferViews", [])
+    for i, v in enumerate(views):
+        if v.get("byteOffset", 0) + v["byteLength"] > len(binary):
+            errors.append(f"bufferView {i} runs past the BIN chunk")
+    sizes = {5126: 4, 5125: 4, 5123: 2, 5121: 1, 5122: 2, 5120: 1}
+    widths = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT4": 16}
+    for i, a in enumerate(doc.get("accessors", [])):
+        need = a["count"] * widths[a["type"]] * sizes[a["componentType"]] + a.get("byteOffset", 0)
+        if need > views[a["bufferView"]]["byteLength"]:
+            errors.append(f"accessor {i} is larger than its bufferView")
+    for m, mesh in enumerate(doc.get("meshes", [])):
+        for p, prim in enumerate(mesh["primitives"]):
+            if "POSITION" not in prim["attributes"]:
+                errors.append(f"mesh {m} primitive {p} has no POSITION")
+    return errors
+
+
+def validate_file(path: str | os.PathLike) -> list[str]:
+    """Errors of a scene or asset file, by suffix (.usd/.usda/.usdc, .glb, .xosc)."""
+    p = Path(path)
+    if not p.is_file():
+        raise InputError(f"{p}: no such file")
+    suffix = p.suffix.lower()
+    if suffix in (".usd", ".usda", ".usdc"):
+        return usd_validation_errors(p)
+    if suffix == ".glb":
+        return glb_errors(p)
+    if suffix == ".xosc":
+        from scenes.xosc import validate_xosc
+
+        try:
+            return validate_xosc(p)
+        except ImportError as e:
+            raise InputError(f"cannot validate {p}: {e}") from None
+    raise InputError(f"{p}: cannot validate {suffix!r} files (use .usd, .usda, .usdc, .glb or .xosc)")
