@@ -1,0 +1,1 @@
+"""Synthetic 2D/3D dense-mapping data (paper §5). Layout documentation: filled in below."""

@@ -1,0 +1,173 @@
+"""Vehicle appearance: a material map of the template atlas and per-vehicle recolouring.
+
+The template's prior atlas (``template.prior_atlas``) carries the generic look of a car (panel
+lines, grille, lights, glass, tyres). :func:`material_atlas` classifies every texel into a material
+(paint, glass, head/tail light, tyre, rim, black trim, plate) from its part and prior colour; a
+:class:`VehicleAppearance` then says what each material looks like on one vehicle (paint colour and
+finish, window tint, light state, tyre shade, dirt). :func:`albedo` maps prior texels + materials +
+appearance to linear RGB; the renderer evaluates it only at visible pixels and
+:func:`recolour_atlas` applies it to the whole atlas (the same function, for export or inspection).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from perceive.types import PART_NAMES
+
+PAINT, GLASS, HEADLIGHT, TAILLIGHT, TYRE, RIM, TRIM, PLATE = range(8)
+MATERIAL_NAMES = ("paint", "glass", "headlight", "taillight", "tyre", "rim", "trim", "plate")
+
+_PID = {n: i for i, n in enumerate(PART_NAMES)}
+
+# Typical car paint colours (sRGB) and how often they occur (white, black, grey and silver dominate).
+_PAINTS = np.array([
+    (235, 235, 232), (20, 20, 22), (120, 122, 126), (185, 188, 192), (150, 20, 24), (25, 45, 110),
+    (60, 70, 60), (170, 150, 110), (200, 90, 20), (230, 200, 40), (90, 20, 40), (40, 110, 160),
+    (80, 50, 35), (245, 245, 245), (10, 30, 60), (100, 140, 80),
+], dtype=np.float64)
+_PAINT_P = np.array([20, 18, 14, 14, 6, 6, 2, 3, 2, 1, 2, 3, 2, 4, 2, 1], dtype=np.float64)
+_PAINT_P /= _PAINT_P.sum()
+
+
+def srgb_to_linear(c: np.ndarray) -> np.ndarray:
+    c = np.asarray(c, dtype=np.float32) / 255.0
+    return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4).astype(np.float32)
+
+
+def linear_to_srgb_u8(x: np.ndarray) -> np.ndarray:
+    x = np.clip(x, 0.0, 1.0)
+    y = np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
+    return np.round(y * 255.0).astype(np.uint8)
+
+
+@dataclass(frozen=True)
+class VehicleAppearance:
+    """How one vehicle looks (all colours linear RGB in [0, 1])."""
+
+    paint: tuple[float, float, float]
+    metallic: float
+    """0 matte/solid .. 1 metallic flake (stronger, tighter reflections)."""
+    gloss: float
+    """0 dull .. 1 freshly polished (specular strength)."""
+    glass_tint: tuple[float, float, float]
+    headlights_on: bool
+    brake_lights_on: bool
+    tyre_shade: float
+    """Tyre albedo, 0.02 (new black) .. 0.08 (worn grey)."""
+    rim: tuple[float, float, float]
+    dirt: float
+    """0 clean .. 1 muddy (brown, concentrated on the lower body)."""
+
+    def to_json(self) -> dict:
+        return {"paint_linear_rgb": [round(float(c), 6) for c in self.paint], "metallic": round(self.metallic, 6),
+                "gloss": round(self.gloss, 6), "glass_tint_linear_rgb": [round(float(c), 6) for c in self.glass_tint],
+                "headlights_on": self.headlights_on, "brake_lights_on": self.brake_lights_on,
+                "tyre_shade": round(self.tyre_shade, 6), "rim_linear_rgb": [round(float(c), 6) for c in self.rim],
+                "dirt": round(self.dirt, 6)}
+
+
+def sample_appearance(rng: np.random.Generator, night: bool = False) -> VehicleAppearance:
+    base = _PAINTS[rng.choice(len(_PAINTS), p=_PAINT_P)]
+    base = np.clip(base * rng.uniform(0.85, 1.12) + rng.normal(0, 6, 3), 0, 255)
+    paint = tuple(float(c) for c in srgb_to_linear(base))
+    metallic = float(rng.uniform(0.5, 1.0) if rng.random() < 0.55 else rng.uniform(0.0, 0.2))
+    gloss = float(rng.uniform(0.2, 1.0))
+    t = rng.uniform(0.015, 0.08)
+    tint = (t * rng.uniform(0.8, 1.0), t * rng.uniform(0.85, 1.05), t * rng.uniform(0.9, 1.2))
+    g = rng.uniform(0.25, 0.6)
+    rim = (g, g, g * rng.uniform(0.95, 1.05)) if rng.random() < 0.8 else (0.03, 0.03, 0.03)
+    return VehicleAppearance(
+        paint=paint, metallic=metallic, gloss=gloss, glass_tint=tuple(float(c) for c in tint),
+        headlights_on=bool(night or rng.random() < 0.25), brake_lights_on=bool(rng.random() < 0.3),
+        tyre_shade=float(rng.uniform(0.02, 0.08)), rim=tuple(float(c) for c in rim),
+        dirt=float(rng.uniform(0.0, 0.7) ** 2))
+
+
+def _luma(rgb_u8: np.ndarray) -> np.ndarray:
+    c = rgb_u8.astype(np.float32) / 255.0
+    return 0.299 * c[..., 0] + 0.587 * c[..., 1] + 0.114 * c[..., 2]
+
+
+def material_atlas(prior_atlas: np.ndarray, atlas_part: np.ndarray) -> np.ndarray:
+    """(H, W) uint8 material per texel (PAINT .. PLATE) from the part and prior colour of the texel."""
+    prior = np.asarray(prior_atlas)
+    part = np.asarray(atlas_part)
+    y = _luma(prior)
+    r, g, b = (prior[..., i].astype(np.float32) for i in range(3))
+    mat = np.full(part.shape, PAINT, np.uint8)
+    glass_parts = np.isin(part, [_PID["front_windshield"], _PID["rear_windshield"]])
+    mat[glass_parts] = GLASS
+    side = np.isin(part, [_PID[n] for n in ("left_doors", "right_doors", "left_rear_quarter",
+                                             "right_rear_quarter", "roof", "trunk")])
+    dark = y < 0.2
+    mat[side & dark & (b >= r - 5)] = GLASS
+    wheels = np.isin(part, [_PID[n] for n in PART_NAMES if n.startswith("wheel")])
+    mat[wheels] = np.where(y[wheels] < 0.22, TYRE, RIM)
+    mat[part == _PID["chassis"]] = TRIM
+    front = part == _PID["front_face"]
+    mat[front & (y > 0.75)] = HEADLIGHT
+    mat[front & (y < 0.15)] = TRIM
+    rear = part == _PID["rear_face"]
+    mat[rear & (r > 1.6 * g) & (r > 80)] = TAILLIGHT
+    mat[rear & (y < 0.15)] = TRIM
+    mat[rear & (y > 0.85)] = PLATE
+    return mat
+
+
+def paint_detail(prior_atlas: np.ndarray, materials: np.ndarray) -> np.ndarray:
+    """(H, W) float32 multiplicative detail of the prior atlas relative to its median paint luma."""
+    y = _luma(np.asarray(prior_atlas))
+    paint = materials == PAINT
+    ref = float(np.median(y[paint])) if paint.any() else 0.5
+    return np.clip(y / max(ref, 1e-3), 0.4, 1.4).astype(np.float32)
+
+
+def albedo(prior_lin: np.ndarray, materials: np.ndarray, detail: np.ndarray, height01: np.ndarray,
+           app: VehicleAppearance) -> tuple[np.ndarray, np.ndarray]:
+    """Linear RGB albedo (N, 3) and emission (N, 3) of N texels of one vehicle.
+
+    ``prior_lin`` (N, 3) linear prior colour, ``materials`` (N,) uint8, ``detail`` (N,) paint detail,
+    ``height01`` (N,) height of the surface point over the vehicle height in [0, 1] (dirt).
+    """
+    n = len(materials)
+    out = np.empty((n, 3), np.float32)
+    emit = np.zeros((n, 3), np.float32)
+    paint = np.asarray(app.paint, np.float32)
+    m = materials
+    sel = m == PAINT
+    out[sel] = paint[None] * detail[sel, None]
+    sel = m == GLASS
+    out[sel] = np.asarray(app.glass_tint, np.float32)[None]
+    sel = m == HEADLIGHT
+    out[sel] = np.clip(prior_lin[sel] * 0.9, 0, 1)
+    if app.headlights_on:
+        emit[sel] = (2.5, 2.4, 2.1)
+    sel = m == TAILLIGHT
+    out[sel] = (0.35, 0.02, 0.02)
+    if app.brake_lights_on:
+        emit[sel] = (2.2, 0.05, 0.03)
+    sel = m == TYRE
+    out[sel] = app.tyre_shade
+    sel = m == RIM
+    out[sel] = np.asarray(app.rim, np.float32)[None]
+    sel = m == TRIM
+    out[sel] = prior_lin[sel] * 0.6 + 0.008
+    sel = m == PLATE
+    out[sel] = prior_lin[sel]
+    if app.dirt > 0:
+        w = (app.dirt * np.clip(1.2 - 1.8 * height01, 0.0, 1.0))[:, None].astype(np.float32)
+        mud = np.array([0.09, 0.07, 0.045], np.float32)
+        out = out * (1 - w) + mud * w
+    return out, emit
+
+
+def recolour_atlas(prior_atlas: np.ndarray, atlas_part: np.ndarray, app: VehicleAppearance) -> np.ndarray:
+    """(H, W, 3) uint8 sRGB atlas of one vehicle (dirt at mid height; the renderer uses true height)."""
+    mats = material_atlas(prior_atlas, atlas_part)
+    det = paint_detail(prior_atlas, mats)
+    lin = srgb_to_linear(prior_atlas).reshape(-1, 3)
+    a, e = albedo(lin, mats.reshape(-1), det.reshape(-1), np.full(mats.size, 0.3, np.float32), app)
+    return linear_to_srgb_u8(np.clip(a + e, 0, 1)).reshape(prior_atlas.shape)

@@ -1,0 +1,249 @@
+"""Street geometry and traffic layouts on the ground plane (world frame: Z up, metres).
+
+The main road runs along world +X with its centre line at y = 0 and right-hand traffic: lanes of the
+ego direction at y < 0, oncoming lanes at y > 0, kerb-side parking strips on both sides, then
+sidewalks and building fronts. An optional crossing road runs along Y at ``x = cross_x``.
+Vehicles are placed by scenario (lanes, queues at a light, parking rows, intersections) and kept
+collision-free in the bird's-eye view (oriented rectangles with a margin, separating-axis test).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+SCENARIOS = ("lanes", "queue", "parking", "intersection")
+
+
+@dataclass(frozen=True)
+class Road:
+    lane_width: float
+    lanes_ego: int
+    """Lanes in the ego direction (y < 0), counted from the centre line outwards."""
+    lanes_oncoming: int
+    parking_right: float
+    """Width of the parking strip beyond the right-most lane (0 = none), metres."""
+    parking_left: float
+    sidewalk: float
+    building_setback: float
+    cross_x: float | None = None
+    """X of the crossing road's centre line, or None."""
+    cross_lanes: int = 2
+    """Lanes per direction on the crossing road."""
+    stop_line_x: float | None = None
+
+    @property
+    def y_right_edge(self) -> float:
+        """y of the right kerb of the main road (incl. parking)."""
+        return -(self.lanes_ego * self.lane_width + self.parking_right)
+
+    @property
+    def y_left_edge(self) -> float:
+        return self.lanes_oncoming * self.lane_width + self.parking_left
+
+    @property
+    def cross_half_width(self) -> float:
+        return self.cross_lanes * self.lane_width
+
+    def lane_center(self, k: int) -> float:
+        """k >= 0: ego-direction lane k (0 next to the centre line); k < 0: oncoming lane -k-1."""
+        if k >= 0:
+            return -(k + 0.5) * self.lane_width
+        return (-k - 0.5) * self.lane_width
+
+    def to_json(self) -> dict:
+        return {k: (round(float(v), 6) if isinstance(v, float) else v) for k, v in self.__dict__.items()}
+
+
+@dataclass
+class Placement:
+    """A vehicle's pose on the ground: position (x, y) of its bottom-centre and yaw about Z."""
+
+    x: float
+    y: float
+    yaw: float
+    length: float
+    width: float
+    role: str
+    """'lane', 'queue', 'parked', 'crossing' or 'turning'."""
+    speed: float = 0.0
+    lane: int | None = None
+    extra: dict = field(default_factory=dict)
+
+    def corners(self, margin: float = 0.0) -> np.ndarray:
+        """(4, 2) BEV corners of the footprint rectangle grown by ``margin``."""
+        hl, hw = self.length / 2 + margin, self.width / 2 + margin
+        c, s = np.cos(self.yaw), np.sin(self.yaw)
+        loc = np.array([[hl, hw], [-hl, hw], [-hl, -hw], [hl, -hw]])
+        R = np.array([[c, -s], [s, c]])
+        return loc @ R.T + [self.x, self.y]
+
+
+def rects_overlap(a: np.ndarray, b: np.ndarray) -> bool:
+    """Separating-axis test of two convex (4, 2) polygons."""
+    for poly in (a, b):
+        for i in range(4):
+            e = poly[(i + 1) % 4] - poly[i]
+            n = np.array([-e[1], e[0]])
+            pa, pb = a @ n, b @ n
+            if pa.max() < pb.min() or pb.max() < pa.min():
+                return False
+    return True
+
+
+def sample_road(rng: np.random.Generator, scenario: str) -> Road:
+    lw = float(rng.uniform(3.0, 3.8))
+    ego = int(rng.integers(1, 4))
+    onc = int(rng.integers(1, 4)) if rng.random() < 0.85 else 0
+    park_r = float(rng.choice([0.0, 2.3, 5.2], p=[0.35, 0.4, 0.25]))
+    park_l = float(rng.choice([0.0, 2.3, 5.2], p=[0.45, 0.35, 0.2]))
+    if scenario == "parking":
+        park_r = float(rng.choice([2.3, 5.2]))
+        park_l = float(rng.choice([0.0, 2.3, 5.2]))
+    cross = None
+    stop = None
+    if scenario in ("intersection", "queue") or rng.random() < 0.15:
+        cross = float(rng.uniform(18.0, 55.0))
+        stop = cross - (int(rng.integers(1, 3)) * lw + 2.0)
+    return Road(lane_width=lw, lanes_ego=ego, lanes_oncoming=onc, parking_right=park_r, parking_left=park_l,
+                sidewalk=float(rng.uniform(1.5, 5.0)), building_setback=float(rng.uniform(0.0, 6.0)),
+                cross_x=cross, cross_lanes=int(rng.integers(1, 3)), stop_line_x=stop)
+
+
+class Placer:
+    """Accepts placements that do not overlap earlier ones (nor the ego vehicle) in the BEV."""
+
+    def __init__(self, ego_xy: tuple[float, float], ego_yaw: float = 0.0, margin: float = 0.25):
+        self.margin = margin
+        ego = Placement(ego_xy[0] - 1.5, ego_xy[1], ego_yaw, 4.6, 2.0, "ego")
+        self._polys = [ego.corners(margin)]
+        self.placed: list[Placement] = []
+
+    def try_add(self, p: Placement) -> bool:
+        c = p.corners(self.margin)
+        for q in self._polys:
+            if rects_overlap(c, q):
+                return False
+        self._polys.append(c)
+        self.placed.append(p)
+        return True
+
+
+def _in_view(x: float, y: float, cam_xy: tuple[float, float], cam_yaw: float, hfov: float,
+             max_range: float) -> bool:
+    dx, dy = x - cam_xy[0], y - cam_xy[1]
+    fwd = dx * np.cos(cam_yaw) + dy * np.sin(cam_yaw)
+    lat = -dx * np.sin(cam_yaw) + dy * np.cos(cam_yaw)
+    if fwd < 1.0 or fwd > max_range:
+        return False
+    return abs(np.arctan2(lat, fwd)) < hfov / 2 + np.radians(12)
+
+
+def place_vehicles(rng: np.random.Generator, road: Road, scenario: str, dims: list[tuple[float, float]],
+                   cam_xy: tuple[float, float], cam_yaw: float, hfov: float, max_range: float = 70.0
+                   ) -> list[Placement]:
+    """Place up to ``len(dims)`` vehicles (length, width each, in that order) in a traffic-like layout.
+
+    Returns the placements in the order of ``dims`` that were accepted (a vehicle that finds no free
+    slot is dropped), each with ``extra['index']`` = its index in ``dims``.
+    """
+    placer = Placer(cam_xy, cam_yaw)
+    lw = road.lane_width
+    order = list(range(len(dims)))
+    queue_front = road.stop_line_x if (scenario == "queue" and road.stop_line_x) else None
+
+    lanes = [k for k in range(road.lanes_ego)] + [-(k + 1) for k in range(road.lanes_oncoming)]
+    lane_cursor = {k: float(rng.uniform(2.0, 10.0)) for k in lanes}
+    if queue_front is not None:
+        for k in lanes:
+            if k >= 0:
+                lane_cursor[k] = 0.0
+
+    def lane_slot(i: int, queue: bool) -> Placement | None:
+        L, W = dims[i]
+        k = int(rng.choice(lanes))
+        gap = rng.uniform(0.8, 3.0) if queue else rng.uniform(3.0, 25.0)
+        if queue and k >= 0 and queue_front is not None:
+            x = queue_front - lane_cursor[k] - L / 2
+            lane_cursor[k] += L + gap
+            if x < cam_xy[0] + 2:
+                return None
+        else:
+            x = cam_xy[0] + lane_cursor[k] + L / 2
+            lane_cursor[k] += L + gap
+        y = road.lane_center(k) + rng.normal(0, 0.25)
+        yaw = (0.0 if k >= 0 else np.pi) + rng.normal(0, 0.03)
+        if rng.random() < 0.06:  # changing lanes
+            yaw += rng.choice([-1, 1]) * rng.uniform(0.05, 0.2)
+            y += rng.uniform(-0.5, 0.5) * lw
+        speed = 0.0 if queue else float(rng.uniform(3, 16))
+        if road.cross_x is not None and abs(x - road.cross_x) < road.cross_half_width + L / 2:
+            return None
+        return Placement(float(x), float(y), float(yaw), L, W, "queue" if queue else "lane", speed, k)
+
+    def parking_slot(i: int) -> Placement | None:
+        L, W = dims[i]
+        sides = [s for s, w in (("right", road.parking_right), ("left", road.parking_left)) if w > 0]
+        if not sides:
+            return None
+        side = sides[int(rng.integers(len(sides)))]
+        width = road.parking_right if side == "right" else road.parking_left
+        sgn = -1.0 if side == "right" else 1.0
+        edge = road.y_right_edge if side == "right" else road.y_left_edge
+        x = cam_xy[0] + rng.uniform(-2.0, max_range * 0.7)
+        if width > 3.0:  # perpendicular or angled bays
+            ang = rng.choice([np.pi / 2, np.radians(60)])
+            yaw = sgn * ang if rng.random() < 0.5 else sgn * ang + np.pi
+            yaw += rng.normal(0, 0.05)
+            y = edge - sgn * (L / 2 * abs(np.sin(ang)) + 0.2)
+        else:  # parallel
+            yaw = (0.0 if side == "right" else np.pi) + rng.normal(0, 0.04)
+            y = edge - sgn * (W / 2 + rng.uniform(0.05, 0.3))
+        if road.cross_x is not None and abs(x - road.cross_x) < road.cross_half_width + 3 + L / 2:
+            return None
+        return Placement(float(x), float(y), float(yaw), L, W, "parked", 0.0, None, {"side": side})
+
+    def crossing_slot(i: int) -> Placement | None:
+        if road.cross_x is None:
+            return None
+        L, W = dims[i]
+        d = int(rng.choice([-1, 1]))  # +1: driving towards +Y
+        k = int(rng.integers(road.cross_lanes))
+        x = road.cross_x + (-1 if d > 0 else 1) * (k + 0.5) * lw * -1
+        x = road.cross_x + (k + 0.5) * lw * (1 if d > 0 else -1)
+        y = float(rng.uniform(-25.0, 25.0))
+        yaw = d * np.pi / 2 + rng.normal(0, 0.03)
+        role = "crossing"
+        if rng.random() < 0.25:  # turning inside the box
+            yaw += rng.choice([-1, 1]) * rng.uniform(0.3, 1.0)
+            y = float(rng.uniform(-road.cross_half_width, road.cross_half_width) * 1.5)
+            role = "turning"
+        return Placement(float(x), float(y), float(yaw), L, W, role, float(rng.uniform(0, 10)), k)
+
+    weights = {
+        "lanes": {"lane": 0.75, "queue": 0.0, "parked": 0.2, "cross": 0.05},
+        "queue": {"lane": 0.15, "queue": 0.6, "parked": 0.15, "cross": 0.1},
+        "parking": {"lane": 0.25, "queue": 0.0, "parked": 0.75, "cross": 0.0},
+        "intersection": {"lane": 0.35, "queue": 0.15, "parked": 0.1, "cross": 0.4},
+    }[scenario]
+    kinds = list(weights)
+    p = np.array([weights[k] for k in kinds], dtype=np.float64)
+    p /= p.sum()
+    for i in order:
+        for _attempt in range(12):
+            kind = kinds[int(rng.choice(len(kinds), p=p))]
+            if kind == "lane":
+                pl = lane_slot(i, False)
+            elif kind == "queue":
+                pl = lane_slot(i, True) if queue_front is not None else lane_slot(i, False)
+            elif kind == "parked":
+                pl = parking_slot(i)
+            else:
+                pl = crossing_slot(i)
+            if pl is None or not _in_view(pl.x, pl.y, cam_xy, cam_yaw, hfov, max_range):
+                continue
+            pl.extra["index"] = i
+            if placer.try_add(pl):
+                break
+    return placer.placed

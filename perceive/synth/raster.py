@@ -1,0 +1,142 @@
+"""Exact triangle-id rasterisation with OpenGL (OSMesa, software, no anti-aliasing).
+
+One draw call renders every triangle of a scene into a 32-bit integer colour buffer holding
+``gl_PrimitiveID + 1`` (0 = nothing) with a 32-bit float depth test. Everything else (depth, UV,
+part, instance, normals, colour) is computed from this id buffer analytically in numpy by
+intersecting the pixel-centre ray with the winning triangle (see :mod:`perceive.synth.render`), so
+labels are exact by construction and agree with a re-projection of the posed meshes.
+
+Pixel-centre convention: OpenCV's (the centre of column c, row r is at (u, v) = (c, r)). OpenGL
+samples window position (c + 0.5, r + 0.5), so the projection shifts the principal point by half a
+pixel; a pixel is covered by a triangle iff its OpenCV centre lies inside the projected triangle
+(ties on shared edges follow OpenGL's top-left rule, so each pixel belongs to exactly one triangle).
+"""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
+
+_VS = """#version 330 core
+layout(location = 0) in vec3 pos;
+uniform mat4 P;
+void main() { gl_Position = P * vec4(pos, 1.0); }
+"""
+_FS = """#version 330 core
+out uint fid;
+void main() { fid = uint(gl_PrimitiveID) + 1u; }
+"""
+
+Z_NEAR = 0.05
+"""Near clipping distance, metres (geometry closer than this to the camera plane is cut)."""
+Z_FAR = 1000.0
+"""Far clipping distance, metres."""
+
+
+def gl_projection(fx: float, fy: float, cx: float, cy: float, width: int, height: int,
+                  near: float = Z_NEAR, far: float = Z_FAR) -> np.ndarray:
+    """(4, 4) clip-from-camera matrix for OpenCV camera coordinates (x right, y down, z forward).
+
+    The window row of OpenGL counts from the bottom; the buffer is flipped after reading, so row r
+    of the returned image is image row r.
+    """
+    P = np.zeros((4, 4))
+    P[0, 0] = 2.0 * fx / width
+    P[0, 2] = 2.0 * (cx + 0.5) / width - 1.0
+    P[1, 1] = -2.0 * fy / height
+    P[1, 2] = 1.0 - 2.0 * (cy + 0.5) / height
+    P[2, 2] = (far + near) / (far - near)
+    P[2, 3] = -2.0 * far * near / (far - near)
+    P[3, 2] = 1.0
+    return P
+
+
+class IdRasterizer:
+    """Off-screen triangle-id renderer of a fixed image size; one per process (not thread-safe)."""
+
+    def __init__(self, width: int, height: int):
+        from OpenGL import GL as gl
+        from OpenGL.GL import shaders
+        from pyrender.platforms.osmesa import OSMesaPlatform
+
+        self.width, self.height = int(width), int(height)
+        self._platform = OSMesaPlatform(self.width, self.height)
+        self._platform.init_context()
+        self._platform.make_current()
+        self._gl = gl
+        self._prog = shaders.compileProgram(shaders.compileShader(_VS, gl.GL_VERTEX_SHADER),
+                                            shaders.compileShader(_FS, gl.GL_FRAGMENT_SHADER))
+        self._fbo = gl.glGenFramebuffers(1)
+        gl.glBindFramebuffer(gl.GL_FRAMEBUFFER, self._fbo)
+        self._rb = gl.glGenRenderbuffers(2)
+        gl.glBindRenderbuffer(gl.GL_RENDERBUFFER, self._rb[0])
+        gl.glRenderbufferStorage(gl.GL_RENDERBUFFER, gl.GL_R32UI, self.width, self.height)
+        gl.glFramebufferRenderbuffer(gl.GL_FRAMEBUFFER, gl.GL_COLOR_ATTACHMENT0, gl.GL_RENDERBUFFER, self._rb[0])
+        gl.glBindRenderbuffer(gl.GL_RENDERBUFFER, self._rb[1])
+        gl.glRenderbufferStorage(gl.GL_RENDERBUFFER, gl.GL_DEPTH_COMPONENT32F, self.width, self.height)
+        gl.glFramebufferRenderbuffer(gl.GL_FRAMEBUFFER, gl.GL_DEPTH_ATTACHMENT, gl.GL_RENDERBUFFER, self._rb[1])
+        if gl.glCheckFramebufferStatus(gl.GL_FRAMEBUFFER) != gl.GL_FRAMEBUFFER_COMPLETE:
+            raise RuntimeError("OSMesa: integer framebuffer is incomplete")
+        self._vao = gl.glGenVertexArrays(1)
+        gl.glBindVertexArray(self._vao)
+        self._vbo, self._ebo = gl.glGenBuffers(2)
+        self._uP = gl.glGetUniformLocation(self._prog, "P")
+        gl.glEnable(gl.GL_DEPTH_TEST)
+        gl.glDepthFunc(gl.GL_LESS)
+        gl.glDisable(gl.GL_CULL_FACE)
+        gl.glDisable(gl.GL_MULTISAMPLE)
+        gl.glDisable(gl.GL_BLEND)
+        gl.glDisable(gl.GL_DITHER)
+        gl.glViewport(0, 0, self.width, self.height)
+
+    def rasterize(self, vertices_cam: np.ndarray, faces: np.ndarray, fx: float, fy: float, cx: float,
+                  cy: float) -> np.ndarray:
+        """(H, W) uint32 buffer: 1 + index into ``faces`` of the nearest triangle, 0 where none.
+
+        ``vertices_cam`` (V, 3) camera-frame metres; ``faces`` (F, 3) vertex indices. Faces are not
+        culled (both sides count).
+        """
+        gl = self._gl
+        self._platform.make_current()
+        v = np.ascontiguousarray(vertices_cam, dtype=np.float32)
+        f = np.ascontiguousarray(faces, dtype=np.uint32)
+        gl.glBindFramebuffer(gl.GL_FRAMEBUFFER, self._fbo)
+        gl.glUseProgram(self._prog)
+        P = gl_projection(fx, fy, cx, cy, self.width, self.height).astype(np.float32)
+        gl.glUniformMatrix4fv(self._uP, 1, gl.GL_TRUE, P)
+        gl.glBindVertexArray(self._vao)
+        gl.glClearBufferuiv(gl.GL_COLOR, 0, np.zeros(4, np.uint32))
+        gl.glClearBufferfv(gl.GL_DEPTH, 0, np.ones(1, np.float32))
+        if len(f):
+            gl.glBindBuffer(gl.GL_ARRAY_BUFFER, self._vbo)
+            gl.glBufferData(gl.GL_ARRAY_BUFFER, v.nbytes, v, gl.GL_STREAM_DRAW)
+            gl.glEnableVertexAttribArray(0)
+            gl.glVertexAttribPointer(0, 3, gl.GL_FLOAT, False, 12, None)
+            gl.glBindBuffer(gl.GL_ELEMENT_ARRAY_BUFFER, self._ebo)
+            gl.glBufferData(gl.GL_ELEMENT_ARRAY_BUFFER, f.nbytes, f, gl.GL_STREAM_DRAW)
+            gl.glDrawElements(gl.GL_TRIANGLES, f.size, gl.GL_UNSIGNED_INT, None)
+        gl.glReadBuffer(gl.GL_COLOR_ATTACHMENT0)
+        buf = gl.glReadPixels(0, 0, self.width, self.height, gl.GL_RED_INTEGER, gl.GL_UNSIGNED_INT)
+        ids = np.frombuffer(buf, dtype=np.uint32).reshape(self.height, self.width)
+        return np.ascontiguousarray(ids[::-1])
+
+    def close(self) -> None:
+        if self._platform is not None:
+            self._platform.delete_context()
+            self._platform = None
+
+
+_cache: dict[tuple[int, int], IdRasterizer] = {}
+
+
+def get_rasterizer(width: int, height: int) -> IdRasterizer:
+    """Process-wide rasteriser for an image size (created on first use)."""
+    key = (int(width), int(height))
+    r = _cache.get(key)
+    if r is None:
+        r = IdRasterizer(*key)
+        _cache[key] = r
+    return r
