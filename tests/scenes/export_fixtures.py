@@ -1,0 +1,114 @@
+"""Tiny, exact fixtures for the exporters: box vehicles with 18 parts and a UV atlas, tracks on
+known curves, and a traffic scene seen by a static or moving camera.
+
+Imported by tests in tests/scenes and tests/assets_out (their conftest puts this folder on sys.path).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import trimesh
+from scipy.spatial.transform import Rotation
+
+from perceive.geometry import make_T
+from perceive.types import NUM_PARTS, CameraIntrinsics, Track, TrafficScene, VehicleMesh, VehicleTexture
+
+ATLAS_GRID = (3, 6)  # rows, cols: one atlas cell per part
+
+
+def box_vehicle_mesh(length: float = 4.2, width: float = 1.8, height: float = 1.5, subdivisions: int = 1) -> VehicleMesh:
+    """A box in the vehicle frame (bottom face centred on the origin) with every part used.
+
+    Faces are assigned to parts in contiguous runs (index * 18 // F); each part's UV chart is one
+    cell of a 3x6 grid, the corner UVs being the face's planar coordinates squeezed into that cell.
+    """
+    box = trimesh.creation.box(extents=(length, width, height))
+    for _ in range(subdivisions):
+        box = box.subdivide()
+    v = np.asarray(box.vertices, dtype=np.float64) + np.array([0.0, 0.0, height / 2])
+    f = np.asarray(box.faces, dtype=np.int64)
+    n_f = len(f)
+    face_part = (np.arange(n_f) * NUM_PARTS // n_f).astype(np.int16)
+    rows, cols = ATLAS_GRID
+    uv = np.zeros((n_f * 3, 2), dtype=np.float64)
+    for i, (tri, part) in enumerate(zip(f, face_part)):
+        r, c = divmod(int(part), cols)
+        # planar coordinates of the corners on the two axes the face spans
+        normal = np.cross(v[tri[1]] - v[tri[0]], v[tri[2]] - v[tri[0]])
+        axes = [a for a in range(3) if a != int(np.argmax(np.abs(normal)))]
+        ext = np.array([length, width, height])[axes]
+        local = (v[tri][:, axes] - v.min(axis=0)[axes]) / ext
+        uv[3 * i: 3 * i + 3, 0] = (c + 0.05 + 0.9 * local[:, 0]) / cols
+        uv[3 * i: 3 * i + 3, 1] = (r + 0.05 + 0.9 * local[:, 1]) / rows
+    return VehicleMesh(vertices=v.astype(np.float32), faces=f.astype(np.int32), face_part=face_part,
+                       uv=uv.astype(np.float32), uv_faces=np.arange(n_f * 3, dtype=np.int32).reshape(n_f, 3))
+
+
+def part_colour_texture(size: int = 48) -> VehicleTexture:
+    """An atlas where each part's cell has its own colour (and the top-left texel is pure red)."""
+    rows, cols = ATLAS_GRID
+    atlas = np.zeros((size, size, 3), dtype=np.uint8)
+    for p in range(NUM_PARTS):
+        r, c = divmod(p, cols)
+        colour = np.array([(37 * p) % 256, (91 * p + 60) % 256, (53 * p + 120) % 256], dtype=np.uint8)
+        atlas[r * size // rows:(r + 1) * size // rows, c * size // cols:(c + 1) * size // cols] = colour
+    atlas[0, 0] = (255, 0, 0)
+    conf = np.ones((size, size), dtype=np.float32)
+    conf[size // 2:] = 0.0
+    return VehicleTexture(atlas=atlas, confidence=conf, source=np.where(conf > 0, 1, 4).astype(np.uint8))
+
+
+def straight_track(track_id: int, frames: np.ndarray, fps: float, start_xy=(8.0, -3.0), speed: float = 8.0,
+                   heading: float = 0.0, **kw) -> Track:
+    """A vehicle driving straight at ``speed`` m/s along ``heading`` (yaw, rad) from ``start_xy``."""
+    frames = np.asarray(frames, dtype=np.int64)
+    t = frames / fps
+    d = np.array([np.cos(heading), np.sin(heading), 0.0])
+    trans = np.array([*start_xy, 0.0]) + (t - t[0])[:, None] * speed * d
+    q = np.tile(Rotation.from_euler("z", heading).as_quat(), (len(frames), 1))
+    return _track(track_id, frames, t, trans, q, **kw)
+
+
+def arc_track(track_id: int, frames: np.ndarray, fps: float, centre=(15.0, 6.0), radius: float = 7.0,
+              omega: float = 0.35, phase: float = -np.pi / 2, **kw) -> Track:
+    """A vehicle on a circle (counter-clockwise, ``omega`` rad/s), heading along the tangent, with
+    a small pitch so every rotation axis is exercised."""
+    frames = np.asarray(frames, dtype=np.int64)
+    t = frames / fps
+    a = phase + omega * (t - t[0])
+    trans = np.stack([centre[0] + radius * np.cos(a), centre[1] + radius * np.sin(a), 0.02 * np.sin(a)], axis=1)
+    yaw = a + np.pi / 2
+    q = Rotation.from_euler("zyx", np.stack([yaw, 0.03 * np.cos(a), np.zeros_like(a)], axis=1)).as_quat()
+    return _track(track_id, frames, t, trans, q, **kw)
+
+
+def _track(track_id, frames, t, trans, q, vehicle_type="suv", textured=True, observed=None, mesh=None) -> Track:
+    mesh = box_vehicle_mesh() if mesh is None else mesh
+    lwh = np.ptp(np.asarray(mesh.vertices, dtype=np.float64), axis=0)
+    obs = np.ones(len(frames), dtype=bool) if observed is None else observed
+    return Track(track_id=track_id, frame_indices=frames, times_s=t, translations=trans, quaternions_xyzw=q,
+                 observed=obs, vehicle_type=vehicle_type, shape_coeffs=np.linspace(-0.5, 0.5, 4),
+                 dimensions_lwh=lwh, mesh=mesh, texture=part_colour_texture() if textured else None,
+                 confidence=0.8)
+
+
+R_WORLD_FROM_CAM_FORWARD_X = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+"""OpenCV camera looking along world +x, level: cam x = world -y, cam y = world -z, cam z = world +x."""
+
+
+def demo_scene(n_frames: int = 30, fps: float = 10.0, moving_camera: bool = False) -> TrafficScene:
+    """Three tracks: straight (whole clip), arc (starts and ends inside the clip), untextured van."""
+    frames = np.arange(n_frames, dtype=np.int64)
+    cam = CameraIntrinsics(fx=400.0, fy=400.0, cx=319.5, cy=179.5, width=640, height=360)
+    poses = []
+    for f in frames:
+        x = 1.0 * f / fps if moving_camera else 0.0
+        poses.append(make_T(R_WORLD_FROM_CAM_FORWARD_X, [x, 0.0, 1.5]))
+    tracks = (
+        straight_track(1, frames, fps),
+        arc_track(2, frames[5:n_frames - 6], fps),
+        straight_track(3, frames[2:n_frames - 2:2], fps, start_xy=(30.0, 3.5), speed=5.0, heading=np.pi,
+                       vehicle_type="van", textured=False),
+    )
+    return TrafficScene(fps=fps, frame_indices=frames, camera=cam, T_world_from_cam=np.stack(poses),
+                        tracks=tracks, ground_z=0.0, source="scripted test clip")
