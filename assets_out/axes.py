@@ -2,7 +2,7 @@
 
 Inside the code the world is Z up and quaternions are xyzw. Two foreign conventions meet here:
 
-* USD stores quaternions as ``Gf.Quatf(w, x, y, z)`` (real part first); our USD stages declare
+* USD stores quaternions as ``Gf.Quatd(w, x, y, z)`` / ``Gf.Quatf`` (real part first); our stages declare
   ``upAxis = Z`` so points and translations pass through unchanged.
 * glTF 2.0 is Y up (+Y up, right-handed, metres). We map a Z-up point ``(x, y, z)`` to the Y-up
   point ``(x, z, -y)``: a rotation of -90 degrees about X. This is the mapping Blender's glTF

@@ -52,13 +52,15 @@ class UsdSceneConfig:
 def _set_pose(translate: UsdGeom.XformOp, orient: UsdGeom.XformOp, t: np.ndarray, q_xyzw: np.ndarray,
               time: Usd.TimeCode) -> None:
     translate.Set(Gf.Vec3d(*[float(v) for v in t]), time)
-    orient.Set(Gf.Quatf(*quat_xyzw_to_wxyz(q_xyzw)), time)
+    orient.Set(Gf.Quatd(*quat_xyzw_to_wxyz(q_xyzw)), time)
 
 
 def _pose_ops(xformable: UsdGeom.Xformable) -> tuple[UsdGeom.XformOp, UsdGeom.XformOp]:
-    # translate then orient: local-to-parent = T * R, a rigid T_world_from_object.
+    # translate then orient: local-to-parent = T * R, a rigid T_world_from_object. Both in double:
+    # USD turns a quatf into a matrix through an angle (acos of w), which near identity loses
+    # ~1e-6 rad in float; quatd keeps time-code round trips within 1e-9.
     return (xformable.AddTranslateOp(UsdGeom.XformOp.PrecisionDouble),
-            xformable.AddOrientOp(UsdGeom.XformOp.PrecisionFloat))
+            xformable.AddOrientOp(UsdGeom.XformOp.PrecisionDouble))
 
 
 def _define_ground(stage: Usd.Stage, path: Sdf.Path, scene: TrafficScene, cfg: UsdSceneConfig) -> None:
