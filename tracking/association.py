@@ -1,0 +1,85 @@
+"""Data association: a combined 3D (BEV centre distance) and 2D (box IoU) cost, gating, and the
+Hungarian assignment of :func:`scipy.optimize.linear_sum_assignment`."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+from tracking.config import TrackerConfig
+
+INFEASIBLE = 1e6
+"""Cost given to gated-out pairs (never accepted as a match)."""
+
+
+def iou_xyxy(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(N, M) IoU of boxes ``a`` (N, 4) and ``b`` (M, 4) given as (x1, y1, x2, y2)."""
+    a = np.asarray(a, dtype=np.float64).reshape(-1, 4)
+    b = np.asarray(b, dtype=np.float64).reshape(-1, 4)
+    x1 = np.maximum(a[:, None, 0], b[None, :, 0])
+    y1 = np.maximum(a[:, None, 1], b[None, :, 1])
+    x2 = np.minimum(a[:, None, 2], b[None, :, 2])
+    y2 = np.minimum(a[:, None, 3], b[None, :, 3])
+    inter = np.clip(x2 - x1, 0, None) * np.clip(y2 - y1, 0, None)
+    area_a = np.clip(a[:, 2] - a[:, 0], 0, None) * np.clip(a[:, 3] - a[:, 1], 0, None)
+    area_b = np.clip(b[:, 2] - b[:, 0], 0, None) * np.clip(b[:, 3] - b[:, 1], 0, None)
+    union = area_a[:, None] + area_b[None, :] - inter
+    return np.where(union > 0, inter / np.maximum(union, 1e-12), 0.0)
+
+
+def gate_radius(position_std: np.ndarray, cfg: TrackerConfig) -> np.ndarray:
+    """(N,) gating radius per track from the spread of its predicted BEV position, metres."""
+    r = cfg.gate_sigma * np.asarray(position_std, dtype=np.float64)
+    return np.clip(r, cfg.gate_min_m, cfg.gate_max_m)
+
+
+def association_cost(track_xy: np.ndarray, radius: np.ndarray, obs_xy: np.ndarray,
+                     track_boxes: list[np.ndarray | None] | None, obs_boxes: list[np.ndarray | None] | None,
+                     cfg: TrackerConfig) -> np.ndarray:
+    """(N, M) cost of pairing track i (predicted BEV centre ``track_xy[i]``) with observation j.
+
+    3D term: BEV centre distance divided by the track's gating radius (0..1 inside the gate);
+    2D term: 1 - IoU, only where both the track's (previous-frame) box and the observation's box are
+    known. The terms are averaged with ``cfg.weight_3d`` and ``cfg.weight_2d``; pairs farther than
+    the radius cost :data:`INFEASIBLE`.
+    """
+    track_xy = np.asarray(track_xy, dtype=np.float64).reshape(-1, 2)
+    obs_xy = np.asarray(obs_xy, dtype=np.float64).reshape(-1, 2)
+    n, m = len(track_xy), len(obs_xy)
+    d = np.linalg.norm(track_xy[:, None, :] - obs_xy[None, :, :], axis=2)
+    c3 = d / np.asarray(radius, dtype=np.float64).reshape(-1, 1)
+    cost = c3.copy()
+    if track_boxes is not None and obs_boxes is not None and cfg.weight_2d > 0 and n and m:
+        ti = [i for i, b in enumerate(track_boxes) if b is not None]
+        oj = [j for j, b in enumerate(obs_boxes) if b is not None]
+        if ti and oj:
+            iou = iou_xyxy(np.stack([track_boxes[i] for i in ti]), np.stack([obs_boxes[j] for j in oj]))
+            w3, w2 = cfg.weight_3d, cfg.weight_2d
+            sub = (w3 * c3[np.ix_(ti, oj)] + w2 * (1.0 - iou)) / (w3 + w2)
+            cost[np.ix_(ti, oj)] = sub
+    cost[c3 > 1.0] = INFEASIBLE
+    return cost
+
+
+@dataclass(frozen=True)
+class Assignment:
+    matches: tuple[tuple[int, int], ...]
+    """(track row, observation column) pairs."""
+    unmatched_tracks: tuple[int, ...]
+    unmatched_observations: tuple[int, ...]
+
+
+def assign(cost: np.ndarray) -> Assignment:
+    """Minimum-cost one-to-one assignment; pairs at :data:`INFEASIBLE` are left unmatched."""
+    cost = np.asarray(cost, dtype=np.float64)
+    n, m = cost.shape if cost.ndim == 2 else (0, 0)
+    matches = []
+    if n and m:
+        rows, cols = linear_sum_assignment(cost)
+        matches = [(int(r), int(c)) for r, c in zip(rows, cols) if cost[r, c] < INFEASIBLE]
+    mt = {r for r, _ in matches}
+    mo = {c for _, c in matches}
+    return Assignment(tuple(matches), tuple(i for i in range(n) if i not in mt),
+                      tuple(j for j in range(m) if j not in mo))

@@ -1,0 +1,104 @@
+"""Tracker settings: one frozen dataclass with documented fields, and named presets."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class TrackerConfig:
+    """Settings of :class:`tracking.tracker.Tracker` (units in each field's docstring)."""
+
+    # --- birth and death ---------------------------------------------------------------------
+    min_hits: int = 3
+    """Associated detections a tentative track needs before it is confirmed (gets an ID)."""
+    max_tentative_misses: int = 1
+    """A tentative track is dropped after this many consecutive missed frames."""
+    max_age: int = 10
+    """A confirmed track dies after this many consecutive missed frames (covers occlusion gaps)."""
+    min_confidence: float = 0.0
+    """Observations below this confidence are ignored."""
+
+    # --- motion model (constant velocity in the world ground plane, yaw with a yaw rate) -----
+    accel_std: float = 3.0
+    """Process noise: white acceleration in X and Y, m/s^2."""
+    accel_z_std: float = 0.3
+    """Process noise: white acceleration in Z, m/s^2 (vehicles stay on the ground)."""
+    yaw_accel_std: float = 1.5
+    """Process noise: white yaw acceleration, rad/s^2."""
+    init_speed_std: float = 10.0
+    """Prior standard deviation of a new track's velocity per axis, m/s."""
+    init_yaw_rate_std: float = 0.5
+    """Prior standard deviation of a new track's yaw rate, rad/s."""
+
+    # --- measurement model --------------------------------------------------------------------
+    meas_pos_std: float = 0.3
+    """Measurement noise of the vehicle position per axis (X, Y), metres."""
+    meas_z_std: float = 0.15
+    """Measurement noise of the vehicle height above the world origin, metres."""
+    meas_yaw_std_deg: float = 8.0
+    """Measurement noise of the yaw (after the 180-degree correction), degrees."""
+
+    # --- association --------------------------------------------------------------------------
+    gate_min_m: float = 2.5
+    """Smallest gating radius of the BEV centre distance, metres."""
+    gate_sigma: float = 3.5
+    """Gating radius in standard deviations of the predicted BEV position (innovation), grows
+    while a track is unobserved; the radius is max(gate_min_m, gate_sigma * sigma), capped."""
+    gate_max_m: float = 8.0
+    """Largest gating radius, metres."""
+    weight_3d: float = 1.0
+    """Weight of the normalised 3D (BEV) distance term in the assignment cost."""
+    weight_2d: float = 0.5
+    """Weight of the 2D term (1 - box IoU) where both boxes are known and the track's box is from the
+    previous frame."""
+
+    # --- heading ------------------------------------------------------------------------------
+    heading_min_speed: float = 2.0
+    """Speed above which the heading is taken from the motion, m/s."""
+    heading_full_speed: float = 5.0
+    """Speed at which the output yaw follows the velocity direction fully, m/s (linear blend from
+    ``heading_min_speed``)."""
+    heading_speed_sigmas: float = 3.0
+    """The speed must also exceed this many standard deviations of its estimate."""
+    heading_blend_max: float = 0.8
+    """Largest weight of the velocity direction in the output yaw (the rest is the filtered yaw)."""
+
+    # --- output -------------------------------------------------------------------------------
+    smooth: bool = True
+    """Run the RTS smoother over each finished track."""
+    keep_predicted_tail: bool = False
+    """Keep predicted (unobserved) states after a track's last observation."""
+
+    def __post_init__(self) -> None:
+        if self.min_hits < 1 or self.max_age < 0 or self.max_tentative_misses < 1:
+            raise ValueError("min_hits >= 1, max_age >= 0 and max_tentative_misses >= 1 are required")
+        if not (0 < self.gate_min_m <= self.gate_max_m):
+            raise ValueError("need 0 < gate_min_m <= gate_max_m")
+        if self.heading_full_speed <= self.heading_min_speed:
+            raise ValueError("heading_full_speed must exceed heading_min_speed")
+
+    @property
+    def meas_yaw_std(self) -> float:
+        """Measurement yaw noise, radians."""
+        return float(np.radians(self.meas_yaw_std_deg))
+
+    def with_(self, **changes) -> "TrackerConfig":
+        """A copy with some fields changed."""
+        return replace(self, **changes)
+
+
+DEFAULT = TrackerConfig()
+"""Video at 10-30 fps from a monocular fit (about 0.3 m position noise, occasional 180-degree
+yaw flips, short occlusions)."""
+
+NOISY = TrackerConfig(meas_pos_std=0.8, meas_yaw_std_deg=15.0, gate_min_m=4.0, gate_max_m=10.0,
+                      min_hits=3, max_age=15)
+"""Far or poorly fitted vehicles (metre-level noise) and longer occlusions."""
+
+STATIC_CAMERA = TrackerConfig(accel_std=2.0, max_age=20)
+"""Fixed camera (traffic camera): vehicles leave the view less often, occlusions last longer."""
+
+PRESETS: dict[str, TrackerConfig] = {"default": DEFAULT, "noisy": NOISY, "static-camera": STATIC_CAMERA}

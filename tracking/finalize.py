@@ -1,0 +1,89 @@
+"""Turn a tracker's histories into frozen :class:`perceive.types.Track` objects: RTS smoothing,
+heading from motion, trimming of the predicted tail, one fused shape, type and texture per track."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from perceive.types import Track, VehicleMesh
+from tracking.fusion import TextureFuser, fuse_dimensions, fuse_shape, fuse_texture, majority_type
+from tracking.heading import blend_heading, blend_weights, speed_and_std
+from tracking.smoothing import rts_smooth
+from tracking.tracker import Tracker, TrackRecord
+
+MeshFn = Callable[[np.ndarray], VehicleMesh]
+"""``mesh_fn(shape_coeffs) -> VehicleMesh`` (the vehicle model's ``model.mesh``)."""
+
+DEFAULT_DIMS_LWH = np.array([4.5, 1.8, 1.5], dtype=np.float32)
+DEFAULT_TYPE = "notchback"
+
+
+def yaw_to_quaternions(yaw: np.ndarray) -> np.ndarray:
+    """(K, 4) xyzw quaternions of rotations by ``yaw`` about world Z; signs are kept continuous
+    along the sequence (q and -q are the same rotation) so that interpolation between samples is
+    short. Roll and pitch are zero."""
+    yaw = np.asarray(yaw, dtype=np.float64)
+    q = np.zeros((len(yaw), 4))
+    q[:, 2] = np.sin(yaw / 2.0)
+    q[:, 3] = np.cos(yaw / 2.0)
+    if len(q):
+        if q[0, 3] < 0:
+            q[0] = -q[0]
+        for k in range(1, len(q)):
+            if q[k] @ q[k - 1] < 0:
+                q[k] = -q[k]
+    return q
+
+
+def smoothed_states(record: TrackRecord, smooth: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """(K, 8) states and (K, 8, 8) covariances of a record's history (RTS-smoothed or filtered)."""
+    h = record.history
+    x_post = np.stack([s.x_post for s in h])
+    P_post = np.stack([s.P_post for s in h])
+    if not smooth or len(h) < 2:
+        return x_post, P_post
+    x_prior = np.stack([s.x_prior for s in h])
+    P_prior = np.stack([s.P_prior for s in h])
+    F = np.stack([np.eye(8) if s.F is None else s.F for s in h])
+    return rts_smooth(x_post, P_post, x_prior, P_prior, F)
+
+
+def finalize_record(record: TrackRecord, tracker: Tracker, mesh_fn: MeshFn,
+                    texture_fuser: TextureFuser | None = None) -> Track:
+    """One Track from one confirmed record."""
+    cfg = tracker.config
+    h = record.history
+    last_obs = max(k for k, s in enumerate(h) if s.observation is not None)
+    keep = len(h) if cfg.keep_predicted_tail else last_obs + 1
+    xs, Ps = smoothed_states(record, cfg.smooth)
+    xs, Ps, h = xs[:keep], Ps[:keep], h[:keep]
+
+    sp = np.array([speed_and_std(x, P) for x, P in zip(xs, Ps)]).reshape(-1, 2)
+    w = blend_weights(sp[:, 0], sp[:, 1], cfg)
+    yaw = blend_heading(xs[:, 3], xs[:, 4:6], w)
+
+    obs = [s.observation for s in h if s.observation is not None]
+    conf = np.array([o.confidence for o in obs])
+    with_shape = [(o.shape_coeffs, o.confidence) for o in obs if o.shape_coeffs is not None]
+    with_dims = [(o.dimensions_lwh, o.confidence) for o in obs if o.dimensions_lwh is not None]
+    shape = (fuse_shape([s for s, _ in with_shape], [c for _, c in with_shape]) if with_shape
+             else np.zeros(0, np.float32))
+    dims = (fuse_dimensions([d for d, _ in with_dims], [c for _, c in with_dims]) if with_dims
+            else DEFAULT_DIMS_LWH)
+    typed = [o for o in obs if o.vehicle_type is not None or o.type_probs is not None]
+    vtype = (majority_type([o.vehicle_type for o in typed], [o.confidence for o in typed],
+                           [o.type_probs for o in typed]) if typed else DEFAULT_TYPE)
+    texture = fuse_texture([o.texture for o in obs], conf, texture_fuser)
+    return Track(
+        track_id=record.track_id, frame_indices=np.array([s.frame_index for s in h]),
+        times_s=np.array([s.time_s for s in h]), translations=xs[:, :3].copy(),
+        quaternions_xyzw=yaw_to_quaternions(yaw), observed=np.array([s.observation is not None for s in h]),
+        vehicle_type=vtype, shape_coeffs=shape, dimensions_lwh=dims, mesh=mesh_fn(shape), texture=texture,
+        confidence=float(np.clip(conf.mean() * min(1.0, len(obs) / (2.0 * cfg.min_hits)), 0.0, 1.0)))
+
+
+def finalize(tracker: Tracker, mesh_fn: MeshFn, texture_fuser: TextureFuser | None = None) -> tuple[Track, ...]:
+    """Frozen tracks (ID order) of every confirmed track of ``tracker``, ended or still alive."""
+    return tuple(finalize_record(r, tracker, mesh_fn, texture_fuser) for r in tracker.confirmed)

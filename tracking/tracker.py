@@ -1,0 +1,218 @@
+"""Online multi-vehicle tracker in the world frame (SORT / AB3DMOT-like).
+
+Per frame: predict every live track to the frame's time, associate the observations with a
+combined 3D/2D cost and the Hungarian algorithm (confirmed tracks first, then tentative ones),
+update the matched tracks (with the 180-degree yaw correction), start tentative tracks from the
+rest, confirm a tentative track after ``min_hits`` hits, and end a track after ``max_age`` misses.
+A track whose yaw disagrees with a confident motion, or whose updates keep needing the 180-degree
+correction, had been started the wrong way round: its whole history is turned by 180 degrees.
+
+Call :meth:`Tracker.update` for every frame in time order, with an empty list where nothing was
+detected; :func:`tracking.finalize.finalize` turns the history into :class:`perceive.types.Track`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from tracking import kalman
+from tracking.association import assign, association_cost, gate_radius
+from tracking.config import DEFAULT, TrackerConfig
+from tracking.heading import disagrees_with_motion
+from tracking.types import T_from_xyz_yaw, TrackObservation, TrackState
+
+FLIP_STREAK = 3
+"""Consecutive 180-degree-corrected updates after which a track's own orientation is turned."""
+
+
+@dataclass
+class HistoryStep:
+    """One frame of a track's filter history (mutable: only the tracker writes it)."""
+
+    frame_index: int
+    time_s: float
+    F: np.ndarray | None
+    """(8, 8) transition from the previous step (None at the first step)."""
+    x_prior: np.ndarray
+    P_prior: np.ndarray
+    x_post: np.ndarray
+    P_post: np.ndarray
+    observation: TrackObservation | None
+    observation_index: int | None = None
+    flipped: bool = False
+    """The observation's yaw was turned by 180 degrees to fit the track."""
+
+
+@dataclass
+class TrackRecord:
+    """A track while the tracker runs: filter state, counters and history."""
+
+    key: int
+    """Internal serial number (tentative tracks have no ID yet)."""
+    x: np.ndarray
+    P: np.ndarray
+    time_s: float
+    track_id: int = 0
+    hits: int = 1
+    misses: int = 0
+    flip_streak: int = 0
+    confirmed: bool = False
+    alive: bool = True
+    last_box: np.ndarray | None = None
+    last_box_frame: int = -1
+    history: list[HistoryStep] = field(default_factory=list)
+
+    def state(self, cfg: TrackerConfig, observed: bool, obs_index: int | None) -> TrackState:
+        return TrackState(
+            track_id=self.track_id, frame_index=self.history[-1].frame_index,
+            T_world_from_vehicle=T_from_xyz_yaw(self.x[:3], float(kalman.wrap_angle(self.x[3]))),
+            velocity=self.x[4:7].copy(), position_std=kalman.bev_position_std(self.P),
+            observed=observed, hits=self.hits, misses=self.misses, observation_index=obs_index)
+
+    def turn_around(self) -> None:
+        """Turn the state and the whole history by 180 degrees (it started the wrong way round)."""
+        self.x = kalman.flip_heading(self.x)
+        for h in self.history:
+            h.x_prior = kalman.flip_heading(h.x_prior)
+            h.x_post = kalman.flip_heading(h.x_post)
+            h.flipped = not h.flipped if h.observation is not None else False
+        self.flip_streak = 0
+
+
+def _measurement(obs: TrackObservation) -> np.ndarray:
+    p = obs.position
+    return np.array([p[0], p[1], p[2], obs.yaw])
+
+
+class Tracker:
+    """World-frame multi-vehicle tracker; see the module docstring."""
+
+    def __init__(self, config: TrackerConfig = DEFAULT) -> None:
+        self.config = config
+        self.records: list[TrackRecord] = []
+        """Every track ever started that was confirmed or is still tentative (in start order)."""
+        self._next_key = 1
+        self._next_id = 1
+        self._last_frame: int | None = None
+        self._last_time: float | None = None
+
+    # ---------------------------------------------------------------------------------------
+    @property
+    def live(self) -> list[TrackRecord]:
+        return [r for r in self.records if r.alive]
+
+    @property
+    def confirmed(self) -> list[TrackRecord]:
+        """Confirmed tracks, alive or ended, in ID order."""
+        return sorted((r for r in self.records if r.confirmed), key=lambda r: r.track_id)
+
+    def predict(self, frame_index: int, time_s: float, include_tentative: bool = False) -> list[TrackState]:
+        """Predicted states of the live tracks at ``time_s`` (the fitting's pose prior); changes nothing."""
+        out = []
+        for r in self.live:
+            if not (r.confirmed or include_tentative):
+                continue
+            x, P = kalman.predict(r.x, r.P, max(time_s - r.time_s, 0.0), self.config)
+            out.append(TrackState(
+                track_id=r.track_id, frame_index=frame_index,
+                T_world_from_vehicle=T_from_xyz_yaw(x[:3], float(kalman.wrap_angle(x[3]))),
+                velocity=x[4:7].copy(), position_std=kalman.bev_position_std(P), observed=False,
+                hits=r.hits, misses=r.misses + 1))
+        return out
+
+    # ---------------------------------------------------------------------------------------
+    def update(self, observations: Sequence[TrackObservation], frame_index: int, time_s: float
+               ) -> list[TrackState]:
+        """Process one frame; returns the states of the confirmed live tracks at this frame."""
+        cfg = self.config
+        if self._last_time is not None and (frame_index <= self._last_frame or time_s < self._last_time):
+            raise ValueError(f"frames must come in increasing order (got {frame_index} after {self._last_frame})")
+        self._last_frame, self._last_time = frame_index, float(time_s)
+
+        # 1. predict
+        live = self.live
+        for r in live:
+            dt = float(time_s) - r.time_s
+            F = kalman.transition(dt)
+            x_pr, P_pr = kalman.predict(r.x, r.P, dt, cfg)
+            r.x, r.P, r.time_s = x_pr, P_pr, float(time_s)
+            r.history.append(HistoryStep(frame_index, float(time_s), F, x_pr, P_pr, x_pr, P_pr, None))
+
+        # 2. associate: confirmed tracks first, then tentative ones with what is left
+        obs_idx = [j for j, o in enumerate(observations) if o.confidence >= cfg.min_confidence]
+        matched: dict[int, int] = {}  # record position in live -> observation index
+        remaining = list(obs_idx)
+        for group in ([i for i, r in enumerate(live) if r.confirmed], [i for i, r in enumerate(live) if not r.confirmed]):
+            if not group or not remaining:
+                continue
+            tr = [live[i] for i in group]
+            cost = association_cost(
+                np.array([r.x[:2] for r in tr]),
+                gate_radius(np.array([kalman.bev_position_std(r.P, cfg) for r in tr]), cfg),
+                np.array([observations[j].position[:2] for j in remaining]),
+                [r.last_box if r.last_box_frame == self._prev_frame(r) else None for r in tr],
+                [observations[j].box_xyxy for j in remaining], cfg)
+            a = assign(cost)
+            for ti, oj in a.matches:
+                matched[group[ti]] = remaining[oj]
+            used = {remaining[oj] for _, oj in a.matches}
+            remaining = [j for j in remaining if j not in used]
+
+        # 3. update matched, count misses
+        for i, r in enumerate(live):
+            step = r.history[-1]
+            if i in matched:
+                j = matched[i]
+                obs = observations[j]
+                res = kalman.update(r.x, r.P, _measurement(obs), cfg)
+                r.x, r.P = res.x, res.P
+                step.x_post, step.P_post, step.observation, step.observation_index = res.x, res.P, obs, j
+                step.flipped = res.flipped
+                r.hits += 1
+                r.misses = 0
+                r.flip_streak = r.flip_streak + 1 if res.flipped else 0
+                if obs.box_xyxy is not None:
+                    r.last_box, r.last_box_frame = np.asarray(obs.box_xyxy), frame_index
+                if r.flip_streak >= FLIP_STREAK or disagrees_with_motion(r.x, r.P, cfg):
+                    r.turn_around()
+            else:
+                r.misses += 1
+
+        # 4. birth of tentative tracks
+        for j in remaining:
+            obs = observations[j]
+            x, P = kalman.initial_state(_measurement(obs), cfg)
+            r = TrackRecord(key=self._next_key, x=x, P=P, time_s=float(time_s))
+            self._next_key += 1
+            if obs.box_xyxy is not None:
+                r.last_box, r.last_box_frame = np.asarray(obs.box_xyxy), frame_index
+            r.history.append(HistoryStep(frame_index, float(time_s), None, x, P, x, P, obs, j))
+            self.records.append(r)
+
+        # 5. confirmation and death
+        for r in self.records:
+            if not r.alive:
+                continue
+            if not r.confirmed and r.hits >= cfg.min_hits:
+                r.confirmed, r.track_id = True, self._next_id
+                self._next_id += 1
+            if r.confirmed and r.misses > cfg.max_age:
+                r.alive = False
+            elif not r.confirmed and r.misses >= cfg.max_tentative_misses:
+                r.alive = False
+        self.records = [r for r in self.records if r.confirmed or r.alive]
+
+        out = []
+        for r in self.records:
+            if r.alive and r.confirmed:
+                step = r.history[-1]
+                out.append(r.state(cfg, step.frame_index == frame_index and step.observation is not None,
+                                   step.observation_index if step.frame_index == frame_index else None))
+        return out
+
+    def _prev_frame(self, r: TrackRecord) -> int:
+        """Frame index of the step before the current one (the 2D box must come from there)."""
+        return r.history[-2].frame_index if len(r.history) >= 2 else -1
