@@ -177,6 +177,9 @@ class A3DPResult:
     """Detections evaluated (after the per-image top-``max_dets`` cut)."""
     num_images: int
     """Images evaluated."""
+    matches_c0: tuple[tuple[str, int, int], ...] = ()
+    """(image, detection index, ground-truth index) of every true positive at c0, indices into the
+    caller's lists (for shape errors on matched cars); not part of :meth:`to_dict`."""
 
     def to_dict(self) -> dict:
         return {
@@ -303,6 +306,10 @@ class ImageMatches:
     """(T, D) bool: detection matched an ignored car, or unmatched outside the area range."""
     num_gt: int
     """Ground-truth cars that are not ignored."""
+    det_index: np.ndarray
+    """(D,) index of each (sorted) detection in the caller's detection list."""
+    gt_index: np.ndarray
+    """(T, D) index in the caller's ground-truth list of the matched car, -1 when unmatched."""
 
 
 def match_image(sim: np.ndarray, trans: np.ndarray, rot: np.ndarray, scores: np.ndarray,
@@ -323,6 +330,7 @@ def match_image(sim: np.ndarray, trans: np.ndarray, rot: np.ndarray, scores: np.
     D, G, T = len(order), len(gorder), len(criteria)
     matched = np.zeros((T, D), dtype=bool)
     det_ig = np.zeros((T, D), dtype=bool)
+    gt_idx = np.full((T, D), -1, dtype=np.int64)
     for ti, cri in enumerate(criteria):
         gt_taken = np.zeros(G, dtype=bool)
         cur_s, cur_t, cur_r = cri.shape, cri.translation, cri.rotation_deg
@@ -344,9 +352,11 @@ def match_image(sim: np.ndarray, trans: np.ndarray, rot: np.ndarray, scores: np.
             det_ig[ti, di] = g_ig[m]
             gt_taken[m] = True
             matched[ti, di] = True
+            gt_idx[ti, di] = gorder[m]
     out_area = np.asarray(det_out_of_area, dtype=bool)[order]
     det_ig |= (~matched) & out_area[None, :]
-    return ImageMatches(scores=scores[order], matched=matched, det_ignore=det_ig, num_gt=int((~g_ig).sum()))
+    return ImageMatches(scores=scores[order], matched=matched, det_ignore=det_ig, num_gt=int((~g_ig).sum()),
+                        det_index=order, gt_index=gt_idx)
 
 
 def interpolated_ap(tp: np.ndarray, fp: np.ndarray, num_gt: int,
@@ -409,12 +419,14 @@ def a3dp_eval(preds: Mapping[str, Sequence[CarInstance]], gts: Mapping[str, Sequ
     cache = _SilhouetteCache(shape)
     names = sorted(set(gts) | set(preds))
     per_image = []
+    pairs: list[tuple[str, int, int]] = []
     lo, hi = area_range
     for name in names:
         g = list(gts.get(name, ()))
         d = list(preds.get(name, ()))
         if not g and not d:
             continue  # as the reference: an empty image adds nothing
+        keep = np.arange(len(d))
         if similarity_fn is not None:
             sim, trans, rot = similarity_fn(d, g)
         else:
@@ -424,12 +436,15 @@ def a3dp_eval(preds: Mapping[str, Sequence[CarInstance]], gts: Mapping[str, Sequ
             sim, trans, rot = pose_similarity(d, g, mode, shape, cache)
         gt_ignore = np.array([not (lo <= x.area <= hi) for x in g], dtype=bool)
         det_out = np.array([not (lo <= x.area <= hi) for x in d], dtype=bool)
-        per_image.append(match_image(sim, trans, rot, np.array([x.score for x in d]), gt_ignore, det_out,
-                                     criteria, max_dets=max_dets, legacy_carry_over=legacy_carry_over))
+        im = match_image(sim, trans, rot, np.array([x.score for x in d]), gt_ignore, det_out,
+                         criteria, max_dets=max_dets, legacy_carry_over=legacy_carry_over)
+        per_image.append(im)
+        for k in np.nonzero(im.matched[C_LOOSE] & ~im.det_ignore[C_LOOSE])[0]:
+            pairs.append((name, int(keep[im.det_index[k]]), int(im.gt_index[C_LOOSE, k])))
     aps, recalls, num_gt, num_det = accumulate(per_image, len(criteria))
     aps_pct = tuple(float(a * 100.0) for a in aps)
     mean = float(np.mean(aps) * 100.0) if num_gt > 0 else float("nan")
     return A3DPResult(mode=mode, levels=levels, criteria=criteria, ap=aps_pct,
                       recall=tuple(float(r * 100.0) for r in recalls), mean=mean,
                       c_l=aps_pct[C_LOOSE], c_s=aps_pct[C_STRICT], num_gt=num_gt, num_det=num_det,
-                      num_images=len(per_image))
+                      num_images=len(per_image), matches_c0=tuple(pairs))
