@@ -243,13 +243,15 @@ class DenseCorrespondence:
     detection: Detection
     """The box this was computed for."""
     box_xyxy: np.ndarray
-    """(4,) float32 image-pixel region the maps below cover (the detection box, padded)."""
+    """(4,) float32 image region (x1, y1, x2, y2) the maps below cover: the detection box padded
+    to a square. The maps are an (h, w) grid over it; cell (i, j) is centred on image pixel
+    coordinates (x1 + (x2 - x1) (j + 0.5) / w, y1 + (y2 - y1) (i + 0.5) / h)."""
     mask: np.ndarray
-    """(h, w) bool instance mask over ``box_xyxy`` (h, w = region size in pixels, rounded)."""
+    """(h, w) bool instance mask of this vehicle."""
     part: np.ndarray
-    """(h, w) uint8 part class per pixel (0 background, 1..18 parts)."""
+    """(h, w) uint8 part class per cell (0 background, 1..18 = PART_NAMES index + 1)."""
     uv: np.ndarray
-    """(h, w, 2) float32 UV of the pixel in its part's chart, atlas coordinates; NaN off-vehicle."""
+    """(h, w, 2) float32 atlas UV of the cell in its part's chart; NaN off the vehicle."""
     type_probs: np.ndarray
     """(7,) float32 probabilities over VEHICLE_TYPES."""
     position_cam: np.ndarray | None = None
@@ -265,6 +267,14 @@ class DenseCorrespondence:
     @property
     def vehicle_type(self) -> str:
         return VEHICLE_TYPES[int(np.argmax(self.type_probs))]
+
+    def cell_centres(self) -> np.ndarray:
+        """(h, w, 2) float64 image pixel coordinates (u, v) of every map cell's centre."""
+        h, w = self.mask.shape
+        x1, y1, x2, y2 = (float(c) for c in self.box_xyxy)
+        us = x1 + (x2 - x1) * (np.arange(w) + 0.5) / w
+        vs = y1 + (y2 - y1) * (np.arange(h) + 0.5) / h
+        return np.stack(np.meshgrid(us, vs), axis=-1)
 
 
 @dataclass(frozen=True)
