@@ -25,7 +25,7 @@ from perceive.fsio import check_output_file
 from perceive.log import get_logger
 from perceive.types import SceneAsset, TrafficScene
 from scenes.gltf_scene import write_gltf_scene
-from scenes.kitti_tracking import write_kitti_tracking
+from scenes.kitti_tracking import write_scene_kitti_tracking
 from scenes.usd_scene import USD_SUFFIXES, write_usd_scene
 from scenes.xosc import write_xosc
 
@@ -55,7 +55,7 @@ def export_scene(scene: TrafficScene, out_path: str | os.PathLike, assets_dir: s
         raise InputError("--flatten applies to USD scenes only (.usd, .usda, .usdc)")
     check_output_file(out, overwrite=overwrite)
     if suffix == ".txt":
-        return [write_kitti_tracking(scene, out, overwrite=overwrite)]
+        return [write_scene_kitti_tracking(scene, out, overwrite=overwrite)]
 
     adir = Path(assets_dir) if assets_dir is not None else default_assets_dir(out)
     for track in scene.tracks:  # fail before writing anything
