@@ -485,3 +485,25 @@ def kitti_eval(gt_frames: Sequence[Sequence[KittiObject]], det_frames: Sequence[
                         vals["aos_r11"] = (ap_r11(a11) if n_gt else float("nan")) if aos_here else None
                 entries.append(KittiAP(class_name=cls, iou=float(iou), difficulty=dname, num_gt=n_gt, **vals))
     return KittiResult(entries=tuple(entries), num_frames=len(gts), dontcare_3d=dontcare_3d, sampling=sampling)
+
+
+def match_3d(gt_frames: Sequence[Sequence[KittiObject]], det_frames: Sequence[Sequence[KittiObject]],
+             class_name: str = "Car", iou: float = 0.5) -> list[tuple[int, int, int]]:
+    """(frame, detection index, gt index) pairs: detections of ``class_name`` by descending score take the
+    unmatched ground truth of that class with the largest 3D IoU > ``iou`` (for W/H/L errors)."""
+    pairs = []
+    for f, (g, d) in enumerate(zip(gt_frames, det_frames)):
+        gi = [i for i, o in enumerate(g) if o.type.lower() == class_name.lower()]
+        di = [j for j, o in enumerate(d) if o.type.lower() == class_name.lower()]
+        if not gi or not di:
+            continue
+        ov = box3d_overlap(_boxes3d(objects_to_arrays([d[j] for j in di])),
+                           _boxes3d(objects_to_arrays([g[i] for i in gi])))
+        taken = np.zeros(len(gi), dtype=bool)
+        for r in np.argsort([-(d[j].score or 0.0) for j in di], kind="mergesort"):
+            cand = np.where(~taken & (ov[r] > iou), ov[r], -1.0)
+            c = int(np.argmax(cand))
+            if cand[c] > 0:
+                taken[c] = True
+                pairs.append((f, di[r], gi[c]))
+    return pairs
