@@ -1,0 +1,145 @@
+"""The detector interface, its configuration and the tile layout.
+
+A detector turns one RGB image into 2D vehicle boxes (:class:`perceive.types.Detection`). Backends
+(``ssd-mobilenet``, ``gt``) share the :class:`Detector` protocol and are built by
+:func:`perceive.detect.make_detector`.
+
+Tiling
+------
+SSD-MobileNet-v2 sees its input at 300x300; a car 36x22 px in a 1242x375 KITTI frame shrinks to
+9x18 px in a plain resize and is often missed. The detector therefore runs *passes*:
+
+* a whole-image pass resized to ``full_input`` (width, height). The network is fully convolutional
+  and its prior boxes are laid out on the actual input size, so a wide input (e.g. 1000x300 for a
+  1242x375 frame) is one forward that behaves like several seamless 300x300 tiles;
+* optionally ``tile_columns`` square tiles of side ``tile_side_frac * image height`` centred on
+  the horizon band (``tile_center_frac``), spread evenly over the full width with overlap, each
+  resized to ``tile_input`` and batched through one forward.
+
+Detections of all passes are merged with class-aware NMS; a tile box that touches an internal tile
+border (a car cut by the tile) is dropped when a larger detection from another pass covers it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+from perceive.types import Detection
+
+COCO_VEHICLE_CLASSES: tuple[tuple[int, str], ...] = ((3, "car"), (6, "bus"), (8, "truck"))
+"""COCO class ids of the TF model-zoo graphs (1-based, 0 = background) -> our vehicle labels."""
+
+
+@dataclass(frozen=True)
+class DetectorConfig:
+    """How a detector is run. Pixel quantities are in the original image unless said otherwise."""
+
+    score_threshold: float = 0.25
+    """Keep detections with a score >= this, in [0, 1]."""
+    nms_iou: float = 0.5
+    """Class-aware NMS: a box overlapping a higher-scoring box of the same label by IoU > this is dropped."""
+    full_input: tuple[int, int] | None = (300, 300)
+    """Network input (width, height) of the whole-image pass, pixels; None skips that pass."""
+    full_pixels: int | None = None
+    """If set, the whole-image pass keeps the image's aspect ratio with about this many input pixels
+    (rounded up to multiples of 16, the stride of the first detection layer: 300_000 gives 1008x304
+    for a 1242x375 KITTI frame) and ``full_input`` is not used."""
+    tile_columns: int = 0
+    """Number of square tiles across the image width (0: no tiles)."""
+    tile_side_frac: float = 1.0
+    """Tile side as a fraction of the image height (clamped to the image width)."""
+    tile_center_frac: float = 0.5
+    """Vertical centre of the tile band as a fraction of the image height (about the horizon)."""
+    tile_span_frac: float = 1.0
+    """Fraction of the image width the row of tiles spans, centred (distant cars gather near the
+    vanishing point, so a row narrower than the image is often enough); the tiles overlap evenly."""
+    tile_input: int = 300
+    """Network input side of a tile, pixels (tiles are resized to tile_input x tile_input)."""
+    border_margin_px: float = 3.0
+    """A tile box within this distance of an internal tile border counts as cut by the border."""
+    class_map: tuple[tuple[int, str], ...] = COCO_VEHICLE_CLASSES
+    """(network class id, label) pairs kept; other classes are discarded."""
+    min_box_px: float = 6.0
+    """Drop boxes whose width or height is below this, pixels."""
+    max_detections: int = 100
+    """Keep at most this many detections per image (highest scores first)."""
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.score_threshold <= 1.0:
+            raise ValueError(f"score_threshold must be in [0, 1], got {self.score_threshold}")
+        if not 0.0 < self.nms_iou <= 1.0:
+            raise ValueError(f"nms_iou must be in (0, 1], got {self.nms_iou}")
+        if self.full_input is None and self.full_pixels is None and self.tile_columns <= 0:
+            raise ValueError("a detector config needs a whole-image pass or tiles")
+        if self.tile_columns < 0 or self.tile_side_frac <= 0 or self.tile_input < 32:
+            raise ValueError("tile_columns >= 0, tile_side_frac > 0 and tile_input >= 32 are required")
+        if not 0.0 < self.tile_span_frac <= 1.0:
+            raise ValueError(f"tile_span_frac must be in (0, 1], got {self.tile_span_frac}")
+        if self.full_input is not None:
+            object.__setattr__(self, "full_input", (int(self.full_input[0]), int(self.full_input[1])))
+        object.__setattr__(self, "class_map", tuple((int(i), str(n)) for i, n in self.class_map))
+
+
+    def full_pass_size(self, width: int, height: int) -> tuple[int, int] | None:
+        """Network input (width, height) of the whole-image pass for an image of this size, or None."""
+        if self.full_pixels is not None:
+            s = np.sqrt(self.full_pixels / float(width * height))
+            return (max(32, 16 * int(np.ceil(width * s / 16))), max(32, 16 * int(np.ceil(height * s / 16))))
+        return self.full_input
+
+
+FAST = DetectorConfig(full_input=(300, 300), tile_columns=0)
+"""One 300x300 forward of the whole image (about 70 ms on 2 cores); misses small distant cars."""
+
+DEFAULT = DetectorConfig(full_input=None, full_pixels=300_000, tile_columns=0)
+"""One wide whole-image pass at the image's aspect ratio, about 300k input pixels (1008x304 for KITTI):
+it acts as seamless 300x300 tiles at 0.81x scale in a single forward, about 3.4x the cost of FAST
+(~0.25 s on 2 cores). At that budget it found more KITTI Cars than a 300x300 pass plus square tiles
+(see the report of perceive.detect.eval_detect)."""
+
+TILED = DetectorConfig(full_input=(300, 300), tile_columns=3, tile_side_frac=0.8, tile_span_frac=0.75)
+"""A 300x300 whole-image pass plus three 0.8H square tiles over the central 3/4 of the horizon band
+(4 forwards); found as many moderate KITTI Cars as DEFAULT but with about twice the false positives."""
+
+PRESETS: dict[str, DetectorConfig] = {"default": DEFAULT, "fast": FAST, "tiled": TILED}
+
+
+def tile_boxes(width: int, height: int, config: DetectorConfig) -> np.ndarray:
+    """(T, 4) int32 tile rectangles (x1, y1, x2, y2), exclusive x2/y2, for an image of this size.
+
+    Tiles are squares of side ``tile_side_frac * height`` (at most ``width`` and ``height``) on the
+    band centred at ``tile_center_frac * height``, spread evenly over the centred span of
+    ``tile_span_frac * width`` (at least one tile side wide), first tile at its left end, last at its right.
+    """
+    n = config.tile_columns
+    if n <= 0:
+        return np.zeros((0, 4), np.int32)
+    side = int(round(min(config.tile_side_frac * height, width, height)))
+    side = max(side, 1)
+    cy = config.tile_center_frac * height
+    y1 = int(round(np.clip(cy - side / 2, 0, height - side)))
+    span = min(max(config.tile_span_frac * width, side), width)
+    left = (width - span) / 2
+    if n == 1:
+        xs = [int(round((width - side) / 2))]
+    else:
+        xs = [int(round(left + i * (span - side) / (n - 1))) for i in range(n)]
+    return np.array([[x, y1, x + side, y1 + side] for x in xs], np.int32)
+
+
+@runtime_checkable
+class Detector(Protocol):
+    """A 2D vehicle detector."""
+
+    name: str
+    """Backend name ('ssd-mobilenet', 'gt', ...), written into each Detection."""
+
+    def detect(self, image_rgb: np.ndarray, frame_id: str | None = None) -> list[Detection]:
+        """Vehicle boxes in an (H, W, 3) uint8 RGB image, highest score first.
+
+        ``frame_id`` names the image (e.g. the KITTI stem '000001'); only the ``gt`` backend needs it.
+        """
+        ...

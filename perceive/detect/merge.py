@@ -1,0 +1,98 @@
+"""Box arithmetic for merging detections: IoU, class-aware NMS, tile-border suppression (plain numpy)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def box_area(boxes: np.ndarray) -> np.ndarray:
+    """(N,) areas of (N, 4) xyxy boxes (0 for degenerate boxes)."""
+    b = np.asarray(boxes, np.float64).reshape(-1, 4)
+    return np.clip(b[:, 2] - b[:, 0], 0, None) * np.clip(b[:, 3] - b[:, 1], 0, None)
+
+
+def intersection(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(N, M) intersection areas of (N, 4) and (M, 4) xyxy boxes."""
+    a = np.asarray(a, np.float64).reshape(-1, 4)
+    b = np.asarray(b, np.float64).reshape(-1, 4)
+    w = np.minimum(a[:, None, 2], b[None, :, 2]) - np.maximum(a[:, None, 0], b[None, :, 0])
+    h = np.minimum(a[:, None, 3], b[None, :, 3]) - np.maximum(a[:, None, 1], b[None, :, 1])
+    return np.clip(w, 0, None) * np.clip(h, 0, None)
+
+
+def iou_matrix(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(N, M) IoU of (N, 4) and (M, 4) xyxy boxes."""
+    inter = intersection(a, b)
+    union = box_area(a)[:, None] + box_area(b)[None, :] - inter
+    return np.where(union > 0, inter / np.maximum(union, 1e-12), 0.0)
+
+
+def nms(boxes: np.ndarray, scores: np.ndarray, iou_threshold: float, labels=None) -> np.ndarray:
+    """Indices kept by greedy NMS, highest score first.
+
+    A box is suppressed by a higher-scoring kept box whose IoU with it is > ``iou_threshold``; with
+    ``labels`` only boxes of the same label suppress each other (class-aware NMS). Ties in score keep
+    the earlier index.
+    """
+    boxes = np.asarray(boxes, np.float64).reshape(-1, 4)
+    scores = np.asarray(scores, np.float64).reshape(-1)
+    if len(boxes) == 0:
+        return np.zeros(0, np.int64)
+    order = np.argsort(-scores, kind="stable")
+    iou = iou_matrix(boxes, boxes)
+    same = np.ones_like(iou, bool) if labels is None else (np.asarray(labels)[:, None] == np.asarray(labels)[None, :])
+    suppressed = np.zeros(len(boxes), bool)
+    keep = []
+    for i in order:
+        if suppressed[i]:
+            continue
+        keep.append(i)
+        suppressed |= (iou[i] > iou_threshold) & same[i]
+    return np.array(keep, np.int64)
+
+
+def cut_by_tile_border(boxes: np.ndarray, tiles: np.ndarray, tile_index: np.ndarray, width: int, height: int,
+                       margin: float) -> np.ndarray:
+    """(N,) bool: the box from tile ``tile_index[i]`` (-1: whole-image pass) touches an internal border.
+
+    An internal border is a tile edge that is not also an image edge: a car crossing it is cut.
+    """
+    boxes = np.asarray(boxes, np.float64).reshape(-1, 4)
+    out = np.zeros(len(boxes), bool)
+    for i, (b, t) in enumerate(zip(boxes, tile_index)):
+        if t < 0:
+            continue
+        x1, y1, x2, y2 = tiles[t]
+        out[i] = ((x1 > 0 and b[0] <= x1 + margin) or (y1 > 0 and b[1] <= y1 + margin)
+                  or (x2 < width and b[2] >= x2 - margin) or (y2 < height and b[3] >= y2 - margin))
+    return out
+
+
+def merge_detections(boxes: np.ndarray, scores: np.ndarray, labels: np.ndarray, tile_index: np.ndarray,
+                     tiles: np.ndarray, width: int, height: int, iou_threshold: float,
+                     margin: float = 3.0, cover_frac: float = 0.7) -> np.ndarray:
+    """Indices of the detections kept after merging passes, highest score first.
+
+    1. A box cut by an internal tile border is dropped when a larger box of the same label (from any
+       pass) covers at least ``cover_frac`` of it: the larger box is the whole car. A cut box nobody
+       covers is kept (it is the best evidence there is).
+    2. Class-aware NMS at ``iou_threshold`` over what is left.
+    """
+    boxes = np.asarray(boxes, np.float64).reshape(-1, 4)
+    scores = np.asarray(scores, np.float64).reshape(-1)
+    labels = np.asarray(labels)
+    tile_index = np.asarray(tile_index, np.int64).reshape(-1)
+    if len(boxes) == 0:
+        return np.zeros(0, np.int64)
+    cut = cut_by_tile_border(boxes, tiles, tile_index, width, height, margin)
+    area = box_area(boxes)
+    inter = intersection(boxes, boxes)
+    alive = np.ones(len(boxes), bool)
+    for i in np.flatnonzero(cut):
+        covered = ((inter[i] >= cover_frac * max(area[i], 1e-12)) & (area > area[i]) & (labels == labels[i])
+                   & (tile_index != tile_index[i]))
+        if covered.any():
+            alive[i] = False
+    idx = np.flatnonzero(alive)
+    keep = nms(boxes[idx], scores[idx], iou_threshold, labels[idx])
+    return idx[keep]
