@@ -16,6 +16,7 @@ from perceive.cli_common import run_command
 PERMO_SUBCOMMANDS: tuple[str, ...] = (
     "perceive.probe_cli",
     "scenes.scene_cli",
+    "perceive.evaluation.eval_cli",
     "perceive.detect.detect_cli",
 )
 

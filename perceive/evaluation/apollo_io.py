@@ -48,7 +48,7 @@ def load_mesh_file(path: Path) -> tuple[np.ndarray, np.ndarray]:
 
     try:
         m = trimesh.load(path, force="mesh", process=False)
-    except Exception as e:  # trimesh raises many types for unreadable files
+    except Exception as e:  # noqa: BLE001 - trimesh raises many exception types for unreadable files
         raise InputError(f"cannot read mesh {path}: {e}") from None
     return np.asarray(m.vertices, dtype=np.float64), np.asarray(m.faces, dtype=np.int64)
 

@@ -300,9 +300,8 @@ def compute_statistics(overlap: np.ndarray, fr: _Frame, dc_overlap: np.ndarray |
                         assigned[j] = True
                         nstuff += 1
             fp -= nstuff
-        if compute_aos:
-            if tp > 0 or fp > 0:
-                similarity = float(np.sum((1.0 + np.cos(np.array(deltas))) / 2.0)) if deltas else 0.0
+        if compute_aos and (tp > 0 or fp > 0):  # FPs add similarity 0; neither TP nor FP: -1 (skipped)
+            similarity = float(np.sum((1.0 + np.cos(np.array(deltas))) / 2.0)) if deltas else 0.0
     return tp, fp, fn, similarity, tp_scores
 
 

@@ -164,6 +164,6 @@ def mean_silhouette_iou(sil_a: np.ndarray, sil_b: np.ndarray) -> float:
 def silhouette_iou(vertices_a, faces_a, vertices_b, faces_b, n_views: int = 10, image_size: int = 128,
                    distance: float = DEFAULT_DISTANCE_M, up=(0.0, 0.0, 1.0)) -> float:
     """Shape similarity in [0, 1] of two meshes given in the same canonical frame (see module doc)."""
-    kw = dict(n_views=n_views, image_size=image_size, distance=distance, up=up)
+    kw = {"n_views": n_views, "image_size": image_size, "distance": distance, "up": up}
     return mean_silhouette_iou(render_silhouettes(vertices_a, faces_a, **kw),
                                render_silhouettes(vertices_b, faces_b, **kw))
