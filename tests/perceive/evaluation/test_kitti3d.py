@@ -17,7 +17,13 @@ from perceive.evaluation.kitti3d import (
     match_3d,
     polygon_area,
 )
-from perceive.evaluation.kitti_io import KittiObject, format_line, parse_line, read_label_file, write_label_file
+from perceive.evaluation.kitti_io import (
+    KittiObject,
+    format_line,
+    parse_line,
+    read_label_file,
+    write_label_file,
+)
 
 
 def obj(type_="Car", x=0.0, z=20.0, ry=0.0, bbox=(100.0, 100.0, 200.0, 160.0), occ=0, trunc=0.0, score=None,
