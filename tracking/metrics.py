@@ -192,11 +192,11 @@ def similarity_matrix(gt: Sequence[KittiTrackingRow], pred: Sequence[KittiTracki
         b = np.array([r.location[[0, 2]] for r in pred])
         d = np.linalg.norm(a[:, None] - b[None], axis=2)
         return np.clip(1.0 - d / (2.0 * threshold), 0.0, 1.0)
-    if kind == "iou":
-        for r in (*gt, *pred):
-            if not r.has_box:
-                raise ValueError(f"frame {r.frame} track {r.track_id}: no 2D box for the IoU similarity")
-        return iou_xyxy(np.array([r.bbox_xyxy for r in gt]), np.array([r.bbox_xyxy for r in pred]))
+    if kind == "iou":  # a row without a 2D box (x1 = -1) cannot be matched
+        s = iou_xyxy(np.array([r.bbox_xyxy for r in gt]), np.array([r.bbox_xyxy for r in pred]))
+        s[[not r.has_box for r in gt], :] = 0.0
+        s[:, [not r.has_box for r in pred]] = 0.0
+        return s
     raise ValueError(f"unknown similarity {kind!r} (bev or iou)")
 
 
@@ -226,6 +226,11 @@ def evaluate(gt_rows: Sequence[KittiTrackingRow], pred_rows: Sequence[KittiTrack
     if similarity == "iou" and not 0 < threshold <= 1:
         raise ValueError("IoU threshold must be in (0, 1]")
     g_frames, p_frames = _by_frame(gt_rows, classes), _by_frame(pred_rows, classes)
+    if similarity == "iou":
+        for what, fr in (("ground truth", g_frames), ("prediction", p_frames)):
+            rows = [r for v in fr.values() for r in v]
+            if rows and not any(r.has_box for r in rows):
+                raise ValueError(f"the {what} has no 2D boxes: use the bev similarity")
     frames = sorted(set(g_frames) | set(p_frames))
     acc = mm.MOTAccumulator(auto_id=False)
     gi, pi, sims = [], [], []

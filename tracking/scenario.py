@@ -178,6 +178,8 @@ def make_scenario(n_frames: int = 200, fps: float = 10.0, ego_speed: float = 0.0
             if not in_view(T_cv, max_depth_m, camera):
                 continue
             row = pose_row(f, v.vid, T_cv, v.dims_lwh, "Van" if v.vehicle_type == "van" else "Car", camera)
+            if not row.has_box:
+                continue
             gt.append(row)
             if rng.random() < noise.miss_rate:
                 continue
@@ -186,7 +188,7 @@ def make_scenario(n_frames: int = 200, fps: float = 10.0, ego_speed: float = 0.0
             nyaw = yaw + np.radians(rng.normal(0, noise.yaw_std_deg))
             if rng.random() < noise.flip_rate:
                 nyaw += np.pi
-            box = row.bbox_xyxy + rng.normal(0, noise.box_std_px, 4) if row.has_box else None
+            box = row.bbox_xyxy + rng.normal(0, noise.box_std_px, 4)
             obs.append(TrackObservation(
                 T_world_from_vehicle=T_from_xyz_yaw(npos, nyaw), confidence=float(rng.uniform(0.6, 1.0)),
                 box_xyxy=box, shape_coeffs=v.shape_coeffs + rng.normal(0, 0.2, len(v.shape_coeffs)),

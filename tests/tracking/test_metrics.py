@@ -123,8 +123,11 @@ def test_iou_similarity_and_range_and_classes():
     assert m.mota == pytest.approx(1.0) and m.num_gt == 2  # DontCare ignored; IoU 0.8 >= 0.5
     assert m.traj_count == 1 and m.traj_rms_m == pytest.approx(0.3)  # the van is 40 m away
     assert evaluate(gt, pred, similarity="iou", classes=["Car"]).num_gt == 1
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="no 2D boxes"):
         evaluate([row(0, 1, 0.0, 10.0)], [row(0, 2, 0.0, 10.0)], similarity="iou")
+    # a predicted row without a box cannot match: a miss and a false positive
+    m = evaluate(gt[:1], [row(0, 5, 0.0, 10.0)] + [row(1, 5, 0.0, 10.0, [0, 0, 10, 10])], similarity="iou")
+    assert m.num_misses == 1 and m.num_false_positives == 2
 
 
 # -------------------------------------------------------------------------------------------- IO
