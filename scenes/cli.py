@@ -17,6 +17,7 @@ PERMO_SUBCOMMANDS: tuple[str, ...] = (
     "perceive.probe_cli",
     "scenes.scene_cli",
     "perceive.evaluation.eval_cli",
+    "tracking.eval_cli",  # attaches `permo eval track`; must follow perceive.evaluation.eval_cli
     "perceive.detect.detect_cli",
 )
 
