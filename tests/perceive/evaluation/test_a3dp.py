@@ -204,3 +204,52 @@ def test_top_100_detections_per_image():
     preds = {"a": [car(x=50.0 + i, score=0.9) for i in range(100)] + [car(x=0.0, score=0.1)]}
     assert a3dp_eval(preds, gts).mean == 0.0  # the TP is the 101st by score: cut
     assert a3dp_eval(preds, gts, max_dets=101).mean > 0.0
+
+
+@pytest.mark.parametrize("seed", [3, 11, 2024])
+def test_pooling_and_101_points_agree_with_pycocotools(seed):
+    """Same ranking problem scored by A3DP and by COCOeval (bbox AP50): the accumulation must agree.
+
+    Each ground-truth car gets a disjoint 2D box; a detection is either an exact copy of a car (pose and
+    box: a hit at every level / IoU 1) or far away (a miss everywhere), duplicates included, with
+    random scores across 12 images. With no ambiguity in matching, both reduce to the same TP/FP list.
+    """
+    import contextlib
+    import io
+
+    from pycocotools.coco import COCO
+    from pycocotools.cocoeval import COCOeval
+
+    rng = np.random.default_rng(seed)
+    gts, preds = {}, {}
+    images, anns, dets = [], [], []
+    for i in range(12):
+        name = f"im{i}"
+        n_gt = int(rng.integers(0, 5))
+        gts[name], preds[name] = [], []
+        images.append({"id": i + 1, "height": 100, "width": 1000})
+        for k in range(n_gt):
+            gts[name].append(car(x=10.0 * k, car_id=1))
+            anns.append({"id": len(anns) + 1, "image_id": i + 1, "category_id": 1, "bbox": [100 * k, 10, 50, 50],
+                         "area": 2500.0, "iscrowd": 0})
+        for _ in range(int(rng.integers(0, 6))):
+            s = float(rng.random())
+            if n_gt and rng.random() < 0.7:
+                k = int(rng.integers(0, n_gt))  # a hit (or a duplicate of one)
+                preds[name].append(car(x=10.0 * k, car_id=1, score=s))
+                dets.append({"image_id": i + 1, "category_id": 1, "bbox": [100 * k, 10, 50, 50], "score": s})
+            else:
+                preds[name].append(car(x=500.0, car_id=1, score=s))
+                dets.append({"image_id": i + 1, "category_id": 1, "bbox": [900, 60, 20, 20], "score": s})
+    with contextlib.redirect_stdout(io.StringIO()):
+        cg = COCO()
+        cg.dataset = {"images": images, "annotations": anns, "categories": [{"id": 1, "name": "car"}]}
+        cg.createIndex()
+        ev = COCOeval(cg, cg.loadRes(dets), iouType="bbox")
+        ev.evaluate()
+        ev.accumulate()
+        ev.summarize()
+    r = a3dp_eval(preds, gts)
+    assert r.ap[0] == pytest.approx(ev.stats[1] * 100.0, abs=1e-9)
+    assert r.mean == pytest.approx(ev.stats[1] * 100.0, abs=1e-9)
+    assert 5.0 < r.mean < 95.0  # a non-trivial ranking
