@@ -97,6 +97,10 @@ class TrackState:
     def __post_init__(self) -> None:
         _freeze_fields(self, {"T_world_from_vehicle": np.float64, "velocity": np.float64})
 
+    def T_cam_from_vehicle(self, T_world_from_cam: np.ndarray) -> np.ndarray:
+        """(4, 4) this pose in a camera's frame: the fitting's initial pose for the next frame."""
+        return np.linalg.inv(np.asarray(T_world_from_cam, dtype=np.float64)) @ self.T_world_from_vehicle
+
 
 def observations_from_perception(fp: FramePerception, T_world_from_cam: np.ndarray | None = None
                                  ) -> list[TrackObservation]:

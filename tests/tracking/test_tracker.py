@@ -284,3 +284,27 @@ def test_association_cost_combines_distance_and_box_iou():
     assert assign(cost).matches == ((0, 1),)
     far = association_cost(np.array([[0.0, 0.0]]), np.array([2.5]), np.array([[3.0, 0.0]]), None, None, DEFAULT)
     assert far[0, 0] == INFEASIBLE and assign(far).matches == () and assign(far).unmatched_observations == (0,)
+
+
+def test_observations_from_perception_and_the_camera_frame_prior():
+    from perceive.geometry import kitti_box_to_T_cam_from_vehicle
+    from perceive.types import Detection, FramePerception, TexturedVehicle, VehicleFit
+    from tracking.scenario import CAMERA, camera_pose
+    from tracking.types import observations_from_perception
+
+    T_wc = camera_pose(0.0, 0.0)  # 1.6 m up, looking along world +X
+    T_cv = kitti_box_to_T_cam_from_vehicle(np.array([2.0, 1.6, 20.0]), -np.pi / 2)  # heading = camera +z
+    fit = VehicleFit(T_cam_from_vehicle=T_cv, shape_coeffs=np.zeros(3), dimensions_lwh=np.array([4.4, 1.8, 1.5]),
+                     vehicle_type="suv", mesh=box_mesh(None), confidence=0.8,
+                     detection=Detection(np.array([1, 2, 3, 4.0]), 0.9, "car", "gt"))
+    fp = FramePerception(frame_index=0, time_s=0.0, camera=CAMERA, vehicles=(TexturedVehicle(fit, None),))
+    with pytest.raises(ValueError, match="camera pose"):
+        observations_from_perception(fp)
+    (o,) = observations_from_perception(fp, T_wc)
+    assert np.allclose(o.position, [20.0, -2.0, 0.0]) and o.yaw == pytest.approx(0.0)
+    assert o.payload == 0 and o.vehicle_type == "suv" and np.allclose(o.box_xyxy, [1, 2, 3, 4])
+    tr = Tracker()
+    for f in range(5):
+        tr.update([o], f, f / FPS)
+    (p,) = tr.predict(5, 0.5)
+    assert np.allclose(p.T_cam_from_vehicle(T_wc), T_cv, atol=1e-6)
