@@ -55,7 +55,8 @@ class DetectorConfig:
     """Vertical centre of the tile band as a fraction of the image height (about the horizon)."""
     tile_span_frac: float = 1.0
     """Fraction of the image width the row of tiles spans, centred (distant cars gather near the
-    vanishing point, so a row narrower than the image is often enough); the tiles overlap evenly."""
+    vanishing point, so a row narrower than the image is often enough); the tiles overlap evenly, and the
+    span shrinks to ``tile_columns`` tile sides if it is wider, so there are no gaps."""
     tile_input: int = 300
     """Network input side of a tile, pixels (tiles are resized to tile_input x tile_input)."""
     border_margin_px: float = 3.0
@@ -100,9 +101,9 @@ it acts as seamless 300x300 tiles at 0.81x scale in a single forward, about 3.4x
 (~0.25 s on 2 cores). At that budget it found more KITTI Cars than a 300x300 pass plus square tiles
 (see the report of perceive.detect.eval_detect)."""
 
-TILED = DetectorConfig(full_input=(300, 300), tile_columns=3, tile_side_frac=0.8, tile_span_frac=0.75)
+TILED = DetectorConfig(full_input=(300, 300), tile_columns=3, tile_side_frac=0.8, tile_span_frac=0.7)
 """A 300x300 whole-image pass plus three 0.8H square tiles over the central 3/4 of the horizon band
-(4 forwards); found as many moderate KITTI Cars as DEFAULT but with about twice the false positives."""
+(4 forwards, 30 px overlap); found as many moderate KITTI Cars as DEFAULT but with about twice the false positives."""
 
 PRESETS: dict[str, DetectorConfig] = {"default": DEFAULT, "fast": FAST, "tiled": TILED}
 
@@ -112,7 +113,8 @@ def tile_boxes(width: int, height: int, config: DetectorConfig) -> np.ndarray:
 
     Tiles are squares of side ``tile_side_frac * height`` (at most ``width`` and ``height``) on the
     band centred at ``tile_center_frac * height``, spread evenly over the centred span of
-    ``tile_span_frac * width`` (at least one tile side wide), first tile at its left end, last at its right.
+    ``tile_span_frac * width`` (at least one tile side wide, at most ``tile_columns`` sides so the tiles
+    never leave gaps), first tile at its left end, last at its right.
     """
     n = config.tile_columns
     if n <= 0:
@@ -121,7 +123,7 @@ def tile_boxes(width: int, height: int, config: DetectorConfig) -> np.ndarray:
     side = max(side, 1)
     cy = config.tile_center_frac * height
     y1 = int(round(np.clip(cy - side / 2, 0, height - side)))
-    span = min(max(config.tile_span_frac * width, side), width)
+    span = min(max(config.tile_span_frac * width, side), width, n * side)  # never leave gaps
     left = (width - span) / 2
     if n == 1:
         xs = [int(round((width - side) / 2))]
