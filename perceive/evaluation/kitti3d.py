@@ -207,12 +207,12 @@ def get_thresholds(scores: np.ndarray, num_gt: int, num_sample_pts: int) -> np.n
 class _Frame:
     """One frame prepared for one class and difficulty."""
 
-    ignored_gt: np.ndarray  # (G,) -1 other, 0 valid, 1 ignored
-    ignored_det: np.ndarray  # (D,) -1 other, 0 valid, 1 ignored (too small)
-    det_scores: np.ndarray  # (D,)
-    gt_alpha: np.ndarray
-    det_alpha: np.ndarray
-    n_gt: int
+    ignored_gt: list[int]  # (G,) -1 other, 0 valid, 1 ignored
+    ignored_det: list[int]  # (D,) -1 other, 0 valid, 1 ignored (too small)
+    det_scores: list[float]  # (D,)
+    gt_alpha: list[float]  # (G,) radians
+    det_alpha: list[float]  # (D,) radians
+    n_gt: int  # valid ground truth
 
 
 def clean_data(gt: dict, det: dict, class_name: str, difficulty: int) -> _Frame:
@@ -237,66 +237,71 @@ def clean_data(gt: dict, det: dict, class_name: str, difficulty: int) -> _Frame:
             ig_det[j] = 1  # as the devkit: too-small detections are ignored whatever their class
         elif n == cls:
             ig_det[j] = 0
-    return _Frame(ig_gt, ig_det, det["score"], gt["alpha"], det["alpha"], int((ig_gt == 0).sum()))
+    return _Frame(ig_gt.tolist(), ig_det.tolist(), det["score"].tolist(), gt["alpha"].tolist(),
+                  det["alpha"].tolist(), int((ig_gt == 0).sum()))
 
 
-def compute_statistics(overlap: np.ndarray, fr: _Frame, dc_overlap: np.ndarray | None, min_overlap: float,
-                       thresh: float = 0.0, compute_fp: bool = False, compute_aos: bool = False
+def compute_statistics(overlap, fr: _Frame, dc_overlap, min_overlap: float, thresh: float = 0.0,
+                       compute_fp: bool = False, compute_aos: bool = False
                        ) -> tuple[int, int, int, float, list[float]]:
     """(tp, fp, fn, similarity sum or -1, TP scores) of one frame (devkit ``computeStatistics``).
 
-    ``overlap`` (D, G); ``dc_overlap`` (D, K) detection-vs-DontCare overlap (intersection / detection
-    area) or None when DontCare does not absorb in this metric.
+    ``overlap`` (D, G) detection-vs-ground-truth overlaps; ``dc_overlap`` (D, K) detection-vs-DontCare
+    overlap (intersection / detection area), or None when DontCare does not absorb in this metric.
+    Arrays or nested lists; plain Python loops over lists because frames hold a handful of objects
+    and this runs once per frame and score threshold (numpy's per-call cost would dominate).
     """
-    D, G = overlap.shape
-    assigned = np.zeros(D, dtype=bool)
-    below = (fr.det_scores < thresh) if compute_fp else np.zeros(D, dtype=bool)
+    ov = overlap.tolist() if isinstance(overlap, np.ndarray) else overlap
+    dco = dc_overlap.tolist() if isinstance(dc_overlap, np.ndarray) else dc_overlap
+    ig_gt, ig_det, scores = fr.ignored_gt, fr.ignored_det, fr.det_scores
+    D, G = len(ig_det), len(ig_gt)
+    assigned = [False] * D
+    below = [s < thresh for s in scores] if compute_fp else [False] * D
     tp = fp = fn = 0
     tp_scores: list[float] = []
     deltas: list[float] = []
     NO_DET = -1e7
     for i in range(G):
-        if fr.ignored_gt[i] == -1:
+        if ig_gt[i] == -1:
             continue
         det_idx = -1
         valid = NO_DET
         max_ov = 0.0
         assigned_ignored = False
         for j in range(D):
-            if fr.ignored_det[j] == -1 or assigned[j] or below[j]:
+            if ig_det[j] == -1 or assigned[j] or below[j]:
                 continue
-            ov = overlap[j, i]
-            if ov <= min_overlap:
+            o = ov[j][i]
+            if o <= min_overlap:
                 continue
             if not compute_fp:
-                if fr.det_scores[j] > valid:  # first pass: highest score
-                    det_idx, valid = j, fr.det_scores[j]
-            elif (ov > max_ov or assigned_ignored) and fr.ignored_det[j] == 0:  # largest overlap
-                max_ov, det_idx, valid, assigned_ignored = ov, j, 1.0, False
-            elif valid == NO_DET and fr.ignored_det[j] == 1:  # an ignored detection as fallback
+                if scores[j] > valid:  # first pass: highest score
+                    det_idx, valid = j, scores[j]
+            elif (o > max_ov or assigned_ignored) and ig_det[j] == 0:  # largest overlap
+                max_ov, det_idx, valid, assigned_ignored = o, j, 1.0, False
+            elif valid == NO_DET and ig_det[j] == 1:  # an ignored detection as fallback
                 det_idx, valid, assigned_ignored = j, 1.0, True
         if valid == NO_DET:
-            if fr.ignored_gt[i] == 0:
+            if ig_gt[i] == 0:
                 fn += 1
-        elif fr.ignored_gt[i] == 1 or fr.ignored_det[det_idx] == 1:
+        elif ig_gt[i] == 1 or ig_det[det_idx] == 1:
             assigned[det_idx] = True  # absorbed by an ignored object: neither TP nor FP
         else:
             tp += 1
-            tp_scores.append(float(fr.det_scores[det_idx]))
+            tp_scores.append(scores[det_idx])
             if compute_aos:
-                deltas.append(float(fr.gt_alpha[i] - fr.det_alpha[det_idx]))
+                deltas.append(fr.gt_alpha[i] - fr.det_alpha[det_idx])
             assigned[det_idx] = True
     similarity = -1.0
     if compute_fp:
-        counted = ~(assigned | (fr.ignored_det != 0) | below)
-        fp = int(counted.sum())
-        if dc_overlap is not None and dc_overlap.shape[1] > 0:
+        fp = sum(1 for j in range(D) if not (assigned[j] or ig_det[j] != 0 or below[j]))
+        if dco is not None and D and len(dco[0]) > 0:
             nstuff = 0
-            for k in range(dc_overlap.shape[1]):
+            for k in range(len(dco[0])):
                 for j in range(D):
-                    if assigned[j] or fr.ignored_det[j] != 0 or below[j]:
+                    if assigned[j] or ig_det[j] != 0 or below[j]:
                         continue
-                    if dc_overlap[j, k] > min_overlap:
+                    if dco[j][k] > min_overlap:
                         assigned[j] = True
                         nstuff += 1
             fp -= nstuff
@@ -309,6 +314,8 @@ def _stats_at(frames, overlaps, dc_overlaps, min_overlap, thresholds, compute_ao
     """(T, 4) summed tp, fp, fn, similarity over frames at each score threshold."""
     pr = np.zeros((len(thresholds), 4))
     for fr, ov, dc in zip(frames, overlaps, dc_overlaps):
+        ov = ov.tolist()
+        dc = dc.tolist() if dc is not None else None
         for t, th in enumerate(thresholds):
             tp, fp, fn, sim, _ = compute_statistics(ov, fr, dc, min_overlap, th, True, compute_aos)
             pr[t, 0] += tp
