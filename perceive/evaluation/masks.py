@@ -67,6 +67,20 @@ def encode_mask(mask: np.ndarray) -> dict:
     return rle
 
 
+def masks_from_instance_map(instance_map: np.ndarray, ids=None, label_div: int | None = 1000,
+                            label: int | None = 26, score: float = 1.0) -> list[MaskInstance]:
+    """Instance masks from an (H, W) integer instance-id map (e.g. Cityscapes ``*_instanceIds.png``).
+
+    ``ids``: the instance ids to take; by default every id with ``id // label_div == label``
+    (Cityscapes encodes instances as ``label * 1000 + k``; 26 = car). ``label_div=None`` takes every
+    non-zero id.
+    """
+    m = np.asarray(instance_map)
+    if ids is None:
+        ids = [int(i) for i in np.unique(m) if i != 0 and (label_div is None or i // label_div == label)]
+    return [MaskInstance(m == i, score=score) for i in ids]
+
+
 def _pct(x: float) -> float:
     return float("nan") if x < 0 else float(x * 100.0)
 

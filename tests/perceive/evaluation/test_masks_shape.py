@@ -112,3 +112,24 @@ def test_mesh_distance_of_boxes():
     pts = np.array([[0.0, 0.0, 5.0], [3.0, 0.0, 0.0], [3.0, 2.0, 1.75]])
     assert point_triangle_distance(pts, a.triangles) == pytest.approx([4.25, 1.0, np.sqrt(3.0)])
     assert mesh_dimensions(a.vertices) == pytest.approx([2.0, 1.5, 4.0])
+
+
+@pytest.mark.external
+def test_mask_ap_on_cityscapes_instances(testdata):
+    import cv2
+
+    from perceive.evaluation.masks import masks_from_instance_map
+
+    path = testdata / "cityscapes_sample" / "gtFine" / "val" / "frankfurt" / "frankfurt_000000_000294_gtFine_instanceIds.png"
+    ids = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    gts = masks_from_instance_map(ids)
+    assert len(gts) == 3  # cars 26000 .. 26002
+    preds = [MaskInstance(g.mask, score=0.9 - 0.1 * k) for k, g in enumerate(gts)]
+    assert mask_ap({"f": preds}, {"f": gts}).map == pytest.approx(100.0)
+    # the largest car dilated by a few pixels: still a hit at IoU 0.5, a miss at the strictest thresholds
+    big = max(range(3), key=lambda k: gts[k].mask.sum())
+    grown = cv2.dilate(gts[big].mask.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
+    iou = (grown & gts[big].mask).sum() / (grown | gts[big].mask).sum()
+    preds[big] = MaskInstance(grown, score=preds[big].score)
+    r = mask_ap({"f": preds}, {"f": gts})
+    assert 0.5 < iou < 0.95 and r.ap50 == pytest.approx(100.0) and r.map < 100.0
