@@ -126,11 +126,16 @@ def _asphalt_material():
     noise = nodes.new("ShaderNodeTexNoise")
     noise.inputs["Scale"].default_value = 40.0
     ramp = nodes.new("ShaderNodeValToRGB")
-    ramp.color_ramp.elements[0].color = (0.025, 0.025, 0.027, 1.0)
-    ramp.color_ramp.elements[1].color = (0.09, 0.09, 0.095, 1.0)
+    ramp.color_ramp.elements[0].color = (0.012, 0.012, 0.013, 1.0)
+    ramp.color_ramp.elements[1].color = (0.045, 0.045, 0.048, 1.0)
     links.new(noise.outputs["Fac"], ramp.inputs["Fac"])
     links.new(ramp.outputs["Color"], bsdf.inputs["Base Color"])
-    bsdf.inputs["Roughness"].default_value = 0.85
+    bsdf.inputs["Roughness"].default_value = 0.95
+    # A low specular level: seen at grazing angles from a dashcam, a default dielectric mirrors the sky.
+    for name in ("Specular IOR Level", "Specular"):
+        if name in bsdf.inputs:
+            bsdf.inputs[name].default_value = 0.05
+            break
     return mat
 
 

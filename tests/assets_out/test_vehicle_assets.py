@@ -1,6 +1,7 @@
 """Vehicle assets: .glb (per-part primitives, Y up) and .usd (subsets, textured preview surface)."""
 
 import json
+from dataclasses import replace
 
 import cv2
 import numpy as np
@@ -13,7 +14,7 @@ from assets_out.gltf_builder import read_accessor, read_glb, read_view_bytes
 from assets_out.vehicle_asset import write_vehicle_asset
 from export_fixtures import demo_scene, straight_track
 from perceive.errors import InputError
-from perceive.types import PART_NAMES
+from perceive.types import PART_NAMES, VehicleTexture
 from scenes.validate import usd_validation_errors
 
 
@@ -132,11 +133,26 @@ def test_a_failing_usd_write_leaves_no_file_behind(tmp_path, tracks, monkeypatch
 
 
 def test_real_vehicle_model_mesh_exports(tmp_path):
+    """The project's template (18 parts, packed atlas): every face exported, assets valid."""
     vm = pytest.importorskip("perceive.vehicle_model", reason="perceive.vehicle_model not built yet")
-    model = vm.load_default_model()
-    mesh = model.mesh(np.zeros(len(model.basis.stds), dtype=np.float32))
-    track = straight_track(7, np.arange(3), 10.0, mesh=mesh)
+    try:
+        model = vm.load_default_model()
+        mesh, atlas = model.mesh(np.zeros(len(model.basis.stds), dtype=np.float32)), model.template.prior_atlas
+    except InputError:  # the shipped basis is not built yet: the code-built template has the same topology
+        from perceive.vehicle_model.model import build_template
+
+        template = build_template()
+        mesh, atlas = template.mesh, template.prior_atlas
+    texture = VehicleTexture(atlas=atlas, confidence=np.ones(atlas.shape[:2], np.float32),
+                             source=np.ones(atlas.shape[:2], np.uint8))
+    track = replace(straight_track(7, np.arange(3), 10.0, mesh=mesh), texture=texture)
     files = write_vehicle_asset(track, tmp_path)
     assert usd_validation_errors(files.usd) == []
     doc, binary = read_glb(files.glb.read_bytes())
-    assert sum(doc["accessors"][p["indices"]]["count"] for p in doc["meshes"][0]["primitives"]) == 3 * len(mesh.faces)
+    prims = doc["meshes"][0]["primitives"]
+    assert len(prims) == len(np.unique(mesh.face_part))
+    assert sum(doc["accessors"][p["indices"]]["count"] for p in prims) == 3 * len(mesh.faces)
+    stage = Usd.Stage.Open(str(files.usd))  # keep the stage alive while its prims are used
+    body = UsdGeom.Mesh(stage.GetPrimAtPath("/track_7/Body"))
+    subsets = UsdGeom.Subset.GetGeomSubsets(body, UsdGeom.Tokens.face, "part")
+    assert sum(len(s.GetIndicesAttr().Get()) for s in subsets) == len(mesh.faces)

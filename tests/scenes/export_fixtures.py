@@ -16,6 +16,29 @@ from perceive.types import NUM_PARTS, CameraIntrinsics, Track, TrafficScene, Veh
 ATLAS_GRID = (3, 6)  # rows, cols: one atlas cell per part
 
 
+def _planar_uv(v: np.ndarray, f: np.ndarray, face_part: np.ndarray) -> np.ndarray:
+    """(3F, 2) corner UVs: each part's chart is one cell of a 3x6 grid; a face's corners get their
+    planar coordinates (over the mesh's bounding box, on the two axes the face spans) in that cell."""
+    rows, cols = ATLAS_GRID
+    lo, ext = v.min(axis=0), np.maximum(np.ptp(v, axis=0), 1e-9)
+    uv = np.zeros((len(f) * 3, 2), dtype=np.float64)
+    for i, (tri, part) in enumerate(zip(f, face_part)):
+        r, c = divmod(int(part), cols)
+        normal = np.cross(v[tri[1]] - v[tri[0]], v[tri[2]] - v[tri[0]])
+        axes = [a for a in range(3) if a != int(np.argmax(np.abs(normal)))]
+        local = (v[tri][:, axes] - lo[axes]) / ext[axes]
+        uv[3 * i: 3 * i + 3, 0] = (c + 0.05 + 0.9 * local[:, 0]) / cols
+        uv[3 * i: 3 * i + 3, 1] = (r + 0.05 + 0.9 * local[:, 1]) / rows
+    return uv
+
+
+def _vehicle_mesh(v: np.ndarray, f: np.ndarray, face_part: np.ndarray) -> VehicleMesh:
+    n_f = len(f)
+    return VehicleMesh(vertices=v.astype(np.float32), faces=f.astype(np.int32), face_part=face_part.astype(np.int16),
+                       uv=_planar_uv(v, f, face_part).astype(np.float32),
+                       uv_faces=np.arange(n_f * 3, dtype=np.int32).reshape(n_f, 3))
+
+
 def box_vehicle_mesh(length: float = 4.2, width: float = 1.8, height: float = 1.5, subdivisions: int = 1) -> VehicleMesh:
     """A box in the vehicle frame (bottom face centred on the origin) with every part used.
 
@@ -27,21 +50,82 @@ def box_vehicle_mesh(length: float = 4.2, width: float = 1.8, height: float = 1.
         box = box.subdivide()
     v = np.asarray(box.vertices, dtype=np.float64) + np.array([0.0, 0.0, height / 2])
     f = np.asarray(box.faces, dtype=np.int64)
-    n_f = len(f)
-    face_part = (np.arange(n_f) * NUM_PARTS // n_f).astype(np.int16)
+    return _vehicle_mesh(v, f, np.arange(len(f)) * NUM_PARTS // len(f))
+
+
+def toy_car_mesh(length: float = 4.4, width: float = 1.8, height: float = 1.45) -> VehicleMesh:
+    """A recognisable toy car for pictures and multi-component tests: body and cabin boxes and four
+    wheel cylinders, faces labelled with the 18 parts by position and normal."""
+    from perceive.types import PART_NAMES
+
+    P = {n: i for i, n in enumerate(PART_NAMES)}
+    r_wheel = 0.33
+    body = trimesh.creation.box(extents=(length, width, 0.62 * height - 0.18)).subdivide().subdivide()
+    body.apply_translation([0, 0, 0.18 + (0.62 * height - 0.18) / 2])
+    cabin = trimesh.creation.box(extents=(0.5 * length, 0.86 * width, 0.38 * height)).subdivide()
+    cabin.apply_translation([-0.06 * length, 0, 0.62 * height + 0.19 * height])
+    pieces = [(body, "body"), (cabin, "cabin")]
+    for sx, sy, name in ((1, 1, "wheel_front_left"), (1, -1, "wheel_front_right"), (-1, 1, "wheel_rear_left"),
+                         (-1, -1, "wheel_rear_right")):
+        w = trimesh.creation.cylinder(radius=r_wheel, height=0.22, sections=20)
+        w.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, [1, 0, 0]))
+        w.apply_translation([sx * 0.31 * length, sy * (width / 2 - 0.1), r_wheel])
+        pieces.append((w, name))
+    verts, faces, parts, off = [], [], [], 0
+    for mesh, kind in pieces:
+        v = np.asarray(mesh.vertices, dtype=np.float64)
+        f = np.asarray(mesh.faces, dtype=np.int64)
+        c = v[f].mean(axis=1)
+        n = np.asarray(mesh.face_normals)
+        axis = np.argmax(np.abs(n), axis=1)
+        sign = np.sign(n[np.arange(len(n)), axis])
+        part = np.empty(len(f), dtype=np.int64)
+        for i in range(len(f)):
+            a, s, x = axis[i], sign[i], c[i, 0]
+            if kind not in ("body", "cabin"):
+                part[i] = P[kind]
+            elif a == 2 and s < 0:
+                part[i] = P["chassis"]
+            elif kind == "cabin":
+                part[i] = (P["roof"] if a == 2 else (P["front_windshield"] if s > 0 else P["rear_windshield"]) if a == 0
+                           else P["left_doors"] if s > 0 else P["right_doors"])
+            elif a == 0:
+                part[i] = P["front_face"] if s > 0 else P["rear_face"]
+            elif a == 2:
+                part[i] = P["hood"] if x > 0 else P["trunk"]
+            else:
+                side = "left" if s > 0 else "right"
+                part[i] = (P[f"{side}_front_fender"] if x > 0.2 * length else
+                           P[f"{side}_rear_quarter"] if x < -0.25 * length else P[f"{side}_doors"])
+        verts.append(v)
+        faces.append(f + off)
+        parts.append(part)
+        off += len(v)
+    return _vehicle_mesh(np.concatenate(verts), np.concatenate(faces), np.concatenate(parts))
+
+
+def toy_car_texture(body_rgb=(180, 30, 30), size: int = 96) -> VehicleTexture:
+    """An atlas for :func:`toy_car_mesh`: body colour, dark glass (windshields and the upper door
+    band), black tyres, light bands on the front and rear faces."""
+    from perceive.types import PART_NAMES
+
     rows, cols = ATLAS_GRID
-    uv = np.zeros((n_f * 3, 2), dtype=np.float64)
-    for i, (tri, part) in enumerate(zip(f, face_part)):
-        r, c = divmod(int(part), cols)
-        # planar coordinates of the corners on the two axes the face spans
-        normal = np.cross(v[tri[1]] - v[tri[0]], v[tri[2]] - v[tri[0]])
-        axes = [a for a in range(3) if a != int(np.argmax(np.abs(normal)))]
-        ext = np.array([length, width, height])[axes]
-        local = (v[tri][:, axes] - v.min(axis=0)[axes]) / ext
-        uv[3 * i: 3 * i + 3, 0] = (c + 0.05 + 0.9 * local[:, 0]) / cols
-        uv[3 * i: 3 * i + 3, 1] = (r + 0.05 + 0.9 * local[:, 1]) / rows
-    return VehicleMesh(vertices=v.astype(np.float32), faces=f.astype(np.int32), face_part=face_part,
-                       uv=uv.astype(np.float32), uv_faces=np.arange(n_f * 3, dtype=np.int32).reshape(n_f, 3))
+    atlas = np.zeros((size, size, 3), dtype=np.uint8)
+    ch, cw = size // rows, size // cols
+    for p, name in enumerate(PART_NAMES):
+        r, c = divmod(p, cols)
+        cell = atlas[r * ch:(r + 1) * ch, c * cw:(c + 1) * cw]
+        cell[:] = body_rgb
+        if name.endswith("windshield"):
+            cell[:] = (25, 32, 40)
+        elif name.startswith("wheel") or name == "chassis":
+            cell[:] = (20, 20, 22)
+        elif name.endswith("doors"):
+            cell[int(0.62 * ch):] = (25, 32, 40)  # planar v grows with height: the cabin's side windows
+        elif name in ("front_face", "rear_face"):
+            cell[int(0.5 * ch):int(0.7 * ch)] = (235, 225, 190) if name == "front_face" else (200, 20, 20)
+    conf = np.ones((size, size), dtype=np.float32)
+    return VehicleTexture(atlas=atlas, confidence=conf, source=np.ones((size, size), dtype=np.uint8))
 
 
 def part_colour_texture(size: int = 48) -> VehicleTexture:
