@@ -65,6 +65,13 @@ from perceive.evaluation.silhouette import mean_silhouette_iou, render_silhouett
 NUM_LEVELS = 10
 RECALL_POINTS = np.linspace(0.0, 1.0, 101)
 """COCO's 101 recall sample points."""
+def _readonly(a: np.ndarray) -> np.ndarray:
+    """Read-only view, so a frozen dataclass is frozen all the way down."""
+    v = a.view()
+    v.flags.writeable = False
+    return v
+
+
 C_LOOSE = 0
 C_STRICT = 5
 """Index of c-l and c-s among the 10 levels (DESIGN.md: c-s = c5 = shape 0.75, 1.3 m / 0.05, 15 deg)."""
@@ -116,12 +123,12 @@ class CarInstance:
         pose = np.asarray(self.pose, dtype=np.float64).reshape(-1)
         if pose.shape != (6,) or not np.isfinite(pose).all():
             raise ValueError(f"pose must be 6 finite numbers [roll, pitch, yaw, x, y, z], got {self.pose!r}")
-        object.__setattr__(self, "pose", pose)
+        object.__setattr__(self, "pose", _readonly(pose))
         if (self.vertices is None) != (self.faces is None):
             raise ValueError("a mesh needs both vertices and faces")
         if self.vertices is not None:
-            object.__setattr__(self, "vertices", np.asarray(self.vertices, dtype=np.float64))
-            object.__setattr__(self, "faces", np.asarray(self.faces, dtype=np.int64))
+            object.__setattr__(self, "vertices", _readonly(np.asarray(self.vertices, dtype=np.float64)))
+            object.__setattr__(self, "faces", _readonly(np.asarray(self.faces, dtype=np.int64)))
         if self.car_id is None and self.vertices is None:
             raise ValueError("a car needs a car_id or a mesh")
         object.__setattr__(self, "score", float(self.score))

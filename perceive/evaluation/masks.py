@@ -34,6 +34,8 @@ class MaskInstance:
         m = np.asarray(self.mask).astype(bool)
         if m.ndim != 2:
             raise ValueError(f"mask must be (H, W), got shape {m.shape}")
+        m = m.view()
+        m.flags.writeable = False  # frozen all the way down
         object.__setattr__(self, "mask", m)
         object.__setattr__(self, "score", float(self.score))
 
