@@ -34,6 +34,8 @@ Deviations / choices (documented so numbers can be compared)
   BEV/3D FPs too (by the same 2D-box test), which the devkit does not do.
 - The IoU threshold is applied to all of 2D, BEV and 3D: ``iou=0.7`` is the official Car setting;
   ``iou=0.5`` uses 0.5 for the 2D box as well (the python port keeps 0.7 for 2D in its "0.5" row).
+  The thresholds apply to every class asked for (the devkit uses 0.5 for Pedestrian / Cyclist in
+  its strict row); Car is the class this project reports.
 - R11 here re-runs the threshold selection with 11 sample points (the old devkit); the python port
   instead reads every 4th of the 41 samples, which can differ slightly.
 - A class/difficulty without valid ground truth gets NaN instead of the devkit's 0.
