@@ -80,7 +80,7 @@ class GltfBuilder:
         width = 1 if a.ndim == 1 else int(np.prod(a.shape[1:]))
         flat = a.reshape(len(a), width)
         acc = {"bufferView": self._buffer_view(a.astype(a.dtype.newbyteorder("<")).tobytes(), target),
-               "componentType": _COMPONENT[a.dtype], "count": int(len(a)), "type": _TYPE_BY_WIDTH[width]}
+               "componentType": _COMPONENT[a.dtype], "count": len(a), "type": _TYPE_BY_WIDTH[width]}
         if minmax:
             cast = float if a.dtype.kind == "f" else int
             acc["min"] = [cast(v) for v in flat.min(axis=0)]

@@ -36,8 +36,8 @@ def asset_metadata(track: Track) -> dict:
         "frame_range": [int(track.frame_indices[0]), int(track.frame_indices[-1])] if len(track.frame_indices) else [],
         "shape_coeffs": [round(float(s), 6) for s in track.shape_coeffs],
         "parts": [PART_NAMES[p] for p in parts_present],
-        "num_vertices": int(len(mesh.vertices)),
-        "num_faces": int(len(mesh.faces)),
+        "num_vertices": len(mesh.vertices),
+        "num_faces": len(mesh.faces),
         "textured": track.texture is not None,
     }
     if track.texture is not None:

@@ -70,7 +70,7 @@ def scene_timing(path: Path) -> tuple[float | None, int | None, int | None]:
 
 def set_fps(scene, fps: float) -> None:
     """Blender stores fps as an integer and a divisor (29.97 = 30 / 1.001)."""
-    scene.render.fps = max(1, int(round(fps)))
+    scene.render.fps = max(1, round(fps))
     scene.render.fps_base = scene.render.fps / float(fps)
 
 
@@ -196,12 +196,12 @@ def configure_render(scene, width: int, samples: int, engine: str) -> None:
         scene.cycles.device = "CPU"
         scene.cycles.samples = samples
         scene.cycles.use_denoising = False  # not every build has OIDN; few samples look grainy instead
-    height = int(round(width * 9 / 16))
+    height = round(width * 9 / 16)
     cam = scene.camera
     if cam is not None and cam.type == "CAMERA":
         cam.data.sensor_fit = "HORIZONTAL"
         if cam.data.sensor_height > 0 and cam.data.sensor_width > 0 and cam.data.sensor_height != 24.0:
-            height = int(round(width * cam.data.sensor_height / cam.data.sensor_width))
+            height = round(width * cam.data.sensor_height / cam.data.sensor_width)
     scene.render.resolution_x, scene.render.resolution_y = int(width), max(1, height)
     scene.render.resolution_percentage = 100
     scene.render.image_settings.file_format = "PNG"

@@ -16,7 +16,12 @@ from pathlib import Path
 
 from perceive.fsio import check_output_file
 from perceive.types import TrafficScene
-from tracking.kitti_tracking_io import KittiTrackingRow, read_kitti_tracking, tracks_to_rows, write_kitti_tracking
+from tracking.kitti_tracking_io import (
+    KittiTrackingRow,
+    read_kitti_tracking,
+    tracks_to_rows,
+    write_kitti_tracking,
+)
 
 __all__ = ["KittiTrackingRow", "kitti_rows", "read_kitti_tracking", "write_scene_kitti_tracking"]
 

@@ -17,7 +17,7 @@ from __future__ import annotations
 import os
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
@@ -101,7 +101,7 @@ def scenario_element(scene: TrafficScene, model3d: dict[int, str] | None = None,
     end_s = (int(scene.frame_indices[-1]) - t0) / scene.fps
     root = ET.Element("OpenSCENARIO")
     ET.SubElement(root, "FileHeader", revMajor="1", revMinor=str(cfg.rev_minor),
-                  date=datetime.now(timezone.utc).replace(microsecond=0).isoformat().replace("+00:00", ""),
+                  date=datetime.now(UTC).replace(microsecond=0).isoformat().replace("+00:00", ""),
                   description=f"Traffic captured by permo-capture from {scene.source or 'a video'}",
                   author=cfg.author)
     ET.SubElement(root, "ParameterDeclarations")

@@ -22,10 +22,17 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[2]
 sys.path[:0] = [str(REPO), str(REPO / "tests" / "scenes")]
 
-from export_fixtures import R_WORLD_FROM_CAM_FORWARD_X, arc_track, straight_track, toy_car_mesh, toy_car_texture  # noqa: E402
-from perceive.geometry import make_T, rot_y  # noqa: E402
-from perceive.types import CameraIntrinsics, TrafficScene, VehicleTexture  # noqa: E402
-from scenes.export import export_scene  # noqa: E402
+from export_fixtures import (
+    R_WORLD_FROM_CAM_FORWARD_X,
+    arc_track,
+    straight_track,
+    toy_car_mesh,
+    toy_car_texture,
+)
+
+from perceive.geometry import make_T, rot_y
+from perceive.types import CameraIntrinsics, TrafficScene, VehicleTexture
+from scenes.export import export_scene
 
 PAINT = [(150, 20, 24), (30, 70, 150), (210, 210, 205), (40, 40, 44), (200, 150, 30)]
 

@@ -4,8 +4,14 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from assets_out.axes import (R_YUP_FROM_ZUP, quat_xyzw_to_wxyz, quat_yup_to_zup, quat_zup_to_yup, yup_to_zup,
-                             zup_to_yup)
+from assets_out.axes import (
+    R_YUP_FROM_ZUP,
+    quat_xyzw_to_wxyz,
+    quat_yup_to_zup,
+    quat_zup_to_yup,
+    yup_to_zup,
+    zup_to_yup,
+)
 from assets_out.gltf_builder import ARRAY_BUFFER, GltfBuilder, read_accessor, read_glb, read_view_bytes
 
 

@@ -7,12 +7,12 @@ import cv2
 import numpy as np
 import pytest
 import trimesh
+from export_fixtures import demo_scene, straight_track
 from pxr import Usd, UsdGeom, UsdShade
 
 from assets_out.axes import yup_to_zup
 from assets_out.gltf_builder import read_accessor, read_glb, read_view_bytes
 from assets_out.vehicle_asset import write_vehicle_asset
-from export_fixtures import demo_scene, straight_track
 from perceive.errors import InputError
 from perceive.types import PART_NAMES, VehicleTexture
 from scenes.validate import usd_validation_errors
@@ -148,7 +148,7 @@ def test_real_vehicle_model_mesh_exports(tmp_path):
     track = replace(straight_track(7, np.arange(3), 10.0, mesh=mesh), texture=texture)
     files = write_vehicle_asset(track, tmp_path)
     assert usd_validation_errors(files.usd) == []
-    doc, binary = read_glb(files.glb.read_bytes())
+    doc, _ = read_glb(files.glb.read_bytes())
     prims = doc["meshes"][0]["primitives"]
     assert len(prims) == len(np.unique(mesh.face_part))
     assert sum(doc["accessors"][p["indices"]]["count"] for p in prims) == 3 * len(mesh.faces)

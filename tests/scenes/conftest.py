@@ -1,7 +1,6 @@
 """Shared scene fixtures (built once per session: the exports are pure functions of the scene)."""
 
 import pytest
-
 from export_fixtures import demo_scene
 
 

@@ -25,7 +25,8 @@ FRAMES = (7, 16)  # 7 lies between two samples of track 3 (every 2nd frame): int
 def run_blender_script(*args: str, timeout: float = 180) -> subprocess.CompletedProcess:
     if importlib.util.find_spec("bpy") is None:
         pytest.skip("bpy is not installed (pip install --no-deps bpy==5.0.1)")
-    proc = subprocess.run([sys.executable, str(SCRIPT), *args], capture_output=True, text=True, timeout=timeout)
+    proc = subprocess.run([sys.executable, str(SCRIPT), *args], capture_output=True, text=True, timeout=timeout,
+                          check=False)
     if proc.returncode != 0 and "No module named 'bpy'" in proc.stderr:
         pytest.skip("bpy cannot be imported")
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]

@@ -48,7 +48,7 @@ def test_vehicle_animation_samples_round_trip(glb, moving_scene):
     for track in moving_scene.tracks:
         ch = _channels(doc, binary, names.index(f"track_{track.track_id}"))
         for path in ("translation", "rotation"):
-            times, values, interp = ch[path]
+            times, _, interp = ch[path]
             assert interp == "LINEAR"
             assert np.allclose(times, track.frame_indices / moving_scene.fps, atol=1e-6)  # = USD time code / tcps
         # float32 storage: 1e-5 m on positions up to 30 m away, 1e-6 on unit quaternions

@@ -26,7 +26,7 @@ def exported(request, tmp_path_factory, moving_scene):
 
 
 def test_every_written_stage_validates_with_zero_errors(exported):
-    path, flatten = exported
+    path, _ = exported
     assert usd_validation_errors(path) == []
     for asset in path.parent.glob("*_assets/*.usd"):
         assert usd_validation_errors(asset) == []
