@@ -85,7 +85,7 @@ class TrackerConfig:
         """Measurement yaw noise, radians."""
         return float(np.radians(self.meas_yaw_std_deg))
 
-    def with_(self, **changes) -> "TrackerConfig":
+    def with_(self, **changes) -> TrackerConfig:
         """A copy with some fields changed."""
         return replace(self, **changes)
 

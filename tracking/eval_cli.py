@@ -85,7 +85,12 @@ def _clean(d: dict) -> dict:
 
 def _synthetic(args: argparse.Namespace):
     from tracking.config import PRESETS
-    from tracking.kitti_tracking_io import row_T_cam_from_vehicle, tracks_to_rows, write_kitti_tracking, write_poses
+    from tracking.kitti_tracking_io import (
+        row_T_cam_from_vehicle,
+        tracks_to_rows,
+        write_kitti_tracking,
+        write_poses,
+    )
     from tracking.scenario import in_view, make_scenario, run_tracker
 
     if args.preset not in PRESETS:

@@ -22,9 +22,14 @@ import numpy as np
 from perceive.camera import project
 from perceive.errors import InputError
 from perceive.fsio import write_text_atomic
-from perceive.geometry import T_cam_from_vehicle_to_kitti, invert_T, kitti_box_to_T_cam_from_vehicle
+from perceive.geometry import (
+    T_cam_from_vehicle_to_kitti,
+    invert_T,
+    kitti_box_to_T_cam_from_vehicle,
+    make_T,
+    matrix_from_quat,
+)
 from perceive.types import CameraIntrinsics, Track, _freeze_fields
-from perceive.geometry import matrix_from_quat, make_T
 
 KITTI_TYPE_OF_VEHICLE = {"van": "Van", "mpv": "Van"}
 """KITTI class of a vehicle type (others are 'Car')."""

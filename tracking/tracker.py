@@ -199,9 +199,8 @@ class Tracker:
             if not r.confirmed and r.hits >= cfg.min_hits:
                 r.confirmed, r.track_id = True, self._next_id
                 self._next_id += 1
-            if r.confirmed and r.misses > cfg.max_age:
-                r.alive = False
-            elif not r.confirmed and r.misses >= cfg.max_tentative_misses:
+            limit_exceeded = (r.misses > cfg.max_age) if r.confirmed else (r.misses >= cfg.max_tentative_misses)
+            if limit_exceeded:
                 r.alive = False
         self.records = [r for r in self.records if r.confirmed or r.alive]
 

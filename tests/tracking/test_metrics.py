@@ -6,13 +6,20 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from perceive.errors import InputError
+from perceive.types import Track
 from tracking.kitti_tracking_io import (
-    KittiTrackingRow, pose_row, read_kitti_tracking, read_poses, tracks_to_rows, write_kitti_tracking, write_poses)
+    KittiTrackingRow,
+    pose_row,
+    read_kitti_tracking,
+    read_poses,
+    tracks_to_rows,
+    write_kitti_tracking,
+    write_poses,
+)
 from tracking.metrics import ALPHAS, evaluate, hota
 from tracking.scenario import CAMERA, box_mesh, camera_pose, measure_scenario
 from tracking.types import T_from_xyz_yaw
-from perceive.errors import InputError
-from perceive.types import Track
 
 
 def row(frame, tid, x, z, box=None, typ="Car"):

@@ -91,7 +91,7 @@ def test_occlusion_gap_of_five_frames_keeps_the_id_and_fills_the_gap():
         t = f / FPS
         seen = not (15 <= f < 20)
         frames.append([obs(10 * t + rng.normal(0, 0.2), 3.0 + rng.normal(0, 0.2), 0.0, "A")] if seen else [])
-    tr, tracks = run(frames)
+    _, tracks = run(frames)
     assert len(tracks) == 1
     t = tracks[0]
     assert list(t.frame_indices) == list(range(40))
@@ -102,7 +102,7 @@ def test_occlusion_gap_of_five_frames_keeps_the_id_and_fills_the_gap():
 
 def test_gap_longer_than_max_age_ends_the_track():
     frames = [[obs(0.0, 0.0, 0.0, "A")] if not (5 <= f < 5 + DEFAULT.max_age + 2) else [] for f in range(30)]
-    tr, tracks = run(frames)
+    _, tracks = run(frames)
     assert len(tracks) == 2
     assert tracks[0].frame_indices[-1] == 4  # the predicted tail is trimmed
 
