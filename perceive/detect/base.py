@@ -41,6 +41,9 @@ class DetectorConfig:
     """Keep detections with a score >= this, in [0, 1]."""
     nms_iou: float = 0.5
     """Class-aware NMS: a box overlapping a higher-scoring box of the same label by IoU > this is dropped."""
+    cross_class_iou: float = 0.7
+    """A box overlapping a higher-scoring box of another label by IoU > this is dropped (one vehicle
+    reported as both car and truck)."""
     full_input: tuple[int, int] | None = (300, 300)
     """Network input (width, height) of the whole-image pass, pixels; None skips that pass."""
     full_pixels: int | None = None

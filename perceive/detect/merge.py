@@ -70,13 +70,15 @@ def cut_by_tile_border(boxes: np.ndarray, tiles: np.ndarray, tile_index: np.ndar
 
 def merge_detections(boxes: np.ndarray, scores: np.ndarray, labels: np.ndarray, tile_index: np.ndarray,
                      tiles: np.ndarray, width: int, height: int, iou_threshold: float,
-                     margin: float = 3.0, cover_frac: float = 0.7) -> np.ndarray:
+                     margin: float = 3.0, cover_frac: float = 0.7, cross_class_iou: float = 0.7) -> np.ndarray:
     """Indices of the detections kept after merging passes, highest score first.
 
     1. A box cut by an internal tile border is dropped when a larger box of the same label (from any
        pass) covers at least ``cover_frac`` of it: the larger box is the whole car. A cut box nobody
        covers is kept (it is the best evidence there is).
     2. Class-aware NMS at ``iou_threshold`` over what is left.
+    3. Class-agnostic NMS at ``cross_class_iou``: one vehicle seen as both 'car' and 'truck' (COCO
+       often splits SUVs and vans) keeps only its higher-scoring label.
     """
     boxes = np.asarray(boxes, np.float64).reshape(-1, 4)
     scores = np.asarray(scores, np.float64).reshape(-1)
@@ -94,5 +96,5 @@ def merge_detections(boxes: np.ndarray, scores: np.ndarray, labels: np.ndarray, 
         if covered.any():
             alive[i] = False
     idx = np.flatnonzero(alive)
-    keep = nms(boxes[idx], scores[idx], iou_threshold, labels[idx])
-    return idx[keep]
+    idx = idx[nms(boxes[idx], scores[idx], iou_threshold, labels[idx])]
+    return idx[nms(boxes[idx], scores[idx], cross_class_iou)]

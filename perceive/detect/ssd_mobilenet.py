@@ -138,7 +138,7 @@ class SSDMobileNetDetector:
         boxes, scores, labels, tix, tiles = self.raw_passes(image_rgb)
         h, w = np.asarray(image_rgb).shape[:2]
         keep = merge_detections(boxes, scores, labels, tix, tiles, w, h, self.config.nms_iou,
-                                margin=self.config.border_margin_px)
+                                margin=self.config.border_margin_px, cross_class_iou=self.config.cross_class_iou)
         keep = keep[: self.config.max_detections]
         return [Detection(box_xyxy=boxes[i].astype(np.float32), score=float(scores[i]), label=str(labels[i]),
                           detector=self.name) for i in keep]

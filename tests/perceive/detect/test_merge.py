@@ -101,7 +101,15 @@ def test_merge_drops_cut_fragment_covered_by_whole_car():
 
 
 def test_merge_keeps_uncovered_fragment_and_other_classes():
-    boxes = np.array([[240, 100, 300, 140], [240, 100, 300, 140]])
-    keep = merge_detections(boxes, np.array([0.9, 0.5]), np.array(["car", "truck"], dtype=object),
-                            np.array([0, 0]), TILES, 550, 300, 0.5)
+    boxes = np.array([[240, 100, 300, 140], [244, 100, 300, 140]])  # IoU 0.93
+    labels = np.array(["car", "truck"], dtype=object)
+    keep = merge_detections(boxes, np.array([0.9, 0.5]), labels, np.array([0, 0]), TILES, 550, 300, 0.5,
+                            cross_class_iou=1.0)
+    assert sorted(keep.tolist()) == [0, 1]
+    # with the cross-class pass one vehicle keeps one label
+    keep = merge_detections(boxes, np.array([0.5, 0.9]), labels, np.array([0, 0]), TILES, 550, 300, 0.5)
+    assert keep.tolist() == [1]
+    # a car and a truck side by side (IoU 0.6) both stay
+    side = np.array([[0, 0, 100, 100], [25, 0, 125, 100]])
+    keep = merge_detections(side, np.array([0.9, 0.8]), labels, np.array([-1, -1]), TILES, 550, 300, 0.5)
     assert sorted(keep.tolist()) == [0, 1]
