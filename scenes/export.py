@@ -17,6 +17,7 @@ scene that points at a missing or half-written asset.
 from __future__ import annotations
 
 import os
+from dataclasses import replace
 from pathlib import Path
 
 from assets_out.vehicle_asset import check_asset_outputs, write_vehicle_asset
@@ -54,6 +55,10 @@ def export_scene(scene: TrafficScene, out_path: str | os.PathLike, assets_dir: s
     if flatten and suffix not in USD_SUFFIXES:
         raise InputError("--flatten applies to USD scenes only (.usd, .usda, .usdc)")
     check_output_file(out, overwrite=overwrite)
+    empty = [t.track_id for t in scene.tracks if len(t.frame_indices) == 0]
+    if empty:  # a track without a single state has no pose to write in any format
+        log.warning("skipping %d track(s) without states: %s", len(empty), ", ".join(map(str, empty)))
+        scene = replace(scene, tracks=tuple(t for t in scene.tracks if len(t.frame_indices)))
     if suffix == ".txt":
         return [write_scene_kitti_tracking(scene, out, overwrite=overwrite)]
 

@@ -1,12 +1,14 @@
 """A traffic scene as OpenSCENARIO 1.x XML (.xosc): each track replays its trajectory.
 
 One ``ScenarioObject`` per track (a ``Vehicle`` with its bounding box and its asset in a
-``model3d`` property); ``Init`` teleports it to its first pose; one ``Event`` per track runs a
+``model3d`` property); ``Init`` teleports it to its first pose; an ``Event`` runs a
 ``FollowTrajectoryAction`` whose ``Polyline`` vertices carry times (``TimeReference/Timing``,
 absolute, scale 1, offset 0: vertex time = simulation time). Simulation time 0 is the scene's first
 frame: time = (frame index - first frame) / fps. ``WorldPosition`` uses our world frame directly
 (OpenSCENARIO's is ISO 8855: x forward, y left, z up, metres) with heading, pitch, roll from
 R = Rz(h) Ry(p) Rx(r); headings are unwrapped along a track so a polyline never spins through 2 pi.
+Visibility follows the track's life as in the USD scene: a ``VisibilityAction`` in ``Init`` hides
+a track that starts later, timed events show it at its first frame and hide it after its last.
 
 The document is written for revision 1.0 and is also valid under 1.1 - 1.3 (only elements common
 to all of them are used), checked against the ASAM XSDs in the tests.
@@ -69,6 +71,19 @@ def _sim_time_trigger(parent: ET.Element, tag: str, name: str, value: float) -> 
                   value=_fmt(value), rule="greaterThan")
 
 
+def _visibility(parent: ET.Element, visible: bool) -> None:
+    flag = "true" if visible else "false"
+    ET.SubElement(ET.SubElement(parent, "PrivateAction"), "VisibilityAction", graphics=flag, traffic=flag,
+                  sensors=flag)
+
+
+def _visibility_event(maneuver: ET.Element, name: str, visible: bool, after_s: float) -> None:
+    # priority "parallel": an "overwrite" event would stop the running trajectory event of the maneuver.
+    event = ET.SubElement(maneuver, "Event", name=name, priority="parallel")
+    _visibility(ET.SubElement(event, "Action", name=f"{name}_action"), visible)
+    _sim_time_trigger(event, "StartTrigger", f"{name}_time", after_s)
+
+
 def _vehicle(parent: ET.Element, track: Track, model3d: str | None, cfg: XoscConfig) -> None:
     length, width, height = (round(float(d), 6) for d in track.dimensions_lwh)  # float32 -> clean decimals
     veh = ET.SubElement(parent, "Vehicle", name=track.vehicle_type,
@@ -119,6 +134,8 @@ def scenario_element(scene: TrafficScene, model3d: dict[int, str] | None = None,
         priv = ET.SubElement(actions, "Private", entityRef=asset_name(track))
         _world_position(ET.SubElement(ET.SubElement(priv, "PrivateAction"), "TeleportAction"),
                         track.translations[0], a)
+        if int(track.frame_indices[0]) > t0:  # not in the video yet: hidden until its first frame
+            _visibility(priv, False)
     story = ET.SubElement(board, "Story", name="capture")
     ET.SubElement(story, "ParameterDeclarations")
     act = ET.SubElement(story, "Act", name="replay")
@@ -126,8 +143,8 @@ def scenario_element(scene: TrafficScene, model3d: dict[int, str] | None = None,
         name = asset_name(track)
         group = ET.SubElement(act, "ManeuverGroup", maximumExecutionCount="1", name=f"{name}_group")
         ET.SubElement(ET.SubElement(group, "Actors", selectTriggeringEntities="false"), "EntityRef", entityRef=name)
-        event = ET.SubElement(ET.SubElement(group, "Maneuver", name=f"{name}_maneuver"), "Event",
-                              name=f"{name}_event", priority="overwrite")
+        maneuver = ET.SubElement(group, "Maneuver", name=f"{name}_maneuver")
+        event = ET.SubElement(maneuver, "Event", name=f"{name}_event", priority="overwrite")
         action = ET.SubElement(event, "Action", name=f"{name}_follow")
         follow = ET.SubElement(ET.SubElement(ET.SubElement(action, "PrivateAction"), "RoutingAction"),
                                "FollowTrajectoryAction")
@@ -141,6 +158,14 @@ def scenario_element(scene: TrafficScene, model3d: dict[int, str] | None = None,
                       scale="1.0", offset="0.0")
         ET.SubElement(follow, "TrajectoryFollowingMode", followingMode="position")
         _sim_time_trigger(event, "StartTrigger", f"{name}_start", 0.0)
+        # Visibility follows the track's life as in the USD scene; conditions fire half a frame early
+        # because SimulationTimeCondition only offers "greaterThan" in 1.0.
+        first, last = int(track.frame_indices[0]), int(track.frame_indices[-1])
+        half = 0.5 / scene.fps
+        if first > t0:
+            _visibility_event(maneuver, f"{name}_appear", True, (first - t0) / scene.fps - half)
+        if last < int(scene.frame_indices[-1]):
+            _visibility_event(maneuver, f"{name}_disappear", False, (last + 1 - t0) / scene.fps - half)
     _sim_time_trigger(act, "StartTrigger", "replay_start", 0.0)
     _sim_time_trigger(board, "StopTrigger", "clip_end", end_s)
     return root

@@ -80,3 +80,17 @@ def test_permo_scene_validate(tmp_path, static_scene, capsys):
 
 def test_export_module_lists_formats():
     assert set(export_mod.SCENE_FORMATS) == {".usd", ".usda", ".usdc", ".glb", ".xosc", ".txt"}
+
+
+def test_tracks_without_states_are_skipped(tmp_path, static_scene):
+    from dataclasses import replace
+
+    import numpy as np
+
+    t = static_scene.tracks[0]
+    empty = replace(t, track_id=99, frame_indices=np.zeros(0, np.int64), times_s=np.zeros(0),
+                    translations=np.zeros((0, 3)), quaternions_xyzw=np.zeros((0, 4)), observed=np.zeros(0, bool))
+    scene = replace(static_scene, tracks=(*static_scene.tracks, empty))
+    paths = export_scene(scene, tmp_path / "s.usda")
+    assert not any("track_99" in p.name for p in paths)
+    assert "track_99" not in paths[-1].read_text()

@@ -59,3 +59,24 @@ def test_one_entity_per_track_with_timed_polyline(xosc, static_scene):
     assert float(dims.get("length")) == pytest.approx(4.2)
     stop = root.find("./Storyboard/StopTrigger//SimulationTimeCondition")
     assert float(stop.get("value")) == pytest.approx(2.9)
+
+
+def test_visibility_follows_each_tracks_life(xosc, static_scene):
+    root = ET.parse(xosc).getroot()
+    fps, last_scene = static_scene.fps, static_scene.frame_indices[-1]
+    for track in static_scene.tracks:
+        name = f"track_{track.track_id}"
+        first, last = track.frame_indices[0], track.frame_indices[-1]
+        init_vis = root.find(f"./Storyboard/Init/Actions/Private[@entityRef='{name}']//VisibilityAction")
+        assert (init_vis is not None) == (first > 0)
+        if init_vis is not None:
+            assert init_vis.get("graphics") == "false"
+        for event, frame, flag in ((f"{name}_appear", first, "true"), (f"{name}_disappear", last + 1, "false")):
+            ev = root.find(f".//Event[@name='{event}']")
+            expected = frame > 0 if flag == "true" else last < last_scene
+            assert (ev is not None) == expected, event
+            if ev is not None:
+                assert ev.get("priority") == "parallel"  # must not stop the trajectory event
+                assert ev.find(".//VisibilityAction").get("graphics") == flag
+                t = float(ev.find(".//SimulationTimeCondition").get("value"))
+                assert frame / fps - 1 / fps < t < frame / fps  # fires within the frame before
