@@ -87,3 +87,20 @@ def finalize_record(record: TrackRecord, tracker: Tracker, mesh_fn: MeshFn,
 def finalize(tracker: Tracker, mesh_fn: MeshFn, texture_fuser: TextureFuser | None = None) -> tuple[Track, ...]:
     """Frozen tracks (ID order) of every confirmed track of ``tracker``, ended or still alive."""
     return tuple(finalize_record(r, tracker, mesh_fn, texture_fuser) for r in tracker.confirmed)
+
+
+def track_perceptions(frames, mesh_fn: MeshFn, config=None, texture_fuser: TextureFuser | None = None,
+                      T_world_from_cam=None) -> tuple[Track, ...]:
+    """Track a stream of :class:`perceive.types.FramePerception` and finalize: the whole tracking
+    stage in one call. ``T_world_from_cam``: None (each frame's own pose), one (4, 4) pose for a
+    static camera, or a mapping frame index -> (4, 4)."""
+    from collections.abc import Mapping
+
+    from tracking.config import DEFAULT
+    from tracking.types import observations_from_perception
+
+    tracker = Tracker(DEFAULT if config is None else config)
+    for fp in frames:
+        T = T_world_from_cam[fp.frame_index] if isinstance(T_world_from_cam, Mapping) else T_world_from_cam
+        tracker.update(observations_from_perception(fp, T), fp.frame_index, fp.time_s)
+    return finalize(tracker, mesh_fn, texture_fuser)

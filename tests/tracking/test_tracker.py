@@ -308,3 +308,22 @@ def test_observations_from_perception_and_the_camera_frame_prior():
         tr.update([o], f, f / FPS)
     (p,) = tr.predict(5, 0.5)
     assert np.allclose(p.T_cam_from_vehicle(T_wc), T_cv, atol=1e-6)
+
+
+def test_track_perceptions_runs_the_whole_stage():
+    from perceive.geometry import kitti_box_to_T_cam_from_vehicle
+    from perceive.types import FramePerception, TexturedVehicle, VehicleFit
+    from tracking.finalize import track_perceptions
+    from tracking.scenario import CAMERA, camera_pose
+
+    T_wc = camera_pose(0.0, 0.0)
+    fps = []
+    for f in range(8):
+        T_cv = kitti_box_to_T_cam_from_vehicle(np.array([2.0, 1.6, 20.0 + 0.5 * f]), -np.pi / 2)
+        fit = VehicleFit(T_cam_from_vehicle=T_cv, shape_coeffs=np.full(3, 0.1 * f), dimensions_lwh=np.ones(3),
+                         vehicle_type="van", mesh=box_mesh(None), confidence=1.0)
+        fps.append(FramePerception(frame_index=f, time_s=f / FPS, camera=CAMERA, vehicles=(TexturedVehicle(fit, None),),
+                                   T_world_from_cam=T_wc))
+    (t,) = track_perceptions(fps, box_mesh)
+    assert t.vehicle_type == "van" and np.allclose(t.shape_coeffs, 0.35)
+    assert np.allclose(t.translations[:, 0], 20.0 + 0.5 * np.arange(8), atol=0.05)
