@@ -197,3 +197,15 @@ def test_scripted_200_frame_scenario_meets_the_targets(ego_speed):
     assert m.mota >= 0.95 and m.idf1 >= 0.95 and m.hota >= 0.9
     assert m.num_switches <= 1 and m.num_pred_tracks <= 11
     assert m.traj_rms_m <= 0.25 and m.traj_count > 300
+
+
+def test_presets_on_harder_noise():
+    from tracking.config import NOISY, PRESETS, STATIC_CAMERA
+    from tracking.scenario import NoiseModel
+
+    assert set(PRESETS) == {"default", "noisy", "static-camera"}
+    hard = NoiseModel(pos_std_m=0.6, yaw_std_deg=10, miss_rate=0.2, flip_rate=0.1, false_positive_rate=0.2)
+    m = measure_scenario(n_frames=200, ego_speed=8.0, seed=1, noise=hard, config=NOISY)
+    assert m.mota >= 0.9 and m.idf1 >= 0.9 and m.traj_rms_m <= 0.4
+    s = measure_scenario(n_frames=100, ego_speed=0.0, seed=1, config=STATIC_CAMERA)
+    assert s.mota >= 0.9
