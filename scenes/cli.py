@@ -15,6 +15,8 @@ from perceive.cli_common import run_command
 # (subcommand module, one-line summary used before the module is imported)
 PERMO_SUBCOMMANDS: tuple[str, ...] = (
     "perceive.probe_cli",
+    "perceive.vehicle_model.template_cli",
+    "perceive.vehicle_model.basis_cli",
     "scenes.scene_cli",
     "perceive.evaluation.eval_cli",
     "tracking.eval_cli",  # attaches `permo eval track`; must follow perceive.evaluation.eval_cli
