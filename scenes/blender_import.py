@@ -11,8 +11,9 @@ What it does, in order:
 1. Starts from an empty factory scene and imports the file (``.usd/.usda/.usdc`` with Blender's USD
    importer, ``.glb/.gltf`` with its glTF importer). USD animation arrives as TRANSFORM_CACHE
    constraints that map Blender frame f to USD time code f (= source frame index); glTF keyframes
-   arrive at frame = time x fps, so the scene fps is set from the file before importing, which puts
-   glTF keys on the same frames. Vehicles keep their names (``track_N``), in either format.
+   arrive at frame = time x fps, so the scene fps is set from the file before importing (USD layer
+   metadata read through pxr, which Blender bundles; glTF ``asset.extras``), which puts glTF keys on
+   the same frames. Vehicles keep their names (``track_N``), in either format.
 2. ``--environment`` hides the captured ground and adds a new world: a large asphalt ground plane at
    the captured ground height, a physical sky and a sun.
 3. ``--render PNG`` renders one frame (``--frame``), ``--render-animation DIR`` every frame of the
@@ -42,14 +43,32 @@ VEHICLE_NAME = re.compile(r"^track_\d+$")
 # Reading the clip timing without pxr (Blender's Python may not have usd-core)
 # ------------------------------------------------------------------------------------------------
 
-def scene_timing(path: Path) -> tuple[float | None, int | None, int | None]:
-    """(fps, first frame, last frame) stored in the file, or None where it cannot be read cheaply.
+def _usd_layer_timing(path: Path) -> tuple[float | None, int | None, int | None] | None:
+    """Timing from the root layer's metadata through pxr (Blender bundles it; so does usd-core)."""
+    try:
+        from pxr import Sdf
+    except ImportError:
+        return None
+    layer = Sdf.Layer.OpenAsAnonymous(str(path), metadataOnly=True)
+    if layer is None:
+        return None
+    fps = layer.timeCodesPerSecond if layer.HasTimeCodesPerSecond() else None
+    start = int(layer.startTimeCode) if layer.HasStartTimeCode() else None
+    end = int(layer.endTimeCode) if layer.HasEndTimeCode() else None
+    return fps, start, end
 
-    .usda: the layer metadata in the text header; .glb: ``asset.extras.permo`` in the JSON chunk.
-    Binary .usd/.usdc give (None, None, None): Blender's USD importer sets the frame range itself
-    and ``--fps`` sets the rate.
+
+def scene_timing(path: Path) -> tuple[float | None, int | None, int | None]:
+    """(fps, first frame, last frame) stored in the file, or None where it cannot be read.
+
+    USD: the root layer's metadata (through pxr, or a text scan of a .usda without it); .glb:
+    ``asset.extras.permo`` in the JSON chunk.
     """
     suffix = path.suffix.lower()
+    if suffix in (".usd", ".usda", ".usdc"):
+        timing = _usd_layer_timing(path)
+        if timing is not None:
+            return timing
     if suffix == ".usda":
         head = path.read_text(encoding="utf-8", errors="replace")[:20000]
         num = r"\s*=\s*([-+0-9.eE]+)"

@@ -71,7 +71,7 @@ def test_usd_scene_in_blender_matches_usd_and_renders_in_a_new_environment(expor
     # Blender makes one object per imageable prim (Xforms, Meshes, Scopes, the Camera and the light)
     imageable = [p for p in stage.Traverse() if p.IsA(UsdGeom.Imageable)]
     assert len(dump["objects"]) == len(imageable)
-    assert dump["frame_range"] == [0, 29]
+    assert dump["frame_range"] == [0, 29] and dump["fps"] == pytest.approx(moving_scene.fps)
     worst = _check_vehicle_matrices(dump, usd, moving_scene.tracks)
     print(f"USD in Blender: max |matrix difference| {worst:.2e}")
     assert png.is_file() and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
