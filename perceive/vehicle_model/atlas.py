@@ -4,8 +4,8 @@ Each body part is a rectangular block of one face of the body grid, so its chart
 unrolled by mean arc length along both grid directions (a distortion-light, fold-free layout:
 u and v are monotone in the grid indices). A wheel's chart holds three islands: the tread strip
 (cut at the contact point), the outer face and the inner face (planar projections). Charts are
-laid out at a single texel density (texels per metre, the largest that fits) with shelf packing
-and ``gutter_texels`` of empty space around each, so no texel is shared by two charts.
+laid out at a single texel density (texels per metre, the largest that fits) with skyline
+packing (portrait charts turned by 90 degrees first) and ``gutter_texels`` of empty space around each, so no texel is shared by two charts.
 
 Every chart has the same handedness: with u to the right and v *up*, a face's corners run
 counter-clockwise as they do seen from outside the vehicle (textures are never mirrored).
@@ -234,42 +234,60 @@ def chart_layout(topo: GridTopology, faces: np.ndarray, ref_vertices: np.ndarray
     return local, size
 
 
-def _shelf_pack(sizes_px: np.ndarray, atlas: int) -> np.ndarray | None:
-    """Top-left corners (N, 2) of rectangles packed in shelves, tallest first; None if they do not fit."""
-    order = sorted(range(len(sizes_px)), key=lambda i: (-sizes_px[i][1], i))
+def _skyline_pack(sizes_px: np.ndarray, atlas: int, order: list[int]) -> np.ndarray | None:
+    """Top-left corners (N, 2) of rectangles placed in ``order``, each at the lowest free spot
+    of a skyline (bottom-left rule, ties to the left); None if they do not fit."""
+    sky = np.zeros(atlas, dtype=np.int64)  # filled height per texel column
     pos = np.zeros((len(sizes_px), 2), dtype=np.int64)
-    x = y = shelf_h = 0
     for i in order:
-        w, h = sizes_px[i]
+        w, h = (int(x) for x in sizes_px[i])
         if w > atlas:
             return None
-        if x + w > atlas:
-            x, y = 0, y + shelf_h
-            shelf_h = 0
-        if y + h > atlas:
+        starts = np.concatenate([[0], np.flatnonzero(np.diff(sky)) + 1])
+        starts = starts[starts + w <= atlas]
+        best = None
+        for x in starts:
+            y = int(sky[x:x + w].max())
+            if y + h <= atlas and (best is None or y < best[1]):
+                best = (int(x), y)
+        if best is None:
             return None
-        pos[i] = (x, y)
-        x += w
-        shelf_h = max(shelf_h, h)
+        pos[i] = best
+        sky[best[0]:best[0] + w] = best[1] + h
     return pos
 
 
 def pack_charts(size_m: np.ndarray, atlas: int, gutter: int) -> tuple[float, np.ndarray]:
     """Largest common texel density (texels per metre) at which all charts fit, and each chart's
-    top-left texel (where its gutter starts)."""
+    top-left texel (where its gutter starts). Charts are packed tallest first (ties by part index,
+    so the layout is deterministic)."""
     def rects(ppm: float) -> np.ndarray:
         return np.ceil(size_m * ppm).astype(np.int64) + 2 * gutter + 1
 
+    order = sorted(range(len(size_m)), key=lambda i: (-round(float(size_m[i][1]), 6), i))
     lo, hi = 1.0, float(atlas)
-    if _shelf_pack(rects(lo), atlas) is None:
+    if _skyline_pack(rects(lo), atlas, order) is None:
         raise ValueError(f"atlas of {atlas} texels too small for the charts")
-    for _ in range(40):
+    for _ in range(30):
         mid = 0.5 * (lo + hi)
-        if _shelf_pack(rects(mid), atlas) is None:
+        if _skyline_pack(rects(mid), atlas, order) is None:
             hi = mid
         else:
             lo = mid
-    return lo, _shelf_pack(rects(lo), atlas)
+    return lo, _skyline_pack(rects(lo), atlas, order)
+
+
+def _rotate_to_landscape(local: np.ndarray, size: np.ndarray, face_part: np.ndarray) -> None:
+    """Turn portrait charts by 90 degrees in place (a rotation: handedness is kept), so charts are
+    wider than tall and pack more tightly."""
+    for part in range(len(size)):
+        w, h = size[part]
+        if h > w * 1.05:
+            sel = face_part == part
+            u = local[sel][..., 0].copy()
+            v = local[sel][..., 1].copy()
+            local[sel] = np.stack([h - v, u], axis=-1)
+            size[part] = (h, w)
 
 
 def build_uv(topo: GridTopology, faces: np.ndarray, face_part: np.ndarray, ref_vertices: np.ndarray
@@ -281,6 +299,7 @@ def build_uv(topo: GridTopology, faces: np.ndarray, face_part: np.ndarray, ref_v
     """
     cfg = topo.config
     local, size = chart_layout(topo, faces, ref_vertices)
+    _rotate_to_landscape(local, size, face_part)
     ppm, origin = pack_charts(size, cfg.atlas_size, cfg.gutter_texels)
     px = origin[face_part][:, None, :] + cfg.gutter_texels + 0.5 + local * ppm
     corner_uv = px / cfg.atlas_size

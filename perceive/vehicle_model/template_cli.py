@@ -20,8 +20,9 @@ from perceive.log import get_logger, progress
 log = get_logger(__name__)
 
 SHIPPED_VARIANCE = 0.995
-"""Variance the shipped basis keeps (>= the 0.98 the design asks; r = 11 on the default template,
-held-out mean error 17 mm instead of 37 mm at 0.98)."""
+"""Variance the shipped basis keeps (at least the 0.98 the design asks). On the default template
+and library seed 0 it gives r = 11 (99.58 %) and a held-out reconstruction error of mean 16.6 mm /
+max 75 mm; 0.98 would give r = 6 with mean 36.7 mm / max 182 mm."""
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:

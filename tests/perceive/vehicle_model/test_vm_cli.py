@@ -7,7 +7,6 @@ import subprocess
 import sys
 
 import numpy as np
-import pytest
 
 from perceive.types import PART_NAMES, VEHICLE_TYPES
 from scenes.cli import PERMO_SUBCOMMANDS, permo_main
@@ -46,7 +45,6 @@ def test_bad_basis_file_is_an_input_error(tmp_path, capsys):
     assert permo_main(["template", "info", "--basis", str(tmp_path / "nope.npz")]) == 2
 
 
-@pytest.mark.slow
 def test_render_writes_the_pca_figure_and_atlas(tmp_path):
     import cv2
 

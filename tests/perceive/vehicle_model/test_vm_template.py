@@ -202,3 +202,30 @@ def test_rasterize_faces_marks_texel_centres():
     out = rasterize_faces(tri, 4, 4)
     # Texel centres with u + v <= 1 (inclusive edge): 10 of 16.
     assert int((out == 0).sum()) == 10
+
+
+def test_topology_is_deterministic():
+    from perceive.vehicle_model.template import build_topology
+
+    a, b = build_topology(DEFAULT), build_topology(DEFAULT)
+    assert np.array_equal(a.faces, b.faces) and np.array_equal(a.vid, b.vid)
+
+
+@pytest.mark.slow
+def test_fine_preset_is_closed_and_its_charts_do_not_overlap():
+    from perceive.vehicle_model.template import FINE
+
+    t = build_template(FINE)
+    assert (t.num_vertices, t.num_faces) == (8738, 17456)
+    for c, tm in _components(t, t.mesh.vertices):
+        assert tm.is_watertight and tm.volume > 0, c
+    m = t.mesh
+    assert m.uv.min() >= 0 and m.uv.max() <= 1
+    size = t.atlas_size
+    owner = -np.ones((size, size), dtype=np.int32)
+    for f, tri in enumerate(m.uv[m.uv_faces].astype(np.float64) * size):
+        r, c = triangle_texels(tri, size, size)
+        prev = owner[r, c]
+        assert not np.any((prev >= 0) & (prev != m.face_part[f]))
+        owner[r, c] = m.face_part[f]
+    assert len(t.keypoint_names) >= 40
