@@ -18,8 +18,19 @@ DETECTOR_NAMES: tuple[str, ...] = ("ssd-mobilenet", "gt")
 """Names accepted by --detector (first = default)."""
 DEFAULT_DETECTOR = DETECTOR_NAMES[0]
 
-__all__ = ["DEFAULT", "DEFAULT_DETECTOR", "DETECTOR_NAMES", "FAST", "PRESETS", "Detector", "DetectorConfig",
-           "TILED", "make_detector", "preset", "tile_boxes"]
+__all__ = [
+    "DEFAULT",
+    "DEFAULT_DETECTOR",
+    "DETECTOR_NAMES",
+    "FAST",
+    "PRESETS",
+    "TILED",
+    "Detector",
+    "DetectorConfig",
+    "make_detector",
+    "preset",
+    "tile_boxes",
+]
 
 
 def preset(name: str) -> DetectorConfig:

@@ -122,16 +122,16 @@ def tile_boxes(width: int, height: int, config: DetectorConfig) -> np.ndarray:
     n = config.tile_columns
     if n <= 0:
         return np.zeros((0, 4), np.int32)
-    side = int(round(min(config.tile_side_frac * height, width, height)))
+    side = round(min(config.tile_side_frac * height, width, height))
     side = max(side, 1)
     cy = config.tile_center_frac * height
-    y1 = int(round(np.clip(cy - side / 2, 0, height - side)))
+    y1 = round(np.clip(cy - side / 2, 0, height - side))
     span = min(max(config.tile_span_frac * width, side), width, n * side)  # never leave gaps
     left = (width - span) / 2
     if n == 1:
-        xs = [int(round((width - side) / 2))]
+        xs = [round((width - side) / 2)]
     else:
-        xs = [int(round(left + i * (span - side) / (n - 1))) for i in range(n)]
+        xs = [round(left + i * (span - side) / (n - 1)) for i in range(n)]
     return np.array([[x, y1, x + side, y1 + side] for x in xs], np.int32)
 
 

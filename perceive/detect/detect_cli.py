@@ -11,8 +11,8 @@ import cv2
 from perceive.cli_common import add_verbosity_args
 from perceive.detect.cli_args import add_detector_args, detector_from_args
 from perceive.errors import InputError
-from perceive.fsio import atomic_path, check_output_file, write_text_atomic
 from perceive.frames import _read_image_rgb
+from perceive.fsio import atomic_path, check_output_file, write_text_atomic
 from perceive.log import get_logger
 
 log = get_logger(__name__)

@@ -130,7 +130,7 @@ def summarize(matches: list[ImageMatch]) -> dict[str, float | int]:
     n_gt = sum(m.n_gt for m in matches)
     scores = np.concatenate([m.scores for m in matches]) if matches else np.zeros(0)
     tp = np.concatenate([m.tp for m in matches]) if matches else np.zeros(0, bool)
-    n_tp, n_det = int(tp.sum()), int(len(tp))
+    n_tp, n_det = int(tp.sum()), len(tp)
     return {"n_gt": n_gt, "tp": n_tp, "fp": n_det - n_tp,
             "recall": n_tp / n_gt if n_gt else float("nan"),
             "precision": n_tp / n_det if n_det else float("nan"),

@@ -20,10 +20,10 @@ def draw_detections(image_rgb: np.ndarray, dets: list[Detection], gt_boxes: np.n
             cv2.rectangle(out, (x1, y1), (x2 - 1, y2 - 1), (128, 128, 128), 1)
     if gt_boxes is not None:
         for b in np.asarray(gt_boxes).reshape(-1, 4):
-            x1, y1, x2, y2 = (int(round(v)) for v in b)
+            x1, y1, x2, y2 = (round(v) for v in b)
             cv2.rectangle(out, (x1, y1), (x2, y2), (255, 255, 255), 1)
     for d in dets:
-        x1, y1, x2, y2 = (int(round(float(v))) for v in d.box_xyxy)
+        x1, y1, x2, y2 = (round(float(v)) for v in d.box_xyxy)
         c = COLORS_RGB.get(d.label, (255, 0, 0))
         cv2.rectangle(out, (x1, y1), (x2, y2), c, 2)
         cv2.putText(out, f"{d.label} {d.score:.2f}", (x1, max(10, y1 - 3)), cv2.FONT_HERSHEY_SIMPLEX, 0.4, c, 1,
