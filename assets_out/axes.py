@@ -36,6 +36,24 @@ def quat_zup_to_yup(q_xyzw: np.ndarray) -> np.ndarray:
     return out
 
 
+def camera_quat_zup_to_yup(q_xyzw: np.ndarray) -> np.ndarray:
+    """World <- camera rotations (..., 4) xyzw in the Z-up world -> the same in the Y-up world.
+
+    Unlike a mesh node, a camera's local axes are fixed by glTF itself (looking along local -z,
+    +y up, as in USD), so only the world side is converted: R' = C R, not C R C^T.
+    """
+    from scipy.spatial.transform import Rotation
+
+    q = np.asarray(q_xyzw, dtype=np.float64)
+    R = Rotation.from_quat(q.reshape(-1, 4)).as_matrix()
+    out = Rotation.from_matrix(R_YUP_FROM_ZUP @ R).as_quat()
+    # keep each quaternion in the hemisphere of its predecessor (continuous for LINEAR slerp)
+    for i in range(1, len(out)):
+        if np.dot(out[i], out[i - 1]) < 0:
+            out[i] = -out[i]
+    return out.reshape(q.shape)
+
+
 def yup_to_zup(points: np.ndarray) -> np.ndarray:
     """Inverse of :func:`zup_to_yup` (used when reading a glTF back)."""
     return np.asarray(points, dtype=np.float64) @ R_YUP_FROM_ZUP

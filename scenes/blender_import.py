@@ -121,7 +121,24 @@ def import_scene(path: str | Path, fps: float | None = None):
     cams = [o for o in scene.objects if o.type == "CAMERA"]
     if cams:
         scene.camera = cams[0]
+        scene["permo_aspect"] = camera_aspect(path, cams[0])
     return scene
+
+
+def camera_aspect(path: Path, cam) -> float:
+    """Width / height of the captured image: the glTF camera's aspectRatio, or the film back of a
+    USD camera (which Blender imports with both sensor sizes and a horizontal fit)."""
+    if path.suffix.lower() == ".glb":
+        data = path.read_bytes()
+        (json_len,) = struct.unpack_from("<I", data, 12)
+        doc = json.loads(data[20:20 + json_len].decode("utf-8"))
+        cams = doc.get("cameras") or [{}]
+        aspect = cams[0].get("perspective", {}).get("aspectRatio")
+        if aspect:
+            return float(aspect)
+    if cam.data.sensor_fit == "HORIZONTAL" and cam.data.sensor_height > 0:
+        return cam.data.sensor_width / cam.data.sensor_height
+    return 16 / 9
 
 
 def vehicle_objects(scene) -> list:
@@ -215,12 +232,9 @@ def configure_render(scene, width: int, samples: int, engine: str) -> None:
         scene.cycles.device = "CPU"
         scene.cycles.samples = samples
         scene.cycles.use_denoising = False  # not every build has OIDN; few samples look grainy instead
-    height = round(width * 9 / 16)
-    cam = scene.camera
-    if cam is not None and cam.type == "CAMERA":
-        cam.data.sensor_fit = "HORIZONTAL"
-        if cam.data.sensor_height > 0 and cam.data.sensor_width > 0 and cam.data.sensor_height != 24.0:
-            height = round(width * cam.data.sensor_height / cam.data.sensor_width)
+    # The importers set the lens and sensor fit that reproduce the field of view; only the image
+    # aspect is ours to set.
+    height = round(width / float(scene.get("permo_aspect", 16 / 9)))
     scene.render.resolution_x, scene.render.resolution_y = int(width), max(1, height)
     scene.render.resolution_percentage = 100
     scene.render.image_settings.file_format = "PNG"
@@ -247,14 +261,23 @@ def render_animation(scene, out_dir: str | Path) -> Path:
 # ------------------------------------------------------------------------------------------------
 
 def dump_poses(scene, frames: list[int]) -> dict:
-    """Object names and types, and every vehicle's 4x4 world matrix (row-major) at ``frames``."""
+    """Object names and types, the camera's lens, and the 4x4 world matrices (row-major) of every
+    vehicle and of the camera at ``frames``."""
     out = {"objects": sorted([o.name, o.type] for o in scene.objects),
            "frame_range": [scene.frame_start, scene.frame_end], "fps": scene.render.fps / scene.render.fps_base,
            "vehicles": {}}
+    cam = scene.camera
+    if cam is not None:
+        out["camera"] = {"name": cam.name, "lens_mm": cam.data.lens, "sensor_fit": cam.data.sensor_fit,
+                         "aspect": float(scene.get("permo_aspect", 0.0)), "sensor_width_mm": cam.data.sensor_width,
+                         "sensor_height_mm": cam.data.sensor_height, "shift_x": cam.data.shift_x,
+                         "shift_y": cam.data.shift_y, "matrix_world": {}}
     for f in frames:
         scene.frame_set(int(f))
         for o in vehicle_objects(scene):
             out["vehicles"].setdefault(o.name, {})[str(int(f))] = [list(map(float, r)) for r in o.matrix_world]
+        if cam is not None:
+            out["camera"]["matrix_world"][str(int(f))] = [list(map(float, r)) for r in cam.matrix_world]
     return out
 
 

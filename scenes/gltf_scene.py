@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from assets_out.axes import quat_zup_to_yup, zup_to_yup
+from assets_out.axes import camera_quat_zup_to_yup, quat_zup_to_yup, zup_to_yup
 from assets_out.gltf_asset import add_vehicle_mesh
 from assets_out.gltf_builder import ARRAY_BUFFER, ELEMENT_ARRAY_BUFFER, GltfBuilder
 from assets_out.metadata import asset_metadata, asset_name
@@ -87,15 +87,17 @@ def scene_glb_bytes(scene: TrafficScene, cfg: GltfSceneConfig = GltfSceneConfig(
         "yfov": float(2.0 * np.arctan(cam.height / (2.0 * cam.fy))), "aspectRatio": cam.width / cam.height,
         "znear": cfg.znear_m, "zfar": cfg.zfar_m}})
     T_gl = np.asarray(scene.T_world_from_cam) @ T_CV_FROM_GLCAM
-    q_cam = _hemisphere_continuous(np.array([quat_from_matrix(T[:3, :3]) for T in T_gl]))
-    cam_node = b.add_node({"name": "Camera", "camera": camera, **_trs(T_gl[0, :3, 3], q_cam[0])}, parent=world)
+    q_cam = camera_quat_zup_to_yup(np.array([quat_from_matrix(T[:3, :3]) for T in T_gl]))  # Y-up already
+    cam_node = b.add_node({"name": "Camera", "camera": camera,
+                           "translation": [float(v) for v in zup_to_yup(T_gl[0, :3, 3])],
+                           "rotation": [float(v) for v in q_cam[0]]}, parent=world)
 
     vehicles = b.add_node({"name": "Vehicles"}, parent=world)
     channels = []
     if not camera_is_static(scene.T_world_from_cam):
         times = time_s(scene.frame_indices, scene.fps)
         channels += [(cam_node, "translation", times, zup_to_yup(T_gl[:, :3, 3]), "LINEAR"),
-                     (cam_node, "rotation", times, quat_zup_to_yup(q_cam), "LINEAR")]
+                     (cam_node, "rotation", times, q_cam, "LINEAR")]
     for track in scene.tracks:
         name = asset_name(track)
         q = _hemisphere_continuous(track.quaternions_xyzw)

@@ -5,7 +5,8 @@ Layout (``/World`` is the defaultPrim; Z up, metres; time code = frame index)::
     /World                      Xform, kind=assembly
         Ground                  Mesh: a square at z = ground_z covering every track, grey
         Sun                     DistantLight
-        Camera                  Camera: film back from the intrinsics; xformOp:translate + orient
+        Camera                  Camera: 36 mm film back from the intrinsics (in tenths of a metre, as
+                                UsdGeomCamera specifies); xformOp:translate + orient
                                 (time samples when the camera moves)
         Vehicles                Xform, kind=group
             track_N             references the asset's defaultPrim; xformOp:translate + xformOp:orient
@@ -33,6 +34,9 @@ from perceive.types import TrafficScene
 from scenes.scene_math import T_CV_FROM_GLCAM, camera_is_static, film_camera, scene_extent_xy, visibility_keys
 
 USD_SUFFIXES = (".usd", ".usda", ".usdc")
+
+USD_LENS_UNITS_PER_MM = 0.01
+"""Camera focal length and apertures per millimetre: tenths of a scene unit at metersPerUnit = 1."""
 
 
 @dataclass(frozen=True)
@@ -82,11 +86,14 @@ def _define_camera(stage: Usd.Stage, path: Sdf.Path, scene: TrafficScene, cfg: U
     film = film_camera(scene.camera)
     cam = UsdGeom.Camera.Define(stage, path)
     cam.CreateProjectionAttr(UsdGeom.Tokens.perspective)
-    cam.CreateFocalLengthAttr(film.focal_length)
-    cam.CreateHorizontalApertureAttr(film.horizontal_aperture)
-    cam.CreateVerticalApertureAttr(film.vertical_aperture)
-    cam.CreateHorizontalApertureOffsetAttr(film.horizontal_offset)
-    cam.CreateVerticalApertureOffsetAttr(film.vertical_offset)
+    # UsdGeomCamera lengths are in tenths of a scene unit (mm only when metersPerUnit = 0.01); our
+    # stages are in metres, so 1 mm is 0.01 of these units. Blender reads them that way.
+    tenth = USD_LENS_UNITS_PER_MM
+    cam.CreateFocalLengthAttr(film.focal_length * tenth)
+    cam.CreateHorizontalApertureAttr(film.horizontal_aperture * tenth)
+    cam.CreateVerticalApertureAttr(film.vertical_aperture * tenth)
+    cam.CreateHorizontalApertureOffsetAttr(film.horizontal_offset * tenth)
+    cam.CreateVerticalApertureOffsetAttr(film.vertical_offset * tenth)
     cam.CreateClippingRangeAttr(Gf.Vec2f(*cfg.clipping_range_m))
     translate, orient = _pose_ops(cam)
     T = np.asarray(scene.T_world_from_cam) @ T_CV_FROM_GLCAM

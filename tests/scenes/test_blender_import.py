@@ -60,6 +60,23 @@ def _check_vehicle_matrices(dump: dict, usd_path: Path, tracks) -> float:
     return worst
 
 
+def _check_camera(dump: dict, usd_path: Path, scene) -> None:
+    """Blender's camera: same pose as the USD camera at each frame, and the intrinsics' field of view."""
+    stage = Usd.Stage.Open(str(usd_path))
+    cam = dump["camera"]
+    for f in FRAMES:
+        got = np.array(cam["matrix_world"][str(f)])
+        want = usd_world_matrix(stage, "/World/Camera", f)
+        assert np.allclose(got[:3, 3], want[:3, 3], atol=1e-3) and np.allclose(got[:3, :3], want[:3, :3], atol=1e-4)
+    c = scene.camera
+    if cam["sensor_fit"] == "VERTICAL":  # glTF gives a vertical field of view
+        assert cam["lens_mm"] / cam["sensor_height_mm"] == pytest.approx(c.fy / c.height, rel=1e-4)
+    else:
+        assert cam["lens_mm"] / cam["sensor_width_mm"] == pytest.approx(c.fx / c.width, rel=1e-4)
+        assert cam["sensor_width_mm"] == pytest.approx(36.0, rel=1e-5)  # USD lens units read as intended
+    assert cam["aspect"] == pytest.approx(c.width / c.height, rel=1e-4)
+
+
 def test_usd_scene_in_blender_matches_usd_and_renders_in_a_new_environment(exported, moving_scene):
     d, usd, _ = exported
     png = d / "render.png"
@@ -74,6 +91,7 @@ def test_usd_scene_in_blender_matches_usd_and_renders_in_a_new_environment(expor
     assert dump["frame_range"] == [0, 29] and dump["fps"] == pytest.approx(moving_scene.fps)
     worst = _check_vehicle_matrices(dump, usd, moving_scene.tracks)
     print(f"USD in Blender: max |matrix difference| {worst:.2e}")
+    _check_camera(dump, usd, moving_scene)
     assert png.is_file() and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
@@ -86,3 +104,4 @@ def test_gltf_scene_in_blender_matches_usd(exported, moving_scene):
     assert dump["fps"] == pytest.approx(moving_scene.fps) and dump["frame_range"] == [0, 29]
     worst = _check_vehicle_matrices(dump, usd, moving_scene.tracks)
     print(f"glTF in Blender: max |matrix difference| {worst:.2e}")
+    _check_camera(dump, usd, moving_scene)

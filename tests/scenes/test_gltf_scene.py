@@ -78,8 +78,12 @@ def test_moving_camera_is_animated_and_looks_forward(glb, moving_scene):
     ch = _channels(doc, binary, names.index("Camera"))
     t = yup_to_zup(ch["translation"][1])
     assert np.allclose(t, moving_scene.T_world_from_cam[:, :3, 3], atol=1e-5)
-    R = matrix_from_quat(quat_yup_to_zup(ch["rotation"][1][0]))
-    assert np.allclose(R @ [0, 0, -1], [1, 0, 0], atol=1e-6)  # glTF cameras look along -z: world +x here
+    # glTF cameras look along their local -z with +y up; in the Y-up world the forward direction
+    # (world +x) is still +x and up (world +z) is +y
+    for q in ch["rotation"][1]:
+        R = matrix_from_quat(q)
+        assert np.allclose(R @ [0, 0, -1], [1, 0, 0], atol=1e-6)
+        assert np.allclose(R @ [0, 1, 0], [0, 1, 0], atol=1e-6)
     cam = doc["cameras"][0]["perspective"]
     assert cam["yfov"] == pytest.approx(2 * np.arctan(180 / 400))
 
