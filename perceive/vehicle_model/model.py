@@ -179,6 +179,10 @@ class VehicleModel:
         """The template mesh with the vertices of M(s)."""
         return dataclasses.replace(self.template.mesh, vertices=self.vertices(coeffs))
 
+    def shape_jacobian(self) -> np.ndarray:
+        """(V, 3, r) float32 d vertices / d s: M(s) is linear, so this is sigma_k * p_k for every s."""
+        return np.ascontiguousarray(np.transpose(self.basis.directions * self.basis.stds[:, None, None], (1, 2, 0)))
+
     def dimensions(self, vertices: np.ndarray) -> np.ndarray:
         """(3,) float32 length, width, height (metres) of the box of (V, 3) vertices, mirrors excluded
         ((..., V, 3) gives (..., 3))."""
@@ -271,10 +275,10 @@ def build_library_basis(config: TemplateConfig = DEFAULT, per_type: int = DEFAUL
                         box_vertex_mask=template.box_vertex_mask)
     if held:
         err = reconstruction_errors(basis, verts[held])
-        basis.info["heldout_error_mm"] = {
-            "mean": float(err.mean() * 1000), "max": float(err.max() * 1000),
-            "rms": float(np.sqrt((err ** 2).mean()) * 1000),
-            "per_vehicle_mean_max": float(err.mean(1).max() * 1000)}
+        held_info = {"mean": float(err.mean() * 1000), "max": float(err.max() * 1000),
+                     "rms": float(np.sqrt((err ** 2).mean()) * 1000),
+                     "per_vehicle_mean_max": float(err.mean(1).max() * 1000)}
+        basis = dataclasses.replace(basis, info={**basis.info, "heldout_error_mm": held_info})
     log.debug("basis: r=%d, explained %.4f", basis.num_components, basis.explained_variance_ratio.sum())
     return basis
 

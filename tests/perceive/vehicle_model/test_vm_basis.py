@@ -186,3 +186,23 @@ def test_build_basis_validates_input():
         build_basis(x, ["car"] * 5)
     with pytest.raises(ValueError, match="types for"):
         build_basis(x, ["suv"] * 4)
+
+
+def test_sampled_shapes_are_plausible_closed_vehicles(model):
+    import trimesh
+
+    rng = np.random.default_rng(1)
+    t = model.template
+    body_v = t.vertex_component == 0
+    body_f = body_v[t.mesh.faces].all(1)
+    for ti, vt in enumerate(VEHICLE_TYPES):
+        for _ in range(3):
+            v = model.vertices(model.sample_coeffs(vt, rng)).astype(np.float64)
+            tm = trimesh.Trimesh(v, t.mesh.faces[body_f], process=False)
+            assert tm.volume > 0
+            d = model.dimensions(v)
+            assert np.all(np.abs(d - model.basis.type_dims_mean[ti]) < 4 * model.basis.type_dims_std[ti] + 0.15)
+            assert abs(v[:, 2].min()) < 0.05  # stands on the ground
+    J = model.shape_jacobian()
+    s = model.sample_coeffs("suv", rng)
+    np.testing.assert_allclose(model.vertices(s), model.vertices() + J @ s, atol=1e-5)
