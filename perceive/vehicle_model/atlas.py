@@ -92,6 +92,15 @@ def triangle_texels(tri_px: np.ndarray, height: int, width: int) -> tuple[np.nda
     return ys[inside], xs[inside]
 
 
+def texel_barycentrics(tri_px: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+    """(n, 3) barycentric coordinates of texel centres (rows, cols) in a (3, 2) texel-unit triangle."""
+    a, b, c = np.asarray(tri_px, np.float64)
+    p = np.stack([cols + 0.5, rows + 0.5], axis=1)
+    m = np.array([b - a, c - a]).T  # (2, 2)
+    l12 = np.linalg.solve(m, (p - a).T).T
+    return np.concatenate([1 - l12.sum(1, keepdims=True), l12], axis=1)
+
+
 def rasterize_faces(uv_tri: np.ndarray, height: int, width: int) -> np.ndarray:
     """(H, W) int32 index of the face covering each texel centre, -1 where none does.
 
@@ -341,4 +350,29 @@ def part_atlas_rgb(atlas_part: np.ndarray) -> np.ndarray:
     out = np.full(atlas_part.shape + (3,), 255, dtype=np.uint8)
     m = atlas_part >= 0
     out[m] = PART_RGB[atlas_part[m]]
+    return out
+
+
+def mirror_texel_map(uv: np.ndarray, uv_faces: np.ndarray, faces: np.ndarray, mirror_face: np.ndarray,
+                     mirror_vertex: np.ndarray, size: int) -> np.ndarray:
+    """(size, size, 2) float32 atlas UV of the left/right mirror image of each texel centre
+    (NaN outside the charts), for symmetric texture completion.
+
+    A texel inside face f at barycentrics (b0, b1, b2) maps to the same barycentrics in the
+    mirror face, matched corner by corner through ``mirror_vertex`` (the mirror face's corners are
+    in another order because mirroring flips the winding).
+    """
+    out = np.full((size, size, 2), np.nan, dtype=np.float32)
+    scale = np.array([size, size], dtype=np.float64)
+    uvf = np.asarray(uv, np.float64)[uv_faces]  # (F, 3, 2)
+    for f in range(len(faces)):
+        tri = uvf[f] * scale
+        r, c = triangle_texels(tri, size, size)
+        if len(r) == 0:
+            continue
+        bary = texel_barycentrics(tri, r, c)
+        g = mirror_face[f]
+        # Corner of g holding the mirror of each corner of f.
+        order = [int(np.flatnonzero(faces[g] == mirror_vertex[v])[0]) for v in faces[f]]
+        out[r, c] = (bary @ uvf[g][order]).astype(np.float32)
     return out

@@ -229,3 +229,23 @@ def test_fine_preset_is_closed_and_its_charts_do_not_overlap():
         assert not np.any((prev >= 0) & (prev != m.face_part[f]))
         owner[r, c] = m.face_part[f]
     assert len(t.keypoint_names) >= 40
+
+
+def test_mirror_texel_map_sends_left_charts_to_right_charts(template):
+    from perceive.vehicle_model.atlas import mirror_texel_map
+
+    m = template.mesh
+    size = template.atlas_size
+    mt = mirror_texel_map(m.uv, m.uv_faces, m.faces, template.mirror_face, template.mirror_vertex, size)
+    inside = template.atlas_part >= 0
+    assert np.all(np.isfinite(mt[inside])) and np.all(np.isnan(mt[~inside]))
+    rc = np.clip(np.floor(mt[inside][:, ::-1] * size).astype(int), 0, size - 1)
+    target_part = template.atlas_part[rc[:, 0], rc[:, 1]]
+    want = template.mirror_part[template.atlas_part[inside]]
+    assert np.mean(target_part == want) > 0.99
+    # Applying the map twice comes back to (nearly) the same texel.
+    rows, cols = np.nonzero(inside)
+    back = mt[rc[:, 0], rc[:, 1]]
+    ok = np.isfinite(back[:, 0])
+    err = np.hypot(back[ok, 0] * size - (cols[ok] + 0.5), back[ok, 1] * size - (rows[ok] + 0.5))
+    assert np.median(err) < 0.75 and np.mean(err < 1.5) > 0.98
