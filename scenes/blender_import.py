@@ -13,7 +13,8 @@ What it does, in order:
    constraints that map Blender frame f to USD time code f (= source frame index); glTF keyframes
    arrive at frame = time x fps, so the scene fps is set from the file before importing (USD layer
    metadata read through pxr, which Blender bundles; glTF ``asset.extras``), which puts glTF keys on
-   the same frames. Vehicles keep their names (``track_N``), in either format.
+   the same frames. Vehicles keep their names (``track_N``), in either format. USD visibility is
+   keyed onto hide_render/hide_viewport (Blender's USD importer drops animated visibility).
 2. ``--environment`` hides the captured ground and adds a new world: a large asphalt ground plane at
    the captured ground height, a physical sky and a sun.
 3. ``--render PNG`` renders one frame (``--frame``), ``--render-animation DIR`` every frame of the
@@ -122,7 +123,34 @@ def import_scene(path: str | Path, fps: float | None = None):
     if cams:
         scene.camera = cams[0]
         scene["permo_aspect"] = camera_aspect(path, cams[0])
+    if suffix in USD_SUFFIXES:
+        apply_usd_visibility(scene, path)
     return scene
+
+
+def apply_usd_visibility(scene, path: Path) -> int:
+    """Key each vehicle's animated USD visibility as hide_render/hide_viewport (the USD importer
+    ignores animated visibility; glTF hides vehicles by a scale of 0 instead). Needs pxr, which
+    Blender bundles; returns the number of vehicles keyed (0 without pxr)."""
+    try:
+        from pxr import Usd, UsdGeom
+    except ImportError:
+        return 0
+    stage = Usd.Stage.Open(str(path))
+    keyed = 0
+    for prim in stage.Traverse():
+        obj = scene.objects.get(prim.GetName()) if VEHICLE_NAME.match(prim.GetName()) else None
+        attr = UsdGeom.Imageable(prim).GetVisibilityAttr() if obj is not None else None
+        if attr is None or attr.GetNumTimeSamples() == 0:
+            continue
+        for t in attr.GetTimeSamples():
+            hidden = attr.Get(t) == UsdGeom.Tokens.invisible
+            for o in (obj, *obj.children_recursive):
+                o.hide_render = o.hide_viewport = hidden
+                o.keyframe_insert("hide_render", frame=t)
+                o.keyframe_insert("hide_viewport", frame=t)
+        keyed += 1
+    return keyed
 
 
 def camera_aspect(path: Path, cam) -> float:
@@ -261,8 +289,8 @@ def render_animation(scene, out_dir: str | Path) -> Path:
 # ------------------------------------------------------------------------------------------------
 
 def dump_poses(scene, frames: list[int]) -> dict:
-    """Object names and types, the camera's lens, and the 4x4 world matrices (row-major) of every
-    vehicle and of the camera at ``frames``."""
+    """Object names and types, the camera's lens, the 4x4 world matrices (row-major) of every
+    vehicle and of the camera at ``frames``, and whether each vehicle is shown there."""
     out = {"objects": sorted([o.name, o.type] for o in scene.objects),
            "frame_range": [scene.frame_start, scene.frame_end], "fps": scene.render.fps / scene.render.fps_base,
            "vehicles": {}}
@@ -276,6 +304,8 @@ def dump_poses(scene, frames: list[int]) -> dict:
         scene.frame_set(int(f))
         for o in vehicle_objects(scene):
             out["vehicles"].setdefault(o.name, {})[str(int(f))] = [list(map(float, r)) for r in o.matrix_world]
+            shown = not o.hide_render and min(o.matrix_world.to_scale()) > 1e-6  # glTF hides by scale 0
+            out.setdefault("visible", {}).setdefault(o.name, {})[str(int(f))] = bool(shown)
         if cam is not None:
             out["camera"]["matrix_world"][str(int(f))] = [list(map(float, r)) for r in cam.matrix_world]
     return out

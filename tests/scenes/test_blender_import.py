@@ -19,7 +19,7 @@ from scenes.export import export_scene
 pytestmark = [pytest.mark.blender, pytest.mark.slow]
 
 SCRIPT = Path(__file__).resolve().parents[2] / "scenes" / "blender_import.py"
-FRAMES = (7, 16)  # 7 lies between two samples of track 3 (every 2nd frame): interpolation is checked too
+FRAMES = (2, 7, 16)  # 7 lies between two samples of track 3 (every 2nd frame); track 2 starts at 5
 
 
 def run_blender_script(*args: str, timeout: float = 180) -> subprocess.CompletedProcess:
@@ -50,9 +50,14 @@ def _check_vehicle_matrices(dump: dict, usd_path: Path, tracks) -> float:
     stage = Usd.Stage.Open(str(usd_path))
     worst = 0.0
     assert sorted(dump["vehicles"]) == sorted(f"track_{t.track_id}" for t in tracks)
-    for name, by_frame in dump["vehicles"].items():
+    for track in tracks:
+        name = f"track_{track.track_id}"
         for f in FRAMES:
-            got = np.array(by_frame[str(f)])
+            alive = track.frame_indices[0] <= f <= track.frame_indices[-1]
+            assert dump["visible"][name][str(f)] == alive, (name, f)
+            if not alive:  # hidden (glTF: scale 0), its matrix says nothing
+                continue
+            got = np.array(dump["vehicles"][name][str(f)])
             want = usd_world_matrix(stage, f"/World/Vehicles/{name}", f)
             worst = max(worst, float(np.abs(got - want).max()))
             assert np.allclose(got[:3, 3], want[:3, 3], atol=1e-3), (name, f)  # 1 mm
