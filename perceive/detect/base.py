@@ -100,13 +100,15 @@ FAST = DetectorConfig(full_input=(300, 300), tile_columns=0)
 
 DEFAULT = DetectorConfig(full_input=None, full_pixels=300_000, tile_columns=0)
 """One wide whole-image pass at the image's aspect ratio, about 300k input pixels (1008x304 for KITTI):
-it acts as seamless 300x300 tiles at 0.81x scale in a single forward, about 3.4x the cost of FAST
-(~0.25 s on 2 cores). At that budget it found more KITTI Cars than a 300x300 pass plus square tiles
-(see the report of perceive.detect.eval_detect)."""
+it acts as seamless 300x300 tiles at 0.81x scale in a single forward, about 2.6x the time of FAST
+(~0.2 s per KITTI frame on 2 idle cores, inside the 0.25 s budget). On the 10 KITTI frames it found
+12/12 moderate and 19/21 of all Cars (FAST: 7/12 and 12/21), with fewer false positives than TILED.
+"""
 
 TILED = DetectorConfig(full_input=(300, 300), tile_columns=3, tile_side_frac=0.8, tile_span_frac=0.7)
-"""A 300x300 whole-image pass plus three 0.8H square tiles over the central 3/4 of the horizon band
-(4 forwards, 30 px overlap); found as many moderate KITTI Cars as DEFAULT but with about twice the false positives."""
+"""A 300x300 whole-image pass plus three 0.8H square tiles across the central 70% of the width on the
+horizon band (4 forwards, ~30 px overlap, ~3.8x the time of FAST): on the 10 KITTI frames it found as
+many moderate Cars as DEFAULT (12/12), one fewer of all Cars and twice the false positives."""
 
 PRESETS: dict[str, DetectorConfig] = {"default": DEFAULT, "fast": FAST, "tiled": TILED}
 

@@ -12,7 +12,7 @@ def add_detector_args(p: argparse.ArgumentParser, labels_help: str) -> None:
     g.add_argument("--detector", default=DEFAULT_DETECTOR, metavar="NAME",
                    help=f"backend: {', '.join(DETECTOR_NAMES)} (default {DEFAULT_DETECTOR})")
     g.add_argument("--preset", default="default", choices=sorted(PRESETS),
-                   help="ssd-mobilenet pass layout: default (one wide pass, ~0.25 s per KITTI frame), "
+                   help="ssd-mobilenet pass layout: default (one wide pass, ~0.2 s per KITTI frame), "
                         "fast (one 300x300 pass), tiled (300x300 + 3 horizon tiles)")
     g.add_argument("--score-threshold", type=float, default=None, metavar="S",
                    help="keep detections with score >= S (default: the preset's)")
