@@ -1,0 +1,206 @@
+"""Writing labelled samples in the ``permo-synth/1`` layout, in parallel and resumably.
+
+A sample is complete when its ``labels/NNNNNN.json`` exists: every file is written atomically and
+the labels JSON is written last, so an interrupted run leaves only whole files and a resumed run
+(same command) skips the complete samples and redoes the rest. Each sample depends only on
+(seed, index) and the options, never on the worker count or order.
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from perceive.errors import InputError
+from perceive.fsio import ensure_dir, write_bytes_atomic, write_text_atomic
+from perceive.log import get_logger, progress
+from perceive.synth import LAYOUT_VERSION
+from perceive.synth import kitti_export as kx
+from perceive.synth.npzio import write_npz
+from perceive.synth.sample import CameraRig, Sample, ShapeSource, generate_sample, kitti_fields, vehicle_json
+from perceive.types import CameraIntrinsics, PART_NAMES
+
+log = get_logger(__name__)
+
+KITTI_CAM = CameraIntrinsics(fx=721.5377, fy=721.5377, cx=609.5593, cy=172.854, width=1242, height=375)
+"""KITTI object benchmark camera 2 (P2 of the training calib files), 1242 x 375."""
+APOLLO_FULL = CameraIntrinsics(fx=2304.54786556982, fy=2305.875668062, cx=1686.23787612802, cy=1354.98486439791,
+                               width=3384, height=2710)
+"""ApolloScape Camera 5 at full resolution (3384 x 2710)."""
+
+
+def camera_rig(spec: str, apollo_scale: float = 0.25) -> CameraRig:
+    """``kitti``, ``apollo`` (quarter resolution, 846 x 678), ``apollo-full`` or an intrinsics FILE."""
+    from perceive.camera import load_intrinsics_file, scaled
+
+    if spec == "kitti":
+        return CameraRig("kitti", KITTI_CAM, 1.65, 0.0)
+    if spec in ("apollo", "apollo-full"):
+        s = 1.0 if spec == "apollo-full" else apollo_scale
+        cam = APOLLO_FULL if s == 1.0 else scaled(APOLLO_FULL, round(APOLLO_FULL.width * s),
+                                                   round(APOLLO_FULL.height * s))
+        return CameraRig(spec, cam, 1.6, 4.0)
+    p = Path(spec)
+    if not p.exists():
+        raise InputError(f"--camera {spec!r}: not 'kitti', 'apollo', 'apollo-full' or an existing intrinsics file")
+    cam = load_intrinsics_file(p)
+    if cam.dist is not None:
+        raise InputError(f"--camera {spec}: distortion is not rendered; give undistorted intrinsics")
+    return CameraRig(p.stem, cam, 1.65, 0.0)
+
+
+def rig_json(rig: CameraRig) -> dict:
+    c = rig.intrinsics
+    return {"name": rig.name, "fx": c.fx, "fy": c.fy, "cx": c.cx, "cy": c.cy, "width": c.width,
+            "height": c.height, "height_m": rig.height_m, "pitch_deg": rig.pitch_deg}
+
+
+def stem(index: int) -> str:
+    return f"{index:06d}"
+
+
+SAMPLE_FILES = ("image_2/{s}.png", "instance/{s}.png", "part/{s}.png", "dense/{s}.npz", "label_2/{s}.txt",
+                "calib/{s}.txt", "apollo/car_poses/{s}.json", "labels/{s}.json")
+"""Files of one sample (``labels`` last: it marks the sample complete)."""
+
+
+def _png(img: np.ndarray) -> bytes:
+    ok, buf = cv2.imencode(".png", img, [cv2.IMWRITE_PNG_COMPRESSION, 1])
+    if not ok:
+        raise RuntimeError("PNG encoding failed")
+    return buf.tobytes()
+
+
+def write_sample(out: Path, s: Sample, keypoint_names) -> None:
+    st = stem(s.index)
+    cam = s.rig.intrinsics
+    write_bytes_atomic(out / "image_2" / f"{st}.png", _png(cv2.cvtColor(s.rgb, cv2.COLOR_RGB2BGR)))
+    write_bytes_atomic(out / "instance" / f"{st}.png", _png(s.labels.instance))
+    write_bytes_atomic(out / "part" / f"{st}.png", _png(s.labels.part))
+    write_npz(out / "dense" / f"{st}.npz", {"uv": s.labels.uv, "depth": s.labels.depth})
+    write_text_atomic(out / "label_2" / f"{st}.txt", kx.label_text([kitti_fields(v, cam) for v in s.vehicles]))
+    write_text_atomic(out / "calib" / f"{st}.txt", kx.calib_text(cam))
+    vj = [vehicle_json(v, cam, keypoint_names) for v in s.vehicles]
+    cars = [{"car_id": None, "instance_id": d["instance_id"], "pose": d["apollo_pose"], "area": d["visible_px"],
+             "visible_rate": round(1.0 - d["occlusion"], 6), "type": d["type"], "shape_coeffs": d["shape_coeffs"]}
+            for d in vj]
+    write_text_atomic(out / "apollo" / "car_poses" / f"{st}.json", kx.apollo_json(cars))
+    r6 = lambda a: [round(float(x), 6) for x in np.asarray(a).reshape(-1)]  # noqa: E731
+    doc = {
+        "format": LAYOUT_VERSION, "index": s.index, "seed": s.seed, "camera": rig_json(s.rig),
+        "T_world_from_cam": [r6(r) for r in s.T_world_from_cam], "scenario": s.scenario,
+        "road": s.road.to_json(), "environment": s.env.to_json(), "sensor": s.sensor_info,
+        "vehicles": vj, **s.extra,
+    }
+    write_text_atomic(out / "labels" / f"{st}.json", json.dumps(doc, indent=1, sort_keys=True))
+
+
+def is_complete(out: Path, index: int) -> bool:
+    st = stem(index)
+    return all((out / f.format(s=st)).is_file() for f in SAMPLE_FILES)
+
+
+# ----------------------------------------------------------------------------------------------
+# Model and workers
+# ----------------------------------------------------------------------------------------------
+
+
+def default_model_factory():
+    """The project's default deformable vehicle model (``perceive.vehicle_model``)."""
+    try:
+        from perceive.vehicle_model import load_default_model
+    except ImportError as e:
+        raise InputError(f"the vehicle model (perceive.vehicle_model) is not available: {e}") from None
+    return load_default_model()
+
+
+@dataclass(frozen=True)
+class GenConfig:
+    rig: CameraRig
+    seed: int
+    min_vehicles: int = 1
+    max_vehicles: int = 25
+
+
+_W: dict = {}
+
+
+def _init_worker(model_factory, cfg: GenConfig, out: str, cad) -> None:
+    os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
+    cv2.setNumThreads(1)
+    model = model_factory()
+    _W.update(shapes=ShapeSource(model, cad), cfg=cfg, out=Path(out),
+              kp=tuple(getattr(model.template, "keypoint_names", ())))
+
+
+def _make(index: int) -> tuple[int, int, float]:
+    t = time.perf_counter()
+    cfg: GenConfig = _W["cfg"]
+    s = generate_sample(_W["shapes"], cfg.rig, cfg.seed, index, cfg.min_vehicles, cfg.max_vehicles)
+    write_sample(_W["out"], s, _W["kp"])
+    return index, len(s.vehicles), time.perf_counter() - t
+
+
+def manifest(cfg: GenConfig, count: int, model_info: dict, cad: list | None) -> dict:
+    return {
+        "format": LAYOUT_VERSION, "kind": "images", "seed": cfg.seed, "count": count,
+        "camera": rig_json(cfg.rig), "min_vehicles": cfg.min_vehicles, "max_vehicles": cfg.max_vehicles,
+        "model": model_info, "cad_sources": [c[0] for c in cad] if cad else [],
+        "part_names": list(PART_NAMES), "files": {f.split("/")[0] if not f.startswith("apollo") else "apollo/car_poses":
+                                                   f.replace("{s}", "NNNNNN") for f in SAMPLE_FILES},
+    }
+
+
+def _check_manifest(out: Path, m: dict) -> None:
+    p = out / "manifest.json"
+    if not p.exists():
+        return
+    try:
+        old = json.loads(p.read_text())
+    except (OSError, json.JSONDecodeError):
+        raise InputError(f"{p} is unreadable; remove it or choose another --out") from None
+    keys = ("format", "kind", "seed", "camera", "min_vehicles", "max_vehicles", "model", "cad_sources")
+    diff = [k for k in keys if old.get(k) != m.get(k)]
+    if diff:
+        raise InputError(f"{out} holds a dataset made with other options ({', '.join(diff)} differ); "
+                         "use the same options to resume, or another --out")
+
+
+def generate_dataset(out_dir: str | Path, count: int, cfg: GenConfig, workers: int = 2,
+                     model_factory: Callable = default_model_factory, cad=None,
+                     model_info: dict | None = None) -> dict:
+    """Make samples 0..count-1 in ``out_dir`` (skipping complete ones). Returns run statistics."""
+    if count < 1:
+        raise InputError("--count must be at least 1")
+    out = ensure_dir(out_dir)
+    m = manifest(cfg, count, model_info or {}, cad)
+    _check_manifest(out, m)
+    write_text_atomic(out / "manifest.json", json.dumps(m, indent=1, sort_keys=True))
+    todo = [i for i in range(count) if not is_complete(out, i)]
+    skipped = count - len(todo)
+    if skipped:
+        log.info("resuming: %d of %d samples already complete", skipped, count)
+    t0 = time.perf_counter()
+    done: list[tuple[int, int, float]] = []
+    if todo:
+        workers = max(1, min(int(workers), len(todo)))
+        if workers == 1:
+            _init_worker(model_factory, cfg, str(out), cad)
+            for i in progress(todo, total=len(todo), desc="synth", unit="img"):
+                done.append(_make(i))
+        else:
+            ctx = mp.get_context("spawn")
+            with ctx.Pool(workers, initializer=_init_worker, initargs=(model_factory, cfg, str(out), cad)) as pool:
+                for r in progress(pool.imap_unordered(_make, todo), total=len(todo), desc="synth", unit="img"):
+                    done.append(r)
+    wall = time.perf_counter() - t0
+    return {"made": len(done), "skipped": skipped, "wall_s": wall,
+            "sample_s": sorted(d[2] for d in done), "vehicles": sum(d[1] for d in done)}

@@ -1,0 +1,30 @@
+"""Byte-reproducible ``.npz`` writing (numpy's own stamps the current time into the zip entries)."""
+
+from __future__ import annotations
+
+import io
+import zipfile
+from pathlib import Path
+
+import numpy as np
+
+from perceive.fsio import atomic_path
+
+
+def npz_bytes(arrays: dict[str, np.ndarray], level: int = 1) -> bytes:
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_DEFLATED, compresslevel=level) as zf:
+        for name in sorted(arrays):
+            info = zipfile.ZipInfo(name + ".npy", date_time=(1980, 1, 1, 0, 0, 0))
+            info.compress_type = zipfile.ZIP_DEFLATED
+            info.external_attr = 0o644 << 16
+            b = io.BytesIO()
+            np.lib.format.write_array(b, np.ascontiguousarray(arrays[name]), allow_pickle=False)
+            zf.writestr(info, b.getvalue(), compresslevel=level)
+    return buf.getvalue()
+
+
+def write_npz(path: str | Path, arrays: dict[str, np.ndarray]) -> Path:
+    with atomic_path(path) as tmp:
+        tmp.write_bytes(npz_bytes(arrays))
+    return Path(path)
