@@ -1,4 +1,4 @@
-"""``permo scene validate FILE...``: check written scenes and assets (USD, glTF, OpenSCENARIO)."""
+"""``permo scene validate FILE...``: check written scenes and assets (USD, glTF, OpenSCENARIO, KITTI)."""
 
 from __future__ import annotations
 
@@ -12,9 +12,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                        description="Tools for exported traffic scenes.")
     ssub = p.add_subparsers(dest="scene_command", metavar="ACTION")
     ssub.required = True
-    v = ssub.add_parser("validate", help="print validation errors of .usd/.usda/.usdc/.glb/.xosc files",
+    v = ssub.add_parser("validate", help="print validation errors of .usd/.usda/.usdc/.glb/.xosc/.txt files",
                         description="USD: usd-core's UsdValidation with every validator; .glb: structure; "
-                                    ".xosc: the ASAM OpenSCENARIO 1.0 schema. Exit status 1 if any file has errors.")
+                                    ".xosc: the ASAM OpenSCENARIO 1.0 schema; .txt: KITTI tracking lines. "
+                                    "Exit status 1 if any file has errors.")
     v.add_argument("files", nargs="+", metavar="FILE")
     add_verbosity_args(v)
     v.set_defaults(func=run_validate)

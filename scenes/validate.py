@@ -1,5 +1,5 @@
 """Checks of written scene files: USD through usd-core's UsdValidation, OpenSCENARIO against the
-ASAM schema, glTF binaries by parsing their structure."""
+ASAM schema, glTF binaries by parsing their structure, KITTI tracking text by parsing every line."""
 
 from __future__ import annotations
 
@@ -51,7 +51,7 @@ def glb_errors(path: str | os.PathLike) -> list[str]:
 
 
 def validate_file(path: str | os.PathLike) -> list[str]:
-    """Errors of a scene or asset file, by suffix (.usd/.usda/.usdc, .glb, .xosc)."""
+    """Errors of a scene or asset file, by suffix (.usd/.usda/.usdc, .glb, .xosc, .txt)."""
     p = Path(path)
     if not p.is_file():
         raise InputError(f"{p}: no such file")
@@ -67,4 +67,12 @@ def validate_file(path: str | os.PathLike) -> list[str]:
             return validate_xosc(p)
         except ImportError as e:
             raise InputError(f"cannot validate {p}: {e}") from None
-    raise InputError(f"{p}: cannot validate {suffix!r} files (use .usd, .usda, .usdc, .glb or .xosc)")
+    if suffix == ".txt":  # KITTI tracking text: every line must parse
+        from tracking.kitti_tracking_io import read_kitti_tracking
+
+        try:
+            read_kitti_tracking(p)
+        except InputError as e:
+            return [str(e)]
+        return []
+    raise InputError(f"{p}: cannot validate {suffix!r} files (use .usd, .usda, .usdc, .glb, .xosc or .txt)")

@@ -76,6 +76,10 @@ def test_permo_scene_validate(tmp_path, static_scene, capsys):
     assert permo_main(["scene", "validate", str(broken)]) == 1
     assert "MissingDefaultPrim" in capsys.readouterr().out
     assert permo_main(["scene", "validate", str(tmp_path / "missing.usd")]) == 2
+    kitti = export_scene(static_scene, tmp_path / "t.txt")[-1]
+    assert permo_main(["scene", "validate", str(files[2]), str(kitti)]) == 0
+    kitti.write_text("0 1 Car 0\n")
+    assert permo_main(["scene", "validate", str(kitti)]) == 1
 
 
 def test_export_module_lists_formats():
