@@ -95,16 +95,21 @@ def align_folder(folder: str, template, up: str, forward: str, default_type: str
         secs = time.perf_counter() - t0
         full = surface_distance(res.vertices, mesh.faces, cad.vertices, cad.faces, samples=samples)
         keep = ~underbody_faces(res.vertices, mesh.faces, mesh.face_part)
+        outer = surface_distance(res.vertices, mesh.faces, cad.vertices, cad.faces, samples=samples,
+                                 cad_exterior_only=True)
         ext = surface_distance(res.vertices, mesh.faces, cad.vertices, cad.faces, samples=samples,
                                mesh_face_mask=keep)
         st = {"name": cad.name, "type": vehicle_type_of(cad, default_type), "seconds": round(secs, 2),
               "flipped_faces": res.flipped_faces, **full.as_dict(),
               "mesh_to_cad_mean_m_no_underbody": ext.mesh_to_cad_mean,
               "mesh_to_cad_p95_m_no_underbody": ext.mesh_to_cad_p95,
+              "cad_to_mesh_mean_m_exterior": outer.cad_to_mesh_mean,
+              "cad_to_mesh_p95_m_exterior": outer.cad_to_mesh_p95,
               "dimensions_lwh_m": [float(x) for x in cad.dimensions_lwh]}
-        log.info("%-28s %5.1fs  CAD->aligned mean %5.1f p95 %5.1f mm | aligned->CAD mean %5.1f p95 %5.1f mm "
-                 "(no underbody %5.1f / %5.1f) | symmetric mean %5.1f mm", cad.name, secs,
-                 1000 * full.cad_to_mesh_mean, 1000 * full.cad_to_mesh_p95, 1000 * full.mesh_to_cad_mean,
+        log.info("%-24s %5.1fs  CAD->aligned mean %5.1f p95 %5.1f mm (exterior %5.1f / %5.1f) | aligned->CAD "
+                 "mean %5.1f p95 %5.1f mm (no underbody %5.1f / %5.1f) | symmetric mean %5.1f mm", cad.name, secs,
+                 1000 * full.cad_to_mesh_mean, 1000 * full.cad_to_mesh_p95, 1000 * outer.cad_to_mesh_mean,
+                 1000 * outer.cad_to_mesh_p95, 1000 * full.mesh_to_cad_mean,
                  1000 * full.mesh_to_cad_p95, 1000 * ext.mesh_to_cad_mean, 1000 * ext.mesh_to_cad_p95,
                  1000 * full.symmetric_mean)
         names.append(cad.name)
@@ -115,10 +120,41 @@ def align_folder(folder: str, template, up: str, forward: str, default_type: str
     return AlignedSet(names, types, np.stack(verts), stats, cads)
 
 
+def align_folder_cached(args, template) -> AlignedSet:
+    """:func:`align_folder`, reusing ``args.cache`` (an .npz of aligned shapes) when it matches the
+    folder's files, the template and the options; the cache is (re)written atomically otherwise."""
+    from perceive.fsio import atomic_path
+    from perceive.vehicle_model.cad_io import find_cad_files, load_cad
+
+    key = json.dumps({"files": [f.name for f in find_cad_files(args.cad)], "template": template.fingerprint(),
+                      "up": args.up, "forward": args.forward, "symmetric": not args.no_symmetric,
+                      "default_type": args.default_type}, sort_keys=True)
+    if args.cache and Path(args.cache).is_file():
+        try:
+            with np.load(args.cache, allow_pickle=False) as z:
+                if str(z["key"]) == key:
+                    stats = json.loads(str(z["stats"]))
+                    cads = [load_cad(f, up=args.up, forward=args.forward) for f in find_cad_files(args.cad)]
+                    log.info("reusing the aligned shapes in %s", args.cache)
+                    return AlignedSet([c.name for c in cads], [st["type"] for st in stats],
+                                      np.asarray(z["vertices"], np.float64), stats, cads)
+                log.info("cache %s was made for other inputs; aligning again", args.cache)
+        except (OSError, KeyError, ValueError) as e:
+            log.warning("cannot read cache %s (%s); aligning again", args.cache, e)
+    aligned = align_folder(args.cad, template, args.up, args.forward, args.default_type,
+                           symmetric=not args.no_symmetric)
+    if args.cache:
+        with atomic_path(args.cache) as tmp, open(tmp, "wb") as fh:
+            np.savez_compressed(fh, key=np.array(key), vertices=aligned.vertices.astype(np.float32),
+                                stats=np.array(json.dumps(aligned.stats)))
+    return aligned
+
+
 def alignment_summary(stats: list[dict]) -> dict:
     """Mean over meshes of each distance, the worst mesh, in millimetres."""
     keys = ["cad_to_mesh_mean_m", "cad_to_mesh_p95_m", "mesh_to_cad_mean_m", "mesh_to_cad_p95_m",
-            "symmetric_mean_m", "mesh_to_cad_mean_m_no_underbody", "mesh_to_cad_p95_m_no_underbody"]
+            "symmetric_mean_m", "mesh_to_cad_mean_m_no_underbody", "mesh_to_cad_p95_m_no_underbody",
+            "cad_to_mesh_mean_m_exterior", "cad_to_mesh_p95_m_exterior"]
     out: dict = {"meshes": len(stats)}
     for k in keys:
         vals = np.array([s[k] for s in stats])
@@ -198,6 +234,8 @@ def _common(p: argparse.ArgumentParser) -> None:
                    help="template resolution preset (default: default)")
     p.add_argument("--no-symmetric", action="store_true", help="do not symmetrise the aligned shapes")
     p.add_argument("--report", metavar="FILE", help="write the statistics as JSON")
+    p.add_argument("--cache", metavar="FILE",
+                   help="aligned shapes (.npz): reused when made from the same files and options, else written")
     p.add_argument("--json", action="store_true", help="print the statistics as JSON on stdout")
     add_verbosity_args(p)
 
@@ -247,6 +285,8 @@ def _summary_lines(summ: dict) -> list[str]:
         f"CAD->aligned   mean {s['cad_to_mesh_mean_m']['mean_mm']:.1f} mm (worst {s['cad_to_mesh_mean_m']['worst_mm']:.1f}, "
         f"{s['cad_to_mesh_mean_m']['worst']}), p95 {s['cad_to_mesh_p95_m']['mean_mm']:.1f} mm "
         f"(worst {s['cad_to_mesh_p95_m']['worst_mm']:.1f})",
+        f"CAD->aligned, exterior CAD surface only: mean {s['cad_to_mesh_mean_m_exterior']['mean_mm']:.1f} mm "
+        f"(worst {s['cad_to_mesh_mean_m_exterior']['worst_mm']:.1f}), p95 {s['cad_to_mesh_p95_m_exterior']['mean_mm']:.1f} mm",
         f"aligned->CAD   mean {s['mesh_to_cad_mean_m']['mean_mm']:.1f} mm (worst {s['mesh_to_cad_mean_m']['worst_mm']:.1f}, "
         f"{s['mesh_to_cad_mean_m']['worst']}), p95 {s['mesh_to_cad_p95_m']['mean_mm']:.1f} mm "
         f"(worst {s['mesh_to_cad_p95_m']['worst_mm']:.1f})",
@@ -272,8 +312,7 @@ def run_build(args: argparse.Namespace) -> int:
     if args.holdout < 0:
         raise InputError("--holdout must be >= 0")
     template = _template(args.template)
-    aligned = align_folder(args.cad, template, args.up, args.forward, args.default_type,
-                           symmetric=not args.no_symmetric)
+    aligned = align_folder_cached(args, template)
     n = len(aligned.names)
     held = holdout_indices(n, args.holdout) if args.holdout else np.zeros(0, dtype=int)
     train = np.setdiff1d(np.arange(n), held)
@@ -304,8 +343,7 @@ def run_build(args: argparse.Namespace) -> int:
 def run_eval(args: argparse.Namespace) -> int:
     _check_common(args)
     template = _template(args.template)
-    aligned = align_folder(args.cad, template, args.up, args.forward, args.default_type,
-                           symmetric=not args.no_symmetric)
+    aligned = align_folder_cached(args, template)
     n = len(aligned.names)
     k = args.leave_out
     if k < 1 or n - k < 3:

@@ -184,6 +184,47 @@ class SurfaceQuery:
         return out_q, out_d, out_f, out_b
 
 
+def view_directions() -> np.ndarray:
+    """(17, 3) unit directions towards a viewer: the faces, edges and corners of a cube at or above the
+    horizon (a car on the road is never seen from below the ground)."""
+    g = np.array([[i, j, k] for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (0, 1) if (i, j, k) != (0, 0, 0)],
+                 dtype=np.float64)
+    return g / np.linalg.norm(g, axis=1, keepdims=True)
+
+
+def exterior_mask(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray, pixel: float = 0.015,
+                  tol: float = 0.02, dense: int = 200000, seed: int = 0) -> np.ndarray:
+    """(N,) bool: surface points of a mesh that are visible from outside it, at or above the horizon.
+
+    Orthographic z-buffers of a dense area sample of the mesh from the 17 directions of
+    :func:`view_directions` (pixel ``pixel`` metres); a point is exterior when it is within ``tol``
+    of the front-most surface of its pixel in at least one view. CAD car models often hold interior
+    geometry (seats, dashboard, inner panels, wheel-well boxes, a transmission tunnel) and no floor, so
+    that from below all of it shows; an exterior template shell cannot and should not follow it.
+    The underbody is left out too (it is never seen from above the ground).
+    """
+    rng = np.random.default_rng(seed)
+    pts = np.asarray(points, dtype=np.float64)
+    cloud, _, _ = sample_surface(np.asarray(vertices, float), np.asarray(faces, np.int64), dense, rng)
+    cloud = np.concatenate([cloud, pts])
+    visible = np.zeros(len(pts), dtype=bool)
+    for d in view_directions():
+        a = np.cross(d, [0.0, 0.0, 1.0] if abs(d[2]) < 0.9 else [1.0, 0.0, 0.0])
+        a /= np.linalg.norm(a)
+        b = np.cross(d, a)
+        uv = np.floor(np.stack([cloud @ a, cloud @ b], axis=1) / pixel).astype(np.int64)
+        uv -= uv.min(axis=0)
+        w = int(uv[:, 1].max()) + 1
+        key = uv[:, 0] * w + uv[:, 1]
+        depth = cloud @ d
+        uniq, inv = np.unique(key, return_inverse=True)
+        zbuf = np.full(len(uniq), -np.inf)
+        np.maximum.at(zbuf, inv, depth)
+        q = inv[len(cloud) - len(pts):]
+        visible |= depth[len(cloud) - len(pts):] >= zbuf[q] - tol
+    return visible
+
+
 @dataclass(frozen=True)
 class SurfaceStats:
     """Surface distance between an aligned template and its CAD mesh, metres."""
@@ -211,7 +252,7 @@ class SurfaceStats:
 
 def surface_distance(verts_mesh: np.ndarray, faces_mesh: np.ndarray, verts_cad: np.ndarray, faces_cad: np.ndarray,
                      samples: int = 20000, seed: int = 0, cad_query: SurfaceQuery | None = None,
-                     mesh_face_mask: np.ndarray | None = None) -> SurfaceStats:
+                     mesh_face_mask: np.ndarray | None = None, cad_exterior_only: bool = False) -> SurfaceStats:
     """Directed surface distances both ways from ``samples`` area-uniform points per surface.
 
     ``mesh_face_mask`` (F,) bool restricts the mesh -> CAD samples to those faces (e.g. to leave
@@ -224,6 +265,8 @@ def surface_distance(verts_mesh: np.ndarray, faces_mesh: np.ndarray, verts_cad: 
     qm = SurfaceQuery(verts_mesh, faces_mesh, spacing=0.02)
     qc = cad_query if cad_query is not None else SurfaceQuery(verts_cad, faces_cad, spacing=0.02)
     pc, _, _ = sample_surface(np.asarray(verts_cad, float), np.asarray(faces_cad), samples, rng)
+    if cad_exterior_only:
+        pc = pc[exterior_mask(pc, verts_cad, faces_cad, seed=seed)]
     sampled = faces_mesh if mesh_face_mask is None else faces_mesh[np.asarray(mesh_face_mask, bool)]
     pm, _, _ = sample_surface(verts_mesh, sampled, samples, rng)
     d_cm = qm.closest(pc, k=12)[1]
@@ -352,10 +395,12 @@ class AlignOptions:
     reverse_weight: float = 1.0
     """Weight of the CAD -> template term relative to the template -> CAD term (per point, rescaled
     so both directions count as much in total)."""
-    contact_height: float = 0.02
+    contact_height: float = 0.04
     """CAD points this close to the lowest point are tyre contact patches (wheel initialisation), metres."""
     wheel_margin: float = 1.35
     """CAD points within this factor of the wheel radius around the template wheel feed its ICP."""
+    exterior_only: bool = True
+    """Fit only the CAD surface visible from outside (:func:`exterior_mask`), not interior geometry."""
     symmetric: bool = True
     """Average the result with its mirror image (needs the template's mirror map)."""
     seed: int = 0
@@ -505,6 +550,31 @@ def _nicp_body(V0: np.ndarray, faces: np.ndarray, body_vid: np.ndarray, body_fac
     return full
 
 
+def tyre_contacts(vertices: np.ndarray, faces: np.ndarray, height: float, rng: np.random.Generator,
+                  samples: int = 60000, min_points: int = 5) -> dict[tuple[int, int], np.ndarray]:
+    """Tyre contact points of a CAD car, by quadrant ((sign x, sign y) -> (3,) x, y, z at the ground).
+
+    The surface below ``height`` above the lowest point is cut into the four quadrants; the middle of
+    each cut (between its 5th and 95th percentiles) lies below the axle. The two wheels of an axle
+    share their x (the mean of both sides where both were found). Quadrants with fewer than
+    ``min_points`` samples are left out.
+    """
+    pts, _, _ = sample_surface(vertices, faces, samples, rng)
+    z0 = float(vertices[:, 2].min())
+    g = pts[pts[:, 2] < z0 + height]
+    found: dict[tuple[int, int], np.ndarray] = {}
+    for sx in (1, -1):
+        for sy in (1, -1):
+            q = g[(np.sign(g[:, 0]) == sx) & (np.sign(g[:, 1]) == sy)]
+            if len(q) >= min_points:
+                mid = 0.5 * (np.percentile(q[:, :2], 5, axis=0) + np.percentile(q[:, :2], 95, axis=0))
+                found[(sx, sy)] = np.array([mid[0], mid[1], z0])
+        if (sx, 1) in found and (sx, -1) in found:
+            x = 0.5 * (found[(sx, 1)][0] + found[(sx, -1)][0])
+            found[(sx, 1)][0] = found[(sx, -1)][0] = x
+    return found
+
+
 def align_template_to_cad(template, cad, mirror: np.ndarray | None = None,
                           options: AlignOptions | None = None) -> AlignResult:
     """Deform the template's vertices onto a CAD mesh (both in the vehicle frame).
@@ -529,6 +599,9 @@ def align_template_to_cad(template, cad, mirror: np.ndarray | None = None,
 
     cadq = SurfaceQuery(Vc, Fc, spacing=0.03)
     cad_pts, cfi, _ = sample_surface(Vc, Fc, opts.cad_samples, rng)
+    if opts.exterior_only:
+        ext = exterior_mask(cad_pts, Vc, Fc, seed=opts.seed)
+        cad_pts, cfi = cad_pts[ext], cfi[ext]
     cad_nrm = cadq.face_normals[cfi]
     cad_tree = cKDTree(cad_pts)
 
@@ -546,7 +619,7 @@ def align_template_to_cad(template, cad, mirror: np.ndarray | None = None,
     # 2. wheels: rigid + scale ICP each, on area samples of the template wheel's surface, started
     # from the CAD's tyre contact patch in the wheel's quadrant (the lowest CAD points)
     V2 = V1.copy()
-    ground = cad_pts[cad_pts[:, 2] < lo_c[2] + opts.contact_height]
+    contact = tyre_contacts(Vc, Fc, opts.contact_height, rng)
     wheel_scales: dict[str, float] = {}
     for pid in WHEEL_PART_IDS:
         wf = F[part == pid]
@@ -555,11 +628,8 @@ def align_template_to_cad(template, cad, mirror: np.ndarray | None = None,
             continue
         W = V1[vids]
         c = W.mean(0)
-        quad = ground[(np.sign(ground[:, 0]) == np.sign(c[0])) & (np.sign(ground[:, 1]) == np.sign(c[1]))]
-        if len(quad) >= 5:
-            target = np.array([0.5 * (np.percentile(quad[:, 0], 5) + np.percentile(quad[:, 0], 95)),
-                               0.5 * (np.percentile(quad[:, 1], 5) + np.percentile(quad[:, 1], 95)),
-                               lo_c[2]])
+        target = contact.get((int(np.sign(c[0])), int(np.sign(c[1]))))
+        if target is not None:
             shift = target - np.array([c[0], c[1], W[:, 2].min()])
             W = W + shift
             c = c + shift
