@@ -3,8 +3,8 @@ layer, opened in Blender (bpy) and rendered in a new environment (asphalt, sky, 
 
     .venv/bin/python docs/images/make_blender_scene.py [--out docs/images/blender_scene.png]
 
-Vehicles use the project's template mesh with its prior atlas (paint recoloured per vehicle) when
-perceive.vehicle_model is available, else the toy car of the test fixtures. Until the capture
+Vehicles are the shipped vehicle model's type-mean shapes with its prior atlas (paint recoloured per
+vehicle) when perceive.vehicle_model is available, else the toy car of the test fixtures. Until the capture
 pipeline runs end to end the trajectories are scripted, not captured.
 """
 
@@ -37,31 +37,37 @@ from scenes.export import export_scene
 PAINT = [(150, 20, 24), (30, 70, 150), (210, 210, 205), (40, 40, 44), (200, 150, 30)]
 
 
-def vehicle_looks():
-    """(mesh, [texture per paint colour]) from the template if available, else the toy car."""
+def vehicle_looks(n: int):
+    """n (mesh, texture, type) looks: the shipped model's type-mean shapes with the prior atlas
+    (paint recoloured) when perceive.vehicle_model is available, else the toy car of the fixtures."""
+    types = ["notchback", "suv", "hatchback", "van", "pickup", "mpv", "coupe"]
     try:
-        from perceive.vehicle_model.model import build_template
+        from perceive.vehicle_model import load_default_model
 
-        t = build_template()
-        grey = np.all(np.abs(t.prior_atlas.astype(int) - (150, 152, 158)) < 4, axis=-1)
-        textures = []
-        for rgb in PAINT:
-            atlas = t.prior_atlas.copy()
-            atlas[grey] = rgb
-            textures.append(VehicleTexture(atlas=atlas, confidence=np.ones(grey.shape, np.float32),
-                                           source=np.ones(grey.shape, np.uint8)))
-        return t.mesh, textures
+        model = load_default_model()
+        prior = model.template.prior_atlas
+        grey = np.all(np.abs(prior.astype(int) - (150, 152, 158)) < 4, axis=-1)  # the prior's paint texels
+        looks = []
+        for i in range(n):
+            atlas = prior.copy()
+            atlas[grey] = PAINT[i % len(PAINT)]
+            tex = VehicleTexture(atlas=atlas, confidence=np.ones(grey.shape, np.float32),
+                                 source=np.ones(grey.shape, np.uint8))
+            vtype = types[i % len(types)]
+            looks.append((model.mesh(model.type_mean_coeffs(vtype)), tex, vtype))
+        return looks
     except ImportError:
-        return toy_car_mesh(), [toy_car_texture(rgb) for rgb in PAINT]
+        return [(toy_car_mesh(), toy_car_texture(PAINT[i % len(PAINT)]), "suv") for i in range(n)]
 
 
 def scripted_scene() -> TrafficScene:
-    mesh, tex = vehicle_looks()
     fps, frames = 10.0, np.arange(40)
-    lwh = np.ptp(np.asarray(mesh.vertices, np.float64), axis=0)
+    looks = vehicle_looks(5)
 
     def dress(track, i):
-        return replace(track, mesh=mesh, texture=tex[i], dimensions_lwh=lwh)
+        mesh, tex, vtype = looks[i]
+        lwh = np.ptp(np.asarray(mesh.vertices, np.float64), axis=0)
+        return replace(track, mesh=mesh, texture=tex, dimensions_lwh=lwh, vehicle_type=vtype)
 
     tracks = (
         dress(straight_track(1, frames, fps, start_xy=(11.0, 0.0), speed=6.0), 0),  # lead car, our lane
