@@ -1,7 +1,7 @@
 """The deformable vehicle model: template (topology, parts, UV atlas, mirror map, keypoints) plus
 the PCA shape basis, and the shipped default (``perceive/data/vehicle_model_v1.npz``).
 
-The template is rebuilt from code (deterministic, ~0.5 s, cached); the basis file stores the
+The template is rebuilt from code (deterministic, under a second, cached); the basis file stores the
 template's fingerprint (vertex and face counts, a hash of faces and parts) so a basis built for
 another template resolution or an older template is refused with a clear message.
 """

@@ -36,8 +36,14 @@ FINE       62 x 28 x 26, 48-gon   8738      17456     1024
 =========  =====================  ========  ========  ======
 
 (body ``(NX+1)(NY+1)(NZ+1) - (NX-1)(NY-1)(NZ-1)`` vertices, ``4 (NX NY + NY NZ + NZ NX)``
-triangles; each wheel ``3 n + 2`` vertices and ``6 n`` triangles). DEFAULT is sized so one
-pose+shape energy evaluation over all vertices stays well under a millisecond on a CPU.
+triangles; each wheel ``3 n + 2`` vertices and ``6 n`` triangles). DEFAULT is sized for fitting
+on a CPU (a few thousand vertices: a PCA shape is one (V*3 x r) product, ~0.1 ms); FINE is for
+renders that need smoother silhouettes.
+
+Known limitation: behind the rear doors the greenhouse band joins belt points pinned above the
+rear arch to a rear-window edge further forward; on steep-pillar shapes (notchbacks, pickups) a
+few of those thin faces (mean 9, at most 38 of the 1612 side triangles on the library) flip in
+side view, a shallow crease inside the rear quarter (the part labels there stay right).
 """
 
 from __future__ import annotations
