@@ -20,6 +20,10 @@ from perceive.types import PART_NAMES
 PAINT, GLASS, HEADLIGHT, TAILLIGHT, TYRE, RIM, TRIM, PLATE = range(8)
 MATERIAL_NAMES = ("paint", "glass", "headlight", "taillight", "tyre", "rim", "trim", "plate")
 
+MATERIAL_FROM_NAME = {"paint": PAINT, "glass": GLASS, "headlight": HEADLIGHT, "taillight": TAILLIGHT, "tyre": TYRE,
+                      "rim": RIM, "trim": TRIM, "grille": TRIM, "chassis": TRIM, "plate": PLATE}
+"""Material classes of the vehicle model's per-face prior materials (``template.MATERIAL_NAMES``)."""
+
 _PID = {n: i for i, n in enumerate(PART_NAMES)}
 
 # Typical car paint colours (sRGB) and how often they occur (white, black, grey and silver dominate).

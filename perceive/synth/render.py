@@ -201,9 +201,14 @@ def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
 class TemplateLook:
     """Per-model, per-process cache of the template atlas as linear colour, materials and detail."""
 
-    def __init__(self, prior_atlas: np.ndarray, atlas_part: np.ndarray):
+    def __init__(self, prior_atlas: np.ndarray, atlas_part: np.ndarray, face_material: np.ndarray | None = None,
+                 material_names: tuple[str, ...] | None = None):
         self.prior_lin = appm.srgb_to_linear(prior_atlas)
         self.materials = appm.material_atlas(prior_atlas, atlas_part)
+        self.face_material = None
+        if face_material is not None and material_names is not None:
+            lut = np.array([appm.MATERIAL_FROM_NAME.get(n, appm.TRIM) for n in material_names], np.uint8)
+            self.face_material = lut[np.asarray(face_material)]
         self.detail = appm.paint_detail(prior_atlas, self.materials)
         self.h, self.w = self.materials.shape
 
@@ -378,6 +383,9 @@ def shade(geo: SceneGeometry, hits: _Hits, labels: LabelMaps, look: TemplateLook
         pv = hits.pix[hits.veh]
         uvv = labels.uv.reshape(-1, 2)[pv].astype(np.float64)
         prior, mats, det = look.sample(uvv)
+        if look.face_material is not None:
+            lf_all = tri - np.asarray(geo.f_off, np.int64)[vi]
+            mats = look.face_material[lf_all]
         albedo = np.empty((len(pv), 3), np.float32)
         emit = np.zeros((len(pv), 3), np.float32)
         nrm = np.empty((len(pv), 3))

@@ -64,7 +64,13 @@ class ShapeSource:
         self.model = model
         self.cad = cad_vertices or []
         t = model.template
-        self.look = TemplateLook(t.prior_atlas, t.atlas_part)
+        names = None
+        if getattr(t, "face_material", None) is not None:
+            try:
+                from perceive.vehicle_model.template import MATERIAL_NAMES as names
+            except ImportError:
+                names = None
+        self.look = TemplateLook(t.prior_atlas, t.atlas_part, getattr(t, "face_material", None), names)
 
     def sample(self, rng: np.random.Generator, night: bool) -> VehicleSpec:
         app = appm.sample_appearance(rng, night)
@@ -161,6 +167,21 @@ def _full_silhouette(mesh_cam: np.ndarray, faces: np.ndarray, cam: CameraIntrins
     return float(len(rr)) / s**2, float(inside.sum()) / s**2
 
 
+def pose_in_view(spec: VehicleSpec, p: lay.Placement, Tcw: np.ndarray, cam: CameraIntrinsics):
+    """(T_world_from_vehicle, T_cam_from_vehicle) of a placed vehicle, or None when it is behind or too
+    close to the camera plane (< 0.5 m) or projects entirely outside the image."""
+    Tw = make_T(rot_z(p.yaw), [p.x, p.y, 0.0])
+    Tc = Tcw @ Tw
+    vc = transform_points(Tc, spec.mesh.vertices)
+    if vc[:, 2].min() < 0.5:
+        return None
+    uvp = vc[:, :2] / vc[:, 2:3] * [cam.fx, cam.fy] + [cam.cx, cam.cy]
+    if uvp[:, 0].max() < 0 or uvp[:, 0].min() > cam.width - 1 or uvp[:, 1].max() < 0 \
+            or uvp[:, 1].min() > cam.height - 1:
+        return None
+    return Tw, Tc
+
+
 def generate_sample(shapes: ShapeSource, rig: CameraRig, seed: int, index: int,
                     min_vehicles: int = 1, max_vehicles: int = 25) -> Sample:
     """Sample, render and annotate image ``index`` of the dataset with seed ``seed``."""
@@ -186,17 +207,22 @@ def generate_sample(shapes: ShapeSource, rig: CameraRig, seed: int, index: int,
         if len(vehicles) >= n_target:
             break
         spec = specs[p.extra["index"]]
-        Tw = make_T(rot_z(p.yaw), [p.x, p.y, 0.0])
-        Tc = Tcw @ Tw
-        vc = transform_points(Tc, spec.mesh.vertices)
-        if vc[:, 2].min() < 0.5:  # too close to (or behind) the camera plane
-            continue
-        uvp = vc[:, :2] / vc[:, 2:3] * [cam.fx, cam.fy] + [cam.cx, cam.cy]
-        if uvp[:, 0].max() < 0 or uvp[:, 0].min() > cam.width - 1 or uvp[:, 1].max() < 0 \
-                or uvp[:, 1].min() > cam.height - 1:
-            continue
-        vehicles.append((spec, p, Tw, Tc))
+        posed = pose_in_view(spec, p, Tcw, cam)
+        if posed is not None:
+            vehicles.append((spec, p, *posed))
     bg = bgm.build_background(rng, road, -20.0, 320.0)
+    rgb, labels, out, sinfo = render_annotated(shapes, rig, vehicles, Twc, bg, env, road, rng)
+    return Sample(index=index, seed=seed, rig=rig, rgb=rgb, labels=labels, vehicles=out, T_world_from_cam=Twc,
+                  road=road, scenario=scenario, env=env, sensor_info=sinfo)
+
+
+def render_annotated(shapes: ShapeSource, rig: CameraRig, vehicles: list, Twc: np.ndarray, bg, env, road,
+                     rng: np.random.Generator):
+    """Render posed vehicles ``[(spec, placement, T_world_from_vehicle, T_cam_from_vehicle), ...]`` in
+    the background; returns (rgb, labels, [VehicleLabel], sensor info). Vehicles with no visible
+    pixel are dropped; ``VehicleLabel.placement.extra['index']`` keeps the caller's index."""
+    cam = rig.intrinsics
+    Tcw = invert_T(Twc)
     bg_cam = transform_points(Tcw, bg.vertices)
     rv = [RenderVehicle(mesh=s.mesh, T_cam_from_vehicle=Tc, appearance=s.appearance) for s, _, _, Tc in vehicles]
     geo = SceneGeometry(cam, rv, bg_cam, bg.faces)
@@ -240,8 +266,7 @@ def generate_sample(shapes: ShapeSource, rig: CameraRig, seed: int, index: int,
             instance_id=new_id, spec=spec, T_cam_from_vehicle=Tc, T_world_from_vehicle=Tw, placement=p,
             visible_px=vis, full_px=full_px, in_image_px=in_px, box_visible=box_vis, box_full=box_full,
             box_lo=vv.min(0), box_hi=vv.max(0), keypoints_3d=kp3, keypoints_2d=kp2, keypoints_visible=kvis))
-    return Sample(index=index, seed=seed, rig=rig, rgb=rgb, labels=labels, vehicles=out, T_world_from_cam=Twc,
-                  road=road, scenario=scenario, env=env, sensor_info=sinfo)
+    return rgb, labels, out, sinfo
 
 
 # ----------------------------------------------------------------------------------------------

@@ -1,0 +1,335 @@
+"""Synthetic traffic clips: vehicles on kinematic-bicycle trajectories, optional moving ego camera.
+
+Each agent follows a path (lane centre line, a lane change, a turn at the crossing road) with a
+pure-pursuit steering controller and a speed controller (desired speed, car following, stopping at
+the stop line while the light is red), integrated with the kinematic bicycle model::
+
+    x' = v cos(yaw), y' = v sin(yaw), yaw' = v tan(delta) / wheelbase, v' = a
+    |delta| <= 0.55 rad, |delta'| <= 0.8 rad/s, -6 <= a <= 2.5 m/s^2
+
+Parked cars stay put. The simulation is fully determined by the seed; frames are then rendered
+like single images (same layout, one sample per frame) and encoded to ``video.mp4`` (H.264).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from perceive.errors import InputError
+from perceive.fsio import atomic_path, ensure_dir, write_text_atomic
+from perceive.geometry import invert_T
+from perceive.log import get_logger, progress
+from perceive.synth import LAYOUT_VERSION
+from perceive.synth import background as bgm
+from perceive.synth import kitti_export as kx
+from perceive.synth import layout as lay
+from perceive.synth.dataset import (CameraRig, camera_rig, default_model_factory, is_complete, rig_json, stem,
+                                    write_sample)
+from perceive.synth.sample import (Sample, ShapeSource, T_world_from_cam, kitti_fields, pose_in_view,
+                                   render_annotated, sample_rng)
+
+log = get_logger(__name__)
+
+MAX_STEER = 0.55
+MAX_STEER_RATE = 0.8
+A_MIN, A_MAX = -6.0, 2.5
+SUBSTEPS = 4
+
+
+@dataclass
+class Agent:
+    spec: object
+    path: np.ndarray
+    """(P, 2) dense polyline the agent follows (world x, y)."""
+    x: float
+    y: float
+    yaw: float
+    v: float
+    v_des: float
+    wheelbase: float
+    parked: bool = False
+    stops_at: float | None = None
+    """x of the stop line this agent obeys (ego-direction lanes), or None."""
+    delta: float = 0.0
+    history: list = field(default_factory=list)
+
+
+def _lane_path(y0: float, x0: float, x1: float, direction: int, change_at: float | None = None,
+               y1: float | None = None) -> np.ndarray:
+    xs = np.arange(x0, x1, 0.5) if direction > 0 else np.arange(x1, x0, -0.5)
+    ys = np.full(len(xs), y0)
+    if change_at is not None and y1 is not None:
+        s = 1 / (1 + np.exp(-(xs - change_at) * direction / 4.0))
+        ys = y0 + (y1 - y0) * s
+    return np.stack([xs, ys], 1)
+
+
+def _turn_path(y_lane: float, x_turn: float, y_out_dir: int, radius: float, x_start: float) -> np.ndarray:
+    """Straight along +x in lane y_lane until x_turn, a quarter circle, then straight along +/-y."""
+    a = np.stack([np.arange(x_start, x_turn, 0.5), np.full(int(np.ceil((x_turn - x_start) / 0.5)), y_lane)], 1)
+    th = np.linspace(0, np.pi / 2, 30)
+    cy = y_lane + y_out_dir * radius
+    arc = np.stack([x_turn + radius * np.sin(th), cy - y_out_dir * radius * np.cos(th)], 1)
+    end = arc[-1]
+    b = np.stack([np.full(120, end[0]), end[1] + y_out_dir * np.arange(0.5, 60.5, 0.5)], 1)
+    return np.concatenate([a, arc, b])
+
+
+def pure_pursuit(ag: Agent, lookahead: float) -> float:
+    d = np.hypot(ag.path[:, 0] - ag.x, ag.path[:, 1] - ag.y)
+    i = int(np.argmin(d))
+    ahead = ag.path[i:]
+    dist = np.hypot(ahead[:, 0] - ag.x, ahead[:, 1] - ag.y)
+    j = int(np.argmax(dist >= lookahead)) if np.any(dist >= lookahead) else len(ahead) - 1
+    tx, ty = ahead[j]
+    alpha = np.arctan2(ty - ag.y, tx - ag.x) - ag.yaw
+    alpha = (alpha + np.pi) % (2 * np.pi) - np.pi
+    return float(np.arctan2(2 * ag.wheelbase * np.sin(alpha), max(lookahead, 1e-3)))
+
+
+def step(agents: list[Agent], dt: float, t: float, red: bool) -> None:
+    """Advance every agent by dt (sub-stepped)."""
+    h = dt / SUBSTEPS
+    for _ in range(SUBSTEPS):
+        pos = np.array([[a.x, a.y] for a in agents])
+        for k, ag in enumerate(agents):
+            if ag.parked:
+                continue
+            # Leader: nearest agent ahead within 1.6 m laterally.
+            c, s = np.cos(ag.yaw), np.sin(ag.yaw)
+            rel = pos - [ag.x, ag.y]
+            fwd = rel @ [c, s]
+            lat = rel @ [-s, c]
+            m = (fwd > 0.5) & (np.abs(lat) < 1.6)
+            m[k] = False
+            gap = float(fwd[m].min()) - ag.spec.dims[0] if m.any() else np.inf
+            v_target = ag.v_des
+            if np.isfinite(gap):
+                v_target = min(v_target, max(0.0, (gap - 2.0) / 1.5))
+            if red and ag.stops_at is not None:
+                dx = ag.stops_at - (ag.x + ag.spec.dims[0] / 2)
+                if -0.5 < dx < 40:
+                    v_target = min(v_target, max(0.0, np.sqrt(max(0.0, 2 * 3.0 * (dx - 0.5)))))
+            a = float(np.clip(1.2 * (v_target - ag.v), A_MIN, A_MAX))
+            look = max(4.0, 1.0 * ag.v)
+            d_target = float(np.clip(pure_pursuit(ag, look), -MAX_STEER, MAX_STEER))
+            ag.delta += float(np.clip(d_target - ag.delta, -MAX_STEER_RATE * h, MAX_STEER_RATE * h))
+            ag.x += ag.v * np.cos(ag.yaw) * h
+            ag.y += ag.v * np.sin(ag.yaw) * h
+            ag.yaw += ag.v * np.tan(ag.delta) / ag.wheelbase * h
+            ag.v = max(0.0, ag.v + a * h)
+
+
+def simulate(rng: np.random.Generator, shapes: ShapeSource, frames: int, fps: float, ego_motion: bool):
+    """Road, agents (with per-frame states), ego states and the light phase for a whole clip."""
+    road = lay.sample_road(rng, "intersection")
+    if road.cross_x is None:
+        road = lay.Road(**{**road.__dict__, "cross_x": 60.0, "stop_line_x": 60.0 - road.lane_width - 2.0})
+    env = bgm.sample_environment(rng)
+    dt = 1.0 / fps
+    T = frames * dt
+    lw = road.lane_width
+    agents: list[Agent] = []
+    n = int(rng.integers(8, 18))
+    red_until = float(rng.uniform(0.3, 0.9)) * T if rng.random() < 0.7 else -1.0
+    ego_lane = 0 if road.lanes_ego == 1 else int(rng.integers(road.lanes_ego))
+    ego_y = road.lane_center(ego_lane)
+    ego_v = float(rng.uniform(6, 11)) if ego_motion else 0.0
+    for i in range(n):
+        spec = shapes.sample(rng, env.night)
+        L = float(spec.dims[0])
+        wb = 0.6 * L
+        kind = rng.choice(["lane", "lane", "lane", "oncoming", "parked", "turn", "cross"])
+        if kind == "parked" and (road.parking_right > 0 or road.parking_left > 0):
+            side = -1 if road.parking_right > 0 else 1
+            edge = road.y_right_edge if side < 0 else road.y_left_edge
+            x = float(rng.uniform(5, 80))
+            if road.cross_x is not None and abs(x - road.cross_x) < road.cross_half_width + 6:
+                continue
+            y = edge - side * (spec.dims[1] / 2 + 0.2)
+            yaw = 0.0 if side < 0 else np.pi
+            agents.append(Agent(spec, np.array([[x, y], [x + 1, y]]), x, y, yaw, 0.0, 0.0, wb, parked=True))
+            continue
+        if kind in ("lane", "turn") or (kind == "oncoming" and road.lanes_oncoming == 0):
+            k = int(rng.integers(road.lanes_ego))
+            y = road.lane_center(k)
+            x = float(rng.uniform(-15, 70))
+            v = float(rng.uniform(4, 13))
+            if kind == "turn" and road.cross_x is not None and x < road.cross_x - road.cross_half_width - 8:
+                out_dir = -1 if rng.random() < 0.5 else 1
+                r = 6.0 + (k + 0.5) * lw if out_dir > 0 else 5.0
+                path = _turn_path(y, road.cross_x - road.cross_half_width, out_dir, r, x - 5)
+            else:
+                change = None
+                y1 = None
+                if road.lanes_ego > 1 and rng.random() < 0.35:
+                    k2 = k + (1 if k + 1 < road.lanes_ego else -1)
+                    y1, change = road.lane_center(k2), x + float(rng.uniform(10, 40))
+                path = _lane_path(y, x - 5, x + 400, 1, change, y1)
+            agents.append(Agent(spec, path, x, y, 0.0, v, v, wb, stops_at=road.stop_line_x))
+        elif kind == "oncoming":
+            k = int(rng.integers(road.lanes_oncoming))
+            y = road.lane_center(-(k + 1))
+            x = float(rng.uniform(10, 150))
+            v = float(rng.uniform(5, 13))
+            agents.append(Agent(spec, _lane_path(y, x - 400, x + 5, -1), x, y, np.pi, v, v, wb))
+        else:  # crossing road traffic (drives through while the main road has red)
+            if road.cross_x is None:
+                continue
+            d = 1 if rng.random() < 0.5 else -1
+            k = int(rng.integers(road.cross_lanes))
+            x = road.cross_x + (k + 0.5) * lw * (1 if d > 0 else -1)
+            y = float(-d * rng.uniform(10, 60))
+            v = float(rng.uniform(5, 12))
+            ys = np.arange(y, y + d * 200, d * 0.5)
+            agents.append(Agent(spec, np.stack([np.full(len(ys), x), ys], 1), x, y, d * np.pi / 2, v, v, wb))
+    # Remove initial overlaps (BEV), ego included.
+    placer = lay.Placer((0.0, ego_y))
+    kept = []
+    for ag in agents:
+        p = lay.Placement(ag.x, ag.y, ag.yaw, float(ag.spec.dims[0]), float(ag.spec.dims[1]), "agent")
+        if placer.try_add(p):
+            kept.append(ag)
+    agents = kept
+    ego = Agent(None, _lane_path(ego_y, -5, 600, 1), 0.0, ego_y, 0.0, ego_v, ego_v, 2.8, parked=not ego_motion,
+                stops_at=road.stop_line_x)
+
+    class _Dims:
+        dims = np.array([4.6, 1.9, 1.5])
+
+    ego.spec = _Dims()
+    states = np.zeros((frames, len(agents), 4))
+    ego_states = np.zeros((frames, 4))
+    for f in range(frames):
+        t = f * dt
+        for k, ag in enumerate(agents):
+            states[f, k] = (ag.x, ag.y, ag.yaw, ag.v)
+        ego_states[f] = (ego.x, ego.y, ego.yaw, ego.v)
+        red = t < red_until
+        step(agents + ([ego] if ego_motion else []), dt, t, red)
+    return road, env, agents, states, ego_states, red_until
+
+
+@dataclass(frozen=True)
+class VideoConfig:
+    rig: CameraRig
+    seed: int
+    frames: int
+    fps: float
+    ego_motion: bool
+
+
+def make_clip(out_dir: str | Path, cfg: VideoConfig, model_factory=default_model_factory,
+              write_mp4: bool = True) -> dict:
+    """Simulate and render a clip into ``out_dir`` (resumable: complete frames are kept)."""
+    if cfg.frames < 1:
+        raise InputError("--frames must be at least 1")
+    if not cfg.fps > 0:
+        raise InputError("--fps must be positive")
+    out = ensure_dir(out_dir)
+    man = {"format": LAYOUT_VERSION, "kind": "video", "seed": cfg.seed, "frames": cfg.frames, "fps": cfg.fps,
+           "ego_motion": cfg.ego_motion, "camera": rig_json(cfg.rig)}
+    mp_ = out / "manifest.json"
+    if mp_.exists():
+        old = json.loads(mp_.read_text())
+        if any(old.get(k) != man[k] for k in man):
+            raise InputError(f"{out} holds a clip made with other options; use the same options or another --out")
+    write_text_atomic(mp_, json.dumps(man, indent=1, sort_keys=True))
+    model = model_factory()
+    shapes = ShapeSource(model)
+    kp = tuple(getattr(model.template, "keypoint_names", ()))
+    rng = sample_rng(cfg.seed, 10**9)
+    road, env, agents, states, ego_states, red_until = simulate(rng, shapes, cfg.frames, cfg.fps, cfg.ego_motion)
+    bg = bgm.build_background(rng, road, -30.0, 400.0 + (ego_states[-1, 0] if cfg.ego_motion else 0.0))
+    cam = cfg.rig.intrinsics
+    cam_yaw = float(rng.normal(0, np.radians(2)))
+    h = cfg.rig.height_m
+    pitch = np.radians(cfg.rig.pitch_deg)
+    poses = []
+    track_lines: list[str] = []
+    t0 = time.perf_counter()
+    made = 0
+    for f in progress(range(cfg.frames), total=cfg.frames, desc="frames", unit="frame"):
+        ex, ey, eyaw, _ = ego_states[f]
+        Twc = T_world_from_cam(ex + 1.5, ey, h, eyaw + cam_yaw, pitch, 0.0)
+        poses.append(Twc)
+        Tcw = invert_T(Twc)
+        vehicles = []
+        for k, ag in enumerate(agents):
+            x, y, yaw, v = states[f, k]
+            p = lay.Placement(float(x), float(y), float(yaw), float(ag.spec.dims[0]), float(ag.spec.dims[1]),
+                              "parked" if ag.parked else "moving", float(v), None, {"index": k})
+            posed = pose_in_view(ag.spec, p, Tcw, cam)
+            if posed is not None:
+                vehicles.append((ag.spec, p, *posed))
+        frng = sample_rng(cfg.seed, f)
+        if not is_complete(out, f):
+            rgb, labels, vl, sinfo = render_annotated(shapes, cfg.rig, vehicles, Twc, bg, env, road, frng)
+            s = Sample(index=f, seed=cfg.seed, rig=cfg.rig, rgb=rgb, labels=labels, vehicles=vl, T_world_from_cam=Twc,
+                       road=road, scenario="video", env=env, sensor_info=sinfo,
+                       extra={"frame": f, "time_s": round(f / cfg.fps, 6),
+                              "track_ids": [v.placement.extra["index"] for v in vl],
+                              "light_red": bool(f / cfg.fps < red_until)})
+            write_sample(out, s, kp)
+            made += 1
+        doc = json.loads((out / "labels" / f"{stem(f)}.json").read_text())
+        for vj, tid in zip(doc["vehicles"], doc["track_ids"]):
+            k = vj["kitti"]
+            fields = {"type": vj["kitti_type"], "truncated": vj["truncation"], "occluded": k["occluded"],
+                      "alpha": k["alpha"], "bbox": k["bbox"], "dimensions": k["dimensions_hwl"],
+                      "location": k["location"], "rotation_y": k["rotation_y"]}
+            track_lines.append(kx.tracking_line(f, tid, fields))
+    write_text_atomic(out / "tracking" / "label_02" / "0000.txt", "".join(line + "\n" for line in track_lines))
+    write_text_atomic(out / "tracking" / "calib" / "0000.txt", kx.calib_text(cam))
+    write_text_atomic(out / "poses.txt", "".join(" ".join(f"{v:.9e}" for v in T[:3].reshape(-1)) + "\n"
+                                                  for T in poses))
+    traj = {"fps": cfg.fps, "T_world_from_cam": [[[round(float(v), 9) for v in r] for r in T] for T in poses],
+            "tracks": [{"track_id": k, "type": ag.spec.vehicle_type, "parked": ag.parked,
+                        "shape_coeffs": None if ag.spec.coeffs is None else [round(float(c), 6) for c in ag.spec.coeffs],
+                        "states_xyyawv": [[round(float(v), 6) for v in states[f, k]] for f in range(cfg.frames)]}
+                       for k, ag in enumerate(agents)],
+            "ego_states_xyyawv": [[round(float(v), 6) for v in e] for e in ego_states]}
+    write_text_atomic(out / "trajectories.json", json.dumps(traj, indent=1, sort_keys=True))
+    mp4 = out / "video.mp4"
+    if write_mp4:
+        encode_mp4(out, cfg.frames, cfg.fps, mp4)
+    return {"frames": cfg.frames, "rendered": made, "wall_s": time.perf_counter() - t0, "mp4": str(mp4),
+            "tracks": len(agents)}
+
+
+def encode_mp4(out: Path, frames: int, fps: float, path: Path) -> None:
+    """H.264 (libx264, yuv420p) from ``image_2/*.png``; an odd height or width is padded by one black
+    row/column at the bottom/right (pixel coordinates of the labels are unchanged)."""
+    import imageio_ffmpeg
+
+    first = cv2.imread(str(out / "image_2" / f"{stem(0)}.png"))
+    h, w = first.shape[:2]
+    W2, H2 = w + (w % 2), h + (h % 2)
+    with atomic_path(path) as tmp:
+        wr = imageio_ffmpeg.write_frames(str(tmp), (W2, H2), fps=fps, codec="libx264", pix_fmt_in="rgb24",
+                                         pix_fmt_out="yuv420p", macro_block_size=1, quality=None,
+                                         output_params=["-crf", "18", "-preset", "veryfast"])
+        wr.send(None)
+        for f in range(frames):
+            img = cv2.imread(str(out / "image_2" / f"{stem(f)}.png"))[:, :, ::-1]
+            if (H2, W2) != (h, w):
+                pad = np.zeros((H2, W2, 3), np.uint8)
+                pad[:h, :w] = img
+                img = pad
+            wr.send(np.ascontiguousarray(img))
+        wr.close()
+
+
+def make_demo_clip(out_dir: str | Path, frames: int = 60, seed: int = 0, fps: float = 10.0,
+                   ego_motion: bool = False, camera: str = "kitti") -> dict:
+    """The README's demo clip: ``{'mp4': path, 'labels': folder, 'tracking': file, 'poses': file}``."""
+    make_clip(out_dir, VideoConfig(camera_rig(camera), seed, frames, fps, ego_motion))
+    out = Path(out_dir)
+    return {"mp4": str(out / "video.mp4"), "labels": str(out / "labels"),
+            "tracking": str(out / "tracking" / "label_02" / "0000.txt"), "poses": str(out / "poses.txt")}
