@@ -21,6 +21,8 @@ PERMO_SUBCOMMANDS: tuple[str, ...] = (
     "perceive.evaluation.eval_cli",
     "tracking.eval_cli",  # attaches `permo eval track`; must follow perceive.evaluation.eval_cli
     "perceive.detect.detect_cli",
+    "perceive.synth.synth_cli",
+    "perceive.bench_cli",
 )
 
 

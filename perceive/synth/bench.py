@@ -1,0 +1,51 @@
+"""``permo bench synth``: labelled images per second (default KITTI 1242x375, all files written)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import tempfile
+
+from perceive.cli_common import add_verbosity_args
+
+
+def add_bench_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("synth", help="labelled synthetic images per second",
+                       description="Generates --count labelled images --repeats times into a temporary folder "
+                                   "with --workers processes and reports the median images/s over the runs: wall clock "
+                                   "including worker start-up, and steady state (workers / median seconds per image).")
+    p.add_argument("--count", type=int, default=20)
+    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--camera", default="kitti")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--json", action="store_true")
+    add_verbosity_args(p)
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from perceive.synth.dataset import GenConfig, camera_rig, generate_dataset
+
+    rig = camera_rig(args.camera)
+    rates, walls = [], []
+    for r in range(args.repeats):
+        with tempfile.TemporaryDirectory(prefix="permo-bench-") as d:
+            cfg = GenConfig(rig=rig, seed=args.seed + r)
+            st = generate_dataset(d, args.count, cfg, workers=args.workers)
+            rates.append(st["made"] / st["wall_s"])
+            walls.append(statistics.median(st["sample_s"]))
+    out = {"benchmark": "synth", "camera": rig.name, "width": rig.intrinsics.width, "height": rig.intrinsics.height,
+           "workers": args.workers, "count": args.count, "repeats": args.repeats,
+           "images_per_s_median": statistics.median(rates), "images_per_s_runs": rates,
+           "steady_images_per_s": min(args.workers, args.count) / statistics.median(walls),
+           "median_seconds_per_image": statistics.median(walls),
+           "note": "images_per_s includes worker start-up and model loading", "target_images_per_s": 5.0}
+    if args.json:
+        print(json.dumps(out, indent=2))
+    else:
+        print(f"synth {rig.intrinsics.width}x{rig.intrinsics.height}: {out['images_per_s_median']:.2f} labelled "
+              f"images/s wall clock, {out['steady_images_per_s']:.2f} steady state (median of {args.repeats} x "
+              f"{args.count}, {args.workers} workers; target 5)")
+    return 0
