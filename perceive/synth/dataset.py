@@ -69,6 +69,7 @@ def stem(index: int) -> str:
 
 SAMPLE_FILES = ("image_2/{s}.png", "instance/{s}.png", "part/{s}.png", "dense/{s}.npz", "label_2/{s}.txt",
                 "calib/{s}.txt", "apollo/car_poses/{s}.json", "labels/{s}.json")
+# (plus apollo/car_models/{s}_II.ply, one mesh per vehicle, referenced by the pose file)
 """Files of one sample (``labels`` last: it marks the sample complete)."""
 
 
@@ -77,6 +78,22 @@ def _png(img: np.ndarray) -> bytes:
     if not ok:
         raise RuntimeError("PNG encoding failed")
     return buf.tobytes()
+
+
+def apollo_mesh_ply(v) -> bytes:
+    """Binary PLY of the vehicle mesh in the ApolloCar3D-style car frame (x right, y down, z forward,
+    origin at the 3D box centre), matching the ``pose`` of the Apollo pose file."""
+    from perceive.synth.sample import R_APOLLO_CAR_FROM_VEHICLE
+
+    ctr = (v.box_lo + v.box_hi) / 2
+    va = (v.spec.mesh.vertices.astype(np.float64) - ctr) @ R_APOLLO_CAR_FROM_VEHICLE.T
+    f = v.spec.mesh.faces
+    head = (f"ply\nformat binary_little_endian 1.0\nelement vertex {len(va)}\nproperty float x\nproperty float y\n"
+            f"property float z\nelement face {len(f)}\nproperty list uchar int vertex_indices\nend_header\n").encode()
+    fb = np.zeros(len(f), dtype=[("n", "u1"), ("i", "<i4", (3,))])
+    fb["n"] = 3
+    fb["i"] = f
+    return head + va.astype("<f4").tobytes() + fb.tobytes()
 
 
 def write_sample(out: Path, s: Sample, keypoint_names) -> None:
@@ -89,9 +106,13 @@ def write_sample(out: Path, s: Sample, keypoint_names) -> None:
     write_text_atomic(out / "label_2" / f"{st}.txt", kx.label_text([kitti_fields(v, cam) for v in s.vehicles]))
     write_text_atomic(out / "calib" / f"{st}.txt", kx.calib_text(cam))
     vj = [vehicle_json(v, cam, keypoint_names) for v in s.vehicles]
-    cars = [{"car_id": None, "instance_id": d["instance_id"], "pose": d["apollo_pose"], "area": d["visible_px"],
-             "visible_rate": round(1.0 - d["occlusion"], 6), "type": d["type"], "shape_coeffs": d["shape_coeffs"]}
-            for d in vj]
+    cars = []
+    for d, v in zip(vj, s.vehicles):
+        mesh_name = f"{st}_{d['instance_id']:02d}.ply"
+        write_bytes_atomic(out / "apollo" / "car_models" / mesh_name, apollo_mesh_ply(v))
+        cars.append({"mesh": f"../car_models/{mesh_name}", "instance_id": d["instance_id"], "pose": d["apollo_pose"],
+                     "area": d["visible_px"], "visible_rate": round(1.0 - d["occlusion"], 6), "type": d["type"],
+                     "shape_coeffs": d["shape_coeffs"]})
     write_text_atomic(out / "apollo" / "car_poses" / f"{st}.json", kx.apollo_json(cars))
     r6 = lambda a: [round(float(x), 6) for x in np.asarray(a).reshape(-1)]  # noqa: E731
     doc = {

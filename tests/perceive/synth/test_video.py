@@ -1,0 +1,65 @@
+"""Traffic clips: kinematically plausible trajectories, tracking GT consistent with frame labels."""
+
+from __future__ import annotations
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+
+from perceive.synth.dataset import camera_rig
+from perceive.synth.video import A_MAX, A_MIN, MAX_STEER, VideoConfig, make_clip
+from tests.perceive.synth.standin import StandinModel
+
+FRAMES, FPS = 8, 10.0
+
+
+@pytest.fixture(scope="module")
+def clip(tmp_path_factory, small_camera):
+    d = tmp_path_factory.mktemp("clip")
+    make_clip(d, VideoConfig(camera_rig(small_camera), 5, FRAMES, FPS, True), model_factory=StandinModel)
+    return d
+
+
+def test_outputs(clip):
+    for f in ("video.mp4", "poses.txt", "trajectories.json", "tracking/label_02/0000.txt", "tracking/calib/0000.txt"):
+        assert (clip / f).is_file(), f
+    cap = cv2.VideoCapture(str(clip / "video.mp4"))
+    n = 0
+    while cap.read()[0]:
+        n += 1
+    assert n == FRAMES
+    poses = np.loadtxt(clip / "poses.txt").reshape(-1, 3, 4)
+    assert len(poses) == FRAMES and poses[-1, 0, 3] > poses[0, 0, 3]  # the ego camera moved forward
+
+
+def test_trajectories_kinematically_plausible(clip):
+    traj = json.loads((clip / "trajectories.json").read_text())
+    dt = 1.0 / FPS
+    for tr in traj["tracks"]:
+        s = np.array(tr["states_xyyawv"])
+        x, y, yaw, v = s.T
+        if tr["parked"]:
+            assert np.ptp(x) == 0 and np.ptp(y) == 0
+            continue
+        acc = np.diff(v) / dt
+        assert np.all(acc >= A_MIN - 1e-6) and np.all(acc <= A_MAX + 1e-6)
+        step = np.hypot(np.diff(x), np.diff(y))
+        assert np.all(step <= np.maximum(v[:-1], v[1:]) * dt + 1e-6)
+        dyaw = np.abs((np.diff(yaw) + np.pi) % (2 * np.pi) - np.pi)
+        # curvature bound of the bicycle model: |yaw'| <= v tan(max steer) / wheelbase (wheelbase >= 2 m)
+        assert np.all(dyaw <= np.maximum(v[:-1], v[1:]) * np.tan(MAX_STEER) / 2.0 * dt + 1e-6)
+
+
+def test_tracking_gt_matches_frame_labels(clip):
+    lines = (clip / "tracking" / "label_02" / "0000.txt").read_text().splitlines()
+    rows = [ln.split() for ln in lines]
+    for f in range(FRAMES):
+        lab = json.loads((clip / "labels" / f"{f:06d}.json").read_text())
+        mine = [r for r in rows if int(r[0]) == f]
+        assert [int(r[1]) for r in mine] == lab["track_ids"]
+        for r, v in zip(mine, lab["vehicles"]):
+            assert r[2] == v["kitti_type"]
+            assert np.allclose([float(c) for c in r[6:10]], v["kitti"]["bbox"], atol=0.006)
+            assert np.allclose([float(c) for c in r[13:16]], v["kitti"]["location"], atol=1e-5)
