@@ -105,6 +105,7 @@ def align_folder(folder: str, template, up: str, forward: str, default_type: str
               "mesh_to_cad_p95_m_no_underbody": ext.mesh_to_cad_p95,
               "cad_to_mesh_mean_m_exterior": outer.cad_to_mesh_mean,
               "cad_to_mesh_p95_m_exterior": outer.cad_to_mesh_p95,
+              "symmetric_mean_m_exterior": 0.5 * (outer.cad_to_mesh_mean + ext.mesh_to_cad_mean),
               "dimensions_lwh_m": [float(x) for x in cad.dimensions_lwh]}
         log.info("%-24s %5.1fs  CAD->aligned mean %5.1f p95 %5.1f mm (exterior %5.1f / %5.1f) | aligned->CAD "
                  "mean %5.1f p95 %5.1f mm (no underbody %5.1f / %5.1f) | symmetric mean %5.1f mm", cad.name, secs,
@@ -154,7 +155,7 @@ def alignment_summary(stats: list[dict]) -> dict:
     """Mean over meshes of each distance, the worst mesh, in millimetres."""
     keys = ["cad_to_mesh_mean_m", "cad_to_mesh_p95_m", "mesh_to_cad_mean_m", "mesh_to_cad_p95_m",
             "symmetric_mean_m", "mesh_to_cad_mean_m_no_underbody", "mesh_to_cad_p95_m_no_underbody",
-            "cad_to_mesh_mean_m_exterior", "cad_to_mesh_p95_m_exterior"]
+            "cad_to_mesh_mean_m_exterior", "cad_to_mesh_p95_m_exterior", "symmetric_mean_m_exterior"]
     out: dict = {"meshes": len(stats)}
     for k in keys:
         vals = np.array([s[k] for s in stats])
@@ -163,6 +164,7 @@ def alignment_summary(stats: list[dict]) -> dict:
             "mean_mm": round(1000 * float(vals.mean()), 2), "median_mm": round(1000 * float(np.median(vals)), 2),
             "worst_mm": round(1000 * float(vals[i]), 2), "worst": stats[i]["name"]}
     out["meshes_symmetric_mean_over_20mm"] = int(sum(s["symmetric_mean_m"] > 0.02 for s in stats))
+    out["meshes_symmetric_mean_exterior_over_20mm"] = int(sum(s["symmetric_mean_m_exterior"] > 0.02 for s in stats))
     out["meshes_cad_to_mesh_mean_over_20mm"] = int(sum(s["cad_to_mesh_mean_m"] > 0.02 for s in stats))
     out["flipped_faces_total"] = int(sum(s["flipped_faces"] for s in stats))
     out["seconds_per_mesh"] = round(float(np.mean([s["seconds"] for s in stats])), 2)
@@ -294,6 +296,9 @@ def _summary_lines(summ: dict) -> list[str]:
         f"p95 {s['mesh_to_cad_p95_m_no_underbody']['mean_mm']:.1f} mm",
         f"symmetric mean {s['symmetric_mean_m']['mean_mm']:.1f} mm (worst {s['symmetric_mean_m']['worst_mm']:.1f}, "
         f"{s['symmetric_mean_m']['worst']}); flipped faces {s['flipped_faces_total']}",
+        f"symmetric mean, outer surfaces (CAD exterior <-> aligned without underbody): "
+        f"{s['symmetric_mean_m_exterior']['mean_mm']:.1f} mm (worst {s['symmetric_mean_m_exterior']['worst_mm']:.1f}, "
+        f"{s['symmetric_mean_m_exterior']['worst']}; {s['meshes_symmetric_mean_exterior_over_20mm']} meshes over 20 mm)",
     ]
 
 

@@ -185,44 +185,56 @@ class SurfaceQuery:
 
 
 def view_directions() -> np.ndarray:
-    """(17, 3) unit directions towards a viewer: the faces, edges and corners of a cube at or above the
-    horizon (a car on the road is never seen from below the ground)."""
-    g = np.array([[i, j, k] for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (0, 1) if (i, j, k) != (0, 0, 0)],
-                 dtype=np.float64)
+    """(13, 3) unit view directions, one of each opposite pair of the 26 cube face, edge and corner
+    directions (an orthographic silhouette is the same seen from d and -d)."""
+    g = [(i, j, k) for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1) if (i, j, k) > (0, 0, 0)]
+    g = np.array(g, dtype=np.float64)
     return g / np.linalg.norm(g, axis=1, keepdims=True)
 
 
-def exterior_mask(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray, pixel: float = 0.015,
-                  tol: float = 0.02, dense: int = 200000, seed: int = 0) -> np.ndarray:
-    """(N,) bool: surface points of a mesh that are visible from outside it, at or above the horizon.
+def hull_depth(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray, pixel: float = 0.01) -> np.ndarray:
+    """(N,) how deep each point lies inside the mesh's visual hull, metres (0 on its boundary).
 
-    Orthographic z-buffers of a dense area sample of the mesh from the 17 directions of
-    :func:`view_directions` (pixel ``pixel`` metres); a point is exterior when it is within ``tol``
-    of the front-most surface of its pixel in at least one view. CAD car models often hold interior
-    geometry (seats, dashboard, inner panels, wheel-well boxes, a transmission tunnel) and no floor, so
-    that from below all of it shows; an exterior template shell cannot and should not follow it.
-    The underbody is left out too (it is never seen from above the ground).
+    The visual hull is the intersection of the mesh's orthographic silhouettes from the 13
+    directions of :func:`view_directions`; a point's depth is the smallest distance, over the views,
+    from its projection to the edge of that view's silhouette (distance transform at ``pixel``
+    resolution), an upper bound of its true distance to the hull's boundary.
     """
-    rng = np.random.default_rng(seed)
+    import cv2
+
     pts = np.asarray(points, dtype=np.float64)
-    cloud, _, _ = sample_surface(np.asarray(vertices, float), np.asarray(faces, np.int64), dense, rng)
-    cloud = np.concatenate([cloud, pts])
-    visible = np.zeros(len(pts), dtype=bool)
+    V = np.asarray(vertices, dtype=np.float64)
+    Fc = np.asarray(faces, dtype=np.int64)
+    depth = np.full(len(pts), np.inf)
     for d in view_directions():
         a = np.cross(d, [0.0, 0.0, 1.0] if abs(d[2]) < 0.9 else [1.0, 0.0, 0.0])
         a /= np.linalg.norm(a)
         b = np.cross(d, a)
-        uv = np.floor(np.stack([cloud @ a, cloud @ b], axis=1) / pixel).astype(np.int64)
-        uv -= uv.min(axis=0)
-        w = int(uv[:, 1].max()) + 1
-        key = uv[:, 0] * w + uv[:, 1]
-        depth = cloud @ d
-        uniq, inv = np.unique(key, return_inverse=True)
-        zbuf = np.full(len(uniq), -np.inf)
-        np.maximum.at(zbuf, inv, depth)
-        q = inv[len(cloud) - len(pts):]
-        visible |= depth[len(cloud) - len(pts):] >= zbuf[q] - tol
-    return visible
+        uv_v = np.stack([V @ a, V @ b], axis=1)
+        uv_p = np.stack([pts @ a, pts @ b], axis=1)
+        lo = uv_v.min(axis=0) - 4 * pixel
+        size = np.ceil((uv_v.max(axis=0) + 4 * pixel - lo) / pixel).astype(int) + 1
+        mask = np.zeros((size[1], size[0]), dtype=np.uint8)
+        tri = np.round((uv_v[Fc] - lo) / pixel).astype(np.int32)  # (F, 3, 2) as (col, row)
+        for t in tri:  # one convex fill per triangle (fillPoly of many polygons is even-odd)
+            cv2.fillConvexPoly(mask, t, 1)
+        dt = cv2.distanceTransform(mask, cv2.DIST_L2, 5)
+        ij = np.clip(np.round((uv_p - lo) / pixel).astype(int), 0, size - 1)
+        depth = np.minimum(depth, dt[ij[:, 1], ij[:, 0]] * pixel)
+    return depth
+
+
+def exterior_mask(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray, tol: float = 0.05,
+                  pixel: float = 0.01) -> np.ndarray:
+    """(N,) bool: surface points of a mesh on its outside, within ``tol`` of its visual hull's boundary.
+
+    CAD car models often hold interior geometry (seats, dashboard, wheel-well boxes, a floor with a
+    transmission tunnel) seen through open window frames; an exterior template shell cannot and
+    should not follow it. Silhouettes close the windows, so those surfaces lie deep inside the
+    visual hull (:func:`hull_depth`) while the body panels, glass and tyres lie on its boundary
+    (concave details deeper than ``tol``, such as the inner wheel wells, count as interior).
+    """
+    return hull_depth(points, vertices, faces, pixel=pixel) <= tol
 
 
 @dataclass(frozen=True)
@@ -266,7 +278,7 @@ def surface_distance(verts_mesh: np.ndarray, faces_mesh: np.ndarray, verts_cad: 
     qc = cad_query if cad_query is not None else SurfaceQuery(verts_cad, faces_cad, spacing=0.02)
     pc, _, _ = sample_surface(np.asarray(verts_cad, float), np.asarray(faces_cad), samples, rng)
     if cad_exterior_only:
-        pc = pc[exterior_mask(pc, verts_cad, faces_cad, seed=seed)]
+        pc = pc[exterior_mask(pc, verts_cad, faces_cad)]
     sampled = faces_mesh if mesh_face_mask is None else faces_mesh[np.asarray(mesh_face_mask, bool)]
     pm, _, _ = sample_surface(verts_mesh, sampled, samples, rng)
     d_cm = qm.closest(pc, k=12)[1]
@@ -400,7 +412,7 @@ class AlignOptions:
     wheel_margin: float = 1.35
     """CAD points within this factor of the wheel radius around the template wheel feed its ICP."""
     exterior_only: bool = True
-    """Fit only the CAD surface visible from outside (:func:`exterior_mask`), not interior geometry."""
+    """Fit only the CAD's outer surface (:func:`exterior_mask`), not its interior geometry."""
     symmetric: bool = True
     """Average the result with its mirror image (needs the template's mirror map)."""
     seed: int = 0
@@ -600,7 +612,7 @@ def align_template_to_cad(template, cad, mirror: np.ndarray | None = None,
     cadq = SurfaceQuery(Vc, Fc, spacing=0.03)
     cad_pts, cfi, _ = sample_surface(Vc, Fc, opts.cad_samples, rng)
     if opts.exterior_only:
-        ext = exterior_mask(cad_pts, Vc, Fc, seed=opts.seed)
+        ext = exterior_mask(cad_pts, Vc, Fc)
         cad_pts, cfi = cad_pts[ext], cfi[ext]
     cad_nrm = cadq.face_normals[cfi]
     cad_tree = cKDTree(cad_pts)
