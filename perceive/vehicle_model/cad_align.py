@@ -429,7 +429,7 @@ class AlignResult:
     box_scale: np.ndarray
     """(3,) anisotropic box-fit scale along x, y, z."""
     wheel_scales: dict[str, float] = field(default_factory=dict)
-    """Per-wheel scale of the wheel ICP, by part name."""
+    """Per-wheel uniform scale relative to the template's wheel, by part name."""
     flipped_faces: int = 0
     """Faces whose normal turned by more than 90 degrees relative to the box-fitted template."""
 
@@ -620,6 +620,13 @@ def align_template_to_cad(template, cad, mirror: np.ndarray | None = None,
     # 1b. similarity ICP of the whole template (vertices) against the CAD samples
     s_g, R_g, t_g = _similarity_icp(V1, cad_pts, cad_tree, iters=6, trims=[0.3, 0.2, 0.15, 0.1, 0.1, 0.1])
     V1 = s_g * V1 @ R_g.T + t_g
+    # wheels follow the box fit with their centres only: an anisotropic scale would make them elliptic
+    s_wheel0 = float(np.sqrt(box_scale[0] * box_scale[2])) * s_g
+    for pid in WHEEL_PART_IDS:
+        vids = np.unique(F[part == pid])
+        if len(vids):
+            c0, c1 = V[vids].mean(0), V1[vids].mean(0)
+            V1[vids] = c1 + s_wheel0 * (V[vids] - c0) @ R_g.T
 
     wheel_face = np.isin(part, WHEEL_PART_IDS)
     wheel_vid = np.unique(F[wheel_face])
@@ -652,7 +659,7 @@ def align_template_to_cad(template, cad, mirror: np.ndarray | None = None,
                 & (np.abs(cad_pts[:, 2] - c[2]) < opts.wheel_margin * radius)
                 & (np.abs(cad_pts[:, 1] - c[1]) < half_w + 0.35 * radius))
         if near.sum() < 20:
-            wheel_scales[PART_NAMES[pid]] = 1.0
+            wheel_scales[PART_NAMES[pid]] = s_wheel0
             continue
         pts = cad_pts[near] - c
         Vw = V1.copy()
@@ -662,7 +669,7 @@ def align_template_to_cad(template, cad, mirror: np.ndarray | None = None,
                                   trims=[f * radius for f in (0.4, 0.3, 0.2, 0.15, 0.1, 0.07)],
                                   wheel=True)
         V2[vids] = s * (W - c) @ R.T + t + c
-        wheel_scales[PART_NAMES[pid]] = float(s)
+        wheel_scales[PART_NAMES[pid]] = float(s * s_wheel0)
 
     # 3. body NICP (the placed wheels take the CAD's tyre points out of the body's data term)
     V2 = _nicp_body(V2, F, body_vid, body_faces, _Correspondences(cadq, cad_pts, cad_nrm, opts), opts,
