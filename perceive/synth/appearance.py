@@ -41,10 +41,17 @@ def srgb_to_linear(c: np.ndarray) -> np.ndarray:
     return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4).astype(np.float32)
 
 
+_LUT_N = 16384
+_t = np.arange(_LUT_N, dtype=np.float64) / (_LUT_N - 1)
+_SRGB_LUT = np.round(255.0 * np.where(_t <= 0.0031308, 12.92 * _t, 1.055 * np.power(_t, 1 / 2.4) - 0.055)
+                     ).astype(np.uint8)
+del _t
+
+
 def linear_to_srgb_u8(x: np.ndarray) -> np.ndarray:
-    x = np.clip(x, 0.0, 1.0)
-    y = np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
-    return np.round(y * 255.0).astype(np.uint8)
+    """Linear [0, 1] -> 8-bit sRGB (table with 16384 entries: exact to within one code at the dark end)."""
+    idx = np.clip(np.asarray(x, np.float32) * np.float32(_LUT_N - 1) + np.float32(0.5), 0, _LUT_N - 1)
+    return _SRGB_LUT[idx.astype(np.int32)]
 
 
 @dataclass(frozen=True)

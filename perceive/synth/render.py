@@ -181,6 +181,15 @@ class SceneGeometry:
                          depth=depth.reshape(H, W))
 
 
+def _mesh_vertex_normals(mesh: VehicleMesh) -> np.ndarray:
+    """Vertex normals of a (frozen) mesh in its own frame, cached on the mesh object."""
+    vn = getattr(mesh, "_synth_vn", None)
+    if vn is None:
+        vn = vertex_normals(mesh.vertices, mesh.faces)
+        object.__setattr__(mesh, "_synth_vn", vn)
+    return vn
+
+
 def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """(V, 3) area-weighted unit vertex normals."""
     v = np.asarray(vertices, np.float64)
@@ -246,8 +255,8 @@ def _shadow_maps(vehicles_world: list[tuple[np.ndarray, float]], sun: np.ndarray
         cv2.fillConvexPoly(sh, hull, 255)
         grown = ctr + (c - ctr) * 1.08
         cv2.fillConvexPoly(ao, ((grown - [x0, y0]) / res).astype(np.int32), 255)
-    sh = cv2.GaussianBlur(sh, (0, 0), 1.5)
-    ao = cv2.GaussianBlur(ao, (0, 0), 4.0)
+    sh = cv2.GaussianBlur(sh, (0, 0), 1.2)
+    ao = cv2.GaussianBlur(ao, (0, 0), 3.2)
     return sh, ao
 
 
@@ -290,9 +299,9 @@ def shade(geo: SceneGeometry, hits: _Hits, labels: LabelMaps, look: TemplateLook
         c = np.array([[hi[0], hi[1], 0], [lo[0], hi[1], 0], [lo[0], lo[1], 0], [hi[0], lo[1], 0]])
         cw = c @ Tw[:3, :3].T + Tw[:3, 3]
         foot.append((cw[:, :2], float(hi[2] - lo[2])))
-    res = 0.1
-    x0, y0 = cam_pos[0] - 20.0, cam_pos[1] - 70.0
-    size = (1400, 1500)  # rows (y), cols (x)
+    res = 0.125
+    x0, y0 = cam_pos[0] - 15.0, cam_pos[1] - 60.0
+    size = (960, 1080)  # rows (y), cols (x): 120 m x 135 m around the camera
     shadow_map, ao_map = _shadow_maps(foot, sun, x0, y0, res, size) if foot else (None, None)
 
     def bev(map_, x, y):
@@ -305,26 +314,35 @@ def shade(geo: SceneGeometry, hits: _Hits, labels: LabelMaps, look: TemplateLook
         o[ok] = map_[i[ok], j[ok]] / 255.0
         return o
 
-    # Background.
-    isbg = hits.tri >= geo.n_vehicle_faces
-    bsel = np.flatnonzero(isbg)
-    if len(bsel):
-        bf = hits.tri[bsel] - geo.n_vehicle_faces
+    # Background: the ground plane (normal +Z, by far the most pixels) and the other objects.
+    bsel = np.flatnonzero(hits.tri >= geo.n_vehicle_faces)
+    bf_all = hits.tri[bsel] - geo.n_vehicle_faces
+    is_ground = bg.material[bf_all] == bgm.GROUND
+    gsel = bsel[is_ground]
+    if len(gsel):
+        Pg = P_w[gsel]
+        a, spec_w = bgm.ground_albedo(env, road, Pg[:, 0], Pg[:, 1])
+        vis = 1.0 - 0.9 * bev(shadow_map, Pg[:, 0], Pg[:, 1])
+        occl = 1.0 - 0.7 * bev(ao_map, Pg[:, 0], Pg[:, 1])
+        ndl = np.float32(max(sun[2], 0.0))
+        lit = a * (amb_col[None] * occl[:, None] + sun_rgb[None] * (ndl * vis)[:, None])
+        cz = np.clip(-view_w[gsel, 2], 0, 1)  # the mirrored view sees the sky near the horizon
+        fres = spec_w * (0.1 + 0.9 * (1 - cz) ** 5)
+        lit = lit * (1 - fres[:, None]) + (hor[None] * 0.9) * (fres * occl)[:, None]
+        out[hits.pix[gsel]] = lit
+    osel = bsel[~is_ground]
+    if len(osel):
+        bf = bf_all[~is_ground]
         mat = bg.material[bf]
-        col = np.empty((len(bsel), 3), np.float32)
-        P = P_w[bsel]
+        col = np.empty((len(osel), 3), np.float32)
+        P = P_w[osel]
         fn = xf(geo.face_normals[geo.n_vehicle_faces:].astype(np.float32), R32)
         fn /= np.maximum(np.sqrt(np.einsum("ij,ij->i", fn, fn)), 1e-12)[:, None]
         nrm = fn[bf]
-        vd = view_w[bsel]
+        vd = view_w[osel]
         flip = np.einsum("ij,ij->i", nrm, vd) > 0
         nrm[flip] *= -1
-        spec_w = np.zeros(len(bsel), np.float32)
-        g = mat == bgm.GROUND
-        if g.any():
-            a, s = bgm.ground_albedo(env, road, P[g, 0], P[g, 1])
-            col[g] = a
-            spec_w[g] = s
+        spec_w = np.zeros(len(osel), np.float32)
         fac = mat == bgm.FACADE
         if fac.any():
             prm = bg.param[bf[fac]]
@@ -336,33 +354,22 @@ def shade(geo: SceneGeometry, hits: _Hits, labels: LabelMaps, look: TemplateLook
             win = (np.abs(fu - 0.5) < prm[:, 2] / 2) & (fvv > 0.3) & (fvv < 0.85) & (z > 1.0)
             base = bg.colour[bf[fac]] * (0.8 + 0.4 * bgm.sample_noise(hc, z, 3.0))[:, None]
             base[win] = (0.02, 0.025, 0.03)
+            if env.night:
+                lw_ = win & (bgm.sample_noise(np.floor(hc / prm[:, 1]) * 7.3 + prm[:, 3],
+                                              np.floor(z / prm[:, 0]) * 3.1, 1.0) > 0.55)
+                base[lw_] = (0.9, 0.7, 0.4)
             col[fac] = base
             sw = np.zeros(fac.sum(), np.float32)
             sw[win] = 0.5
             spec_w[fac] = sw
-            if env.night:
-                lit = win & (bgm.sample_noise(np.floor(hc / prm[:, 1]) * 7.3 + prm[:, 3], np.floor(z / prm[:, 0]) * 3.1,
-                                              1.0) > 0.55)
-                col_f = col[fac]
-                col_f[lit] = (0.9, 0.7, 0.4)
-                col[fac] = col_f
-        other = ~(g | fac)
+        other = ~fac
         if other.any():
             col[other] = bg.colour[bf[other]] * (0.75 + 0.5 * bgm.sample_noise(P[other, 0] + P[other, 2],
                                                                                  P[other, 1] + P[other, 2], 4.0))[:, None]
-        ndl = np.clip(nrm @ sun, 0, 1).astype(np.float32)
-        vis = np.ones(len(bsel), np.float32)
-        occl = np.ones(len(bsel), np.float32)
-        if g.any():
-            vis[g] = 1.0 - 0.9 * bev(shadow_map, P[g, 0], P[g, 1])
-            occl[g] = 1.0 - 0.7 * bev(ao_map, P[g, 0], P[g, 1])
-        hemi = (0.6 + 0.4 * nrm[:, 2]).astype(np.float32)
-        lit = col * (amb_col[None] * (hemi * occl)[:, None] + sun_rgb[None] * (ndl * vis)[:, None])
-        if g.any():  # ground: the mirrored view sees the sky near the horizon
-            cz = np.clip(-vd[g, 2], 0, 1)
-            fres = spec_w[g] * (0.1 + 0.9 * (1 - cz) ** 5)
-            lit[g] = lit[g] * (1 - fres[:, None]) + (hor[None] * 0.9) * (fres * occl[g])[:, None]
-        ws = np.flatnonzero(~g & (spec_w > 0))
+        ndl = np.clip(nrm @ sun.astype(np.float32), 0, 1)
+        hemi = 0.6 + 0.4 * nrm[:, 2]
+        lit = col * (amb_col[None] * hemi[:, None] + sun_rgb[None] * ndl[:, None])
+        ws = np.flatnonzero(spec_w > 0)
         if len(ws):
             vw, nw = vd[ws], nrm[ws]
             refl = vw - 2 * np.einsum("ij,ij->i", vw, nw)[:, None] * nw
@@ -370,11 +377,10 @@ def shade(geo: SceneGeometry, hits: _Hits, labels: LabelMaps, look: TemplateLook
             fres = spec_w[ws] * (0.1 + 0.9 * (1 - np.clip(-np.einsum("ij,ij->i", vw, nw), 0, 1)) ** 5)
             lit[ws] = lit[ws] * (1 - fres[:, None]) + env_c * fres[:, None]
         if env.night and fac.any():
-            lit_f = lit[fac]
-            glow = (col[fac] > 0.5).all(1)
-            lit_f[glow] = col[fac][glow] * 0.6
-            lit[fac] = lit_f
-        out[hits.pix[bsel]] = lit
+            glow = np.zeros(len(osel), bool)
+            glow[np.flatnonzero(fac)] = (col[fac] > 0.5).all(1)
+            lit[glow] = col[glow] * 0.6
+        out[hits.pix[osel]] = lit
 
     # Vehicles.
     if len(hits.veh):
@@ -397,9 +403,11 @@ def shade(geo: SceneGeometry, hits: _Hits, labels: LabelMaps, look: TemplateLook
             v = geo.vehicles[k]
             a = v.appearance or appm.sample_appearance(np.random.default_rng(0))
             albedo[sel], emit[sel] = appm.albedo(prior[sel], mats[sel], det[sel], height01[sel], a)
-            vn = vertex_normals(geo.cam_vertices[k], v.mesh.faces)
+            vn = xf(_mesh_vertex_normals(v.mesh), v.T_cam_from_vehicle[:3, :3])
             lf = tri[sel] - geo.f_off[k]
-            nn = np.einsum("nk,nkj->nj", hits.bary[sel], vn[v.mesh.faces[lf]])
+            fc = v.mesh.faces[lf]
+            b = hits.bary[sel]
+            nn = vn[fc[:, 0]] * b[:, 0:1] + vn[fc[:, 1]] * b[:, 1:2] + vn[fc[:, 2]] * b[:, 2:3]
             nrm[sel] = nn
             metal[sel] = a.metallic
             gloss[sel] = a.gloss
@@ -440,6 +448,17 @@ def shade(geo: SceneGeometry, hits: _Hits, labels: LabelMaps, look: TemplateLook
     return out.reshape(H, W, 3)
 
 
+_BANK = None
+
+
+def _noise_bank() -> np.ndarray:
+    """(1100, 2100, 3) float32 unit Gaussian noise, fixed; each image takes a random crop of it."""
+    global _BANK
+    if _BANK is None:
+        _BANK = np.random.default_rng(2024).standard_normal((1100, 2100, 3), dtype=np.float32)
+    return _BANK
+
+
 def sensor(radiance: np.ndarray, env, rng: np.random.Generator) -> tuple[np.ndarray, dict]:
     """Exposure, tone curve, blur (defocus or motion), vignetting and sensor noise -> sRGB uint8."""
     H, W, _ = radiance.shape
@@ -469,7 +488,13 @@ def sensor(radiance: np.ndarray, env, rng: np.random.Generator) -> tuple[np.ndar
     x = x * (1 - vig * 0.5 * r2)[..., None].astype(np.float32)
     sigma = float(rng.uniform(0.002, 0.02))
     shot = float(rng.uniform(0.0, 0.02))
-    noise = rng.standard_normal((H, W, 3), dtype=np.float32)
+    bank = _noise_bank()
+    oy, ox = int(rng.integers(0, bank.shape[0] - H + 1)) if bank.shape[0] > H else 0, 0
+    ox = int(rng.integers(0, bank.shape[1] - W + 1)) if bank.shape[1] > W else 0
+    if bank.shape[0] >= H and bank.shape[1] >= W:
+        noise = bank[oy:oy + H, ox:ox + W]
+    else:
+        noise = rng.standard_normal((H, W, 3), dtype=np.float32)
     x = x + noise * (sigma + shot * np.sqrt(np.clip(x, 0, None)))
     img = appm.linear_to_srgb_u8(x)
     return img, {"blur": blur, "vignetting": round(vig, 4), "read_noise": round(sigma, 5), "shot_noise": round(shot, 5)}
