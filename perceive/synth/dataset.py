@@ -175,8 +175,8 @@ def manifest(cfg: GenConfig, count: int, model_info: dict, cad: list | None) -> 
         "format": LAYOUT_VERSION, "kind": "images", "seed": cfg.seed, "count": count,
         "camera": rig_json(cfg.rig), "min_vehicles": cfg.min_vehicles, "max_vehicles": cfg.max_vehicles,
         "model": model_info, "cad_sources": [c[0] for c in cad] if cad else [],
-        "part_names": list(PART_NAMES), "files": {f.split("/")[0] if not f.startswith("apollo") else "apollo/car_poses":
-                                                   f.replace("{s}", "NNNNNN") for f in SAMPLE_FILES},
+        "part_names": list(PART_NAMES),
+        "files": [f.replace("{s}", "NNNNNN") for f in SAMPLE_FILES] + ["apollo/car_models/NNNNNN_II.ply"],
     }
 
 
