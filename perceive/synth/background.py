@@ -45,7 +45,7 @@ class Environment:
     night: bool
 
     def to_json(self) -> dict:
-        r = lambda t: [round(float(c), 6) for c in t]  # noqa: E731
+        r = lambda t: [round(float(c), 6) for c in t]
         return {"sun_dir_world": r(self.sun_dir_world), "sun_rgb": r(self.sun_rgb), "sky_zenith": r(self.sky_zenith),
                 "sky_horizon": r(self.sky_horizon), "ambient": round(self.ambient, 6),
                 "exposure": round(self.exposure, 6), "cloudiness": round(self.cloudiness, 6),

@@ -26,7 +26,7 @@ from perceive.synth import LAYOUT_VERSION
 from perceive.synth import kitti_export as kx
 from perceive.synth.npzio import write_npz
 from perceive.synth.sample import CameraRig, Sample, ShapeSource, generate_sample, kitti_fields, vehicle_json
-from perceive.types import CameraIntrinsics, PART_NAMES
+from perceive.types import PART_NAMES, CameraIntrinsics
 
 log = get_logger(__name__)
 
@@ -114,7 +114,7 @@ def write_sample(out: Path, s: Sample, keypoint_names) -> None:
                      "area": d["visible_px"], "visible_rate": round(1.0 - d["occlusion"], 6), "type": d["type"],
                      "shape_coeffs": d["shape_coeffs"]})
     write_text_atomic(out / "apollo" / "car_poses" / f"{st}.json", kx.apollo_json(cars))
-    r6 = lambda a: [round(float(x), 6) for x in np.asarray(a).reshape(-1)]  # noqa: E731
+    r6 = lambda a: [round(float(x), 6) for x in np.asarray(a).reshape(-1)]
     doc = {
         "format": LAYOUT_VERSION, "index": s.index, "seed": s.seed, "camera": rig_json(s.rig),
         "T_world_from_cam": [r6(r) for r in s.T_world_from_cam], "scenario": s.scenario,

@@ -38,7 +38,7 @@ def panels(out: Path, stem: str) -> np.ndarray:
     di[~has] = 0
     lab = json.loads((out / "labels" / f"{stem}.json").read_text())
     for v in lab["vehicles"]:
-        x1, y1, x2, y2 = (int(round(c)) for c in v["box2d_visible_xyxy"])
+        x1, y1, x2, y2 = (round(c) for c in v["box2d_visible_xyxy"])
         cv2.rectangle(pc, (x1, y1), (x2, y2), (255, 255, 255), 1)
     return np.concatenate([rgb, pc, uvi, di], axis=1)
 
@@ -50,7 +50,7 @@ def contact_sheet(out_dir: str | Path, indices: list[int], max_width: int = 2400
     if sheet.shape[1] > max_width:
         s = max_width / sheet.shape[1]
         sheet = cv2.resize(sheet, (max_width, int(sheet.shape[0] * s)), interpolation=cv2.INTER_AREA)
-    ok, buf = cv2.imencode(".png", sheet)
+    _ok, buf = cv2.imencode(".png", sheet)
     path = out / "preview" / "contact_sheet.png"
     write_bytes_atomic(path, buf.tobytes())
     return path

@@ -476,7 +476,7 @@ def sensor(radiance: np.ndarray, env, rng: np.random.Generator) -> tuple[np.ndar
         k = np.zeros((n, n), np.float32)
         c = (n - 1) / 2
         for t in np.linspace(-c, c, 4 * n):
-            k[int(round(c + t * np.sin(ang))), int(round(c + t * np.cos(ang)))] = 1
+            k[round(c + t * np.sin(ang)), round(c + t * np.cos(ang))] = 1
         x = cv2.filter2D(x, -1, k / k.sum())
         blur = {"kind": "motion", "length_px": n, "angle_rad": round(ang, 4)}
     else:

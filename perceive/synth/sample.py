@@ -9,17 +9,23 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-import cv2
 import numpy as np
 
-from perceive.geometry import (R_CAM_FROM_VEHICLE_RY0, T_cam_from_vehicle_to_kitti, invert_T, make_T,
-                               quat_from_matrix, rot_x, rot_z, transform_points)
+from perceive.geometry import (
+    T_cam_from_vehicle_to_kitti,
+    invert_T,
+    make_T,
+    quat_from_matrix,
+    rot_x,
+    rot_z,
+    transform_points,
+)
 from perceive.synth import appearance as appm
 from perceive.synth import background as bgm
 from perceive.synth import layout as lay
 from perceive.synth.raster import get_rasterizer
 from perceive.synth.render import LabelMaps, RenderVehicle, SceneGeometry, TemplateLook, sensor, shade
-from perceive.types import CameraIntrinsics, VEHICLE_TYPES, VehicleMesh
+from perceive.types import CameraIntrinsics, VehicleMesh
 
 TYPE_PROBS = {"coupe": 0.07, "hatchback": 0.2, "notchback": 0.24, "suv": 0.22, "mpv": 0.1, "pickup": 0.06,
               "van": 0.11}
@@ -247,8 +253,8 @@ def render_annotated(shapes: ShapeSource, rig: CameraRig, vehicles: list, Twc: n
         pv = vc[:, 1] / vc[:, 2] * cam.fy + cam.cy
         box_full = (float(pu.min()), float(pv.min()), float(pu.max()), float(pv.max()))
         full_px, in_px = _full_silhouette(vc, spec.mesh.faces, cam, box_full)
-        x1, y1 = max(int(math.floor(box_full[0])), 0), max(int(math.floor(box_full[1])), 0)
-        x2, y2 = min(int(math.ceil(box_full[2])) + 1, cam.width), min(int(math.ceil(box_full[3])) + 1, cam.height)
+        x1, y1 = max(math.floor(box_full[0]), 0), max(math.floor(box_full[1]), 0)
+        x2, y2 = min(math.ceil(box_full[2]) + 1, cam.width), min(math.ceil(box_full[3]) + 1, cam.height)
         rr, cc = np.nonzero(inst[y1:y2, x1:x2] == new_id)
         vis = int(counts[k + 1])
         box_vis = (float(cc.min() + x1), float(rr.min() + y1), float(cc.max() + x1), float(rr.max() + y1))
@@ -259,7 +265,7 @@ def render_annotated(shapes: ShapeSource, rig: CameraRig, vehicles: list, Twc: n
         kp2 = kpc[:, :2] / kpc[:, 2:3] * [cam.fx, cam.fy] + [cam.cx, cam.cy]
         kvis = np.zeros(len(kp3), bool)
         for j, (u, v) in enumerate(kp2):
-            c, r = int(round(u)), int(round(v))
+            c, r = round(u), round(v)
             if 0 <= c < cam.width and 0 <= r < cam.height and kpc[j, 2] > 0:
                 kvis[j] = inst[r, c] == new_id and abs(labels.depth[r, c] - kpc[j, 2]) < 0.05 + 0.01 * kpc[j, 2]
         out.append(VehicleLabel(
@@ -326,7 +332,7 @@ def apollo_pose(v: VehicleLabel) -> list[float]:
 
 
 def vehicle_json(v: VehicleLabel, cam: CameraIntrinsics, keypoint_names) -> dict:
-    r6 = lambda a: [round(float(x), 6) for x in np.asarray(a).reshape(-1)]  # noqa: E731
+    r6 = lambda a: [round(float(x), 6) for x in np.asarray(a).reshape(-1)]
     Tc = v.T_cam_from_vehicle
     kf = kitti_fields(v, cam)
     return {

@@ -42,6 +42,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     v.add_argument("--seed", type=int, default=0, metavar="S")
     v.add_argument("--camera", default="kitti", metavar="kitti|apollo|apollo-full|FILE")
     v.add_argument("--ego-motion", action="store_true", help="the camera drives along its lane")
+    v.add_argument("--workers", type=int, default=2, help="parallel processes (default 2)")
     v.add_argument("--preview", action="store_true", help="write preview/contact_sheet.png of a few frames")
     v.add_argument("--json", action="store_true")
     add_verbosity_args(v)
@@ -93,7 +94,8 @@ def run_video(args: argparse.Namespace) -> int:
     from perceive.synth.preview import contact_sheet
     from perceive.synth.video import VideoConfig, make_clip
 
-    st = make_clip(args.out, VideoConfig(camera_rig(args.camera), args.seed, args.frames, args.fps, args.ego_motion))
+    st = make_clip(args.out, VideoConfig(camera_rig(args.camera), args.seed, args.frames, args.fps, args.ego_motion),
+                   workers=args.workers)
     if args.preview:
         n = args.frames
         st["preview"] = str(contact_sheet(args.out, sorted({0, n // 3, (2 * n) // 3, n - 1})))

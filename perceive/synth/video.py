@@ -29,10 +29,23 @@ from perceive.synth import LAYOUT_VERSION
 from perceive.synth import background as bgm
 from perceive.synth import kitti_export as kx
 from perceive.synth import layout as lay
-from perceive.synth.dataset import (CameraRig, camera_rig, default_model_factory, is_complete, rig_json, stem,
-                                    write_sample)
-from perceive.synth.sample import (Sample, ShapeSource, T_world_from_cam, kitti_fields, pose_in_view,
-                                   render_annotated, sample_rng)
+from perceive.synth.dataset import (
+    CameraRig,
+    camera_rig,
+    default_model_factory,
+    is_complete,
+    rig_json,
+    stem,
+    write_sample,
+)
+from perceive.synth.sample import (
+    Sample,
+    ShapeSource,
+    T_world_from_cam,
+    pose_in_view,
+    render_annotated,
+    sample_rng,
+)
 
 log = get_logger(__name__)
 
@@ -225,9 +238,64 @@ class VideoConfig:
     ego_motion: bool
 
 
+class ClipWorld:
+    """Everything a clip's frames need, rebuilt identically from (seed, options) in every process."""
+
+    def __init__(self, model, cfg: VideoConfig):
+        self.cfg = cfg
+        self.shapes = ShapeSource(model)
+        self.kp = tuple(getattr(model.template, "keypoint_names", ()))
+        rng = sample_rng(cfg.seed, 10**9)
+        (self.road, self.env, self.agents, self.states, self.ego_states,
+         self.red_until) = simulate(rng, self.shapes, cfg.frames, cfg.fps, cfg.ego_motion)
+        x_end = 400.0 + (self.ego_states[-1, 0] if cfg.ego_motion else 0.0)
+        self.bg = bgm.build_background(rng, self.road, -30.0, x_end)
+        self.cam_yaw = float(rng.normal(0, np.radians(2)))
+
+    def T_world_from_cam(self, f: int) -> np.ndarray:
+        ex, ey, eyaw, _ = self.ego_states[f]
+        rig = self.cfg.rig
+        return T_world_from_cam(ex + 1.5, ey, rig.height_m, eyaw + self.cam_yaw, np.radians(rig.pitch_deg), 0.0)
+
+    def render_frame(self, f: int) -> Sample:
+        cfg, cam = self.cfg, self.cfg.rig.intrinsics
+        Twc = self.T_world_from_cam(f)
+        Tcw = invert_T(Twc)
+        vehicles = []
+        for k, ag in enumerate(self.agents):
+            x, y, yaw, v = self.states[f, k]
+            p = lay.Placement(float(x), float(y), float(yaw), float(ag.spec.dims[0]), float(ag.spec.dims[1]),
+                              "parked" if ag.parked else "moving", float(v), None, {"index": k})
+            posed = pose_in_view(ag.spec, p, Tcw, cam)
+            if posed is not None:
+                vehicles.append((ag.spec, p, *posed))
+        rgb, labels, vl, sinfo = render_annotated(self.shapes, cfg.rig, vehicles, Twc, self.bg, self.env, self.road,
+                                                  sample_rng(cfg.seed, f))
+        return Sample(index=f, seed=cfg.seed, rig=cfg.rig, rgb=rgb, labels=labels, vehicles=vl, T_world_from_cam=Twc,
+                      road=self.road, scenario="video", env=self.env, sensor_info=sinfo,
+                      extra={"frame": f, "time_s": round(f / cfg.fps, 6),
+                             "track_ids": [v.placement.extra["index"] for v in vl],
+                             "light_red": bool(f / cfg.fps < self.red_until)})
+
+
+_VW: dict = {}
+
+
+def _init_video_worker(model_factory, cfg: VideoConfig, out: str) -> None:
+    cv2.setNumThreads(1)
+    _VW.update(world=ClipWorld(model_factory(), cfg), out=Path(out))
+
+
+def _render_frame(f: int) -> int:
+    w: ClipWorld = _VW["world"]
+    write_sample(_VW["out"], w.render_frame(f), w.kp)
+    return f
+
+
 def make_clip(out_dir: str | Path, cfg: VideoConfig, model_factory=default_model_factory,
-              write_mp4: bool = True) -> dict:
-    """Simulate and render a clip into ``out_dir`` (resumable: complete frames are kept)."""
+              write_mp4: bool = True, workers: int = 2) -> dict:
+    """Simulate and render a clip into ``out_dir`` with ``workers`` processes (resumable: complete
+    frames are kept; the same seed and options give the same files)."""
     if cfg.frames < 1:
         raise InputError("--frames must be at least 1")
     if not cfg.fps > 0:
@@ -237,47 +305,36 @@ def make_clip(out_dir: str | Path, cfg: VideoConfig, model_factory=default_model
            "ego_motion": cfg.ego_motion, "camera": rig_json(cfg.rig)}
     mp_ = out / "manifest.json"
     if mp_.exists():
-        old = json.loads(mp_.read_text())
+        try:
+            old = json.loads(mp_.read_text())
+        except (OSError, json.JSONDecodeError):
+            raise InputError(f"{mp_} is unreadable; remove it or choose another --out") from None
         if any(old.get(k) != man[k] for k in man):
             raise InputError(f"{out} holds a clip made with other options; use the same options or another --out")
     write_text_atomic(mp_, json.dumps(man, indent=1, sort_keys=True))
-    model = model_factory()
-    shapes = ShapeSource(model)
-    kp = tuple(getattr(model.template, "keypoint_names", ()))
-    rng = sample_rng(cfg.seed, 10**9)
-    road, env, agents, states, ego_states, red_until = simulate(rng, shapes, cfg.frames, cfg.fps, cfg.ego_motion)
-    bg = bgm.build_background(rng, road, -30.0, 400.0 + (ego_states[-1, 0] if cfg.ego_motion else 0.0))
-    cam = cfg.rig.intrinsics
-    cam_yaw = float(rng.normal(0, np.radians(2)))
-    h = cfg.rig.height_m
-    pitch = np.radians(cfg.rig.pitch_deg)
-    poses = []
-    track_lines: list[str] = []
     t0 = time.perf_counter()
-    made = 0
-    for f in progress(range(cfg.frames), total=cfg.frames, desc="frames", unit="frame"):
-        ex, ey, eyaw, _ = ego_states[f]
-        Twc = T_world_from_cam(ex + 1.5, ey, h, eyaw + cam_yaw, pitch, 0.0)
-        poses.append(Twc)
-        Tcw = invert_T(Twc)
-        vehicles = []
-        for k, ag in enumerate(agents):
-            x, y, yaw, v = states[f, k]
-            p = lay.Placement(float(x), float(y), float(yaw), float(ag.spec.dims[0]), float(ag.spec.dims[1]),
-                              "parked" if ag.parked else "moving", float(v), None, {"index": k})
-            posed = pose_in_view(ag.spec, p, Tcw, cam)
-            if posed is not None:
-                vehicles.append((ag.spec, p, *posed))
-        frng = sample_rng(cfg.seed, f)
-        if not is_complete(out, f):
-            rgb, labels, vl, sinfo = render_annotated(shapes, cfg.rig, vehicles, Twc, bg, env, road, frng)
-            s = Sample(index=f, seed=cfg.seed, rig=cfg.rig, rgb=rgb, labels=labels, vehicles=vl, T_world_from_cam=Twc,
-                       road=road, scenario="video", env=env, sensor_info=sinfo,
-                       extra={"frame": f, "time_s": round(f / cfg.fps, 6),
-                              "track_ids": [v.placement.extra["index"] for v in vl],
-                              "light_red": bool(f / cfg.fps < red_until)})
-            write_sample(out, s, kp)
-            made += 1
+    todo = [f for f in range(cfg.frames) if not is_complete(out, f)]
+    workers = max(1, min(int(workers), len(todo))) if todo else 1
+    world = None
+    if todo and workers == 1:
+        _init_video_worker(model_factory, cfg, str(out))
+        world = _VW["world"]
+        for f in progress(todo, total=len(todo), desc="frames", unit="frame"):
+            _render_frame(f)
+    elif todo:
+        import multiprocessing as mp
+
+        with mp.get_context("spawn").Pool(workers, initializer=_init_video_worker,
+                                          initargs=(model_factory, cfg, str(out))) as pool:
+            for _ in progress(pool.imap_unordered(_render_frame, todo), total=len(todo), desc="frames",
+                              unit="frame"):
+                pass
+    if world is None:
+        world = ClipWorld(model_factory(), cfg)
+    cam = cfg.rig.intrinsics
+    poses = [world.T_world_from_cam(f) for f in range(cfg.frames)]
+    track_lines: list[str] = []
+    for f in range(cfg.frames):
         doc = json.loads((out / "labels" / f"{stem(f)}.json").read_text())
         for vj, tid in zip(doc["vehicles"], doc["track_ids"]):
             k = vj["kitti"]
@@ -289,17 +346,18 @@ def make_clip(out_dir: str | Path, cfg: VideoConfig, model_factory=default_model
     write_text_atomic(out / "tracking" / "calib" / "0000.txt", kx.calib_text(cam))
     write_text_atomic(out / "poses.txt", "".join(" ".join(f"{v:.9e}" for v in T[:3].reshape(-1)) + "\n"
                                                   for T in poses))
+    agents, states = world.agents, world.states
     traj = {"fps": cfg.fps, "T_world_from_cam": [[[round(float(v), 9) for v in r] for r in T] for T in poses],
             "tracks": [{"track_id": k, "type": ag.spec.vehicle_type, "parked": ag.parked,
                         "shape_coeffs": None if ag.spec.coeffs is None else [round(float(c), 6) for c in ag.spec.coeffs],
                         "states_xyyawv": [[round(float(v), 6) for v in states[f, k]] for f in range(cfg.frames)]}
                        for k, ag in enumerate(agents)],
-            "ego_states_xyyawv": [[round(float(v), 6) for v in e] for e in ego_states]}
+            "ego_states_xyyawv": [[round(float(v), 6) for v in e] for e in world.ego_states]}
     write_text_atomic(out / "trajectories.json", json.dumps(traj, indent=1, sort_keys=True))
     mp4 = out / "video.mp4"
     if write_mp4:
         encode_mp4(out, cfg.frames, cfg.fps, mp4)
-    return {"frames": cfg.frames, "rendered": made, "wall_s": time.perf_counter() - t0, "mp4": str(mp4),
+    return {"frames": cfg.frames, "rendered": len(todo), "wall_s": time.perf_counter() - t0, "mp4": str(mp4),
             "tracks": len(agents)}
 
 
@@ -327,9 +385,9 @@ def encode_mp4(out: Path, frames: int, fps: float, path: Path) -> None:
 
 
 def make_demo_clip(out_dir: str | Path, frames: int = 60, seed: int = 0, fps: float = 10.0,
-                   ego_motion: bool = False, camera: str = "kitti") -> dict:
+                   ego_motion: bool = False, camera: str = "kitti", workers: int = 2) -> dict:
     """The README's demo clip: ``{'mp4': path, 'labels': folder, 'tracking': file, 'poses': file}``."""
-    make_clip(out_dir, VideoConfig(camera_rig(camera), seed, frames, fps, ego_motion))
+    make_clip(out_dir, VideoConfig(camera_rig(camera), seed, frames, fps, ego_motion), workers=workers)
     out = Path(out_dir)
     return {"mp4": str(out / "video.mp4"), "labels": str(out / "labels"),
             "tracking": str(out / "tracking" / "label_02" / "0000.txt"), "poses": str(out / "poses.txt")}

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from perceive.geometry import make_T, rot_y, R_CAM_FROM_VEHICLE_RY0, transform_points
+from perceive.geometry import R_CAM_FROM_VEHICLE_RY0, make_T, rot_y, transform_points
 from perceive.synth.render import RenderVehicle, SceneGeometry
 from perceive.types import CameraIntrinsics
 from tests.perceive.synth.standin import StandinModel
@@ -49,7 +49,7 @@ def reference_raster(cam: CameraIntrinsics, meshes_cam: list[tuple[np.ndarray, o
             idx = (gy * W + gx).ravel()
             q = px[idx]
 
-            def ef(P0, P1):
+            def ef(P0, P1, q=q):
                 return (P1[0] - P0[0]) * (q[:, 1] - P0[1]) - (P1[1] - P0[1]) * (q[:, 0] - P0[0])
 
             w0, w1, w2 = ef(B, C) / area, ef(C, A) / area, ef(A, B) / area
@@ -97,7 +97,7 @@ def scene():
 
 
 def test_instance_and_part_match_triangle_rasterisation(scene):
-    labels, (inst, part, depth, uv, edge) = scene
+    labels, (inst, part, _depth, _uv, edge) = scene
     assert (inst > 0).sum() > 500 and len(np.unique(inst)) == 3
     ok = ~edge
     assert np.array_equal(labels.instance[ok], inst[ok])
@@ -107,7 +107,7 @@ def test_instance_and_part_match_triangle_rasterisation(scene):
 
 
 def test_depth_and_uv_match_reprojection(scene):
-    labels, (inst, part, depth, uv, edge) = scene
+    labels, (inst, _part, depth, uv, edge) = scene
     m = (inst > 0) & ~edge & (labels.instance == inst)
     rel = np.abs(labels.depth[m] - depth[m]) / depth[m]
     assert rel.max() < 1e-4

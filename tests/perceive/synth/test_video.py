@@ -63,3 +63,21 @@ def test_tracking_gt_matches_frame_labels(clip):
             assert r[2] == v["kitti_type"]
             assert np.allclose([float(c) for c in r[6:10]], v["kitti"]["bbox"], atol=0.006)
             assert np.allclose([float(c) for c in r[13:16]], v["kitti"]["location"], atol=1e-5)
+
+
+def test_clip_deterministic_and_resumable(clip, tmp_path, small_camera):
+    """One worker, after an interruption (two frames lost), gives the same label files as two workers."""
+    import shutil
+
+    d = tmp_path / "again"
+    shutil.copytree(clip, d)
+    for f in (2, 5):
+        (d / "labels" / f"{f:06d}.json").unlink()
+    (d / "video.mp4").unlink()
+    st = make_clip(d, VideoConfig(camera_rig(small_camera), 5, FRAMES, FPS, True), model_factory=StandinModel,
+                   workers=1)
+    assert st["rendered"] == 2
+    for sub in ("labels", "instance", "part", "dense", "label_2", "tracking/label_02"):
+        for p in sorted((clip / sub).iterdir()):
+            assert (d / sub / p.name).read_bytes() == p.read_bytes(), p
+    assert (d / "poses.txt").read_bytes() == (clip / "poses.txt").read_bytes()
