@@ -263,27 +263,35 @@ def ground_albedo(env: Environment, road: Road, x: np.ndarray, y: np.ndarray) ->
     # Markings (only on the main road outside the crossing, and stop line / zebra).
     white = np.array([0.7, 0.7, 0.68], np.float32)
     yellow = np.array([0.6, 0.45, 0.08], np.float32)
-    mk = np.zeros(n, bool)
-    main = on_main & ~on_cross
-    dash = (x % 9.0) < 3.0
+    # Markings, evaluated on the road pixels only.
+    ri = np.flatnonzero(on_road)
+    xr, yr = x[ri], y[ri]
+    mainr = on_main[ri] & ~on_cross[ri]
+    on_main_r = on_main[ri]
+    mk_r = np.zeros(len(ri), bool)
+    dash = (xr % 9.0) < 3.0
     for k in range(1, road.lanes_ego):
-        mk |= main & (np.abs(y + k * lw) < 0.075) & dash
+        mk_r |= mainr & (np.abs(yr + k * lw) < 0.075) & dash
     for k in range(1, road.lanes_oncoming):
-        mk |= main & (np.abs(y - k * lw) < 0.075) & dash
+        mk_r |= mainr & (np.abs(yr - k * lw) < 0.075) & dash
     edge_r = -road.lanes_ego * lw
     edge_l = road.lanes_oncoming * lw
-    mk |= main & (np.abs(y - edge_r) < 0.08)
+    mk_r |= mainr & (np.abs(yr - edge_r) < 0.08)
     if road.lanes_oncoming:
-        mk |= main & (np.abs(y - edge_l) < 0.08)
-    centre = main & (np.abs(y) < 0.1) & (road.lanes_oncoming > 0)
+        mk_r |= mainr & (np.abs(yr - edge_l) < 0.08)
+    centre_r = mainr & (np.abs(yr) < 0.1) & (road.lanes_oncoming > 0)
     if road.parking_right > 3:
-        mk |= main & (y < edge_r) & (np.abs((x % 2.7) - 1.35) > 1.29)
+        mk_r |= mainr & (yr < edge_r) & (np.abs((xr % 2.7) - 1.35) > 1.29)
     if road.parking_left > 3:
-        mk |= main & (y > edge_l) & (np.abs((x % 2.7) - 1.35) > 1.29)
+        mk_r |= mainr & (yr > edge_l) & (np.abs((xr % 2.7) - 1.35) > 1.29)
     if road.stop_line_x is not None:
-        mk |= on_main & (np.abs(x - road.stop_line_x) < 0.25) & (y < 0) & (y > edge_r)
+        mk_r |= on_main_r & (np.abs(xr - road.stop_line_x) < 0.25) & (yr < 0) & (yr > edge_r)
         zebra_x = road.stop_line_x + 1.0
-        mk |= on_main & (x > zebra_x) & (x < zebra_x + 3.0) & ((y % 1.0) < 0.5)
+        mk_r |= on_main_r & (xr > zebra_x) & (xr < zebra_x + 3.0) & ((yr % 1.0) < 0.5)
+    mk = np.zeros(n, bool)
+    mk[ri] = mk_r
+    centre = np.zeros(n, bool)
+    centre[ri] = centre_r
     wear = nz2 > 0.25
     alb[mk & wear] = white * (0.7 + 0.3 * nz[mk & wear, None])
     alb[centre & wear] = yellow

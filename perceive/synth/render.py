@@ -384,36 +384,42 @@ def shade(geo: SceneGeometry, hits: _Hits, labels: LabelMaps, look: TemplateLook
 
     # Vehicles.
     if len(hits.veh):
-        tri = hits.tri[hits.veh]
-        vi = geo.face_vehicle[tri]
-        pv = hits.pix[hits.veh]
+        # Group the vehicle pixels by vehicle so per-vehicle work runs on contiguous slices.
+        vi0 = geo.face_vehicle[hits.tri[hits.veh]]
+        order = np.argsort(vi0, kind="stable")
+        vsel = hits.veh[order]
+        tri = hits.tri[vsel]
+        vi = vi0[order]
+        pv = hits.pix[vsel]
+        bary = hits.bary[order].astype(np.float32)
         uvv = labels.uv.reshape(-1, 2)[pv].astype(np.float64)
         prior, mats, det = look.sample(uvv)
+        lf_all = tri - np.asarray(geo.f_off, np.int64)[vi]
         if look.face_material is not None:
-            lf_all = tri - np.asarray(geo.f_off, np.int64)[vi]
             mats = look.face_material[lf_all]
         albedo = np.empty((len(pv), 3), np.float32)
         emit = np.zeros((len(pv), 3), np.float32)
-        nrm = np.empty((len(pv), 3))
+        nrm = np.empty((len(pv), 3), np.float32)
         metal = np.zeros(len(pv), np.float32)
         gloss = np.zeros(len(pv), np.float32)
-        height01 = np.clip(P_w[hits.veh, 2] / np.maximum(vehicle_heights[vi], 0.5), 0, 1).astype(np.float32)
-        for k in np.unique(vi):
-            sel = np.flatnonzero(vi == k)
+        height01 = np.clip(P_w[vsel, 2] / np.maximum(vehicle_heights[vi], 0.5), 0, 1).astype(np.float32)
+        ks = np.unique(vi)
+        starts = np.searchsorted(vi, ks, side="left")
+        ends = np.searchsorted(vi, ks, side="right")
+        for k, a0, a1 in zip(ks, starts, ends):
+            sl = slice(int(a0), int(a1))
             v = geo.vehicles[k]
             a = v.appearance or appm.sample_appearance(np.random.default_rng(0))
-            albedo[sel], emit[sel] = appm.albedo(prior[sel], mats[sel], det[sel], height01[sel], a)
-            vn = xf(_mesh_vertex_normals(v.mesh), v.T_cam_from_vehicle[:3, :3])
-            lf = tri[sel] - geo.f_off[k]
-            fc = v.mesh.faces[lf]
-            b = hits.bary[sel]
-            nn = vn[fc[:, 0]] * b[:, 0:1] + vn[fc[:, 1]] * b[:, 1:2] + vn[fc[:, 2]] * b[:, 2:3]
-            nrm[sel] = nn
-            metal[sel] = a.metallic
-            gloss[sel] = a.gloss
-        nrm = xf(nrm, R)
+            albedo[sl], emit[sl] = appm.albedo(prior[sl], mats[sl], det[sl], height01[sl], a)
+            vn = xf(_mesh_vertex_normals(v.mesh).astype(np.float32), v.T_cam_from_vehicle[:3, :3])
+            fc = v.mesh.faces[lf_all[sl]]
+            b = bary[sl]
+            nrm[sl] = vn[fc[:, 0]] * b[:, 0:1] + vn[fc[:, 1]] * b[:, 1:2] + vn[fc[:, 2]] * b[:, 2:3]
+            metal[sl] = a.metallic
+            gloss[sl] = a.gloss
+        nrm = xf(nrm, R32)
         nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-12)
-        vd = view_w[hits.veh]
+        vd = view_w[vsel]
         cosv = np.einsum("ij,ij->i", nrm, vd)
         nrm[cosv > 0] -= 2 * cosv[cosv > 0, None] * vd[cosv > 0]  # back-facing: mirror towards the viewer
         nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-12)

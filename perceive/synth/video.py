@@ -149,7 +149,7 @@ def simulate(rng: np.random.Generator, shapes: ShapeSource, frames: int, fps: fl
     T = frames * dt
     lw = road.lane_width
     agents: list[Agent] = []
-    n = int(rng.integers(8, 18))
+    n = int(rng.integers(12, 22))
     red_until = float(rng.uniform(0.3, 0.9)) * T if rng.random() < 0.7 else -1.0
     ego_lane = 0 if road.lanes_ego == 1 else int(rng.integers(road.lanes_ego))
     ego_y = road.lane_center(ego_lane)
@@ -172,7 +172,7 @@ def simulate(rng: np.random.Generator, shapes: ShapeSource, frames: int, fps: fl
         if kind in ("lane", "turn") or (kind == "oncoming" and road.lanes_oncoming == 0):
             k = int(rng.integers(road.lanes_ego))
             y = road.lane_center(k)
-            x = float(rng.uniform(-15, 70))
+            x = float(rng.uniform(-10, 55))
             v = float(rng.uniform(4, 13))
             if kind == "turn" and road.cross_x is not None and x < road.cross_x - road.cross_half_width - 8:
                 out_dir = -1 if rng.random() < 0.5 else 1
@@ -189,7 +189,7 @@ def simulate(rng: np.random.Generator, shapes: ShapeSource, frames: int, fps: fl
         elif kind == "oncoming":
             k = int(rng.integers(road.lanes_oncoming))
             y = road.lane_center(-(k + 1))
-            x = float(rng.uniform(10, 150))
+            x = float(rng.uniform(10, 120))
             v = float(rng.uniform(5, 13))
             agents.append(Agent(spec, _lane_path(y, x - 400, x + 5, -1), x, y, np.pi, v, v, wb))
         else:  # crossing road traffic (drives through while the main road has red)
