@@ -1,0 +1,62 @@
+"""Typed configuration of the pose and shape fitting, with named presets (the paper's ablation)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class FitConfig:
+    """How one vehicle is fitted. Energy terms are normalised so that a misalignment of about 2% of
+    the box diagonal costs about 1 in Ec and in Es; the paper's weights then apply as they are."""
+
+    use_type_prior: bool = True
+    """(B) start from, and regularise towards, the predicted type's mean shape (else the mean model)."""
+    use_position: bool = True
+    """(C) start PnP from the predicted initial position when the dense result carries one."""
+    optimize: bool = True
+    """Refine after PnP (False = initialisation only, rows A/A+B/A+B+C): first a joint robust
+    least-squares solve of pose and shape on Ec + Er + priors, then the silhouette alternation."""
+    use_silhouette: bool = True
+    """Run the rigid/shape alternation with Es after the least-squares solve."""
+    lambda_c: float = 1.0
+    """Weight of Ec, the dense reprojection term (paper: 1.0)."""
+    lambda_s: float = 1.0
+    """Weight of Es, the part-level silhouette term (paper: 1.0)."""
+    lambda_r: float = 0.5
+    """Weight of Er, the smoothness term (paper: 0.5)."""
+    lambda_type: float = 0.05
+    """Weight of the type prior on shape coefficients (Mahalanobis distance to the type mean)."""
+    alternations: int = 3
+    """Rigid-step / shape-step rounds."""
+    lbfgs_iters: int = 12
+    """L-BFGS iterations per step."""
+    max_correspondences: int = 500
+    """Dense correspondences used per vehicle (uniformly subsampled)."""
+    min_correspondences: int = 12
+    """Fewer valid correspondences than this: the vehicle is not fitted."""
+    ransac_reproj_frac: float = 0.03
+    """PnP-RANSAC inlier threshold as a fraction of the box diagonal."""
+    ransac_iters: int = 200
+    huber_delta: float = 1.0
+    """Huber threshold of Ec residuals, in normalised units (2% of the box diagonal)."""
+    sigma_px: float = 0.1
+    """Soft-rasteriser edge softness, in silhouette-grid cells."""
+    silhouette_grid: int = 24
+    """Es compares silhouettes on a grid this size over the dense region (the dense map is
+    subsampled to it): a 24 x 24 grid keeps the soft rasteriser at about ten thousand pixel-face
+    pairs per vehicle."""
+    gamma: float = 0.02
+    """Soft z-buffer temperature (normalised depth)."""
+    ground_weight: float = 1.0
+    """Weight of the ground-plane prior when a ground plane is given."""
+
+
+PRESETS: dict[str, FitConfig] = {
+    "A": FitConfig(use_type_prior=False, use_position=False, optimize=False),
+    "A+B": FitConfig(use_type_prior=True, use_position=False, optimize=False),
+    "A+B+C": FitConfig(use_type_prior=True, use_position=True, optimize=False),
+    "lm": FitConfig(use_silhouette=False),
+    "joint": FitConfig(),
+    "fast": FitConfig(alternations=1, lbfgs_iters=6, max_correspondences=300),
+}
