@@ -64,8 +64,13 @@ class IdRasterizer:
 
         self.width, self.height = int(width), int(height)
         self._platform = OSMesaPlatform(self.width, self.height)
-        self._platform.init_context()
-        self._platform.make_current()
+        try:
+            self._platform.init_context()
+            self._platform.make_current()
+        except Exception as e:  # missing libOSMesa, or PyOpenGL bound to another platform
+            raise RuntimeError(f"cannot create an OSMesa OpenGL context ({e}); install libosmesa6 "
+                               "(apt-get install libosmesa6) and set PYOPENGL_PLATFORM=osmesa before anything "
+                               "imports OpenGL") from e
         self._gl = gl
         self._prog = shaders.compileProgram(shaders.compileShader(_VS, gl.GL_VERTEX_SHADER),
                                             shaders.compileShader(_FS, gl.GL_FRAGMENT_SHADER))
