@@ -124,6 +124,16 @@ def write_sample(out: Path, s: Sample, keypoint_names) -> None:
     write_text_atomic(out / "labels" / f"{st}.json", json.dumps(doc, indent=1, sort_keys=True))
 
 
+def remove_stale_temporaries(out: Path) -> int:
+    """Delete temporary files a killed run left behind (``.NAME.XXXX.part.EXT`` from atomic writes)."""
+    n = 0
+    for p in out.rglob(".*.part.*"):
+        if p.is_file():
+            p.unlink(missing_ok=True)
+            n += 1
+    return n
+
+
 def is_complete(out: Path, index: int) -> bool:
     st = stem(index)
     return all((out / f.format(s=st)).is_file() for f in SAMPLE_FILES)
@@ -205,6 +215,7 @@ def generate_dataset(out_dir: str | Path, count: int, cfg: GenConfig, workers: i
     m = manifest(cfg, count, model_info or {}, cad)
     _check_manifest(out, m)
     write_text_atomic(out / "manifest.json", json.dumps(m, indent=1, sort_keys=True))
+    remove_stale_temporaries(out)
     todo = [i for i in range(count) if not is_complete(out, i)]
     skipped = count - len(todo)
     if skipped:

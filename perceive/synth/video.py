@@ -34,6 +34,7 @@ from perceive.synth.dataset import (
     camera_rig,
     default_model_factory,
     is_complete,
+    remove_stale_temporaries,
     rig_json,
     stem,
     write_sample,
@@ -313,6 +314,7 @@ def make_clip(out_dir: str | Path, cfg: VideoConfig, model_factory=default_model
             raise InputError(f"{out} holds a clip made with other options; use the same options or another --out")
     write_text_atomic(mp_, json.dumps(man, indent=1, sort_keys=True))
     t0 = time.perf_counter()
+    remove_stale_temporaries(out)
     todo = [f for f in range(cfg.frames) if not is_complete(out, f)]
     workers = max(1, min(int(workers), len(todo))) if todo else 1
     world = None

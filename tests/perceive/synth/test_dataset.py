@@ -123,6 +123,7 @@ def test_resume_after_interruption(ds, tmp_path):
     shutil.copytree(d, r)
     # Interrupted: sample 1 lost its labels (written last), sample 2 only has its image.
     (r / "labels" / "000001.json").unlink()
+    (r / "image_2" / ".000001.abc.part.png").write_bytes(b"half")  # left by a killed writer
     for f in SAMPLE_FILES[1:]:
         p = r / f.format(s="000002")
         if p.exists():
