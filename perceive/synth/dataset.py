@@ -8,6 +8,7 @@ the labels JSON is written last, so an interrupted run leaves only whole files a
 
 from __future__ import annotations
 
+import contextlib
 import json
 import multiprocessing as mp
 import os
@@ -205,6 +206,24 @@ def _check_manifest(out: Path, m: dict) -> None:
                          "use the same options to resume, or another --out")
 
 
+@contextlib.contextmanager
+def single_threaded_children():
+    """Environment for worker processes: one thread each for BLAS/OpenMP (the workers are the
+    parallelism; nested thread pools only oversubscribe the cores)."""
+    keys = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+    old = {k: os.environ.get(k) for k in keys}
+    for k in keys:
+        os.environ.setdefault(k, "1")
+    try:
+        yield
+    finally:
+        for k, v in old.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
 def generate_dataset(out_dir: str | Path, count: int, cfg: GenConfig, workers: int = 2,
                      model_factory: Callable = default_model_factory, cad=None,
                      model_info: dict | None = None) -> dict:
@@ -230,7 +249,8 @@ def generate_dataset(out_dir: str | Path, count: int, cfg: GenConfig, workers: i
                 done.append(_make(i))
         else:
             ctx = mp.get_context("spawn")
-            with ctx.Pool(workers, initializer=_init_worker, initargs=(model_factory, cfg, str(out), cad)) as pool:
+            with single_threaded_children(), ctx.Pool(workers, initializer=_init_worker,
+                                                      initargs=(model_factory, cfg, str(out), cad)) as pool:
                 for r in progress(pool.imap_unordered(_make, todo), total=len(todo), desc="synth", unit="img"):
                     done.append(r)
     wall = time.perf_counter() - t0

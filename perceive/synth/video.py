@@ -326,8 +326,10 @@ def make_clip(out_dir: str | Path, cfg: VideoConfig, model_factory=default_model
     elif todo:
         import multiprocessing as mp
 
-        with mp.get_context("spawn").Pool(workers, initializer=_init_video_worker,
-                                          initargs=(model_factory, cfg, str(out))) as pool:
+        from perceive.synth.dataset import single_threaded_children
+
+        with single_threaded_children(), mp.get_context("spawn").Pool(
+                workers, initializer=_init_video_worker, initargs=(model_factory, cfg, str(out))) as pool:
             for _ in progress(pool.imap_unordered(_render_frame, todo), total=len(todo), desc="frames",
                               unit="frame"):
                 pass
