@@ -80,7 +80,10 @@ def align_folder(folder: str, template, up: str, forward: str, default_type: str
                  samples: int = 20000) -> AlignedSet:
     """Load and align every CAD mesh in ``folder``; surface distances measured for each."""
     from perceive.vehicle_model.cad_align import (
-        AlignOptions, align_template_to_cad, surface_distance, underbody_faces,
+        AlignOptions,
+        align_template_to_cad,
+        surface_distance,
+        underbody_faces,
     )
     from perceive.vehicle_model.cad_io import find_cad_files, load_cad
 
@@ -180,7 +183,7 @@ def leave_out_errors(aligned: AlignedSet, held: np.ndarray, template, variance: 
                      samples: int = 20000) -> list[dict]:
     """Build a basis without ``held`` and reconstruct each held-out mesh from it."""
     from perceive.vehicle_model.basis import build_basis
-    from perceive.vehicle_model.cad_align import surface_distance
+    from perceive.vehicle_model.cad_align import surface_distance, underbody_faces
 
     n = len(aligned.names)
     train = np.setdiff1d(np.arange(n), held)
@@ -195,6 +198,9 @@ def leave_out_errors(aligned: AlignedSet, held: np.ndarray, template, variance: 
         err = np.linalg.norm(rec - X, axis=1)
         cad = aligned.cads[i]
         sd = surface_distance(rec, template.mesh.faces, cad.vertices, cad.faces, samples=samples)
+        keep = ~underbody_faces(rec, template.mesh.faces, template.mesh.face_part)
+        outer = surface_distance(rec, template.mesh.faces, cad.vertices, cad.faces, samples=samples,
+                                 mesh_face_mask=keep, cad_exterior_only=True)
         out.append({"name": aligned.names[i], "components": basis.num_components,
                     "vertex_error_mean_mm": 1000 * float(err.mean()),
                     "vertex_error_p95_mm": 1000 * float(np.percentile(err, 95)),
@@ -202,7 +208,11 @@ def leave_out_errors(aligned: AlignedSet, held: np.ndarray, template, variance: 
                     "rec_cad_to_mesh_p95_mm": 1000 * sd.cad_to_mesh_p95,
                     "rec_mesh_to_cad_mean_mm": 1000 * sd.mesh_to_cad_mean,
                     "rec_mesh_to_cad_p95_mm": 1000 * sd.mesh_to_cad_p95,
-                    "rec_symmetric_mean_mm": 1000 * sd.symmetric_mean})
+                    "rec_symmetric_mean_mm": 1000 * sd.symmetric_mean,
+                    "rec_cad_to_mesh_mean_mm_exterior": 1000 * outer.cad_to_mesh_mean,
+                    "rec_mesh_to_cad_mean_mm_no_underbody": 1000 * outer.mesh_to_cad_mean,
+                    "rec_symmetric_mean_mm_exterior": 1000 * outer.symmetric_mean,
+                    "rec_symmetric_p95_mm_exterior": 1000 * outer.symmetric_p95})
     return out
 
 
@@ -284,29 +294,32 @@ def _summary_lines(summ: dict) -> list[str]:
     s = summ
     return [
         f"aligned {s['meshes']} meshes, {s['seconds_per_mesh']} s each",
-        f"CAD->aligned   mean {s['cad_to_mesh_mean_m']['mean_mm']:.1f} mm (worst {s['cad_to_mesh_mean_m']['worst_mm']:.1f}, "
+        (f"CAD->aligned   mean {s['cad_to_mesh_mean_m']['mean_mm']:.1f} mm (worst {s['cad_to_mesh_mean_m']['worst_mm']:.1f}, "
         f"{s['cad_to_mesh_mean_m']['worst']}), p95 {s['cad_to_mesh_p95_m']['mean_mm']:.1f} mm "
-        f"(worst {s['cad_to_mesh_p95_m']['worst_mm']:.1f})",
-        f"CAD->aligned, exterior CAD surface only: mean {s['cad_to_mesh_mean_m_exterior']['mean_mm']:.1f} mm "
-        f"(worst {s['cad_to_mesh_mean_m_exterior']['worst_mm']:.1f}), p95 {s['cad_to_mesh_p95_m_exterior']['mean_mm']:.1f} mm",
-        f"aligned->CAD   mean {s['mesh_to_cad_mean_m']['mean_mm']:.1f} mm (worst {s['mesh_to_cad_mean_m']['worst_mm']:.1f}, "
+        f"(worst {s['cad_to_mesh_p95_m']['worst_mm']:.1f})"),
+        (f"CAD->aligned, exterior CAD surface only: mean {s['cad_to_mesh_mean_m_exterior']['mean_mm']:.1f} mm "
+        f"(worst {s['cad_to_mesh_mean_m_exterior']['worst_mm']:.1f}), p95 {s['cad_to_mesh_p95_m_exterior']['mean_mm']:.1f} mm"),
+        (f"aligned->CAD   mean {s['mesh_to_cad_mean_m']['mean_mm']:.1f} mm (worst {s['mesh_to_cad_mean_m']['worst_mm']:.1f}, "
         f"{s['mesh_to_cad_mean_m']['worst']}), p95 {s['mesh_to_cad_p95_m']['mean_mm']:.1f} mm "
-        f"(worst {s['mesh_to_cad_p95_m']['worst_mm']:.1f})",
-        f"aligned->CAD without the underbody: mean {s['mesh_to_cad_mean_m_no_underbody']['mean_mm']:.1f} mm, "
-        f"p95 {s['mesh_to_cad_p95_m_no_underbody']['mean_mm']:.1f} mm",
-        f"symmetric mean {s['symmetric_mean_m']['mean_mm']:.1f} mm (worst {s['symmetric_mean_m']['worst_mm']:.1f}, "
-        f"{s['symmetric_mean_m']['worst']}); flipped faces {s['flipped_faces_total']}",
-        f"symmetric mean, outer surfaces (CAD exterior <-> aligned without underbody): "
+        f"(worst {s['mesh_to_cad_p95_m']['worst_mm']:.1f})"),
+        (f"aligned->CAD without the underbody: mean {s['mesh_to_cad_mean_m_no_underbody']['mean_mm']:.1f} mm, "
+        f"p95 {s['mesh_to_cad_p95_m_no_underbody']['mean_mm']:.1f} mm"),
+        (f"symmetric mean {s['symmetric_mean_m']['mean_mm']:.1f} mm (worst {s['symmetric_mean_m']['worst_mm']:.1f}, "
+        f"{s['symmetric_mean_m']['worst']}); flipped faces {s['flipped_faces_total']}"),
+        (f"symmetric mean, outer surfaces (CAD exterior <-> aligned without underbody): "
         f"{s['symmetric_mean_m_exterior']['mean_mm']:.1f} mm (worst {s['symmetric_mean_m_exterior']['worst_mm']:.1f}, "
-        f"{s['symmetric_mean_m_exterior']['worst']}; {s['meshes_symmetric_mean_exterior_over_20mm']} meshes over 20 mm)",
+        f"{s['symmetric_mean_m_exterior']['worst']}; {s['meshes_symmetric_mean_exterior_over_20mm']} meshes over 20 mm)"),
     ]
 
 
 def _leave_out_lines(lo: dict) -> list[str]:
-    return [f"leave-out ({lo['meshes']} meshes, r = {lo['components']}): per-vertex error mean "
+    return [(f"leave-out ({lo['meshes']} meshes, r = {lo['components']}): per-vertex error mean "
             f"{lo['vertex_error_mean_mm']:.1f} mm, p95 {lo['vertex_error_p95_mm']:.1f} mm; reconstruction vs CAD: "
             f"CAD->rec mean {lo['rec_cad_to_mesh_mean_mm']:.1f} mm, rec->CAD mean {lo['rec_mesh_to_cad_mean_mm']:.1f} mm, "
-            f"symmetric {lo['rec_symmetric_mean_mm']:.1f} mm"]
+            f"symmetric {lo['rec_symmetric_mean_mm']:.1f} mm; outer surfaces (CAD exterior <-> reconstruction "
+            f"without underbody) {lo['rec_symmetric_mean_mm_exterior']:.1f} mm "
+            f"(CAD exterior->rec {lo['rec_cad_to_mesh_mean_mm_exterior']:.1f}, "
+            f"rec->CAD {lo['rec_mesh_to_cad_mean_mm_no_underbody']:.1f})")]
 
 
 def run_build(args: argparse.Namespace) -> int:

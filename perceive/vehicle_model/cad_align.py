@@ -1,31 +1,43 @@
 """Template-to-CAD alignment (paper appendix A): part labels and UVs transfer to an arbitrary CAD mesh.
 
 The template keeps its topology (faces, part labels, UV atlas); only its vertices move, so an
-aligned template is one more sample of the shape space. Steps, all in the vehicle frame:
+aligned template is one more sample of the shape space. Steps, all in the vehicle frame
+(:mod:`cad_io` puts the CAD there):
 
-1. **Global**: anisotropic bounding-box fit (length, width, height and the box centre), then a few
-   iterations of trimmed, two-way ICP with a similarity transform (rotation, uniform scale,
-   translation; Umeyama's closed form).
-2. **Body** (every part except the four wheels): optimal-step non-rigid ICP (Amberg, Romdhani and
-   Vetter, CVPR 2007). Each template vertex gets an affine 3x4 transform; the energy is
-   ``alpha^2 ||(M (x) G) X||^2`` (neighbouring transforms alike, M the edge incidence matrix,
-   G = diag(1, 1, 1, gamma)) plus the closest-point data terms in **both directions**:
-   template vertex -> closest point on the CAD surface, and CAD surface sample -> closest point on
-   the deformed template (a barycentric row, so the CAD pulls the template out into every corner and
-   the template does not shrink into the CAD's interior). Correspondences are trimmed by distance
-   and by normal compatibility (|n_a . n_b| >= cos 60 degrees, orientation-free because CAD meshes
-   are often inconsistently wound). The stiffness alpha decreases over a schedule; every step is
-   one sparse linear solve (scipy.sparse, 4V unknowns, 3 right-hand sides). Keeping the last
-   stiffness moderate keeps the topology clean (no fold-overs); :func:`count_flipped_faces`
-   checks it.
-3. **Wheels**: each wheel's template vertices get their own trimmed ICP with rotation, uniform
-   scale and translation against the CAD samples near the expected wheel (tyres stay circular, as
-   the paper asks); the spin about the axle, which the ICP cannot observe, is removed.
+1. **Global**: anisotropic bounding-box fit (length, width, height and the box centre), then
+   trimmed two-way ICP with a similarity transform (rotation, uniform scale, translation;
+   Umeyama's closed form). Wheels follow with their centres only and a uniform scale, so they
+   stay round.
+2. **Wheels** (the paper: "ICP ... rotation, translation, and scaling"): each wheel starts at the
+   CAD's tyre contact patch in its quadrant (:func:`tyre_contacts`) and gets its own trimmed ICP
+   with rotation, uniform scale and translation on area samples of its surface against the CAD
+   points around it; the spin about the axle, which a round wheel's ICP cannot observe, is removed.
+3. **Body** (every part but the wheels), closest-point correspondences in **both directions**:
+   template vertex -> closest point on the CAD surface, and CAD sample -> closest point on the
+   deformed template (a barycentric row), trimmed by a distance threshold that shrinks over the
+   schedule and by normal compatibility (|n_a . n_b| >= cos 60 degrees, orientation-free because
+   CAD meshes are often inconsistently wound); CAD samples whose closest template face is a wheel
+   are left to the wheels. CAD samples come from the CAD's **outer surface** only
+   (:func:`exterior_mask`): ApolloCar3D models hold seats, wheel-well boxes and floors behind open
+   window frames that an exterior shell must not be pulled onto.
+
+   a. coarse: optimal-step non-rigid ICP (Amberg, Romdhani and Vetter, CVPR 2007) on an embedded
+      deformation graph (Sumner et al. 2007): ``AlignOptions.nodes`` nodes by farthest-point
+      sampling, an affine 3x4 transform each, a vertex moved by the weighted transforms of its 4
+      nearest nodes; stiffness ``alpha^2 sum_edges ||G (X_a - X_b)||^2`` over a decreasing alpha
+      schedule; one sparse solve (scipy.sparse, 4 x nodes unknowns, 3 right-hand sides) per step.
+   b. fine: per-vertex displacements on top of (a) with the membrane energy ``beta d^T L d``
+      (L the mesh's graph Laplacian) over a decreasing beta schedule, one sparse solve per step.
+
+   The last stiffnesses stay moderate, which keeps the template's topology clean (no fold-overs;
+   :func:`count_flipped_faces` counts faces that turned over).
 4. **Symmetry** (optional, default on): CAD cars are left/right symmetric, so the result is
    averaged with its mirror image through the template's mirror map.
 
 Distances: :func:`surface_distance` samples both surfaces uniformly by area and measures exact
-point-to-triangle distances to the other surface (CAD -> aligned and aligned -> CAD).
+point-to-triangle distances to the other surface (CAD -> aligned and aligned -> CAD), optionally
+on the CAD's outer surface only and without the template's underbody (most ApolloCar3D models have
+no floor).
 """
 
 from __future__ import annotations
@@ -337,7 +349,7 @@ def _remove_axle_spin(R: np.ndarray) -> np.ndarray:
 
 
 def _similarity_icp(src: np.ndarray, cad_pts: np.ndarray, cad_tree: cKDTree, iters: int, trims: list[float],
-                    src_faces: np.ndarray | None = None, reverse: bool = True, wheel: bool = False
+                    reverse: bool = True, wheel: bool = False
                     ) -> tuple[float, np.ndarray, np.ndarray]:
     """Two-way trimmed ICP for a similarity transform of ``src`` onto the points ``cad_pts``.
 
@@ -346,7 +358,6 @@ def _similarity_icp(src: np.ndarray, cad_pts: np.ndarray, cad_tree: cKDTree, ite
     """
     s_tot, R_tot, t_tot = 1.0, np.eye(3), np.zeros(3)
     cur = src.copy()
-    src_tree = None
     for it in range(iters):
         thr = trims[min(it, len(trims) - 1)]
         d, j = cad_tree.query(cur)
@@ -629,11 +640,9 @@ def align_template_to_cad(template, cad, mirror: np.ndarray | None = None,
             V1[vids] = c1 + s_wheel0 * (V[vids] - c0) @ R_g.T
 
     wheel_face = np.isin(part, WHEEL_PART_IDS)
-    wheel_vid = np.unique(F[wheel_face])
     body_faces = F[~wheel_face]
     body_vid = np.unique(body_faces)
     # vertices on both a wheel face and a body face belong to the body
-    wheel_vid = np.setdiff1d(wheel_vid, body_vid)
 
     # 2. wheels: rigid + scale ICP each, on area samples of the template wheel's surface, started
     # from the CAD's tyre contact patch in the wheel's quadrant (the lowest CAD points)

@@ -205,7 +205,7 @@ def load_mesh_file(path: str | os.PathLike, up: str = DEFAULT_UP, forward: str =
         raise InputError(f"{p}: no such file")
     try:
         loaded = trimesh.load(str(p), process=False)
-    except Exception as e:  # trimesh raises many exception types for malformed files
+    except Exception as e:  # noqa: BLE001 -- trimesh raises many exception types for malformed files
         raise InputError(f"{p}: cannot read mesh ({e.__class__.__name__}: {e})") from None
     if isinstance(loaded, trimesh.Scene):
         meshes = []
