@@ -39,7 +39,8 @@ APOLLO_FULL = CameraIntrinsics(fx=2304.54786556982, fy=2305.875668062, cx=1686.2
 
 
 def camera_rig(spec: str, apollo_scale: float = 0.25) -> CameraRig:
-    """``kitti``, ``apollo`` (quarter resolution, 846 x 678), ``apollo-full`` or an intrinsics FILE."""
+    """``kitti``, ``apollo`` (quarter resolution, 846 x 678), ``apollo-full`` or an intrinsics FILE
+    (JSON/YAML with the image size, or a KITTI calib file, taken at 1242 x 375)."""
     from perceive.camera import load_intrinsics_file, scaled
 
     if spec == "kitti":
@@ -52,7 +53,7 @@ def camera_rig(spec: str, apollo_scale: float = 0.25) -> CameraRig:
     p = Path(spec)
     if not p.exists():
         raise InputError(f"--camera {spec!r}: not 'kitti', 'apollo', 'apollo-full' or an existing intrinsics file")
-    cam = load_intrinsics_file(p)
+    cam = load_intrinsics_file(p, image_size=(KITTI_CAM.width, KITTI_CAM.height))  # KITTI calib: KITTI size
     if cam.dist is not None:
         raise InputError(f"--camera {spec}: distortion is not rendered; give undistorted intrinsics")
     return CameraRig(p.stem, cam, 1.65, 0.0)
