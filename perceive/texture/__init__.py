@@ -1,0 +1,28 @@
+"""Texture extraction (paper §7.2, eq. 7): visible texels through the fitted meshes (occlusion-aware),
+part-level, symmetric and prior (Poisson) completion, multi-frame fusion, outputs and evaluation.
+
+Public API::
+
+    from perceive.texture import texture_vehicles, write_texture_outputs, debug_figure, fuse_textures
+    textures = texture_vehicles(image_rgb, cam, fits, instance_map=None, config=TextureConfig())
+    write_texture_outputs(out_dir, index, textures[i], debug_stages=None)
+
+Modules: ``layout`` (per-template texel tables and surface graph), ``visible``, ``complete``,
+``fuse``, ``api`` (entry points and outputs), ``render`` (unlit re-rendering), ``metrics`` (PSNR,
+SSIM), ``synthdata`` and ``evaluate`` (``permo eval texture``).
+"""
+
+from perceive.texture.api import (
+    TextureConfig,
+    complete_state,
+    debug_figure,
+    instance_map_from_dense,
+    texture_vehicles,
+    visible_states,
+    write_texture_outputs,
+)
+from perceive.texture.complete import CompletionConfig
+from perceive.texture.fuse import fuse_textures
+
+__all__ = ["CompletionConfig", "TextureConfig", "complete_state", "debug_figure", "fuse_textures",
+           "instance_map_from_dense", "texture_vehicles", "visible_states", "write_texture_outputs"]
