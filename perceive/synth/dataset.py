@@ -254,8 +254,7 @@ def generate_dataset(out_dir: str | Path, count: int, cfg: GenConfig, workers: i
             ctx = mp.get_context("spawn")
             with single_threaded_children(), ctx.Pool(workers, initializer=_init_worker,
                                                       initargs=(model_factory, cfg, str(out), cad)) as pool:
-                for r in progress(pool.imap_unordered(_make, todo), total=len(todo), desc="synth", unit="img"):
-                    done.append(r)
+                done.extend(progress(pool.imap_unordered(_make, todo), total=len(todo), desc="synth", unit="img"))
     wall = time.perf_counter() - t0
     return {"made": len(done), "skipped": skipped, "wall_s": wall,
             "sample_s": sorted(d[2] for d in done), "vehicles": sum(d[1] for d in done)}
