@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import tempfile
 
@@ -29,23 +30,30 @@ def run(args: argparse.Namespace) -> int:
     from perceive.synth.dataset import GenConfig, camera_rig, generate_dataset
 
     rig = camera_rig(args.camera)
-    rates, walls = [], []
+    rates, walls, cpus = [], [], []
     for r in range(args.repeats):
         with tempfile.TemporaryDirectory(prefix="permo-bench-") as d:
             cfg = GenConfig(rig=rig, seed=args.seed + r)
             st = generate_dataset(d, args.count, cfg, workers=args.workers)
             rates.append(st["made"] / st["wall_s"])
             walls.append(statistics.median(st["sample_s"]))
+            cpus.append(statistics.median(st["sample_cpu_s"]))
     out = {"benchmark": "synth", "camera": rig.name, "width": rig.intrinsics.width, "height": rig.intrinsics.height,
            "workers": args.workers, "count": args.count, "repeats": args.repeats,
            "images_per_s_median": statistics.median(rates), "images_per_s_runs": rates,
            "steady_images_per_s": min(args.workers, args.count) / statistics.median(walls),
            "median_seconds_per_image": statistics.median(walls),
-           "note": "images_per_s includes worker start-up and model loading", "target_images_per_s": 5.0}
+           "median_cpu_seconds_per_image": statistics.median(cpus),
+           "idle_projection_images_per_s": min(args.workers, os.cpu_count() or 1) / statistics.median(cpus),
+           "note": "images_per_s includes worker start-up and model loading; idle_projection assumes the "
+                   "workers had the cores to themselves (CPU seconds per image, llvmpipe threads included)",
+           "load_average_1min": os.getloadavg()[0], "target_images_per_s": 5.0}
     if args.json:
         print(json.dumps(out, indent=2))
     else:
         print(f"synth {rig.intrinsics.width}x{rig.intrinsics.height}: {out['images_per_s_median']:.2f} labelled "
-              f"images/s wall clock, {out['steady_images_per_s']:.2f} steady state (median of {args.repeats} x "
-              f"{args.count}, {args.workers} workers; target 5)")
+              f"images/s wall clock, {out['steady_images_per_s']:.2f} steady state, "
+              f"{out['median_cpu_seconds_per_image']:.3f} CPU s/image -> {out['idle_projection_images_per_s']:.2f}/s "
+              f"on idle cores (median of {args.repeats} x {args.count}, {args.workers} workers, load average "
+              f"{out['load_average_1min']:.1f}; target 5)")
     return 0

@@ -176,12 +176,13 @@ def _init_worker(model_factory, cfg: GenConfig, out: str, cad) -> None:
               kp=tuple(getattr(model.template, "keypoint_names", ())))
 
 
-def _make(index: int) -> tuple[int, int, float]:
-    t = time.perf_counter()
+def _make(index: int) -> tuple[int, int, float, float]:
+    """Make and write one sample: (index, vehicles, wall seconds, CPU seconds of this process)."""
+    t, c = time.perf_counter(), time.process_time()
     cfg: GenConfig = _W["cfg"]
     s = generate_sample(_W["shapes"], cfg.rig, cfg.seed, index, cfg.min_vehicles, cfg.max_vehicles)
     write_sample(_W["out"], s, _W["kp"])
-    return index, len(s.vehicles), time.perf_counter() - t
+    return index, len(s.vehicles), time.perf_counter() - t, time.process_time() - c
 
 
 def manifest(cfg: GenConfig, count: int, model_info: dict, cad: list | None) -> dict:
@@ -257,4 +258,5 @@ def generate_dataset(out_dir: str | Path, count: int, cfg: GenConfig, workers: i
                 done.extend(progress(pool.imap_unordered(_make, todo), total=len(todo), desc="synth", unit="img"))
     wall = time.perf_counter() - t0
     return {"made": len(done), "skipped": skipped, "wall_s": wall,
-            "sample_s": sorted(d[2] for d in done), "vehicles": sum(d[1] for d in done)}
+            "sample_s": sorted(d[2] for d in done), "sample_cpu_s": sorted(d[3] for d in done),
+            "vehicles": sum(d[1] for d in done)}
