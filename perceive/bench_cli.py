@@ -8,6 +8,7 @@ import importlib
 
 BENCH_SUBCOMMANDS: tuple[str, ...] = (
     "perceive.synth.bench",
+    "perceive.fitting.bench",
 )
 
 

@@ -3,18 +3,20 @@
 from __future__ import annotations
 
 import argparse
+import os
+import tempfile
+from pathlib import Path
 
 from perceive.cli_common import add_camera_args, add_selection_args, add_verbosity_args
 from perceive.errors import InputError
-from perceive.frames import FrameReader, resolve_intrinsics
-from perceive.fsio import check_output_file
+from perceive.fsio import check_output_file, ensure_dir
 from perceive.log import get_logger
 
 log = get_logger(__name__)
 
-SCENE_SUFFIXES = (".usd", ".usda", ".usdc", ".glb")
-
-EXIT_NOT_BUILT = 3
+SCENE_SUFFIXES = (".usd", ".usda", ".usdc", ".glb", ".xosc", ".txt")
+DEMO_FRAMES = 40
+DEMO_SEED = 0
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -23,41 +25,110 @@ def build_parser() -> argparse.ArgumentParser:
         description="Turn a driving video (or one image) into a 3D traffic scene: every vehicle as a "
                     "textured, part-labelled model with its 6-DoF trajectory, as USD/glTF.")
     p.add_argument("video", nargs="?", help="video file (mp4/avi/mkv), folder of frames, or one image")
-    p.add_argument("--out", required=True, metavar="SCENE", help="output scene: .usd, .usda, .usdc or .glb")
-    p.add_argument("--demo", action="store_true", help="run on the project's own rendered demo clip")
+    p.add_argument("--out", required=True, metavar="SCENE",
+                   help="output scene: .usd/.usda/.usdc (USD), .glb (glTF), .xosc (OpenSCENARIO), .txt (KITTI tracking)")
+    p.add_argument("--demo", action="store_true",
+                   help=f"run on the project's own rendered demo clip ({DEMO_FRAMES} frames, made on first use)")
     add_camera_args(p)
-    p.add_argument("--camera-height", type=float, metavar="M", help="camera height over the ground, metres")
+    p.add_argument("--camera-height", type=float, default=1.65, metavar="M",
+                   help="camera height over the ground, metres (default 1.65)")
+    p.add_argument("--camera-pitch", type=float, default=0.0, metavar="DEG", help="camera pitch down, degrees")
     add_selection_args(p)
-    p.add_argument("--detector", default="ssd-mobilenet", choices=("ssd-mobilenet", "permo", "gt"),
-                   help="2D detection backend (default ssd-mobilenet)")
+    p.add_argument("--detector", default="ssd-mobilenet", choices=("ssd-mobilenet", "gt"),
+                   help="2D detection backend (default ssd-mobilenet; gt needs --labels)")
+    p.add_argument("--labels", metavar="DIR", help="KITTI label_2 folder for --detector gt")
+    p.add_argument("--weights", metavar="PT", help="dense-network weights (default: the shipped ones)")
+    p.add_argument("--fit", default="lm", choices=("A", "A+B", "A+B+C", "lm", "joint", "fast"),
+                   help="pose/shape fitting preset (default lm)")
+    p.add_argument("--no-texture", action="store_true", help="skip texture extraction (faster)")
     p.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"), help="torch device")
-    p.add_argument("--assets-dir", metavar="DIR", help="where per-vehicle assets go (default: next to --out)")
-    p.add_argument("--rerun", default="off", metavar="off|spawn|save:PATH", help="rerun recording")
+    p.add_argument("--assets-dir", metavar="DIR", help="where per-vehicle assets go (default: SCENE_assets/)")
+    p.add_argument("--flatten", action="store_true", help="USD: write one flattened layer (best for Blender)")
+    p.add_argument("--rerun", default="off", metavar="off|spawn|save:PATH", help="rerun recording of the timeline")
     p.add_argument("--report", metavar="JSON", help="write a run report (timings, versions, configuration)")
     p.add_argument("--overwrite", action="store_true", help="replace existing outputs")
     add_verbosity_args(p)
     return p
 
 
+def demo_clip(frames: int = DEMO_FRAMES) -> Path:
+    """The demo clip, rendered once into the user cache (a few minutes on 2 cores)."""
+    from perceive.synth.video import make_demo_clip
+
+    cache = Path(os.environ.get("PERMO_CACHE", Path.home() / ".cache" / "permo-capture")) / f"demo_{frames}_{DEMO_SEED}"
+    mp4 = cache / "video.mp4"
+    if not mp4.is_file():
+        log.info("rendering the demo clip into %s (once)", cache)
+        ensure_dir(cache.parent)
+        tmp = Path(tempfile.mkdtemp(prefix=".demo.", dir=cache.parent))
+        make_demo_clip(tmp, frames=frames, seed=DEMO_SEED)
+        os.replace(tmp, cache)
+    return mp4
+
+
 def run(args: argparse.Namespace) -> int:
+    import math
+
+    from perceive.frames import FrameReader, resolve_intrinsics
+
     if args.demo == bool(args.video):
         raise InputError("give a video (or folder or image) or --demo, not both" if args.demo
                          else "no input given: pass a video file, a folder of frames, an image, or --demo")
-    if args.demo:
-        raise InputError("--demo needs the synthetic clip generator, which is not built yet (see README 'Status')")
     out = check_output_file(args.out, overwrite=args.overwrite)
     if out.suffix.lower() not in SCENE_SUFFIXES:
         raise InputError(f"--out {out}: unknown scene format {out.suffix!r}; use one of {', '.join(SCENE_SUFFIXES)}")
     if args.report:
         check_output_file(args.report, overwrite=args.overwrite)
-    if args.camera_height is not None and not 0.2 <= args.camera_height <= 10.0:
+    if not 0.2 <= args.camera_height <= 10.0:
         raise InputError(f"--camera-height must be between 0.2 and 10 m, got {args.camera_height}")
-    reader = FrameReader(args.video, args.start, args.stride, args.max_frames)
+    if args.rerun != "off" and args.rerun != "spawn" and not args.rerun.startswith("save:"):
+        raise InputError(f"--rerun must be off, spawn or save:PATH, got {args.rerun!r}")
+    if args.rerun.startswith("save:"):
+        check_output_file(args.rerun[5:], overwrite=args.overwrite)
+    if args.detector == "gt" and not args.labels:
+        raise InputError("--detector gt needs --labels (a KITTI label_2 folder)")
+    video = args.video
+    if args.demo:
+        video = demo_clip()
+        if args.intrinsics is None and args.fov is None:
+            # The demo clip is rendered with the KITTI camera preset.
+            from perceive.synth.dataset import camera_rig
+
+            rig = camera_rig("kitti")
+            args.fov = math.degrees(2 * math.atan(rig.intrinsics.width / (2 * rig.intrinsics.fx)))
+    reader = FrameReader(video, args.start, args.stride, args.max_frames)
     cam, assumed = resolve_intrinsics(reader.info.width, reader.info.height, args.intrinsics, args.fov)
     if assumed:
-        log.warning("no --intrinsics or --fov given: assuming a %.0f degree horizontal field of view",
-                    cam.hfov_deg)
-    log.error("input OK (%s, %d selected frames, %dx%d at %.1f fps), but the reconstruction pipeline is not "
-              "built yet; nothing was written (see README 'Status')", reader.info.kind, len(reader),
-              reader.info.width, reader.info.height, reader.info.fps)
-    return EXIT_NOT_BUILT
+        log.warning("no --intrinsics or --fov given: assuming a %.0f degree horizontal field of view", cam.hfov_deg)
+    # Heavy imports only once the inputs are known to be good: bad input fails fast.
+    import torch
+
+    from perceive.pipeline import PerceiveConfig
+    from scenes.capture import CaptureConfig, capture, write_report
+    from scenes.export import export_scene
+
+    device = "cuda" if args.device == "auto" and torch.cuda.is_available() else ("cpu" if args.device == "auto"
+                                                                               else args.device)
+    if device == "cuda" and not torch.cuda.is_available():
+        raise InputError("--device cuda: no CUDA device is available here; use --device cpu")
+    pcfg = PerceiveConfig(detector=args.detector, weights=args.weights, fit_preset=args.fit,
+                          camera_height_m=args.camera_height, camera_pitch_rad=math.radians(args.camera_pitch),
+                          texture=not args.no_texture, device=device)
+    cfg = CaptureConfig(perceive=pcfg, camera_height_m=args.camera_height)
+    rerun_logger = None
+    if args.rerun != "off":
+        from scenes.viz_rerun import RerunLogger
+
+        rerun_logger = RerunLogger(args.rerun)
+    result = capture(reader, cam, cfg, rerun_logger=rerun_logger, labels=args.labels)
+    written = export_scene(result.scene, out, args.assets_dir, overwrite=args.overwrite, flatten=args.flatten)
+    if args.report:
+        from perceive.network.infer import DEFAULT_WEIGHTS
+
+        write_report(args.report, result, cfg, {k: v for k, v in vars(args).items() if k != "func"},
+                     str(args.weights or DEFAULT_WEIGHTS))
+    if rerun_logger is not None:
+        rerun_logger.close()
+    log.info("%d frames, %d tracks -> %s (%d files); %.0f ms per frame", result.frames, len(result.scene.tracks),
+             out, len(written), result.timings_ms.get("frame", float("nan")))
+    return 0

@@ -23,6 +23,8 @@ PERMO_SUBCOMMANDS: tuple[str, ...] = (
     "perceive.detect.detect_cli",
     "perceive.synth.synth_cli",
     "perceive.bench_cli",
+    "perceive.network.train_cli",
+    "perceive.perceive_cli",
 )
 
 

@@ -34,6 +34,13 @@ def ground_plane_in_camera(camera_height_m: float, pitch_rad: float = 0.0) -> tu
     return n, float(camera_height_m)
 
 
+def ground_plane_from_pose(T_world_from_cam: np.ndarray, ground_z: float = 0.0) -> tuple[np.ndarray, float]:
+    """Ground plane (n, d) in the camera frame of the world plane z = ground_z (n points up)."""
+    R, t = T_world_from_cam[:3, :3], T_world_from_cam[:3, 3]
+    # z_w = e_z . (R X_c + t) = ground_z  <=>  (R^T e_z) . X_c + (t_z - ground_z) = 0
+    return R[2, :].copy(), float(t[2] - ground_z)
+
+
 class Fitter:
     """Per-model state (surface lookup, torch shape space); :meth:`fit_frame` is the entry point."""
 

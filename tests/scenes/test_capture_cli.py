@@ -62,7 +62,7 @@ def bad_case(kind, tmp_path, clip):
         (tmp_path / "afile").write_text("x")
         return ["permo-capture", str(clip), "--out", "afile/sub/x.usd"], "cannot create output folder"
     if kind == "bad_suffix":
-        return ["permo-capture", str(clip), "--out", "x.txt"], "unknown scene format"
+        return ["permo-capture", str(clip), "--out", "x.abc"], "unknown scene format"
     if kind == "no_input":
         return ["permo-capture", "--out", "x.usd"], "no input given"
     if kind == "probe_missing":

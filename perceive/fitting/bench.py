@@ -1,0 +1,92 @@
+"""``permo bench fit``: pose and shape fitting time for a synthetic frame with N vehicles (2 CPU cores).
+
+The frame is a rendered street scene with exact labels; the fitter gets ground-truth dense inputs
+(so the time does not depend on network quality). Reports the median of repeated runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import numpy as np
+
+
+def synthetic_frame(n_vehicles: int, seed: int):
+    """A rendered KITTI-camera frame with exactly ``n_vehicles`` placed vehicles (a Sample)."""
+    from perceive.synth.dataset import camera_rig
+    from perceive.synth.sample import ShapeSource, generate_sample
+    from perceive.vehicle_model import load_default_model
+
+    return generate_sample(ShapeSource(load_default_model()), camera_rig("kitti"), seed, 0, n_vehicles, n_vehicles)
+
+
+def gt_dense(sample, min_visible_px: int = 100):
+    """Ground-truth DenseCorrespondence per sufficiently visible vehicle of a synthetic sample."""
+    from perceive.network.oracle import dense_from_labels
+    from perceive.types import Detection
+
+    lab = sample.labels
+    out = []
+    for v in sample.vehicles:
+        if v.box_visible is None or v.visible_px < min_visible_px:
+            continue
+        det = Detection(np.asarray(v.box_visible, np.float64), 1.0, "car", "gt")
+        out.append((v, dense_from_labels(lab.instance.astype(np.int32), lab.part, lab.uv, v.instance_id, det,
+                                         v.spec.vehicle_type)))
+    return out
+
+
+def add_bench_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("fit", help="pose+shape fitting time per frame with N vehicles",
+                       description="Median time of Fitter.fit_frame on a rendered frame with exact dense inputs.")
+    p.add_argument("--vehicles", type=int, default=10)
+    p.add_argument("--repeats", type=int, default=5)
+    p.add_argument("--preset", default="lm", help="fitting preset (default lm)")
+    p.add_argument("--seed", type=int, default=3)
+    p.add_argument("--threads", type=int, default=1, help="torch threads (the silhouette step)")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    import torch
+
+    from perceive.fitting.config import PRESETS
+    from perceive.fitting.fit import Fitter, ground_plane_from_pose
+    from perceive.vehicle_model import load_default_model
+
+    torch.set_num_threads(args.threads)
+    sample = synthetic_frame(args.vehicles, args.seed)
+    pairs = gt_dense(sample)
+    dense = [d for _, d in pairs]
+    fitter = Fitter(load_default_model(), PRESETS[args.preset])
+    cam = sample.rig.intrinsics
+    # The synthetic camera's true height and pitch (a user gives --camera-height and --camera-pitch).
+    ground = ground_plane_from_pose(sample.T_world_from_cam)
+    fitter.fit_frame(dense, cam, ground=ground)  # warm-up (lazy imports, caches)
+    times = []
+    for _ in range(args.repeats):
+        t0 = time.perf_counter()
+        fits = fitter.fit_frame(dense, cam, ground=ground)
+        times.append(time.perf_counter() - t0)
+    rot, rel = [], []
+    for (v, _), f in zip(pairs, fits):
+        if f is None:
+            continue
+        R = f.T_cam_from_vehicle[:3, :3].T @ v.T_cam_from_vehicle[:3, :3]
+        rot.append(np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1))))
+        rel.append(np.linalg.norm(f.T_cam_from_vehicle[:3, 3] - v.T_cam_from_vehicle[:3, 3])
+                   / np.linalg.norm(v.T_cam_from_vehicle[:3, 3]))
+    out = {"vehicles_placed": len(sample.vehicles), "vehicles_fitted": len(dense), "preset": args.preset,
+           "repeats": args.repeats, "median_s_per_frame": float(np.median(times)),
+           "median_ms_per_vehicle": float(np.median(times)) / max(len(dense), 1) * 1e3,
+           "rotation_error_deg_median": float(np.median(rot)) if rot else None,
+           "translation_error_rel_median": float(np.median(rel)) if rel else None}
+    if args.json:
+        print(json.dumps(out, indent=2))
+    else:
+        for k, v in out.items():
+            print(f"{k}: {v}")
+    return 0

@@ -1,0 +1,159 @@
+"""``permo eval fit``: the paper's pose/shape ablation on a synthetic dataset.
+
+Every sufficiently visible vehicle of a ``permo synth images`` folder is fitted from its ground-truth
+visible box, with dense inputs either exact (``--dense gt``, the upper bound) or predicted by the
+network (``--dense net``), under each fitting preset (A, A+B, A+B+C, lm, joint). The fits are scored
+with A3DP-Abs / A3DP-Rel (perceive.evaluation.a3dp, meshes compared by silhouettes) and W/H/L error.
+The ground-plane prior uses the synthetic camera's true pose, as a user's --camera-height would.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import numpy as np
+
+from perceive.errors import InputError
+from perceive.log import get_logger, progress
+
+log = get_logger(__name__)
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("fit", help="pose/shape ablation (A, A+B, A+B+C, joint) on synthetic data",
+                       description=__doc__)
+    p.add_argument("--data", required=True, metavar="DIR", help="a `permo synth images` folder (validation seed)")
+    p.add_argument("--dense", default="net", choices=("gt", "net"), help="exact or predicted dense inputs")
+    p.add_argument("--weights", metavar="PT", help="dense-network weights for --dense net (default: shipped)")
+    p.add_argument("--presets", default="A,A+B,A+B+C,lm,joint", help="comma-separated fitting presets")
+    p.add_argument("--max-images", type=int, default=40)
+    p.add_argument("--min-visible-px", type=int, default=400)
+    p.add_argument("--no-ground", action="store_true", help="fit without the ground-plane prior")
+    p.add_argument("--views", type=int, default=10, help="silhouette azimuths for shape similarity")
+    p.add_argument("--json", action="store_true")
+    p.add_argument("--out", metavar="JSON", help="also write the results here")
+    p.set_defaults(func=run)
+
+
+def euler_apollo(R: np.ndarray) -> tuple[float, float, float]:
+    """(roll, pitch, yaw) with R = Rz(yaw) Ry(pitch) Rx(roll)."""
+    from scipy.spatial.transform import Rotation
+
+    yaw, pitch, roll = Rotation.from_matrix(R).as_euler("ZYX")
+    return float(roll), float(pitch), float(yaw)
+
+
+def pose6(T: np.ndarray) -> list[float]:
+    return [*euler_apollo(T[:3, :3]), *(float(v) for v in T[:3, 3])]
+
+
+def run(args: argparse.Namespace) -> int:
+    import dataclasses
+
+    from perceive.evaluation.a3dp import CarInstance, ShapeConfig, a3dp_eval
+    from perceive.evaluation.shape_metrics import dimension_errors
+    from perceive.fitting.config import PRESETS
+    from perceive.fitting.fit import Fitter, ground_plane_from_pose
+    from perceive.network.oracle import dense_from_labels
+    from perceive.network.position import geometric_position
+    from perceive.network.synth_data import read_sample, sample_ids
+    from perceive.types import CameraIntrinsics, Detection
+    from perceive.vehicle_model import load_default_model
+
+    presets = [p.strip() for p in args.presets.split(",") if p.strip()]
+    unknown = [p for p in presets if p not in PRESETS]
+    if unknown:
+        raise InputError(f"unknown fitting preset(s) {unknown}; choose from {sorted(PRESETS)}")
+    model = load_default_model()
+    fitter = Fitter(model)
+    head = None
+    if args.dense == "net":
+        from perceive.network.infer import DenseHead
+
+        head = DenseHead(args.weights, "cpu", model.template.mesh)
+    heights = np.asarray(model.basis.type_dims_mean)[:, 2]
+    faces = np.asarray(model.template.mesh.faces, np.int64)
+    from pathlib import Path
+
+    root = Path(args.data)
+    preds = {p: {} for p in presets}
+    gts = {}
+    dims = {p: ([], []) for p in presets}
+    errs = {p: ([], []) for p in presets}
+    times = {p: [] for p in presets}
+    for stem in progress(sample_ids(root)[: args.max_images], desc="eval fit", unit="img"):
+        meta = json.loads((root / "labels" / f"{stem}.json").read_text())
+        c = meta["camera"]
+        cam = CameraIntrinsics(fx=c["fx"], fy=c["fy"], cx=c["cx"], cy=c["cy"], width=c["width"], height=c["height"])
+        ground = None if args.no_ground else ground_plane_from_pose(np.asarray(meta["T_world_from_cam"]))
+        sample = read_sample(root, stem)
+        vehicles = [v for v in meta["vehicles"] if v.get("visible_px", 0) >= args.min_visible_px]
+        if not vehicles:
+            continue
+        dets = [Detection(np.asarray(v["box2d_visible_xyxy"], np.float64), 1.0, "car", "gt") for v in vehicles]
+        if head is not None:
+            dense = head.predict(sample.image, dets)
+        else:
+            dense = [dense_from_labels(sample.instance, sample.part, sample.uv, int(v["instance_id"]), d, v["type"])
+                     for v, d in zip(vehicles, dets)]
+        dense = [dataclasses.replace(d, position_cam=geometric_position(
+            d, cam, float(heights[int(np.argmax(d.type_probs))]), c.get("height_m"))) for d in dense]
+        gts[stem] = []
+        gt_dims = []
+        for v in vehicles:
+            T = np.asarray(v["T_cam_from_vehicle"])
+            verts = model.vertices(np.asarray(v["shape_coeffs"], np.float32)) if v.get("shape_coeffs") else None
+            gts[stem].append(CarInstance(pose=pose6(T), vertices=verts, faces=faces if verts is not None else None))
+            # The label's dimensions_lwh includes the door mirrors; compare like with like (mirrors excluded).
+            gt_dims.append(model.dimensions(verts) if verts is not None else v["dimensions_lwh"])
+        for p in presets:
+            t0 = time.perf_counter()
+            fits = fitter.fit_frame(dense, cam, ground=ground) if PRESETS[p] is fitter.cfg else [
+                fitter.fit(d, cam, ground=ground, cfg=PRESETS[p]) for d in dense]
+            times[p].append((time.perf_counter() - t0) / max(len(dense), 1))
+            preds[p][stem] = []
+            for v, g, f in zip(vehicles, gt_dims, fits):
+                if f is None:
+                    continue
+                preds[p][stem].append(CarInstance(pose=pose6(f.T_cam_from_vehicle), vertices=f.mesh.vertices,
+                                                  faces=faces, score=f.confidence))
+                L, W, H = f.dimensions_lwh
+                dims[p][0].append([W, H, L])
+                dims[p][1].append([g[1], g[2], g[0]])
+                T = np.asarray(v["T_cam_from_vehicle"])
+                R = f.T_cam_from_vehicle[:3, :3].T @ T[:3, :3]
+                errs[p][0].append(np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1))))
+                errs[p][1].append(np.linalg.norm(f.T_cam_from_vehicle[:3, 3] - T[:3, 3]))
+    if not gts:
+        raise InputError(f"{root}: no vehicle with at least {args.min_visible_px} visible pixels")
+    shape_cfg = ShapeConfig(n_views=args.views)
+    results = {"data": str(root), "dense": args.dense, "ground_prior": not args.no_ground,
+               "images": len(gts), "vehicles": sum(len(v) for v in gts.values()), "presets": {}}
+    for p in presets:
+        ab = a3dp_eval(preds[p], gts, mode="abs", shape=shape_cfg)
+        rl = a3dp_eval(preds[p], gts, mode="rel", shape=shape_cfg)
+        de = dimension_errors(np.asarray(dims[p][0]), np.asarray(dims[p][1]))
+        results["presets"][p] = {
+            "a3dp_abs": {"mean": ab.mean, "c_l": ab.c_l, "c_s": ab.c_s},
+            "a3dp_rel": {"mean": rl.mean, "c_l": rl.c_l, "c_s": rl.c_s},
+            "whl_error_pct": [float(x) for x in de.percent_of_mean_gt],
+            "rotation_error_deg_median": float(np.median(errs[p][0])) if errs[p][0] else None,
+            "translation_error_m_median": float(np.median(errs[p][1])) if errs[p][1] else None,
+            "ms_per_vehicle_median": float(np.median(times[p]) * 1e3) if times[p] else None,
+        }
+    text = json.dumps(results, indent=2)
+    if args.out:
+        from perceive.fsio import write_text_atomic
+
+        write_text_atomic(args.out, text + "\n")
+    if args.json:
+        print(text)
+    else:
+        print(f"{results['images']} images, {results['vehicles']} vehicles, dense={args.dense}")
+        for p, r in results["presets"].items():
+            print(f"{p:7s} A3DP-Abs {r['a3dp_abs']['mean']:.1f} (c-l {r['a3dp_abs']['c_l']:.1f}, c-s "
+                  f"{r['a3dp_abs']['c_s']:.1f})  A3DP-Rel {r['a3dp_rel']['mean']:.1f}  W/H/L % {r['whl_error_pct']}  "
+                  f"rot {r['rotation_error_deg_median']:.2f} deg  t {r['translation_error_m_median']:.2f} m")
+    return 0

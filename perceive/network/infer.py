@@ -1,0 +1,54 @@
+"""Inference of the dense head on one image: boxes in, DenseCorrespondence results out."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from perceive.errors import InputError
+from perceive.network.decode import decode
+from perceive.network.roi import roi_crop, square_boxes
+from perceive.network.uvcoding import chart_rects
+from perceive.network.weights import load_weights
+from perceive.types import DenseCorrespondence, Detection
+
+DEFAULT_WEIGHTS = Path(__file__).resolve().parents[1] / "data" / "dense_v1.pt"
+"""Weights shipped with the package (trained by `permo train` on `permo synth images` data)."""
+
+
+class DenseHead:
+    """Loaded network + template chart rectangles; ``predict`` runs one batched forward per image."""
+
+    def __init__(self, weights: str | Path | None = None, device: str = "cpu", template_mesh=None):
+        path = Path(weights) if weights is not None else DEFAULT_WEIGHTS
+        if weights is None and not path.is_file():
+            raise InputError(f"no default dense-network weights at {path}; train some with `permo train` and pass "
+                             "--weights RUN/model.pt")
+        self.model, self.meta = load_weights(path)
+        self.device = torch.device(device)
+        self.model.to(self.device).eval()
+        if template_mesh is None:
+            from perceive.vehicle_model import load_default_model
+
+            template_mesh = load_default_model().template.mesh
+        self.rects = chart_rects(template_mesh)
+        self.path = path
+
+    def predict(self, image_rgb: np.ndarray, detections: list[Detection], batch: int = 32) -> list[DenseCorrespondence]:
+        if not detections:
+            return []
+        cfg = self.model.cfg
+        boxes = np.stack([d.box_xyxy for d in detections]).astype(np.float64)
+        regions = square_boxes(boxes, cfg.box_padding)
+        img = torch.from_numpy(np.ascontiguousarray(image_rgb)).permute(2, 0, 1).float().div_(255.0)
+        out = []
+        with torch.no_grad():
+            for start in range(0, len(detections), batch):
+                sl = slice(start, start + batch)
+                crops = roi_crop(img, torch.from_numpy(regions[sl]).float(), cfg.crop_size)
+                raw = self.model(crops.to(self.device))
+                raw = type(raw)(**{k: v.cpu() for k, v in raw.__dict__.items()})
+                out.extend(decode(raw, detections[sl], regions[sl], self.rects))
+        return out

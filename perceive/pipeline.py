@@ -1,0 +1,139 @@
+"""Single-frame perception: detect -> dense head -> initial position -> fit pose and shape -> texture.
+
+:class:`Perceiver` holds the loaded components (thin state); ``perceive(frame)`` returns the frozen
+:class:`perceive.types.FramePerception` that tracking consumes, plus the intermediate dense
+results for visualisation.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from perceive.fitting.config import PRESETS as FIT_PRESETS
+from perceive.fitting.fit import FitPrior, Fitter, ground_plane_in_camera
+from perceive.log import get_logger
+from perceive.types import DenseCorrespondence, Frame, FramePerception, TexturedVehicle
+
+log = get_logger(__name__)
+
+
+@dataclass(frozen=True)
+class PerceiveConfig:
+    """Settings of single-frame perception."""
+
+    detector: str = "ssd-mobilenet"
+    """Detection backend ('ssd-mobilenet' or 'gt')."""
+    detector_preset: str = "default"
+    """Preset of the detector (see perceive.detect)."""
+    weights: str | None = None
+    """Dense-network weights (None: the shipped ones)."""
+    fit_preset: str = "lm"
+    """Fitting preset (perceive.fitting.config.PRESETS): 'A', 'A+B', 'A+B+C', 'lm', 'joint', 'fast'."""
+    camera_height_m: float | None = 1.65
+    """Camera height over flat ground for the ground-plane prior and initial depth; None: no prior."""
+    camera_pitch_rad: float = 0.0
+    """Camera pitch down from horizontal, radians."""
+    min_box_px: float = 12.0
+    """Boxes smaller than this (height) are not reconstructed."""
+    min_mask_cells: int = 40
+    """Dense results with fewer vehicle cells are dropped (too little evidence for a fit)."""
+    texture: bool = True
+    """Extract textures (needs perceive.texture)."""
+    device: str = "cpu"
+    """Torch device of the dense head."""
+
+
+@dataclass(frozen=True)
+class FrameResult:
+    """Perception of one frame with its intermediate products."""
+
+    perception: FramePerception
+    """What tracking consumes."""
+    dense: tuple[DenseCorrespondence, ...]
+    """Dense results of the reconstructed vehicles, in the order of perception.vehicles."""
+    timings_ms: dict[str, float] = field(default_factory=dict)
+    """Per-stage wall time of this frame, milliseconds."""
+
+
+class Perceiver:
+    """Loaded detector, dense head, fitter (and texturer)."""
+
+    def __init__(self, cfg: PerceiveConfig = PerceiveConfig(), detector=None, labels=None):
+        from perceive.detect import make_detector
+        from perceive.network.infer import DenseHead
+        from perceive.vehicle_model import load_default_model
+
+        self.cfg = cfg
+        self.model = load_default_model()
+        self.detector = detector or make_detector(cfg.detector, cfg.detector_preset, labels=labels)
+        self.dense_head = DenseHead(cfg.weights, cfg.device, self.model.template.mesh)
+        self.fitter = Fitter(self.model, FIT_PRESETS[cfg.fit_preset])
+        self._type_heights = np.asarray(self.model.basis.type_dims_mean)[:, 2]
+        self.texturer = None
+        if cfg.texture:
+            try:
+                from perceive.texture import texture_vehicles
+
+                self.texturer = texture_vehicles
+            except ImportError:
+                log.warning("texture extraction is not available in this build; vehicles stay untextured")
+
+    def perceive(self, frame: Frame, priors: list[FitPrior | None] | None = None,
+                 T_world_from_cam: np.ndarray | None = None) -> FrameResult:
+        import dataclasses
+
+        from perceive.network.position import geometric_position
+
+        times = {}
+        t0 = time.perf_counter()
+        dets = [d for d in self.detector.detect(np.asarray(frame.image), frame_id=frame.index)
+                if d.box_xyxy[3] - d.box_xyxy[1] >= self.cfg.min_box_px]
+        times["detect"] = (time.perf_counter() - t0) * 1e3
+        t0 = time.perf_counter()
+        dense = self.dense_head.predict(np.asarray(frame.image), dets)
+        dense = [d for d in dense if int(d.mask.sum()) >= self.cfg.min_mask_cells]
+        cam = frame.camera
+        with_pos = []
+        for d in dense:
+            ti = int(np.argmax(d.type_probs))
+            pos = geometric_position(d, cam, float(self._type_heights[ti]), self.cfg.camera_height_m)
+            with_pos.append(dataclasses.replace(d, position_cam=pos))
+        dense = with_pos
+        times["dense"] = (time.perf_counter() - t0) * 1e3
+        t0 = time.perf_counter()
+        ground = (ground_plane_in_camera(self.cfg.camera_height_m, self.cfg.camera_pitch_rad)
+                  if self.cfg.camera_height_m is not None else None)
+        fits = self.fitter.fit_frame(dense, cam, ground=ground, priors=priors)
+        kept = [(f, d) for f, d in zip(fits, dense) if f is not None]
+        times["fit"] = (time.perf_counter() - t0) * 1e3
+        t0 = time.perf_counter()
+        textures = [None] * len(kept)
+        if self.texturer is not None and kept:
+            textures = self.texturer(np.asarray(frame.image), cam, [f for f, _ in kept],
+                                     instance_map=instance_map_from_dense([d for _, d in kept], cam))
+        times["texture"] = (time.perf_counter() - t0) * 1e3
+        vehicles = tuple(TexturedVehicle(fit=f, texture=tx) for (f, _), tx in zip(kept, textures))
+        fp = FramePerception(frame_index=frame.index, time_s=frame.time_s, camera=cam, vehicles=vehicles,
+                             T_world_from_cam=T_world_from_cam)
+        return FrameResult(perception=fp, dense=tuple(d for _, d in kept), timings_ms=times)
+
+
+def instance_map_from_dense(dense: list[DenseCorrespondence], cam) -> np.ndarray:
+    """(H, W) int32 instance map (i + 1 for dense[i]) painted from the dense masks, nearest cell."""
+    inst = np.zeros((cam.height, cam.width), np.int32)
+    for i, d in enumerate(dense):
+        x1, y1, x2, y2 = (float(v) for v in d.box_xyxy)
+        h, w = d.mask.shape
+        c0, c1 = max(0, int(np.floor(x1))), min(cam.width, int(np.ceil(x2)) + 1)
+        r0, r1 = max(0, int(np.floor(y1))), min(cam.height, int(np.ceil(y2)) + 1)
+        if c1 <= c0 or r1 <= r0:
+            continue
+        cols = np.clip(((np.arange(c0, c1) - x1) / (x2 - x1) * w).astype(np.int64), 0, w - 1)
+        rows = np.clip(((np.arange(r0, r1) - y1) / (y2 - y1) * h).astype(np.int64), 0, h - 1)
+        m = d.mask[rows[:, None], cols[None, :]]
+        region = inst[r0:r1, c0:c1]
+        region[m & (region == 0)] = i + 1
+    return inst

@@ -1,0 +1,98 @@
+"""rerun recording of a capture: camera, image, 2D boxes, part overlay, 3D boxes, meshes, trajectories.
+
+Logging lives here, not in the algorithms: :func:`scenes.capture.capture` hands each frame's result
+to :meth:`RerunLogger.log_frame` when a recording is requested. Entity layout (world Z up)::
+
+    world/camera                 Transform3D (camera pose) + Pinhole (RDF, the OpenCV frame)
+    world/camera/image           the frame, with image/boxes (2D) and image/parts (segmentation)
+    world/vehicles/box           Boxes3D of the fitted vehicles (world frame)
+    world/vehicles/v{k}/mesh     Mesh3D of each fitted vehicle
+    world/tracks/track_{id}      LineStrips3D of each finished track (static)
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from perceive.geometry import quat_from_matrix, transform_points
+from perceive.viz import part_palette
+
+
+class RerunLogger:
+    """Thin state around a rerun recording (``mode``: 'spawn' or 'save:PATH')."""
+
+    def __init__(self, mode: str, app_id: str = "permo-capture"):
+        import rerun as rr
+
+        self.rr = rr
+        rr.init(app_id, spawn=False)
+        self.save_path = None
+        if mode == "spawn":
+            rr.spawn()
+        elif mode.startswith("save:"):
+            self.save_path = mode[5:]
+            rr.save(self.save_path)
+        else:
+            raise ValueError(f"unknown rerun mode {mode!r}")
+        rr.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+        pal = part_palette()
+        self.palette = [(int(i), tuple(int(c) for c in pal[i])) for i in range(len(pal))]
+        rr.log("world/camera/image/parts", rr.AnnotationContext(
+            [rr.AnnotationInfo(id=i, color=c) for i, c in self.palette]), static=True)
+
+    def log_frame(self, frame, result, states, T_world_from_cam: np.ndarray) -> None:
+        rr = self.rr
+        rr.set_time("frame", sequence=int(frame.index))
+        cam = frame.camera
+        rr.log("world/camera", rr.Transform3D(translation=T_world_from_cam[:3, 3],
+                                              quaternion=rr.Quaternion(xyzw=quat_from_matrix(T_world_from_cam[:3, :3]))))
+        rr.log("world/camera", rr.Pinhole(focal_length=[cam.fx, cam.fy], principal_point=[cam.cx, cam.cy],
+                                          width=cam.width, height=cam.height, camera_xyz=rr.ViewCoordinates.RDF))
+        rr.log("world/camera/image", rr.Image(np.asarray(frame.image)))
+        vehicles = result.perception.vehicles
+        if vehicles:
+            boxes = np.stack([tv.fit.detection.box_xyxy for tv in vehicles])
+            rr.log("world/camera/image/boxes", rr.Boxes2D(array=boxes, array_format=rr.Box2DFormat.XYXY,
+                                                          labels=[tv.fit.vehicle_type for tv in vehicles]))
+            rr.log("world/camera/image/parts", rr.SegmentationImage(self._part_image(result.dense, cam)))
+            centers, halves, quats = [], [], []
+            for k, tv in enumerate(vehicles):
+                T = T_world_from_cam @ tv.fit.T_cam_from_vehicle
+                L, W, H = (float(v) for v in tv.fit.dimensions_lwh)
+                centers.append(transform_points(T, np.array([[0.0, 0.0, H / 2]]))[0])
+                halves.append([L / 2, W / 2, H / 2])
+                quats.append(rr.Quaternion(xyzw=quat_from_matrix(T[:3, :3])))
+                mesh = tv.fit.mesh
+                rr.log(f"world/vehicles/v{k}/mesh", rr.Mesh3D(vertex_positions=transform_points(T, mesh.vertices),
+                                                             triangle_indices=mesh.faces,
+                                                             vertex_colors=np.full((len(mesh.vertices), 3), 180, np.uint8)))
+            rr.log("world/vehicles/box", rr.Boxes3D(centers=centers, half_sizes=halves, quaternions=quats,
+                                                    labels=[f"{tv.fit.vehicle_type}" for tv in vehicles]))
+        else:
+            rr.log("world/vehicles/box", rr.Clear(recursive=False))
+
+    @staticmethod
+    def _part_image(dense, cam) -> np.ndarray:
+        img = np.zeros((cam.height, cam.width), np.uint8)
+        for d in dense:
+            x1, y1, x2, y2 = (float(v) for v in d.box_xyxy)
+            h, w = d.mask.shape
+            c0, c1 = max(0, int(np.floor(x1))), min(cam.width, int(np.ceil(x2)) + 1)
+            r0, r1 = max(0, int(np.floor(y1))), min(cam.height, int(np.ceil(y2)) + 1)
+            if c1 <= c0 or r1 <= r0:
+                continue
+            cols = np.clip(((np.arange(c0, c1) - x1) / (x2 - x1) * w).astype(np.int64), 0, w - 1)
+            rows = np.clip(((np.arange(r0, r1) - y1) / (y2 - y1) * h).astype(np.int64), 0, h - 1)
+            parts = d.part[rows[:, None], cols[None, :]]
+            region = img[r0:r1, c0:c1]
+            region[parts > 0] = parts[parts > 0]
+        return img
+
+    def log_tracks(self, scene) -> None:
+        rr = self.rr
+        for t in scene.tracks:
+            rr.log(f"world/tracks/track_{t.track_id}", rr.LineStrips3D([t.translations], labels=[f"track {t.track_id}"]),
+                   static=True)
+
+    def close(self) -> None:
+        self.rr.disconnect()
