@@ -111,7 +111,9 @@ def _system(e: np.ndarray, unknown: np.ndarray, d_known: np.ndarray, eps: float)
         rows.append(pos[a_u[both]])
         cols.append(pos[b_u[both]])
         kb = ~both
-        np.add.at(rhs, pos[a_u[kb]], d_known[b_u[kb]])
+        tgt = pos[a_u[kb]]
+        for ch in range(rhs.shape[1]):
+            rhs[:, ch] += np.bincount(tgt, weights=d_known[b_u[kb], ch], minlength=len(U))
     r = np.concatenate(rows)
     c = np.concatenate(cols)
     off = sparse.coo_matrix((np.ones(len(r)), (r, c)), shape=(len(U), len(U))).tocsr()
