@@ -217,7 +217,7 @@ def leave_out_errors(aligned: AlignedSet, held: np.ndarray, template, variance: 
 
 
 def leave_out_summary(rows: list[dict]) -> dict:
-    keys = [k for k in rows[0] if k.endswith("_mm")]
+    keys = [k for k in rows[0] if "_mm" in k]
     return {"meshes": len(rows), **{k: round(float(np.mean([r[k] for r in rows])), 2) for k in keys},
             "worst_vertex_error_mean_mm": round(float(max(r["vertex_error_mean_mm"] for r in rows)), 2),
             "components": sorted({r["components"] for r in rows})}

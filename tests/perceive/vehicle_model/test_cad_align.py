@@ -118,6 +118,7 @@ def _warped_cad(template, yaw_deg=0.0, shift=(0.0, 0.0, 0.0)) -> tuple[CadMesh, 
     return CadMesh("warped", cad_v + off[0], cad_f), {"vertices": V, "wheels": wheels, "offset": off[0]}
 
 
+@pytest.mark.slow
 def test_synthetic_warp_is_recovered(template):
     cad, truth = _warped_cad(template)
     res = align_template_to_cad(template.mesh, cad, mirror=template.mirror_vertex)
@@ -141,6 +142,7 @@ def test_synthetic_warp_is_recovered(template):
     assert np.abs(mv - res.vertices).max() < 1e-9
 
 
+@pytest.mark.slow
 def test_synthetic_warp_with_yaw_and_shift_without_symmetry(template):
     cad, _ = _warped_cad(template, yaw_deg=2.0, shift=(0.1, -0.05, 0.0))
     res = align_template_to_cad(template.mesh, cad, mirror=template.mirror_vertex,
