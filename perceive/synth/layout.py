@@ -210,7 +210,6 @@ def place_vehicles(rng: np.random.Generator, road: Road, scenario: str, dims: li
         L, W = dims[i]
         d = int(rng.choice([-1, 1]))  # +1: driving towards +Y
         k = int(rng.integers(road.cross_lanes))
-        x = road.cross_x + (-1 if d > 0 else 1) * (k + 0.5) * lw * -1
         x = road.cross_x + (k + 0.5) * lw * (1 if d > 0 else -1)
         y = float(rng.uniform(-25.0, 25.0))
         yaw = d * np.pi / 2 + rng.normal(0, 0.03)
