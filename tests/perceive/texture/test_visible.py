@@ -112,3 +112,35 @@ def test_kitti_frames_get_complete_textures(testdata, model):
             assert np.all(t.source[inside] > 0), "holes in a KITTI texture"
             assert np.all(np.isfinite(t.confidence)) and t.confidence.max() <= 1.0
     assert n_cars >= 5
+
+
+@pytest.mark.external
+def test_dashcam_frames_get_complete_textures(testdata, model):
+    """Real dashcam stills: cars found by the embedded detector, each placed from its box (ground
+    plane 1.2 m below the camera, heading along the road, type-mean shape: a crude stand-in for the
+    dense fit, which needs trained weights) -> every texture complete, with seen texels."""
+    from perceive.detect import make_detector
+
+    root = testdata / "dashcam_udacity"
+    K = np.asarray(json.loads((root / "camera_intrinsics.json").read_text())["K"])
+    det = make_detector("ssd-mobilenet")
+    inside = np.asarray(model.template.atlas_part) >= 0
+    n_cars = 0
+    for name in ("test1.jpg", "test4.jpg"):
+        img = cv2.cvtColor(cv2.imread(str(root / "test_images" / name)), cv2.COLOR_BGR2RGB)
+        cam = CameraIntrinsics(fx=K[0, 0], fy=K[1, 1], cx=K[0, 2], cy=K[1, 2], width=img.shape[1], height=img.shape[0])
+        fits = []
+        for d in det.detect(img):
+            x1, y1, x2, y2 = (float(v) for v in d.box_xyxy)
+            if d.label != "car" or d.score < 0.5 or y2 - cam.cy < 5:
+                continue
+            z = cam.fy * 1.2 / (y2 - cam.cy) + 2.2
+            x = ((x1 + x2) / 2 - cam.cx) / cam.fx * z
+            fits.append(_fit(model, kitti_box_to_T_cam_from_vehicle(np.array([x, 1.2, z]), -np.pi / 2)))
+        if not fits:
+            continue
+        for t in texture_vehicles(img, cam, fits):
+            n_cars += 1
+            assert np.all(t.source[inside] > 0), "holes in a dashcam texture"
+            assert (t.source == VISIBLE).sum() > 200
+    assert n_cars >= 2
