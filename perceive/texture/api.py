@@ -84,7 +84,9 @@ def complete_state(state: TexelState, template=None, config: TextureConfig = Tex
     ``keep_stages``) one texture per stage: visible, part, symmetric, prior."""
     template = template or _model().template
     layout = texel_layout(template)
-    final, stages = complete(state, layout, prior_texels(template, layout), config.completion, keep_stages)
+    k = config.completion.prior_solve_scale
+    coarse = texel_layout(template, template.atlas_size // k) if k > 1 else None
+    final, stages = complete(state, layout, prior_texels(template, layout), config.completion, keep_stages, coarse)
     prior = template.prior_atlas
     return (state_to_texture(final, layout, prior),
             [state_to_texture(s, layout, None) for s in stages])

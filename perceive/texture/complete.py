@@ -93,6 +93,48 @@ def poisson_fill(layout: TexelLayout, unknown: np.ndarray, known: np.ndarray, va
     return guide[U] + d
 
 
+def poisson_fill_coarse(fine: TexelLayout, coarse: TexelLayout, unknown: np.ndarray, known: np.ndarray,
+                        values: np.ndarray, guide: np.ndarray, eps: float = 1e-4, smooth_iters: int = 20) -> np.ndarray:
+    """:func:`poisson_fill` with the offset field solved on ``coarse`` (a layout at half the
+    resolution) and brought back to the texels: the offset d = x - G is harmonic, hence smooth, so
+    a coarse solve loses little while the texel detail comes from the full-resolution guidance G.
+    A coarse texel is known when any of its texels is (mean offset of those). A few Jacobi sweeps
+    on the texel graph then remove the blockiness and match the boundary exactly."""
+    from perceive.texture.layout import coarse_parent
+
+    U = np.flatnonzero(unknown)
+    if len(U) == 0:
+        return np.zeros((0, values.shape[1]))
+    parent = coarse_parent(fine, coarse)
+    nc = len(coarse.rows)
+    C = values.shape[1]
+    d_known = np.zeros(values.shape, np.float64)
+    d_known[known] = values[known] - guide[known]
+    kw = known.astype(np.float64)
+    cnt_k = np.bincount(parent, weights=kw, minlength=nc)
+    cnt_u = np.bincount(parent, weights=unknown.astype(np.float64), minlength=nc)
+    c_known = cnt_k > 0
+    c_unknown = (cnt_u > 0) & ~c_known
+    c_d = np.stack([np.bincount(parent, weights=d_known[:, ch] * kw, minlength=nc) / np.maximum(cnt_k, 1)
+                    for ch in range(C)], axis=1)
+    ce = coarse.edges
+    act = c_known | c_unknown
+    ce = ce[act[ce[:, 0]] & act[ce[:, 1]]]
+    c_full = c_d.copy()
+    if c_unknown.any():
+        c_full[c_unknown] = _solve_offsets(ce, c_unknown, c_d, eps)
+    d = c_full[parent[U]]
+    if smooth_iters > 0:
+        active = unknown | known
+        e = fine.edges
+        e = e[active[e[:, 0]] & active[e[:, 1]]]
+        off, diag, rhs = _system(e, unknown, d_known, eps)
+        inv = 1.0 / diag
+        for _ in range(smooth_iters):
+            d = d + 0.9 * ((rhs + off @ d) * inv[:, None] - d)
+    return guide[U] + d
+
+
 def _system(e: np.ndarray, unknown: np.ndarray, d_known: np.ndarray, eps: float):
     """(A, rhs): A = L_UU + eps I over the unknown nodes, rhs = -L_UK d_K."""
     n = len(unknown)
@@ -145,6 +187,9 @@ class CompletionConfig:
     blend_symmetric: bool = True
     """Poisson-blend the mirrored region into its reconstructed surroundings."""
     eps: float = 1e-4
+    prior_solve_scale: int = 2
+    """The prior stage solves its offset field at 1 / this resolution (1: exact, at texel
+    resolution; 2: half resolution plus smoothing, about 4x faster)."""
 
 
 def part_completion(state: TexelState, layout: TexelLayout, prior_rgb: np.ndarray,
@@ -243,7 +288,7 @@ def transferred_prior(state: TexelState, layout: TexelLayout, prior_rgb: np.ndar
 
 
 def prior_completion(state: TexelState, layout: TexelLayout, prior_rgb: np.ndarray,
-                     cfg: CompletionConfig = CompletionConfig()) -> TexelState:
+                     cfg: CompletionConfig = CompletionConfig(), coarse: TexelLayout | None = None) -> TexelState:
     """Stage 4 (eq. 7): Poisson fill of the remaining texels, guidance from the (colour-transferred)
     prior's gradients, boundary from the reconstructed texels."""
     out = state.copy()
@@ -252,7 +297,10 @@ def prior_completion(state: TexelState, layout: TexelLayout, prior_rgb: np.ndarr
         return out
     guide = transferred_prior(state, layout, prior_rgb)
     known = ~unknown
-    vals = poisson_fill(layout, unknown, known, state.rgb, guide, cfg.eps)
+    if cfg.prior_solve_scale > 1 and coarse is not None:
+        vals = poisson_fill_coarse(layout, coarse, unknown, known, state.rgb, guide, cfg.eps)
+    else:
+        vals = poisson_fill(layout, unknown, known, state.rgb, guide, cfg.eps)
     out.rgb[unknown] = np.clip(vals, 0, 255)
     out.confidence[unknown] = 0.0
     out.source[unknown] = PRIOR
@@ -260,8 +308,8 @@ def prior_completion(state: TexelState, layout: TexelLayout, prior_rgb: np.ndarr
 
 
 def complete(state: TexelState, layout: TexelLayout, prior_rgb: np.ndarray,
-             cfg: CompletionConfig = CompletionConfig(), keep_stages: bool = False
-             ) -> tuple[TexelState, list[TexelState]]:
+             cfg: CompletionConfig = CompletionConfig(), keep_stages: bool = False,
+             coarse: TexelLayout | None = None) -> tuple[TexelState, list[TexelState]]:
     """All stages in order; returns the final state and, with ``keep_stages``, the state after each
     stage (visible, part, symmetric, prior)."""
     stages = [state.copy()] if keep_stages else []
@@ -271,7 +319,7 @@ def complete(state: TexelState, layout: TexelLayout, prior_rgb: np.ndarray,
     s = symmetric_completion(s, layout, cfg)
     if keep_stages:
         stages.append(s.copy())
-    s = prior_completion(s, layout, prior_rgb, cfg)
+    s = prior_completion(s, layout, prior_rgb, cfg, coarse)
     if keep_stages:
         stages.append(s.copy())
     return s, stages

@@ -47,21 +47,48 @@ class TexelLayout:
     """Edge length of a texel on the reference surface, metres."""
 
 
-def texel_layout(template) -> TexelLayout:
-    """The layout of ``template`` (cached per template object)."""
-    key = id(template)
+def texel_layout(template, size: int | None = None) -> TexelLayout:
+    """The layout of ``template`` at ``size`` texels (default: its atlas size), cached per template."""
+    size = int(size or template.atlas_size)
+    key = (id(template), size)
     lay = _CACHE.get(key)
-    if lay is None or lay.size != template.atlas_size:
-        lay = _build(template)
-        if len(_CACHE) > 4:
+    if lay is None:
+        lay = _build(template, size)
+        if len(_CACHE) > 8:
             _CACHE.clear()
         _CACHE[key] = lay
     return lay
 
 
-def _build(template) -> TexelLayout:
+_PARENT_CACHE: dict = {}
+
+
+def coarse_parent(fine: TexelLayout, coarse: TexelLayout) -> np.ndarray:
+    """(N_fine,) texel number in ``coarse`` (half the resolution) of each fine texel: the coarse
+    texel covering it, or the nearest coarse texel of the same part where none of that part does."""
+    key = (id(fine), id(coarse))
+    p = _PARENT_CACHE.get(key)
+    if p is None:
+        scale = coarse.size / fine.size
+        r = np.minimum((fine.rows * scale).astype(np.int64), coarse.size - 1)
+        c = np.minimum((fine.cols * scale).astype(np.int64), coarse.size - 1)
+        p = coarse.index[r, c]
+        bad = (p < 0) | (coarse.part[np.maximum(p, 0)] != fine.part)
+        if bad.any():
+            sep = 10.0 * coarse.size
+            tree = cKDTree(np.stack([coarse.rows, coarse.cols, coarse.part * sep], 1).astype(np.float64))
+            q = np.stack([(fine.rows[bad] + 0.5) * scale - 0.5, (fine.cols[bad] + 0.5) * scale - 0.5,
+                          fine.part[bad] * sep], 1)
+            p = p.copy()
+            p[bad] = tree.query(q)[1]
+        if len(_PARENT_CACHE) > 8:
+            _PARENT_CACHE.clear()
+        _PARENT_CACHE[key] = p
+    return p
+
+
+def _build(template, size: int) -> TexelLayout:
     mesh = template.mesh
-    size = int(template.atlas_size)
     uv_tri = np.asarray(mesh.uv, np.float64)[mesh.uv_faces]  # (F, 3, 2)
     face_map = rasterize_faces(uv_tri, size, size)
     rows, cols = np.nonzero(face_map >= 0)
@@ -106,7 +133,7 @@ def _build(template) -> TexelLayout:
     grid_pairs = np.concatenate(pairs)
     verts = np.asarray(mesh.vertices, np.float64)
     xyz = np.einsum("nk,nkd->nd", bary, verts[np.asarray(mesh.faces, np.int64)[face]])
-    texel_m = 1.0 / float(template.texels_per_metre)
+    texel_m = float(template.atlas_size) / (float(template.texels_per_metre) * size)
     tree = cKDTree(xyz)
     cand = tree.query_pairs(1.5 * texel_m, output_type="ndarray")
     if len(cand):
