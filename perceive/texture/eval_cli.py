@@ -51,6 +51,7 @@ def run(args: argparse.Namespace) -> int:
             print(format_table(r))
             if k == "images":
                 t = r["time_per_vehicle_s_all"]
-                print(f"time per vehicle: median {t['median']:.3f} s over {t['vehicles']} vehicles "
+                print(f"time per vehicle: median {t['median']:.3f} s wall, {t['cpu_median']:.3f} s CPU "
+                      f"over {t['vehicles']} vehicles "
                       f"(one-off template setup {r['setup_s']:.2f} s)")
     return 0

@@ -113,21 +113,23 @@ def evaluate_images(data: str | Path, model, limit: int | None = None, min_visib
     inside = np.asarray(template.atlas_part) >= 0
     idx = sample_indices(data)[:limit]
     scores: list[VehicleScore] = []
-    all_times = []
+    all_times, all_cpu = [], []
     for i in progress(idx, total=len(idx), desc="texture eval", unit="img"):
         s = load_sample(data, i, model)
         if not s.vehicles:
             continue
         fits = [v.fit for v in s.vehicles]
         im = _instance_map(s)
-        c0 = time.perf_counter()
+        c0, p0 = time.perf_counter(), time.process_time()
         states = visible_states(s.image, s.camera, fits, im, config, template)
         vis_s = (time.perf_counter() - c0) / len(fits)
+        vis_cpu = (time.process_time() - p0) / len(fits)
         for k, v in enumerate(s.vehicles):
-            c1 = time.perf_counter()
+            c1, p1 = time.perf_counter(), time.process_time()
             tex, _ = complete_state(states[k], template, config)
             dt = vis_s + time.perf_counter() - c1
             all_times.append(dt)
+            all_cpu.append(vis_cpu + time.process_time() - p1)
             if v.visible_px < min_visible_px:
                 continue
             truth = gt_atlas(template, v.appearance)
@@ -137,6 +139,7 @@ def evaluate_images(data: str | Path, model, limit: int | None = None, min_visib
     out = summarise(scores)
     out["time_per_vehicle_s_all"] = {"median": float(np.median(all_times)) if all_times else None,
                                      "mean": float(np.mean(all_times)) if all_times else None,
+                                     "cpu_median": float(np.median(all_cpu)) if all_cpu else None,
                                      "vehicles": len(all_times)}
     out["setup_s"] = setup_s
     out.update({"data": str(data), "images": len(idx), "min_visible_px": min_visible_px})
