@@ -125,15 +125,11 @@ def instance_map_from_dense(dense: list[DenseCorrespondence], cam) -> np.ndarray
     """(H, W) int32 instance map (i + 1 for dense[i]) painted from the dense masks, nearest cell."""
     inst = np.zeros((cam.height, cam.width), np.int32)
     for i, d in enumerate(dense):
-        x1, y1, x2, y2 = (float(v) for v in d.box_xyxy)
-        h, w = d.mask.shape
-        c0, c1 = max(0, int(np.floor(x1))), min(cam.width, int(np.ceil(x2)) + 1)
-        r0, r1 = max(0, int(np.floor(y1))), min(cam.height, int(np.ceil(y2)) + 1)
-        if c1 <= c0 or r1 <= r0:
+        cells = d.image_cells(cam.height, cam.width)
+        if cells is None:
             continue
-        cols = np.clip(((np.arange(c0, c1) - x1) / (x2 - x1) * w).astype(np.int64), 0, w - 1)
-        rows = np.clip(((np.arange(r0, r1) - y1) / (y2 - y1) * h).astype(np.int64), 0, h - 1)
+        rs, cs, rows, cols = cells
         m = d.mask[rows[:, None], cols[None, :]]
-        region = inst[r0:r1, c0:c1]
+        region = inst[rs, cs]
         region[m & (region == 0)] = i + 1
     return inst

@@ -268,6 +268,24 @@ class DenseCorrespondence:
     def vehicle_type(self) -> str:
         return VEHICLE_TYPES[int(np.argmax(self.type_probs))]
 
+    def image_cells(self, height: int, width: int):
+        """Map cell of every image pixel the region covers, for painting maps into an image.
+
+        Returns (rows, cols, cell_rows, cell_cols): image slices and, for each covered pixel, the
+        index of the map cell containing it (``cell_rows[:, None], cell_cols[None, :]`` indexing);
+        None when the region lies outside the image.
+        """
+        x1, y1, x2, y2 = (float(v) for v in self.box_xyxy)
+        h, w = self.mask.shape
+        c0, c1 = max(0, int(np.floor(x1))), min(width, int(np.ceil(x2)) + 1)
+        r0, r1 = max(0, int(np.floor(y1))), min(height, int(np.ceil(y2)) + 1)
+        if c1 <= c0 or r1 <= r0:
+            return None
+        # Pixel centre u lies in cell floor((u - x1) / (x2 - x1) * w) (cell j spans [x1 + j dx, x1 + (j+1) dx)).
+        cols = np.clip(np.floor((np.arange(c0, c1) - x1) / (x2 - x1) * w).astype(np.int64), 0, w - 1)
+        rows = np.clip(np.floor((np.arange(r0, r1) - y1) / (y2 - y1) * h).astype(np.int64), 0, h - 1)
+        return slice(r0, r1), slice(c0, c1), rows, cols
+
     def cell_centres(self) -> np.ndarray:
         """(h, w, 2) float64 image pixel coordinates (u, v) of every map cell's centre."""
         h, w = self.mask.shape

@@ -35,17 +35,13 @@ def overlay(image: np.ndarray, dense, vehicles, cam, alpha: float = 0.55) -> np.
     pal = part_palette().astype(np.float32)
     h_img, w_img = image.shape[:2]
     for d in dense:
-        x1, y1, x2, y2 = (float(v) for v in d.box_xyxy)
-        h, w = d.mask.shape
-        c0, c1 = max(0, int(np.floor(x1))), min(w_img, int(np.ceil(x2)) + 1)
-        r0, r1 = max(0, int(np.floor(y1))), min(h_img, int(np.ceil(y2)) + 1)
-        if c1 <= c0 or r1 <= r0:
+        cells = d.image_cells(h_img, w_img)
+        if cells is None:
             continue
-        cols = np.clip(((np.arange(c0, c1) - x1) / (x2 - x1) * w).astype(np.int64), 0, w - 1)
-        rows = np.clip(((np.arange(r0, r1) - y1) / (y2 - y1) * h).astype(np.int64), 0, h - 1)
+        rs, cs, rows, cols = cells
         parts = d.part[rows[:, None], cols[None, :]]
         m = parts > 0
-        region = out[r0:r1, c0:c1]
+        region = out[rs, cs]
         region[m] = (1 - alpha) * region[m] + alpha * pal[parts[m]]
     out = np.clip(out, 0, 255).astype(np.uint8)
     for tv in vehicles:

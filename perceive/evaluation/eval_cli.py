@@ -15,6 +15,7 @@ EVAL_SUBCOMMANDS: tuple[str, ...] = (
     "perceive.evaluation.masks_cli",
     "perceive.detect.eval_detect_cli",
     "perceive.fitting.eval_fit",
+    "perceive.network.eval_dense",
     "perceive.texture.eval_cli",
 )
 

@@ -1,0 +1,111 @@
+"""``permo eval dense``: the dense head on a held-out synthetic split (another seed).
+
+Boxes are the ground-truth visible boxes (so the numbers measure the dense head, not the detector);
+predicted maps are painted back into the image and compared with the exact labels:
+
+* mask mAP / AP50 / AP75: COCO (pycocotools) over instance masks, one per box;
+* part mIoU: per-pixel IoU of the 18 part classes over all pixels of the image;
+* UV error: atlas distance in texels where the predicted part is right;
+* type accuracy; position error of the initial (geometric) position, metres.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+from perceive.errors import InputError
+from perceive.log import progress
+from perceive.types import NUM_PART_CLASSES, VEHICLE_TYPES
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("dense", help="dense head on held-out synthetic data (mask AP, part mIoU, UV, type)",
+                       description=__doc__)
+    p.add_argument("--data", required=True, metavar="DIR", help="a `permo synth images` folder (held-out seed)")
+    p.add_argument("--weights", metavar="PT", help="weights (default: shipped)")
+    p.add_argument("--max-images", type=int, default=100)
+    p.add_argument("--min-visible-px", type=int, default=100)
+    p.add_argument("--json", action="store_true")
+    p.add_argument("--out", metavar="JSON")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    import dataclasses
+
+    from perceive.evaluation.masks import MaskInstance, mask_ap
+    from perceive.network.infer import DenseHead
+    from perceive.network.position import geometric_position
+    from perceive.network.synth_data import read_sample, sample_ids
+    from perceive.types import CameraIntrinsics, Detection
+    from perceive.vehicle_model import load_default_model
+
+    model = load_default_model()
+    head = DenseHead(args.weights, "cpu", model.template.mesh)
+    heights = np.asarray(model.basis.type_dims_mean)[:, 2]
+    atlas = model.template.atlas_size
+    root = Path(args.data)
+    conf = np.zeros((NUM_PART_CLASSES, NUM_PART_CLASSES), np.int64)
+    preds, gts = {}, {}
+    uv_err, type_ok, pos_err = [], [], []
+    n_boxes = 0
+    for stem in progress(sample_ids(root)[: args.max_images], desc="eval dense", unit="img"):
+        meta = json.loads((root / "labels" / f"{stem}.json").read_text())
+        c = meta["camera"]
+        cam = CameraIntrinsics(fx=c["fx"], fy=c["fy"], cx=c["cx"], cy=c["cy"], width=c["width"], height=c["height"])
+        s = read_sample(root, stem)
+        vehicles = [v for v in meta["vehicles"] if v.get("visible_px", 0) >= args.min_visible_px]
+        gts[stem] = [MaskInstance(s.instance == int(v["instance_id"])) for v in vehicles]
+        dets = [Detection(np.asarray(v["box2d_visible_xyxy"], np.float64), 1.0, "car", "gt") for v in vehicles]
+        dense = head.predict(s.image, dets)
+        part_pred = np.zeros(s.part.shape, np.int64)
+        uv_pred = np.full(s.uv.shape, np.nan, np.float32)
+        preds[stem] = []
+        for v, d in zip(vehicles, dense):
+            n_boxes += 1
+            m = np.zeros(s.part.shape, bool)
+            cells = d.image_cells(cam.height, cam.width)
+            if cells is not None:
+                rs, cs, rows, cols = cells
+                m[rs, cs] = d.mask[rows[:, None], cols[None, :]]
+                pp = d.part[rows[:, None], cols[None, :]]
+                reg = part_pred[rs, cs]
+                # Nearer vehicles (larger boxes first would be better; keep the first writer) win overlaps.
+                free = (reg == 0) & (pp > 0)
+                reg[free] = pp[free]
+                uvr = uv_pred[rs, cs]
+                uvr[free] = d.uv[rows[:, None], cols[None, :]][free]
+            preds[stem].append(MaskInstance(m, score=float(d.mask.mean())))
+            type_ok.append(VEHICLE_TYPES[int(np.argmax(d.type_probs))] == v["type"])
+            pos = geometric_position(d, cam, float(heights[int(np.argmax(d.type_probs))]), c.get("height_m"))
+            if pos is not None:
+                pos_err.append(float(np.linalg.norm(pos - np.asarray(v["T_cam_from_vehicle"])[:3, 3])))
+        gt_part = s.part.astype(np.int64)
+        conf += np.bincount((gt_part * NUM_PART_CLASSES + part_pred).ravel(),
+                            minlength=NUM_PART_CLASSES ** 2).reshape(NUM_PART_CLASSES, NUM_PART_CLASSES)
+        ok = (part_pred > 0) & (part_pred == gt_part) & np.isfinite(uv_pred).all(-1) & np.isfinite(s.uv).all(-1)
+        if ok.any():
+            uv_err.append(np.linalg.norm(uv_pred[ok] - s.uv[ok], axis=1) * atlas)
+    if not gts:
+        raise InputError(f"{root}: no samples")
+    ap = mask_ap(preds, gts)
+    inter = np.diag(conf)[1:].astype(float)
+    union = conf[1:, :].sum(1) + conf[:, 1:].sum(0) - np.diag(conf)[1:]
+    miou = float(np.mean(inter[union > 0] / union[union > 0])) * 100
+    uv = np.concatenate(uv_err) if uv_err else np.array([np.nan])
+    res = {"data": str(root), "images": len(gts), "boxes": n_boxes, "weights": str(head.path),
+           "mask_map": ap.map, "mask_ap50": ap.ap50, "mask_ap75": ap.ap75, "part_miou": miou,
+           "uv_error_texels_median": float(np.median(uv)), "uv_error_texels_mean": float(np.mean(uv)),
+           "atlas_size": int(atlas), "type_accuracy": 100.0 * float(np.mean(type_ok)) if type_ok else float("nan"),
+           "position_error_m_median": float(np.median(pos_err)) if pos_err else float("nan")}
+    text = json.dumps(res, indent=2)
+    if args.out:
+        from perceive.fsio import write_text_atomic
+
+        write_text_atomic(args.out, text + "\n")
+    print(text if args.json else "\n".join(f"{k}: {v}" for k, v in res.items()))
+    return 0
