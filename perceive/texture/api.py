@@ -179,12 +179,31 @@ SOURCE_RGB = np.array([(255, 255, 255), (40, 160, 60), (70, 120, 230), (240, 170
 """Display colour per texel source (empty, visible, part, symmetric, prior)."""
 
 
+def stage_renders(stages: list[VehicleTexture], fit: VehicleFit, size: int = 256) -> list[np.ndarray]:
+    """Per stage, unlit re-renders of the fitted mesh from the observed side and the opposite side
+    (side by side), for the second row of :func:`debug_figure`."""
+    from perceive.texture.render import orbit_camera, orbit_pose, render_atlas
+
+    cam = orbit_camera(size)
+    eye = np.linalg.inv(np.asarray(fit.T_cam_from_vehicle))[:3, 3]
+    az = float(np.degrees(np.arctan2(eye[1], eye[0])))
+    poses = [orbit_pose(fit.mesh, az), orbit_pose(fit.mesh, az + 180.0)]
+    out = []
+    for s in stages:
+        a = np.array(s.atlas, copy=True)
+        a[np.asarray(s.source) == 0] = 255
+        out.append(np.concatenate([render_atlas(fit.mesh, T, cam, a)[0] for T in poses], axis=1))
+    return out
+
+
 def write_texture_outputs(out_dir: str | os.PathLike, index: int, texture: VehicleTexture,
-                          debug_stages: list[VehicleTexture] | None = None) -> dict[str, Path]:
+                          debug_stages: list[VehicleTexture] | None = None,
+                          fit: VehicleFit | None = None) -> dict[str, Path]:
     """Write ``vehicle_III_texture.png`` (RGB atlas), ``vehicle_III_confidence.png`` (8-bit,
     confidence * 255), ``vehicle_III_source.png`` (uint8 stage per texel: 0 empty, 1 visible,
-    2 part, 3 symmetric, 4 prior) and, with ``debug_stages``, ``vehicle_III_texture_stages.png``
-    (the four-stage figure). Returns the paths by kind."""
+    2 part, 3 symmetric, 4 prior), ``vehicle_III_texture.json`` (texel counts per stage) and, with
+    ``debug_stages``, ``vehicle_III_texture_stages.png`` (the four-stage figure; with ``fit``, the
+    paper's second row of re-renders too: observed side and opposite side). Returns the paths."""
     d = Path(out_dir)
     stem = f"vehicle_{index:03d}"
     paths = {"texture": d / f"{stem}_texture.png", "confidence": d / f"{stem}_confidence.png",
@@ -194,7 +213,8 @@ def write_texture_outputs(out_dir: str | os.PathLike, index: int, texture: Vehic
     write_bytes_atomic(paths["source"], _png(np.asarray(texture.source)))
     if debug_stages:
         paths["stages"] = d / f"{stem}_texture_stages.png"
-        write_bytes_atomic(paths["stages"], _png(debug_figure(debug_stages)))
+        renders = stage_renders(debug_stages, fit) if fit is not None else None
+        write_bytes_atomic(paths["stages"], _png(debug_figure(debug_stages, renders)))
     src = np.asarray(texture.source)
     inside = src > 0
     counts = {name: int((src == i + 1).sum()) for i, name in enumerate(STAGE_NAMES)}

@@ -70,13 +70,13 @@ def test_occluder_does_not_leak_into_the_car_behind(model, tmp_path):
     inside = np.asarray(model.template.atlas_part) >= 0
     for t in texs:
         assert np.all(t.source[inside] > 0)
-    paths = write_texture_outputs(tmp_path, 1, texs[1], debug_stages=stages[1])
+    paths = write_texture_outputs(tmp_path, 1, texs[1], debug_stages=stages[1], fit=back)
     a = cv2.imread(str(paths["texture"]))
     assert a.shape == (512, 512, 3)
     c = cv2.imread(str(paths["confidence"]), cv2.IMREAD_UNCHANGED)
     assert c.dtype == np.uint8 and c.shape == (512, 512)
     fig = cv2.imread(str(paths["stages"]))
-    assert fig.shape[1] > 4 * 300
+    assert fig.shape[1] > 4 * 300 and fig.shape[0] > 384 + 128 + 100  # atlases, source strips, renders
     meta = json.loads((tmp_path / "vehicle_001_texture.json").read_text())
     assert meta["texels_by_source"]["visible"] == int(vis_back.sum())
     assert debug_figure(stages[0]).dtype == np.uint8
