@@ -25,7 +25,7 @@ import numpy as np
 
 from perceive.log import get_logger, progress
 from perceive.texture.api import TextureConfig, complete_state, state_to_texture, visible_states
-from perceive.texture.complete import STAGE_NAMES
+from perceive.texture.complete import STAGE_NAMES, linear_to_srgb, srgb_to_linear
 from perceive.texture.fuse import fuse_visible
 from perceive.texture.layout import texel_layout
 from perceive.texture.metrics import psnr, ssim_map
@@ -58,17 +58,35 @@ def _instance_map(s: GTSample) -> np.ndarray:
     return im
 
 
+def gain_matched(atlas: np.ndarray, source: np.ndarray, truth: np.ndarray) -> np.ndarray:
+    """The atlas times the per-channel gain (linear RGB, least squares on the visible texels) that
+    best maps it to the truth: factors out the global exposure and light level of the image, which
+    an albedo truth does not have (shading variation and reflections stay)."""
+    m = source == 1
+    if m.sum() < 10:
+        return np.asarray(atlas)
+    a = srgb_to_linear(np.asarray(atlas, np.float64))
+    t = srgb_to_linear(np.asarray(truth, np.float64))
+    g = (a[m] * t[m]).sum(0) / np.maximum((a[m] ** 2).sum(0), 1e-9)
+    return np.clip(np.round(linear_to_srgb(a * g)), 0, 255).astype(np.uint8)
+
+
 def atlas_scores(atlas: np.ndarray, source: np.ndarray, truth: np.ndarray, inside: np.ndarray) -> dict:
+    """region -> (PSNR, SSIM, texels, gain-matched PSNR, gain-matched SSIM)."""
     sm = ssim_map(atlas, truth)
+    ag = gain_matched(atlas, source, truth)
+    smg = ssim_map(ag, truth)
     out = {}
     for r, name in enumerate(REGIONS):
         m = inside if r == 0 else (source == r) & inside
         n = int(m.sum())
-        out[name] = (psnr(atlas, truth, m), float(sm[m].mean()) if n else float("nan"), n)
+        nan = float("nan")
+        out[name] = (psnr(atlas, truth, m), float(sm[m].mean()) if n else nan, n,
+                     psnr(ag, truth, m), float(smg[m].mean()) if n else nan)
     return out
 
 
-def view_scores(mesh, T_cam_from_vehicle, atlas, truth, size=256) -> dict:
+def view_scores(mesh, T_cam_from_vehicle, atlas, truth, size=256, gained=None) -> dict:
     cam = orbit_camera(size)
     eye_v = np.linalg.inv(T_cam_from_vehicle)[:3, 3]
     az0 = float(np.degrees(np.arctan2(eye_v[1], eye_v[0])))
@@ -78,6 +96,9 @@ def view_scores(mesh, T_cam_from_vehicle, atlas, truth, size=256) -> dict:
         a, m = render_atlas(mesh, T, cam, atlas)
         b, _ = render_atlas(mesh, T, cam, truth)
         out[name] = (psnr(a, b, m), float(ssim_map(a, b)[m].mean()) if m.any() else float("nan"))
+        if gained is not None:
+            ag, _ = render_atlas(mesh, T, cam, gained)
+            out[name] += (psnr(ag, b, m), float(ssim_map(ag, b)[m].mean()) if m.any() else float("nan"))
     return out
 
 
@@ -91,10 +112,15 @@ def summarise(scores: list[VehicleScore]) -> dict:
     for name in REGIONS:
         rows = [s.region[name] for s in scores if s.region[name][2] >= MIN_REGION_TEXELS]
         reg[name] = {"psnr_db": _mean([r[0] for r in rows]), "ssim": _mean([r[1] for r in rows]),
+                     "gain_matched_psnr_db": _mean([r[3] for r in rows]),
+                     "gain_matched_ssim": _mean([r[4] for r in rows]),
                      "vehicles": len(rows),
                      "texel_fraction": _mean([s.region[name][2] / max(s.region["all"][2], 1) for s in scores])}
     views = {name: {"psnr_db": _mean([s.views[name][0] for s in scores]),
-                    "ssim": _mean([s.views[name][1] for s in scores])} for name in VIEWS} if scores and scores[0].views else {}
+                    "ssim": _mean([s.views[name][1] for s in scores]),
+                    "gain_matched_psnr_db": _mean([s.views[name][2] for s in scores]),
+                    "gain_matched_ssim": _mean([s.views[name][3] for s in scores])}
+             for name in VIEWS} if scores and scores[0].views else {}
     t = [s.time_s for s in scores]
     return {"vehicles": len(scores), "regions": reg, "novel_views": views,
             "time_per_vehicle_s": {"median": float(np.median(t)) if t else None,
@@ -134,7 +160,8 @@ def evaluate_images(data: str | Path, model, limit: int | None = None, min_visib
                 continue
             truth = gt_atlas(template, v.appearance)
             reg = atlas_scores(tex.atlas, tex.source, truth, inside)
-            vs = view_scores(v.fit.mesh, v.fit.T_cam_from_vehicle, tex.atlas, truth) if views else {}
+            vs = (view_scores(v.fit.mesh, v.fit.T_cam_from_vehicle, tex.atlas, truth,
+                              gained=gain_matched(tex.atlas, tex.source, truth)) if views else {})
             scores.append(VehicleScore(reg, vs, dt))
     out = summarise(scores)
     out["time_per_vehicle_s_all"] = {"median": float(np.median(all_times)) if all_times else None,
@@ -196,7 +223,8 @@ def evaluate_video(data: str | Path, model, frames: int = 8, min_visible_px: int
         tfuse.append(time.perf_counter() - c0)
         for tex, dst, cov in ((tex1, single, cover_s), (texm, multi, cover_m)):
             reg = atlas_scores(tex.atlas, tex.source, truth, inside)
-            vs = view_scores(v.fit.mesh, v.fit.T_cam_from_vehicle, tex.atlas, truth)
+            vs = view_scores(v.fit.mesh, v.fit.T_cam_from_vehicle, tex.atlas, truth,
+                             gained=gain_matched(tex.atlas, tex.source, truth))
             dst.append(VehicleScore(reg, vs, 0.0))
             cov.append(float((tex.source == 1).sum() / inside.sum()))
     return {"data": str(data), "tracks": len(tracks), "frames_per_track_max": frames,
@@ -214,13 +242,15 @@ def format_table(res: dict) -> str:
     def region_rows(r, label=""):
         for name in REGIONS:
             x = r["regions"][name]
-            lines.append(f"| {label}{name} | {x['psnr_db']:.2f} | {x['ssim']:.3f} | {x['vehicles']} | "
-                         f"{100 * x['texel_fraction']:.1f}% |")
+            lines.append(f"| {label}{name} | {x['psnr_db']:.2f} | {x['ssim']:.3f} | {x['gain_matched_psnr_db']:.2f} | "
+                         f"{x['gain_matched_ssim']:.3f} | {x['vehicles']} | {100 * x['texel_fraction']:.1f}% |")
         for name, x in r.get("novel_views", {}).items():
-            lines.append(f"| {label}re-render {name} | {x['psnr_db']:.2f} | {x['ssim']:.3f} | {r['vehicles']} | |")
+            lines.append(f"| {label}re-render {name} | {x['psnr_db']:.2f} | {x['ssim']:.3f} | "
+                         f"{x['gain_matched_psnr_db']:.2f} | {x['gain_matched_ssim']:.3f} | {r['vehicles']} | |")
 
-    lines.append("| region / view | PSNR (dB) | SSIM | vehicles | share of texels |")
-    lines.append("|---|---|---|---|---|")
+    lines.append("| region / view | PSNR (dB) | SSIM | gain-matched PSNR (dB) | gain-matched SSIM | vehicles "
+                 "| share of texels |")
+    lines.append("|---|---|---|---|---|---|---|")
     if "single_frame" in res:
         region_rows(res["single_frame"], "single frame: ")
         region_rows(res["multi_frame"], "multi-frame: ")
