@@ -9,6 +9,7 @@ import importlib
 BENCH_SUBCOMMANDS: tuple[str, ...] = (
     "perceive.synth.bench",
     "perceive.fitting.bench",
+    "perceive.network.bench",
 )
 
 

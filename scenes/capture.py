@@ -1,12 +1,13 @@
-"""The main job: frames -> perception -> tracking -> traffic scene -> exporters (+ rerun, report).
+"""The main job: frames -> perception -> ego-motion -> tracking -> traffic scene -> exporters.
 
-Camera motion: this version supports a static (or slowly moving, treated as static) camera: the
-world frame sits on the ground below the camera, X along its forward direction projected on the
-ground, Z up. Ego-motion estimation from the background is not built yet (README, Status).
+The world frame sits on the ground below the first camera centre, X along its forward direction
+projected on the ground, Z up. The camera either stands still (``camera_motion='static'``) or its
+motion is estimated from the background (``'estimate'``, :mod:`tracking.ego_motion`).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import platform
 import resource
@@ -18,21 +19,11 @@ import numpy as np
 
 from perceive.frames import FrameReader, iter_frames
 from perceive.fsio import write_text_atomic
-from perceive.geometry import make_T, rot_x
 from perceive.log import get_logger, progress
 from perceive.pipeline import PerceiveConfig, Perceiver
 from perceive.types import CameraIntrinsics, TrafficScene
 
 log = get_logger(__name__)
-
-R_WORLD_FROM_CAM_LEVEL = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
-"""A level camera: camera z (forward) -> world X, camera x (right) -> world -Y, camera y (down) -> -Z."""
-
-
-def static_camera_pose(height_m: float, pitch_rad: float = 0.0) -> np.ndarray:
-    """T_world_from_cam of a camera ``height_m`` above the world origin, pitched down by ``pitch_rad``."""
-    return make_T(R_WORLD_FROM_CAM_LEVEL @ rot_x(-pitch_rad), [0.0, 0.0, height_m])
-
 
 @dataclass(frozen=True)
 class CaptureConfig:
@@ -44,6 +35,8 @@ class CaptureConfig:
     """Camera height over the ground, metres (world origin is below the camera)."""
     tracker_preset: str = "default"
     """Tracker preset name (tracking.config.PRESETS)."""
+    camera_motion: str = "estimate"
+    """'estimate' (visual odometry on the background) or 'static'."""
 
 
 @dataclass(frozen=True)
@@ -63,9 +56,16 @@ def capture(reader: FrameReader, cam: CameraIntrinsics, cfg: CaptureConfig, reru
     from tracking.tracker import Tracker
     from tracking.types import observations_from_perception
 
+    from perceive.pipeline import instance_map_from_dense
+    from tracking.ego_motion import EgoMotion, static_camera_pose
+
+    if cfg.camera_motion not in ("estimate", "static"):
+        raise ValueError(f"camera_motion must be 'estimate' or 'static', got {cfg.camera_motion!r}")
     perceiver = Perceiver(cfg.perceive, labels=labels)
     tracker = Tracker(TRACKER_PRESETS[cfg.tracker_preset])
     T_wc = static_camera_pose(cfg.camera_height_m, cfg.perceive.camera_pitch_rad)
+    ego = EgoMotion(cam, cfg.camera_height_m, cfg.perceive.camera_pitch_rad) if cfg.camera_motion == "estimate" else None
+    poses = []
     stage_ms: dict[str, list[float]] = {}
     indices = []
     times = []
@@ -73,11 +73,17 @@ def capture(reader: FrameReader, cam: CameraIntrinsics, cfg: CaptureConfig, reru
     bar = progress(iter_frames(reader, cam), total=len(reader), desc="capture", unit="frame")
     for frame in bar:
         t0 = time.perf_counter()
-        res = perceiver.perceive(frame, T_world_from_cam=T_wc)
+        res = perceiver.perceive(frame)
+        t_ego = time.perf_counter()
+        if ego is not None:
+            T_wc = ego.update(np.asarray(frame.image), instance_map_from_dense(list(res.dense), frame.camera) > 0)
+        res = dataclasses.replace(res, perception=dataclasses.replace(res.perception, T_world_from_cam=T_wc))
+        poses.append(T_wc)
         t1 = time.perf_counter()
         states = tracker.update(observations_from_perception(res.perception, T_wc), frame.index, frame.time_s)
         t2 = time.perf_counter()
-        for k, v in {**res.timings_ms, "track": (t2 - t1) * 1e3, "frame": (t2 - t0) * 1e3}.items():
+        for k, v in {**res.timings_ms, "ego_motion": (t1 - t_ego) * 1e3, "track": (t2 - t1) * 1e3,
+                     "frame": (t2 - t0) * 1e3}.items():
             stage_ms.setdefault(k, []).append(v)
         indices.append(frame.index)
         times.append(frame.time_s)
@@ -94,7 +100,7 @@ def capture(reader: FrameReader, cam: CameraIntrinsics, cfg: CaptureConfig, reru
     tracks = finalize(tracker, perceiver.model.mesh, fuse_textures)
     scene = TrafficScene(fps=fps_seen,
                          frame_indices=np.asarray(indices), camera=cam,
-                         T_world_from_cam=np.repeat(T_wc[None], len(indices), axis=0), tracks=tracks,
+                         T_world_from_cam=np.stack(poses), tracks=tracks,
                          source=str(reader.path))
     if rerun_logger is not None:
         rerun_logger.log_tracks(scene)

@@ -33,6 +33,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--camera-height", type=float, default=1.65, metavar="M",
                    help="camera height over the ground, metres (default 1.65)")
     p.add_argument("--camera-pitch", type=float, default=0.0, metavar="DEG", help="camera pitch down, degrees")
+    p.add_argument("--camera-motion", default="estimate", choices=("estimate", "static"),
+                   help="estimate the camera's motion from the background (default) or assume it stands still")
     add_selection_args(p)
     p.add_argument("--detector", default="ssd-mobilenet", choices=("ssd-mobilenet", "gt"),
                    help="2D detection backend (default ssd-mobilenet; gt needs --labels)")
@@ -114,7 +116,7 @@ def run(args: argparse.Namespace) -> int:
     pcfg = PerceiveConfig(detector=args.detector, weights=args.weights, fit_preset=args.fit,
                           camera_height_m=args.camera_height, camera_pitch_rad=math.radians(args.camera_pitch),
                           texture=not args.no_texture, device=device)
-    cfg = CaptureConfig(perceive=pcfg, camera_height_m=args.camera_height)
+    cfg = CaptureConfig(perceive=pcfg, camera_height_m=args.camera_height, camera_motion=args.camera_motion)
     rerun_logger = None
     if args.rerun != "off":
         from scenes.viz_rerun import RerunLogger

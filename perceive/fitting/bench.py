@@ -19,7 +19,17 @@ def synthetic_frame(n_vehicles: int, seed: int):
     from perceive.synth.sample import ShapeSource, generate_sample
     from perceive.vehicle_model import load_default_model
 
-    return generate_sample(ShapeSource(load_default_model()), camera_rig("kitti"), seed, 0, n_vehicles, n_vehicles)
+    shapes, rig = ShapeSource(load_default_model()), camera_rig("kitti")
+    best = None
+    # Layouts cannot always place every requested vehicle; try further indices for a full frame.
+    for index in range(20):
+        s = generate_sample(shapes, rig, seed, index, n_vehicles, n_vehicles)
+        visible = sum(1 for v in s.vehicles if v.visible_px >= 100)
+        if best is None or visible > best[0]:
+            best = (visible, s)
+        if visible >= n_vehicles:
+            break
+    return best[1]
 
 
 def gt_dense(sample, min_visible_px: int = 100):

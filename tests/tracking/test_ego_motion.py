@@ -1,0 +1,60 @@
+"""Visual odometry on rendered clips with known camera poses."""
+
+from __future__ import annotations
+
+import glob
+
+import cv2
+import numpy as np
+import pytest
+
+from perceive.geometry import invert_T
+from tracking.ego_motion import EgoMotion, static_camera_pose
+
+
+def run_clip(tmp_path, ego_motion: bool, frames: int):
+    from perceive.synth.dataset import camera_rig
+    from perceive.synth.video import VideoConfig, make_clip
+
+    rig = camera_rig("kitti")
+    make_clip(tmp_path, VideoConfig(rig, seed=5, frames=frames, fps=5.0, ego_motion=ego_motion), workers=1)
+    P = np.loadtxt(tmp_path / "poses.txt").reshape(-1, 3, 4)
+    gt = np.tile(np.eye(4), (len(P), 1, 1))
+    gt[:, :3] = P
+    ego = EgoMotion(rig.intrinsics, rig.height_m)
+    est = []
+    for f in sorted(glob.glob(str(tmp_path / "image_2" / "*.png"))):
+        img = cv2.cvtColor(cv2.imread(f), cv2.COLOR_BGR2RGB)
+        inst = cv2.imread(f.replace("image_2", "instance"), cv2.IMREAD_UNCHANGED)
+        est.append(ego.update(img, inst > 0))
+    return gt, np.stack(est)
+
+
+@pytest.mark.slow
+def test_moving_camera_trajectory(tmp_path):
+    gt, est = run_clip(tmp_path, True, 12)
+    gt_rel = invert_T(gt[0]) @ gt[-1]
+    est_rel = invert_T(est[0]) @ est[-1]
+    travelled = np.linalg.norm(gt_rel[:3, 3])
+    assert travelled > 5.0
+    assert np.linalg.norm(est_rel[:3, 3] - gt_rel[:3, 3]) < 0.1 * travelled
+    # The first pose is the static-camera world frame (ground below the camera, Z up).
+    np.testing.assert_allclose(est[0], static_camera_pose(1.65))
+
+
+@pytest.mark.slow
+def test_static_camera_stays_put(tmp_path):
+    from perceive.synth.dataset import camera_rig
+    from perceive.synth.video import VideoConfig, make_clip
+
+    rig = camera_rig("kitti")
+    make_clip(tmp_path, VideoConfig(rig, seed=5, frames=1, fps=5.0, ego_motion=False), workers=1)
+    img = cv2.cvtColor(cv2.imread(str(tmp_path / "image_2" / "000000.png")), cv2.COLOR_BGR2RGB)
+    inst = cv2.imread(str(tmp_path / "instance" / "000000.png"), cv2.IMREAD_UNCHANGED)
+    ego = EgoMotion(rig.intrinsics, rig.height_m)
+    rng = np.random.default_rng(0)
+    # The same view with fresh sensor noise every frame: the camera must not drift.
+    poses = [ego.update(np.clip(img + rng.normal(0, 3, img.shape), 0, 255).astype(np.uint8), inst > 0)
+             for _ in range(6)]
+    drift = np.linalg.norm(np.stack(poses)[:, :3, 3] - poses[0][:3, 3], axis=1)
+    assert drift.max() < 0.05
