@@ -246,7 +246,7 @@ def debug_figure(stages: list[VehicleTexture], renders: list[np.ndarray] | None 
         col = [a, strip]
         if renders is not None and k < len(renders):
             r = renders[k]
-            h = int(round(r.shape[0] * tile / r.shape[1]))
+            h = round(r.shape[0] * tile / r.shape[1])
             col.append(cv2.resize(r, (tile, h), interpolation=cv2.INTER_AREA))
         col = np.concatenate(col, axis=0)
         cols.append(col)

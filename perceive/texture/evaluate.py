@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from perceive.log import get_logger, progress
-from perceive.texture.api import TextureConfig, complete_state, state_to_texture, visible_states
+from perceive.texture.api import TextureConfig, complete_state, visible_states
 from perceive.texture.complete import STAGE_NAMES, linear_to_srgb, srgb_to_linear
 from perceive.texture.fuse import fuse_visible
 from perceive.texture.layout import texel_layout
@@ -129,8 +129,9 @@ def summarise(scores: list[VehicleScore]) -> dict:
 
 
 def evaluate_images(data: str | Path, model, limit: int | None = None, min_visible_px: int = 500,
-                    config: TextureConfig = TextureConfig(), views: bool = True) -> dict:
+                    config: TextureConfig | None = None, views: bool = True) -> dict:
     """Single-frame quality and speed on a ``permo synth images`` folder."""
+    config = config or TextureConfig()
     data = Path(data)
     template = model.template
     t0 = time.perf_counter()
@@ -175,9 +176,10 @@ def evaluate_images(data: str | Path, model, limit: int | None = None, min_visib
 
 
 def evaluate_video(data: str | Path, model, frames: int = 8, min_visible_px: int = 500,
-                   config: TextureConfig = TextureConfig(), max_tracks: int | None = None) -> dict:
+                   config: TextureConfig | None = None, max_tracks: int | None = None) -> dict:
     """Per track of a ``permo synth video`` clip: best single frame vs fusion of up to ``frames``
     frames (evenly spread over the frames where the track is visible)."""
+    config = config or TextureConfig()
     data = Path(data)
     template = model.template
     layout = texel_layout(template)

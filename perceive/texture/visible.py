@@ -58,7 +58,6 @@ class FrameBuffers:
 def render_fits(cam: CameraIntrinsics, fits: list[VehicleFit]) -> FrameBuffers:
     """Depth and instance buffers of all fitted meshes (OSMesa id rasteriser; a splatting z-buffer
     where OpenGL is unavailable)."""
-    H, W = cam.height, cam.width
     try:
         from perceive.synth.render import RenderVehicle, SceneGeometry
 

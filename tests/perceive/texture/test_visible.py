@@ -131,7 +131,7 @@ def test_dashcam_frames_get_complete_textures(testdata, model):
         cam = CameraIntrinsics(fx=K[0, 0], fy=K[1, 1], cx=K[0, 2], cy=K[1, 2], width=img.shape[1], height=img.shape[0])
         fits = []
         for d in det.detect(img):
-            x1, y1, x2, y2 = (float(v) for v in d.box_xyxy)
+            x1, _, x2, y2 = (float(v) for v in d.box_xyxy)
             if d.label != "car" or d.score < 0.5 or y2 - cam.cy < 5:
                 continue
             z = cam.fy * 1.2 / (y2 - cam.cy) + 2.2
