@@ -144,3 +144,27 @@ def test_dashcam_frames_get_complete_textures(testdata, model):
             assert np.all(t.source[inside] > 0), "holes in a dashcam texture"
             assert (t.source == VISIBLE).sum() > 200
     assert n_cars >= 2
+
+
+def test_instance_map_from_dense_masks():
+    from perceive.texture import instance_map_from_dense
+    from perceive.types import DenseCorrespondence, Detection
+
+    cam = CameraIntrinsics(fx=100, fy=100, cx=15.5, cy=9.5, width=32, height=20)
+
+    def dense(box, mask):
+        det = Detection(box_xyxy=np.array(box, np.float32), score=1.0, label="car", detector="gt")
+        h, w = mask.shape
+        return DenseCorrespondence(detection=det, box_xyxy=np.array(box, np.float32), mask=mask,
+                                   part=np.zeros((h, w), np.uint8), uv=np.full((h, w, 2), np.nan, np.float32),
+                                   type_probs=np.full(7, 1 / 7, np.float32))
+
+    a = dense((0, 0, 16, 16), np.ones((4, 4), bool))
+    m = np.zeros((4, 4), bool)
+    m[:, 2:] = True  # right half of a box over columns 8..24
+    b = dense((8, 0, 24, 16), m)
+    im = instance_map_from_dense([a, b], cam)
+    assert im.shape == (20, 32)
+    assert np.all(im[:16, :16] == 1)          # the first vehicle keeps the overlap
+    assert np.all(im[:16, 16:24] == 2)        # the second's mask right of it
+    assert np.all(im[16:] == 0) and np.all(im[:, 25:] == 0)
