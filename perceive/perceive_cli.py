@@ -81,11 +81,19 @@ def run(args: argparse.Namespace) -> int:
 
         write_png(args.viz, overlay(np.asarray(frame.image), res.dense, res.perception.vehicles, cam))
     if args.assets_dir and perceiver.texturer is not None:
-        from perceive.texture import write_texture_outputs
+        from perceive.pipeline import instance_map_from_dense
+        from perceive.texture import TextureConfig, texture_vehicles, write_texture_outputs
 
+        fits = [tv.fit for tv in res.perception.vehicles]
+        stages: list = []
+        if args.debug_texture and fits:
+            # Recomputed with the intermediate stages kept (debug only: the pipeline keeps just the result).
+            texture_vehicles(np.asarray(frame.image), cam, fits, instance_map=instance_map_from_dense(list(res.dense), cam),
+                             config=TextureConfig(keep_stages=True), stages_out=stages)
         for i, tv in enumerate(res.perception.vehicles):
             if tv.texture is not None:
-                write_texture_outputs(args.assets_dir, i, tv.texture)
+                write_texture_outputs(args.assets_dir, i, tv.texture, debug_stages=stages[i] if stages else None,
+                                      fit=tv.fit)
     log.info("%d vehicles reconstructed (%s)", len(vehicles),
              ", ".join(f"{k} {v:.0f} ms" for k, v in res.timings_ms.items()))
     return 0

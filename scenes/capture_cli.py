@@ -122,15 +122,19 @@ def run(args: argparse.Namespace) -> int:
         from scenes.viz_rerun import RerunLogger
 
         rerun_logger = RerunLogger(args.rerun)
-    result = capture(reader, cam, cfg, rerun_logger=rerun_logger, labels=args.labels)
-    written = export_scene(result.scene, out, args.assets_dir, overwrite=args.overwrite, flatten=args.flatten)
-    if args.report:
-        from perceive.network.infer import DEFAULT_WEIGHTS
+    ok = False
+    try:
+        result = capture(reader, cam, cfg, rerun_logger=rerun_logger, labels=args.labels)
+        written = export_scene(result.scene, out, args.assets_dir, overwrite=args.overwrite, flatten=args.flatten)
+        if args.report:
+            from perceive.network.infer import DEFAULT_WEIGHTS
 
-        write_report(args.report, result, cfg, {k: v for k, v in vars(args).items() if k != "func"},
-                     str(args.weights or DEFAULT_WEIGHTS))
-    if rerun_logger is not None:
-        rerun_logger.close()
+            write_report(args.report, result, cfg, {k: v for k, v in vars(args).items() if k != "func"},
+                         str(args.weights or DEFAULT_WEIGHTS))
+        ok = True
+    finally:
+        if rerun_logger is not None:
+            rerun_logger.close(keep=ok)
     log.info("%d frames, %d tracks -> %s (%d files); %.0f ms per frame", result.frames, len(result.scene.tracks),
              out, len(written), result.timings_ms.get("frame", float("nan")))
     return 0

@@ -26,12 +26,24 @@ class RerunLogger:
 
         self.rr = rr
         rr.init(app_id, spawn=False)
-        self.save_path = None
+        self.save_path = self._tmp = None
         if mode == "spawn":
             rr.spawn()
         elif mode.startswith("save:"):
-            self.save_path = mode[5:]
-            rr.save(self.save_path)
+            import tempfile
+            from pathlib import Path
+
+            from perceive.fsio import ensure_dir
+
+            self.save_path = Path(mode[5:])
+            ensure_dir(self.save_path.parent if str(self.save_path.parent) else ".")
+            # Recorded to a temporary name and renamed on success, like every other output.
+            fd, tmp = tempfile.mkstemp(prefix=f".{self.save_path.stem}.", suffix=".part.rrd", dir=self.save_path.parent)
+            import os
+
+            os.close(fd)
+            self._tmp = Path(tmp)
+            rr.save(str(self._tmp))
         else:
             raise ValueError(f"unknown rerun mode {mode!r}")
         rr.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
@@ -90,5 +102,15 @@ class RerunLogger:
             rr.log(f"world/tracks/track_{t.track_id}", rr.LineStrips3D([t.translations], labels=[f"track {t.track_id}"]),
                    static=True)
 
-    def close(self) -> None:
+    def close(self, keep: bool = True) -> None:
+        """Flush the recording; with a save path, rename it into place (keep) or delete it."""
+        import os
+
         self.rr.disconnect()
+        if self._tmp is not None:
+            if keep:
+                os.chmod(self._tmp, 0o644)
+                os.replace(self._tmp, self.save_path)
+            else:
+                self._tmp.unlink(missing_ok=True)
+            self._tmp = None

@@ -42,7 +42,7 @@ class DenseHead:
         cfg = self.model.cfg
         boxes = np.stack([d.box_xyxy for d in detections]).astype(np.float64)
         regions = square_boxes(boxes, cfg.box_padding)
-        img = torch.from_numpy(np.ascontiguousarray(image_rgb)).permute(2, 0, 1).float().div_(255.0)
+        img = torch.from_numpy(np.array(image_rgb, dtype=np.float32)).permute(2, 0, 1).div_(255.0)
         out = []
         with torch.no_grad():
             for start in range(0, len(detections), batch):
