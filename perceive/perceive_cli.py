@@ -59,7 +59,7 @@ def run(args: argparse.Namespace) -> int:
     cfg = PerceiveConfig(detector=args.detector, weights=args.weights, fit_preset=args.fit,
                          camera_height_m=args.camera_height or None, texture=bool(args.assets_dir))
     perceiver = Perceiver(cfg, labels=args.labels)
-    res = perceiver.perceive(frame)
+    res = perceiver.perceive(frame, frame_id=Path(args.image).stem)
     offset = np.zeros(3)
     if args.intrinsics and Path(args.intrinsics).suffix.lower() == ".txt":
         # KITTI labels live in the rectified camera-0 frame; our camera frame is camera 2's.

@@ -82,14 +82,17 @@ class Perceiver:
                 log.warning("texture extraction is not available in this build; vehicles stay untextured")
 
     def perceive(self, frame: Frame, priors: list[FitPrior | None] | None = None,
-                 T_world_from_cam: np.ndarray | None = None) -> FrameResult:
+                 T_world_from_cam: np.ndarray | None = None, frame_id: str | None = None) -> FrameResult:
+        """Perceive one frame; ``frame_id`` names its label file for the gt detector (default: the
+        zero-padded frame index, KITTI style)."""
         import dataclasses
 
         from perceive.network.position import geometric_position
 
         times = {}
         t0 = time.perf_counter()
-        dets = [d for d in self.detector.detect(np.asarray(frame.image), frame_id=frame.index)
+        # frame_id names the label file of the gt backend (KITTI style: 000042.txt for frame 42).
+        dets = [d for d in self.detector.detect(np.asarray(frame.image), frame_id=frame_id or f"{frame.index:06d}")
                 if d.box_xyxy[3] - d.box_xyxy[1] >= self.cfg.min_box_px]
         times["detect"] = (time.perf_counter() - t0) * 1e3
         t0 = time.perf_counter()
