@@ -81,7 +81,7 @@ def run(args: argparse.Namespace) -> int:
 
         write_png(args.viz, overlay(np.asarray(frame.image), res.dense, res.perception.vehicles, cam))
     if args.assets_dir and perceiver.texturer is not None:
-        from perceive.pipeline import instance_map_from_dense
+        from perceive.dense_maps import instance_map_from_dense
         from perceive.texture import TextureConfig, texture_vehicles, write_texture_outputs
 
         fits = [tv.fit for tv in res.perception.vehicles]

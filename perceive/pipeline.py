@@ -14,6 +14,7 @@ import numpy as np
 
 from perceive.fitting.config import PRESETS as FIT_PRESETS
 from perceive.fitting.fit import FitPrior, Fitter, ground_plane_in_camera
+from perceive.dense_maps import instance_map_from_dense
 from perceive.log import get_logger
 from perceive.types import DenseCorrespondence, Frame, FramePerception, TexturedVehicle
 
@@ -122,17 +123,3 @@ class Perceiver:
         fp = FramePerception(frame_index=frame.index, time_s=frame.time_s, camera=cam, vehicles=vehicles,
                              T_world_from_cam=T_world_from_cam)
         return FrameResult(perception=fp, dense=tuple(d for _, d in kept), timings_ms=times)
-
-
-def instance_map_from_dense(dense: list[DenseCorrespondence], cam) -> np.ndarray:
-    """(H, W) int32 instance map (i + 1 for dense[i]) painted from the dense masks, nearest cell."""
-    inst = np.zeros((cam.height, cam.width), np.int32)
-    for i, d in enumerate(dense):
-        cells = d.image_cells(cam.height, cam.width)
-        if cells is None:
-            continue
-        rs, cs, rows, cols = cells
-        m = d.mask[rows[:, None], cols[None, :]]
-        region = inst[rs, cs]
-        region[m & (region == 0)] = i + 1
-    return inst

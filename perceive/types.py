@@ -281,10 +281,17 @@ class DenseCorrespondence:
         r0, r1 = max(0, int(np.floor(y1))), min(height, int(np.ceil(y2)) + 1)
         if c1 <= c0 or r1 <= r0:
             return None
-        # Pixel centre u lies in cell floor((u - x1) / (x2 - x1) * w) (cell j spans [x1 + j dx, x1 + (j+1) dx)).
-        cols = np.clip(np.floor((np.arange(c0, c1) - x1) / (x2 - x1) * w).astype(np.int64), 0, w - 1)
-        rows = np.clip(np.floor((np.arange(r0, r1) - y1) / (y2 - y1) * h).astype(np.int64), 0, h - 1)
-        return slice(r0, r1), slice(c0, c1), rows, cols
+        # Pixel centre u lies in cell floor((u - x1) / (x2 - x1) * w) (cell j spans [x1 + j dx, x1 + (j+1) dx));
+        # pixels whose centre falls outside every cell are left out.
+        us, vs = np.arange(c0, c1), np.arange(r0, r1)
+        cols = np.floor((us - x1) / max(x2 - x1, 1e-9) * w).astype(np.int64)
+        rows = np.floor((vs - y1) / max(y2 - y1, 1e-9) * h).astype(np.int64)
+        okc, okr = (cols >= 0) & (cols < w), (rows >= 0) & (rows < h)
+        if not okc.any() or not okr.any():
+            return None
+        c0, c1 = int(us[okc][0]), int(us[okc][-1]) + 1
+        r0, r1 = int(vs[okr][0]), int(vs[okr][-1]) + 1
+        return slice(r0, r1), slice(c0, c1), rows[okr], cols[okc]
 
     def cell_centres(self) -> np.ndarray:
         """(h, w, 2) float64 image pixel coordinates (u, v) of every map cell's centre."""

@@ -56,7 +56,7 @@ def capture(reader: FrameReader, cam: CameraIntrinsics, cfg: CaptureConfig, reru
     from tracking.tracker import Tracker
     from tracking.types import observations_from_perception
 
-    from perceive.pipeline import instance_map_from_dense
+    from perceive.dense_maps import instance_map_from_dense
     from tracking.ego_motion import EgoMotion, static_camera_pose
 
     if cfg.camera_motion not in ("estimate", "static"):

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from perceive.dense_maps import part_map_from_dense
 from perceive.geometry import quat_from_matrix, transform_points
 from perceive.viz import part_palette
 
@@ -60,13 +61,14 @@ class RerunLogger:
                                               quaternion=rr.Quaternion(xyzw=quat_from_matrix(T_world_from_cam[:3, :3]))))
         rr.log("world/camera", rr.Pinhole(focal_length=[cam.fx, cam.fy], principal_point=[cam.cx, cam.cy],
                                           width=cam.width, height=cam.height, camera_xyz=rr.ViewCoordinates.RDF))
-        rr.log("world/camera/image", rr.Image(np.asarray(frame.image)))
+        # JPEG in the recording: raw frames would make a minute of HD video several GB.
+        rr.log("world/camera/image", rr.Image(np.asarray(frame.image)).compress(jpeg_quality=85))
         vehicles = result.perception.vehicles
         if vehicles:
             boxes = np.stack([tv.fit.detection.box_xyxy for tv in vehicles])
             rr.log("world/camera/image/boxes", rr.Boxes2D(array=boxes, array_format=rr.Box2DFormat.XYXY,
                                                           labels=[tv.fit.vehicle_type for tv in vehicles]))
-            rr.log("world/camera/image/parts", rr.SegmentationImage(self._part_image(result.dense, cam)))
+            rr.log("world/camera/image/parts", rr.SegmentationImage(part_map_from_dense(list(result.dense), cam)))
             centers, halves, quats = [], [], []
             for k, tv in enumerate(vehicles):
                 T = T_world_from_cam @ tv.fit.T_cam_from_vehicle
@@ -82,19 +84,6 @@ class RerunLogger:
                                                     labels=[f"{tv.fit.vehicle_type}" for tv in vehicles]))
         else:
             rr.log("world/vehicles/box", rr.Clear(recursive=False))
-
-    @staticmethod
-    def _part_image(dense, cam) -> np.ndarray:
-        img = np.zeros((cam.height, cam.width), np.uint8)
-        for d in dense:
-            cells = d.image_cells(cam.height, cam.width)
-            if cells is None:
-                continue
-            rs, cs, rows, cols = cells
-            parts = d.part[rows[:, None], cols[None, :]]
-            region = img[rs, cs]
-            region[parts > 0] = parts[parts > 0]
-        return img
 
     def log_tracks(self, scene) -> None:
         rr = self.rr

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from perceive.dense_maps import instance_map_from_dense  # noqa: F401  (re-exported)
+
 import json
 import os
 from dataclasses import dataclass, field
@@ -90,32 +92,6 @@ def complete_state(state: TexelState, template=None, config: TextureConfig = Tex
     prior = template.prior_atlas
     return (state_to_texture(final, layout, prior),
             [state_to_texture(s, layout, None) for s in stages])
-
-
-def instance_map_from_dense(denses: list[DenseCorrespondence], cam: CameraIntrinsics) -> np.ndarray:
-    """(H, W) int32 instance map from the dense head's masks: k + 1 where vehicle k's mask covers
-    the pixel (later boxes do not overwrite earlier ones), 0 elsewhere."""
-    H, W = cam.height, cam.width
-    out = np.zeros((H, W), np.int32)
-    for k, d in enumerate(denses):
-        x1, y1, x2, y2 = (float(v) for v in d.box_xyxy)
-        hh, ww = d.mask.shape
-        c0, c1 = max(int(np.floor(x1)), 0), min(int(np.ceil(x2)), W - 1)
-        r0, r1 = max(int(np.floor(y1)), 0), min(int(np.ceil(y2)), H - 1)
-        if c1 < c0 or r1 < r0:
-            continue
-        cs = np.arange(c0, c1 + 1)
-        rs = np.arange(r0, r1 + 1)
-        jj = np.floor((cs - x1) / max(x2 - x1, 1e-9) * ww).astype(np.int64)
-        ii = np.floor((rs - y1) / max(y2 - y1, 1e-9) * hh).astype(np.int64)
-        okc = (jj >= 0) & (jj < ww)
-        okr = (ii >= 0) & (ii < hh)
-        cs, jj, rs, ii = cs[okc], jj[okc], rs[okr], ii[okr]
-        m = np.asarray(d.mask)[np.ix_(ii, jj)]
-        sub = out[np.ix_(rs, cs)]
-        sub[(sub == 0) & m] = k + 1
-        out[np.ix_(rs, cs)] = sub
-    return out
 
 
 def visible_states(image_rgb: np.ndarray, cam: CameraIntrinsics, fits: list[VehicleFit],
