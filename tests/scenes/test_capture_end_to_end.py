@@ -71,6 +71,37 @@ def test_capture_synthetic_clip(clip, tmp_path):
                 errors.append(np.min(np.linalg.norm(gt[int(tc)] - p, axis=1)))
     assert errors, "no track overlaps a ground-truth frame"
     assert np.median(errors) < 3.0, f"median distance of track positions to ground truth {np.median(errors):.2f} m"
+    check_in_blender(out, stage, tmp_path)
+
+
+def check_in_blender(usd_path: Path, stage, tmp_path: Path) -> None:
+    """The captured scene opens in Blender with every vehicle where USD has it, at two frames (1 mm)."""
+    import importlib.util
+
+    from pxr import Usd, UsdGeom
+
+    if importlib.util.find_spec("bpy") is None:
+        pytest.skip("bpy is not installed (pip install --no-deps bpy==5.0.1)")
+    vehicles = stage.GetPrimAtPath("/World/Vehicles").GetChildren()
+    spans = {p.GetName(): UsdGeom.Xformable(p).GetTimeSamples() for p in vehicles}
+    frames = sorted({int(t[len(t) // 3]) for t in spans.values()} | {int(t[-1]) for t in spans.values()})[:2]
+    script = Path(__file__).resolve().parents[2] / "scenes" / "blender_import.py"
+    dump = tmp_path / "poses.json"
+    r = subprocess.run([sys.executable, str(script), str(usd_path), "--dump-json", str(dump), "--frames",
+                        *map(str, frames)], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    got = json.loads(dump.read_text())
+    assert sorted(got["vehicles"]) == sorted(spans)
+    checked = 0
+    for name, samples in spans.items():
+        for f in frames:
+            if not samples[0] <= f <= samples[-1]:
+                continue
+            want = np.array(UsdGeom.Xformable(stage.GetPrimAtPath(f"/World/Vehicles/{name}"))
+                            .ComputeLocalToWorldTransform(Usd.TimeCode(float(f)))).T
+            np.testing.assert_allclose(np.array(got["vehicles"][name][str(f)]), want, atol=1e-3)
+            checked += 1
+    assert checked >= 2
 
 
 def test_capture_refuses_to_clobber(tmp_path):
