@@ -34,6 +34,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     evsub = _subparsers_of(eval_parser) if eval_parser is not None else None
     if evsub is not None:
         add_eval_parser(evsub)
+        from tracking import eval_ego
+
+        eval_ego.add_eval_parser(evsub)
         return
     p = sub.add_parser("track", help="tracking tools (evaluation)", description="Tracking tools.")
     tsub = p.add_subparsers(dest="track_command", metavar="TOOL")
