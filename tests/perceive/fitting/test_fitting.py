@@ -63,9 +63,10 @@ def test_correspondences_land_on_the_rendered_surface(model, fitter):
     assert len(corr) > 100 and np.median(err) < 0.6 and np.percentile(err, 95) < 1.2 and err.max() < 4
 
 
-@pytest.mark.parametrize("vtype, xyz, ry", CASES)
-def test_fit_recovers_known_pose_with_exact_dense_inputs(model, fitter, vtype, xyz, ry):
-    s, T, dense = render_case(model, vtype, xyz, ry, seed=hash(vtype) % 1000)
+@pytest.mark.parametrize("case", range(len(CASES)))
+def test_fit_recovers_known_pose_with_exact_dense_inputs(model, fitter, case):
+    vtype, xyz, ry = CASES[case]
+    s, T, dense = render_case(model, vtype, xyz, ry, seed=case)
     fit = fitter.fit(dense, CAM, ground=ground_plane_in_camera(1.65), cfg=PRESETS["lm"])
     rot, rel_t = pose_errors(fit.T_cam_from_vehicle, T)
     assert rot < 3.0 and rel_t < 0.02, (rot, rel_t)
@@ -146,3 +147,22 @@ def test_all_types_fit_without_ground_prior(model, fitter):
     rel = np.array([e[1] for e in errs])
     # Without the ground plane the scale/depth ambiguity remains; rotation is still accurate.
     assert np.median(rot) < 2.0 and np.median(rel) < 0.04
+
+
+@pytest.mark.slow
+def test_recovery_rate_over_many_shapes(model, fitter):
+    """Over 4 sampled shapes per case (24 fits), nearly all poses are recovered within 3 degrees and
+    2% of the distance; the rest stay close (a few per cent of vans/pickups, whose long flat sides
+    leave yaw and length weakly constrained)."""
+    rot, rel = [], []
+    for k, (vtype, xyz, ry) in enumerate(CASES):
+        for seed in range(100, 104):
+            s, T, dense = render_case(model, vtype, xyz, ry, seed)
+            fit = fitter.fit(dense, CAM, ground=ground_plane_in_camera(1.65), cfg=PRESETS["lm"])
+            r, t = pose_errors(fit.T_cam_from_vehicle, T)
+            rot.append(r)
+            rel.append(t)
+    rot, rel = np.array(rot), np.array(rel)
+    assert np.mean((rot < 3.0) & (rel < 0.02)) >= 0.9
+    assert np.median(rot) < 1.0 and np.median(rel) < 0.01
+    assert rot.max() < 10.0 and rel.max() < 0.05
