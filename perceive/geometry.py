@@ -62,6 +62,11 @@ def rot_z(a: float) -> np.ndarray:
     return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]], dtype=np.float64)
 
 
+R_WORLD_FROM_CAM_LEVEL = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+"""A level camera looking along world +X: camera z (forward) -> world X, camera x (right) -> world -Y,
+camera y (down) -> world -Z."""
+
+
 R_CAM_FROM_VEHICLE_RY0 = np.array([[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]])
 """Rotation camera <- vehicle at KITTI ``ry = 0``: vehicle x (forward) -> camera +x, vehicle z (up)
 -> camera -y, hence vehicle y (left) = z cross x -> (-y_c) cross x_c = camera +z."""

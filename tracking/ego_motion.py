@@ -14,15 +14,11 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from perceive.geometry import invert_T, make_T, rot_x
+from perceive.geometry import R_WORLD_FROM_CAM_LEVEL, invert_T, make_T, rot_x
 from perceive.log import get_logger
 from perceive.types import CameraIntrinsics
 
 log = get_logger(__name__)
-
-R_WORLD_FROM_CAM_LEVEL = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
-"""A level camera: camera z (forward) -> world X, camera x (right) -> world -Y, camera y (down) -> -Z."""
-
 
 def static_camera_pose(height_m: float, pitch_rad: float = 0.0) -> np.ndarray:
     """T_world_from_cam of a camera ``height_m`` above the world origin, pitched down by ``pitch_rad``."""

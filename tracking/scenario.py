@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from perceive.geometry import R_WORLD_FROM_CAM_LEVEL
 from perceive.types import CameraIntrinsics, Track, VehicleMesh
 from tracking.config import DEFAULT, TrackerConfig
 from tracking.finalize import finalize
@@ -22,9 +23,6 @@ from tracking.kitti_tracking_io import KittiTrackingRow, pose_row, row_T_cam_fro
 from tracking.metrics import TrackingMetrics, evaluate
 from tracking.tracker import Tracker
 from tracking.types import T_from_xyz_yaw, TrackObservation
-
-R_WORLD_FROM_CAM_LEVEL = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
-"""Camera looking along world +X, level: camera x -> world -Y, y -> -Z, z -> +X."""
 
 CAMERA = CameraIntrinsics(fx=721.5, fy=721.5, cx=609.6, cy=172.9, width=1242, height=375)
 """KITTI-like intrinsics used for the 2D boxes."""

@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from perceive.geometry import (
+    R_WORLD_FROM_CAM_LEVEL,
     T_cam_from_vehicle_to_kitti,
     invert_T,
     make_T,
@@ -33,10 +34,6 @@ KITTI_CLASS = {"coupe": "Car", "hatchback": "Car", "notchback": "Car", "suv": "C
                "pickup": "Car", "van": "Van"}
 """KITTI class per vehicle type (KITTI annotates minivans and pickups as Car, box vans as Van)."""
 
-R_WORLD_FROM_CAM0 = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
-"""Camera looking along world +X, level: cam z -> world X, cam x -> world -Y, cam y -> world -Z."""
-
-
 @dataclass(frozen=True)
 class CameraRig:
     """Intrinsics plus how the camera sits on the ego vehicle."""
@@ -49,7 +46,7 @@ class CameraRig:
 
 
 def T_world_from_cam(x: float, y: float, h: float, yaw: float, pitch_down: float, roll: float) -> np.ndarray:
-    R = rot_z(yaw) @ R_WORLD_FROM_CAM0 @ rot_x(-pitch_down) @ rot_z(roll)
+    R = rot_z(yaw) @ R_WORLD_FROM_CAM_LEVEL @ rot_x(-pitch_down) @ rot_z(roll)
     return make_T(R, [x, y, h])
 
 
