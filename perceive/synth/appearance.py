@@ -143,35 +143,43 @@ def albedo(prior_lin: np.ndarray, materials: np.ndarray, detail: np.ndarray, hei
     ``prior_lin`` (N, 3) linear prior colour, ``materials`` (N,) uint8, ``detail`` (N,) paint detail,
     ``height01`` (N,) height of the surface point over the vehicle height in [0, 1] (dirt).
     """
+    return albedo_many(prior_lin, materials, detail, height01, np.zeros(len(materials), np.intp), [app])
+
+
+def albedo_many(prior_lin: np.ndarray, materials: np.ndarray, detail: np.ndarray, height01: np.ndarray,
+                vehicle: np.ndarray, apps: list[VehicleAppearance]) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`albedo` of texels of several vehicles at once: texel i belongs to ``apps[vehicle[i]]``."""
     n = len(materials)
     out = np.empty((n, 3), np.float32)
     emit = np.zeros((n, 3), np.float32)
-    paint = np.asarray(app.paint, np.float32)
+    f32 = lambda key: np.array([key(a) for a in apps], np.float32)
     m = materials
-    sel = m == PAINT
-    out[sel] = paint[None] * detail[sel, None]
-    sel = m == GLASS
-    out[sel] = np.asarray(app.glass_tint, np.float32)[None]
-    sel = m == HEADLIGHT
+    sel = np.flatnonzero(m == PAINT)
+    out[sel] = f32(lambda a: a.paint)[vehicle[sel]] * detail[sel, None]
+    sel = np.flatnonzero(m == GLASS)
+    out[sel] = f32(lambda a: a.glass_tint)[vehicle[sel]]
+    sel = np.flatnonzero(m == HEADLIGHT)
     out[sel] = np.clip(prior_lin[sel] * 0.9, 0, 1)
-    if app.headlights_on:
-        emit[sel] = (2.5, 2.4, 2.1)
-    sel = m == TAILLIGHT
+    on = np.array([a.headlights_on for a in apps], bool)
+    emit[sel[on[vehicle[sel]]]] = (2.5, 2.4, 2.1)
+    sel = np.flatnonzero(m == TAILLIGHT)
     out[sel] = (0.35, 0.02, 0.02)
-    if app.brake_lights_on:
-        emit[sel] = (2.2, 0.05, 0.03)
-    sel = m == TYRE
-    out[sel] = app.tyre_shade
-    sel = m == RIM
-    out[sel] = np.asarray(app.rim, np.float32)[None]
-    sel = m == TRIM
+    on = np.array([a.brake_lights_on for a in apps], bool)
+    emit[sel[on[vehicle[sel]]]] = (2.2, 0.05, 0.03)
+    sel = np.flatnonzero(m == TYRE)
+    out[sel] = f32(lambda a: a.tyre_shade)[vehicle[sel], None]
+    sel = np.flatnonzero(m == RIM)
+    out[sel] = f32(lambda a: a.rim)[vehicle[sel]]
+    sel = np.flatnonzero(m == TRIM)
     out[sel] = prior_lin[sel] * 0.6 + 0.008
-    sel = m == PLATE
+    sel = np.flatnonzero(m == PLATE)
     out[sel] = prior_lin[sel]
-    if app.dirt > 0:
-        w = (app.dirt * np.clip(1.2 - 1.8 * height01, 0.0, 1.0))[:, None].astype(np.float32)
+    dirt = f32(lambda a: a.dirt)
+    if (dirt > 0).any():
+        w = (dirt[vehicle] * np.clip(1.2 - 1.8 * np.asarray(height01, np.float32), 0.0, 1.0))[:, None]
         mud = np.array([0.09, 0.07, 0.045], np.float32)
-        out = out * (1 - w) + mud * w
+        out *= 1 - w
+        out += mud * w
     return out, emit
 
 

@@ -209,65 +209,86 @@ def noise_tile() -> np.ndarray:
 
 
 def sample_noise(x: np.ndarray, y: np.ndarray, scale: float) -> np.ndarray:
-    n = noise_tile()
-    i = (np.floor(y * scale).astype(np.int64)) & 255
-    j = (np.floor(x * scale).astype(np.int64)) & 255
-    return n[i, j]
+    n = noise_tile().reshape(-1)
+    i = np.floor(y * np.float32(scale)).astype(np.int32) & 255
+    j = np.floor(x * np.float32(scale)).astype(np.int32) & 255
+    i <<= 8
+    i |= j
+    return n[i]
+
+
+def _pow2k(x: np.ndarray, k: int) -> np.ndarray:
+    """x ** (2 ** k) by repeated squaring (np.power with a scalar exponent is a slow generic pow)."""
+    for _ in range(k):
+        x = x * x
+    return x
 
 
 def sky_colour(env: Environment, dirs_world: np.ndarray) -> np.ndarray:
     """(N, 3) linear sky radiance for unit world directions (N, 3)."""
+    dirs_world = np.asarray(dirs_world, np.float32)
     z = np.clip(dirs_world[:, 2], -1, 1)
-    t = np.clip(z, 0, 1) ** 0.5
+    t = np.sqrt(np.clip(z, 0, 1))
     zen, hor = np.asarray(env.sky_zenith, np.float32), np.asarray(env.sky_horizon, np.float32)
-    col = hor[None] * (1 - t[:, None]) + zen[None] * t[:, None]
+    col = hor[None] + (zen - hor)[None] * t[:, None]
     sun = np.asarray(env.sun_dir_world, np.float32)
-    cosang = np.clip(dirs_world @ sun, -1, 1)
-    glow = np.clip(cosang, 0, 1) ** 64 * 2.0 + np.clip(cosang, 0, 1) ** 8 * 0.15
-    col = col + glow[:, None] * np.asarray(env.sun_rgb, np.float32)[None] * 0.3
+    cosang = dirs_world @ sun
+    # The glow is below 1e-5 for cos < 0.3 (the lobes are cos^8 and cos^64): skip those directions.
+    near = np.flatnonzero(cosang > 0.3)
+    if len(near):
+        c = np.minimum(cosang[near], 1)
+        c8 = _pow2k(c, 3)
+        glow = _pow2k(c8, 3) * 2.0 + c8 * np.float32(0.15)
+        col[near] += glow[:, None] * (np.asarray(env.sun_rgb, np.float32) * np.float32(0.3))[None]
     if env.cloudiness > 0.05:
-        safe = np.maximum(z, 0.03)
+        safe = np.maximum(z, np.float32(0.03))
         u, v = dirs_world[:, 0] / safe, dirs_world[:, 1] / safe
         c = sample_noise(u * 40, v * 40, 1.0)
-        c = np.clip((c - (1 - env.cloudiness)) * 3, 0, 1)[:, None]
-        col = col * (1 - c) + c * (hor[None] * 1.1 + 0.05)
+        c = np.clip((c - np.float32(1 - env.cloudiness)) * 3, 0, 1)[:, None]
+        col += c * ((hor[None] * 1.1 + 0.05) - col)
     below = z < 0
     col[below] = hor * 0.6
-    return col.astype(np.float32)
+    return col
 
 
 def ground_albedo(env: Environment, road: Road, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Linear albedo (N, 3) and specular weight (N,) of the ground at world (x, y)."""
+    x = np.asarray(x, np.float32)
+    y = np.asarray(y, np.float32)
     n = len(x)
     lw = road.lane_width
     asph = np.asarray(env.asphalt, np.float32)
     nz = sample_noise(x, y, 6.0)
-    nz2 = sample_noise(x + 91.0, y + 17.0, 0.7)
     on_main = (y >= road.y_right_edge) & (y <= road.y_left_edge)
     on_cross = np.zeros(n, bool) if road.cross_x is None else np.abs(x - road.cross_x) <= road.cross_half_width
     on_road = on_main | on_cross
-    walk_r = (y < road.y_right_edge) & (y >= road.y_right_edge - road.sidewalk)
-    walk_l = (y > road.y_left_edge) & (y <= road.y_left_edge + road.sidewalk)
-    walk = (walk_r | walk_l) & ~on_road
+    walk = ((y < road.y_right_edge) & (y >= road.y_right_edge - road.sidewalk)) | \
+        ((y > road.y_left_edge) & (y <= road.y_left_edge + road.sidewalk))
+    walk &= ~on_road
     alb = np.empty((n, 3), np.float32)
     spec = np.zeros(n, np.float32)
-    alb[:] = (0.08, 0.1, 0.05)  # verge (grass / dirt)
-    alb *= (0.6 + 0.8 * nz)[:, None]
-    alb[walk] = np.array([0.28, 0.27, 0.25], np.float32) * (0.8 + 0.3 * nz[walk, None])
-    # Paving joints on the sidewalk.
-    jt = walk & ((np.abs((x % 1.5) - 0.75) > 0.72) | (np.abs((y % 1.5) - 0.75) > 0.72))
-    alb[jt] *= 0.7
-    r = on_road
-    alb[r] = asph[None] * (0.75 + 0.5 * nz[r, None]) * (0.85 + 0.3 * nz2[r, None])
-    spec[r] = 0.04 + 0.4 * env.wetness
-    # Markings (only on the main road outside the crossing, and stop line / zebra).
+    gi = np.flatnonzero(~(on_road | walk))  # verge (grass / dirt)
+    alb[gi] = np.array([0.08, 0.1, 0.05], np.float32) * (0.6 + 0.8 * nz[gi])[:, None]
+    wi = np.flatnonzero(walk)
+    if len(wi):
+        xw, yw = x[wi], y[wi]
+        shade = 0.8 + 0.3 * nz[wi]
+        # Paving joints on the sidewalk.
+        shade[(np.abs((xw % 1.5) - 0.75) > 0.72) | (np.abs((yw % 1.5) - 0.75) > 0.72)] *= 0.7
+        alb[wi] = np.array([0.28, 0.27, 0.25], np.float32) * shade[:, None]
+    ri = np.flatnonzero(on_road)
+    if not len(ri):
+        return alb, spec
+    xr, yr = x[ri], y[ri]
+    nz_r = nz[ri]
+    nz2 = sample_noise(xr + 91.0, yr + 17.0, 0.7)
+    alb[ri] = asph[None] * ((0.75 + 0.5 * nz_r) * (0.85 + 0.3 * nz2))[:, None]
+    spec[ri] = 0.04 + 0.4 * env.wetness
+    # Markings (only on the main road outside the crossing, and stop line / zebra), on road pixels.
     white = np.array([0.7, 0.7, 0.68], np.float32)
     yellow = np.array([0.6, 0.45, 0.08], np.float32)
-    # Markings, evaluated on the road pixels only.
-    ri = np.flatnonzero(on_road)
-    xr, yr = x[ri], y[ri]
-    mainr = on_main[ri] & ~on_cross[ri]
     on_main_r = on_main[ri]
+    mainr = on_main_r & ~on_cross[ri]
     mk_r = np.zeros(len(ri), bool)
     dash = (xr % 9.0) < 3.0
     for k in range(1, road.lanes_ego):
@@ -288,11 +309,8 @@ def ground_albedo(env: Environment, road: Road, x: np.ndarray, y: np.ndarray) ->
         mk_r |= on_main_r & (np.abs(xr - road.stop_line_x) < 0.25) & (yr < 0) & (yr > edge_r)
         zebra_x = road.stop_line_x + 1.0
         mk_r |= on_main_r & (xr > zebra_x) & (xr < zebra_x + 3.0) & ((yr % 1.0) < 0.5)
-    mk = np.zeros(n, bool)
-    mk[ri] = mk_r
-    centre = np.zeros(n, bool)
-    centre[ri] = centre_r
     wear = nz2 > 0.25
-    alb[mk & wear] = white * (0.7 + 0.3 * nz[mk & wear, None])
-    alb[centre & wear] = yellow
+    m = np.flatnonzero(mk_r & wear)
+    alb[ri[m]] = white * (0.7 + 0.3 * nz_r[m, None])
+    alb[ri[centre_r & wear]] = yellow
     return alb, spec

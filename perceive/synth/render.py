@@ -53,29 +53,38 @@ class LabelMaps:
 class _Hits:
     pix: np.ndarray      # (N,) flat pixel index of covered pixels
     tri: np.ndarray      # (N,) global triangle index
-    depth: np.ndarray    # (N,) float64
-    rays: np.ndarray     # (N, 3) float64 ray with z = 1
+    depth: np.ndarray    # (N,) float64 camera z
+    rx: np.ndarray       # (N,) float64 x of the pixel-centre ray at z = 1
+    ry: np.ndarray       # (N,) float64 y of the pixel-centre ray at z = 1
     veh: np.ndarray      # (Nv,) positions into pix of vehicle pixels
+    vi: np.ndarray       # (Nv,) vehicle index (scene order) of vehicle pixels
     bary: np.ndarray     # (Nv, 3) float64 barycentric weights of vehicle pixels
 
 
-_RAY_CACHE: dict[tuple, np.ndarray] = {}
+_RAY_CACHE: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
 
 
-def ray_grid(cam: CameraIntrinsics) -> np.ndarray:
-    """(H * W, 3) float64 rays (z = 1) through every pixel centre (cached per camera)."""
+def _ray_axes(cam: CameraIntrinsics) -> tuple[np.ndarray, np.ndarray]:
+    """Ray x per image column and ray y per image row (z = 1), float64, cached per camera."""
     key = (cam.fx, cam.fy, cam.cx, cam.cy, cam.width, cam.height)
     g = _RAY_CACHE.get(key)
     if g is None:
-        r, c = np.mgrid[0:cam.height, 0:cam.width]
-        g = np.empty((cam.height * cam.width, 3))
-        g[:, 0] = (c.reshape(-1) - cam.cx) / cam.fx
-        g[:, 1] = (r.reshape(-1) - cam.cy) / cam.fy
-        g[:, 2] = 1.0
+        g = ((np.arange(cam.width) - cam.cx) / cam.fx, (np.arange(cam.height) - cam.cy) / cam.fy)
         if len(_RAY_CACHE) > 8:
             _RAY_CACHE.clear()
         _RAY_CACHE[key] = g
     return g
+
+
+def pixel_rays(cam: CameraIntrinsics, pix: np.ndarray) -> np.ndarray:
+    """(N, 3) float64 rays (z = 1) through the centres of flat pixel indices ``pix``."""
+    xs, ys = _ray_axes(cam)
+    r, c = np.divmod(pix, cam.width)
+    out = np.empty((len(pix), 3))
+    out[:, 0] = xs[c]
+    out[:, 1] = ys[r]
+    out[:, 2] = 1.0
+    return out
 
 
 def xf(a: np.ndarray, M: np.ndarray) -> np.ndarray:
@@ -84,26 +93,59 @@ def xf(a: np.ndarray, M: np.ndarray) -> np.ndarray:
     return cv2.transform(a.reshape(-1, 1, 3), np.asarray(M, a.dtype)).reshape(-1, 3)
 
 
-def pixel_rays(cam: CameraIntrinsics, pix: np.ndarray) -> np.ndarray:
-    """(N, 3) float64 rays (z = 1) through the centres of flat pixel indices ``pix``."""
-    return ray_grid(cam)[pix]
-
-
 def barycentric(P: np.ndarray, A: np.ndarray, B: np.ndarray, C: np.ndarray) -> np.ndarray:
     """(N, 3) barycentric weights of points P in triangles ABC (all (N, 3)), clipped to the triangle."""
-    e1, e2, p = B - A, C - A, P - A
+    q1, c1, q2, c2 = _dual_frames(A, B, C)
+    return _clip_bary(np.einsum("ij,ij->i", P, q1) - c1, np.einsum("ij,ij->i", P, q2) - c2)
+
+
+def _dual_frames(A: np.ndarray, B: np.ndarray, C: np.ndarray):
+    """Per triangle ABC the vectors q1, q2 and offsets c1, c2 with barycentric b1 = q1.P - c1 and
+    b2 = q2.P - c2 for any point P in the triangle's plane (the dual basis of the two edges)."""
+    e1, e2 = B - A, C - A
     d00 = np.einsum("ij,ij->i", e1, e1)
     d01 = np.einsum("ij,ij->i", e1, e2)
     d11 = np.einsum("ij,ij->i", e2, e2)
-    d20 = np.einsum("ij,ij->i", p, e1)
-    d21 = np.einsum("ij,ij->i", p, e2)
     den = d00 * d11 - d01 * d01
-    den = np.where(np.abs(den) < 1e-30, 1e-30, den)
-    b1 = (d11 * d20 - d01 * d21) / den
-    b2 = (d00 * d21 - d01 * d20) / den
-    w = np.stack([1.0 - b1 - b2, b1, b2], axis=1)
-    w = np.clip(w, 0.0, 1.0)
-    return w / w.sum(1, keepdims=True)
+    den = np.where(np.abs(den) < 1e-30, 1e-30, den)[:, None]
+    q1 = (d11[:, None] * e1 - d01[:, None] * e2) / den
+    q2 = (d00[:, None] * e2 - d01[:, None] * e1) / den
+    return q1, np.einsum("ij,ij->i", q1, A), q2, np.einsum("ij,ij->i", q2, A)
+
+
+def _clip_bary(b1: np.ndarray, b2: np.ndarray) -> np.ndarray:
+    w = np.empty((len(b1), 3))
+    w[:, 0] = 1.0 - b1 - b2
+    w[:, 1] = b1
+    w[:, 2] = b2
+    np.clip(w, 0.0, 1.0, out=w)
+    w /= w.sum(1, keepdims=True)
+    return w
+
+
+_TOPO_CACHE: dict[int, tuple] = {}
+
+
+def _topology(mesh: VehicleMesh) -> tuple[np.ndarray, np.ndarray, object]:
+    """Per-face label tables of a mesh's topology, shared by all meshes built on the same template
+    arrays: (F,) part id + 1 (uint8), (F, 6) corner UVs (float64), and the sparse vertex-from-face
+    incidence used for vertex normals."""
+    key = id(mesh.faces), id(mesh.face_part), id(mesh.uv), id(mesh.uv_faces)
+    hit = _TOPO_CACHE.get(key[0])
+    if hit is not None and hit[0] == key:
+        return hit[2:]
+    from scipy.sparse import csr_matrix
+
+    f = np.asarray(mesh.faces, np.int64)
+    part = (np.asarray(mesh.face_part) + 1).astype(np.uint8)
+    uvc = np.asarray(mesh.uv, np.float64)[np.asarray(mesh.uv_faces)].reshape(len(f), 6)
+    nv = int(f.max()) + 1 if len(f) else 0
+    inc = csr_matrix((np.ones(f.size), (f.reshape(-1), np.repeat(np.arange(len(f)), 3))), shape=(nv, len(f)))
+    if len(_TOPO_CACHE) > 16:
+        _TOPO_CACHE.clear()
+    # The arrays themselves are kept so their ids cannot be reused by other objects.
+    _TOPO_CACHE[key[0]] = (key, (mesh.faces, mesh.face_part, mesh.uv, mesh.uv_faces), part, uvc, inc)
+    return part, uvc, inc
 
 
 class SceneGeometry:
@@ -124,6 +166,7 @@ class SceneGeometry:
             self.v_off.append(self.v_off[-1] + len(vc))
             self.f_off.append(self.f_off[-1] + len(v.mesh.faces))
         self.n_vehicle_faces = self.f_off[-1]
+        self.n_vehicle_vertices = self.v_off[-1]
         if bg_vertices_cam is not None and len(bg_faces):
             verts.append(np.asarray(bg_vertices_cam, np.float64))
             faces.append(np.asarray(bg_faces, np.int64) + self.v_off[-1])
@@ -139,22 +182,39 @@ class SceneGeometry:
     def hits(self, ids: np.ndarray) -> _Hits:
         flat = ids.reshape(-1)
         pix = np.flatnonzero(flat)
-        tri = flat[pix].astype(np.int64) - 1
-        rays = pixel_rays(self.cam, pix)
-        # Per-face plane (normal n, offset n.A) once, then a gather per pixel.
-        fv = self.vertices[self.faces]
-        n_f = np.cross(fv[:, 1] - fv[:, 0], fv[:, 2] - fv[:, 0])
-        k_f = np.einsum("ij,ij->i", n_f, fv[:, 0])
-        self.face_normals = n_f
-        n = n_f[tri]
-        den = np.einsum("ij,ij->i", n, rays)
-        den = np.where(np.abs(den) < 1e-30, 1e-30, den)
-        depth = k_f[tri] / den
+        tri = flat[pix].astype(np.intp) - 1
+        xs, ys = _ray_axes(self.cam)
+        r, c = np.divmod(pix, self.cam.width)
+        rx, ry = xs[c], ys[r]
+        # Plane (n.X = k) and barycentric dual frame only of the faces that won a pixel (usually a
+        # small part of the vehicle meshes), then one gather per pixel: depth = k / (n . ray).
+        used = np.zeros(len(self.faces), bool)
+        used[tri] = True
+        uf = np.flatnonzero(used)
+        remap = np.empty(len(self.faces), np.intp)
+        remap[uf] = np.arange(len(uf))
+        loc = remap[tri]
+        fv = self.vertices[self.faces[uf]]
+        A = fv[:, 0]
+        plane = np.empty((len(uf), 4))
+        plane[:, :3] = np.cross(fv[:, 1] - A, fv[:, 2] - A)
+        plane[:, 3] = np.einsum("ij,ij->i", plane[:, :3], A)
+        g = plane[loc]
+        den = g[:, 0] * rx + g[:, 1] * ry + g[:, 2]
+        den[np.abs(den) < 1e-30] = 1e-30
+        depth = g[:, 3] / den
         veh = np.flatnonzero(tri < self.n_vehicle_faces)
+        nvu = int(np.searchsorted(uf, self.n_vehicle_faces))  # used vehicle faces come first in uf
+        q1, c1, q2, c2 = _dual_frames(A[:nvu], fv[:nvu, 1], fv[:nvu, 2])
+        dual = np.empty((nvu, 8))
+        dual[:, 0:3], dual[:, 3], dual[:, 4:7], dual[:, 7] = q1, c1, q2, c2
         tv = tri[veh]
-        P = rays[veh] * depth[veh, None]
-        bary = barycentric(P, fv[tv, 0], fv[tv, 1], fv[tv, 2])
-        return _Hits(pix=pix, tri=tri, depth=depth, rays=rays, veh=veh, bary=bary)
+        d = dual[loc[veh]]
+        z, x, y = depth[veh], rx[veh], ry[veh]
+        b1 = z * (d[:, 0] * x + d[:, 1] * y + d[:, 2]) - d[:, 3]
+        b2 = z * (d[:, 4] * x + d[:, 5] * y + d[:, 6]) - d[:, 7]
+        return _Hits(pix=pix, tri=tri, depth=depth, rx=rx, ry=ry, veh=veh, vi=self.face_vehicle[tv],
+                     bary=_clip_bary(b1, b2))
 
     def labels(self, hits: _Hits) -> LabelMaps:
         H, W = self.cam.height, self.cam.width
@@ -165,46 +225,60 @@ class SceneGeometry:
         depth[hits.pix] = hits.depth
         if len(hits.veh):
             tri = hits.tri[hits.veh]
-            vi = self.face_vehicle[tri]
-            local = tri - np.asarray(self.f_off, np.int64)[vi]
             pv = hits.pix[hits.veh]
-            instance[pv] = vi + 1
-            # All vehicles share the template topology in practice, but do not rely on it.
-            for k in np.unique(vi):
-                sel = vi == k
-                m = self.vehicles[k].mesh
-                lf = local[sel]
-                part[pv[sel]] = m.face_part[lf].astype(np.uint8) + 1
-                uvc = m.uv[m.uv_faces[lf]].astype(np.float64)  # (n, 3, 2)
-                uv[pv[sel]] = np.einsum("nk,nkj->nj", hits.bary[sel], uvc).astype(np.float32)
+            instance[pv] = hits.vi + 1
+            # Per-face tables of all vehicles (in practice every mesh shares the template topology,
+            # so this concatenates one cached table; other topologies work the same).
+            tabs = [_topology(v.mesh) for v in self.vehicles]
+            part_tab = np.concatenate([t[0] for t in tabs])
+            uv_tab = np.concatenate([t[1] for t in tabs])
+            part[pv] = part_tab[tri]
+            u = uv_tab[tri]
+            w = hits.bary
+            uv[pv, 0] = w[:, 0] * u[:, 0] + w[:, 1] * u[:, 2] + w[:, 2] * u[:, 4]
+            uv[pv, 1] = w[:, 0] * u[:, 1] + w[:, 1] * u[:, 3] + w[:, 2] * u[:, 5]
         return LabelMaps(instance=instance.reshape(H, W), part=part.reshape(H, W), uv=uv.reshape(H, W, 2),
                          depth=depth.reshape(H, W))
 
+    def background_face_normals(self) -> np.ndarray:
+        """(F_background, 3) float64 (unnormalised) face normals of the background in the camera frame."""
+        fv = self.vertices[self.faces[self.n_vehicle_faces:]]
+        return np.cross(fv[:, 1] - fv[:, 0], fv[:, 2] - fv[:, 0])
 
-def _mesh_vertex_normals(mesh: VehicleMesh) -> np.ndarray:
-    """Vertex normals of a (frozen) mesh in its own frame, cached on the mesh object."""
-    vn = getattr(mesh, "_synth_vn", None)
-    if vn is None:
-        vn = vertex_normals(mesh.vertices, mesh.faces)
-        object.__setattr__(mesh, "_synth_vn", vn)
-    return vn
+    def world_vertex_normals(self, R_world_from_cam: np.ndarray) -> np.ndarray:
+        """(V_vehicles, 3) float32 unit vertex normals of all vehicle meshes in the world frame."""
+        out = np.empty((self.n_vehicle_vertices, 3), np.float32)
+        for k, v in enumerate(self.vehicles):
+            vn = vertex_normals(v.mesh.vertices, v.mesh.faces, _topology(v.mesh)[2])
+            out[self.v_off[k]:self.v_off[k + 1]] = xf(vn.astype(np.float32),
+                                                      R_world_from_cam @ v.T_cam_from_vehicle[:3, :3])
+        return out
 
 
-def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """(V, 3) area-weighted unit vertex normals."""
+def vertex_normals(vertices: np.ndarray, faces: np.ndarray, incidence=None) -> np.ndarray:
+    """(V, 3) area-weighted unit vertex normals (``incidence``: the sparse (V, F) vertex-face matrix)."""
     v = np.asarray(vertices, np.float64)
     f = np.asarray(faces)
     fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
-    n = np.zeros_like(v)
-    for k in range(3):
-        for j in range(3):
-            n[:, j] += np.bincount(f[:, k], weights=fn[:, j], minlength=len(v))
+    if incidence is None:
+        n = np.zeros_like(v)
+        for k in range(3):
+            for j in range(3):
+                n[:, j] += np.bincount(f[:, k], weights=fn[:, j], minlength=len(v))
+    else:
+        n = np.zeros_like(v)
+        m = incidence @ fn
+        n[:len(m)] = m
     return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
 
 
 # ----------------------------------------------------------------------------------------------
 # Shading (colour image)
 # ----------------------------------------------------------------------------------------------
+
+
+_DEFAULT_APPEARANCE = appm.sample_appearance(np.random.default_rng(0))
+"""Look of a vehicle given without an appearance."""
 
 
 class TemplateLook:
@@ -218,22 +292,27 @@ class TemplateLook:
         if face_material is not None and material_names is not None:
             lut = np.array([appm.MATERIAL_FROM_NAME.get(n, appm.TRIM) for n in material_names], np.uint8)
             self.face_material = lut[np.asarray(face_material)]
-        self.detail = appm.paint_detail(prior_atlas, self.materials)
+        detail = appm.paint_detail(prior_atlas, self.materials)
         self.h, self.w = self.materials.shape
+        # Prior colour and paint detail in one 4-channel image: one bilinear lookup gives both.
+        self.colour_detail = np.ascontiguousarray(np.dstack([self.prior_lin, detail]).astype(np.float32))
 
-    def sample(self, uv: np.ndarray):
-        """Prior colour (bilinear), material and paint detail (nearest) at (N, 2) UVs."""
+    def sample(self, uv: np.ndarray, materials: bool = True):
+        """Prior colour and paint detail (bilinear) and, if asked, material (nearest) at (N, 2) UVs."""
         n = len(uv)
         rows = max(1, -(-n // 1024))
         mx = np.zeros(rows * 1024, np.float32)
         my = np.zeros(rows * 1024, np.float32)
         mx[:n] = uv[:, 0] * self.w - 0.5
         my[:n] = uv[:, 1] * self.h - 0.5
-        col = cv2.remap(self.prior_lin, mx.reshape(rows, 1024), my.reshape(rows, 1024), cv2.INTER_LINEAR,
-                        borderMode=cv2.BORDER_REPLICATE).reshape(-1, 3)[:n]
-        j = np.clip((uv[:, 0] * self.w).astype(np.int64), 0, self.w - 1)
-        i = np.clip((uv[:, 1] * self.h).astype(np.int64), 0, self.h - 1)
-        return col, self.materials[i, j], self.detail[i, j]
+        cd = cv2.remap(self.colour_detail, mx.reshape(rows, 1024), my.reshape(rows, 1024), cv2.INTER_LINEAR,
+                       borderMode=cv2.BORDER_REPLICATE).reshape(-1, 4)[:n]
+        mats = None
+        if materials:
+            j = np.clip((uv[:, 0] * self.w).astype(np.int64), 0, self.w - 1)
+            i = np.clip((uv[:, 1] * self.h).astype(np.int64), 0, self.h - 1)
+            mats = self.materials[i, j]
+        return cd[:, :3], mats, np.ascontiguousarray(cd[:, 3])
 
 
 def _shadow_maps(vehicles_world: list[tuple[np.ndarray, float]], sun: np.ndarray, x0: float, y0: float,
@@ -260,6 +339,11 @@ def _shadow_maps(vehicles_world: list[tuple[np.ndarray, float]], sun: np.ndarray
     return sh, ao
 
 
+def _pow5(x: np.ndarray) -> np.ndarray:
+    x2 = x * x
+    return x2 * x2 * x
+
+
 def shade(geo: SceneGeometry, hits: _Hits, labels: LabelMaps, look: TemplateLook, bg, env, road,
           T_world_from_cam: np.ndarray, vehicle_heights: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """(H, W, 3) float32 linear radiance of the scene (before exposure and sensor effects)."""
@@ -269,7 +353,7 @@ def shade(geo: SceneGeometry, hits: _Hits, labels: LabelMaps, look: TemplateLook
     R = T_world_from_cam[:3, :3]
     cam_pos = T_world_from_cam[:3, 3]
     out = np.zeros((H * W, 3), np.float32)
-    sun = np.asarray(env.sun_dir_world, np.float64)
+    sun = np.asarray(env.sun_dir_world, np.float32)
     sun_rgb = np.asarray(env.sun_rgb, np.float32)
     zen = np.asarray(env.sky_zenith, np.float32)
     hor = np.asarray(env.sky_horizon, np.float32)
@@ -284,11 +368,20 @@ def shade(geo: SceneGeometry, hits: _Hits, labels: LabelMaps, look: TemplateLook
         out[sky_pix] = bgm.sky_colour(env, d)
     if not len(hits.pix):
         return out.reshape(H, W, 3)
-    rays32 = hits.rays.astype(np.float32)
-    view_w = xf(rays32, R32)
-    view_w /= np.sqrt(np.einsum("ij,ij->i", view_w, view_w))[:, None]
-    P_w = xf(rays32 * hits.depth.astype(np.float32)[:, None], R32) + cam_pos.astype(np.float32)
-    amb_col = (zen * 0.6 + hor * 0.4) * env.ambient
+    # World-frame view rays (not normalised) and hit points.
+    ray_w = np.empty((len(hits.pix), 3), np.float32)
+    ray_w[:, 0] = hits.rx
+    ray_w[:, 1] = hits.ry
+    ray_w[:, 2] = 1.0
+    ray_w = xf(ray_w, R32)
+    P_w = ray_w * hits.depth.astype(np.float32)[:, None]
+    P_w += cam_pos.astype(np.float32)
+    amb_col = (zen * 0.6 + hor * 0.4) * np.float32(env.ambient)
+
+    def unit_view(sel):
+        v = ray_w[sel]
+        v /= np.sqrt(np.einsum("ij,ij->i", v, v))[:, None]
+        return v
 
     # Footprints for shadows.
     foot = []
@@ -302,17 +395,7 @@ def shade(geo: SceneGeometry, hits: _Hits, labels: LabelMaps, look: TemplateLook
     res = 0.125
     x0, y0 = cam_pos[0] - 15.0, cam_pos[1] - 60.0
     size = (960, 1080)  # rows (y), cols (x): 120 m x 135 m around the camera
-    shadow_map, ao_map = _shadow_maps(foot, sun, x0, y0, res, size) if foot else (None, None)
-
-    def bev(map_, x, y):
-        if map_ is None:
-            return np.zeros(len(x), np.float32)
-        j = ((x - x0) / res).astype(np.int64)
-        i = ((y - y0) / res).astype(np.int64)
-        ok = (i >= 0) & (i < size[0]) & (j >= 0) & (j < size[1])
-        o = np.zeros(len(x), np.float32)
-        o[ok] = map_[i[ok], j[ok]] / 255.0
-        return o
+    shadow_map, ao_map = _shadow_maps(foot, sun.astype(np.float64), x0, y0, res, size) if foot else (None, None)
 
     # Background: the ground plane (normal +Z, by far the most pixels) and the other objects.
     bsel = np.flatnonzero(hits.tri >= geo.n_vehicle_faces)
@@ -320,15 +403,26 @@ def shade(geo: SceneGeometry, hits: _Hits, labels: LabelMaps, look: TemplateLook
     is_ground = bg.material[bf_all] == bgm.GROUND
     gsel = bsel[is_ground]
     if len(gsel):
-        Pg = P_w[gsel]
-        a, spec_w = bgm.ground_albedo(env, road, Pg[:, 0], Pg[:, 1])
-        vis = 1.0 - 0.9 * bev(shadow_map, Pg[:, 0], Pg[:, 1])
-        occl = 1.0 - 0.7 * bev(ao_map, Pg[:, 0], Pg[:, 1])
+        gx, gy = P_w[gsel, 0], P_w[gsel, 1]
+        a, spec_w = bgm.ground_albedo(env, road, gx, gy)
+        if shadow_map is not None:
+            j = ((gx - np.float32(x0)) * np.float32(1 / res)).astype(np.int32)
+            i = ((gy - np.float32(y0)) * np.float32(1 / res)).astype(np.int32)
+            ok = np.flatnonzero((i >= 0) & (i < size[0]) & (j >= 0) & (j < size[1]))
+            flat_ij = i[ok] * size[1] + j[ok]
+            vis = np.ones(len(gsel), np.float32)
+            occl = np.ones(len(gsel), np.float32)
+            vis[ok] -= shadow_map.reshape(-1)[flat_ij] * np.float32(0.9 / 255)
+            occl[ok] -= ao_map.reshape(-1)[flat_ij] * np.float32(0.7 / 255)
+        else:
+            vis = occl = np.ones(len(gsel), np.float32)
         ndl = np.float32(max(sun[2], 0.0))
         lit = a * (amb_col[None] * occl[:, None] + sun_rgb[None] * (ndl * vis)[:, None])
-        cz = np.clip(-view_w[gsel, 2], 0, 1)  # the mirrored view sees the sky near the horizon
-        fres = spec_w * (0.1 + 0.9 * (1 - cz) ** 5)
-        lit = lit * (1 - fres[:, None]) + (hor[None] * 0.9) * (fres * occl)[:, None]
+        rg = ray_w[gsel]
+        cz = np.clip(-rg[:, 2] / np.sqrt(np.einsum("ij,ij->i", rg, rg)), 0, 1)  # mirrored view sees the sky
+        fres = spec_w * (0.1 + 0.9 * _pow5(1 - cz))
+        lit *= (1 - fres)[:, None]
+        lit += (hor[None] * 0.9) * (fres * occl)[:, None]
         out[hits.pix[gsel]] = lit
     osel = bsel[~is_ground]
     if len(osel):
@@ -336,10 +430,10 @@ def shade(geo: SceneGeometry, hits: _Hits, labels: LabelMaps, look: TemplateLook
         mat = bg.material[bf]
         col = np.empty((len(osel), 3), np.float32)
         P = P_w[osel]
-        fn = xf(geo.face_normals[geo.n_vehicle_faces:].astype(np.float32), R32)
+        fn = xf(geo.background_face_normals().astype(np.float32), R32)
         fn /= np.maximum(np.sqrt(np.einsum("ij,ij->i", fn, fn)), 1e-12)[:, None]
         nrm = fn[bf]
-        vd = view_w[osel]
+        vd = unit_view(osel)
         flip = np.einsum("ij,ij->i", nrm, vd) > 0
         nrm[flip] *= -1
         spec_w = np.zeros(len(osel), np.float32)
@@ -366,7 +460,7 @@ def shade(geo: SceneGeometry, hits: _Hits, labels: LabelMaps, look: TemplateLook
         if other.any():
             col[other] = bg.colour[bf[other]] * (0.75 + 0.5 * bgm.sample_noise(P[other, 0] + P[other, 2],
                                                                                  P[other, 1] + P[other, 2], 4.0))[:, None]
-        ndl = np.clip(nrm @ sun.astype(np.float32), 0, 1)
+        ndl = np.clip(nrm @ sun, 0, 1)
         hemi = 0.6 + 0.4 * nrm[:, 2]
         lit = col * (amb_col[None] * hemi[:, None] + sun_rgb[None] * ndl[:, None])
         ws = np.flatnonzero(spec_w > 0)
@@ -374,7 +468,7 @@ def shade(geo: SceneGeometry, hits: _Hits, labels: LabelMaps, look: TemplateLook
             vw, nw = vd[ws], nrm[ws]
             refl = vw - 2 * np.einsum("ij,ij->i", vw, nw)[:, None] * nw
             env_c = bgm.sky_colour(env, refl)
-            fres = spec_w[ws] * (0.1 + 0.9 * (1 - np.clip(-np.einsum("ij,ij->i", vw, nw), 0, 1)) ** 5)
+            fres = spec_w[ws] * (0.1 + 0.9 * _pow5(1 - np.clip(-np.einsum("ij,ij->i", vw, nw), 0, 1)))
             lit[ws] = lit[ws] * (1 - fres[:, None]) + env_c * fres[:, None]
         if env.night and fac.any():
             glow = np.zeros(len(osel), bool)
@@ -382,73 +476,65 @@ def shade(geo: SceneGeometry, hits: _Hits, labels: LabelMaps, look: TemplateLook
             lit[glow] = col[glow] * 0.6
         out[hits.pix[osel]] = lit
 
-    # Vehicles.
+    # Vehicles: every per-vehicle property is gathered per pixel, so all vehicles shade in one pass.
     if len(hits.veh):
-        # Group the vehicle pixels by vehicle so per-vehicle work runs on contiguous slices.
-        vi0 = geo.face_vehicle[hits.tri[hits.veh]]
-        order = np.argsort(vi0, kind="stable")
-        vsel = hits.veh[order]
+        vsel, vi = hits.veh, hits.vi
         tri = hits.tri[vsel]
-        vi = vi0[order]
         pv = hits.pix[vsel]
-        bary = hits.bary[order].astype(np.float32)
-        uvv = labels.uv.reshape(-1, 2)[pv].astype(np.float64)
-        prior, mats, det = look.sample(uvv)
-        lf_all = tri - np.asarray(geo.f_off, np.int64)[vi]
+        w = hits.bary.astype(np.float32)
+        prior, mats, det = look.sample(labels.uv.reshape(-1, 2)[pv], materials=look.face_material is None)
         if look.face_material is not None:
-            mats = look.face_material[lf_all]
-        albedo = np.empty((len(pv), 3), np.float32)
-        emit = np.zeros((len(pv), 3), np.float32)
-        nrm = np.empty((len(pv), 3), np.float32)
-        metal = np.zeros(len(pv), np.float32)
-        gloss = np.zeros(len(pv), np.float32)
-        height01 = np.clip(P_w[vsel, 2] / np.maximum(vehicle_heights[vi], 0.5), 0, 1).astype(np.float32)
-        ks = np.unique(vi)
-        starts = np.searchsorted(vi, ks, side="left")
-        ends = np.searchsorted(vi, ks, side="right")
-        for k, a0, a1 in zip(ks, starts, ends):
-            sl = slice(int(a0), int(a1))
-            v = geo.vehicles[k]
-            a = v.appearance or appm.sample_appearance(np.random.default_rng(0))
-            albedo[sl], emit[sl] = appm.albedo(prior[sl], mats[sl], det[sl], height01[sl], a)
-            vn = xf(_mesh_vertex_normals(v.mesh).astype(np.float32), v.T_cam_from_vehicle[:3, :3])
-            fc = v.mesh.faces[lf_all[sl]]
-            b = bary[sl]
-            nrm[sl] = vn[fc[:, 0]] * b[:, 0:1] + vn[fc[:, 1]] * b[:, 1:2] + vn[fc[:, 2]] * b[:, 2:3]
-            metal[sl] = a.metallic
-            gloss[sl] = a.gloss
-        nrm = xf(nrm, R32)
-        nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-12)
-        vd = view_w[vsel]
+            mats = look.face_material[tri - np.asarray(geo.f_off, np.intp)[vi]]
+        apps = [v.appearance or _DEFAULT_APPEARANCE for v in geo.vehicles]
+        height01 = np.clip(P_w[vsel, 2] / np.maximum(vehicle_heights[vi], 0.5).astype(np.float32), 0, 1)
+        albedo, emit = appm.albedo_many(prior, mats, det, height01, vi, apps)
+        metal = np.array([a.metallic for a in apps], np.float32)[vi]
+        gloss = np.array([a.gloss for a in apps], np.float32)[vi]
+        vn = geo.world_vertex_normals(R)
+        fc = geo.faces[tri]
+        nrm = vn[fc[:, 0]] * w[:, 0:1]
+        nrm += vn[fc[:, 1]] * w[:, 1:2]
+        nrm += vn[fc[:, 2]] * w[:, 2:3]
+        nrm /= np.maximum(np.sqrt(np.einsum("ij,ij->i", nrm, nrm)), 1e-12)[:, None]
+        vd = unit_view(vsel)
         cosv = np.einsum("ij,ij->i", nrm, vd)
-        nrm[cosv > 0] -= 2 * cosv[cosv > 0, None] * vd[cosv > 0]  # back-facing: mirror towards the viewer
-        nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-12)
-        cosv = np.clip(-np.einsum("ij,ij->i", nrm, vd), 0, 1)
-        ndl = np.clip(nrm @ sun, 0, 1).astype(np.float32)
-        hemi = (0.55 + 0.45 * nrm[:, 2]).astype(np.float32)
+        back = np.flatnonzero(cosv > 0)  # back-facing: mirror towards the viewer
+        if len(back):
+            nb = nrm[back] - 2 * cosv[back, None] * vd[back]
+            nb /= np.maximum(np.sqrt(np.einsum("ij,ij->i", nb, nb)), 1e-12)[:, None]
+            nrm[back] = nb
+            cosv[back] = np.einsum("ij,ij->i", nb, vd[back])
+        refl = vd - (2 * cosv)[:, None] * nrm
+        cosv = np.clip(-cosv, 0, 1)
+        ndl = np.clip(nrm @ sun, 0, 1)
+        hemi = 0.55 + 0.45 * nrm[:, 2]
         lit = albedo * (amb_col[None] * hemi[:, None] + sun_rgb[None] * ndl[:, None])
-        refl = vd - 2 * np.einsum("ij,ij->i", vd, nrm)[:, None] * nrm
         env_c = bgm.sky_colour(env, refl)
         down = refl[:, 2] < 0
         env_c[down] = np.asarray(env.asphalt, np.float32) * (amb_col + sun_rgb * max(sun[2], 0)) * 0.6
         is_paint = mats == appm.PAINT
         is_glass = mats == appm.GLASS
-        f0 = np.where(is_glass, 0.06, np.where(is_paint, 0.04 + 0.06 * metal, 0.02)).astype(np.float32)
-        fres = f0 + (1 - f0) * (1 - cosv.astype(np.float32)) ** 5
-        fres *= np.where(is_paint | is_glass, 0.4 + 0.6 * gloss, 0.2)
+        pg = is_paint | is_glass
+        f0 = np.where(is_glass, np.float32(0.06), np.where(is_paint, 0.04 + 0.06 * metal, np.float32(0.02)))
+        fres = f0 + (1 - f0) * _pow5(1 - cosv)
+        fres *= np.where(pg, 0.4 + 0.6 * gloss, np.float32(0.2))
         fres[mats == appm.TYRE] *= 0.2
-        col = lit * (1 - fres[:, None]) + env_c * fres[:, None]
+        col = lit * (1 - fres)[:, None]
+        col += env_c * fres[:, None]
         # Metallic paint: coloured reflection of the environment.
-        mp = is_paint & (metal > 0.3)
-        if mp.any():
+        mp = np.flatnonzero(is_paint & (metal > 0.3))
+        if len(mp):
             col[mp] += albedo[mp] * env_c[mp] * (0.5 * metal[mp] * gloss[mp])[:, None]
-        # Sun highlight.
+        # Sun highlight (exponents >= 20: below ndh = 0.5 it is under 1e-6 and not worth evaluating).
         hvec = sun[None] - vd
-        hvec /= np.maximum(np.linalg.norm(hvec, axis=1, keepdims=True), 1e-12)
-        ndh = np.clip(np.einsum("ij,ij->i", nrm, hvec), 0, 1)
-        expo = 20 + 400 * gloss
-        spec = (ndh ** expo) * np.where(is_paint | is_glass, 0.8 * gloss, 0.05) * ndl
-        col += spec[:, None].astype(np.float32) * sun_rgb[None]
+        hvec /= np.maximum(np.sqrt(np.einsum("ij,ij->i", hvec, hvec)), 1e-12)[:, None]
+        ndh = np.einsum("ij,ij->i", nrm, hvec)
+        hl = np.flatnonzero((ndh > 0.5) & (ndl > 0))
+        if len(hl):
+            g = gloss[hl]
+            expo = 20 + 400 * g
+            spec = np.exp(expo * np.log(ndh[hl])) * np.where(pg[hl], 0.8 * g, np.float32(0.05)) * ndl[hl]
+            col[hl] += spec[:, None] * sun_rgb[None]
         col += emit
         out[pv] = col
     return out.reshape(H, W, 3)
