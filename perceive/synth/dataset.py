@@ -106,7 +106,8 @@ def write_sample(out: Path, s: Sample, keypoint_names) -> None:
     write_bytes_atomic(out / "image_2" / f"{st}.png", _png(cv2.cvtColor(s.rgb, cv2.COLOR_RGB2BGR)))
     write_bytes_atomic(out / "instance" / f"{st}.png", _png(s.labels.instance))
     write_bytes_atomic(out / "part" / f"{st}.png", _png(s.labels.part))
-    write_npz(out / "dense" / f"{st}.npz", {"uv": s.labels.uv, "depth": s.labels.depth}, stored=("depth",))
+    write_npz(out / "dense" / f"{st}.npz", {"uv": s.labels.uv, "depth": s.labels.depth}, stored=("depth",),
+              nan_runs=("uv",))
     write_text_atomic(out / "label_2" / f"{st}.txt", kx.label_text([kitti_fields(v, cam) for v in s.vehicles]))
     write_text_atomic(out / "calib" / f"{st}.txt", kx.calib_text(cam))
     vj = [vehicle_json(v, cam, keypoint_names) for v in s.vehicles]
