@@ -63,8 +63,12 @@ def evaluate(model: DenseNet, bank: CropBank, net: NetConfig, device: torch.devi
 
 
 def train(train_bank: CropBank, val_bank: CropBank, net: NetConfig, cfg: TrainConfig, out_dir: str | Path,
-          device: str = "cpu", resume: bool = False, meta: dict | None = None) -> dict:
-    """Train, checkpoint every epoch, write RUN/model.pt; returns the final validation metrics."""
+          device: str = "cpu", resume: bool = False, meta: dict | None = None,
+          init_weights: str | Path | None = None) -> dict:
+    """Train, checkpoint every epoch, write RUN/model.pt; returns the final validation metrics.
+
+    ``init_weights`` starts a new run from shipped weights (fine-tuning with a fresh optimiser and
+    schedule) instead of a random initialisation; it must match ``net``."""
     out = ensure_dir(out_dir)
     dev = resolve_device(device)
     torch.manual_seed(cfg.seed)
@@ -86,6 +90,15 @@ def train(train_bank: CropBank, val_bank: CropBank, net: NetConfig, cfg: TrainCo
         log.info("resumed from %s at epoch %d", ckpt, start_epoch)
     elif ckpt.exists():
         raise InputError(f"{out} already holds a run; pass --resume to continue it or choose another --out")
+    elif init_weights is not None:
+        from perceive.network.weights import load_weights
+
+        init_model, init_meta = load_weights(init_weights)
+        if init_model.cfg != net:
+            raise InputError(f"--init {init_weights}: its network config differs from the preset's; "
+                             "use the preset the weights were trained with")
+        model.load_state_dict(init_model.state_dict())
+        log.info("initialised from %s (sha256 %s)", init_weights, init_meta.get("sha256", "?")[:12])
     metrics_log = out / "metrics.jsonl"
     steps = (len(train_bank) + cfg.batch_size - 1) // cfg.batch_size
     val = {}

@@ -31,6 +31,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--max-images", type=int, help="use at most this many training images")
     p.add_argument("--threads", type=int, default=2, help="torch CPU threads")
     p.add_argument("--resume", action="store_true", help="continue the run in --out")
+    p.add_argument("--init", metavar="WEIGHTS", help="start a new run from these weights (fine-tuning)")
+    p.add_argument("--lr-gamma", type=float, help="learning-rate factor at each step (default 0.1)")
     add_verbosity_args(p)
     p.set_defaults(func=run)
 
@@ -45,7 +47,7 @@ def run(args: argparse.Namespace) -> int:
 
     net, cfg = PRESETS[args.preset]
     overrides = {k: v for k, v in {"epochs": args.epochs, "batch_size": args.batch_size, "lr": args.lr,
-                                   "optimizer": args.optimizer, "lr_step_epochs": args.lr_step_epochs,
+                                   "optimizer": args.optimizer, "lr_step_epochs": args.lr_step_epochs, "lr_gamma": args.lr_gamma,
                                    "num_threads": args.threads}.items() if v is not None}
     cfg = dataclasses.replace(cfg, **overrides)
     if cfg.epochs < 1 or cfg.batch_size < 1:
@@ -73,6 +75,9 @@ def run(args: argparse.Namespace) -> int:
     meta = {"data": {"train_dir": str(args.data), "train_seed": manifest_seed(args.data), "train_images": len(train_ids),
                      "val_dir": str(val_root), "val_seed": manifest_seed(val_root), "val_images": len(val_ids)},
             "model_basis": model.basis.version}
-    result = train(bank, val, net, cfg, args.out, device=args.device, resume=args.resume, meta=meta)
+    if args.init:
+        meta["init_weights"] = str(args.init)
+    result = train(bank, val, net, cfg, args.out, device=args.device, resume=args.resume, meta=meta,
+                   init_weights=args.init)
     print(json.dumps(result, indent=2))
     return 0

@@ -128,6 +128,23 @@ def test_resume_continues_the_same_run(tmp_path):
         torch.testing.assert_close(va, vb, msg=ka)
 
 
+def test_init_starts_a_new_run_from_weights(tmp_path):
+    samples = [toy_image(s) for s in range(3)]
+    bank = build_bank(samples, NET, RECTS, TRAIN.min_visible_px)
+    cfg = type(TRAIN)(**{**TRAIN.__dict__, "epochs": 1})
+    train(bank, bank, NET, cfg, tmp_path / "first")
+    # With a zero learning rate the new run's parameters are exactly the initial weights.
+    frozen = type(TRAIN)(**{**TRAIN.__dict__, "epochs": 1, "lr": 0.0, "optimizer": "adamw"})
+    train(bank, bank, NET, frozen, tmp_path / "second", init_weights=tmp_path / "first" / "model.pt")
+    a, _ = load_weights(tmp_path / "first" / "model.pt")
+    b, _ = load_weights(tmp_path / "second" / "model.pt")
+    for (ka, va), (_, vb) in zip(a.named_parameters(), b.named_parameters()):
+        torch.testing.assert_close(va, vb, msg=ka)
+    other = type(NET)(**{**NET.__dict__, "decoder_width": NET.decoder_width + 4})
+    with pytest.raises(InputError, match="config differs"):
+        train(bank, bank, other, cfg, tmp_path / "third", init_weights=tmp_path / "first" / "model.pt")
+
+
 def test_bad_weight_files(tmp_path):
     model = DenseNet(NET)
     p = save_weights(tmp_path / "w.pt", model, {})
