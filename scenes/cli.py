@@ -20,10 +20,12 @@ PERMO_SUBCOMMANDS: tuple[str, ...] = (
     "scenes.scene_cli",
     "perceive.evaluation.eval_cli",
     "tracking.eval_cli",  # attaches `permo eval track`; must follow perceive.evaluation.eval_cli
+    "scenes.eval_capture",  # attaches `permo eval capture` (runs the capture, so it lives in scenes/)
     "perceive.detect.detect_cli",
     "perceive.synth.synth_cli",
     "perceive.bench_cli",
     "perceive.network.train_cli",
+    "perceive.network.train_position_cli",
     "perceive.perceive_cli",
 )
 

@@ -31,6 +31,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--max-images", type=int, default=40)
     p.add_argument("--min-visible-px", type=int, default=400)
     p.add_argument("--no-ground", action="store_true", help="fit without the ground-plane prior")
+    p.add_argument("--position", default="learned", choices=("learned", "geometric"),
+                   help="initial position for (C): the learned regressor or the geometric estimate")
+    p.add_argument("--position-weights", metavar="PT", help="learned position regressor (default: shipped)")
     p.add_argument("--views", type=int, default=10, help="silhouette azimuths for shape similarity")
     p.add_argument("--json", action="store_true")
     p.add_argument("--out", metavar="JSON", help="also write the results here")
@@ -73,6 +76,11 @@ def run(args: argparse.Namespace) -> int:
         from perceive.network.infer import DenseHead
 
         head = DenseHead(args.weights, "cpu", model.template.mesh)
+    learned = None
+    if args.position == "learned":
+        from perceive.network.position_net import LearnedPosition
+
+        learned = LearnedPosition(args.position_weights, model.template.mesh, model.basis.mean_vertices)
     heights = np.asarray(model.basis.type_dims_mean)[:, 2]
     faces = np.asarray(model.template.mesh.faces, np.int64)
     from pathlib import Path
@@ -98,8 +106,12 @@ def run(args: argparse.Namespace) -> int:
         else:
             dense = [dense_from_labels(sample.instance, sample.part, sample.uv, int(v["instance_id"]), d, v["type"])
                      for v, d in zip(vehicles, dets)]
-        dense = [dataclasses.replace(d, position_cam=geometric_position(
-            d, cam, float(heights[int(np.argmax(d.type_probs))]), c.get("height_m"))) for d in dense]
+        if learned is not None:
+            positions = learned.predict_many(dense, cam)
+        else:
+            positions = [geometric_position(d, cam, float(heights[int(np.argmax(d.type_probs))]), c.get("height_m"))
+                         for d in dense]
+        dense = [dataclasses.replace(d, position_cam=p) for d, p in zip(dense, positions)]
         gts[stem] = []
         gt_dims = []
         for v in vehicles:

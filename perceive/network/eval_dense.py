@@ -6,7 +6,8 @@ predicted maps are painted back into the image and compared with the exact label
 * mask mAP / AP50 / AP75: COCO (pycocotools) over instance masks, one per box;
 * part mIoU: per-pixel IoU of the 18 part classes over all pixels of the image;
 * UV error: atlas distance in texels where the predicted part is right;
-* type accuracy; position error of the initial (geometric) position, metres.
+* type accuracy; error of the initial position, metres: the learned regressor (paper §6.5,
+  :mod:`perceive.network.position_net`) and the geometric estimate on the same boxes.
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                        description=__doc__)
     p.add_argument("--data", required=True, metavar="DIR", help="a `permo synth images` folder (held-out seed)")
     p.add_argument("--weights", metavar="PT", help="weights (default: shipped)")
+    p.add_argument("--position-weights", metavar="PT", help="learned position regressor (default: shipped)")
     p.add_argument("--max-images", type=int, default=100)
     p.add_argument("--min-visible-px", type=int, default=100)
     p.add_argument("--json", action="store_true")
@@ -40,18 +42,20 @@ def run(args: argparse.Namespace) -> int:
     from perceive.evaluation.masks import MaskInstance, mask_ap
     from perceive.network.infer import DenseHead
     from perceive.network.position import geometric_position
+    from perceive.network.position_net import LearnedPosition
     from perceive.network.synth_data import read_sample, sample_ids
     from perceive.types import CameraIntrinsics, Detection
     from perceive.vehicle_model import load_default_model
 
     model = load_default_model()
     head = DenseHead(args.weights, "cpu", model.template.mesh)
+    learned = LearnedPosition(args.position_weights, model.template.mesh, model.basis.mean_vertices)
     heights = np.asarray(model.basis.type_dims_mean)[:, 2]
     atlas = model.template.atlas_size
     root = Path(args.data)
     conf = np.zeros((NUM_PART_CLASSES, NUM_PART_CLASSES), np.int64)
     preds, gts = {}, {}
-    uv_err, type_ok, pos_err = [], [], []
+    uv_err, type_ok, pos_err, learned_err = [], [], [], []
     n_boxes = 0
     for stem in progress(sample_ids(root)[: args.max_images], desc="eval dense", unit="img"):
         meta = json.loads((root / "labels" / f"{stem}.json").read_text())
@@ -65,7 +69,7 @@ def run(args: argparse.Namespace) -> int:
         part_pred = np.zeros(s.part.shape, np.int64)
         uv_pred = np.full(s.uv.shape, np.nan, np.float32)
         preds[stem] = []
-        for v, d in zip(vehicles, dense):
+        for v, d, lp in zip(vehicles, dense, learned.predict_many(dense, cam)):
             n_boxes += 1
             m = np.zeros(s.part.shape, bool)
             cells = d.image_cells(cam.height, cam.width)
@@ -82,8 +86,11 @@ def run(args: argparse.Namespace) -> int:
             preds[stem].append(MaskInstance(m, score=float(d.mask.mean())))
             type_ok.append(VEHICLE_TYPES[int(np.argmax(d.type_probs))] == v["type"])
             pos = geometric_position(d, cam, float(heights[int(np.argmax(d.type_probs))]), c.get("height_m"))
-            if pos is not None:
-                pos_err.append(float(np.linalg.norm(pos - np.asarray(v["T_cam_from_vehicle"])[:3, 3])))
+            truth = np.asarray(v["T_cam_from_vehicle"])[:3, 3]
+            # Both estimates over the same vehicles (where either fails the error is counted as that
+            # of the other method's failure: infinite), so the medians compare like with like.
+            pos_err.append(float(np.linalg.norm(pos - truth)) if pos is not None else float("inf"))
+            learned_err.append(float(np.linalg.norm(lp - truth)) if lp is not None else float("inf"))
         gt_part = s.part.astype(np.int64)
         conf += np.bincount((gt_part * NUM_PART_CLASSES + part_pred).ravel(),
                             minlength=NUM_PART_CLASSES ** 2).reshape(NUM_PART_CLASSES, NUM_PART_CLASSES)
@@ -101,7 +108,9 @@ def run(args: argparse.Namespace) -> int:
            "mask_map": ap.map, "mask_ap50": ap.ap50, "mask_ap75": ap.ap75, "part_miou": miou,
            "uv_error_texels_median": float(np.median(uv)), "uv_error_texels_mean": float(np.mean(uv)),
            "atlas_size": int(atlas), "type_accuracy": 100.0 * float(np.mean(type_ok)) if type_ok else float("nan"),
-           "position_error_m_median": float(np.median(pos_err)) if pos_err else float("nan")}
+           "position_error_m_median_geometric": float(np.median(pos_err)) if pos_err else float("nan"),
+           "position_error_m_median_learned": float(np.median(learned_err)) if learned_err else float("nan"),
+           "position_weights": str(learned.path)}
     text = json.dumps(res, indent=2)
     if args.out:
         from perceive.fsio import write_text_atomic
