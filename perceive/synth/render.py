@@ -551,42 +551,101 @@ def _noise_bank() -> np.ndarray:
     return _BANK
 
 
-def sensor(radiance: np.ndarray, env, rng: np.random.Generator) -> tuple[np.ndarray, dict]:
-    """Exposure, tone curve, blur (defocus or motion), vignetting and sensor noise -> sRGB uint8."""
-    H, W, _ = radiance.shape
-    x = radiance * np.float32(env.exposure * rng.uniform(0.8, 1.25))
-    x = x / (1.0 + 0.25 * x)  # soft shoulder
-    blur = {"kind": "none"}
+@dataclass(frozen=True)
+class SensorSetup:
+    """Per-image (or per-clip) camera properties: exposure gain, blur and lens vignetting.
+
+    ``blur`` is ``{"kind": "none"}``, ``{"kind": "gaussian", "sigma_px": s}`` or ``{"kind": "motion",
+    "length_px": n, "angle_rad": a}`` (a line kernel ``n`` pixels long, image-x towards image-y);
+    a motion blur may also carry ``sigma_px`` (defocus applied as well).
+    """
+
+    gain: float
+    blur: dict
+    vignetting: float
+
+
+def draw_blur(rng: np.random.Generator) -> dict:
+    """A random blur of a still image: defocus, a short motion streak or a slight softness."""
     u = rng.random()
     if u < 0.45:
-        s = float(rng.uniform(0.3, 1.0))
-        x = cv2.GaussianBlur(x, (0, 0), s)
-        blur = {"kind": "gaussian", "sigma_px": round(s, 4)}
-    elif u < 0.7:
+        return {"kind": "gaussian", "sigma_px": round(float(rng.uniform(0.3, 1.0)), 4)}
+    if u < 0.7:
         n = int(rng.integers(3, 8))
-        ang = float(rng.uniform(-0.3, 0.3))
-        k = np.zeros((n, n), np.float32)
-        c = (n - 1) / 2
-        for t in np.linspace(-c, c, 4 * n):
-            k[round(c + t * np.sin(ang)), round(c + t * np.cos(ang))] = 1
-        x = cv2.filter2D(x, -1, k / k.sum())
-        blur = {"kind": "motion", "length_px": n, "angle_rad": round(ang, 4)}
-    else:
-        x = cv2.GaussianBlur(x, (0, 0), 0.5)
-        blur = {"kind": "gaussian", "sigma_px": 0.5}
-    yy, xx = np.ogrid[0:H, 0:W]
-    r2 = ((xx - W / 2) / (W / 2)) ** 2 + ((yy - H / 2) / (H / 2)) ** 2
-    vig = float(rng.uniform(0.0, 0.25))
-    x = x * (1 - vig * 0.5 * r2)[..., None].astype(np.float32)
+        return {"kind": "motion", "length_px": n, "angle_rad": round(float(rng.uniform(-0.3, 0.3)), 4)}
+    return {"kind": "gaussian", "sigma_px": 0.5}
+
+
+def draw_sensor_setup(rng: np.random.Generator) -> SensorSetup:
+    gain = float(rng.uniform(0.8, 1.25))
+    blur = draw_blur(rng)
+    return SensorSetup(gain=gain, blur=blur, vignetting=round(float(rng.uniform(0.0, 0.25)), 4))
+
+
+def motion_kernel(length_px: int, angle_rad: float) -> np.ndarray:
+    """Normalised line kernel ``length_px`` long at ``angle_rad`` (0 = along image x)."""
+    n = max(int(length_px), 1)
+    k = np.zeros((n, n), np.float32)
+    c = (n - 1) / 2
+    for t in np.linspace(-c, c, 4 * n):
+        k[round(c + t * np.sin(angle_rad)), round(c + t * np.cos(angle_rad))] = 1
+    return k / k.sum()
+
+
+def apply_blur(x: np.ndarray, blur: dict) -> np.ndarray:
+    if blur.get("sigma_px", 0) > 0:
+        x = cv2.GaussianBlur(x, (0, 0), float(blur["sigma_px"]))
+    if blur["kind"] == "motion" and blur["length_px"] > 1:
+        x = cv2.filter2D(x, -1, motion_kernel(blur["length_px"], blur["angle_rad"]))
+    return x
+
+
+_VIG_CACHE: dict[tuple[int, int], np.ndarray] = {}
+
+
+def _radius2(H: int, W: int) -> np.ndarray:
+    r2 = _VIG_CACHE.get((H, W))
+    if r2 is None:
+        yy, xx = np.ogrid[0:H, 0:W]
+        r2 = (((xx - W / 2) / (W / 2)) ** 2 + ((yy - H / 2) / (H / 2)) ** 2).astype(np.float32)
+        _VIG_CACHE.clear()
+        _VIG_CACHE[(H, W)] = r2
+    return r2
+
+
+def sensor(radiance: np.ndarray, env, rng: np.random.Generator,
+           setup: SensorSetup | None = None) -> tuple[np.ndarray, dict]:
+    """Exposure, tone curve, blur (defocus or motion), vignetting and sensor noise -> sRGB uint8.
+
+    ``setup`` (gain, blur, vignetting) is drawn from ``rng`` when not given; a clip passes one that
+    stays fixed (or follows the camera's motion), so only the noise changes from frame to frame.
+    """
+    H, W, _ = radiance.shape
+    if setup is None:
+        setup = draw_sensor_setup(rng)
+    x = radiance * np.float32(env.exposure * setup.gain)
+    t = x * np.float32(0.25)
+    t += 1.0
+    x /= t  # soft shoulder
+    x = apply_blur(x, setup.blur)
+    vig = setup.vignetting
+    if vig > 0:
+        x *= (1 - np.float32(vig * 0.5) * _radius2(H, W))[..., None]
     sigma = float(rng.uniform(0.002, 0.02))
     shot = float(rng.uniform(0.0, 0.02))
     bank = _noise_bank()
-    oy, ox = int(rng.integers(0, bank.shape[0] - H + 1)) if bank.shape[0] > H else 0, 0
+    oy = int(rng.integers(0, bank.shape[0] - H + 1)) if bank.shape[0] > H else 0
     ox = int(rng.integers(0, bank.shape[1] - W + 1)) if bank.shape[1] > W else 0
     if bank.shape[0] >= H and bank.shape[1] >= W:
         noise = bank[oy:oy + H, ox:ox + W]
     else:
         noise = rng.standard_normal((H, W, 3), dtype=np.float32)
-    x = x + noise * (sigma + shot * np.sqrt(np.clip(x, 0, None)))
+    amp = np.maximum(x, 0)
+    np.sqrt(amp, out=amp)
+    amp *= np.float32(shot)
+    amp += np.float32(sigma)
+    amp *= noise
+    x += amp
     img = appm.linear_to_srgb_u8(x)
-    return img, {"blur": blur, "vignetting": round(vig, 4), "read_noise": round(sigma, 5), "shot_noise": round(shot, 5)}
+    return img, {"blur": setup.blur, "exposure_gain": round(setup.gain, 6), "vignetting": round(vig, 4),
+                 "read_noise": round(sigma, 5), "shot_noise": round(shot, 5)}

@@ -25,7 +25,15 @@ from perceive.synth import appearance as appm
 from perceive.synth import background as bgm
 from perceive.synth import layout as lay
 from perceive.synth.raster import get_rasterizer
-from perceive.synth.render import LabelMaps, RenderVehicle, SceneGeometry, TemplateLook, sensor, shade
+from perceive.synth.render import (
+    LabelMaps,
+    RenderVehicle,
+    SceneGeometry,
+    SensorSetup,
+    TemplateLook,
+    sensor,
+    shade,
+)
 from perceive.types import CameraIntrinsics, VehicleMesh
 
 TYPE_PROBS = {"coupe": 0.07, "hatchback": 0.2, "notchback": 0.24, "suv": 0.22, "mpv": 0.1, "pickup": 0.06,
@@ -220,10 +228,11 @@ def generate_sample(shapes: ShapeSource, rig: CameraRig, seed: int, index: int,
 
 
 def render_annotated(shapes: ShapeSource, rig: CameraRig, vehicles: list, Twc: np.ndarray, bg, env, road,
-                     rng: np.random.Generator):
+                     rng: np.random.Generator, sensor_setup: SensorSetup | None = None):
     """Render posed vehicles ``[(spec, placement, T_world_from_vehicle, T_cam_from_vehicle), ...]`` in
     the background; returns (rgb, labels, [VehicleLabel], sensor info). Vehicles with no visible
-    pixel are dropped; ``VehicleLabel.placement.extra['index']`` keeps the caller's index."""
+    pixel are dropped; ``VehicleLabel.placement.extra['index']`` keeps the caller's index.
+    ``sensor_setup``: gain, blur and vignetting (drawn from ``rng`` when None)."""
     cam = rig.intrinsics
     Tcw = invert_T(Twc)
     bg_cam = transform_points(Tcw, bg.vertices)
@@ -240,7 +249,7 @@ def render_annotated(shapes: ShapeSource, rig: CameraRig, vehicles: list, Twc: n
         labels.instance = remap[labels.instance]
     heights = np.array([s.dims[2] for s, _, _, _ in vehicles] or [1.5])
     radiance = shade(geo, hits, labels, shapes.look, bg, env, road, Twc, heights, rng)
-    rgb, sinfo = sensor(radiance, env, rng)
+    rgb, sinfo = sensor(radiance, env, rng, sensor_setup)
     out: list[VehicleLabel] = []
     inst = labels.instance
     for new_id, k in enumerate(keep, start=1):

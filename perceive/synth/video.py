@@ -23,7 +23,7 @@ import numpy as np
 
 from perceive.errors import InputError
 from perceive.fsio import atomic_path, ensure_dir, write_text_atomic
-from perceive.geometry import invert_T
+from perceive.geometry import invert_T, transform_points
 from perceive.log import get_logger, progress
 from perceive.synth import LAYOUT_VERSION
 from perceive.synth import background as bgm
@@ -39,6 +39,7 @@ from perceive.synth.dataset import (
     stem,
     write_sample,
 )
+from perceive.synth.render import SensorSetup
 from perceive.synth.sample import (
     Sample,
     ShapeSource,
@@ -252,11 +253,45 @@ class ClipWorld:
         x_end = 400.0 + (self.ego_states[-1, 0] if cfg.ego_motion else 0.0)
         self.bg = bgm.build_background(rng, self.road, -30.0, x_end)
         self.cam_yaw = float(rng.normal(0, np.radians(2)))
+        # Lens and exposure are properties of the clip: a static camera must not flicker in focus,
+        # brightness or vignetting. Motion blur follows the camera's own motion (sensor_setup).
+        self.defocus_px = round(float(rng.uniform(0.3, 1.0)), 4) if rng.random() < 0.6 else 0.5
+        self.shutter_s = float(rng.uniform(0.002, 0.012))
+        self.gain = float(rng.uniform(0.8, 1.25))
+        self.vignetting = round(float(rng.uniform(0.0, 0.25)), 4)
 
     def T_world_from_cam(self, f: int) -> np.ndarray:
         ex, ey, eyaw, _ = self.ego_states[f]
         rig = self.cfg.rig
         return T_world_from_cam(ex + 1.5, ey, rig.height_m, eyaw + self.cam_yaw, np.radians(rig.pitch_deg), 0.0)
+
+    def image_motion_px(self, f: int) -> np.ndarray:
+        """Mean image displacement (dx, dy) in pixels per frame of scene points 20 m ahead, from the
+        camera motion around frame ``f`` (zero for a static camera; the radial flow of pure forward
+        motion averages out, rotation and sideways motion do not)."""
+        n = self.cfg.frames
+        if n < 2:
+            return np.zeros(2)
+        f0, f1 = (f, f + 1) if f + 1 < n else (f - 1, f)
+        cam = self.cfg.rig.intrinsics
+        u, v = np.meshgrid(np.linspace(0.1, 0.9, 3) * cam.width, np.linspace(0.1, 0.9, 3) * cam.height)
+        rays = np.stack([(u.ravel() - cam.cx) / cam.fx, (v.ravel() - cam.cy) / cam.fy, np.ones(u.size)], 1)
+        X = transform_points(self.T_world_from_cam(f0), rays * 20.0)
+        Xc = transform_points(invert_T(self.T_world_from_cam(f1)), X)
+        p = Xc[:, :2] / Xc[:, 2:3] * [cam.fx, cam.fy] + [cam.cx, cam.cy]
+        return (p - np.stack([u.ravel(), v.ravel()], 1)).mean(0)
+
+    def sensor_setup(self, f: int) -> SensorSetup:
+        """The clip's gain, defocus and vignetting, with a motion streak as long as the image moves
+        while the shutter is open (none while the camera stands still)."""
+        dx, dy = self.image_motion_px(f) * self.shutter_s * self.cfg.fps
+        length = float(np.hypot(dx, dy))
+        if length >= 1.5:
+            blur = {"kind": "motion", "length_px": 2 * round(length / 2) + 1,
+                    "angle_rad": round(float(np.arctan2(dy, dx)), 4), "sigma_px": self.defocus_px}
+        else:
+            blur = {"kind": "gaussian", "sigma_px": self.defocus_px}
+        return SensorSetup(gain=self.gain, blur=blur, vignetting=self.vignetting)
 
     def render_frame(self, f: int) -> Sample:
         cfg, cam = self.cfg, self.cfg.rig.intrinsics
@@ -271,7 +306,7 @@ class ClipWorld:
             if posed is not None:
                 vehicles.append((ag.spec, p, *posed))
         rgb, labels, vl, sinfo = render_annotated(self.shapes, cfg.rig, vehicles, Twc, self.bg, self.env, self.road,
-                                                  sample_rng(cfg.seed, f))
+                                                  sample_rng(cfg.seed, f), self.sensor_setup(f))
         return Sample(index=f, seed=cfg.seed, rig=cfg.rig, rgb=rgb, labels=labels, vehicles=vl, T_world_from_cam=Twc,
                       road=self.road, scenario="video", env=self.env, sensor_info=sinfo,
                       extra={"frame": f, "time_s": round(f / cfg.fps, 6),

@@ -81,3 +81,34 @@ def test_clip_deterministic_and_resumable(clip, tmp_path, small_camera):
         for p in sorted((clip / sub).iterdir()):
             assert (d / sub / p.name).read_bytes() == p.read_bytes(), p
     assert (d / "poses.txt").read_bytes() == (clip / "poses.txt").read_bytes()
+
+
+def test_static_camera_keeps_blur_gain_and_vignetting(tmp_path, small_camera):
+    """A parked camera has one focus, exposure and vignetting for the whole clip (no flicker for
+    visual odometry); only the sensor noise is drawn per frame."""
+    d = tmp_path / "static"
+    make_clip(d, VideoConfig(camera_rig(small_camera), 11, 4, FPS, False), model_factory=StandinModel,
+              write_mp4=False, workers=1)
+    sens = [json.loads((d / "labels" / f"{f:06d}.json").read_text())["sensor"] for f in range(4)]
+    for key in ("blur", "exposure_gain", "vignetting"):
+        assert all(s[key] == sens[0][key] for s in sens), key
+    assert sens[0]["blur"]["kind"] == "gaussian"
+    assert len({s["read_noise"] for s in sens}) > 1
+
+
+def test_motion_blur_follows_camera_rotation(small_camera):
+    from perceive.synth.video import ClipWorld
+
+    w = ClipWorld(StandinModel(), VideoConfig(camera_rig(small_camera), 11, 6, FPS, True))
+    cam = w.cfg.rig.intrinsics
+    w.ego_states = w.ego_states.copy()
+    w.ego_states[:, :2] = 0.0  # standing still ...
+    assert np.allclose(w.image_motion_px(2), 0) and w.sensor_setup(2).blur["kind"] == "gaussian"
+    w.ego_states[:, 2] = np.arange(6) * 0.05  # ... then panning left at 0.5 rad/s
+    dx, dy = w.image_motion_px(2)
+    # rotation flow is fx * dyaw on the axis and up to (1 + x^2) times that towards the image sides
+    assert cam.fx * 0.05 <= dx <= 1.5 * cam.fx * 0.05 and abs(dy) < 0.2 * dx
+    w.shutter_s = 0.03
+    b = w.sensor_setup(2).blur
+    expect = dx * 0.03 * FPS
+    assert b["kind"] == "motion" and abs(b["length_px"] - expect) <= 1.5 and abs(np.cos(b["angle_rad"])) > 0.95
