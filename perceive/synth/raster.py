@@ -54,26 +54,71 @@ def gl_projection(fx: float, fy: float, cx: float, cy: float, width: int, height
     return P
 
 
+class _OSMesaContext:
+    """One core-profile OSMesa context per process, shared by the rasterisers of every image size
+    (they draw into their own framebuffer objects; the context's own buffer is never used). Creating
+    it directly, not through pyrender, saves pyrender's import in every worker."""
+
+    def __init__(self):
+        from OpenGL import arrays
+        from OpenGL.osmesa import (
+            OSMESA_CONTEXT_MAJOR_VERSION,
+            OSMESA_CONTEXT_MINOR_VERSION,
+            OSMESA_CORE_PROFILE,
+            OSMESA_DEPTH_BITS,
+            OSMESA_FORMAT,
+            OSMESA_PROFILE,
+            OSMESA_RGBA,
+            OSMesaCreateContextAttribs,
+        )
+
+        attrs = arrays.GLintArray.asArray([OSMESA_FORMAT, OSMESA_RGBA, OSMESA_DEPTH_BITS, 24, OSMESA_PROFILE,
+                                           OSMESA_CORE_PROFILE, OSMESA_CONTEXT_MAJOR_VERSION, 3,
+                                           OSMESA_CONTEXT_MINOR_VERSION, 3, 0])
+        self._context = OSMesaCreateContextAttribs(attrs, None)
+        if not self._context:
+            raise RuntimeError("OSMesaCreateContextAttribs failed (OpenGL 3.3 core profile unavailable)")
+        self._buffer = arrays.GLubyteArray.zeros((1, 1, 4))
+        self.program = None
+
+    def make_current(self) -> None:
+        from OpenGL import GL as gl
+        from OpenGL.osmesa import OSMesaMakeCurrent
+
+        if not OSMesaMakeCurrent(self._context, self._buffer, gl.GL_UNSIGNED_BYTE, 1, 1):
+            raise RuntimeError("OSMesaMakeCurrent failed")
+
+
+_CONTEXT: _OSMesaContext | None = None
+
+
+def _shared_context() -> _OSMesaContext:
+    global _CONTEXT
+    if _CONTEXT is None:
+        try:
+            _CONTEXT = _OSMesaContext()
+        except Exception as e:  # missing libOSMesa, or PyOpenGL bound to another platform
+            raise RuntimeError(f"cannot create an OSMesa OpenGL context ({e}); install libosmesa6 "
+                               "(apt-get install libosmesa6) and set PYOPENGL_PLATFORM=osmesa before anything "
+                               "imports OpenGL") from e
+    _CONTEXT.make_current()
+    return _CONTEXT
+
+
 class IdRasterizer:
     """Off-screen triangle-id renderer of a fixed image size; one per process (not thread-safe)."""
 
     def __init__(self, width: int, height: int):
         from OpenGL import GL as gl
         from OpenGL.GL import shaders
-        from pyrender.platforms.osmesa import OSMesaPlatform
 
         self.width, self.height = int(width), int(height)
-        self._platform = OSMesaPlatform(self.width, self.height)
-        try:
-            self._platform.init_context()
-            self._platform.make_current()
-        except Exception as e:  # missing libOSMesa, or PyOpenGL bound to another platform
-            raise RuntimeError(f"cannot create an OSMesa OpenGL context ({e}); install libosmesa6 "
-                               "(apt-get install libosmesa6) and set PYOPENGL_PLATFORM=osmesa before anything "
-                               "imports OpenGL") from e
+        self._platform = _shared_context()
+        if self._platform.program is None:
+            self._platform.program = shaders.compileProgram(shaders.compileShader(_VS, gl.GL_VERTEX_SHADER),
+                                                            shaders.compileShader(_FS, gl.GL_FRAGMENT_SHADER))
         self._gl = gl
-        self._prog = shaders.compileProgram(shaders.compileShader(_VS, gl.GL_VERTEX_SHADER),
-                                            shaders.compileShader(_FS, gl.GL_FRAGMENT_SHADER))
+        self._prog = self._platform.program
         self._fbo = gl.glGenFramebuffers(1)
         gl.glBindFramebuffer(gl.GL_FRAMEBUFFER, self._fbo)
         self._rb = gl.glGenRenderbuffers(2)
@@ -109,6 +154,7 @@ class IdRasterizer:
         v = np.ascontiguousarray(vertices_cam, dtype=np.float32)
         f = np.ascontiguousarray(faces, dtype=np.uint32)
         gl.glBindFramebuffer(gl.GL_FRAMEBUFFER, self._fbo)
+        gl.glViewport(0, 0, self.width, self.height)  # context state, shared by all sizes
         gl.glUseProgram(self._prog)
         P = gl_projection(fx, fy, cx, cy, self.width, self.height).astype(np.float32)
         gl.glUniformMatrix4fv(self._uP, 1, gl.GL_TRUE, P)
@@ -129,8 +175,14 @@ class IdRasterizer:
         return np.ascontiguousarray(ids[::-1])
 
     def close(self) -> None:
+        """Free this size's buffers (the shared context stays for the other sizes)."""
         if self._platform is not None:
-            self._platform.delete_context()
+            gl = self._gl
+            self._platform.make_current()
+            gl.glDeleteFramebuffers(1, [self._fbo])
+            gl.glDeleteRenderbuffers(2, self._rb)
+            gl.glDeleteBuffers(2, [self._vbo, self._ebo])
+            gl.glDeleteVertexArrays(1, [self._vao])
             self._platform = None
 
 
