@@ -20,7 +20,6 @@ stored in the weights file, which loads with ``torch.load(weights_only=True)``.
 from __future__ import annotations
 
 import json
-import pickle
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -29,7 +28,6 @@ import torch
 from torch import nn
 
 from perceive.errors import InputError
-from perceive.fsio import atomic_path, write_text_atomic
 from perceive.types import VEHICLE_TYPES, CameraIntrinsics, DenseCorrespondence
 
 FORMAT = "permo-position/1"
@@ -155,38 +153,16 @@ def fit_position_net(features: np.ndarray, targets: np.ndarray, cfg: PositionNet
 
 
 def save_position_net(path: str | Path, net: PositionNet, meta: dict) -> None:
-    from perceive.network.weights import meta_path, sha256_file
+    from perceive.network.weights import save_payload
 
-    payload = {"format": FORMAT, "config": json.dumps(asdict(net.cfg)),
-               "state_dict": {k: v.detach().cpu().contiguous() for k, v in net.state_dict().items()}}
-    with atomic_path(path) as tmp:
-        torch.save(payload, tmp)
-    meta = {**meta, "format": FORMAT, "config": asdict(net.cfg), "sha256": sha256_file(path),
-            "bytes": Path(path).stat().st_size}
-    write_text_atomic(meta_path(path), json.dumps(meta, indent=2, sort_keys=True) + "\n")
+    save_payload(path, FORMAT, asdict(net.cfg), net.state_dict(), {**meta, "config": asdict(net.cfg)})
 
 
 def load_position_net(path: str | Path) -> tuple[PositionNet, dict]:
     """Load safely (weights_only); InputError for a missing, corrupt or foreign file."""
-    from perceive.network.weights import meta_path, sha256_file
+    from perceive.network.weights import load_payload
 
-    path = Path(path)
-    if not path.is_file():
-        raise InputError(f"position weights {path} do not exist")
-    meta = {}
-    if meta_path(path).is_file():
-        try:
-            meta = json.loads(meta_path(path).read_text())
-        except json.JSONDecodeError:
-            raise InputError(f"{meta_path(path)} is not valid JSON") from None
-        if meta.get("sha256") and meta["sha256"] != sha256_file(path):
-            raise InputError(f"{path} does not match the sha256 in {meta_path(path).name}: corrupt or replaced")
-    try:
-        payload = torch.load(path, map_location="cpu", weights_only=True)
-    except (pickle.UnpicklingError, RuntimeError, EOFError, ValueError, OSError) as e:
-        raise InputError(f"{path} is not a loadable weights file ({str(e).splitlines()[0][:120]})") from None
-    if not isinstance(payload, dict) or payload.get("format") != FORMAT:
-        raise InputError(f"{path} is not a PerMO position-regressor file (format {FORMAT})")
+    payload, meta = load_payload(path, FORMAT, "position-regressor")
     try:
         net = PositionNet(PositionNetConfig(**json.loads(payload["config"])))
         net.load_state_dict(payload["state_dict"])

@@ -36,25 +36,24 @@ def meta_path(weights: str | Path) -> Path:
     return p.with_name(p.stem + ".meta.json")
 
 
-def save_weights(path: str | Path, model: DenseNet, meta: dict) -> Path:
-    """Write weights (atomically) and the metafile with the file's sha256."""
-    from dataclasses import asdict
-
-    payload = {"format": FORMAT, "config": json.dumps(asdict(model.cfg)),
-               "state_dict": {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}}
+def save_payload(path: str | Path, fmt: str, config: dict, state_dict: dict, meta: dict) -> Path:
+    """Write ``{"format", "config" (JSON text), "state_dict"}`` atomically and the metafile with its sha256."""
+    payload = {"format": fmt, "config": json.dumps(config),
+               "state_dict": {k: v.detach().cpu().contiguous() for k, v in state_dict.items()}}
     with atomic_path(path) as tmp:
         torch.save(payload, tmp)
-    meta = {**meta, "format": FORMAT, "config": {**meta.get("config", {}), "net": asdict(model.cfg)},
-            "sha256": sha256_file(path), "bytes": Path(path).stat().st_size}
+    meta = {**meta, "format": fmt, "sha256": sha256_file(path), "bytes": Path(path).stat().st_size}
     write_text_atomic(meta_path(path), json.dumps(meta, indent=2, sort_keys=True) + "\n")
     return Path(path)
 
 
-def load_weights(path: str | Path, check_hash: bool = True) -> tuple[DenseNet, dict]:
-    """Load a DenseNet from a weights file; InputError for a missing, corrupt or foreign file."""
+def load_payload(path: str | Path, fmt: str, what: str, check_hash: bool = True) -> tuple[dict, dict]:
+    """(payload, meta) of a file written by :func:`save_payload`, read with ``weights_only=True``.
+
+    InputError for a missing file, a sha256 mismatch, an unloadable file or another format."""
     path = Path(path)
     if not path.is_file():
-        raise InputError(f"weights file {path} does not exist")
+        raise InputError(f"{what} file {path} does not exist")
     meta = {}
     mp = meta_path(path)
     if mp.is_file():
@@ -63,13 +62,27 @@ def load_weights(path: str | Path, check_hash: bool = True) -> tuple[DenseNet, d
         except json.JSONDecodeError:
             raise InputError(f"weights metafile {mp} is not valid JSON") from None
         if check_hash and meta.get("sha256") and meta["sha256"] != sha256_file(path):
-            raise InputError(f"weights file {path} does not match the sha256 in {mp.name}: corrupt or replaced")
+            raise InputError(f"{what} file {path} does not match the sha256 in {mp.name}: corrupt or replaced")
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
     except (pickle.UnpicklingError, RuntimeError, EOFError, ValueError, OSError) as e:
         raise InputError(f"{path} is not a loadable weights file ({str(e).splitlines()[0][:120]})") from None
-    if not isinstance(payload, dict) or payload.get("format") != FORMAT:
-        raise InputError(f"{path} is not a PerMO dense-network weights file (format {FORMAT})")
+    if not isinstance(payload, dict) or payload.get("format") != fmt:
+        raise InputError(f"{path} is not a PerMO {what} file (format {fmt})")
+    return payload, meta
+
+
+def save_weights(path: str | Path, model: DenseNet, meta: dict) -> Path:
+    """Write dense-network weights (atomically) and the metafile with the file's sha256."""
+    from dataclasses import asdict
+
+    meta = {**meta, "config": {**meta.get("config", {}), "net": asdict(model.cfg)}}
+    return save_payload(path, FORMAT, asdict(model.cfg), model.state_dict(), meta)
+
+
+def load_weights(path: str | Path, check_hash: bool = True) -> tuple[DenseNet, dict]:
+    """Load a DenseNet from a weights file; InputError for a missing, corrupt or foreign file."""
+    payload, meta = load_payload(path, FORMAT, "dense-network weights", check_hash)
     try:
         cfg: NetConfig = net_config_from_dict(json.loads(payload["config"]))
         model = DenseNet(cfg)

@@ -107,7 +107,7 @@ def test_weights_round_trip_and_bad_files(tmp_path):
     torch.save({"format": "something-else"}, other)
     with pytest.raises(InputError, match="not a PerMO position"):
         load_position_net(other)
-    with pytest.raises(InputError, match="do not exist"):
+    with pytest.raises(InputError, match="does not exist"):
         load_position_net(tmp_path / "missing.pt")
 
 
