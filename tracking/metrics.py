@@ -213,11 +213,14 @@ def _by_frame(rows: Sequence[KittiTrackingRow], classes: Sequence[str] | None) -
 
 def evaluate(gt_rows: Sequence[KittiTrackingRow], pred_rows: Sequence[KittiTrackingRow], similarity: str = "bev",
              threshold: float | None = None, classes: Sequence[str] | None = None, max_range_m: float = 30.0,
-             hota_backend: str = "builtin") -> TrackingMetrics:
+             hota_backend: str = "builtin", matches_out: list | None = None) -> TrackingMetrics:
     """MOTA, IDF1 (motmetrics), HOTA and the trajectory error of one sequence of KITTI rows.
 
     ``threshold``: 2.0 m for "bev", 0.5 for "iou" when None. ``classes``: KITTI types to keep (all but
     DontCare when None); rows with track ID -1 are ignored. Frames are the union of both files' frames.
+    ``matches_out``: when a list is given, every MOTA match (MATCH and SWITCH events, any range) is
+    appended to it as ``(frame, gt_track_id, pred_track_id)``, so a caller can score the matched pairs
+    in another frame (e.g. the world-frame trajectory error of a capture).
     """
     import motmetrics as mm
 
@@ -264,6 +267,8 @@ def evaluate(gt_rows: Sequence[KittiTrackingRow], pred_rows: Sequence[KittiTrack
         m = ev[ev["Type"].isin(["MATCH", "SWITCH"])]
         for (f, _), e in m.iterrows():
             rg, rp = lookup_g[(int(f), int(e["OId"]))], lookup_p[(int(f), int(e["HId"]))]
+            if matches_out is not None:
+                matches_out.append((int(f), int(e["OId"]), int(e["HId"])))
             if np.hypot(rg.location[0], rg.location[2]) <= max_range_m:
                 err2.append(float(np.sum((rg.location - rp.location) ** 2)))
     pred_tracks = {r.track_id for rows in p_frames.values() for r in rows}

@@ -1,0 +1,475 @@
+"""``permo eval capture``: the whole capture (perceive -> ego-motion -> tracking) scored against the
+ground truth of a ``permo synth video`` clip: MOTA, IDF1 (py-motmetrics), HOTA, and the world-frame
+trajectory error of vehicles near the camera.
+
+What is compared, and how:
+
+* **Prediction**: the captured scene's tracks as KITTI tracking rows in each frame's camera frame,
+  placed with the capture's *own* camera poses (exactly what ``permo-capture --out x.txt`` writes).
+* **Evaluated ground truth** ("care"): vehicles of the clip's labels within ``max_range`` (BEV
+  distance in the camera's x-z plane), with a full 2D box at least 25 px tall (KITTI's minimum),
+  truncation <= 0.5 and at least 20 % of their in-image pixels visible. The other labelled vehicles
+  are ignore regions: per frame, predictions are assigned (Hungarian, BEV distance within the match
+  threshold) to all labelled vehicles; one assigned to an ignored vehicle is dropped (neither hit
+  nor false positive), and so is an unassigned one farther than ``max_range`` (outside the evaluated
+  region). Everything else is scored by :func:`tracking.metrics.evaluate` (BEV centre distance,
+  match within 2 m).
+* **World-frame trajectory error**: the capture's world frame is on the ground below its first
+  camera centre, the clip's ground-truth world is the simulator's. They are aligned by the first
+  camera pose alone, ``T_gtworld_from_capworld = T_gt_world_from_cam[f0] @ inv(T_cap_world_from_cam[f0])``
+  (no fitted similarity transform: a wrong scale, drift or heading of the ego-motion shows up in
+  full). For every MOTA match whose ground truth is within ``max_range`` of the camera, the 3D
+  distance between the track's world position (moved by that transform) and the true one enters
+  the RMS. The same matches in the camera frame (``traj_rms_cam_m``) leave the ego-motion out; the
+  per-frame fits before tracking (``fit_rms_cam_m``) leave the tracker out too, so the three numbers
+  say where an error comes from.
+
+Registration keeps the data flow one way: this module lives in ``scenes`` (it runs the capture);
+``scenes/cli.py`` lists it after ``tracking.eval_cli`` and :func:`add_parser` attaches ``capture`` to
+the existing ``permo eval`` command.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from perceive.cli_common import add_verbosity_args
+from perceive.errors import InputError
+from perceive.log import get_logger
+
+log = get_logger(__name__)
+
+MIN_BOX_HEIGHT_PX = 25.0
+"""Evaluated vehicles have a full 2D box at least this tall (KITTI's moderate/hard minimum)."""
+MAX_TRUNCATION = 0.5
+"""Evaluated vehicles have at most this fraction of their box outside the image (KITTI hard)."""
+MAX_OCCLUSION = 0.8
+"""Evaluated vehicles have at least 1 - this of their in-image pixels visible."""
+
+
+# --------------------------------------------------------------------------------------------
+# Ground truth of a synthetic clip
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class GtVehicle:
+    """One labelled vehicle in one frame."""
+
+    row: object
+    """Its :class:`tracking.kitti_tracking_io.KittiTrackingRow` (camera frame)."""
+    world_xyz: np.ndarray
+    """(3,) bottom centre in the clip's ground-truth world frame, metres."""
+    care: bool
+    """Evaluated (see the module docstring) rather than an ignore region."""
+
+
+@dataclass(frozen=True)
+class ClipTruth:
+    clip: Path
+    camera: object
+    """:class:`perceive.types.CameraIntrinsics` of the clip."""
+    height_m: float
+    pitch_deg: float
+    ego_motion: bool
+    T_world_from_cam: np.ndarray
+    """(N, 4, 4) ground-truth camera poses, one per frame."""
+    vehicles: dict[int, list[GtVehicle]]
+    """Frame index -> labelled vehicles."""
+
+
+def load_clip_truth(clip: str | os.PathLike, max_range_m: float = 30.0) -> ClipTruth:
+    """The ground truth of a ``permo synth video`` folder (manifest, poses.txt, labels/*.json)."""
+    from perceive.types import CameraIntrinsics
+    from tracking.kitti_tracking_io import KittiTrackingRow, read_poses
+
+    clip = Path(clip)
+    try:
+        man = json.loads((clip / "manifest.json").read_text())
+        c = man["camera"]
+        cam = CameraIntrinsics(fx=c["fx"], fy=c["fy"], cx=c["cx"], cy=c["cy"], width=c["width"], height=c["height"])
+        if man.get("kind") != "video":
+            raise KeyError("kind is not 'video'")
+    except (OSError, KeyError, ValueError, TypeError) as e:
+        raise InputError(f"{clip} is not a `permo synth video` clip ({e})") from None
+    poses = read_poses(clip / "poses.txt")
+    label_files = sorted((clip / "labels").glob("*.json"))
+    if not label_files or not (clip / "video.mp4").is_file():
+        raise InputError(f"{clip}: no labels/*.json or video.mp4 (an unfinished clip? run `permo synth video` again)")
+    vehicles: dict[int, list[GtVehicle]] = {}
+    for lf in label_files:
+        try:
+            doc = json.loads(lf.read_text())
+            f = int(doc["frame"])
+            out = []
+            for vj, tid in zip(doc["vehicles"], doc["track_ids"]):
+                k = vj["kitti"]
+                row = KittiTrackingRow(frame=f, track_id=int(tid), type=vj["kitti_type"],
+                                       truncated=float(vj["truncation"]), occluded=int(k["occluded"]),
+                                       alpha=float(k["alpha"]), bbox_xyxy=np.array(vj["box2d_full_xyxy"], float),
+                                       dims_hwl=np.array(k["dimensions_hwl"], float),
+                                       location=np.array(k["location"], float), rotation_y=float(k["rotation_y"]))
+                box_h = float(vj["box2d_full_xyxy"][3] - vj["box2d_full_xyxy"][1])
+                care = (math.hypot(row.location[0], row.location[2]) <= max_range_m and box_h >= MIN_BOX_HEIGHT_PX
+                        and float(vj["truncation"]) <= MAX_TRUNCATION and float(vj["occlusion"]) <= MAX_OCCLUSION)
+                out.append(GtVehicle(row, np.asarray(vj["T_world_from_vehicle"], float)[:3, 3], care))
+        except (OSError, KeyError, ValueError, TypeError) as e:
+            raise InputError(f"{lf}: not a synthetic label file ({e})") from None
+        vehicles[f] = out
+    if len(poses) < max(vehicles) + 1:
+        raise InputError(f"{clip}/poses.txt has {len(poses)} poses for {max(vehicles) + 1} frames")
+    return ClipTruth(clip, cam, float(c.get("height_m", 1.65)), float(c.get("pitch_deg", 0.0)),
+                     bool(man.get("ego_motion", False)), poses, vehicles)
+
+
+# --------------------------------------------------------------------------------------------
+# Scoring a captured scene
+# --------------------------------------------------------------------------------------------
+
+
+def _bev(loc: np.ndarray) -> np.ndarray:
+    return np.asarray(loc, float)[[0, 2]]
+
+
+def split_predictions(truth: ClipTruth, pred_rows, threshold_m: float, max_range_m: float):
+    """(care ground-truth rows, kept prediction rows, number of predictions dropped as ignored)."""
+    from scipy.optimize import linear_sum_assignment
+
+    by_frame: dict[int, list] = {}
+    for r in pred_rows:
+        by_frame.setdefault(r.frame, []).append(r)
+    gt_rows, kept, dropped = [], [], 0
+    for f in sorted(set(truth.vehicles) | set(by_frame)):
+        g = truth.vehicles.get(f, [])
+        p = by_frame.get(f, [])
+        gt_rows += [v.row for v in g if v.care]
+        assigned = {}
+        if g and p:
+            d = np.linalg.norm(np.array([_bev(v.row.location) for v in g])[:, None]
+                               - np.array([_bev(r.location) for r in p])[None], axis=2)
+            for gi, pi in zip(*linear_sum_assignment(d)):
+                if d[gi, pi] <= threshold_m:
+                    assigned[pi] = g[gi]
+        for pi, r in enumerate(p):
+            v = assigned.get(pi)
+            if (v is not None and not v.care) or (v is None and np.linalg.norm(_bev(r.location)) > max_range_m):
+                dropped += 1
+            else:
+                kept.append(r)
+    return gt_rows, kept, dropped
+
+
+def _rms(e) -> float | None:
+    e = np.asarray(e, float)
+    return float(np.sqrt(np.mean(e ** 2))) if len(e) else None
+
+
+def world_alignment(truth: ClipTruth, scene) -> np.ndarray:
+    """(4, 4) ``T_gtworld_from_capworld`` from the first captured frame's camera poses (no fit)."""
+    from perceive.geometry import invert_T
+
+    f0 = int(scene.frame_indices[0])
+    return truth.T_world_from_cam[f0] @ invert_T(scene.T_world_from_cam[0])
+
+
+def score_capture(truth: ClipTruth, scene, fits_by_frame: dict[int, list[np.ndarray]] | None = None,
+                  threshold_m: float = 2.0, max_range_m: float = 30.0,
+                  inits_by_frame: dict[int, list[np.ndarray]] | None = None) -> dict:
+    """Every number of ``permo eval capture`` for one captured scene (see the module docstring).
+
+    ``fits_by_frame``: frame index -> per-frame fitted vehicle positions in the camera frame, (3,)
+    each, before tracking (optional; gives ``fit_*``); ``inits_by_frame``: the same for the initial
+    positions the fit started from (gives ``init_*``)."""
+    from scenes.kitti_tracking import kitti_rows
+    from tracking.metrics import evaluate
+
+    pred = kitti_rows(scene)
+    gt_rows, kept, dropped = split_predictions(truth, pred, threshold_m, max_range_m)
+    if not gt_rows:
+        raise InputError(f"{truth.clip}: no labelled vehicle within {max_range_m:g} m to evaluate")
+    matches: list = []
+    m = evaluate(gt_rows, kept, similarity="bev", threshold=threshold_m, max_range_m=max_range_m,
+                 matches_out=matches)
+
+    A = world_alignment(truth, scene)
+    gt_world = {(f, v.row.track_id): v for f, vs in truth.vehicles.items() for v in vs}
+    track_pos = {}
+    for t in scene.tracks:
+        for f, p in zip(t.frame_indices, t.translations):
+            track_pos[(int(f), t.track_id)] = A[:3, :3] @ p + A[:3, 3]
+    err_w, err_bev = [], []
+    for f, gid, pid in matches:
+        v = gt_world[(f, gid)]
+        if np.linalg.norm(_bev(v.row.location)) > max_range_m:
+            continue
+        d = track_pos[(f, pid)] - v.world_xyz
+        err_w.append(float(np.linalg.norm(d)))
+        err_bev.append(float(np.linalg.norm(d[:2])))
+
+    # Camera drift: capture's camera centres (aligned) against the true ones.
+    cam_err = [float(np.linalg.norm((A @ T)[:3, 3] - truth.T_world_from_cam[int(f)][:3, 3]))
+               for f, T in zip(scene.frame_indices, scene.T_world_from_cam)]
+    out = {
+        "frames": len(scene.frame_indices),
+        "mota": m.mota, "idf1": m.idf1, "hota": m.hota, "deta": m.deta, "assa": m.assa, "loca": m.loca,
+        "num_switches": m.num_switches, "num_false_positives": m.num_false_positives, "num_misses": m.num_misses,
+        "num_gt": m.num_gt, "num_gt_tracks": m.num_gt_tracks, "num_pred_tracks": m.num_pred_tracks,
+        "pred_rows_ignored": dropped,
+        "traj_rms_world_m": _rms(err_w), "traj_median_world_m": float(np.median(err_w)) if err_w else None,
+        "traj_rms_world_bev_m": _rms(err_bev), "traj_count": len(err_w),
+        "traj_rms_cam_m": None if not math.isfinite(m.traj_rms_m) else m.traj_rms_m,
+        "camera_rms_m": _rms(cam_err), "camera_final_m": cam_err[-1] if cam_err else None,
+        "threshold_m": threshold_m, "max_range_m": max_range_m,
+    }
+    if fits_by_frame is not None:
+        out.update(score_fits(truth, fits_by_frame, threshold_m))
+    if inits_by_frame is not None:
+        out.update({k.replace("fit_", "init_"): v for k, v in score_fits(truth, inits_by_frame, threshold_m).items()
+                    if k != "fits_per_frame"})
+    return out
+
+
+def score_fits(truth: ClipTruth, fits_by_frame: dict[int, list[np.ndarray]], threshold_m: float) -> dict:
+    """Per-frame fits (before tracking) against the evaluated vehicles, camera frame: recall within
+    the match threshold, and the RMS position error of those matches."""
+    from scipy.optimize import linear_sum_assignment
+
+    err, n_care, n_fit = [], 0, 0
+    far = []
+    for f, vs in truth.vehicles.items():
+        care = [v for v in vs if v.care]
+        n_care += len(care)
+        fits = fits_by_frame.get(f, [])
+        n_fit += len(fits)
+        if not care or not fits:
+            continue
+        g = np.array([v.row.location for v in care])
+        p = np.array(fits)
+        d = np.linalg.norm(g[:, None, [0, 2]] - p[None, :, [0, 2]], axis=2)
+        for gi, pi in zip(*linear_sum_assignment(d)):
+            if d[gi, pi] <= threshold_m:
+                err.append(float(np.linalg.norm(g[gi] - p[pi])))
+                far.append(float(np.linalg.norm(g[gi, [0, 2]])))
+    return {"fit_recall": len(err) / n_care if n_care else None, "fit_rms_cam_m": _rms(err),
+            "fits_per_frame": n_fit / max(1, len(truth.vehicles))}
+
+
+# --------------------------------------------------------------------------------------------
+# Running a capture on a clip
+# --------------------------------------------------------------------------------------------
+
+
+class FitRecorder:
+    """Stands in for the capture's rerun logger: keeps each frame's fitted positions (camera frame)
+    and nothing else (no images), so evaluation can score the fits before tracking."""
+
+    def __init__(self, keep_observations: bool = False) -> None:
+        self.fits: dict[int, list[np.ndarray]] = {}
+        self.inits: dict[int, list[np.ndarray]] = {}
+        """The dense stage's initial positions (before the pose fit) of the same vehicles."""
+        self.observations: list[tuple[int, float, np.ndarray, list]] | None = [] if keep_observations else None
+        """With ``keep_observations``: (frame, time, T_world_from_cam, tracker observations) per frame,
+        to re-run the tracker alone with other settings (:func:`retrack`)."""
+
+    def log_frame(self, frame, res, states, T_wc) -> None:
+        if self.observations is not None:
+            from tracking.types import observations_from_perception
+
+            self.observations.append((int(frame.index), float(frame.time_s), np.asarray(T_wc).copy(),
+                                      observations_from_perception(res.perception, T_wc)))
+        self.fits[int(frame.index)] = [np.asarray(v.fit.T_cam_from_vehicle)[:3, 3].copy()
+                                       for v in res.perception.vehicles]
+        self.inits[int(frame.index)] = [np.asarray(d.position_cam, float).copy() for d in res.dense
+                                        if d.position_cam is not None]
+
+    def log_tracks(self, scene) -> None:
+        pass
+
+
+def retrack(rec: FitRecorder, scene, config):
+    """``scene`` with its tracks replaced by the tracker's on the recorded observations, run with
+    ``config`` (:class:`tracking.config.TrackerConfig`): tunes the tracker without perceiving again
+    (exact only where the capture does not feed tracks back into the fitting)."""
+    import dataclasses
+
+    from tracking.finalize import finalize
+    from tracking.scenario import box_mesh
+    from tracking.tracker import Tracker
+
+    if rec.observations is None:
+        raise ValueError("the recorder kept no observations (FitRecorder(keep_observations=True))")
+    tr = Tracker(config)
+    for f, t, _, obs in rec.observations:
+        tr.update(obs, f, t)
+    return dataclasses.replace(scene, tracks=finalize(tr, box_mesh))
+
+
+def capture_clip(truth: ClipTruth, detector: str = "ssd-mobilenet", camera_motion: str = "estimate",
+                 fit_preset: str = "lm", texture: bool = False, max_frames: int | None = None,
+                 tracker_preset: str = "default", device: str = "cpu", keep_observations: bool = False):
+    """Run :func:`scenes.capture.capture` on a clip's video with its intrinsics and camera height;
+    returns (CaptureResult, FitRecorder)."""
+    import dataclasses
+
+    from perceive.frames import FrameReader
+    from perceive.pipeline import PerceiveConfig
+    from scenes.capture import CaptureConfig, capture
+
+    reader = FrameReader(truth.clip / "video.mp4", max_frames=max_frames)
+    w, h = reader.info.width, reader.info.height
+    # H.264 needs even sizes: the encoder pads an odd side by one black row/column at the bottom/right,
+    # which leaves the pixel coordinates (and so the intrinsics) unchanged.
+    if not (w - truth.camera.width in (0, 1) and h - truth.camera.height in (0, 1)):
+        raise InputError(f"{truth.clip}/video.mp4 is {w}x{h}, the labels are for "
+                         f"{truth.camera.width}x{truth.camera.height}")
+    cam = dataclasses.replace(truth.camera, width=w, height=h)
+    pcfg = PerceiveConfig(detector=detector, fit_preset=fit_preset, camera_height_m=truth.height_m,
+                          camera_pitch_rad=math.radians(truth.pitch_deg), texture=texture, device=device)
+    cfg = CaptureConfig(perceive=pcfg, camera_height_m=truth.height_m, camera_motion=camera_motion,
+                        tracker_preset=tracker_preset)
+    rec = FitRecorder(keep_observations)
+    labels = str(truth.clip / "label_2") if detector == "gt" else None
+    result = capture(reader, cam, cfg, rerun_logger=rec, labels=labels)
+    return result, rec
+
+
+def clip_cache_root() -> Path:
+    return Path(os.environ.get("PERMO_CACHE", Path.home() / ".cache" / "permo-capture"))
+
+
+def cached_synthetic_clip(frames: int, seed: int, ego_motion: bool, workers: int = 2) -> Path:
+    """A ``permo synth video`` clip in the user cache, keyed by its parameters (made once; resumable)."""
+    from perceive.synth.dataset import camera_rig
+    from perceive.synth.video import VideoConfig, make_clip
+
+    d = clip_cache_root() / "clips" / f"kitti_f{frames}_s{seed}_{'ego' if ego_motion else 'static'}"
+    if not (d / "video.mp4").is_file():
+        log.info("rendering synthetic clip into %s (once)", d)
+        make_clip(d, VideoConfig(camera_rig("kitti"), seed, frames, 10.0, ego_motion), workers=workers)
+    return d
+
+
+# --------------------------------------------------------------------------------------------
+# Command line
+# --------------------------------------------------------------------------------------------
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    """Attach ``capture`` to ``permo eval`` (registered by perceive.evaluation.eval_cli)."""
+    from tracking.eval_cli import _subparsers_of
+
+    ev = sub.choices.get("eval")
+    evsub = _subparsers_of(ev) if ev is not None else None
+    if evsub is None:
+        raise RuntimeError("scenes.eval_capture must follow perceive.evaluation.eval_cli in PERMO_SUBCOMMANDS")
+    p = evsub.add_parser(
+        "capture", help="MOTA, IDF1, HOTA and world-frame trajectory error of the whole capture on a synthetic clip",
+        description="Run permo-capture's pipeline on a `permo synth video` clip and score it against the clip's "
+                    "ground truth: MOTA and IDF1 (py-motmetrics), HOTA, and the RMS world-frame position error of "
+                    "matched vehicles within --max-range of the camera (worlds aligned by the first camera pose "
+                    "only). Also: the same error in the camera frame, the per-frame fits' error and recall, and "
+                    "the camera's drift, to tell tracking, fitting and ego-motion errors apart.")
+    src = p.add_argument_group("clip")
+    src.add_argument("--clip", metavar="DIR", help="a `permo synth video` folder")
+    src.add_argument("--synthetic", action="store_true",
+                     help="use (and make once, in ~/.cache/permo-capture/clips) a clip of --frames at --seed")
+    src.add_argument("--frames", type=int, default=60, help="--synthetic: clip length (default 60)")
+    src.add_argument("--seed", type=int, default=0, help="--synthetic: seed (default 0)")
+    src.add_argument("--ego-motion", action="store_true", help="--synthetic: the camera drives along its lane")
+    src.add_argument("--max-frames", type=int, metavar="N", help="capture only the first N frames")
+    c = p.add_argument_group("capture")
+    c.add_argument("--detector", default="ssd-mobilenet", choices=("ssd-mobilenet", "gt"),
+                   help="2D detection backend (gt: the clip's label_2 boxes)")
+    c.add_argument("--camera-motion", default="estimate", choices=("estimate", "static"),
+                   help="estimate the camera's motion from the background (default) or assume it stands still")
+    c.add_argument("--fit", default="lm", choices=("A", "A+B", "A+B+C", "lm", "joint", "fast"),
+                   help="fitting preset (default lm)")
+    c.add_argument("--tracker-preset", default="default", help="tracking.config.PRESETS name (default 'default')")
+    c.add_argument("--texture", action="store_true", help="also extract textures (slower; not scored)")
+    m = p.add_argument_group("scoring")
+    m.add_argument("--threshold", type=float, default=2.0, metavar="M", help="BEV match distance, metres (default 2)")
+    m.add_argument("--max-range", type=float, default=30.0, metavar="M",
+                   help="evaluate vehicles within this BEV distance of the camera (default 30)")
+    p.add_argument("--dump", metavar="DIR", help="also write gt.txt and pred.txt (KITTI tracking) of what was scored")
+    p.add_argument("--json", action="store_true", help="print JSON on stdout")
+    p.add_argument("--out", metavar="FILE", help="also write the JSON report to FILE")
+    add_verbosity_args(p)
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from perceive.fsio import check_output_file, write_text_atomic
+    from tracking.config import PRESETS
+
+    if args.out:
+        check_output_file(args.out)
+    if bool(args.clip) == bool(args.synthetic):
+        raise InputError("give --clip DIR (a `permo synth video` folder) or --synthetic, not both" if args.clip
+                         else "give --clip DIR (a `permo synth video` folder) or --synthetic")
+    if args.threshold <= 0 or args.max_range <= 0:
+        raise InputError("--threshold and --max-range must be positive")
+    if args.tracker_preset not in PRESETS:
+        raise InputError(f"unknown --tracker-preset {args.tracker_preset!r}; choose one of {', '.join(PRESETS)}")
+    if args.max_frames is not None and args.max_frames < 2:
+        raise InputError("--max-frames must be at least 2")
+    if args.synthetic:
+        if args.frames < 2:
+            raise InputError("--frames must be at least 2")
+        clip = cached_synthetic_clip(args.frames, args.seed, args.ego_motion)
+    else:
+        clip = Path(args.clip)
+        if not clip.is_dir():
+            raise InputError(f"--clip {clip} is not a folder")
+    truth = load_clip_truth(clip, args.max_range)
+    result, rec = capture_clip(truth, args.detector, args.camera_motion, args.fit, args.texture, args.max_frames,
+                               args.tracker_preset)
+    rep = score_capture(truth, result.scene, rec.fits, args.threshold, args.max_range, rec.inits)
+    rep = {"clip": str(clip), "ego_motion": truth.ego_motion, "detector": args.detector,
+           "camera_motion": args.camera_motion, "fit": args.fit, "tracker_preset": args.tracker_preset, **rep,
+           "ms_per_frame": result.timings_ms.get("frame")}
+    if args.dump:
+        from scenes.kitti_tracking import kitti_rows
+        from tracking.kitti_tracking_io import write_kitti_tracking
+
+        gt_rows, kept, _ = split_predictions(truth, kitti_rows(result.scene), args.threshold, args.max_range)
+        d = Path(args.dump)
+        d.mkdir(parents=True, exist_ok=True)
+        write_kitti_tracking(d / "gt.txt", gt_rows)
+        write_kitti_tracking(d / "pred.txt", kept)
+    text = json.dumps(rep, indent=2)
+    if args.out:
+        write_text_atomic(args.out, text + "\n")
+    if args.json:
+        print(text)
+    else:
+        print(format_report(rep))
+    return 0
+
+
+def _f(v, spec=".3f", unit="") -> str:
+    return "n/a" if v is None or (isinstance(v, float) and not math.isfinite(v)) else f"{v:{spec}}{unit}"
+
+
+def format_report(rep: dict) -> str:
+    return "\n".join([
+        (f"{rep['clip']}: {rep['frames']} frames, {'moving' if rep['ego_motion'] else 'static'} camera, "
+        f"detector {rep['detector']}, camera motion {rep['camera_motion']}"),
+        (f"MOTA {_f(rep['mota'], '.4f')}  IDF1 {_f(rep['idf1'], '.4f')}  HOTA {_f(rep['hota'], '.4f')} "
+        f"(DetA {_f(rep['deta'], '.4f')}, AssA {_f(rep['assa'], '.4f')})"),
+        (f"ID switches {rep['num_switches']}  false positives {rep['num_false_positives']}  misses {rep['num_misses']}  "
+        f"objects {rep['num_gt']}  GT tracks {rep['num_gt_tracks']}  predicted tracks {rep['num_pred_tracks']}"),
+        (f"trajectory RMS within {rep['max_range_m']:g} m: world {_f(rep['traj_rms_world_m'], '.3f', ' m')} "
+        f"(BEV {_f(rep['traj_rms_world_bev_m'], '.3f', ' m')}, {rep['traj_count']} matches), camera frame "
+        f"{_f(rep['traj_rms_cam_m'], '.3f', ' m')}; per-frame fits {_f(rep.get('fit_rms_cam_m'), '.3f', ' m')} "
+        f"(recall {_f(rep.get('fit_recall'), '.3f')}), their initial positions {_f(rep.get('init_rms_cam_m'), '.3f', ' m')} "
+        f"(recall {_f(rep.get('init_recall'), '.3f')})"),
+        (f"camera position error RMS {_f(rep['camera_rms_m'], '.3f', ' m')}, last frame "
+        f"{_f(rep['camera_final_m'], '.3f', ' m')}"),
+    ])

@@ -1,0 +1,155 @@
+"""``permo eval capture``: scoring a captured scene against a synthetic clip's ground truth.
+
+The scoring tests build scenes from the clip's own ground truth (so the right answer is known) and
+then break them in one way at a time; the slow test runs the real capture on the clip.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from perceive.geometry import invert_T, make_T, rot_z
+from perceive.types import Track, TrafficScene
+from scenes.eval_capture import load_clip_truth, score_capture
+from tracking.scenario import box_mesh
+
+BIN = Path(sys.executable).parent
+
+
+@pytest.fixture(scope="module")
+def clip(tmp_path_factory):
+    from perceive.synth.dataset import camera_rig
+    from perceive.synth.video import VideoConfig, make_clip
+
+    out = tmp_path_factory.mktemp("clip")
+    make_clip(out, VideoConfig(camera_rig("kitti"), seed=4, frames=8, fps=10.0, ego_motion=True), workers=1)
+    return out
+
+
+@pytest.fixture(scope="module")
+def truth(clip):
+    return load_clip_truth(clip)
+
+
+def scene_from_truth(truth, B, drift=None, shift=(0.0, 0.0, 0.0), swap_after=None) -> TrafficScene:
+    """A scene whose tracks are the true vehicles, expressed in the world ``B @ gt_world`` (any rigid
+    frame: a capture's world is not the simulator's). ``drift(f)`` (3,) moves the camera and every
+    vehicle of frame f alike (what a wrong ego-motion does); ``shift`` moves every vehicle (a wrong
+    fit); ``swap_after`` swaps the IDs of the first two tracks from that frame on (an ID switch)."""
+    frames = sorted(truth.vehicles)
+    off = {f: np.zeros(3) if drift is None else np.asarray(drift(f), float) for f in frames}
+    per: dict[int, list] = {}
+    for f in frames:
+        for v in truth.vehicles[f]:
+            per.setdefault(v.row.track_id, []).append((f, v.world_xyz + off[f] + shift))
+    ids = sorted(per)
+    if swap_after is not None:
+        a, b = ids[0], ids[1]
+        pa = {f: p for f, p in per[a]}
+        pb = {f: p for f, p in per[b]}
+        per[a] = [(f, pa[f] if f < swap_after else pb[f]) for f in sorted(pa) if f < swap_after or f in pb]
+        per[b] = [(f, pb[f] if f < swap_after else pa[f]) for f in sorted(pb) if f < swap_after or f in pa]
+    tracks = []
+    for tid in ids:
+        fr = np.array([f for f, _ in per[tid]])
+        xyz = np.array([B[:3, :3] @ p + B[:3, 3] for _, p in per[tid]])
+        q = np.tile([0.0, 0.0, 0.0, 1.0], (len(fr), 1))
+        tracks.append(Track(track_id=tid + 1, frame_indices=fr, times_s=fr / 10.0, translations=xyz,
+                            quaternions_xyzw=q, observed=np.ones(len(fr), bool), vehicle_type="suv",
+                            shape_coeffs=np.zeros(0), dimensions_lwh=np.array([4.4, 1.8, 1.5]),
+                            mesh=box_mesh(None), texture=None, confidence=1.0))
+    poses = []
+    for f in frames:
+        T = truth.T_world_from_cam[f].copy()
+        T[:3, 3] += off[f]
+        poses.append(B @ T)
+    return TrafficScene(fps=10.0, frame_indices=np.array(frames), camera=truth.camera,
+                        T_world_from_cam=np.stack(poses), tracks=tracks)
+
+
+# A capture's world: ground below its first camera centre, X forward (any rigid transform will do).
+B_CAPTURE = make_T(rot_z(0.7), [-3.0, 12.0, -1.65])
+
+
+def test_clip_truth_has_evaluated_and_ignored_vehicles(truth):
+    care = [v for vs in truth.vehicles.values() for v in vs if v.care]
+    ignored = [v for vs in truth.vehicles.values() for v in vs if not v.care]
+    assert care and ignored  # the clip has vehicles farther than 30 m, which are ignore regions
+    assert all(np.hypot(v.row.location[0], v.row.location[2]) <= 30.0 for v in care)
+    # the world positions agree with the camera-frame rows through the true camera poses
+    f, vs = next(iter(truth.vehicles.items()))
+    T_cw = invert_T(truth.T_world_from_cam[f])
+    for v in vs:
+        loc = T_cw[:3, :3] @ v.world_xyz + T_cw[:3, 3]
+        np.testing.assert_allclose(loc, v.row.location, atol=1e-3)
+
+
+def test_the_truth_itself_scores_perfectly_in_any_world_frame(truth):
+    rep = score_capture(truth, scene_from_truth(truth, B_CAPTURE))
+    assert rep["mota"] == pytest.approx(1.0) and rep["idf1"] == pytest.approx(1.0)
+    assert rep["hota"] > 0.99 and rep["num_false_positives"] == 0 and rep["num_switches"] == 0
+    assert rep["traj_rms_world_m"] < 1e-3 and rep["traj_rms_cam_m"] < 1e-3 and rep["camera_rms_m"] < 1e-6
+    assert rep["pred_rows_ignored"] > 0  # the far vehicles were predicted too, and dropped, not counted
+    assert rep["traj_count"] == rep["num_gt"]
+
+
+def test_a_position_error_costs_matches_and_shows_in_the_trajectory_error(truth):
+    small = score_capture(truth, scene_from_truth(truth, B_CAPTURE, shift=(0.0, 0.8, 0.0)))
+    assert small["mota"] == pytest.approx(1.0)  # 0.8 m is inside the 2 m match distance
+    assert small["traj_rms_world_m"] == pytest.approx(0.8, abs=1e-3)
+    far = score_capture(truth, scene_from_truth(truth, B_CAPTURE, shift=(0.0, 3.0, 0.0)))
+    assert far["mota"] < 0.0 and far["num_misses"] == far["num_gt"] and far["traj_count"] == 0
+
+
+def test_an_id_switch_lowers_idf1(truth):
+    rep = score_capture(truth, scene_from_truth(truth, B_CAPTURE, swap_after=4))
+    ok = score_capture(truth, scene_from_truth(truth, B_CAPTURE))
+    assert rep["num_switches"] >= 1 or rep["idf1"] < ok["idf1"]
+    assert rep["idf1"] < ok["idf1"] and rep["hota"] < ok["hota"]
+
+
+def test_ego_motion_drift_shows_in_the_world_error_only(truth):
+    # The camera and everything it sees drift together, 0.2 m per frame sideways after frame 0:
+    # each frame's camera-frame rows are right, the world trajectory is not.
+    def drift(f):
+        return (0.0, 0.2 * f, 0.0)
+
+    rep = score_capture(truth, scene_from_truth(truth, B_CAPTURE, drift=drift))
+    assert rep["mota"] == pytest.approx(1.0) and rep["traj_rms_cam_m"] < 1e-3
+    frames = sorted(truth.vehicles)
+    want_cam = np.sqrt(np.mean([(0.2 * f) ** 2 for f in frames]))
+    assert rep["camera_rms_m"] == pytest.approx(want_cam, rel=1e-3)
+    assert rep["camera_final_m"] == pytest.approx(0.2 * frames[-1], rel=1e-3)
+    assert 0.1 < rep["traj_rms_world_m"] <= 0.2 * frames[-1] + 1e-6
+
+
+def test_eval_capture_bad_input_is_one_line_and_status_2(tmp_path):
+    r = subprocess.run([str(BIN / "permo"), "eval", "capture", "--clip", str(tmp_path)], check=False,
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "not a `permo synth video` clip" in r.stderr and len(r.stderr.splitlines()) == 1
+    r = subprocess.run([str(BIN / "permo"), "eval", "capture"], check=False, capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 2 and "--clip" in r.stderr
+
+
+@pytest.mark.slow
+def test_eval_capture_runs_the_whole_capture(clip, tmp_path):
+    """gt boxes on the 8-frame moving-camera clip, the whole pipeline: the bounds sit below what was
+    measured and far above what a broken capture scores (see the scoring tests above)."""
+    out = tmp_path / "r.json"
+    r = subprocess.run([str(BIN / "permo"), "eval", "capture", "--clip", str(clip), "--detector", "gt",
+                        "--camera-motion", "estimate", "--json", "--out", str(out), "-q"],
+                       check=False, capture_output=True, text=True, timeout=900)
+    assert r.returncode == 0, r.stderr[-2000:]
+    rep = json.loads(r.stdout)
+    assert rep == json.loads(out.read_text())
+    assert rep["frames"] == 8 and rep["num_gt"] > 0
+    assert rep["mota"] >= 0.5 and rep["idf1"] >= 0.6, rep
+    assert rep["traj_rms_world_m"] is not None and rep["traj_rms_world_m"] < 2.0, rep
+    assert rep["fit_recall"] > 0.5 and rep["camera_rms_m"] < 1.0, rep
