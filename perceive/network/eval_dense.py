@@ -69,7 +69,10 @@ def run(args: argparse.Namespace) -> int:
         part_pred = np.zeros(s.part.shape, np.int64)
         uv_pred = np.full(s.uv.shape, np.nan, np.float32)
         preds[stem] = []
-        for v, d, lp in zip(vehicles, dense, learned.predict_many(dense, cam)):
+        lps = learned.predict_many(dense, cam)
+        # Paint nearest first (by the learned depth) so overlaps go to the front vehicle, as in the labels.
+        order = np.argsort([lp[2] if lp is not None else np.inf for lp in lps], kind="stable")
+        for v, d, lp in ((vehicles[i], dense[i], lps[i]) for i in order):
             n_boxes += 1
             m = np.zeros(s.part.shape, bool)
             cells = d.image_cells(cam.height, cam.width)
@@ -78,7 +81,6 @@ def run(args: argparse.Namespace) -> int:
                 m[rs, cs] = d.mask[rows[:, None], cols[None, :]]
                 pp = d.part[rows[:, None], cols[None, :]]
                 reg = part_pred[rs, cs]
-                # Nearer vehicles (larger boxes first would be better; keep the first writer) win overlaps.
                 free = (reg == 0) & (pp > 0)
                 reg[free] = pp[free]
                 uvr = uv_pred[rs, cs]
