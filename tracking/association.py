@@ -35,12 +35,33 @@ def gate_radius(position_std: np.ndarray, cfg: TrackerConfig) -> np.ndarray:
     return np.clip(r, cfg.gate_min_m, cfg.gate_max_m)
 
 
-def association_cost(track_xy: np.ndarray, radius: np.ndarray, obs_xy: np.ndarray,
+def gated_distance(track_xy: np.ndarray, track_cov: np.ndarray, obs_xy: np.ndarray, obs_cov: np.ndarray,
+                   cfg: TrackerConfig) -> np.ndarray:
+    """(N, M) BEV distance of each track-observation pair in units of its gate (1 on the gate's edge).
+
+    The gate is the ellipse of the innovation covariance S = P_xy (track, (N, 2, 2)) + R_xy
+    (observation, (M, 2, 2)) scaled by ``cfg.gate_sigma``, each semi-axis clipped to
+    [``gate_min_m``, ``gate_max_m``]: a far vehicle, whose monocular depth is uncertain, may jump
+    farther along the line of sight than across it. With isotropic covariances this is the
+    distance divided by :func:`gate_radius`.
+    """
+    track_xy = np.asarray(track_xy, dtype=np.float64).reshape(-1, 2)
+    obs_xy = np.asarray(obs_xy, dtype=np.float64).reshape(-1, 2)
+    S = np.asarray(track_cov, dtype=np.float64)[:, None] + np.asarray(obs_cov, dtype=np.float64)[None, :]
+    lam, vec = np.linalg.eigh(S)  # (N, M, 2), (N, M, 2, 2): columns are the axes
+    radius = np.clip(cfg.gate_sigma * np.sqrt(np.maximum(lam, 0.0)), cfg.gate_min_m, cfg.gate_max_m)
+    y = obs_xy[None, :, :] - track_xy[:, None, :]
+    proj = np.einsum("nmij,nmi->nmj", vec, y)
+    return np.sqrt(np.sum((proj / radius) ** 2, axis=-1))
+
+
+def association_cost(track_xy: np.ndarray, radius: np.ndarray | None, obs_xy: np.ndarray,
                      track_boxes: list[np.ndarray | None] | None, obs_boxes: list[np.ndarray | None] | None,
-                     cfg: TrackerConfig) -> np.ndarray:
+                     cfg: TrackerConfig, gated: np.ndarray | None = None) -> np.ndarray:
     """(N, M) cost of pairing track i (predicted BEV centre ``track_xy[i]``) with observation j.
 
-    3D term: BEV centre distance divided by the track's gating radius (0..1 inside the gate);
+    3D term: BEV centre distance divided by the track's gating radius (0..1 inside the gate), or
+    ``gated`` (N, M) from :func:`gated_distance` when given (then ``radius`` is unused);
     2D term: 1 - IoU, only where both the track's (previous-frame) box and the observation's box are
     known. The terms are averaged with ``cfg.weight_3d`` and ``cfg.weight_2d``; pairs farther than
     the radius cost :data:`INFEASIBLE`.
@@ -48,8 +69,11 @@ def association_cost(track_xy: np.ndarray, radius: np.ndarray, obs_xy: np.ndarra
     track_xy = np.asarray(track_xy, dtype=np.float64).reshape(-1, 2)
     obs_xy = np.asarray(obs_xy, dtype=np.float64).reshape(-1, 2)
     n, m = len(track_xy), len(obs_xy)
-    d = np.linalg.norm(track_xy[:, None, :] - obs_xy[None, :, :], axis=2)
-    c3 = d / np.asarray(radius, dtype=np.float64).reshape(-1, 1)
+    if gated is not None:
+        c3 = np.asarray(gated, dtype=np.float64).reshape(n, m)
+    else:
+        d = np.linalg.norm(track_xy[:, None, :] - obs_xy[None, :, :], axis=2)
+        c3 = d / np.asarray(radius, dtype=np.float64).reshape(-1, 1)
     cost = c3.copy()
     if track_boxes is not None and obs_boxes is not None and cfg.weight_2d > 0 and n and m:
         ti = [i for i, b in enumerate(track_boxes) if b is not None]

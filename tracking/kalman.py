@@ -56,17 +56,34 @@ def process_noise(dt: float, cfg: TrackerConfig) -> np.ndarray:
     return Q
 
 
-def measurement_noise(cfg: TrackerConfig) -> np.ndarray:
-    """(4, 4) measurement noise."""
-    return np.diag([cfg.meas_pos_std ** 2, cfg.meas_pos_std ** 2, cfg.meas_z_std ** 2, cfg.meas_yaw_std ** 2])
+def measurement_noise(cfg: TrackerConfig, position: np.ndarray | None = None,
+                      camera_xyz: np.ndarray | None = None) -> np.ndarray:
+    """(4, 4) measurement noise. With the measured ``position`` and the ``camera_xyz`` that saw it,
+    the X-Y block is an ellipse along the (BEV) line of sight: std hypot(meas_pos_std,
+    meas_range_frac * range) along it, hypot(meas_pos_std, meas_lateral_frac * range) across;
+    otherwise it is isotropic with ``meas_pos_std``."""
+    R = np.diag([cfg.meas_pos_std ** 2, cfg.meas_pos_std ** 2, cfg.meas_z_std ** 2, cfg.meas_yaw_std ** 2])
+    if position is None or camera_xyz is None:
+        return R
+    d = np.asarray(position, dtype=np.float64)[:2] - np.asarray(camera_xyz, dtype=np.float64)[:2]
+    r = float(np.hypot(d[0], d[1]))
+    if r < 1e-6:
+        return R
+    u = d / r
+    s_along = cfg.meas_pos_std ** 2 + (cfg.meas_range_frac * r) ** 2
+    s_across = cfg.meas_pos_std ** 2 + (cfg.meas_lateral_frac * r) ** 2
+    v = np.array([-u[1], u[0]])
+    R[:2, :2] = s_along * np.outer(u, u) + s_across * np.outer(v, v)
+    return R
 
 
-def initial_state(z: np.ndarray, cfg: TrackerConfig) -> tuple[np.ndarray, np.ndarray]:
-    """State and covariance of a new track from its first measurement ``z`` = (x, y, z, yaw)."""
+def initial_state(z: np.ndarray, cfg: TrackerConfig, R: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """State and covariance of a new track from its first measurement ``z`` = (x, y, z, yaw) with
+    noise ``R`` (default :func:`measurement_noise` of ``cfg``)."""
     x = np.zeros(DIM_X)
     x[:DIM_Z] = z
     P = np.zeros((DIM_X, DIM_X))
-    P[:DIM_Z, :DIM_Z] = measurement_noise(cfg)
+    P[:DIM_Z, :DIM_Z] = measurement_noise(cfg) if R is None else R
     P[4, 4] = P[5, 5] = cfg.init_speed_std ** 2
     P[6, 6] = (0.1 * cfg.init_speed_std) ** 2
     P[7, 7] = cfg.init_yaw_rate_std ** 2
@@ -91,11 +108,13 @@ class UpdateResult:
     """(4,) measurement minus prediction (after the yaw correction)."""
 
 
-def update(x: np.ndarray, P: np.ndarray, z: np.ndarray, cfg: TrackerConfig) -> UpdateResult:
-    """Posterior after the measurement ``z`` = (x, y, z, yaw), with the orientation correction."""
+def update(x: np.ndarray, P: np.ndarray, z: np.ndarray, cfg: TrackerConfig, R: np.ndarray | None = None
+           ) -> UpdateResult:
+    """Posterior after the measurement ``z`` = (x, y, z, yaw) with noise ``R`` (default
+    :func:`measurement_noise` of ``cfg``), with the orientation correction."""
     z = np.asarray(z, dtype=np.float64).copy()
     z[3], flipped = correct_yaw(z[3], x[3])
-    R = measurement_noise(cfg)
+    R = measurement_noise(cfg) if R is None else R
     y = z - H @ x
     S = H @ P @ H.T + R
     K = np.linalg.solve(S, H @ P).T  # P H^T S^-1 (S symmetric)

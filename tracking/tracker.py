@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from tracking import kalman
-from tracking.association import assign, association_cost, gate_radius
+from tracking.association import assign, association_cost, gated_distance
 from tracking.config import DEFAULT, TrackerConfig
 from tracking.heading import disagrees_with_motion
 from tracking.types import T_from_xyz_yaw, TrackObservation, TrackState
@@ -87,6 +87,11 @@ def _measurement(obs: TrackObservation) -> np.ndarray:
     return np.array([p[0], p[1], p[2], obs.yaw])
 
 
+def _noise(obs: TrackObservation, cfg: TrackerConfig) -> np.ndarray:
+    """(4, 4) measurement noise of one observation (range-dependent where its camera is known)."""
+    return kalman.measurement_noise(cfg, obs.position, obs.camera_xyz)
+
+
 class Tracker:
     """World-frame multi-vehicle tracker; see the module docstring."""
 
@@ -143,18 +148,21 @@ class Tracker:
 
         # 2. associate: confirmed tracks first, then tentative ones with what is left
         obs_idx = [j for j, o in enumerate(observations) if o.confidence >= cfg.min_confidence]
+        noise = {j: _noise(observations[j], cfg) for j in obs_idx}
         matched: dict[int, int] = {}  # record position in live -> observation index
         remaining = list(obs_idx)
         for group in ([i for i, r in enumerate(live) if r.confirmed], [i for i, r in enumerate(live) if not r.confirmed]):
             if not group or not remaining:
                 continue
             tr = [live[i] for i in group]
+            track_xy = np.array([r.x[:2] for r in tr])
+            obs_xy = np.array([observations[j].position[:2] for j in remaining])
+            gated = gated_distance(track_xy, np.array([r.P[:2, :2] for r in tr]), obs_xy,
+                                   np.array([noise[j][:2, :2] for j in remaining]), cfg)
             cost = association_cost(
-                np.array([r.x[:2] for r in tr]),
-                gate_radius(np.array([kalman.bev_position_std(r.P, cfg) for r in tr]), cfg),
-                np.array([observations[j].position[:2] for j in remaining]),
+                track_xy, None, obs_xy,
                 [r.last_box if r.last_box_frame == self._prev_frame(r) else None for r in tr],
-                [observations[j].box_xyxy for j in remaining], cfg)
+                [observations[j].box_xyxy for j in remaining], cfg, gated=gated)
             a = assign(cost)
             for ti, oj in a.matches:
                 matched[group[ti]] = remaining[oj]
@@ -167,7 +175,7 @@ class Tracker:
             if i in matched:
                 j = matched[i]
                 obs = observations[j]
-                res = kalman.update(r.x, r.P, _measurement(obs), cfg)
+                res = kalman.update(r.x, r.P, _measurement(obs), cfg, noise[j])
                 r.x, r.P = res.x, res.P
                 step.x_post, step.P_post, step.observation, step.observation_index = res.x, res.P, obs, j
                 step.flipped = res.flipped
@@ -184,7 +192,7 @@ class Tracker:
         # 4. birth of tentative tracks
         for j in remaining:
             obs = observations[j]
-            x, P = kalman.initial_state(_measurement(obs), cfg)
+            x, P = kalman.initial_state(_measurement(obs), cfg, noise[j])
             r = TrackRecord(key=self._next_key, x=x, P=P, time_s=float(time_s))
             self._next_key += 1
             if obs.box_xyxy is not None:

@@ -49,11 +49,14 @@ class TrackObservation:
     """This frame's texture of the vehicle, or None."""
     payload: int | None = None
     """Free index for the caller (e.g. the position of the VehicleFit in its FramePerception)."""
+    camera_xyz: np.ndarray | None = None
+    """(3,) float64 world position of the camera that saw the vehicle, or None. With it the tracker
+    models the position noise as larger along the line of sight (depth) than across it."""
 
     def __post_init__(self) -> None:
         _freeze_fields(self, {"T_world_from_vehicle": np.float64, "box_xyxy": np.float32,
                               "shape_coeffs": np.float32, "dimensions_lwh": np.float32,
-                              "type_probs": np.float32})
+                              "type_probs": np.float32, "camera_xyz": np.float64})
         if self.T_world_from_vehicle.shape != (4, 4):
             raise ValueError("T_world_from_vehicle must be 4x4")
         if self.vehicle_type is not None and self.vehicle_type not in VEHICLE_TYPES:
@@ -120,5 +123,5 @@ def observations_from_perception(fp: FramePerception, T_world_from_cam: np.ndarr
             T_world_from_vehicle=T_wc @ fit.T_cam_from_vehicle, confidence=fit.confidence,
             box_xyxy=None if fit.detection is None else fit.detection.box_xyxy,
             shape_coeffs=fit.shape_coeffs, dimensions_lwh=fit.dimensions_lwh,
-            vehicle_type=fit.vehicle_type, texture=tv.texture, payload=i))
+            vehicle_type=fit.vehicle_type, texture=tv.texture, payload=i, camera_xyz=T_wc[:3, 3]))
     return out
