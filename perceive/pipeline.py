@@ -13,7 +13,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from perceive.fitting.config import PRESETS as FIT_PRESETS
-from perceive.fitting.fit import FitPrior, Fitter, ground_plane_in_camera
+from perceive.fitting.fit import FitPrior, Fitter
+from perceive.fitting.ground import ground_plane, position_on_ground
 from perceive.dense_maps import instance_map_from_dense
 from perceive.log import get_logger
 from perceive.types import DenseCorrespondence, Frame, FramePerception, TexturedVehicle
@@ -37,6 +38,8 @@ class PerceiveConfig:
     """Camera height over flat ground for the ground-plane prior and initial depth; None: no prior."""
     camera_pitch_rad: float = 0.0
     """Camera pitch down from horizontal, radians."""
+    camera_roll_rad: float = 0.0
+    """Camera roll about its optical axis, radians (convention of perceive.fitting.ground)."""
     min_box_px: float = 12.0
     """Boxes smaller than this (height) are not reconstructed."""
     min_mask_cells: int = 40
@@ -57,6 +60,10 @@ class FrameResult:
     """Dense results of the reconstructed vehicles, in the order of perception.vehicles."""
     timings_ms: dict[str, float] = field(default_factory=dict)
     """Per-stage wall time of this frame, milliseconds."""
+
+
+CONFIG_GROUND = object()
+"""Sentinel of :meth:`Perceiver.perceive`'s ``ground``: the plane of the configured camera height."""
 
 
 class Perceiver:
@@ -82,14 +89,16 @@ class Perceiver:
             except ImportError:
                 log.warning("texture extraction is not available in this build; vehicles stay untextured")
 
-    def perceive(self, frame: Frame, priors: list[FitPrior | None] | None = None,
-                 T_world_from_cam: np.ndarray | None = None, frame_id: str | None = None) -> FrameResult:
-        """Perceive one frame; ``frame_id`` names its label file for the gt detector (default: the
-        zero-padded frame index, KITTI style)."""
-        import dataclasses
+    def ground_plane(self) -> tuple[np.ndarray, float] | None:
+        """The configured ground plane (n, d) in the camera frame, or None (no camera height)."""
+        c = self.cfg
+        return (None if c.camera_height_m is None
+                else ground_plane(c.camera_height_m, c.camera_pitch_rad, c.camera_roll_rad))
 
-        from perceive.network.position import geometric_position
-
+    def detect_dense(self, frame: Frame, frame_id: str | None = None
+                     ) -> tuple[list[DenseCorrespondence], dict[str, float]]:
+        """Detections and their dense results (the frame-only, ground-independent part of
+        :meth:`perceive`); ``frame_id`` names the gt detector's label file."""
         times = {}
         t0 = time.perf_counter()
         # frame_id names the label file of the gt backend (KITTI style: 000042.txt for frame 42).
@@ -99,23 +108,42 @@ class Perceiver:
         t0 = time.perf_counter()
         dense = self.dense_head.predict(np.asarray(frame.image), dets)
         dense = [d for d in dense if int(d.mask.sum()) >= self.cfg.min_mask_cells]
+        times["dense"] = (time.perf_counter() - t0) * 1e3
+        return dense, times
+
+    def fit_dense(self, frame: Frame, dense: list[DenseCorrespondence], ground=CONFIG_GROUND,
+                  priors: list[FitPrior | None] | None = None, texture: bool | None = None,
+                  T_world_from_cam: np.ndarray | None = None, times: dict[str, float] | None = None) -> FrameResult:
+        """Initial positions, pose/shape fits and (optionally) textures of a frame's dense results.
+
+        ``ground``: the plane (n, d) for the fitting's ground prior and the initial depths, None for
+        no ground prior (the vehicles' size priors alone set their distance), or the configured one.
+        ``texture``: None follows the configuration. ``priors``: one per dense result (or None)."""
+        import dataclasses
+
+        from perceive.network.position import geometric_position
+
+        times = dict(times or {})
+        plane = self.ground_plane() if ground is CONFIG_GROUND else ground
+        t0 = time.perf_counter()
         cam = frame.camera
         with_pos = []
         for d in dense:
             ti = int(np.argmax(d.type_probs))
-            pos = geometric_position(d, cam, float(self._type_heights[ti]), self.cfg.camera_height_m)
+            pos = position_on_ground(d, cam, plane) if plane is not None else None
+            if pos is None:
+                pos = geometric_position(d, cam, float(self._type_heights[ti]), None)
             with_pos.append(dataclasses.replace(d, position_cam=pos))
         dense = with_pos
-        times["dense"] = (time.perf_counter() - t0) * 1e3
+        times["dense"] = times.get("dense", 0.0) + (time.perf_counter() - t0) * 1e3
         t0 = time.perf_counter()
-        ground = (ground_plane_in_camera(self.cfg.camera_height_m, self.cfg.camera_pitch_rad)
-                  if self.cfg.camera_height_m is not None else None)
-        fits = self.fitter.fit_frame(dense, cam, ground=ground, priors=priors)
+        fits = self.fitter.fit_frame(dense, cam, ground=plane, priors=priors)
         kept = [(f, d) for f, d in zip(fits, dense) if f is not None]
         times["fit"] = (time.perf_counter() - t0) * 1e3
         t0 = time.perf_counter()
         textures = [None] * len(kept)
-        if self.texturer is not None and kept:
+        do_texture = self.texturer is not None and (texture is None or texture)
+        if do_texture and kept:
             textures = self.texturer(np.asarray(frame.image), cam, [f for f, _ in kept],
                                      instance_map=instance_map_from_dense([d for _, d in kept], cam))
         times["texture"] = (time.perf_counter() - t0) * 1e3
@@ -123,3 +151,12 @@ class Perceiver:
         fp = FramePerception(frame_index=frame.index, time_s=frame.time_s, camera=cam, vehicles=vehicles,
                              T_world_from_cam=T_world_from_cam)
         return FrameResult(perception=fp, dense=tuple(d for _, d in kept), timings_ms=times)
+
+    def perceive(self, frame: Frame, priors: list[FitPrior | None] | None = None,
+                 T_world_from_cam: np.ndarray | None = None, frame_id: str | None = None,
+                 ground=CONFIG_GROUND, texture: bool | None = None) -> FrameResult:
+        """Perceive one frame; ``frame_id`` names its label file for the gt detector (default: the
+        zero-padded frame index, KITTI style). ``priors`` must match the frame's dense results one
+        to one, so a caller with per-vehicle priors uses :meth:`detect_dense` and :meth:`fit_dense`."""
+        dense, times = self.detect_dense(frame, frame_id)
+        return self.fit_dense(frame, dense, ground, priors, texture, T_world_from_cam, times)

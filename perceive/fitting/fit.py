@@ -28,10 +28,15 @@ class FitPrior:
 
 def ground_plane_in_camera(camera_height_m: float, pitch_rad: float = 0.0) -> tuple[np.ndarray, float]:
     """Ground plane (n, d), n . X + d = 0 in the camera frame, for a camera ``camera_height_m`` above
-    flat ground and pitched down by ``pitch_rad`` (n points up, i.e. towards camera -y)."""
-    n = np.array([0.0, -np.cos(pitch_rad), np.sin(pitch_rad)])
+    flat ground and pitched down by ``pitch_rad`` (n points up, i.e. towards camera -y).
+
+    Same convention as :func:`ground_plane_from_pose` of ``static_camera_pose(h, pitch)``: a camera
+    pitched down sees the up normal tilted towards it (negative z). (Before, the z sign was flipped,
+    so a pitched camera's ground prior tilted the wrong way.)"""
+    from perceive.fitting.ground import ground_plane
+
     # Points on the ground satisfy n . X = -h, since the camera centre is h above the plane.
-    return n, float(camera_height_m)
+    return ground_plane(camera_height_m, pitch_rad)
 
 
 def ground_plane_from_pose(T_world_from_cam: np.ndarray, ground_z: float = 0.0) -> tuple[np.ndarray, float]:
@@ -84,7 +89,9 @@ class Fitter:
         position = dense.position_cam if cfg.use_position else None
         if prior is not None and position is None:
             position = prior.T_cam_from_vehicle[:3, 3]
-        init = pnp_init(X0, corr.pixels, cam, diag, cfg.ransac_reproj_frac, cfg.ransac_iters, position)
+        init = pnp_init(X0, corr.pixels, cam, diag, cfg.ransac_reproj_frac, cfg.ransac_iters, position,
+                        prior_T=None if prior is None or not cfg.use_prior_pose else prior.T_cam_from_vehicle,
+                        prior_margin=cfg.prior_margin)
         if init is None:
             return None
         R, t, s = init.R, init.t, s0
