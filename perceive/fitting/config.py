@@ -50,6 +50,11 @@ class FitConfig:
     """Soft z-buffer temperature (normalised depth)."""
     ground_weight: float = 1.0
     """Weight of the ground-plane prior when a ground plane is given."""
+    use_prior_pose: bool = True
+    """With an external pose prior (a track's prediction), also start PnP refinement from its whole
+    pose (rotation included) and keep it when it explains the correspondences about as well."""
+    prior_margin: float = 0.25
+    """How much worse (relative median error, and inlier count) the prior's pose may be and still win."""
 
 
 PRESETS: dict[str, FitConfig] = {

@@ -35,12 +35,18 @@ def _reproj(R: np.ndarray, t: np.ndarray, X: np.ndarray, px: np.ndarray, K: np.n
 
 
 def pnp_init(X: np.ndarray, pixels: np.ndarray, cam: CameraIntrinsics, box_diag: float, reproj_frac: float,
-             iterations: int, position: np.ndarray | None = None, seed: int = 0) -> PoseInit | None:
+             iterations: int, position: np.ndarray | None = None, seed: int = 0,
+             prior_T: np.ndarray | None = None, prior_margin: float = 0.25) -> PoseInit | None:
     """PnP-RANSAC on (N, 3) model points and (N, 2) pixels; None when no pose explains them.
 
     With ``position`` (C), LM refinement also starts from that translation, and the better of the
     two refined poses (lower median inlier error) is kept: the predicted position resolves the
     depth/size ambiguity of a far, small vehicle without ever making a good PnP worse.
+
+    With ``prior_T`` (a track's predicted pose, camera <- vehicle), LM also starts from that whole
+    pose, and it is kept whenever its median error is within ``prior_margin`` (relative) of the best
+    other candidate: where the correspondences cannot tell front from back (a symmetric view, a
+    confused UV map) the track's heading decides, instead of whichever way RANSAC happened to go.
     """
     K = cam.K
     X = np.ascontiguousarray(X, np.float64)
@@ -70,4 +76,36 @@ def pnp_init(X: np.ndarray, pixels: np.ndarray, cam: CameraIntrinsics, box_diag:
         if best is None or med < best.median_px:
             err = _reproj(R, t, X, px, K)
             best = PoseInit(R=R, t=t, inliers=err <= thr, median_px=med)
+    if prior_T is not None and np.all(np.isfinite(prior_T)) and prior_T[2, 3] > 0:
+        cand = _refine_from(X, px, K, prior_T[:3, :3], prior_T[:3, 3], thr)
+        if cand is not None:
+            # Compare like with like: both on their own inliers, and the prior's pose must explain
+            # about as many points as the best hypothesis.
+            if best is None or (cand.median_px <= (1.0 + prior_margin) * best.median_px
+                                and cand.inliers.sum() >= (1.0 - prior_margin) * best.inliers.sum()):
+                best = cand
     return best
+
+
+def _refine_from(X: np.ndarray, px: np.ndarray, K: np.ndarray, R0: np.ndarray, t0: np.ndarray, thr: float,
+                 rounds: int = 3) -> PoseInit | None:
+    """Robust LM refinement from a given pose: its own inliers (first with a loose threshold, since
+    a predicted pose is off by a few pixels) are refined on, re-selected, refined again. RANSAC's
+    inliers cannot be used: they belong to RANSAC's hypothesis and may exclude exactly the points
+    that support this pose."""
+    rv = cv2.Rodrigues(np.ascontiguousarray(R0, np.float64))[0]
+    tv = np.asarray(t0, np.float64).reshape(3, 1).copy()
+    R, t = cv2.Rodrigues(rv)[0], tv.ravel()
+    inl = _reproj(R, t, X, px, K) <= 4.0 * thr
+    for _ in range(rounds):
+        if inl.sum() < 6:
+            return None
+        rv, tv = cv2.solvePnPRefineLM(X[inl], px[inl], K, None, rv, tv)
+        R, t = cv2.Rodrigues(rv)[0], tv.ravel()
+        if t[2] <= 0:
+            return None
+        err = _reproj(R, t, X, px, K)
+        inl = err <= thr
+    if inl.sum() < 6:
+        return None
+    return PoseInit(R=R, t=t, inliers=inl, median_px=float(np.median(err[inl])))
