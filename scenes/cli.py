@@ -24,6 +24,7 @@ PERMO_SUBCOMMANDS: tuple[str, ...] = (
     "perceive.detect.detect_cli",
     "perceive.synth.synth_cli",
     "perceive.bench_cli",
+    "scenes.bench_capture",  # attaches `permo bench capture`; must follow perceive.bench_cli
     "perceive.network.train_cli",
     "perceive.network.train_position_cli",
     "perceive.perceive_cli",

@@ -1,0 +1,401 @@
+"""``permo bench capture``: per-stage cost of the whole capture against the number of vehicles, and
+its memory against the length of the video.
+
+The clips are fixed (seed :data:`BENCH_SEED`, KITTI camera 1242x375, static camera): the road,
+light and background of that seed's ``permo synth video`` clip (two lanes each way, parking strips),
+with its traffic replaced by N vehicles in slots from 10 m ahead spread over the lanes (nearest first, so the 5 vehicles of N=5 are among the 10 of N=10), driving slowly (1-2 m/s) so
+that they stay in view for the whole clip, or parked. Each clip is rendered once into
+``~/.cache/permo-capture/bench`` (``$PERMO_CACHE``), keyed by its parameters; only the frames (PNG,
+lossless, read one at a time) and the KITTI ``label_2`` boxes (for ``--detector gt``) are kept.
+
+Every measurement runs in a fresh process (peak memory is the process's peak RSS, which includes the
+models), ``--repeat`` times; the table shows medians over the runs of each run's per-frame median.
+The memory check streams a long video without holding frames: the bench clip is played forwards
+and backwards (frame k of the stream is clip frame k mod 2L read forwards, then backwards), frame
+by frame, so positions stay continuous and the tracker sees a stream as long as asked for.
+
+Registration keeps the data flow one way: ``permo bench`` belongs to ``perceive/bench_cli.py``,
+which must not import scenes; ``scenes/cli.py`` lists this module after ``perceive.bench_cli`` and
+:func:`add_parser` attaches ``capture`` to the existing ``permo bench``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from perceive.cli_common import add_verbosity_args
+from perceive.errors import InputError
+from perceive.log import get_logger
+
+log = get_logger(__name__)
+
+BENCH_SEED = 5
+"""Road with two lanes each way and parking on both sides, daylight."""
+BENCH_FRAMES = 100
+"""Frames rendered per bench clip (longer streams loop over them)."""
+FPS = 10.0
+STAGES = ("detect", "dense", "fit", "texture", "ego_motion", "track", "frame")
+
+
+# --------------------------------------------------------------------------------------------
+# The fixed clips
+# --------------------------------------------------------------------------------------------
+
+
+def bench_slots(road) -> list[tuple[float, float, float, float, bool]]:
+    """(x0, y, yaw, speed, parked) of every slot, nearest first: rows 10, 18, ... m ahead over the
+    road's ego-direction lanes, oncoming lanes and parking strips (staggered by lane so that a
+    vehicle does not stand exactly behind the one in front; oncoming vehicles start 12 m farther,
+    as they come closer during the clip)."""
+    lanes = [(road.lane_center(k), 0.0, 1.5 + 0.5 * k, False) for k in range(road.lanes_ego)]
+    lanes += [(road.lane_center(-(k + 1)), np.pi, 0.8, False) for k in range(road.lanes_oncoming)]
+    if road.parking_right > 0:
+        lanes.append((road.y_right_edge + 1.2, 0.0, 0.0, True))
+    if road.parking_left > 0:
+        lanes.append((road.y_left_edge - 1.2, np.pi, 0.0, True))
+    slots = []
+    for row in range(8):
+        for k, (y, yaw, v, parked) in enumerate(lanes):
+            x = 10.0 + 8.0 * row + 2.0 * k + (12.0 if yaw != 0.0 and not parked else 0.0)
+            slots.append((x, y, yaw, v, parked))
+    return sorted(slots, key=lambda s: (s[0], abs(s[1])))
+
+
+MAX_VEHICLES = 36
+
+
+class BenchWorld:
+    """A :class:`perceive.synth.video.ClipWorld` (road, light, background and rendering of the seed)
+    whose traffic is replaced by N scripted vehicles at constant speed."""
+
+    def __init__(self, model, n_vehicles: int, frames: int = BENCH_FRAMES, seed: int = BENCH_SEED):
+        from perceive.synth.dataset import camera_rig
+        from perceive.synth.sample import sample_rng
+        from perceive.synth.video import Agent, ClipWorld, VideoConfig
+
+        self._world = w = ClipWorld(model, VideoConfig(camera_rig("kitti"), seed, frames, FPS, False))
+        slots = bench_slots(w.road)[:MAX_VEHICLES]
+        if not 1 <= n_vehicles <= len(slots):
+            raise InputError(f"--vehicles must be between 1 and {len(slots)}, got {n_vehicles}")
+        rng = sample_rng(seed, 10**9 + 1)
+        agents, states = [], np.zeros((frames, n_vehicles, 4))
+        t = np.arange(frames) / FPS
+        for k, (x0, y, yaw, v, parked) in enumerate(slots[:n_vehicles]):
+            spec = w.shapes.sample(rng, w.env.night)
+            agents.append(Agent(spec, np.array([[x0, y], [x0 + 1, y]]), x0, y, yaw, v, v, 0.6 * spec.dims[0],
+                                parked=parked))
+            states[:, k] = np.stack([x0 + v * np.cos(yaw) * t, np.full(frames, y), np.full(frames, yaw),
+                                     np.full(frames, v)], 1)
+        w.agents, w.states = agents, states
+        w.red_until = -1.0
+
+    def render(self, f: int):
+        return self._world.render_frame(f)
+
+
+_BW: dict = {}
+
+
+def _init_worker(n: int, frames: int, seed: int, out: str) -> None:
+    import cv2
+
+    from perceive.synth.dataset import default_model_factory
+
+    cv2.setNumThreads(1)
+    _BW.update(world=BenchWorld(default_model_factory(), n, frames, seed), out=Path(out))
+
+
+def _render(f: int) -> int:
+    import cv2
+
+    from perceive.fsio import write_bytes_atomic, write_text_atomic
+    from perceive.synth import kitti_export as kx
+    from perceive.synth.dataset import _png, stem
+    from perceive.synth.sample import kitti_fields
+
+    s = _BW["world"].render(f)
+    out = _BW["out"]
+    cam = s.rig.intrinsics
+    write_text_atomic(out / "label_2" / f"{stem(f)}.txt", kx.label_text([kitti_fields(v, cam) for v in s.vehicles]))
+    write_bytes_atomic(out / "image_2" / f"{stem(f)}.png", _png(cv2.cvtColor(s.rgb, cv2.COLOR_RGB2BGR)))
+    return f
+
+
+def bench_clip(n_vehicles: int, frames: int = BENCH_FRAMES, seed: int = BENCH_SEED, workers: int = 2) -> Path:
+    """The cached bench clip with ``n_vehicles`` (rendered on first use): folder with image_2/ and
+    label_2/, complete when ``done.json`` exists."""
+    from perceive.fsio import ensure_dir, write_text_atomic
+    from perceive.synth.dataset import single_threaded_children, stem
+    from scenes.eval_capture import clip_cache_root
+
+    d = clip_cache_root() / "bench" / f"kitti_n{n_vehicles}_f{frames}_s{seed}"
+    if (d / "done.json").is_file():
+        return d
+    ensure_dir(d)
+    todo = [f for f in range(frames) if not ((d / "image_2" / f"{stem(f)}.png").is_file()
+                                             and (d / "label_2" / f"{stem(f)}.txt").is_file())]
+    log.info("rendering the %d-vehicle bench clip into %s (once, %d frames)", n_vehicles, d, len(todo))
+    if todo:
+        import multiprocessing as mp
+
+        with single_threaded_children(), mp.get_context("spawn").Pool(
+                max(1, min(workers, len(todo))), initializer=_init_worker,
+                initargs=(n_vehicles, frames, seed, str(d))) as pool:
+            for _ in pool.imap_unordered(_render, todo):
+                pass
+    write_text_atomic(d / "done.json", json.dumps({"vehicles": n_vehicles, "frames": frames, "seed": seed,
+                                                  "fps": FPS}) + "\n")
+    return d
+
+
+# --------------------------------------------------------------------------------------------
+# One measurement (in its own process)
+# --------------------------------------------------------------------------------------------
+
+
+class PingPongReader:
+    """A :class:`perceive.frames.FrameReader` look-alike that streams ``length`` frames from a clip's
+    ``image_2`` PNGs by playing it forwards and backwards, decoding one frame at a time (nothing is held)."""
+
+    def __init__(self, clip: Path, length: int):
+        from perceive.frames import FrameReader
+
+        self._inner = FrameReader(Path(clip) / "image_2", folder_fps=FPS)
+        self.info = self._inner.info
+        self.path = self._inner.path
+        self.length = int(length)
+        self.clip_len = len(self._inner)
+
+    def __len__(self) -> int:
+        return self.length
+
+    def source_frame(self, k: int) -> int:
+        """Clip frame shown as stream frame ``k``."""
+        period = 2 * self.clip_len - 2 if self.clip_len > 1 else 1
+        j = k % period
+        return j if j < self.clip_len else period - j
+
+    def __iter__(self):
+        import cv2
+
+        for k in range(self.length):
+            f = self._inner._files[self.source_frame(k)]
+            bgr = cv2.imread(str(f))
+            if bgr is None:
+                raise InputError(f"{f} cannot be decoded")
+            yield k, k / self.info.fps, cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+
+
+def _rss_mb() -> float:
+    """Current resident set size of this process, MiB (Linux /proc; NaN elsewhere)."""
+    try:
+        with open("/proc/self/statm") as f:
+            return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+    except (OSError, ValueError, IndexError):
+        return float("nan")
+
+
+class _RssProbe:
+    """Capture frame hook that samples the RSS (and stores nothing per frame but one float)."""
+
+    def __init__(self) -> None:
+        self.rss: list[float] = []
+        self.fitted: list[int] = []
+
+    def log_frame(self, frame, res, states, T_wc) -> None:
+        self.rss.append(_rss_mb())
+        self.fitted.append(len(res.perception.vehicles))
+
+    def log_tracks(self, scene) -> None:
+        pass
+
+
+def measure(spec: dict) -> dict:
+    """Run one capture as ``spec`` says: vehicles, frames, detector, texture, fit, camera_motion,
+    threads, and optionally clip_frames (length of the rendered clip, default :data:`BENCH_FRAMES`)."""
+    import torch
+
+    from perceive.pipeline import PerceiveConfig
+    from perceive.synth.dataset import camera_rig
+    from scenes.capture import CaptureConfig, capture
+
+    torch.set_num_threads(int(spec.get("threads", 2)))
+    clip = bench_clip(spec["vehicles"], spec.get("clip_frames", BENCH_FRAMES))
+    reader = PingPongReader(clip, spec["frames"])
+    rig = camera_rig("kitti")
+    cam = rig.intrinsics
+    labels = None
+    tmp = None
+    if spec["detector"] == "gt":
+        # The gt detector reads label_2/<frame>.txt: give each stream frame its clip frame's boxes.
+        tmp = tempfile.TemporaryDirectory(prefix="permo-bench-labels-")
+        for k in range(spec["frames"]):
+            src = clip / "label_2" / f"{reader.source_frame(k):06d}.txt"
+            os.symlink(src, Path(tmp.name) / f"{k:06d}.txt")
+        labels = tmp.name
+    pcfg = PerceiveConfig(detector=spec["detector"], fit_preset=spec["fit"], camera_height_m=rig.height_m,
+                          texture=spec["texture"], device="cpu")
+    cfg = CaptureConfig(perceive=pcfg, camera_height_m=rig.height_m, camera_motion=spec["camera_motion"])
+    probe = _RssProbe()
+    t0 = time.perf_counter()
+    try:
+        res = capture(reader, cam, cfg, rerun_logger=probe, labels=labels)
+    finally:
+        if tmp is not None:
+            tmp.cleanup()
+    wall = time.perf_counter() - t0
+    k100 = min(len(probe.rss), 100) - 1
+    return {"spec": spec, "frames": res.frames, "wall_s": wall, "timings_ms": res.timings_ms,
+            "peak_rss_mb": res.peak_rss_mb, "rss_at_frame_100_mb": probe.rss[k100], "rss_last_mb": probe.rss[-1],
+            "fitted_per_frame": float(np.mean(probe.fitted)), "tracks": len(res.scene.tracks)}
+
+
+def run_measurement(spec: dict) -> dict:
+    """:func:`measure` in a fresh Python process (so its peak RSS is its own)."""
+    r = subprocess.run([sys.executable, "-m", "scenes.bench_capture", json.dumps(spec)], check=False, capture_output=True,
+                       text=True)
+    if r.returncode != 0:
+        raise RuntimeError(f"bench run {spec} failed:\n{r.stderr[-3000:]}")
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+# --------------------------------------------------------------------------------------------
+# Command line
+# --------------------------------------------------------------------------------------------
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    """Attach ``capture`` to ``permo bench`` (registered by perceive.bench_cli)."""
+    from tracking.eval_cli import _subparsers_of
+
+    b = sub.choices.get("bench")
+    bsub = _subparsers_of(b) if b is not None else None
+    if bsub is None:
+        raise RuntimeError("scenes.bench_capture must follow perceive.bench_cli in PERMO_SUBCOMMANDS")
+    p = bsub.add_parser(
+        "capture", help="per-stage ms per frame and peak memory of the whole capture, 1-20 vehicles",
+        description=__doc__.split("\n\n")[0] + " Fixed synthetic clips (1242x375, static camera), rendered once "
+                    "into the user cache; each measurement in a fresh process; medians over --repeat runs.")
+    p.add_argument("--vehicles", default="1,5,10,20", metavar="N,N,..", help="vehicle counts (default 1,5,10,20)")
+    p.add_argument("--frames", type=int, default=30, help="frames per timing run (default 30)")
+    p.add_argument("--repeat", type=int, default=3, help="runs per configuration (default 3)")
+    p.add_argument("--detector", default="ssd-mobilenet", choices=("ssd-mobilenet", "gt"))
+    p.add_argument("--fit", default="lm", choices=("A", "A+B", "A+B+C", "lm", "joint", "fast"))
+    p.add_argument("--texture", action="store_true", help="also extract textures (the texture column)")
+    p.add_argument("--camera-motion", default="estimate", choices=("estimate", "static"))
+    p.add_argument("--threads", type=int, default=2, help="torch threads (default 2)")
+    m = p.add_argument_group("memory against video length")
+    m.add_argument("--memory-frames", default="100,1000", metavar="N,N",
+                   help="stream lengths of the memory check (default 100,1000; '' to skip it)")
+    m.add_argument("--memory-vehicles", type=int, default=5, help="vehicles in the memory check (default 5)")
+    m.add_argument("--memory-detector", default="gt", choices=("ssd-mobilenet", "gt"),
+                   help="detector of the memory check (default gt: cheap, so 1000 frames fit in minutes)")
+    p.add_argument("--json", action="store_true", help="print JSON on stdout")
+    p.add_argument("--out", metavar="FILE", help="also write the JSON report to FILE")
+    add_verbosity_args(p)
+    p.set_defaults(func=run)
+
+
+def _ints(text: str, what: str) -> list[int]:
+    try:
+        v = [int(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise InputError(f"{what} must be comma-separated integers, got {text!r}") from None
+    if any(x < 1 for x in v):
+        raise InputError(f"{what} must be positive, got {text!r}")
+    return v
+
+
+def _load() -> str:
+    try:
+        return " ".join(f"{x:.2f}" for x in os.getloadavg())
+    except OSError:
+        return "n/a"
+
+
+def run(args: argparse.Namespace) -> int:
+    from perceive.fsio import check_output_file, write_text_atomic
+
+    if args.out:
+        check_output_file(args.out)
+    counts = _ints(args.vehicles, "--vehicles")
+    mem_frames = _ints(args.memory_frames, "--memory-frames") if args.memory_frames.strip() else []
+    if args.frames < 2 or args.repeat < 1 or args.threads < 1:
+        raise InputError("--frames must be at least 2, --repeat and --threads at least 1")
+    if any(n > MAX_VEHICLES for n in counts + [args.memory_vehicles]):
+        raise InputError(f"at most {MAX_VEHICLES} vehicles")
+    for n in sorted(set(counts + ([args.memory_vehicles] if mem_frames else []))):
+        bench_clip(n)  # render (once) before timing anything
+    base = {"detector": args.detector, "fit": args.fit, "texture": args.texture, "camera_motion": args.camera_motion,
+            "threads": args.threads}
+    rows = []
+    for n in counts:
+        runs = []
+        for k in range(args.repeat):
+            load = _load()
+            r = run_measurement({**base, "vehicles": n, "frames": args.frames})
+            r["load_before"] = load
+            runs.append(r)
+            log.info("%d vehicles, run %d: %.0f ms per frame (load %s)", n, k + 1, r["timings_ms"]["frame"], load)
+        rows.append(_summary(n, runs))
+    mem = []
+    for fr in mem_frames:
+        load = _load()
+        r = run_measurement({**base, "detector": args.memory_detector, "texture": False, "vehicles": args.memory_vehicles,
+                             "frames": fr})
+        r["load_before"] = load
+        mem.append(r)
+    rep = {"config": base, "frames_per_run": args.frames, "repeat": args.repeat, "rows": rows, "memory": mem,
+           "load_after": _load(), "cpus": os.cpu_count()}
+    text = json.dumps(rep, indent=2)
+    if args.out:
+        write_text_atomic(args.out, text + "\n")
+    print(text if args.json else format_table(rep))
+    return 0
+
+
+def _summary(n: int, runs: list[dict]) -> dict:
+    med = {s: float(np.median([r["timings_ms"].get(s, 0.0) for r in runs])) for s in STAGES}
+    return {"vehicles": n, "ms_per_frame": med, "fps": 1000.0 / med["frame"] if med["frame"] > 0 else None,
+            "fitted_per_frame": float(np.median([r["fitted_per_frame"] for r in runs])),
+            "peak_rss_mb": float(np.median([r["peak_rss_mb"] for r in runs])),
+            "runs_frame_ms": [r["timings_ms"]["frame"] for r in runs], "load": [r["load_before"] for r in runs]}
+
+
+def format_table(rep: dict) -> str:
+    c = rep["config"]
+    lines = [(f"permo bench capture: detector {c['detector']}, fit {c['fit']}, texture {'on' if c['texture'] else 'off'}, "
+             f"camera motion {c['camera_motion']}, {rep['frames_per_run']} frames x {rep['repeat']} runs, "
+             f"medians (ms per frame)"),
+             "| vehicles | fitted/frame | detect | dense | fit | texture | ego_motion | track | total | frames/s | peak RSS MB |",
+             "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    for r in rep["rows"]:
+        m = r["ms_per_frame"]
+        lines.append(f"| {r['vehicles']} | {r['fitted_per_frame']:.1f} | {m['detect']:.0f} | {m['dense']:.0f} | "
+                     f"{m['fit']:.0f} | {m['texture']:.0f} | {m['ego_motion']:.0f} | {m['track']:.1f} | "
+                     f"{m['frame']:.0f} | {r['fps']:.2f} | {r['peak_rss_mb']:.0f} |")
+    if rep["memory"]:
+        lines += ["", "| stream frames | vehicles | detector | ms/frame | RSS at frame 100 MB | RSS at end MB | peak RSS MB |",
+                  "|---:|---:|---|---:|---:|---:|---:|"]
+        for r in rep["memory"]:
+            s = r["spec"]
+            lines.append(f"| {r['frames']} | {s['vehicles']} | {s['detector']} | {r['timings_ms']['frame']:.0f} | "
+                         f"{r['rss_at_frame_100_mb']:.0f} | {r['rss_last_mb']:.0f} | {r['peak_rss_mb']:.0f} |")
+    lines.append(f"load average after: {rep['load_after']} on {rep['cpus']} CPUs")
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":  # one measurement, JSON on the last line of stdout (see run_measurement)
+    from perceive.log import setup_logging
+
+    setup_logging(0, True)
+    print(json.dumps(measure(json.loads(sys.argv[1]))))
