@@ -9,9 +9,11 @@ the labels JSON is written last, so an interrupted run leaves only whole files a
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import json
 import multiprocessing as mp
 import os
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -169,12 +171,51 @@ class GenConfig:
 _W: dict = {}
 
 
-def _init_worker(model_factory, cfg: GenConfig, out: str, cad) -> None:
+def _load_state(model_factory, cfg: GenConfig, out: str, cad) -> None:
     os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
-    cv2.setNumThreads(1)
     model = model_factory()
     _W.update(shapes=ShapeSource(model, cad), cfg=cfg, out=Path(out),
               kp=tuple(getattr(model.template, "keypoint_names", ())))
+
+
+def _init_worker(model_factory, cfg: GenConfig, out: str, cad) -> None:
+    cv2.setNumThreads(1)
+    _load_state(model_factory, cfg, out, cad)
+
+
+def _one_blas_thread() -> None:
+    """Shrink the OpenBLAS pools of this process to one thread. A forked worker inherits pools sized
+    to every core before its environment could say otherwise; with one worker per core their
+    spinning threads only cost CPU time (the vehicle PCA product is the one sizeable BLAS call)."""
+    try:
+        with open("/proc/self/maps") as f:
+            libs = {ln.split()[-1] for ln in f if "openblas" in ln and ".so" in ln}
+    except OSError:
+        return
+    for path in sorted(libs):
+        try:
+            lib = ctypes.CDLL(path)
+        except OSError:
+            continue
+        for name in ("scipy_openblas_set_num_threads64_", "scipy_openblas_set_num_threads",
+                     "openblas_set_num_threads64_", "openblas_set_num_threads"):
+            fn = getattr(lib, name, None)
+            if fn is not None:
+                fn(1)
+                break
+
+
+def _init_forked_worker() -> None:
+    cv2.setNumThreads(1)
+    _one_blas_thread()
+
+
+def can_fork_workers() -> bool:
+    """Workers may be forked from this process: fork exists and no OpenGL context was made here
+    (llvmpipe's threads do not survive a fork; each worker creates its own context on first use)."""
+    from perceive.synth import raster
+
+    return sys.platform.startswith("linux") and "fork" in mp.get_all_start_methods() and not raster.has_context()
 
 
 def _make(index: int) -> tuple[int, int, float, float]:
@@ -252,6 +293,17 @@ def generate_dataset(out_dir: str | Path, count: int, cfg: GenConfig, workers: i
             _init_worker(model_factory, cfg, str(out), cad)
             for i in progress(todo, total=len(todo), desc="synth", unit="img"):
                 done.append(_make(i))
+        elif can_fork_workers():
+            # The model is loaded once, here, and the workers share it (and every import) by forking:
+            # no per-worker start-up beyond the fork. Samples depend only on (seed, index), so what the
+            # parent has cached before the fork cannot change them.
+            _load_state(model_factory, cfg, str(out), cad)
+            try:
+                with mp.get_context("fork").Pool(workers, initializer=_init_forked_worker) as pool:
+                    done.extend(progress(pool.imap_unordered(_make, todo), total=len(todo), desc="synth",
+                                         unit="img"))
+            finally:
+                _W.clear()
         else:
             ctx = mp.get_context("spawn")
             with single_threaded_children(), ctx.Pool(workers, initializer=_init_worker,

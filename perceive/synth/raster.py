@@ -92,6 +92,12 @@ class _OSMesaContext:
 _CONTEXT: _OSMesaContext | None = None
 
 
+def has_context() -> bool:
+    """Whether this process has created its OpenGL context (and with it llvmpipe's worker threads,
+    which a forked child would not have: such a process must not fork workers that render)."""
+    return _CONTEXT is not None
+
+
 def _shared_context() -> _OSMesaContext:
     global _CONTEXT
     if _CONTEXT is None:

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import cv2
@@ -15,7 +17,7 @@ from perceive.evaluation.a3dp import quaternions_from_euler
 from perceive.evaluation.apollo_io import read_pose_file
 from perceive.evaluation.kitti_io import read_label_file
 from perceive.geometry import kitti_box_to_T_cam_from_vehicle, matrix_from_quat
-from perceive.synth.dataset import SAMPLE_FILES, GenConfig, camera_rig, generate_dataset
+from perceive.synth.dataset import SAMPLE_FILES, GenConfig, camera_rig, can_fork_workers, generate_dataset
 from perceive.synth.npzio import npz_bytes
 from tests.perceive.synth.standin import StandinModel
 
@@ -115,6 +117,32 @@ def test_same_seed_byte_identical_any_worker_count(ds, tmp_path, small_camera):
     other = tmp_path / "again"
     generate_dataset(other, N, cfg, workers=2, model_factory=StandinModel)
     assert _files(other) == _files(d)
+
+
+def test_forked_workers_same_bytes_and_resume(ds, tmp_path, small_camera):
+    # This process rendered already (its GL context rules out forking), so a fresh interpreter runs
+    # the forked-worker path: two samples, the second interrupted (labels lost), then all three as a
+    # resume (two left, two workers).
+    d, cfg = ds
+    assert not can_fork_workers()
+    out = tmp_path / "forked"
+    code = (
+        "from perceive.synth.dataset import GenConfig, camera_rig, can_fork_workers, generate_dataset\n"
+        "from tests.perceive.synth.standin import StandinModel\n"
+        "assert can_fork_workers()\n"
+        f"cfg = GenConfig(rig=camera_rig({small_camera!r}), seed={cfg.seed}, min_vehicles={cfg.min_vehicles}, "
+        f"max_vehicles={cfg.max_vehicles})\n"
+        f"generate_dataset({str(out)!r}, 2, cfg, workers=2, model_factory=StandinModel)\n"
+        f"import os; os.remove({str(out / 'labels' / '000001.json')!r})\n"
+        f"st = generate_dataset({str(out)!r}, {N}, cfg, workers=2, model_factory=StandinModel)\n"
+        "assert st['made'] == 2 and st['skipped'] == 1, st\n"
+        "assert can_fork_workers()  # the parent itself never rendered\n")
+    subprocess.run([sys.executable, "-c", code], check=True, cwd=Path(__file__).resolve().parents[3], timeout=300)
+    m = json.loads((out / "manifest.json").read_text())
+    assert m["count"] == N
+    files = _files(out)
+    files["manifest.json"] = _files(d)["manifest.json"]  # the count of the first, partial run differs
+    assert files == _files(d)
 
 
 def test_resume_after_interruption(ds, tmp_path):
