@@ -77,10 +77,15 @@ SAMPLE_FILES = ("image_2/{s}.png", "instance/{s}.png", "part/{s}.png", "dense/{s
 """Files of one sample (``labels`` last: it marks the sample complete)."""
 
 
-def _png(img: np.ndarray) -> bytes:
-    # Run-length strategy: twice as fast as the default filter search here, and files no larger.
-    ok, buf = cv2.imencode(".png", img, [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_STRATEGY,
-                                         cv2.IMWRITE_PNG_STRATEGY_RLE])
+def _png(img: np.ndarray, png_filter: str = "up") -> bytes:
+    """Lossless PNG, fast: run-length zlib strategy (twice as fast as the default, files no larger)
+    and one fixed row filter instead of libpng's per-row search over all five (half the remaining
+    time). ``avg`` for photos (files 0.5 % larger than the search's), ``up`` for label maps."""
+    params = [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_RLE]
+    if hasattr(cv2, "IMWRITE_PNG_FILTER"):  # OpenCV >= 4.10
+        params += [cv2.IMWRITE_PNG_FILTER, {"up": cv2.IMWRITE_PNG_FILTER_UP,
+                                            "avg": cv2.IMWRITE_PNG_FILTER_AVG}[png_filter]]
+    ok, buf = cv2.imencode(".png", img, params)
     if not ok:
         raise RuntimeError("PNG encoding failed")
     return buf.tobytes()
@@ -105,7 +110,7 @@ def apollo_mesh_ply(v) -> bytes:
 def write_sample(out: Path, s: Sample, keypoint_names) -> None:
     st = stem(s.index)
     cam = s.rig.intrinsics
-    write_bytes_atomic(out / "image_2" / f"{st}.png", _png(cv2.cvtColor(s.rgb, cv2.COLOR_RGB2BGR)))
+    write_bytes_atomic(out / "image_2" / f"{st}.png", _png(cv2.cvtColor(s.rgb, cv2.COLOR_RGB2BGR), "avg"))
     write_bytes_atomic(out / "instance" / f"{st}.png", _png(s.labels.instance))
     write_bytes_atomic(out / "part" / f"{st}.png", _png(s.labels.part))
     write_npz(out / "dense" / f"{st}.npz", {"uv": s.labels.uv, "depth": s.labels.depth}, stored=("depth",),
