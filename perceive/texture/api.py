@@ -96,8 +96,9 @@ def complete_state(state: TexelState, template=None, config: TextureConfig = Tex
 
 def visible_states(image_rgb: np.ndarray, cam: CameraIntrinsics, fits: list[VehicleFit],
                    instance_map: np.ndarray | None = None, config: TextureConfig = TextureConfig(),
-                   template=None) -> list[TexelState]:
-    """Visible texels of every fit (one z-buffer over all of them)."""
+                   template=None, only: list[int] | None = None) -> list[TexelState]:
+    """Visible texels of every fit (one z-buffer over all of them), or of the fits numbered in
+    ``only`` (in that order; the others still occlude them)."""
     template = template or _model().template
     layout = texel_layout(template)
     img = np.asarray(image_rgb)
@@ -105,10 +106,13 @@ def visible_states(image_rgb: np.ndarray, cam: CameraIntrinsics, fits: list[Vehi
         raise ValueError(f"image is {img.shape[1]}x{img.shape[0]}, camera {cam.width}x{cam.height}")
     if not fits:
         return []
+    ks = list(range(len(fits))) if only is None else [int(k) for k in only]
+    if not ks:
+        return []
     buffers = render_fits(cam, fits)
-    return [state_from_visible(visible_texels(img, cam, f, k, buffers, layout, template.texels_per_metre,
+    return [state_from_visible(visible_texels(img, cam, fits[k], k, buffers, layout, template.texels_per_metre,
                                               instance_map, config.depth_tol_m, config.border_px))
-            for k, f in enumerate(fits)]
+            for k in ks]
 
 
 def texture_vehicles(image_rgb: np.ndarray, cam: CameraIntrinsics, fits: list[VehicleFit],
