@@ -25,18 +25,40 @@ from perceive.types import CameraIntrinsics, TrafficScene
 
 log = get_logger(__name__)
 
+DEFAULT_CAMERA_HEIGHT_M = 1.65
+"""Camera height assumed when it is neither given nor estimable (a typical car roof camera)."""
+
+
 @dataclass(frozen=True)
 class CaptureConfig:
-    """Settings of one capture run."""
+    """Settings of one capture run.
+
+    The camera's height and pitch over the road are given here (they override the ``perceive``
+    settings of the same name) or, as None, estimated from the first ``calibration_frames`` frames:
+    vehicles fitted without the ground prior give ground contact points through their size priors,
+    and a robust plane through them gives height, pitch and roll (:mod:`perceive.fitting.ground`).
+    """
 
     perceive: PerceiveConfig
     """Single-frame perception settings."""
-    camera_height_m: float = 1.65
-    """Camera height over the ground, metres (world origin is below the camera)."""
+    camera_height_m: float | None = DEFAULT_CAMERA_HEIGHT_M
+    """Camera height over the ground, metres (world origin is below the camera); None: estimate."""
     tracker_preset: str = "default"
     """Tracker preset name (tracking.config.PRESETS)."""
     camera_motion: str = "estimate"
     """'estimate' (visual odometry on the background) or 'static'."""
+    camera_pitch_rad: float | None = 0.0
+    """Camera pitch down from horizontal, radians; None: estimate (with the roll)."""
+    calibration_frames: int = 10
+    """Frames whose vehicles estimate the camera height/pitch when one of them is None."""
+    track_priors: bool = False
+    """Fit each detection that matches a confirmed track's predicted box from the track's predicted
+    pose (scenes.track_priors). Off by default: on the demo clip (gt boxes, shipped dense network) it
+    made the per-frame translation error worse (median 1.16 -> 1.82 m) and left the 180-degree flips
+    as they were (58 -> 55 of 214 fits); on a 30-frame clip with fewer vehicles it helped a little."""
+    texture_views: int | None = 3
+    """Texture each track from its this many best views (scenes.best_views); None: texture every
+    frame and fuse them all (slower)."""
 
 
 @dataclass(frozen=True)
@@ -44,46 +66,174 @@ class CaptureResult:
     scene: TrafficScene
     frames: int
     timings_ms: dict[str, float]
-    """Median per-stage milliseconds per frame."""
+    """Median per-stage milliseconds per frame (texture from best views: the mean, since that work
+    happens when tracks end)."""
     peak_rss_mb: float
+    camera_ground: dict = dataclasses.field(default_factory=dict)
+    """Camera height/pitch/roll used, where each came from, and the estimate with its uncertainty."""
+    stats: dict = dataclasses.field(default_factory=dict)
+    """Counters: frames fitted from a track prior, views textured, ..."""
+
+
+def estimate_camera_ground(perceiver: Perceiver, frames, cfg: CaptureConfig, frame_ids=None):
+    """Calibration pass: fit the first ``cfg.calibration_frames`` frames without the ground prior and
+    estimate the ground plane from the vehicles. Returns (estimate or None, the consumed frames with
+    their dense results, for reuse by the main pass)."""
+    from perceive.fitting.ground import estimate_ground, observations_from_fits
+
+    buffered, obs = [], []
+    for frame in frames:
+        dense, times = perceiver.detect_dense(frame)
+        buffered.append((frame, dense, times))
+        res = perceiver.fit_dense(frame, dense, ground=None, texture=False)
+        obs += observations_from_fits([v.fit for v in res.perception.vehicles], frame.index)
+        if len(buffered) >= cfg.calibration_frames:
+            break
+    est = estimate_ground(obs, height_m=cfg.camera_height_m, pitch_rad=cfg.camera_pitch_rad)
+    return est, buffered, len(obs)
+
+
+def resolve_camera_ground(cfg: CaptureConfig, est, n_obs: int, n_frames: int) -> dict:
+    """Height, pitch and roll to use, with where each came from (logged: the user should know)."""
+    import math
+
+    out = {"height_m": cfg.camera_height_m, "pitch_rad": cfg.camera_pitch_rad, "roll_rad": 0.0,
+           "height_source": "given", "pitch_source": "given"}
+    need = cfg.camera_height_m is None or cfg.camera_pitch_rad is None
+    if not need:
+        return out
+    ok = est is not None and 0.3 <= est.height_m <= 6.0
+    if ok:
+        out["estimate"] = est.as_dict()
+        if cfg.camera_height_m is None:
+            out.update(height_m=est.height_m, height_source="estimated")
+        if cfg.camera_pitch_rad is None:
+            out.update(pitch_rad=est.pitch_rad, roll_rad=est.roll_rad, pitch_source="estimated")
+        log.info("camera over the road, from %d vehicles in %d frames (%d inliers): height %.2f +- %.2f m, "
+                 "pitch %.2f +- %.2f deg down, roll %.2f +- %.2f deg", est.vehicles, est.frames, est.inliers,
+                 out["height_m"], est.height_std_m, math.degrees(out["pitch_rad"]), math.degrees(est.pitch_std_rad),
+                 math.degrees(out["roll_rad"]), math.degrees(est.roll_std_rad))
+    else:
+        why = (f"only {n_obs} usable vehicles in the first {n_frames} frames" if est is None
+               else f"the estimate ({est.height_m:.2f} m) is implausible")
+        if cfg.camera_height_m is None:
+            out.update(height_m=DEFAULT_CAMERA_HEIGHT_M, height_source="default")
+        if cfg.camera_pitch_rad is None:
+            out.update(pitch_rad=0.0, pitch_source="default")
+        log.warning("cannot estimate the camera height/pitch (%s); assuming %.2f m and %.1f deg: pass "
+                    "--camera-height and --camera-pitch", why, out["height_m"], math.degrees(out["pitch_rad"]))
+        if est is not None:
+            out["rejected_estimate"] = est.as_dict()
+    return out
 
 
 def capture(reader: FrameReader, cam: CameraIntrinsics, cfg: CaptureConfig, rerun_logger=None,
             labels=None) -> CaptureResult:
     """Run perception and tracking over a stream and build the traffic scene."""
+    import itertools
+
+    from perceive.dense_maps import instance_map_from_dense
+    from perceive.fitting.ground import camera_pose, ground_plane
+    from perceive.geometry import invert_T
+    from scenes.track_priors import match_priors, predicted_camera_pose
     from tracking.config import PRESETS as TRACKER_PRESETS
+    from tracking.ego_motion import EgoMotion
     from tracking.finalize import finalize
     from tracking.tracker import Tracker
     from tracking.types import observations_from_perception
 
-    from perceive.dense_maps import instance_map_from_dense
-    from tracking.ego_motion import EgoMotion, static_camera_pose
-
     if cfg.camera_motion not in ("estimate", "static"):
         raise ValueError(f"camera_motion must be 'estimate' or 'static', got {cfg.camera_motion!r}")
+    if cfg.texture_views is not None and cfg.texture_views < 1:
+        raise ValueError(f"texture_views must be at least 1 (or None), got {cfg.texture_views}")
+    if cfg.calibration_frames < 1:
+        raise ValueError(f"calibration_frames must be at least 1, got {cfg.calibration_frames}")
     perceiver = Perceiver(cfg.perceive, labels=labels)
     tracker = Tracker(TRACKER_PRESETS[cfg.tracker_preset])
-    T_wc = static_camera_pose(cfg.camera_height_m, cfg.perceive.camera_pitch_rad)
-    ego = EgoMotion(cam, cfg.camera_height_m, cfg.perceive.camera_pitch_rad) if cfg.camera_motion == "estimate" else None
+    bar = iter(progress(iter_frames(reader, cam), total=len(reader), desc="capture", unit="frame"))
+    buffered = []
+    t_cal = time.perf_counter()
+    est, n_obs = None, 0
+    if cfg.camera_height_m is None or cfg.camera_pitch_rad is None:
+        est, buffered, n_obs = estimate_camera_ground(perceiver, bar, cfg)
+    ground_info = resolve_camera_ground(cfg, est, n_obs, len(buffered))
+    ground_info["calibration_ms"] = (time.perf_counter() - t_cal) * 1e3 if buffered else 0.0
+    h, pitch, roll = ground_info["height_m"], ground_info["pitch_rad"], ground_info["roll_rad"]
+    plane = ground_plane(h, pitch, roll)
+    T_wc = camera_pose(h, pitch, roll)
+    ego = None
+    if cfg.camera_motion == "estimate":
+        ego = EgoMotion(cam, h, pitch)
+        # EgoMotion knows height and pitch only; give it the rolled start pose and ground normal too.
+        ego.T_world_from_cam = T_wc.copy()
+        ego.n_down_cam = -T_wc[2, :3].copy()
+    texture_every_frame = cfg.perceive.texture and cfg.texture_views is None
+    views = None
+    if cfg.perceive.texture and cfg.texture_views is not None and perceiver.texturer is not None:
+        from scenes.best_views import BestViews
+
+        views = BestViews(cfg.texture_views, perceiver.model.template)
+    textures: dict[int, object] = {}  # record key -> fused texture of an ended track
+    dims_by_track: dict[int, np.ndarray] = {}
+    n_prior = n_fits = 0
     poses = []
     stage_ms: dict[str, list[float]] = {}
     indices = []
     times = []
     fps_seen = reader.info.fps
-    bar = progress(iter_frames(reader, cam), total=len(reader), desc="capture", unit="frame")
-    for frame in bar:
+    stream = itertools.chain(buffered, ((f, None, None) for f in bar))
+    for frame, dense, dtimes in stream:
         t0 = time.perf_counter()
-        res = perceiver.perceive(frame)
+        # A calibration frame's detection and dense results are reused; its frame time still counts them.
+        reused_ms = 0.0 if dense is None else dtimes.get("detect", 0.0) + dtimes.get("dense", 0.0)
+        if dense is None:
+            dense, dtimes = perceiver.detect_dense(frame)
+        priors = None
+        if cfg.track_priors:
+            T_pred = predicted_camera_pose(poses) if ego is not None else T_wc
+            states = [s for s in tracker.predict(frame.index, frame.time_s) if s.track_id in dims_by_track]
+            if states and dense and T_pred is not None:
+                T_cw = invert_T(T_pred)
+                priors = match_priors([T_cw @ s.T_world_from_vehicle for s in states],
+                                      [dims_by_track[s.track_id] for s in states],
+                                      [max(0.5, 2.0 * s.position_std) for s in states],
+                                      [d.box_xyxy for d in dense], frame.camera)
+                n_prior += sum(p is not None for p in priors)
+        res = perceiver.fit_dense(frame, list(dense), plane, priors, texture=texture_every_frame, times=dtimes)
         t_ego = time.perf_counter()
+        inst = instance_map_from_dense(list(res.dense), frame.camera) if (ego is not None or views) else None
         if ego is not None:
-            T_wc = ego.update(np.asarray(frame.image), instance_map_from_dense(list(res.dense), frame.camera) > 0)
+            T_wc = ego.update(np.asarray(frame.image), inst > 0)
         res = dataclasses.replace(res, perception=dataclasses.replace(res.perception, T_world_from_cam=T_wc))
         poses.append(T_wc)
         t1 = time.perf_counter()
         states = tracker.update(observations_from_perception(res.perception, T_wc), frame.index, frame.time_s)
         t2 = time.perf_counter()
-        for k, v in {**res.timings_ms, "ego_motion": (t1 - t_ego) * 1e3, "track": (t2 - t1) * 1e3,
-                     "frame": (t2 - t0) * 1e3}.items():
+        fits = [v.fit for v in res.perception.vehicles]
+        n_fits += len(fits)
+        for st in states:
+            if st.observation_index is not None:
+                dims_by_track[st.track_id] = np.asarray(fits[st.observation_index].dimensions_lwh, np.float64)
+        tex_ms = res.timings_ms.get("texture", 0.0)
+        if views is not None:
+            before = views.texture_ms
+            cands = [(r.key, r.history[-1].observation_index) for r in tracker.records
+                     if r.alive and r.history[-1].frame_index == frame.index and r.history[-1].observation is not None]
+            if cands:
+                views.offer_frame(np.asarray(frame.image), frame.camera, fits, inst, cands, frame.index)
+            # Tracks that ended: complete their texture now and free their views (bounded memory).
+            live = {r.key for r in tracker.records if r.alive}
+            confirmed = {r.key for r in tracker.records if r.confirmed}
+            for key in views.pending():
+                if key not in live:
+                    if key in confirmed:
+                        textures[key] = views.texture(key)
+                    else:
+                        views.drop(key)
+            tex_ms = views.texture_ms - before
+        t3 = time.perf_counter()
+        for k, v in {**res.timings_ms, "texture": tex_ms, "ego_motion": (t1 - t_ego) * 1e3,
+                     "track": (t2 - t1) * 1e3, "frame": (t3 - t0) * 1e3 + reused_ms}.items():
             stage_ms.setdefault(k, []).append(v)
         indices.append(frame.index)
         times.append(frame.time_s)
@@ -98,6 +248,16 @@ def capture(reader: FrameReader, cam: CameraIntrinsics, cfg: CaptureConfig, reru
     except ImportError:
         fuse_textures = None
     tracks = finalize(tracker, perceiver.model.mesh, fuse_textures)
+    tail_ms = 0.0
+    if views is not None:
+        before = views.texture_ms
+        by_key = {r.key: r for r in tracker.confirmed}
+        for key in views.pending():
+            if key in by_key:
+                textures[key] = views.texture(key)
+        tail_ms = views.texture_ms - before
+        tex_by_id = {by_key[k].track_id: t for k, t in textures.items() if k in by_key}
+        tracks = tuple(dataclasses.replace(t, texture=tex_by_id.get(t.track_id, t.texture)) for t in tracks)
     scene = TrafficScene(fps=fps_seen,
                          frame_indices=np.asarray(indices), camera=cam,
                          T_world_from_cam=np.stack(poses), tracks=tracks,
@@ -105,8 +265,15 @@ def capture(reader: FrameReader, cam: CameraIntrinsics, cfg: CaptureConfig, reru
     if rerun_logger is not None:
         rerun_logger.log_tracks(scene)
     med = {k: float(np.median(v)) for k, v in stage_ms.items()}
+    stats = {"fits_from_track_prior": n_prior, "fits": n_fits}
+    if views is not None:
+        # Texture work happens when tracks end, not every frame: report its mean per frame.
+        med["texture"] = float((np.sum(stage_ms["texture"]) + tail_ms) / len(indices))
+        stats.update(texture_views_per_track=cfg.texture_views, textured_views=views.textured_views,
+                     texture_completions=views.completions, texture_total_ms=views.texture_ms)
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-    return CaptureResult(scene=scene, frames=len(indices), timings_ms=med, peak_rss_mb=peak)
+    return CaptureResult(scene=scene, frames=len(indices), timings_ms=med, peak_rss_mb=peak,
+                         camera_ground=ground_info, stats=stats)
 
 
 def report_json(result: CaptureResult, cfg: CaptureConfig, args: dict, weights_path: str | None) -> str:
@@ -130,6 +297,7 @@ def report_json(result: CaptureResult, cfg: CaptureConfig, args: dict, weights_p
                "confidence": t.confidence} for t in result.scene.tracks]
     rep = {"frames": result.frames, "fps": result.scene.fps, "tracks": tracks,
            "timings_ms_per_frame_median": result.timings_ms, "peak_rss_mb": result.peak_rss_mb,
+           "camera_ground": result.camera_ground, "stats": result.stats,
            "python": platform.python_version(), "versions": versions, "hashes": hashes,
            "config": asdict(cfg), "arguments": args}
     return json.dumps(rep, indent=2, default=str) + "\n"

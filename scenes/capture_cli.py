@@ -30,9 +30,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--demo", action="store_true",
                    help=f"run on the project's own rendered demo clip ({DEMO_FRAMES} frames, made on first use)")
     add_camera_args(p)
-    p.add_argument("--camera-height", type=float, default=1.65, metavar="M",
-                   help="camera height over the ground, metres (default 1.65)")
-    p.add_argument("--camera-pitch", type=float, default=0.0, metavar="DEG", help="camera pitch down, degrees")
+    p.add_argument("--camera-height", type=float, default=None, metavar="M",
+                   help="camera height over the ground, metres (default: estimated from the vehicles in the "
+                        "first --calibration-frames frames; 1.65 where too few are seen)")
+    p.add_argument("--camera-pitch", type=float, default=None, metavar="DEG",
+                   help="camera pitch down, degrees (default: estimated with the roll, like the height)")
+    p.add_argument("--calibration-frames", type=int, default=10, metavar="N",
+                   help="frames used to estimate the camera height/pitch (default 10)")
     p.add_argument("--camera-motion", default="estimate", choices=("estimate", "static"),
                    help="estimate the camera's motion from the background (default) or assume it stands still")
     add_selection_args(p)
@@ -43,6 +47,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--fit", default="lm", choices=("A", "A+B", "A+B+C", "lm", "joint", "fast"),
                    help="pose/shape fitting preset (default lm)")
     p.add_argument("--no-texture", action="store_true", help="skip texture extraction (faster)")
+    p.add_argument("--texture-views", type=int, default=3, metavar="N",
+                   help="texture each track from its N best views (largest unoccluded area); 0: from every "
+                        "frame (slower; default 3)")
+    p.add_argument("--track-priors", action="store_true",
+                   help="fit detections that match a track from the track's predicted pose (experimental: "
+                        "not better on the demo clip, see the README)")
     p.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"), help="torch device")
     p.add_argument("--assets-dir", metavar="DIR", help="where per-vehicle assets go (default: SCENE_assets/)")
     p.add_argument("--flatten", action="store_true", help="USD: write one flattened layer (best for Blender)")
@@ -81,8 +91,14 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"--out {out}: unknown scene format {out.suffix!r}; use one of {', '.join(SCENE_SUFFIXES)}")
     if args.report:
         check_output_file(args.report, overwrite=args.overwrite)
-    if not 0.2 <= args.camera_height <= 10.0:
+    if args.camera_height is not None and not 0.2 <= args.camera_height <= 10.0:
         raise InputError(f"--camera-height must be between 0.2 and 10 m, got {args.camera_height}")
+    if args.camera_pitch is not None and not -45.0 <= args.camera_pitch <= 45.0:
+        raise InputError(f"--camera-pitch must be between -45 and 45 degrees, got {args.camera_pitch}")
+    if args.calibration_frames < 1:
+        raise InputError(f"--calibration-frames must be at least 1, got {args.calibration_frames}")
+    if args.texture_views < 0:
+        raise InputError(f"--texture-views must be 0 (every frame) or more, got {args.texture_views}")
     if args.rerun != "off" and args.rerun != "spawn" and not args.rerun.startswith("save:"):
         raise InputError(f"--rerun must be off, spawn or save:PATH, got {args.rerun!r}")
     if args.rerun.startswith("save:"):
@@ -113,10 +129,14 @@ def run(args: argparse.Namespace) -> int:
                                                                                else args.device)
     if device == "cuda" and not torch.cuda.is_available():
         raise InputError("--device cuda: no CUDA device is available here; use --device cpu")
+    pitch = None if args.camera_pitch is None else math.radians(args.camera_pitch)
+    # The capture configuration's camera height/pitch (given or estimated) override these.
     pcfg = PerceiveConfig(detector=args.detector, weights=args.weights, fit_preset=args.fit,
-                          camera_height_m=args.camera_height, camera_pitch_rad=math.radians(args.camera_pitch),
+                          camera_height_m=args.camera_height or 1.65, camera_pitch_rad=pitch or 0.0,
                           texture=not args.no_texture, device=device)
-    cfg = CaptureConfig(perceive=pcfg, camera_height_m=args.camera_height, camera_motion=args.camera_motion)
+    cfg = CaptureConfig(perceive=pcfg, camera_height_m=args.camera_height, camera_pitch_rad=pitch,
+                        camera_motion=args.camera_motion, calibration_frames=args.calibration_frames,
+                        track_priors=args.track_priors, texture_views=args.texture_views or None)
     rerun_logger = None
     if args.rerun != "off":
         from scenes.viz_rerun import RerunLogger

@@ -65,13 +65,19 @@ def bad_case(kind, tmp_path, clip):
         return ["permo-capture", str(clip), "--out", "x.abc"], "unknown scene format"
     if kind == "no_input":
         return ["permo-capture", "--out", "x.usd"], "no input given"
+    if kind == "bad_pitch":
+        return ["permo-capture", str(clip), "--camera-pitch", "60", "--out", "x.usd"], "--camera-pitch must be"
+    if kind == "bad_texture_views":
+        return ["permo-capture", str(clip), "--texture-views", "-1", "--out", "x.usd"], "--texture-views must be"
+    if kind == "bad_calibration_frames":
+        return ["permo-capture", str(clip), "--calibration-frames", "0", "--out", "x.usd"], "--calibration-frames must"
     if kind == "probe_missing":
         return ["permo", "probe", "nothing.avi"], "does not exist"
     raise AssertionError(kind)
 
 
 CASES = ["missing", "not_video", "empty_video", "calib_without_p2", "malformed_json", "unwritable_out",
-         "bad_suffix", "no_input", "probe_missing"]
+         "bad_suffix", "no_input", "bad_pitch", "bad_texture_views", "bad_calibration_frames", "probe_missing"]
 
 
 @pytest.mark.parametrize("kind", CASES)
