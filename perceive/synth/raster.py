@@ -180,6 +180,87 @@ class IdRasterizer:
         ids = np.frombuffer(buf, dtype=np.uint32).reshape(self.height, self.width)
         return np.ascontiguousarray(ids[::-1])
 
+    def rasterize_cells(self, meshes: list[tuple[np.ndarray, np.ndarray, float, float, float, float]],
+                        sizes: list[tuple[int, int]], cull: bool = False) -> list[np.ndarray | None]:
+        """Coverage of each mesh ``(vertices_cam, faces, fx, fy, cx, cy)`` rendered alone into an image
+        of its ``(width, height)`` in ``sizes``: nonzero where a triangle covers the pixel centre, as
+        in :meth:`rasterize` (there is no depth test, so which triangle is not defined). The images
+        are packed side by side into this buffer and rendered with one draw call and one read-back;
+        a mesh must project inside its image (nothing clips it there). Returns a uint32 view per mesh,
+        or None for those that did not fit the buffer (render them in another call).
+
+        ``cull``: draw only the triangles facing one way (which way does not matter): for closed meshes
+        that covers the same pixels, since a ray that meets a closed surface crosses it both ways
+        (pixel centres exactly on a silhouette edge may go either way).
+        """
+        gl = self._gl
+        # Shelf packing, tallest first: (x, y) of each cell from the top-left of the read-back image.
+        order = sorted(range(len(meshes)), key=lambda k: -sizes[k][1])
+        place: dict[int, tuple[int, int]] = {}
+        x = y = shelf = 0
+        for k in order:
+            w, h = sizes[k]
+            if x + w > self.width:
+                x, y, shelf = 0, y + shelf, 0
+            if w > self.width or y + h > self.height:
+                continue
+            place[k] = (x, y)
+            x += w
+            shelf = max(shelf, h)
+        if not place:
+            return [None] * len(meshes)
+        hr = max(place[k][1] + sizes[k][1] for k in place)  # rows in use, read back from the bottom
+        # Each mesh's camera and its cell's offset folded into its vertices (x' = fx x + cx' z,
+        # y' = fy y + cy' z, z' = z), so one unit camera projects every mesh into its cell and a
+        # single draw renders them all.
+        vs, fs, base = [], [], 0
+        for k in sorted(place):
+            vc, faces, fx, fy, cx, cy = meshes[k]
+            ox, oy = place[k]
+            vc = np.asarray(vc, np.float64)
+            w = np.empty((len(vc), 3), np.float32)
+            w[:, 0] = fx * vc[:, 0] + (cx + ox) * vc[:, 2]
+            w[:, 1] = fy * vc[:, 1] + (cy + oy) * vc[:, 2]
+            w[:, 2] = vc[:, 2]
+            vs.append(w)
+            fs.append(np.asarray(faces, np.int64) + base)
+            base += len(vc)
+        v = np.concatenate(vs)
+        f = np.concatenate(fs).astype(np.uint32)
+        self._platform.make_current()
+        gl.glBindFramebuffer(gl.GL_FRAMEBUFFER, self._fbo)
+        gl.glViewport(0, 0, self.width, hr)
+        gl.glUseProgram(self._prog)
+        P = gl_projection(1.0, 1.0, 0.0, 0.0, self.width, hr).astype(np.float32)
+        gl.glUniformMatrix4fv(self._uP, 1, gl.GL_TRUE, P)
+        gl.glBindVertexArray(self._vao)
+        gl.glEnable(gl.GL_SCISSOR_TEST)
+        gl.glScissor(0, 0, self.width, hr)
+        gl.glClearBufferuiv(gl.GL_COLOR, 0, np.zeros(4, np.uint32))
+        gl.glDisable(gl.GL_DEPTH_TEST)
+        if cull:
+            gl.glEnable(gl.GL_CULL_FACE)
+        try:
+            if len(f):
+                gl.glBindBuffer(gl.GL_ARRAY_BUFFER, self._vbo)
+                gl.glBufferData(gl.GL_ARRAY_BUFFER, v.nbytes, v, gl.GL_STREAM_DRAW)
+                gl.glEnableVertexAttribArray(0)
+                gl.glVertexAttribPointer(0, 3, gl.GL_FLOAT, False, 12, None)
+                gl.glBindBuffer(gl.GL_ELEMENT_ARRAY_BUFFER, self._ebo)
+                gl.glBufferData(gl.GL_ELEMENT_ARRAY_BUFFER, f.nbytes, f, gl.GL_STREAM_DRAW)
+                gl.glDrawElements(gl.GL_TRIANGLES, f.size, gl.GL_UNSIGNED_INT, None)
+            gl.glReadBuffer(gl.GL_COLOR_ATTACHMENT0)
+            buf = gl.glReadPixels(0, 0, self.width, hr, gl.GL_RED_INTEGER, gl.GL_UNSIGNED_INT)
+        finally:  # the context's state is shared by every rasteriser of this process
+            gl.glDisable(gl.GL_CULL_FACE)
+            gl.glEnable(gl.GL_DEPTH_TEST)
+            gl.glDisable(gl.GL_SCISSOR_TEST)
+        ids = np.frombuffer(buf, dtype=np.uint32).reshape(hr, self.width)[::-1]
+        out: list[np.ndarray | None] = [None] * len(meshes)
+        for k, (ox, oy) in place.items():
+            out[k] = ids[oy:oy + sizes[k][1], ox:ox + sizes[k][0]]
+        return out
+
     def close(self) -> None:
         """Free this size's buffers (the shared context stays for the other sizes)."""
         if self._platform is not None:

@@ -151,31 +151,73 @@ def sample_rng(seed: int, index: int) -> np.random.Generator:
     return np.random.default_rng(np.random.SeedSequence([int(seed), int(index)]))
 
 
-def _full_silhouette(mesh_cam: np.ndarray, faces: np.ndarray, cam: CameraIntrinsics,
-                     box: tuple[float, float, float, float], tile: int = 256) -> tuple[float, float]:
-    """(total, inside-image) silhouette area in image pixels of one vehicle rendered alone.
+_CLOSED_CACHE: dict[int, tuple[np.ndarray, bool]] = {}
 
-    The vehicle's full 2D box is rasterised into a tile; when the box fits the tile the pixel grid is
-    the image's own (exact counts), else it is scaled down to fit (areas scaled back up).
+
+def is_closed(faces: np.ndarray) -> bool:
+    """Every edge of the triangle mesh is shared by exactly two faces (cached per faces array)."""
+    hit = _CLOSED_CACHE.get(id(faces))
+    if hit is not None and hit[0] is faces:
+        return hit[1]
+    f = np.asarray(faces, np.int64)
+    e = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
+    _, counts = np.unique(e, axis=0, return_counts=True)
+    closed = bool(len(f)) and bool((counts == 2).all())
+    if len(_CLOSED_CACHE) > 16:
+        _CLOSED_CACHE.clear()
+    _CLOSED_CACHE[id(faces)] = (faces, closed)  # the array is kept so its id cannot be reused
+    return closed
+
+
+_ATLAS_SIZE = (2048, 1024)
+"""Buffer the silhouettes of one image are packed into (scenes that overflow it take more draws)."""
+
+
+def _full_silhouettes(meshes: list[tuple[np.ndarray, np.ndarray]], cam: CameraIntrinsics,
+                      boxes: list[tuple[float, float, float, float]], tile: int = 256) -> list[tuple[float, float]]:
+    """(total, inside-image) silhouette area in image pixels of each vehicle ``(vertices_cam, faces)``
+    rendered alone (nothing occluding it, the image unbounded).
+
+    A vehicle's full 2D box is rasterised on the image's own pixel grid (exact counts), or, when the
+    box is larger than ``tile``, on a grid scaled down to fit it (areas scaled back up). All vehicles
+    of an image are drawn together, each into its own cell of one buffer.
     """
-    x1, y1, x2, y2 = box
-    x0, y0 = math.floor(x1), math.floor(y1)
-    bw, bh = x2 - x0 + 2, y2 - y0 + 2
-    s = min(1.0, tile / max(bw, bh))
-    r = get_rasterizer(tile, tile)
-    if s == 1.0:
-        ids = r.rasterize(mesh_cam, faces, cam.fx, cam.fy, cam.cx - x0, cam.cy - y0)
-        rr, cc = np.nonzero(ids)
-        u, v = cc + x0, rr + y0
-        inside = (u >= 0) & (u < cam.width) & (v >= 0) & (v < cam.height)
-        return float(len(rr)), float(inside.sum())
-    ids = r.rasterize(mesh_cam, faces, cam.fx * s, cam.fy * s, (cam.cx - x0 + 0.5) * s - 0.5,
-                      (cam.cy - y0 + 0.5) * s - 0.5)
-    rr, cc = np.nonzero(ids)
-    u = (cc + 0.5) / s - 0.5 + x0
-    v = (rr + 0.5) / s - 0.5 + y0
-    inside = (u >= -0.5) & (u < cam.width - 0.5) & (v >= -0.5) & (v < cam.height - 0.5)
-    return float(len(rr)) / s**2, float(inside.sum()) / s**2
+    jobs, sizes = [], []
+    for (vc, faces), (x1, y1, x2, y2) in zip(meshes, boxes):
+        x0, y0 = math.floor(x1), math.floor(y1)
+        s = min(1.0, tile / max(x2 - x0 + 2, y2 - y0 + 2))
+        if s == 1.0:
+            jobs.append((x0, y0, s, (vc, faces, cam.fx, cam.fy, cam.cx - x0, cam.cy - y0)))
+        else:
+            jobs.append((x0, y0, s, (vc, faces, cam.fx * s, cam.fy * s, (cam.cx - x0 + 0.5) * s - 0.5,
+                                     (cam.cy - y0 + 0.5) * s - 0.5)))
+        # Covered pixel centres lie in the projected box: columns 0 .. (x2 - x0) s of the cell.
+        sizes.append((min(tile, math.floor((x2 - x0 + 0.5) * s) + 2), min(tile, math.floor((y2 - y0 + 0.5) * s) + 2)))
+    # Closed meshes: half the triangles give the same silhouette (see IdRasterizer.rasterize_cells).
+    closed = all(is_closed(f) for _, f in meshes)
+    r = get_rasterizer(*_ATLAS_SIZE)
+    cells: list = [None] * len(jobs)
+    todo = list(range(len(jobs)))
+    while todo:
+        got = r.rasterize_cells([jobs[k][3] for k in todo], [sizes[k] for k in todo], cull=closed)
+        for k, ids in zip(todo, got):
+            cells[k] = ids
+        todo = [k for k in todo if cells[k] is None]
+    out = []
+    for (x0, y0, s, _), ids in zip(jobs, cells):
+        h, w = ids.shape
+        if s == 1.0:
+            c0, c1 = max(0, -x0), min(w, cam.width - x0)
+            r0, r1 = max(0, -y0), min(h, cam.height - y0)
+        else:  # cell pixel t lies at image coordinate (t + 0.5) / s - 0.5 + x0
+            c0 = next((t for t in range(w) if (t + 0.5) / s - 0.5 + x0 >= -0.5), w)
+            c1 = next((t for t in range(w) if (t + 0.5) / s - 0.5 + x0 >= cam.width - 0.5), w)
+            r0 = next((t for t in range(h) if (t + 0.5) / s - 0.5 + y0 >= -0.5), h)
+            r1 = next((t for t in range(h) if (t + 0.5) / s - 0.5 + y0 >= cam.height - 0.5), h)
+        full = np.count_nonzero(ids)
+        inside = np.count_nonzero(ids[r0:max(r0, r1), c0:max(c0, c1)])
+        out.append((float(full) / s**2, float(inside) / s**2))
+    return out
 
 
 def pose_in_view(spec: VehicleSpec, p: lay.Placement, Tcw: np.ndarray, cam: CameraIntrinsics):
@@ -252,13 +294,17 @@ def render_annotated(shapes: ShapeSource, rig: CameraRig, vehicles: list, Twc: n
     rgb, sinfo = sensor(radiance, env, rng, sensor_setup)
     out: list[VehicleLabel] = []
     inst = labels.instance
-    for new_id, k in enumerate(keep, start=1):
-        spec, p, Tw, Tc = vehicles[k]
+    boxes = []
+    for k in keep:
         vc = geo.cam_vertices[k]
         pu = vc[:, 0] / vc[:, 2] * cam.fx + cam.cx
         pv = vc[:, 1] / vc[:, 2] * cam.fy + cam.cy
-        box_full = (float(pu.min()), float(pv.min()), float(pu.max()), float(pv.max()))
-        full_px, in_px = _full_silhouette(vc, spec.mesh.faces, cam, box_full)
+        boxes.append((float(pu.min()), float(pv.min()), float(pu.max()), float(pv.max())))
+    silhouettes = _full_silhouettes([(geo.cam_vertices[k], vehicles[k][0].mesh.faces) for k in keep], cam, boxes)
+    for new_id, k in enumerate(keep, start=1):
+        spec, p, Tw, Tc = vehicles[k]
+        box_full = boxes[new_id - 1]
+        full_px, in_px = silhouettes[new_id - 1]
         x1, y1 = max(math.floor(box_full[0]), 0), max(math.floor(box_full[1]), 0)
         x2, y2 = min(math.ceil(box_full[2]) + 1, cam.width), min(math.ceil(box_full[3]) + 1, cam.height)
         rr, cc = np.nonzero(inst[y1:y2, x1:x2] == new_id)
