@@ -91,6 +91,21 @@ def _png(img: np.ndarray, png_filter: str = "up") -> bytes:
     return buf.tobytes()
 
 
+def json_lines(doc: dict) -> str:
+    """``doc`` as JSON with sorted keys, one line per top-level key and one per element of a list of
+    objects (each vehicle): still easy to read and diff, and written by the C encoder (the indenting
+    encoder is pure Python, three times slower on a labels file)."""
+    parts = []
+    for k in sorted(doc):
+        v = doc[k]
+        if isinstance(v, list) and v and all(isinstance(x, dict) for x in v):
+            body = ",\n  ".join(json.dumps(x, sort_keys=True) for x in v)
+            parts.append(f" {json.dumps(k)}: [\n  {body}\n ]")
+        else:
+            parts.append(f" {json.dumps(k)}: {json.dumps(v, sort_keys=True)}")
+    return "{\n" + ",\n".join(parts) + "\n}\n"
+
+
 def apollo_mesh_ply(v) -> bytes:
     """Binary PLY of the vehicle mesh in the ApolloCar3D-style car frame (x right, y down, z forward,
     origin at the 3D box centre), matching the ``pose`` of the Apollo pose file."""
@@ -133,7 +148,7 @@ def write_sample(out: Path, s: Sample, keypoint_names) -> None:
         "road": s.road.to_json(), "environment": s.env.to_json(), "sensor": s.sensor_info,
         "vehicles": vj, **s.extra,
     }
-    write_text_atomic(out / "labels" / f"{st}.json", json.dumps(doc, indent=1, sort_keys=True))
+    write_text_atomic(out / "labels" / f"{st}.json", json_lines(doc))
 
 
 def remove_stale_temporaries(out: Path) -> int:

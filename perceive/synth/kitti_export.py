@@ -58,4 +58,5 @@ def tracking_line(frame: int, track_id: int, fields: dict) -> str:
 
 def apollo_json(cars: list[dict]) -> str:
     """ApolloCar3D-style pose list (one JSON per image): pose, area, visible_rate, plus our shape."""
-    return json.dumps(cars, indent=1, sort_keys=True)
+    # One line per car: the C encoder (indenting is pure Python and several times slower).
+    return "[\n" + ",\n".join(json.dumps(c, sort_keys=True) for c in cars) + "\n]\n"

@@ -383,9 +383,16 @@ def apollo_pose(v: VehicleLabel) -> list[float]:
     return [*euler_from_R_apollo(R), *(float(c) for c in t)]
 
 
+def _r6(a) -> list[float]:
+    # tolist() first: rounding Python floats is several times faster than numpy scalars.
+    return [round(x, 6) for x in np.asarray(a, np.float64).reshape(-1).tolist()]
+
+
 def vehicle_json(v: VehicleLabel, cam: CameraIntrinsics, keypoint_names) -> dict:
-    r6 = lambda a: [round(float(x), 6) for x in np.asarray(a).reshape(-1)]
+    r6 = _r6
     Tc = v.T_cam_from_vehicle
+    kp3 = np.asarray(v.keypoints_3d, np.float64).reshape(-1, 3)
+    kpc = transform_points(Tc, kp3) if len(kp3) else kp3
     kf = kitti_fields(v, cam)
     return {
         "instance_id": v.instance_id,
@@ -412,9 +419,11 @@ def vehicle_json(v: VehicleLabel, cam: CameraIntrinsics, keypoint_names) -> dict
                   "bbox": [round(b, 2) for b in kf["bbox"]], "dimensions_hwl": r6(kf["dimensions"]),
                   "location": r6(kf["location"]), "rotation_y": round(kf["rotation_y"], 6)},
         "apollo_pose": r6(apollo_pose(v)),
-        "keypoints": [{"name": n, "xyz_vehicle": r6(p3), "xyz_cam": r6(transform_points(Tc, p3[None])[0]),
-                       "uv": r6(p2), "visible": bool(vis)}
-                      for n, p3, p2, vis in zip(keypoint_names, v.keypoints_3d, v.keypoints_2d, v.keypoints_visible)],
+        "keypoints": [{"name": n, "xyz_vehicle": [round(c, 6) for c in p3], "xyz_cam": [round(c, 6) for c in pc],
+                       "uv": [round(c, 6) for c in p2], "visible": bool(vis)}
+                      for n, p3, pc, p2, vis in zip(keypoint_names, kp3.tolist(), kpc.tolist(),
+                                                     np.asarray(v.keypoints_2d, np.float64).reshape(-1, 2).tolist(),
+                                                     v.keypoints_visible)],
         "role": v.placement.role,
         "speed_mps": round(v.placement.speed, 4),
         "appearance": v.spec.appearance.to_json(),
