@@ -334,8 +334,15 @@ def _shadow_maps(vehicles_world: list[tuple[np.ndarray, float]], sun: np.ndarray
         cv2.fillConvexPoly(sh, hull, 255)
         grown = ctr + (c - ctr) * 1.08
         cv2.fillConvexPoly(ao, ((grown - [x0, y0]) / res).astype(np.int32), 255)
-    sh = cv2.GaussianBlur(sh, (0, 0), 1.2)
-    ao = cv2.GaussianBlur(ao, (0, 0), 3.2)
+    # Blur only around what was drawn: with a margin wider than the kernels the result is the same
+    # as blurring the whole map (zeros there either way), at a fraction of the cost.
+    for m, sigma in ((sh, 1.2), (ao, 3.2)):
+        rows, cols = np.flatnonzero(m.any(1)), np.flatnonzero(m.any(0))
+        if len(rows):
+            pad = int(np.ceil(4 * sigma)) + 2
+            r0, r1 = max(rows[0] - pad, 0), min(rows[-1] + pad + 1, size[0])
+            c0, c1 = max(cols[0] - pad, 0), min(cols[-1] + pad + 1, size[1])
+            m[r0:r1, c0:c1] = cv2.GaussianBlur(m[r0:r1, c0:c1], (0, 0), sigma)
     return sh, ao
 
 
