@@ -196,23 +196,26 @@ class SceneGeometry:
         loc = remap[tri]
         fv = self.vertices[self.faces[uf]]
         A = fv[:, 0]
-        plane = np.empty((len(uf), 4))
-        plane[:, :3] = np.cross(fv[:, 1] - A, fv[:, 2] - A)
-        plane[:, 3] = np.einsum("ij,ij->i", plane[:, :3], A)
-        g = plane[loc]
-        den = g[:, 0] * rx + g[:, 1] * ry + g[:, 2]
+        # Per-face tables stored one row per coefficient (gathers along a row give contiguous
+        # per-pixel arrays; gathering (N, 4) rows and reading strided columns is twice as slow).
+        plane = np.empty((4, len(uf)))
+        n = np.cross(fv[:, 1] - A, fv[:, 2] - A)
+        plane[:3] = n.T
+        plane[3] = np.einsum("ij,ij->i", n, A)
+        g = plane.take(loc, axis=1)
+        den = g[0] * rx + g[1] * ry + g[2]
         den[np.abs(den) < 1e-30] = 1e-30
-        depth = g[:, 3] / den
+        depth = g[3] / den
         veh = np.flatnonzero(tri < self.n_vehicle_faces)
         nvu = int(np.searchsorted(uf, self.n_vehicle_faces))  # used vehicle faces come first in uf
         q1, c1, q2, c2 = _dual_frames(A[:nvu], fv[:nvu, 1], fv[:nvu, 2])
-        dual = np.empty((nvu, 8))
-        dual[:, 0:3], dual[:, 3], dual[:, 4:7], dual[:, 7] = q1, c1, q2, c2
+        dual = np.empty((8, nvu))
+        dual[0:3], dual[3], dual[4:7], dual[7] = q1.T, c1, q2.T, c2
         tv = tri[veh]
-        d = dual[loc[veh]]
+        d = dual.take(loc[veh], axis=1)
         z, x, y = depth[veh], rx[veh], ry[veh]
-        b1 = z * (d[:, 0] * x + d[:, 1] * y + d[:, 2]) - d[:, 3]
-        b2 = z * (d[:, 4] * x + d[:, 5] * y + d[:, 6]) - d[:, 7]
+        b1 = z * (d[0] * x + d[1] * y + d[2]) - d[3]
+        b2 = z * (d[4] * x + d[5] * y + d[6]) - d[7]
         return _Hits(pix=pix, tri=tri, depth=depth, rx=rx, ry=ry, veh=veh, vi=self.face_vehicle[tv],
                      bary=_clip_bary(b1, b2))
 
