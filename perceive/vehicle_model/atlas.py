@@ -107,10 +107,42 @@ def rasterize_faces(uv_tri: np.ndarray, height: int, width: int) -> np.ndarray:
     ``uv_tri``: (F, 3, 2) UV corners in [0, 1]. Where faces overlap the later one wins.
     """
     out = -np.ones((height, width), dtype=np.int32)
-    scale = np.array([width, height], dtype=np.float64)
-    for f, tri in enumerate(np.asarray(uv_tri, np.float64) * scale):
-        r, c = triangle_texels(tri, height, width)
-        out[r, c] = f
+    tris = np.asarray(uv_tri, np.float64).reshape(-1, 3, 2) * np.array([width, height], dtype=np.float64)
+    # triangle_texels for all faces at once, in batches of candidate texels (the same arithmetic per
+    # texel, so the same texels; model loading spent most of its time in the per-face loop).
+    x0 = np.maximum(np.floor(tris[:, :, 0].min(1) - 0.5), 0).astype(np.int64)
+    x1 = np.minimum(np.ceil(tris[:, :, 0].max(1) - 0.5), width - 1).astype(np.int64)
+    y0 = np.maximum(np.floor(tris[:, :, 1].min(1) - 0.5), 0).astype(np.int64)
+    y1 = np.minimum(np.ceil(tris[:, :, 1].max(1) - 0.5), height - 1).astype(np.int64)
+    (ax, ay), (bx, by), (cx, cy) = tris[:, 0].T, tris[:, 1].T, tris[:, 2].T
+    area = (bx - ax) * (cy - ay) - (by - ay) * (cx - ax)
+    nx = np.maximum(x1 - x0 + 1, 0)
+    n = nx * np.maximum(y1 - y0 + 1, 0)
+    n[np.abs(area) < 1e-12] = 0
+    faces = np.flatnonzero(n)
+    start = 0
+    while start < len(faces):
+        stop = start + max(1, int(np.searchsorted(np.cumsum(n[faces[start:]]), 1 << 16)))
+        f = np.repeat(faces[start:stop], n[faces[start:stop]])
+        first = np.cumsum(n[faces[start:stop]]) - n[faces[start:stop]]
+        k = np.arange(len(f)) - np.repeat(first, n[faces[start:stop]])
+        ys, xs = y0[f] + k // nx[f], x0[f] + k % nx[f]
+        px, py = xs + 0.5, ys + 0.5
+        fax, fay, fbx, fby, fcx, fcy = ax[f], ay[f], bx[f], by[f], cx[f], cy[f]
+        w0 = (fbx - px) * (fcy - py) - (fby - py) * (fcx - px)
+        w1 = (fcx - px) * (fay - py) - (fcy - py) * (fax - px)
+        w2 = (fax - px) * (fby - py) - (fay - py) * (fbx - px)
+        fa = area[f]
+        eps = -1e-9 * np.abs(fa)
+        neg = fa < 0
+        w0[neg], w1[neg], w2[neg] = -w0[neg], -w1[neg], -w2[neg]
+        inside = (w0 >= eps) & (w1 >= eps) & (w2 >= eps)
+        # The later face wins: candidates run in face order, and of repeated indices the last one
+        # is kept (np.unique of the reversed run gives each texel its last occurrence).
+        flat = (ys[inside] * width + xs[inside])[::-1]
+        u, i = np.unique(flat, return_index=True)
+        out.reshape(-1)[u] = f[inside][::-1][i]
+        start = stop
     return out
 
 
