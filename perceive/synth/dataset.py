@@ -14,6 +14,7 @@ import json
 import multiprocessing as mp
 import os
 import sys
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -317,7 +318,14 @@ def generate_dataset(out_dir: str | Path, count: int, cfg: GenConfig, workers: i
             # The model is loaded once, here, and the workers share it (and every import) by forking:
             # no per-worker start-up beyond the fork. Samples depend only on (seed, index), so what the
             # parent has cached before the fork cannot change them.
+            # The sensor-noise bank (fixed, the same for every sample) is made meanwhile in a thread
+            # (numpy's generator runs without the GIL) and shared too: 0.1 s off each worker's start.
+            from perceive.synth.render import _noise_bank
+
+            bank = threading.Thread(target=_noise_bank, daemon=True)
+            bank.start()
             _load_state(model_factory, cfg, str(out), cad)
+            bank.join()
             try:
                 with mp.get_context("fork").Pool(workers, initializer=_init_forked_worker) as pool:
                     done.extend(progress(pool.imap_unordered(_make, todo), total=len(todo), desc="synth",
