@@ -67,6 +67,7 @@ class BestViews:
         import time
 
         from perceive.texture.api import visible_states
+        from perceive.texture.complete import TexelState
 
         t0 = time.perf_counter()
         im = np.asarray(instance_map)
@@ -79,6 +80,10 @@ class BestViews:
         if chosen:
             states = visible_states(image_rgb, cam, fits, im, template=self.template, only=[k for _, k, _ in chosen])
             for (key, k, score), st in zip(chosen, states):
+                # Kept in float32 (about 2.8 MB a view instead of 5.4): n views of every live track
+                # are held at once, and sampled colours do not need more.
+                st = TexelState(rgb=st.rgb.astype(np.float32), confidence=st.confidence.astype(np.float32),
+                                source=st.source)
                 v = self._views.setdefault(key, [])
                 v.append(_View(score, int(frame_index), float(fits[k].confidence), st))
                 v.sort(key=lambda x: -x.score)
@@ -98,13 +103,15 @@ class BestViews:
         import time
 
         from perceive.texture.api import complete_state
+        from perceive.texture.complete import TexelState
         from perceive.texture.fuse import fuse_visible
 
         views = self._views.pop(key, [])
         if not views:
             return None
         t0 = time.perf_counter()
-        states = [v.state for v in views]
+        states = [TexelState(rgb=v.state.rgb.astype(np.float64), confidence=v.state.confidence.astype(np.float64),
+                             source=v.state.source) for v in views]
         fused = states[0] if len(states) == 1 else fuse_visible(states, [v.weight for v in views])
         tex, _ = complete_state(fused, self.template)
         self.completions += 1
