@@ -12,10 +12,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from perceive.dense_maps import instance_map_from_dense
 from perceive.fitting.config import PRESETS as FIT_PRESETS
 from perceive.fitting.fit import FitPrior, Fitter
 from perceive.fitting.ground import ground_plane, position_on_ground
-from perceive.dense_maps import instance_map_from_dense
 from perceive.log import get_logger
 from perceive.types import DenseCorrespondence, Frame, FramePerception, TexturedVehicle
 

@@ -200,13 +200,15 @@ def estimate_ground(obs: list[GroundObservation], height_m: float | None = None,
     P = np.stack([o.contact_m for o in obs])
     U = np.stack([o.up for o in obs])
     w = np.array([o.weight for o in obs])
+    def sel(x_):  # the free parameters of a (height, pitch, roll) vector, as a start point
+        return np.array([x_[("height", "pitch", "roll").index(k)] for k in free])
+
     x, r = _solve(P, U, w, free, fixed, cfg)
     # One round of outlier rejection (3 robust sigmas, at least 15 cm), then the final solve.
     sig = cfg.sigma_base_m + cfg.sigma_per_m * P[:, 2]
     mad = 1.4826 * np.median(np.abs(r / sig))
     keep = np.abs(r) <= np.maximum(3.0 * max(mad, 1.0) * sig, 0.15)
     if keep.sum() >= cfg.min_vehicles:
-        sel = lambda x_: np.array([x_[("height", "pitch", "roll").index(k)] for k in free])  # noqa: E731
         x, r = _solve(P[keep], U[keep], w[keep], free, fixed, cfg, sel(x))
         r_all = P @ ground_normal(x[1], x[2]) + x[0]
     else:
@@ -217,7 +219,6 @@ def estimate_ground(obs: list[GroundObservation], height_m: float | None = None,
     rng = np.random.default_rng(seed)
     idx = np.flatnonzero(keep)
     boots = []
-    sel = lambda x_: np.array([x_[("height", "pitch", "roll").index(k)] for k in free])  # noqa: E731
     for _ in range(cfg.bootstrap):
         b = rng.choice(idx, len(idx), replace=True)
         if len(np.unique(b)) < min(cfg.min_vehicles, len(idx)):

@@ -78,12 +78,11 @@ def pnp_init(X: np.ndarray, pixels: np.ndarray, cam: CameraIntrinsics, box_diag:
             best = PoseInit(R=R, t=t, inliers=err <= thr, median_px=med)
     if prior_T is not None and np.all(np.isfinite(prior_T)) and prior_T[2, 3] > 0:
         cand = _refine_from(X, px, K, prior_T[:3, :3], prior_T[:3, 3], thr)
-        if cand is not None:
-            # Compare like with like: both on their own inliers, and the prior's pose must explain
-            # about as many points as the best hypothesis.
-            if best is None or (cand.median_px <= (1.0 + prior_margin) * best.median_px
-                                and cand.inliers.sum() >= (1.0 - prior_margin) * best.inliers.sum()):
-                best = cand
+        # Compare like with like: both on their own inliers, and the prior's pose must explain
+        # about as many points as the best hypothesis.
+        if cand is not None and (best is None or (cand.median_px <= (1.0 + prior_margin) * best.median_px
+                                                  and cand.inliers.sum() >= (1.0 - prior_margin) * best.inliers.sum())):
+            best = cand
     return best
 
 
