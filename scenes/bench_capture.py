@@ -292,7 +292,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--fit", default="lm", choices=("A", "A+B", "A+B+C", "lm", "joint", "fast"))
     p.add_argument("--texture", action="store_true", help="also extract textures (the texture column)")
     p.add_argument("--camera-motion", default="estimate", choices=("estimate", "static"))
-    p.add_argument("--threads", type=int, default=2, help="torch threads (default 2)")
+    p.add_argument("--threads", type=int, default=2,
+                   help="torch intra-op threads (default 2: what permo-capture gets from torch on a 2-core "
+                        "machine, as it sets none). On a shared, oversubscribed machine 1 can be much faster")
     m = p.add_argument_group("memory against video length")
     m.add_argument("--memory-frames", default="100,1000", metavar="N,N",
                    help="stream lengths of the memory check (default 100,1000; '' to skip it)")
