@@ -439,7 +439,6 @@ def shade(geo: SceneGeometry, hits: _Hits, labels: LabelMaps, look: TemplateLook
         bf = bf_all[~is_ground]
         mat = bg.material[bf]
         col = np.empty((len(osel), 3), np.float32)
-        P = P_w[osel]
         fn = xf(geo.background_face_normals().astype(np.float32), R32)
         fn /= np.maximum(np.sqrt(np.einsum("ij,ij->i", fn, fn)), 1e-12)[:, None]
         nrm = fn[bf]
@@ -448,28 +447,34 @@ def shade(geo: SceneGeometry, hits: _Hits, labels: LabelMaps, look: TemplateLook
         nrm[flip] *= -1
         spec_w = np.zeros(len(osel), np.float32)
         fac = mat == bgm.FACADE
-        if fac.any():
-            prm = bg.param[bf[fac]]
-            nf = nrm[fac]
-            hc = np.where(np.abs(nf[:, 0]) > 0.5, P[fac, 1], P[fac, 0])
-            z = P[fac, 2]
-            fu = (hc % prm[:, 1]) / prm[:, 1]
-            fvv = (z % prm[:, 0]) / prm[:, 0]
-            win = (np.abs(fu - 0.5) < prm[:, 2] / 2) & (fvv > 0.3) & (fvv < 0.85) & (z > 1.0)
-            base = bg.colour[bf[fac]] * (0.8 + 0.4 * bgm.sample_noise(hc, z, 3.0))[:, None]
+        # 1-D gathers of contiguous per-face columns: row gathers of (n, 3) and (n, 4) tables and
+        # boolean-mask copies of them cost several times more per pixel.
+        fi = np.flatnonzero(fac)
+        oi = np.flatnonzero(~fac)
+        if len(fi):
+            ff = bf[fi]
+            pf = osel[fi]
+            prm = np.ascontiguousarray(bg.param.T)  # (4, F): floor height, window pitch, fill, seed
+            along_y = np.abs(fn[:, 0]) > 0.5  # facade runs along world y (the flip keeps |n_x|)
+            p0, p1 = prm[0][ff], prm[1][ff]
+            hc = np.where(along_y[ff], P_w[pf, 1], P_w[pf, 0])
+            z = P_w[pf, 2]
+            fu = (hc % p1) / p1
+            fvv = (z % p0) / p0
+            win = (np.abs(fu - 0.5) < prm[2][ff] / 2) & (fvv > 0.3) & (fvv < 0.85) & (z > 1.0)
+            base = bg.colour[ff] * (0.8 + 0.4 * bgm.sample_noise(hc, z, 3.0))[:, None]
             base[win] = (0.02, 0.025, 0.03)
             if env.night:
-                lw_ = win & (bgm.sample_noise(np.floor(hc / prm[:, 1]) * 7.3 + prm[:, 3],
-                                              np.floor(z / prm[:, 0]) * 3.1, 1.0) > 0.55)
+                lw_ = win & (bgm.sample_noise(np.floor(hc / p1) * 7.3 + prm[3][ff],
+                                              np.floor(z / p0) * 3.1, 1.0) > 0.55)
                 base[lw_] = (0.9, 0.7, 0.4)
-            col[fac] = base
-            sw = np.zeros(fac.sum(), np.float32)
-            sw[win] = 0.5
-            spec_w[fac] = sw
-        other = ~fac
-        if other.any():
-            col[other] = bg.colour[bf[other]] * (0.75 + 0.5 * bgm.sample_noise(P[other, 0] + P[other, 2],
-                                                                                 P[other, 1] + P[other, 2], 4.0))[:, None]
+            col[fi] = base
+            spec_w[fi[win]] = 0.5
+        if len(oi):
+            po = osel[oi]
+            pz = P_w[po, 2]
+            col[oi] = bg.colour[bf[oi]] * (0.75 + 0.5 * bgm.sample_noise(P_w[po, 0] + pz, P_w[po, 1] + pz,
+                                                                            4.0))[:, None]
         ndl = np.clip(nrm @ sun, 0, 1)
         hemi = 0.6 + 0.4 * nrm[:, 2]
         lit = col * (amb_col[None] * hemi[:, None] + sun_rgb[None] * ndl[:, None])
@@ -480,9 +485,9 @@ def shade(geo: SceneGeometry, hits: _Hits, labels: LabelMaps, look: TemplateLook
             env_c = bgm.sky_colour(env, refl)
             fres = spec_w[ws] * (0.1 + 0.9 * _pow5(1 - np.clip(-np.einsum("ij,ij->i", vw, nw), 0, 1)))
             lit[ws] = lit[ws] * (1 - fres[:, None]) + env_c * fres[:, None]
-        if env.night and fac.any():
+        if env.night and len(fi):
             glow = np.zeros(len(osel), bool)
-            glow[np.flatnonzero(fac)] = (col[fac] > 0.5).all(1)
+            glow[fi] = (col[fi] > 0.5).all(1)
             lit[glow] = col[glow] * 0.6
         out[hits.pix[osel]] = lit
 
