@@ -30,7 +30,7 @@ def run(args: argparse.Namespace) -> int:
     from perceive.synth.dataset import GenConfig, camera_rig, generate_dataset
 
     rig = camera_rig(args.camera)
-    rates, walls, cpus = [], [], []
+    rates, walls, cpus, full = [], [], [], []
     for r in range(args.repeats):
         with tempfile.TemporaryDirectory(prefix="permo-bench-") as d:
             cfg = GenConfig(rig=rig, seed=args.seed + r)
@@ -38,6 +38,9 @@ def run(args: argparse.Namespace) -> int:
             rates.append(st["made"] / st["wall_s"])
             walls.append(statistics.median(st["sample_s"]))
             cpus.append(statistics.median(st["sample_cpu_s"]))
+            if st["start_cpu_s"] is not None:  # forked workers: the parent's start-up is all there is
+                n = min(st["workers"], os.cpu_count() or 1)
+                full.append(st["made"] / (st["start_cpu_s"] + sum(st["sample_cpu_s"]) / n))
     out = {"benchmark": "synth", "camera": rig.name, "width": rig.intrinsics.width, "height": rig.intrinsics.height,
            "workers": args.workers, "count": args.count, "repeats": args.repeats,
            "images_per_s_median": statistics.median(rates), "images_per_s_runs": rates,
@@ -45,15 +48,20 @@ def run(args: argparse.Namespace) -> int:
            "median_seconds_per_image": statistics.median(walls),
            "median_cpu_seconds_per_image": statistics.median(cpus),
            "idle_projection_images_per_s": min(args.workers, os.cpu_count() or 1) / statistics.median(cpus),
+           "idle_projection_with_startup_images_per_s": statistics.median(full) if full else None,
            "note": "images_per_s includes worker start-up and model loading; idle_projection assumes the "
-                   "workers had the cores to themselves (CPU seconds per image, llvmpipe threads included)",
+                   "workers had the cores to themselves (CPU seconds per image, llvmpipe threads included); "
+                   "the with_startup one adds the parent's model loading before the workers fork and counts "
+                   "each worker's first image in full (all CPU seconds of the run, none overlapped)",
            "load_average_1min": os.getloadavg()[0], "target_images_per_s": 5.0}
     if args.json:
         print(json.dumps(out, indent=2))
     else:
+        ws = out["idle_projection_with_startup_images_per_s"]
+        start = "" if ws is None else f", {ws:.2f}/s with start-up"
         print(f"synth {rig.intrinsics.width}x{rig.intrinsics.height}: {out['images_per_s_median']:.2f} labelled "
               f"images/s wall clock, {out['steady_images_per_s']:.2f} steady state, "
               f"{out['median_cpu_seconds_per_image']:.3f} CPU s/image -> {out['idle_projection_images_per_s']:.2f}/s "
-              f"on idle cores (median of {args.repeats} x {args.count}, {args.workers} workers, load average "
+              f"on idle cores{start} (median of {args.repeats} x {args.count}, {args.workers} workers, load average "
               f"{out['load_average_1min']:.1f}; target 5)")
     return 0

@@ -307,6 +307,7 @@ def generate_dataset(out_dir: str | Path, count: int, cfg: GenConfig, workers: i
     if skipped:
         log.info("resuming: %d of %d samples already complete", skipped, count)
     t0 = time.perf_counter()
+    start_cpu = None  # CPU seconds spent before the workers could start, when known
     done: list[tuple[int, int, float]] = []
     if todo:
         workers = max(1, min(int(workers), len(todo)))
@@ -322,10 +323,12 @@ def generate_dataset(out_dir: str | Path, count: int, cfg: GenConfig, workers: i
             # (numpy's generator runs without the GIL) and shared too: 0.1 s off each worker's start.
             from perceive.synth.render import _noise_bank
 
+            c0 = time.process_time()
             bank = threading.Thread(target=_noise_bank, daemon=True)
             bank.start()
             _load_state(model_factory, cfg, str(out), cad)
             bank.join()
+            start_cpu = time.process_time() - c0
             try:
                 with mp.get_context("fork").Pool(workers, initializer=_init_forked_worker) as pool:
                     done.extend(progress(pool.imap_unordered(_make, todo), total=len(todo), desc="synth",
@@ -340,4 +343,4 @@ def generate_dataset(out_dir: str | Path, count: int, cfg: GenConfig, workers: i
     wall = time.perf_counter() - t0
     return {"made": len(done), "skipped": skipped, "wall_s": wall,
             "sample_s": sorted(d[2] for d in done), "sample_cpu_s": sorted(d[3] for d in done),
-            "vehicles": sum(d[1] for d in done)}
+            "vehicles": sum(d[1] for d in done), "workers": workers if todo else 0, "start_cpu_s": start_cpu}
