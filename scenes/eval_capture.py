@@ -345,7 +345,9 @@ def clip_cache_root() -> Path:
 
 
 def cached_synthetic_clip(frames: int, seed: int, ego_motion: bool, workers: int = 2) -> Path:
-    """A ``permo synth video`` clip in the user cache, keyed by its parameters (made once; resumable)."""
+    """A ``permo synth video`` clip in the user cache, keyed by its parameters (made once; resumable).
+    The key holds no version of the generator: after changing ``perceive/synth`` remove
+    ``~/.cache/permo-capture/clips`` to compare against freshly rendered clips."""
     from perceive.synth.dataset import camera_rig
     from perceive.synth.video import VideoConfig, make_clip
 
