@@ -51,6 +51,11 @@ class CaptureConfig:
     """Camera pitch down from horizontal, radians; None: estimate (with the roll)."""
     calibration_frames: int = 10
     """Frames whose vehicles estimate the camera height/pitch when one of them is None."""
+    calibration_max_frames: int = 30
+    """While the estimate's bootstrap height std exceeds ``calibration_target_std_m`` (few or
+    disagreeing vehicles), calibration goes on, re-estimating every 5 frames, up to this many frames."""
+    calibration_target_std_m: float = 0.1
+    """Height std (metres) at which calibration stops early."""
     track_priors: bool = False
     """Fit each detection that matches a confirmed track's predicted box from the track's predicted
     pose (scenes.track_priors). Off by default: on the demo clip (gt boxes, shipped dense network) it
@@ -82,14 +87,28 @@ def estimate_camera_ground(perceiver: Perceiver, frames, cfg: CaptureConfig, fra
     from perceive.fitting.ground import estimate_ground, observations_from_fits
 
     buffered, obs = [], []
+    est = None
+
+    def confident(e) -> bool:
+        return e is not None and e.height_std_m <= cfg.calibration_target_std_m
+
     for frame in frames:
         dense, times = perceiver.detect_dense(frame)
         buffered.append((frame, dense, times))
         res = perceiver.fit_dense(frame, dense, ground=None, texture=False)
         obs += observations_from_fits([v.fit for v in res.perception.vehicles], frame.index)
-        if len(buffered) >= cfg.calibration_frames:
-            break
-    est = estimate_ground(obs, height_m=cfg.camera_height_m, pitch_rad=cfg.camera_pitch_rad)
+        n = len(buffered)
+        if n >= cfg.calibration_frames and (n - cfg.calibration_frames) % 5 == 0:
+            # A handful of vehicles can leave the plane badly determined (the bootstrap spread says
+            # so): look at more frames rather than trust it.
+            est = estimate_ground(obs, height_m=cfg.camera_height_m, pitch_rad=cfg.camera_pitch_rad)
+            if confident(est) or n >= max(cfg.calibration_max_frames, cfg.calibration_frames):
+                break
+    else:
+        est = estimate_ground(obs, height_m=cfg.camera_height_m, pitch_rad=cfg.camera_pitch_rad)
+    if est is not None and not confident(est):
+        log.warning("the camera height estimate is uncertain (+- %.2f m from %d vehicles in %d frames)",
+                    est.height_std_m, len(obs), len(buffered))
     return est, buffered, len(obs)
 
 
@@ -148,6 +167,8 @@ def capture(reader: FrameReader, cam: CameraIntrinsics, cfg: CaptureConfig, reru
         raise ValueError(f"texture_views must be at least 1 (or None), got {cfg.texture_views}")
     if cfg.calibration_frames < 1:
         raise ValueError(f"calibration_frames must be at least 1, got {cfg.calibration_frames}")
+    if not cfg.calibration_target_std_m > 0:
+        raise ValueError(f"calibration_target_std_m must be positive, got {cfg.calibration_target_std_m}")
     perceiver = Perceiver(cfg.perceive, labels=labels)
     tracker = Tracker(TRACKER_PRESETS[cfg.tracker_preset])
     bar = iter(progress(iter_frames(reader, cam), total=len(reader), desc="capture", unit="frame"))

@@ -36,7 +36,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--camera-pitch", type=float, default=None, metavar="DEG",
                    help="camera pitch down, degrees (default: estimated with the roll, like the height)")
     p.add_argument("--calibration-frames", type=int, default=10, metavar="N",
-                   help="frames used to estimate the camera height/pitch (default 10)")
+                   help="frames used to estimate the camera height/pitch (default 10; up to 3N while the "
+                        "estimate is uncertain)")
     p.add_argument("--camera-motion", default="estimate", choices=("estimate", "static"),
                    help="estimate the camera's motion from the background (default) or assume it stands still")
     add_selection_args(p)
@@ -136,6 +137,7 @@ def run(args: argparse.Namespace) -> int:
                           texture=not args.no_texture, device=device)
     cfg = CaptureConfig(perceive=pcfg, camera_height_m=args.camera_height, camera_pitch_rad=pitch,
                         camera_motion=args.camera_motion, calibration_frames=args.calibration_frames,
+                        calibration_max_frames=3 * args.calibration_frames,
                         track_priors=args.track_priors, texture_views=args.texture_views or None)
     rerun_logger = None
     if args.rerun != "off":

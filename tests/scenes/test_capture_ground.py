@@ -24,8 +24,8 @@ def pitched_clip(tmp_path_factory):
 @pytest.mark.slow
 def test_capture_estimates_camera_height_and_pitch(pitched_clip, tmp_path):
     """Camera 1.35 m high, pitched 3 degrees down; gt boxes, the shipped dense network. Measured:
-    about 1.14 m and 2.5 degrees (the network's fits sit a little low), against 1.65 m and 0 degrees
-    assumed before."""
+    1.42 +- 0.04 m and 2.93 +- 0.11 degrees with dense_v2 (1.14 m and 2.5 degrees with dense_v1),
+    against 1.65 m and 0 degrees assumed before; the bounds hold for both weights."""
     from perceive.frames import FrameReader, resolve_intrinsics
     from perceive.pipeline import PerceiveConfig
     from scenes.capture import CaptureConfig, capture, report_json
