@@ -37,12 +37,14 @@ class TrackerConfig:
     meas_pos_std: float = 0.3
     """Measurement noise of the vehicle position per axis (X, Y), metres; with the camera position
     known it is the floor of the range-dependent noise below."""
-    meas_range_frac: float = 0.05
+    meas_range_frac: float = 0.0
     """Extra noise along the camera's line of sight per metre of range (BEV), where the observation
-    knows the camera position: a monocular fit's depth error grows with distance (about 5 % of the
-    range with the project's fitting on synthetic clips, against 1.5-3 % across the line of sight).
-    The along-sight standard deviation is hypot(meas_pos_std, meas_range_frac * range)."""
-    meas_lateral_frac: float = 0.015
+    knows the camera position (a monocular fit's depth error grows with distance). The along-sight
+    standard deviation is hypot(meas_pos_std, meas_range_frac * range). Off by default: with the
+    fitting's ground-plane fix the isotropic model tracked better on four 60-frame gt-box clips
+    (re-tracking the same recorded fits: mean MOTA 0.82 against 0.69 with 0.05 / 0.015), while
+    before it (depth errors about 5 % of the range) 0.05 / 0.015 had helped (MOTA 0.59 -> 0.72)."""
+    meas_lateral_frac: float = 0.0
     """Extra noise across the line of sight per metre of range (as ``meas_range_frac``)."""
     meas_z_std: float = 0.15
     """Measurement noise of the vehicle height above the world origin, metres."""

@@ -326,6 +326,22 @@ def test_track_perceptions_runs_the_whole_stage():
                                    T_world_from_cam=T_wc))
     (t,) = track_perceptions(fps, box_mesh)
     assert t.vehicle_type == "van" and np.allclose(t.shape_coeffs, 0.35)
-    # 20 m from the camera the tracker assumes about 1 m of depth noise, so over 8 frames the
-    # zero-velocity prior of a new track still pulls the smoothed line by a few centimetres.
-    assert np.allclose(t.translations[:, 0], 20.0 + 0.5 * np.arange(8), atol=0.1)
+    assert np.allclose(t.translations[:, 0], 20.0 + 0.5 * np.arange(8), atol=0.05)
+
+
+def test_range_dependent_noise_is_an_ellipse_along_the_line_of_sight():
+    from tracking import kalman
+
+    cfg = DEFAULT.with_(meas_range_frac=0.05, meas_lateral_frac=0.01)
+    R = kalman.measurement_noise(cfg, np.array([0.0, 20.0, 0.0]), np.array([0.0, 0.0, 1.6]))
+    # line of sight along world +Y, 20 m: std hypot(0.3, 1.0) along it, hypot(0.3, 0.2) across
+    assert R[1, 1] == pytest.approx(0.3 ** 2 + 1.0 ** 2) and R[0, 0] == pytest.approx(0.3 ** 2 + 0.2 ** 2)
+    assert R[0, 1] == pytest.approx(0.0, abs=1e-12)
+    assert np.allclose(kalman.measurement_noise(DEFAULT, np.array([0.0, 20.0, 0.0]), np.zeros(3)),
+                       kalman.measurement_noise(DEFAULT))  # off by default: isotropic
+    # the gate follows the ellipse: 3 m along the line of sight is inside it, 3 m across is not
+    from tracking.association import gated_distance
+
+    g = gated_distance(np.array([[0.0, 20.0]]), np.zeros((1, 2, 2)), np.array([[0.0, 23.0], [3.0, 20.0]]),
+                       np.stack([R[:2, :2], R[:2, :2]]), cfg)
+    assert g[0, 0] < 1.0 < g[0, 1]
