@@ -140,10 +140,10 @@ def test_eval_capture_bad_input_is_one_line_and_status_2(tmp_path):
 
 @pytest.mark.slow
 def test_eval_capture_runs_the_whole_capture(clip, tmp_path):
-    """gt boxes on the 8-frame moving-camera clip, the whole pipeline. Measured at 30f58c9 (with
-    fitting work in progress): MOTA 0.47, IDF1 0.78, world RMS 0.60 m, camera drift RMS 0.14 m, fit
-    recall 0.93. The bounds leave room for that work to move the numbers, and stay far above a
-    broken capture: one 3 m off scores MOTA below 0 (see the scoring tests above)."""
+    """gt boxes on the 8-frame moving-camera clip, the whole pipeline. Measured: MOTA 0.47, IDF1 0.78
+    at 30f58c9 and MOTA 0.73, IDF1 0.88 at e35daf4 (fitting work in progress between them; world RMS
+    about 0.6 m, camera drift RMS about 0.14 m, fit recall 0.93). The bounds leave room for such
+    changes and stay far above a broken capture: one 3 m off scores MOTA below 0 (tests above)."""
     out = tmp_path / "r.json"
     r = subprocess.run([str(BIN / "permo"), "eval", "capture", "--clip", str(clip), "--detector", "gt",
                         "--camera-motion", "estimate", "--json", "--out", str(out), "-q"],
@@ -152,6 +152,6 @@ def test_eval_capture_runs_the_whole_capture(clip, tmp_path):
     rep = json.loads(r.stdout)
     assert rep == json.loads(out.read_text())
     assert rep["frames"] == 8 and rep["num_gt"] > 0
-    assert rep["mota"] >= 0.25 and rep["idf1"] >= 0.5, rep
+    assert rep["mota"] >= 0.35 and rep["idf1"] >= 0.6, rep
     assert rep["traj_rms_world_m"] is not None and rep["traj_rms_world_m"] < 1.5, rep
     assert rep["fit_recall"] >= 0.7 and rep["camera_rms_m"] < 0.5, rep
