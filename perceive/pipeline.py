@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 
@@ -32,6 +33,11 @@ class PerceiveConfig:
     """Preset of the detector (see perceive.detect)."""
     weights: str | None = None
     """Dense-network weights (None: the shipped ones)."""
+    initial_position: Literal["learned", "geometric"] = "learned"
+    """Initial 3D position (C): the learned regressor of paper §6.5 (median error 1.9 m on held-out
+    synthetic data) or the geometric estimate from the mask's bottom edge (5.5 m); see README."""
+    position_weights: str | None = None
+    """Weights of the learned position regressor (None: the shipped ones)."""
     fit_preset: str = "lm"
     """Fitting preset (perceive.fitting.config.PRESETS): 'A', 'A+B', 'A+B+C', 'lm', 'joint', 'fast'."""
     camera_height_m: float | None = 1.65
@@ -79,6 +85,14 @@ class Perceiver:
         self.detector = detector or make_detector(cfg.detector, cfg.detector_preset, labels=labels)
         self.dense_head = DenseHead(cfg.weights, cfg.device, self.model.template.mesh)
         self.fitter = Fitter(self.model, FIT_PRESETS[cfg.fit_preset])
+        self.position_net = None
+        if cfg.initial_position == "learned":
+            from perceive.network.position_net import LearnedPosition
+
+            self.position_net = LearnedPosition(cfg.position_weights, self.model.template.mesh,
+                                                self.model.basis.mean_vertices, lookup=self.fitter.lookup)
+        elif cfg.initial_position != "geometric":
+            raise ValueError(f"initial_position must be 'learned' or 'geometric', got {cfg.initial_position!r}")
         self._type_heights = np.asarray(self.model.basis.type_dims_mean)[:, 2]
         self.texturer = None
         if cfg.texture:
@@ -128,9 +142,11 @@ class Perceiver:
         t0 = time.perf_counter()
         cam = frame.camera
         with_pos = []
-        for d in dense:
+        learned = self.position_net.predict_many(dense, cam) if self.position_net is not None else [None] * len(dense)
+        for d, pos in zip(dense, learned):
             ti = int(np.argmax(d.type_probs))
-            pos = position_on_ground(d, cam, plane) if plane is not None else None
+            if pos is None and plane is not None:
+                pos = position_on_ground(d, cam, plane)
             if pos is None:
                 pos = geometric_position(d, cam, float(self._type_heights[ti]), None)
             with_pos.append(dataclasses.replace(d, position_cam=pos))

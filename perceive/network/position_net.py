@@ -66,11 +66,11 @@ def anchor_points(vertices: np.ndarray, k: int = NUM_ANCHORS) -> np.ndarray:
 class PositionFeaturizer:
     """Dense result + camera -> feature vector, and the inverse of the regression target."""
 
-    def __init__(self, mesh, mean_vertices: np.ndarray, cfg: PositionNetConfig = PositionNetConfig()):
+    def __init__(self, mesh, mean_vertices: np.ndarray, cfg: PositionNetConfig = PositionNetConfig(), lookup=None):
         from perceive.fitting.surface import SurfaceLookup
 
         self.cfg = cfg
-        self.lookup = SurfaceLookup(mesh)
+        self.lookup = lookup if lookup is not None else SurfaceLookup(mesh)
         self.mean_vertices = np.asarray(mean_vertices, np.float64)
         self.anchors = anchor_points(self.mean_vertices, cfg.num_anchors)
 
@@ -174,11 +174,11 @@ def load_position_net(path: str | Path) -> tuple[PositionNet, dict]:
 class LearnedPosition:
     """Loaded regressor + featurizer: ``predict(dense, cam)`` -> (3,) camera-frame position or None."""
 
-    def __init__(self, path: str | Path | None, mesh, mean_vertices: np.ndarray):
+    def __init__(self, path: str | Path | None, mesh, mean_vertices: np.ndarray, lookup=None):
         path = DEFAULT_POSITION_WEIGHTS if path is None else path
         self.net, self.meta = load_position_net(path)
         self.path = Path(path)
-        self.featurizer = PositionFeaturizer(mesh, mean_vertices, self.net.cfg)
+        self.featurizer = PositionFeaturizer(mesh, mean_vertices, self.net.cfg, lookup)
 
     def predict_many(self, dense: list[DenseCorrespondence], cam: CameraIntrinsics) -> list[np.ndarray | None]:
         feats = [self.featurizer.features(d, cam) for d in dense]

@@ -34,8 +34,10 @@ def test_perceive_real_kitti_frame(testdata, tmp_path):
     assert len(lines) == len(res["vehicles"]) and all(len(line.split()) == 16 for line in lines)
     assert (tmp_path / "v.png").stat().st_size > 10_000
     assert len(list((tmp_path / "assets").glob("vehicle_*_texture.png"))) == len(res["vehicles"])
-    # The nearest reconstructed car is within a few metres of the nearest labelled car (7.9 m away).
-    gt_z = min(float(line.split()[13]) for line in (k / "label_2" / "000008.txt").read_text().splitlines()
-               if line.startswith("Car"))
-    pred_z = min(v["translation_cam"][2] for v in res["vehicles"])
-    assert abs(pred_z - gt_z) < 3.0
+    # The nearest untruncated labelled car (7.9 m away; the two nearer ones are cut by the image
+    # border) has a reconstruction within a few metres on the ground.
+    cars = [line.split() for line in (k / "label_2" / "000008.txt").read_text().splitlines() if line.startswith("Car")]
+    gt = min((c for c in cars if float(c[1]) < 0.1), key=lambda c: float(c[13]))
+    gt_xz = np.array([float(gt[11]), float(gt[13])])
+    err = min(np.linalg.norm(np.asarray(v["translation_cam"])[[0, 2]] - gt_xz) for v in res["vehicles"])
+    assert err < 3.0
