@@ -34,6 +34,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="fitting preset (default lm)")
     p.add_argument("--camera-height", type=float, default=1.65, metavar="M",
                    help="camera height over the ground for the ground prior (default 1.65, KITTI); 0 = none")
+    p.add_argument("--initial-position", default="learned", choices=("learned", "geometric"),
+                   help="initial 3D position for the fit: the learned regressor (default) or the mask-based estimate")
     p.add_argument("--overwrite", action="store_true")
     add_verbosity_args(p)
     p.set_defaults(func=run)
@@ -57,7 +59,8 @@ def run(args: argparse.Namespace) -> int:
     if frame is None:
         raise InputError(f"{args.image}: no usable frame")
     cfg = PerceiveConfig(detector=args.detector, weights=args.weights, fit_preset=args.fit,
-                         camera_height_m=args.camera_height or None, texture=bool(args.assets_dir))
+                         camera_height_m=args.camera_height or None, texture=bool(args.assets_dir),
+                         initial_position=args.initial_position)
     perceiver = Perceiver(cfg, labels=args.labels)
     res = perceiver.perceive(frame, frame_id=Path(args.image).stem)
     offset = np.zeros(3)
