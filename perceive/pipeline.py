@@ -54,6 +54,10 @@ class PerceiveConfig:
     """Extract textures (needs perceive.texture)."""
     device: str = "cpu"
     """Torch device of the dense head."""
+    torch_threads: int = 1
+    """CPU threads of the dense head. One is as fast as two for this small network on idle cores and
+    more than ten times faster when other processes share them (measured 0.06 s against 0.8 s for
+    10 crops at load 5 on 2 cores): torch's worker threads spin-wait for each other."""
 
 
 @dataclass(frozen=True)
@@ -83,6 +87,10 @@ class Perceiver:
         self.cfg = cfg
         self.model = load_default_model()
         self.detector = detector or make_detector(cfg.detector, cfg.detector_preset, labels=labels)
+        if cfg.device == "cpu":
+            import torch
+
+            torch.set_num_threads(max(1, cfg.torch_threads))
         self.dense_head = DenseHead(cfg.weights, cfg.device, self.model.template.mesh)
         self.fitter = Fitter(self.model, FIT_PRESETS[cfg.fit_preset])
         self.position_net = None

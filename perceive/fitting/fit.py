@@ -6,10 +6,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from perceive.fitting import lm
 from perceive.fitting.config import FitConfig
 from perceive.fitting.correspondences import from_dense
 from perceive.fitting.init_pose import pnp_init
-from perceive.fitting import lm
 from perceive.fitting.optimize import FitProblem, ShapeSpace, optimise
 from perceive.fitting.surface import SurfaceLookup
 from perceive.geometry import make_T

@@ -47,7 +47,7 @@ class ShapeSpace:
     """sum ||L M0||^2 (normalises Er)."""
 
     @staticmethod
-    def from_model(model) -> "ShapeSpace":
+    def from_model(model) -> ShapeSpace:
         b = model.basis
         mean = np.asarray(b.mean_vertices, np.float64)
         dirs = np.asarray(b.directions, np.float64) * np.asarray(b.stds, np.float64)[:, None, None]

@@ -16,14 +16,13 @@ def add_bench_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--preset", default="default", help="detector preset")
     p.add_argument("--weights", metavar="PT")
-    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--threads", type=int, default=1, help="torch threads of the dense head (default 1, as permo-capture uses)")
     p.add_argument("--seed", type=int, default=3)
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    import cv2
     import torch
 
     from perceive.detect import make_detector
@@ -32,7 +31,6 @@ def run(args: argparse.Namespace) -> int:
     from perceive.types import Detection
 
     torch.set_num_threads(args.threads)
-    cv2.setNumThreads(args.threads)
     sample = synthetic_frame(args.vehicles, args.seed)
     img = sample.rgb
     det = make_detector("ssd-mobilenet", args.preset)

@@ -37,7 +37,6 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import dataclasses
 
     from perceive.evaluation.masks import MaskInstance, mask_ap
     from perceive.network.infer import DenseHead

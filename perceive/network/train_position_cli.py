@@ -89,8 +89,13 @@ def run(args: argparse.Namespace) -> int:
     import torch
 
     from perceive.network.infer import DenseHead
-    from perceive.network.position_net import (LearnedPosition, PositionFeaturizer, PositionNetConfig,
-                                               fit_position_net, save_position_net)
+    from perceive.network.position_net import (
+        LearnedPosition,
+        PositionFeaturizer,
+        PositionNetConfig,
+        fit_position_net,
+        save_position_net,
+    )
     from perceive.network.synth_data import sample_ids
     from perceive.vehicle_model import load_default_model
 
@@ -122,9 +127,9 @@ def run(args: argparse.Namespace) -> int:
         return m.get("seed", m.get("config", {}).get("seed"))
 
     meta = {"data": {"train_dir": str(args.data), "train_seed": manifest_seed(args.data),
-                     "train_images": len(train_ids), "train_vehicles": int(len(tr["features"])),
+                     "train_images": len(train_ids), "train_vehicles": len(tr["features"]),
                      "val_dir": str(val_root), "val_seed": manifest_seed(val_root), "val_images": len(val_ids),
-                     "val_vehicles": int(len(va["features"]))},
+                     "val_vehicles": len(va["features"])},
             "dense_weights_sha256": head.meta.get("sha256"), "epochs": args.epochs, "jitter": args.jitter,
             "seed": args.seed, "validation": val,
             "command": "permo train-position " + " ".join(f"--{k.replace('_', '-')} {v}" for k, v in vars(args).items()

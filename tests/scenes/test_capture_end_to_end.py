@@ -27,7 +27,6 @@ def clip(tmp_path_factory):
 
 def gt_positions_in_capture_world(clip: Path, height: float) -> dict[int, np.ndarray]:
     """Ground-truth vehicle origins per frame, moved into permo-capture's static-camera world."""
-    from perceive.geometry import invert_T
     from tracking.ego_motion import static_camera_pose
 
     T_ours = static_camera_pose(height)

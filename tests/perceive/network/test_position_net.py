@@ -10,8 +10,14 @@ import pytest
 import torch
 
 from perceive.errors import InputError
-from perceive.network.position_net import (PositionFeaturizer, PositionNet, anchor_points, fit_position_net,
-                                           load_position_net, save_position_net)
+from perceive.network.position_net import (
+    PositionFeaturizer,
+    PositionNet,
+    anchor_points,
+    fit_position_net,
+    load_position_net,
+    save_position_net,
+)
 from perceive.types import CameraIntrinsics, Detection
 
 
