@@ -156,7 +156,7 @@ def capture(reader: FrameReader, cam: CameraIntrinsics, cfg: CaptureConfig, reru
     from perceive.geometry import invert_T
     from scenes.track_priors import match_priors, predicted_camera_pose
     from tracking.config import PRESETS as TRACKER_PRESETS
-    from tracking.ego_motion import EgoMotion
+    from tracking.ego_motion import EgoMotion, vehicle_box_mask
     from tracking.finalize import finalize
     from tracking.tracker import Tracker
     from tracking.types import observations_from_perception
@@ -224,7 +224,11 @@ def capture(reader: FrameReader, cam: CameraIntrinsics, cfg: CaptureConfig, reru
         t_ego = time.perf_counter()
         inst = instance_map_from_dense(list(res.dense), frame.camera) if (ego is not None or views) else None
         if ego is not None:
-            T_wc = ego.update(np.asarray(frame.image), inst > 0)
+            # Every detection box (grown) is kept from the odometry, not only the reconstructed masks:
+            # a detected but unreconstructed, or a moving, vehicle would otherwise feed it.
+            boxes = [d.detection.box_xyxy for d in dense] + [d.detection.box_xyxy for d in res.dense]
+            T_wc = ego.update(np.asarray(frame.image),
+                              (inst > 0) | vehicle_box_mask(inst.shape, boxes, ego.cfg.box_dilate))
         res = dataclasses.replace(res, perception=dataclasses.replace(res.perception, T_world_from_cam=T_wc))
         poses.append(T_wc)
         t1 = time.perf_counter()

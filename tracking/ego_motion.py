@@ -1,7 +1,10 @@
 """Camera ego-motion from the static background, so trajectories live in a world frame.
 
-Per frame pair: corners outside the vehicle masks are tracked with pyramidal Lucas-Kanade, the
-essential matrix (RANSAC) gives the rotation and the direction of travel, and the metric scale comes
+Per frame pair: corners outside the vehicle masks (and, from :mod:`scenes.capture`, outside every grown
+detection box), plus low-quality corners of the weakly textured road band, are tracked with pyramidal
+Lucas-Kanade and kept where the backward track returns to the start (motion blur, occlusion edges); the
+essential matrix (RANSAC) gives the rotation and the direction of travel, which must lie near the
+camera's forward axis on the ground plane (a car moves along its heading), and the metric scale comes
 from the ground: inlier points triangulated below the horizon are assumed to lie on the road, whose
 distance below the camera is the known camera height. The world frame is the one of
 :func:`static_camera_pose` at the first frame (ground below the first camera centre, Z up).
@@ -25,6 +28,18 @@ def static_camera_pose(height_m: float, pitch_rad: float = 0.0) -> np.ndarray:
     return make_T(R_WORLD_FROM_CAM_LEVEL @ rot_x(-pitch_rad), [0.0, 0.0, height_m])
 
 
+def vehicle_box_mask(shape: tuple[int, int], boxes_xyxy, dilate: float = 0.15, pad_px: float = 4.0) -> np.ndarray:
+    """(H, W) bool: the detection boxes, each grown by ``dilate`` of its width/height (plus ``pad_px``)
+    per side. Masks of reconstructed vehicles alone leave vehicles that were detected but not
+    reconstructed, and the misaligned edges of moving ones, to the odometry."""
+    h, w = shape
+    m = np.zeros((h, w), bool)
+    for x0, y0, x1, y1 in boxes_xyxy:
+        dx, dy = dilate * (x1 - x0) + pad_px, dilate * (y1 - y0) + pad_px
+        m[max(0, int(y0 - dy)):max(0, int(y1 + dy) + 1), max(0, int(x0 - dx)):max(0, int(x1 + dx) + 1)] = True
+    return m
+
+
 @dataclass(frozen=True)
 class EgoMotionConfig:
     """Settings of the visual odometry."""
@@ -41,6 +56,17 @@ class EgoMotionConfig:
     """Below this fraction of essential-matrix inliers the frame pair is not trusted."""
     ground_min_below_horizon_px: float = 20.0
     """Ground candidates lie at least this far below the horizon row."""
+    road_corners: int = 300
+    """Extra corners detected in the road band with a low quality level (the road is weakly textured and
+    the strongest corners of the frame, on buildings and vehicles, would otherwise crowd it out)."""
+    max_heading_dev_deg: float = 20.0
+    """Frame pairs whose direction of travel (either sign) is further off the camera's forward axis on
+    the ground plane are not trusted (180: no check)."""
+    box_dilate: float = 0.15
+    """:func:`vehicle_box_mask` grows each detection box by this fraction of its size per side."""
+    fb_max_px: float = 1.0
+    """Forward-backward LK check: a track whose back-tracked point misses its start by more is dropped
+    (motion blur and occlusion edges)."""
 
 
 class EgoMotion:
@@ -69,10 +95,22 @@ class EgoMotion:
     def _relative(self, prev: np.ndarray, cur: np.ndarray, prev_mask: np.ndarray | None) -> np.ndarray:
         cfg = self.cfg
         p0 = cv2.goodFeaturesToTrack(prev, cfg.max_corners, 0.01, 8, mask=prev_mask)
+        if cfg.road_corners > 0:
+            rmask = np.zeros_like(prev) if prev_mask is None else np.zeros_like(prev_mask)
+            rmask[int(self._road_row()):, int(0.1 * self.cam.width):int(0.9 * self.cam.width)] = 255
+            if prev_mask is not None:
+                rmask &= prev_mask
+            pr = cv2.goodFeaturesToTrack(prev, cfg.road_corners, 0.001, 6, mask=rmask)
+            if pr is not None:
+                p0 = pr if p0 is None else np.concatenate([p0, pr])
         if p0 is None or len(p0) < cfg.min_inliers:
             return self._last_motion
+        p0 = p0.astype(np.float32)
         p1, st, _ = cv2.calcOpticalFlowPyrLK(prev, cur, p0, None, winSize=(21, 21), maxLevel=3)
         ok = st.ravel() == 1
+        if cfg.fb_max_px > 0:
+            pb, stb, _ = cv2.calcOpticalFlowPyrLK(cur, prev, p1, None, winSize=(21, 21), maxLevel=3)
+            ok &= (stb.ravel() == 1) & (np.linalg.norm((pb - p0).reshape(-1, 2), axis=1) < cfg.fb_max_px)
         a, b = p0.reshape(-1, 2)[ok], p1.reshape(-1, 2)[ok]
         if len(a) < cfg.min_inliers:
             return self._last_motion
@@ -89,16 +127,37 @@ class EgoMotion:
                 or inl.mean() < cfg.min_inlier_ratio):
             # Too few consistent tracks (blur, exposure change, a view full of traffic): assume the
             # motion of the previous frame rather than a random one.
-            return self._last_motion
+            return self._fallback()
         _, R, t, inl2 = cv2.recoverPose(E, a, b, self.K, mask=inl.copy())
         good = inl2.ravel() > 0
-        scale = self._ground_scale(a[good], b[good], R, t.ravel())
+        t = t.ravel()
+        if cfg.max_heading_dev_deg < 180.0:
+            fwd = self._forward_cam()
+            # A road vehicle moves along its heading (non-holonomic): a direction of travel far off the
+            # camera's forward axis (projected on the ground plane) is an artefact of noise or traffic.
+            cosang = abs(float(t @ fwd)) / max(float(np.linalg.norm(t)), 1e-12)
+            if cosang < np.cos(np.radians(cfg.max_heading_dev_deg)):
+                return self._fallback()
+        scale = self._ground_scale(a[good], b[good], R, t)
         if scale is None:
             # No ground seen: keep the previous speed along the new direction.
             prev_speed = np.linalg.norm(self._last_motion[:3, 3])
             scale = prev_speed
-        self._last_motion = make_T(R, t.ravel() * scale)
+        self._last_motion = make_T(R, t * scale)
         return self._last_motion
+
+    def _forward_cam(self) -> np.ndarray:
+        """The camera's optical axis projected on the ground plane (unit, camera frame)."""
+        z = np.array([0.0, 0.0, 1.0])
+        f = z - (z @ self.n_down_cam) * self.n_down_cam
+        return f / np.linalg.norm(f)
+
+    def _fallback(self) -> np.ndarray:
+        """Motion of an untrusted frame pair: the previous one (constant velocity)."""
+        return self._last_motion
+
+    def _road_row(self) -> float:
+        return self.cam.cy + max(self.cfg.ground_min_below_horizon_px, 0.35 * (self.cam.height - self.cam.cy))
 
     def _ground_scale(self, a: np.ndarray, b: np.ndarray, R: np.ndarray, t: np.ndarray) -> float | None:
         """Metric length of the unit translation: ground points must sit ``height`` below the camera."""

@@ -72,3 +72,14 @@ def test_static_camera_stays_put(tmp_path):
              for _ in range(6)]
     drift = np.linalg.norm(np.stack(poses)[:, :3, 3] - poses[0][:3, 3], axis=1)
     assert drift.max() < 0.05
+
+
+def test_vehicle_box_mask_grows_boxes_and_clips_to_the_image():
+    from tracking.ego_motion import vehicle_box_mask
+
+    m = vehicle_box_mask((100, 200), [np.array([50.0, 40.0, 70.0, 60.0]), np.array([-30.0, 90.0, 10.0, 130.0])],
+                         dilate=0.25, pad_px=0.0)
+    assert m.shape == (100, 200) and m.dtype == bool
+    assert m[35, 45] and m[65, 75] and not m[30, 50] and not m[50, 80]  # 20 px box grown by 5 px a side
+    assert m[99, 0] and not m[80, 30]
+    assert not vehicle_box_mask((10, 10), []).any()
