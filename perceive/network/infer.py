@@ -14,7 +14,7 @@ from perceive.network.uvcoding import chart_rects
 from perceive.network.weights import load_weights
 from perceive.types import DenseCorrespondence, Detection
 
-DEFAULT_WEIGHTS = Path(__file__).resolve().parents[1] / "data" / "dense_v2.pt"
+DEFAULT_WEIGHTS = Path(__file__).resolve().parents[1] / "data" / "dense_v3.pt"
 """Weights shipped with the package (trained by `permo train` on `permo synth images` data)."""
 
 
