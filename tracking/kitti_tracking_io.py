@@ -71,18 +71,21 @@ class KittiTrackingRow:
 
 
 def parse_line(line: str, where: str = "") -> KittiTrackingRow:
+    """One tracking row: ``frame track_id`` followed by a KITTI object line (parsed by the object reader)."""
+    from perceive.evaluation.kitti_io import parse_line as parse_object_line
+
     f = line.split()
     if len(f) not in (17, 18):
         raise InputError(f"{where}: expected 17 or 18 fields (frame id type trunc occ alpha x1 y1 x2 y2 "
                          f"h w l x y z ry [score]), found {len(f)}")
     try:
-        nums = [float(x) for x in f[3:]]
-        return KittiTrackingRow(frame=int(f[0]), track_id=int(f[1]), type=f[2], truncated=nums[0],
-                                occluded=int(nums[1]), alpha=nums[2], bbox_xyxy=np.array(nums[3:7]),
-                                dims_hwl=np.array(nums[7:10]), location=np.array(nums[10:13]),
-                                rotation_y=nums[13], score=nums[14] if len(nums) > 14 else None)
-    except ValueError as e:
-        raise InputError(f"{where}: not a number ({e})") from None
+        frame, track_id = int(f[0]), int(f[1])
+    except ValueError:
+        raise InputError(f"{where}: frame and track id must be integers in {line.strip()!r}") from None
+    o = parse_object_line(" ".join(f[2:]), where)
+    return KittiTrackingRow(frame=frame, track_id=track_id, type=o.type, truncated=o.truncated, occluded=o.occluded,
+                            alpha=o.alpha, bbox_xyxy=np.array(o.bbox), dims_hwl=np.array(o.dimensions),
+                            location=np.array(o.location), rotation_y=o.rotation_y, score=o.score)
 
 
 def read_kitti_tracking(path: str | os.PathLike) -> list[KittiTrackingRow]:

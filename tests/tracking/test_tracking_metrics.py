@@ -159,8 +159,14 @@ def test_kitti_reader_rejects_bad_lines(tmp_path):
     with pytest.raises(InputError, match="bad.txt:1"):
         read_kitti_tracking(tmp_path / "bad.txt")
     (tmp_path / "nan.txt").write_text("0 1 Car 0 0 0 1 2 3 4 1 1 1 x 0 5 0\n")
-    with pytest.raises(InputError, match="not a number"):
+    with pytest.raises(InputError, match="nan.txt:1: non-numeric field"):
         read_kitti_tracking(tmp_path / "nan.txt")
+    (tmp_path / "inf.txt").write_text("0 1 Car 0 0 0 1 2 3 4 1 1 1 inf 0 5 0\n")
+    with pytest.raises(InputError, match="non-finite"):
+        read_kitti_tracking(tmp_path / "inf.txt")
+    (tmp_path / "id.txt").write_text("0 a Car 0 0 0 1 2 3 4 1 1 1 1 0 5 0\n")
+    with pytest.raises(InputError, match="track id must be integers"):
+        read_kitti_tracking(tmp_path / "id.txt")
     with pytest.raises(InputError, match="no such file"):
         read_kitti_tracking(tmp_path / "missing.txt")
 
