@@ -148,6 +148,19 @@ class IdRasterizer:
         gl.glDisable(gl.GL_DITHER)
         gl.glViewport(0, 0, self.width, self.height)
 
+    def _draw(self, v: np.ndarray, f: np.ndarray) -> None:
+        """Upload float32 (V, 3) vertices and uint32 (F, 3) faces and draw them (nothing when F = 0)."""
+        if not len(f):
+            return
+        gl = self._gl
+        gl.glBindBuffer(gl.GL_ARRAY_BUFFER, self._vbo)
+        gl.glBufferData(gl.GL_ARRAY_BUFFER, v.nbytes, v, gl.GL_STREAM_DRAW)
+        gl.glEnableVertexAttribArray(0)
+        gl.glVertexAttribPointer(0, 3, gl.GL_FLOAT, False, 12, None)
+        gl.glBindBuffer(gl.GL_ELEMENT_ARRAY_BUFFER, self._ebo)
+        gl.glBufferData(gl.GL_ELEMENT_ARRAY_BUFFER, f.nbytes, f, gl.GL_STREAM_DRAW)
+        gl.glDrawElements(gl.GL_TRIANGLES, f.size, gl.GL_UNSIGNED_INT, None)
+
     def rasterize(self, vertices_cam: np.ndarray, faces: np.ndarray, fx: float, fy: float, cx: float,
                   cy: float) -> np.ndarray:
         """(H, W) uint32 buffer: 1 + index into ``faces`` of the nearest triangle, 0 where none.
@@ -167,14 +180,7 @@ class IdRasterizer:
         gl.glBindVertexArray(self._vao)
         gl.glClearBufferuiv(gl.GL_COLOR, 0, np.zeros(4, np.uint32))
         gl.glClearBufferfv(gl.GL_DEPTH, 0, np.ones(1, np.float32))
-        if len(f):
-            gl.glBindBuffer(gl.GL_ARRAY_BUFFER, self._vbo)
-            gl.glBufferData(gl.GL_ARRAY_BUFFER, v.nbytes, v, gl.GL_STREAM_DRAW)
-            gl.glEnableVertexAttribArray(0)
-            gl.glVertexAttribPointer(0, 3, gl.GL_FLOAT, False, 12, None)
-            gl.glBindBuffer(gl.GL_ELEMENT_ARRAY_BUFFER, self._ebo)
-            gl.glBufferData(gl.GL_ELEMENT_ARRAY_BUFFER, f.nbytes, f, gl.GL_STREAM_DRAW)
-            gl.glDrawElements(gl.GL_TRIANGLES, f.size, gl.GL_UNSIGNED_INT, None)
+        self._draw(v, f)
         gl.glReadBuffer(gl.GL_COLOR_ATTACHMENT0)
         buf = gl.glReadPixels(0, 0, self.width, self.height, gl.GL_RED_INTEGER, gl.GL_UNSIGNED_INT)
         ids = np.frombuffer(buf, dtype=np.uint32).reshape(self.height, self.width)
@@ -241,14 +247,7 @@ class IdRasterizer:
         if cull:
             gl.glEnable(gl.GL_CULL_FACE)
         try:
-            if len(f):
-                gl.glBindBuffer(gl.GL_ARRAY_BUFFER, self._vbo)
-                gl.glBufferData(gl.GL_ARRAY_BUFFER, v.nbytes, v, gl.GL_STREAM_DRAW)
-                gl.glEnableVertexAttribArray(0)
-                gl.glVertexAttribPointer(0, 3, gl.GL_FLOAT, False, 12, None)
-                gl.glBindBuffer(gl.GL_ELEMENT_ARRAY_BUFFER, self._ebo)
-                gl.glBufferData(gl.GL_ELEMENT_ARRAY_BUFFER, f.nbytes, f, gl.GL_STREAM_DRAW)
-                gl.glDrawElements(gl.GL_TRIANGLES, f.size, gl.GL_UNSIGNED_INT, None)
+            self._draw(v, f)
             gl.glReadBuffer(gl.GL_COLOR_ATTACHMENT0)
             buf = gl.glReadPixels(0, 0, self.width, hr, gl.GL_RED_INTEGER, gl.GL_UNSIGNED_INT)
         finally:  # the context's state is shared by every rasteriser of this process
