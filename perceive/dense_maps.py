@@ -12,6 +12,16 @@ import numpy as np
 from perceive.types import CameraIntrinsics, DenseCorrespondence
 
 
+def mask_in_image(dense: DenseCorrespondence, height: int, width: int) -> np.ndarray:
+    """(height, width) bool: one vehicle's dense mask painted into the image."""
+    out = np.zeros((height, width), bool)
+    cells = dense.image_cells(height, width)
+    if cells is not None:
+        rs, cs, rows, cols = cells
+        out[rs, cs] = np.asarray(dense.mask)[rows[:, None], cols[None, :]]
+    return out
+
+
 def instance_map_from_dense(denses: list[DenseCorrespondence], cam: CameraIntrinsics) -> np.ndarray:
     """(H, W) int32: k + 1 where vehicle k's mask covers the pixel, 0 elsewhere."""
     inst = np.zeros((cam.height, cam.width), np.int32)

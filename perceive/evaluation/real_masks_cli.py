@@ -41,15 +41,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def _paint(dense, shape) -> list[np.ndarray]:
-    masks = []
-    for d in dense:
-        m = np.zeros(shape, bool)
-        cells = d.image_cells(*shape)
-        if cells is not None:
-            rs, cs, rows, cols = cells
-            m[rs, cs] = d.mask[rows[:, None], cols[None, :]]
-        masks.append(m)
-    return masks
+    from perceive.dense_maps import mask_in_image
+
+    return [mask_in_image(d, *shape) for d in dense]
 
 
 def score(pred_masks: list[np.ndarray], gt_masks: list[np.ndarray], scores: list[float]) -> dict:

@@ -88,8 +88,8 @@ def run(args: argparse.Namespace) -> int:
             type_ok.append(VEHICLE_TYPES[int(np.argmax(d.type_probs))] == v["type"])
             pos = geometric_position(d, cam, float(heights[int(np.argmax(d.type_probs))]), c.get("height_m"))
             truth = np.asarray(v["T_cam_from_vehicle"])[:3, 3]
-            # Both estimates over the same vehicles (where either fails the error is counted as that
-            # of the other method's failure: infinite), so the medians compare like with like.
+            # A method that gives no estimate counts as an infinite error, so both medians are taken
+            # over the same vehicles.
             pos_err.append(float(np.linalg.norm(pos - truth)) if pos is not None else float("inf"))
             learned_err.append(float(np.linalg.norm(lp - truth)) if lp is not None else float("inf"))
         gt_part = s.part.astype(np.int64)
