@@ -48,3 +48,15 @@ def run_command(prog: str, func: Callable[[argparse.Namespace], int | None], arg
     except KeyboardInterrupt:
         print(f"{prog}: interrupted; partial outputs were discarded", file=sys.stderr)
         return EXIT_INTERRUPTED
+
+
+def subcommands_of(sub: argparse._SubParsersAction, name: str) -> argparse._SubParsersAction | None:
+    """The group of subcommands of the already registered command ``name`` (e.g. ``permo eval``), so
+    another package can attach its own there; None when ``name`` is not registered or has none."""
+    parser = sub.choices.get(name)
+    if parser is None:
+        return None
+    for a in parser._actions:  # argparse keeps no public accessor for a parser's subcommands
+        if isinstance(a, argparse._SubParsersAction):
+            return a
+    return None

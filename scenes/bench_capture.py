@@ -275,10 +275,9 @@ def run_measurement(spec: dict) -> dict:
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     """Attach ``capture`` to ``permo bench`` (registered by perceive.bench_cli)."""
-    from tracking.eval_cli import _subparsers_of
+    from perceive.cli_common import subcommands_of
 
-    b = sub.choices.get("bench")
-    bsub = _subparsers_of(b) if b is not None else None
+    bsub = subcommands_of(sub, "bench")
     if bsub is None:
         raise RuntimeError("scenes.bench_capture must follow perceive.bench_cli in PERMO_SUBCOMMANDS")
     p = bsub.add_parser(

@@ -365,10 +365,9 @@ def cached_synthetic_clip(frames: int, seed: int, ego_motion: bool, workers: int
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     """Attach ``capture`` to ``permo eval`` (registered by perceive.evaluation.eval_cli)."""
-    from tracking.eval_cli import _subparsers_of
+    from perceive.cli_common import subcommands_of
 
-    ev = sub.choices.get("eval")
-    evsub = _subparsers_of(ev) if ev is not None else None
+    evsub = subcommands_of(sub, "eval")
     if evsub is None:
         raise RuntimeError("scenes.eval_capture must follow perceive.evaluation.eval_cli in PERMO_SUBCOMMANDS")
     p = evsub.add_parser(

@@ -14,24 +14,16 @@ import json
 import math
 from pathlib import Path
 
-from perceive.cli_common import add_verbosity_args
+from perceive.cli_common import add_verbosity_args, subcommands_of
 from perceive.errors import InputError
 from perceive.log import get_logger
 
 log = get_logger(__name__)
 
 
-def _subparsers_of(parser: argparse.ArgumentParser) -> argparse._SubParsersAction | None:
-    for a in parser._actions:  # argparse keeps no public accessor for a parser's subcommands
-        if isinstance(a, argparse._SubParsersAction):
-            return a
-    return None
-
-
 def add_parser(sub: argparse._SubParsersAction) -> None:
     """Register ``permo eval track`` (or ``permo track eval`` when there is no ``permo eval``)."""
-    eval_parser = sub.choices.get("eval")
-    evsub = _subparsers_of(eval_parser) if eval_parser is not None else None
+    evsub = subcommands_of(sub, "eval")
     if evsub is not None:
         add_eval_parser(evsub)
         from tracking import eval_ego
