@@ -104,12 +104,9 @@ class Perceiver:
         self._type_heights = np.asarray(self.model.basis.type_dims_mean)[:, 2]
         self.texturer = None
         if cfg.texture:
-            try:
-                from perceive.texture import texture_vehicles
+            from perceive.texture import texture_vehicles
 
-                self.texturer = texture_vehicles
-            except ImportError:
-                log.warning("texture extraction is not available in this build; vehicles stay untextured")
+            self.texturer = texture_vehicles
 
     def ground_plane(self) -> tuple[np.ndarray, float] | None:
         """The configured ground plane (n, d) in the camera frame, or None (no camera height)."""

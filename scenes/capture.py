@@ -268,10 +268,8 @@ def capture(reader: FrameReader, cam: CameraIntrinsics, cfg: CaptureConfig, reru
         from perceive.errors import InputError
 
         raise InputError(f"{reader.path}: no frame could be used")
-    try:
-        from perceive.texture import fuse_textures
-    except ImportError:
-        fuse_textures = None
+    from perceive.texture import fuse_textures
+
     tracks = finalize(tracker, perceiver.model.mesh, fuse_textures)
     tail_ms = 0.0
     if views is not None:

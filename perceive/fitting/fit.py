@@ -10,7 +10,7 @@ from perceive.fitting import lm
 from perceive.fitting.config import FitConfig
 from perceive.fitting.correspondences import from_dense
 from perceive.fitting.init_pose import pnp_init
-from perceive.fitting.optimize import FitProblem, ShapeSpace, optimise
+from perceive.fitting.optimize import FitProblem, ShapeSpace, optimize
 from perceive.fitting.surface import SurfaceLookup
 from perceive.geometry import make_T
 from perceive.types import CameraIntrinsics, DenseCorrespondence, VehicleFit
@@ -112,7 +112,7 @@ class Fitter:
             R, t, s, final = lm.solve(problem, self.space, cfg, R, t, s0)
             terms.update(final)
             if cfg.use_silhouette and cfg.alternations > 0:
-                R, t, s, final = optimise(problem, self.space, cfg, R, t, s)
+                R, t, s, final = optimize(problem, self.space, cfg, R, t, s)
                 terms.update(final)
         vertices = self.model.vertices(s.astype(np.float32))
         score = float(dense.detection.score)

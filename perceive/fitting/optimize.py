@@ -209,7 +209,7 @@ def _lbfgs(params: list[torch.Tensor], closure, iters: int) -> None:
     opt.step(step)
 
 
-def optimise(problem: FitProblem, space: ShapeSpace, cfg: FitConfig, R0: np.ndarray, t0: np.ndarray,
+def optimize(problem: FitProblem, space: ShapeSpace, cfg: FitConfig, R0: np.ndarray, t0: np.ndarray,
              s0: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, float]]:
     """Alternate rigid and shape steps from (R0, t0, s0); returns (R, t, s, final terms)."""
     energy = Energy(problem, space, cfg)
