@@ -36,13 +36,13 @@ linspace(2.8, 0.1, 10) m, Rel translation linspace(0.10, 0.01, 10), rotation lin
 degrees (pi/6 .. pi/60). ``levels="official"``: the dataset-api's rotation linspace(50, 5, 10)
 (an older variant). Results say which was used.
 
-Deliberate deviations from the reference (each keeps the documented intent)
----------------------------------------------------------------------------
-- The reference resets the running (tightened) criterion only once per level, not per detection, so
-  a detection must beat the *previous detection's* match errors to match at all: a bug that makes
-  results depend on unrelated cars. Here it is reset per detection, as DESIGN.md describes the
-  matching (and as the 6D-VNet fork of the same script does). ``legacy_carry_over=True`` reproduces
-  the reference exactly.
+Matching, and deliberate deviations from the reference (each keeps the documented intent)
+-------------------------------------------------------------------------------------------
+- Matching resets the running (tightened) criterion per detection, as DESIGN.md describes it and as
+  the current reference does (fixed in 2018, "criterion should not change for dt"; checked on its 57
+  fixture images: every match and AP identical). The July-2018 release reset it only once per level,
+  so a detection had to beat the *previous detection's* match errors to match at all, which made
+  results depend on unrelated cars; ``legacy_carry_over=True`` reproduces only that old release.
 - Arithmetic is float64 (the reference casts poses to float32), so results on exact threshold
   boundaries can differ in the last bit.
 - Images that appear only among the predictions or only in the ground truth are handled by the

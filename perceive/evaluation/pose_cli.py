@@ -74,7 +74,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--forward", type=_vec3, default=(0.0, 0.0, 1.0),
                    help="forward axis of the meshes' frame, for length (default 0,0,1: ApolloCar3D)")
     g.add_argument("--legacy-carry-over", action="store_true",
-                   help="reproduce the dataset-api's matching bug (criterion not reset per detection)")
+                   help="reproduce the July-2018 dataset-api release's matching bug (criterion not reset per "
+                        "detection; fixed in the reference since)")
     k = p.add_argument_group("KITTI")
     k.add_argument("--classes", default="Car", help="comma-separated classes (default Car)")
     k.add_argument("--kitti-sampling", choices=("devkit", "interp"), default="devkit",

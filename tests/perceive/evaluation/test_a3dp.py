@@ -190,8 +190,9 @@ def test_greedy_matching_prefers_dominating_candidate_and_ignores_taken_cars():
     assert r.mean == pytest.approx(100.0)
 
 
-def test_legacy_carry_over_reproduces_reference_bug():
-    # reference: after det 1 matched with error 0.05 m, det 2 (error 0.5 m) must beat 0.05 m -> FP
+def test_legacy_carry_over_reproduces_july_2018_release():
+    # July-2018 dataset-api release (fixed since): after det 1 matched with error 0.05 m, det 2
+    # (error 0.5 m) had to beat 0.05 m -> FP. The default is what the current reference does.
     gts = {"a": [car(x=0.0), car(x=10.0)]}
     preds = {"a": [car(x=0.05, score=0.9), car(x=10.5, score=0.8)]}
     assert a3dp_eval(preds, gts).c_l == pytest.approx(100.0)
