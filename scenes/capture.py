@@ -147,8 +147,10 @@ def resolve_camera_ground(cfg: CaptureConfig, est, n_obs: int, n_frames: int) ->
 
 
 def capture(reader: FrameReader, cam: CameraIntrinsics, cfg: CaptureConfig, rerun_logger=None,
-            labels=None) -> CaptureResult:
-    """Run perception and tracking over a stream and build the traffic scene."""
+            labels=None, perceiver: Perceiver | None = None) -> CaptureResult:
+    """Run perception and tracking over a stream and build the traffic scene. ``perceiver``: an
+    already loaded one for ``cfg.perceive`` (and ``labels``), reused across videos by batch workers;
+    it keeps no state between frames or videos."""
     import itertools
 
     from perceive.dense_maps import instance_map_from_dense
@@ -169,7 +171,8 @@ def capture(reader: FrameReader, cam: CameraIntrinsics, cfg: CaptureConfig, reru
         raise ValueError(f"calibration_frames must be at least 1, got {cfg.calibration_frames}")
     if not cfg.calibration_target_std_m > 0:
         raise ValueError(f"calibration_target_std_m must be positive, got {cfg.calibration_target_std_m}")
-    perceiver = Perceiver(cfg.perceive, labels=labels)
+    if perceiver is None:
+        perceiver = Perceiver(cfg.perceive, labels=labels)
     tracker = Tracker(TRACKER_PRESETS[cfg.tracker_preset])
     bar = iter(progress(iter_frames(reader, cam), total=len(reader), desc="capture", unit="frame"))
     buffered = []

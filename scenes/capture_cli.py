@@ -29,6 +29,18 @@ def build_parser() -> argparse.ArgumentParser:
                    help="output scene: .usd/.usda/.usdc (USD), .glb (glTF), .xosc (OpenSCENARIO), .txt (KITTI tracking)")
     p.add_argument("--demo", action="store_true",
                    help=f"run on the project's own rendered demo clip ({DEMO_FRAMES} frames, made on first use)")
+    add_capture_options(p)
+    p.add_argument("--assets-dir", metavar="DIR", help="where per-vehicle assets go (default: SCENE_assets/)")
+    p.add_argument("--rerun", default="off", metavar="off|spawn|save:PATH", help="rerun recording of the timeline")
+    p.add_argument("--report", metavar="JSON", help="write a run report (timings, versions, configuration)")
+    p.add_argument("--overwrite", action="store_true", help="replace existing outputs")
+    add_verbosity_args(p)
+    return p
+
+
+def add_capture_options(p: argparse.ArgumentParser) -> None:
+    """How to capture (camera, frames, detector, fitting, texture, device, scene layout): every option
+    but the input and the output paths, shared with ``permo batch``."""
     add_camera_args(p)
     p.add_argument("--camera-height", type=float, default=None, metavar="M",
                    help="camera height over the ground, metres (default: estimated from the vehicles in the "
@@ -55,13 +67,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="fit detections that match a track from the track's predicted pose (experimental: "
                         "not better on the demo clip, see the README)")
     p.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"), help="torch device")
-    p.add_argument("--assets-dir", metavar="DIR", help="where per-vehicle assets go (default: SCENE_assets/)")
     p.add_argument("--flatten", action="store_true", help="USD: write one flattened layer (best for Blender)")
-    p.add_argument("--rerun", default="off", metavar="off|spawn|save:PATH", help="rerun recording of the timeline")
-    p.add_argument("--report", metavar="JSON", help="write a run report (timings, versions, configuration)")
-    p.add_argument("--overwrite", action="store_true", help="replace existing outputs")
-    add_verbosity_args(p)
-    return p
 
 
 def demo_clip(frames: int = DEMO_FRAMES) -> Path:
@@ -79,7 +85,9 @@ def demo_clip(frames: int = DEMO_FRAMES) -> Path:
     return mp4
 
 
-def run(args: argparse.Namespace) -> int:
+def run(args: argparse.Namespace, load_perceiver=None) -> int:
+    """``load_perceiver(PerceiveConfig, labels) -> Perceiver``, where given, supplies an already loaded
+    model (``permo batch`` workers keep one across videos); by default the capture loads its own."""
     import math
 
     from perceive.frames import FrameReader, resolve_intrinsics
@@ -146,7 +154,8 @@ def run(args: argparse.Namespace) -> int:
         rerun_logger = RerunLogger(args.rerun)
     ok = False
     try:
-        result = capture(reader, cam, cfg, rerun_logger=rerun_logger, labels=args.labels)
+        perceiver = None if load_perceiver is None else load_perceiver(pcfg, args.labels)
+        result = capture(reader, cam, cfg, rerun_logger=rerun_logger, labels=args.labels, perceiver=perceiver)
         written = export_scene(result.scene, out, args.assets_dir, overwrite=args.overwrite, flatten=args.flatten)
         if args.report:
             from perceive.network.infer import DEFAULT_WEIGHTS
