@@ -1,18 +1,40 @@
 """Argument groups and the error boundary shared by every command-line entry point.
 
 Commands raise :class:`perceive.errors.InputError` for bad input; :func:`run_command` turns it into
-one line on stderr and exit status 2, and Ctrl-C into status 130 (outputs are written atomically, so
-nothing half-written is left).
+one line on stderr and exit status 2, Ctrl-C into status 130 and SIGTERM into 143 (outputs are
+written atomically and partial ones removed, so nothing half-written is left). Usage errors of the
+parsers are one line too (:class:`ArgumentParser`).
 """
 
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
+import warnings
 from collections.abc import Callable
 
-from perceive.errors import EXIT_BAD_INPUT, EXIT_INTERRUPTED, InputError
+from perceive.errors import EXIT_BAD_INPUT, EXIT_INTERRUPTED, EXIT_TERMINATED, InputError, Terminated
 from perceive.log import setup_logging
+
+
+class ArgumentParser(argparse.ArgumentParser):
+    """argparse with the project's error contract: a usage error is one line on stderr, exit 2
+    (``prog: error: message``), not the usage block. Subparsers inherit the class."""
+
+    def error(self, message: str):
+        self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {' '.join(message.split())}\n")
+
+
+def _raise_terminated(signum, frame):
+    raise Terminated()
+
+
+def quiet_library_warnings(verbose: int) -> None:
+    """Hide Python warnings of libraries (torch UserWarnings and the like) on normal runs, so stderr
+    holds only the command's own messages; ``-v`` or PYTHONWARNINGS shows them."""
+    if verbose <= 0 and not sys.warnoptions:
+        warnings.simplefilter("ignore")
 
 
 def add_verbosity_args(p: argparse.ArgumentParser) -> None:
@@ -39,15 +61,24 @@ def add_camera_args(p: argparse.ArgumentParser) -> None:
 def run_command(prog: str, func: Callable[[argparse.Namespace], int | None], args: argparse.Namespace) -> int:
     """Run a command function behind the user-facing error boundary and return its exit status."""
     setup_logging(getattr(args, "verbose", 0), getattr(args, "quiet", False))
+    quiet_library_warnings(getattr(args, "verbose", 0))
+    try:
+        previous = signal.signal(signal.SIGTERM, _raise_terminated)
+    except ValueError:  # not the main thread: signals stay as they are
+        previous = None
     try:
         rc = func(args)
         return 0 if rc is None else int(rc)
     except InputError as e:
-        print(f"{prog}: error: {e}", file=sys.stderr)
+        print(f"{prog}: error: {' '.join(str(e).split()) or type(e).__name__}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    except KeyboardInterrupt:
-        print(f"{prog}: interrupted; partial outputs were discarded", file=sys.stderr)
-        return EXIT_INTERRUPTED
+    except KeyboardInterrupt as e:
+        what = "terminated (SIGTERM)" if isinstance(e, Terminated) else "interrupted"
+        print(f"{prog}: {what}; partial outputs were removed", file=sys.stderr)
+        return EXIT_TERMINATED if isinstance(e, Terminated) else EXIT_INTERRUPTED
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
 
 
 def subcommands_of(sub: argparse._SubParsersAction, name: str) -> argparse._SubParsersAction | None:

@@ -11,5 +11,11 @@ class InputError(Exception):
     """
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM (what ``timeout``, ``kill`` and job schedulers send), raised like Ctrl-C so the same
+    cleanup runs: every ``finally`` and ``except KeyboardInterrupt`` that removes partial outputs."""
+
+
 EXIT_BAD_INPUT = 2
 EXIT_INTERRUPTED = 130
+EXIT_TERMINATED = 143

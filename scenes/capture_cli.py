@@ -7,7 +7,7 @@ import os
 import tempfile
 from pathlib import Path
 
-from perceive.cli_common import add_camera_args, add_selection_args, add_verbosity_args
+from perceive.cli_common import ArgumentParser, add_camera_args, add_selection_args, add_verbosity_args
 from perceive.errors import InputError
 from perceive.fsio import check_output_file, ensure_dir
 from perceive.log import get_logger
@@ -20,13 +20,15 @@ DEMO_SEED = 0
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = ArgumentParser(
         prog="permo-capture",
         description="Turn a driving video (or one image) into a 3D traffic scene: every vehicle as a "
                     "textured, part-labelled model with its 6-DoF trajectory, as USD/glTF.")
     p.add_argument("video", nargs="?", help="video file (mp4/avi/mkv), folder of frames, or one image")
-    p.add_argument("--out", required=True, metavar="SCENE",
-                   help="output scene: .usd/.usda/.usdc (USD), .glb (glTF), .xosc (OpenSCENARIO), .txt (KITTI tracking)")
+    p.add_argument("--out", required=True, action="append", metavar="SCENE",
+                   help="output scene: .usd/.usda/.usdc (USD), .glb (glTF), .xosc (OpenSCENARIO), .txt (KITTI "
+                        "tracking); may be given several times. The capture is also saved as SCENE.permo.json "
+                        "beside the first (for `permo scene convert`)")
     p.add_argument("--demo", action="store_true",
                    help=f"run on the project's own rendered demo clip ({DEMO_FRAMES} frames, made on first use)")
     add_capture_options(p)
@@ -95,9 +97,19 @@ def run(args: argparse.Namespace, load_perceiver=None) -> int:
     if args.demo == bool(args.video):
         raise InputError("give a video (or folder or image) or --demo, not both" if args.demo
                          else "no input given: pass a video file, a folder of frames, an image, or --demo")
-    out = check_output_file(args.out, overwrite=args.overwrite)
-    if out.suffix.lower() not in SCENE_SUFFIXES:
-        raise InputError(f"--out {out}: unknown scene format {out.suffix!r}; use one of {', '.join(SCENE_SUFFIXES)}")
+    outs = [Path(o) for o in (args.out if isinstance(args.out, list) else [args.out])]
+    for o in outs:
+        check_output_file(o, overwrite=args.overwrite)
+        if o.suffix.lower() not in SCENE_SUFFIXES:
+            raise InputError(f"--out {o}: unknown scene format {o.suffix!r}; use one of {', '.join(SCENE_SUFFIXES)}")
+    if len({o.resolve() for o in outs}) < len(outs):
+        raise InputError("the same --out is given twice")
+    if args.flatten and not any(o.suffix.lower() in SCENE_SUFFIXES[:3] for o in outs):
+        raise InputError("--flatten applies to USD scenes only (.usd, .usda, .usdc)")
+    out = outs[0]
+    from scenes.export import capture_file_path
+
+    capture_json = check_output_file(capture_file_path(out), overwrite=args.overwrite)
     if args.report:
         check_output_file(args.report, overwrite=args.overwrite)
     if args.camera_height is not None and not 0.2 <= args.camera_height <= 10.0:
@@ -132,7 +144,8 @@ def run(args: argparse.Namespace, load_perceiver=None) -> int:
 
     from perceive.pipeline import PerceiveConfig
     from scenes.capture import CaptureConfig, capture, write_report
-    from scenes.export import export_scene
+    from scenes.capture_file import write_capture_file
+    from scenes.export import default_assets_dir, export_scenes
 
     device = "cuda" if args.device == "auto" and torch.cuda.is_available() else ("cpu" if args.device == "auto"
                                                                                else args.device)
@@ -156,7 +169,13 @@ def run(args: argparse.Namespace, load_perceiver=None) -> int:
     try:
         perceiver = None if load_perceiver is None else load_perceiver(pcfg, args.labels)
         result = capture(reader, cam, cfg, rerun_logger=rerun_logger, labels=args.labels, perceiver=perceiver)
-        written = export_scene(result.scene, out, args.assets_dir, overwrite=args.overwrite, flatten=args.flatten)
+        written = export_scenes(result.scene, outs, args.assets_dir, overwrite=args.overwrite, flatten=args.flatten)
+        # The capture file points at the first --out's assets; a .txt first writes them itself.
+        adir = Path(args.assets_dir) if args.assets_dir else default_assets_dir(out)
+        written += write_capture_file(capture_json, result.scene, adir, overwrite=args.overwrite,
+                                      write_assets=not any(o.suffix.lower() != ".txt"
+                                                           and (args.assets_dir or default_assets_dir(o) == adir)
+                                                           for o in outs))
         if args.report:
             from perceive.network.infer import DEFAULT_WEIGHTS
 
@@ -167,5 +186,5 @@ def run(args: argparse.Namespace, load_perceiver=None) -> int:
         if rerun_logger is not None:
             rerun_logger.close(keep=ok)
     log.info("%d frames, %d tracks -> %s (%d files); %.0f ms per frame", result.frames, len(result.scene.tracks),
-             out, len(written), result.timings_ms.get("frame", float("nan")))
+             ", ".join(map(str, [*outs, capture_json])), len(written), result.timings_ms.get("frame", float("nan")))
     return 0

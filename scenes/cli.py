@@ -10,7 +10,7 @@ import argparse
 import importlib
 import sys
 
-from perceive.cli_common import run_command
+from perceive.cli_common import ArgumentParser, run_command
 
 # (subcommand module, one-line summary used before the module is imported)
 PERMO_SUBCOMMANDS: tuple[str, ...] = (
@@ -32,7 +32,7 @@ PERMO_SUBCOMMANDS: tuple[str, ...] = (
 
 
 def build_permo_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = ArgumentParser(
         prog="permo", description="PerMO capture tools: inspect inputs, build the vehicle model, "
                                   "generate data, train, evaluate, benchmark.")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
