@@ -31,19 +31,16 @@ class RerunLogger:
         if mode == "spawn":
             rr.spawn()
         elif mode.startswith("save:"):
-            import tempfile
             from pathlib import Path
 
-            from perceive.fsio import ensure_dir
+            from perceive.fsio import ensure_dir, part_path, remove_stale_parts
 
             self.save_path = Path(mode[5:])
-            ensure_dir(self.save_path.parent if str(self.save_path.parent) else ".")
+            folder = ensure_dir(self.save_path.parent if str(self.save_path.parent) else ".")
+            remove_stale_parts(folder)
             # Recorded to a temporary name and renamed on success, like every other output.
-            fd, tmp = tempfile.mkstemp(prefix=f".{self.save_path.stem}.", suffix=".part.rrd", dir=self.save_path.parent)
-            import os
-
-            os.close(fd)
-            self._tmp = Path(tmp)
+            self._tmp = part_path(self.save_path)
+            self._tmp.touch(exist_ok=False)
             rr.save(str(self._tmp))
         else:
             raise ValueError(f"unknown rerun mode {mode!r}")
