@@ -50,10 +50,11 @@ def add_selection_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--max-frames", type=int, default=None, metavar="N", help="stop after N frames")
 
 
-def add_camera_args(p: argparse.ArgumentParser) -> None:
+def add_camera_args(p: argparse.ArgumentParser, intrinsics_help: str | None = None) -> None:
     g = p.add_argument_group("camera")
     g.add_argument("--intrinsics", metavar="FILE",
-                   help="KITTI calib (P2), or JSON/YAML with K (or fx, fy, cx, cy), optional dist, width, height")
+                   help=intrinsics_help or "KITTI calib (P2), or JSON/YAML with K (or fx, fy, cx, cy), optional dist, "
+                                           "width, height")
     g.add_argument("--fov", type=float, metavar="DEG",
                    help="horizontal field of view in degrees, principal point at the centre")
 
