@@ -72,6 +72,21 @@ def add_capture_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--flatten", action="store_true", help="USD: write one flattened layer (best for Blender)")
 
 
+def check_capture_options(args: argparse.Namespace) -> None:
+    """The checks of :func:`add_capture_options`' values that need no input file (``permo batch``
+    makes them once, before any video)."""
+    if args.camera_height is not None and not 0.2 <= args.camera_height <= 10.0:
+        raise InputError(f"--camera-height must be between 0.2 and 10 m, got {args.camera_height}")
+    if args.camera_pitch is not None and not -45.0 <= args.camera_pitch <= 45.0:
+        raise InputError(f"--camera-pitch must be between -45 and 45 degrees, got {args.camera_pitch}")
+    if args.calibration_frames < 1:
+        raise InputError(f"--calibration-frames must be at least 1, got {args.calibration_frames}")
+    if args.texture_views < 0:
+        raise InputError(f"--texture-views must be 0 (every frame) or more, got {args.texture_views}")
+    if args.detector == "gt" and not args.labels:
+        raise InputError("--detector gt needs --labels (a KITTI label_2 folder)")
+
+
 def demo_clip(frames: int = DEMO_FRAMES) -> Path:
     """The demo clip, rendered once into the user cache (a few minutes on 2 cores)."""
     from perceive.synth.video import make_demo_clip
@@ -112,20 +127,11 @@ def run(args: argparse.Namespace, load_perceiver=None) -> int:
     capture_json = check_output_file(capture_file_path(out), overwrite=args.overwrite)
     if args.report:
         check_output_file(args.report, overwrite=args.overwrite)
-    if args.camera_height is not None and not 0.2 <= args.camera_height <= 10.0:
-        raise InputError(f"--camera-height must be between 0.2 and 10 m, got {args.camera_height}")
-    if args.camera_pitch is not None and not -45.0 <= args.camera_pitch <= 45.0:
-        raise InputError(f"--camera-pitch must be between -45 and 45 degrees, got {args.camera_pitch}")
-    if args.calibration_frames < 1:
-        raise InputError(f"--calibration-frames must be at least 1, got {args.calibration_frames}")
-    if args.texture_views < 0:
-        raise InputError(f"--texture-views must be 0 (every frame) or more, got {args.texture_views}")
+    check_capture_options(args)
     if args.rerun != "off" and args.rerun != "spawn" and not args.rerun.startswith("save:"):
         raise InputError(f"--rerun must be off, spawn or save:PATH, got {args.rerun!r}")
     if args.rerun.startswith("save:"):
         check_output_file(args.rerun[5:], overwrite=args.overwrite)
-    if args.detector == "gt" and not args.labels:
-        raise InputError("--detector gt needs --labels (a KITTI label_2 folder)")
     video = args.video
     if args.demo:
         video = demo_clip()
