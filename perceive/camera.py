@@ -24,6 +24,72 @@ from perceive.types import CameraIntrinsics
 DEFAULT_HFOV_DEG = 60.0
 """Assumed horizontal field of view when no intrinsics are given (typical dashcams: 50-70 degrees)."""
 
+FOV_RANGE_DEG = (1.0, 179.0)
+"""Fields of view (horizontal and vertical) a real camera can have; focal lengths outside them are typos."""
+MAX_ASPECT = 4.0
+"""Largest fx/fy (or fy/fx): pixels of real sensors are close to square."""
+MAX_DIST_COEFF = 1000.0
+"""Largest |distortion coefficient|: real lenses stay far below (rational-model terms reach tens)."""
+MAX_NESTING = 64
+"""Deepest nesting of lists/objects read from an intrinsics file (the parsers recurse)."""
+
+
+def checked_intrinsics(fx: float, fy: float, cx: float, cy: float, width: int, height: int,
+                       dist: tuple[float, ...] | None, source: str) -> CameraIntrinsics:
+    """CameraIntrinsics after checking every value is finite and physically plausible; InputError
+    naming ``source`` and the value otherwise (checked here so every file format gets the same rules)."""
+    for name, v in (("fx", fx), ("fy", fy), ("cx", cx), ("cy", cy)):
+        if not math.isfinite(v):
+            raise InputError(f"{source}: {name} must be a finite number, got {v}")
+    if width <= 0 or height <= 0:
+        raise InputError(f"{source}: image size must be positive, got {width}x{height}")
+    if fx <= 0 or fy <= 0:
+        raise InputError(f"{source}: focal lengths must be positive, got fx={fx:g}, fy={fy:g}")
+    lo, hi = FOV_RANGE_DEG
+    for name, f, n in (("horizontal", fx, width), ("vertical", fy, height)):
+        fov = math.degrees(2.0 * math.atan(n / (2.0 * f)))
+        if not lo <= fov <= hi:
+            raise InputError(f"{source}: {'fx' if name == 'horizontal' else 'fy'}={f:g} gives a {name} field "
+                             f"of view of {fov:.3g} degrees for {n}-pixel images; expected {lo:g}-{hi:g}")
+    if not 1.0 / MAX_ASPECT <= fx / fy <= MAX_ASPECT:
+        raise InputError(f"{source}: fx/fy = {fx / fy:.3g}; pixels that far from square are not a real camera")
+    if not (-width <= cx <= 2 * width and -height <= cy <= 2 * height):
+        raise InputError(f"{source}: principal point ({cx:g}, {cy:g}) is far outside the {width}x{height} image")
+    if dist is not None:
+        if not all(math.isfinite(d) for d in dist):
+            raise InputError(f"{source}: distortion coefficients must be finite numbers")
+        if max(abs(d) for d in dist) > MAX_DIST_COEFF:
+            raise InputError(f"{source}: distortion coefficient {max(dist, key=abs):g} is implausibly large "
+                             f"(|k| <= {MAX_DIST_COEFF:g})")
+    return CameraIntrinsics(fx=fx, fy=fy, cx=cx, cy=cy, width=width, height=height, dist=dist)
+
+
+def _depth(data, limit: int = MAX_NESTING) -> int:
+    """Nesting depth of parsed JSON/YAML, stopping at ``limit`` (iterative: no recursion to exhaust)."""
+    stack = [(data, 1)]
+    deepest = 0
+    while stack:
+        node, d = stack.pop()
+        deepest = max(deepest, d)
+        if deepest > limit:
+            return deepest
+        children = node.values() if isinstance(node, dict) else node if isinstance(node, list) else ()
+        stack.extend((c, d + 1) for c in children if isinstance(c, (dict, list)))
+    return deepest
+
+
+def _nesting_upper_bound(text: str) -> int:
+    """Deepest bracket nesting of the raw text, ignoring strings only roughly: an upper bound that
+    lets a file of 100k brackets be refused before a recursive parser sees it."""
+    depth = best = 0
+    for ch in text:
+        if ch in "[{":
+            depth += 1
+            best = max(best, depth)
+        elif ch in "]}":
+            depth -= 1
+    return best
+
 
 @dataclass(frozen=True)
 class KittiCalib:
@@ -48,9 +114,10 @@ class KittiCalib:
         """
         return np.linalg.solve(self.K, self.P2[:, 3])
 
-    def intrinsics(self, width: int, height: int) -> CameraIntrinsics:
+    def intrinsics(self, width: int, height: int, source: str = "KITTI calib") -> CameraIntrinsics:
+        """Camera 2's intrinsics for images of (width, height); InputError when they are implausible."""
         K = self.K
-        return CameraIntrinsics(fx=K[0, 0], fy=K[1, 1], cx=K[0, 2], cy=K[1, 2], width=width, height=height)
+        return checked_intrinsics(K[0, 0], K[1, 1], K[0, 2], K[1, 2], width, height, None, source)
 
 
 def _read_text(path: Path, what: str) -> str:
@@ -73,6 +140,8 @@ def _parse_row(values: list[str], n: int, key: str, path: Path) -> np.ndarray:
         raise InputError(f"KITTI calib {path}: {key} has non-numeric values") from None
     if arr.size != n:
         raise InputError(f"KITTI calib {path}: {key} has {arr.size} values, expected {n}")
+    if not np.all(np.isfinite(arr)):
+        raise InputError(f"KITTI calib {path}: {key} has non-finite values (nan or inf)")
     return arr
 
 
@@ -111,19 +180,28 @@ def load_intrinsics_file(path: str | Path, image_size: tuple[int, int] | None = 
         calib = load_kitti_calib(path)
         if image_size is None:
             raise InputError(f"calib file {path} has no image size; it is taken from the images")
-        return calib.intrinsics(*image_size)
+        return calib.intrinsics(*image_size, source=f"calib file {path}")
+    if _nesting_upper_bound(text) > MAX_NESTING:
+        raise InputError(f"intrinsics file {path} is nested more than {MAX_NESTING} levels deep; expected "
+                         "an object with K or fx/fy/cx/cy")
     if path.suffix.lower() in (".yaml", ".yml"):
         import yaml
 
         try:
             data = yaml.safe_load(text)
         except yaml.YAMLError as e:
-            raise InputError(f"intrinsics file {path} is not valid YAML: {str(e).splitlines()[0]}") from None
+            raise InputError(f"intrinsics file {path} is not valid YAML: {(str(e).splitlines() or ['?'])[0]}") from None
+        except RecursionError:  # YAML nests by indentation too, which the bracket count does not see
+            raise InputError(f"intrinsics file {path} is nested too deeply") from None
     else:
         try:
             data = json.loads(text)
         except json.JSONDecodeError as e:
             raise InputError(f"intrinsics file {path} is not valid JSON: {e.msg} at line {e.lineno}") from None
+        except RecursionError:
+            raise InputError(f"intrinsics file {path} is nested too deeply") from None
+    if _depth(data) > MAX_NESTING:
+        raise InputError(f"intrinsics file {path} is nested more than {MAX_NESTING} levels deep")
     if not isinstance(data, dict):
         raise InputError(f"intrinsics file {path} must hold an object with K or fx/fy/cx/cy")
     if "K" in data:
@@ -156,15 +234,13 @@ def load_intrinsics_file(path: str | Path, image_size: tuple[int, int] | None = 
     if size is not None:
         try:
             w, h = (int(v) for v in size)
-        except (ValueError, TypeError):
+        except (ValueError, TypeError, OverflowError):
             raise InputError(f"intrinsics file {path}: image size must be two integers") from None
     elif image_size is not None:
         w, h = image_size
     else:
         raise InputError(f"intrinsics file {path} has no image size (width/height)")
-    if fx <= 0 or fy <= 0 or w <= 0 or h <= 0:
-        raise InputError(f"intrinsics file {path}: focal lengths and image size must be positive")
-    return CameraIntrinsics(fx=fx, fy=fy, cx=cx, cy=cy, width=w, height=h, dist=dist)
+    return checked_intrinsics(float(fx), float(fy), float(cx), float(cy), w, h, dist, f"intrinsics file {path}")
 
 
 def intrinsics_from_fov(width: int, height: int, hfov_deg: float) -> CameraIntrinsics:
