@@ -53,10 +53,48 @@ class SourceInfo:
         return n if max_frames is None else min(n, max_frames)
 
 
+def _read_png_rgb(data: bytes) -> np.ndarray | None:
+    """8-bit PNGs through Pillow: OpenCV's libpng prints warnings (bad iCCP profiles, common in
+    phone and web images) straight to stderr, which no log level silences."""
+    import io
+
+    from PIL import Image, UnidentifiedImageError
+
+    try:
+        with Image.open(io.BytesIO(data)) as im:
+            if im.mode not in ("1", "L", "LA", "P", "PA", "RGB", "RGBA"):
+                return None  # 16-bit and float PNGs: OpenCV scales them to 8 bits properly
+            return np.asarray(im.convert("RGB"))
+    except (UnidentifiedImageError, OSError, ValueError, SyntaxError):
+        return None
+
+
 def _read_image_rgb(path: Path) -> np.ndarray | None:
     data = np.fromfile(str(path), dtype=np.uint8)
-    img = cv2.imdecode(data, cv2.IMREAD_COLOR) if data.size else None
+    if not data.size:
+        return None
+    if data[:8].tobytes() == b"\x89PNG\r\n\x1a\n":
+        rgb = _read_png_rgb(data.tobytes())
+        if rgb is not None:
+            return rgb
+    img = cv2.imdecode(data, cv2.IMREAD_COLOR)
     return None if img is None else cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+
+
+def _looks_like_text(path: Path) -> bool:
+    """True for a file whose first 4 KiB are UTF-8 text without NUL bytes. FFmpeg opens text files
+    as 'tty' videos (ANSI art), so a calib or JSON file given as the input would otherwise "decode";
+    every real container (mp4, avi, mkv, ts, webm) has NUL bytes or binary data in its first block."""
+    with open(path, "rb") as f:
+        head = f.read(4096)
+    if b"\0" in head:
+        return False
+    try:
+        head.decode("utf-8")
+    except UnicodeDecodeError as e:
+        # A multi-byte character cut at the 4 KiB boundary is still text.
+        return e.start >= len(head) - 3
+    return True
 
 
 class FrameReader:
@@ -98,6 +136,9 @@ class FrameReader:
         else:
             if p.stat().st_size == 0:
                 raise InputError(f"video {p} is empty (0 bytes)")
+            if _looks_like_text(p):
+                raise InputError(f"{p} is a text file, not a video or image (a calib or intrinsics file "
+                                 "goes to --intrinsics)")
             cap = cv2.VideoCapture(str(p))
             if not cap.isOpened():
                 raise InputError(f"{p} is not a video OpenCV can open (mp4, avi, mkv) nor an image")
