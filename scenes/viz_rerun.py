@@ -88,6 +88,44 @@ class RerunLogger:
             rr.log(f"world/tracks/track_{t.track_id}", rr.LineStrips3D([t.translations], labels=[f"track {t.track_id}"]),
                    static=True)
 
+    def log_scene(self, scene) -> None:
+        """A whole TrafficScene (captured or edited) on the frame timeline: camera pose, each
+        vehicle's mesh posed per frame (cleared outside its life) and its trajectory."""
+        rr = self.rr
+        cam = scene.camera
+        rr.log("world/camera", rr.Pinhole(focal_length=[cam.fx, cam.fy], principal_point=[cam.cx, cam.cy],
+                                          width=cam.width, height=cam.height, camera_xyz=rr.ViewCoordinates.RDF),
+               static=True)
+        for t in scene.tracks:
+            if not len(t.frame_indices):
+                continue
+            path = f"world/scene/track_{t.track_id}"
+            mesh = t.mesh
+            rr.log(f"{path}/mesh", rr.Mesh3D(vertex_positions=mesh.vertices, triangle_indices=mesh.faces,
+                                             vertex_colors=np.full((len(mesh.vertices), 3), 180, np.uint8)),
+                   static=True)
+        self.log_tracks(scene)
+        f0, f1 = int(scene.frame_indices[0]), int(scene.frame_indices[-1])
+        for k, f in enumerate(scene.frame_indices):
+            rr.set_time("frame", sequence=int(f))
+            T = np.asarray(scene.T_world_from_cam[k])
+            rr.log("world/camera", rr.Transform3D(translation=T[:3, 3], quaternion=rr.Quaternion(
+                xyzw=quat_from_matrix(T[:3, :3]))))
+        for t in scene.tracks:
+            if not len(t.frame_indices):
+                continue
+            path = f"world/scene/track_{t.track_id}"
+            first, last = int(t.frame_indices[0]), int(t.frame_indices[-1])
+            if first > f0:  # hidden until the track starts (scale 0), then held between its samples
+                rr.set_time("frame", sequence=f0)
+                rr.log(path, rr.Transform3D(scale=0.0))
+            for f, p, q in zip(t.frame_indices, t.translations, t.quaternions_xyzw):
+                rr.set_time("frame", sequence=int(f))
+                rr.log(path, rr.Transform3D(translation=p, quaternion=rr.Quaternion(xyzw=q), scale=1.0))
+            if last < f1:
+                rr.set_time("frame", sequence=last + 1)
+                rr.log(path, rr.Transform3D(scale=0.0))
+
     def close(self, keep: bool = True) -> None:
         """Flush the recording; with a save path, rename it into place (keep) or delete it."""
         import os
