@@ -47,26 +47,55 @@ def save_payload(path: str | Path, fmt: str, config: dict, state_dict: dict, met
     return Path(path)
 
 
+SHIPPED_DIR = Path(__file__).resolve().parents[1] / "data"
+"""Where the package's own weights live; each must have its metafile with a matching sha256."""
+
+
+def _first_line(e: BaseException) -> str:
+    lines = str(e).strip().splitlines()
+    return lines[0][:120] if lines else type(e).__name__
+
+
+def _read_meta(mp: Path) -> dict:
+    try:
+        meta = json.loads(mp.read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError, RecursionError):
+        raise InputError(f"weights metafile {mp} is not valid JSON") from None
+    except OSError as e:
+        raise InputError(f"cannot read weights metafile {mp}: {e.strerror or e}") from None
+    if not isinstance(meta, dict):
+        raise InputError(f"weights metafile {mp} must hold a JSON object, not a {type(meta).__name__}")
+    if "sha256" in meta and not isinstance(meta["sha256"], str):
+        raise InputError(f"weights metafile {mp}: sha256 must be a string")
+    return meta
+
+
 def load_payload(path: str | Path, fmt: str, what: str, check_hash: bool = True) -> tuple[dict, dict]:
     """(payload, meta) of a file written by :func:`save_payload`, read with ``weights_only=True``.
 
-    InputError for a missing file, a sha256 mismatch, an unloadable file or another format."""
+    InputError for a missing or empty file, a sha256 mismatch, an unloadable file or another format.
+    A file in the package's own data folder is checked against its metafile's sha256 always: one
+    flipped byte there would otherwise load silently and give wrong results everywhere."""
     path = Path(path)
     if not path.is_file():
         raise InputError(f"{what} file {path} does not exist")
-    meta = {}
+    if path.stat().st_size == 0:
+        raise InputError(f"{what} file {path} is empty (0 bytes)")
     mp = meta_path(path)
-    if mp.is_file():
-        try:
-            meta = json.loads(mp.read_text())
-        except json.JSONDecodeError:
-            raise InputError(f"weights metafile {mp} is not valid JSON") from None
-        if check_hash and meta.get("sha256") and meta["sha256"] != sha256_file(path):
-            raise InputError(f"{what} file {path} does not match the sha256 in {mp.name}: corrupt or replaced")
+    shipped = path.resolve().parent == SHIPPED_DIR
+    if shipped and not mp.is_file():
+        raise InputError(f"shipped {what} file {path} has no {mp.name} beside it to check it against; "
+                         "reinstall the package")
+    meta = _read_meta(mp) if mp.is_file() else {}
+    if shipped and not meta.get("sha256"):
+        raise InputError(f"shipped {what} metafile {mp} has no sha256; reinstall the package")
+    if (check_hash or shipped) and meta.get("sha256") and meta["sha256"] != sha256_file(path):
+        raise InputError(f"{what} file {path} does not match the sha256 in {mp.name}: corrupt or replaced")
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
-    except (pickle.UnpicklingError, RuntimeError, EOFError, ValueError, OSError) as e:
-        raise InputError(f"{path} is not a loadable weights file ({str(e).splitlines()[0][:120]})") from None
+    except (pickle.UnpicklingError, RuntimeError, EOFError, ValueError, OSError, KeyError, IndexError,
+            TypeError, AttributeError, UnicodeDecodeError) as e:
+        raise InputError(f"{path} is not a loadable weights file ({_first_line(e)})") from None
     if not isinstance(payload, dict) or payload.get("format") != fmt:
         raise InputError(f"{path} is not a PerMO {what} file (format {fmt})")
     return payload, meta
@@ -87,7 +116,8 @@ def load_weights(path: str | Path, check_hash: bool = True) -> tuple[DenseNet, d
         cfg: NetConfig = net_config_from_dict(json.loads(payload["config"]))
         model = DenseNet(cfg)
         model.load_state_dict(payload["state_dict"])
-    except (KeyError, TypeError, RuntimeError, json.JSONDecodeError) as e:
-        raise InputError(f"{path}: weights do not fit the network ({str(e).splitlines()[0][:120]})") from None
+    except (KeyError, TypeError, ValueError, IndexError, AttributeError, RuntimeError, RecursionError,
+            ZeroDivisionError) as e:  # a config the network cannot be built from (e.g. widths []) included
+        raise InputError(f"{path}: weights do not fit the network ({_first_line(e)})") from None
     model.eval()
     return model, meta
