@@ -151,7 +151,7 @@ def run(args: argparse.Namespace, load_perceiver=None) -> int:
     from perceive.pipeline import PerceiveConfig
     from scenes.capture import CaptureConfig, capture, write_report
     from scenes.capture_file import write_capture_file
-    from scenes.export import default_assets_dir, export_scenes
+    from scenes.export import assets_dirs, default_assets_dir, export_scenes
 
     device = "cuda" if args.device == "auto" and torch.cuda.is_available() else ("cpu" if args.device == "auto"
                                                                                else args.device)
@@ -179,9 +179,7 @@ def run(args: argparse.Namespace, load_perceiver=None) -> int:
         # The capture file points at the first --out's assets; a .txt first writes them itself.
         adir = Path(args.assets_dir) if args.assets_dir else default_assets_dir(out)
         written += write_capture_file(capture_json, result.scene, adir, overwrite=args.overwrite,
-                                      write_assets=not any(o.suffix.lower() != ".txt"
-                                                           and (args.assets_dir or default_assets_dir(o) == adir)
-                                                           for o in outs))
+                                      write_assets=adir not in assets_dirs(outs, args.assets_dir))
         if args.report:
             from perceive.network.infer import DEFAULT_WEIGHTS
 

@@ -1,4 +1,4 @@
-"""``export_scene``: write a TrafficScene's vehicle assets and its scene file, format by suffix.
+"""``export_scene(s)``: write a TrafficScene's vehicle assets and its scene files, format by suffix.
 
 =========================  ======================================================================
 suffix                     output
@@ -20,7 +20,7 @@ import os
 from dataclasses import replace
 from pathlib import Path
 
-from assets_out.vehicle_asset import check_asset_outputs, write_vehicle_asset
+from assets_out.vehicle_asset import check_asset_outputs, planned_asset_files, write_vehicle_asset
 from perceive.errors import InputError
 from perceive.fsio import check_output_file
 from perceive.log import get_logger
@@ -45,39 +45,118 @@ def _rel(path: Path, start: Path) -> str:
     return Path(os.path.relpath(path.resolve(), start.resolve())).as_posix()
 
 
-def export_scene(scene: TrafficScene, out_path: str | os.PathLike, assets_dir: str | os.PathLike | None = None,
-                 overwrite: bool = False, flatten: bool = False) -> list[Path]:
-    """Write the assets and the scene; return every written path (the scene file last)."""
+def capture_file_path(out_path: str | os.PathLike) -> Path:
+    """``scene.permo.json`` beside a scene file (``scene.usd`` -> ``scene.permo.json``)."""
     out = Path(out_path)
-    suffix = out.suffix.lower()
-    if suffix not in SCENE_FORMATS:
-        raise InputError(f"{out}: unknown scene format {out.suffix!r}; use one of {', '.join(SCENE_FORMATS)}")
-    if flatten and suffix not in USD_SUFFIXES:
+    return out.parent / f"{out.stem}.permo.json"
+
+
+def assets_dirs(out_paths, assets_dir: str | os.PathLike | None = None) -> set[Path]:
+    """The assets folders :func:`export_scenes` writes for these scene files (none for .txt)."""
+    return {Path(assets_dir) if assets_dir is not None else default_assets_dir(o)
+            for o in map(Path, out_paths) if o.suffix.lower() != ".txt"}
+
+
+def export_asset_paths(scene: TrafficScene, adir: str | os.PathLike) -> list[Path]:
+    """Every asset file a scene's export writes into ``adir``."""
+    out = []
+    for track in scene.tracks:
+        files = planned_asset_files(track, adir)
+        out += [p for p in (files.glb, files.usd, files.texture) if p is not None]
+    return out
+
+
+def _assets_present(scene: TrafficScene, adir: Path) -> bool:
+    return all(p.is_file() for p in export_asset_paths(scene, adir))
+
+
+def _check_outputs(scene: TrafficScene, outs: list[Path], assets_dir, overwrite: bool, flatten: bool,
+                   reuse: Path | None = None) -> dict[Path, list[Path]]:
+    """Every check before any write; returns assets folder -> the scene files that reference it."""
+    if not outs:
+        raise InputError("no output scene given")
+    seen = set()
+    for out in outs:
+        if out.suffix.lower() not in SCENE_FORMATS:
+            raise InputError(f"{out}: unknown scene format {out.suffix!r}; use one of {', '.join(SCENE_FORMATS)}")
+        key = out.resolve()
+        if key in seen:
+            raise InputError(f"{out} is given twice as an output")
+        seen.add(key)
+        check_output_file(out, overwrite=overwrite)
+    if flatten and not any(o.suffix.lower() in USD_SUFFIXES for o in outs):
         raise InputError("--flatten applies to USD scenes only (.usd, .usda, .usdc)")
-    check_output_file(out, overwrite=overwrite)
+    by_dir: dict[Path, list[Path]] = {}
+    for out in outs:
+        if out.suffix.lower() != ".txt":
+            adir = Path(assets_dir) if assets_dir is not None else default_assets_dir(out)
+            by_dir.setdefault(adir, []).append(out)
+    for adir in by_dir:
+        if not _is_reused(adir, reuse):
+            for track in scene.tracks:
+                check_asset_outputs(track, adir, overwrite)
+    return by_dir
+
+
+def _is_reused(adir: Path, reuse: Path | None) -> bool:
+    return reuse is not None and adir.resolve() == Path(reuse).resolve()
+
+
+def without_empty_tracks(scene: TrafficScene) -> TrafficScene:
     empty = [t.track_id for t in scene.tracks if len(t.frame_indices) == 0]
     if empty:  # a track without a single state has no pose to write in any format
         log.warning("skipping %d track(s) without states: %s", len(empty), ", ".join(map(str, empty)))
         scene = replace(scene, tracks=tuple(t for t in scene.tracks if len(t.frame_indices)))
-    if suffix == ".txt":
-        return [write_scene_kitti_tracking(scene, out, overwrite=overwrite)]
+    return scene
 
-    adir = Path(assets_dir) if assets_dir is not None else default_assets_dir(out)
-    for track in scene.tracks:  # fail before writing anything
-        check_asset_outputs(track, adir, overwrite)
-    written, assets = [], {}
-    for track in scene.tracks:
-        files = write_vehicle_asset(track, adir, overwrite=overwrite)
-        written += [p for p in (files.glb, files.usd, files.texture) if p is not None]
-        assets[track.track_id] = SceneAsset(track_id=track.track_id, glb_path=_rel(files.glb, out.parent),
-                                            usd_path=_rel(files.usd, out.parent))
-    log.info("wrote %d vehicle assets to %s", len(assets), adir)
-    if suffix in USD_SUFFIXES:
-        written.append(write_usd_scene(scene, out, {k: a.usd_path for k, a in assets.items()},
-                                       overwrite=overwrite, flatten=flatten))
-    elif suffix == ".glb":
-        written.append(write_gltf_scene(scene, out, overwrite=overwrite))
-    else:
-        written.append(write_xosc(scene, out, {k: a.glb_path for k, a in assets.items()}, overwrite=overwrite))
-    log.info("wrote %s", out)
+
+def export_scenes(scene: TrafficScene, out_paths, assets_dir: str | os.PathLike | None = None,
+                  overwrite: bool = False, flatten: bool = False,
+                  existing_assets: str | os.PathLike | None = None) -> list[Path]:
+    """Write several scene files of one scene; each assets folder is written once, however many
+    scene files share it (``scene.usd`` and ``scene.glb`` both use ``scene_assets/``). ``flatten``
+    applies to the USD ones. ``existing_assets``: a folder that already holds this scene's assets
+    (the one a converted capture was read from), referenced as it is where an output uses it.
+    Returns every written path, each scene file after its assets."""
+    outs = [Path(p) for p in out_paths]
+    scene = without_empty_tracks(scene)
+    reuse = Path(existing_assets) if existing_assets is not None and _assets_present(scene, Path(existing_assets)) else None
+    by_dir = _check_outputs(scene, outs, assets_dir, overwrite, flatten, reuse)
+    written: list[Path] = []
+    assets_of: dict[Path, dict[int, SceneAsset]] = {}
+    for adir in by_dir:
+        assets: dict[int, tuple[Path, Path]] = {}
+        for track in scene.tracks:
+            if _is_reused(adir, reuse):
+                files = planned_asset_files(track, adir)
+            else:
+                files = write_vehicle_asset(track, adir, overwrite=overwrite)
+                written += [p for p in (files.glb, files.usd, files.texture) if p is not None]
+            assets[track.track_id] = (files.glb, files.usd)
+        log.info("%s %d vehicle assets in %s", "using the" if _is_reused(adir, reuse) else "wrote", len(assets), adir)
+        for out in by_dir[adir]:
+            assets_of[out] = {k: SceneAsset(track_id=k, glb_path=_rel(g, out.parent), usd_path=_rel(u, out.parent))
+                              for k, (g, u) in assets.items()}
+    for out in outs:
+        suffix = out.suffix.lower()
+        if suffix == ".txt":
+            written.append(write_scene_kitti_tracking(scene, out, overwrite=overwrite))
+        elif suffix in USD_SUFFIXES:
+            written.append(write_usd_scene(scene, out, {k: a.usd_path for k, a in assets_of[out].items()},
+                                           overwrite=overwrite, flatten=flatten))
+        elif suffix == ".glb":
+            written.append(write_gltf_scene(scene, out, overwrite=overwrite))
+        else:
+            written.append(write_xosc(scene, out, {k: a.glb_path for k, a in assets_of[out].items()},
+                                      overwrite=overwrite))
+        log.info("wrote %s", out)
     return written
+
+
+def export_scene(scene: TrafficScene, out_path: str | os.PathLike, assets_dir: str | os.PathLike | None = None,
+                 overwrite: bool = False, flatten: bool = False) -> list[Path]:
+    """Write the assets and the scene; return every written path (the scene file last)."""
+    out = Path(out_path)
+    if flatten and out.suffix.lower() in SCENE_FORMATS and out.suffix.lower() not in USD_SUFFIXES:
+        raise InputError("--flatten applies to USD scenes only (.usd, .usda, .usdc)")
+    return export_scenes(scene, [out], assets_dir, overwrite=overwrite, flatten=flatten)

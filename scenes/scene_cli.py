@@ -1,4 +1,5 @@
-"""``permo scene validate FILE...``: check written scenes and assets (USD, glTF, OpenSCENARIO, KITTI)."""
+"""``permo scene validate FILE...`` (check written scenes and assets) and ``permo scene convert``
+(write other scene formats from a capture file or a USD scene, without perception)."""
 
 from __future__ import annotations
 
@@ -19,6 +20,18 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     v.add_argument("files", nargs="+", metavar="FILE")
     add_verbosity_args(v)
     v.set_defaults(func=run_validate)
+    c = ssub.add_parser("convert", help="write scene formats from a .permo.json capture file (or a permo USD scene)",
+                        description="Read a capture (SCENE.permo.json, written by permo-capture beside its first "
+                                    "--out, or a USD scene it wrote) and write it again as any scene format, "
+                                    "without running perception.")
+    c.add_argument("input", metavar="CAPTURE", help=".permo.json capture file or .usd/.usda/.usdc scene")
+    c.add_argument("--out", action="append", required=True, metavar="SCENE",
+                   help="output scene (.usd/.usda/.usdc, .glb, .xosc, .txt, or .permo.json); may be given several times")
+    c.add_argument("--assets-dir", metavar="DIR", help="where per-vehicle assets go (default: SCENE_assets/)")
+    c.add_argument("--flatten", action="store_true", help="USD: write one flattened layer")
+    c.add_argument("--overwrite", action="store_true", help="replace existing outputs")
+    add_verbosity_args(c)
+    c.set_defaults(func=run_convert)
 
 
 def run_validate(args: argparse.Namespace) -> int:
@@ -32,3 +45,36 @@ def run_validate(args: argparse.Namespace) -> int:
             print(f"  {e}")
         bad += bool(errors)
     return 1 if bad else 0
+
+
+def run_convert(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from perceive.errors import InputError
+    from perceive.fsio import check_output_file
+    from scenes.capture_file import read_scene_file
+    from scenes.export import assets_dirs, export_asset_paths, export_scenes
+
+    src = Path(args.input).resolve()
+    for o in args.out:
+        if Path(o).resolve() == src:
+            raise InputError(f"--out {o} is the input; choose another path")
+    from scenes.capture_file import capture_assets_dir, is_capture_file, source_assets_dir, write_capture_file
+
+    captures = [o for o in args.out if is_capture_file(o)]
+    scenes_out = [o for o in args.out if not is_capture_file(o)]
+    for o in captures:  # checked before the scene is read or anything is written
+        check_output_file(o, overwrite=args.overwrite)
+    scene = read_scene_file(args.input)
+    src_assets = source_assets_dir(args.input)
+    written = (export_scenes(scene, scenes_out, args.assets_dir, overwrite=args.overwrite, flatten=args.flatten,
+                             existing_assets=src_assets) if scenes_out else [])
+    shared = assets_dirs(scenes_out, args.assets_dir)
+    for o in captures:
+        adir = Path(args.assets_dir) if args.assets_dir else capture_assets_dir(o)
+        there = adir in shared or (src_assets is not None and adir.resolve() == src_assets.resolve()
+                                   and all(p.is_file() for p in export_asset_paths(scene, adir)))
+        written += write_capture_file(o, scene, adir, overwrite=args.overwrite, write_assets=not there)
+    print(f"{args.input}: {len(scene.tracks)} tracks, {len(scene.frame_indices)} frames -> "
+          f"{', '.join(args.out)} ({len(written)} files)")
+    return 0

@@ -18,22 +18,30 @@ in the flattened layer are rewritten relative to the scene file so the folder st
 
 from __future__ import annotations
 
+import json
 import os
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from pxr import Gf, Kind, Sdf, Usd, UsdGeom, UsdLux, Vt
+from pxr import Gf, Kind, Sdf, Usd, UsdGeom, UsdLux, UsdShade, Vt
 
 from assets_out.axes import quat_xyzw_to_wxyz
 from assets_out.metadata import asset_name
 from assets_out.usd_asset import set_stage_metadata
+from perceive.errors import InputError
 from perceive.fsio import atomic_path, check_output_file
-from perceive.geometry import quat_from_matrix
-from perceive.types import TrafficScene
+from perceive.geometry import make_T, matrix_from_quat, quat_from_matrix
+from perceive.types import PART_NAMES, CameraIntrinsics, Track, TrafficScene, VehicleMesh, VehicleTexture
 from scenes.scene_math import T_CV_FROM_GLCAM, camera_is_static, film_camera, scene_extent_xy, visibility_keys
 
 USD_SUFFIXES = (".usd", ".usda", ".usdc")
+
+INTRINSICS_KEY = "permo:intrinsics"
+"""customData key of /World/Camera: JSON of the pixel intrinsics (fx, fy, cx, cy, width, height, dist)."""
+FRAMES_ATTR = "permo:frameIndices"
+"""Int array attribute of /World: the scene's frame indices."""
 
 USD_LENS_UNITS_PER_MM = 0.01
 """Camera focal length and apertures per millimetre: tenths of a scene unit at metersPerUnit = 1."""
@@ -95,6 +103,11 @@ def _define_camera(stage: Usd.Stage, path: Sdf.Path, scene: TrafficScene, cfg: U
     cam.CreateHorizontalApertureOffsetAttr(film.horizontal_offset * tenth)
     cam.CreateVerticalApertureOffsetAttr(film.vertical_offset * tenth)
     cam.CreateClippingRangeAttr(Gf.Vec2f(*cfg.clipping_range_m))
+    # The film back keeps only ratios; the pixel intrinsics let a reader rebuild the capture.
+    c = scene.camera
+    cam.GetPrim().SetCustomDataByKey(INTRINSICS_KEY, json.dumps(
+        {"fx": c.fx, "fy": c.fy, "cx": c.cx, "cy": c.cy, "width": c.width, "height": c.height,
+         "dist": list(c.dist) if c.dist else None}))
     translate, orient = _pose_ops(cam)
     T = np.asarray(scene.T_world_from_cam) @ T_CV_FROM_GLCAM
     if camera_is_static(scene.T_world_from_cam):
@@ -135,6 +148,8 @@ def populate_stage(stage: Usd.Stage, scene: TrafficScene, asset_usd: dict[int, s
     Usd.ModelAPI(world).SetKind(Kind.Tokens.assembly)
     if scene.source:
         world.SetCustomDataByKey("permo:source", scene.source)
+    world.CreateAttribute(FRAMES_ATTR, Sdf.ValueTypeNames.IntArray, custom=True).Set(
+        Vt.IntArray([int(f) for f in scene.frame_indices]))
     set_stage_metadata(stage, world)
     stage.SetTimeCodesPerSecond(float(scene.fps))
     stage.SetFramesPerSecond(float(scene.fps))
@@ -188,3 +203,115 @@ def write_usd_scene(scene: TrafficScene, out_path: str | os.PathLike, asset_usd:
             stage.GetRootLayer().Save()
             del stage
     return out
+
+
+# --------------------------------------------------------------------------------------------
+# Reading a scene back (``permo scene convert``)
+# --------------------------------------------------------------------------------------------
+
+
+def read_vehicle_mesh(body: Usd.Prim) -> VehicleMesh:
+    """The VehicleMesh of a vehicle's ``Body`` (what :func:`assets_out.usd_asset.define_vehicle` wrote)."""
+    mesh = UsdGeom.Mesh(body)
+    vertices = np.asarray(mesh.GetPointsAttr().Get(), dtype=np.float32)
+    faces = np.asarray(mesh.GetFaceVertexIndicesAttr().Get(), dtype=np.int32).reshape(-1, 3)
+    face_part = np.zeros(len(faces), np.int16)
+    for subset in UsdGeom.Subset.GetGeomSubsets(mesh, UsdGeom.Tokens.face, "part"):
+        name = subset.GetPrim().GetName()
+        if name in PART_NAMES:
+            face_part[np.asarray(subset.GetIndicesAttr().Get(), dtype=np.int64)] = PART_NAMES.index(name)
+    pv = UsdGeom.PrimvarsAPI(body).GetPrimvar("st")
+    st = np.asarray(pv.Get(), dtype=np.float32).reshape(-1, 2).copy()
+    st[:, 1] = 1.0 - st[:, 1]  # USD st -> our atlas uv (v down)
+    idx = pv.GetIndices() if pv.IsIndexed() else np.arange(3 * len(faces))
+    return VehicleMesh(vertices=vertices, faces=faces, face_part=face_part, uv=st,
+                       uv_faces=np.asarray(idx, dtype=np.int32).reshape(-1, 3))
+
+
+def vehicle_atlas_path(root: Usd.Prim) -> Path | None:
+    """Resolved path of a vehicle's atlas PNG (its ``Looks/Material/Atlas`` shader), None if untextured."""
+    shader = root.GetPrimAtPath("Looks/Material/Atlas")
+    if not shader.IsValid():
+        return None
+    value = UsdShade.Shader(shader).GetInput("file").Get()
+    if value is None:
+        return None
+    resolved = value.resolvedPath or value.path
+    return Path(resolved) if resolved else None
+
+
+def _samples(attr: Usd.Attribute) -> list[tuple[float, object]]:
+    times = attr.GetTimeSamples()
+    if times:
+        return [(t, attr.Get(t)) for t in times]
+    return [(None, attr.Get())]
+
+
+def _quat_xyzw(q) -> np.ndarray:
+    im = q.GetImaginary()
+    return np.array([im[0], im[1], im[2], q.GetReal()], dtype=np.float64)
+
+
+def read_usd_scene(path: str | os.PathLike,
+                   load_texture: Callable[[Path], VehicleTexture | None] | None = None) -> TrafficScene:
+    """The TrafficScene of a USD scene written by :func:`write_usd_scene` (referencing or flattened).
+
+    Poses come from the time samples (double precision, so they are the written ones); type, shape
+    coefficients, dimensions, confidence and observed frames from each vehicle's ``permo:metadata``;
+    the mesh from its ``Body``. ``load_texture(atlas_png)`` turns an atlas path into the vehicle's
+    texture (None: untextured scene). Raises InputError for a stage this project did not write.
+    """
+    p = Path(path)
+    stage = Usd.Stage.Open(str(p))
+    if stage is None:
+        raise InputError(f"{p}: cannot be opened as a USD stage")
+    world = stage.GetPrimAtPath("/World")
+    cam_prim = stage.GetPrimAtPath("/World/Camera")
+    frames_attr = world.GetAttribute(FRAMES_ATTR) if world.IsValid() else None
+    intr = cam_prim.GetCustomDataByKey(INTRINSICS_KEY) if cam_prim.IsValid() else None
+    if not frames_attr or not frames_attr.IsValid() or intr is None:
+        raise InputError(f"{p}: not a traffic scene with capture data written by permo-capture "
+                         "(no /World/Camera intrinsics or frame indices); convert its .permo.json instead")
+    frames = np.asarray(frames_attr.Get(), dtype=np.int64)
+    fps = float(stage.GetTimeCodesPerSecond())
+    c = json.loads(intr)
+    cam = CameraIntrinsics(fx=c["fx"], fy=c["fy"], cx=c["cx"], cy=c["cy"], width=c["width"], height=c["height"],
+                           dist=tuple(c["dist"]) if c.get("dist") else None)
+
+    def pose_at(prim: Usd.Prim) -> dict:
+        tr = _samples(prim.GetAttribute("xformOp:translate"))
+        ori = dict(_samples(prim.GetAttribute("xformOp:orient")))
+        return {t: make_T(matrix_from_quat(_quat_xyzw(ori[t])), np.asarray(v, dtype=np.float64)) for t, v in tr}
+
+    cam_poses = pose_at(cam_prim)
+    if None in cam_poses:
+        T_cam = np.repeat(cam_poses[None][None], len(frames), axis=0)
+    else:
+        T_cam = np.stack([cam_poses[float(f)] for f in frames])
+    T_cam = T_cam @ T_CV_FROM_GLCAM
+    ground = stage.GetPrimAtPath("/World/Ground")
+    ground_z = float(np.asarray(UsdGeom.Mesh(ground).GetPointsAttr().Get())[0, 2]) if ground.IsValid() else 0.0
+    tracks = []
+    vehicles = stage.GetPrimAtPath("/World/Vehicles")
+    for prim in (vehicles.GetChildren() if vehicles.IsValid() else []):
+        meta = prim.GetCustomDataByKey("permo:metadata")
+        if meta is None:
+            continue
+        meta = json.loads(meta)
+        tr = _samples(prim.GetAttribute("xformOp:translate"))
+        ori = dict(_samples(prim.GetAttribute("xformOp:orient")))
+        f_idx = np.asarray([round(t) for t, _ in tr], dtype=np.int64)
+        atlas = vehicle_atlas_path(prim)
+        tracks.append(Track(
+            track_id=int(meta["track_id"]), frame_indices=f_idx, times_s=f_idx / fps,
+            translations=np.asarray([v for _, v in tr], dtype=np.float64).reshape(-1, 3),
+            quaternions_xyzw=np.stack([_quat_xyzw(ori[t]) for t, _ in tr]),
+            observed=np.isin(f_idx, np.asarray(meta["source_frames"], dtype=np.int64)),
+            vehicle_type=meta["vehicle_type"], shape_coeffs=np.asarray(meta["shape_coeffs"], np.float32),
+            dimensions_lwh=np.asarray(meta["dimensions_lwh_m"], np.float32),
+            mesh=read_vehicle_mesh(prim.GetPrimAtPath("Body")),
+            texture=load_texture(atlas) if (atlas is not None and load_texture is not None) else None,
+            confidence=float(meta["confidence"])))
+    source = world.GetCustomDataByKey("permo:source") or ""
+    return TrafficScene(fps=fps, frame_indices=frames, camera=cam, T_world_from_cam=T_cam,
+                        tracks=tuple(sorted(tracks, key=lambda t: t.track_id)), ground_z=ground_z, source=source)

@@ -63,6 +63,13 @@ def bad_case(kind, tmp_path, clip):
         return ["permo-capture", str(clip), "--out", "afile/sub/x.usd"], "cannot create output folder"
     if kind == "bad_suffix":
         return ["permo-capture", str(clip), "--out", "x.abc"], "unknown scene format"
+    if kind == "bad_second_out":
+        return ["permo-capture", str(clip), "--out", "x.usd", "--out", "x.fbx"], "unknown scene format"
+    if kind == "same_out_twice":
+        return ["permo-capture", str(clip), "--out", "x.usd", "--out", "./x.usd"], "given twice"
+    if kind == "capture_file_exists":
+        (tmp_path / "x.permo.json").write_text("{}")
+        return ["permo-capture", str(clip), "--out", "x.usd", "--out", "y.glb"], "x.permo.json exists"
     if kind == "no_input":
         return ["permo-capture", "--out", "x.usd"], "no input given"
     if kind == "bad_pitch":
@@ -77,7 +84,7 @@ def bad_case(kind, tmp_path, clip):
 
 
 CASES = ["missing", "not_video", "empty_video", "calib_without_p2", "malformed_json", "unwritable_out",
-         "bad_suffix", "no_input", "bad_pitch", "bad_texture_views", "bad_calibration_frames", "probe_missing"]
+         "bad_suffix", "bad_second_out", "same_out_twice", "capture_file_exists", "no_input", "bad_pitch", "bad_texture_views", "bad_calibration_frames", "probe_missing"]
 
 
 @pytest.mark.parametrize("kind", CASES)

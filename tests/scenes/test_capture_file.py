@@ -1,0 +1,173 @@
+"""scene.permo.json: exact round trips, reading a USD scene back, and `permo scene convert`."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from assets_out.axes import quat_yup_to_zup, yup_to_zup
+from assets_out.gltf_builder import read_accessor, read_glb
+from perceive.errors import InputError
+from scenes.capture_file import read_capture_file, read_scene_file, write_capture_file
+from scenes.export import export_scene, export_scenes
+
+BIN = Path(sys.executable).parent
+
+
+def assert_same_scene(a, b, pose_atol=0.0, maps=True):
+    """``maps``: compare the texture confidence/source maps too (only capture files carry them)."""
+    assert a.fps == b.fps and a.camera == b.camera and a.source == b.source
+    np.testing.assert_array_equal(a.frame_indices, b.frame_indices)
+    np.testing.assert_allclose(a.T_world_from_cam, b.T_world_from_cam, atol=max(pose_atol, 1e-12))
+    assert [t.track_id for t in a.tracks] == [t.track_id for t in b.tracks]
+    for s, t in zip(a.tracks, b.tracks):
+        np.testing.assert_array_equal(s.frame_indices, t.frame_indices)
+        np.testing.assert_array_equal(s.observed, t.observed)
+        np.testing.assert_allclose(s.translations, t.translations, atol=max(pose_atol, 1e-12))
+        dots = np.abs(np.sum(s.quaternions_xyzw * t.quaternions_xyzw, axis=1))
+        np.testing.assert_allclose(dots, 1.0, atol=1e-9)
+        assert s.vehicle_type == t.vehicle_type and s.confidence == pytest.approx(t.confidence, abs=1e-6)
+        np.testing.assert_allclose(s.shape_coeffs, t.shape_coeffs, atol=1e-6)
+        np.testing.assert_allclose(s.dimensions_lwh, t.dimensions_lwh, atol=1e-6)
+        np.testing.assert_array_equal(s.mesh.faces, t.mesh.faces)
+        np.testing.assert_array_equal(s.mesh.face_part, t.mesh.face_part)
+        np.testing.assert_allclose(s.mesh.vertices, t.mesh.vertices, atol=1e-6)
+        np.testing.assert_allclose(s.mesh.uv[s.mesh.uv_faces], t.mesh.uv[t.mesh.uv_faces], atol=1e-6)
+        assert (s.texture is None) == (t.texture is None)
+        if s.texture is not None:
+            np.testing.assert_array_equal(s.texture.atlas, t.texture.atlas)
+            if not maps:
+                continue
+            np.testing.assert_array_equal(s.texture.source, t.texture.source)
+            np.testing.assert_array_equal(s.texture.confidence > 0, t.texture.confidence > 0)
+            np.testing.assert_allclose(s.texture.confidence, t.texture.confidence, atol=1 / 255)
+
+
+def test_capture_file_round_trip_is_exact(tmp_path, moving_scene):
+    path = tmp_path / "scene.permo.json"
+    written = write_capture_file(path, moving_scene, tmp_path / "scene_assets", write_assets=True)
+    assert written[-1] == path
+    d = json.loads(path.read_text())
+    assert {"format", "fps", "camera", "tracks"} <= set(d)
+    assert set(d["camera"]) == {"intrinsics", "frames", "T_world_from_cam"}
+    tr = d["tracks"][0]
+    assert {"track_id", "type", "dimensions_lwh", "shape_coeffs", "assets", "frames", "translations",
+            "quaternions_xyzw"} <= set(tr)
+    assert tr["assets"]["usd"] == "scene_assets/track_1.usd" and (tmp_path / tr["assets"]["usd"]).is_file()
+    back = read_capture_file(path)
+    assert_same_scene(moving_scene, back)
+    # poses survive bit for bit (shortest repr floats)
+    for s, t in zip(moving_scene.tracks, back.tracks):
+        assert np.array_equal(s.translations, t.translations) and np.array_equal(s.quaternions_xyzw, t.quaternions_xyzw)
+
+
+def test_capture_file_moves_with_its_folder(tmp_path, static_scene):
+    src = tmp_path / "a"
+    write_capture_file(src / "s.permo.json", static_scene, src / "s_assets", write_assets=True)
+    os.rename(src, tmp_path / "b")
+    back = read_capture_file(tmp_path / "b" / "s.permo.json")
+    assert_same_scene(static_scene, back)
+
+
+@pytest.mark.parametrize("flatten", [False, True])
+def test_usd_scene_reads_back(tmp_path, moving_scene, flatten):
+    usd = export_scene(moving_scene, tmp_path / "scene.usda", flatten=flatten)[-1]
+    # The asset .usd's float mesh and the double time samples: nothing is lost but float rounding.
+    back = read_scene_file(usd)
+    assert_same_scene(moving_scene, back, pose_atol=1e-9, maps=False)
+
+
+def _glb_poses(path: Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    doc, binary = read_glb(path.read_bytes())
+    names = [n["name"] for n in doc["nodes"]]
+    anim = doc["animations"][0]
+    out = {}
+    for ch in anim["channels"]:
+        name = names[ch["target"]["node"]]
+        s = anim["samplers"][ch["sampler"]]
+        out.setdefault(name, {})[ch["target"]["path"]] = read_accessor(doc, binary, s["output"])
+    return {k: (yup_to_zup(v["translation"]), quat_yup_to_zup(v["rotation"])) for k, v in out.items()
+            if k.startswith("track_")}
+
+
+def run_permo(args, cwd):
+    return subprocess.run([str(BIN / "permo"), *args], check=False, cwd=cwd, capture_output=True, text=True,
+                          timeout=300, env={**os.environ, "PYTHONWARNINGS": "ignore"})
+
+
+def test_convert_usd_to_permo_json_to_glb_keeps_poses(tmp_path, moving_scene):
+    """The issue's round trip: USD -> permo.json -> glb, every vehicle pose within 1 mm."""
+    export_scene(moving_scene, tmp_path / "scene.usd")
+    r = run_permo(["scene", "convert", "scene.usd", "--out", "c.permo.json"], tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "c_assets" / "track_1.usd").is_file()
+    r = run_permo(["scene", "convert", "c.permo.json", "--out", "c.glb", "--out", "c.xosc", "--out", "c.txt"], tmp_path)
+    assert r.returncode == 0, r.stderr
+    from scenes.validate import validate_file
+
+    for name in ("c.glb", "c.xosc", "c.txt"):
+        assert validate_file(tmp_path / name) == [], name
+    poses = _glb_poses(tmp_path / "c.glb")
+    for track in moving_scene.tracks:
+        t, q = poses[f"track_{track.track_id}"]
+        assert np.max(np.linalg.norm(t - track.translations, axis=1)) < 1e-3
+        dots = np.abs(np.sum(q * track.quaternions_xyzw, axis=1))
+        assert np.all(1.0 - dots < 1e-6)  # well under 1 mm at the corners of a car
+
+
+def test_convert_refuses_bad_input_with_one_line(tmp_path, static_scene):
+    (tmp_path / "x.permo.json").write_text('{"format": "other"}')
+    r = run_permo(["scene", "convert", "x.permo.json", "--out", "y.glb"], tmp_path)
+    assert r.returncode == 2 and "format" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    r = run_permo(["scene", "convert", "missing.permo.json", "--out", "y.glb"], tmp_path)
+    assert r.returncode == 2 and "no such file" in r.stderr
+    export_scene(static_scene, tmp_path / "s.usda")
+    (tmp_path / "y.glb").write_text("keep")
+    r = run_permo(["scene", "convert", "s.usda", "--out", "y.glb"], tmp_path)
+    assert r.returncode == 2 and "--overwrite" in r.stderr and (tmp_path / "y.glb").read_text() == "keep"
+
+
+def test_usd_not_written_by_permo_is_refused(tmp_path):
+    from pxr import Usd, UsdGeom
+
+    stage = Usd.Stage.CreateNew(str(tmp_path / "other.usda"))
+    UsdGeom.Xform.Define(stage, "/World")
+    stage.GetRootLayer().Save()
+    with pytest.raises(InputError, match="permo-capture"):
+        read_scene_file(tmp_path / "other.usda")
+
+
+def test_several_outputs_share_one_assets_folder(tmp_path, static_scene):
+    outs = [tmp_path / n for n in ("scene.usd", "scene.glb", "scene.xosc", "tracks.txt")]
+    written = export_scenes(static_scene, outs)
+    for o in outs:
+        assert o in written and o.is_file()
+    assets = sorted(p.name for p in (tmp_path / "scene_assets").iterdir())
+    n = len(static_scene.tracks)
+    assert len([a for a in assets if a.endswith(".usd")]) == n and len(written) == len(assets) + 4
+    # One bad output: nothing written at all.
+    with pytest.raises(InputError, match="unknown scene format"):
+        export_scenes(static_scene, [tmp_path / "new.usd", tmp_path / "new.fbx"])
+    assert not (tmp_path / "new.usd").exists() and not (tmp_path / "new_assets").exists()
+
+
+def test_convert_beside_the_capture_reuses_its_assets(tmp_path, moving_scene):
+    """What permo-capture leaves (scene.usd, scene_assets/, scene.permo.json) converts in place."""
+    export_scenes(moving_scene, [tmp_path / "scene.usd"])
+    write_capture_file(tmp_path / "scene.permo.json", moving_scene, tmp_path / "scene_assets")
+    before = {p.name: p.stat().st_mtime_ns for p in (tmp_path / "scene_assets").iterdir()}
+    r = run_permo(["scene", "convert", "scene.permo.json", "--out", "scene.glb", "--out", "scene.xosc"], tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert {p.name: p.stat().st_mtime_ns for p in (tmp_path / "scene_assets").iterdir()} == before
+    xosc = (tmp_path / "scene.xosc").read_text()
+    assert "scene_assets/track_1.glb" in xosc
+    r = run_permo(["scene", "convert", "scene.usd", "--out", "again.permo.json", "--assets-dir", "scene_assets"],
+                  tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert_same_scene(read_capture_file(tmp_path / "scene.permo.json"), read_capture_file(tmp_path / "again.permo.json"))
