@@ -19,7 +19,7 @@ import numpy as np
 
 from perceive.cli_common import add_camera_args, add_verbosity_args
 from perceive.errors import InputError
-from perceive.fsio import check_output_file, ensure_dir, write_text_atomic
+from perceive.fsio import check_distinct_outputs, check_output_dir, check_output_file, ensure_dir, write_text_atomic
 from perceive.log import get_logger
 
 log = get_logger(__name__)
@@ -176,9 +176,12 @@ def plan_jobs(args: argparse.Namespace) -> list[Job]:
             if folder and Path(folder).exists() and not Path(folder).is_dir():
                 raise InputError(f"with --out-dir, {opt} names a folder; {folder} is a file")
     for j in jobs:
+        check_distinct_outputs({"--out": j.out, "--kitti": j.kitti, "--viz": j.viz})
         for path in (j.out, j.kitti, j.viz):
             if path is not None:
                 check_output_file(path, overwrite=args.overwrite)
+        if j.assets is not None:
+            check_output_dir(j.assets)
     return jobs
 
 
@@ -198,6 +201,9 @@ def is_kitti_calib(path: Path | None) -> bool:
 
 def run(args: argparse.Namespace) -> int:
     t_start = time.perf_counter()
+    h = args.camera_height
+    if h is not None and h != 0 and not 0.2 <= h <= 10.0:  # the range permo-capture enforces; NaN fails too
+        raise InputError(f"--camera-height must be between 0.2 and 10 m (or 0 for no ground prior), got {h}")
     jobs = plan_jobs(args)
     cams: dict = {}
     for j in jobs:  # every intrinsics file is read (and checked) before any model loads
@@ -205,9 +211,6 @@ def run(args: argparse.Namespace) -> int:
     if any(assumed for _, assumed in cams.values()):
         hfov = next(cam.hfov_deg for cam, assumed in cams.values() if assumed)
         log.warning("no --intrinsics or --fov given: assumed a %.0f degree horizontal field of view", hfov)
-    h = args.camera_height
-    if h is not None and h != 0 and not 0.2 <= h <= 10.0:  # the range permo-capture enforces; NaN fails too
-        raise InputError(f"--camera-height must be between 0.2 and 10 m (or 0 for no ground prior), got {h}")
 
     from perceive.pipeline import PerceiveConfig, Perceiver
 
