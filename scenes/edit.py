@@ -27,7 +27,6 @@ import dataclasses
 import os
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, replace
-from typing import Union
 
 import numpy as np
 from scipy.interpolate import PchipInterpolator
