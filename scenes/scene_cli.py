@@ -1,5 +1,6 @@
-"""``permo scene validate FILE...`` (check written scenes and assets) and ``permo scene convert``
-(write other scene formats from a capture file or a USD scene, without perception)."""
+"""``permo scene validate FILE...`` (check written scenes and assets), ``permo scene convert``
+(write other scene formats from a capture file or a USD scene, without perception) and
+``permo scene edit`` (apply an edit file to a capture, then write scene formats)."""
 
 from __future__ import annotations
 
@@ -32,6 +33,22 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     c.add_argument("--overwrite", action="store_true", help="replace existing outputs")
     add_verbosity_args(c)
     c.set_defaults(func=run_convert)
+    e = ssub.add_parser("edit", help="remove, move, retime, swap, insert or mirror vehicles of a capture",
+                        description="Apply an edit file (YAML or JSON list of {op: ..., fields}; see "
+                                    "scenes/edit_file.py) to a capture in order, then write the edited scene. "
+                                    "An edit that makes vehicles' 3D boxes intersect is refused (exit 2) "
+                                    "unless --allow-overlap.")
+    e.add_argument("input", metavar="CAPTURE", help=".permo.json capture file or .usd/.usda/.usdc scene")
+    e.add_argument("--edits", required=True, metavar="EDITS", help="edit file (.yaml/.yml or .json)")
+    e.add_argument("--out", action="append", required=True, metavar="SCENE",
+                   help="output scene (.usd/.usda/.usdc, .glb, .xosc, .txt, or .permo.json); may be given several times")
+    e.add_argument("--allow-overlap", action="store_true", help="keep edits whose vehicles overlap (warned)")
+    e.add_argument("--rerun", metavar="save:PATH", help="also write a rerun recording of the edited scene")
+    e.add_argument("--assets-dir", metavar="DIR", help="where per-vehicle assets go (default: SCENE_assets/)")
+    e.add_argument("--flatten", action="store_true", help="USD: write one flattened layer")
+    e.add_argument("--overwrite", action="store_true", help="replace existing outputs")
+    add_verbosity_args(e)
+    e.set_defaults(func=run_edit)
 
 
 def run_validate(args: argparse.Namespace) -> int:
@@ -77,4 +94,45 @@ def run_convert(args: argparse.Namespace) -> int:
         written += write_capture_file(o, scene, adir, overwrite=args.overwrite, write_assets=not there)
     print(f"{args.input}: {len(scene.tracks)} tracks, {len(scene.frame_indices)} frames -> "
           f"{', '.join(args.out)} ({len(written)} files)")
+    return 0
+
+
+def run_edit(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from perceive.errors import InputError
+    from perceive.fsio import check_output_file
+    from scenes.capture_file import capture_assets_dir, is_capture_file, read_scene_file, write_capture_file
+    from scenes.edit import apply_edits, track_ids
+    from scenes.edit_file import load_edits
+    from scenes.export import assets_dirs, export_scenes
+
+    edits = load_edits(args.edits)  # the edit file and every output are checked before the scene is read
+    src = Path(args.input).resolve()
+    for o in args.out:
+        if Path(o).resolve() == src:
+            raise InputError(f"--out {o} is the input; choose another path")
+        check_output_file(o, overwrite=args.overwrite)
+    if args.rerun is not None and not args.rerun.startswith("save:"):
+        raise InputError(f"--rerun {args.rerun}: use save:PATH")
+    scene = read_scene_file(args.input)
+    ed = apply_edits(scene, edits, allow_overlap=args.allow_overlap)
+    captures = [o for o in args.out if is_capture_file(o)]
+    scenes_out = [o for o in args.out if not is_capture_file(o)]
+    # Fresh assets always: a swapped or inserted vehicle reuses a track_N file name with other content.
+    written = (export_scenes(ed.scene, scenes_out, args.assets_dir, overwrite=args.overwrite, flatten=args.flatten)
+               if scenes_out else [])
+    shared = assets_dirs(scenes_out, args.assets_dir)
+    for o in captures:
+        adir = Path(args.assets_dir) if args.assets_dir else capture_assets_dir(o)
+        written += write_capture_file(o, ed.scene, adir, overwrite=args.overwrite, write_assets=adir not in shared)
+    if args.rerun is not None:
+        from scenes.viz_rerun import RerunLogger
+
+        rec = RerunLogger(args.rerun, app_id="permo-scene-edit")
+        rec.log_scene(ed.scene)
+        rec.close()
+    print(f"{args.input}: {len(edits)} edit(s), tracks {track_ids(scene)} -> {track_ids(ed.scene)}"
+          + (f", {len(ed.overlaps)} overlap(s) allowed" if ed.overlaps else "")
+          + f" -> {', '.join(args.out)} ({len(written)} files)")
     return 0
