@@ -35,6 +35,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--assets-dir", metavar="DIR", help="where per-vehicle assets go (default: SCENE_assets/)")
     p.add_argument("--rerun", default="off", metavar="off|spawn|save:PATH", help="rerun recording of the timeline")
     p.add_argument("--report", metavar="JSON", help="write a run report (timings, versions, configuration)")
+    p.add_argument("--preview", metavar="MP4",
+                   help="write an H.264 video: each source frame beside the scene rendered from the captured "
+                        "camera (textured vehicles, 3D boxes, track ids)")
     p.add_argument("--overwrite", action="store_true", help="replace existing outputs")
     add_verbosity_args(p)
     return p
@@ -127,6 +130,10 @@ def run(args: argparse.Namespace, load_perceiver=None) -> int:
     capture_json = check_output_file(capture_file_path(out), overwrite=args.overwrite)
     if args.report:
         check_output_file(args.report, overwrite=args.overwrite)
+    if getattr(args, "preview", None):
+        from scenes.preview import check_preview_path
+
+        check_preview_path(args.preview, overwrite=args.overwrite)
     check_capture_options(args)
     if args.rerun != "off" and args.rerun != "spawn" and not args.rerun.startswith("save:"):
         raise InputError(f"--rerun must be off, spawn or save:PATH, got {args.rerun!r}")
@@ -180,6 +187,13 @@ def run(args: argparse.Namespace, load_perceiver=None) -> int:
         adir = Path(args.assets_dir) if args.assets_dir else default_assets_dir(out)
         written += write_capture_file(capture_json, result.scene, adir, overwrite=args.overwrite,
                                       write_assets=adir not in assets_dirs(outs, args.assets_dir))
+        if getattr(args, "preview", None):
+            from perceive.frames import iter_frames
+            from scenes.preview import write_preview
+
+            # The frames are decoded again rather than kept: a long clip would not fit in memory.
+            frames = iter_frames(FrameReader(video, args.start, args.stride, args.max_frames), cam)
+            written.append(write_preview(args.preview, result.scene, frames, overwrite=args.overwrite))
         if args.report:
             from perceive.network.infer import DEFAULT_WEIGHTS
 

@@ -1,0 +1,70 @@
+"""--preview: the source frame beside the scene rendered from the captured camera, as H.264."""
+
+from __future__ import annotations
+
+import subprocess
+
+import imageio_ffmpeg
+import numpy as np
+import pytest
+
+from perceive.errors import InputError
+from perceive.types import Frame
+from scenes.preview import preview_frame, render_frame, track_colour, write_preview
+
+
+def _frames(scene, value=40):
+    img = np.full((scene.camera.height, scene.camera.width, 3), value, np.uint8)
+    return [Frame(index=int(f), time_s=f / scene.fps, image=img, camera=scene.camera) for f in scene.frame_indices]
+
+
+def test_render_covers_each_vehicle_where_it_projects(moving_scene):
+    cam = moving_scene.camera
+    i = 10
+    img, mask, posed = render_frame(moving_scene, i, cam)
+    assert len(posed) == 3 and mask.any()
+    for t, T in posed:
+        # the projected box centre of each vehicle is covered by the rendered mask
+        c = T[:3, :3] @ np.asarray(t.mesh.vertices, np.float64).mean(0) + T[:3, 3]
+        u, v = cam.fx * c[0] / c[2] + cam.cx, cam.fy * c[1] / c[2] + cam.cy
+        assert mask[round(v), round(u)], t.track_id
+    # the untextured van is drawn in its track colour (shaded by part), the others from their atlas
+    van = next(k for k, (t, _) in enumerate(posed) if t.texture is None)
+    hue = np.asarray(track_colour(posed[van][0].track_id), float)
+    t, T = posed[van]
+    c = T[:3, :3] @ np.asarray(t.mesh.vertices, np.float64).mean(0) + T[:3, 3]
+    px = img[round(cam.fy * c[1] / c[2] + cam.cy), round(cam.fx * c[0] / c[2] + cam.cx)].astype(float)
+    ratio = px / np.maximum(hue, 1)
+    assert np.ptp(ratio[hue > 30]) < 0.05  # a scaled copy of the track colour
+
+
+def test_preview_frame_is_source_beside_scene(moving_scene):
+    frames = _frames(moving_scene)
+    out = preview_frame(moving_scene, 10, frames[10].image, moving_scene.camera)
+    H, W = moving_scene.camera.height, moving_scene.camera.width
+    assert out.shape == (H, 2 * W, 3)
+    left, right = out[:, :W], out[:, W:]
+    _, mask, _ = render_frame(moving_scene, 10, moving_scene.camera)
+    # blended over the vehicles, the video frame unchanged far from them (below the title)
+    assert np.abs(left[mask].astype(int) - 40).mean() > 10
+    far = ~mask
+    far[:40] = False
+    far[np.nonzero(mask)[0].min() - 30:np.nonzero(mask)[0].max() + 30] = False
+    assert np.all(left[far] == 40)
+    assert not np.array_equal(right, left)
+
+
+def test_preview_video_is_h264_one_frame_per_source_frame(tmp_path, moving_scene):
+    out = write_preview(tmp_path / "p.mp4", moving_scene, _frames(moving_scene))
+    reader = imageio_ffmpeg.read_frames(str(out))
+    meta = next(reader)
+    n = sum(1 for _ in reader)
+    assert n == len(moving_scene.frame_indices)
+    assert meta["size"] == (2 * moving_scene.camera.width, moving_scene.camera.height)
+    probe = subprocess.run([imageio_ffmpeg.get_ffmpeg_exe(), "-hide_banner", "-i", str(out)], check=False,
+                           capture_output=True, text=True)
+    assert "h264" in probe.stderr and "yuv420p" in probe.stderr
+    with pytest.raises(InputError, match="exists"):
+        write_preview(out, moving_scene, _frames(moving_scene))
+    with pytest.raises(InputError, match=".mp4"):
+        write_preview(tmp_path / "p.avi", moving_scene, _frames(moving_scene))
