@@ -17,7 +17,7 @@ import os
 import re
 import secrets
 import shutil
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 
 from perceive.errors import InputError
@@ -230,6 +230,49 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
         if isinstance(e, Exception) and _disk_full(folder):
             # Writers such as USD and torch wrap ENOSPC in their own exception types.
             raise InputError(f"cannot write {final}: no space left on device") from None
+        raise
+
+
+def _missing_dirs(p: Path) -> list[Path]:
+    out = []
+    p = Path(os.path.abspath(p))
+    while not p.exists() and p != p.parent:
+        out.append(p)
+        p = p.parent
+    return out
+
+
+@contextlib.contextmanager
+def undo_on_failure(files: Iterable[str | os.PathLike], folders: Iterable[str | os.PathLike] = ()) -> Iterator[None]:
+    """Make a group of outputs all-or-nothing: when the block raises (an error, Ctrl-C, SIGTERM), remove
+    each of ``files`` that did not exist before it, every entry of ``folders`` that is new, and the
+    folders the block created that are left empty. Files that existed before are kept (whether or not
+    the block replaced them: each is whole, being written atomically), so the same command can be run
+    again as it was."""
+    files = [Path(f) for f in files]
+    folders = [Path(d) for d in folders]
+    existed = {f for f in files if f.exists()}
+    before = {d: (set(os.listdir(d)) if d.is_dir() else set()) for d in folders}
+    created = {m for p in [*(f.parent for f in files), *folders] for m in _missing_dirs(p)}
+    try:
+        yield
+    except BaseException:
+        for f in files:
+            if f not in existed:
+                with contextlib.suppress(OSError):
+                    f.unlink()
+        for d, names in before.items():
+            with contextlib.suppress(OSError):
+                for entry in os.scandir(d):
+                    if entry.name not in names:
+                        with contextlib.suppress(OSError):
+                            if entry.is_dir(follow_symlinks=False):
+                                shutil.rmtree(entry.path)
+                            else:
+                                os.unlink(entry.path)
+        for d in sorted(created, key=lambda p: len(p.parts), reverse=True):
+            with contextlib.suppress(OSError):
+                d.rmdir()  # only when empty
         raise
 
 

@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import argparse
 import os
-import tempfile
+import shutil
 from pathlib import Path
 
 from perceive.cli_common import ArgumentParser, add_camera_args, add_selection_args, add_verbosity_args
 from perceive.errors import InputError
-from perceive.fsio import check_output_file, ensure_dir
+from perceive.fsio import check_output_file, ensure_dir, part_path, remove_stale_parts
 from perceive.log import get_logger
 
 log = get_logger(__name__)
@@ -96,12 +96,26 @@ def demo_clip(frames: int = DEMO_FRAMES) -> Path:
 
     cache = Path(os.environ.get("PERMO_CACHE", Path.home() / ".cache" / "permo-capture")) / f"demo_{frames}_{DEMO_SEED}"
     mp4 = cache / "video.mp4"
-    if not mp4.is_file():
-        log.info("rendering the demo clip into %s (once)", cache)
-        ensure_dir(cache.parent)
-        tmp = Path(tempfile.mkdtemp(prefix=".demo.", dir=cache.parent))
+    if mp4.is_file():
+        return mp4
+    log.info("rendering the demo clip into %s (once)", cache)
+    ensure_dir(cache.parent)
+    remove_stale_parts(cache.parent)  # renders of killed runs
+    # Each run renders into its own folder and renames it into place: two first runs at once both
+    # render, one rename wins and the other run uses the winner's clip.
+    tmp = part_path(cache)
+    try:
+        tmp.mkdir()
         make_demo_clip(tmp, frames=frames, seed=DEMO_SEED)
-        os.replace(tmp, cache)
+        try:
+            os.replace(tmp, cache)
+        except OSError:
+            if not mp4.is_file():
+                # A cache folder without its video (an old interrupted render): replace it.
+                shutil.rmtree(cache, ignore_errors=True)
+                os.replace(tmp, cache)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
     return mp4
 
 

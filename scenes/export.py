@@ -22,7 +22,7 @@ from pathlib import Path
 
 from assets_out.vehicle_asset import check_asset_outputs, planned_asset_files, write_vehicle_asset
 from perceive.errors import InputError
-from perceive.fsio import check_output_file
+from perceive.fsio import check_output_dir, check_output_file, undo_on_failure
 from perceive.log import get_logger
 from perceive.types import SceneAsset, TrafficScene
 from scenes.gltf_scene import write_gltf_scene
@@ -55,6 +55,20 @@ def assets_dirs(out_paths, assets_dir: str | os.PathLike | None = None) -> set[P
     """The assets folders :func:`export_scenes` writes for these scene files (none for .txt)."""
     return {Path(assets_dir) if assets_dir is not None else default_assets_dir(o)
             for o in map(Path, out_paths) if o.suffix.lower() != ".txt"}
+
+
+def check_assets_dirs(out_paths, assets_dir: str | os.PathLike | None, overwrite: bool) -> None:
+    """Before a capture: every assets folder of these scene files can be written, and holds no
+    vehicle assets of an earlier run unless ``overwrite`` (the tracks, hence the exact file names,
+    are known only after the capture)."""
+    for adir in sorted(assets_dirs(out_paths, assets_dir)):
+        check_output_dir(adir)
+        if overwrite or not adir.is_dir():
+            continue
+        old = sorted(p.name for p in adir.glob("track_*") if p.suffix.lower() in (".glb", ".usd", ".png"))
+        if old:
+            raise InputError(f"assets folder {adir} already holds vehicle assets ({old[0]}, ...); pass "
+                             "--overwrite to replace them or give another --assets-dir")
 
 
 def export_asset_paths(scene: TrafficScene, adir: str | os.PathLike) -> list[Path]:
@@ -122,9 +136,17 @@ def export_scenes(scene: TrafficScene, out_paths, assets_dir: str | os.PathLike 
     scene = without_empty_tracks(scene)
     reuse = Path(existing_assets) if existing_assets is not None and _assets_present(scene, Path(existing_assets)) else None
     by_dir = _check_outputs(scene, outs, assets_dir, overwrite, flatten, reuse)
+    # All or nothing: an error or interrupt midway removes what this export wrote, so the same
+    # command can simply be run again (without it, finished assets made it fail with "exists").
+    with undo_on_failure(outs, [d for d in by_dir if not _is_reused(d, reuse)]):
+        return _write_scenes(scene, outs, by_dir, reuse, overwrite, flatten)
+
+
+def _write_scenes(scene: TrafficScene, outs: list[Path], by_dir: dict[Path, list[Path]], reuse: Path | None,
+                  overwrite: bool, flatten: bool) -> list[Path]:
     written: list[Path] = []
     assets_of: dict[Path, dict[int, SceneAsset]] = {}
-    for adir in by_dir:
+    for adir, dir_outs in by_dir.items():
         assets: dict[int, tuple[Path, Path]] = {}
         for track in scene.tracks:
             if _is_reused(adir, reuse):
@@ -134,7 +156,7 @@ def export_scenes(scene: TrafficScene, out_paths, assets_dir: str | os.PathLike 
                 written += [p for p in (files.glb, files.usd, files.texture) if p is not None]
             assets[track.track_id] = (files.glb, files.usd)
         log.info("%s %d vehicle assets in %s", "using the" if _is_reused(adir, reuse) else "wrote", len(assets), adir)
-        for out in by_dir[adir]:
+        for out in dir_outs:
             assets_of[out] = {k: SceneAsset(track_id=k, glb_path=_rel(g, out.parent), usd_path=_rel(u, out.parent))
                               for k, (g, u) in assets.items()}
     for out in outs:
