@@ -9,7 +9,14 @@ from pathlib import Path
 
 from perceive.cli_common import ArgumentParser, add_camera_args, add_selection_args, add_verbosity_args
 from perceive.errors import InputError
-from perceive.fsio import check_output_file, ensure_dir, part_path, remove_stale_parts
+from perceive.fsio import (
+    check_distinct_outputs,
+    check_output_file,
+    ensure_dir,
+    part_path,
+    remove_stale_parts,
+    undo_on_failure,
+)
 from perceive.log import get_logger
 
 log = get_logger(__name__)
@@ -153,6 +160,13 @@ def run(args: argparse.Namespace, load_perceiver=None) -> int:
         raise InputError(f"--rerun must be off, spawn or save:PATH, got {args.rerun!r}")
     if args.rerun.startswith("save:"):
         check_output_file(args.rerun[5:], overwrite=args.overwrite)
+    rerun_file = args.rerun[5:] if args.rerun.startswith("save:") else None
+    check_distinct_outputs({**{f"--out {o}": o for o in outs}, "the capture file": capture_json,
+                            "--report": args.report, "--preview": getattr(args, "preview", None),
+                            "--rerun save:": rerun_file})
+    from scenes.export import check_assets_dirs
+
+    check_assets_dirs(outs, args.assets_dir, args.overwrite)
     video = args.video
     if args.demo:
         video = demo_clip()
@@ -196,23 +210,28 @@ def run(args: argparse.Namespace, load_perceiver=None) -> int:
     try:
         perceiver = None if load_perceiver is None else load_perceiver(pcfg, args.labels)
         result = capture(reader, cam, cfg, rerun_logger=rerun_logger, labels=args.labels, perceiver=perceiver)
-        written = export_scenes(result.scene, outs, args.assets_dir, overwrite=args.overwrite, flatten=args.flatten)
-        # The capture file points at the first --out's assets; a .txt first writes them itself.
+        # The outputs of one run are all or nothing: an interrupt or error while writing removes what
+        # this run wrote, so the same command can be run again as it was.
         adir = Path(args.assets_dir) if args.assets_dir else default_assets_dir(out)
-        written += write_capture_file(capture_json, result.scene, adir, overwrite=args.overwrite,
-                                      write_assets=adir not in assets_dirs(outs, args.assets_dir))
-        if getattr(args, "preview", None):
-            from perceive.frames import iter_frames
-            from scenes.preview import write_preview
+        extra = [Path(p) for p in (args.report, getattr(args, "preview", None)) if p]
+        with undo_on_failure([*outs, capture_json, *extra], sorted(assets_dirs(outs, args.assets_dir) | {adir})):
+            written = export_scenes(result.scene, outs, args.assets_dir, overwrite=args.overwrite,
+                                    flatten=args.flatten)
+            # The capture file points at the first --out's assets; a .txt first writes them itself.
+            written += write_capture_file(capture_json, result.scene, adir, overwrite=args.overwrite,
+                                          write_assets=adir not in assets_dirs(outs, args.assets_dir))
+            if getattr(args, "preview", None):
+                from perceive.frames import iter_frames
+                from scenes.preview import write_preview
 
-            # The frames are decoded again rather than kept: a long clip would not fit in memory.
-            frames = iter_frames(FrameReader(video, args.start, args.stride, args.max_frames), cam)
-            written.append(write_preview(args.preview, result.scene, frames, overwrite=args.overwrite))
-        if args.report:
-            from perceive.network.infer import DEFAULT_WEIGHTS
+                # The frames are decoded again rather than kept: a long clip would not fit in memory.
+                frames = iter_frames(FrameReader(video, args.start, args.stride, args.max_frames), cam)
+                written.append(write_preview(args.preview, result.scene, frames, overwrite=args.overwrite))
+            if args.report:
+                from perceive.network.infer import DEFAULT_WEIGHTS
 
-            write_report(args.report, result, cfg, {k: v for k, v in vars(args).items() if k != "func"},
-                         str(args.weights or DEFAULT_WEIGHTS))
+                write_report(args.report, result, cfg, {k: v for k, v in vars(args).items() if k != "func"},
+                             str(args.weights or DEFAULT_WEIGHTS))
         ok = True
     finally:
         if rerun_logger is not None:
