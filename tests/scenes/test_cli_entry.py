@@ -1,0 +1,53 @@
+"""The entry points: --version, and `permo COMMAND` building only that command's part of the tree."""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+from importlib.metadata import version
+from pathlib import Path
+
+import pytest
+
+from scenes.cli import COMMAND_MODULES, PERMO_SUBCOMMANDS, build_permo_parser
+
+BIN = Path(sys.executable).parent
+
+
+@pytest.mark.parametrize("prog", ["permo", "permo-capture"])
+def test_version(prog):
+    r = subprocess.run([str(BIN / prog), "--version"], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == f"{prog} {version('permo-capture')}"
+
+
+def _tree(parser: argparse.ArgumentParser) -> dict:
+    """Nested {subcommand: tree} and the option strings of every parser."""
+    out = {"options": sorted(s for a in parser._actions for s in a.option_strings)}
+    for a in parser._actions:
+        if isinstance(a, argparse._SubParsersAction):
+            out.update({name: _tree(p) for name, p in a.choices.items()})
+    return out
+
+
+def test_each_command_alone_builds_the_same_tree_as_the_whole():
+    whole = _tree(build_permo_parser())
+    for name, modules in COMMAND_MODULES.items():
+        assert set(modules) <= set(PERMO_SUBCOMMANDS), name
+        alone = _tree(build_permo_parser(name))
+        assert alone[name] == whole[name], name
+        assert set(alone) == {"options", name}
+
+
+def test_fast_path_is_taken(monkeypatch):
+    import scenes.cli as cli
+
+    seen = []
+    real = cli.build_permo_parser
+    monkeypatch.setattr(cli, "build_permo_parser", lambda command=None: seen.append(command) or real(command))
+    with pytest.raises(SystemExit):
+        cli.permo_main(["perceive", "--help"])
+    with pytest.raises(SystemExit):
+        cli.permo_main(["--help"])
+    assert seen == ["perceive", None]
