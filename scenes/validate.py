@@ -22,6 +22,32 @@ def usd_validation_errors(stage_or_path) -> list[str]:
             if e.GetType() == UsdValidation.ValidationErrorType.Error]
 
 
+def usd_nonfinite_errors(stage_or_path) -> list[str]:
+    """Attributes holding NaN or infinity, at their default and every time sample (UsdValidation
+    accepts ``focalLength = inf``, which no renderer can use)."""
+    import numpy as np
+    from pxr import Usd
+
+    stage = stage_or_path if isinstance(stage_or_path, Usd.Stage) else Usd.Stage.Open(str(stage_or_path))
+    errors = []
+    for prim in stage.Traverse():
+        for attr in prim.GetAttributes():
+            times = [Usd.TimeCode.Default(), *(Usd.TimeCode(t) for t in attr.GetTimeSamples())]
+            for t in times:
+                v = attr.Get(t)
+                if v is None or isinstance(v, (str, bool)):
+                    continue
+                try:
+                    arr = np.asarray(v, dtype=np.float64)
+                except (TypeError, ValueError):
+                    continue  # tokens, asset paths, relationships: not numbers
+                if not np.all(np.isfinite(arr)):
+                    when = "default" if t.IsDefault() else f"time {t.GetValue():g}"
+                    errors.append(f"NonFiniteValue: {attr.GetPath()} holds nan or inf ({when})")
+                    break
+    return errors
+
+
 def glb_errors(path: str | os.PathLike) -> list[str]:
     """Structural problems of a .glb: header, chunks, and every accessor inside its buffer view."""
     from assets_out.gltf_builder import read_glb
@@ -57,7 +83,7 @@ def validate_file(path: str | os.PathLike) -> list[str]:
         raise InputError(f"{p}: no such file")
     suffix = p.suffix.lower()
     if suffix in (".usd", ".usda", ".usdc"):
-        return usd_validation_errors(p)
+        return usd_validation_errors(p) + usd_nonfinite_errors(p)
     if suffix == ".glb":
         return glb_errors(p)
     if suffix == ".xosc":
