@@ -116,6 +116,8 @@ def resolve_camera_ground(cfg: CaptureConfig, est, n_obs: int, n_frames: int) ->
     """Height, pitch and roll to use, with where each came from (logged: the user should know)."""
     import math
 
+    from perceive.fitting.ground import pitch_words
+
     out = {"height_m": cfg.camera_height_m, "pitch_rad": cfg.camera_pitch_rad, "roll_rad": 0.0,
            "height_source": "given", "pitch_source": "given"}
     need = cfg.camera_height_m is None or cfg.camera_pitch_rad is None
@@ -129,8 +131,8 @@ def resolve_camera_ground(cfg: CaptureConfig, est, n_obs: int, n_frames: int) ->
         if cfg.camera_pitch_rad is None:
             out.update(pitch_rad=est.pitch_rad, roll_rad=est.roll_rad, pitch_source="estimated")
         log.info("camera over the road, from %d vehicles in %d frames (%d inliers): height %.2f +- %.2f m, "
-                 "pitch %.2f +- %.2f deg down, roll %.2f +- %.2f deg", est.vehicles, est.frames, est.inliers,
-                 out["height_m"], est.height_std_m, math.degrees(out["pitch_rad"]), math.degrees(est.pitch_std_rad),
+                 "%s, roll %.2f +- %.2f deg", est.vehicles, est.frames, est.inliers,
+                 out["height_m"], est.height_std_m, pitch_words(out["pitch_rad"], est.pitch_std_rad),
                  math.degrees(out["roll_rad"]), math.degrees(est.roll_std_rad))
     else:
         why = (f"only {n_obs} usable vehicles in the first {n_frames} frames" if est is None

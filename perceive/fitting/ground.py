@@ -20,6 +20,7 @@ rot_z(roll)``, so the world of :func:`camera_pose` has its origin on the ground 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -27,6 +28,13 @@ from scipy.optimize import least_squares
 
 from perceive.geometry import R_WORLD_FROM_CAM_LEVEL, make_T, rot_x, rot_z
 from perceive.types import VehicleFit
+
+
+def pitch_words(pitch_down_rad: float, std_rad: float | None = None) -> str:
+    """'pitch 3.03 deg up' for a pitch of -3.03 degrees down (optionally '+- 0.10'): no sign to decode."""
+    deg = math.degrees(pitch_down_rad)
+    spread = "" if std_rad is None else f" +- {math.degrees(std_rad):.2f}"
+    return f"pitch {abs(deg):.2f}{spread} deg {'down' if deg >= 0 else 'up'}"
 
 
 def camera_rotation(pitch_rad: float, roll_rad: float = 0.0) -> np.ndarray:
