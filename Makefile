@@ -23,6 +23,7 @@ SUDO := $(if $(filter 0,$(shell id -u)),,sudo)
 KEY := $(shell cat pyproject.toml 2>/dev/null | sha256sum | cut -c1-16)
 STAMP := $(VENV)/.permo-installed-$(KEY)
 BPY_STAMP := $(VENV)/.permo-bpy-5.0.1
+TRACKEVAL_STAMP := $(VENV)/.permo-trackeval-1.3.0
 
 .PHONY: demo test setup system-packages blender clean-stamps
 
@@ -35,7 +36,7 @@ test: setup $(if $(filter 1,$(BLENDER)),blender)
 	if [ $$rc -eq 5 ]; then echo "make test: pytest collected no tests; that is a failure" >&2; exit 1; fi; \
 	exit $$rc
 
-setup: system-packages $(STAMP)
+setup: system-packages $(STAMP) $(TRACKEVAL_STAMP)
 
 # libosmesa6 gives exact (not anti-aliased) label renders; apt-get runs only for a missing package.
 system-packages:
@@ -62,5 +63,11 @@ $(BPY_STAMP): $(STAMP)
 	$(BIN)/pip install --no-deps bpy==5.0.1
 	@touch $@
 
+# TrackEval (the KITTI protocol of `permo eval track --kitti-detections`) declares opencv-python, which
+# would clash with opencv-python-headless; the parts used need only numpy and scipy, hence --no-deps.
+$(TRACKEVAL_STAMP): $(STAMP)
+	$(BIN)/pip install --no-deps trackeval==1.3.0
+	@touch $@
+
 clean-stamps:
-	rm -f $(VENV)/.permo-installed-* $(BPY_STAMP)
+	rm -f $(VENV)/.permo-installed-* $(BPY_STAMP) $(TRACKEVAL_STAMP)
