@@ -78,6 +78,8 @@ class CaptureResult:
     """Camera height/pitch/roll used, where each came from, and the estimate with its uncertainty."""
     stats: dict = dataclasses.field(default_factory=dict)
     """Counters: frames fitted from a track prior, views textured, ..."""
+    quality: dict = dataclasses.field(default_factory=dict)
+    """Label-free quality figures (scenes.quality.quality_figures): coverage, track lengths, ..."""
 
 
 def estimate_camera_ground(perceiver: Perceiver, frames, cfg: CaptureConfig, frame_ids=None):
@@ -158,6 +160,7 @@ def capture(reader: FrameReader, cam: CameraIntrinsics, cfg: CaptureConfig, reru
     from perceive.dense_maps import instance_map_from_dense
     from perceive.fitting.ground import camera_pose, ground_plane
     from perceive.geometry import invert_T
+    from scenes.quality import frame_detections, quality_figures
     from scenes.track_priors import match_priors, predicted_camera_pose
     from tracking.config import PRESETS as TRACKER_PRESETS
     from tracking.ego_motion import EgoMotion, vehicle_box_mask
@@ -208,12 +211,15 @@ def capture(reader: FrameReader, cam: CameraIntrinsics, cfg: CaptureConfig, reru
     times = []
     fps_seen = reader.info.fps
     stream = itertools.chain(buffered, ((f, None, None) for f in bar))
+    seen, seen_cam = [], cam  # confident detections and masks of every frame, for the quality figures
     for frame, dense, dtimes in stream:
         t0 = time.perf_counter()
         # A calibration frame's detection and dense results are reused; its frame time still counts them.
         reused_ms = 0.0 if dense is None else dtimes.get("detect", 0.0) + dtimes.get("dense", 0.0)
         if dense is None:
             dense, dtimes = perceiver.detect_dense(frame)
+        seen.append(frame_detections(frame.index, dense))
+        seen_cam = frame.camera
         priors = None
         if cfg.track_priors:
             T_pred = predicted_camera_pose(poses) if ego is not None else T_wc
@@ -300,7 +306,10 @@ def capture(reader: FrameReader, cam: CameraIntrinsics, cfg: CaptureConfig, reru
         stats.update(texture_views_per_track=cfg.texture_views, textured_views=views.textured_views,
                      texture_completions=views.completions, texture_total_ms=views.texture_ms)
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-    return CaptureResult(scene=scene, frames=len(indices), timings_ms=med, peak_rss_mb=peak,
+    t_q = time.perf_counter()
+    quality = quality_figures(scene, seen, seen_cam)
+    quality["ms"] = (time.perf_counter() - t_q) * 1e3
+    return CaptureResult(scene=scene, frames=len(indices), timings_ms=med, peak_rss_mb=peak, quality=quality,
                          camera_ground=ground_info, stats=stats)
 
 
@@ -325,7 +334,7 @@ def report_json(result: CaptureResult, cfg: CaptureConfig, args: dict, weights_p
                "confidence": t.confidence} for t in result.scene.tracks]
     rep = {"frames": result.frames, "fps": result.scene.fps, "tracks": tracks,
            "timings_ms_per_frame_median": result.timings_ms, "peak_rss_mb": result.peak_rss_mb,
-           "camera_ground": result.camera_ground, "stats": result.stats,
+           "camera_ground": result.camera_ground, "stats": result.stats, "quality": result.quality,
            "python": platform.python_version(), "versions": versions, "hashes": hashes,
            "config": asdict(cfg), "arguments": args}
     return json.dumps(rep, indent=2, default=str) + "\n"

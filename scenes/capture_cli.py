@@ -238,4 +238,8 @@ def run(args: argparse.Namespace, load_perceiver=None) -> int:
             rerun_logger.close(keep=ok)
     log.info("%d frames, %d tracks -> %s (%d files); %.0f ms per frame", result.frames, len(result.scene.tracks),
              ", ".join(map(str, [*outs, capture_json])), len(written), result.timings_ms.get("frame", float("nan")))
+    if result.quality:
+        from scenes.quality import format_quality
+
+        log.info("quality (label-free): %s", format_quality(result.quality))
     return 0

@@ -108,19 +108,38 @@ def draw_ground(img: np.ndarray, T_cam_from_world: np.ndarray, cam: CameraIntrin
             _draw_segment(img, pa, pb, cam, (150, 150, 156), 1)
 
 
+def posed_vehicles(scene: TrafficScene, i: int) -> list:
+    """[(track, T_cam_from_vehicle)] of the tracks with a state at the scene's ``i``-th frame."""
+    frame = int(scene.frame_indices[i])
+    T_cw = invert_T(np.asarray(scene.T_world_from_cam[i]))
+    out = []
+    for t in scene.tracks:
+        T_wv = _pose_at(t, frame)
+        if T_wv is not None:
+            out.append((t, T_cw @ T_wv))
+    return out
+
+
+def render_instances(posed: list, cam: CameraIntrinsics) -> np.ndarray:
+    """(H, W) int32 silhouettes of the posed vehicles: k + 1 where vehicle k is the nearest surface."""
+    from perceive.synth.render import RenderVehicle, SceneGeometry
+
+    inst = np.zeros(cam.height * cam.width, np.int32)
+    if posed:
+        geo = SceneGeometry(cam, [RenderVehicle(t.mesh, T) for t, T in posed])
+        hits = geo.hits(geo.rasterize())
+        inst[hits.pix[hits.veh]] = hits.vi + 1
+    return inst.reshape(cam.height, cam.width)
+
+
 def render_frame(scene: TrafficScene, i: int, cam: CameraIntrinsics) -> tuple[np.ndarray, np.ndarray, list]:
     """Render the scene at its ``i``-th frame: ((H, W, 3) uint8 RGB of the vehicles over the ground,
     (H, W) bool vehicle mask, [(track, T_cam_from_vehicle)] of the vehicles in that frame)."""
     from perceive.synth.render import RenderVehicle, SceneGeometry
     from perceive.texture.visible import bilinear
 
-    frame = int(scene.frame_indices[i])
+    posed = posed_vehicles(scene, i)
     T_cw = invert_T(np.asarray(scene.T_world_from_cam[i]))
-    posed = []
-    for t in scene.tracks:
-        T_wv = _pose_at(t, frame)
-        if T_wv is not None:
-            posed.append((t, T_cw @ T_wv))
     img = np.zeros((cam.height, cam.width, 3), np.uint8)
     centre = np.asarray(scene.T_world_from_cam[i])[:2, 3]
     draw_ground(img, T_cw, cam, float(scene.ground_z), centre)
