@@ -30,6 +30,7 @@ PERMO_SUBCOMMANDS: tuple[str, ...] = (
     "perceive.network.train_cli",
     "perceive.network.train_position_cli",
     "perceive.perceive_cli",
+    "scenes.batch_cli",
 )
 
 
