@@ -1,5 +1,7 @@
 """``permo eval track``: MOTA, IDF1 (py-motmetrics), HOTA and the trajectory error of a KITTI tracking
-result file against a ground-truth file, or of the tracker on a scripted synthetic clip.
+result file against a ground-truth file, or of the tracker on a scripted synthetic clip; with
+``--kitti-detections`` the peer benchmark: the tracker on KITTI detections, scored by TrackEval's
+KITTI 2D-box protocol (:mod:`tracking.kitti_benchmark`).
 
 Registration keeps the data flow one way (perceive must not import tracking): ``scenes/cli.py``
 lists this module in ``PERMO_SUBCOMMANDS`` after ``perceive.evaluation.eval_cli``; :func:`add_parser`
@@ -55,8 +57,24 @@ def add_eval_parser(evsub: argparse._SubParsersAction, name: str = "track") -> N
     src.add_argument("--ego-speed", type=float, default=0.0, metavar="M_S",
                      help="--synthetic: camera speed along the road, m/s (default 0: static camera)")
     src.add_argument("--seed", type=int, default=0, help="--synthetic: random seed (default 0)")
-    src.add_argument("--preset", default="default", help="--synthetic: tracker preset (default, noisy, static-camera)")
+    src.add_argument("--preset", default=None,
+                     help="tracker preset (tracking.config.PRESETS; default 'default', with --kitti-detections 'kitti')")
     src.add_argument("--dump", metavar="DIR", help="--synthetic: also write gt.txt, pred.txt and poses.txt to DIR")
+    k = p.add_argument_group(
+        "peer benchmark (KITTI detections)",
+        "Track the detections of each sequence (AB3DMOT's comma-separated PointRCNN files: frame, type, x1 y1 "
+        "x2 y2, score, h w l, x y z, ry, alpha; camera frame, no ego-motion) and score the result with "
+        "TrackEval's KITTI 2D-box protocol, class car: CLEAR and Identity at IoU 0.5, HOTA over its alphas, "
+        "DontCare regions, vans, occluded and truncated cars and boxes of 25 px or less ignored as TrackEval "
+        "does. Prints HOTA, MOTA, IDF1, IDSW, FP, FN and the tracker's own frames/s (fps).")
+    k.add_argument("--kitti-detections", metavar="DIR", help="folder of SEQ.txt detection files")
+    k.add_argument("--labels", metavar="DIR", help="folder of KITTI tracking label files SEQ.txt (label_02)")
+    k.add_argument("--seqmap", metavar="FILE",
+                   help="KITTI seqmap (SEQ empty FIRST NUM_FRAMES per line; default: evaluate_tracking.seqmap.val "
+                        "beside or inside --labels, else every label file with its frame count)")
+    k.add_argument("--calib", metavar="DIR",
+                   help="KITTI calib files SEQ.txt with P2 (default: P2 estimated from the detections' 2D boxes)")
+    k.add_argument("--results", metavar="DIR", help="also keep the result files SEQ.txt in DIR")
     m = p.add_argument_group("matching")
     m.add_argument("--similarity", choices=("bev", "iou"), default="bev",
                    help="bev: BEV centre distance (camera x-z); iou: 2D box IoU (default bev)")
@@ -113,6 +131,12 @@ def run(args: argparse.Namespace) -> int:
 
     if args.out:
         check_output_file(args.out)
+    if args.kitti_detections or args.labels:
+        if args.synthetic or args.pred or args.gt:
+            raise InputError("--kitti-detections runs its own tracker: leave out --synthetic, --pred and --gt")
+        return _kitti(args)
+    if args.preset is None:
+        args.preset = "default"
     if args.synthetic:
         if args.pred or args.gt:
             raise InputError("--synthetic makes its own ground truth and result: leave out --pred and --gt")
@@ -152,4 +176,65 @@ def run(args: argparse.Namespace) -> int:
               f"objects {m.num_gt}  GT tracks {m.num_gt_tracks}  predicted tracks {m.num_pred_tracks}")
         print(f"trajectory RMS {rms} over {m.traj_count} matches within {m.max_range_m:g} m "
               f"(similarity {m.similarity}, threshold {m.threshold:g})")
+    return 0
+
+
+def _find_seqmap(args: argparse.Namespace, labels: Path) -> list[tuple[str, int]]:
+    from tracking.kitti_tracking_io import read_kitti_tracking
+    from tracking.trackeval_kitti import read_seqmap
+
+    if args.seqmap:
+        return read_seqmap(args.seqmap)
+    for cand in (labels.parent / "evaluate_tracking.seqmap.val", labels / "evaluate_tracking.seqmap.val"):
+        if cand.is_file():
+            return read_seqmap(cand)
+    seqs = sorted(labels.glob("*.txt"))
+    if not seqs:
+        raise InputError(f"{labels}: no label files SEQ.txt (and no --seqmap)")
+    return [(f.stem, max((r.frame for r in read_kitti_tracking(f)), default=0) + 1) for f in seqs]
+
+
+def _kitti(args: argparse.Namespace) -> int:
+    import tempfile
+
+    from perceive.fsio import write_text_atomic
+    from tracking.config import PRESETS
+    from tracking.kitti_benchmark import run_sequences
+    from tracking.trackeval_kitti import evaluate_kitti_2d, import_trackeval
+
+    if not (args.kitti_detections and args.labels):
+        raise InputError("give both --kitti-detections DIR and --labels DIR")
+    preset = args.preset or "kitti"
+    if preset not in PRESETS:
+        raise InputError(f"unknown preset {preset!r}; choose one of {', '.join(PRESETS)}")
+    dets, labels = Path(args.kitti_detections), Path(args.labels)
+    for d, opt in ((dets, "--kitti-detections"), (labels, "--labels"), (args.calib, "--calib")):
+        if d is not None and not Path(d).is_dir():
+            raise InputError(f"{opt} {d}: no such folder")
+    import_trackeval()  # a missing evaluator is reported before any tracking
+    seqmap = _find_seqmap(args, labels)
+    for seq, _ in seqmap:
+        if not (labels / f"{seq}.txt").is_file():
+            raise InputError(f"{labels / (seq + '.txt')}: no label file for sequence {seq}")
+    with tempfile.TemporaryDirectory(prefix="permo-kitti-") as tmp:
+        out_dir = Path(args.results) if args.results else Path(tmp)
+        run = run_sequences(dets, seqmap, PRESETS[preset], out_dir, calib_dir=args.calib)
+        s = evaluate_kitti_2d(out_dir, labels, seqmap)
+    report = {"HOTA": s.hota, "MOTA": s.mota, "IDF1": s.idf1, "IDSW": s.idsw, "FP": s.fp, "FN": s.fn,
+              "fps": run.fps, "DetA": s.deta, "AssA": s.assa, "LocA": s.loca, "TP": s.tp, "gt_dets": s.num_gt_dets,
+              "gt_tracks": s.num_gt_ids, "tracks": s.num_tracker_ids, "preset": preset,
+              "sequences": list(run.sequences), "frames": run.frames,
+              "p2": "estimated from the detections" if run.p2_estimated else "calib files",
+              "p2_residual_px": run.max_p2_residual_px}
+    text = json.dumps(report, indent=2)
+    if args.out:
+        write_text_atomic(args.out, text + "\n")
+    if args.json:
+        print(text)
+    else:
+        print(f"HOTA {s.hota:.4f}  MOTA {s.mota:.4f}  IDF1 {s.idf1:.4f}  IDSW {s.idsw}  FP {s.fp}  FN {s.fn}  "
+              f"fps {run.fps:.0f}")
+        print(f"DetA {s.deta:.4f}  AssA {s.assa:.4f}  LocA {s.loca:.4f}  over {len(run.sequences)} sequences, "
+              f"{run.frames} frames, {s.num_gt_dets} car labels (TrackEval KITTI 2D box, class car; preset "
+              f"{preset}; P2 {report['p2']})")
     return 0

@@ -3,6 +3,7 @@ heading from motion, trimming of the predicted tail, one fused shape, type and t
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Callable
 
 import numpy as np
@@ -50,6 +51,19 @@ def smoothed_states(record: TrackRecord, smooth: bool = True) -> tuple[np.ndarra
     return rts_smooth(x_post, P_post, x_prior, P_prior, F)
 
 
+def _kept_steps(observed: np.ndarray, max_gap_fill: int) -> np.ndarray:
+    """Indices of the steps to output: every observed step, every predicted step after the last
+    observation (the caller has already cut the tail it does not want), and predicted steps inside
+    gaps of at most ``max_gap_fill`` frames between two observations."""
+    keep = observed.copy()
+    obs = np.flatnonzero(observed)
+    keep[obs[-1] + 1:] = True
+    for a, b in itertools.pairwise(obs):
+        if 1 < b - a <= max_gap_fill + 1:
+            keep[a + 1:b] = True
+    return np.flatnonzero(keep)
+
+
 def finalize_record(record: TrackRecord, tracker: Tracker, mesh_fn: MeshFn,
                     texture_fuser: TextureFuser | None = None) -> Track:
     """One Track from one confirmed record."""
@@ -58,11 +72,14 @@ def finalize_record(record: TrackRecord, tracker: Tracker, mesh_fn: MeshFn,
     last_obs = max(k for k, s in enumerate(h) if s.observation is not None)
     keep = len(h) if cfg.keep_predicted_tail else last_obs + 1
     xs, Ps = smoothed_states(record, cfg.smooth)
-    xs, Ps, h = xs[:keep], Ps[:keep], h[:keep]
+    sel = _kept_steps(np.array([s.observation is not None for s in h[:keep]]), cfg.max_gap_fill)
+    xs, Ps, h = xs[sel], Ps[sel], [h[k] for k in sel]
 
-    sp = np.array([speed_and_std(x, P) for x, P in zip(xs, Ps)]).reshape(-1, 2)
-    w = blend_weights(sp[:, 0], sp[:, 1], cfg)
-    yaw = blend_heading(xs[:, 3], xs[:, 4:6], w)
+    if cfg.heading_from_motion:
+        sp = np.array([speed_and_std(x, P) for x, P in zip(xs, Ps)]).reshape(-1, 2)
+        yaw = blend_heading(xs[:, 3], xs[:, 4:6], blend_weights(sp[:, 0], sp[:, 1], cfg))
+    else:
+        yaw = xs[:, 3]
 
     obs = [s.observation for s in h if s.observation is not None]
     conf = np.array([o.confidence for o in obs])
@@ -81,7 +98,7 @@ def finalize_record(record: TrackRecord, tracker: Tracker, mesh_fn: MeshFn,
         times_s=np.array([s.time_s for s in h]), translations=xs[:, :3].copy(),
         quaternions_xyzw=yaw_to_quaternions(yaw), observed=np.array([s.observation is not None for s in h]),
         vehicle_type=vtype, shape_coeffs=shape, dimensions_lwh=dims, mesh=mesh_fn(shape), texture=texture,
-        confidence=float(np.clip(conf.mean() * min(1.0, len(obs) / (2.0 * cfg.min_hits)), 0.0, 1.0)))
+        confidence=float(np.clip(conf.mean(), 0.0, 1.0)))
 
 
 def finalize(tracker: Tracker, mesh_fn: MeshFn, texture_fuser: TextureFuser | None = None) -> tuple[Track, ...]:

@@ -10,11 +10,12 @@ Similarity between a ground-truth and a predicted object, per frame:
 MOTA/IDF1 match pairs with sim >= 0.5 (i.e. d <= threshold, or IoU >= threshold for "iou" with its
 threshold); HOTA averages over the localisation thresholds alpha = 0.05 .. 0.95 as in the paper.
 
-HOTA: no installable library fits this project's dependencies (``trackeval`` on PyPI pins
-``opencv-python``, which clashes with ``opencv-python-headless``, plus matplotlib and pycocotools),
-so :func:`hota` implements the metric exactly as the paper and TrackEval's ``metrics/hota.py``
-compute it; when ``trackeval`` is importable, ``backend="trackeval"`` runs its implementation
-instead (the tests cross-check the two where it is installed).
+HOTA: ``trackeval`` on PyPI declares ``opencv-python``, which clashes with ``opencv-python-headless``,
+so it is installed without its dependencies (``pip install --no-deps trackeval``, as CI does; the
+KITTI protocol of :mod:`tracking.trackeval_kitti` runs it). :func:`hota` implements the metric
+exactly as the paper and TrackEval's ``metrics/hota.py`` compute it, for rows without the KITTI
+preprocessing; ``backend="trackeval"`` runs TrackEval's implementation instead (the tests cross-check
+the two where it is installed).
 """
 
 from __future__ import annotations

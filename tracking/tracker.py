@@ -151,7 +151,11 @@ class Tracker:
         noise = {j: _noise(observations[j], cfg) for j in obs_idx}
         matched: dict[int, int] = {}  # record position in live -> observation index
         remaining = list(obs_idx)
-        for group in ([i for i, r in enumerate(live) if r.confirmed], [i for i, r in enumerate(live) if not r.confirmed]):
+        strong = {j for j in obs_idx if observations[j].confidence >= cfg.birth_min_confidence}
+        for confirmed in (True, False):
+            group = [i for i, r in enumerate(live) if r.confirmed == confirmed]
+            if not confirmed:  # weak observations neither start nor confirm a track
+                remaining = [j for j in remaining if j in strong]
             if not group or not remaining:
                 continue
             tr = [live[i] for i in group]
@@ -184,7 +188,7 @@ class Tracker:
                 r.flip_streak = r.flip_streak + 1 if res.flipped else 0
                 if obs.box_xyxy is not None:
                     r.last_box, r.last_box_frame = np.asarray(obs.box_xyxy), frame_index
-                if r.flip_streak >= FLIP_STREAK or disagrees_with_motion(r.x, r.P, cfg):
+                if r.flip_streak >= FLIP_STREAK or (cfg.heading_from_motion and disagrees_with_motion(r.x, r.P, cfg)):
                     r.turn_around()
             else:
                 r.misses += 1

@@ -345,3 +345,53 @@ def test_range_dependent_noise_is_an_ellipse_along_the_line_of_sight():
     g = gated_distance(np.array([[0.0, 20.0]]), np.zeros((1, 2, 2)), np.array([[0.0, 23.0], [3.0, 20.0]]),
                        np.stack([R[:2, :2], R[:2, :2]]), cfg)
     assert g[0, 0] < 1.0 < g[0, 1]
+
+
+# --------------------------------------------------------------------------- presets' behaviour switches
+
+
+def test_weak_detections_continue_tracks_but_never_start_one():
+    cfg = DEFAULT.with_(birth_min_confidence=0.8, max_gap_fill=0)
+    frames = [[obs(10.0 + 0.5 * f, 0.0, 0.0, ("car", f), conf=0.95 if f < 5 else 0.3),
+               obs(30.0, 8.0, 0.0, ("ghost", f), conf=0.3)] for f in range(10)]
+    tr, tracks = run(frames, cfg)
+    ids = payload_ids(tr)
+    assert len(tracks) == 1  # the weak ghost, detected in every frame, never became a track
+    assert {p for p, _ in next(iter(ids.values()))} == {"car"} and len(next(iter(ids.values()))) == 10
+    _, without = run(frames, DEFAULT)
+    assert len(without) == 2
+
+
+def test_heading_from_motion_off_keeps_the_measured_yaw(monkeypatch):
+    # a parked car seen from a moving camera's frame: it moves backwards (-x) while pointing +x
+    from tracking.tracker import TrackRecord
+
+    turns = []
+    original = TrackRecord.turn_around
+    monkeypatch.setattr(TrackRecord, "turn_around", lambda self: (turns.append(self.key), original(self)))
+    frames = [[obs(40.0 - 1.0 * f, 3.0, 0.0, f)] for f in range(30)]
+    run(frames, DEFAULT)
+    assert len(turns) >= 2  # the motion keeps turning it round, the measurements keep turning it back
+    turns.clear()
+    _, off = run(frames, DEFAULT.with_(heading_from_motion=False))
+    assert not turns
+    assert np.all(np.abs(kalman.wrap_angle(track_yaws(off[0]))) < np.radians(1))
+
+
+def test_long_gaps_are_not_back_filled_in_the_output():
+    seen = [f for f in range(30) if not (5 <= f < 7 or 15 <= f < 20)]  # gaps of 2 and 5 frames
+    frames = [[obs(10.0 + 0.3 * f, 0.0, 0.0, f)] if f in seen else [] for f in range(30)]
+    _, filled = run(frames, DEFAULT)
+    _, short = run(frames, DEFAULT.with_(max_gap_fill=2))
+    assert len(filled) == len(short) == 1
+    assert list(filled[0].frame_indices) == list(range(30))
+    assert list(short[0].frame_indices) == [f for f in range(30) if not 15 <= f < 20]
+    assert short[0].observed.sum() == len(seen)
+    with pytest.raises(ValueError):
+        DEFAULT.with_(max_gap_fill=-1)
+
+
+def test_track_confidence_is_the_mean_detection_confidence():
+    frames = [[obs(10.0 + 0.3 * f, 0.0, 0.0, f, conf=0.5 + 0.04 * f)] for f in range(10)]
+    _, tracks = run(frames, DEFAULT)
+    assert tracks[0].confidence == pytest.approx(np.mean(0.5 + 0.04 * np.arange(10)))

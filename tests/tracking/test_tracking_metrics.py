@@ -209,7 +209,7 @@ def test_presets_on_harder_noise():
     from tracking.config import NOISY, PRESETS, STATIC_CAMERA
     from tracking.scenario import NoiseModel
 
-    assert set(PRESETS) == {"default", "noisy", "static-camera"}
+    assert set(PRESETS) == {"default", "noisy", "static-camera", "kitti"}
     hard = NoiseModel(pos_std_m=0.6, yaw_std_deg=10, miss_rate=0.2, flip_rate=0.1, false_positive_rate=0.2)
     m = measure_scenario(n_frames=200, ego_speed=8.0, seed=1, noise=hard, config=NOISY)
     assert m.mota >= 0.9 and m.idf1 >= 0.9 and m.traj_rms_m <= 0.4
