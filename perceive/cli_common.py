@@ -33,8 +33,8 @@ def _raise_terminated(signum, frame):
 def quiet_library_warnings(verbose: int) -> None:
     """Hide Python warnings of libraries (torch UserWarnings and the like) on normal runs, so stderr
     holds only the command's own messages; ``-v`` or PYTHONWARNINGS shows them."""
-    if verbose <= 0 and not sys.warnoptions:
-        warnings.simplefilter("ignore")
+    if not sys.warnoptions:
+        warnings.simplefilter("ignore" if verbose <= 0 else "default")
 
 
 def add_verbosity_args(p: argparse.ArgumentParser) -> None:
