@@ -33,7 +33,62 @@ import struct
 import sys
 from pathlib import Path
 
-import bpy
+# Dropped from what ``import bpy`` prints: bpy 5.0.1 is built against NumPy 1.x and, beside NumPy 2,
+# NumPy's shim prints "A module that was compiled using NumPy 1.x cannot be run in NumPy 2..." with a
+# traceback ending "ImportError: numpy.core.multiarray failed to import"; bpy then works (its own
+# NumPy bindings are not used here). A headless machine adds "Unable to initialise audio".
+_NUMPY1_START = "A module that was compiled using NumPy 1.x"
+_NUMPY1_END = "numpy.core.multiarray failed to import"
+_HARMLESS_LINES = ("Unable to initialise audio",)
+
+
+def filter_bpy_import_noise(text: str) -> str:
+    """``text`` (what importing bpy printed on stderr) without the harmless NumPy-1.x message block and
+    audio line; anything else is kept, so a real problem still shows."""
+    start = text.find(_NUMPY1_START)
+    end = text.rfind(_NUMPY1_END)
+    if start >= 0 and end > start:
+        text = text[:text.rfind("\n", 0, start) + 1] + text[text.find("\n", end) + 1 if "\n" in text[end:] else len(text):]
+    lines = [line for line in text.splitlines(keepends=True) if line.strip() not in _HARMLESS_LINES]
+    return "".join(lines).lstrip("\n")
+
+
+def _import_bpy_quietly():
+    """``import bpy`` with its harmless noise filtered out, at the file-descriptor level (part of it is
+    printed by C code: the audio line on stdout, buffered by C stdio, hence the fflush)."""
+    import ctypes
+    import os
+    import tempfile
+
+    if "bpy" in sys.modules:  # inside Blender: already there, nothing is printed
+        return sys.modules["bpy"]
+    libc = ctypes.CDLL(None)
+    with tempfile.TemporaryFile() as out, tempfile.TemporaryFile() as err:
+        tmps, saved = {1: out, 2: err}, {}
+        for stream in (sys.stdout, sys.stderr):
+            stream.flush()
+        for fd, tmp in tmps.items():
+            saved[fd] = os.dup(fd)
+            os.dup2(tmp.fileno(), fd)
+        try:
+            import bpy as module
+        finally:
+            for stream in (sys.stdout, sys.stderr):
+                stream.flush()
+            libc.fflush(None)
+            for fd, tmp in tmps.items():
+                os.dup2(saved[fd], fd)
+                os.close(saved[fd])
+                tmp.seek(0)
+                rest = filter_bpy_import_noise(tmp.read().decode("utf-8", "replace"))
+                if rest:
+                    stream = sys.stdout if fd == 1 else sys.stderr
+                    stream.write(rest)
+                    stream.flush()
+    return module
+
+
+bpy = _import_bpy_quietly()
 
 USD_SUFFIXES = (".usd", ".usda", ".usdc", ".usdz")
 GLTF_SUFFIXES = (".glb", ".gltf")

@@ -110,3 +110,12 @@ def test_gltf_scene_in_blender_matches_usd(exported, moving_scene):
     worst = _check_vehicle_matrices(dump, usd, moving_scene.tracks)
     print(f"glTF in Blender: max |matrix difference| {worst:.2e}")
     _check_camera(dump, usd, moving_scene)
+
+
+def test_bpy_import_noise_is_silenced():
+    # bpy 5.0.1 beside NumPy 2 prints NumPy's "compiled using NumPy 1.x" message with a traceback on
+    # import, then works; the script drops that (and the headless audio line) and nothing else.
+    proc = run_blender_script("--help", timeout=120)
+    out = proc.stdout + proc.stderr
+    assert "NumPy 1.x" not in out and "Traceback" not in out and "Unable to initialise audio" not in out
+    assert proc.stdout.startswith("usage: blender_import")
