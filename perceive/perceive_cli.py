@@ -19,7 +19,13 @@ import numpy as np
 
 from perceive.cli_common import add_camera_args, add_verbosity_args
 from perceive.errors import InputError
-from perceive.fsio import check_distinct_outputs, check_output_dir, check_output_file, ensure_dir, write_text_atomic
+from perceive.fsio import (
+    check_distinct_outputs,
+    check_output_dir,
+    check_output_file,
+    ensure_dir,
+    write_text_atomic,
+)
 from perceive.log import get_logger
 
 log = get_logger(__name__)
@@ -30,6 +36,9 @@ INTRINSICS_SUFFIXES = (".txt", ".json", ".yaml", ".yml")
 """What an ``--intrinsics`` folder may hold, one file per image stem (tried in this order)."""
 PLAUSIBLE_HEIGHT_M = (0.3, 6.0)
 """An estimated camera height outside this range is rejected (as permo-capture does)."""
+UNCERTAIN_HEIGHT_STD_M = 0.1
+"""A height estimate with a larger bootstrap spread is used but said to be uncertain (permo-capture's
+calibration target)."""
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -247,7 +256,7 @@ def camera_ground(perceiver, frame, dense, job: Job, given: float | None):
     A given height (0: none) is used as given; a KITTI calib means KITTI's rig; otherwise the camera
     height, pitch and roll are estimated from the image's vehicles fitted without the ground prior
     (as permo-capture does over its first frames), and the 1.65 m fallback is said loudly."""
-    from perceive.fitting.ground import estimate_ground, ground_plane, observations_from_fits
+    from perceive.fitting.ground import estimate_ground, ground_plane, observations_from_fits, pitch_words
 
     if given is not None:
         if given == 0:
@@ -261,8 +270,11 @@ def camera_ground(perceiver, frame, dense, job: Job, given: float | None):
     est = estimate_ground(obs)
     lo, hi = PLAUSIBLE_HEIGHT_M
     if est is not None and lo <= est.height_m <= hi:
-        log.info("%s: camera over the road from %d vehicles: height %.2f +- %.2f m, %s", job.image.name,
-                 est.vehicles, est.height_m, est.height_std_m, pitch_words(est.pitch_rad))
+        # One image has few vehicles: the bootstrap spread is usually well above permo-capture's 0.1 m.
+        say = log.info if est.height_std_m <= UNCERTAIN_HEIGHT_STD_M else log.warning
+        say("%s: camera height estimated from %d vehicles: %.2f +- %.2f m, %s%s", job.image.name, est.vehicles,
+            est.height_m, est.height_std_m, pitch_words(est.pitch_rad, est.pitch_std_rad),
+            "" if say is log.info else "; uncertain: pass --camera-height if it is known")
         return est.plane(), {"height_m": est.height_m, "pitch_deg": math.degrees(est.pitch_rad),
                              "roll_deg": math.degrees(est.roll_rad), "height_source": "estimated",
                              "estimate": est.as_dict()}
@@ -271,12 +283,6 @@ def camera_ground(perceiver, frame, dense, job: Job, given: float | None):
                 job.image.name, why, KITTI_CAMERA_HEIGHT_M)
     return ground_plane(KITTI_CAMERA_HEIGHT_M), {"height_m": KITTI_CAMERA_HEIGHT_M, "pitch_deg": 0.0,
                                                 "height_source": "assumed", "why": why}
-
-
-def pitch_words(pitch_down_rad: float) -> str:
-    """'pitch 3.03 deg up' for -3.03 degrees down: a sign the reader does not have to decode."""
-    deg = math.degrees(pitch_down_rad)
-    return f"pitch {abs(deg):.2f} deg {'down' if deg >= 0 else 'up'}"
 
 
 def perceive_one(perceiver, job: Job, cams: dict, args: argparse.Namespace) -> int | None:
@@ -311,7 +317,7 @@ def perceive_one(perceiver, job: Job, cams: dict, args: argparse.Namespace) -> i
     if job.viz:
         from perceive.viz import overlay, write_png
 
-        write_png(job.viz, overlay(np.asarray(frame.image), res.dense, res.perception.vehicles, cam))
+        write_png(job.viz, overlay(np.asarray(frame.image), res.dense, res.perception.vehicles, cam, legend=True))
     if job.assets and perceiver.texturer is not None:
         write_textures(job, frame, cam, res, args.debug_texture)
     log.info("%s: %d vehicles reconstructed (%s)", job.image.name, len(vehicles),

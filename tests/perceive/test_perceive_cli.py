@@ -41,3 +41,101 @@ def test_perceive_real_kitti_frame(testdata, tmp_path):
     gt_xz = np.array([float(gt[11]), float(gt[13])])
     err = min(np.linalg.norm(np.asarray(v["translation_cam"])[[0, 2]] - gt_xz) for v in res["vehicles"])
     assert err < 3.0
+
+
+def _permo(*args, timeout=600):
+    return subprocess.run([str(BIN / "permo"), "perceive", *map(str, args)], capture_output=True, text=True,
+                          timeout=timeout)
+
+
+def _one_error_line(r) -> str:
+    assert r.returncode == 2, (r.returncode, r.stderr)
+    lines = [line for line in r.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1, r.stderr
+    return lines[0]
+
+
+def _png(path, width=320, height=96, seed=0):
+    import cv2
+
+    rng = np.random.default_rng(seed)
+    img = np.full((height, width, 3), 110, np.uint8)
+    img[height // 2:] = 70  # a "road" below a flat "sky": no vehicle for the detector
+    img += rng.integers(0, 8, img.shape, dtype=np.uint8)
+    assert cv2.imwrite(str(path), img)
+    return path
+
+
+def test_not_an_image_fails_fast_and_says_image(tmp_path):
+    import time
+
+    t0 = time.perf_counter()
+    r = _permo(Path(__file__).resolve().parents[2] / "README.md", "--out", tmp_path / "r.json", timeout=60)
+    elapsed = time.perf_counter() - t0
+    line = _one_error_line(r)
+    assert "not an image" in line and "video" not in line.split("use permo-capture")[0]
+    assert elapsed < 3.0, elapsed  # before any model loads
+    assert not list(tmp_path.iterdir())
+
+
+def test_every_input_checked_before_any_work(tmp_path):
+    a, b = _png(tmp_path / "a.png"), _png(tmp_path / "b.png", seed=1)
+    out = tmp_path / "out"
+    # A missing second image, two images for one --out, a calib folder without b's file: each fails
+    # up front with one line and nothing written.
+    assert "does not exist" in _one_error_line(_permo(a, tmp_path / "missing.png", "--out-dir", out, timeout=60))
+    assert "--out-dir" in _one_error_line(_permo(a, b, "--out", tmp_path / "r.json", timeout=60))
+    calib = tmp_path / "calib"
+    calib.mkdir()
+    (calib / "a.json").write_text('{"fx": 300, "fy": 300, "cx": 160, "cy": 48}')
+    assert "b.txt" in _one_error_line(_permo(a, b, "--intrinsics", calib, "--out-dir", out, timeout=60))
+    (tmp_path / "sub").mkdir()
+    _png(tmp_path / "sub" / "a.png", seed=2)
+    assert "same name" in _one_error_line(_permo(a, tmp_path / "sub", "--out-dir", out, timeout=60))
+    assert not out.exists()
+
+
+@pytest.mark.slow
+def test_folder_run_writes_one_json_per_image_and_says_the_assumed_height(tmp_path):
+    images = tmp_path / "images"
+    images.mkdir()
+    for i in range(3):
+        _png(images / f"{i:06d}.png", seed=i)
+    (images / "notes.txt").write_text("not an image: a folder's other files are left alone")
+    calib = tmp_path / "calib"
+    calib.mkdir()
+    for i, fx in enumerate((250.0, 300.0, 350.0)):
+        (calib / f"{i:06d}.json").write_text(json.dumps({"fx": fx, "fy": fx, "cx": 160, "cy": 48}))
+    out = tmp_path / "out"
+    r = _permo(images, "--intrinsics", calib, "--out-dir", out, "--viz", out / "viz", "-q")
+    assert r.returncode == 0, r.stderr
+    assert sorted(p.name for p in out.glob("*.json")) == ["000000.json", "000001.json", "000002.json"]
+    assert len(list((out / "viz").glob("*.png"))) == 3
+    for i, fx in enumerate((250.0, 300.0, 350.0)):
+        res = json.loads((out / f"{i:06d}.json").read_text())
+        assert res["camera"]["fx"] == fx  # each image its own calib, by stem
+        # No vehicles to estimate the camera height from: the assumed 1.65 m is recorded and said.
+        assert res["camera"]["height_source"] == "assumed" and res["camera"]["height_m"] == 1.65
+    assert r.stderr.count("ASSUMED 1.65 m") == 3
+
+
+@pytest.mark.external
+@pytest.mark.slow
+def test_type_probs_by_name_and_height_estimated_off_kitti(testdata, tmp_path):
+    from perceive.camera import load_kitti_calib
+    from perceive.types import VEHICLE_TYPES
+
+    k = testdata / "kitti_object" / "training"
+    K = load_kitti_calib(k / "calib" / "000008.txt").K
+    intr = tmp_path / "cam.json"  # the same camera, but not a KITTI calib: no 1.65 m rig height to assume
+    intr.write_text(json.dumps({"fx": K[0, 0], "fy": K[1, 1], "cx": K[0, 2], "cy": K[1, 2]}))
+    r = _permo(k / "image_2" / "000008.png", "--intrinsics", intr, "--out", tmp_path / "r.json", "-q")
+    assert r.returncode == 0, r.stderr
+    res = json.loads((tmp_path / "r.json").read_text())
+    cam = res["camera"]
+    assert cam["height_source"] == "estimated" and 0.3 <= cam["height_m"] <= 6.0
+    assert cam["estimate"]["vehicles"] >= 3
+    for v in res["vehicles"]:
+        assert list(v["type_probs"]) == list(VEHICLE_TYPES)
+        assert abs(sum(v["type_probs"].values()) - 1) < 1e-4
+        assert v["type"] in VEHICLE_TYPES
