@@ -146,3 +146,12 @@ def test_estimate_on_a_rendered_clip_with_ground_truth_dense_inputs(tmp_path):
     assert e is not None and e.vehicles >= 10
     assert abs(e.height_m - 1.35) < 0.10, e
     assert abs(np.degrees(e.pitch_rad) - 3.0) < 1.0, e
+
+
+def test_pitch_words_say_up_or_down_without_a_sign():
+    import math
+
+    from perceive.fitting.ground import pitch_words
+
+    assert pitch_words(math.radians(-3.03)) == "pitch 3.03 deg up"
+    assert pitch_words(math.radians(1.4), math.radians(0.1)) == "pitch 1.40 +- 0.10 deg down"
