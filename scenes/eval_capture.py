@@ -434,7 +434,7 @@ def run(args: argparse.Namespace) -> int:
     rep = score_capture(truth, result.scene, rec.fits, args.threshold, args.max_range, rec.inits)
     rep = {"clip": str(clip), "ego_motion": truth.ego_motion, "detector": args.detector,
            "camera_motion": args.camera_motion, "fit": args.fit, "tracker_preset": args.tracker_preset, **rep,
-           "ms_per_frame": result.timings_ms.get("frame")}
+           "ms_per_frame": result.timings_ms.get("frame"), "label_free": result.quality}
     if args.dump:
         from scenes.kitti_tracking import kitti_rows
         from tracking.kitti_tracking_io import write_kitti_tracking
