@@ -159,3 +159,55 @@ def test_interrupted_demo_render_leaves_nothing(tmp_path, sig, rc):
     _, err = p.communicate(timeout=120)
     assert p.returncode == rc, err
     assert os.listdir(cache) == [], "no .demo/.part folder left in the cache"
+
+
+# The real permo-capture command; the process signals itself right after the first vehicle asset
+# of the export is written (the capture itself has finished by then).
+CAPTURE_CHILD = """
+import os, signal, sys
+import scenes.export as ex
+from scenes.cli import capture_main
+
+sig = getattr(signal, sys.argv[1])
+real = ex.write_vehicle_asset
+
+def write_then_signal(track, adir, overwrite=False):
+    files = real(track, adir, overwrite=overwrite)
+    os.kill(os.getpid(), sig)
+    return files
+
+ex.write_vehicle_asset = write_then_signal
+sys.exit(capture_main(sys.argv[2:]))
+"""
+
+
+@pytest.fixture(scope="module")
+def small_clip(tmp_path_factory):
+    from perceive.synth.dataset import camera_rig
+    from perceive.synth.video import VideoConfig, make_clip
+
+    out = tmp_path_factory.mktemp("clip3")
+    make_clip(out, VideoConfig(camera_rig("kitti"), seed=4, frames=3, fps=10.0, ego_motion=False), workers=1)
+    return out
+
+
+@pytest.mark.slow
+def test_interrupted_capture_leaves_nothing_and_the_same_command_succeeds(tmp_path, small_clip):
+    work = tmp_path / "run"
+    work.mkdir()
+    argv = [str(small_clip / "video.mp4"), "--intrinsics", str(small_clip / "tracking" / "calib" / "0000.txt"),
+            "--detector", "gt", "--labels", str(small_clip / "label_2"), "--no-texture", "-q",
+            "--out", "s.usda", "--out", "s.glb", "--report", "r.json", "--rerun", "save:run.rrd"]
+    for sig, rc, word in (("SIGINT", 130, "interrupted"), ("SIGTERM", 143, "terminated")):
+        r = child(CAPTURE_CHILD, sig, *argv, cwd=work, timeout=600)
+        assert r.returncode == rc, r.stderr
+        assert word in r.stderr and "Traceback" not in r.stderr, r.stderr
+        assert files_under(work) == [], f"{sig} left {files_under(work)}"
+    r = subprocess.run([str(BIN / "permo-capture"), *argv], cwd=work, capture_output=True, text=True, env=ENV,
+                       timeout=600, check=False)
+    assert r.returncode == 0, r.stderr
+    from scenes.validate import validate_file
+
+    assert validate_file(work / "s.usda") == [] and validate_file(work / "s.glb") == []
+    assert {"s.permo.json", "r.json", "run.rrd"} <= set(files_under(work))
+    assert not [f for f in files_under(work) if ".part" in f]
