@@ -1,6 +1,7 @@
 """``permo scene validate FILE...`` (check written scenes and assets), ``permo scene convert``
 (write other scene formats from a capture file or a USD scene, without perception) and
-``permo scene edit`` (apply an edit file to a capture, then write scene formats)."""
+``permo scene edit`` (apply an edit file to a capture, then write scene formats), ``permo scene
+render-over`` (the edited scene drawn over the original video) and ``permo scene fill-psnr``."""
 
 from __future__ import annotations
 
@@ -49,6 +50,34 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     e.add_argument("--overwrite", action="store_true", help="replace existing outputs")
     add_verbosity_args(e)
     e.set_defaults(func=run_edit)
+    r = ssub.add_parser("render-over", help="draw an edited capture over its video (removed vehicles filled in)",
+                        description="Removed and changed vehicles are filled from the background of neighbouring "
+                                    "frames (through the camera motion), then OpenCV inpainting; edited and inserted "
+                                    "vehicles are rendered over the frames with a contact shadow.")
+    r.add_argument("video", metavar="VIDEO", help="the video (or image folder) the capture was made from")
+    r.add_argument("input", metavar="CAPTURE", help=".permo.json capture file or .usd/.usda/.usdc scene")
+    r.add_argument("--edits", required=True, metavar="EDITS", help="edit file (.yaml/.yml or .json)")
+    r.add_argument("--out", required=True, metavar="MP4", help="edited video (.mp4, H.264)")
+    r.add_argument("--frames-dir", metavar="DIR", help="also write each edited frame as PNG")
+    r.add_argument("--window", type=int, default=30, metavar="N", help="frames searched each side for background (default 30)")
+    r.add_argument("--allow-overlap", action="store_true", help="keep edits whose vehicles overlap (warned)")
+    r.add_argument("--overwrite", action="store_true", help="replace an existing --out")
+    add_verbosity_args(r)
+    r.set_defaults(func=run_render_over)
+    m = ssub.add_parser("fill-psnr", help="measure render-over's background fill on a synthetic clip",
+                        description="Render the synthetic clip (permo synth video) with and without one vehicle, "
+                                    "remove it from the ground-truth scene with render-over's fill, and print the "
+                                    "PSNR of the filled region against the true background.")
+    m.add_argument("--seed", type=int, default=0, help="clip seed (default 0, the README's demo clip)")
+    m.add_argument("--frames", type=int, default=60, help="clip length (default 60, the demo clip's)")
+    m.add_argument("--fps", type=float, default=10.0)
+    m.add_argument("--ego-motion", action="store_true", help="the camera drives along its lane")
+    m.add_argument("--vehicle", type=int, metavar="ID", help="agent index + 1 to remove (default: the moving one "
+                                                             "covering most pixels)")
+    m.add_argument("--window", type=int, default=30, metavar="N", help="frames searched each side (default 30)")
+    m.add_argument("--json", action="store_true")
+    add_verbosity_args(m)
+    m.set_defaults(func=run_fill_psnr)
 
 
 def run_validate(args: argparse.Namespace) -> int:
@@ -135,4 +164,39 @@ def run_edit(args: argparse.Namespace) -> int:
     print(f"{args.input}: {len(edits)} edit(s), tracks {track_ids(scene)} -> {track_ids(ed.scene)}"
           + (f", {len(ed.overlaps)} overlap(s) allowed" if ed.overlaps else "")
           + f" -> {', '.join(args.out)} ({len(written)} files)")
+    return 0
+
+
+def run_render_over(args: argparse.Namespace) -> int:
+    from perceive.errors import InputError
+    from scenes.render_over import FillConfig, render_over_video
+
+    if args.window < 0:
+        raise InputError(f"--window must be >= 0, got {args.window}")
+    res = render_over_video(args.video, args.input, args.edits, args.out, allow_overlap=args.allow_overlap,
+                            overwrite=args.overwrite, cfg=FillConfig(window=args.window), frames_dir=args.frames_dir)
+    share = 1 - res["inpainted_px"] / max(res["filled_px"], 1)
+    print(f"{args.out}: {res['frames']} frames, tracks {res['tracks_before']} -> {res['tracks_after']}; "
+          f"{res['filled_px']} px filled ({100 * share:.1f}% from neighbouring frames)")
+    return 0
+
+
+def run_fill_psnr(args: argparse.Namespace) -> int:
+    import json
+
+    from perceive.errors import InputError
+    from scenes.render_over import FillConfig, measure_fill
+
+    if args.frames < 2 or args.window < 0:
+        raise InputError("--frames must be at least 2 and --window at least 0")
+    m = measure_fill(seed=args.seed, frames=args.frames, fps=args.fps, ego_motion=args.ego_motion,
+                     vehicle=args.vehicle, cfg=FillConfig(window=args.window))
+    if args.json:
+        print(json.dumps(m.to_json()))
+    else:
+        print(f"clip seed {args.seed}, {args.frames} frames{' (ego-motion)' if args.ego_motion else ''}: vehicle "
+              f"{m.vehicle} removed in {m.frames} frames, {m.region_px} px filled "
+              f"({100 * m.from_neighbours:.1f}% from neighbouring frames)")
+        print(f"PSNR of the filled region: {m.psnr_db:.2f} dB (inpainting only {m.psnr_inpaint_only_db:.2f} dB, "
+              f"unedited {m.psnr_unedited_db:.2f} dB); over the vehicle's own pixels {m.psnr_vehicle_px_db:.2f} dB")
     return 0
