@@ -54,7 +54,10 @@ def test_setup_installs_once_and_again_when_pyproject_changes(project):
     r = make("setup")
     assert r.returncode == 0, r.stderr
     first = log.read_text().splitlines()
-    assert first == ["venv venv", "pip install torch==2.13.0", "pip install -e .[dev]"]
+    # torch first and pinned (an unpinned torch pulled in by the project would be the CUDA build);
+    # what follows (-e .[dev], then --no-deps extras such as trackeval) is the README's order.
+    assert first[:3] == ["venv venv", "pip install torch==2.13.0", "pip install -e .[dev]"]
+    assert all(line.startswith("pip install --no-deps ") for line in first[3:])
     # Done: a second run and a dry run do nothing heavy.
     assert make("setup").returncode == 0
     assert log.read_text().splitlines() == first
@@ -63,12 +66,12 @@ def test_setup_installs_once_and_again_when_pyproject_changes(project):
     # A changed dependency list re-installs (into the same venv).
     (root / "pyproject.toml").write_text((root / "pyproject.toml").read_text() + "\n# changed\n")
     assert make("setup").returncode == 0
-    assert log.read_text().splitlines()[len(first):] == ["pip install torch==2.13.0", "pip install -e .[dev]"]
+    assert log.read_text().splitlines()[len(first):] == first[1:]
     assert len(list((root / "venv").glob(".permo-installed-*"))) == 1
 
 
 def test_make_test_installs_bpy_once_and_fails_on_no_tests(project):
-    root, make, log = project
+    _, make, log = project
     r = make("test")
     assert r.returncode == 0, r.stderr
     lines = log.read_text().splitlines()
@@ -83,7 +86,7 @@ def test_make_test_installs_bpy_once_and_fails_on_no_tests(project):
 
 
 def test_make_test_without_blender_skips_bpy(project):
-    root, make, log = project
+    root, _, _ = project
     r = subprocess.run(["make", "-s", "-n", "test", "BLENDER=0", "VENV=venv", "APT_PACKAGES="], cwd=root,
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 0 and "bpy" not in r.stdout and "pytest" in r.stdout

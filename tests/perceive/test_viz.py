@@ -6,7 +6,16 @@ import itertools
 
 import numpy as np
 
-from perceive.viz import BOX_2D, BOX_3D, BOX_3D_FRONT, LABEL, legend_strip, overlay, part_palette, place_labels
+from perceive.viz import (
+    BOX_2D,
+    BOX_3D,
+    BOX_3D_FRONT,
+    LABEL,
+    legend_strip,
+    overlay,
+    part_palette,
+    place_labels,
+)
 
 
 def _overlap(a, b) -> int:

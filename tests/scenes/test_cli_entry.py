@@ -41,7 +41,7 @@ def test_each_command_alone_builds_the_same_tree_as_the_whole():
 
 
 def test_fast_path_is_taken(monkeypatch):
-    import scenes.cli as cli
+    from scenes import cli
 
     seen = []
     real = cli.build_permo_parser

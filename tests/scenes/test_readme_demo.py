@@ -1,0 +1,47 @@
+"""The quick-start demo gives the figures the README's Results section states for it (frames, tracks,
+estimated camera height and pitch), within the spread the README states; the README row is read from
+README.md and the figures from a fresh `permo-capture --demo` report, both by tools/readme_results.py,
+the script that regenerates that table."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+BIN = Path(sys.executable).parent
+
+
+def _results_module():
+    spec = importlib.util.spec_from_file_location("readme_results", ROOT / "tools" / "readme_results.py")
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules.setdefault("readme_results", mod)  # dataclasses look their module up there
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_readme_demo_row_is_readable():
+    row = _results_module().readme_demo_row((ROOT / "README.md").read_text())
+    assert row["frames"] > 0 and row["tracks"] > 0 and 0.3 < row["height_m"] < 6.0
+
+
+@pytest.mark.slow
+def test_demo_report_matches_readme(tmp_path):
+    rr = _results_module()
+    want = rr.readme_demo_row((ROOT / "README.md").read_text())
+    report = tmp_path / "report.json"
+    r = subprocess.run([str(BIN / "permo-capture"), "--demo", "--out", str(tmp_path / "scene.usd"), "--report",
+                        str(report), "-q"], capture_output=True, text=True, timeout=1800)
+    assert r.returncode == 0, r.stderr[-3000:]
+    got = rr.demo_row(json.loads(report.read_text()))
+    msg = f"README demo row {want} but a fresh run gives {got}: rerun tools/readme_results.py --only demo"
+    assert got["frames"] == want["frames"], msg
+    assert got["tracks"] == want["tracks"], msg
+    # The README rounds to 0.01 m / 0.1 deg and states a spread; a fresh run must fall within it.
+    assert abs(got["height_m"] - want["height_m"]) <= max(want["height_std_m"], 0.01) + 0.005, msg
+    assert abs(got["pitch_deg"] - want["pitch_deg"]) <= max(want["pitch_std_deg"], 0.1) + 0.05, msg

@@ -1,0 +1,219 @@
+"""Regenerate the numbers of README.md's Results section by running its commands.
+
+    .venv/bin/python tools/readme_results.py --list              # sections, with their rough cost
+    .venv/bin/python tools/readme_results.py --only demo,kitti   # a subset (the whole set takes hours)
+    .venv/bin/python tools/readme_results.py --all --work runs/results
+
+Each section runs the README's commands as written there (``permo`` and ``permo-capture`` of this
+venv, in a scratch folder; ``--work DIR`` keeps it), prints each command's own table or JSON, and for
+the capture runs also prints the README table row built from report.json. Sections that need the
+third-party data of ../shared/testdata (``PERMO_TESTDATA`` elsewhere) are skipped, saying so, where it
+is absent. Timings depend on the machine and its load: the script prints ``uptime`` before each
+section.
+
+tests/scenes/test_readme_demo.py uses :func:`readme_demo_row` and :func:`demo_row` to check the
+quick-start demo's figures against the README.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import re
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+BIN = Path(sys.executable).parent
+
+DEMO = "permo-capture --demo --out scene.usd --flatten --report report.json --rerun save:scene.rrd --overwrite"
+DASHCAM = ("permo-capture $T/dashcam_udacity/test_video.mp4 --intrinsics $T/dashcam_udacity/camera_intrinsics.json "
+           "--out dash.usd --flatten --report dash.json --rerun save:dash.rrd --overwrite")
+VAL = "[ -f VAL/manifest.json ] || permo synth images --out VAL --count 100 --seed 200"
+CLIP = "[ -f CLIP/manifest.json ] || permo synth video --out CLIP --frames 30 --fps 5 --seed 3 --ego-motion"
+
+
+@dataclass(frozen=True)
+class Section:
+    """One table (or paragraph of numbers) of the README's Results section."""
+
+    name: str
+    """Short name for --only."""
+    heading: str
+    """The README heading it regenerates."""
+    minutes: float
+    """Rough cost on the 2-core development machine, minutes."""
+    testdata: bool
+    """Needs ../shared/testdata."""
+    commands: tuple[str, ...]
+    """Shell lines, as in the README; $K is the KITTI object folder, $T the testdata folder."""
+    report: str | None = None
+    """A capture report.json (relative to the work folder) to print as a README row."""
+
+
+SECTIONS: tuple[Section, ...] = (
+    Section("model", "Vehicle model", 1, False,
+            ("permo template info",
+             "permo template build-basis --out vehicle_model_v1.npz --seed 0")),
+    Section("cad", "Template-to-CAD alignment", 20, True,
+            (("permo basis build --cad $T/apollocar3d_models --out basis_all.npz --report build_report.json "
+             "--cache aligned.npz"),
+             "permo basis eval  --cad $T/apollocar3d_models --leave-out 6 --cache aligned.npz")),
+    Section("synth", "Synthetic data", 2, False, ("permo bench synth --count 20 --repeats 3",)),
+    Section("detect", "Detection", 3, True,
+            tuple(f"permo eval detect --images $K/image_2 --labels $K/label_2 --preset {p} --repeats 3"
+                  for p in ("default", "fast", "tiled"))),
+    Section("dense", "Dense network", 5, False, (VAL, "permo eval dense --data VAL --max-images 100")),
+    Section("real-masks", "Dense network: real photos", 1, True,
+            (("C=$T/cityscapes_sample; permo eval real-masks "
+             "$C/leftImg8bit/val/frankfurt/frankfurt_000000_000294_leftImg8bit.png "
+             "--instances $C/gtFine/val/frankfurt/frankfurt_000000_000294_gtFine_instanceIds.png --viz cs.png"),)),
+    Section("fit", "Pose and shape: the paper's ablation", 15, False,
+            (VAL,
+             "permo eval fit --data VAL --dense gt --presets A,A+B,A+B+C,lm --max-images 15",
+             "permo eval fit --data VAL --dense net --presets A,A+B,A+B+C,lm --max-images 15",
+             "permo bench fit --repeats 5",
+             "permo bench perceive --repeats 5")),
+    Section("kitti", "Real KITTI frames", 2, True,
+            (("mkdir -p pred && permo perceive $K/image_2 --intrinsics $K/calib --out-dir pred --kitti pred/label_2 "
+             "--viz pred/viz --overwrite"),
+             "permo eval pose --pred pred/label_2 --gt $K/label_2 --format kitti --kitti-sampling interp")),
+    Section("texture", "Texture", 10, False,
+            ("[ -f TEX/manifest.json ] || permo synth images --out TEX --count 20 --seed 7",
+             "permo eval texture --data TEX", CLIP, "permo eval texture --video CLIP --frames 8")),
+    Section("track", "Tracking", 2, False,
+            ("permo eval track --synthetic", "permo eval track --synthetic --ego-speed 8")),
+    Section("capture-eval", "Tracking: through the whole capture", 40, False,
+            tuple(f"permo eval capture --synthetic --frames 60 --seed {s}{' --ego-motion' if drive else ''} "
+                  f"--detector {d} --camera-motion {'estimate' if drive else 'static'} "
+                  f"--out capture_{s}_{'driving' if drive else 'static'}_{d}.json"
+                  for d in ("gt", "ssd-mobilenet") for s in (0, 1) for drive in (False, True))),
+    Section("ego", "Tracking: ego-motion", 3, False, (CLIP, "permo eval ego --clip CLIP")),
+    Section("demo", "Capture end to end: demo", 2, False, (DEMO,), report="report.json"),
+    Section("dashcam", "Capture end to end: Udacity dashcam", 2, True, (DASHCAM,), report="dash.json"),
+    Section("bench-capture", "Capture end to end: benchmark", 30, False,
+            tuple(f"permo bench capture --frames 20 --repeat 3{extra} --memory-frames 100,1000"
+                  for extra in ("", " --detector gt", " --texture"))),
+)
+
+
+# ------------------------------------------------------------------------------------------------
+# The capture table rows (shared with tests/scenes/test_readme_demo.py)
+# ------------------------------------------------------------------------------------------------
+
+STAGES = ("detect", "dense", "fit", "texture", "ego", "track")
+
+
+def _pitch(deg: float, std: float | None) -> str:
+    spread = "" if std is None or not math.isfinite(std) else f" +- {std:.1f}"
+    return f"{abs(deg):.1f}{spread} deg {'down' if deg >= 0 else 'up'}"
+
+
+def demo_row(report: dict) -> dict:
+    """The README's capture-table figures of one report.json: frames, tracks, camera height and pitch
+    (with the bootstrap std where estimated), per-stage ms, total s per frame, peak memory."""
+    cg = report.get("camera_ground", {})
+    est = cg.get("estimate") or {}
+    t = report.get("timings_ms_per_frame_median", {})
+    stage = {k: next((v for name, v in t.items() if name.startswith(k)), None) for k in STAGES}
+    total = t.get("total")
+    return {"frames": int(report["frames"]), "tracks": len(report["tracks"]),
+            "height_m": float(cg["height_m"]), "height_std_m": est.get("height_std_m"),
+            "pitch_deg": math.degrees(float(cg.get("pitch_rad", 0.0))), "pitch_std_deg": est.get("pitch_std_deg"),
+            "stages_ms": stage, "total_s": None if total is None else total / 1e3,
+            "peak_gb": float(report.get("peak_rss_mb", 0.0)) / 1024}
+
+
+def format_row(name: str, row: dict) -> str:
+    h = f"{row['height_m']:.2f}" + (f" +- {row['height_std_m']:.2f}" if row["height_std_m"] is not None else "")
+    stages = " / ".join("-" if row["stages_ms"][k] is None else f"{row['stages_ms'][k]:.0f}" for k in STAGES)
+    total = "-" if row["total_s"] is None else f"{row['total_s']:.2f} s"
+    return (f"| {name} | {row['frames']} | {row['tracks']} | {h} m / {_pitch(row['pitch_deg'], row['pitch_std_deg'])} "
+            f"| {stages} | {total} | | {row['peak_gb']:.1f} GB |")
+
+
+_NUM = r"(-?\d+(?:\.\d+)?)"
+
+
+def readme_demo_row(readme: str) -> dict:
+    """frames, tracks, height (m), height std, pitch (deg down), pitch std of the README's demo row."""
+    for line in readme.splitlines():
+        if line.startswith("| demo (synthetic"):
+            cells = [c.strip() for c in line.strip().strip("|").split("|")]
+            m = re.fullmatch(rf"{_NUM} \+- {_NUM} m / {_NUM} \+- {_NUM} deg (down|up)", cells[3])
+            if m is None:
+                raise ValueError(f"README demo row: cannot read the camera cell {cells[3]!r}")
+            sign = 1.0 if m.group(5) == "down" else -1.0
+            return {"frames": int(cells[1]), "tracks": int(cells[2]), "height_m": float(m.group(1)),
+                    "height_std_m": float(m.group(2)), "pitch_deg": sign * float(m.group(3)),
+                    "pitch_std_deg": float(m.group(4))}
+    raise ValueError("README has no '| demo (synthetic' row in its capture table")
+
+
+# ------------------------------------------------------------------------------------------------
+# Running
+# ------------------------------------------------------------------------------------------------
+
+def testdata_dir() -> Path | None:
+    p = Path(os.environ.get("PERMO_TESTDATA", ROOT.parent / "shared" / "testdata"))
+    return p if p.is_dir() else None
+
+
+def run_section(s: Section, work: Path, testdata: Path | None) -> bool:
+    print(f"\n## {s.heading}  [{s.name}]  ({os.popen('uptime').read().strip()})\n", flush=True)
+    if s.testdata and testdata is None:
+        print("skipped: ../shared/testdata is not here (set PERMO_TESTDATA)")
+        return True
+    env = {**os.environ, "PATH": f"{BIN}{os.pathsep}{os.environ.get('PATH', '')}"}
+    if testdata is not None:
+        env.update(T=str(testdata), K=str(testdata / "kitti_object" / "training"))
+    ok = True
+    for cmd in s.commands:
+        print(f"$ {cmd}", flush=True)
+        t0 = time.perf_counter()
+        r = subprocess.run(["bash", "-c", cmd], cwd=work, env=env, check=False)
+        print(f"(exit {r.returncode}, {time.perf_counter() - t0:.0f} s wall)", flush=True)
+        ok &= r.returncode == 0
+    if s.report and (work / s.report).is_file():
+        row = demo_row(json.loads((work / s.report).read_text()))
+        print("\nREADME row (wall time not measured here):")
+        print(format_row(s.name, row))
+    return ok
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="readme_results", description=__doc__.split("\n\n")[0])
+    g = p.add_mutually_exclusive_group(required=True)
+    g.add_argument("--list", action="store_true", help="list the sections and their rough cost")
+    g.add_argument("--only", metavar="NAMES", help="comma-separated section names (see --list)")
+    g.add_argument("--all", action="store_true", help="every section (hours on 2 cores)")
+    p.add_argument("--work", metavar="DIR", help="scratch folder to keep (default: a temporary one)")
+    args = p.parse_args(argv)
+    by_name = {s.name: s for s in SECTIONS}
+    if args.list:
+        for s in SECTIONS:
+            print(f"{s.name:14s} ~{s.minutes:>4.0f} min  {'testdata ' if s.testdata else '         '}{s.heading}")
+        return 0
+    names = list(by_name) if args.all else [n.strip() for n in args.only.split(",") if n.strip()]
+    unknown = [n for n in names if n not in by_name]
+    if unknown:
+        p.error(f"unknown section(s) {', '.join(unknown)}; choose from {', '.join(by_name)}")
+    testdata = testdata_dir()
+    with tempfile.TemporaryDirectory(prefix="readme_results.") as tmp:
+        work = Path(args.work) if args.work else Path(tmp)
+        work.mkdir(parents=True, exist_ok=True)
+        failed = [n for n in names if not run_section(by_name[n], work, testdata)]
+    if failed:
+        print(f"\nfailed: {', '.join(failed)}", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
