@@ -69,7 +69,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                                     "remove it from the ground-truth scene with render-over's fill, and print the "
                                     "PSNR of the filled region against the true background.")
     m.add_argument("--seed", type=int, default=0, help="clip seed (default 0, the README's demo clip)")
-    m.add_argument("--frames", type=int, default=60, help="clip length (default 60, the demo clip's)")
+    m.add_argument("--frames", type=int, default=40, help="clip length (default 40, the demo clip's)")
     m.add_argument("--fps", type=float, default=10.0)
     m.add_argument("--ego-motion", action="store_true", help="the camera drives along its lane")
     m.add_argument("--vehicle", type=int, metavar="ID", help="agent index + 1 to remove (default: the moving one "

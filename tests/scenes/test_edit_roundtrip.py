@@ -3,6 +3,7 @@ back from USD, glTF, OpenSCENARIO and the capture file, the rerun recording, bad
 
 import xml.etree.ElementTree as ET
 
+import cv2
 import numpy as np
 import pytest
 from pxr import Usd, UsdGeom
@@ -172,3 +173,29 @@ def test_blender_imports_the_edited_scene(edited, tmp_path):
                 i = int(np.flatnonzero(t.frame_indices == f)[0])
                 want = make_T(matrix_from_quat(t.quaternions_xyzw[i]), t.translations[i])
                 assert np.allclose(np.array(got["vehicles"][f"track_{t.track_id}"][str(f)]), want, atol=1e-4)
+
+
+def test_capture_preview_renders_the_edited_scene(edited):
+    """scenes.preview (permo-capture --preview) on the edited scene: the inserted waypoint car is
+    drawn where it was put, the removed van is gone."""
+    from perceive.types import Frame
+    from scenes.preview import preview_frame, render_frame, write_preview
+
+    d, exp = edited
+    cam = exp.camera
+    i = 15
+    _, mask, posed = render_frame(exp, i, cam)
+    assert sorted(t.track_id for t, _ in posed) == [t.track_id for t in exp.tracks if 15 in t.frame_indices]
+    t6 = next(t for t in exp.tracks if t.track_id == 6)
+    T_cw = np.linalg.inv(exp.T_world_from_cam[i])
+    p = T_cw[:3, :3] @ (t6.translations[list(t6.frame_indices).index(15)] + [0, 0, 0.7]) + T_cw[:3, 3]
+    u, v = p[0] / p[2] * cam.fx + cam.cx, p[1] / p[2] * cam.fy + cam.cy
+    assert mask[round(v), round(u)]
+    panel = preview_frame(exp, i, np.full((cam.height, cam.width, 3), 90, np.uint8), cam)
+    assert panel.shape == (cam.height, 2 * cam.width, 3)
+    frames = [Frame(index=f, time_s=f / exp.fps, image=np.full((cam.height, cam.width, 3), 90, np.uint8), camera=cam)
+              for f in (14, 15, 16)]
+    out = write_preview(d / "edited_preview.mp4", exp, frames)
+    cap = cv2.VideoCapture(str(out))
+    assert int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) == 3
+    cap.release()
