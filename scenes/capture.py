@@ -61,6 +61,11 @@ class CaptureConfig:
     pose (scenes.track_priors). Off by default: on the demo clip (gt boxes, shipped dense network) it
     made the per-frame translation error worse (median 1.16 -> 1.82 m) and left the 180-degree flips
     as they were (58 -> 55 of 214 fits); on a 30-frame clip with fewer vehicles it helped a little."""
+    horizon_from_lanes: bool = True
+    """Where the pitch is estimated: take it from the road's vanishing point (lane and road-edge lines,
+    scenes.horizon) when the calibration frames show one consistently (3 or more frames within 3 px),
+    and estimate the height from the vehicles with that pitch. On the demo clip the vanishing point
+    is 0.6 px from the true horizon, the vehicles' plane 14 px (1.1 degrees) off."""
     texture_views: int | None = 3
     """Texture each track from its this many best views (scenes.best_views); None: texture every
     frame and fuse them all (slower)."""
@@ -108,13 +113,40 @@ def estimate_camera_ground(perceiver: Perceiver, frames, cfg: CaptureConfig, fra
                 break
     else:
         est = estimate_ground(obs, height_m=cfg.camera_height_m, pitch_rad=cfg.camera_pitch_rad)
+    vp = None
+    if cfg.camera_pitch_rad is None and cfg.horizon_from_lanes and buffered:
+        est, vp = _pitch_from_lanes(buffered, obs, est, cfg)
     if est is not None and not confident(est):
         log.warning("the camera height estimate is uncertain (+- %.2f m from %d vehicles in %d frames)",
                     est.height_std_m, len(obs), len(buffered))
-    return est, buffered, len(obs)
+    return est, buffered, len(obs), vp
 
 
-def resolve_camera_ground(cfg: CaptureConfig, est, n_obs: int, n_frames: int) -> dict:
+def _pitch_from_lanes(buffered, obs, est, cfg: CaptureConfig):
+    """(ground estimate, vanishing point dict or None): the vehicles' estimate redone with the pitch of
+    the road's vanishing point, where the calibration frames agree on one."""
+    import math
+
+    from perceive.fitting.ground import estimate_ground
+    from scenes.horizon import video_vanishing_point
+
+    cam = buffered[0][0].camera
+    vp = video_vanishing_point([np.asarray(f.image) for f, _, _ in buffered], cam.size)
+    if vp is None or vp["frames"] < 3 or vp["spread_v_px"] is None or vp["spread_v_px"] > 3.0:
+        if vp is not None:
+            vp["used"] = False
+        return est, vp
+    vp["pitch_rad"] = math.atan2(cam.cy - vp["v"], cam.fy)
+    redo = estimate_ground(obs, height_m=cfg.camera_height_m, pitch_rad=vp["pitch_rad"])
+    vp["used"] = redo is not None
+    if redo is None:
+        return est, vp
+    if est is not None:
+        vp["vehicles_pitch_rad"] = est.pitch_rad
+    return redo, vp
+
+
+def resolve_camera_ground(cfg: CaptureConfig, est, n_obs: int, n_frames: int, vp: dict | None = None) -> dict:
     """Height, pitch and roll to use, with where each came from (logged: the user should know)."""
     import math
 
@@ -131,7 +163,8 @@ def resolve_camera_ground(cfg: CaptureConfig, est, n_obs: int, n_frames: int) ->
         if cfg.camera_height_m is None:
             out.update(height_m=est.height_m, height_source="estimated")
         if cfg.camera_pitch_rad is None:
-            out.update(pitch_rad=est.pitch_rad, roll_rad=est.roll_rad, pitch_source="estimated")
+            out.update(pitch_rad=est.pitch_rad, roll_rad=est.roll_rad,
+                       pitch_source="lane vanishing point" if vp and vp.get("used") else "estimated")
         log.info("camera over the road, from %d vehicles in %d frames (%d inliers): height %.2f +- %.2f m, "
                  "%s, roll %.2f +- %.2f deg", est.vehicles, est.frames, est.inliers,
                  out["height_m"], est.height_std_m, pitch_words(out["pitch_rad"], est.pitch_std_rad),
@@ -142,11 +175,21 @@ def resolve_camera_ground(cfg: CaptureConfig, est, n_obs: int, n_frames: int) ->
         if cfg.camera_height_m is None:
             out.update(height_m=DEFAULT_CAMERA_HEIGHT_M, height_source="default")
         if cfg.camera_pitch_rad is None:
-            out.update(pitch_rad=0.0, pitch_source="default")
+            if vp and vp.get("pitch_rad") is not None:
+                out.update(pitch_rad=vp["pitch_rad"], pitch_source="lane vanishing point")
+            else:
+                out.update(pitch_rad=0.0, pitch_source="default")
         log.warning("cannot estimate the camera height/pitch (%s); assuming %.2f m and %.1f deg: pass "
                     "--camera-height and --camera-pitch", why, out["height_m"], math.degrees(out["pitch_rad"]))
         if est is not None:
             out["rejected_estimate"] = est.as_dict()
+    if vp is not None:
+        out["vanishing_point"] = vp
+        if vp.get("used") or out["pitch_source"] == "lane vanishing point":
+            log.info("pitch from the road's vanishing point (%.1f, %.1f) in %d frames (+- %.1f px)%s",
+                     vp["u"], vp["v"], vp["frames"], vp["spread_v_px"],
+                     "" if "vehicles_pitch_rad" not in vp else
+                     f"; the vehicles alone gave {math.degrees(vp['vehicles_pitch_rad']):.2f} deg down")
     return out
 
 
@@ -160,6 +203,7 @@ def capture(reader: FrameReader, cam: CameraIntrinsics, cfg: CaptureConfig, reru
     from perceive.dense_maps import instance_map_from_dense
     from perceive.fitting.ground import camera_pose, ground_plane
     from perceive.geometry import invert_T
+    from scenes.horizon import horizon_check, road_segments, vanishing_point
     from scenes.quality import frame_detections, quality_figures
     from scenes.track_priors import match_priors, predicted_camera_pose
     from tracking.config import PRESETS as TRACKER_PRESETS
@@ -182,10 +226,10 @@ def capture(reader: FrameReader, cam: CameraIntrinsics, cfg: CaptureConfig, reru
     bar = iter(progress(iter_frames(reader, cam), total=len(reader), desc="capture", unit="frame"))
     buffered = []
     t_cal = time.perf_counter()
-    est, n_obs = None, 0
+    est, n_obs, vp = None, 0, None
     if cfg.camera_height_m is None or cfg.camera_pitch_rad is None:
-        est, buffered, n_obs = estimate_camera_ground(perceiver, bar, cfg)
-    ground_info = resolve_camera_ground(cfg, est, n_obs, len(buffered))
+        est, buffered, n_obs, vp = estimate_camera_ground(perceiver, bar, cfg)
+    ground_info = resolve_camera_ground(cfg, est, n_obs, len(buffered), vp)
     ground_info["calibration_ms"] = (time.perf_counter() - t_cal) * 1e3 if buffered else 0.0
     h, pitch, roll = ground_info["height_m"], ground_info["pitch_rad"], ground_info["roll_rad"]
     plane = ground_plane(h, pitch, roll)
@@ -212,6 +256,8 @@ def capture(reader: FrameReader, cam: CameraIntrinsics, cfg: CaptureConfig, reru
     fps_seen = reader.info.fps
     stream = itertools.chain(buffered, ((f, None, None) for f in bar))
     seen, seen_cam = [], cam  # confident detections and masks of every frame, for the quality figures
+    horizon_every = max(1, len(reader) // 12)
+    horizon_vps = []  # (frame index, the road's vanishing point) of sampled frames: the horizon check
     for frame, dense, dtimes in stream:
         t0 = time.perf_counter()
         # A calibration frame's detection and dense results are reused; its frame time still counts them.
@@ -220,6 +266,8 @@ def capture(reader: FrameReader, cam: CameraIntrinsics, cfg: CaptureConfig, reru
             dense, dtimes = perceiver.detect_dense(frame)
         seen.append(frame_detections(frame.index, dense))
         seen_cam = frame.camera
+        if len(indices) % horizon_every == 0:
+            horizon_vps.append((frame.index, vanishing_point(road_segments(np.asarray(frame.image)), frame.camera.size)))
         priors = None
         if cfg.track_priors:
             T_pred = predicted_camera_pose(poses) if ego is not None else T_wc
@@ -308,6 +356,7 @@ def capture(reader: FrameReader, cam: CameraIntrinsics, cfg: CaptureConfig, reru
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     t_q = time.perf_counter()
     quality = quality_figures(scene, seen, seen_cam)
+    quality["horizon"] = horizon_check(scene, horizon_vps, seen_cam)
     quality["ms"] = (time.perf_counter() - t_q) * 1e3
     return CaptureResult(scene=scene, frames=len(indices), timings_ms=med, peak_rss_mb=peak, quality=quality,
                          camera_ground=ground_info, stats=stats)

@@ -181,4 +181,7 @@ def format_quality(q: dict) -> str:
             f"{f(q['mean_track_length'], '.1f')} frames ({f(q['mean_observed_length'], '.1f')} observed); "
             f"{f(q['tracks_per_frame'], '.1f')} scene vehicles and {f(q['detections_per_frame'], '.1f')} confident "
             f"detections per frame; re-projection IoU against the masks {f(q['reprojection_iou'])} "
-            f"(matched vehicles {f(q['reprojection_iou_matched'])})")
+            f"(matched vehicles {f(q['reprojection_iou_matched'])})"
+            + ("" if not q.get("horizon") else
+               f"; horizon {q['horizon']['error_px']:+.1f} px from the road's vanishing point "
+               f"({q['horizon']['frames']} frames)"))
