@@ -17,6 +17,7 @@ import os
 import re
 import secrets
 import shutil
+import signal
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 
@@ -257,23 +258,39 @@ def undo_on_failure(files: Iterable[str | os.PathLike], folders: Iterable[str | 
     try:
         yield
     except BaseException:
-        for f in files:
-            if f not in existed:
-                with contextlib.suppress(OSError):
-                    f.unlink()
-        for d, names in before.items():
-            with contextlib.suppress(OSError):
-                for entry in os.scandir(d):
-                    if entry.name not in names:
-                        with contextlib.suppress(OSError):
-                            if entry.is_dir(follow_symlinks=False):
-                                shutil.rmtree(entry.path)
-                            else:
-                                os.unlink(entry.path)
-        for d in sorted(created, key=lambda p: len(p.parts), reverse=True):
-            with contextlib.suppress(OSError):
-                d.rmdir()  # only when empty
+        # A second Ctrl-C (or SIGTERM) must not cut the cleanup short: hold signals until it is done.
+        held = _hold_signals()
+        try:
+            _undo(files, existed, before, created)
+        finally:
+            if held is not None:
+                signal.pthread_sigmask(signal.SIG_SETMASK, held)
         raise
+
+
+def _hold_signals():
+    if not hasattr(signal, "pthread_sigmask"):
+        return None
+    return signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
+
+
+def _undo(files: list[Path], existed: set[Path], before: dict[Path, set[str]], created: set[Path]) -> None:
+    for f in files:
+        if f not in existed:
+            with contextlib.suppress(OSError):
+                f.unlink()
+    for d, names in before.items():
+        with contextlib.suppress(OSError):
+            for entry in os.scandir(d):
+                if entry.name not in names:
+                    with contextlib.suppress(OSError):
+                        if entry.is_dir(follow_symlinks=False):
+                            shutil.rmtree(entry.path)
+                        else:
+                            os.unlink(entry.path)
+    for d in sorted(created, key=lambda p: len(p.parts), reverse=True):
+        with contextlib.suppress(OSError):
+            d.rmdir()  # only when empty
 
 
 def write_bytes_atomic(path: str | os.PathLike, data: bytes) -> Path:
