@@ -119,6 +119,13 @@ def test_capture_file_round_trip_is_exact_and_editable_again(edited, tmp_path):
     (tmp_path / "undo.yaml").write_text("- {op: mirror}\n- {op: remove, track: [5, 6]}\n")
     assert permo_main(["scene", "edit", str(d / "edited.permo.json"), "--edits", str(tmp_path / "undo.yaml"),
                        "--out", str(tmp_path / "again.glb"), "-q"]) == 0
+    # a USD scene written by the project is an edit input too
+    assert permo_main(["scene", "edit", str(d / "edited.usda"), "--edits", str(tmp_path / "undo.yaml"),
+                       "--out", str(tmp_path / "undone.permo.json"), "-q"]) == 0
+    again = read_capture_file(tmp_path / "undone.permo.json")
+    assert [t.track_id for t in again.tracks] == [1, 2, 4]
+    t1 = next(t for t in again.tracks if t.track_id == 1)
+    assert np.allclose(t1.translations[-1], [8.0 + 8.0 * 3.9, 1.75, 0.0], atol=1e-5)  # mirrored back, lane changed
 
 
 def test_rerun_recording_is_written(edited):
