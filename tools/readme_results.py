@@ -122,7 +122,7 @@ def demo_row(report: dict) -> dict:
     est = cg.get("estimate") or {}
     t = report.get("timings_ms_per_frame_median", {})
     stage = {k: next((v for name, v in t.items() if name.startswith(k)), None) for k in STAGES}
-    total = t.get("total")
+    total = t.get("frame", t.get("total"))  # the whole frame's median, ms
     return {"frames": int(report["frames"]), "tracks": len(report["tracks"]),
             "height_m": float(cg["height_m"]), "height_std_m": est.get("height_std_m"),
             "pitch_deg": math.degrees(float(cg.get("pitch_rad", 0.0))), "pitch_std_deg": est.get("pitch_std_deg"),
