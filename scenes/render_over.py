@@ -154,6 +154,8 @@ def fill_from_neighbours(frames: list[np.ndarray], occluded: list[np.ndarray], i
     """Frame ``i`` with each ``hole`` pixel replaced by the median of its first ``samples`` views in
     the nearest frames where that spot is not ``occluded`` (the median drops a passing shadow or a
     vehicle the masks missed); returns (image, (H, W) bool still unfilled)."""
+    from perceive.texture.visible import bilinear
+
     img = np.array(frames[i], copy=True)
     pix = np.argwhere(hole)[:, ::-1].astype(np.float64)  # (N, 2) u, v
     if not len(pix):
@@ -175,8 +177,7 @@ def fill_from_neighbours(frames: list[np.ndarray], occluded: list[np.ndarray], i
         ok = inside & ~occluded[j][r, c]
         if not ok.any():
             continue
-        qs = q[ok].astype(np.float32)
-        vals = cv2.remap(frames[j], qs[:, :1].copy(), qs[:, 1:].copy(), cv2.INTER_LINEAR)[:, 0]
+        vals = bilinear(np.asarray(frames[j]), q[ok, 0], q[ok, 1])
         idx = need[ok]
         got[idx, count[idx]] = vals
         count[idx] += 1
