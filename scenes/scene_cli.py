@@ -34,6 +34,16 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     c.add_argument("--overwrite", action="store_true", help="replace existing outputs")
     add_verbosity_args(c)
     c.set_defaults(func=run_convert)
+    pv = ssub.add_parser("preview", help="H.264 video of a capture against its source video",
+                         description="Render a capture (SCENE.permo.json or a permo USD scene) from its captured "
+                                     "camera beside each source frame, as permo-capture --preview does, without "
+                                     "running perception.")
+    pv.add_argument("input", metavar="CAPTURE", help=".permo.json capture file or .usd/.usda/.usdc scene")
+    pv.add_argument("--video", metavar="VIDEO", help="the source video or folder (default: the one the capture names)")
+    pv.add_argument("--out", required=True, metavar="MP4", help="output video (.mp4)")
+    pv.add_argument("--overwrite", action="store_true", help="replace an existing output")
+    add_verbosity_args(pv)
+    pv.set_defaults(func=run_preview)
     e = ssub.add_parser("edit", help="remove, move, retime, swap, insert or mirror vehicles of a capture",
                         description="Apply an edit file (YAML or JSON list of {op: ..., fields}; see "
                                     "scenes/edit_file.py) to a capture in order, then write the edited scene. "
@@ -199,4 +209,26 @@ def run_fill_psnr(args: argparse.Namespace) -> int:
               f"({100 * m.from_neighbours:.1f}% from neighbouring frames)")
         print(f"PSNR of the filled region: {m.psnr_db:.2f} dB (inpainting only {m.psnr_inpaint_only_db:.2f} dB, "
               f"unedited {m.psnr_unedited_db:.2f} dB); over the vehicle's own pixels {m.psnr_vehicle_px_db:.2f} dB")
+    return 0
+
+
+def run_preview(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from perceive.errors import InputError
+    from perceive.frames import FrameReader, iter_frames
+    from scenes.capture_file import read_scene_file
+    from scenes.preview import check_preview_path, write_preview
+
+    check_preview_path(args.out, overwrite=args.overwrite)
+    scene = read_scene_file(args.input)
+    video = args.video or scene.source
+    if not video or not Path(video).exists():
+        raise InputError(f"{args.input}: its source video {video!r} is not there; pass --video")
+    reader = FrameReader(video, 0, 1, int(scene.frame_indices[-1]) + 1)
+    if (reader.info.width, reader.info.height) != scene.camera.size:
+        raise InputError(f"{video} is {reader.info.width}x{reader.info.height}, the capture's camera "
+                         f"{scene.camera.width}x{scene.camera.height}: not its source video")
+    write_preview(args.out, scene, iter_frames(reader, scene.camera), overwrite=args.overwrite)
+    print(f"{args.input}: {len(scene.frame_indices)} frames -> {args.out}")
     return 0

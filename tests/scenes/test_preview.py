@@ -68,3 +68,34 @@ def test_preview_video_is_h264_one_frame_per_source_frame(tmp_path, moving_scene
         write_preview(out, moving_scene, _frames(moving_scene))
     with pytest.raises(InputError, match=".mp4"):
         write_preview(tmp_path / "p.avi", moving_scene, _frames(moving_scene))
+
+
+def test_scene_preview_command_from_a_capture_file(tmp_path, moving_scene):
+    import os
+    import sys
+    from pathlib import Path
+
+    import cv2
+
+    from scenes.capture_file import write_capture_file
+
+    write_capture_file(tmp_path / "s.permo.json", moving_scene, tmp_path / "s_assets", write_assets=True)
+    cam = moving_scene.camera
+    vw = cv2.VideoWriter(str(tmp_path / "v.mp4"), cv2.VideoWriter_fourcc(*"mp4v"), moving_scene.fps, cam.size)
+    for _ in range(int(moving_scene.frame_indices[-1]) + 1):
+        vw.write(np.full((cam.height, cam.width, 3), 50, np.uint8))
+    vw.release()
+    permo = str(Path(sys.executable).parent / "permo")
+    env = {**os.environ, "PYTHONWARNINGS": "ignore"}
+    r = subprocess.run([permo, "scene", "preview", "s.permo.json", "--video", "v.mp4", "--out", "p.mp4"], check=False,
+                       cwd=tmp_path, capture_output=True, text=True, timeout=300, env=env)
+    assert r.returncode == 0, r.stderr
+    frames = imageio_ffmpeg.read_frames(str(tmp_path / "p.mp4"))
+    next(frames)
+    assert sum(1 for _ in frames) == len(moving_scene.frame_indices)
+    small = cv2.VideoWriter(str(tmp_path / "w.mp4"), cv2.VideoWriter_fourcc(*"mp4v"), 10.0, (64, 48))
+    small.write(np.zeros((48, 64, 3), np.uint8))
+    small.release()
+    r = subprocess.run([permo, "scene", "preview", "s.permo.json", "--video", "w.mp4", "--out", "q.mp4"], check=False,
+                       cwd=tmp_path, capture_output=True, text=True, timeout=300, env=env)
+    assert r.returncode == 2 and "not its source video" in r.stderr and not (tmp_path / "q.mp4").exists()
