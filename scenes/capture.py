@@ -137,6 +137,7 @@ def _pitch_from_lanes(buffered, obs, est, cfg: CaptureConfig):
             vp["used"] = False
         return est, vp
     vp["pitch_rad"] = math.atan2(cam.cy - vp["v"], cam.fy)
+    vp["fy"] = cam.fy
     redo = estimate_ground(obs, height_m=cfg.camera_height_m, pitch_rad=vp["pitch_rad"])
     vp["used"] = redo is not None
     if redo is None:
@@ -165,9 +166,12 @@ def resolve_camera_ground(cfg: CaptureConfig, est, n_obs: int, n_frames: int, vp
         if cfg.camera_pitch_rad is None:
             out.update(pitch_rad=est.pitch_rad, roll_rad=est.roll_rad,
                        pitch_source="lane vanishing point" if vp and vp.get("used") else "estimated")
+        # A pitch held at the vanishing point's has the spread of the point's row, not the fit's (0).
+        pitch_std = (math.atan2(vp["spread_v_px"], vp["fy"]) if vp and vp.get("used")
+                     else est.pitch_std_rad)
         log.info("camera over the road, from %d vehicles in %d frames (%d inliers): height %.2f +- %.2f m, "
                  "%s, roll %.2f +- %.2f deg", est.vehicles, est.frames, est.inliers,
-                 out["height_m"], est.height_std_m, pitch_words(out["pitch_rad"], est.pitch_std_rad),
+                 out["height_m"], est.height_std_m, pitch_words(out["pitch_rad"], pitch_std),
                  math.degrees(out["roll_rad"]), math.degrees(est.roll_std_rad))
     else:
         why = (f"only {n_obs} usable vehicles in the first {n_frames} frames" if est is None
@@ -189,7 +193,7 @@ def resolve_camera_ground(cfg: CaptureConfig, est, n_obs: int, n_frames: int, vp
             log.info("pitch from the road's vanishing point (%.1f, %.1f) in %d frames (+- %.1f px)%s",
                      vp["u"], vp["v"], vp["frames"], vp["spread_v_px"],
                      "" if "vehicles_pitch_rad" not in vp else
-                     f"; the vehicles alone gave {math.degrees(vp['vehicles_pitch_rad']):.2f} deg down")
+                     f"; the vehicles alone gave {pitch_words(vp['vehicles_pitch_rad'])}")
     return out
 
 
