@@ -287,7 +287,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--vehicles", default="1,5,10,20", metavar="N,N,..", help="vehicle counts (default 1,5,10,20)")
     p.add_argument("--frames", type=int, default=30, help="frames per timing run (default 30)")
     p.add_argument("--repeat", type=int, default=3, help="runs per configuration (default 3)")
-    p.add_argument("--detector", default="ssd-mobilenet", choices=("ssd-mobilenet", "gt"))
+    p.add_argument("--detector", default="ssd-mobilenet", choices=("ssd-mobilenet", "gt"),
+                   help="2D detection backend (default ssd-mobilenet; gt: the clip's exact boxes)")
     p.add_argument("--fit", default="lm", choices=("A", "A+B", "A+B+C", "lm", "joint", "fast"))
     p.add_argument("--texture", action="store_true", help="also extract textures (the texture column)")
     p.add_argument("--camera-motion", default="estimate", choices=("estimate", "static"))

@@ -51,3 +51,24 @@ def test_fast_path_is_taken(monkeypatch):
     with pytest.raises(SystemExit):
         cli.permo_main(["--help"])
     assert seen == ["perceive", None]
+
+
+def _options(parser: argparse.ArgumentParser, path: str):
+    for a in parser._actions:
+        if isinstance(a, argparse._SubParsersAction):
+            for name, sp in a.choices.items():
+                yield from _options(sp, f"{path} {name}")
+        else:
+            yield path, a
+
+
+def test_overwrite_and_detector_say_what_they_do():
+    from scenes import capture_cli
+
+    seen = 0
+    for parser, prog in ((build_permo_parser(), "permo"), (capture_cli.build_parser(), "permo-capture")):
+        for path, action in _options(parser, prog):
+            if {"--overwrite", "--detector"} & set(action.option_strings):
+                seen += 1
+                assert action.help and len(action.help) > 10, f"{path} {action.option_strings[0]} has no help"
+    assert seen >= 4
