@@ -69,6 +69,23 @@ class TrackerConfig:
     """Weight of the 2D term (1 - box IoU) where both boxes are known and the track's box is from the
     previous frame."""
 
+    # --- re-identification after the fact (tracking.reid) ---------------------------------------
+    reid_max_gap_s: float = 1.0
+    """A track that ended may be continued by one that starts at most this long after its last
+    observation, seconds (0: off)."""
+    reid_gate_min_m: float = 3.0
+    """Smallest gate of the predicted position at the successor's start, metres."""
+    reid_gate_max_m: float = 10.0
+    """Largest gate (the uncertainty of a second-long prediction grows fast), metres."""
+    reid_max_dim_diff_m: float = 0.5
+    """Largest difference of the fused length, width or height of the two tracks, metres."""
+    reid_max_shape_dist: float = 8.0
+    """Largest Euclidean distance of the fused PCA shape coefficients (per-frame fits of one car
+    scatter by about 1-2 per coefficient, so this only rules out clearly different shapes)."""
+    reid_min_colour_sim: float = 0.6
+    """Smallest Bhattacharyya coefficient of the two tracks' colour histograms (where both are
+    textured)."""
+
     # --- heading ------------------------------------------------------------------------------
     heading_min_speed: float = 2.0
     """Speed above which the heading is taken from the motion, m/s."""
@@ -99,6 +116,8 @@ class TrackerConfig:
             raise ValueError("min_hits >= 1, max_age >= 0 and max_tentative_misses >= 1 are required")
         if not (0 < self.gate_min_m <= self.gate_max_m):
             raise ValueError("need 0 < gate_min_m <= gate_max_m")
+        if self.reid_max_gap_s < 0 or not (0 < self.reid_gate_min_m <= self.reid_gate_max_m):
+            raise ValueError("need reid_max_gap_s >= 0 and 0 < reid_gate_min_m <= reid_gate_max_m")
         if self.max_gap_fill < 0:
             raise ValueError("max_gap_fill must be >= 0")
         if self.heading_full_speed <= self.heading_min_speed:
@@ -125,7 +144,8 @@ NOISY = TrackerConfig(meas_pos_std=0.8, meas_yaw_std_deg=15.0, gate_min_m=4.0, g
 STATIC_CAMERA = TrackerConfig(accel_std=2.0, max_age=20)
 """Fixed camera (traffic camera): vehicles leave the view less often, occlusions last longer."""
 
-KITTI = TrackerConfig(heading_from_motion=False, max_age=4, max_gap_fill=1, birth_min_confidence=0.88)
+KITTI = TrackerConfig(heading_from_motion=False, max_age=4, max_gap_fill=1, birth_min_confidence=0.88,
+                      reid_max_gap_s=0.0)
 """The peer benchmark (``permo eval track --kitti-detections``): LiDAR detections (PointRCNN) in a
 moving camera's frame without ego-motion, so the motion cannot settle the heading (parked cars would
 be turned round); a track lives 4 missed frames but only one-frame gaps are filled in its output

@@ -103,7 +103,10 @@ def finalize_record(record: TrackRecord, tracker: Tracker, mesh_fn: MeshFn,
 
 def finalize(tracker: Tracker, mesh_fn: MeshFn, texture_fuser: TextureFuser | None = None) -> tuple[Track, ...]:
     """Frozen tracks (ID order) of every confirmed track of ``tracker``, ended or still alive."""
-    return tuple(finalize_record(r, tracker, mesh_fn, texture_fuser) for r in tracker.confirmed)
+    from tracking.reid import stitch
+
+    return tuple(finalize_record(r, tracker, mesh_fn, texture_fuser)
+                 for r in stitch(tracker.confirmed, tracker.config))
 
 
 def track_perceptions(frames, mesh_fn: MeshFn, config=None, texture_fuser: TextureFuser | None = None,

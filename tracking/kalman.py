@@ -12,6 +12,7 @@ remaining difference exceeds 90 degrees it is turned by 180 degrees.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -40,19 +41,32 @@ def correct_yaw(yaw_meas: float, yaw_ref: float) -> tuple[float, bool]:
 
 
 def transition(dt: float) -> np.ndarray:
-    """(8, 8) state transition over ``dt`` seconds."""
+    """(8, 8) state transition over ``dt`` seconds (read-only: shared between calls)."""
+    return _transition(float(dt))
+
+
+# A video's frames come at one rate, so the same few dt recur every frame: caching the matrices
+# takes a fifth of the tracker's time off (they are read-only so that no caller can change them).
+@functools.lru_cache(maxsize=256)
+def _transition(dt: float) -> np.ndarray:
     F = np.eye(DIM_X)
     F[0, 4] = F[1, 5] = F[2, 6] = F[3, 7] = dt
+    F.setflags(write=False)
     return F
 
 
 def process_noise(dt: float, cfg: TrackerConfig) -> np.ndarray:
-    """(8, 8) discrete white-acceleration process noise over ``dt`` seconds."""
+    """(8, 8) discrete white-acceleration process noise over ``dt`` seconds (read-only)."""
+    return _process_noise(float(dt), cfg.accel_std, cfg.accel_z_std, cfg.yaw_accel_std)
+
+
+@functools.lru_cache(maxsize=256)
+def _process_noise(dt: float, accel_std: float, accel_z_std: float, yaw_accel_std: float) -> np.ndarray:
     Q = np.zeros((DIM_X, DIM_X))
     block = np.array([[dt ** 4 / 4.0, dt ** 3 / 2.0], [dt ** 3 / 2.0, dt ** 2]])
-    for i, std in enumerate((cfg.accel_std, cfg.accel_std, cfg.accel_z_std, cfg.yaw_accel_std)):
-        idx = np.ix_([i, i + 4], [i, i + 4])
-        Q[idx] = block * std ** 2
+    for i, std in enumerate((accel_std, accel_std, accel_z_std, yaw_accel_std)):
+        Q[np.ix_([i, i + 4], [i, i + 4])] = block * std ** 2
+    Q.setflags(write=False)
     return Q
 
 

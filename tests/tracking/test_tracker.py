@@ -395,3 +395,35 @@ def test_track_confidence_is_the_mean_detection_confidence():
     frames = [[obs(10.0 + 0.3 * f, 0.0, 0.0, f, conf=0.5 + 0.04 * f)] for f in range(10)]
     _, tracks = run(frames, DEFAULT)
     assert tracks[0].confidence == pytest.approx(np.mean(0.5 + 0.04 * np.arange(10)))
+
+
+def _dims_obs(x, y, payload, dims):
+    return TrackObservation(T_world_from_vehicle=T_from_xyz_yaw([x, y, 0.0], 0.0), payload=payload,
+                            dimensions_lwh=np.array(dims))
+
+
+def test_track_lost_longer_than_max_age_is_reidentified():
+    # 8 m/s along x; missed for frames 12..23 (1.2 s, beyond max_age 10) then found again
+    seen = [f for f in range(40) if not 12 <= f < 24]
+    frames = [[_dims_obs(5.0 + 0.8 * f, 0.0, f, [4.4, 1.8, 1.5])] if f in seen else [] for f in range(40)]
+    tr, off = run(frames, DEFAULT.with_(reid_max_gap_s=0.0))
+    assert len(off) == 2
+    _, on = run(frames, DEFAULT.with_(reid_max_gap_s=1.5))
+    assert len(on) == 1 and on[0].track_id == 1
+    t = on[0]
+    assert list(t.frame_indices) == list(range(40)) and t.observed.sum() == len(seen)
+    # the coasted gap lies on the straight line the vehicle drove
+    assert np.allclose(t.translations[:, 0], 5.0 + 0.8 * np.arange(40), atol=0.3)
+    assert len(tr.confirmed) == 2  # the tracker's own records are left as they were
+
+
+def test_reidentification_needs_position_and_shape_to_agree():
+    seen = [f for f in range(40) if not 12 <= f < 24]
+    far = [[_dims_obs(5.0 + 0.8 * f + (15.0 if f >= 24 else 0.0), 0.0, f, [4.4, 1.8, 1.5])] if f in seen else []
+           for f in range(40)]
+    _, tracks = run(far, DEFAULT.with_(reid_max_gap_s=1.5))
+    assert len(tracks) == 2  # 15 m beyond where it would have driven
+    other = [[_dims_obs(5.0 + 0.8 * f, 0.0, f, [4.4, 1.8, 1.5] if f < 12 else [5.6, 2.0, 2.2])] if f in seen else []
+             for f in range(40)]
+    _, tracks = run(other, DEFAULT.with_(reid_max_gap_s=1.5))
+    assert len(tracks) == 2  # a van where a car was lost is another vehicle
