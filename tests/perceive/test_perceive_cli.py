@@ -67,14 +67,16 @@ def _png(path, width=320, height=96, seed=0):
 
 
 def test_not_an_image_fails_fast_and_says_image(tmp_path):
-    import time
+    import resource
 
-    t0 = time.perf_counter()
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     r = _permo(Path(__file__).resolve().parents[2] / "README.md", "--out", tmp_path / "r.json", timeout=60)
-    elapsed = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
     line = _one_error_line(r)
     assert "not an image" in line and "video" not in line.split("use permo-capture")[0]
-    assert elapsed < 3.0, elapsed  # before any model loads
+    # Before any model loads (torch alone is 1.5 CPU-s). CPU time, not wall: the test machine is shared.
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    assert cpu < 3.0, cpu
     assert not list(tmp_path.iterdir())
 
 
