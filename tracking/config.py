@@ -17,7 +17,10 @@ class TrackerConfig:
     max_tentative_misses: int = 1
     """A tentative track is dropped after this many consecutive missed frames."""
     max_age: int = 10
-    """A confirmed track dies after this many consecutive missed frames (covers occlusion gaps)."""
+    """A confirmed track dies after this many consecutive missed frames (covers occlusion gaps)..."""
+    max_coast_s: float = 1.0
+    """... and only once its last observation is more than this many seconds old, so that the
+    prediction bridges the same time at any frame rate (1 s is 10 frames at 10 fps, 30 at 30 fps)."""
     min_confidence: float = 0.0
     """Observations below this confidence are ignored."""
     birth_min_confidence: float = 0.0
@@ -73,8 +76,10 @@ class TrackerConfig:
     reid_max_gap_s: float = 1.0
     """A track that ended may be continued by one that starts at most this long after its last
     observation, seconds (0: off)."""
-    reid_gate_min_m: float = 3.0
-    """Smallest gate of the predicted position at the successor's start, metres."""
+    reid_gate_min_m: float = 5.0
+    """Smallest gate of the predicted position at the successor's start, metres (a monocular fit's
+    depth jumps by several metres at 20-30 m: on a 60-frame synthetic clip with ego-motion 5 m joined
+    two more broken tracks than 3 m, and nothing wrong)."""
     reid_gate_max_m: float = 10.0
     """Largest gate (the uncertainty of a second-long prediction grows fast), metres."""
     reid_max_dim_diff_m: float = 0.5
@@ -118,6 +123,8 @@ class TrackerConfig:
             raise ValueError("need 0 < gate_min_m <= gate_max_m")
         if self.reid_max_gap_s < 0 or not (0 < self.reid_gate_min_m <= self.reid_gate_max_m):
             raise ValueError("need reid_max_gap_s >= 0 and 0 < reid_gate_min_m <= reid_gate_max_m")
+        if self.max_coast_s < 0:
+            raise ValueError("max_coast_s must be >= 0")
         if self.max_gap_fill < 0:
             raise ValueError("max_gap_fill must be >= 0")
         if self.heading_full_speed <= self.heading_min_speed:
@@ -138,14 +145,14 @@ DEFAULT = TrackerConfig()
 yaw flips, short occlusions)."""
 
 NOISY = TrackerConfig(meas_pos_std=0.8, meas_yaw_std_deg=15.0, gate_min_m=4.0, gate_max_m=10.0,
-                      min_hits=3, max_age=15)
+                      min_hits=3, max_age=15, max_coast_s=1.5)
 """Far or poorly fitted vehicles (metre-level noise) and longer occlusions."""
 
-STATIC_CAMERA = TrackerConfig(accel_std=2.0, max_age=20)
+STATIC_CAMERA = TrackerConfig(accel_std=2.0, max_age=20, max_coast_s=2.0)
 """Fixed camera (traffic camera): vehicles leave the view less often, occlusions last longer."""
 
-KITTI = TrackerConfig(heading_from_motion=False, max_age=4, max_gap_fill=1, birth_min_confidence=0.88,
-                      reid_max_gap_s=0.0)
+KITTI = TrackerConfig(heading_from_motion=False, max_age=4, max_coast_s=0.0, max_gap_fill=1,
+                      birth_min_confidence=0.88, reid_max_gap_s=0.0)
 """The peer benchmark (``permo eval track --kitti-detections``): LiDAR detections (PointRCNN) in a
 moving camera's frame without ego-motion, so the motion cannot settle the heading (parked cars would
 be turned round); a track lives 4 missed frames but only one-frame gaps are filled in its output

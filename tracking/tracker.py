@@ -3,7 +3,8 @@
 Per frame: predict every live track to the frame's time, associate the observations with a
 combined 3D/2D cost and the Hungarian algorithm (confirmed tracks first, then tentative ones),
 update the matched tracks (with the 180-degree yaw correction), start tentative tracks from the
-rest, confirm a tentative track after ``min_hits`` hits, and end a track after ``max_age`` misses.
+rest, confirm a tentative track after ``min_hits`` hits, and end a track after ``max_age`` misses
+(and ``max_coast_s`` seconds) without an observation.
 A track whose yaw disagrees with a confident motion, or whose updates keep needing the 180-degree
 correction, had been started the wrong way round: its whole history is turned by 180 degrees.
 
@@ -63,6 +64,10 @@ class TrackRecord:
     alive: bool = True
     last_box: np.ndarray | None = None
     last_box_frame: int = -1
+    turned_by_motion: bool = False
+    """The motion has turned this track round once (it may not do so again)."""
+    last_seen_s: float = 0.0
+    """Time of the last associated observation, seconds."""
     history: list[HistoryStep] = field(default_factory=list)
 
     def state(self, cfg: TrackerConfig, observed: bool, obs_index: int | None) -> TrackState:
@@ -185,11 +190,19 @@ class Tracker:
                 step.flipped = res.flipped
                 r.hits += 1
                 r.misses = 0
+                r.last_seen_s = float(time_s)
                 r.flip_streak = r.flip_streak + 1 if res.flipped else 0
                 if obs.box_xyxy is not None:
                     r.last_box, r.last_box_frame = np.asarray(obs.box_xyxy), frame_index
-                if r.flip_streak >= FLIP_STREAK or (cfg.heading_from_motion and disagrees_with_motion(r.x, r.P, cfg)):
+                if r.flip_streak >= FLIP_STREAK:
                     r.turn_around()
+                elif (cfg.heading_from_motion and not r.turned_by_motion
+                      and disagrees_with_motion(r.x, r.P, cfg)):
+                    # once only: where the measurements keep pointing the other way (a parked car
+                    # whose apparent motion comes from an ego-motion error) the flip streak turns it
+                    # back, and the two rules must not take turns for the rest of the track
+                    r.turn_around()
+                    r.turned_by_motion = True
             else:
                 r.misses += 1
 
@@ -197,7 +210,7 @@ class Tracker:
         for j in remaining:
             obs = observations[j]
             x, P = kalman.initial_state(_measurement(obs), cfg, noise[j])
-            r = TrackRecord(key=self._next_key, x=x, P=P, time_s=float(time_s))
+            r = TrackRecord(key=self._next_key, x=x, P=P, time_s=float(time_s), last_seen_s=float(time_s))
             self._next_key += 1
             if obs.box_xyxy is not None:
                 r.last_box, r.last_box_frame = np.asarray(obs.box_xyxy), frame_index
@@ -211,7 +224,11 @@ class Tracker:
             if not r.confirmed and r.hits >= cfg.min_hits:
                 r.confirmed, r.track_id = True, self._next_id
                 self._next_id += 1
-            limit_exceeded = (r.misses > cfg.max_age) if r.confirmed else (r.misses >= cfg.max_tentative_misses)
+            if r.confirmed:
+                unseen_s = float(time_s) - r.last_seen_s
+                limit_exceeded = r.misses > cfg.max_age and unseen_s > cfg.max_coast_s + 1e-9
+            else:
+                limit_exceeded = r.misses >= cfg.max_tentative_misses
             if limit_exceeded:
                 r.alive = False
         self.records = [r for r in self.records if r.confirmed or r.alive]

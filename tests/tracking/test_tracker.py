@@ -370,8 +370,10 @@ def test_heading_from_motion_off_keeps_the_measured_yaw(monkeypatch):
     original = TrackRecord.turn_around
     monkeypatch.setattr(TrackRecord, "turn_around", lambda self: (turns.append(self.key), original(self)))
     frames = [[obs(40.0 - 1.0 * f, 3.0, 0.0, f)] for f in range(30)]
-    run(frames, DEFAULT)
-    assert len(turns) >= 2  # the motion keeps turning it round, the measurements keep turning it back
+    _, on = run(frames, DEFAULT)
+    # the motion turns it round once, the measurements' flip streak turns it back, and that is all
+    assert len(turns) == 2
+    assert np.all(np.abs(kalman.wrap_angle(track_yaws(on[0]))) < np.radians(1))
     turns.clear()
     _, off = run(frames, DEFAULT.with_(heading_from_motion=False))
     assert not turns
@@ -427,3 +429,17 @@ def test_reidentification_needs_position_and_shape_to_agree():
              for f in range(40)]
     _, tracks = run(other, DEFAULT.with_(reid_max_gap_s=1.5))
     assert len(tracks) == 2  # a van where a car was lost is another vehicle
+
+
+def test_prediction_bridges_about_a_second_at_any_frame_rate():
+    # 30 fps, missed for 20 frames (0.67 s): more than max_age (10) frames, less than max_coast_s (1 s)
+    fps = 30.0
+    seen = [f for f in range(60) if not 20 <= f < 40]
+    tracks = {}
+    for coast in (1.0, 0.0):
+        tr = Tracker(DEFAULT.with_(max_coast_s=coast, reid_max_gap_s=0.0))
+        for f in range(60):
+            tr.update([obs(5.0 + 8.0 * f / fps, 0.0, 0.0, f)] if f in seen else [], f, f / fps)
+        tracks[coast] = finalize(tr, box_mesh)
+    assert len(tracks[1.0]) == 1 and list(tracks[1.0][0].frame_indices) == list(range(60))
+    assert len(tracks[0.0]) == 2
