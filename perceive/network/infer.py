@@ -28,7 +28,10 @@ class DenseHead:
                              "--weights RUN/model.pt")
         self.model, self.meta = load_weights(path)
         self.device = torch.device(device)
-        self.model.to(self.device).eval()
+        # channels_last: the pretrained encoder's depthwise convolutions are faster in that layout on CPU.
+        self.memory_format = (torch.channels_last if self.model.cfg.encoder == "efficientnet-lite0"
+                              else torch.contiguous_format)
+        self.model.to(self.device, memory_format=self.memory_format).eval()
         if template_mesh is None:
             from perceive.vehicle_model import load_default_model
 
@@ -48,7 +51,7 @@ class DenseHead:
             for start in range(0, len(detections), batch):
                 sl = slice(start, start + batch)
                 crops = roi_crop(img, torch.from_numpy(regions[sl]).float(), cfg.crop_size)
-                raw = self.model(crops.to(self.device))
+                raw = self.model(crops.to(self.device).contiguous(memory_format=self.memory_format))
                 raw = type(raw)(**{k: v.cpu() for k, v in raw.__dict__.items()})
                 out.extend(decode(raw, detections[sl], regions[sl], self.rects))
         return out

@@ -1,8 +1,10 @@
-"""The dense head: a small U-Net-style encoder/decoder over RoI crops with four sub-branches.
+"""The dense head: a U-Net-style encoder/decoder over RoI crops with four sub-branches.
 
-CPU budget drives the design: crops are small (96 px), the encoder has four stride-2 stages of
-depthwise-separable residual blocks, and the decoder upsamples back to half the crop resolution
-with skip connections. Heads (paper §6.2-6.4):
+Two encoders (``NetConfig.encoder``): ImageNet-pretrained EfficientNet-Lite0 up to stride 16
+(:mod:`perceive.network.backbone`, the default since dense_v4: real-image features are what made the
+part maps hold on real photos), or a small from-scratch stack of depthwise-separable residual stages
+(dense_v1-v3). Either feeds an FPN-style decoder back to half the crop resolution. Heads (paper
+§6.2-6.4):
 
 * mask: 1 logit per pixel (sigmoid cross entropy);
 * part: 19 logits per pixel (background + 18 parts);
@@ -37,6 +39,18 @@ class _Stage(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         x = self.down(x)
+        return F.relu(x + self.pw(self.dw(x)))
+
+
+class _SeparableBlock(nn.Module):
+    """Residual depthwise 3x3 + pointwise refinement at full decoder resolution (cheap on CPU)."""
+
+    def __init__(self, d: int):
+        super().__init__()
+        self.dw = _conv_bn(d, d, groups=d)
+        self.pw = nn.Sequential(nn.Conv2d(d, d, 1, bias=False), nn.BatchNorm2d(d))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
         return F.relu(x + self.pw(self.dw(x)))
 
 
@@ -81,3 +95,52 @@ class DenseNet(nn.Module):
                               uv=torch.sigmoid(self.uv_head(y)).view(y.shape[0], self.cfg.num_parts, 2,
                                                                      *y.shape[-2:]),
                               type_logits=type_logits)
+
+
+class PretrainedDenseNet(nn.Module):
+    """The dense head over EfficientNet-Lite0 features at strides 2, 4, 8, 16 (``encoder="efficientnet-lite0"``).
+
+    The top-down pathway adds 1x1 laterals from stride 16 to 4, smooths there with a full 3x3
+    convolution, then adds the stride-2 lateral and refines with a separable block, because a full 3x3
+    convolution at stride 2 of a 128 px crop would cost as much as the whole encoder."""
+
+    def __init__(self, cfg: NetConfig):
+        super().__init__()
+        from perceive.network.backbone import FEATURE_CHANNELS, EfficientNetLite0Features
+
+        self.cfg = cfg
+        d = cfg.decoder_width
+        self.encoder = EfficientNetLite0Features()
+        self.lateral = nn.ModuleList([nn.Conv2d(c, d, 1) for c in FEATURE_CHANNELS])
+        self.smooth = _conv_bn(d, d)
+        self.refine = _SeparableBlock(d)
+        self.mask_head = nn.Conv2d(d, 1, 1)
+        self.part_head = nn.Conv2d(d, cfg.num_parts + 1, 1)
+        self.uv_head = nn.Conv2d(d, 2 * cfg.num_parts, 1)
+        c = FEATURE_CHANNELS[-1]
+        self.type_head = nn.Sequential(nn.Linear(2 * c, 128), nn.ReLU(inplace=True), nn.Linear(128, cfg.num_types))
+
+    def forward(self, crops: torch.Tensor) -> RawDenseOutput:
+        f2, f4, f8, f16 = self.encoder(crops)
+        y = self.lateral[3](f16)
+        y = F.interpolate(y, size=f8.shape[-2:], mode="bilinear", align_corners=False) + self.lateral[2](f8)
+        y = F.interpolate(y, size=f4.shape[-2:], mode="bilinear", align_corners=False) + self.lateral[1](f4)
+        y = self.smooth(y)
+        y = F.interpolate(y, size=f2.shape[-2:], mode="bilinear", align_corners=False) + self.lateral[0](f2)
+        y = self.refine(y)
+        # Mean and max pooling: the type depends on the whole silhouette and on small details (a bed, a hatch).
+        pooled = torch.cat([f16.mean(dim=(2, 3)), f16.amax(dim=(2, 3))], dim=1)
+        return RawDenseOutput(mask_logits=self.mask_head(y)[:, 0], part_logits=self.part_head(y),
+                              uv=torch.sigmoid(self.uv_head(y)).view(y.shape[0], self.cfg.num_parts, 2,
+                                                                     *y.shape[-2:]),
+                              type_logits=self.type_head(pooled))
+
+    def frozen_modules(self, blocks: int) -> list[nn.Module]:
+        """The stem and the first ``blocks`` encoder blocks (what ``TrainConfig.freeze_blocks`` fixes)."""
+        enc = self.encoder
+        return [enc._conv_stem, enc._bn0, *enc._blocks[:blocks]]
+
+
+def make_dense_net(cfg: NetConfig) -> DenseNet | PretrainedDenseNet:
+    """The dense head of ``cfg.encoder`` (randomly initialised; see backbone.load_pretrained_lite0)."""
+    return PretrainedDenseNet(cfg) if cfg.encoder == "efficientnet-lite0" else DenseNet(cfg)

@@ -18,7 +18,7 @@ import torch
 from perceive.errors import InputError
 from perceive.fsio import atomic_path, write_text_atomic
 from perceive.network.config import NetConfig, net_config_from_dict
-from perceive.network.model import DenseNet
+from perceive.network.model import DenseNet, PretrainedDenseNet, make_dense_net
 
 FORMAT = "permo-dense/1"
 
@@ -101,7 +101,7 @@ def load_payload(path: str | Path, fmt: str, what: str, check_hash: bool = True)
     return payload, meta
 
 
-def save_weights(path: str | Path, model: DenseNet, meta: dict) -> Path:
+def save_weights(path: str | Path, model: DenseNet | PretrainedDenseNet, meta: dict) -> Path:
     """Write dense-network weights (atomically) and the metafile with the file's sha256."""
     from dataclasses import asdict
 
@@ -109,12 +109,12 @@ def save_weights(path: str | Path, model: DenseNet, meta: dict) -> Path:
     return save_payload(path, FORMAT, asdict(model.cfg), model.state_dict(), meta)
 
 
-def load_weights(path: str | Path, check_hash: bool = True) -> tuple[DenseNet, dict]:
+def load_weights(path: str | Path, check_hash: bool = True) -> tuple[DenseNet | PretrainedDenseNet, dict]:
     """Load a DenseNet from a weights file; InputError for a missing, corrupt or foreign file."""
     payload, meta = load_payload(path, FORMAT, "dense-network weights", check_hash)
     try:
         cfg: NetConfig = net_config_from_dict(json.loads(payload["config"]))
-        model = DenseNet(cfg)
+        model = make_dense_net(cfg)
         model.load_state_dict(payload["state_dict"])
     except (KeyError, TypeError, ValueError, IndexError, AttributeError, RuntimeError, RecursionError,
             ZeroDivisionError) as e:  # a config the network cannot be built from (e.g. widths []) included
