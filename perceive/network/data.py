@@ -172,3 +172,75 @@ def make_batch(bank: CropBank, idx: torch.Tensor, net: NetConfig, train: TrainCo
     targets = DenseTargets(mask=lab[:, 0], part=lab[:, 1].round().long(), uv_local=lab[:, 2:4],
                            vehicle_type=bank.types[idx])
     return crops, targets
+
+
+REAL_BACKGROUND = 10
+"""Label of real-crop pixels known to be background (far outside the car's polygons)."""
+
+
+@dataclass
+class RealCropBank:
+    """Context crops of real photos with merged part labels (partial supervision)."""
+
+    images: torch.Tensor
+    """(N, 3, R, R) uint8."""
+    labels: torch.Tensor
+    """(N, 1, R, R) uint8: 0 unknown, 1..9 merged class (real_parts.MERGED_CLASSES), 10 background."""
+    box_in_ctx: torch.Tensor
+    """(N, 4) float32 the car's box in context-crop pixel coordinates."""
+
+    def __len__(self) -> int:
+        return int(self.images.shape[0])
+
+
+def background_ring(labels: np.ndarray, box_xyxy: np.ndarray, margin: float = 0.06, top_margin: float = 0.25
+                    ) -> np.ndarray:
+    """(H, W) bool: pixels safely outside the car, i.e. outside its polygon box grown by a margin.
+
+    The top margin is larger because the roof, never annotated, rises above the highest polygon
+    (the windscreen or the doors' window line)."""
+    h, w = labels.shape
+    x1, y1, x2, y2 = box_xyxy
+    bw, bh = x2 - x1, y2 - y1
+    inside = np.zeros((h, w), bool)
+    r0, r1 = int(max(0, y1 - top_margin * bh)), int(min(h, np.ceil(y2 + margin * bh)))
+    c0, c1 = int(max(0, x1 - margin * bw)), int(min(w, np.ceil(x2 + margin * bw)))
+    inside[r0:r1, c0:c1] = True
+    return ~inside
+
+
+def build_real_bank(samples, net: NetConfig) -> RealCropBank:
+    """Context crops (one car per photo) of :class:`perceive.network.real_parts.RealPartsImage` samples."""
+    res = int(math.ceil(net.crop_size * CONTEXT / net.box_padding))
+    images, labels, boxes = [], [], []
+    for s in samples:
+        lab = s.labels.copy()
+        lab[background_ring(s.labels, s.box_xyxy)] = REAL_BACKGROUND
+        region = square_boxes(s.box_xyxy[None], CONTEXT)
+        rt = torch.from_numpy(region).float()
+        img = torch.from_numpy(np.ascontiguousarray(s.image)).permute(2, 0, 1).float()
+        images.append(roi_crop(img, rt, res).round().clamp(0, 255).to(torch.uint8)[0])
+        # Beyond the photo's edge the crop is filled with 0, which reads as unknown, not background.
+        labels.append(roi_crop_nearest(torch.from_numpy(lab.astype(np.float32))[None], rt, res)[0]
+                      .round().to(torch.uint8))
+        scale = res / (region[0, 2] - region[0, 0])
+        boxes.append(torch.from_numpy(((s.box_xyxy - np.tile(region[0, :2], 2)) * scale).astype(np.float32)))
+    if not images:
+        raise ValueError("no real photo with labelled parts")
+    return RealCropBank(images=torch.stack(images), labels=torch.stack(labels), box_in_ctx=torch.stack(boxes))
+
+
+def make_real_batch(bank: RealCropBank, idx: torch.Tensor, net: NetConfig, train: TrainConfig | None,
+                    gen: torch.Generator | None) -> tuple[torch.Tensor, torch.Tensor]:
+    """Network crops (N, 3, S, S) and merged labels (N, M, M) int64 for real bank entries ``idx``."""
+    jitter = train.box_jitter if train is not None else 0.0
+    regions = _jittered_regions(bank.box_in_ctx[idx], net, jitter, gen)
+    res = bank.images.shape[-1]
+    edges = regions + 0.5
+    crops = F.grid_sample(bank.images[idx].float() / 255.0, _grid(edges, net.crop_size, res, res), mode="bilinear",
+                          align_corners=False)
+    lab = F.grid_sample(bank.labels[idx].float(), _grid(edges, net.out_size, res, res), mode="nearest",
+                        align_corners=False)
+    if train is not None and train.augment:
+        crops = _augment(crops, gen)
+    return crops, lab[:, 0].round().long()

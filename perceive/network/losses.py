@@ -40,3 +40,39 @@ def dense_loss(out: RawDenseOutput, tgt: DenseTargets, weights: dict[str, float]
     terms = {"mask": l_mask, "part": l_part, "uv": l_uv, "type": l_type}
     terms["total"] = sum(weights.get(k, 1.0) * v for k, v in terms.items())
     return terms
+
+
+def merged_membership(num_part_classes: int) -> torch.Tensor:
+    """(11, C) float: 0 where part class c counts as real label l, -inf elsewhere (log-space masks).
+
+    Row 0 (unknown) allows every class: those pixels are dropped from the loss, but an all -inf row would
+    still put NaN into the backward pass of logsumexp. Rows 1..9 are the merged classes, row 10 background."""
+    from perceive.network.real_parts import MERGED_MEMBERS
+
+    m = torch.full((len(MERGED_MEMBERS) + 2, num_part_classes), float("-inf"))
+    m[0] = 0.0
+    for k, members in enumerate(MERGED_MEMBERS):
+        m[k + 1, list(members)] = 0.0
+    m[len(MERGED_MEMBERS) + 1, 0] = 0.0
+    return m
+
+
+def partial_label_loss(out: RawDenseOutput, labels: torch.Tensor, membership: torch.Tensor
+                       ) -> dict[str, torch.Tensor]:
+    """Losses of real crops with merged, partial labels (N, M, M): 0 unknown, 1..9 merged, 10 background.
+
+    Part term: -log of the summed probabilities of the label's member classes (a merged "wheel" is any
+    of the four wheels), over labelled pixels only. Mask term: labelled parts are the car, background
+    pixels are not; unknown pixels (roof, fenders, the photo's edge) supervise nothing."""
+    known = labels > 0
+    if not known.any():
+        zero = out.part_logits.sum() * 0.0
+        return {"real_part": zero, "real_mask": zero}
+    logp = F.log_softmax(out.part_logits, dim=1)  # (N, C, M, M)
+    allowed = membership.to(logp.device)[labels].permute(0, 3, 1, 2)  # (N, C, M, M) of 0 / -inf
+    nll = -torch.logsumexp(logp + allowed, dim=1)
+    l_part = nll[known].mean()
+    bg = labels == membership.shape[0] - 1
+    target = (~bg).float()
+    l_mask = F.binary_cross_entropy_with_logits(out.mask_logits[known], target[known])
+    return {"real_part": l_part, "real_mask": l_mask}
