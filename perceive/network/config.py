@@ -4,6 +4,9 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
 
+ENCODERS: tuple[str, ...] = ("scratch", "efficientnet-lite0")
+"""Encoders of the dense head: the small from-scratch one, or ImageNet EfficientNet-Lite0 (backbone.py)."""
+
 
 @dataclass(frozen=True)
 class NetConfig:
@@ -21,6 +24,16 @@ class NetConfig:
     """Vehicle parts (part classes = num_parts + 1 with background)."""
     num_types: int = 7
     """Vehicle types (VEHICLE_TYPES)."""
+    encoder: str = "scratch"
+    """One of ENCODERS. With "efficientnet-lite0", ``widths`` is unused (the backbone fixes them)."""
+
+    def __post_init__(self):
+        if self.encoder not in ENCODERS:
+            raise ValueError(f"encoder must be one of {ENCODERS}, not {self.encoder!r}")
+        if self.crop_size < 16 or self.crop_size % 16:
+            raise ValueError(f"crop_size must be a positive multiple of 16, not {self.crop_size}")
+        if self.encoder == "scratch" and (not self.widths or min(self.widths) < 1):
+            raise ValueError("widths must list at least one positive channel count")
 
     @property
     def out_size(self) -> int:
@@ -62,14 +75,31 @@ class TrainConfig:
     """torch CPU threads."""
     checkpoint_every: int = 1
     """Epochs between checkpoints."""
+    freeze_blocks: int = 0
+    """Pretrained encoder only: keep its stem and first this many blocks fixed (weights and batch-norm
+    statistics). Their features at strides 2-4 are generic edges and colours, and the frozen part costs no
+    backward pass, which is most of a CPU training step at those resolutions."""
+    real_per_step: int = 0
+    """Real Car Parts crops added to every step (partial-label loss); 0 trains on synthetic data only."""
+    real_weight: float = 1.0
+    """Weight of the real crops' loss against the synthetic multi-task loss."""
 
 
 PRESETS: dict[str, tuple[NetConfig, TrainConfig]] = {
     # Default: the shipped weights (CPU-trainable in tens of minutes on 2 cores).
     "default": (NetConfig(), TrainConfig()),
+    # The pretrained EfficientNet-Lite0 encoder on 128 px crops (the shipped dense_v4).
+    # Measured on 2 loaded cores (32 crops of 128 px, forward + backward): 12-14 s with blocks 0-2 frozen or
+    # none, 4-5 s with blocks 0-4 frozen, because depthwise backward passes at strides 2-8 dominate.
+    "lite0": (NetConfig(crop_size=128, decoder_width=48, encoder="efficientnet-lite0"),
+              TrainConfig(epochs=5, batch_size=24, optimizer="adamw", lr=0.001, lr_step_epochs=4, freeze_blocks=5,
+                          real_per_step=8)),
     # Tiny: tests and smoke runs (seconds).
     "tiny": (NetConfig(crop_size=32, widths=(8, 12, 16, 24), decoder_width=12),
              TrainConfig(epochs=2, batch_size=8, lr_step_epochs=1, min_visible_px=20)),
+    "tiny-lite0": (NetConfig(crop_size=32, decoder_width=12, encoder="efficientnet-lite0"),
+                   TrainConfig(epochs=1, batch_size=4, lr_step_epochs=1, min_visible_px=20, optimizer="adamw",
+                               lr=0.001, freeze_blocks=3, real_per_step=2)),
 }
 
 
@@ -81,6 +111,9 @@ def config_dict(net: NetConfig, train: TrainConfig | None = None) -> dict:
 
 
 def net_config_from_dict(d: dict) -> NetConfig:
+    """NetConfig from its dict (weights written before ``encoder`` existed are "scratch")."""
+    if not isinstance(d, dict):
+        raise TypeError("network config must be a mapping")
     d = dict(d)
-    d["widths"] = tuple(d["widths"])
+    d["widths"] = tuple(d.get("widths", ()))
     return NetConfig(**d)
