@@ -14,6 +14,7 @@ EVAL_SUBCOMMANDS: tuple[str, ...] = (
     "perceive.evaluation.pose_cli",
     "perceive.evaluation.masks_cli",
     "perceive.evaluation.real_masks_cli",
+    "perceive.evaluation.real_parts_cli",
     "perceive.detect.eval_detect_cli",
     "perceive.fitting.eval_fit",
     "perceive.network.eval_dense",
