@@ -23,7 +23,7 @@ and reports the PSNR of the filled region against the true background.
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import cv2
@@ -70,7 +70,8 @@ def _pose(track: Track, frame: int) -> np.ndarray | None:
 
 def render_tracks(scene: TrafficScene, i: int, cam: CameraIntrinsics, textured: set[int] | None = None):
     """Render the vehicles of the scene's ``i``-th frame: ((H, W) int32 track id per pixel, 0 none;
-    (H, W, 3) uint8 texture colour of the ``textured`` tracks' pixels; [(track, T_cam_from_vehicle)])."""
+    (H, W, 3) uint8 texture colour of the ``textured`` tracks' pixels; [(track, T_cam_from_vehicle)];
+    (H, W) float32 camera z of the visible vehicle surface, 0 elsewhere)."""
     from perceive.synth.render import RenderVehicle, SceneGeometry
     from perceive.texture.visible import bilinear
 
@@ -80,11 +81,12 @@ def render_tracks(scene: TrafficScene, i: int, cam: CameraIntrinsics, textured: 
     ids = np.zeros((cam.height, cam.width), np.int32)
     rgb = np.zeros((cam.height, cam.width, 3), np.uint8)
     if not posed:
-        return ids, rgb, posed
+        return ids, rgb, posed, np.zeros(ids.shape, np.float32)
     geo = SceneGeometry(cam, [RenderVehicle(t.mesh, T) for t, T in posed])
     lab = geo.labels(geo.hits(geo.rasterize()))
     lut = np.array([0] + [t.track_id for t, _ in posed], np.int32)
     ids = lut[lab.instance]
+    depth = np.where(ids > 0, lab.depth, 0.0).astype(np.float32)
     for k, (t, _) in enumerate(posed):
         if textured is None or t.track_id not in textured:
             continue
@@ -98,7 +100,7 @@ def render_tracks(scene: TrafficScene, i: int, cam: CameraIntrinsics, textured: 
         S = atlas.shape[0]
         uv = lab.uv[m].astype(np.float64)
         rgb[m] = np.clip(np.round(bilinear(atlas, uv[:, 0] * S - 0.5, uv[:, 1] * S - 0.5)), 0, 255)
-    return ids, rgb, posed
+    return ids, rgb, posed, depth
 
 
 def footprint_polygon(track: Track, T_cam_from_vehicle: np.ndarray, cam: CameraIntrinsics,
@@ -149,14 +151,14 @@ def map_pixels(pix: np.ndarray, T_wi: np.ndarray, T_wj: np.ndarray, cam: CameraI
 
 
 def fill_from_neighbours(frames: list[np.ndarray], occluded: list[np.ndarray], i: int, hole: np.ndarray,
-                         scene: TrafficScene, cam: CameraIntrinsics, window: int,
-                         samples: int = 5) -> tuple[np.ndarray, np.ndarray]:
+                         scene: TrafficScene, cam: CameraIntrinsics, window: int, samples: int = 5,
+                         base: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Frame ``i`` with each ``hole`` pixel replaced by the median of its first ``samples`` views in
     the nearest frames where that spot is not ``occluded`` (the median drops a passing shadow or a
     vehicle the masks missed); returns (image, (H, W) bool still unfilled)."""
     from perceive.texture.visible import bilinear
 
-    img = np.array(frames[i], copy=True)
+    img = np.array(frames[i] if base is None else base, copy=True)
     pix = np.argwhere(hole)[:, ::-1].astype(np.float64)  # (N, 2) u, v
     if not len(pix):
         return img, np.zeros_like(hole)
@@ -212,9 +214,10 @@ def render_over(frames: list[np.ndarray], scene: TrafficScene, edited: TrafficSc
         raise InputError(f"the video gave {len(frames)} frames of the capture's {len(scene.frame_indices)}")
     gone, new = changed_tracks(scene, edited)
     kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * cfg.dilate_px + 1, 2 * cfg.dilate_px + 1))
-    occluded, holes = [], []
+    occluded, holes, views = [], [], []
     for i in range(len(frames)):  # captured vehicles everywhere: never a source of background
-        ids, _, posed = render_tracks(scene, i, cam)
+        ids, _, posed, depth = render_tracks(scene, i, cam)
+        views.append((ids, depth, {t.track_id: T for t, T in posed}))
         occ = (ids > 0).astype(np.uint8)
         hole = np.isin(ids, list(gone)).astype(np.uint8) if gone else np.zeros_like(occ)
         for t, T in posed:
@@ -225,12 +228,21 @@ def render_over(frames: list[np.ndarray], scene: TrafficScene, edited: TrafficSc
                     cv2.fillPoly(occ, [np.round(poly).astype(np.int32)], 1)
         occluded.append(cv2.dilate(occ, kernel).astype(bool))
         holes.append(cv2.dilate(hole, kernel).astype(bool))
+    kept = replace(scene, tracks=tuple(t for t in scene.tracks if t.track_id not in gone))
     for i in range(len(frames)):
         img = np.asarray(frames[i])
         hole = holes[i]
         left = np.zeros_like(hole)
         if hole.any():
-            img, left = fill_from_neighbours(frames, occluded, i, hole, scene, cam, cfg.window, cfg.samples)
+            # behind a removed vehicle: another captured vehicle (followed through its own motion)
+            # or the background (followed through the camera's)
+            ids_k, _, _, depth_k = render_tracks(kept, i, cam)
+            behind = hole & (ids_k > 0)
+            img, left_v = fill_vehicle_pixels(frames, views, i, behind, ids_k, depth_k, cam, cfg.window, cfg.samples,
+                                              base=img)
+            img, left_b = fill_from_neighbours(frames, occluded, i, hole & ~behind, scene, cam, cfg.window,
+                                               cfg.samples, base=img)
+            left = left_v | left_b
             if left.any():
                 img = cv2.inpaint(img, left.astype(np.uint8), cfg.inpaint_radius, cv2.INPAINT_TELEA)
         if new:
@@ -238,9 +250,61 @@ def render_over(frames: list[np.ndarray], scene: TrafficScene, edited: TrafficSc
         yield img, hole, left
 
 
+def fill_vehicle_pixels(frames: list[np.ndarray], views: list, i: int, pixels: np.ndarray, ids: np.ndarray,
+                        depth: np.ndarray, cam: CameraIntrinsics, window: int, samples: int = 5,
+                        base: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Frame ``i`` with ``pixels`` showing captured vehicle ``ids`` (at camera depth ``depth``)
+    replaced by the median of the same surface point in the nearest frames where it is visible
+    (``views[j]`` = (track id map, depth map, {track id: T_cam_from_vehicle}) of frame j); returns
+    (image, pixels still unfilled)."""
+    from perceive.texture.visible import bilinear
+
+    img = np.array(frames[i] if base is None else base, copy=True)
+    left = np.zeros_like(pixels)
+    H, W = pixels.shape
+    order = sorted((j for j in range(max(0, i - window), min(len(frames), i + window + 1)) if j != i),
+                   key=lambda j: (abs(j - i), j))
+    for m in np.unique(ids[pixels]):
+        rows, cols = np.nonzero(pixels & (ids == m))
+        T_i = views[i][2].get(int(m))
+        if T_i is None:
+            left[rows, cols] = True
+            continue
+        z = depth[rows, cols].astype(np.float64)
+        p_cam = np.column_stack([(cols - cam.cx) / cam.fx * z, (rows - cam.cy) / cam.fy * z, z])
+        p_veh = (p_cam - T_i[:3, 3]) @ T_i[:3, :3]
+        got = np.full((len(rows), samples, 3), np.nan, np.float32)
+        count = np.zeros(len(rows), np.int64)
+        for j in order:
+            T_j = views[j][2].get(int(m))
+            need = np.flatnonzero(count < samples)
+            if T_j is None or not len(need):
+                if not len(need):
+                    break
+                continue
+            pj = p_veh[need] @ T_j[:3, :3].T + T_j[:3, 3]
+            front = pj[:, 2] > 0.3
+            u = np.where(front, pj[:, 0] / np.where(front, pj[:, 2], 1.0) * cam.fx + cam.cx, -1.0)
+            v = np.where(front, pj[:, 1] / np.where(front, pj[:, 2], 1.0) * cam.fy + cam.cy, -1.0)
+            inside = front & (u >= 0) & (u <= W - 1) & (v >= 0) & (v <= H - 1)
+            r, c = np.clip(np.round(v).astype(int), 0, H - 1), np.clip(np.round(u).astype(int), 0, W - 1)
+            ids_j, depth_j, _ = views[j]
+            # the same vehicle's visible surface there (not hidden by another vehicle or itself)
+            ok = inside & (ids_j[r, c] == m) & (np.abs(depth_j[r, c] - pj[:, 2]) < 0.05 * pj[:, 2] + 0.1)
+            if not ok.any():
+                continue
+            idx = need[ok]
+            got[idx, count[idx]] = bilinear(np.asarray(frames[j]), u[ok], v[ok])
+            count[idx] += 1
+        seen = count > 0
+        img[rows[seen], cols[seen]] = np.clip(np.round(np.nanmedian(got[seen], axis=1)), 0, 255).astype(np.uint8)
+        left[rows[~seen], cols[~seen]] = True
+    return img, left
+
+
 def _draw_new(img: np.ndarray, edited: TrafficScene, i: int, cam: CameraIntrinsics, new: set[int],
               cfg: FillConfig) -> np.ndarray:
-    ids, rgb, posed = render_tracks(edited, i, cam, textured=new)
+    ids, rgb, posed, _ = render_tracks(edited, i, cam, textured=new)
     out = img.astype(np.float32)
     for t, T in posed:
         if t.track_id not in new:

@@ -57,7 +57,7 @@ def video(scene: TrafficScene) -> tuple[list[np.ndarray], list[np.ndarray]]:
     ids_all = {t.track_id for t in scene.tracks}
     for i in range(N):
         bg = background(scene, i)
-        ids, rgb, _ = render_tracks(scene, i, CAM, textured=ids_all)
+        ids, rgb, _, _ = render_tracks(scene, i, CAM, textured=ids_all)
         img = bg.copy()
         img[ids > 0] = rgb[ids > 0]
         frames.append(img)
@@ -132,7 +132,7 @@ def test_inserted_vehicle_is_drawn_with_a_contact_shadow(static):
                                          waypoints=[[0.0, 12.0, 1.6, 0.0], [2.3, 12.0, 1.6, 0.0]]).scene
     img, hole, _ = next(iter(render_over(frames, scene, edited)))
     assert not hole.any()  # nothing removed
-    ids, _, _ = render_tracks(edited, 0, CAM)
+    ids, *_ = render_tracks(edited, 0, CAM)
     car = ids == 4
     assert car.sum() > 500
     assert np.median(img[car][:, 0]) > 2 * np.median(img[car][:, 2])  # red
@@ -177,3 +177,25 @@ def test_render_over_command_on_a_frame_folder(static, tmp_path, capsys):
         err = capsys.readouterr().err.strip()
         assert message in err and len(err.splitlines()) == 1
     assert not (tmp_path / "x.avi").exists() and not (tmp_path / "m.mp4").exists()
+
+
+def test_a_vehicle_behind_the_removed_one_is_taken_from_other_frames():
+    """Track 5 drives between the camera and the parked van; removed, the van's hidden side comes
+    back from the frames where it was in view (the van's own surface, not the ground behind it)."""
+    from dataclasses import replace
+
+    base = scene_for(0.0)
+    frames_idx = np.arange(N, dtype=np.int64)
+    passing = straight_track(5, frames_idx, FPS, start_xy=(6.0, 2.2), speed=5.0, vehicle_type="hatchback")
+    scene = replace(base, tracks=(*base.tracks, passing))
+    frames, _ = video(scene)
+    truth, _ = video(remove(scene, 5))
+    ids_van = [render_tracks(remove(scene, 5), i, CAM)[0] == 3 for i in range(N)]
+    got, want, n_van = [], [], 0
+    for i, (img, hole, left) in enumerate(render_over(frames, scene, remove(scene, 5))):
+        van = hole & ids_van[i] & ~left
+        n_van += int(van.sum())
+        got.append(img[van])
+        want.append(truth[i][van])
+    assert n_van > 1000
+    assert psnr(np.concatenate(got), np.concatenate(want)) > 35.0
