@@ -628,6 +628,8 @@ class EditableScene:
         label = label or op
         try:
             if op in TARGETED:
+                if fields.get("target") is None:
+                    raise InputError("give a track id, a list of ids or a Selection")
                 target = fields.pop("target")
                 return self._then(label, OPERATIONS[op](self.scene, target, **fields))
             return self._then(label, OPERATIONS[op](self.scene, **fields))
