@@ -66,7 +66,8 @@ def add_eval_parser(evsub: argparse._SubParsersAction, name: str = "track") -> N
         "x2 y2, score, h w l, x y z, ry, alpha; camera frame, no ego-motion) and score the result with "
         "TrackEval's KITTI 2D-box protocol, class car: CLEAR and Identity at IoU 0.5, HOTA over its alphas, "
         "DontCare regions, vans, occluded and truncated cars and boxes of 25 px or less ignored as TrackEval "
-        "does. Prints HOTA, MOTA, IDF1, IDSW, FP, FN and the tracker's own frames/s (fps).")
+        "does. Prints HOTA, MOTA, IDF1, IDSW, FP, FN and the tracker's own frames per CPU second (fps; "
+        "fps_wall by the wall clock).")
     k.add_argument("--kitti-detections", metavar="DIR", help="folder of SEQ.txt detection files")
     k.add_argument("--labels", metavar="DIR", help="folder of KITTI tracking label files SEQ.txt (label_02)")
     k.add_argument("--seqmap", metavar="FILE",
@@ -221,7 +222,7 @@ def _kitti(args: argparse.Namespace) -> int:
         run = run_sequences(dets, seqmap, PRESETS[preset], out_dir, calib_dir=args.calib)
         s = evaluate_kitti_2d(out_dir, labels, seqmap)
     report = {"HOTA": s.hota, "MOTA": s.mota, "IDF1": s.idf1, "IDSW": s.idsw, "FP": s.fp, "FN": s.fn,
-              "fps": run.fps, "DetA": s.deta, "AssA": s.assa, "LocA": s.loca, "TP": s.tp, "gt_dets": s.num_gt_dets,
+              "fps": run.fps, "fps_wall": run.fps_wall, "DetA": s.deta, "AssA": s.assa, "LocA": s.loca, "TP": s.tp, "gt_dets": s.num_gt_dets,
               "gt_tracks": s.num_gt_ids, "tracks": s.num_tracker_ids, "preset": preset,
               "sequences": list(run.sequences), "frames": run.frames,
               "p2": "estimated from the detections" if run.p2_estimated else "calib files",
@@ -233,7 +234,7 @@ def _kitti(args: argparse.Namespace) -> int:
         print(text)
     else:
         print(f"HOTA {s.hota:.4f}  MOTA {s.mota:.4f}  IDF1 {s.idf1:.4f}  IDSW {s.idsw}  FP {s.fp}  FN {s.fn}  "
-              f"fps {run.fps:.0f}")
+              f"fps {run.fps:.0f} (per CPU second of the tracker; {run.fps_wall:.0f} by the wall clock)")
         print(f"DetA {s.deta:.4f}  AssA {s.assa:.4f}  LocA {s.loca:.4f}  over {len(run.sequences)} sequences, "
               f"{run.frames} frames, {s.num_gt_dets} car labels (TrackEval KITTI 2D box, class car; preset "
               f"{preset}; P2 {report['p2']})")

@@ -246,13 +246,22 @@ class BenchmarkRun:
     sequences: tuple[str, ...]
     frames: int
     tracker_seconds: float
-    """Time spent tracking (association, filtering, smoothing, output boxes); no file I/O."""
+    """CPU time of this process spent tracking (association, filtering, smoothing, output boxes; no
+    file I/O), seconds. CPU time rather than wall time: on a shared machine the wall time mostly
+    measures the other processes (the tracker is single-threaded, so on an idle core they agree)."""
+    tracker_wall_seconds: float
+    """Wall-clock time of the same work, seconds."""
     max_p2_residual_px: float
     p2_estimated: bool
 
     @property
     def fps(self) -> float:
+        """Frames per CPU second of the tracker."""
         return self.frames / max(self.tracker_seconds, 1e-9)
+
+    @property
+    def fps_wall(self) -> float:
+        return self.frames / max(self.tracker_wall_seconds, 1e-9)
 
 
 def run_sequences(det_dir: str | os.PathLike, seqmap: list[tuple[str, int]], config: TrackerConfig,
@@ -264,14 +273,15 @@ def run_sequences(det_dir: str | os.PathLike, seqmap: list[tuple[str, int]], con
         dets = read_detections(det_dir / f"{seq}.txt", seq, n)
         P2 = None if calib_dir is None else read_calib_P2(Path(calib_dir) / f"{seq}.txt")
         loaded.append((dets, estimate_projection(dets, P2)))
-    seconds, frames, rows_by_seq = 0.0, 0, {}
+    cpu, wall, frames, rows_by_seq = 0.0, 0.0, 0, {}
     for dets, proj in loaded:
-        t0 = time.perf_counter()
+        c0, t0 = time.process_time(), time.perf_counter()
         rows_by_seq[dets.name] = track_sequence(dets, config, proj)
-        seconds += time.perf_counter() - t0
+        cpu += time.process_time() - c0
+        wall += time.perf_counter() - t0
         frames += dets.n_frames
     out_dir.mkdir(parents=True, exist_ok=True)
     for seq, rows in rows_by_seq.items():
         write_kitti_tracking(out_dir / f"{seq}.txt", rows)
-    return BenchmarkRun(tuple(s for s, _ in seqmap), frames, seconds,
+    return BenchmarkRun(tuple(s for s, _ in seqmap), frames, cpu, wall,
                         max(p.residual_px for _, p in loaded), any(p.estimated for _, p in loaded))
