@@ -84,6 +84,8 @@ SECTIONS: tuple[Section, ...] = (
             (("mkdir -p pred && permo perceive $K/image_2 --intrinsics $K/calib --out-dir pred --kitti pred/label_2 "
              "--viz pred/viz --overwrite"),
              "permo eval pose --pred pred/label_2 --gt $K/label_2 --format kitti --kitti-sampling interp")),
+    Section("perceive-folder", "permo perceive on a folder: start-up and per-frame cost", 2, True,
+            ("python $ROOT/tools/bench_perceive_folder.py --images $K/image_2 --intrinsics $K/calib",)),
     Section("texture", "Texture", 10, False,
             ("[ -f TEX/manifest.json ] || permo synth images --out TEX --count 20 --seed 7",
              "permo eval texture --data TEX", CLIP, "permo eval texture --video CLIP --frames 8")),
@@ -170,7 +172,7 @@ def run_section(s: Section, work: Path, testdata: Path | None) -> bool:
     if s.testdata and testdata is None:
         print("skipped: ../shared/testdata is not here (set PERMO_TESTDATA)")
         return True
-    env = {**os.environ, "PATH": f"{BIN}{os.pathsep}{os.environ.get('PATH', '')}"}
+    env = {**os.environ, "PATH": f"{BIN}{os.pathsep}{os.environ.get('PATH', '')}", "ROOT": str(ROOT)}
     if testdata is not None:
         env.update(T=str(testdata), K=str(testdata / "kitti_object" / "training"))
     ok = True
