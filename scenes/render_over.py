@@ -5,11 +5,13 @@ For every frame of the capture:
 1. **What goes.** Every track the edits removed or changed is rendered at its captured pose; its
    silhouette, plus its footprint on the ground grown by ``shadow_margin_m`` (contact shadow), dilated
    by ``dilate_px``, is the region to fill.
-2. **Background from neighbouring frames.** Each pixel to fill is followed through the camera motion
-   into the frames around it, nearest first: rays that meet the ground in front of the camera through
-   the ground plane, the others (far background, sky) through the rotation alone. The first frame
-   where that spot is not covered by any captured vehicle gives the pixel. With a static camera this
-   is the same pixel of another frame, seen once the vehicle has moved on.
+2. **From neighbouring frames** (the median of up to ``samples`` views, nearest frames first, which
+   drops a passing shadow). Where another captured vehicle was behind the removed one, its surface
+   point is followed through that vehicle's own motion into the frames where it is visible (same
+   track id and depth there). Elsewhere the background is followed through the camera motion: rays
+   that meet the ground in front of the camera through the ground plane, the others (far
+   background, sky) through the rotation alone, into frames where no captured vehicle covers that
+   spot. With a static camera this is the same pixel of another frame, once the vehicle has moved on.
 3. **Inpainting** (OpenCV Telea) for what no frame saw (a parked car's footprint).
 4. **What comes.** The edited and inserted vehicles are rendered with their textures (occluded by
    the captured vehicles in front of them), with a soft contact shadow on the ground below them;
