@@ -142,7 +142,7 @@ def run(args: argparse.Namespace) -> int:
         from perceive.viz import write_png
 
         if args.save_pred:
-            ok, buf = cv2.imencode(".png", part)
+            _ok, buf = cv2.imencode(".png", part)
             with atomic_path(Path(args.save_pred) / f"{sample.stem}.png") as tmp:
                 tmp.write_bytes(buf.tobytes())
         if args.viz:

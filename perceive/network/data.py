@@ -77,7 +77,7 @@ class CropBank:
 
 def context_crops(sample: LabelledImage, net: NetConfig, rects: np.ndarray, min_visible_px: int) -> list[dict]:
     """Context crops of every sufficiently visible vehicle of one labelled image."""
-    res = int(math.ceil(net.crop_size * CONTEXT / net.box_padding))
+    res = math.ceil(net.crop_size * CONTEXT / net.box_padding)
     vehicles = [v for v in sample.vehicles if v.visible_px >= min_visible_px]
     if not vehicles:
         return []
@@ -211,7 +211,7 @@ def background_ring(labels: np.ndarray, box_xyxy: np.ndarray, margin: float = 0.
 
 def build_real_bank(samples, net: NetConfig) -> RealCropBank:
     """Context crops (one car per photo) of :class:`perceive.network.real_parts.RealPartsImage` samples."""
-    res = int(math.ceil(net.crop_size * CONTEXT / net.box_padding))
+    res = math.ceil(net.crop_size * CONTEXT / net.box_padding)
     images, labels, boxes = [], [], []
     for s in samples:
         lab = s.labels.copy()
