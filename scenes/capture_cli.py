@@ -149,6 +149,14 @@ def run(args: argparse.Namespace, load_perceiver=None) -> int:
     from scenes.export import capture_file_path
 
     capture_json = check_output_file(capture_file_path(out), overwrite=args.overwrite)
+    from scenes.export import assets_dirs, default_assets_dir
+
+    own_assets = Path(args.assets_dir) if args.assets_dir else default_assets_dir(out)
+    if (own_assets not in assets_dirs(outs, args.assets_dir) and not args.overwrite and own_assets.is_dir()
+            and any(own_assets.glob("track_*"))):
+        # The capture file writes its own assets here (a .txt first --out has none); the track names
+        # are known only after the capture, so any earlier vehicle asset counts as one to clobber.
+        raise InputError(f"{own_assets} already holds vehicle assets; pass --overwrite to replace them")
     if args.report:
         check_output_file(args.report, overwrite=args.overwrite)
     if getattr(args, "preview", None):

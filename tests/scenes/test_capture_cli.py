@@ -70,6 +70,10 @@ def bad_case(kind, tmp_path, clip):
     if kind == "capture_file_exists":
         (tmp_path / "x.permo.json").write_text("{}")
         return ["permo-capture", str(clip), "--out", "x.usd", "--out", "y.glb"], "x.permo.json exists"
+    if kind == "txt_first_assets_exist":
+        (tmp_path / "t_assets").mkdir()
+        (tmp_path / "t_assets" / "track_1.glb").write_bytes(b"old")
+        return ["permo-capture", str(clip), "--out", "t.txt"], "already holds vehicle assets"
     if kind == "no_input":
         return ["permo-capture", "--out", "x.usd"], "no input given"
     if kind == "bad_pitch":
@@ -84,7 +88,8 @@ def bad_case(kind, tmp_path, clip):
 
 
 CASES = ["missing", "not_video", "empty_video", "calib_without_p2", "malformed_json", "unwritable_out",
-         "bad_suffix", "bad_second_out", "same_out_twice", "capture_file_exists", "no_input", "bad_pitch", "bad_texture_views", "bad_calibration_frames", "probe_missing"]
+         "bad_suffix", "bad_second_out", "same_out_twice", "capture_file_exists", "txt_first_assets_exist",
+         "no_input", "bad_pitch", "bad_texture_views", "bad_calibration_frames", "probe_missing"]
 
 
 @pytest.mark.parametrize("kind", CASES)
