@@ -7,6 +7,7 @@ results for visualisation.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field
 from typing import Literal
@@ -17,6 +18,7 @@ from perceive.dense_maps import instance_map_from_dense
 from perceive.fitting.config import PRESETS as FIT_PRESETS
 from perceive.fitting.fit import FitPrior, Fitter
 from perceive.fitting.ground import ground_plane, position_on_ground
+from perceive.fitting.sanity import SanityConfig, implausibility
 from perceive.log import get_logger
 from perceive.types import DenseCorrespondence, Frame, FramePerception, TexturedVehicle
 
@@ -52,6 +54,15 @@ class PerceiveConfig:
     """Dense results with fewer vehicle cells are dropped (too little evidence for a fit)."""
     texture: bool = True
     """Extract textures (needs perceive.texture)."""
+    sanity: bool = True
+    """Drop implausible fits (beyond ``max_range_m``, box above the horizon, dimensions outside the
+    type's range, not converged; perceive.fitting.sanity) with a debug message, so they are never written."""
+    max_range_m: float = 150.0
+    """Farthest plausible vehicle, metres (sanity filter)."""
+    size_prior: str | None = "kitti"
+    """Metric size statistics of the fit's size prior and the sanity ranges (perceive.fitting.size_priors):
+    'kitti' (real vehicles: KITTI training labels), 'model' (the CAD library of the synthetic data) or
+    None (no size prior in the fit; the sanity ranges then use 'kitti')."""
     device: str = "cpu"
     """Torch device of the dense head."""
     torch_threads: int = 1
@@ -92,7 +103,8 @@ class Perceiver:
 
             torch.set_num_threads(max(1, cfg.torch_threads))
         self.dense_head = DenseHead(cfg.weights, cfg.device, self.model.template.mesh)
-        self.fitter = Fitter(self.model, FIT_PRESETS[cfg.fit_preset])
+        # The metric size prior belongs to the data (real photos or the synthetic library), not to the preset.
+        self.fitter = Fitter(self.model, dataclasses.replace(FIT_PRESETS[cfg.fit_preset], size_source=cfg.size_prior))
         self.position_net = None
         if cfg.initial_position == "learned":
             from perceive.network.position_net import LearnedPosition
@@ -102,6 +114,7 @@ class Perceiver:
         elif cfg.initial_position != "geometric":
             raise ValueError(f"initial_position must be 'learned' or 'geometric', got {cfg.initial_position!r}")
         self._type_heights = np.asarray(self.model.basis.type_dims_mean)[:, 2]
+        self._sanity_cfg = SanityConfig(max_range_m=cfg.max_range_m, size_source=cfg.size_prior or "kitti")
         self.texturer = None
         if cfg.texture:
             from perceive.texture import texture_vehicles
@@ -113,6 +126,16 @@ class Perceiver:
         c = self.cfg
         return (None if c.camera_height_m is None
                 else ground_plane(c.camera_height_m, c.camera_pitch_rad, c.camera_roll_rad))
+
+    def _sane(self, fit, cam, plane) -> bool:
+        """Whether a fit passes the sanity filter (always, with ``sanity`` off); says why not at debug level."""
+        if not self.cfg.sanity:
+            return True
+        reason = implausibility(fit, cam, plane, self._sanity_cfg, self.model)
+        if reason is not None:
+            b = fit.detection.box_xyxy if fit.detection is not None else np.full(4, np.nan)
+            log.debug("dropped the vehicle of box (%.0f, %.0f, %.0f, %.0f): %s", *b, reason)
+        return reason is None
 
     def detect_dense(self, frame: Frame, frame_id: str | None = None
                      ) -> tuple[list[DenseCorrespondence], dict[str, float]]:
@@ -159,7 +182,7 @@ class Perceiver:
         times["dense"] = times.get("dense", 0.0) + (time.perf_counter() - t0) * 1e3
         t0 = time.perf_counter()
         fits = self.fitter.fit_frame(dense, cam, ground=plane, priors=priors)
-        kept = [(f, d) for f, d in zip(fits, dense) if f is not None]
+        kept = [(f, d) for f, d in zip(fits, dense) if f is not None and self._sane(f, cam, plane)]
         times["fit"] = (time.perf_counter() - t0) * 1e3
         t0 = time.perf_counter()
         textures = [None] * len(kept)

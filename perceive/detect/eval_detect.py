@@ -152,8 +152,12 @@ def list_pairs(images: str | os.PathLike, labels: str | os.PathLike) -> list[tup
 
 def evaluate_detector(detector: Detector, images: str | os.PathLike, labels: str | os.PathLike,
                       repeats: int = 1, det_labels: tuple[str, ...] = ("car", "bus", "truck"),
-                      max_images: int | None = None) -> dict:
-    """Run ``detector`` on every labelled image and report the metrics (see the module docstring)."""
+                      max_images: int | None = None, iou_threshold: float = IOU_THRESHOLD,
+                      refine_boxes=None) -> dict:
+    """Run ``detector`` on every labelled image and report the metrics (see the module docstring).
+
+    ``refine_boxes(image, detections) -> detections``, when given, replaces the boxes after detection
+    (e.g. by the instance masks' tight boxes); its time is not counted as the detector's."""
     pairs = list_pairs(images, labels)[:max_images]
     per_diff: dict[str, list[ImageMatch]] = {d: [] for d in DIFFICULTIES}
     times, per_image = [], []
@@ -172,9 +176,11 @@ def evaluate_detector(detector: Detector, images: str | os.PathLike, labels: str
             dets = detector.detect(img, frame_id=img_path.stem)
             ts.append(time.perf_counter() - t0)
         times.append(statistics.median(ts))
+        if refine_boxes is not None:
+            dets = refine_boxes(img, dets)
         m_all = None
         for d in DIFFICULTIES:
-            m = match_image(dets, gt, d, det_labels)
+            m = match_image(dets, gt, d, det_labels, iou_threshold)
             per_diff[d].append(m)
             if d == "all":
                 m_all = m
@@ -185,7 +191,7 @@ def evaluate_detector(detector: Detector, images: str | os.PathLike, labels: str
     return {
         "detector": getattr(detector, "name", type(detector).__name__),
         "images": len(pairs),
-        "iou_threshold": IOU_THRESHOLD,
+        "iou_threshold": iou_threshold,
         "det_labels": list(det_labels),
         "metrics": {d: summarize(ms) for d, ms in per_diff.items()},
         "time_per_image_s": float(np.mean(times)),

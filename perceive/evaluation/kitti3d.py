@@ -515,3 +515,89 @@ def match_3d(gt_frames: Sequence[Sequence[KittiObject]], det_frames: Sequence[Se
                 taken[c] = True
                 pairs.append((f, di[r], gi[c]))
     return pairs
+
+
+def difficulty_of(o: KittiObject) -> str | None:
+    """Easiest KITTI difficulty a ground-truth object qualifies for ('easy', 'moderate', 'hard'), or None."""
+    for di, name in enumerate(DIFFICULTIES):
+        if (o.occluded <= MAX_OCCLUSION[di] and o.truncated <= MAX_TRUNCATION[di]
+                and o.height_px >= MIN_HEIGHT[di]):
+            return name
+    return None
+
+
+def _wrap_deg(a: float) -> float:
+    return float(abs((np.degrees(a) + 180.0) % 360.0 - 180.0))
+
+
+def per_object_diagnostics(names: Sequence[str], gt_frames: Sequence[Sequence[KittiObject]],
+                           det_frames: Sequence[Sequence[KittiObject]], class_name: str = "Car",
+                           iou_2d: float = 0.5) -> list[dict]:
+    """One record per ground-truth object of ``class_name``: its difficulty and, when a detection of
+    that class overlaps its 2D box by at least ``iou_2d`` (each detection used once, largest overlap
+    first), the errors of that detection: centre (3D, m), depth (m and % of the true depth), yaw
+    (degrees, wrapped to [0, 180]), h / w / l (m and %), 2D / BEV / 3D IoU and the score.
+
+    Matching is on the 2D box so that a badly placed 3D box still shows *how* it is wrong (a 3D
+    matching would call it a miss)."""
+    out = []
+    cls = class_name.lower()
+    for name, g, d in zip(names, gt_frames, det_frames):
+        gi = [i for i, o in enumerate(g) if o.type.lower() == cls]
+        di = [j for j, o in enumerate(d) if o.type.lower() == cls]
+        if not gi:
+            continue
+        ga = objects_to_arrays([g[i] for i in gi])
+        da = objects_to_arrays([d[j] for j in di])
+        ov = image_box_overlap(da["bbox"], ga["bbox"]) if di else np.zeros((0, len(gi)))
+        ov3 = box3d_overlap(_boxes3d(da), _boxes3d(ga)) if di else ov
+        ovb = bev_overlap(_boxes3d(da), _boxes3d(ga)) if di else ov
+        match = [-1] * len(gi)
+        if di:
+            pairs = sorted(((ov[r, c], r, c) for r in range(len(di)) for c in range(len(gi)) if ov[r, c] >= iou_2d),
+                           reverse=True)
+            used_d, used_g = set(), set()
+            for _, r, c in pairs:
+                if r not in used_d and c not in used_g:
+                    used_d.add(r)
+                    used_g.add(c)
+                    match[c] = r
+        for c, i in enumerate(gi):
+            o = g[i]
+            rec = {"frame": name, "gt_index": i, "difficulty": difficulty_of(o), "truncated": o.truncated,
+                   "occluded": o.occluded, "box_height_px": o.height_px, "depth_m": o.location[2],
+                   "matched": match[c] >= 0}
+            if match[c] >= 0:
+                r = match[c]
+                p = d[di[r]]
+                h, w, l_ = o.dimensions
+                ph, pw, pl = p.dimensions
+                # Centres of the 3D boxes (the location is the bottom centre; y points down).
+                cg = np.array(o.location) - np.array([0.0, h / 2, 0.0])
+                cp = np.array(p.location) - np.array([0.0, ph / 2, 0.0])
+                rec.update({
+                    "det_index": di[r], "score": p.score, "iou_2d": float(ov[r, c]), "iou_bev": float(ovb[r, c]),
+                    "iou_3d": float(ov3[r, c]), "centre_error_m": float(np.linalg.norm(cp - cg)),
+                    "depth_error_m": float(p.location[2] - o.location[2]),
+                    "depth_error_pct": float(100.0 * abs(p.location[2] - o.location[2]) / max(o.location[2], 1e-6)),
+                    "yaw_error_deg": _wrap_deg(p.rotation_y - o.rotation_y),
+                    "height_error_m": float(ph - h), "width_error_m": float(pw - w), "length_error_m": float(pl - l_),
+                    "height_error_pct": float(100.0 * abs(ph - h) / h), "width_error_pct": float(100.0 * abs(pw - w) / w),
+                    "length_error_pct": float(100.0 * abs(pl - l_) / l_)})
+            out.append(rec)
+    return out
+
+
+def summarize_diagnostics(records: Sequence[dict], difficulties: Sequence[str] = DIFFICULTIES) -> dict:
+    """Recall at the diagnostics' 2D matching and median errors of the matched objects, per KITTI
+    difficulty (an object of an easier difficulty also counts in the harder ones) and for all."""
+    order = {d: i for i, d in enumerate(DIFFICULTIES)}
+    out = {}
+    for name in (*difficulties, "all"):
+        sel = [r for r in records if name == "all" or (r["difficulty"] is not None and order[r["difficulty"]] <= order[name])]
+        m = [r for r in sel if r["matched"]]
+        out[name] = {"n_gt": len(sel), "matched": len(m), "recall_2d": len(m) / len(sel) if sel else float("nan"),
+                     **{f"median_{k}": float(np.median([r[k] for r in m])) if m else float("nan") for k in ("yaw_error_deg", "depth_error_pct", "height_error_pct",
+                                                         "width_error_pct", "length_error_pct", "centre_error_m",
+                                                         "iou_3d")}}
+    return out

@@ -82,6 +82,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="recall sampling: devkit (official; needs >= 40 objects) or interp (exact, small sets)")
     k.add_argument("--dontcare-3d", action="store_true",
                    help="let DontCare regions absorb BEV/3D false positives too (the devkit does not)")
+    k.add_argument("--kitti", dest="kitti_shortcut", action="store_true",
+                   help="same as --format kitti")
+    k.add_argument("--per-object", action="store_true",
+                   help="list every ground-truth Car (matched at 2D IoU 0.5 or not; centre, depth, yaw, "
+                        "dimension errors) in the text output; --json always has them")
     add_verbosity_args(p)
     p.set_defaults(func=run)
 
@@ -141,13 +146,22 @@ def _apollo_report(args: argparse.Namespace) -> dict:
 
 def _kitti_report(args: argparse.Namespace) -> dict:
     from perceive.evaluation import kitti_io
-    from perceive.evaluation.kitti3d import kitti_eval, match_3d
+    from perceive.evaluation.kitti3d import (
+        kitti_eval,
+        match_3d,
+        per_object_diagnostics,
+        summarize_diagnostics,
+    )
     from perceive.evaluation.shape_metrics import dimension_errors
 
-    _names, gts, dets = kitti_io.read_pred_gt(args.pred, args.gt)
+    names, gts, dets = kitti_io.read_pred_gt(args.pred, args.gt)
     classes = tuple(c.strip() for c in args.classes.split(",") if c.strip())
     res = kitti_eval(gts, dets, classes=classes, sampling=args.kitti_sampling, dontcare_3d=args.dontcare_3d)
     report = {"format": "kitti", **res.to_dict()}
+    # Per ground-truth car: what breaks (missed, placed too far, turned, squashed).
+    records = per_object_diagnostics(names, gts, dets, "Car", 0.5)
+    report["per_object_car"] = records
+    report["diagnostics_car"] = summarize_diagnostics(records)
     n_small = [e for e in res.entries if 0 < e.num_gt < 40]
     if args.kitti_sampling == "devkit" and n_small:
         log.warning("fewer than 40 valid objects for some class/difficulty: the devkit's recall sampling "
@@ -185,6 +199,25 @@ def _print_text(report: dict) -> None:
             print(f"{e['class_name']:<10}{e['iou']:>5.2f} {e['difficulty']:<10}{e['num_gt']:>6}  "
                   f"{pair(e['ap3d_r40'], e['ap3d_r11']):>14}  {pair(e['bev_r40'], e['bev_r11']):>14}  "
                   f"{pair(e['aos_r40'], e['aos_r11']):>14}  {pair(e['ap2d_r40'], e['ap2d_r11']):>14}")
+    if "diagnostics_car" in report:
+        print("Car diagnostics (2D IoU >= 0.5 matching; medians of the matched; easier difficulties count in harder):")
+        for d, m in report["diagnostics_car"].items():
+            f = (lambda v, nd=1: "n/a" if v is None else f"{v:.{nd}f}")
+            print(f"  {d:<9} {m['matched']}/{m['n_gt']} matched  yaw {f(m['median_yaw_error_deg'])} deg  depth "
+                  f"{f(m['median_depth_error_pct'])}%  height {f(m['median_height_error_pct'])}%  length "
+                  f"{f(m['median_length_error_pct'])}%  centre {f(m['median_centre_error_m'], 2)} m  "
+                  f"3D IoU {f(m['median_iou_3d'], 2)}")
+    if report.get("per_object"):
+        for r in report.get("per_object_car", []):
+            head = (f"  {r['frame']} gt {r['gt_index']:<2} {r['difficulty'] or '-':<9} z {r['depth_m']:6.1f} m "
+                    f"h {r['box_height_px']:5.1f} px")
+            if not r["matched"]:
+                print(head + "  MISSED")
+                continue
+            print(head + f"  IoU 2D/BEV/3D {r['iou_2d']:.2f}/{r['iou_bev']:.2f}/{r['iou_3d']:.2f}  centre "
+                         f"{r['centre_error_m']:.2f} m  depth {r['depth_error_m']:+.2f} m  yaw {r['yaw_error_deg']:.1f} deg  "
+                         f"h/w/l {r['height_error_m']:+.2f}/{r['width_error_m']:+.2f}/{r['length_error_m']:+.2f} m  "
+                         f"score {r['score']:.3f}")
     for key in ("shape_whl_c0_matches", "shape_whl_car_iou3d_0.5"):
         if key in report:
             s = report[key]
@@ -198,7 +231,7 @@ def run(args: argparse.Namespace) -> int:
 
     if args.out:
         check_output_file(args.out)
-    fmt = args.format if args.format != "auto" else _detect_format(Path(args.gt))
+    fmt = "kitti" if args.kitti_shortcut else (args.format if args.format != "auto" else _detect_format(Path(args.gt)))
     report = _apollo_report(args) if fmt == "apollo" else _kitti_report(args)
     report = _clean(report)
     text = json.dumps(report, indent=2)
@@ -207,5 +240,5 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print(text)
     else:
-        _print_text(report)
+        _print_text({**report, "per_object": args.per_object})
     return 0

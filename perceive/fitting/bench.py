@@ -56,6 +56,8 @@ def add_bench_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--preset", default="lm", help="fitting preset (default lm)")
     p.add_argument("--seed", type=int, default=3)
     p.add_argument("--threads", type=int, default=1, help="torch threads (the silhouette step)")
+    p.add_argument("--size-prior", default="model", choices=("model", "kitti", "none"),
+                   help="metric size prior of the fit (default model: the synthetic frame's own library)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=run)
 
@@ -71,16 +73,20 @@ def run(args: argparse.Namespace) -> int:
     sample = synthetic_frame(args.vehicles, args.seed)
     pairs = gt_dense(sample)
     dense = [d for _, d in pairs]
-    fitter = Fitter(load_default_model(), PRESETS[args.preset])
+    import dataclasses
+
+    cfg = dataclasses.replace(PRESETS[args.preset], size_source=None if args.size_prior == "none" else args.size_prior)
+    fitter = Fitter(load_default_model(), cfg)
     cam = sample.rig.intrinsics
     # The synthetic camera's true height and pitch (a user gives --camera-height and --camera-pitch).
     ground = ground_plane_from_pose(sample.T_world_from_cam)
     fitter.fit_frame(dense, cam, ground=ground)  # warm-up (lazy imports, caches)
-    times = []
+    times, cpu = [], []
     for _ in range(args.repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         fits = fitter.fit_frame(dense, cam, ground=ground)
         times.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
     rot, rel = [], []
     for (v, _), f in zip(pairs, fits):
         if f is None:
@@ -92,6 +98,9 @@ def run(args: argparse.Namespace) -> int:
     out = {"vehicles_placed": len(sample.vehicles), "vehicles_fitted": len(dense), "preset": args.preset,
            "repeats": args.repeats, "median_s_per_frame": float(np.median(times)),
            "median_ms_per_vehicle": float(np.median(times)) / max(len(dense), 1) * 1e3,
+           # CPU time of this process: what the wall time would be on an idle core (the fit is
+           # single-threaded) when other jobs share the machine.
+           "median_cpu_s_per_frame": float(np.median(cpu)),
            "rotation_error_deg_median": float(np.median(rot)) if rot else None,
            "translation_error_rel_median": float(np.median(rel)) if rel else None}
     if args.json:

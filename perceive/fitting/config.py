@@ -49,12 +49,47 @@ class FitConfig:
     gamma: float = 0.02
     """Soft z-buffer temperature (normalised depth)."""
     ground_weight: float = 1.0
-    """Weight of the ground-plane prior when a ground plane is given."""
+    """Weight of the ground-plane prior (ground contact and up axis) when a ground plane is given; 0 = off."""
+    ground_sigma_m: float = 0.1
+    """Std of the ground contact at the camera, metres (the bottom centre's distance from the plane)."""
+    ground_pitch_sigma_rad: float = 0.015
+    """Uncertainty of the given plane's tilt (about 0.9 degrees: a camera height and pitch given by a
+    user, or the road's own slope): the contact std grows by this times the vehicle's distance, so the
+    ground decides a near vehicle's depth and the size prior and correspondences a far one's."""
     use_prior_pose: bool = True
     """With an external pose prior (a track's prediction), also start PnP refinement from its whole
     pose (rotation included) and keep it when it explains the correspondences about as well."""
     prior_margin: float = 0.25
     """How much worse (relative median error, and inlier count) the prior's pose may be and still win."""
+    size_source: str | None = None
+    """Metric size prior on the fitted length, width, height (perceive.fitting.size_priors): 'kitti'
+    (real vehicles), 'model' (the CAD library the synthetic data is rendered from) or None (off).
+    The perception pipeline sets it from PerceiveConfig.size_prior."""
+    lambda_size: float = 0.3
+    """Weight of the size prior: cost per squared standard deviation, summed over l, w, h."""
+    tight_boxes: bool = True
+    """Report (and fit to) the instance mask's box where the mask is confident (perceive.fitting.boxes)."""
+    lambda_box: float = 0.05
+    """Weight of the 2D-box term: the projected model's extreme points on the box edges (residuals in
+    2% of the box diagonal, Huber), each edge weighted by its reliability; 0 = off."""
+    box_huber_delta: float = 2.0
+    """Huber threshold of the box residuals (2%-of-diagonal units)."""
+    yaw_hypotheses: bool = True
+    """Also refine the PnP pose turned by 180 and +-90 degrees about the vehicle's up axis and keep
+    the one of lowest energy plus part-layout inconsistency (noisy part maps flip or turn PnP)."""
+    lambda_layout: float = 2.0
+    """Weight of the part-layout inconsistency in choosing a hypothesis: the share of correspondences
+    whose surface point faces away from the camera under that pose (a front panel seen from behind)."""
+    hypothesis_points: int = 80
+    """Correspondences (a fixed subsample) each hypothesis is refined and scored on."""
+    hypothesis_iterations: int = 5
+    hypothesis_skip_inliers: float = 0.9
+    """The turned poses are not tried when PnP's inlier share is at least this and at most 5% of its
+    correspondences face away from the camera (an unambiguous pose)."""
+    """Levenberg-Marquardt iterations per hypothesis (the chosen one is then refined fully)."""
+    score_mode: str = "fit"
+    """Vehicle confidence (the KITTI score): 'fit' (detector score with the fit's quality: residuals,
+    box agreement, size prior), 'legacy' (the former mix of score, inliers and Ec) or 'detector'."""
 
 
 PRESETS: dict[str, FitConfig] = {
@@ -63,5 +98,6 @@ PRESETS: dict[str, FitConfig] = {
     "A+B+C": FitConfig(use_type_prior=True, use_position=True, optimize=False),
     "lm": FitConfig(use_silhouette=False),
     "joint": FitConfig(),
-    "fast": FitConfig(alternations=1, lbfgs_iters=6, max_correspondences=300),
+    "fast": FitConfig(alternations=1, lbfgs_iters=6, max_correspondences=300, hypothesis_points=60,
+                      hypothesis_iterations=3),
 }

@@ -35,9 +35,41 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="initial position for (C): the learned regressor or the geometric estimate")
     p.add_argument("--position-weights", metavar="PT", help="learned position regressor (default: shipped)")
     p.add_argument("--views", type=int, default=10, help="silhouette azimuths for shape similarity")
+    p.add_argument("--size-prior", default="model", choices=("model", "kitti", "none"),
+                   help="metric size prior of the fit (default model: the statistics of the CAD library the "
+                        "synthetic data is rendered from)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", type=_fit_option,
+                   help="override a FitConfig field for every preset (e.g. yaw_hypotheses=false, lambda_box=0); "
+                        "repeatable")
     p.add_argument("--json", action="store_true")
     p.add_argument("--out", metavar="JSON", help="also write the results here")
     p.set_defaults(func=run)
+
+
+def _fit_option(text: str) -> tuple[str, object]:
+    """KEY=VALUE of a FitConfig field, the value parsed by the field's type."""
+    import dataclasses
+
+    from perceive.fitting.config import FitConfig
+
+    key, sep, value = text.partition("=")
+    fields = {f.name: f for f in dataclasses.fields(FitConfig)}
+    if not sep or key not in fields:
+        raise argparse.ArgumentTypeError(f"expected KEY=VALUE with KEY a FitConfig field ({', '.join(sorted(fields))}), "
+                                         f"got {text!r}")
+    default = getattr(FitConfig(), key)
+    try:
+        if isinstance(default, bool):
+            if value.lower() not in ("true", "false", "1", "0"):
+                raise ValueError(value)
+            return key, value.lower() in ("true", "1")
+        if isinstance(default, int):
+            return key, int(value)
+        if isinstance(default, float):
+            return key, float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{key}: cannot parse {value!r} as {type(default).__name__}") from None
+    return key, (None if value.lower() == "none" else value)
 
 
 def euler_apollo(R: np.ndarray) -> tuple[float, float, float]:
@@ -69,6 +101,9 @@ def run(args: argparse.Namespace) -> int:
     unknown = [p for p in presets if p not in PRESETS]
     if unknown:
         raise InputError(f"unknown fitting preset(s) {unknown}; choose from {sorted(PRESETS)}")
+    overrides = dict(args.set)
+    overrides.setdefault("size_source", None if args.size_prior == "none" else args.size_prior)
+    configs = {p: dataclasses.replace(PRESETS[p], **overrides) for p in presets}
     model = load_default_model()
     fitter = Fitter(model)
     head = None
@@ -89,7 +124,7 @@ def run(args: argparse.Namespace) -> int:
     preds = {p: {} for p in presets}
     gts = {}
     dims = {p: ([], []) for p in presets}
-    errs = {p: ([], []) for p in presets}
+    errs = {p: ([], [], []) for p in presets}
     times = {p: [] for p in presets}
     for stem in progress(sample_ids(root)[: args.max_images], desc="eval fit", unit="img"):
         meta = json.loads((root / "labels" / f"{stem}.json").read_text())
@@ -122,8 +157,8 @@ def run(args: argparse.Namespace) -> int:
             gt_dims.append(model.dimensions(verts) if verts is not None else v["dimensions_lwh"])
         for p in presets:
             t0 = time.perf_counter()
-            fits = fitter.fit_frame(dense, cam, ground=ground) if PRESETS[p] is fitter.cfg else [
-                fitter.fit(d, cam, ground=ground, cfg=PRESETS[p]) for d in dense]
+            fitter.cfg = configs[p]
+            fits = fitter.fit_frame(dense, cam, ground=ground)
             times[p].append((time.perf_counter() - t0) / max(len(dense), 1))
             preds[p][stem] = []
             for v, g, f in zip(vehicles, gt_dims, fits):
@@ -138,10 +173,16 @@ def run(args: argparse.Namespace) -> int:
                 R = f.T_cam_from_vehicle[:3, :3].T @ T[:3, :3]
                 errs[p][0].append(np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1))))
                 errs[p][1].append(np.linalg.norm(f.T_cam_from_vehicle[:3, 3] - T[:3, 3]))
+                # Heading: angle between the fitted and true forward axes (vehicle x) in the ground plane
+                # of the true pose, 0..180 degrees.
+                up = T[:3, 2]
+                fa, fb = f.T_cam_from_vehicle[:3, 0] - (f.T_cam_from_vehicle[:3, 0] @ up) * up, T[:3, 0]
+                errs[p][2].append(np.degrees(np.arccos(np.clip(fa @ fb / max(np.linalg.norm(fa), 1e-12), -1, 1))))
     if not gts:
         raise InputError(f"{root}: no vehicle with at least {args.min_visible_px} visible pixels")
     shape_cfg = ShapeConfig(n_views=args.views)
     results = {"data": str(root), "dense": args.dense, "ground_prior": not args.no_ground,
+               "fit_overrides": {k: v for k, v in overrides.items()},
                "images": len(gts), "vehicles": sum(len(v) for v in gts.values()), "presets": {}}
     for p in presets:
         ab = a3dp_eval(preds[p], gts, mode="abs", shape=shape_cfg)
@@ -154,6 +195,11 @@ def run(args: argparse.Namespace) -> int:
             "rotation_error_deg_median": float(np.median(errs[p][0])) if errs[p][0] else None,
             "translation_error_m_median": float(np.median(errs[p][1])) if errs[p][1] else None,
             "ms_per_vehicle_median": float(np.median(times[p]) * 1e3) if times[p] else None,
+            "heading_error_deg_median": float(np.median(errs[p][2])) if errs[p][2] else None,
+            # The heading quadrant is right when the error is under 45 degrees: a flip (180) or a
+            # turn (90) of the kind the yaw hypotheses choose between is wrong.
+            "heading_right_pct": float(100.0 * np.mean(np.asarray(errs[p][2]) < 45.0)) if errs[p][2] else None,
+            "heading_flipped_pct": float(100.0 * np.mean(np.asarray(errs[p][2]) > 135.0)) if errs[p][2] else None,
         }
     text = json.dumps(results, indent=2)
     if args.out:
@@ -166,6 +212,8 @@ def run(args: argparse.Namespace) -> int:
         print(f"{results['images']} images, {results['vehicles']} vehicles, dense={args.dense}")
         for p, r in results["presets"].items():
             print(f"{p:7s} A3DP-Abs {r['a3dp_abs']['mean']:.1f} (c-l {r['a3dp_abs']['c_l']:.1f}, c-s "
-                  f"{r['a3dp_abs']['c_s']:.1f})  A3DP-Rel {r['a3dp_rel']['mean']:.1f}  W/H/L % {r['whl_error_pct']}  "
-                  f"rot {r['rotation_error_deg_median']:.2f} deg  t {r['translation_error_m_median']:.2f} m")
+                  f"{r['a3dp_abs']['c_s']:.1f})  A3DP-Rel {r['a3dp_rel']['mean']:.1f}  W/H/L % "
+                  f"{[round(v, 1) for v in r['whl_error_pct']]}  rot {r['rotation_error_deg_median']:.2f} deg  "
+                  f"t {r['translation_error_m_median']:.2f} m  heading right {r['heading_right_pct']:.1f}% "
+                  f"(flipped {r['heading_flipped_pct']:.1f}%)")
     return 0

@@ -27,6 +27,30 @@ def _skew(v: np.ndarray) -> np.ndarray:
                      np.stack([-v[:, 1], v[:, 0], z], 1)], 1)
 
 
+def _soft_ext(vals: np.ndarray, tau: float, sign: float) -> tuple[float, np.ndarray, np.ndarray]:
+    """Smooth maximum (sign 1) or minimum (sign -1) of the finite ``vals`` at temperature ``tau``:
+    (value, indices of the entries that carry weight, their softmax weights)."""
+    x = vals if sign > 0 else -vals
+    mx = float(x.max())
+    # Entries more than 12 temperatures below the maximum weigh less than 1e-5: left out.
+    idx = np.flatnonzero(x >= mx - 12.0 * tau)
+    w = np.exp((x[idx] - mx) / tau)
+    ssum = float(w.sum())
+    return sign * (mx + tau * np.log(ssum)), idx, w / ssum
+
+
+_GRAM: dict[int, np.ndarray] = {}
+
+
+def _lap_gram(space: ShapeSpace) -> np.ndarray:
+    """(r, r) Gram matrix of the Laplacian-applied basis, computed once per shape space."""
+    key = id(space.lap_basis)
+    if key not in _GRAM:
+        lap = space.lap_basis.numpy().reshape(space.lap_basis.shape[0], -1)  # (r, 3V)
+        _GRAM[key] = lap @ lap.T
+    return _GRAM[key]
+
+
 class _Problem:
     def __init__(self, p: FitProblem, space: ShapeSpace, cfg: FitConfig, optimise_shape: bool):
         self.p, self.cfg = p, cfg
@@ -34,14 +58,30 @@ class _Problem:
         self.r = p.Ad.shape[2] if optimise_shape else 0
         self.scale = 0.02 * p.box_diag
         self.wc = cfg.lambda_c / self.n
-        lap = space.lap_basis.numpy().reshape(space.lap_basis.shape[0], -1)  # (r, 3V)
+        self.AdT = np.ascontiguousarray(np.transpose(p.Ad, (0, 2, 1)))  # (N, r, 3)
         self.H_shape = np.zeros((self.r, self.r))
         if self.r:
             # lr * ||L D s||^2 / ||L M0||^2 + lt * mean(((s - mu) / sd)^2), as 0.5 s^T H s - b^T s + c.
-            self.H_shape = 2.0 * cfg.lambda_r * (lap @ lap.T) / space.lap_norm
+            self.H_shape = 2.0 * cfg.lambda_r * _lap_gram(space) / space.lap_norm
             self.sd = np.maximum(p.type_std, 1e-3)
             self.H_shape += 2.0 * cfg.lambda_type / self.r * np.diag(1.0 / self.sd ** 2)
             self.b_shape = 2.0 * cfg.lambda_type / self.r * p.type_mean / self.sd ** 2
+        mean, basis = space.mean.numpy(), space.basis.numpy()
+        self.size_on = p.size_mean is not None and cfg.lambda_size > 0
+        self._size_key = None
+        if self.size_on:
+            # The extremes along the axes are hull vertices, so the hull alone gives the dimensions.
+            self.mb = mean[space.hull_index]
+            self.bb = np.ascontiguousarray(np.transpose(basis[:, space.hull_index], (1, 2, 0)))  # (Vh, 3, R)
+            self.size_mean = np.asarray(p.size_mean, np.float64)
+            self.size_std = np.asarray(p.size_std, np.float64)
+        self.box_on = (p.box_xyxy is not None and cfg.lambda_box > 0 and p.box_weights is not None
+                       and np.any(np.asarray(p.box_weights) > 0))
+        if self.box_on:
+            self.mh = mean[space.hull_index]
+            self.bh = np.transpose(basis[:, space.hull_index], (1, 2, 0))  # (Vh, 3, R)
+            self.box = np.asarray(p.box_xyxy, np.float64)
+            self.box_w = np.asarray(p.box_weights, np.float64)
 
     def shape_cost(self, s: np.ndarray) -> float:
         if not self.r:
@@ -68,42 +108,117 @@ class _Problem:
         if ground is not None:
             nrm, dd = ground
             gw = self.cfg.ground_weight
-            eh = (nrm @ t + dd) / 0.1
+            eh = (nrm @ t + dd) / p.ground_sigma_m
             eu = (R[:, 2] - nrm) / np.sqrt(0.004)
             cost += gw * (eh * eh + eu @ eu)
         if p.prior_T is not None:
             ep = (t - p.prior_T[:3, 3]) / p.prior_sigma_t
             cost += ep @ ep
+        ls = self.cfg.lambda_size
+        if self.size_on:
+            # Smooth extremes (log-sum-exp over the hull vertices, 1 cm temperature): a hard max
+            # switches vertex between steps and makes LM cycle. They depend on the shape only.
+            key = s.tobytes()
+            if self._size_key != key:
+                Vb = self.mb + self.bb[:, :, :len(s)] @ s
+                self._size_terms = [(_soft_ext(Vb[:, k], 0.01, 1.0), _soft_ext(Vb[:, k], 0.01, -1.0)) for k in range(3)]
+                self._size_key = key
+            size_terms = self._size_terms
+            dims = np.array([hi[0] - lo[0] for hi, lo in size_terms])
+            es = (dims - self.size_mean) / self.size_std
+            cost += ls * float(es @ es)
+            self.last_size = float(es @ es)
+        lb = self.cfg.lambda_box
+        if self.box_on:
+            Xh = self.mh + self.bh[:, :, :len(s)] @ s
+            RXh = Xh @ R.T
+            Xch = RXh + t
+            front = Xch[:, 2] > 1e-2
+            zh = np.maximum(Xch[:, 2], 1e-3)
+            uvh = np.stack([K[0, 0] * Xch[:, 0] / zh + K[0, 2], K[1, 1] * Xch[:, 1] / zh + K[1, 2]], 1)
+            tau = 0.05 * self.scale  # 0.1% of the box diagonal: smooth for LM, biased by a pixel at most
+            fidx = np.flatnonzero(front) if not front.all() else None
+            box_terms = []
+            for k in range(4):
+                vals = uvh[:, k % 2] if fidx is None else uvh[fidx, k % 2]
+                if len(vals) == 0:
+                    box_terms.append((self.box[k], np.zeros(1, np.int64), np.zeros(1)))
+                    continue
+                v, idx, w = _soft_ext(vals, tau, 1.0 if k >= 2 else -1.0)
+                box_terms.append((v, idx if fidx is None else fidx[idx], w))
+            eb = np.array([box_terms[k][0] - self.box[k] for k in range(4)]) / self.scale
+            db = self.cfg.box_huber_delta
+            ab = np.abs(eb)
+            hb = np.where(ab <= db, 0.5 * ab * ab, db * (ab - 0.5 * db))
+            cost += lb * float(self.box_w @ hb)
+            self.last_box = float(self.box_w @ hb / max(self.box_w.sum(), 1e-9))
         if not jac:
             return cost, None, None
         m = 6 + self.r
-        # d(uv)/d(Xc): (N, 2, 3)
-        J_uv = np.zeros((self.n, 2, 3))
-        J_uv[:, 0, 0] = K[0, 0] / z
-        J_uv[:, 0, 2] = -K[0, 0] * Xc[:, 0] / z ** 2
-        J_uv[:, 1, 1] = K[1, 1] / z
-        J_uv[:, 1, 2] = -K[1, 1] * Xc[:, 1] / z ** 2
-        J_x = np.zeros((self.n, 3, m))
-        J_x[:, :, 0:3] = -_skew(RX)  # left increment: d(exp(w) R X) = w x RX
-        J_x[:, :, 3:6] = np.eye(3)
+        # d(uv)/d(Xc) rows (a0, 0, a2) and (0, b1, b2), chained by hand with d(Xc)/d(w, t, s):
+        # left increment d(exp(w) R X) = w x RX = -[RX]x w, d/dt = I, d/ds = R Ad.
+        iz = 1.0 / z
+        a0, a2 = K[0, 0] * iz, -K[0, 0] * Xc[:, 0] * iz * iz
+        b1, b2 = K[1, 1] * iz, -K[1, 1] * Xc[:, 1] * iz * iz
+        v0, v1, v2 = RX[:, 0], RX[:, 1], RX[:, 2]
+        J = np.zeros((self.n, 2, m))
+        J[:, 0, 0], J[:, 0, 1], J[:, 0, 2] = a2 * v1, a0 * v2 - a2 * v0, -a0 * v1
+        J[:, 1, 0], J[:, 1, 1], J[:, 1, 2] = b2 * v1 - b1 * v2, -b2 * v0, b1 * v0
+        J[:, 0, 3], J[:, 0, 5] = a0, a2
+        J[:, 1, 4], J[:, 1, 5] = b1, b2
         if self.r:
-            J_x[:, :, 6:] = np.einsum("ij,njr->nir", R, p.Ad[:, :, :self.r])
-        J = np.einsum("nab,nbm->nam", J_uv, J_x) / self.scale  # (N, 2, m)
+            RAd = self.AdT[:, :self.r] @ R.T  # (N, r, 3)
+            J[:, 0, 6:] = a0[:, None] * RAd[:, :, 0] + a2[:, None] * RAd[:, :, 2]
+            J[:, 1, 6:] = b1[:, None] * RAd[:, :, 1] + b2[:, None] * RAd[:, :, 2]
+        J /= self.scale
         wts = np.where(rn <= d, 1.0, d / np.maximum(rn, 1e-12))  # IRLS weights of the Huber loss
         # IRLS: huber(|e|) ~ 0.5 w |e|^2 around the current e, so the gradient is wc sum w J^T e.
-        Jw = J * (wts * self.wc)[:, None, None]
-        H = np.einsum("nam,nak->mk", Jw, J)
-        g = np.einsum("nam,na->m", Jw, e)
+        Jf = J.reshape(-1, m)
+        Jw = Jf * np.repeat(wts * self.wc, 2)[:, None]
+        H = Jw.T @ Jf
+        g = Jw.T @ e.ravel()
         if self.r:
             H[6:, 6:] += self.H_shape
             g[6:] += self.H_shape @ s - self.b_shape
         if ground is not None:
             Jh = np.zeros(m)
-            Jh[3:6] = nrm / 0.1
+            Jh[3:6] = nrm / p.ground_sigma_m
             Ju = np.zeros((3, m))
             Ju[:, 0:3] = -_skew(R[:, 2][None])[0] / np.sqrt(0.004)
             H += 2.0 * gw * (np.outer(Jh, Jh) + Ju.T @ Ju)
             g += 2.0 * gw * (Jh * eh + Ju.T @ eu)
+        if self.size_on and self.r:
+            Jd = np.zeros((3, self.r))
+            for k, (hi, lo) in enumerate(size_terms):
+                Jd[k] = hi[2] @ self.bb[hi[1], k, :self.r] - lo[2] @ self.bb[lo[1], k, :self.r]
+            Jd /= self.size_std[:, None]
+            H[6:, 6:] += 2.0 * ls * Jd.T @ Jd
+            g[6:] += 2.0 * ls * Jd.T @ es
+        if self.box_on:
+            wb = self.box_w * np.where(ab <= db, 1.0, db / np.maximum(ab, 1e-12))  # IRLS weights
+            for k in range(4):
+                if wb[k] <= 0:
+                    continue
+                _, idx, sw = box_terms[k]
+                a_ = k % 2
+                q, Xi, zi = RXh[idx], Xch[idx], zh[idx]  # (P, 3) the vertices that carry the extreme
+                ca = K[a_, a_] / zi
+                cz = -K[a_, a_] * Xi[:, a_] / zi ** 2
+                # d(image coordinate a)/d(Xc) = ca e_a + cz e_z; through -[q]x for w, I for t, R B for s.
+                Jp_ = np.zeros((len(idx), m))
+                if a_ == 0:
+                    Jp_[:, 0], Jp_[:, 1], Jp_[:, 2] = cz * q[:, 1], ca * q[:, 2] - cz * q[:, 0], -ca * q[:, 1]
+                    Jp_[:, 3], Jp_[:, 5] = ca, cz
+                else:
+                    Jp_[:, 0], Jp_[:, 1], Jp_[:, 2] = cz * q[:, 1] - ca * q[:, 2], -cz * q[:, 0], ca * q[:, 0]
+                    Jp_[:, 4], Jp_[:, 5] = ca, cz
+                if self.r:
+                    RB = np.einsum("ij,pjr->pir", R, self.bh[idx, :, :self.r])  # (P, 3, r)
+                    Jp_[:, 6:] = ca[:, None] * RB[:, a_] + cz[:, None] * RB[:, 2]
+                Jr = (sw @ Jp_) / self.scale
+                # The Huber cost is 0.5 e^2 near zero, so H = w J J^T and g = w J e.
+                H += lb * wb[k] * np.outer(Jr, Jr)
+                g += lb * wb[k] * Jr * eb[k]
         if p.prior_T is not None:
             Jp = np.zeros((3, m))
             Jp[:, 3:6] = np.eye(3) / p.prior_sigma_t
@@ -112,16 +227,29 @@ class _Problem:
         return cost, H, g
 
 
+def energy(problem: FitProblem, space: ShapeSpace, cfg: FitConfig, R: np.ndarray, t: np.ndarray,
+           s: np.ndarray) -> float:
+    """The least-squares cost of ``problem`` at a given pose and shape (as :func:`solve` minimises it)."""
+    return float(_Problem(problem, space, cfg, False).evaluate(np.asarray(R, float), np.asarray(t, float),
+                                                               np.asarray(s, float), jac=False)[0])
+
+
 def solve(problem: FitProblem, space: ShapeSpace, cfg: FitConfig, R0: np.ndarray, t0: np.ndarray,
           s0: np.ndarray, optimise_shape: bool = True,
-          iterations: int = 30) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, float]]:
+          iterations: int = 30, tolerance: float = 1e-10
+          ) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, float]]:
     """Jointly refine (R, t, s) on Ec + Er + type prior (+ ground / external priors).
 
-    Returns the refined pose and shape and the final {'Ec', 'E_lm'} (Ec unweighted, E_lm the cost)."""
+    Returns the refined pose and shape and the final {'Ec', 'E_lm', 'converged'} (Ec unweighted,
+    E_lm the cost, converged 1.0 or 0.0). ``tolerance``: stop once an accepted step lowers the cost
+    by less than this fraction (loose for quick hypothesis refinement)."""
     pr = _Problem(problem, space, cfg, optimise_shape and len(s0) > 0)
     R, t, s = np.asarray(R0, float), np.asarray(t0, float).copy(), np.asarray(s0, float).copy()
     lam = 1e-3
     cost, H, g = pr.evaluate(R, t, s, jac=True)
+    # Converged: the cost stopped falling (relative change below 1e-4 on the last accepted step, or
+    # no step lowers it any more). Running out of iterations while still descending is not.
+    converged = False
     for _ in range(iterations):
         A = H + lam * np.diag(np.maximum(np.diag(H), 1e-9))
         try:
@@ -133,15 +261,23 @@ def solve(problem: FitProblem, space: ShapeSpace, cfg: FitConfig, R0: np.ndarray
         s_new = s + step[6:] if pr.r else s
         new_cost, _, _ = pr.evaluate(R_new, t_new, s_new, jac=False)
         if new_cost < cost:
-            done = cost - new_cost < 1e-10 * max(cost, 1e-12)
+            rel = (cost - new_cost) / max(cost, 1e-12)
             R, t, s, cost = R_new, t_new, s_new, new_cost
             lam = max(lam / 3.0, 1e-9)
-            if done:
+            converged = rel < 1e-4
+            if rel < tolerance:
                 break
             cost, H, g = pr.evaluate(R, t, s, jac=True)
         else:
             lam *= 4.0
             if lam > 1e8:
+                converged = True
                 break
     pr.evaluate(R, t, s, jac=False)
-    return R, t, s, {"Ec": pr.last_ec, "E_lm": float(cost)}
+    converged = converged and bool(np.isfinite(cost)) and bool(np.all(np.isfinite(t)))
+    out = {"Ec": pr.last_ec, "E_lm": float(cost), "converged": float(converged)}
+    if pr.size_on:
+        out["Esize"] = pr.last_size
+    if pr.box_on:
+        out["Ebox"] = pr.last_box
+    return R, t, s, out

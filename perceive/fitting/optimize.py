@@ -45,6 +45,11 @@ class ShapeSpace:
     """(r, V, 3) float64 L applied to each scaled direction."""
     lap_norm: float
     """sum ||L M0||^2 (normalises Er)."""
+    box_index: np.ndarray
+    """(Vb,) int64 vertices of the 3D box (door mirrors excluded): the model's length, width, height."""
+    hull_index: np.ndarray
+    """(Vh,) int64 box vertices on the convex hull of the mean shape or of any shape +-2 sigma along one
+    component: the only vertices that can be extreme in a projection (the 2D-box term)."""
 
     @staticmethod
     def from_model(model) -> ShapeSpace:
@@ -61,10 +66,12 @@ class ShapeSpace:
         L = sp.eye(V) - sp.diags(1.0 / np.maximum(deg, 1)) @ A
         lap_basis = np.stack([L @ d for d in dirs]) if len(dirs) else np.zeros((0, V, 3))
         lap_norm = float(((L @ mean) ** 2).sum())
+        box_index = np.flatnonzero(np.asarray(model.template.box_vertex_mask, bool)).astype(np.int64)
         return ShapeSpace(mean=torch.from_numpy(mean), basis=torch.from_numpy(dirs),
                           faces=torch.from_numpy(faces),
                           face_class=torch.from_numpy(np.asarray(model.template.mesh.face_part, np.int64) + 1),
-                          lap_basis=torch.from_numpy(lap_basis), lap_norm=max(lap_norm, 1e-12))
+                          lap_basis=torch.from_numpy(lap_basis), lap_norm=max(lap_norm, 1e-12),
+                          box_index=box_index, hull_index=_hull_vertices(mean, dirs, box_index))
 
     def vertices(self, s: torch.Tensor) -> torch.Tensor:
         return self.mean + torch.einsum("r,rvd->vd", s, self.basis)
@@ -100,6 +107,35 @@ class FitProblem:
     """(4, 4) external pose prior camera <- vehicle (tracking), or None."""
     prior_sigma_t: float = 1.0
     """Std of the external position prior, metres."""
+    ground_sigma_m: float = 0.1
+    """Std of the vehicle's bottom centre from the ground plane, metres: the plane's own error grows
+    with distance (a degree of pitch is 0.5 m at 30 m), so the fit sets it per vehicle."""
+    size_mean: np.ndarray | None = None
+    """(3,) metric size prior: mean length, width, height (metres), or None for no size prior."""
+    size_std: np.ndarray | None = None
+    """(3,) its standard deviations, metres."""
+    box_xyxy: np.ndarray | None = None
+    """(4,) the vehicle's tight 2D box (x1, y1, x2, y2) for the box-consistency term, or None."""
+    box_weights: np.ndarray | None = None
+    """(4,) reliability of its left, top, right, bottom edge (0: truncated or untrusted)."""
+
+
+def _hull_vertices(mean: np.ndarray, dirs: np.ndarray, box_index: np.ndarray) -> np.ndarray:
+    from scipy.spatial import ConvexHull
+
+    # The leading components change the outline most; the others move the hull by millimetres.
+    keep = set()
+    shapes = [mean] + [mean + sign * 2.0 * d for d in dirs[:3] for sign in (-1.0, 1.0)]
+    for v in shapes:
+        keep.update(box_index[ConvexHull(v[box_index]).vertices].tolist())
+    return np.array(sorted(keep), np.int64)
+
+
+def dimensions_of(vertices: torch.Tensor, box_index: np.ndarray) -> torch.Tensor:
+    """(3,) length, width, height of the box of (V, 3) vertices (differentiable; the extreme vertices
+    carry the gradient)."""
+    v = vertices[torch.from_numpy(box_index)]
+    return v.max(0).values - v.min(0).values
 
 
 def _so3_exp(w: torch.Tensor) -> torch.Tensor:
@@ -185,13 +221,20 @@ class Energy:
         if self.p.ground is not None:
             n = torch.from_numpy(np.asarray(self.p.ground[0], np.float64))
             d = float(self.p.ground[1])
-            eg = ((n @ t + d) / 0.1) ** 2 + (1.0 - (R[:, 2] @ n)) / 0.002
+            eg = ((n @ t + d) / self.p.ground_sigma_m) ** 2 + (1.0 - (R[:, 2] @ n)) / 0.002
         if self.p.prior_T is not None:
             pt = torch.from_numpy(self.p.prior_T[:3, 3].astype(np.float64))
             eg = eg + (((t - pt) / self.p.prior_sigma_t) ** 2).sum()
         out["Eprior"] = eg
+        esize = torch.zeros((), dtype=torch.float64)
+        if self.p.size_mean is not None and cfg.lambda_size > 0:
+            dims = dimensions_of(self.space.vertices(s), self.space.box_index)
+            z = (dims - torch.from_numpy(np.asarray(self.p.size_mean, np.float64))) / torch.from_numpy(
+                np.asarray(self.p.size_std, np.float64))
+            esize = (z * z).sum()
+        out["Esize"] = esize
         out["E"] = (cfg.lambda_c * out["Ec"] + cfg.lambda_s * out["Es"] + cfg.lambda_r * out["Er"]
-                    + cfg.lambda_type * out["Etype"] + cfg.ground_weight * eg)
+                    + cfg.lambda_type * out["Etype"] + cfg.ground_weight * eg + cfg.lambda_size * esize)
         return out
 
 
