@@ -33,8 +33,9 @@ def test_capture_estimates_camera_height_and_pitch(pitched_clip, tmp_path):
     clip = pitched_clip
     reader = FrameReader(clip / "video.mp4", 0, 1, None)
     cam, _ = resolve_intrinsics(reader.info.width, reader.info.height, clip / "tracking" / "calib" / "0000.txt", None)
+    # The vehicles' own estimate (the road's vanishing point is tested below).
     cfg = CaptureConfig(perceive=PerceiveConfig(detector="gt", texture=False), camera_height_m=None,
-                        camera_pitch_rad=None, camera_motion="static", calibration_frames=8)
+                        camera_pitch_rad=None, camera_motion="static", calibration_frames=8, horizon_from_lanes=False)
     res = capture(reader, cam, cfg, labels=str(clip / "label_2"))
     g = res.camera_ground
     assert g["height_source"] == "estimated" and g["pitch_source"] == "estimated"
@@ -49,6 +50,28 @@ def test_capture_estimates_camera_height_and_pitch(pitched_clip, tmp_path):
     assert res.frames == 10 and res.scene.tracks
     rep = json.loads(report_json(res, cfg, {}, None))
     assert rep["camera_ground"]["estimate"]["pitch_deg"] == pytest.approx(math.degrees(g["pitch_rad"]))
+
+
+@pytest.mark.slow
+def test_pitch_from_the_roads_vanishing_point(pitched_clip):
+    """The same clip with the pitch taken from the lane lines' vanishing point and the height then
+    from the vehicles: the horizon lands where the video's is."""
+    from perceive.frames import FrameReader, resolve_intrinsics
+    from perceive.pipeline import PerceiveConfig
+    from scenes.capture import CaptureConfig, capture
+
+    clip = pitched_clip
+    reader = FrameReader(clip / "video.mp4", 0, 1, None)
+    cam, _ = resolve_intrinsics(reader.info.width, reader.info.height, clip / "tracking" / "calib" / "0000.txt", None)
+    cfg = CaptureConfig(perceive=PerceiveConfig(detector="gt", texture=False), camera_height_m=None,
+                        camera_pitch_rad=None, camera_motion="static", calibration_frames=8)
+    res = capture(reader, cam, cfg, labels=str(clip / "label_2"))
+    g = res.camera_ground
+    assert g["pitch_source"] == "lane vanishing point" and g["vanishing_point"]["frames"] >= 3, g
+    assert abs(math.degrees(g["pitch_rad"]) - 3.0) < 0.3, g
+    assert abs(g["height_m"] - 1.35) < 0.30, g
+    hz = res.quality["horizon"]
+    assert hz is not None and abs(hz["error_px"]) < 2.0, hz
 
 
 @pytest.mark.slow
