@@ -83,6 +83,8 @@ class FitConfig:
     hypothesis_points: int = 80
     """Correspondences (a fixed subsample) each hypothesis is refined and scored on."""
     hypothesis_iterations: int = 5
+    hypothesis_margin: float = 0.5
+    """How much lower (energy units) a turned pose's score must be than PnP's to replace it."""
     hypothesis_skip_inliers: float = 0.9
     """The turned poses are not tried when PnP's inlier share is at least this and at most 5% of its
     correspondences face away from the camera (an unambiguous pose)."""

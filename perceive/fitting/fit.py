@@ -193,6 +193,9 @@ class Fitter:
                 continue
             layout = self._backfacing(corr.faces[sub], A0[sub] + Ad[sub] @ sh, Rh, th)
             score = lm.energy(full_problem, self.space, cfg, Rh, th, sh) + cfg.lambda_layout * layout
+            if k > 0:
+                # A turn must beat PnP's own pose clearly: on real part maps near-ties are noise.
+                score += cfg.hypothesis_margin
             scores.append(score)
             if best is None or score < best[0]:
                 best = (score, k, Rh, th, sh)
