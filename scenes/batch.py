@@ -210,6 +210,15 @@ def _publish(job: BatchJob, v: BatchVideo) -> None:
     shutil.rmtree(old, ignore_errors=True)
 
 
+def _final_paths_in_report(stage: Path, final: Path) -> None:
+    """The run report records its arguments: name the outputs where they end up, not where they
+    were staged (the scene files hold only paths relative to their folder)."""
+    rep = stage / CAPTURE_REPORT
+    if rep.is_file():
+        text = rep.read_text()
+        write_text_atomic(rep, text.replace(json.dumps(str(stage))[1:-1], json.dumps(str(final))[1:-1]))
+
+
 def _report_figures(folder: Path) -> dict:
     """Frames, tracks and coverage from a finished video's capture report."""
     try:
@@ -282,6 +291,7 @@ class CaptureWorker:
         stage = ensure_dir(staging_dir(job, v))
         try:
             capture_cli.run(capture_args(job, v, stage), load_perceiver=self._perceiver)
+            _final_paths_in_report(stage, video_dir(job, v))
             _publish(job, v)
         except Exception as e:  # noqa: BLE001 - one video's failure, whatever it is, must not end the batch
             return VideoOutcome(str(v.path), v.name, "failed", time_s=time.perf_counter() - t0, attempts=attempt,
@@ -348,13 +358,13 @@ def _on_ray(job: BatchJob, videos: list[BatchVideo], retries: int, workers: int,
             ready, _ = ray.wait(list(running), num_returns=1)
             for ref in ready:
                 i, v, attempt = running.pop(ref)
-                t0 = time.perf_counter()
                 try:
                     out = ray.get(ref)
                 except RayActorError as e:  # the worker process died (out of memory, a crash)
+                    remove_staging(job, v)  # it cannot clean up after itself
                     actors[i] = new_actor()
-                    out = VideoOutcome(str(v.path), v.name, "failed", time_s=time.perf_counter() - t0,
-                                       attempts=attempt, reason=_one_line(e), retryable=True)
+                    out = VideoOutcome(str(v.path), v.name, "failed", attempts=attempt, reason=_one_line(e),
+                                       retryable=True)
                 except RayTaskError as e:
                     out = VideoOutcome(str(v.path), v.name, "failed", attempts=attempt,
                                        reason=_one_line(e.cause if e.cause is not None else e), retryable=True)
@@ -368,9 +378,11 @@ def _on_ray(job: BatchJob, videos: list[BatchVideo], retries: int, workers: int,
         # Ctrl-C (or an error here): stop every worker, wait until they are gone, then remove what
         # they were writing, so no half-written output survives the driver.
         for a in actors:
-            ray.kill(a, no_restart=True)
+            with contextlib.suppress(Exception):  # a terminal's Ctrl-C may have stopped Ray itself already
+                ray.kill(a, no_restart=True)
         if running:
-            ray.wait(list(running), num_returns=len(running), timeout=30)
+            with contextlib.suppress(Exception):
+                ray.wait(list(running), num_returns=len(running), timeout=30)
         for _, v, _ in running.values():
             remove_staging(job, v)
         raise
@@ -386,6 +398,11 @@ def _ray_available() -> bool:
 def _ray_session(address: str):
     import logging
 
+    if address == "local":
+        # Ray runs its workers 15 nice levels below the node by default (background work): on a busy
+        # machine they then starve. Here they are the job: the captures run at the driver's priority,
+        # as permo-capture would (measured: at load 16 on 2 cores, nice 19 workers got 2% CPU each).
+        os.environ.setdefault("RAY_worker_niceness", "0")
     import ray
 
     try:

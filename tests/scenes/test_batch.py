@@ -131,6 +131,8 @@ def test_ray_batch_equals_single_captures_and_resumes(clips, tmp_path):
         got, want = outputs(out / name), outputs(single)
         assert sorted(got) == sorted(want) and "scene.permo.json" in got
         assert got == want, f"{name}: batch outputs differ from permo-capture's"
+        text = (out / name / "report.json").read_text()
+        assert ".partial" not in text and str(out / name / SCENE) in text  # where the outputs ended up
         rep = json.loads((single / "report.json").read_text())
         assert rows[name]["frames"] == rep["frames"] == 4 and rows[name]["tracks"] == len(rep["tracks"])
     # A rerun skips what is complete and tries the failed one again.
