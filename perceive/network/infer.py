@@ -14,8 +14,9 @@ from perceive.network.uvcoding import chart_rects
 from perceive.network.weights import load_weights
 from perceive.types import DenseCorrespondence, Detection
 
-DEFAULT_WEIGHTS = Path(__file__).resolve().parents[1] / "data" / "dense_v3.pt"
-"""Weights shipped with the package (trained by `permo train` on `permo synth images` data)."""
+DEFAULT_WEIGHTS = Path(__file__).resolve().parents[1] / "data" / "dense_v4.pt"
+"""Weights shipped with the package: `permo train --preset lite0` on `permo synth images` data and the Car Parts
+photos (dense_v4.meta.json names every source). dense_v3.pt, the synthetic-only scratch head, stays for comparison."""
 
 
 class DenseHead:

@@ -14,7 +14,13 @@ from perceive.network.data import REAL_BACKGROUND, build_real_bank, make_real_ba
 from perceive.network.losses import merged_membership, partial_label_loss
 from perceive.network.outputs import RawDenseOutput
 from perceive.network.real_parts import (
-    MERGED_CLASSES, SOURCE_TO_MERGED, confusion, iter_real_parts, part_to_merged_lut, read_split, scores,
+    MERGED_CLASSES,
+    SOURCE_TO_MERGED,
+    confusion,
+    iter_real_parts,
+    part_to_merged_lut,
+    read_split,
+    scores,
     split_stems,
 )
 from perceive.types import PART_NAMES
@@ -164,7 +170,7 @@ def test_partial_label_loss_merged_and_ignored():
 def test_real_bank_crops_and_labels(tmp_path):
     ann = write_fixture(tmp_path, {"a": [("hood", rect(20, 20, 60, 44))]}, size=(64, 80))
     samples = list(iter_real_parts(ann, tmp_path / "JPEGImages", min_labelled_px=1))
-    net, cfg = PRESETS["tiny-lite0"]
+    net, _cfg = PRESETS["tiny-lite0"]
     bank = build_real_bank(samples, net)
     crops, labels = make_real_batch(bank, torch.tensor([0]), net, None, None)
     assert crops.shape == (1, 3, net.crop_size, net.crop_size) and labels.shape == (1, net.out_size, net.out_size)
@@ -191,11 +197,11 @@ def test_pretrained_encoder_loads_imagenet_weights():
 def test_train_with_real_parts_freezes_and_saves(tmp_path):
     """A tiny run with real crops: frozen blocks stay as loaded, the metafile names the real data and backbone."""
     from perceive.network.backbone import load_pretrained_lite0
+    from perceive.network.data import build_bank
     from perceive.network.model import make_dense_net
     from perceive.network.train import train
     from perceive.network.weights import load_weights
     from tests.perceive.network.test_dense_network import RECTS, toy_image
-    from perceive.network.data import build_bank
 
     net, cfg = PRESETS["tiny-lite0"]
     ann = write_fixture(tmp_path, {"a": [("hood", rect(20, 20, 60, 44))], "b": [("wheel", rect(10, 30, 30, 50))]})
@@ -211,3 +217,26 @@ def test_train_with_real_parts_freezes_and_saves(tmp_path):
     assert not torch.equal(model.encoder.state_dict()["_blocks.9._project_conv.weight"],
                            ref.encoder.state_dict()["_blocks.9._project_conv.weight"])
     assert meta["pretrained_encoder"]["licence"] == "Apache-2.0" and meta["real_train_crops"] == 2
+
+
+@pytest.mark.external
+@pytest.mark.slow
+def test_shipped_head_on_car_parts_validation(testdata, tmp_path, capsys):
+    """The shipped weights on the 60 held-out real photos: the issue's target is merged mIoU 60
+    (dense_v3, trained on synthetic data only, scored 11.2 here)."""
+    from perceive.network.train_cli import DEFAULT_SPLIT
+    from scenes.cli import permo_main
+
+    root = testdata / "car_parts" / "trainingset"
+    pred = tmp_path / "pred"
+    assert permo_main(["eval", "real-parts", "--annotations", str(root / "annotations.json"), "--split",
+                       str(DEFAULT_SPLIT), "--save-pred", str(pred), "--json", "-q"]) == 0
+    r = json.loads(capsys.readouterr().out)
+    assert r["images"] == 60 and r["boxes"] == "gt"
+    assert r["miou"] >= 60.0, r
+    assert all(v is not None and v > 40.0 for v in r["per_class"].values()), r["per_class"]
+    import cv2
+
+    first = min(read_split(DEFAULT_SPLIT)["val"])
+    saved = cv2.imread(str(pred / f"{first}.png"), cv2.IMREAD_UNCHANGED)
+    assert saved.dtype == np.uint8 and saved.shape == (512, 512) and saved.max() <= 18 and saved.max() > 0
