@@ -35,9 +35,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="initial position for (C): the learned regressor or the geometric estimate")
     p.add_argument("--position-weights", metavar="PT", help="learned position regressor (default: shipped)")
     p.add_argument("--views", type=int, default=10, help="silhouette azimuths for shape similarity")
-    p.add_argument("--size-prior", default="model", choices=("model", "kitti", "none"),
-                   help="metric size prior of the fit (default model: the statistics of the CAD library the "
-                        "synthetic data is rendered from)")
+    p.add_argument("--size-prior", default="none", choices=("model", "kitti", "none"),
+                   help="metric size prior of the fit: none (default: on synthetic data the type prior on the shape "
+                        "coefficients already holds the size; the metric prior measured 27.7 against 34.7 A3DP-Abs), "
+                        "model (the CAD library's statistics) or kitti (real cars)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", type=_fit_option,
                    help="override a FitConfig field for every preset (e.g. yaw_hypotheses=false, lambda_box=0); "
                         "repeatable")
