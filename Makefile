@@ -51,7 +51,7 @@ $(BIN)/python:
 # torch first and pinned: an unpinned `torch` pulled in by the project would be the CUDA build.
 $(STAMP): | $(BIN)/python
 	$(BIN)/pip install torch==2.13.0 $(TORCH_PIP_ARGS)
-	$(BIN)/pip install -e '.[dev]'
+	$(BIN)/pip install -e '.[dev,batch]'
 	@rm -f $(VENV)/.permo-installed-*
 	@touch $@
 

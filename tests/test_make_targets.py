@@ -55,8 +55,8 @@ def test_setup_installs_once_and_again_when_pyproject_changes(project):
     assert r.returncode == 0, r.stderr
     first = log.read_text().splitlines()
     # torch first and pinned (an unpinned torch pulled in by the project would be the CUDA build);
-    # what follows (-e .[dev], then --no-deps extras such as trackeval) is the README's order.
-    assert first[:3] == ["venv venv", "pip install torch==2.13.0", "pip install -e .[dev]"]
+    # what follows (-e .[dev,batch], then --no-deps extras such as trackeval) is the README's order.
+    assert first[:3] == ["venv venv", "pip install torch==2.13.0", "pip install -e .[dev,batch]"]
     assert all(line.startswith("pip install --no-deps ") for line in first[3:])
     # Done: a second run and a dry run do nothing heavy.
     assert make("setup").returncode == 0
