@@ -9,6 +9,10 @@ import pytest
 
 os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
 
+# The tiny `clip` / `image` input fixtures of the bad-input and bad-output tests (a test module's own
+# fixture of the same name takes precedence).
+pytest_plugins = ["tests.cli_probe"]
+
 REPO = Path(__file__).resolve().parents[1]
 TESTDATA = Path(os.environ.get("PERMO_TESTDATA", REPO.parent / "shared" / "testdata"))
 

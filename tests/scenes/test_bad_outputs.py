@@ -5,50 +5,14 @@ from __future__ import annotations
 
 import os
 import subprocess
-import sys
 from pathlib import Path
 
-import cv2
-import numpy as np
 import pytest
 
 from perceive.errors import InputError
+from tests.cli_probe import assert_one_line_exit_2, listing, run
 
-BIN = Path(sys.executable).parent
-ENV = {k: v for k, v in os.environ.items() if k != "PYTHONWARNINGS"}
 LINUX_PROC = Path("/proc/self").is_dir()
-
-
-def run(args, cwd):
-    return subprocess.run([str(BIN / args[0]), *args[1:]], cwd=cwd, capture_output=True, text=True, timeout=300,
-                          env=ENV, check=False)
-
-
-def listing(folder: Path) -> set[str]:
-    return {str(p.relative_to(folder)) for p in folder.rglob("*")}
-
-
-def assert_refused(r, expected: str) -> None:
-    assert r.returncode == 2, r.stderr
-    lines = r.stderr.strip().splitlines()
-    assert len(lines) == 1 and "Traceback" not in r.stderr and expected in lines[0], r.stderr
-
-
-@pytest.fixture
-def clip(tmp_path):
-    path = tmp_path / "clip.mp4"
-    vw = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), 10.0, (64, 48))
-    for _ in range(3):
-        vw.write(np.full((48, 64, 3), 90, np.uint8))
-    vw.release()
-    return path
-
-
-@pytest.fixture
-def image(tmp_path):
-    path = tmp_path / "img.png"
-    cv2.imwrite(str(path), np.full((48, 64, 3), 90, np.uint8))
-    return path
 
 
 # ---------------------------------------------------------------- 6: unusable output paths
@@ -67,7 +31,7 @@ PROC_CASES = {
 def test_capture_refuses_unwritable_outputs_up_front(tmp_path, clip, case):
     args, expected = PROC_CASES[case]
     before = listing(tmp_path)
-    assert_refused(run(["permo-capture", str(clip), "--fov", "60", *args], tmp_path), expected)
+    assert_one_line_exit_2(run(["permo-capture", str(clip), "--fov", "60", *args], tmp_path), expected)
     assert listing(tmp_path) == before
 
 
@@ -76,7 +40,7 @@ def test_capture_refuses_unwritable_outputs_up_front(tmp_path, clip, case):
 def test_perceive_refuses_unwritable_outputs_before_writing_any(tmp_path, image, args):
     before = listing(tmp_path)
     r = run(["permo", "perceive", str(image), "--fov", "60", "--out", "r.json", *args], tmp_path)
-    assert_refused(r, "cannot write into folder /proc")
+    assert_one_line_exit_2(r, "cannot write into folder /proc")
     assert listing(tmp_path) == before and not (tmp_path / "r.json").exists()
 
 
@@ -84,14 +48,14 @@ def test_existing_assets_are_refused_before_the_capture(tmp_path, clip):
     (tmp_path / "s_assets").mkdir()
     (tmp_path / "s_assets" / "track_3.glb").write_bytes(b"old")
     before = listing(tmp_path)
-    assert_refused(run(["permo-capture", str(clip), "--fov", "60", "--out", "s.usd"], tmp_path),
+    assert_one_line_exit_2(run(["permo-capture", str(clip), "--fov", "60", "--out", "s.usd"], tmp_path),
                    "already holds vehicle assets")
     assert listing(tmp_path) == before
 
 
 def test_too_long_file_name_is_one_line(tmp_path, clip):
     r = run(["permo-capture", str(clip), "--fov", "60", "--out", "s" * 252 + ".usd"], tmp_path)
-    assert_refused(r, "bytes long; file systems allow 255")
+    assert_one_line_exit_2(r, "bytes long; file systems allow 255")
 
 
 def test_legal_long_names_get_legal_temporary_names(tmp_path, static_scene):
@@ -148,7 +112,7 @@ def test_full_disk_is_refused_before_the_capture(tiny_tmpfs, tmp_path, clip):
         pass
     finally:
         os.close(fd)
-    assert_refused(run(["permo-capture", str(clip), "--fov", "60", "--out", str(tiny_tmpfs / "s.usd")], tmp_path),
+    assert_one_line_exit_2(run(["permo-capture", str(clip), "--fov", "60", "--out", str(tiny_tmpfs / "s.usd")], tmp_path),
                    "No space left on device")
     assert sorted(p.name for p in tiny_tmpfs.iterdir()) == ["filler"]
 
@@ -167,5 +131,5 @@ def test_one_path_for_two_outputs_is_refused(tmp_path, clip, image, argv, expect
     (tmp_path / "sub").mkdir()
     argv = [a.format(clip=clip, image=image) for a in argv]
     before = listing(tmp_path)
-    assert_refused(run([*argv, "--fov", "60"], tmp_path), expected)
+    assert_one_line_exit_2(run([*argv, "--fov", "60"], tmp_path), expected)
     assert listing(tmp_path) == before
