@@ -9,6 +9,18 @@ import argparse
 
 from perceive.cli_common import add_verbosity_args
 
+CAPTURE_HELP = ".permo.json capture file or .usd/.usda/.usdc scene"
+
+
+def _add_scene_outputs(p: argparse.ArgumentParser) -> None:
+    """The scene-writing options that `scene convert` and `scene edit` share, and verbosity."""
+    p.add_argument("--out", action="append", required=True, metavar="SCENE",
+                   help="output scene (.usd/.usda/.usdc, .glb, .xosc, .txt, or .permo.json); may be given several times")
+    p.add_argument("--assets-dir", metavar="DIR", help="where per-vehicle assets go (default: SCENE_assets/)")
+    p.add_argument("--flatten", action="store_true", help="USD: write one flattened layer")
+    p.add_argument("--overwrite", action="store_true", help="replace existing outputs")
+    add_verbosity_args(p)
+
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("scene", help="check exported scenes and assets",
@@ -26,19 +38,14 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                         description="Read a capture (SCENE.permo.json, written by permo-capture beside its first "
                                     "--out, or a USD scene it wrote) and write it again as any scene format, "
                                     "without running perception.")
-    c.add_argument("input", metavar="CAPTURE", help=".permo.json capture file or .usd/.usda/.usdc scene")
-    c.add_argument("--out", action="append", required=True, metavar="SCENE",
-                   help="output scene (.usd/.usda/.usdc, .glb, .xosc, .txt, or .permo.json); may be given several times")
-    c.add_argument("--assets-dir", metavar="DIR", help="where per-vehicle assets go (default: SCENE_assets/)")
-    c.add_argument("--flatten", action="store_true", help="USD: write one flattened layer")
-    c.add_argument("--overwrite", action="store_true", help="replace existing outputs")
-    add_verbosity_args(c)
+    c.add_argument("input", metavar="CAPTURE", help=CAPTURE_HELP)
+    _add_scene_outputs(c)
     c.set_defaults(func=run_convert)
     pv = ssub.add_parser("preview", help="H.264 video of a capture against its source video",
                          description="Render a capture (SCENE.permo.json or a permo USD scene) from its captured "
                                      "camera beside each source frame, as permo-capture --preview does, without "
                                      "running perception.")
-    pv.add_argument("input", metavar="CAPTURE", help=".permo.json capture file or .usd/.usda/.usdc scene")
+    pv.add_argument("input", metavar="CAPTURE", help=CAPTURE_HELP)
     pv.add_argument("--video", metavar="VIDEO", help="the source video or folder (default: the one the capture names)")
     pv.add_argument("--out", required=True, metavar="MP4", help="output video (.mp4)")
     pv.add_argument("--overwrite", action="store_true", help="replace an existing output")
@@ -49,23 +56,18 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                                     "scenes/edit_file.py) to a capture in order, then write the edited scene. "
                                     "An edit that makes vehicles' 3D boxes intersect is refused (exit 2) "
                                     "unless --allow-overlap.")
-    e.add_argument("input", metavar="CAPTURE", help=".permo.json capture file or .usd/.usda/.usdc scene")
+    e.add_argument("input", metavar="CAPTURE", help=CAPTURE_HELP)
     e.add_argument("--edits", required=True, metavar="EDITS", help="edit file (.yaml/.yml or .json)")
-    e.add_argument("--out", action="append", required=True, metavar="SCENE",
-                   help="output scene (.usd/.usda/.usdc, .glb, .xosc, .txt, or .permo.json); may be given several times")
     e.add_argument("--allow-overlap", action="store_true", help="keep edits whose vehicles overlap (warned)")
     e.add_argument("--rerun", metavar="save:PATH", help="also write a rerun recording of the edited scene")
-    e.add_argument("--assets-dir", metavar="DIR", help="where per-vehicle assets go (default: SCENE_assets/)")
-    e.add_argument("--flatten", action="store_true", help="USD: write one flattened layer")
-    e.add_argument("--overwrite", action="store_true", help="replace existing outputs")
-    add_verbosity_args(e)
+    _add_scene_outputs(e)
     e.set_defaults(func=run_edit)
     r = ssub.add_parser("render-over", help="draw an edited capture over its video (removed vehicles filled in)",
                         description="Removed and changed vehicles are filled from the background of neighbouring "
                                     "frames (through the camera motion), then OpenCV inpainting; edited and inserted "
                                     "vehicles are rendered over the frames with a contact shadow.")
     r.add_argument("video", metavar="VIDEO", help="the video (or image folder) the capture was made from")
-    r.add_argument("input", metavar="CAPTURE", help=".permo.json capture file or .usd/.usda/.usdc scene")
+    r.add_argument("input", metavar="CAPTURE", help=CAPTURE_HELP)
     r.add_argument("--edits", required=True, metavar="EDITS", help="edit file (.yaml/.yml or .json)")
     r.add_argument("--out", required=True, metavar="MP4", help="edited video (.mp4, H.264)")
     r.add_argument("--frames-dir", metavar="DIR", help="also write each edited frame as PNG")
