@@ -9,10 +9,10 @@ What is compared, and how:
 * **Evaluated ground truth** ("care"): vehicles of the clip's labels within ``max_range`` (BEV
   distance in the camera's x-z plane), with a full 2D box at least 25 px tall (KITTI's minimum),
   truncation <= 0.5 and at least 20 % of their in-image pixels visible. The other labelled vehicles
-  are ignore regions: per frame, predictions are assigned (Hungarian, BEV distance within the match
-  threshold) to all labelled vehicles; one assigned to an ignored vehicle is dropped (neither hit
-  nor false positive), and so is an unassigned one farther than ``max_range`` (outside the evaluated
-  region). Everything else is scored by :func:`tracking.metrics.evaluate` (BEV centre distance,
+  are ignore regions: per frame, predictions are assigned (one-to-one, as many pairs within the
+  match threshold as possible, then the least BEV distance) to all labelled vehicles; one assigned
+  to an ignored vehicle is dropped (neither hit nor false positive), and so is an unassigned one
+  farther than ``max_range`` (outside the evaluated region). Everything else is scored by :func:`tracking.metrics.evaluate` (BEV centre distance,
   match within 2 m).
 * **World-frame trajectory error**: the capture's world frame is on the ground below its first
   camera centre, the clip's ground-truth world is the simulator's. They are aligned by the first
@@ -140,7 +140,7 @@ def _bev(loc: np.ndarray) -> np.ndarray:
 
 def split_predictions(truth: ClipTruth, pred_rows, threshold_m: float, max_range_m: float):
     """(care ground-truth rows, kept prediction rows, number of predictions dropped as ignored)."""
-    from scipy.optimize import linear_sum_assignment
+    from scenes.scene_math import gated_matches
 
     by_frame: dict[int, list] = {}
     for r in pred_rows:
@@ -154,9 +154,8 @@ def split_predictions(truth: ClipTruth, pred_rows, threshold_m: float, max_range
         if g and p:
             d = np.linalg.norm(np.array([_bev(v.row.location) for v in g])[:, None]
                                - np.array([_bev(r.location) for r in p])[None], axis=2)
-            for gi, pi in zip(*linear_sum_assignment(d)):
-                if d[gi, pi] <= threshold_m:
-                    assigned[pi] = g[gi]
+            for gi, pi in gated_matches(d, d <= threshold_m):
+                assigned[pi] = g[gi]
         for pi, r in enumerate(p):
             v = assigned.get(pi)
             if (v is not None and not v.care) or (v is None and np.linalg.norm(_bev(r.location)) > max_range_m):
@@ -239,10 +238,9 @@ def score_capture(truth: ClipTruth, scene, fits_by_frame: dict[int, list[np.ndar
 def score_fits(truth: ClipTruth, fits_by_frame: dict[int, list[np.ndarray]], threshold_m: float) -> dict:
     """Per-frame fits (before tracking) against the evaluated vehicles, camera frame: recall within
     the match threshold, and the RMS position error of those matches."""
-    from scipy.optimize import linear_sum_assignment
+    from scenes.scene_math import gated_matches
 
     err, n_care, n_fit = [], 0, 0
-    far = []
     for f, vs in truth.vehicles.items():
         care = [v for v in vs if v.care]
         n_care += len(care)
@@ -253,10 +251,8 @@ def score_fits(truth: ClipTruth, fits_by_frame: dict[int, list[np.ndarray]], thr
         g = np.array([v.row.location for v in care])
         p = np.array(fits)
         d = np.linalg.norm(g[:, None, [0, 2]] - p[None, :, [0, 2]], axis=2)
-        for gi, pi in zip(*linear_sum_assignment(d)):
-            if d[gi, pi] <= threshold_m:
-                err.append(float(np.linalg.norm(g[gi] - p[pi])))
-                far.append(float(np.linalg.norm(g[gi, [0, 2]])))
+        for gi, pi in gated_matches(d, d <= threshold_m):
+            err.append(float(np.linalg.norm(g[gi] - p[pi])))
     return {"fit_recall": len(err) / n_care if n_care else None, "fit_rms_cam_m": _rms(err),
             "fits_per_frame": n_fit / max(1, len(truth.vehicles))}
 

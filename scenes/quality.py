@@ -5,7 +5,7 @@ detections (score at least ``min_score``) and their dense-network masks are comp
 rendered from the captured camera (:func:`scenes.preview.render_instances`):
 
 ``coverage``
-    share of confident detections matched (Hungarian, 2D IoU at least ``match_iou``) by a scene
+    share of confident detections matched (most pairs at 2D IoU at least ``match_iou``, one-to-one) by a scene
     vehicle's projected box (the box of its projected mesh, clipped to the image) in that frame;
 ``frames_with_vehicle_covered``
     share of the frames with at least one confident detection in which the scene has at least one
@@ -105,9 +105,8 @@ def quality_figures(scene: TrafficScene, detections: list[FrameDetections], cam:
                     match_iou: float = 0.5, min_score: float = 0.5) -> dict:
     """The figures of the module docstring (fractions in [0, 1]; None where undefined); detections
     under ``min_score`` are left out."""
-    from scipy.optimize import linear_sum_assignment
-
     from scenes.preview import posed_vehicles, render_instances
+    from scenes.scene_math import gated_matches
 
     by_frame = {}
     for d in detections:
@@ -144,13 +143,11 @@ def quality_figures(scene: TrafficScene, detections: list[FrameDetections], cam:
         if not vis:
             continue
         iou = box_iou(dets.boxes, np.stack([boxes[k] for k in vis]))
-        rows, cols = linear_sum_assignment(-iou)
-        for r, c in zip(rows, cols):
-            if iou[r, c] >= match_iou:
-                n_matched += 1
-                sil = inst == c + 1
-                u = int((sil | det_masks[r]).sum())
-                matched_ious.append(int((sil & det_masks[r]).sum()) / u if u else 0.0)
+        for r, c in gated_matches(-iou, iou >= match_iou):
+            n_matched += 1
+            sil = inst == c + 1
+            u = int((sil | det_masks[r]).sum())
+            matched_ious.append(int((sil & det_masks[r]).sum()) / u if u else 0.0)
     lengths = [len(t.frame_indices) for t in scene.tracks]
     observed = [int(np.sum(t.observed)) for t in scene.tracks]
     return {

@@ -89,3 +89,21 @@ def scene_extent_xy(scene: TrafficScene) -> tuple[np.ndarray, np.ndarray]:
     pts += [np.asarray(t.translations)[:, :2] for t in scene.tracks if len(t.translations)]
     allp = np.concatenate(pts, axis=0)
     return allp.min(axis=0), allp.max(axis=0)
+
+
+def gated_matches(cost: np.ndarray, ok: np.ndarray) -> list[tuple[int, int]]:
+    """(row, column) pairs of a one-to-one assignment that has as many allowed pairs (``ok``) as
+    possible and, among those, the least total ``cost``. Plain ``linear_sum_assignment`` on the raw
+    cost assigns every row it can, so a pair beyond a gate can displace an allowed one (a near match
+    traded for a lower total); pairs outside the gate are priced out instead."""
+    from scipy.optimize import linear_sum_assignment
+
+    cost = np.asarray(cost, np.float64)
+    ok = np.asarray(ok, bool)
+    if cost.size == 0 or not ok.any():
+        return []
+    # Any price above the sum of all allowed costs' spread makes one more allowed pair always win.
+    span = float(np.ptp(cost[ok])) if ok.sum() > 1 else 0.0
+    gated = np.where(ok, cost, float(cost[ok].max()) + (span + 1.0) * (min(cost.shape) + 1))
+    rows, cols = linear_sum_assignment(gated)
+    return [(int(r), int(c)) for r, c in zip(rows, cols) if ok[r, c]]

@@ -13,11 +13,11 @@ This lives in ``scenes`` because it joins ``tracking`` (the prediction) and ``pe
 from __future__ import annotations
 
 import numpy as np
-from scipy.optimize import linear_sum_assignment
 
 from perceive.fitting.fit import FitPrior
 from perceive.geometry import invert_T
 from perceive.types import CameraIntrinsics
+from scenes.scene_math import gated_matches
 
 
 def box_corners(dims_lwh: np.ndarray) -> np.ndarray:
@@ -70,10 +70,8 @@ def match_priors(pred_T_cam_from_vehicle: list[np.ndarray], dims_lwh: list[np.nd
     if not tracks or not det_boxes:
         return out
     iou = np.array([[box_iou(boxes[k], np.asarray(db, np.float64)) for db in det_boxes] for k in tracks])
-    rows, cols = linear_sum_assignment(-iou)
-    for r, c in zip(rows, cols):
-        if iou[r, c] >= min_iou:
-            k = tracks[r]
-            out[c] = FitPrior(T_cam_from_vehicle=np.asarray(pred_T_cam_from_vehicle[k], np.float64),
-                              sigma_t_m=float(sigmas_m[k]))
+    for r, c in gated_matches(-iou, iou >= min_iou):
+        k = tracks[r]
+        out[c] = FitPrior(T_cam_from_vehicle=np.asarray(pred_T_cam_from_vehicle[k], np.float64),
+                          sigma_t_m=float(sigmas_m[k]))
     return out

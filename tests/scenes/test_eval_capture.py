@@ -158,3 +158,42 @@ def test_eval_capture_runs_the_whole_capture(clip, tmp_path):
     assert rep["mota"] >= 0.35 and rep["idf1"] >= 0.6, rep
     assert rep["traj_rms_world_m"] is not None and rep["traj_rms_world_m"] < 1.8, rep
     assert rep["fit_recall"] >= 0.7 and rep["camera_rms_m"] < 0.5, rep
+
+
+def _row(frame, tid, x, z):
+    from tracking.kitti_tracking_io import KittiTrackingRow
+
+    return KittiTrackingRow(frame=frame, track_id=tid, type="Car", truncated=0.0, occluded=0, alpha=0.0,
+                            bbox_xyxy=np.array([0.0, 0.0, 50.0, 50.0]), dims_hwl=np.array([1.5, 1.8, 4.4]),
+                            location=np.array([x, 1.65, z]), rotation_y=0.0)
+
+
+def test_a_prediction_at_an_ignored_vehicle_is_dropped_even_when_a_far_pairing_costs_less(truth):
+    """An ignored vehicle (0) 1.84 m from prediction A, an evaluated one (1) 2.77 m from A and 5.49 m
+    from prediction B (3.66 m from 0). The plain minimum-cost assignment pairs A with 1 and B with 0
+    (6.43 m in all against 7.33 m), both beyond the 2 m match, so A was kept and counted as a false
+    positive; gated, A goes to the ignored vehicle and is dropped."""
+    import dataclasses
+
+    from scenes.eval_capture import GtVehicle, split_predictions
+
+    ignored = GtVehicle(_row(0, 0, 1.6, 13.2), np.zeros(3), care=False)
+    care = GtVehicle(_row(0, 1, 2.7, 15.6), np.zeros(3), care=True)
+    t = dataclasses.replace(truth, vehicles={0: [ignored, care]})
+    a, b = _row(0, 7, 0.2, 14.4), _row(0, 8, 3.7, 10.2)
+    gt_rows, kept, dropped = split_predictions(t, [a, b], threshold_m=2.0, max_range_m=30.0)
+    assert [r.track_id for r in gt_rows] == [1]
+    assert dropped == 1 and [r.track_id for r in kept] == [8]
+
+
+def test_gated_matches_prefers_more_matches_within_the_gate():
+    from scenes.scene_math import gated_matches
+
+    d = np.array([[1.84, 3.66], [2.77, 5.49]])
+    assert gated_matches(d, d <= 2.0) == [(0, 0)]
+    d = np.array([[1.9, 0.1], [1.9, 2.5]])  # the lowest total (0.1 + 1.9) keeps both pairs inside
+    assert sorted(gated_matches(d, d <= 2.0)) == [(0, 1), (1, 0)]
+    d = np.array([[0.1, 1.9], [1.9, 9.0], [9.0, 9.0]])  # two inside beat the single 0.1
+    assert sorted(gated_matches(d, d <= 2.0)) == [(0, 1), (1, 0)]
+    assert gated_matches(np.zeros((0, 3)), np.zeros((0, 3), bool)) == []
+    assert gated_matches(d, d < 0) == []
