@@ -1,4 +1,4 @@
-"""ApolloCar3D 6-DoF metrics A3DP-Abs and A3DP-Rel (DESIGN.md, Metrics; paper appendix C).
+"""ApolloCar3D 6-DoF metrics A3DP-Abs and A3DP-Rel (docs/design.md#a3dp; paper appendix C).
 
 Followed reference: ApolloScape dataset-api ``car_instance/eval_car_instances.py`` (class
 ``Detect3DEval``, itself derived from the COCO API) and ``utils/eval_utils.py`` (``pose_similarity``).
@@ -17,7 +17,7 @@ Procedure (per level c0 .. c9, loosest to strictest)
    ``tp / n_gt`` and precision ``tp / (tp + fp + eps)``; precision is made monotone (running max from
    the right) and sampled at the 101 recall points 0, 0.01, .., 1 with ``searchsorted(side="left")``;
    recall points beyond the reached recall count 0. AP = mean of the 101 samples, in percent.
-4. "mean" = mean of the 10 level APs; c-l = c0; c-s = c5 (DESIGN.md).
+4. "mean" = mean of the 10 level APs; c-l = c0; c-s = c5 (docs/design.md#a3dp).
 
 Measures
 --------
@@ -31,14 +31,14 @@ Measures
 
 Thresholds
 ----------
-``levels="paper"`` (default, DESIGN.md): shape linspace(0.5, 0.95, 10), Abs translation
+``levels="paper"`` (default, docs/design.md#a3dp): shape linspace(0.5, 0.95, 10), Abs translation
 linspace(2.8, 0.1, 10) m, Rel translation linspace(0.10, 0.01, 10), rotation linspace(30, 3, 10)
 degrees (pi/6 .. pi/60). ``levels="official"``: the dataset-api's rotation linspace(50, 5, 10)
 (an older variant). Results say which was used.
 
 Matching, and deliberate deviations from the reference (each keeps the documented intent)
 -------------------------------------------------------------------------------------------
-- Matching resets the running (tightened) criterion per detection, as DESIGN.md describes it and as
+- Matching resets the running (tightened) criterion per detection, as docs/design.md#a3dp has it and as
   the current reference does (fixed in 2018, "criterion should not change for dt"; checked on its 57
   fixture images: every match and AP identical). The July-2018 release reset it only once per level,
   so a detection had to beat the *previous detection's* match errors to match at all, which made
@@ -74,7 +74,7 @@ def _readonly(a: np.ndarray) -> np.ndarray:
 
 C_LOOSE = 0
 C_STRICT = 5
-"""Index of c-l and c-s among the 10 levels (DESIGN.md: c-s = c5 = shape 0.75, 1.3 m / 0.05, 15 deg)."""
+"""Index of c-l and c-s among the 10 levels (docs/design.md#a3dp: c-s = c5 = 0.75, 1.3 m / 0.05, 15 deg)."""
 
 
 @dataclass(frozen=True)
@@ -149,7 +149,7 @@ class ShapeConfig:
     car_meshes: Mapping[int, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
     """car_id -> (vertices (V, 3), faces (F, 3) 0-based), used when the other car has a mesh."""
     n_views: int = 10
-    """Silhouette azimuths (DESIGN.md: 10 quick, 100 for reported numbers)."""
+    """Silhouette azimuths (docs/design.md#shape-similarity: 10 quick, 100 for reported numbers)."""
     image_size: int = 128
     """Silhouette resolution, pixels (128 quick)."""
     distance: float = 3.0
@@ -177,7 +177,7 @@ class A3DPResult:
     c_l: float
     """AP at c0 (loose)."""
     c_s: float
-    """AP at c5 (strict, DESIGN.md)."""
+    """AP at c5 (strict, docs/design.md#a3dp)."""
     num_gt: int
     """Ground-truth cars counted (not ignored)."""
     num_det: int
