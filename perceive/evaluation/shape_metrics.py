@@ -1,4 +1,4 @@
-"""Shape accuracy: width / height / length errors and mesh-to-mesh distance (DESIGN.md, Metrics).
+"""Shape accuracy: width / height / length errors and mesh-to-mesh distance (docs/design.md#shape-errors).
 
 W/H/L error follows the paper (§8, reconstruction accuracy on ApolloCar3D): the mean absolute error
 per dimension in metres, and as a percentage of the mean ground-truth dimension ("compared with the
