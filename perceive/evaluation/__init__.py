@@ -1,4 +1,4 @@
-"""Evaluation metrics (DESIGN.md, Metrics; paper appendix C). Pure functions, numpy only, no torch.
+"""Evaluation metrics (docs/design.md#metrics; paper appendix C). Pure functions, numpy only, no torch.
 
 - :mod:`.a3dp`: ApolloCar3D A3DP-Abs / A3DP-Rel (mean, c-l, c-s) as the ApolloScape dataset-api.
 - :mod:`.silhouette`: exact small rasteriser and mean silhouette IoU (shape similarity of meshes).
