@@ -1,7 +1,7 @@
 """Read ApolloCar3D-style pose files: one JSON per image, a list of cars.
 
 Format (ApolloScape dataset-api ``car_instance/README.md``, "Submission of data format", extended
-with meshes as DESIGN.md asks)::
+with meshes as docs/design.md#a3dp describes)::
 
     [{"car_id": 12, "pose": [roll, pitch, yaw, x, y, z], "score": 0.93, "area": 10432}, ...]
 
