@@ -1,4 +1,4 @@
-"""KITTI 3D object detection metrics: AP2D, AP_BEV, AP3D and AOS, R40 and R11 (DESIGN.md, Metrics).
+"""KITTI 3D detection metrics: AP2D, AP_BEV, AP3D and AOS, R40 and R11 (docs/design.md#kitti-3d-detection).
 
 Followed reference: the KITTI object devkit ``cpp/evaluate_object.cpp`` (3D version with
 ``N_SAMPLE_PTS = 41``), cross-checked against its python port (traveller59/kitti-object-eval-python,
