@@ -24,7 +24,7 @@ EVAL_SUBCOMMANDS: tuple[str, ...] = (
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("eval", help="evaluate results against ground truth (pose, masks, ...)",
-                       description="Evaluate predictions with the benchmark metrics of DESIGN.md.")
+                       description="Evaluate predictions with the metrics of docs/design.md#metrics.")
     evsub = p.add_subparsers(dest="eval_command", metavar="METRIC")
     evsub.required = True
     for module in EVAL_SUBCOMMANDS:
