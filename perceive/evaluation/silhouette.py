@@ -3,8 +3,9 @@
 ApolloCar3D (``car_instance/README.md`` of the ApolloScape dataset-api) scores shape by rendering
 both car models from a set of views around the car and averaging the silhouette IoU. Its
 ``sim_mat.txt`` was precomputed between the dataset's 79 car models; for a *predicted mesh* there is
-no such table, so this module renders one (DESIGN.md, Metrics: N azimuths evenly spread around the
-car, camera 3 m away looking at it, N = 10 at 128 px for quick runs, 100 at high resolution).
+no such table, so this module renders one (docs/design.md#shape-similarity: N azimuths evenly
+spread around the car, camera 3 m away looking at it, N = 10 at 128 px for quick runs, 100 at high
+resolution).
 
 What is and is not followed from the reference
 ----------------------------------------------
@@ -16,7 +17,7 @@ What is and is not followed from the reference
 - Each mesh is centred on its own bounding-box centre, so the score is about shape only (position
   is scored separately by the translation criterion). **Deviation**: the later reference script
   also divides each mesh by its largest coordinate (scale-free); here metric size counts, as
-  DESIGN.md asks (a box and the same box stretched 2x in one direction score 0.5, not 1).
+  docs/design.md#shape-similarity has it (a box and the same box stretched 2x in one direction: 0.5, not 1).
 - Rasteriser: exact and small (no anti-aliasing, no GPU, numpy only): triangles are clipped
   against a near plane, projected with a pinhole and point-sampled at pixel centres (integer
   coordinates, as everywhere in the project) with half-open edge rules. OpenCV's fill functions
@@ -30,7 +31,7 @@ from __future__ import annotations
 import numpy as np
 
 DEFAULT_DISTANCE_M = 3.0
-"""Camera distance from the mesh centre (DESIGN.md)."""
+"""Camera distance from the mesh centre (docs/design.md#shape-similarity)."""
 REFERENCE_FOCAL_RATIO = 395.0 / 1280.0
 """Focal length / image size of the reference renderer (ApolloScape ``utils/eval_utils.py``)."""
 _NEAR = 1e-3
