@@ -44,7 +44,7 @@ def test_criteria_paper_and_official():
     assert [c.rotation_deg for c in paper] == pytest.approx(np.linspace(30, 3, 10))
     assert [c.translation for c in paper] == pytest.approx([2.8, 2.5, 2.2, 1.9, 1.6, 1.3, 1.0, 0.7, 0.4, 0.1])
     assert [c.shape for c in paper] == pytest.approx(np.linspace(0.5, 0.95, 10))
-    # c-s = c5: shape 0.75, 1.3 m, 15 degrees (DESIGN.md)
+    # c-s = c5: shape 0.75, 1.3 m, 15 degrees (docs/design.md#a3dp)
     assert (paper[5].shape, paper[5].translation, paper[5].rotation_deg) == pytest.approx((0.75, 1.3, 15.0))
     assert [c.rotation_deg for c in a3dp_criteria("abs", "official")] == pytest.approx(np.linspace(50, 5, 10))
     assert [c.translation for c in a3dp_criteria("rel")] == pytest.approx(np.linspace(0.10, 0.01, 10))
