@@ -59,8 +59,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", metavar="FILE", help="also write the JSON report to FILE")
     g = p.add_argument_group("ApolloCar3D (A3DP)")
     g.add_argument("--levels", choices=("paper", "official"), default="paper",
-                   help="rotation thresholds: paper 30..3 degrees (default, DESIGN.md) or the dataset-api's "
-                        "50..5 degrees")
+                   help="rotation thresholds: paper 30..3 degrees (default, docs/design.md#a3dp) or the "
+                        "dataset-api's 50..5 degrees")
     g.add_argument("--sim-mat", metavar="FILE", help="car-id similarity matrix (dataset-api sim_mat.txt); "
                                                      "default: 1 for equal car_id, else 0")
     g.add_argument("--car-models", metavar="DIR", help="meshes named <car_id>.json|.obj|.ply, to compare car ids "
