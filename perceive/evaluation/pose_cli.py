@@ -51,8 +51,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                        description="Evaluate 6-DoF poses / 3D boxes against ground truth. ApolloCar3D format: "
                                    "one JSON per image, a list of {car_id or mesh, pose [roll,pitch,yaw,x,y,z], "
                                    "score, area}. KITTI format: label_2 text files, results with a score column.")
-    p.add_argument("--pred", required=True, metavar="DIR", help="prediction folder")
-    p.add_argument("--gt", required=True, metavar="DIR", help="ground-truth folder")
+    p.add_argument("--pred", metavar="DIR", help="prediction folder (required unless --ablation)")
+    p.add_argument("--gt", metavar="DIR", help="ground-truth folder (required unless --ablation)")
     p.add_argument("--format", choices=("auto", "apollo", "kitti"), default="auto",
                    help="file format (default: auto, from the ground-truth files)")
     p.add_argument("--json", action="store_true", help="print JSON on stdout")
@@ -87,6 +87,16 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     k.add_argument("--per-object", action="store_true",
                    help="list every ground-truth Car (matched at 2D IoU 0.5 or not; centre, depth, yaw, "
                         "dimension errors) in the text output; --json always has them")
+    a = p.add_argument_group("KITTI fitting ablation (issue 14)")
+    a.add_argument("--ablation", metavar="KITTI_DIR",
+                   help="instead of --pred/--gt: run perception on a KITTI object split (image_2, calib, label_2) "
+                        "once, fit it with each step of the real-frame fitting switched on in turn (baseline, + "
+                        "sanity filter, + tight boxes, + size prior, + ground contact, + box term, + yaw "
+                        "hypotheses, + fit-quality score = the default) and with each switched off alone, and "
+                        "print the table of Car AP3D/BEV/AOS (R40 moderate), per-object medians and 2D recall")
+    a.add_argument("--weights", metavar="PT", help="with --ablation: dense-network weights (default: shipped)")
+    a.add_argument("--detector", default="ssd-mobilenet", choices=("ssd-mobilenet", "gt"),
+                   help="with --ablation: the 2D detector (gt: the boxes of label_2)")
     add_verbosity_args(p)
     p.set_defaults(func=run)
 
@@ -226,11 +236,48 @@ def _print_text(report: dict) -> None:
                   f"H {a['height']:.3f} m ({pc['height']:.2f}%)  L {a['length']:.3f} m ({pc['length']:.2f}%)")
 
 
+def _ablation_report(args: argparse.Namespace) -> dict:
+    from perceive.evaluation import ablation
+    from perceive.pipeline import PerceiveConfig, Perceiver
+
+    root, names = ablation.check_kitti_root(Path(args.ablation))
+    classes = tuple(c.strip() for c in args.classes.split(",") if c.strip())
+    if classes != ("Car",):
+        raise InputError("--ablation evaluates the Car class only; leave --classes at its default")
+    # The default of permo perceive on a KITTI frame (KITTI size prior, camera at the rig's height).
+    perceiver = Perceiver(PerceiveConfig(detector=args.detector, weights=args.weights, texture=False),
+                          labels=str(root / "label_2") if args.detector == "gt" else None)
+    frames = ablation.load_kitti_frames(root, names, perceiver)
+    rows = ablation.variants(perceiver.fitter.cfg.size_source)
+    out = ablation.run_kitti(frames, perceiver, rows, args.kitti_sampling,
+                             on_row=lambda r: log.info("%s: AP3D@0.5 %.1f", r["step"], r["ap3d_0.5"]))
+    return {"format": "kitti-ablation", "data": str(root), "frames": len(frames), "sampling": args.kitti_sampling,
+            "detector": args.detector, "weights": args.weights or "shipped", "rows": out}
+
+
 def run(args: argparse.Namespace) -> int:
     from perceive.fsio import check_output_file, write_text_atomic
 
     if args.out:
         check_output_file(args.out)
+    if args.ablation:
+        if args.pred or args.gt:
+            raise InputError("--ablation runs perception itself: give it without --pred/--gt")
+        from perceive.evaluation.ablation import KITTI_COLUMNS, markdown_table
+
+        report = _clean(_ablation_report(args))
+        text = json.dumps(report, indent=2)
+        if args.out:
+            write_text_atomic(args.out, text + "\n")
+        if args.json:
+            print(text)
+        else:
+            print(f"KITTI fitting ablation: {report['frames']} frames of {report['data']}, Car, R40 moderate "
+                  f"(recall sampling {report['sampling']}); medians of the cars matched at 2D IoU 0.5")
+            print(markdown_table(report["rows"], KITTI_COLUMNS))
+        return 0
+    if not args.pred or not args.gt:
+        raise InputError("give --pred DIR and --gt DIR (or --ablation KITTI_DIR)")
     fmt = "kitti" if args.kitti_shortcut else (args.format if args.format != "auto" else _detect_format(Path(args.gt)))
     report = _apollo_report(args) if fmt == "apollo" else _kitti_report(args)
     report = _clean(report)

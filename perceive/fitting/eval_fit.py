@@ -27,7 +27,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--data", required=True, metavar="DIR", help="a `permo synth images` folder (validation seed)")
     p.add_argument("--dense", default="net", choices=("gt", "net"), help="exact or predicted dense inputs")
     p.add_argument("--weights", metavar="PT", help="dense-network weights for --dense net (default: shipped)")
-    p.add_argument("--presets", default="A,A+B,A+B+C,lm,joint", help="comma-separated fitting presets")
+    p.add_argument("--presets", default=None,
+                   help="comma-separated fitting presets (default A,A+B,A+B+C,lm,joint; with --ablation one, default lm)")
     p.add_argument("--max-images", type=int, default=40)
     p.add_argument("--min-visible-px", type=int, default=400)
     p.add_argument("--no-ground", action="store_true", help="fit without the ground-plane prior")
@@ -42,6 +43,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", type=_fit_option,
                    help="override a FitConfig field for every preset (e.g. yaw_hypotheses=false, lambda_box=0); "
                         "repeatable")
+    p.add_argument("--ablation", action="store_true",
+                   help="instead of the presets: the steps of the real-frame fitting (issue 14) on one preset, "
+                        "switched on in turn from all off (tight boxes, ground contact by distance, box term, "
+                        "yaw hypotheses, fit-quality score = the default) and each flipped alone (the size prior "
+                        "is toggled on: off by default here); perceive.evaluation.ablation")
     p.add_argument("--json", action="store_true")
     p.add_argument("--out", metavar="JSON", help="also write the results here")
     p.set_defaults(func=run)
@@ -98,13 +104,33 @@ def run(args: argparse.Namespace) -> int:
     from perceive.types import CameraIntrinsics, Detection
     from perceive.vehicle_model import load_default_model
 
-    presets = [p.strip() for p in args.presets.split(",") if p.strip()]
-    unknown = [p for p in presets if p not in PRESETS]
+    if args.out:
+        from perceive.fsio import check_output_file
+
+        check_output_file(args.out)
+    spec = args.presets or ("lm" if args.ablation else "A,A+B,A+B+C,lm,joint")
+    preset_names = [p.strip() for p in spec.split(",") if p.strip()]
+    unknown = [p for p in preset_names if p not in PRESETS]
     if unknown:
         raise InputError(f"unknown fitting preset(s) {unknown}; choose from {sorted(PRESETS)}")
     overrides = dict(args.set)
     overrides.setdefault("size_source", None if args.size_prior == "none" else args.size_prior)
-    configs = {p: dataclasses.replace(PRESETS[p], **overrides) for p in presets}
+    if args.ablation:
+        from perceive.evaluation.ablation import variants
+
+        if len(preset_names) != 1:
+            raise InputError(f"--ablation runs on one preset, got {len(preset_names)} ({spec})")
+        base = dataclasses.replace(PRESETS[preset_names[0]], **overrides)
+        # The size prior's step uses the chosen prior, or the synthetic library's when none is chosen
+        # (then it is off in the default and toggled on).
+        rows = variants(base.size_source or "model", [k for k in ("tight_boxes", "size_prior", "ground_contact",
+                                                                  "box_term", "yaw_hypotheses", "score")],
+                        default_off=() if base.size_source else ("size_prior",))
+        configs = {v.name: v.fit_config(base) for v in rows}
+        kinds = {v.name: v.kind for v in rows}
+    else:
+        configs = {p: dataclasses.replace(PRESETS[p], **overrides) for p in preset_names}
+    presets = list(configs)
     model = load_default_model()
     fitter = Fitter(model)
     head = None
@@ -202,6 +228,9 @@ def run(args: argparse.Namespace) -> int:
             "heading_right_pct": float(100.0 * np.mean(np.asarray(errs[p][2]) < 45.0)) if errs[p][2] else None,
             "heading_flipped_pct": float(100.0 * np.mean(np.asarray(errs[p][2]) > 135.0)) if errs[p][2] else None,
         }
+    if args.ablation:
+        results["ablation"] = [{"step": p, "kind": kinds[p], **results["presets"][p]} for p in presets]
+        results["ablation_preset"] = preset_names[0]
     text = json.dumps(results, indent=2)
     if args.out:
         from perceive.fsio import write_text_atomic
@@ -209,6 +238,12 @@ def run(args: argparse.Namespace) -> int:
         write_text_atomic(args.out, text + "\n")
     if args.json:
         print(text)
+    elif args.ablation:
+        from perceive.evaluation.ablation import SYNTH_COLUMNS, markdown_table
+
+        print(f"{results['images']} images, {results['vehicles']} vehicles, dense={args.dense}, preset "
+              f"{preset_names[0]}, ground-truth boxes")
+        print(markdown_table(results["ablation"], SYNTH_COLUMNS))
     else:
         print(f"{results['images']} images, {results['vehicles']} vehicles, dense={args.dense}")
         for p, r in results["presets"].items():
