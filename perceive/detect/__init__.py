@@ -1,4 +1,5 @@
-"""Detection backends behind one interface (:class:`Detector`), chosen by name with :func:`make_detector`.
+"""Detection backends behind one interface (:class:`Detector`), chosen by name with :func:`make_detector`
+(docs/design.md#detection).
 
 * ``ssd-mobilenet`` (default): COCO SSD-MobileNet-v2 via OpenCV DNN, classes car/bus/truck, tiled.
 * ``gt``: boxes from KITTI-format labels, for evaluation.
