@@ -1,5 +1,6 @@
 """Texture extraction (paper §7.2, eq. 7): visible texels through the fitted meshes (occlusion-aware),
-part-level, symmetric and prior (Poisson) completion, multi-frame fusion, outputs and evaluation.
+part-level, symmetric and prior (Poisson) completion, multi-frame fusion, outputs and evaluation
+(docs/design.md#texture).
 
 Public API::
 
