@@ -1,5 +1,6 @@
 """The part-level deformable vehicle model (paper §4): procedural template with 18 parts, UV atlas,
-mirror map and keypoints; procedural vehicle library over seven types; PCA shape basis.
+mirror map and keypoints; procedural vehicle library over seven types; PCA shape basis
+(docs/design.md#vehicle-model).
 
 Public API::
 
