@@ -1,4 +1,5 @@
-"""Synthetic 2D/3D dense-mapping data (paper §5): labelled street images and traffic clips.
+"""Synthetic 2D/3D dense-mapping data (paper §5): labelled street images and traffic clips
+(docs/design.md#synthetic-data).
 
 Commands: ``permo synth images``, ``permo synth video``, ``permo bench synth``. Library entry points:
 :func:`perceive.synth.sample.generate_sample` (one labelled image in memory),
