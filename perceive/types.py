@@ -2,6 +2,8 @@
 
 Data flows one way: ``perceive`` -> ``tracking`` -> ``assets_out`` -> ``scenes``. Each stage
 boundary has one frozen dataclass here; arrays between stages are numpy (never torch tensors).
+The same, with the other stages and pictures: docs/design.md#stage-boundary-types and
+docs/design.md#conventions.
 
 Conventions (written once, here)
 --------------------------------
