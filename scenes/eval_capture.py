@@ -309,9 +309,15 @@ def retrack(rec: FitRecorder, scene, config):
 
 def capture_clip(truth: ClipTruth, detector: str = "ssd-mobilenet", camera_motion: str = "estimate",
                  fit_preset: str = "lm", texture: bool = False, max_frames: int | None = None,
-                 tracker_preset: str = "default", device: str = "cpu", keep_observations: bool = False):
+                 tracker_preset: str = "default", device: str = "cpu", keep_observations: bool = False,
+                 size_prior: str | None = None):
     """Run :func:`scenes.capture.capture` on a clip's video with its intrinsics and camera height;
-    returns (CaptureResult, FitRecorder)."""
+    returns (CaptureResult, FitRecorder).
+
+    ``size_prior`` (PerceiveConfig.size_prior) is None by default, as in ``permo eval fit``: the
+    synthetic vehicles come from the CAD library, whose sizes the shape prior already holds, and the
+    KITTI prior that ``permo-capture`` uses on real video pulls them to real cars' sizes (about 1.6 m
+    wide against up to 2.2 m here), which moves the fits closer by up to 2 m at 17 m."""
     import dataclasses
 
     from perceive.frames import FrameReader
@@ -327,7 +333,8 @@ def capture_clip(truth: ClipTruth, detector: str = "ssd-mobilenet", camera_motio
                          f"{truth.camera.width}x{truth.camera.height}")
     cam = dataclasses.replace(truth.camera, width=w, height=h)
     pcfg = PerceiveConfig(detector=detector, fit_preset=fit_preset, camera_height_m=truth.height_m,
-                          camera_pitch_rad=math.radians(truth.pitch_deg), texture=texture, device=device)
+                          camera_pitch_rad=math.radians(truth.pitch_deg), texture=texture, device=device,
+                          size_prior=size_prior)
     cfg = CaptureConfig(perceive=pcfg, camera_height_m=truth.height_m, camera_motion=camera_motion,
                         tracker_preset=tracker_preset)
     rec = FitRecorder(keep_observations)
@@ -388,6 +395,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="estimate the camera's motion from the background (default) or assume it stands still")
     c.add_argument("--fit", default="lm", choices=("A", "A+B", "A+B+C", "lm", "joint", "fast"),
                    help="fitting preset (default lm)")
+    c.add_argument("--size-prior", default="none", choices=("none", "model", "kitti"),
+                   help="metric size prior of the fit: none (default, as `permo eval fit` on synthetic data: the "
+                        "shape prior holds the CAD vehicles' sizes), model (the CAD library's statistics) or kitti "
+                        "(real cars, what permo-capture uses on video)")
     c.add_argument("--tracker-preset", default="default", help="tracking.config.PRESETS name (default 'default')")
     c.add_argument("--texture", action="store_true", help="also extract textures (slower; not scored)")
     m = p.add_argument_group("scoring")
@@ -426,10 +437,11 @@ def run(args: argparse.Namespace) -> int:
             raise InputError(f"--clip {clip} is not a folder")
     truth = load_clip_truth(clip, args.max_range)
     result, rec = capture_clip(truth, args.detector, args.camera_motion, args.fit, args.texture, args.max_frames,
-                               args.tracker_preset)
+                               args.tracker_preset, size_prior=None if args.size_prior == "none" else args.size_prior)
     rep = score_capture(truth, result.scene, rec.fits, args.threshold, args.max_range, rec.inits)
     rep = {"clip": str(clip), "ego_motion": truth.ego_motion, "detector": args.detector,
-           "camera_motion": args.camera_motion, "fit": args.fit, "tracker_preset": args.tracker_preset, **rep,
+           "camera_motion": args.camera_motion, "fit": args.fit, "size_prior": args.size_prior,
+           "tracker_preset": args.tracker_preset, **rep,
            "ms_per_frame": result.timings_ms.get("frame"), "label_free": result.quality}
     if args.dump:
         from scenes.kitti_tracking import kitti_rows

@@ -141,12 +141,14 @@ def test_eval_capture_bad_input_is_one_line_and_status_2(tmp_path):
 @pytest.mark.slow
 def test_eval_capture_runs_the_whole_capture(clip, tmp_path):
     """gt boxes on the 8-frame moving-camera clip, the whole pipeline. Measured: MOTA 0.47, IDF1 0.78
-    at 30f58c9 and MOTA 0.73, IDF1 0.88 at e35daf4 (fitting work in progress between them; world RMS
-    about 0.6 m, camera drift RMS about 0.14 m, fit recall 0.93). With the fitting of 8016899 (size prior,
-    box term, yaw hypotheses, sanity filter): dense_v3 MOTA 0.73, IDF1 0.88, world RMS 1.30 m, fit recall
-    0.93; the shipped dense_v4 MOTA 0.60, IDF1 0.81, world RMS 1.56 m, fit recall 0.87, a regression on this
-    8-frame synthetic clip beside v4's gains on real photos (README). The bounds leave room for such
-    changes and stay far above a broken capture: one 3 m off scores MOTA below 0 (tests above)."""
+    at 30f58c9 and MOTA 0.73, IDF1 0.88 at e35daf4 (fitting work in progress between them). With the
+    fitting of 8016899 and the KITTI size prior of permo-capture, the world RMS rose to 1.30 m (dense_v3)
+    and 1.56 m (dense_v4): that prior pulls the CAD library's wider vehicles (up to 2.2 m) to real cars'
+    widths, so the fits came 1.5-2 m too close at 17 m while the initial positions were within 0.5 m.
+    Without it (the evaluation's default now, as `permo eval fit` on synthetic data): dense_v4 MOTA
+    0.73, IDF1 0.88, world RMS 0.37 m, camera-frame fits 0.30 m, fit recall 0.93, camera drift RMS 0.15 m
+    (dense_v3: 0.20 m world). The bounds stay far above a broken capture: one 3 m off scores MOTA below
+    0 (tests above), and the KITTI prior's 1.56 m fails the trajectory bound."""
     out = tmp_path / "r.json"
     r = subprocess.run([str(BIN / "permo"), "eval", "capture", "--clip", str(clip), "--detector", "gt",
                         "--camera-motion", "estimate", "--json", "--out", str(out), "-q"],
@@ -155,9 +157,10 @@ def test_eval_capture_runs_the_whole_capture(clip, tmp_path):
     rep = json.loads(r.stdout)
     assert rep == json.loads(out.read_text())
     assert rep["frames"] == 8 and rep["num_gt"] > 0
-    assert rep["mota"] >= 0.35 and rep["idf1"] >= 0.6, rep
-    assert rep["traj_rms_world_m"] is not None and rep["traj_rms_world_m"] < 1.8, rep
-    assert rep["fit_recall"] >= 0.7 and rep["camera_rms_m"] < 0.5, rep
+    assert rep["mota"] >= 0.6 and rep["idf1"] >= 0.75, rep
+    assert rep["size_prior"] == "none"
+    assert rep["traj_rms_world_m"] is not None and rep["traj_rms_world_m"] < 0.8, rep
+    assert rep["fit_rms_cam_m"] < 0.8 and rep["fit_recall"] >= 0.8 and rep["camera_rms_m"] < 0.5, rep
 
 
 def _row(frame, tid, x, z):
