@@ -95,6 +95,49 @@ def _resolve_dotted(root: Path, dotted: str) -> str | None:
     return "no such module"
 
 
+def _classes(root: Path) -> dict[str, list[set[str]]]:
+    """Class name -> the member names (fields, methods, properties) of each class of that name."""
+    out: dict[str, list[set[str]]] = {}
+    for d in PACKAGES:
+        for py in (root / d).rglob("*.py") if (root / d).is_dir() else ():
+            for node in ast.walk(ast.parse(py.read_text(encoding="utf-8"))):
+                if isinstance(node, ast.ClassDef):
+                    members = {getattr(n, "name", None) for n in node.body}
+                    members |= {n.target.id for n in node.body
+                                if isinstance(n, ast.AnnAssign) and isinstance(n.target, ast.Name)}
+                    out.setdefault(node.name, []).append(members)
+    return out
+
+
+def field_table_problems(text: str, root: Path) -> list[str]:
+    """Rows of the "| type | field | ..." tables whose fields the named class does not have."""
+    problems, classes, in_table, current = [], None, False, None
+    for line in text.splitlines():
+        if not line.startswith("|"):
+            in_table, current = False, None
+            continue
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if not in_table:
+            in_table = len(cells) > 1 and cells[1] == "field"
+            continue
+        if re.fullmatch(r"`\w+`", cells[0]):
+            current = cells[0].strip("`")
+        elif cells[0] and not set(cells[0]) <= set("-"):
+            current = None
+        if current is None or len(cells) < 2:
+            continue
+        fields = [f.strip() for chunk in re.findall(r"`([^`]+)`", cells[1]) for f in chunk.split(",")]
+        classes = _classes(root) if classes is None else classes
+        if current not in classes:
+            problems.append(f"table: no class {current}")
+            current = None
+            continue
+        for f in fields:
+            if not any(f in members for members in classes[current]):
+                problems.append(f"table: {current} has no field {f}")
+    return problems
+
+
 def doc_problems(text: str, root: Path) -> list[str]:
     """Everything in the document that names something missing."""
     problems = []
@@ -115,6 +158,7 @@ def doc_problems(text: str, root: Path) -> list[str]:
         for name in re.findall(r"`([\w.]+)`", names):
             if not _defines(module, name.split(".")[:2]):
                 problems.append(f"{path} defines no {name}")
+    problems += field_table_problems(text, root)
     anchors = {slug(h) for h in headings(text)}
     problems += [f"link #{a}: no such heading" for a in sorted(set(_LINK.findall(text))) if a not in anchors]
     return problems
@@ -176,18 +220,21 @@ def test_the_checks_catch_rot(tmp_path):
     pkg.mkdir(parents=True)
     (tmp_path / "perceive" / "__init__.py").write_text("")
     (pkg / "__init__.py").write_text("")
-    (pkg / "fit.py").write_text("class Fitter:\n    def fit(self):\n        pass\n\nPRESETS = {}\n")
+    (pkg / "fit.py").write_text("class Fitter:\n    cfg: int\n\n    def fit(self):\n        pass\n\nPRESETS = {}\n")
     doc = ("# Design\n\n## Fitting\n\n`perceive/fitting/fit.py` (`Fitter`, `PRESETS`, `Fitter.fit`) and "
-           "`perceive.fitting.fit.Fitter.fit`, see [Fitting](#fitting).\n\n```\n# not a heading\n```\n")
+           "`perceive.fitting.fit.Fitter.fit`, see [Fitting](#fitting).\n\n```\n# not a heading\n```\n\n"
+           "| type | field | unit |\n|---|---|---|\n| `Fitter` | `cfg` | none |\n| | `fit` | |\n")
     assert doc_problems(doc, tmp_path) == []
     rotten = (doc + "Moved: `perceive/fitting/optimize.py`, `perceive.fitting.lm`, "
               "`perceive/fitting/fit.py` (`Energy`), `perceive.fitting.fit.solve`, [x](#texture), "
-              "and perceive/texture/.\n")
+              "and perceive/texture/.\n\n| type | field |\n|---|---|\n| `Fitter` | `cfg, size` |\n"
+              "| `Solver` | `x` |\n")
     assert sorted(doc_problems(rotten, tmp_path)) == sorted([
         "perceive/fitting/optimize.py: no such file or folder", "perceive/texture/: no such file or folder",
         "perceive.fitting.lm: perceive/fitting/__init__.py defines no lm",
         "perceive.fitting.fit.solve: perceive/fitting/fit.py defines no solve",
-        "perceive/fitting/fit.py defines no Energy", "link #texture: no such heading"])
+        "perceive/fitting/fit.py defines no Energy", "link #texture: no such heading",
+        "table: Fitter has no field size", "table: no class Solver"])
     assert "not-a-heading" not in {slug(h) for h in headings(doc)}
 
     (pkg / "lm.py").write_text('"""Solve (docs/design.md#fitting)."""\n# docs/design.md §texture\n'
