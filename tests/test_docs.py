@@ -138,6 +138,24 @@ def field_table_problems(text: str, root: Path) -> list[str]:
     return problems
 
 
+def object_table_problems(text: str, root: Path) -> list[str]:
+    """Rows of the "| object | module | ..." tables whose objects their modules do not define."""
+    problems, in_table = [], False
+    for line in text.splitlines():
+        if not line.startswith("|"):
+            in_table = False
+            continue
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if not in_table:
+            in_table = cells[:2] == ["object", "module"]
+            continue
+        modules = [root / m for m in re.findall(r"`([\w/.-]+\.py)`", cells[1])]
+        for name in re.findall(r"`(\w+)`", cells[0]):
+            if not any(m.is_file() and _defines(m, [name]) for m in modules):
+                problems.append(f"table: {name} is not defined in {', '.join(str(m.relative_to(root)) for m in modules)}")
+    return problems
+
+
 def doc_problems(text: str, root: Path) -> list[str]:
     """Everything in the document that names something missing."""
     problems = []
@@ -158,7 +176,7 @@ def doc_problems(text: str, root: Path) -> list[str]:
         for name in re.findall(r"`([\w.]+)`", names):
             if not _defines(module, name.split(".")[:2]):
                 problems.append(f"{path} defines no {name}")
-    problems += field_table_problems(text, root)
+    problems += field_table_problems(text, root) + object_table_problems(text, root)
     anchors = {slug(h) for h in headings(text)}
     problems += [f"link #{a}: no such heading" for a in sorted(set(_LINK.findall(text))) if a not in anchors]
     return problems
@@ -223,18 +241,20 @@ def test_the_checks_catch_rot(tmp_path):
     (pkg / "fit.py").write_text("class Fitter:\n    cfg: int\n\n    def fit(self):\n        pass\n\nPRESETS = {}\n")
     doc = ("# Design\n\n## Fitting\n\n`perceive/fitting/fit.py` (`Fitter`, `PRESETS`, `Fitter.fit`) and "
            "`perceive.fitting.fit.Fitter.fit`, see [Fitting](#fitting).\n\n```\n# not a heading\n```\n\n"
-           "| type | field | unit |\n|---|---|---|\n| `Fitter` | `cfg` | none |\n| | `fit` | |\n")
+           "| type | field | unit |\n|---|---|---|\n| `Fitter` | `cfg` | none |\n| | `fit` | |\n\n"
+           "| object | module |\n|---|---|\n| `Fitter`, `PRESETS` | `perceive/fitting/fit.py` |\n")
     assert doc_problems(doc, tmp_path) == []
     rotten = (doc + "Moved: `perceive/fitting/optimize.py`, `perceive.fitting.lm`, "
               "`perceive/fitting/fit.py` (`Energy`), `perceive.fitting.fit.solve`, [x](#texture), "
               "and perceive/texture/.\n\n| type | field |\n|---|---|\n| `Fitter` | `cfg, size` |\n"
-              "| `Solver` | `x` |\n")
+              "| `Solver` | `x` |\n\n| object | module |\n|---|---|\n| `FitConfig` | `perceive/fitting/fit.py` |\n")
     assert sorted(doc_problems(rotten, tmp_path)) == sorted([
         "perceive/fitting/optimize.py: no such file or folder", "perceive/texture/: no such file or folder",
         "perceive.fitting.lm: perceive/fitting/__init__.py defines no lm",
         "perceive.fitting.fit.solve: perceive/fitting/fit.py defines no solve",
         "perceive/fitting/fit.py defines no Energy", "link #texture: no such heading",
-        "table: Fitter has no field size", "table: no class Solver"])
+        "table: Fitter has no field size", "table: no class Solver",
+        "table: FitConfig is not defined in perceive/fitting/fit.py"])
     assert "not-a-heading" not in {slug(h) for h in headings(doc)}
 
     (pkg / "lm.py").write_text('"""Solve (docs/design.md#fitting)."""\n# docs/design.md §texture\n'
