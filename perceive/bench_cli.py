@@ -10,6 +10,7 @@ BENCH_SUBCOMMANDS: tuple[str, ...] = (
     "perceive.synth.bench",
     "perceive.fitting.bench",
     "perceive.network.bench",
+    "perceive.perceive_bench",
 )
 
 
