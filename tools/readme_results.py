@@ -11,6 +11,12 @@ third-party data of ../shared/testdata (``PERMO_TESTDATA`` elsewhere) are skippe
 is absent. Timings depend on the machine and its load: the script prints ``uptime`` before each
 section.
 
+Every table of the Results section is either named by a section (:attr:`Section.tables`) or listed,
+with the reason, in :data:`NOT_REGENERATED`; tests/tools/test_readme_results.py checks both that and
+that every command here is accepted by the command-line parsers. Where the README says a table was
+measured with the earlier ``dense_v3.pt`` weights, the command passes them, so it regenerates that
+table as it stands.
+
 tests/scenes/test_readme_demo.py uses :func:`readme_demo_row` and :func:`demo_row` to check the
 quick-start demo's figures against the README.
 """
@@ -37,22 +43,42 @@ DASHCAM = ("permo-capture $T/dashcam_udacity/test_video.mp4 --intrinsics $T/dash
            "--out dash.usd --flatten --report dash.json --rerun save:dash.rrd --overwrite")
 VAL = "[ -f VAL/manifest.json ] || permo synth images --out VAL --count 100 --seed 200"
 CLIP = "[ -f CLIP/manifest.json ] || permo synth video --out CLIP --frames 30 --fps 5 --seed 3 --ego-motion"
+DATA300 = "[ -f DATA/manifest.json ] || permo synth images --out DATA --count 300 --seed 100"
+# The README does not name the training set of train-position; seed 100 as the ablation's training set.
+DATA600 = "[ -f DATA600/manifest.json ] || permo synth images --out DATA600 --count 600 --seed 100"
+V3 = "--weights $ROOT/perceive/data/dense_v3.pt"
+CARPARTS = "$T/car_parts/trainingset/annotations.json"
+REAL_PARTS = f"permo eval real-parts --annotations {CARPARTS} --split $ROOT/perceive/data/car_parts_split.json"
+CITYSCAPES = ("C=$T/cityscapes_sample; permo eval real-masks "
+              "$C/leftImg8bit/val/frankfurt/frankfurt_000000_000294_leftImg8bit.png "
+              "--instances $C/gtFine/val/frankfurt/frankfurt_000000_000294_gtFine_instanceIds.png")
+KITTI_PERCEIVE = ("mkdir -p pred/label_2 && for f in $K/image_2/*.png; do s=$(basename $f .png); "
+                  "permo perceive $f --intrinsics $K/calib/$s.txt --out pred/$s.json --kitti pred/label_2/$s.txt "
+                  "--viz pred/$s.png -q --overwrite; done")
+KITTI_POSE = "permo eval pose --pred pred/label_2 --gt $K/label_2 --format kitti --kitti-sampling interp --per-object"
+KITTI_TRACK = ("permo eval track --kitti-detections $T/kitti_tracking_val/detections_pointrcnn_car "
+               "--labels $T/kitti_tracking_val/label_02 --seqmap $T/kitti_tracking_val/evaluate_tracking.seqmap.val")
 
 
 @dataclass(frozen=True)
 class Section:
-    """One table (or paragraph of numbers) of the README's Results section."""
+    """One part of the README's Results section: its commands and the tables they regenerate."""
 
     name: str
     """Short name for --only."""
     heading: str
-    """The README heading it regenerates."""
+    """The README heading (or bold paragraph) it regenerates."""
     minutes: float
     """Rough cost on the 2-core development machine, minutes."""
     testdata: bool
     """Needs ../shared/testdata."""
     commands: tuple[str, ...]
-    """Shell lines, as in the README; $K is the KITTI object folder, $T the testdata folder."""
+    """Shell lines, as in the README; $K is the KITTI object folder, $T the testdata folder, $ROOT the
+    checkout."""
+    tables: tuple[str, ...] = ()
+    """The README tables it regenerates, each named by the first two cells of its header row
+    (:func:`table_key`); tests/tools/test_readme_results.py checks that every table of the Results
+    section is named by a section here or in NOT_REGENERATED."""
     report: str | None = None
     """A capture report.json (relative to the work folder) to print as a README row."""
 
@@ -60,49 +86,120 @@ class Section:
 SECTIONS: tuple[Section, ...] = (
     Section("model", "Vehicle model", 1, False,
             ("permo template info",
-             "permo template build-basis --out vehicle_model_v1.npz --seed 0")),
+             "permo template build-basis --out vehicle_model_v1.npz --seed 0"), tables=(" | value",)),
     Section("cad", "Template-to-CAD alignment", 20, True,
             (("permo basis build --cad $T/apollocar3d_models --out basis_all.npz --report build_report.json "
              "--cache aligned.npz"),
-             "permo basis eval  --cad $T/apollocar3d_models --leave-out 6 --cache aligned.npz")),
+             "permo basis eval  --cad $T/apollocar3d_models --leave-out 6 --cache aligned.npz"),
+            tables=("measure (mean over meshes of the per-mesh value) | mean",)),
     Section("synth", "Synthetic data", 2, False, ("permo bench synth --count 20 --repeats 3",)),
     Section("detect", "Detection", 3, True,
             tuple(f"permo eval detect --images $K/image_2 --labels $K/label_2 --preset {p} --repeats 3"
-                  for p in ("default", "fast", "tiled"))),
-    Section("dense", "Dense network", 5, False, (VAL, "permo eval dense --data VAL --max-images 100")),
-    Section("real-masks", "Dense network: real photos", 1, True,
-            (("C=$T/cityscapes_sample; permo eval real-masks "
-             "$C/leftImg8bit/val/frankfurt/frankfurt_000000_000294_leftImg8bit.png "
-             "--instances $C/gtFine/val/frankfurt/frankfurt_000000_000294_gtFine_instanceIds.png --viz cs.png"),)),
+                  for p in ("default", "fast", "tiled")), tables=("preset | easy",)),
+    # The README measured the tight boxes with dense_v3.pt (the masks give the tight boxes).
+    Section("tight-boxes", "Detection: tight boxes", 2, True,
+            tuple(f"permo eval detect --images $K/image_2 --labels $K/label_2 --iou {iou}{tight} {V3}"
+                  for iou in ("0.5", "0.7") for tight in ("", " --tight-boxes")), tables=("Car recall | easy",)),
+    # v4 (shipped) column; the v3 column is the same commands with the v3 weights. The KITTI rows of
+    # that table come from the "kitti" section (with V3 for the v3 column), the initial-position row
+    # from "position".
+    Section("dense", "Dense network", 30, True,
+            (VAL, "permo eval dense --data VAL --max-images 100", f"permo eval dense --data VAL --max-images 100 {V3}",
+             REAL_PARTS, f"{REAL_PARTS} --boxes detector", f"{REAL_PARTS} {V3}",
+             CITYSCAPES, f"{CITYSCAPES} {V3}",
+             KITTI_PERCEIVE.replace("-q --overwrite", f"-q --overwrite {V3}"), KITTI_POSE),
+            tables=("metric | v3 (scratch, synthetic only, 40 epochs)",)),
+    Section("real-masks", "Dense network: real photos", 1, True, (CITYSCAPES + " --viz cs.png",)),
+    Section("position", "Dense network: initial position, learned against geometric", 60, False,
+            (VAL, DATA600,
+             "permo train-position --data DATA600 --val VAL --max-images 600 --epochs 300 --seed 0 --out position_run")),
+    Section("train-ablation", "Dense network: ablation at a matched budget", 600, True,
+            (VAL, DATA300,
+             *(f"permo train --data DATA --val VAL --max-images 300 --epochs 2 --lr-step-epochs 2 --optimizer adamw "
+               f"--lr 0.001 --preset {preset} --real-parts {CARPARTS} --real-per-step {k} --out ablation_{preset}_{k}"
+               for preset in ("default", "lite0") for k in (0, 8)),
+             *(f"{REAL_PARTS} --weights ablation_{preset}_{k}/model.pt && {CITYSCAPES} --weights ablation_{preset}_{k}/model.pt"
+               for preset in ("default", "lite0") for k in (0, 8))),
+            tables=("encoder, supervision | synthetic val: part mIoU / mask IoU / type (crops)",)),
     Section("fit", "Pose and shape: the paper's ablation", 15, False,
             (VAL,
              "permo eval fit --data VAL --dense gt --presets A,A+B,A+B+C,lm --max-images 15",
-             "permo eval fit --data VAL --dense net --presets A,A+B,A+B+C,lm --max-images 15",
+             f"permo eval fit --data VAL --dense net --presets A,A+B,A+B+C,lm --max-images 15 {V3}",
              "permo bench fit --repeats 5",
-             "permo bench perceive --repeats 5")),
-    Section("kitti", "Real KITTI frames", 2, True,
-            (("mkdir -p pred && permo perceive $K/image_2 --intrinsics $K/calib --out-dir pred --kitti pred/label_2 "
-             "--viz pred/viz --overwrite"),
-             "permo eval pose --pred pred/label_2 --gt $K/label_2 --format kitti --kitti-sampling interp")),
-    Section("perceive-folder", "permo perceive on a folder: start-up and per-frame cost", 2, True,
-            ("python $ROOT/tools/bench_perceive_folder.py --images $K/image_2 --intrinsics $K/calib",)),
+             "permo bench perceive --vehicles 10 --repeats 5"), tables=("inputs | method",)),
+    Section("fit-joint", "Pose and shape: least squares against the joint optimisation with Es", 30, False,
+            (VAL, *(f"permo eval fit --data VAL --dense {d} --presets lm,joint --max-images 4" for d in ("net", "gt"))),
+            tables=("inputs | lm: A3DP-Abs / c-l / c-s",)),
+    Section("fit-ablation", "Pose and shape: the fitting changes of issue 14", 15, False,
+            (VAL, f"permo eval fit --data VAL --dense net --presets lm --max-images 15 --ablation {V3}",
+             f"permo eval fit --data VAL --dense net --presets lm --max-images 15 --size-prior model {V3}"),
+            tables=("variant | A3DP-Abs",)),
+    Section("kitti", "Real KITTI frames", 2, True, (KITTI_PERCEIVE, KITTI_POSE), tables=("IoU | difficulty",)),
+    Section("perceive-folder", "permo perceive on a folder: start-up and per-frame cost", 8, True,
+            ("permo bench perceive-folder --images $K/image_2 --intrinsics $K/calib --repeats 5",),
+            tables=("run | CPU, 1 frame", "run | start-up, CPU-s")),
     Section("texture", "Texture", 10, False,
             ("[ -f TEX/manifest.json ] || permo synth images --out TEX --count 20 --seed 7",
-             "permo eval texture --data TEX", CLIP, "permo eval texture --video CLIP --frames 8")),
+             "permo eval texture --data TEX", CLIP, "permo eval texture --video CLIP --frames 8"),
+            tables=("region / view | PSNR (dB)",)),
     Section("track", "Tracking", 2, False,
             ("permo eval track --synthetic", "permo eval track --synthetic --ego-speed 8")),
-    Section("capture-eval", "Tracking: through the whole capture", 40, False,
-            tuple(f"permo eval capture --synthetic --frames 60 --seed {s}{' --ego-motion' if drive else ''} "
-                  f"--detector {d} --camera-motion {'estimate' if drive else 'static'} "
-                  f"--out capture_{s}_{'driving' if drive else 'static'}_{d}.json"
-                  for d in ("gt", "ssd-mobilenet") for s in (0, 1) for drive in (False, True))),
+    Section("track-kitti", "Tracking: peer benchmark, KITTI tracking val on PointRCNN detections", 3, True,
+            (KITTI_TRACK, f"{KITTI_TRACK} --preset default"), tables=("tracker | HOTA",)),
+    Section("capture-eval", "Tracking: through the whole capture", 50, False,
+            (*(f"permo eval capture --synthetic --frames 60 --seed {s}{' --ego-motion' if drive else ''} "
+               f"--detector {d} --camera-motion {'estimate' if drive else 'static'} "
+               f"--out capture_{s}_{'driving' if drive else 'static'}_{d}.json"
+               for d in ("gt", "ssd-mobilenet") for s in (0, 1) for drive in (False, True)),
+             "permo eval capture --synthetic --frames 60 --seed 1",
+             "permo eval capture --synthetic --frames 60 --seed 0 --ego-motion"),
+            tables=("clip (60 frames) | detector",)),
     Section("ego", "Tracking: ego-motion", 3, False, (CLIP, "permo eval ego --clip CLIP")),
-    Section("demo", "Capture end to end: demo", 2, False, (DEMO,), report="report.json"),
-    Section("dashcam", "Capture end to end: Udacity dashcam", 2, True, (DASHCAM,), report="dash.json"),
+    Section("fill", "Scene editing: background fill", 17, False,
+            ("permo scene fill-psnr --seed 0 --frames 40", "permo scene fill-psnr --seed 0 --frames 40 --ego-motion"),
+            tables=("clip | removed",)),
+    Section("demo", "Capture end to end: demo", 2, False, (DEMO,), tables=("clip | frames",), report="report.json"),
+    Section("dashcam", "Capture end to end: Udacity dashcam", 2, True, (DASHCAM,), tables=("clip | frames",),
+            report="dash.json"),
+    Section("quality", "Capture end to end: label-free quality figures", 6, True,
+            (("mkdir -p q_demo && cd q_demo && permo-capture --demo --out scene.usd --out scene.glb --out scene.xosc "
+              "--out tracks.txt --preview preview.mp4 --report report.json --overwrite"),
+             ("mkdir -p q_dash && cd q_dash && permo-capture $T/dashcam_udacity/test_video.mp4 --intrinsics "
+              "$T/dashcam_udacity/camera_intrinsics.json --max-frames 40 --out scene.usd --preview preview.mp4 "
+              "--report report.json --overwrite"),
+             "permo eval capture --synthetic --frames 40 --seed 0 --json"),
+            tables=("clip | command",)),
     Section("bench-capture", "Capture end to end: benchmark", 30, False,
             tuple(f"permo bench capture --frames 20 --repeat 3{extra} --memory-frames 100,1000"
-                  for extra in ("", " --detector gt", " --texture"))),
+                  for extra in ("", " --detector gt", " --texture")), tables=("detector | vehicles",)),
 )
+
+NOT_REGENERATED: dict[str, str] = {
+    "clip | MOTA": ("Tracking, the tracker alone on recorded per-frame fits: re-tracked in Python with "
+                    "scenes.eval_capture.retrack on the fits of an earlier tree (18:10 UTC); no command exists and "
+                    "the recorded fits are not kept"),
+    "clip | pitch source": ("Camera pitch from the road: the README says it came from a one-off script that is "
+                            "not in the repository (capture() with horizon_from_lanes off / on)"),
+}
+"""README Results tables (named as in :attr:`Section.tables`) that no command regenerates, and why."""
+
+
+def table_key(header_row: str) -> str:
+    """A README table's name: the first two cells of its header row, e.g. ``"preset | easy"``."""
+    cells = [c.strip() for c in header_row.strip().strip("|").split("|")]
+    return " | ".join(cells[:2])
+
+
+def results_tables(readme: str) -> list[str]:
+    """:func:`table_key` of every table in the README's Results section, in order."""
+    lines = readme.splitlines()
+    try:
+        start = next(i for i, line in enumerate(lines) if line.strip() == "## Results")
+    except StopIteration:
+        raise ValueError("README has no '## Results' section") from None
+    end = next((i for i in range(start + 1, len(lines)) if lines[i].startswith("## ")), len(lines))
+    sep = re.compile(r"^\|(\s*:?-{3,}:?\s*\|)+\s*$")
+    return [table_key(lines[i - 1]) for i in range(start + 1, end) if sep.match(lines[i]) and lines[i - 1].startswith("|")]
 
 
 # ------------------------------------------------------------------------------------------------
@@ -194,13 +291,14 @@ def main(argv: list[str] | None = None) -> int:
     g = p.add_mutually_exclusive_group(required=True)
     g.add_argument("--list", action="store_true", help="list the sections and their rough cost")
     g.add_argument("--only", metavar="NAMES", help="comma-separated section names (see --list)")
-    g.add_argument("--all", action="store_true", help="every section (hours on 2 cores)")
+    g.add_argument("--all", action="store_true", help="every section (about 16 hours on 2 cores, 10 of them "
+                                                       "the training ablation)")
     p.add_argument("--work", metavar="DIR", help="scratch folder to keep (default: a temporary one)")
     args = p.parse_args(argv)
     by_name = {s.name: s for s in SECTIONS}
     if args.list:
         for s in SECTIONS:
-            print(f"{s.name:14s} ~{s.minutes:>4.0f} min  {'testdata ' if s.testdata else '         '}{s.heading}")
+            print(f"{s.name:16s} ~{s.minutes:>4.0f} min  {'testdata ' if s.testdata else '         '}{s.heading}")
         return 0
     names = list(by_name) if args.all else [n.strip() for n in args.only.split(",") if n.strip()]
     unknown = [n for n in names if n not in by_name]
