@@ -14,17 +14,24 @@ the coefficients, so they enter the normal equations as constant matrices.
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from perceive.fitting.config import FitConfig
 from perceive.fitting.optimize import FitProblem, ShapeSpace
 
 
-def _skew(v: np.ndarray) -> np.ndarray:
-    """(N, 3) -> (N, 3, 3) cross-product matrices."""
-    z = np.zeros(len(v))
-    return np.stack([np.stack([z, -v[:, 2], v[:, 1]], 1), np.stack([v[:, 2], z, -v[:, 0]], 1),
-                     np.stack([-v[:, 1], v[:, 0], z], 1)], 1)
+def _skew3(v: np.ndarray) -> np.ndarray:
+    """(3,) -> (3, 3) cross-product matrix."""
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+
+
+def _exp_so3(w: np.ndarray) -> np.ndarray:
+    """Rotation matrix of the rotation vector ``w`` (Rodrigues; scipy's Rotation costs ten times as
+    much per call, and LM takes one step per iteration)."""
+    th = float(np.sqrt(w @ w))
+    Kx = _skew3(w)
+    if th < 1e-8:
+        return np.eye(3) + Kx + 0.5 * Kx @ Kx
+    return np.eye(3) + (np.sin(th) / th) * Kx + ((1.0 - np.cos(th)) / (th * th)) * (Kx @ Kx)
 
 
 def _soft_ext(vals: np.ndarray, tau: float, sign: float) -> tuple[float, np.ndarray, np.ndarray]:
@@ -40,6 +47,18 @@ def _soft_ext(vals: np.ndarray, tau: float, sign: float) -> tuple[float, np.ndar
 
 
 _GRAM: dict[int, np.ndarray] = {}
+_HULL: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+
+
+def _hull_arrays(space: ShapeSpace) -> tuple[np.ndarray, np.ndarray]:
+    """(Vh, 3) mean hull vertices and their (Vh, 3, R) basis, contiguous, once per shape space
+    (each problem of each hypothesis would otherwise gather them again)."""
+    key = id(space.basis)
+    if key not in _HULL:
+        mean, basis = space.mean.numpy(), space.basis.numpy()
+        _HULL[key] = (np.ascontiguousarray(mean[space.hull_index], np.float64),
+                      np.ascontiguousarray(np.transpose(basis[:, space.hull_index], (1, 2, 0)), np.float64))
+    return _HULL[key]
 
 
 def _lap_gram(space: ShapeSpace) -> np.ndarray:
@@ -66,22 +85,32 @@ class _Problem:
             self.sd = np.maximum(p.type_std, 1e-3)
             self.H_shape += 2.0 * cfg.lambda_type / self.r * np.diag(1.0 / self.sd ** 2)
             self.b_shape = 2.0 * cfg.lambda_type / self.r * p.type_mean / self.sd ** 2
-        mean, basis = space.mean.numpy(), space.basis.numpy()
         self.size_on = p.size_mean is not None and cfg.lambda_size > 0
-        self._size_key = None
-        if self.size_on:
-            # The extremes along the axes are hull vertices, so the hull alone gives the dimensions.
-            self.mb = mean[space.hull_index]
-            self.bb = np.ascontiguousarray(np.transpose(basis[:, space.hull_index], (1, 2, 0)))  # (Vh, 3, R)
-            self.size_mean = np.asarray(p.size_mean, np.float64)
-            self.size_std = np.asarray(p.size_std, np.float64)
         self.box_on = (p.box_xyxy is not None and cfg.lambda_box > 0 and p.box_weights is not None
                        and np.any(np.asarray(p.box_weights) > 0))
+        self._hull_key = None
+        self._states: dict = {}
+        if self.size_on or self.box_on:
+            # The extremes along the axes and in the image are hull vertices, so the hull alone gives
+            # the dimensions and the projected box (the same points serve both terms).
+            self.hm, self.hb = _hull_arrays(space)
+        if self.size_on:
+            self.size_mean = np.asarray(p.size_mean, np.float64)
+            self.size_std = np.asarray(p.size_std, np.float64)
         if self.box_on:
-            self.mh = mean[space.hull_index]
-            self.bh = np.transpose(basis[:, space.hull_index], (1, 2, 0))  # (Vh, 3, R)
             self.box = np.asarray(p.box_xyxy, np.float64)
             self.box_w = np.asarray(p.box_weights, np.float64)
+            # min u, min v, max u, max v: the box edges (x1, y1, x2, y2) as smooth extremes.
+            self._box_sign = np.array([-1.0, -1.0, 1.0, 1.0])
+
+    def hull_at(self, s: np.ndarray) -> np.ndarray:
+        """(Vh, 3) hull vertices of shape ``s`` in the vehicle frame (cached: they change with s only)."""
+        key = s.tobytes()
+        if self._hull_key != key:
+            self._hull = self.hm + self.hb[:, :, :len(s)] @ s
+            self._hull_key = key
+            self._size_terms = None
+        return self._hull
 
     def shape_cost(self, s: np.ndarray) -> float:
         if not self.r:
@@ -92,7 +121,28 @@ class _Problem:
 
     def evaluate(self, R, t, s, jac: bool):
         """Cost, and (with jac) the IRLS-weighted Gauss-Newton system (H, g) in (w, t, s)."""
+        # LM evaluates the cost at a trial point and then, once the step is accepted, the system at
+        # that same point: the residuals of the last two points are kept so they are not recomputed.
+        key = (R.tobytes(), t.tobytes(), s.tobytes())
+        st = self._states.get(key)
+        if st is None:
+            st = self._residuals(R, t, s)
+            self._states[key] = st
+            if len(self._states) > 2:
+                self._states.pop(next(iter(self._states)))
+        self.last_ec = st["last_ec"]
+        if "last_size" in st:
+            self.last_size = st["last_size"]
+        if "last_box" in st:
+            self.last_box = st["last_box"]
+        if not jac:
+            return st["cost"], None, None
+        return (st["cost"], *self._system(R, t, s, st))
+
+    def _residuals(self, R, t, s) -> dict:
+        """The cost at (R, t, s) and what its Gauss-Newton system needs."""
         p, K = self.p, self.p.K
+        st: dict = {}
         X = p.A0 + p.Ad @ s
         RX = X @ R.T
         Xc = RX + t
@@ -102,7 +152,7 @@ class _Problem:
         rn = np.sqrt((e * e).sum(1))
         d = self.cfg.huber_delta
         hub = np.where(rn <= d, 0.5 * rn * rn, d * (rn - 0.5 * d))
-        self.last_ec = float(hub.mean())
+        st["last_ec"] = float(hub.mean())
         cost = self.wc * hub.sum() + self.shape_cost(s)
         ground = p.ground
         if ground is not None:
@@ -111,6 +161,7 @@ class _Problem:
             eh = (nrm @ t + dd) / p.ground_sigma_m
             eu = (R[:, 2] - nrm) / np.sqrt(0.004)
             cost += gw * (eh * eh + eu @ eu)
+        ep = None
         if p.prior_T is not None:
             ep = (t - p.prior_T[:3, 3]) / p.prior_sigma_t
             cost += ep @ ep
@@ -118,42 +169,65 @@ class _Problem:
         if self.size_on:
             # Smooth extremes (log-sum-exp over the hull vertices, 1 cm temperature): a hard max
             # switches vertex between steps and makes LM cycle. They depend on the shape only.
-            key = s.tobytes()
-            if self._size_key != key:
-                Vb = self.mb + self.bb[:, :, :len(s)] @ s
+            Vb = self.hull_at(s)
+            if self._size_terms is None:
                 self._size_terms = [(_soft_ext(Vb[:, k], 0.01, 1.0), _soft_ext(Vb[:, k], 0.01, -1.0)) for k in range(3)]
-                self._size_key = key
             size_terms = self._size_terms
             dims = np.array([hi[0] - lo[0] for hi, lo in size_terms])
             es = (dims - self.size_mean) / self.size_std
             cost += ls * float(es @ es)
-            self.last_size = float(es @ es)
+            st["last_size"] = float(es @ es)
         lb = self.cfg.lambda_box
         if self.box_on:
-            Xh = self.mh + self.bh[:, :, :len(s)] @ s
-            RXh = Xh @ R.T
+            RXh = self.hull_at(s) @ R.T
             Xch = RXh + t
             front = Xch[:, 2] > 1e-2
             zh = np.maximum(Xch[:, 2], 1e-3)
-            uvh = np.stack([K[0, 0] * Xch[:, 0] / zh + K[0, 2], K[1, 1] * Xch[:, 1] / zh + K[1, 2]], 1)
+            uvh = np.empty((len(zh), 2))
+            uvh[:, 0] = K[0, 0] * Xch[:, 0] / zh + K[0, 2]
+            uvh[:, 1] = K[1, 1] * Xch[:, 1] / zh + K[1, 2]
             tau = 0.05 * self.scale  # 0.1% of the box diagonal: smooth for LM, biased by a pixel at most
-            fidx = np.flatnonzero(front) if not front.all() else None
-            box_terms = []
-            for k in range(4):
-                vals = uvh[:, k % 2] if fidx is None else uvh[fidx, k % 2]
-                if len(vals) == 0:
-                    box_terms.append((self.box[k], np.zeros(1, np.int64), np.zeros(1)))
-                    continue
-                v, idx, w = _soft_ext(vals, tau, 1.0 if k >= 2 else -1.0)
-                box_terms.append((v, idx if fidx is None else fidx[idx], w))
-            eb = np.array([box_terms[k][0] - self.box[k] for k in range(4)]) / self.scale
+            # The four smooth extremes at once (log-sum-exp of (min u, min v, max u, max v)), over the
+            # vertices in front of the camera; weights under e^-12 are dropped as in _soft_ext.
+            x = self._box_sign[:, None] * np.concatenate([uvh.T, uvh.T])  # (4, Vh)
+            if not front.all():
+                x[:, ~front] = -np.inf
+            mx = x.max(1)
+            if not np.all(np.isfinite(mx)):  # nothing in front: the edges sit on the box (no gradient)
+                ext, wts_b = self.box.copy(), None
+            else:
+                wts_b = np.exp((x - mx[:, None]) / tau)
+                wts_b[wts_b < np.exp(-12.0)] = 0.0
+                ssum = wts_b.sum(1)
+                wts_b /= ssum[:, None]
+                ext = self._box_sign * (mx + tau * np.log(ssum))
+            eb = (ext - self.box) / self.scale
             db = self.cfg.box_huber_delta
             ab = np.abs(eb)
             hb = np.where(ab <= db, 0.5 * ab * ab, db * (ab - 0.5 * db))
             cost += lb * float(self.box_w @ hb)
-            self.last_box = float(self.box_w @ hb / max(self.box_w.sum(), 1e-9))
-        if not jac:
-            return cost, None, None
+            st["last_box"] = float(self.box_w @ hb / max(self.box_w.sum(), 1e-9))
+        st.update(cost=cost, RX=RX, Xc=Xc, z=z, e=e, rn=rn, d=d, ground=ground, ep=ep)
+        if ground is not None:
+            st.update(nrm=nrm, eh=eh, eu=eu, gw=gw)
+        if self.size_on:
+            st.update(size_terms=size_terms, es=es)
+        if self.box_on:
+            st.update(RXh=RXh, Xch=Xch, zh=zh, wts_b=wts_b, eb=eb, ab=ab, db=db)
+        return st
+
+    def _system(self, R, t, s, st: dict):
+        """The IRLS-weighted Gauss-Newton system (H, g) in (w, t, s) at the point of ``st``."""
+        p, K = self.p, self.p.K
+        RX, Xc, z, e, rn, d, ground = (st[k] for k in ("RX", "Xc", "z", "e", "rn", "d", "ground"))
+        if ground is not None:
+            nrm, eh, eu, gw = (st[k] for k in ("nrm", "eh", "eu", "gw"))
+        ep = st.get("ep")
+        ls, lb = self.cfg.lambda_size, self.cfg.lambda_box
+        if self.size_on:
+            size_terms, es = st["size_terms"], st["es"]
+        if self.box_on:
+            RXh, Xch, zh, wts_b, eb, ab, db = (st[k] for k in ("RXh", "Xch", "zh", "wts_b", "eb", "ab", "db"))
         m = 6 + self.r
         # d(uv)/d(Xc) rows (a0, 0, a2) and (0, b1, b2), chained by hand with d(Xc)/d(w, t, s):
         # left increment d(exp(w) R X) = w x RX = -[RX]x w, d/dt = I, d/ds = R Ad.
@@ -184,22 +258,23 @@ class _Problem:
             Jh = np.zeros(m)
             Jh[3:6] = nrm / p.ground_sigma_m
             Ju = np.zeros((3, m))
-            Ju[:, 0:3] = -_skew(R[:, 2][None])[0] / np.sqrt(0.004)
+            Ju[:, 0:3] = -_skew3(R[:, 2]) / np.sqrt(0.004)
             H += 2.0 * gw * (np.outer(Jh, Jh) + Ju.T @ Ju)
             g += 2.0 * gw * (Jh * eh + Ju.T @ eu)
         if self.size_on and self.r:
             Jd = np.zeros((3, self.r))
             for k, (hi, lo) in enumerate(size_terms):
-                Jd[k] = hi[2] @ self.bb[hi[1], k, :self.r] - lo[2] @ self.bb[lo[1], k, :self.r]
+                Jd[k] = hi[2] @ self.hb[hi[1], k, :self.r] - lo[2] @ self.hb[lo[1], k, :self.r]
             Jd /= self.size_std[:, None]
             H[6:, 6:] += 2.0 * ls * Jd.T @ Jd
             g[6:] += 2.0 * ls * Jd.T @ es
-        if self.box_on:
+        if self.box_on and wts_b is not None:
             wb = self.box_w * np.where(ab <= db, 1.0, db / np.maximum(ab, 1e-12))  # IRLS weights
             for k in range(4):
                 if wb[k] <= 0:
                     continue
-                _, idx, sw = box_terms[k]
+                idx = np.flatnonzero(wts_b[k])
+                sw = wts_b[k, idx]
                 a_ = k % 2
                 q, Xi, zi = RXh[idx], Xch[idx], zh[idx]  # (P, 3) the vertices that carry the extreme
                 ca = K[a_, a_] / zi
@@ -213,7 +288,7 @@ class _Problem:
                     Jp_[:, 0], Jp_[:, 1], Jp_[:, 2] = cz * q[:, 1] - ca * q[:, 2], -cz * q[:, 0], ca * q[:, 0]
                     Jp_[:, 4], Jp_[:, 5] = ca, cz
                 if self.r:
-                    RB = np.einsum("ij,pjr->pir", R, self.bh[idx, :, :self.r])  # (P, 3, r)
+                    RB = np.einsum("ij,pjr->pir", R, self.hb[idx, :, :self.r])  # (P, 3, r)
                     Jp_[:, 6:] = ca[:, None] * RB[:, a_] + cz[:, None] * RB[:, 2]
                 Jr = (sw @ Jp_) / self.scale
                 # The Huber cost is 0.5 e^2 near zero, so H = w J J^T and g = w J e.
@@ -224,7 +299,7 @@ class _Problem:
             Jp[:, 3:6] = np.eye(3) / p.prior_sigma_t
             H += 2.0 * Jp.T @ Jp
             g += 2.0 * Jp.T @ ep
-        return cost, H, g
+        return H, g
 
 
 def energy(problem: FitProblem, space: ShapeSpace, cfg: FitConfig, R: np.ndarray, t: np.ndarray,
@@ -256,7 +331,7 @@ def solve(problem: FitProblem, space: ShapeSpace, cfg: FitConfig, R0: np.ndarray
             step = -np.linalg.solve(A, g)
         except np.linalg.LinAlgError:
             break
-        R_new = Rotation.from_rotvec(step[:3]).as_matrix() @ R
+        R_new = _exp_so3(step[:3]) @ R
         t_new = t + step[3:6]
         s_new = s + step[6:] if pr.r else s
         new_cost, _, _ = pr.evaluate(R_new, t_new, s_new, jac=False)

@@ -81,6 +81,22 @@ def test_least_squares_gradient_with_size_and_box_terms_matches_finite_differenc
     assert np.max(np.abs(g - num)) < 1e-6 * np.max(np.abs(num))
     assert pr.last_size > 0 and pr.last_box > 0
 
+    # LM's pattern: the cost at a trial point, then the system there (from the kept residuals), then
+    # another point and back: every answer, and the reported terms, are those of a fresh problem.
+    t2 = t + np.array([0.3, -0.1, 2.0])
+    for point in ((R, t, s), (R, t2, s), (R, t, s)):
+        c_cached = pr.evaluate(*point, False)[0]
+        _, H_c, g_c = pr.evaluate(*point, True)
+        fresh = lm._Problem(prob, space, FitConfig(lambda_box=0.3), True)
+        c, H, g_f = fresh.evaluate(*point, True)
+        assert c_cached == c and np.array_equal(H, H_c) and np.array_equal(g_f, g_c)
+        assert (pr.last_ec, pr.last_size, pr.last_box) == (fresh.last_ec, fresh.last_size, fresh.last_box)
+
+
+def test_rotation_step_is_the_exponential_map():
+    for w in ([0.1, -0.3, 0.2], [1e-10, 0.0, 2e-10], [2.0, 1.0, -3.0]):
+        assert np.allclose(lm._exp_so3(np.asarray(w)), Rotation.from_rotvec(w).as_matrix(), atol=1e-12)
+
 
 def _render(model, xyz, ry, vtype="suv", seed=5):
     from perceive.network.oracle import dense_from_labels
