@@ -9,10 +9,13 @@ parsers are one line too (:class:`ArgumentParser`).
 from __future__ import annotations
 
 import argparse
+import atexit
+import contextlib
+import gc
 import signal
 import sys
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 
 from perceive.errors import EXIT_BAD_INPUT, EXIT_INTERRUPTED, EXIT_TERMINATED, InputError, Terminated
 from perceive.log import setup_logging
@@ -28,6 +31,35 @@ class ArgumentParser(argparse.ArgumentParser):
 
 def _raise_terminated(signum, frame):
     raise Terminated()
+
+
+@contextlib.contextmanager
+def loading_models() -> Iterator[None]:
+    """No garbage collection while a command imports torch and loads its models, then those objects
+    frozen (``gc.freeze``). They are about a million long-lived objects that every full collection
+    would walk again: during the imports (0.15 CPU-s of ``permo perceive``'s start-up), in the
+    per-frame work and at exit."""
+    enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        gc.freeze()
+        if enabled:
+            gc.enable()
+
+
+_freeze_registered = False
+
+
+def _freeze_at_exit() -> None:
+    """Skip the collection of everything at interpreter exit (0.3-0.5 CPU-s once torch is loaded): the
+    operating system frees the memory anyway. Outputs are complete by then (atomic writes, closed
+    files), and atexit handlers registered later (temporary folders, Ray, logging) still run first."""
+    global _freeze_registered
+    if not _freeze_registered:
+        atexit.register(gc.freeze)
+        _freeze_registered = True
 
 
 def quiet_library_warnings(verbose: int) -> None:
@@ -63,6 +95,7 @@ def run_command(prog: str, func: Callable[[argparse.Namespace], int | None], arg
     """Run a command function behind the user-facing error boundary and return its exit status."""
     setup_logging(getattr(args, "verbose", 0), getattr(args, "quiet", False))
     quiet_library_warnings(getattr(args, "verbose", 0))
+    _freeze_at_exit()
     try:
         previous = signal.signal(signal.SIGTERM, _raise_terminated)
     except ValueError:  # not the main thread: signals stay as they are

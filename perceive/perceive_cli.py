@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from perceive.cli_common import add_camera_args, add_verbosity_args
+from perceive.cli_common import add_camera_args, add_verbosity_args, loading_models
 from perceive.errors import InputError
 from perceive.fsio import (
     check_distinct_outputs,
@@ -221,12 +221,13 @@ def run(args: argparse.Namespace) -> int:
         hfov = next(cam.hfov_deg for cam, assumed in cams.values() if assumed)
         log.warning("no --intrinsics or --fov given: assumed a %.0f degree horizontal field of view", hfov)
 
-    from perceive.pipeline import PerceiveConfig, Perceiver
+    with loading_models():
+        from perceive.pipeline import PerceiveConfig, Perceiver
 
-    # The ground plane is chosen per image (camera_ground), so the configuration holds none.
-    cfg = PerceiveConfig(detector=args.detector, weights=args.weights, fit_preset=args.fit, camera_height_m=None,
-                         texture=bool(args.assets_dir), initial_position=args.initial_position)
-    perceiver = Perceiver(cfg, labels=args.labels)
+        # The ground plane is chosen per image (camera_ground), so the configuration holds none.
+        cfg = PerceiveConfig(detector=args.detector, weights=args.weights, fit_preset=args.fit, camera_height_m=None,
+                             texture=bool(args.assets_dir), initial_position=args.initial_position)
+        perceiver = Perceiver(cfg, labels=args.labels)
     log.info("models loaded in %.1f s after start", time.perf_counter() - t_start)
     # Folders are made only now, so a bad weights file (the last check) leaves nothing behind.
     for d in {j.out.parent for j in jobs} | {p.parent for j in jobs for p in (j.kitti, j.viz) if p}:
