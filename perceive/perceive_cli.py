@@ -184,8 +184,16 @@ def plan_jobs(args: argparse.Namespace) -> list[Job]:
         for opt, folder in (("--out-dir", args.out_dir), ("--kitti", args.kitti), ("--viz", args.viz)):
             if folder and Path(folder).exists() and not Path(folder).is_dir():
                 raise InputError(f"with --out-dir, {opt} names a folder; {folder} is a file")
+    # An output on an input (--viz into the image folder, --kitti into the calib folder) would destroy
+    # it, with --overwrite silently.
+    inputs = {j.image.resolve(): f"input image {j.image}" for j in jobs}
+    inputs.update({j.intrinsics.resolve(): f"intrinsics file {j.intrinsics}" for j in jobs if j.intrinsics})
     for j in jobs:
         check_distinct_outputs({"--out": j.out, "--kitti": j.kitti, "--viz": j.viz})
+        for opt, path in (("--out", j.out), ("--kitti", j.kitti), ("--viz", j.viz)):
+            what = path is not None and inputs.get(path.resolve())
+            if what:
+                raise InputError(f"{opt} {path} is the {what}; write the results elsewhere")
         for path in (j.out, j.kitti, j.viz):
             if path is not None:
                 check_output_file(path, overwrite=args.overwrite)

@@ -1,5 +1,6 @@
-"""Bad inputs that used to get through or crash (issue 19, items 1-5 and 9): each is one line on
-stderr, exit status 2, and no file written."""
+"""Bad inputs that used to get through or crash (issue 19, items 1-5 and 9, and of item 7 an output
+on an input; the output paths are in tests/scenes/test_bad_outputs.py): each is one line on stderr,
+exit status 2, and no file written."""
 
 from __future__ import annotations
 
@@ -243,6 +244,25 @@ def test_shipped_weights_are_checked_against_their_metafile(tmp_path, shipped_we
         W.load_weights(user)
     except InputError:
         pass
+
+
+# ---------------------------------------------------------------- 7: an output on an input
+
+@pytest.mark.parametrize("case", ["viz into the image folder", "kitti onto the calib", "out onto the image"])
+def test_perceive_never_writes_over_its_inputs(tmp_path, image, case):
+    images = tmp_path / "images"
+    images.mkdir()
+    img = images / "a.png"
+    img.write_bytes(image.read_bytes())
+    (tmp_path / "calib.txt").write_text(kitti_calib())
+    argv = {"viz into the image folder": [str(images), "--out-dir", "out", "--viz", str(images)],
+            "kitti onto the calib": [str(img), "--out", "r.json", "--kitti", "calib.txt"],
+            "out onto the image": [str(img), "--out", str(img)]}[case]
+    expected = "is the intrinsics file" if case == "kitti onto the calib" else "is the input image"
+    before = {p: p.read_bytes() for p in tmp_path.rglob("*") if p.is_file()}
+    r = run(["permo", "perceive", *argv, "--intrinsics", "calib.txt", "--overwrite"], tmp_path)
+    assert_one_line_exit_2(r, expected)
+    assert {p: p.read_bytes() for p in tmp_path.rglob("*") if p.is_file()} == before
 
 
 # ---------------------------------------------------------------- 9: one line on stderr
