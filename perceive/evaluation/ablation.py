@@ -142,8 +142,9 @@ class KittiFrame:
     """Dense results of the frame's detections (detector and dense head run once for all variants)."""
 
 
-def check_kitti_root(root: Path) -> tuple[Path, list[str]]:
-    """The KITTI object folder (with image_2, calib and label_2) and its frame stems; InputError otherwise."""
+def check_kitti_root(root: Path, planes: bool = False) -> tuple[Path, list[str]]:
+    """The KITTI object folder (with image_2, calib and label_2, and planes with ``planes``) and its
+    frame stems; InputError otherwise."""
     root = Path(root)
     if (root / "training").is_dir() and not (root / "image_2").is_dir():
         root = root / "training"
@@ -154,14 +155,34 @@ def check_kitti_root(root: Path) -> tuple[Path, list[str]]:
     if not names:
         raise InputError(f"--ablation {root}: no label_2/*.txt files")
     for n in names:
-        for sub, suf in (("image_2", ".png"), ("calib", ".txt")):
+        for sub, suf in (("image_2", ".png"), ("calib", ".txt")) + ((("planes", ".txt"),) if planes else ()):
             if not (root / sub / f"{n}{suf}").is_file():
                 raise InputError(f"--ablation {root}: label {n}.txt has no {sub}/{n}{suf}")
     return root, names
 
 
-def load_kitti_frames(root: Path, names: Sequence[str], perceiver) -> list[KittiFrame]:
-    """Read, detect and run the dense head on every frame once."""
+def read_kitti_plane(path: Path, offset: np.ndarray) -> tuple[np.ndarray, float]:
+    """The road plane of a KITTI ``planes/*.txt`` file (a x + b y + c z + d = 0 in the rectified
+    camera-0 frame, fitted to the LiDAR road points; the normal points up, -y) as (n, d) in the
+    camera-2 frame of :func:`perceive.fitting.ground.ground_plane`."""
+    try:
+        v = np.array([float(x) for x in path.read_text().split()[-4:]])
+    except (OSError, ValueError):
+        raise InputError(f"cannot read the plane a b c d of {path}") from None
+    if len(v) != 4 or not np.all(np.isfinite(v)) or np.linalg.norm(v[:3]) < 1e-6:
+        raise InputError(f"{path}: expected a plane a b c d on its last line")
+    k = np.linalg.norm(v[:3])
+    n, d = v[:3] / k, v[3] / k
+    if n[1] > 0:  # the normal must point up (camera -y)
+        n, d = -n, -d
+    # A camera-2 point X2 is X_rect + offset: n . (X2 - offset) + d = 0.
+    return n, float(d - n @ np.asarray(offset, np.float64))
+
+
+def load_kitti_frames(root: Path, names: Sequence[str], perceiver, ground: str = "rig") -> list[KittiFrame]:
+    """Read, detect and run the dense head on every frame once. ``ground``: 'rig' (the KITTI rig's
+    camera 1.65 m over a level road, as ``permo perceive`` assumes with a KITTI calib) or 'planes'
+    (each frame's LiDAR road plane: the ground a perfect estimate would give; a diagnostic)."""
     from perceive.camera import load_kitti_calib
     from perceive.evaluation.kitti_io import read_label_file
     from perceive.fitting.ground import ground_plane
@@ -177,8 +198,10 @@ def load_kitti_frames(root: Path, names: Sequence[str], perceiver) -> list[Kitti
         cam, _ = resolve_intrinsics(rgb.shape[1], rgb.shape[0], str(calib), None)
         frame = next(iter(iter_frames([(0, 0.0, rgb)], cam)))
         dense, _ = perceiver.detect_dense(frame, frame_id=n)
-        out.append(KittiFrame(n, frame, ground_plane(KITTI_CAMERA_HEIGHT_M), load_kitti_calib(calib).t_cam2_from_rect,
-                              read_label_file(root / "label_2" / f"{n}.txt"), list(dense)))
+        offset = load_kitti_calib(calib).t_cam2_from_rect
+        plane = (read_kitti_plane(root / "planes" / f"{n}.txt", offset) if ground == "planes"
+                 else ground_plane(KITTI_CAMERA_HEIGHT_M))
+        out.append(KittiFrame(n, frame, plane, offset, read_label_file(root / "label_2" / f"{n}.txt"), list(dense)))
     return out
 
 

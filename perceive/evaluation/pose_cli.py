@@ -97,6 +97,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     a.add_argument("--weights", metavar="PT", help="with --ablation: dense-network weights (default: shipped)")
     a.add_argument("--detector", default="ssd-mobilenet", choices=("ssd-mobilenet", "gt"),
                    help="with --ablation: the 2D detector (gt: the boxes of label_2)")
+    a.add_argument("--ground", default="rig", choices=("rig", "planes"),
+                   help="with --ablation: the ground prior: rig (default; the KITTI camera 1.65 m over a level road, "
+                        "as permo perceive assumes) or planes (each frame's LiDAR road plane from planes/*.txt: "
+                        "what a perfect ground estimate would give, a diagnostic)")
     add_verbosity_args(p)
     p.set_defaults(func=run)
 
@@ -240,19 +244,19 @@ def _ablation_report(args: argparse.Namespace) -> dict:
     from perceive.evaluation import ablation
     from perceive.pipeline import PerceiveConfig, Perceiver
 
-    root, names = ablation.check_kitti_root(Path(args.ablation))
+    root, names = ablation.check_kitti_root(Path(args.ablation), planes=args.ground == "planes")
     classes = tuple(c.strip() for c in args.classes.split(",") if c.strip())
     if classes != ("Car",):
         raise InputError("--ablation evaluates the Car class only; leave --classes at its default")
     # The default of permo perceive on a KITTI frame (KITTI size prior, camera at the rig's height).
     perceiver = Perceiver(PerceiveConfig(detector=args.detector, weights=args.weights, texture=False),
                           labels=str(root / "label_2") if args.detector == "gt" else None)
-    frames = ablation.load_kitti_frames(root, names, perceiver)
+    frames = ablation.load_kitti_frames(root, names, perceiver, ground=args.ground)
     rows = ablation.variants(perceiver.fitter.cfg.size_source)
     out = ablation.run_kitti(frames, perceiver, rows, args.kitti_sampling,
                              on_row=lambda r: log.info("%s: AP3D@0.5 %.1f", r["step"], r["ap3d_0.5"]))
     return {"format": "kitti-ablation", "data": str(root), "frames": len(frames), "sampling": args.kitti_sampling,
-            "detector": args.detector, "weights": args.weights or "shipped", "rows": out}
+            "detector": args.detector, "weights": args.weights or "shipped", "ground": args.ground, "rows": out}
 
 
 def run(args: argparse.Namespace) -> int:
@@ -273,7 +277,7 @@ def run(args: argparse.Namespace) -> int:
             print(text)
         else:
             print(f"KITTI fitting ablation: {report['frames']} frames of {report['data']}, Car, R40 moderate "
-                  f"(recall sampling {report['sampling']}); medians of the cars matched at 2D IoU 0.5")
+                  f"(recall sampling {report['sampling']}), ground {report['ground']}; medians of the cars matched at 2D IoU 0.5")
             print(markdown_table(report["rows"], KITTI_COLUMNS))
         return 0
     if not args.pred or not args.gt:

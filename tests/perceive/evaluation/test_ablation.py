@@ -8,6 +8,7 @@ import json
 
 import pytest
 
+from perceive.errors import InputError
 from perceive.evaluation.ablation import SWITCHES, variants
 from perceive.fitting.config import PRESETS, FitConfig
 
@@ -47,6 +48,32 @@ def test_synthetic_ladder_leaves_the_size_prior_to_a_toggle():
         PRESETS["lm"], size_source="model")
     with pytest.raises(ValueError):
         variants("kitti", ["no_such_step"])
+
+
+def test_kitti_plane_file_in_the_camera_2_frame(tmp_path):
+    import numpy as np
+
+    from perceive.evaluation.ablation import read_kitti_plane
+    from perceive.fitting.ground import ground_plane
+
+    f = tmp_path / "p.txt"
+    # The level road 1.65 m below the camera, as KITTI writes it (normal up: -y).
+    f.write_text("# Matrix\nWIDTH 4\nHEIGHT 1\n0.0 -1.0 0.0 1.65\n")
+    n, d = read_kitti_plane(f, np.zeros(3))
+    n0, d0 = ground_plane(1.65)
+    assert np.allclose(n, n0) and d == pytest.approx(d0)
+    # A tilted plane with the normal written pointing down, and camera 2 offset from camera 0:
+    # a point on the plane in the rectified frame stays on it after the offset.
+    a = np.array([0.03, 0.999, -0.02])
+    f.write_text(" ".join(str(v) for v in (*a, -1.7)) + "\n")
+    off = np.array([0.06, -0.001, 0.003])
+    n, d = read_kitti_plane(f, off)
+    X = np.array([2.0, 0.0, 20.0])
+    X[1] = (1.7 - a[0] * X[0] - a[2] * X[2]) / a[1]
+    assert n[1] < 0 and n @ (X + off) + d == pytest.approx(0.0, abs=1e-9)
+    f.write_text("0 0 0\n")
+    with pytest.raises(InputError):
+        read_kitti_plane(f, off)
 
 
 @pytest.fixture(scope="module")
@@ -114,7 +141,8 @@ def test_fit_ablation_default_row_is_the_plain_preset(permo_eval, tiny_kitti, ca
     assert prior["whl_error_pct"] != pytest.approx(default["whl_error_pct"])
 
 
-@pytest.mark.parametrize("case", ["with_pred", "no_dir", "no_calib", "no_pred_no_ablation", "two_presets"])
+@pytest.mark.parametrize("case", ["with_pred", "no_dir", "no_calib", "no_planes", "no_pred_no_ablation",
+                                  "two_presets"])
 def test_ablation_bad_input_is_one_line_exit_2(permo_eval, tmp_path, capsys, case):
     root = tmp_path / "k"
     for sub in ("image_2", "calib", "label_2"):
@@ -129,6 +157,8 @@ def test_ablation_bad_input_is_one_line_exit_2(permo_eval, tmp_path, capsys, cas
         argv = ["pose", "--ablation", str(tmp_path / "nowhere")]
     if case == "no_calib":
         (root / "calib" / "000000.txt").unlink()
+    if case == "no_planes":
+        argv += ["--ground", "planes"]
     if case == "no_pred_no_ablation":
         argv = ["pose", "--gt", str(root / "label_2")]
     if case == "two_presets":
