@@ -169,7 +169,9 @@ def run(args: argparse.Namespace, load_perceiver=None) -> int:
     if args.rerun.startswith("save:"):
         check_output_file(args.rerun[5:], overwrite=args.overwrite)
     rerun_file = args.rerun[5:] if args.rerun.startswith("save:") else None
-    check_distinct_outputs({**{f"--out {o}": o for o in outs}, "the capture file": capture_json,
+    # The inputs come first so that an output on one (--report video.mp4) is refused, not written over it.
+    check_distinct_outputs({"the input video": None if args.demo else args.video, "--intrinsics": args.intrinsics,
+                            **{f"--out {o}": o for o in outs}, "the capture file": capture_json,
                             "--report": args.report, "--preview": getattr(args, "preview", None),
                             "--rerun save:": rerun_file})
     from scenes.export import check_assets_dirs
