@@ -74,9 +74,10 @@ def test_not_an_image_fails_fast_and_says_image(tmp_path):
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     line = _one_error_line(r)
     assert "not an image" in line and "video" not in line.split("use permo-capture")[0]
-    # Before any model loads (torch alone is 1.5 CPU-s). CPU time, not wall: the test machine is shared.
+    # Before torch is even imported (that alone is 1.1-1.5 CPU-s; this fails after about 0.2). CPU
+    # time, not wall: the test machine is shared.
     cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
-    assert cpu < 3.0, cpu
+    assert cpu < 1.0, cpu
     assert not list(tmp_path.iterdir())
 
 
