@@ -10,8 +10,9 @@ Pipeline (one OpenGL pass, the rest in numpy):
    re-projection of the posed meshes;
 3. the colour image is shaded from the same hits (deferred shading: albedo from the per-vehicle
    appearance and the template atlas, sun + sky light, vehicle shadows on the ground, reflections
-   of the sky in paint and glass), then exposure, blur and sensor noise are applied. Only the RGB
-   image is blurred and noisy; labels never are.
+   of the sky in paint and glass), then the camera: exposure, lens blur and vignetting, sensor
+   noise (correlated like a demosaiced Bayer sensor's), an S-shaped tone curve and optionally
+   JPEG compression. Only the RGB image is blurred and noisy; labels never are.
 """
 
 from __future__ import annotations
@@ -559,16 +560,30 @@ _BANK = None
 
 
 def _noise_bank() -> np.ndarray:
-    """(1100, 2100, 3) float32 unit Gaussian noise, fixed; each image takes a random crop of it."""
+    """(1100, 2100, 3) float32 zero-mean, unit-variance sensor noise, fixed; each image takes a
+    random crop of it. Like a demosaiced Bayer sensor's, it is spatially correlated (white noise
+    blurred over about a pixel, as interpolating the colour mosaic does) and mostly shared by the
+    three channels (luminance noise), not independent per pixel and channel: independent noise at
+    the same level reads as a fine speckle no real camera shows, and measurably confuses the
+    detector (see the README's synthetic-realism section)."""
     global _BANK
     if _BANK is None:
-        _BANK = np.random.default_rng(2024).standard_normal((1100, 2100, 3), dtype=np.float32)
+        rng = np.random.default_rng(2024)
+        white = rng.standard_normal((1100, 2100, 4), dtype=np.float32)
+        common = white[..., 3:4]
+        b = np.empty((1100, 2100, 3), np.float32)
+        b[...] = common * np.float32(0.8)
+        b += white[..., :3] * np.float32(0.6)
+        b = cv2.GaussianBlur(b, (0, 0), 0.7)
+        b /= b.reshape(-1, 3).std(0)
+        _BANK = np.ascontiguousarray(b)
     return _BANK
 
 
 @dataclass(frozen=True)
 class SensorSetup:
-    """Per-image (or per-clip) camera properties: exposure gain, blur and lens vignetting.
+    """Per-image (or per-clip) camera properties: exposure gain, blur, lens vignetting, tone curve
+    and compression.
 
     ``blur`` is ``{"kind": "none"}``, ``{"kind": "gaussian", "sigma_px": s}`` or ``{"kind": "motion",
     "length_px": n, "angle_rad": a}`` (a line kernel ``n`` pixels long, image-x towards image-y);
@@ -578,6 +593,10 @@ class SensorSetup:
     gain: float
     blur: dict
     vignetting: float
+    contrast: float = 1.0
+    """Slope of the tone curve around mid grey in log exposure (1 = linear; cameras use about 1.1-1.4)."""
+    jpeg_quality: int = 0
+    """JPEG quality the image is compressed and decoded with (0 = uncompressed)."""
 
 
 def draw_blur(rng: np.random.Generator) -> dict:
@@ -594,7 +613,15 @@ def draw_blur(rng: np.random.Generator) -> dict:
 def draw_sensor_setup(rng: np.random.Generator) -> SensorSetup:
     gain = float(rng.uniform(0.8, 1.25))
     blur = draw_blur(rng)
-    return SensorSetup(gain=gain, blur=blur, vignetting=round(float(rng.uniform(0.0, 0.25)), 4))
+    vig = round(float(rng.uniform(0.0, 0.25)), 4)
+    return SensorSetup(gain=gain, blur=blur, vignetting=vig, **draw_camera_response(rng))
+
+
+def draw_camera_response(rng: np.random.Generator) -> dict:
+    """Tone-curve contrast and JPEG quality of a camera (``SensorSetup`` fields)."""
+    contrast = round(float(rng.uniform(1.3, 1.7)), 4)
+    jpeg = int(rng.integers(70, 96)) if rng.random() < 0.5 else 0
+    return {"contrast": contrast, "jpeg_quality": jpeg}
 
 
 def motion_kernel(length_px: int, angle_rad: float) -> np.ndarray:
@@ -628,26 +655,43 @@ def _radius2(H: int, W: int) -> np.ndarray:
     return r2
 
 
+def _tone(x: np.ndarray, contrast: float) -> np.ndarray:
+    """Camera response on non-negative linear exposure ``x`` (float32, modified in place): a power
+    law around mid grey (0.18) with slope ``contrast`` in log exposure -- deeper shadows and
+    brighter highlights, the S-shaped look of a real camera's curve -- then a soft shoulder
+    x / (1 + x / 4) (white at x = 4/3)."""
+    if contrast != 1.0:
+        x *= np.float32(1 / 0.18)
+        np.power(x, np.float32(contrast), out=x)
+        x *= np.float32(0.18)
+    t = x * np.float32(0.25)
+    t += 1.0
+    x /= t
+    return x
+
+
 def sensor(radiance: np.ndarray, env, rng: np.random.Generator,
            setup: SensorSetup | None = None) -> tuple[np.ndarray, dict]:
-    """Exposure, tone curve, blur (defocus or motion), vignetting and sensor noise -> sRGB uint8.
+    """Exposure, tone curve, blur (defocus or motion), vignetting, sensor noise and JPEG -> sRGB uint8.
 
-    ``setup`` (gain, blur, vignetting) is drawn from ``rng`` when not given; a clip passes one that
-    stays fixed (or follows the camera's motion), so only the noise changes from frame to frame.
+    ``setup`` (gain, blur, vignetting, tone curve, compression) is drawn from ``rng`` when not given;
+    a clip passes one that stays fixed (or follows the camera's motion), so only the noise changes
+    from frame to frame.
     """
     H, W, _ = radiance.shape
     if setup is None:
         setup = draw_sensor_setup(rng)
     x = radiance * np.float32(env.exposure * setup.gain)
-    t = x * np.float32(0.25)
-    t += 1.0
-    x /= t  # soft shoulder
-    x = apply_blur(x, setup.blur)
+    x = apply_blur(x, setup.blur)  # optics blur the scene's radiance, before the sensor's response
     vig = setup.vignetting
     if vig > 0:
         x *= (1 - np.float32(vig * 0.5) * _radius2(H, W))[..., None]
-    sigma = float(rng.uniform(0.002, 0.02))
-    shot = float(rng.uniform(0.0, 0.02))
+    # Noise in linear sensor units before the tone curve (shot noise grows with the signal), at the
+    # levels of a daylight automotive camera: read noise of a few codes at the dark end.
+    sigma = float(rng.uniform(0.001, 0.006))
+    shot = float(rng.uniform(0.002, 0.012))
+    if env.night:  # high gain
+        sigma *= 3.0
     bank = _noise_bank()
     oy = int(rng.integers(0, bank.shape[0] - H + 1)) if bank.shape[0] > H else 0
     ox = int(rng.integers(0, bank.shape[1] - W + 1)) if bank.shape[1] > W else 0
@@ -661,6 +705,14 @@ def sensor(radiance: np.ndarray, env, rng: np.random.Generator,
     amp += np.float32(sigma)
     amp *= noise
     x += amp
+    np.maximum(x, 0, out=x)
+    x = _tone(x, setup.contrast)
     img = appm.linear_to_srgb_u8(x)
+    if setup.jpeg_quality:
+        ok, buf = cv2.imencode(".jpg", cv2.cvtColor(img, cv2.COLOR_RGB2BGR),
+                               [cv2.IMWRITE_JPEG_QUALITY, int(setup.jpeg_quality)])
+        if ok:
+            img = cv2.cvtColor(cv2.imdecode(buf, cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
     return img, {"blur": setup.blur, "exposure_gain": round(setup.gain, 6), "vignetting": round(vig, 4),
-                 "read_noise": round(sigma, 5), "shot_noise": round(shot, 5)}
+                 "read_noise": round(sigma, 5), "shot_noise": round(shot, 5), "contrast": setup.contrast,
+                 "jpeg_quality": setup.jpeg_quality}

@@ -39,7 +39,7 @@ from perceive.synth.dataset import (
     stem,
     write_sample,
 )
-from perceive.synth.render import SensorSetup
+from perceive.synth.render import SensorSetup, draw_camera_response
 from perceive.synth.sample import (
     Sample,
     ShapeSource,
@@ -259,6 +259,7 @@ class ClipWorld:
         self.shutter_s = float(rng.uniform(0.002, 0.012))
         self.gain = float(rng.uniform(0.8, 1.25))
         self.vignetting = round(float(rng.uniform(0.0, 0.25)), 4)
+        self.response = draw_camera_response(rng)
 
     def T_world_from_cam(self, f: int) -> np.ndarray:
         ex, ey, eyaw, _ = self.ego_states[f]
@@ -291,7 +292,7 @@ class ClipWorld:
                     "angle_rad": round(float(np.arctan2(dy, dx)), 4), "sigma_px": self.defocus_px}
         else:
             blur = {"kind": "gaussian", "sigma_px": self.defocus_px}
-        return SensorSetup(gain=self.gain, blur=blur, vignetting=self.vignetting)
+        return SensorSetup(gain=self.gain, blur=blur, vignetting=self.vignetting, **self.response)
 
     def render_frame(self, f: int) -> Sample:
         cfg, cam = self.cfg, self.cfg.rig.intrinsics
