@@ -47,7 +47,12 @@ class EgoMotionConfig:
     max_corners: int = 800
     """Corners tracked per frame pair."""
     min_parallax_px: float = 2.0
-    """Below this median flow of road points the camera is taken as standing still."""
+    """When three quarters of the road corners flow less than this, the camera is taken as standing
+    still (not the median: at speed, weakly textured asphalt gives many wrong, short LK tracks)."""
+    still_median_px: float = 1.0
+    """When half of all tracked corners (road and background) flow less than this, the camera is
+    taken as standing still too: undetected moving cars can fill the road band with flowing corners,
+    the buildings and trees around them stay put."""
     min_inliers: int = 30
     """Fewer essential-matrix inliers: keep the previous motion (constant velocity) for this frame."""
     ransac_px: float = 1.0
@@ -67,6 +72,15 @@ class EgoMotionConfig:
     fb_max_px: float = 1.0
     """Forward-backward LK check: a track whose back-tracked point misses its start by more is dropped
     (motion blur and occlusion edges)."""
+    static_band: bool = True
+    """Find a static band at the image bottom in each frame pair (the ego vehicle's bonnet or
+    dashboard in a dashcam's view, or a car ahead driving at the camera's speed: corners that stand
+    still under a road that flows) and track corners only above it (:meth:`EgoMotion._static_band`)."""
+    static_band_max_frac: float = 0.2
+    """The static band lies within this bottom fraction of the image (a bonnet, not a road)."""
+    static_band_min_frac: float = 0.03
+    """... and is at least this fraction of the image tall: corners in the last few rows cannot
+    follow the road out of the image and look static on any driving camera."""
 
 
 class EgoMotion:
@@ -81,6 +95,8 @@ class EgoMotion:
         self.n_down_cam = self.T_world_from_cam[:3, :3].T @ np.array([0.0, 0.0, -1.0])
         self._prev = None
         self._last_motion = np.eye(4)
+        self.band_row: float | None = None
+        """Top row of the static band at the image bottom in the last frame pair, or None."""
 
     def update(self, image_rgb: np.ndarray, vehicle_mask: np.ndarray | None = None) -> np.ndarray:
         """Feed the next frame; returns its T_world_from_cam (4, 4)."""
@@ -92,8 +108,13 @@ class EgoMotion:
         self._prev = (grey, mask)
         return self.T_world_from_cam.copy()
 
-    def _relative(self, prev: np.ndarray, cur: np.ndarray, prev_mask: np.ndarray | None) -> np.ndarray:
+    def _relative(self, prev: np.ndarray, cur: np.ndarray, prev_mask: np.ndarray | None,
+                  band_top: float | None = None) -> np.ndarray:
         cfg = self.cfg
+        cut = band_top
+        if cut is not None:
+            prev_mask = np.full(prev.shape, 255, np.uint8) if prev_mask is None else prev_mask.copy()
+            prev_mask[int(cut):] = 0
         p0 = cv2.goodFeaturesToTrack(prev, cfg.max_corners, 0.01, 8, mask=prev_mask)
         if cfg.road_corners > 0:
             rmask = np.zeros_like(prev) if prev_mask is None else np.zeros_like(prev_mask)
@@ -116,10 +137,24 @@ class EgoMotion:
             return self._last_motion
         flow = np.linalg.norm(b - a, axis=1)
         # Standing still: the road in front of the camera does not move (it flows by several pixels
-        # per frame as soon as the camera drives); image noise alone moves corners by about a pixel.
+        # per frame as soon as the camera drives), nor does the background; image noise alone moves
+        # corners by about a pixel.
         road = a[:, 1] > self.cam.cy + 0.35 * (self.cam.height - self.cam.cy)
+        if cut is None:
+            self.band_row = found = self._static_band(a, flow, road)
+        else:
+            found = None
+        if found is not None:
+            # A bonnet's corners do not move: they would make a driving camera look parked, and
+            # triangulate at infinity in the ground scale; its texture also takes the road's corners.
+            return self._relative(prev, cur, prev_mask, band_top=found)
+        if cut is not None:
+            keep = a[:, 1] < cut
+            a, b, flow, road = a[keep], b[keep], flow[keep], road[keep]
+            if len(a) < cfg.min_inliers:
+                return self._last_motion
         ref = flow[road] if road.sum() >= 20 else flow
-        if np.median(ref) < cfg.min_parallax_px:
+        if np.percentile(ref, 75) < cfg.min_parallax_px or np.median(flow) < cfg.still_median_px:
             self._last_motion = np.eye(4)
             return self._last_motion
         E, inl = cv2.findEssentialMat(a, b, self.K, cv2.RANSAC, 0.999, cfg.ransac_px)
@@ -145,6 +180,38 @@ class EgoMotion:
             scale = prev_speed
         self._last_motion = make_T(R, t * scale)
         return self._last_motion
+
+    def _static_band(self, a: np.ndarray, flow: np.ndarray, road: np.ndarray) -> float | None:
+        """Top row of this frame pair's static band at the image bottom (EgoMotionConfig.static_band),
+        or None.
+
+        Rows are scanned upwards in bins of H/72 from the image bottom: a bin with at least 3 corners,
+        60 % of them flowing less than ``min_parallax_px``, belongs to the band; a sparse bin (plain
+        asphalt) or a flowing one ends it. A band only counts if it ends within the bottom
+        ``static_band_max_frac`` of the image, is ``static_band_min_frac`` tall or more, and has at
+        least 5 flowing road corners above it: a parked camera's road stands still all the way up and
+        gives no band."""
+        cfg = self.cfg
+        if not cfg.static_band:
+            return None
+        H = self.cam.height
+        step = max(6.0, H / 72.0)
+        slow = flow < cfg.min_parallax_px
+        top, edge = None, float(H)
+        while edge > H * (1.0 - cfg.static_band_max_frac):
+            inside = (a[:, 1] >= edge - step) & (a[:, 1] < edge)
+            n = int(inside.sum())
+            if n < 3 or slow[inside].sum() < 0.6 * n:
+                break
+            top = float(a[inside, 1].min())
+            edge -= step
+        else:
+            top = None  # static all the way up: no moving road above a bonnet
+        if top is not None and H - top >= cfg.static_band_min_frac * H:
+            above = road & (a[:, 1] < top - 2.0)
+            if (above & ~slow).sum() >= 5:
+                return top - 2.0
+        return None
 
     def _forward_cam(self) -> np.ndarray:
         """The camera's optical axis projected on the ground plane (unit, camera frame)."""

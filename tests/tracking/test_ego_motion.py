@@ -83,3 +83,85 @@ def test_vehicle_box_mask_grows_boxes_and_clips_to_the_image():
     assert m[35, 45] and m[65, 75] and not m[30, 50] and not m[50, 80]  # 20 px box grown by 5 px a side
     assert m[99, 0] and not m[80, 30]
     assert not vehicle_box_mask((10, 10), []).any()
+
+
+def _with_bonnet(img: np.ndarray, rows: int, rng_seed: int = 1) -> np.ndarray:
+    """``img`` with the same textured band over its bottom ``rows`` in every frame (a dashcam's bonnet
+    with reflections: many corners that never move)."""
+    rng = np.random.default_rng(rng_seed)
+    band = (rng.random((rows // 4 + 1, img.shape[1] // 4 + 1)) * 200 + 30).astype(np.uint8)
+    band = cv2.resize(band, (img.shape[1], rows), interpolation=cv2.INTER_NEAREST)
+    out = img.copy()
+    out[-rows:] = band[:, :, None]
+    return out
+
+
+@pytest.mark.slow
+def test_a_static_bonnet_does_not_park_a_driving_camera(tmp_path):
+    """A driving camera whose bottom 12 % is a bonnet: its corners stand still, and the road above flows.
+    Without the band check the median road corner does not move, so the camera stood still
+    (``static_band=False``: under 10 % of the distance driven)."""
+    from perceive.synth.dataset import camera_rig
+    from perceive.synth.video import VideoConfig, make_clip
+    from tracking.ego_motion import EgoMotionConfig
+
+    rig = camera_rig("kitti")
+    make_clip(tmp_path, VideoConfig(rig, seed=5, frames=8, fps=5.0, ego_motion=True), workers=1)
+    P = np.loadtxt(tmp_path / "poses.txt").reshape(-1, 3, 4)
+    rows = int(0.12 * rig.intrinsics.height)
+    files = sorted(glob.glob(str(tmp_path / "image_2" / "*.png")))
+    imgs = [_with_bonnet(cv2.cvtColor(cv2.imread(f), cv2.COLOR_BGR2RGB), rows) for f in files]
+    masks = [cv2.imread(f.replace("image_2", "instance"), cv2.IMREAD_UNCHANGED) > 0 for f in files]
+    travelled = float(np.linalg.norm(P[-1][:3, 3] - P[0][:3, 3]))
+    assert travelled > 5.0
+
+    def driven(cfg):
+        ego = EgoMotion(rig.intrinsics, rig.height_m, cfg=cfg)
+        est = [ego.update(im, m) for im, m in zip(imgs, masks)]
+        return float(np.linalg.norm(est[-1][:3, 3] - est[0][:3, 3])), ego
+
+    d_on, ego = driven(EgoMotionConfig())
+    assert abs(d_on - travelled) < 0.15 * travelled
+    assert ego.band_row is not None and abs(ego.band_row - (rig.intrinsics.height - rows)) < 6
+    d_off, _ = driven(EgoMotionConfig(static_band=False))
+    assert d_off < 0.5 * travelled
+
+
+@pytest.mark.slow
+def test_a_parked_camera_with_a_bonnet_stays_put(tmp_path):
+    from perceive.synth.dataset import camera_rig
+    from perceive.synth.video import VideoConfig, make_clip
+
+    rig = camera_rig("kitti")
+    make_clip(tmp_path, VideoConfig(rig, seed=5, frames=1, fps=5.0, ego_motion=False), workers=1)
+    img = cv2.cvtColor(cv2.imread(str(tmp_path / "image_2" / "000000.png")), cv2.COLOR_BGR2RGB)
+    inst = cv2.imread(str(tmp_path / "instance" / "000000.png"), cv2.IMREAD_UNCHANGED)
+    img = _with_bonnet(img, int(0.12 * rig.intrinsics.height))
+    ego = EgoMotion(rig.intrinsics, rig.height_m)
+    rng = np.random.default_rng(0)
+    poses = [ego.update(np.clip(img + rng.normal(0, 3, img.shape), 0, 255).astype(np.uint8), inst > 0)
+             for _ in range(6)]
+    drift = np.linalg.norm(np.stack(poses)[:, :3, 3] - poses[0][:3, 3], axis=1)
+    assert drift.max() < 0.05 and ego.band_row is None
+
+
+@pytest.mark.slow
+def test_a_parked_camera_stays_put_among_undetected_moving_cars(tmp_path):
+    """No vehicle mask at all (every car missed by the detector): the cars fill the road band with
+    flowing corners, the background stands still. Measured on this clip: 0.00 m over 8 frames; by the
+    road corners alone (``still_median_px=0``) 2.9 m."""
+    from perceive.synth.dataset import camera_rig
+    from perceive.synth.video import VideoConfig, make_clip
+    from tracking.ego_motion import EgoMotionConfig
+
+    rig = camera_rig("kitti")
+    make_clip(tmp_path, VideoConfig(rig, seed=1, frames=8, fps=10.0, ego_motion=False), workers=1)
+    imgs = [cv2.cvtColor(cv2.imread(f), cv2.COLOR_BGR2RGB) for f in sorted(glob.glob(str(tmp_path / "image_2" / "*.png")))]
+
+    def drift(cfg):
+        ego = EgoMotion(rig.intrinsics, rig.height_m, cfg=cfg)
+        poses = np.stack([ego.update(im, None) for im in imgs])
+        return float(np.linalg.norm(poses[:, :3, 3] - poses[0][:3, 3], axis=1).max())
+
+    assert drift(EgoMotionConfig()) < 0.1
+    assert drift(EgoMotionConfig(still_median_px=0.0)) > 0.5
