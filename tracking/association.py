@@ -64,7 +64,8 @@ def association_cost(track_xy: np.ndarray, radius: np.ndarray | None, obs_xy: np
     ``gated`` (N, M) from :func:`gated_distance` when given (then ``radius`` is unused);
     2D term: 1 - IoU, only where both the track's (previous-frame) box and the observation's box are
     known. The terms are averaged with ``cfg.weight_3d`` and ``cfg.weight_2d``; pairs farther than
-    the radius cost :data:`INFEASIBLE`.
+    the radius cost :data:`INFEASIBLE`, unless their boxes overlap at IoU ``cfg.gate_iou_rescue`` or
+    more: those cost 1 + (1 - IoU), more than any pair inside the gate.
     """
     track_xy = np.asarray(track_xy, dtype=np.float64).reshape(-1, 2)
     obs_xy = np.asarray(obs_xy, dtype=np.float64).reshape(-1, 2)
@@ -75,15 +76,19 @@ def association_cost(track_xy: np.ndarray, radius: np.ndarray | None, obs_xy: np
         d = np.linalg.norm(track_xy[:, None, :] - obs_xy[None, :, :], axis=2)
         c3 = d / np.asarray(radius, dtype=np.float64).reshape(-1, 1)
     cost = c3.copy()
-    if track_boxes is not None and obs_boxes is not None and cfg.weight_2d > 0 and n and m:
+    rescued = np.zeros((n, m))  # 1 + (1 - IoU) where a box overlap makes a gated-out pair feasible
+    if track_boxes is not None and obs_boxes is not None and n and m:
         ti = [i for i, b in enumerate(track_boxes) if b is not None]
         oj = [j for j, b in enumerate(obs_boxes) if b is not None]
         if ti and oj:
             iou = iou_xyxy(np.stack([track_boxes[i] for i in ti]), np.stack([obs_boxes[j] for j in oj]))
-            w3, w2 = cfg.weight_3d, cfg.weight_2d
-            sub = (w3 * c3[np.ix_(ti, oj)] + w2 * (1.0 - iou)) / (w3 + w2)
-            cost[np.ix_(ti, oj)] = sub
-    cost[c3 > 1.0] = INFEASIBLE
+            if cfg.weight_2d > 0:
+                w3, w2 = cfg.weight_3d, cfg.weight_2d
+                cost[np.ix_(ti, oj)] = (w3 * c3[np.ix_(ti, oj)] + w2 * (1.0 - iou)) / (w3 + w2)
+            if cfg.gate_iou_rescue > 0:
+                rescued[np.ix_(ti, oj)] = np.where(iou >= cfg.gate_iou_rescue, 2.0 - iou, 0.0)
+    out = c3 > 1.0
+    cost[out] = np.where(rescued[out] > 0, rescued[out], INFEASIBLE)
     return cost
 
 

@@ -71,6 +71,11 @@ class TrackerConfig:
     weight_2d: float = 0.5
     """Weight of the 2D term (1 - box IoU) where both boxes are known and the track's box is from the
     previous frame."""
+    gate_iou_rescue: float = 0.5
+    """A pair outside the 3D gate is still feasible where the track's previous-frame box and the
+    observation's box overlap at least this much (IoU; 0: off), at a cost above any pair inside the
+    gate. A far car's monocular depth jumps by 5-20 m from frame to frame at 60 m (demo clip) while
+    its box stays put: without this every frame started a new tentative track and none lived."""
 
     # --- re-identification after the fact (tracking.reid) ---------------------------------------
     reid_max_gap_s: float = 1.0
@@ -127,6 +132,8 @@ class TrackerConfig:
             raise ValueError("max_coast_s must be >= 0")
         if self.max_gap_fill < 0:
             raise ValueError("max_gap_fill must be >= 0")
+        if not 0.0 <= self.gate_iou_rescue <= 1.0:
+            raise ValueError("gate_iou_rescue must be in [0, 1]")
         if self.heading_full_speed <= self.heading_min_speed:
             raise ValueError("heading_full_speed must exceed heading_min_speed")
 
@@ -152,7 +159,7 @@ STATIC_CAMERA = TrackerConfig(accel_std=2.0, max_age=20, max_coast_s=2.0)
 """Fixed camera (traffic camera): vehicles leave the view less often, occlusions last longer."""
 
 KITTI = TrackerConfig(heading_from_motion=False, max_age=4, max_coast_s=0.0, max_gap_fill=1,
-                      birth_min_confidence=0.88, reid_max_gap_s=0.0)
+                      birth_min_confidence=0.88, reid_max_gap_s=0.0, gate_iou_rescue=0.0)
 """The peer benchmark (``permo eval track --kitti-detections``): LiDAR detections (PointRCNN) in a
 moving camera's frame without ego-motion, so the motion cannot settle the heading (parked cars would
 be turned round); a track lives 4 missed frames but only one-frame gaps are filled in its output

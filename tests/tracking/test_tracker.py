@@ -443,3 +443,22 @@ def test_prediction_bridges_about_a_second_at_any_frame_rate():
         tracks[coast] = finalize(tr, box_mesh)
     assert len(tracks[1.0]) == 1 and list(tracks[1.0][0].frame_indices) == list(range(60))
     assert len(tracks[0.0]) == 2
+
+
+def test_a_far_car_whose_depth_jumps_is_one_track_by_its_box():
+    """A parked car 60 m ahead whose per-frame depth jumps by up to 15 m (a monocular fit of an
+    18 px tall car, as on the demo clip), with a steady box: one track. Without the box rescue of
+    the gate (``gate_iou_rescue=0``) no two frames associate and no track is ever confirmed."""
+    from tracking.association import INFEASIBLE, association_cost
+
+    depth = 60.0 + np.array([0.0, 3.0, 20.0, 7.0, 6.0, -2.0, 8.0, 9.0, 1.0, 12.0])
+    box = np.array([617.0, 176.0, 636.0, 193.0])
+    frames = [[obs(d, 1.5, 0.0, f, box=box + 0.5 * (f % 2))] for f, d in enumerate(depth)]
+    tr, tracks = run(frames)
+    assert len(tracks) == 1 and payload_ids(tr) == {1: set(range(10))}
+    _, none = run(frames, DEFAULT.with_(gate_iou_rescue=0.0))
+    assert none == ()
+    # a rescued pair is feasible but dearer than any pair inside the gate; boxes apart stay infeasible
+    c = association_cost(np.array([[0.0, 0.0]]), np.array([2.5]), np.array([[10.0, 0.0], [10.0, 0.0]]),
+                         [box], [box + 1.0, box + 40.0], DEFAULT)
+    assert 1.0 < c[0, 0] < 2.0 and c[0, 1] == INFEASIBLE
