@@ -190,3 +190,127 @@ def recolour_atlas(prior_atlas: np.ndarray, atlas_part: np.ndarray, app: Vehicle
     lin = srgb_to_linear(prior_atlas).reshape(-1, 3)
     a, e = albedo(lin, mats.reshape(-1), det.reshape(-1), np.full(mats.size, 0.3, np.float32), app)
     return linear_to_srgb_u8(np.clip(a + e, 0, 1)).reshape(prior_atlas.shape)
+
+
+@dataclass(frozen=True)
+class VehicleFrameInfo:
+    """Per-vehicle geometry the surface detail is placed by (vehicle frame: x forward, y left, z up,
+    metres; arrays have one row per vehicle of the scene)."""
+
+    lo: np.ndarray
+    """(n, 3) bounding-box minimum of the mesh."""
+    hi: np.ndarray
+    """(n, 3) bounding-box maximum."""
+    doors: np.ndarray
+    """(n, 3) door span along x (min, max) and the beltline height (lowest side-glass z)."""
+    wheels: np.ndarray
+    """(n, 4, 3) per wheel part (PART_NAMES order) the hub centre x, z and the tyre radius."""
+    plate: np.ndarray
+    """(n, 2) lowest and highest z of the number-plate faces (both plates)."""
+
+
+def _variant(app: VehicleAppearance, k: int) -> float:
+    """A fixed pseudo-random number in [0, 1) per vehicle look and key ``k``, from the appearance
+    itself: styling choices (bumper finish, rim design) need no extra random draws, so adding them
+    leaves every scene's layout and colours as they were."""
+    h = np.sin(np.float64(app.paint[0] * 12.9898 + app.paint[1] * 78.233 + app.tyre_shade * 3743.1
+                          + app.gloss * 311.7 + k * 17.17)) * 43758.5453
+    return float(h - np.floor(h))
+
+
+def surface_detail(albedo: np.ndarray, emit: np.ndarray, spec: np.ndarray, materials: np.ndarray,
+                   part: np.ndarray, pos: np.ndarray, vehicle: np.ndarray, info: VehicleFrameInfo,
+                   apps: list[VehicleAppearance]) -> None:
+    """Painted-on detail of real cars that the template's coarse faces and atlas lack, placed by the
+    vehicle-frame position ``pos`` (N, 3) of each shaded point (in place on ``albedo`` (N, 3),
+    ``emit`` (N, 3) and the specular weight ``spec`` (N,)): panel gaps and door handles, bumpers
+    (painted or black plastic), a number plate with characters, grille slats, headlight housings,
+    rim spokes and tyre sidewalls, the B-pillar. Only colours change: labels follow the geometry.
+
+    ``materials`` (N,) uint8 material, ``part`` (N,) part index, ``vehicle`` (N,) vehicle of each point.
+    """
+    x, y, z = pos[:, 0], pos[:, 1], pos[:, 2]
+    v = vehicle
+    f32 = np.float32
+    black_bumper = np.array([_variant(a, 1) < 0.4 for a in apps], bool)
+    bumper_top = np.array([0.42 + 0.14 * _variant(a, 2) for a in apps], np.float32)
+    rim_spokes = np.array([5 + int(_variant(a, 3) * 4) for a in apps], np.float32)
+    face = (part == _PID["front_face"]) | (part == _PID["rear_face"])
+    paint = materials == PAINT
+    # Bumpers: a shut line at the top; black plastic below it on some cars.
+    zt = bumper_top[v]
+    fb = np.flatnonzero(face & (paint | (materials == TRIM)) & (z < zt))
+    if len(fb):
+        blk = fb[black_bumper[v[fb]]]
+        albedo[blk] = albedo[blk] * f32(0.15) + f32(0.025)
+        spec[blk] *= f32(0.3)
+    seam = np.flatnonzero(face & paint & (np.abs(z - zt) < f32(0.012)))
+    albedo[seam] *= f32(0.25)
+    # Side panels: door shut lines, handles, a dark sill.
+    side = np.isin(part, (_PID["left_doors"], _PID["right_doors"]))
+    d0, d1, belt = info.doors[v, 0], info.doors[v, 1], info.doors[v, 2]
+    span = np.maximum(d1 - d0, f32(0.5))
+    t = (x - d0) / span
+    sp = np.flatnonzero(side & paint)
+    if len(sp):
+        ts, zs = t[sp], z[sp]
+        gap = (np.abs(ts - 0.01) < 0.006) | (np.abs(ts - 0.5) < 0.006) | (np.abs(ts - 0.99) < 0.006)
+        handle = ((np.abs(ts - 0.3) < 0.035) | (np.abs(ts - 0.8) < 0.035)) & \
+            (np.abs(zs - (belt[sp] - 0.1)) < 0.018)
+        albedo[sp[gap]] *= f32(0.3)
+        albedo[sp[handle]] = albedo[sp[handle]] * f32(0.5) + f32(0.01)
+    sill = np.flatnonzero(~face & (paint | (materials == TRIM)) & (z < f32(0.3)) & (part != _PID["chassis"]))
+    albedo[sill] *= f32(0.55)
+    # B-pillar: black trim between the front and rear side windows.
+    bp = np.flatnonzero(side & (materials == GLASS) & (np.abs(t - 0.5) < 0.035))
+    albedo[bp] = f32(0.02)
+    spec[bp] *= f32(0.5)
+    # Number plates: white with dark characters; grilles: dark slats; headlights: a clear housing
+    # over a chrome reflector (mostly reflection, not a white patch).
+    pl = np.flatnonzero(materials == PLATE)
+    if len(pl):
+        # A real plate is about 0.5 x 0.11 m: the rest of the template's plate patch is the
+        # body-coloured recess around it.
+        zc = (info.plate[v[pl], 0] + info.plate[v[pl], 1]) / 2
+        zl, yl = z[pl] - zc, np.abs(y[pl])
+        on = (np.abs(zl) < f32(0.06)) & (yl < f32(0.26))
+        cell = (yl / f32(0.05)) % f32(1.0)
+        chars = on & (np.abs(zl) < f32(0.035)) & (yl < f32(0.22)) & ((cell < 0.25) | ((cell > 0.5) & (cell < 0.7)))
+        paint_rgb = np.array([a.paint for a in apps], np.float32)
+        albedo[pl] = paint_rgb[v[pl]] * f32(0.8)
+        albedo[pl[on]] = f32(0.6)
+        albedo[pl[chars]] = f32(0.02)
+    gr = np.flatnonzero(face & (materials == TRIM) & (z >= zt))
+    if len(gr):
+        slat = (z[gr] % f32(0.035)) < f32(0.012)
+        albedo[gr] = f32(0.015)
+        albedo[gr[slat]] = f32(0.09)
+    hl = np.flatnonzero(materials == HEADLIGHT)
+    if len(hl):
+        albedo[hl] = albedo[hl] * f32(0.3)
+        spec[hl] = f32(1.0)
+        lamp = (np.abs((np.abs(y[hl]) % f32(0.11)) - f32(0.055)) < f32(0.025))
+        albedo[hl[lamp]] = f32(0.7)
+    tl = np.flatnonzero(materials == TAILLIGHT)
+    if len(tl):  # lens ribs
+        rib = (z[tl] % f32(0.05)) < f32(0.015)
+        albedo[tl[rib]] *= f32(0.6)
+        spec[tl] = f32(0.8)
+    # Wheels: spokes of the rim (dark gaps show the brake), the tyre sidewall ring.
+    wheel = np.flatnonzero(part >= _PID["wheel_front_left"])
+    if len(wheel):
+        k = part[wheel] - _PID["wheel_front_left"]
+        c = info.wheels[v[wheel], k]
+        dx, dz = x[wheel] - c[:, 0], z[wheel] - c[:, 1]
+        r = np.sqrt(dx * dx + dz * dz) / np.maximum(c[:, 2], f32(0.1))
+        ang = np.arctan2(dz, dx)
+        m = materials[wheel]
+        rim = m == RIM
+        gaps = rim & (r > 0.3) & (r < 0.9) & (np.cos(ang * rim_spokes[v[wheel]]) < -0.2)
+        albedo[wheel[gaps]] = f32(0.02)
+        hub = rim & (r < 0.18)
+        albedo[wheel[hub]] *= f32(0.6)
+        tyre = m == TYRE
+        wall = tyre & (r > 0.62) & (r < 0.7)
+        albedo[wheel[wall]] *= f32(1.6)
+        spec[wheel[tyre]] *= f32(0.3)

@@ -314,3 +314,39 @@ def ground_albedo(env: Environment, road: Road, x: np.ndarray, y: np.ndarray) ->
     alb[ri[m]] = white * (0.7 + 0.3 * nz_r[m, None])
     alb[ri[centre_r & wear]] = yellow
     return alb, spec
+
+
+def environment_colour(env: Environment, dirs_world: np.ndarray, phase: float = 0.0) -> np.ndarray:
+    """(N, 3) linear radiance seen along unit world directions (N, 3) by a mirror-like surface in the
+    street: the sky above a skyline of buildings and trees (its elevation, 4-35 degrees, and facade
+    brightness vary with azimuth; ``phase``, a scalar or (N,), shifts the pattern: one value per vehicle), and the lit
+    road below the horizon. Reflections in paint and glass are what make a car read as a car: the
+    sharp horizon line across the body and the dark-and-bright banding of the greenhouse, which a
+    reflection of the sky gradient alone does not give."""
+    d = np.asarray(dirs_world, np.float32)
+    col = sky_colour(env, d)
+    z = d[:, 2]
+    ph = np.asarray(phase, np.float32)
+    az = np.arctan2(d[:, 1], d[:, 0]) * np.float32(1 / (2 * np.pi)) + ph
+    # Skyline height: coarse value noise over azimuth (about 20 features around the horizon).
+    n1 = sample_noise(az * np.float32(256), np.broadcast_to(ph * np.float32(37), z.shape), np.float32(0.08))
+    elev = np.float32(0.07) + np.float32(0.55) * n1
+    bld = np.flatnonzero((z >= 0) & (z < np.sin(elev)))
+    sun = np.asarray(env.sun_rgb, np.float32)
+    amb = (np.asarray(env.sky_zenith, np.float32) * 0.6 + np.asarray(env.sky_horizon, np.float32) * 0.4) \
+        * np.float32(env.ambient)
+    if len(bld):
+        # Facades and foliage at street distance: mid-dark, in sun or shade by azimuth, with window rows.
+        n2 = sample_noise(az[bld] * np.float32(256) + np.float32(91), z[bld] * np.float32(40), np.float32(1.0))
+        lit = np.where(sample_noise(az[bld] * np.float32(256), np.float32(7), np.float32(0.03)) > 0.5,
+                       np.float32(0.35), np.float32(0.0))
+        alb = np.float32(0.08) + np.float32(0.22) * n2
+        win = ((z[bld] * np.float32(60)) % np.float32(1.0)) < np.float32(0.45)
+        alb[win] *= np.float32(0.35)
+        col[bld] = alb[:, None] * (amb[None] + sun[None] * lit[:, None])
+    below = np.flatnonzero(z < 0)
+    if len(below):
+        road = np.asarray(env.asphalt, np.float32) * (amb + sun * max(env.sun_dir_world[2], 0.0))
+        col[below] = road[None] * (np.float32(0.8) + np.float32(0.4) * sample_noise(
+            az[below] * np.float32(256), z[below] * np.float32(30), np.float32(1.0)))[:, None]
+    return col

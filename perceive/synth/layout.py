@@ -154,7 +154,12 @@ def place_vehicles(rng: np.random.Generator, road: Road, scenario: str, dims: li
     queue_front = road.stop_line_x if (scenario == "queue" and road.stop_line_x) else None
 
     lanes = [k for k in range(road.lanes_ego)] + [-(k + 1) for k in range(road.lanes_oncoming)]
+    # The lane the camera drives in keeps a following distance (about 1-2 s at urban speeds) to the
+    # car ahead; neighbouring lanes may have a car right beside the camera.
+    ego_lane = min(lanes, key=lambda k: abs(road.lane_center(k) - cam_xy[1])) if lanes else None
     lane_cursor = {k: float(rng.uniform(2.0, 10.0)) for k in lanes}
+    if ego_lane is not None:
+        lane_cursor[ego_lane] = 4.0 + 2.0 * lane_cursor[ego_lane]
     if queue_front is not None:
         for k in lanes:
             if k >= 0:
@@ -167,7 +172,9 @@ def place_vehicles(rng: np.random.Generator, road: Road, scenario: str, dims: li
         if queue and k >= 0 and queue_front is not None:
             x = queue_front - lane_cursor[k] - L / 2
             lane_cursor[k] += L + gap
-            if x < cam_xy[0] + 2:
+            # Standing in a queue leaves 1-3 m to the car ahead (the ego's front is 0.8 m ahead of
+            # the camera).
+            if x < cam_xy[0] + 2 or (k == ego_lane and x - L / 2 < cam_xy[0] + 2.5):
                 return None
         else:
             x = cam_xy[0] + lane_cursor[k] + L / 2

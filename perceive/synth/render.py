@@ -25,7 +25,7 @@ import numpy as np
 from perceive.geometry import transform_points
 from perceive.synth import appearance as appm
 from perceive.synth.raster import get_rasterizer
-from perceive.types import CameraIntrinsics, VehicleMesh
+from perceive.types import PART_NAMES, CameraIntrinsics, VehicleMesh
 
 
 @dataclass
@@ -168,6 +168,9 @@ class SceneGeometry:
             self.f_off.append(self.f_off[-1] + len(v.mesh.faces))
         self.n_vehicle_faces = self.f_off[-1]
         self.n_vehicle_vertices = self.v_off[-1]
+        self.vehicle_frame_vertices = (np.concatenate([np.asarray(v.mesh.vertices, np.float32) for v in vehicles])
+                                       if vehicles else np.zeros((0, 3), np.float32))
+        """(V_vehicles, 3) float32 every vehicle's mesh vertices in its own frame (x fwd, y left, z up)."""
         if bg_vertices_cam is not None and len(bg_faces):
             verts.append(np.asarray(bg_vertices_cam, np.float64))
             faces.append(np.asarray(bg_faces, np.int64) + self.v_off[-1])
@@ -274,6 +277,51 @@ def vertex_normals(vertices: np.ndarray, faces: np.ndarray, incidence=None) -> n
         m = incidence @ fn
         n[:len(m)] = m
     return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+
+
+_PART_VERTS: dict[int, tuple] = {}
+
+
+def _part_vertices(mesh: VehicleMesh, face_material: np.ndarray | None) -> tuple:
+    """Vertex indices of each part (PART_NAMES order), of the side glass of the doors and of the
+    number plates, cached per topology."""
+    hit = _PART_VERTS.get(id(mesh.faces))
+    if hit is not None and hit[0] is mesh.faces:
+        return hit[1:]
+    f = np.asarray(mesh.faces)
+    fp = np.asarray(mesh.face_part)
+    per = [np.unique(f[fp == k]) for k in range(len(PART_NAMES))]
+    doors = np.isin(fp, (PART_NAMES.index("left_doors"), PART_NAMES.index("right_doors")))
+    glass = np.unique(f[doors & (face_material == appm.GLASS)]) if face_material is not None else np.zeros(0, int)
+    plate = np.unique(f[face_material == appm.PLATE]) if face_material is not None else np.zeros(0, int)
+    if len(_PART_VERTS) > 16:
+        _PART_VERTS.clear()
+    _PART_VERTS[id(mesh.faces)] = (mesh.faces, per, glass, plate)
+    return per, glass, plate
+
+
+def vehicle_frame_info(vehicles: list[RenderVehicle], face_material: np.ndarray | None) -> appm.VehicleFrameInfo:
+    """Bounding boxes, door spans, beltlines and wheel hubs of the vehicles (see VehicleFrameInfo)."""
+    n = len(vehicles)
+    lo, hi = np.zeros((n, 3), np.float32), np.ones((n, 3), np.float32)
+    doors = np.zeros((n, 3), np.float32)
+    wheels = np.zeros((n, 4, 3), np.float32)
+    plate = np.zeros((n, 2), np.float32)
+    w0 = PART_NAMES.index("wheel_front_left")
+    d_l = PART_NAMES.index("left_doors")
+    for k, rv in enumerate(vehicles):
+        v = np.asarray(rv.mesh.vertices, np.float32)
+        lo[k], hi[k] = v.min(0), v.max(0)
+        per, glass, pl = _part_vertices(rv.mesh, face_material)
+        plate[k] = (v[pl, 2].min(), v[pl, 2].max()) if len(pl) else (0.3, 0.45)
+        dv = v[per[d_l]] if len(per[d_l]) else v
+        belt = v[glass, 2].min() if len(glass) else lo[k, 2] + 0.6 * (hi[k, 2] - lo[k, 2])
+        doors[k] = (dv[:, 0].min(), dv[:, 0].max(), belt)
+        for j in range(4):
+            wv = v[per[w0 + j]] if len(per[w0 + j]) else v
+            a, b = wv.min(0), wv.max(0)
+            wheels[k, j] = ((a[0] + b[0]) / 2, (a[2] + b[2]) / 2, (b[2] - a[2]) / 2)
+    return appm.VehicleFrameInfo(lo=lo, hi=hi, doors=doors, wheels=wheels, plate=plate)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -508,6 +556,20 @@ def shade(geo: SceneGeometry, hits: _Hits, labels: LabelMaps, look: TemplateLook
         gloss = np.array([a.gloss for a in apps], np.float32)[vi]
         vn = geo.world_vertex_normals(R)
         fc = geo.faces[tri]
+        # Vehicle-frame position of each point: where the painted-on detail goes.
+        vfv = geo.vehicle_frame_vertices
+        pos = vfv[fc[:, 0]] * w[:, 0:1]
+        pos += vfv[fc[:, 1]] * w[:, 1:2]
+        pos += vfv[fc[:, 2]] * w[:, 2:3]
+        info = vehicle_frame_info(geo.vehicles, look.face_material)
+        part_ix = labels.part.reshape(-1)[pv].astype(np.int64) - 1
+        spec_w = np.ones(len(vsel), np.float32)
+        appm.surface_detail(albedo, emit, spec_w, mats, part_ix, pos, vi, info, apps)
+        # Ambient occlusion of the body: the road and the car's own underside hide most of the sky
+        # from its lower panels; wheels sit in their arches and the underbody sees only the road.
+        zrel = (pos[:, 2] - info.lo[vi, 2]) / np.maximum(info.hi[vi, 2] - info.lo[vi, 2], np.float32(0.5))
+        ao = np.clip(np.float32(0.35) + np.float32(1.6) * zrel, np.float32(0.35), np.float32(1.0))
+        ao[part_ix >= PART_NAMES.index("chassis")] = np.float32(0.3)
         nrm = vn[fc[:, 0]] * w[:, 0:1]
         nrm += vn[fc[:, 1]] * w[:, 1:2]
         nrm += vn[fc[:, 2]] * w[:, 2:3]
@@ -524,17 +586,20 @@ def shade(geo: SceneGeometry, hits: _Hits, labels: LabelMaps, look: TemplateLook
         cosv = np.clip(-cosv, 0, 1)
         ndl = np.clip(nrm @ sun, 0, 1)
         hemi = 0.55 + 0.45 * nrm[:, 2]
+        hemi *= ao
         lit = albedo * (amb_col[None] * hemi[:, None] + sun_rgb[None] * ndl[:, None])
-        env_c = bgm.sky_colour(env, refl)
-        down = refl[:, 2] < 0
-        env_c[down] = np.asarray(env.asphalt, np.float32) * (amb_col + sun_rgb * max(sun[2], 0)) * 0.6
+        phase = np.array([appm._variant(a, 4) for a in apps], np.float32)[vi]
+        env_c = bgm.environment_colour(env, refl, phase)
         is_paint = mats == appm.PAINT
         is_glass = mats == appm.GLASS
-        pg = is_paint | is_glass
-        f0 = np.where(is_glass, np.float32(0.06), np.where(is_paint, 0.04 + 0.06 * metal, np.float32(0.02)))
+        pg = is_paint | is_glass | (mats == appm.HEADLIGHT) | (mats == appm.TAILLIGHT)
+        f0 = np.where(is_glass, np.float32(0.07), np.where(is_paint, 0.04 + 0.06 * metal, np.float32(0.03)))
         fres = f0 + (1 - f0) * _pow5(1 - cosv)
-        fres *= np.where(pg, 0.4 + 0.6 * gloss, np.float32(0.2))
+        # Clear coat: the reflection's strength follows the paint's polish; glass is always smooth.
+        fres *= np.where(is_glass, np.float32(1.0), np.where(pg, 0.4 + 0.6 * gloss, np.float32(0.2)))
+        fres *= spec_w
         fres[mats == appm.TYRE] *= 0.2
+        env_c *= np.minimum(ao * np.float32(1.5), np.float32(1.0))[:, None]
         col = lit * (1 - fres)[:, None]
         col += env_c * fres[:, None]
         # Metallic paint: coloured reflection of the environment.
