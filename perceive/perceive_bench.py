@@ -94,6 +94,11 @@ def _link(src: Path, dst: Path) -> None:
 
 def _stage(images: list[Path], intrinsics: str | None, root: Path) -> tuple[Path, Path, str | None]:
     """Folders of the N and the 2N run (copies of the images) and the intrinsics argument that fits both."""
+    names = {f.stem for f in images}
+    clash = sorted(f.name for f in images if f"{f.stem}{DUPLICATE_SUFFIX}" in names)
+    if clash:
+        raise InputError(f"images {', '.join(clash[:3])} would clash with the second copies "
+                         f"(STEM{DUPLICATE_SUFFIX}) of the 2N run; benchmark a folder without them")
     one, two = root / "n", root / "2n"
     one.mkdir()
     two.mkdir()

@@ -23,21 +23,26 @@ def test_split_needs_no_equal_frames():
         startup_and_per_frame(one, Run(frames=15, cpu_s=9.0, wall_s=1.0, load_before=1.0))
 
 
-@pytest.mark.parametrize("case", ["not a folder", "empty folder", "no intrinsics", "frames 0", "repeats 0"])
+@pytest.mark.parametrize("case", ["not a folder", "empty folder", "no intrinsics", "frames 0", "repeats 0",
+                                  "name clash"])
 def test_bad_inputs_are_one_line_before_any_run(tmp_path, case):
     images = tmp_path / "images"
     images.mkdir()
     if case != "empty folder":
         cv2.imwrite(str(images / "a.png"), np.full((48, 64, 3), 90, np.uint8))
+    if case == "name clash":
+        cv2.imwrite(str(images / "a_again.png"), np.full((48, 64, 3), 90, np.uint8))
     args = {"not a folder": ["--images", str(images / "a.png")],
             "empty folder": ["--images", str(images)],
             "no intrinsics": ["--images", str(images), "--intrinsics", str(tmp_path / "missing")],
             "frames 0": ["--images", str(images), "--frames", "0"],
-            "repeats 0": ["--images", str(images), "--repeats", "0"]}[case]
+            "repeats 0": ["--images", str(images), "--repeats", "0"],
+            "name clash": ["--images", str(images)]}[case]
     r = run(["permo", "bench", "perceive-folder", *args], tmp_path)
     expected = {"not a folder": "not a folder", "empty folder": "holds no images", "no intrinsics": "does not exist",
-                "frames 0": "--frames", "repeats 0": "--repeats"}[case]
+                "frames 0": "--frames", "repeats 0": "--repeats", "name clash": "would clash"}[case]
     assert_one_line_exit_2(r, expected)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["images"]
 
 
 @pytest.mark.slow
