@@ -165,3 +165,29 @@ def test_a_parked_camera_stays_put_among_undetected_moving_cars(tmp_path):
 
     assert drift(EgoMotionConfig()) < 0.1
     assert drift(EgoMotionConfig(still_median_px=0.0)) > 0.5
+
+
+@pytest.mark.external
+@pytest.mark.slow
+def test_the_dashcam_drives_from_its_first_frame(testdata):
+    """The real dashcam clip (about 30 m/s at 25 fps, its bonnet across the bottom 7 % of the view):
+    the camera moves forward from the second frame pair on, about 1.1-1.3 m a frame. Before the static
+    band and the 3/4 quantile it stood still for 15 frames. The two cars ahead are masked as the
+    capture masks them (their detector boxes in these frames, grown)."""
+    from perceive.camera import load_intrinsics_file
+    from perceive.frames import FrameReader
+    from scenes.capture import iter_frames
+    from tracking.ego_motion import vehicle_box_mask
+
+    d = testdata / "dashcam_udacity"
+    cam = load_intrinsics_file(d / "camera_intrinsics.json")
+    reader = FrameReader(d / "test_video.mp4", max_frames=11)
+    frames = list(iter_frames(reader, cam))
+    # the capture's estimate on this clip: 1.16 m, pitched 1.57 degrees up (lane vanishing point)
+    ego = EgoMotion(frames[0].camera, 1.16, np.radians(-1.57))
+    cars = vehicle_box_mask((720, 1280), [np.array([800.0, 405, 955, 500]), np.array([1000.0, 390, 1240, 505])])
+    poses = np.stack([ego.update(np.asarray(f.image), cars) for f in frames])
+    steps = np.linalg.norm(np.diff(poses[:, :3, 3], axis=0), axis=1)
+    # measured: 0 (no scale yet in the first pair), 1.25, 1.30, 0.83, 0.37, then 1.13-1.20 m
+    assert (steps > 0.5).sum() >= 8 and 0.9 < float(np.median(steps)) < 1.5, steps
+    assert ego.band_row is not None and 640 < ego.band_row < 700  # the bonnet's top edge, about 665
