@@ -74,8 +74,13 @@ class TrackerConfig:
     gate_iou_rescue: float = 0.5
     """A pair outside the 3D gate is still feasible where the track's previous-frame box and the
     observation's box overlap at least this much (IoU; 0: off), at a cost above any pair inside the
-    gate. A far car's monocular depth jumps by 5-20 m from frame to frame at 60 m (demo clip) while
-    its box stays put: without this every frame started a new tentative track and none lived."""
+    gate, for observations at least ``gate_iou_rescue_min_range_m`` from their camera. A far car's
+    monocular depth jumps by 5-20 m from frame to frame at 60 m (demo clip) while its box stays put:
+    without this every frame started a new tentative track and none lived."""
+    gate_iou_rescue_min_range_m: float = 40.0
+    """Nearer observations get no rescue: there overlapping boxes are mostly different cars (one
+    behind the other), and with it a 60-frame gt-box clip with ego-motion fell from MOTA 0.89 to 0.77
+    (fits 2-5 m off joined the wrong tracks)."""
 
     # --- re-identification after the fact (tracking.reid) ---------------------------------------
     reid_max_gap_s: float = 1.0

@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from tracking import kalman
-from tracking.association import assign, association_cost, gated_distance
+from tracking.association import INFEASIBLE, assign, association_cost, gated_distance
 from tracking.config import DEFAULT, TrackerConfig
 from tracking.heading import disagrees_with_motion
 from tracking.types import T_from_xyz_yaw, TrackObservation, TrackState
@@ -90,6 +90,13 @@ class TrackRecord:
 def _measurement(obs: TrackObservation) -> np.ndarray:
     p = obs.position
     return np.array([p[0], p[1], p[2], obs.yaw])
+
+
+def _range_m(obs: TrackObservation) -> float:
+    """BEV distance of an observation from the camera that saw it (inf where the camera is unknown)."""
+    if obs.camera_xyz is None:
+        return float("inf")
+    return float(np.hypot(*(obs.position[:2] - np.asarray(obs.camera_xyz)[:2])))
 
 
 def _noise(obs: TrackObservation, cfg: TrackerConfig) -> np.ndarray:
@@ -172,6 +179,11 @@ class Tracker:
                 track_xy, None, obs_xy,
                 [r.last_box if r.last_box_frame == self._prev_frame(r) else None for r in tr],
                 [observations[j].box_xyxy for j in remaining], cfg, gated=gated)
+            if cfg.gate_iou_rescue > 0:
+                # Box-overlap rescue only for far observations, whose depth is the uncertain part;
+                # nearer, overlapping boxes of different cars would pull tracks across.
+                near = np.array([_range_m(observations[j]) < cfg.gate_iou_rescue_min_range_m for j in remaining])
+                cost[(gated > 1.0) & near[None, :]] = INFEASIBLE
             a = assign(cost)
             for ti, oj in a.matches:
                 matched[group[ti]] = remaining[oj]

@@ -458,6 +458,13 @@ def test_a_far_car_whose_depth_jumps_is_one_track_by_its_box():
     assert len(tracks) == 1 and payload_ids(tr) == {1: set(range(10))}
     _, none = run(frames, DEFAULT.with_(gate_iou_rescue=0.0))
     assert none == ()
+    # near the camera overlapping boxes are no reason: a car 15 m ahead and one 7 m behind it
+    near = [[TrackObservation(T_world_from_vehicle=T_from_xyz_yaw([15.0, 0.0, 0.0], 0.0), payload="A", box_xyxy=box,
+                              camera_xyz=np.zeros(3))] for _ in range(5)]
+    near += [[TrackObservation(T_world_from_vehicle=T_from_xyz_yaw([22.0, 0.0, 0.0], 0.0), payload="B",
+                               box_xyxy=box + 2.0, camera_xyz=np.zeros(3))] for _ in range(5)]
+    tr, tracks = run(near)
+    assert payload_ids(tr) == {1: {"A"}, 2: {"B"}}
     # a rescued pair is feasible but dearer than any pair inside the gate; boxes apart stay infeasible
     c = association_cost(np.array([[0.0, 0.0]]), np.array([2.5]), np.array([[10.0, 0.0], [10.0, 0.0]]),
                          [box], [box + 1.0, box + 40.0], DEFAULT)
