@@ -16,6 +16,8 @@ KITTI protocol of :mod:`tracking.trackeval_kitti` runs it). :func:`hota` impleme
 exactly as the paper and TrackEval's ``metrics/hota.py`` compute it, for rows without the KITTI
 preprocessing; ``backend="trackeval"`` runs TrackEval's implementation instead (the tests cross-check
 the two where it is installed).
+
+Definitions: docs/design.md#tracking-metrics.
 """
 
 from __future__ import annotations
