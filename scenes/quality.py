@@ -22,6 +22,8 @@ rendered from the captured camera (:func:`scenes.preview.render_instances`):
 
 Missed detections (a car the detector never saw) are invisible to these figures; the supervised
 ``permo eval capture`` on synthetic clips is the check of that.
+
+Definitions: docs/design.md#label-free-capture-quality.
 """
 
 from __future__ import annotations
