@@ -20,6 +20,8 @@ For every frame of the capture:
 
 :func:`measure_fill` renders a synthetic clip with and without one vehicle (``perceive.synth.video``)
 and reports the PSNR of the filled region against the true background.
+
+Fill PSNR: docs/design.md#fill-psnr.
 """
 
 from __future__ import annotations
