@@ -9,6 +9,8 @@ Unannotated car pixels are unknown (neither a part nor background).
 
 Left and right are the vehicle's own in both (checked on the photos: ``front_left_door`` is on
 the image's right in front views), as in the project's vehicle frame (y to the vehicle's left).
+
+Metric: docs/design.md#real-parts-miou.
 """
 
 from __future__ import annotations
