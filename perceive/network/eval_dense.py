@@ -8,6 +8,8 @@ predicted maps are painted back into the image and compared with the exact label
 * UV error: atlas distance in texels where the predicted part is right;
 * type accuracy; error of the initial position, metres: the learned regressor (paper §6.5,
   :mod:`perceive.network.position_net`) and the geometric estimate on the same boxes.
+
+Definitions: docs/design.md#part-miou.
 """
 
 from __future__ import annotations
