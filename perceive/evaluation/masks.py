@@ -3,6 +3,8 @@
 The COCO evaluation itself is not re-implemented: masks are RLE-encoded with ``pycocotools.mask``
 and scored by ``pycocotools.cocoeval.COCOeval(iouType="segm")`` with its defaults (101 recall points,
 up to 100 detections per image, area "all"). One category ("car") unless categories are given.
+
+Definitions: docs/design.md#instance-mask-ap.
 """
 
 from __future__ import annotations
