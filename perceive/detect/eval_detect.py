@@ -17,6 +17,8 @@ Protocol (KITTI 2D detection, Car, IoU 0.5):
   interpolated (KITTI R40: mean of the monotone precision at recall 1/40 .. 1).
 * Speed: each image is detected ``repeats`` times (after one warm-up); the median is its time, and
   the mean over images is reported.
+
+Definitions: docs/design.md#2d-detection.
 """
 
 from __future__ import annotations
