@@ -13,6 +13,8 @@ unlit re-renders of the reconstructed and the true texture on the same mesh from
 (the observed side, the opposite side, the two flanks; 256 px, 15 degrees elevation); time per
 vehicle. For a clip (``permo synth video``): per track, the best single frame against fusing up to
 K frames (best views first).
+
+Definitions: docs/design.md#texture-quality.
 """
 
 from __future__ import annotations
