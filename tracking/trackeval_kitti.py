@@ -10,6 +10,8 @@ HOTA averages over alpha = 0.05 .. 0.95.
 TrackEval on PyPI (1.3.0, numpy-2 ready) declares ``opencv-python``, which would clash with this
 project's ``opencv-python-headless``; the parts used here need only numpy and scipy, so it is installed
 with ``pip install --no-deps trackeval==1.3.0`` (as CI does).
+
+Protocol: docs/design.md#kitti-tracking-protocol.
 """
 
 from __future__ import annotations
