@@ -63,6 +63,8 @@ class _MBConv(nn.Module):
 class EfficientNetLite0Features(nn.Module):
     """(N, 3, S, S) crops in [0, 1] -> features at S/2, S/4, S/8, S/16 (16, 24, 40, 112 channels)."""
 
+    feature_channels = FEATURE_CHANNELS
+
     def __init__(self):
         super().__init__()
         self._conv_stem = nn.Conv2d(3, 32, 3, 2, 1, bias=False)
@@ -82,6 +84,10 @@ class EfficientNetLite0Features(nn.Module):
             if i in FEATURE_BLOCKS:
                 feats.append(x)
         return feats
+
+    def frozen_modules(self, blocks: int) -> list[nn.Module]:
+        """The stem and the first ``blocks`` blocks (what ``TrainConfig.freeze_blocks`` fixes)."""
+        return [self._conv_stem, self._bn0, *self._blocks[:blocks]]
 
 
 def pretrained_lite0_path() -> Path:

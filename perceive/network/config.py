@@ -4,8 +4,9 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
 
-ENCODERS: tuple[str, ...] = ("scratch", "efficientnet-lite0")
-"""Encoders of the dense head: the small from-scratch one, or ImageNet EfficientNet-Lite0 (backbone.py)."""
+ENCODERS: tuple[str, ...] = ("scratch", "efficientnet-lite0", "ssd-mobilenetv2")
+"""Encoders of the dense head: the small from-scratch one, ImageNet EfficientNet-Lite0 (backbone.py), or the
+COCO MobileNetV2 of the shipped SSD detector graph (ssd_mobilenetv2.py)."""
 
 
 @dataclass(frozen=True)
@@ -25,7 +26,7 @@ class NetConfig:
     num_types: int = 7
     """Vehicle types (VEHICLE_TYPES)."""
     encoder: str = "scratch"
-    """One of ENCODERS. With "efficientnet-lite0", ``widths`` is unused (the backbone fixes them)."""
+    """One of ENCODERS. With a pretrained encoder, ``widths`` is unused (the backbone fixes them)."""
 
     def __post_init__(self):
         if self.encoder not in ENCODERS:
@@ -94,12 +95,21 @@ PRESETS: dict[str, tuple[NetConfig, TrainConfig]] = {
     "lite0": (NetConfig(crop_size=128, decoder_width=48, encoder="efficientnet-lite0"),
               TrainConfig(epochs=5, batch_size=24, optimizer="adamw", lr=0.001, lr_step_epochs=4, freeze_blocks=5,
                           real_per_step=8)),
+    # The COCO MobileNetV2 of the SSD detector graph, otherwise as lite0 (the second encoder candidate of
+    # issue 13). freeze_blocks=6 fixes the stem and blocks up to the first stride-8 one plus its two repeats,
+    # the same depth (all of strides 2-8) as lite0's 5.
+    "ssd-mbv2": (NetConfig(crop_size=128, decoder_width=48, encoder="ssd-mobilenetv2"),
+                 TrainConfig(epochs=5, batch_size=24, optimizer="adamw", lr=0.001, lr_step_epochs=4, freeze_blocks=6,
+                             real_per_step=8)),
     # Tiny: tests and smoke runs (seconds).
     "tiny": (NetConfig(crop_size=32, widths=(8, 12, 16, 24), decoder_width=12),
              TrainConfig(epochs=2, batch_size=8, lr_step_epochs=1, min_visible_px=20)),
     "tiny-lite0": (NetConfig(crop_size=32, decoder_width=12, encoder="efficientnet-lite0"),
                    TrainConfig(epochs=1, batch_size=4, lr_step_epochs=1, min_visible_px=20, optimizer="adamw",
                                lr=0.001, freeze_blocks=3, real_per_step=2)),
+    "tiny-mbv2": (NetConfig(crop_size=32, decoder_width=12, encoder="ssd-mobilenetv2"),
+                  TrainConfig(epochs=1, batch_size=4, lr_step_epochs=1, min_visible_px=20, optimizer="adamw",
+                              lr=0.001, freeze_blocks=3, real_per_step=2)),
 }
 
 

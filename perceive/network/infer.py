@@ -30,7 +30,7 @@ class DenseHead:
         self.model, self.meta = load_weights(path)
         self.device = torch.device(device)
         # channels_last: the pretrained encoder's depthwise convolutions are faster in that layout on CPU.
-        self.memory_format = (torch.channels_last if self.model.cfg.encoder == "efficientnet-lite0"
+        self.memory_format = (torch.channels_last if self.model.cfg.encoder != "scratch"
                               else torch.contiguous_format)
         self.model.to(self.device, memory_format=self.memory_format).eval()
         if template_mesh is None:

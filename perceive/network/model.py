@@ -97,8 +97,23 @@ class DenseNet(nn.Module):
                               type_logits=type_logits)
 
 
+def make_encoder(name: str) -> nn.Module:
+    """The pretrained encoder ``name`` (randomly initialised): features at strides 2, 4, 8, 16, with
+    ``feature_channels`` and ``frozen_modules(blocks)``."""
+    if name == "efficientnet-lite0":
+        from perceive.network.backbone import EfficientNetLite0Features
+
+        return EfficientNetLite0Features()
+    if name == "ssd-mobilenetv2":
+        from perceive.network.ssd_mobilenetv2 import MobileNetV2Features
+
+        return MobileNetV2Features()
+    raise ValueError(f"no pretrained encoder {name!r}")
+
+
 class PretrainedDenseNet(nn.Module):
-    """The dense head over EfficientNet-Lite0 features at strides 2, 4, 8, 16 (``encoder="efficientnet-lite0"``).
+    """The dense head over a pretrained encoder's features at strides 2, 4, 8, 16 (EfficientNet-Lite0 or
+    the SSD's MobileNetV2, ``NetConfig.encoder``).
 
     The top-down pathway adds 1x1 laterals from stride 16 to 4, smooths there with a full 3x3
     convolution, then adds the stride-2 lateral and refines with a separable block, because a full 3x3
@@ -106,18 +121,17 @@ class PretrainedDenseNet(nn.Module):
 
     def __init__(self, cfg: NetConfig):
         super().__init__()
-        from perceive.network.backbone import FEATURE_CHANNELS, EfficientNetLite0Features
-
         self.cfg = cfg
         d = cfg.decoder_width
-        self.encoder = EfficientNetLite0Features()
-        self.lateral = nn.ModuleList([nn.Conv2d(c, d, 1) for c in FEATURE_CHANNELS])
+        self.encoder = make_encoder(cfg.encoder)
+        channels = self.encoder.feature_channels
+        self.lateral = nn.ModuleList([nn.Conv2d(c, d, 1) for c in channels])
         self.smooth = _conv_bn(d, d)
         self.refine = _SeparableBlock(d)
         self.mask_head = nn.Conv2d(d, 1, 1)
         self.part_head = nn.Conv2d(d, cfg.num_parts + 1, 1)
         self.uv_head = nn.Conv2d(d, 2 * cfg.num_parts, 1)
-        c = FEATURE_CHANNELS[-1]
+        c = channels[-1]
         self.type_head = nn.Sequential(nn.Linear(2 * c, 128), nn.ReLU(inplace=True), nn.Linear(128, cfg.num_types))
 
     def forward(self, crops: torch.Tensor) -> RawDenseOutput:
@@ -137,10 +151,10 @@ class PretrainedDenseNet(nn.Module):
 
     def frozen_modules(self, blocks: int) -> list[nn.Module]:
         """The stem and the first ``blocks`` encoder blocks (what ``TrainConfig.freeze_blocks`` fixes)."""
-        enc = self.encoder
-        return [enc._conv_stem, enc._bn0, *enc._blocks[:blocks]]
+        return self.encoder.frozen_modules(blocks)
 
 
 def make_dense_net(cfg: NetConfig) -> DenseNet | PretrainedDenseNet:
-    """The dense head of ``cfg.encoder`` (randomly initialised; see backbone.load_pretrained_lite0)."""
-    return PretrainedDenseNet(cfg) if cfg.encoder == "efficientnet-lite0" else DenseNet(cfg)
+    """The dense head of ``cfg.encoder`` (randomly initialised; see backbone.load_pretrained_lite0 and
+    ssd_mobilenetv2.load_from_ssd_graph)."""
+    return DenseNet(cfg) if cfg.encoder == "scratch" else PretrainedDenseNet(cfg)

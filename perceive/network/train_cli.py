@@ -63,6 +63,10 @@ def run(args: argparse.Namespace) -> int:
     cfg = dataclasses.replace(cfg, **overrides)
     if cfg.epochs < 1 or cfg.batch_size < 1:
         raise InputError("--epochs and --batch-size must be at least 1")
+    if net.encoder == "ssd-mobilenetv2" and not args.resume and args.init is None:
+        from perceive.detect.ssd_mobilenet import model_files
+
+        model_files()  # the encoder's initial weights come from the SSD graph: check it before loading data
     real_train = real_val = None
     if args.real_parts:
         real_train, real_val, real_meta = _real_banks(args, net)
