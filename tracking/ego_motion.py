@@ -83,6 +83,17 @@ class EgoMotionConfig:
     follow the road out of the image and look static on any driving camera."""
 
 
+def _densest_half_median(x: np.ndarray) -> float:
+    """Median of the densest half of ``x`` (the shortest interval holding half the values): the
+    height of the road points. LK tracks that slide along a lane line (radial, so they pass the
+    epipolar check) flow too little and triangulate too far and too low, all on one side, and on
+    a road with many markings they pulled the plain median 1.5x too deep."""
+    x = np.sort(np.asarray(x, np.float64))
+    k = (len(x) + 1) // 2
+    i = int(np.argmin(x[k - 1:] - x[:len(x) - k + 1]))
+    return float(np.median(x[i:i + k]))
+
+
 class EgoMotion:
     """Thin state: the previous grey frame and the accumulated camera pose."""
 
@@ -242,5 +253,5 @@ class EgoMotion:
         cand = road & (X[:, 2] > 0) & (h_unit > 0)
         if cand.sum() < 8:
             return None
-        h = float(np.median(h_unit[cand]))
+        h = _densest_half_median(h_unit[cand])
         return self.height / h if h > 1e-6 else None
