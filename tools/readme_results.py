@@ -113,14 +113,26 @@ SECTIONS: tuple[Section, ...] = (
     Section("position", "Dense network: initial position, learned against geometric", 60, False,
             (VAL, DATA600,
              "permo train-position --data DATA600 --val VAL --max-images 600 --epochs 300 --seed 0 --out position_run")),
+    # Rows 1-4 and the "old renders" rows were trained and validated on renders of the renderer before
+    # the realism work (commit 46630b0), made from a worktree of that commit; the realism row on the
+    # renderer of commit 527f206 (later renderer changes make other pixels).
     Section("train-ablation", "Dense network: ablation at a matched budget", 600, True,
-            (VAL, DATA300,
-             *(f"permo train --data DATA --val VAL --max-images 300 --epochs 2 --lr-step-epochs 2 --optimizer adamw "
+            (*(f"[ -d /tmp/permo-{c} ] || git -C $ROOT worktree add --detach /tmp/permo-{c} {c}" for c in ("46630b0", "527f206")),
+             *(f"[ -f {d}/manifest.json ] || PYTHONPATH=/tmp/permo-{c} permo synth images --out {d} --count {n} --seed {seed}"
+               for c, tag in (("46630b0", "OLD"), ("527f206", "REAL")) for d, n, seed in ((f"DATA_{tag}", 300, 100), (f"VAL_{tag}", 100, 200))),
+             *(f"permo train --data DATA_OLD --val VAL_OLD --max-images 300 --epochs 2 --lr-step-epochs 2 --optimizer adamw "
                f"--lr 0.001 --preset {preset} --real-parts {CARPARTS} --real-per-step {k} --out ablation_{preset}_{k}"
-               for preset in ("default", "lite0") for k in (0, 8)),
-             *(f"{REAL_PARTS} --weights ablation_{preset}_{k}/model.pt && {CITYSCAPES} --weights ablation_{preset}_{k}/model.pt"
-               for preset in ("default", "lite0") for k in (0, 8))),
-            tables=("encoder, supervision | synthetic val: part mIoU / mask IoU / type (crops)",)),
+               for preset in ("default", "lite0", "ssd-mbv2") for k in ((0, 8) if preset != "ssd-mbv2" else (8,))),
+             (f"permo train --data DATA_REAL --val VAL_REAL --max-images 300 --epochs 2 --lr-step-epochs 2 --optimizer adamw "
+              f"--lr 0.001 --preset lite0 --real-parts {CARPARTS} --real-per-step 8 --out ablation_lite0_8_realism"),
+             *(f"{REAL_PARTS} --weights {r}/model.pt && {CITYSCAPES} --weights {r}/model.pt && "
+               f"{KITTI_PERCEIVE.replace('-q --overwrite', f'-q --overwrite --weights {r}/model.pt')} && {KITTI_POSE}"
+               for r in ("ablation_default_0", "ablation_default_8", "ablation_lite0_0", "ablation_lite0_8",
+                         "ablation_ssd-mbv2_8", "ablation_lite0_8_realism")),
+             *(f"permo eval dense --data {v} --max-images 100 --weights {r}/model.pt"
+               for r in ("ablation_lite0_8", "ablation_lite0_8_realism") for v in ("VAL_OLD", "VAL_REAL"))),
+            tables=("encoder, supervision, renders | synthetic val: part mIoU / mask IoU / type (crops)",
+                    "trained on | old-renderer val: mask AP50 / mAP, part mIoU, type")),
     Section("fit", "Pose and shape: the paper's ablation", 15, False,
             (VAL,
              "permo eval fit --data VAL --dense gt --presets A,A+B,A+B+C,lm --max-images 15",
