@@ -189,9 +189,6 @@ SECTIONS: tuple[Section, ...] = (
 )
 
 NOT_REGENERATED: dict[str, str] = {
-    "clip | MOTA": ("Tracking, the tracker alone on recorded per-frame fits: re-tracked in Python with "
-                    "scenes.eval_capture.retrack on the fits of an earlier tree (18:10 UTC); no command exists and "
-                    "the recorded fits are not kept"),
     "clip | pitch source": ("Camera pitch from the road: the README says it came from a one-off script that is "
                             "not in the repository (capture() with horizon_from_lanes off / on)"),
 }
