@@ -207,6 +207,10 @@ class VehicleFrameInfo:
     """(n, 4, 3) per wheel part (PART_NAMES order) the hub centre x, z and the tyre radius."""
     plate: np.ndarray
     """(n, 2) lowest and highest z of the number-plate faces (both plates)."""
+    quarter_glass: np.ndarray
+    """(n, 2) x span (min, max) of the rear-quarter side glass."""
+    charts: np.ndarray
+    """(18, 4) atlas UV box (u min, u max, v min, v max) of each part's chart (template topology)."""
 
 
 def _variant(app: VehicleAppearance, k: int) -> float:
@@ -220,14 +224,17 @@ def _variant(app: VehicleAppearance, k: int) -> float:
 
 def surface_detail(albedo: np.ndarray, emit: np.ndarray, spec: np.ndarray, materials: np.ndarray,
                    part: np.ndarray, pos: np.ndarray, vehicle: np.ndarray, info: VehicleFrameInfo,
-                   apps: list[VehicleAppearance]) -> None:
+                   apps: list[VehicleAppearance], uv: np.ndarray | None = None) -> None:
     """Painted-on detail of real cars that the template's coarse faces and atlas lack, placed by the
     vehicle-frame position ``pos`` (N, 3) of each shaded point (in place on ``albedo`` (N, 3),
     ``emit`` (N, 3) and the specular weight ``spec`` (N,)): panel gaps and door handles, bumpers
     (painted or black plastic), a number plate with characters, grille slats, headlight housings,
-    rim spokes and tyre sidewalls, the B-pillar. Only colours change: labels follow the geometry.
+    rim spokes and tyre sidewalls, the B-pillar, the A- and C-pillars (body colour) framing the
+    windscreens and the black ceramic band at the glass edges. Only colours and ``materials`` (in
+    place: pillars become paint) change; labels follow the geometry.
 
-    ``materials`` (N,) uint8 material, ``part`` (N,) part index, ``vehicle`` (N,) vehicle of each point.
+    ``materials`` (N,) uint8 material, ``part`` (N,) part index, ``vehicle`` (N,) vehicle of each point,
+    ``uv`` (N, 2) atlas UV (placement inside a part's chart; pillars and bands are skipped without it).
     """
     x, y, z = pos[:, 0], pos[:, 1], pos[:, 2]
     v = vehicle
@@ -265,6 +272,31 @@ def surface_detail(albedo: np.ndarray, emit: np.ndarray, spec: np.ndarray, mater
     bp = np.flatnonzero(side & (materials == GLASS) & (np.abs(t - 0.5) < 0.035))
     albedo[bp] = f32(0.02)
     spec[bp] *= f32(0.5)
+    # Windscreens: body-coloured pillars at the sides, a black ceramic band along the edges (the
+    # charts map across the car to u and along it to v). Rear side glass: its rear half is the
+    # C-pillar on most cars.
+    paint_rgb = np.array([a.paint for a in apps], np.float32)
+    if uv is not None:
+        for name, pillar, top, bottom in (("front_windshield", 0.06, 0.95, 0.05), ("rear_windshield", 0.1, 0.05, 0.93)):
+            pid = _PID[name]
+            g = np.flatnonzero((part == pid) & (materials == GLASS))
+            if not len(g):
+                continue
+            u0, u1, v0, v1 = info.charts[pid]
+            a = (uv[g, 0] - u0) / max(u1 - u0, 1e-6)
+            b = (uv[g, 1] - v0) / max(v1 - v0, 1e-6)
+            edge = np.minimum(a, 1 - a)
+            pil = edge < pillar
+            band = ~pil & ((edge < pillar + 0.035) | (b < min(top, bottom)) | (b > max(top, bottom)))
+            albedo[g[pil]] = paint_rgb[v[g[pil]]]
+            materials[g[pil]] = PAINT
+            albedo[g[band]] = f32(0.012)
+        q = np.flatnonzero(np.isin(part, (_PID["left_rear_quarter"], _PID["right_rear_quarter"])) & (materials == GLASS))
+        if len(q):
+            q0, q1 = info.quarter_glass[v[q], 0], info.quarter_glass[v[q], 1]
+            cp = x[q] < q0 + f32(0.55) * (q1 - q0)
+            albedo[q[cp]] = paint_rgb[v[q[cp]]]
+            materials[q[cp]] = PAINT
     # Number plates: white with dark characters; grilles: dark slats; headlights: a clear housing
     # over a chrome reflector (mostly reflection, not a white patch).
     pl = np.flatnonzero(materials == PLATE)
@@ -276,7 +308,6 @@ def surface_detail(albedo: np.ndarray, emit: np.ndarray, spec: np.ndarray, mater
         on = (np.abs(zl) < f32(0.06)) & (yl < f32(0.26))
         cell = (yl / f32(0.05)) % f32(1.0)
         chars = on & (np.abs(zl) < f32(0.035)) & (yl < f32(0.22)) & ((cell < 0.25) | ((cell > 0.5) & (cell < 0.7)))
-        paint_rgb = np.array([a.paint for a in apps], np.float32)
         albedo[pl] = paint_rgb[v[pl]] * f32(0.8)
         albedo[pl[on]] = f32(0.6)
         albedo[pl[chars]] = f32(0.02)
@@ -287,10 +318,13 @@ def surface_detail(albedo: np.ndarray, emit: np.ndarray, spec: np.ndarray, mater
         albedo[gr[slat]] = f32(0.09)
     hl = np.flatnonzero(materials == HEADLIGHT)
     if len(hl):
-        albedo[hl] = albedo[hl] * f32(0.3)
+        # Housing: dark behind clear glass (its look is the reflection); the lamp's reflector is a
+        # bright bowl at the outboard end of each light.
+        hw = (info.hi[v[hl], 1] - info.lo[v[hl], 1]) / 2
+        albedo[hl] = albedo[hl] * f32(0.25) + f32(0.02)
         spec[hl] = f32(1.0)
-        lamp = (np.abs((np.abs(y[hl]) % f32(0.11)) - f32(0.055)) < f32(0.025))
-        albedo[hl[lamp]] = f32(0.7)
+        lamp = np.abs(np.abs(y[hl]) - (hw - f32(0.22))) < f32(0.09)
+        albedo[hl[lamp]] = f32(0.55)
     tl = np.flatnonzero(materials == TAILLIGHT)
     if len(tl):  # lens ribs
         rib = (z[tl] % f32(0.05)) < f32(0.015)

@@ -66,7 +66,7 @@ def sample_environment(rng: np.random.Generator) -> Environment:
     if night:
         sun_rgb = sun_rgb * 0.04
         zen, hor = zen * 0.02, hor * 0.04 + np.array([0.02, 0.015, 0.005])
-        amb *= 0.08
+        amb *= 0.2  # street lighting
     g = rng.uniform(0.035, 0.09)
     asphalt = (g, g * rng.uniform(0.97, 1.02), g * rng.uniform(0.98, 1.06))
     return Environment(sun_dir_world=tuple(float(v) for v in sun), sun_rgb=tuple(float(v) for v in sun_rgb),

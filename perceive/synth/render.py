@@ -283,8 +283,8 @@ _PART_VERTS: dict[int, tuple] = {}
 
 
 def _part_vertices(mesh: VehicleMesh, face_material: np.ndarray | None) -> tuple:
-    """Vertex indices of each part (PART_NAMES order), of the side glass of the doors and of the
-    number plates, cached per topology."""
+    """Vertex indices of each part (PART_NAMES order), of the side glass of the doors, of the number
+    plates and of the rear-quarter glass, and each part's UV chart box, cached per topology."""
     hit = _PART_VERTS.get(id(mesh.faces))
     if hit is not None and hit[0] is mesh.faces:
         return hit[1:]
@@ -294,10 +294,18 @@ def _part_vertices(mesh: VehicleMesh, face_material: np.ndarray | None) -> tuple
     doors = np.isin(fp, (PART_NAMES.index("left_doors"), PART_NAMES.index("right_doors")))
     glass = np.unique(f[doors & (face_material == appm.GLASS)]) if face_material is not None else np.zeros(0, int)
     plate = np.unique(f[face_material == appm.PLATE]) if face_material is not None else np.zeros(0, int)
+    quarters = np.isin(fp, (PART_NAMES.index("left_rear_quarter"), PART_NAMES.index("right_rear_quarter")))
+    qglass = np.unique(f[quarters & (face_material == appm.GLASS)]) if face_material is not None else np.zeros(0, int)
+    uvc = np.asarray(mesh.uv, np.float32)[np.asarray(mesh.uv_faces)]
+    charts = np.zeros((len(PART_NAMES), 4), np.float32)
+    for k in range(len(PART_NAMES)):
+        c = uvc[fp == k].reshape(-1, 2)
+        if len(c):
+            charts[k] = (c[:, 0].min(), c[:, 0].max(), c[:, 1].min(), c[:, 1].max())
     if len(_PART_VERTS) > 16:
         _PART_VERTS.clear()
-    _PART_VERTS[id(mesh.faces)] = (mesh.faces, per, glass, plate)
-    return per, glass, plate
+    _PART_VERTS[id(mesh.faces)] = (mesh.faces, per, glass, plate, qglass, charts)
+    return per, glass, plate, qglass, charts
 
 
 def vehicle_frame_info(vehicles: list[RenderVehicle], face_material: np.ndarray | None) -> appm.VehicleFrameInfo:
@@ -307,12 +315,15 @@ def vehicle_frame_info(vehicles: list[RenderVehicle], face_material: np.ndarray 
     doors = np.zeros((n, 3), np.float32)
     wheels = np.zeros((n, 4, 3), np.float32)
     plate = np.zeros((n, 2), np.float32)
+    qspan = np.zeros((n, 2), np.float32)
+    charts = np.zeros((len(PART_NAMES), 4), np.float32)
     w0 = PART_NAMES.index("wheel_front_left")
     d_l = PART_NAMES.index("left_doors")
     for k, rv in enumerate(vehicles):
         v = np.asarray(rv.mesh.vertices, np.float32)
         lo[k], hi[k] = v.min(0), v.max(0)
-        per, glass, pl = _part_vertices(rv.mesh, face_material)
+        per, glass, pl, qg, charts = _part_vertices(rv.mesh, face_material)
+        qspan[k] = (v[qg, 0].min(), v[qg, 0].max()) if len(qg) else (lo[k, 0], lo[k, 0])
         plate[k] = (v[pl, 2].min(), v[pl, 2].max()) if len(pl) else (0.3, 0.45)
         dv = v[per[d_l]] if len(per[d_l]) else v
         belt = v[glass, 2].min() if len(glass) else lo[k, 2] + 0.6 * (hi[k, 2] - lo[k, 2])
@@ -321,7 +332,8 @@ def vehicle_frame_info(vehicles: list[RenderVehicle], face_material: np.ndarray 
             wv = v[per[w0 + j]] if len(per[w0 + j]) else v
             a, b = wv.min(0), wv.max(0)
             wheels[k, j] = ((a[0] + b[0]) / 2, (a[2] + b[2]) / 2, (b[2] - a[2]) / 2)
-    return appm.VehicleFrameInfo(lo=lo, hi=hi, doors=doors, wheels=wheels, plate=plate)
+    return appm.VehicleFrameInfo(lo=lo, hi=hi, doors=doors, wheels=wheels, plate=plate, quarter_glass=qspan,
+                                  charts=charts)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -564,7 +576,8 @@ def shade(geo: SceneGeometry, hits: _Hits, labels: LabelMaps, look: TemplateLook
         info = vehicle_frame_info(geo.vehicles, look.face_material)
         part_ix = labels.part.reshape(-1)[pv].astype(np.int64) - 1
         spec_w = np.ones(len(vsel), np.float32)
-        appm.surface_detail(albedo, emit, spec_w, mats, part_ix, pos, vi, info, apps)
+        mats = np.array(mats, np.uint8)  # surface_detail turns pillars into paint
+        appm.surface_detail(albedo, emit, spec_w, mats, part_ix, pos, vi, info, apps, labels.uv.reshape(-1, 2)[pv])
         # Ambient occlusion of the body: the road and the car's own underside hide most of the sky
         # from its lower panels; wheels sit in their arches and the underbody sees only the road.
         zrel = (pos[:, 2] - info.lo[vi, 2]) / np.maximum(info.hi[vi, 2] - info.lo[vi, 2], np.float32(0.5))
@@ -639,7 +652,16 @@ def _noise_bank() -> np.ndarray:
         b = np.empty((1100, 2100, 3), np.float32)
         b[...] = common * np.float32(0.8)
         b += white[..., :3] * np.float32(0.6)
-        b = cv2.GaussianBlur(b, (0, 0), 0.7)
+        # Separable 5-tap Gaussian (sigma 0.7 px) in numpy, not OpenCV: the bank is made in the
+        # parent before it forks the workers (dataset.py), and a fork after OpenCV has started its
+        # thread pool leaves the children's pool dead (their first cv2 call hangs).
+        g = np.exp(-np.arange(-2, 3) ** 2 / (2 * 0.7 ** 2)).astype(np.float32)
+        g /= g.sum()
+        for axis in (0, 1):
+            acc = b * g[2]
+            for k, wk in ((1, g[3]), (2, g[4])):
+                acc += (np.roll(b, k, axis) + np.roll(b, -k, axis)) * wk
+            b = acc
         b /= b.reshape(-1, 3).std(0)
         _BANK = np.ascontiguousarray(b)
     return _BANK
