@@ -64,7 +64,7 @@ class GtVehicle:
     """One labelled vehicle in one frame."""
 
     row: object
-    """Its :class:`tracking.kitti_tracking_io.KittiTrackingRow` (camera frame)."""
+    """Its :class:`perceive.formats.kitti_tracking.KittiTrackingRow` (camera frame)."""
     world_xyz: np.ndarray
     """(3,) bottom centre in the clip's ground-truth world frame, metres."""
     care: bool
@@ -87,8 +87,8 @@ class ClipTruth:
 
 def load_clip_truth(clip: str | os.PathLike, max_range_m: float = 30.0) -> ClipTruth:
     """The ground truth of a ``permo synth video`` folder (manifest, poses.txt, labels/*.json)."""
+    from perceive.formats.kitti_tracking import KittiTrackingRow, read_poses
     from perceive.types import CameraIntrinsics
-    from tracking.kitti_tracking_io import KittiTrackingRow, read_poses
 
     clip = Path(clip)
     try:
@@ -444,8 +444,8 @@ def run(args: argparse.Namespace) -> int:
            "tracker_preset": args.tracker_preset, **rep,
            "ms_per_frame": result.timings_ms.get("frame"), "label_free": result.quality}
     if args.dump:
+        from perceive.formats.kitti_tracking import write_kitti_tracking
         from scenes.kitti_tracking import kitti_rows
-        from tracking.kitti_tracking_io import write_kitti_tracking
 
         gt_rows, kept, _ = split_predictions(truth, kitti_rows(result.scene), args.threshold, args.max_range)
         d = Path(args.dump)

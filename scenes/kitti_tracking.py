@@ -1,6 +1,6 @@
 """All tracks of a scene as KITTI tracking-format text (one sequence), for standard evaluators.
 
-The row format and the Track -> row conversion live in :mod:`tracking.kitti_tracking_io` (shared
+The row format and the Track -> row conversion live in :mod:`perceive.formats.kitti_tracking` (shared
 with the tracking metrics, so the file the exporter writes is exactly what the evaluators read);
 this module only applies it to a :class:`perceive.types.TrafficScene`: its camera poses per frame,
 its intrinsics for the 2D boxes, and the export's no-clobber rule. One line per track state in
@@ -14,14 +14,14 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from perceive.fsio import check_output_file
-from perceive.types import TrafficScene
-from tracking.kitti_tracking_io import (
+from perceive.formats.kitti_tracking import (
     KittiTrackingRow,
     read_kitti_tracking,
     tracks_to_rows,
     write_kitti_tracking,
 )
+from perceive.fsio import check_output_file
+from perceive.types import TrafficScene
 
 __all__ = ["KittiTrackingRow", "kitti_rows", "read_kitti_tracking", "write_scene_kitti_tracking"]
 

@@ -94,7 +94,7 @@ def validate_file(path: str | os.PathLike) -> list[str]:
         except ImportError as e:
             raise InputError(f"cannot validate {p}: {e}") from None
     if suffix == ".txt":  # KITTI tracking text: every line must parse
-        from tracking.kitti_tracking_io import read_kitti_tracking
+        from perceive.formats.kitti_tracking import read_kitti_tracking
 
         try:
             read_kitti_tracking(p)

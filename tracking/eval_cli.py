@@ -98,13 +98,13 @@ def _clean(d: dict) -> dict:
 
 
 def _synthetic(args: argparse.Namespace):
-    from tracking.config import PRESETS
-    from tracking.kitti_tracking_io import (
+    from perceive.formats.kitti_tracking import (
         row_T_cam_from_vehicle,
         tracks_to_rows,
         write_kitti_tracking,
         write_poses,
     )
+    from tracking.config import PRESETS
     from tracking.scenario import in_view, make_scenario, run_tracker
 
     if args.preset not in PRESETS:
@@ -126,8 +126,8 @@ def _synthetic(args: argparse.Namespace):
 
 
 def run(args: argparse.Namespace) -> int:
+    from perceive.formats.kitti_tracking import read_kitti_tracking
     from perceive.fsio import check_output_file, write_text_atomic
-    from tracking.kitti_tracking_io import read_kitti_tracking
     from tracking.metrics import evaluate
 
     if args.out:
@@ -181,7 +181,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _find_seqmap(args: argparse.Namespace, labels: Path) -> list[tuple[str, int]]:
-    from tracking.kitti_tracking_io import read_kitti_tracking
+    from perceive.formats.kitti_tracking import read_kitti_tracking
     from tracking.trackeval_kitti import read_seqmap
 
     if args.seqmap:

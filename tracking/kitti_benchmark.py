@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from perceive.errors import InputError
+from perceive.formats.kitti_tracking import KittiTrackingRow, box_corners_vehicle, write_kitti_tracking
 from perceive.geometry import (
     R_WORLD_FROM_CAM_LEVEL,
     T_cam_from_vehicle_to_kitti,
@@ -34,7 +35,6 @@ from perceive.geometry import (
 )
 from tracking.config import TrackerConfig
 from tracking.finalize import finalize
-from tracking.kitti_tracking_io import KittiTrackingRow, box_corners_vehicle, write_kitti_tracking
 from tracking.tracker import Tracker
 from tracking.types import TrackObservation
 

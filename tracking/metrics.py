@@ -30,8 +30,8 @@ from dataclasses import asdict, dataclass
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
+from perceive.formats.kitti_tracking import KittiTrackingRow
 from tracking.association import iou_xyxy
-from tracking.kitti_tracking_io import KittiTrackingRow
 
 ALPHAS = np.arange(0.05, 0.99, 0.05)
 """HOTA localisation thresholds 0.05, 0.10, ..., 0.95 (19 values, as TrackEval)."""

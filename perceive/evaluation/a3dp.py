@@ -46,7 +46,7 @@ Matching, and deliberate deviations from the reference (each keeps the documente
 - Arithmetic is float64 (the reference casts poses to float32), so results on exact threshold
   boundaries can differ in the last bit.
 - Images that appear only among the predictions or only in the ground truth are handled by the
-  caller (:mod:`perceive.evaluation.apollo_io` treats a missing prediction file as an error); an
+  caller (:mod:`perceive.formats.apollo` treats a missing prediction file as an error); an
   image with ground truth and no detections contributes only misses.
 - The reference also reports small/medium/large area splits and AR; only the "all" area range is
   reported here (``area_range`` can be set).
@@ -61,17 +61,11 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from perceive.evaluation.silhouette import mean_silhouette_iou, render_silhouettes
+from perceive.formats.apollo import CarInstance
 
 NUM_LEVELS = 10
 RECALL_POINTS = np.linspace(0.0, 1.0, 101)
 """COCO's 101 recall sample points."""
-def _readonly(a: np.ndarray) -> np.ndarray:
-    """Read-only view, so a frozen dataclass is frozen all the way down."""
-    v = a.view()
-    v.flags.writeable = False
-    return v
-
-
 C_LOOSE = 0
 C_STRICT = 5
 """Index of c-l and c-s among the 10 levels (docs/design.md#a3dp: c-s = c5 = 0.75, 1.3 m / 0.05, 15 deg)."""
@@ -99,44 +93,6 @@ def a3dp_criteria(mode: str = "abs", levels: str = "paper") -> tuple[Criterion, 
     trans = np.linspace(2.8, 0.1, NUM_LEVELS) if mode == "abs" else np.linspace(0.10, 0.01, NUM_LEVELS)
     rot = np.linspace(30.0, 3.0, NUM_LEVELS) if levels == "paper" else np.linspace(50.0, 5.0, NUM_LEVELS)
     return tuple(Criterion(float(s), float(t), float(r)) for s, t, r in zip(shape, trans, rot))
-
-
-@dataclass(frozen=True)
-class CarInstance:
-    """One car of one image, ground truth or prediction (ApolloCar3D JSON entry)."""
-
-    pose: np.ndarray
-    """(6,) float64 ``[roll, pitch, yaw, x, y, z]``: radians, and metres in the camera frame;
-    R = Rz(yaw) Ry(pitch) Rx(roll)."""
-    car_id: int | None = None
-    """ApolloCar3D car model id, or None when a mesh is given instead."""
-    vertices: np.ndarray | None = None
-    """(V, 3) float64 mesh vertices in the car's canonical frame (metres), or None."""
-    faces: np.ndarray | None = None
-    """(F, 3) int64 0-based triangle indices, or None."""
-    score: float = 1.0
-    """Detection confidence (ground truth: unused)."""
-    area: float = 0.0
-    """Image area of the rendered car, pixels (only used with a non-default ``area_range``)."""
-
-    def __post_init__(self) -> None:
-        pose = np.asarray(self.pose, dtype=np.float64).reshape(-1)
-        if pose.shape != (6,) or not np.isfinite(pose).all():
-            raise ValueError(f"pose must be 6 finite numbers [roll, pitch, yaw, x, y, z], got {self.pose!r}")
-        object.__setattr__(self, "pose", _readonly(pose))
-        if (self.vertices is None) != (self.faces is None):
-            raise ValueError("a mesh needs both vertices and faces")
-        if self.vertices is not None:
-            object.__setattr__(self, "vertices", _readonly(np.asarray(self.vertices, dtype=np.float64)))
-            object.__setattr__(self, "faces", _readonly(np.asarray(self.faces, dtype=np.int64)))
-        if self.car_id is None and self.vertices is None:
-            raise ValueError("a car needs a car_id or a mesh")
-        object.__setattr__(self, "score", float(self.score))
-        object.__setattr__(self, "area", float(self.area))
-
-    @property
-    def has_mesh(self) -> bool:
-        return self.vertices is not None
 
 
 @dataclass(frozen=True)

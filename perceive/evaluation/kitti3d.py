@@ -51,7 +51,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from perceive.evaluation.kitti_io import KittiObject, objects_to_arrays
+from perceive.formats.kitti import KittiObject, objects_to_arrays
 
 DIFFICULTIES = ("easy", "moderate", "hard")
 MIN_HEIGHT = (40.0, 25.0, 25.0)

@@ -116,9 +116,9 @@ def _detect_format(gt: Path) -> str:
 
 
 def _apollo_report(args: argparse.Namespace) -> dict:
-    from perceive.evaluation import apollo_io
     from perceive.evaluation.a3dp import ShapeConfig, a3dp_eval
     from perceive.evaluation.shape_metrics import dimension_errors, mesh_dimensions
+    from perceive.formats import apollo as apollo_io
 
     preds, gts = apollo_io.read_pred_gt(args.pred, args.gt)
     sim = apollo_io.read_sim_matrix(args.sim_mat) if args.sim_mat else None
@@ -159,7 +159,6 @@ def _apollo_report(args: argparse.Namespace) -> dict:
 
 
 def _kitti_report(args: argparse.Namespace) -> dict:
-    from perceive.evaluation import kitti_io
     from perceive.evaluation.kitti3d import (
         kitti_eval,
         match_3d,
@@ -167,6 +166,7 @@ def _kitti_report(args: argparse.Namespace) -> dict:
         summarize_diagnostics,
     )
     from perceive.evaluation.shape_metrics import dimension_errors
+    from perceive.formats import kitti as kitti_io
 
     names, gts, dets = kitti_io.read_pred_gt(args.pred, args.gt)
     classes = tuple(c.strip() for c in args.classes.split(",") if c.strip())

@@ -3,7 +3,7 @@
 The synthetic camera *is* KITTI's rectified camera 2: ``P2 = [K | 0]``, ``R0_rect = I``; P0, P1, P3
 are written with the same K (P3 with KITTI's 0.54 m stereo baseline) so readers that expect all
 lines find them. ``Tr_velo_to_cam`` maps a LiDAR-style frame (x forward, y left, z up) with the same
-origin to the camera. Label lines follow the devkit (see :mod:`perceive.evaluation.kitti_io`).
+origin to the camera. Label lines follow the devkit (see :mod:`perceive.formats.kitti`).
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ import json
 
 import numpy as np
 
-from perceive.evaluation.kitti_io import KittiObject, format_line
+from perceive.formats.kitti import KittiObject, format_line
 from perceive.types import CameraIntrinsics
 
 R_CAM_FROM_VELO = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]])

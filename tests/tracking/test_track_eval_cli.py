@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from perceive.cli_common import run_command
+from perceive.formats.kitti_tracking import KittiTrackingRow, write_kitti_tracking
 from tracking import eval_cli
-from tracking.kitti_tracking_io import KittiTrackingRow, write_kitti_tracking
 
 
 def _parser(with_eval: bool) -> argparse.ArgumentParser:

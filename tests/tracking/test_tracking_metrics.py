@@ -7,8 +7,7 @@ import numpy as np
 import pytest
 
 from perceive.errors import InputError
-from perceive.types import Track
-from tracking.kitti_tracking_io import (
+from perceive.formats.kitti_tracking import (
     KittiTrackingRow,
     pose_row,
     read_kitti_tracking,
@@ -17,6 +16,7 @@ from tracking.kitti_tracking_io import (
     write_kitti_tracking,
     write_poses,
 )
+from perceive.types import Track
 from tracking.metrics import ALPHAS, evaluate, hota
 from tracking.scenario import CAMERA, box_mesh, camera_pose, measure_scenario
 from tracking.types import T_from_xyz_yaw

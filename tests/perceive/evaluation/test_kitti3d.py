@@ -17,7 +17,7 @@ from perceive.evaluation.kitti3d import (
     match_3d,
     polygon_area,
 )
-from perceive.evaluation.kitti_io import (
+from perceive.formats.kitti import (
     KittiObject,
     format_line,
     parse_line,

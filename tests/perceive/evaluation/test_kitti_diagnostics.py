@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from perceive.evaluation.kitti3d import difficulty_of, per_object_diagnostics, summarize_diagnostics
-from perceive.evaluation.kitti_io import KittiObject, format_line
+from perceive.formats.kitti import KittiObject, format_line
 
 
 def car(box, loc, ry=0.0, dims=(1.5, 1.6, 3.9), score=None, occ=0, trunc=0.0):

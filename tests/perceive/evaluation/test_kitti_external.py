@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from perceive.evaluation.kitti3d import kitti_eval
-from perceive.evaluation.kitti_io import read_label_folder, write_label_file
+from perceive.formats.kitti import read_label_folder, write_label_file
 
 pytestmark = pytest.mark.external
 

@@ -14,8 +14,8 @@ import pytest
 
 from perceive.camera import load_kitti_calib
 from perceive.evaluation.a3dp import quaternions_from_euler
-from perceive.evaluation.apollo_io import read_pose_file
-from perceive.evaluation.kitti_io import read_label_file
+from perceive.formats.apollo import read_pose_file
+from perceive.formats.kitti import read_label_file
 from perceive.geometry import kitti_box_to_T_cam_from_vehicle, matrix_from_quat
 from perceive.synth.dataset import SAMPLE_FILES, GenConfig, camera_rig, can_fork_workers, generate_dataset
 from perceive.synth.npzio import npz_bytes

@@ -85,7 +85,7 @@ def test_occluder_does_not_leak_into_the_car_behind(model, tmp_path):
 @pytest.mark.external
 def test_kitti_frames_get_complete_textures(testdata, model):
     from perceive.camera import load_kitti_calib
-    from perceive.evaluation.kitti_io import read_label_file
+    from perceive.formats.kitti import read_label_file
 
     root = testdata / "kitti_object" / "training"
     inside = np.asarray(model.template.atlas_part) >= 0

@@ -20,12 +20,57 @@ Ground truth folders use the same format (``score`` unused). Image names are the
 from __future__ import annotations
 
 import json
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from perceive.errors import InputError
-from perceive.evaluation.a3dp import CarInstance
+
+
+def _readonly(a: np.ndarray) -> np.ndarray:
+    """Read-only view, so a frozen dataclass is frozen all the way down."""
+    v = a.view()
+    v.flags.writeable = False
+    return v
+
+
+@dataclass(frozen=True)
+class CarInstance:
+    """One car of one image, ground truth or prediction (ApolloCar3D JSON entry)."""
+
+    pose: np.ndarray
+    """(6,) float64 ``[roll, pitch, yaw, x, y, z]``: radians, and metres in the camera frame;
+    R = Rz(yaw) Ry(pitch) Rx(roll)."""
+    car_id: int | None = None
+    """ApolloCar3D car model id, or None when a mesh is given instead."""
+    vertices: np.ndarray | None = None
+    """(V, 3) float64 mesh vertices in the car's canonical frame (metres), or None."""
+    faces: np.ndarray | None = None
+    """(F, 3) int64 0-based triangle indices, or None."""
+    score: float = 1.0
+    """Detection confidence (ground truth: unused)."""
+    area: float = 0.0
+    """Image area of the rendered car, pixels (only used with a non-default ``area_range``)."""
+
+    def __post_init__(self) -> None:
+        pose = np.asarray(self.pose, dtype=np.float64).reshape(-1)
+        if pose.shape != (6,) or not np.isfinite(pose).all():
+            raise ValueError(f"pose must be 6 finite numbers [roll, pitch, yaw, x, y, z], got {self.pose!r}")
+        object.__setattr__(self, "pose", _readonly(pose))
+        if (self.vertices is None) != (self.faces is None):
+            raise ValueError("a mesh needs both vertices and faces")
+        if self.vertices is not None:
+            object.__setattr__(self, "vertices", _readonly(np.asarray(self.vertices, dtype=np.float64)))
+            object.__setattr__(self, "faces", _readonly(np.asarray(self.faces, dtype=np.int64)))
+        if self.car_id is None and self.vertices is None:
+            raise ValueError("a car needs a car_id or a mesh")
+        object.__setattr__(self, "score", float(self.score))
+        object.__setattr__(self, "area", float(self.area))
+
+    @property
+    def has_mesh(self) -> bool:
+        return self.vertices is not None
 
 
 def _faces_zero_based(faces: np.ndarray, n_vertices: int, face_base: int | None) -> np.ndarray:

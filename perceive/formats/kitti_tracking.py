@@ -72,7 +72,7 @@ class KittiTrackingRow:
 
 def parse_line(line: str, where: str = "") -> KittiTrackingRow:
     """One tracking row: ``frame track_id`` followed by a KITTI object line (parsed by the object reader)."""
-    from perceive.evaluation.kitti_io import parse_line as parse_object_line
+    from perceive.formats.kitti import parse_line as parse_object_line
 
     f = line.split()
     if len(f) not in (17, 18):
