@@ -7,7 +7,7 @@ Each output frame is two panels of the source frame's size, side by side:
 * right, the scene alone as the exporters have it: textured vehicles (untextured ones in their
   track colour) on a grey ground with a 5 m grid and the ground's horizon, boxes and ids.
 
-Vehicles are rendered with the project's own exact rasteriser (:class:`perceive.synth.render.SceneGeometry`,
+Vehicles are rendered with the project's own exact rasteriser (:class:`perceive.render.scene.SceneGeometry`,
 the one that renders the synthetic data), texels looked up like :func:`perceive.texture.render.render_atlas`.
 H.264 (yuv420p, the widest-played profile) through imageio-ffmpeg, one video frame per source frame,
 at the source's frame rate.
@@ -122,7 +122,7 @@ def posed_vehicles(scene: TrafficScene, i: int) -> list:
 
 def render_instances(posed: list, cam: CameraIntrinsics) -> np.ndarray:
     """(H, W) int32 silhouettes of the posed vehicles: k + 1 where vehicle k is the nearest surface."""
-    from perceive.synth.render import RenderVehicle, SceneGeometry
+    from perceive.render.scene import RenderVehicle, SceneGeometry
 
     inst = np.zeros(cam.height * cam.width, np.int32)
     if posed:
@@ -135,7 +135,7 @@ def render_instances(posed: list, cam: CameraIntrinsics) -> np.ndarray:
 def render_frame(scene: TrafficScene, i: int, cam: CameraIntrinsics) -> tuple[np.ndarray, np.ndarray, list]:
     """Render the scene at its ``i``-th frame: ((H, W, 3) uint8 RGB of the vehicles over the ground,
     (H, W) bool vehicle mask, [(track, T_cam_from_vehicle)] of the vehicles in that frame)."""
-    from perceive.synth.render import RenderVehicle, SceneGeometry
+    from perceive.render.scene import RenderVehicle, SceneGeometry
     from perceive.texture.visible import bilinear
 
     posed = posed_vehicles(scene, i)

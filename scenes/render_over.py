@@ -76,7 +76,7 @@ def render_tracks(scene: TrafficScene, i: int, cam: CameraIntrinsics, textured: 
     """Render the vehicles of the scene's ``i``-th frame: ((H, W) int32 track id per pixel, 0 none;
     (H, W, 3) uint8 texture colour of the ``textured`` tracks' pixels; [(track, T_cam_from_vehicle)];
     (H, W) float32 camera z of the visible vehicle surface, 0 elsewhere)."""
-    from perceive.synth.render import RenderVehicle, SceneGeometry
+    from perceive.render.scene import RenderVehicle, SceneGeometry
     from perceive.texture.visible import bilinear
 
     frame = int(scene.frame_indices[i])

@@ -234,7 +234,7 @@ def _init_forked_worker() -> None:
 def can_fork_workers() -> bool:
     """Workers may be forked from this process: fork exists and no OpenGL context was made here
     (llvmpipe's threads do not survive a fork; each worker creates its own context on first use)."""
-    from perceive.synth import raster
+    from perceive.render import raster
 
     return sys.platform.startswith("linux") and "fork" in mp.get_all_start_methods() and not raster.has_context()
 

@@ -21,19 +21,12 @@ from perceive.geometry import (
     rot_z,
     transform_points,
 )
+from perceive.render.raster import get_rasterizer
+from perceive.render.scene import LabelMaps, RenderVehicle, SceneGeometry
 from perceive.synth import appearance as appm
 from perceive.synth import background as bgm
 from perceive.synth import layout as lay
-from perceive.synth.raster import get_rasterizer
-from perceive.synth.render import (
-    LabelMaps,
-    RenderVehicle,
-    SceneGeometry,
-    SensorSetup,
-    TemplateLook,
-    sensor,
-    shade,
-)
+from perceive.synth.render import SensorSetup, TemplateLook, sensor, shade
 from perceive.types import CameraIntrinsics, VehicleMesh
 
 TYPE_PROBS = {"coupe": 0.07, "hatchback": 0.2, "notchback": 0.24, "suv": 0.22, "mpv": 0.1, "pickup": 0.06,

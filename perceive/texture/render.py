@@ -13,7 +13,7 @@ from perceive.types import CameraIntrinsics, VehicleMesh
 def render_atlas(mesh: VehicleMesh, T_cam_from_vehicle: np.ndarray, cam: CameraIntrinsics, atlas: np.ndarray,
                  background: int = 255) -> tuple[np.ndarray, np.ndarray]:
     """((H, W, 3) uint8 image, (H, W) bool vehicle mask) of ``mesh`` textured with ``atlas``."""
-    from perceive.synth.render import RenderVehicle, SceneGeometry
+    from perceive.render.scene import RenderVehicle, SceneGeometry
 
     geo = SceneGeometry(cam, [RenderVehicle(mesh, T_cam_from_vehicle)])
     hits = geo.hits(geo.rasterize())

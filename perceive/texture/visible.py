@@ -7,7 +7,7 @@ A texel counts as seen when
 
 * its face is front-facing (outward normal towards the camera),
 * the frame depth buffer of **all** fitted vehicles (exact triangle-id rasterisation,
-  :mod:`perceive.synth.raster`) holds this vehicle at that pixel within a depth tolerance (another
+  :mod:`perceive.render.raster`) holds this vehicle at that pixel within a depth tolerance (another
   vehicle in front, or the vehicle's own far side, fails),
 * the observed instance map, where one is given, does not give the pixel to another vehicle, and
 * the pixel is not on the silhouette border (bilinear lookups there mix in the background).
@@ -59,7 +59,7 @@ def render_fits(cam: CameraIntrinsics, fits: list[VehicleFit]) -> FrameBuffers:
     """Depth and instance buffers of all fitted meshes (OSMesa id rasteriser; a splatting z-buffer
     where OpenGL is unavailable)."""
     try:
-        from perceive.synth.render import RenderVehicle, SceneGeometry
+        from perceive.render.scene import RenderVehicle, SceneGeometry
 
         geo = SceneGeometry(cam, [RenderVehicle(f.mesh, f.T_cam_from_vehicle) for f in fits])
         ids = geo.rasterize()

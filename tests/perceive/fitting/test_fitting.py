@@ -14,7 +14,7 @@ from perceive.fitting.optimize import Energy, FitProblem
 from perceive.fitting.soft_raster import pixel_face_pairs, soft_part_image
 from perceive.geometry import kitti_box_to_T_cam_from_vehicle, transform_points
 from perceive.network.oracle import dense_from_labels
-from perceive.synth.render import RenderVehicle, SceneGeometry
+from perceive.render.scene import RenderVehicle, SceneGeometry
 from perceive.types import VEHICLE_TYPES, CameraIntrinsics, Detection
 from perceive.vehicle_model import load_default_model
 

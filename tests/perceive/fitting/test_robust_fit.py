@@ -100,7 +100,7 @@ def test_rotation_step_is_the_exponential_map():
 
 def _render(model, xyz, ry, vtype="suv", seed=5):
     from perceive.network.oracle import dense_from_labels
-    from perceive.synth.render import RenderVehicle, SceneGeometry
+    from perceive.render.scene import RenderVehicle, SceneGeometry
 
     s = model.sample_coeffs(vtype, np.random.default_rng(seed))
     T = kitti_box_to_T_cam_from_vehicle(np.asarray(xyz, float), ry)

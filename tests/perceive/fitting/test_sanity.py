@@ -88,7 +88,7 @@ def test_size_priors_are_real_vehicle_sizes_and_widen_with_type_doubt(model):
 def _rendered_dense(model, xyz, ry, vtype="notchback"):
     """Exact dense inputs of one rendered vehicle (the oracle of the dense head)."""
     from perceive.network.oracle import dense_from_labels
-    from perceive.synth.render import RenderVehicle, SceneGeometry
+    from perceive.render.scene import RenderVehicle, SceneGeometry
 
     s = np.asarray(model.basis.type_mean_coeffs[model.type_index(vtype)], np.float32)
     T = kitti_box_to_T_cam_from_vehicle(np.asarray(xyz, float), ry)

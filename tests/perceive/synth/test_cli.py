@@ -30,7 +30,7 @@ def test_synth_images_cli_with_preview(tmp_path, small_camera, capsys):
 def test_real_model_labels_match_reprojection():
     """One vehicle of the real template: the label maps equal a brute-force re-projection."""
     from perceive.geometry import R_CAM_FROM_VEHICLE_RY0, make_T, rot_y, transform_points
-    from perceive.synth.render import RenderVehicle, SceneGeometry
+    from perceive.render.scene import RenderVehicle, SceneGeometry
     from perceive.types import CameraIntrinsics
     from perceive.vehicle_model import load_default_model
     from tests.perceive.synth.test_labels import reference_raster

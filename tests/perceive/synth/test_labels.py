@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from perceive.geometry import R_CAM_FROM_VEHICLE_RY0, make_T, rot_y, transform_points
-from perceive.synth.render import RenderVehicle, SceneGeometry
+from perceive.render.scene import RenderVehicle, SceneGeometry
 from perceive.types import CameraIntrinsics
 from tests.perceive.synth.standin import StandinModel
 

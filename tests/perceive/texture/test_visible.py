@@ -40,7 +40,7 @@ def _fit(model, T, vtype="notchback", dims_lwh=None):
 
 
 def test_occluder_does_not_leak_into_the_car_behind(model, tmp_path):
-    from perceive.synth.render import RenderVehicle, SceneGeometry
+    from perceive.render.scene import RenderVehicle, SceneGeometry
 
     cam = CameraIntrinsics(fx=700, fy=700, cx=319.5, cy=239.5, width=640, height=480)
     front = _fit(model, kitti_box_to_T_cam_from_vehicle(np.array([-0.8, 1.6, 9.0]), 0.0))

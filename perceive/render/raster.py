@@ -3,7 +3,7 @@
 One draw call renders every triangle of a scene into a 32-bit integer colour buffer holding
 ``gl_PrimitiveID + 1`` (0 = nothing) with a 32-bit float depth test. Everything else (depth, UV,
 part, instance, normals, colour) is computed from this id buffer analytically in numpy by
-intersecting the pixel-centre ray with the winning triangle (see :mod:`perceive.synth.render`), so
+intersecting the pixel-centre ray with the winning triangle (see :mod:`perceive.render.scene`), so
 labels are exact by construction and agree with a re-projection of the posed meshes.
 
 Pixel-centre convention: OpenCV's (the centre of column c, row r is at (u, v) = (c, r)). OpenGL
