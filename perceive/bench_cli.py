@@ -7,9 +7,9 @@ import argparse
 import importlib
 
 BENCH_SUBCOMMANDS: tuple[str, ...] = (
-    "perceive.synth.bench",
-    "perceive.fitting.bench",
-    "perceive.network.bench",
+    "benchmarks.synth.bench",
+    "benchmarks.fitting.bench",
+    "benchmarks.network.bench",
     "perceive.perceive_bench",
 )
 

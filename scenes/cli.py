@@ -22,11 +22,11 @@ PERMO_SUBCOMMANDS: tuple[str, ...] = (
     "scenes.scene_cli",
     "perceive.evaluation.eval_cli",
     "tracking.eval_cli",  # attaches `permo eval track`; must follow perceive.evaluation.eval_cli
-    "scenes.eval_capture",  # attaches `permo eval capture` (runs the capture, so it lives in scenes/)
+    "benchmarks.capture.eval_capture",  # attaches `permo eval capture` (runs the capture, so it lives in scenes/)
     "perceive.detect.detect_cli",
     "perceive.synth.synth_cli",
     "perceive.bench_cli",
-    "scenes.bench_capture",  # attaches `permo bench capture`; must follow perceive.bench_cli
+    "benchmarks.capture.bench_capture",  # attaches `permo bench capture`; must follow perceive.bench_cli
     "perceive.network.train_cli",
     "perceive.network.train_position_cli",
     "perceive.perceive_cli",
@@ -39,10 +39,10 @@ COMMAND_MODULES: dict[str, tuple[str, ...]] = {
     "template": ("perceive.vehicle_model.template_cli",),
     "basis": ("perceive.vehicle_model.basis_cli",),
     "scene": ("scenes.scene_cli",),
-    "eval": ("perceive.evaluation.eval_cli", "tracking.eval_cli", "scenes.eval_capture"),
+    "eval": ("perceive.evaluation.eval_cli", "tracking.eval_cli", "benchmarks.capture.eval_capture"),
     "detect": ("perceive.detect.detect_cli",),
     "synth": ("perceive.synth.synth_cli",),
-    "bench": ("perceive.bench_cli", "scenes.bench_capture"),
+    "bench": ("perceive.bench_cli", "benchmarks.capture.bench_capture"),
     "train": ("perceive.network.train_cli",),
     "train-position": ("perceive.network.train_position_cli",),
     "perceive": ("perceive.perceive_cli",),

@@ -1,7 +1,7 @@
 """``permo eval track``: MOTA, IDF1 (py-motmetrics), HOTA and the trajectory error of a KITTI tracking
 result file against a ground-truth file, or of the tracker on a scripted synthetic clip; with
 ``--kitti-detections`` the peer benchmark: the tracker on KITTI detections, scored by TrackEval's
-KITTI 2D-box protocol (:mod:`tracking.kitti_benchmark`).
+KITTI 2D-box protocol (:mod:`benchmarks.tracking.kitti_benchmark`).
 
 Registration keeps the data flow one way (perceive must not import tracking): ``scenes/cli.py``
 lists this module in ``PERMO_SUBCOMMANDS`` after ``perceive.evaluation.eval_cli``; :func:`add_parser`
@@ -28,7 +28,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     evsub = subcommands_of(sub, "eval")
     if evsub is not None:
         add_eval_parser(evsub)
-        from tracking import eval_ego
+        from benchmarks.tracking import eval_ego
 
         eval_ego.add_eval_parser(evsub)
         return
@@ -98,6 +98,7 @@ def _clean(d: dict) -> dict:
 
 
 def _synthetic(args: argparse.Namespace):
+    from benchmarks.tracking.scenario import in_view, make_scenario, run_tracker
     from perceive.formats.kitti_tracking import (
         row_T_cam_from_vehicle,
         tracks_to_rows,
@@ -105,7 +106,6 @@ def _synthetic(args: argparse.Namespace):
         write_poses,
     )
     from tracking.config import PRESETS
-    from tracking.scenario import in_view, make_scenario, run_tracker
 
     if args.preset not in PRESETS:
         raise InputError(f"unknown preset {args.preset!r}; choose one of {', '.join(PRESETS)}")
@@ -126,9 +126,9 @@ def _synthetic(args: argparse.Namespace):
 
 
 def run(args: argparse.Namespace) -> int:
+    from benchmarks.tracking.metrics import evaluate
     from perceive.formats.kitti_tracking import read_kitti_tracking
     from perceive.fsio import check_output_file, write_text_atomic
-    from tracking.metrics import evaluate
 
     if args.out:
         check_output_file(args.out)
@@ -181,8 +181,8 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _find_seqmap(args: argparse.Namespace, labels: Path) -> list[tuple[str, int]]:
+    from benchmarks.tracking.trackeval_kitti import read_seqmap
     from perceive.formats.kitti_tracking import read_kitti_tracking
-    from tracking.trackeval_kitti import read_seqmap
 
     if args.seqmap:
         return read_seqmap(args.seqmap)
@@ -198,10 +198,10 @@ def _find_seqmap(args: argparse.Namespace, labels: Path) -> list[tuple[str, int]
 def _kitti(args: argparse.Namespace) -> int:
     import tempfile
 
+    from benchmarks.tracking.kitti_benchmark import run_sequences
+    from benchmarks.tracking.trackeval_kitti import evaluate_kitti_2d, import_trackeval
     from perceive.fsio import write_text_atomic
     from tracking.config import PRESETS
-    from tracking.kitti_benchmark import run_sequences
-    from tracking.trackeval_kitti import evaluate_kitti_2d, import_trackeval
 
     if not (args.kitti_detections and args.labels):
         raise InputError("give both --kitti-detections DIR and --labels DIR")

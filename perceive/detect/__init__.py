@@ -5,7 +5,7 @@
 * ``gt``: boxes from KITTI-format labels, for evaluation.
 
 (``permo``, a detector of the project's own, is not provided: it would be kept only if it beat
-``ssd-mobilenet`` on the measurements in :mod:`perceive.detect.eval_detect`.)
+``ssd-mobilenet`` on the measurements in :mod:`benchmarks.detect.eval_detect`.)
 """
 
 from __future__ import annotations

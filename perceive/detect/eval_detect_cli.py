@@ -57,7 +57,7 @@ def _tight_box_refiner(weights: str | None):
 
 
 def run(args: argparse.Namespace) -> int:
-    from perceive.detect.eval_detect import evaluate_detector
+    from benchmarks.detect.eval_detect import evaluate_detector
     from perceive.errors import InputError
 
     if not args.labels:

@@ -16,8 +16,8 @@ EVAL_SUBCOMMANDS: tuple[str, ...] = (
     "perceive.evaluation.real_masks_cli",
     "perceive.evaluation.real_parts_cli",
     "perceive.detect.eval_detect_cli",
-    "perceive.fitting.eval_fit",
-    "perceive.network.eval_dense",
+    "benchmarks.fitting.eval_fit",
+    "benchmarks.network.eval_dense",
     "perceive.texture.eval_cli",
 )
 

@@ -21,7 +21,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from perceive.evaluation.masks import mask_ap_from_files
+    from benchmarks.metrics.masks import mask_ap_from_files
 
     r = mask_ap_from_files(args.gt, args.pred)
     if args.json:

@@ -116,8 +116,8 @@ def _detect_format(gt: Path) -> str:
 
 
 def _apollo_report(args: argparse.Namespace) -> dict:
-    from perceive.evaluation.a3dp import ShapeConfig, a3dp_eval
-    from perceive.evaluation.shape_metrics import dimension_errors, mesh_dimensions
+    from benchmarks.metrics.a3dp import ShapeConfig, a3dp_eval
+    from benchmarks.metrics.shape_metrics import dimension_errors, mesh_dimensions
     from perceive.formats import apollo as apollo_io
 
     preds, gts = apollo_io.read_pred_gt(args.pred, args.gt)
@@ -159,13 +159,13 @@ def _apollo_report(args: argparse.Namespace) -> dict:
 
 
 def _kitti_report(args: argparse.Namespace) -> dict:
-    from perceive.evaluation.kitti3d import (
+    from benchmarks.metrics.kitti3d import (
         kitti_eval,
         match_3d,
         per_object_diagnostics,
         summarize_diagnostics,
     )
-    from perceive.evaluation.shape_metrics import dimension_errors
+    from benchmarks.metrics.shape_metrics import dimension_errors
     from perceive.formats import kitti as kitti_io
 
     names, gts, dets = kitti_io.read_pred_gt(args.pred, args.gt)

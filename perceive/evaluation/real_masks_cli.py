@@ -48,7 +48,7 @@ def _paint(dense, shape) -> list[np.ndarray]:
 
 def score(pred_masks: list[np.ndarray], gt_masks: list[np.ndarray], scores: list[float]) -> dict:
     """Per-instance best IoU, their mean, and COCO mask AP of the predictions."""
-    from perceive.evaluation.masks import MaskInstance, mask_ap
+    from benchmarks.metrics.masks import MaskInstance, mask_ap
 
     ious = []
     for g in gt_masks:
@@ -67,8 +67,8 @@ def score(pred_masks: list[np.ndarray], gt_masks: list[np.ndarray], scores: list
 def run(args: argparse.Namespace) -> int:
     import cv2
 
+    from benchmarks.metrics.masks import masks_from_instance_map
     from perceive.detect import make_detector
-    from perceive.evaluation.masks import masks_from_instance_map
     from perceive.network.infer import DenseHead
     from perceive.types import Detection
 

@@ -1,5 +1,5 @@
 """Texture extraction (paper §7.2, eq. 7): visible texels through the fitted meshes (occlusion-aware),
-part-level, symmetric and prior (Poisson) completion, multi-frame fusion, outputs and evaluation
+part-level, symmetric and prior (Poisson) completion, multi-frame fusion and outputs
 (docs/design.md#texture).
 
 Public API::
@@ -9,8 +9,8 @@ Public API::
     write_texture_outputs(out_dir, index, textures[i], debug_stages=None)
 
 Modules: ``layout`` (per-template texel tables and surface graph), ``visible``, ``complete``,
-``fuse``, ``api`` (entry points and outputs), ``render`` (unlit re-rendering), ``metrics`` (PSNR,
-SSIM), ``synthdata`` and ``evaluate`` (``permo eval texture``).
+``fuse``, ``api`` (entry points and outputs), ``render`` (unlit re-rendering). Its measurement
+(PSNR/SSIM, the synthetic test set, ``permo eval texture``) is :mod:`benchmarks.texture`.
 """
 
 from perceive.texture.api import (

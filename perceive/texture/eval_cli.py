@@ -30,7 +30,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from perceive.texture.evaluate import evaluate_images, evaluate_video, format_table
+    from benchmarks.texture.evaluate import evaluate_images, evaluate_video, format_table
     from perceive.vehicle_model import load_default_model
 
     if not args.data and not args.video:

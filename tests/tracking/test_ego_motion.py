@@ -46,7 +46,7 @@ def test_moving_camera_trajectory(tmp_path):
     import io
     import json
 
-    from tracking.eval_ego import run
+    from benchmarks.tracking.eval_ego import run
 
     buf = io.StringIO()
     with contextlib.redirect_stdout(buf):

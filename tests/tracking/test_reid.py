@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from benchmarks.tracking.scenario import box_mesh
 from perceive.types import VehicleTexture
 from tracking.config import DEFAULT
 from tracking.finalize import finalize
 from tracking.reid import colour_histogram
-from tracking.scenario import box_mesh
 from tracking.tracker import Tracker
 from tracking.types import T_from_xyz_yaw, TrackObservation
 

@@ -6,11 +6,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from benchmarks.tracking.scenario import box_mesh
 from tracking import kalman
 from tracking.config import DEFAULT, TrackerConfig
 from tracking.finalize import finalize, smoothed_states
 from tracking.fusion import fuse_shape, fuse_texture, majority_type
-from tracking.scenario import box_mesh
 from tracking.tracker import Tracker
 from tracking.types import T_from_xyz_yaw, TrackObservation, yaw_of_T
 
@@ -287,9 +287,9 @@ def test_association_cost_combines_distance_and_box_iou():
 
 
 def test_observations_from_perception_and_the_camera_frame_prior():
+    from benchmarks.tracking.scenario import CAMERA, camera_pose
     from perceive.geometry import kitti_box_to_T_cam_from_vehicle
     from perceive.types import Detection, FramePerception, TexturedVehicle, VehicleFit
-    from tracking.scenario import CAMERA, camera_pose
     from tracking.types import observations_from_perception
 
     T_wc = camera_pose(0.0, 0.0)  # 1.6 m up, looking along world +X
@@ -311,10 +311,10 @@ def test_observations_from_perception_and_the_camera_frame_prior():
 
 
 def test_track_perceptions_runs_the_whole_stage():
+    from benchmarks.tracking.scenario import CAMERA, camera_pose
     from perceive.geometry import kitti_box_to_T_cam_from_vehicle
     from perceive.types import FramePerception, TexturedVehicle, VehicleFit
     from tracking.finalize import track_perceptions
-    from tracking.scenario import CAMERA, camera_pose
 
     T_wc = camera_pose(0.0, 0.0)
     fps = []

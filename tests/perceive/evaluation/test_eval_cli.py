@@ -7,8 +7,8 @@ import json
 import numpy as np
 import pytest
 
+from benchmarks.metrics.masks import encode_mask
 from perceive.evaluation import eval_cli
-from perceive.evaluation.masks import encode_mask
 
 
 def test_registered_in_permo():

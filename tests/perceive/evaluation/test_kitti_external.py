@@ -8,7 +8,7 @@ import json
 import numpy as np
 import pytest
 
-from perceive.evaluation.kitti3d import kitti_eval
+from benchmarks.metrics.kitti3d import kitti_eval
 from perceive.formats.kitti import read_label_folder, write_label_file
 
 pytestmark = pytest.mark.external

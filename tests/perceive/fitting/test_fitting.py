@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import torch
 
+from benchmarks.network.oracle import dense_from_labels
 from perceive.camera import project
 from perceive.fitting.config import PRESETS, FitConfig
 from perceive.fitting.correspondences import from_dense
@@ -13,7 +14,6 @@ from perceive.fitting.fit import Fitter, ground_plane_in_camera, occlusion_masks
 from perceive.fitting.optimize import Energy, FitProblem
 from perceive.fitting.soft_raster import pixel_face_pairs, soft_part_image
 from perceive.geometry import kitti_box_to_T_cam_from_vehicle, transform_points
-from perceive.network.oracle import dense_from_labels
 from perceive.render.scene import RenderVehicle, SceneGeometry
 from perceive.types import VEHICLE_TYPES, CameraIntrinsics, Detection
 from perceive.vehicle_model import load_default_model

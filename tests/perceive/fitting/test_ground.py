@@ -112,10 +112,10 @@ def test_estimate_on_a_rendered_clip_with_ground_truth_dense_inputs(tmp_path):
     import dataclasses
     import json
 
+    from benchmarks.network.oracle import dense_from_labels
     from perceive.fitting.config import PRESETS
     from perceive.fitting.fit import Fitter
     from perceive.fitting.ground import observations_from_fits
-    from perceive.network.oracle import dense_from_labels
     from perceive.network.position import geometric_position
     from perceive.network.synth_data import read_sample, sample_ids
     from perceive.synth.dataset import KITTI_CAM

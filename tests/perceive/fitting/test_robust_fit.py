@@ -99,7 +99,7 @@ def test_rotation_step_is_the_exponential_map():
 
 
 def _render(model, xyz, ry, vtype="suv", seed=5):
-    from perceive.network.oracle import dense_from_labels
+    from benchmarks.network.oracle import dense_from_labels
     from perceive.render.scene import RenderVehicle, SceneGeometry
 
     s = model.sample_coeffs(vtype, np.random.default_rng(seed))

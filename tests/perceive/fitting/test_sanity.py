@@ -87,7 +87,7 @@ def test_size_priors_are_real_vehicle_sizes_and_widen_with_type_doubt(model):
 
 def _rendered_dense(model, xyz, ry, vtype="notchback"):
     """Exact dense inputs of one rendered vehicle (the oracle of the dense head)."""
-    from perceive.network.oracle import dense_from_labels
+    from benchmarks.network.oracle import dense_from_labels
     from perceive.render.scene import RenderVehicle, SceneGeometry
 
     s = np.asarray(model.basis.type_mean_coeffs[model.type_index(vtype)], np.float32)

@@ -38,7 +38,7 @@ def model():
 
 
 def _oracle_dense(dataset, stem="000000"):
-    from perceive.network.oracle import dense_from_labels
+    from benchmarks.network.oracle import dense_from_labels
     from perceive.network.synth_data import read_sample
 
     meta = json.loads((dataset / "labels" / f"{stem}.json").read_text())

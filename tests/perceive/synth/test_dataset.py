@@ -12,8 +12,8 @@ import cv2
 import numpy as np
 import pytest
 
+from benchmarks.metrics.a3dp import quaternions_from_euler
 from perceive.camera import load_kitti_calib
-from perceive.evaluation.a3dp import quaternions_from_euler
 from perceive.formats.apollo import read_pose_file
 from perceive.formats.kitti import read_label_file
 from perceive.geometry import kitti_box_to_T_cam_from_vehicle, matrix_from_quat

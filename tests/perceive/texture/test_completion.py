@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from benchmarks.texture.metrics import psnr, ssim
 from perceive.texture.api import complete_state, state_to_texture, texture_to_state
 from perceive.texture.complete import (
     EMPTY,
@@ -22,7 +23,6 @@ from perceive.texture.complete import (
 )
 from perceive.texture.fuse import fuse_textures, fuse_visible
 from perceive.texture.layout import TexelLayout, graph_laplacian, texel_layout
-from perceive.texture.metrics import psnr, ssim
 from perceive.types import PART_NAMES
 
 

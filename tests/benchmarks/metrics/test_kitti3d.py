@@ -7,7 +7,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from perceive.evaluation.kitti3d import (
+from benchmarks.metrics.kitti3d import (
     bev_overlap,
     box3d_overlap,
     clip_convex,

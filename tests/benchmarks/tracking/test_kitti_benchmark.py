@@ -10,10 +10,15 @@ import json
 import numpy as np
 import pytest
 
+from benchmarks.tracking.kitti_benchmark import (
+    box_corners_cam,
+    estimate_projection,
+    project_boxes,
+    read_detections,
+)
 from perceive.cli_common import run_command
 from perceive.errors import InputError
 from tracking import eval_cli
-from tracking.kitti_benchmark import box_corners_cam, estimate_projection, project_boxes, read_detections
 
 P2 = np.array([[721.5377, 0, 609.5593, 44.85728], [0, 721.5377, 172.854, 0.2163791], [0, 0, 1, 0.002745884]])
 W, H = 1242, 375
@@ -94,7 +99,7 @@ def test_kitti_2d_protocol_on_a_worked_case(tmp_path):
     two TPs of track 1 have association IoU 2 / 3, the one of track 3 1 / 3, AssA = 5 / 9, so
     HOTA = sqrt(5 / 12) at every alpha.
     """
-    from tracking.trackeval_kitti import evaluate_kitti_2d
+    from benchmarks.tracking.trackeval_kitti import evaluate_kitti_2d
 
     _trackeval()
     car, van, dc, occ = [100, 100, 200, 200], [300, 100, 400, 200], [500, 100, 600, 200], [700, 100, 800, 200]

@@ -25,8 +25,8 @@ def add_bench_parser(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     import torch
 
+    from benchmarks.fitting.bench import synthetic_frame
     from perceive.detect import make_detector
-    from perceive.fitting.bench import synthetic_frame
     from perceive.network.infer import DenseHead
     from perceive.types import Detection
 

@@ -40,7 +40,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
 
-    from perceive.evaluation.masks import MaskInstance, mask_ap
+    from benchmarks.metrics.masks import MaskInstance, mask_ap
     from perceive.network.infer import DenseHead
     from perceive.network.position import geometric_position
     from perceive.network.position_net import LearnedPosition

@@ -6,6 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from benchmarks.tracking.metrics import ALPHAS, evaluate, hota
+from benchmarks.tracking.scenario import CAMERA, box_mesh, camera_pose, measure_scenario
 from perceive.errors import InputError
 from perceive.formats.kitti_tracking import (
     KittiTrackingRow,
@@ -17,8 +19,6 @@ from perceive.formats.kitti_tracking import (
     write_poses,
 )
 from perceive.types import Track
-from tracking.metrics import ALPHAS, evaluate, hota
-from tracking.scenario import CAMERA, box_mesh, camera_pose, measure_scenario
 from tracking.types import T_from_xyz_yaw
 
 
@@ -206,8 +206,8 @@ def test_scripted_200_frame_scenario_meets_the_targets(ego_speed):
 
 
 def test_presets_on_harder_noise():
+    from benchmarks.tracking.scenario import NoiseModel
     from tracking.config import NOISY, PRESETS, STATIC_CAMERA
-    from tracking.scenario import NoiseModel
 
     assert set(PRESETS) == {"default", "noisy", "static-camera", "kitti"}
     hard = NoiseModel(pos_std_m=0.6, yaw_std_deg=10, miss_rate=0.2, flip_rate=0.1, false_positive_rate=0.2)

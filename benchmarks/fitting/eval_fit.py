@@ -3,7 +3,7 @@
 Every sufficiently visible vehicle of a ``permo synth images`` folder is fitted from its ground-truth
 visible box, with dense inputs either exact (``--dense gt``, the upper bound) or predicted by the
 network (``--dense net``), under each fitting preset (A, A+B, A+B+C, lm, joint). The fits are scored
-with A3DP-Abs / A3DP-Rel (perceive.evaluation.a3dp, meshes compared by silhouettes) and W/H/L error.
+with A3DP-Abs / A3DP-Rel (benchmarks.metrics.a3dp, meshes compared by silhouettes) and W/H/L error.
 The ground-plane prior uses the synthetic camera's true pose, as a user's --camera-height would.
 """
 
@@ -94,11 +94,11 @@ def pose6(T: np.ndarray) -> list[float]:
 def run(args: argparse.Namespace) -> int:
     import dataclasses
 
-    from perceive.evaluation.a3dp import CarInstance, ShapeConfig, a3dp_eval
-    from perceive.evaluation.shape_metrics import dimension_errors
+    from benchmarks.metrics.a3dp import CarInstance, ShapeConfig, a3dp_eval
+    from benchmarks.metrics.shape_metrics import dimension_errors
+    from benchmarks.network.oracle import dense_from_labels
     from perceive.fitting.config import PRESETS
     from perceive.fitting.fit import Fitter, ground_plane_from_pose
-    from perceive.network.oracle import dense_from_labels
     from perceive.network.position import geometric_position
     from perceive.network.synth_data import read_sample, sample_ids
     from perceive.types import CameraIntrinsics, Detection

@@ -8,7 +8,7 @@ import json
 import numpy as np
 import pytest
 
-from perceive.detect.eval_detect import average_precision_r40, match_image, summarize
+from benchmarks.detect.eval_detect import average_precision_r40, match_image, summarize
 from perceive.detect.gt import KittiObject
 from perceive.types import Detection
 

@@ -19,7 +19,7 @@ def synth_dir(tmp_path_factory):
 
 
 def test_truth_atlas_from_labels_matches_the_rendered_albedo(synth_dir):
-    from perceive.texture.synthdata import gt_atlas, load_sample
+    from benchmarks.texture.synthdata import gt_atlas, load_sample
     from perceive.vehicle_model import load_default_model
 
     model = load_default_model()

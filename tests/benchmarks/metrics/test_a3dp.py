@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from perceive.evaluation.a3dp import (
+from benchmarks.metrics.a3dp import (
     CarInstance,
     ShapeConfig,
     a3dp_criteria,

@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from scenes.bench_capture import BenchWorld, PingPongReader, bench_clip, bench_slots, measure
+from benchmarks.capture.bench_capture import BenchWorld, PingPongReader, bench_clip, bench_slots, measure
 
 
 def test_slots_are_nearest_first_and_distinct():

@@ -14,10 +14,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from benchmarks.capture.eval_capture import load_clip_truth, score_capture
+from benchmarks.tracking.scenario import box_mesh
 from perceive.geometry import invert_T, make_T, rot_z
 from perceive.types import Track, TrafficScene
-from scenes.eval_capture import load_clip_truth, score_capture
-from tracking.scenario import box_mesh
 
 BIN = Path(sys.executable).parent
 

@@ -12,7 +12,7 @@ What is compared, and how:
   are ignore regions: per frame, predictions are assigned (one-to-one, as many pairs within the
   match threshold as possible, then the least BEV distance) to all labelled vehicles; one assigned
   to an ignored vehicle is dropped (neither hit nor false positive), and so is an unassigned one
-  farther than ``max_range`` (outside the evaluated region). Everything else is scored by :func:`tracking.metrics.evaluate` (BEV centre distance,
+  farther than ``max_range`` (outside the evaluated region). Everything else is scored by :func:`benchmarks.tracking.metrics.evaluate` (BEV centre distance,
   match within 2 m).
 * **World-frame trajectory error**: the capture's world frame is on the ground below its first
   camera centre, the clip's ground-truth world is the simulator's. They are aligned by the first
@@ -186,8 +186,8 @@ def score_capture(truth: ClipTruth, scene, fits_by_frame: dict[int, list[np.ndar
     ``fits_by_frame``: frame index -> per-frame fitted vehicle positions in the camera frame, (3,)
     each, before tracking (optional; gives ``fit_*``); ``inits_by_frame``: the same for the initial
     positions the fit started from (gives ``init_*``)."""
+    from benchmarks.tracking.metrics import evaluate
     from scenes.kitti_tracking import kitti_rows
-    from tracking.metrics import evaluate
 
     pred = kitti_rows(scene)
     gt_rows, kept, dropped = split_predictions(truth, pred, threshold_m, max_range_m)
@@ -295,8 +295,8 @@ def retrack(rec: FitRecorder, scene, config):
     (exact only where the capture does not feed tracks back into the fitting)."""
     import dataclasses
 
+    from benchmarks.tracking.scenario import box_mesh
     from tracking.finalize import finalize
-    from tracking.scenario import box_mesh
     from tracking.tracker import Tracker
 
     if rec.observations is None:
@@ -372,7 +372,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
     evsub = subcommands_of(sub, "eval")
     if evsub is None:
-        raise RuntimeError("scenes.eval_capture must follow perceive.evaluation.eval_cli in PERMO_SUBCOMMANDS")
+        raise RuntimeError("benchmarks.capture.eval_capture must follow perceive.evaluation.eval_cli in PERMO_SUBCOMMANDS")
     p = evsub.add_parser(
         "capture", help="MOTA, IDF1, HOTA and world-frame trajectory error of the whole capture on a synthetic clip",
         description="Run permo-capture's pipeline on a `permo synth video` clip and score it against the clip's "

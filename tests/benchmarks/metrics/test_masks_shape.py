@@ -8,15 +8,15 @@ import numpy as np
 import pytest
 import trimesh
 
-from perceive.errors import InputError
-from perceive.evaluation.masks import MaskInstance, encode_mask, mask_ap, mask_ap_from_files
-from perceive.evaluation.shape_metrics import (
+from benchmarks.metrics.masks import MaskInstance, encode_mask, mask_ap, mask_ap_from_files
+from benchmarks.metrics.shape_metrics import (
     dimension_errors,
     mesh_dimensions,
     mesh_distance,
     point_triangle_distance,
 )
-from perceive.evaluation.silhouette import rasterize_triangles, render_silhouettes, silhouette_iou
+from benchmarks.metrics.silhouette import rasterize_triangles, render_silhouettes, silhouette_iou
+from perceive.errors import InputError
 
 
 def square(h, w, r0, r1, c0, c1):
@@ -118,7 +118,7 @@ def test_mesh_distance_of_boxes():
 def test_mask_ap_on_cityscapes_instances(testdata):
     import cv2
 
-    from perceive.evaluation.masks import masks_from_instance_map
+    from benchmarks.metrics.masks import masks_from_instance_map
 
     path = testdata / "cityscapes_sample" / "gtFine" / "val" / "frankfurt" / "frankfurt_000000_000294_gtFine_instanceIds.png"
     ids = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)

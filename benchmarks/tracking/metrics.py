@@ -12,7 +12,7 @@ threshold); HOTA averages over the localisation thresholds alpha = 0.05 .. 0.95 
 
 HOTA: ``trackeval`` on PyPI declares ``opencv-python``, which clashes with ``opencv-python-headless``,
 so it is installed without its dependencies (``pip install --no-deps trackeval``, as CI does; the
-KITTI protocol of :mod:`tracking.trackeval_kitti` runs it). :func:`hota` implements the metric
+KITTI protocol of :mod:`benchmarks.tracking.trackeval_kitti` runs it). :func:`hota` implements the metric
 exactly as the paper and TrackEval's ``metrics/hota.py`` compute it, for rows without the KITTI
 preprocessing; ``backend="trackeval"`` runs TrackEval's implementation instead (the tests cross-check
 the two where it is installed).

@@ -133,9 +133,9 @@ def _render(f: int) -> int:
 def bench_clip(n_vehicles: int, frames: int = BENCH_FRAMES, seed: int = BENCH_SEED, workers: int = 2) -> Path:
     """The cached bench clip with ``n_vehicles`` (rendered on first use): folder with image_2/ and
     label_2/, complete when ``done.json`` exists."""
+    from benchmarks.capture.eval_capture import clip_cache_root
     from perceive.fsio import ensure_dir, write_text_atomic
     from perceive.synth.dataset import single_threaded_children, stem
-    from scenes.eval_capture import clip_cache_root
 
     d = clip_cache_root() / "bench" / f"kitti_n{n_vehicles}_f{frames}_s{seed}"
     if (d / "done.json").is_file():
@@ -261,7 +261,7 @@ def measure(spec: dict) -> dict:
 
 def run_measurement(spec: dict) -> dict:
     """:func:`measure` in a fresh Python process (so its peak RSS is its own)."""
-    r = subprocess.run([sys.executable, "-m", "scenes.bench_capture", json.dumps(spec)], check=False, capture_output=True,
+    r = subprocess.run([sys.executable, "-m", "benchmarks.capture.bench_capture", json.dumps(spec)], check=False, capture_output=True,
                        text=True)
     if r.returncode != 0:
         raise RuntimeError(f"bench run {spec} failed:\n{r.stderr[-3000:]}")
@@ -279,7 +279,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
     bsub = subcommands_of(sub, "bench")
     if bsub is None:
-        raise RuntimeError("scenes.bench_capture must follow perceive.bench_cli in PERMO_SUBCOMMANDS")
+        raise RuntimeError("benchmarks.capture.bench_capture must follow perceive.bench_cli in PERMO_SUBCOMMANDS")
     p = bsub.add_parser(
         "capture", help="per-stage ms per frame and peak memory of the whole capture, 1-20 vehicles",
         description=__doc__.split("\n\n")[0] + " Fixed synthetic clips (1242x375, static camera), rendered once "

@@ -34,7 +34,7 @@ def synthetic_frame(n_vehicles: int, seed: int):
 
 def gt_dense(sample, min_visible_px: int = 100):
     """Ground-truth DenseCorrespondence per sufficiently visible vehicle of a synthetic sample."""
-    from perceive.network.oracle import dense_from_labels
+    from benchmarks.network.oracle import dense_from_labels
     from perceive.types import Detection
 
     lab = sample.labels

@@ -27,7 +27,7 @@ Measures
   ``euler_angles_to_quaternions``; it writes the dot as ``1 - ||q1 - q2||^2 / 2``, the same number).
 - shape: a similarity matrix between car ids (the reference's ``sim_mat.txt``; without one, 1 when the
   ids are equal and 0 otherwise) or, where both cars carry a mesh (or a car id with a known mesh), the
-  mean silhouette IoU of :mod:`perceive.evaluation.silhouette`.
+  mean silhouette IoU of :mod:`benchmarks.metrics.silhouette`.
 
 Thresholds
 ----------
@@ -60,7 +60,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from perceive.evaluation.silhouette import mean_silhouette_iou, render_silhouettes
+from benchmarks.metrics.silhouette import mean_silhouette_iou, render_silhouettes
 from perceive.formats.apollo import CarInstance
 
 NUM_LEVELS = 10

@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from perceive.evaluation.kitti3d import difficulty_of, per_object_diagnostics, summarize_diagnostics
+from benchmarks.metrics.kitti3d import difficulty_of, per_object_diagnostics, summarize_diagnostics
 from perceive.formats.kitti import KittiObject, format_line
 
 

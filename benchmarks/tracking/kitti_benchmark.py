@@ -1,5 +1,5 @@
 """The peer benchmark of the tracker: KITTI tracking val with PointRCNN car detections, scored with
-TrackEval's KITTI 2D-box protocol (:mod:`tracking.trackeval_kitti`), as AB3DMOT and others report it.
+TrackEval's KITTI 2D-box protocol (:mod:`benchmarks.tracking.trackeval_kitti`), as AB3DMOT and others report it.
 
 The detections are tracked as the peers track them: in each frame's camera frame, without ego-motion
 (the camera frame stands in for the world frame, so parked cars appear to move while the car drives).
@@ -206,7 +206,7 @@ def observations(rows: np.ndarray) -> list[TrackObservation]:
 def track_sequence(dets: SequenceDetections, config: TrackerConfig, proj: Projection,
                    fps: float = 10.0) -> list[KittiTrackingRow]:
     """Track one sequence and return its KITTI result rows (states in front of the camera and in view)."""
-    from tracking.scenario import box_mesh
+    from benchmarks.tracking.scenario import box_mesh
 
     tr = Tracker(config)
     for f in range(dets.n_frames):

@@ -25,14 +25,14 @@ from pathlib import Path
 
 import numpy as np
 
+from benchmarks.texture.metrics import psnr, ssim_map
+from benchmarks.texture.synthdata import GTSample, gt_atlas, load_sample, sample_indices
 from perceive.log import get_logger, progress
 from perceive.texture.api import TextureConfig, complete_state, visible_states
 from perceive.texture.complete import STAGE_NAMES, linear_to_srgb, srgb_to_linear
 from perceive.texture.fuse import fuse_visible
 from perceive.texture.layout import texel_layout
-from perceive.texture.metrics import psnr, ssim_map
 from perceive.texture.render import orbit_camera, orbit_pose, render_atlas
-from perceive.texture.synthdata import GTSample, gt_atlas, load_sample, sample_indices
 
 log = get_logger(__name__)
 

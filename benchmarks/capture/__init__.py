@@ -1,0 +1,1 @@
+"""The whole capture measured: ``permo eval capture`` and ``permo bench capture``."""

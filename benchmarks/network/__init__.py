@@ -1,0 +1,1 @@
+"""Dense head evaluation (``permo eval dense``), the label oracle, ``permo bench network``."""

@@ -1,0 +1,1 @@
+"""Throughput of the synthetic data generator (``permo bench synth``)."""

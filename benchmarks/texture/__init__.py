@@ -1,0 +1,1 @@
+"""Texture quality: PSNR/SSIM, the synthetic texture test set, ``permo eval texture``."""
