@@ -10,7 +10,7 @@ BENCH_SUBCOMMANDS: tuple[str, ...] = (
     "benchmarks.synth.bench",
     "benchmarks.fitting.bench",
     "benchmarks.network.bench",
-    "perceive.perceive_bench",
+    "benchmarks.pipeline.perceive_bench",
 )
 
 

@@ -47,7 +47,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="instead of the presets: the steps of the real-frame fitting (issue 14) on one preset, "
                         "switched on in turn from all off (tight boxes, ground contact by distance, box term, "
                         "yaw hypotheses, fit-quality score = the default) and each flipped alone (the size prior "
-                        "is toggled on: off by default here); perceive.evaluation.ablation")
+                        "is toggled on: off by default here); benchmarks.fitting.ablation")
     p.add_argument("--json", action="store_true")
     p.add_argument("--out", metavar="JSON", help="also write the results here")
     p.set_defaults(func=run)
@@ -116,7 +116,7 @@ def run(args: argparse.Namespace) -> int:
     overrides = dict(args.set)
     overrides.setdefault("size_source", None if args.size_prior == "none" else args.size_prior)
     if args.ablation:
-        from perceive.evaluation.ablation import variants
+        from benchmarks.fitting.ablation import variants
 
         if len(preset_names) != 1:
             raise InputError(f"--ablation runs on one preset, got {len(preset_names)} ({spec})")
@@ -239,7 +239,7 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print(text)
     elif args.ablation:
-        from perceive.evaluation.ablation import SYNTH_COLUMNS, markdown_table
+        from benchmarks.fitting.ablation import SYNTH_COLUMNS, markdown_table
 
         print(f"{results['images']} images, {results['vehicles']} vehicles, dense={args.dense}, preset "
               f"{preset_names[0]}, ground-truth boxes")

@@ -241,7 +241,7 @@ def _print_text(report: dict) -> None:
 
 
 def _ablation_report(args: argparse.Namespace) -> dict:
-    from perceive.evaluation import ablation
+    from benchmarks.fitting import ablation
     from perceive.pipeline import PerceiveConfig, Perceiver
 
     root, names = ablation.check_kitti_root(Path(args.ablation), planes=args.ground == "planes")
@@ -267,7 +267,7 @@ def run(args: argparse.Namespace) -> int:
     if args.ablation:
         if args.pred or args.gt:
             raise InputError("--ablation runs perception itself: give it without --pred/--gt")
-        from perceive.evaluation.ablation import KITTI_COLUMNS, markdown_table
+        from benchmarks.fitting.ablation import KITTI_COLUMNS, markdown_table
 
         report = _clean(_ablation_report(args))
         text = json.dumps(report, indent=2)

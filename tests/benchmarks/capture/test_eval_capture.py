@@ -164,7 +164,7 @@ def test_eval_capture_runs_the_whole_capture(clip, tmp_path):
 
 
 def _row(frame, tid, x, z):
-    from tracking.kitti_tracking_io import KittiTrackingRow
+    from perceive.formats.kitti_tracking import KittiTrackingRow
 
     return KittiTrackingRow(frame=frame, track_id=tid, type="Car", truncated=0.0, occluded=0, alpha=0.0,
                             bbox_xyxy=np.array([0.0, 0.0, 50.0, 50.0]), dims_hwl=np.array([1.5, 1.8, 4.4]),
@@ -178,7 +178,7 @@ def test_a_prediction_at_an_ignored_vehicle_is_dropped_even_when_a_far_pairing_c
     positive; gated, A goes to the ignored vehicle and is dropped."""
     import dataclasses
 
-    from scenes.eval_capture import GtVehicle, split_predictions
+    from benchmarks.capture.eval_capture import GtVehicle, split_predictions
 
     ignored = GtVehicle(_row(0, 0, 1.6, 13.2), np.zeros(3), care=False)
     care = GtVehicle(_row(0, 1, 2.7, 15.6), np.zeros(3), care=True)

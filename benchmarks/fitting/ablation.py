@@ -184,8 +184,8 @@ def load_kitti_frames(root: Path, names: Sequence[str], perceiver, ground: str =
     camera 1.65 m over a level road, as ``permo perceive`` assumes with a KITTI calib) or 'planes'
     (each frame's LiDAR road plane: the ground a perfect estimate would give; a diagnostic)."""
     from perceive.camera import load_kitti_calib
-    from perceive.evaluation.kitti_io import read_label_file
     from perceive.fitting.ground import ground_plane
+    from perceive.formats.kitti import read_label_file
     from perceive.frames import _read_image_rgb, iter_frames, resolve_intrinsics
     from perceive.perceive_cli import KITTI_CAMERA_HEIGHT_M
 
@@ -208,7 +208,7 @@ def load_kitti_frames(root: Path, names: Sequence[str], perceiver, ground: str =
 def kitti_metrics(names: Sequence[str], gts: Sequence[list], dets: Sequence[list], sampling: str) -> dict:
     """The ablation's KITTI columns: Car R40 moderate AP3D / BEV / AOS / AP2D at IoU 0.5 and 0.7, the
     per-object medians (moderate) and the 2D recall at IoU 0.5 (moderate and all cars)."""
-    from perceive.evaluation.kitti3d import kitti_eval, per_object_diagnostics, summarize_diagnostics
+    from benchmarks.metrics.kitti3d import kitti_eval, per_object_diagnostics, summarize_diagnostics
 
     res = kitti_eval(gts, dets, classes=("Car",), sampling=sampling)
     row: dict = {}
@@ -228,7 +228,7 @@ def kitti_metrics(names: Sequence[str], gts: Sequence[list], dets: Sequence[list
 def run_kitti(frames: Sequence[KittiFrame], perceiver, rows: Sequence[Variant], sampling: str,
               on_row: Callable[[dict], None] | None = None) -> list[dict]:
     """Fit every frame under every variant (the perceiver's configuration is restored afterwards)."""
-    from perceive.evaluation.kitti_io import parse_line
+    from perceive.formats.kitti import parse_line
     from perceive.perceive_cli import kitti_line
 
     base_cfg, base_fit = perceiver.cfg, perceiver.fitter.cfg

@@ -1,4 +1,4 @@
-"""The issue-14 fitting ablation: the ladder and toggles of perceive.evaluation.ablation, and the
+"""The issue-14 fitting ablation: the ladder and toggles of benchmarks.fitting.ablation, and the
 ``permo eval pose --ablation`` / ``permo eval fit --ablation`` drivers on tiny generated frames."""
 
 from __future__ import annotations
@@ -8,8 +8,8 @@ import json
 
 import pytest
 
+from benchmarks.fitting.ablation import SWITCHES, variants
 from perceive.errors import InputError
-from perceive.evaluation.ablation import SWITCHES, variants
 from perceive.fitting.config import PRESETS, FitConfig
 
 
@@ -52,8 +52,8 @@ def test_synthetic_ladder_leaves_the_size_prior_to_a_toggle():
 
 def test_kitti_plane_file_in_the_camera_2_frame(tmp_path):
     import numpy as np
-
     from perceive.evaluation.ablation import read_kitti_plane
+
     from perceive.fitting.ground import ground_plane
 
     f = tmp_path / "p.txt"

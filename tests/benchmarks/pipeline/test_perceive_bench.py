@@ -9,7 +9,7 @@ import cv2
 import numpy as np
 import pytest
 
-from perceive.perceive_bench import Run, startup_and_per_frame
+from benchmarks.pipeline.perceive_bench import Run, startup_and_per_frame
 from tests.cli_probe import assert_one_line_exit_2, run
 
 

@@ -1,0 +1,1 @@
+"""Throughput of ``permo perceive`` on a folder (``permo bench perceive-folder``)."""
