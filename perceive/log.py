@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import logging
 import sys
+import warnings
 from collections.abc import Iterable, Iterator
 from typing import TypeVar
 
@@ -43,3 +44,10 @@ def progress(iterable: Iterable[T], total: int | None = None, desc: str = "", un
     disable = _state["quiet"] or not sys.stderr.isatty()
     yield from tqdm(iterable, total=total, desc=desc, unit=unit, disable=disable, leave=False,
                     dynamic_ncols=True)
+
+
+def quiet_library_warnings(verbose: int) -> None:
+    """Hide Python warnings of libraries (torch UserWarnings and the like) on normal runs, so stderr
+    holds only the command's own messages; ``-v`` or PYTHONWARNINGS shows them."""
+    if not sys.warnoptions:
+        warnings.simplefilter("ignore" if verbose <= 0 else "default")

@@ -1,6 +1,6 @@
 """``permo batch``: many videos as one job, each captured exactly as ``permo-capture`` captures it.
 
-Every video runs :func:`scenes.capture_cli.run` (the ``permo-capture`` code path, options and outputs)
+Every video runs :func:`scenes.capture_run.run` (the ``permo-capture`` code path, options and outputs)
 into ``DIR/NAME/``. On Ray (the optional ``batch`` extra) each worker is an actor that loads the model
 once and captures one video per task; without Ray, or with one local worker, the same worker object
 runs the same loop in this process. Videos are independent, so Ray only has to place them: no
@@ -26,7 +26,7 @@ import shutil
 import time
 from collections import deque
 from collections.abc import Iterator
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 from perceive.errors import InputError
@@ -65,7 +65,11 @@ class BatchJob:
     scenes: tuple[str, ...]
     """Scene file names written in each video's folder (``scene.usd``, ...), passed as --out in order."""
     options: dict
-    """Capture option name (argparse dest of :func:`scenes.capture_cli.add_capture_options`) -> value."""
+    """Capture option name (argparse dest of :func:`permo_cli.capture.add_capture_options`) -> value."""
+    defaults: dict = field(default_factory=dict)
+    """permo-capture's value of every other argument (input, outputs, report, ...) as its parser gives
+    them by default; the CLI fills it (:func:`permo_cli.batch.capture_defaults`), so a video is
+    captured with exactly permo-capture's arguments."""
     verbose: int = 0
 
 
@@ -232,17 +236,13 @@ def _report_figures(folder: Path) -> dict:
 
 
 def capture_args(job: BatchJob, v: BatchVideo, folder: Path) -> argparse.Namespace:
-    """The ``permo-capture`` arguments of one video, writing into ``folder``: parsed by
-    permo-capture's own parser, then given the batch's capture options."""
-    from scenes import capture_cli
-
-    argv = [str(v.path)]
-    for s in job.scenes:
-        argv += ["--out", str(folder / s)]
-    argv += ["--report", str(folder / CAPTURE_REPORT), "--quiet"]
-    args = capture_cli.build_parser().parse_args(argv)
-    for k, val in job.options.items():
-        setattr(args, k, val)
+    """The ``permo-capture`` arguments of one video, writing into ``folder``: permo-capture's defaults,
+    given the video, its outputs and the batch's capture options."""
+    args = argparse.Namespace(**{**job.defaults, **job.options})
+    args.video = str(v.path)
+    args.out = [str(folder / s) for s in job.scenes]
+    args.report = str(folder / CAPTURE_REPORT)
+    args.quiet = True
     if v.intrinsics is not None:
         args.intrinsics, args.fov = v.intrinsics, None
     args.verbose = job.verbose
@@ -263,8 +263,7 @@ class CaptureWorker:
 
     def __init__(self, verbose: int = 0, own_process: bool = False):
         if own_process:
-            from perceive.cli_common import quiet_library_warnings
-            from perceive.log import setup_logging
+            from perceive.log import quiet_library_warnings, setup_logging
 
             # A Ray worker's output goes to the driver's terminal: warnings, no progress bars.
             setup_logging(verbose, quiet=verbose <= 0)
@@ -284,13 +283,13 @@ class CaptureWorker:
         return len(self._perceivers)
 
     def capture(self, job: BatchJob, v: BatchVideo, attempt: int = 1) -> VideoOutcome:
-        from scenes import capture_cli
+        from scenes.capture_run import run as capture
 
         t0 = time.perf_counter()
         remove_staging(job, v)
         stage = ensure_dir(staging_dir(job, v))
         try:
-            capture_cli.run(capture_args(job, v, stage), load_perceiver=self._perceiver)
+            capture(capture_args(job, v, stage), load_perceiver=self._perceiver)
             _final_paths_in_report(stage, video_dir(job, v))
             _publish(job, v)
         except Exception as e:  # noqa: BLE001 - one video's failure, whatever it is, must not end the batch

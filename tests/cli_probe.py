@@ -3,16 +3,40 @@ check the project's promise (one line on stderr, exit 2, no traceback); tiny inp
 
 from __future__ import annotations
 
+import atexit
 import os
+import shutil
 import subprocess
 import sys
+import tempfile
+import tomllib
 from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
 
-BIN = Path(sys.executable).parent
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _console_scripts() -> Path:
+    """The console scripts of pyproject.toml's [project.scripts] for the checkout under test, as pip
+    writes them (this interpreter, the entry function), with the checkout first on the path: an
+    installed copy's scripts may predate a moved entry point."""
+    scripts = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]["scripts"]
+    folder = Path(tempfile.mkdtemp(prefix="permo-bin-"))
+    atexit.register(shutil.rmtree, folder, ignore_errors=True)
+    for name, target in scripts.items():
+        module, func = target.split(":")
+        path = folder / name
+        path.write_text(f"#!{sys.executable}\nimport sys\nsys.path.insert(0, {str(REPO)!r})\n"
+                        f"from {module} import {func}\nsys.exit({func}())\n")
+        path.chmod(0o755)
+    return folder
+
+
+BIN = _console_scripts()
+"""Where ``permo`` and ``permo-capture`` of this checkout are."""
 ENV = {k: v for k, v in os.environ.items() if k != "PYTHONWARNINGS"}  # stderr exactly as a user sees it
 
 
@@ -49,3 +73,17 @@ def image(tmp_path):
     path = tmp_path / "img.png"
     cv2.imwrite(str(path), np.full((48, 64, 3), 90, np.uint8))
     return path
+
+
+@pytest.fixture
+def permo_eval():
+    """Run ``permo eval ...`` in-process through permo's own parser (only the eval tree is built) and
+    error boundary; returns the exit status."""
+    from permo_cli.common import run_command
+    from permo_cli.main import build_permo_parser
+
+    def run_eval(argv: list[str]) -> int:
+        args = build_permo_parser("eval").parse_args(["eval", *argv])
+        return run_command("permo eval", args.func, args)
+
+    return run_eval

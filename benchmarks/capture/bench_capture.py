@@ -14,9 +14,7 @@ The memory check streams a long video without holding frames: the bench clip is 
 and backwards (frame k of the stream is clip frame k mod 2L read forwards, then backwards), frame
 by frame, so positions stay continuous and the tracker sees a stream as long as asked for.
 
-Registration keeps the data flow one way: ``permo bench`` belongs to ``perceive/bench_cli.py``,
-which must not import scenes; ``scenes/cli.py`` lists this module after ``perceive.bench_cli`` and
-:func:`add_parser` attaches ``capture`` to the existing ``permo bench``.
+The command line (``permo bench capture``) is :mod:`permo_cli.bench`.
 """
 
 from __future__ import annotations
@@ -32,7 +30,6 @@ from pathlib import Path
 
 import numpy as np
 
-from perceive.cli_common import add_verbosity_args
 from perceive.errors import InputError
 from perceive.log import get_logger
 
@@ -271,40 +268,6 @@ def run_measurement(spec: dict) -> dict:
 # --------------------------------------------------------------------------------------------
 # Command line
 # --------------------------------------------------------------------------------------------
-
-
-def add_parser(sub: argparse._SubParsersAction) -> None:
-    """Attach ``capture`` to ``permo bench`` (registered by perceive.bench_cli)."""
-    from perceive.cli_common import subcommands_of
-
-    bsub = subcommands_of(sub, "bench")
-    if bsub is None:
-        raise RuntimeError("benchmarks.capture.bench_capture must follow perceive.bench_cli in PERMO_SUBCOMMANDS")
-    p = bsub.add_parser(
-        "capture", help="per-stage ms per frame and peak memory of the whole capture, 1-20 vehicles",
-        description=__doc__.split("\n\n")[0] + " Fixed synthetic clips (1242x375, static camera), rendered once "
-                    "into the user cache; each measurement in a fresh process; medians over --repeat runs.")
-    p.add_argument("--vehicles", default="1,5,10,20", metavar="N,N,..", help="vehicle counts (default 1,5,10,20)")
-    p.add_argument("--frames", type=int, default=30, help="frames per timing run (default 30)")
-    p.add_argument("--repeat", type=int, default=3, help="runs per configuration (default 3)")
-    p.add_argument("--detector", default="ssd-mobilenet", choices=("ssd-mobilenet", "gt"),
-                   help="2D detection backend (default ssd-mobilenet; gt: the clip's exact boxes)")
-    p.add_argument("--fit", default="lm", choices=("A", "A+B", "A+B+C", "lm", "joint", "fast"))
-    p.add_argument("--texture", action="store_true", help="also extract textures (the texture column)")
-    p.add_argument("--camera-motion", default="estimate", choices=("estimate", "static"))
-    p.add_argument("--threads", type=int, default=2,
-                   help="torch intra-op threads (default 2: what permo-capture gets from torch on a 2-core "
-                        "machine, as it sets none). On a shared, oversubscribed machine 1 can be much faster")
-    m = p.add_argument_group("memory against video length")
-    m.add_argument("--memory-frames", default="100,1000", metavar="N,N",
-                   help="stream lengths of the memory check (default 100,1000; '' to skip it)")
-    m.add_argument("--memory-vehicles", type=int, default=5, help="vehicles in the memory check (default 5)")
-    m.add_argument("--memory-detector", default="gt", choices=("ssd-mobilenet", "gt"),
-                   help="detector of the memory check (default gt: cheap, so 1000 frames fit in minutes)")
-    p.add_argument("--json", action="store_true", help="print JSON on stdout")
-    p.add_argument("--out", metavar="FILE", help="also write the JSON report to FILE")
-    add_verbosity_args(p)
-    p.set_defaults(func=run)
 
 
 def _ints(text: str, what: str) -> list[int]:

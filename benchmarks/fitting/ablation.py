@@ -185,9 +185,9 @@ def load_kitti_frames(root: Path, names: Sequence[str], perceiver, ground: str =
     (each frame's LiDAR road plane: the ground a perfect estimate would give; a diagnostic)."""
     from perceive.camera import load_kitti_calib
     from perceive.fitting.ground import ground_plane
+    from perceive.folder import KITTI_CAMERA_HEIGHT_M
     from perceive.formats.kitti import read_label_file
     from perceive.frames import _read_image_rgb, iter_frames, resolve_intrinsics
-    from perceive.perceive_cli import KITTI_CAMERA_HEIGHT_M
 
     out = []
     for n in progress(names, desc="detect + dense", unit="frame"):
@@ -228,8 +228,8 @@ def kitti_metrics(names: Sequence[str], gts: Sequence[list], dets: Sequence[list
 def run_kitti(frames: Sequence[KittiFrame], perceiver, rows: Sequence[Variant], sampling: str,
               on_row: Callable[[dict], None] | None = None) -> list[dict]:
     """Fit every frame under every variant (the perceiver's configuration is restored afterwards)."""
+    from perceive.folder import kitti_line
     from perceive.formats.kitti import parse_line
-    from perceive.perceive_cli import kitti_line
 
     base_cfg, base_fit = perceiver.cfg, perceiver.fitter.cfg
     names, gts = [f.name for f in frames], [f.gt for f in frames]

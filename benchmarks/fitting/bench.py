@@ -48,20 +48,6 @@ def gt_dense(sample, min_visible_px: int = 100):
     return out
 
 
-def add_bench_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("fit", help="pose+shape fitting time per frame with N vehicles",
-                       description="Median time of Fitter.fit_frame on a rendered frame with exact dense inputs.")
-    p.add_argument("--vehicles", type=int, default=10)
-    p.add_argument("--repeats", type=int, default=5)
-    p.add_argument("--preset", default="lm", help="fitting preset (default lm)")
-    p.add_argument("--seed", type=int, default=3)
-    p.add_argument("--threads", type=int, default=1, help="torch threads (the silhouette step)")
-    p.add_argument("--size-prior", default="model", choices=("model", "kitti", "none"),
-                   help="metric size prior of the fit (default model: the synthetic frame's own library)")
-    p.add_argument("--json", action="store_true")
-    p.set_defaults(func=run)
-
-
 def run(args: argparse.Namespace) -> int:
     import torch
 

@@ -9,19 +9,6 @@ import time
 import numpy as np
 
 
-def add_bench_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("perceive", help="detection + dense head time per 1242x375 frame with N vehicles",
-                       description="Median wall time of the detector and of the dense head on a rendered frame.")
-    p.add_argument("--vehicles", type=int, default=10)
-    p.add_argument("--repeats", type=int, default=5)
-    p.add_argument("--preset", default="default", help="detector preset")
-    p.add_argument("--weights", metavar="PT")
-    p.add_argument("--threads", type=int, default=1, help="torch threads of the dense head (default 1, as permo-capture uses)")
-    p.add_argument("--seed", type=int, default=3)
-    p.add_argument("--json", action="store_true")
-    p.set_defaults(func=run)
-
-
 def run(args: argparse.Namespace) -> int:
     import torch
 

@@ -55,19 +55,6 @@ def startup_and_per_frame(one: Run, two: Run) -> tuple[float, float]:
     return one.cpu_s - frames_cpu, frames_cpu / one.frames
 
 
-def add_bench_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("perceive-folder", help="start-up and per-frame CPU of `permo perceive DIR --out-dir OUT`",
-                       description="Runs `permo perceive` on a folder's N images and on 2N (each image twice), "
-                                   "each in a fresh process, --repeats times; start-up = 2 CPU(N) - CPU(2N), "
-                                   "per frame = (CPU(2N) - CPU(N)) / N; medians over the repeats.")
-    p.add_argument("--images", required=True, metavar="DIR", help="folder of images (e.g. KITTI image_2)")
-    p.add_argument("--intrinsics", metavar="PATH", help="calib file, or folder of per-stem calibs (KITTI calib)")
-    p.add_argument("--frames", type=int, default=None, metavar="N", help="use the first N images (default all)")
-    p.add_argument("--repeats", type=int, default=3, metavar="R", help="pairs of runs (default 3)")
-    p.add_argument("--json", action="store_true", help="one JSON object on stdout")
-    p.set_defaults(func=run)
-
-
 def _images(folder: str, limit: int | None) -> list[Path]:
     from perceive.frames import IMAGE_SUFFIXES
 
@@ -108,7 +95,7 @@ def _stage(images: list[Path], intrinsics: str | None, root: Path) -> tuple[Path
         _link(f, two / f"{f.stem}{DUPLICATE_SUFFIX}{f.suffix}")
     if intrinsics is None or not Path(intrinsics).is_dir():
         return one, two, intrinsics
-    from perceive.perceive_cli import intrinsics_for
+    from perceive.folder import intrinsics_for
 
     calib = root / "calib"
     calib.mkdir()
@@ -122,7 +109,7 @@ def _stage(images: list[Path], intrinsics: str | None, root: Path) -> tuple[Path
 def _perceive(folder: Path, intrinsics: str | None, out: Path, frames: int, warmup: bool = False) -> Run:
     script = Path(sys.executable).parent / "permo"  # what a user runs; the module itself when not installed
     cmd = ([str(script)] if script.is_file() else
-           [sys.executable, "-c", "import sys; from scenes.cli import permo_main; sys.exit(permo_main())"])
+           [sys.executable, "-c", "import sys; from permo_cli.main import permo_main; sys.exit(permo_main())"])
     cmd += ["perceive", str(folder), "--out-dir", str(out), "-q"]
     if intrinsics is not None:
         cmd += ["--intrinsics", intrinsics]

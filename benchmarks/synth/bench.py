@@ -8,23 +8,6 @@ import os
 import statistics
 import tempfile
 
-from perceive.cli_common import add_verbosity_args
-
-
-def add_bench_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("synth", help="labelled synthetic images per second",
-                       description="Generates --count labelled images --repeats times into a temporary folder "
-                                   "with --workers processes and reports the median images/s over the runs: wall clock "
-                                   "including worker start-up, and steady state (workers / median seconds per image).")
-    p.add_argument("--count", type=int, default=20)
-    p.add_argument("--repeats", type=int, default=3)
-    p.add_argument("--workers", type=int, default=2)
-    p.add_argument("--camera", default="kitti")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--json", action="store_true")
-    add_verbosity_args(p)
-    p.set_defaults(func=run)
-
 
 def run(args: argparse.Namespace) -> int:
     from perceive.synth.dataset import GenConfig, camera_rig, generate_dataset

@@ -12,14 +12,6 @@ import numpy as np
 from perceive.errors import InputError
 
 
-def add_eval_parser(evsub: argparse._SubParsersAction) -> None:
-    p = evsub.add_parser("ego", help="visual odometry drift on a synthetic clip with known camera poses",
-                         description=__doc__)
-    p.add_argument("--clip", required=True, metavar="DIR", help="a `permo synth video --ego-motion` folder")
-    p.add_argument("--json", action="store_true")
-    p.set_defaults(func=run)
-
-
 def run(args: argparse.Namespace) -> int:
     from perceive.geometry import invert_T
     from perceive.types import CameraIntrinsics

@@ -1,6 +1,6 @@
 """Crop-level validation metrics of the dense head (fast, used during training).
 
-Image-level COCO mask AP lives in :mod:`perceive.evaluation`; these numbers compare predicted and
+Image-level COCO mask AP lives in :mod:`benchmarks.metrics.masks`; these numbers compare predicted and
 target maps of validation crops with ground-truth boxes.
 """
 

@@ -76,7 +76,7 @@ def test_plausible_calib_still_loads(tmp_path):
 def test_validate_reports_non_finite_usd_values(tmp_path):
     from pxr import Usd, UsdGeom
 
-    from scenes.cli import permo_main
+    from permo_cli.main import permo_main
     from scenes.validate import validate_file
 
     path = tmp_path / "cam.usda"
@@ -188,7 +188,7 @@ WEIGHTS_CASES = {"empty": "empty (0 bytes)", "meta_list": "must hold a JSON obje
 
 @pytest.mark.parametrize("kind", sorted(WEIGHTS_CASES))
 def test_bad_weights_are_one_line(tmp_path, image, shipped_weights, kind, capsys):
-    from scenes.cli import permo_main
+    from permo_cli.main import permo_main
 
     w = _bad_weights(kind, tmp_path, shipped_weights)
     before = listing(tmp_path)
@@ -303,7 +303,7 @@ def test_16_bit_png_is_still_read_by_opencv(tmp_path):
 
 NOISY = """
 import argparse, sys, warnings
-from perceive.cli_common import run_command
+from permo_cli.common import run_command
 
 def noisy(args):
     warnings.warn("TypedStorage is deprecated", UserWarning, stacklevel=1)

@@ -8,7 +8,6 @@ import os
 import shutil
 import signal
 import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -16,8 +15,8 @@ import pytest
 
 from perceive.errors import InputError
 from scenes.batch import BatchJob, CaptureWorker, collect_videos, is_complete, run_batch, summary_table
+from tests.cli_probe import BIN
 
-BIN = Path(sys.executable).parent
 HAVE_RAY = importlib.util.find_spec("ray") is not None
 # Fast capture options shared by the batch and the single captures it is compared with.
 OPTIONS = ["--no-texture", "--camera-height", "1.65", "--camera-pitch", "0"]
@@ -150,13 +149,13 @@ def test_in_process_batch_reports_the_corrupt_video_and_retries_failures(clips, 
     """--workers 1 (and a machine without Ray) runs the same worker in this process."""
     import argparse
 
-    from scenes.batch_cli import capture_options
-    from scenes.capture_cli import add_capture_options
+    from permo_cli.batch import capture_defaults, capture_options
+    from permo_cli.capture import add_capture_options
 
     p = argparse.ArgumentParser()
     add_capture_options(p)
     opts = capture_options(p.parse_args(OPTIONS))
-    job = BatchJob(out_dir=tmp_path / "out", scenes=(SCENE,), options=opts)
+    job = BatchJob(out_dir=tmp_path / "out", scenes=(SCENE,), options=opts, defaults=capture_defaults())
     videos = collect_videos([str(clips / "clip_b.mp4"), str(clips / "corrupt.mp4")])
     report = run_batch(videos, job, workers=1, retries=2)
     assert report["mode"] == "in-process"
@@ -170,7 +169,8 @@ def test_in_process_batch_reports_the_corrupt_video_and_retries_failures(clips, 
     assert "1 done, 0 skipped, 1 failed" in table
     # A failure that is not bad input (here an unknown fitting preset past the CLI's choices) is tried
     # 1 + retries times, then reported.
-    broken = BatchJob(out_dir=tmp_path / "broken", scenes=(SCENE,), options={**opts, "fit": "no-such-preset"})
+    broken = BatchJob(out_dir=tmp_path / "broken", scenes=(SCENE,), options={**opts, "fit": "no-such-preset"},
+                      defaults=capture_defaults())
     report = run_batch(videos[:1], broken, workers=1, retries=2)
     row = report["videos"][0]
     assert row["status"] == "failed" and row["attempts"] == 3 and row["reason"].startswith("KeyError")

@@ -11,8 +11,7 @@ import numpy as np
 import pytest
 
 from perceive.network.infer import DEFAULT_WEIGHTS
-
-BIN = Path(sys.executable).parent
+from tests.cli_probe import BIN
 
 
 @pytest.fixture(scope="module")

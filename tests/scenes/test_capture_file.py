@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 import os
 import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -16,8 +15,7 @@ from assets_out.gltf_builder import read_accessor, read_glb
 from perceive.errors import InputError
 from scenes.capture_file import read_capture_file, read_scene_file, write_capture_file
 from scenes.export import export_scene, export_scenes
-
-BIN = Path(sys.executable).parent
+from tests.cli_probe import BIN
 
 
 def assert_same_scene(a, b, pose_atol=0.0, maps=True):

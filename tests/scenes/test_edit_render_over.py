@@ -147,8 +147,8 @@ def test_inserted_vehicle_is_drawn_with_a_contact_shadow(static):
 
 
 def test_render_over_command_on_a_frame_folder(static, tmp_path, capsys):
+    from permo_cli.main import permo_main
     from scenes.capture_file import write_capture_file
-    from scenes.cli import permo_main
 
     scene, frames, _ = static
     folder = tmp_path / "frames"

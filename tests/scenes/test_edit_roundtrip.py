@@ -13,8 +13,8 @@ from test_edit import lane_scene
 from assets_out.axes import quat_yup_to_zup, yup_to_zup
 from assets_out.gltf_builder import read_accessor, read_glb
 from perceive.geometry import make_T, matrix_from_quat
+from permo_cli.main import permo_main
 from scenes.capture_file import read_capture_file, read_scene_file, write_capture_file
-from scenes.cli import permo_main
 from scenes.edit import apply_edits
 from scenes.edit_file import load_edits
 

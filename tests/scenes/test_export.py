@@ -4,7 +4,7 @@ import pytest
 
 import scenes.export as export_mod
 from perceive.errors import InputError
-from scenes.cli import permo_main
+from permo_cli.main import permo_main
 from scenes.export import export_scene
 
 

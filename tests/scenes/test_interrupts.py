@@ -17,9 +17,10 @@ from pathlib import Path
 
 import pytest
 
+from tests.cli_probe import BIN
+
 HERE = Path(__file__).resolve().parent
 ENV = {k: v for k, v in os.environ.items() if k != "PYTHONWARNINGS"}
-BIN = Path(sys.executable).parent
 
 # Exports the fixture scene behind the command-line error boundary; with SIGNAL set, the process
 # signals itself right after the first vehicle asset is written (midway through the export).
@@ -28,7 +29,7 @@ import argparse, os, signal, sys
 sys.path.insert(0, {here!r})
 from export_fixtures import demo_scene
 import scenes.export as ex
-from perceive.cli_common import run_command
+from permo_cli.common import run_command
 
 out, sig = sys.argv[1], sys.argv[2]
 real = ex.write_vehicle_asset
@@ -125,8 +126,8 @@ def test_part_of_a_live_writer_is_left_alone(tmp_path):
 
 DEMO_CHILD = """
 import argparse, sys
-from perceive.cli_common import run_command
-from scenes.capture_cli import demo_clip
+from permo_cli.common import run_command
+from scenes.capture_run import demo_clip
 sys.exit(run_command("demo", lambda a: print(demo_clip(frames=2)), argparse.Namespace(verbose=0, quiet=True)))
 """
 
@@ -166,7 +167,7 @@ def test_interrupted_demo_render_leaves_nothing(tmp_path, sig, rc):
 CAPTURE_CHILD = """
 import os, signal, sys
 import scenes.export as ex
-from scenes.cli import capture_main
+from permo_cli.main import capture_main
 
 sig = getattr(signal, sys.argv[1])
 real = ex.write_vehicle_asset

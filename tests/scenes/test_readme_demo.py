@@ -13,8 +13,9 @@ from pathlib import Path
 
 import pytest
 
+from tests.cli_probe import BIN
+
 ROOT = Path(__file__).resolve().parents[2]
-BIN = Path(sys.executable).parent
 
 
 def _results_module():

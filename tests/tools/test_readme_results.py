@@ -86,8 +86,8 @@ def test_invocations_are_found_in_compound_lines():
 
 
 def test_every_command_is_accepted_by_the_command_line():
-    from scenes import capture_cli
-    from scenes.cli import build_permo_parser
+    from permo_cli import capture as capture_cli
+    from permo_cli.main import build_permo_parser
 
     seen = 0
     for s in rr.SECTIONS:

@@ -8,8 +8,6 @@ from __future__ import annotations
 
 import json
 import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -18,8 +16,7 @@ from benchmarks.capture.eval_capture import load_clip_truth, score_capture
 from benchmarks.tracking.scenario import box_mesh
 from perceive.geometry import invert_T, make_T, rot_z
 from perceive.types import Track, TrafficScene
-
-BIN = Path(sys.executable).parent
+from tests.cli_probe import BIN
 
 
 @pytest.fixture(scope="module")

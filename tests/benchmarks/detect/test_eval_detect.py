@@ -66,8 +66,8 @@ def test_summarize_pools_images():
 
 
 def _run_eval(argv):
-    from perceive.cli_common import run_command
-    from perceive.detect import eval_detect_cli
+    from permo_cli.common import run_command
+    from permo_cli.evaluation import detect as eval_detect_cli
 
     parser = argparse.ArgumentParser(prog="permo eval")
     sub = parser.add_subparsers(dest="cmd")
@@ -93,11 +93,8 @@ def test_eval_cli_gt_backend(tmp_path, capsys):
 
 
 def test_registered():
-    from scenes.cli import PERMO_SUBCOMMANDS
+    from permo_cli.evaluation import EVAL_COMMANDS
+    from permo_cli.main import COMMANDS
 
-    assert "perceive.detect.detect_cli" in PERMO_SUBCOMMANDS
-    try:
-        from perceive.evaluation.eval_cli import EVAL_SUBCOMMANDS
-    except ImportError:  # pragma: no cover - the eval command is another package's
-        pytest.skip("perceive.evaluation.eval_cli not present")
-    assert "perceive.detect.eval_detect_cli" in EVAL_SUBCOMMANDS
+    assert COMMANDS["detect"] == "permo_cli.detect"
+    assert EVAL_COMMANDS["detect"] == "permo_cli.evaluation.detect"

@@ -79,7 +79,7 @@ def test_kitti_plane_file_in_the_camera_2_frame(tmp_path):
 @pytest.fixture(scope="module")
 def tiny_kitti(tmp_path_factory):
     """Two rendered frames in KITTI layout (image_2, calib, label_2) at a quarter of KITTI's size."""
-    from scenes.cli import permo_main
+    from permo_cli.main import permo_main
 
     d = tmp_path_factory.mktemp("abl")
     cam = d / "small.json"
@@ -92,7 +92,7 @@ def tiny_kitti(tmp_path_factory):
 
 @pytest.mark.slow
 def test_kitti_ablation_default_row_is_what_perceive_and_eval_pose_give(permo_eval, tiny_kitti, tmp_path, capsys):
-    from scenes.cli import permo_main
+    from permo_cli.main import permo_main
 
     rc = permo_eval(["pose", "--ablation", str(tiny_kitti), "--detector", "gt", "--kitti-sampling", "interp",
                      "--json", "-q"])

@@ -38,7 +38,7 @@ def test_errors_of_a_matched_car_and_a_missed_one():
 
 
 def test_eval_pose_kitti_json_lists_every_ground_truth_car(tmp_path, capsys):
-    from scenes.cli import permo_main
+    from permo_cli.main import permo_main
 
     gt, pred = tmp_path / "gt", tmp_path / "pred"
     gt.mkdir()

@@ -30,7 +30,7 @@ def test_truth_atlas_from_labels_matches_the_rendered_albedo(synth_dir):
 
 
 def test_eval_texture_cli_reports_every_region(synth_dir, capsys):
-    from perceive.texture import eval_cli
+    from permo_cli.evaluation import texture as eval_cli
 
     p = argparse.ArgumentParser()
     eval_cli.add_parser(p.add_subparsers())

@@ -4,7 +4,6 @@ KITTI val sequences against AB3DMOT."""
 
 from __future__ import annotations
 
-import argparse
 import json
 
 import numpy as np
@@ -16,9 +15,9 @@ from benchmarks.tracking.kitti_benchmark import (
     project_boxes,
     read_detections,
 )
-from perceive.cli_common import run_command
 from perceive.errors import InputError
-from tracking import eval_cli
+from permo_cli.common import run_command
+from permo_cli.main import build_permo_parser
 
 P2 = np.array([[721.5377, 0, 609.5593, 44.85728], [0, 721.5377, 172.854, 0.2163791], [0, 0, 1, 0.002745884]])
 W, H = 1242, 375
@@ -33,12 +32,7 @@ def _trackeval():
 
 
 def _main(argv):
-    parser = argparse.ArgumentParser(prog="permo")
-    sub = parser.add_subparsers(dest="command")
-    sub.required = True
-    sub.add_parser("eval").add_subparsers(dest="eval_command").required = True
-    eval_cli.add_parser(sub)
-    args = parser.parse_args(argv)
+    args = build_permo_parser("eval").parse_args(argv)
     return run_command("permo", args.func, args)
 
 

@@ -61,8 +61,8 @@ def test_frame_000008_finds_the_large_nearby_cars(testdata, detector):
 def test_detect_cli_json_and_viz(testdata, tmp_path, capsys):
     import argparse
 
-    from perceive.cli_common import run_command
-    from perceive.detect import detect_cli
+    from permo_cli import detect as detect_cli
+    from permo_cli.common import run_command
 
     parser = argparse.ArgumentParser(prog="permo")
     detect_cli.add_parser(parser.add_subparsers(dest="cmd"))

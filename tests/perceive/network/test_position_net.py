@@ -119,7 +119,7 @@ def test_weights_round_trip_and_bad_files(tmp_path):
 
 @pytest.mark.slow
 def test_train_position_cli_writes_loadable_weights(dataset, tmp_path):
-    from scenes.cli import permo_main
+    from permo_cli.main import permo_main
 
     out = tmp_path / "pos.pt"
     assert permo_main(["train-position", "--data", str(dataset), "--out", str(out), "--epochs", "20",

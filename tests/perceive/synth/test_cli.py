@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from scenes.cli import permo_main
+from permo_cli.main import permo_main
 
 
 def test_synth_images_cli_with_preview(tmp_path, small_camera, capsys):

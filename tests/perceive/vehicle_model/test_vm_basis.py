@@ -105,7 +105,7 @@ def test_shipped_model_loads_and_matches_the_template(model):
 def test_shipped_file_is_what_the_code_rebuilds(tmp_path):
     """Regenerating with the documented command gives the shipped arrays (deterministic build)."""
     from perceive.vehicle_model.model import build_library_basis
-    from perceive.vehicle_model.template_cli import SHIPPED_VARIANCE
+    from permo_cli.template import SHIPPED_VARIANCE
 
     rebuilt = build_library_basis(variance=SHIPPED_VARIANCE)
     shipped = load_basis(DEFAULT_BASIS_PATH)

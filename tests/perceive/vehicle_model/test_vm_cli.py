@@ -9,15 +9,15 @@ import sys
 import numpy as np
 
 from perceive.types import PART_NAMES, VEHICLE_TYPES
-from scenes.cli import PERMO_SUBCOMMANDS, permo_main
+from permo_cli.main import COMMANDS, permo_main
 
 
 def test_registered():
-    assert "perceive.vehicle_model.template_cli" in PERMO_SUBCOMMANDS
+    assert COMMANDS["template"] == "permo_cli.template"
 
 
 def test_info_json_in_a_fresh_process():
-    out = subprocess.run([sys.executable, "-m", "scenes.cli", "template", "info", "--json"],
+    out = subprocess.run([sys.executable, "-m", "permo_cli.main", "template", "info", "--json"],
                          capture_output=True, text=True, timeout=120, check=True).stdout
     d = json.loads(out)
     assert [p["name"] for p in d["parts"]] == list(PART_NAMES)

@@ -1,0 +1,343 @@
+"""The ``permo perceive IMAGE... | DIR`` job: every vehicle of each image with its mask, parts, type, 6-DoF pose
+and shape.
+
+All inputs (images, intrinsics, output paths) are checked before any model is loaded, so a wrong
+argument fails in well under a second; the models are then loaded once for all images.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import statistics
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from perceive.errors import InputError
+from perceive.fsio import (
+    check_distinct_outputs,
+    check_output_dir,
+    check_output_file,
+    ensure_dir,
+    write_text_atomic,
+)
+from perceive.log import get_logger
+from perceive.runtime import loading_models
+
+log = get_logger(__name__)
+
+KITTI_CAMERA_HEIGHT_M = 1.65
+"""Height of KITTI's camera over the road (the rig's documented 1.65 m)."""
+INTRINSICS_SUFFIXES = (".txt", ".json", ".yaml", ".yml")
+"""What an ``--intrinsics`` folder may hold, one file per image stem (tried in this order)."""
+PLAUSIBLE_HEIGHT_M = (0.3, 6.0)
+"""An estimated camera height outside this range is rejected (as permo-capture does)."""
+UNCERTAIN_HEIGHT_STD_M = 0.1
+"""A height estimate with a larger bootstrap spread is used but said to be uncertain (permo-capture's
+calibration target)."""
+
+
+@dataclass(frozen=True)
+class Job:
+    """One image to perceive and where its results go (all checked before any model loads)."""
+
+    image: Path
+    """The image file."""
+    width: int
+    """Image width, pixels (from its header)."""
+    height: int
+    """Image height, pixels."""
+    intrinsics: Path | None
+    """Its intrinsics file, or None (--fov or assumed)."""
+    out: Path
+    """Result JSON."""
+    kitti: Path | None
+    """KITTI label lines, or None."""
+    viz: Path | None
+    """Overlay PNG, or None."""
+    assets: Path | None
+    """Texture folder, or None."""
+
+
+def _image_size(path: Path) -> tuple[int, int]:
+    """(width, height) from the image header: cheap, so every input is checked before any model loads."""
+    from PIL import Image, UnidentifiedImageError
+
+    try:
+        with Image.open(path) as im:
+            return int(im.width), int(im.height)
+    except (UnidentifiedImageError, OSError, ValueError):
+        raise InputError(f"image {path} cannot be decoded; is it an image file?") from None
+
+
+def collect_images(inputs: list[str]) -> list[Path]:
+    """Image files of the arguments (folders expanded, sorted); InputError for anything else."""
+    from perceive.frames import IMAGE_SUFFIXES
+
+    out: list[Path] = []
+    for arg in inputs:
+        p = Path(arg)
+        if not p.exists():
+            raise InputError(f"image {p} does not exist")
+        if p.is_dir():
+            files = sorted(f for f in p.iterdir() if f.suffix.lower() in IMAGE_SUFFIXES and f.is_file())
+            if not files:
+                raise InputError(f"folder {p} holds no images ({', '.join(IMAGE_SUFFIXES)})")
+            out += files
+        elif p.suffix.lower() in IMAGE_SUFFIXES:
+            out.append(p)
+        else:
+            raise InputError(f"{p} is not an image (permo perceive takes {', '.join(IMAGE_SUFFIXES)} files or "
+                             "folders of them; use permo-capture for a video)")
+    stems: dict[str, Path] = {}
+    for f in out:
+        if f.stem in stems and stems[f.stem].resolve() != f.resolve():
+            raise InputError(f"images {stems[f.stem]} and {f} have the same name {f.stem}; their results "
+                             "would overwrite each other")
+        stems.setdefault(f.stem, f)
+    # The same file given twice (a folder and one of its images) is done once.
+    seen, unique = set(), []
+    for f in out:
+        if f.resolve() not in seen:
+            seen.add(f.resolve())
+            unique.append(f)
+    return unique
+
+
+def intrinsics_for(image: Path, intrinsics: str | None) -> Path | None:
+    """The intrinsics file of ``image``: the one file given, or its stem's file in a folder."""
+    if intrinsics is None:
+        return None
+    p = Path(intrinsics)
+    if not p.is_dir():
+        return p
+    for suffix in INTRINSICS_SUFFIXES:
+        f = p / f"{image.stem}{suffix}"
+        if f.is_file():
+            return f
+    raise InputError(f"--intrinsics folder {p} has no {image.stem}.txt/.json/.yaml for image {image}")
+
+
+def plan_jobs(args: argparse.Namespace) -> list[Job]:
+    images = collect_images(args.inputs)
+    if args.out is not None and len(images) > 1:
+        raise InputError(f"{len(images)} images given: use --out-dir DIR (one JSON per image) instead of --out")
+    if args.debug_texture and not args.assets_dir:
+        raise InputError("--debug-texture needs --assets-dir")
+    jobs = []
+    for img in images:
+        w, h = _image_size(img)
+        if args.out is not None:
+            out, kitti, viz, assets = (Path(args.out), args.kitti and Path(args.kitti), args.viz and Path(args.viz),
+                                       args.assets_dir and Path(args.assets_dir))
+        else:
+            out = Path(args.out_dir) / f"{img.stem}.json"
+            kitti = args.kitti and Path(args.kitti) / f"{img.stem}.txt"
+            viz = args.viz and Path(args.viz) / f"{img.stem}.png"
+            assets = args.assets_dir and Path(args.assets_dir) / img.stem
+        jobs.append(Job(img, w, h, intrinsics_for(img, args.intrinsics), out, kitti or None, viz or None,
+                        assets or None))
+    if args.out_dir is not None:
+        for opt, folder in (("--out-dir", args.out_dir), ("--kitti", args.kitti), ("--viz", args.viz)):
+            if folder and Path(folder).exists() and not Path(folder).is_dir():
+                raise InputError(f"with --out-dir, {opt} names a folder; {folder} is a file")
+    # An output on an input (--viz into the image folder, --kitti into the calib folder) would destroy
+    # it, with --overwrite silently.
+    inputs = {j.image.resolve(): f"input image {j.image}" for j in jobs}
+    inputs.update({j.intrinsics.resolve(): f"intrinsics file {j.intrinsics}" for j in jobs if j.intrinsics})
+    for j in jobs:
+        check_distinct_outputs({"--out": j.out, "--kitti": j.kitti, "--viz": j.viz})
+        for opt, path in (("--out", j.out), ("--kitti", j.kitti), ("--viz", j.viz)):
+            what = path is not None and inputs.get(path.resolve())
+            if what:
+                raise InputError(f"{opt} {path} is the {what}; write the results elsewhere")
+        for path in (j.out, j.kitti, j.viz):
+            if path is not None:
+                check_output_file(path, overwrite=args.overwrite)
+        if j.assets is not None:
+            check_output_dir(j.assets)
+    return jobs
+
+
+def camera_of(job: Job, fov: float | None, cache: dict):
+    """(intrinsics, assumed) of a job; files are read once per (file, image size)."""
+    from perceive.frames import resolve_intrinsics
+
+    key = (job.intrinsics, job.width, job.height)
+    if key not in cache:
+        cache[key] = resolve_intrinsics(job.width, job.height, job.intrinsics, fov)
+    return cache[key]
+
+
+def is_kitti_calib(path: Path | None) -> bool:
+    return path is not None and path.suffix.lower() == ".txt"
+
+
+def run(args: argparse.Namespace) -> int:
+    t_start = time.perf_counter()
+    h = args.camera_height
+    if h is not None and h != 0 and not 0.2 <= h <= 10.0:  # the range permo-capture enforces; NaN fails too
+        raise InputError(f"--camera-height must be between 0.2 and 10 m (or 0 for no ground prior), got {h}")
+    jobs = plan_jobs(args)
+    cams: dict = {}
+    for j in jobs:  # every intrinsics file is read (and checked) before any model loads
+        camera_of(j, args.fov, cams)
+    if any(assumed for _, assumed in cams.values()):
+        hfov = next(cam.hfov_deg for cam, assumed in cams.values() if assumed)
+        log.warning("no --intrinsics or --fov given: assumed a %.0f degree horizontal field of view", hfov)
+
+    with loading_models():
+        from perceive.pipeline import PerceiveConfig, Perceiver
+
+        # The ground plane is chosen per image (camera_ground), so the configuration holds none.
+        cfg = PerceiveConfig(detector=args.detector, weights=args.weights, fit_preset=args.fit, camera_height_m=None,
+                             texture=bool(args.assets_dir), initial_position=args.initial_position)
+        perceiver = Perceiver(cfg, labels=args.labels)
+    log.info("models loaded in %.1f s after start", time.perf_counter() - t_start)
+    # Folders are made only now, so a bad weights file (the last check) leaves nothing behind.
+    for d in {j.out.parent for j in jobs} | {p.parent for j in jobs for p in (j.kitti, j.viz) if p}:
+        ensure_dir(d)
+    frame_s, n_vehicles, done = [], 0, 0
+    for j in jobs:
+        t0 = time.perf_counter()
+        n = perceive_one(perceiver, j, cams, args)
+        if n is None:
+            continue
+        frame_s.append(time.perf_counter() - t0)
+        n_vehicles += n
+        done += 1
+        if done == 1:
+            log.info("first image done %.1f s after start", time.perf_counter() - t_start)
+    if len(jobs) > 1:
+        log.info("%d of %d images, %d vehicles; %.2f s per image (median), %.1f s in all", done, len(jobs),
+                 n_vehicles, statistics.median(frame_s) if frame_s else 0.0, time.perf_counter() - t_start)
+    if done == 0:
+        raise InputError("no image could be decoded")
+    return 0
+
+
+def camera_ground(perceiver, frame, dense, job: Job, given: float | None):
+    """The ground plane for the fit of one image and a JSON record of where its height came from.
+
+    A given height (0: none) is used as given; a KITTI calib means KITTI's rig; otherwise the camera
+    height, pitch and roll are estimated from the image's vehicles fitted without the ground prior
+    (as permo-capture does over its first frames), and the 1.65 m fallback is said loudly."""
+    from perceive.fitting.ground import estimate_ground, ground_plane, observations_from_fits, pitch_words
+
+    if given is not None:
+        if given == 0:
+            return None, {"height_m": None, "height_source": "none (--camera-height 0)"}
+        return ground_plane(given), {"height_m": given, "pitch_deg": 0.0, "height_source": "given"}
+    if is_kitti_calib(job.intrinsics):
+        return (ground_plane(KITTI_CAMERA_HEIGHT_M),
+                {"height_m": KITTI_CAMERA_HEIGHT_M, "pitch_deg": 0.0, "height_source": "KITTI rig (calib file)"})
+    res = perceiver.fit_dense(frame, dense, ground=None, texture=False)
+    obs = observations_from_fits([v.fit for v in res.perception.vehicles], frame.index)
+    est = estimate_ground(obs)
+    lo, hi = PLAUSIBLE_HEIGHT_M
+    if est is not None and lo <= est.height_m <= hi:
+        # One image has few vehicles: the bootstrap spread is usually well above permo-capture's 0.1 m.
+        say = log.info if est.height_std_m <= UNCERTAIN_HEIGHT_STD_M else log.warning
+        say("%s: camera height estimated from %d vehicles: %.2f +- %.2f m, %s%s", job.image.name, est.vehicles,
+            est.height_m, est.height_std_m, pitch_words(est.pitch_rad, est.pitch_std_rad),
+            "" if say is log.info else "; uncertain: pass --camera-height if it is known")
+        return est.plane(), {"height_m": est.height_m, "pitch_deg": math.degrees(est.pitch_rad),
+                             "roll_deg": math.degrees(est.roll_rad), "height_source": "estimated",
+                             "estimate": est.as_dict()}
+    why = (f"only {len(obs)} usable vehicles" if est is None else f"the estimate ({est.height_m:.2f} m) is implausible")
+    log.warning("%s: cannot estimate the camera height (%s); ASSUMED %.2f m and level: pass --camera-height",
+                job.image.name, why, KITTI_CAMERA_HEIGHT_M)
+    return ground_plane(KITTI_CAMERA_HEIGHT_M), {"height_m": KITTI_CAMERA_HEIGHT_M, "pitch_deg": 0.0,
+                                                "height_source": "assumed", "why": why}
+
+
+def perceive_one(perceiver, job: Job, cams: dict, args: argparse.Namespace) -> int | None:
+    """Perceive one image and write its outputs; the number of vehicles, or None when it cannot be read."""
+    from perceive.camera import load_kitti_calib
+    from perceive.frames import _read_image_rgb, iter_frames
+
+    cam, assumed = camera_of(job, args.fov, cams)
+    rgb = _read_image_rgb(job.image)
+    if rgb is None:
+        log.warning("image %s cannot be decoded; skipped", job.image)
+        return None
+    frame = next(iter(iter_frames([(0, 0.0, rgb)], cam)), None)
+    if frame is None:
+        log.warning("image %s is not %dx%d like its header; skipped", job.image, cam.width, cam.height)
+        return None
+    dense, times = perceiver.detect_dense(frame, frame_id=job.image.stem)
+    plane, ground_info = camera_ground(perceiver, frame, dense, job, args.camera_height)
+    res = perceiver.fit_dense(frame, dense, ground=plane, times=times)
+    offset = np.zeros(3)
+    if is_kitti_calib(job.intrinsics):
+        # KITTI labels live in the rectified camera-0 frame; our camera frame is camera 2's.
+        offset = load_kitti_calib(job.intrinsics).t_cam2_from_rect
+    vehicles = [vehicle_json(tv.fit, d, offset) for tv, d in zip(res.perception.vehicles, res.dense)]
+    out = {"image": str(job.image),
+           "camera": {"fx": cam.fx, "fy": cam.fy, "cx": cam.cx, "cy": cam.cy, "width": cam.width,
+                      "height": cam.height, "assumed": assumed, **ground_info},
+           "timings_ms": res.timings_ms, "vehicles": vehicles}
+    write_text_atomic(job.out, json.dumps(out, indent=2) + "\n")
+    if job.kitti:
+        write_text_atomic(job.kitti, "".join(v["kitti"] + "\n" for v in vehicles))
+    if job.viz:
+        from perceive.viz import overlay, write_png
+
+        write_png(job.viz, overlay(np.asarray(frame.image), res.dense, res.perception.vehicles, cam, legend=True))
+    if job.assets and perceiver.texturer is not None:
+        write_textures(job, frame, cam, res, args.debug_texture)
+    log.info("%s: %d vehicles reconstructed (%s)", job.image.name, len(vehicles),
+             ", ".join(f"{k} {v:.0f} ms" for k, v in res.timings_ms.items()))
+    return len(vehicles)
+
+
+def write_textures(job: Job, frame, cam, res, debug_texture: bool) -> None:
+    from perceive.dense_maps import instance_map_from_dense
+    from perceive.texture import TextureConfig, texture_vehicles, write_texture_outputs
+
+    ensure_dir(job.assets)
+    fits = [tv.fit for tv in res.perception.vehicles]
+    stages: list = []
+    if debug_texture and fits:
+        # Recomputed with the intermediate stages kept (debug only: the pipeline keeps just the result).
+        texture_vehicles(np.asarray(frame.image), cam, fits, instance_map=instance_map_from_dense(list(res.dense), cam),
+                         config=TextureConfig(keep_stages=True), stages_out=stages)
+    for i, tv in enumerate(res.perception.vehicles):
+        if tv.texture is not None:
+            write_texture_outputs(job.assets, i, tv.texture, debug_stages=stages[i] if stages else None, fit=tv.fit)
+
+
+def vehicle_json(fit, dense, offset: np.ndarray) -> dict:
+    from perceive.geometry import quat_from_matrix
+    from perceive.types import VEHICLE_TYPES
+
+    T = fit.T_cam_from_vehicle
+    return {"box_xyxy": [float(v) for v in fit.detection.box_xyxy], "score": float(fit.detection.score),
+            "detector_label": fit.detection.label, "type": fit.vehicle_type,
+            "type_probs": {name: float(p) for name, p in zip(VEHICLE_TYPES, dense.type_probs)},
+            "translation_cam": [float(v) for v in T[:3, 3]],
+            "quaternion_xyzw_cam": [float(v) for v in quat_from_matrix(T[:3, :3])],
+            "dimensions_lwh": [float(v) for v in fit.dimensions_lwh],
+            "shape_coeffs": [float(v) for v in fit.shape_coeffs], "confidence": fit.confidence,
+            "residuals": {k: float(v) for k, v in fit.residuals.items()},
+            "mask_cells": int(dense.mask.sum()), "kitti": kitti_line(fit, offset)}
+
+
+def kitti_line(fit, offset: np.ndarray) -> str:
+    """A KITTI label line (type trunc occ alpha x1 y1 x2 y2 h w l x y z ry score) for one fit."""
+    from perceive.geometry import T_cam_from_vehicle_to_kitti
+
+    loc, ry = T_cam_from_vehicle_to_kitti(fit.T_cam_from_vehicle)
+    loc = loc - offset
+    alpha = ry - np.arctan2(loc[0], loc[2])
+    alpha = (alpha + np.pi) % (2 * np.pi) - np.pi
+    L, W, H = (float(v) for v in fit.dimensions_lwh)
+    # KITTI's Car class holds cars, SUVs, MPVs and pickups alike; bus/truck detections are Trucks.
+    kt = "Truck" if fit.detection.label in ("bus", "truck") else "Car"
+    x1, y1, x2, y2 = (float(v) for v in fit.detection.box_xyxy)
+    return (f"{kt} -1 -1 {alpha:.2f} {x1:.2f} {y1:.2f} {x2:.2f} {y2:.2f} {H:.2f} {W:.2f} {L:.2f} "
+            f"{loc[0]:.2f} {loc[1]:.2f} {loc[2]:.2f} {ry:.2f} {fit.confidence:.4f}")

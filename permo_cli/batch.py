@@ -1,0 +1,91 @@
+"""``permo batch INPUTS... --out-dir DIR``: capture many videos as one job (on Ray where installed)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from perceive.errors import InputError
+from permo_cli.common import add_verbosity_args
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    from permo_cli.capture import add_capture_options
+
+    p = sub.add_parser(
+        "batch", help="capture many videos as one job (Ray: from a laptop to a cluster)",
+        description="Capture every video exactly as permo-capture does, into DIR/NAME/ (NAME: the video's "
+                    "name), one Ray task per video with the model loaded once per worker; without Ray (pip "
+                    "install -e '.[batch]') or with --workers 1, one video after another in this process. "
+                    "Videos already complete in DIR are skipped; a failed video is retried, then reported, and "
+                    "the others go on. Prints a table and writes DIR/batch_report.json; exit status 1 if any "
+                    "video failed.")
+    p.add_argument("inputs", nargs="+", metavar="INPUT",
+                   help="video files, folders (every video inside, or one folder of frames), or a .txt list "
+                        "file: one 'VIDEO [INTRINSICS]' per line, paths relative to the list, # comments")
+    p.add_argument("--out-dir", required=True, metavar="DIR", help="each video's outputs go to DIR/NAME/")
+    p.add_argument("--scene", action="append", metavar="FILE",
+                   help="scene file name(s) in each video's folder, as permo-capture's --out (default scene.usd; "
+                        "may be given several times)")
+    g = p.add_argument_group("batch")
+    g.add_argument("--address", default="local", metavar="local|auto|ray://HOST:PORT",
+                   help="local: start a Ray instance on this machine (default); auto: join the cluster this "
+                        "machine belongs to (`ray start`); ray://HOST:PORT: a cluster's Ray client server")
+    g.add_argument("--workers", type=int, default=None, metavar="N",
+                   help="worker processes, each holding one loaded model (default: one per CPU of the "
+                        "cluster, at most one per video; 1 on this machine: in-process)")
+    g.add_argument("--cpus-per-task", type=float, default=1.0, metavar="X", help="CPUs each worker reserves (default 1)")
+    g.add_argument("--gpus-per-task", type=float, default=0.0, metavar="X",
+                   help="GPUs each worker reserves (fractions share one; default 0)")
+    g.add_argument("--retries", type=int, default=1, metavar="K",
+                   help="tries after a video's first failure (default 1; bad input is not retried)")
+    g.add_argument("--overwrite", action="store_true", help="capture complete videos again instead of skipping them")
+    add_capture_options(p)
+    add_verbosity_args(p)
+    p.set_defaults(func=run)
+
+
+def capture_options(args: argparse.Namespace) -> dict:
+    """The parsed values of permo-capture's own options (:func:`add_capture_options`), by name."""
+    from permo_cli.capture import add_capture_options
+    from scenes.batch import PATH_OPTIONS
+
+    probe = argparse.ArgumentParser(add_help=False)
+    add_capture_options(probe)
+    opts = {k: getattr(args, k) for k in vars(probe.parse_args([]))}
+    for k in PATH_OPTIONS:
+        if opts.get(k) is not None:
+            path = Path(opts[k])
+            if not path.exists():
+                raise InputError(f"--{k.replace('_', '-')} {path} does not exist")
+            opts[k] = str(path.absolute())
+    return opts
+
+
+def capture_defaults() -> dict:
+    """permo-capture's default value of every argument (its own parser's, with a placeholder --out)."""
+    from permo_cli.capture import build_parser
+
+    return vars(build_parser().parse_args(["--out", "scene.usd"]))
+
+
+def run(args: argparse.Namespace) -> int:
+    from scenes.batch import BatchJob, collect_videos, run_batch, summary_table
+    from scenes.capture_run import SCENE_SUFFIXES, check_capture_options
+
+    check_capture_options(args)
+    scenes = tuple(args.scene or ["scene.usd"])
+    for s in scenes:
+        if Path(s).name != s or Path(s).suffix.lower() not in SCENE_SUFFIXES:
+            raise InputError(f"--scene {s!r}: give a file name (no folder) ending in {', '.join(SCENE_SUFFIXES)}")
+    if len(set(scenes)) < len(scenes):
+        raise InputError("the same --scene is given twice")
+    if args.address not in ("local", "auto") and not (args.address.startswith("ray://") or ":" in args.address):
+        raise InputError(f"--address must be local, auto, ray://HOST:PORT or HOST:PORT, got {args.address!r}")
+    job = BatchJob(out_dir=Path(args.out_dir).absolute(), scenes=scenes, options=capture_options(args),
+                   defaults=capture_defaults(), verbose=args.verbose)
+    videos = collect_videos(args.inputs)
+    report = run_batch(videos, job, workers=args.workers, address=args.address, retries=args.retries,
+                       cpus_per_task=args.cpus_per_task, gpus_per_task=args.gpus_per_task, overwrite=args.overwrite)
+    print(summary_table(report))
+    return 1 if report["counts"]["failed"] else 0

@@ -1,0 +1,15 @@
+"""``permo eval ego``: the parser; the evaluation is :mod:`benchmarks.tracking.eval_ego`."""
+
+from __future__ import annotations
+
+import argparse
+
+from benchmarks.tracking import eval_ego
+
+
+def add_parser(evsub: argparse._SubParsersAction) -> None:
+    p = evsub.add_parser("ego", help="visual odometry drift on a synthetic clip with known camera poses",
+                         description=eval_ego.__doc__)
+    p.add_argument("--clip", required=True, metavar="DIR", help="a `permo synth video --ego-motion` folder")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=eval_ego.run)

@@ -1,0 +1,57 @@
+"""``permo eval texture``: texture quality (PSNR/SSIM per completion stage, novel-view re-renders)
+and speed on synthetic data with known textures; single frame vs multi-frame on a clip."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+from perceive.errors import InputError
+from permo_cli.common import add_verbosity_args
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("texture", help="texture PSNR/SSIM per completion stage, novel views, speed (synthetic)",
+                       description="Reconstruct textures with the ground-truth poses and shapes of a `permo synth "
+                                   "images` folder and score them against the true atlases: PSNR and SSIM on the "
+                                   "visible, part-, symmetric- and prior-completed texels, unlit re-renders from "
+                                   "novel views, time per vehicle. With --video, also per track: best single frame "
+                                   "against fusing up to --frames frames.")
+    p.add_argument("--data", metavar="DIR", help="`permo synth images` output")
+    p.add_argument("--video", metavar="DIR", help="`permo synth video` output (multi-frame fusion)")
+    p.add_argument("--frames", type=int, default=8, metavar="K", help="frames fused per track (default 8)")
+    p.add_argument("--limit", type=int, metavar="N", help="use the first N images only")
+    p.add_argument("--min-visible-px", type=int, default=500, metavar="P",
+                   help="score vehicles with at least P visible pixels (default 500); all are timed")
+    p.add_argument("--no-views", action="store_true", help="skip the novel-view re-renders")
+    p.add_argument("--json", action="store_true", help="print JSON on stdout")
+    add_verbosity_args(p)
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from benchmarks.texture.evaluate import evaluate_images, evaluate_video, format_table
+    from perceive.vehicle_model import load_default_model
+
+    if not args.data and not args.video:
+        raise InputError("give --data DIR (synthetic images) and/or --video DIR (synthetic clip)")
+    if args.frames < 1:
+        raise InputError("--frames must be at least 1")
+    model = load_default_model()
+    out = {}
+    if args.data:
+        out["images"] = evaluate_images(args.data, model, args.limit, args.min_visible_px, views=not args.no_views)
+    if args.video:
+        out["video"] = evaluate_video(args.video, model, args.frames, args.min_visible_px)
+    if args.json:
+        print(json.dumps(out, indent=2))
+    else:
+        for k, r in out.items():
+            print(f"## {k}: {r['data']}")
+            print(format_table(r))
+            if k == "images":
+                t = r["time_per_vehicle_s_all"]
+                print(f"time per vehicle: median {t['median']:.3f} s wall, {t['cpu_median']:.3f} s CPU "
+                      f"over {t['vehicles']} vehicles "
+                      f"(one-off template setup {r['setup_s']:.2f} s)")
+    return 0

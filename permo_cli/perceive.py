@@ -1,0 +1,49 @@
+"""``permo perceive IMAGE... | DIR``: the parser; the job is :mod:`perceive.folder`."""
+
+from __future__ import annotations
+
+import argparse
+
+from perceive import folder
+from perceive.detect import DETECTOR_NAMES
+from perceive.fitting.config import PRESETS as FIT_PRESETS
+from permo_cli.common import add_camera_args, add_verbosity_args
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("perceive", help="reconstruct the vehicles of images (boxes, masks, parts, pose, shape)",
+                       description="Detect vehicles, predict dense part/UV correspondences, fit 6-DoF pose and "
+                                   "shape, and write the result as JSON (and KITTI lines, an overlay, textures). "
+                                   "Several images or folders are done in one process (models loaded once) "
+                                   "with --out-dir.")
+    p.add_argument("inputs", nargs="+", metavar="IMAGE",
+                   help="image files (png, jpg, ...) or folders of images")
+    add_camera_args(p, intrinsics_help="KITTI calib (P2) or JSON/YAML with K (or fx, fy, cx, cy) for every "
+                                       "image, or a folder with one such file per image stem "
+                                       "(calib/000008.txt for image_2/000008.png)")
+    o = p.add_mutually_exclusive_group(required=True)
+    o.add_argument("--out", metavar="JSON", help="result file (one image)")
+    o.add_argument("--out-dir", metavar="DIR", help="one STEM.json per image (any number of images)")
+    p.add_argument("--kitti", metavar="PATH", help="also write KITTI label lines (3D box, ry, alpha, score); "
+                                                   "with --out-dir a folder of STEM.txt")
+    p.add_argument("--viz", metavar="PATH", help="overlay with boxes, masks, part colours and a legend; "
+                                                 "with --out-dir a folder of STEM.png")
+    p.add_argument("--assets-dir", metavar="DIR", help="write per-vehicle texture atlas and confidence PNGs "
+                                                      "(with --out-dir: in DIR/STEM/)")
+    p.add_argument("--debug-texture", action="store_true", help="with --assets-dir: the four-stage texture figure")
+    p.add_argument("--detector", default="ssd-mobilenet", choices=DETECTOR_NAMES,
+                   help="2D detector: ssd-mobilenet (COCO, default) or gt (boxes from the KITTI label_2 "
+                        "files of --labels, for evaluation)")
+    p.add_argument("--labels", metavar="DIR", help="label_2 folder or file for --detector gt")
+    p.add_argument("--weights", metavar="PT", help="dense-network weights (default: shipped)")
+    p.add_argument("--fit", default="lm", choices=tuple(FIT_PRESETS),
+                   help="fitting preset (default lm)")
+    p.add_argument("--camera-height", type=float, default=None, metavar="M",
+                   help="camera height over the ground for the ground prior; 0 = no ground prior. Default: "
+                        f"{folder.KITTI_CAMERA_HEIGHT_M} m with a KITTI calib (.txt), otherwise estimated from the "
+                        f"image's vehicles ({folder.KITTI_CAMERA_HEIGHT_M} m, with a warning, when that fails)")
+    p.add_argument("--initial-position", default="learned", choices=("learned", "geometric"),
+                   help="initial 3D position for the fit: the learned regressor (default) or the mask-based estimate")
+    p.add_argument("--overwrite", action="store_true", help="replace existing output files")
+    add_verbosity_args(p)
+    p.set_defaults(func=folder.run)

@@ -1,0 +1,236 @@
+"""``permo scene validate FILE...`` (check written scenes and assets), ``permo scene convert``
+(write other scene formats from a capture file or a USD scene, without perception) and
+``permo scene edit`` (apply an edit file to a capture, then write scene formats), ``permo scene
+render-over`` (the edited scene drawn over the original video) and ``permo scene fill-psnr``."""
+
+from __future__ import annotations
+
+import argparse
+
+from permo_cli.common import add_verbosity_args
+
+CAPTURE_HELP = ".permo.json capture file or .usd/.usda/.usdc scene"
+
+
+def _add_scene_outputs(p: argparse.ArgumentParser) -> None:
+    """The scene-writing options that `scene convert` and `scene edit` share, and verbosity."""
+    p.add_argument("--out", action="append", required=True, metavar="SCENE",
+                   help="output scene (.usd/.usda/.usdc, .glb, .xosc, .txt, or .permo.json); may be given several times")
+    p.add_argument("--assets-dir", metavar="DIR", help="where per-vehicle assets go (default: SCENE_assets/)")
+    p.add_argument("--flatten", action="store_true", help="USD: write one flattened layer")
+    p.add_argument("--overwrite", action="store_true", help="replace existing outputs")
+    add_verbosity_args(p)
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("scene", help="check exported scenes and assets",
+                       description="Tools for exported traffic scenes.")
+    ssub = p.add_subparsers(dest="scene_command", metavar="ACTION")
+    ssub.required = True
+    v = ssub.add_parser("validate", help="print validation errors of .usd/.usda/.usdc/.glb/.xosc/.txt files",
+                        description="USD: usd-core's UsdValidation with every validator; .glb: structure; "
+                                    ".xosc: the ASAM OpenSCENARIO 1.0 schema; .txt: KITTI tracking lines. "
+                                    "Exit status 1 if any file has errors.")
+    v.add_argument("files", nargs="+", metavar="FILE")
+    add_verbosity_args(v)
+    v.set_defaults(func=run_validate)
+    c = ssub.add_parser("convert", help="write scene formats from a .permo.json capture file (or a permo USD scene)",
+                        description="Read a capture (SCENE.permo.json, written by permo-capture beside its first "
+                                    "--out, or a USD scene it wrote) and write it again as any scene format, "
+                                    "without running perception.")
+    c.add_argument("input", metavar="CAPTURE", help=CAPTURE_HELP)
+    _add_scene_outputs(c)
+    c.set_defaults(func=run_convert)
+    pv = ssub.add_parser("preview", help="H.264 video of a capture against its source video",
+                         description="Render a capture (SCENE.permo.json or a permo USD scene) from its captured "
+                                     "camera beside each source frame, as permo-capture --preview does, without "
+                                     "running perception.")
+    pv.add_argument("input", metavar="CAPTURE", help=CAPTURE_HELP)
+    pv.add_argument("--video", metavar="VIDEO", help="the source video or folder (default: the one the capture names)")
+    pv.add_argument("--out", required=True, metavar="MP4", help="output video (.mp4)")
+    pv.add_argument("--overwrite", action="store_true", help="replace an existing output")
+    add_verbosity_args(pv)
+    pv.set_defaults(func=run_preview)
+    e = ssub.add_parser("edit", help="remove, move, retime, swap, insert or mirror vehicles of a capture",
+                        description="Apply an edit file (YAML or JSON list of {op: ..., fields}; see "
+                                    "scenes/edit_file.py) to a capture in order, then write the edited scene. "
+                                    "An edit that makes vehicles' 3D boxes intersect is refused (exit 2) "
+                                    "unless --allow-overlap.")
+    e.add_argument("input", metavar="CAPTURE", help=CAPTURE_HELP)
+    e.add_argument("--edits", required=True, metavar="EDITS", help="edit file (.yaml/.yml or .json)")
+    e.add_argument("--allow-overlap", action="store_true", help="keep edits whose vehicles overlap (warned)")
+    e.add_argument("--rerun", metavar="save:PATH", help="also write a rerun recording of the edited scene")
+    _add_scene_outputs(e)
+    e.set_defaults(func=run_edit)
+    r = ssub.add_parser("render-over", help="draw an edited capture over its video (removed vehicles filled in)",
+                        description="Removed and changed vehicles are filled from the background of neighbouring "
+                                    "frames (through the camera motion), then OpenCV inpainting; edited and inserted "
+                                    "vehicles are rendered over the frames with a contact shadow.")
+    r.add_argument("video", metavar="VIDEO", help="the video (or image folder) the capture was made from")
+    r.add_argument("input", metavar="CAPTURE", help=CAPTURE_HELP)
+    r.add_argument("--edits", required=True, metavar="EDITS", help="edit file (.yaml/.yml or .json)")
+    r.add_argument("--out", required=True, metavar="MP4", help="edited video (.mp4, H.264)")
+    r.add_argument("--frames-dir", metavar="DIR", help="also write each edited frame as PNG")
+    r.add_argument("--window", type=int, default=30, metavar="N", help="frames searched each side for background (default 30)")
+    r.add_argument("--allow-overlap", action="store_true", help="keep edits whose vehicles overlap (warned)")
+    r.add_argument("--overwrite", action="store_true", help="replace an existing --out")
+    add_verbosity_args(r)
+    r.set_defaults(func=run_render_over)
+    m = ssub.add_parser("fill-psnr", help="measure render-over's background fill on a synthetic clip",
+                        description="Render the synthetic clip (permo synth video) with and without one vehicle, "
+                                    "remove it from the ground-truth scene with render-over's fill, and print the "
+                                    "PSNR of the filled region against the true background.")
+    m.add_argument("--seed", type=int, default=0, help="clip seed (default 0, the README's demo clip)")
+    m.add_argument("--frames", type=int, default=40, help="clip length (default 40, the demo clip's)")
+    m.add_argument("--fps", type=float, default=10.0)
+    m.add_argument("--ego-motion", action="store_true", help="the camera drives along its lane")
+    m.add_argument("--vehicle", type=int, metavar="ID", help="agent index + 1 to remove (default: the moving one "
+                                                             "covering most pixels)")
+    m.add_argument("--window", type=int, default=30, metavar="N", help="frames searched each side (default 30)")
+    m.add_argument("--json", action="store_true")
+    add_verbosity_args(m)
+    m.set_defaults(func=run_fill_psnr)
+
+
+def run_validate(args: argparse.Namespace) -> int:
+    from scenes.validate import validate_file
+
+    bad = 0
+    for f in args.files:
+        errors = validate_file(f)
+        print(f"{f}: {len(errors)} error(s)")
+        for e in errors:
+            print(f"  {e}")
+        bad += bool(errors)
+    return 1 if bad else 0
+
+
+def run_convert(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from perceive.errors import InputError
+    from perceive.fsio import check_output_file
+    from scenes.capture_file import read_scene_file
+    from scenes.export import assets_dirs, export_asset_paths, export_scenes
+
+    src = Path(args.input).resolve()
+    for o in args.out:
+        if Path(o).resolve() == src:
+            raise InputError(f"--out {o} is the input; choose another path")
+    from scenes.capture_file import capture_assets_dir, is_capture_file, source_assets_dir, write_capture_file
+
+    captures = [o for o in args.out if is_capture_file(o)]
+    scenes_out = [o for o in args.out if not is_capture_file(o)]
+    for o in captures:  # checked before the scene is read or anything is written
+        check_output_file(o, overwrite=args.overwrite)
+    scene = read_scene_file(args.input)
+    src_assets = source_assets_dir(args.input)
+    written = (export_scenes(scene, scenes_out, args.assets_dir, overwrite=args.overwrite, flatten=args.flatten,
+                             existing_assets=src_assets) if scenes_out else [])
+    shared = assets_dirs(scenes_out, args.assets_dir)
+    for o in captures:
+        adir = Path(args.assets_dir) if args.assets_dir else capture_assets_dir(o)
+        there = adir in shared or (src_assets is not None and adir.resolve() == src_assets.resolve()
+                                   and all(p.is_file() for p in export_asset_paths(scene, adir)))
+        written += write_capture_file(o, scene, adir, overwrite=args.overwrite, write_assets=not there)
+    print(f"{args.input}: {len(scene.tracks)} tracks, {len(scene.frame_indices)} frames -> "
+          f"{', '.join(args.out)} ({len(written)} files)")
+    return 0
+
+
+def run_edit(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from perceive.errors import InputError
+    from perceive.fsio import check_output_file
+    from scenes.capture_file import capture_assets_dir, is_capture_file, read_scene_file, write_capture_file
+    from scenes.edit import apply_edits, track_ids
+    from scenes.edit_file import load_edits
+    from scenes.export import assets_dirs, export_scenes
+
+    edits = load_edits(args.edits)  # the edit file and every output are checked before the scene is read
+    src = Path(args.input).resolve()
+    for o in args.out:
+        if Path(o).resolve() == src:
+            raise InputError(f"--out {o} is the input; choose another path")
+        check_output_file(o, overwrite=args.overwrite)
+    if args.rerun is not None and not args.rerun.startswith("save:"):
+        raise InputError(f"--rerun {args.rerun}: use save:PATH")
+    scene = read_scene_file(args.input)
+    ed = apply_edits(scene, edits, allow_overlap=args.allow_overlap)
+    captures = [o for o in args.out if is_capture_file(o)]
+    scenes_out = [o for o in args.out if not is_capture_file(o)]
+    # Fresh assets always: a swapped or inserted vehicle reuses a track_N file name with other content.
+    written = (export_scenes(ed.scene, scenes_out, args.assets_dir, overwrite=args.overwrite, flatten=args.flatten)
+               if scenes_out else [])
+    shared = assets_dirs(scenes_out, args.assets_dir)
+    for o in captures:
+        adir = Path(args.assets_dir) if args.assets_dir else capture_assets_dir(o)
+        written += write_capture_file(o, ed.scene, adir, overwrite=args.overwrite, write_assets=adir not in shared)
+    if args.rerun is not None:
+        from scenes.viz_rerun import RerunLogger
+
+        rec = RerunLogger(args.rerun, app_id="permo-scene-edit")
+        rec.log_scene(ed.scene)
+        rec.close()
+    print(f"{args.input}: {len(edits)} edit(s), tracks {track_ids(scene)} -> {track_ids(ed.scene)}"
+          + (f", {len(ed.overlaps)} overlap(s) allowed" if ed.overlaps else "")
+          + f" -> {', '.join(args.out)} ({len(written)} files)")
+    return 0
+
+
+def run_render_over(args: argparse.Namespace) -> int:
+    from perceive.errors import InputError
+    from scenes.render_over import FillConfig, render_over_video
+
+    if args.window < 0:
+        raise InputError(f"--window must be >= 0, got {args.window}")
+    res = render_over_video(args.video, args.input, args.edits, args.out, allow_overlap=args.allow_overlap,
+                            overwrite=args.overwrite, cfg=FillConfig(window=args.window), frames_dir=args.frames_dir)
+    share = 1 - res["inpainted_px"] / max(res["filled_px"], 1)
+    print(f"{args.out}: {res['frames']} frames, tracks {res['tracks_before']} -> {res['tracks_after']}; "
+          f"{res['filled_px']} px filled ({100 * share:.1f}% from neighbouring frames)")
+    return 0
+
+
+def run_fill_psnr(args: argparse.Namespace) -> int:
+    import json
+
+    from perceive.errors import InputError
+    from scenes.render_over import FillConfig, measure_fill
+
+    if args.frames < 2 or args.window < 0:
+        raise InputError("--frames must be at least 2 and --window at least 0")
+    m = measure_fill(seed=args.seed, frames=args.frames, fps=args.fps, ego_motion=args.ego_motion,
+                     vehicle=args.vehicle, cfg=FillConfig(window=args.window))
+    if args.json:
+        print(json.dumps(m.to_json()))
+    else:
+        print(f"clip seed {args.seed}, {args.frames} frames{' (ego-motion)' if args.ego_motion else ''}: vehicle "
+              f"{m.vehicle} removed in {m.frames} frames, {m.region_px} px filled "
+              f"({100 * m.from_neighbours:.1f}% from neighbouring frames)")
+        print(f"PSNR of the filled region: {m.psnr_db:.2f} dB (inpainting only {m.psnr_inpaint_only_db:.2f} dB, "
+              f"unedited {m.psnr_unedited_db:.2f} dB); over the vehicle's own pixels {m.psnr_vehicle_px_db:.2f} dB")
+    return 0
+
+
+def run_preview(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from perceive.errors import InputError
+    from perceive.frames import FrameReader, iter_frames
+    from scenes.capture_file import read_scene_file
+    from scenes.preview import check_preview_path, write_preview
+
+    check_preview_path(args.out, overwrite=args.overwrite)
+    scene = read_scene_file(args.input)
+    video = args.video or scene.source
+    if not video or not Path(video).exists():
+        raise InputError(f"{args.input}: its source video {video!r} is not there; pass --video")
+    reader = FrameReader(video, 0, 1, int(scene.frame_indices[-1]) + 1)
+    if (reader.info.width, reader.info.height) != scene.camera.size:
+        raise InputError(f"{video} is {reader.info.width}x{reader.info.height}, the capture's camera "
+                         f"{scene.camera.width}x{scene.camera.height}: not its source video")
+    write_preview(args.out, scene, iter_frames(reader, scene.camera), overwrite=args.overwrite)
+    print(f"{args.input}: {len(scene.frame_indices)} frames -> {args.out}")
+    return 0

@@ -1,0 +1,106 @@
+"""``permo synth images`` and ``permo synth video``: labelled synthetic street data (layout:
+:mod:`perceive.synth`)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from perceive.errors import InputError
+from perceive.log import get_logger
+from permo_cli.common import add_verbosity_args
+
+log = get_logger(__name__)
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("synth", help="generate labelled synthetic street images or traffic clips",
+                       description="Synthetic 2D/3D dense-mapping data (paper §5): RGB, instance/part/UV/depth "
+                                   "maps, per-vehicle poses, shapes, boxes, keypoints; KITTI and ApolloCar3D exports.")
+    s = p.add_subparsers(dest="synth_command", metavar="WHAT")
+    s.required = True
+    a = s.add_parser("images", help="labelled street images", description="Labelled street images, 1-25 vehicles "
+                     "each; resumes in an existing --out made with the same options.")
+    a.add_argument("--out", required=True, metavar="DIR")
+    a.add_argument("--count", type=int, required=True, metavar="N")
+    a.add_argument("--seed", type=int, default=0, metavar="S")
+    a.add_argument("--camera", default="kitti", metavar="kitti|apollo|apollo-full|FILE",
+                   help="camera preset or intrinsics file (JSON/YAML with size; default kitti 1242x375)")
+    a.add_argument("--cad", metavar="DIR", help="also use CAD meshes from DIR, aligned to the template")
+    a.add_argument("--min-vehicles", type=int, default=1)
+    a.add_argument("--max-vehicles", type=int, default=25)
+    a.add_argument("--workers", type=int, default=2, help="parallel processes (default 2)")
+    a.add_argument("--preview", action="store_true", help="write preview/contact_sheet.png (RGB, parts, UV, depth)")
+    a.add_argument("--json", action="store_true", help="print run statistics as JSON")
+    add_verbosity_args(a)
+    a.set_defaults(func=run_images)
+    v = s.add_parser("video", help="a labelled traffic clip (mp4 + per-frame labels + KITTI tracking GT)")
+    v.add_argument("--out", required=True, metavar="DIR")
+    v.add_argument("--frames", type=int, required=True, metavar="N")
+    v.add_argument("--fps", type=float, default=10.0, metavar="F")
+    v.add_argument("--seed", type=int, default=0, metavar="S")
+    v.add_argument("--camera", default="kitti", metavar="kitti|apollo|apollo-full|FILE")
+    v.add_argument("--ego-motion", action="store_true", help="the camera drives along its lane")
+    v.add_argument("--workers", type=int, default=2, help="parallel processes (default 2)")
+    v.add_argument("--preview", action="store_true", help="write preview/contact_sheet.png of a few frames")
+    v.add_argument("--json", action="store_true")
+    add_verbosity_args(v)
+    v.set_defaults(func=run_video)
+
+
+def load_cad_shapes(folder: str, model) -> list[tuple[str, str, object]]:
+    """[(name, vehicle type, template-topology vertices)] for every CAD mesh in ``folder``."""
+    try:
+        from perceive.vehicle_model.cad_io import DEFAULT_FORWARD, DEFAULT_UP
+        from permo_cli.basis import align_folder
+    except ImportError as e:
+        raise InputError(f"--cad needs perceive.vehicle_model.cad_align, which is not available: {e}") from None
+    if not Path(folder).is_dir():
+        raise InputError(f"--cad {folder} is not a folder")
+    aligned = align_folder(folder, model.template, DEFAULT_UP, DEFAULT_FORWARD, "notchback")
+    if not aligned.names:
+        raise InputError(f"--cad {folder} holds no CAD meshes")
+    return [(n, t, v.astype("float32")) for n, t, v in zip(aligned.names, aligned.types, aligned.vertices)]
+
+
+def run_images(args: argparse.Namespace) -> int:
+    from perceive.synth.dataset import GenConfig, camera_rig, default_model_factory, generate_dataset
+    from perceive.synth.preview import contact_sheet
+
+    if not 1 <= args.min_vehicles <= args.max_vehicles:
+        raise InputError("need 1 <= --min-vehicles <= --max-vehicles")
+    rig = camera_rig(args.camera)
+    cad = None
+    info = {"name": "perceive.vehicle_model default"}
+    if args.cad:
+        cad = load_cad_shapes(args.cad, default_model_factory())
+    cfg = GenConfig(rig=rig, seed=args.seed, min_vehicles=args.min_vehicles, max_vehicles=args.max_vehicles)
+    st = generate_dataset(args.out, args.count, cfg, workers=args.workers, cad=cad, model_info=info)
+    if args.preview:
+        st["preview"] = str(contact_sheet(args.out, list(range(min(args.count, 4)))))
+    rate = st["made"] / st["wall_s"] if st["made"] and st["wall_s"] > 0 else None
+    st["images_per_s"] = rate
+    if args.json:
+        print(json.dumps({k: v for k, v in st.items() if k != "sample_s"}, indent=2))
+    else:
+        print(f"{args.out}: {st['made']} made, {st['skipped']} already complete"
+              + (f", {rate:.2f} images/s" if rate else ""))
+    return 0
+
+
+def run_video(args: argparse.Namespace) -> int:
+    from perceive.synth.dataset import camera_rig
+    from perceive.synth.preview import contact_sheet
+    from perceive.synth.video import VideoConfig, make_clip
+
+    st = make_clip(args.out, VideoConfig(camera_rig(args.camera), args.seed, args.frames, args.fps, args.ego_motion),
+                   workers=args.workers)
+    if args.preview:
+        n = args.frames
+        st["preview"] = str(contact_sheet(args.out, sorted({0, n // 3, (2 * n) // 3, n - 1})))
+    if args.json:
+        print(json.dumps(st, indent=2))
+    else:
+        print(f"{st['mp4']}: {st['frames']} frames, {st['tracks']} tracks")
+    return 0

@@ -1,0 +1,106 @@
+"""The import direction of the tree (docs/design.md, Layout), checked on the source with ``ast``.
+
+Product (perceive -> tracking -> assets_out -> scenes, data flowing that way) never imports measurement
+(``benchmarks``) or the CLI layer (``permo_cli``); measurement never imports the CLI layer; only the CLI
+layer imports its helpers. Every import counts, also those inside functions and under TYPE_CHECKING.
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+PRODUCT = ("perceive", "tracking", "assets_out", "scenes")
+MEASUREMENT = ("benchmarks",)
+CLI = ("permo_cli",)
+TOPS = PRODUCT + MEASUREMENT + CLI
+
+FORBIDDEN: dict[str, tuple[str, ...]] = {
+    "perceive": ("tracking", "assets_out", "scenes", *MEASUREMENT, *CLI),
+    "tracking": ("assets_out", "scenes", *MEASUREMENT, *CLI),
+    "assets_out": ("tracking", "scenes", *MEASUREMENT, *CLI),
+    "scenes": (*MEASUREMENT, *CLI),
+    "benchmarks": CLI,
+    "permo_cli": (),
+}
+"""Top-level package -> the top-level packages it must not import."""
+
+CLI_HELPERS = ("permo_cli.common", "permo_cli.report")
+"""Modules of the CLI layer that only the CLI layer may import."""
+
+
+def module_name(path: Path) -> str:
+    parts = path.relative_to(REPO).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def imported_modules(source: str, module: str, is_package: bool = False) -> set[str]:
+    """Absolute names of every project module that ``source`` imports (relative imports resolved)."""
+    out: set[str] = set()
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, ast.Import):
+            out.update(a.name for a in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = module.split(".")
+                base = base[: len(base) - node.level + (1 if is_package else 0)]
+                name = ".".join(base + ([node.module] if node.module else []))
+            else:
+                name = node.module or ""
+            out.add(name)
+            # ``from pkg import mod``: the submodule is imported too
+            out.update(f"{name}.{a.name}" for a in node.names if a.name != "*")
+    return {n for n in out if n.split(".")[0] in TOPS}
+
+
+def violations(module: str, imports: set[str]) -> list[str]:
+    top = module.split(".")[0]
+    bad = [f"{module} imports {n}" for n in sorted(imports) if n.split(".")[0] in FORBIDDEN[top]]
+    if top not in CLI:
+        bad += [f"{module} imports the CLI helper {n}" for n in sorted(imports)
+                if any(n == h or n.startswith(h + ".") for h in CLI_HELPERS)]
+    return bad
+
+
+def project_modules() -> dict[str, tuple[str, bool]]:
+    mods = {}
+    for top in TOPS:
+        for path in sorted((REPO / top).rglob("*.py")):
+            mods[module_name(path)] = (path.read_text(encoding="utf-8"), path.name == "__init__.py")
+    return mods
+
+
+def test_every_package_keeps_the_import_direction():
+    mods = project_modules()
+    assert {m.split(".")[0] for m in mods} == set(TOPS)
+    assert len(mods) > 100  # the whole tree was read, not an empty glob
+    bad = [v for m, (src, pkg) in mods.items() for v in violations(m, imported_modules(src, m, pkg))]
+    assert not bad, "\n".join(bad)
+
+
+@pytest.mark.parametrize("module, source, expected", [
+    ("perceive.pipeline", "def f():\n    from benchmarks.metrics import a3dp\n", "benchmarks.metrics"),
+    ("perceive.texture.api", "import tracking.tracker\n", "tracking.tracker"),
+    ("scenes.batch", "from permo_cli.common import run_command\n", "permo_cli.common"),
+    ("tracking.tracker", "from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    from scenes import capture\n",
+     "scenes"),
+    ("benchmarks.capture.eval_capture", "from permo_cli import report\n", "permo_cli"),
+    ("assets_out.usd_asset", "from ..scenes import usd_scene\n", "scenes"),
+])
+def test_the_check_catches_a_wrong_import(module, source, expected):
+    bad = violations(module, imported_modules(source, module))
+    assert bad and all(expected in b for b in bad)
+
+
+def test_allowed_imports_pass():
+    assert not violations("scenes.capture", imported_modules("from perceive.fitting import fit\n", "scenes.capture"))
+    assert not violations("benchmarks.tracking.metrics",
+                          imported_modules("import tracking.tracker\nimport perceive.types\n", "benchmarks.tracking.metrics"))
+    assert not violations("permo_cli.eval", imported_modules("from permo_cli.common import run_command\n"
+                                                             "from benchmarks.metrics import a3dp\n", "permo_cli.eval"))
+    # relative imports resolve inside the package
+    assert imported_modules("from .fit import Fitter\n", "perceive.fitting.bench") == {"perceive.fitting.fit",
+                                                                                       "perceive.fitting.fit.Fitter"}
