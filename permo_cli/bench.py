@@ -13,6 +13,7 @@ from benchmarks.synth import bench as synth_bench
 from perceive.detect import DETECTOR_NAMES
 from perceive.fitting.config import PRESETS as FIT_PRESETS
 from permo_cli.common import add_verbosity_args
+from permo_cli.report import report_command
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -36,7 +37,7 @@ def _synth(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", action="store_true")
     add_verbosity_args(p)
-    p.set_defaults(func=synth_bench.run)
+    p.set_defaults(func=report_command(synth_bench.run, synth_bench.format_text))
 
 def _fit(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("fit", help="pose+shape fitting time per frame with N vehicles",
@@ -49,7 +50,7 @@ def _fit(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--size-prior", default="model", choices=("model", "kitti", "none"),
                    help="metric size prior of the fit (default model: the synthetic frame's own library)")
     p.add_argument("--json", action="store_true")
-    p.set_defaults(func=fit_bench.run)
+    p.set_defaults(func=report_command(fit_bench.run))
 
 def _network(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("perceive", help="detection + dense head time per 1242x375 frame with N vehicles",
@@ -61,7 +62,7 @@ def _network(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--threads", type=int, default=1, help="torch threads of the dense head (default 1, as permo-capture uses)")
     p.add_argument("--seed", type=int, default=3)
     p.add_argument("--json", action="store_true")
-    p.set_defaults(func=network_bench.run)
+    p.set_defaults(func=report_command(network_bench.run))
 
 def _perceive_folder(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("perceive-folder", help="start-up and per-frame CPU of `permo perceive DIR --out-dir OUT`",
@@ -73,7 +74,7 @@ def _perceive_folder(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--frames", type=int, default=None, metavar="N", help="use the first N images (default all)")
     p.add_argument("--repeats", type=int, default=3, metavar="R", help="pairs of runs (default 3)")
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")
-    p.set_defaults(func=perceive_bench.run)
+    p.set_defaults(func=report_command(perceive_bench.run, perceive_bench.format_text))
 
 def _capture(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
@@ -100,4 +101,4 @@ def _capture(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--json", action="store_true", help="print JSON on stdout")
     p.add_argument("--out", metavar="FILE", help="also write the JSON report to FILE")
     add_verbosity_args(p)
-    p.set_defaults(func=bench_capture.run)
+    p.set_defaults(func=report_command(bench_capture.run, bench_capture.format_table))

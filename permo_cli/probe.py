@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import argparse
-import json
 
 from perceive.frames import FrameReader, resolve_intrinsics
 from perceive.log import get_logger, progress
 from permo_cli.common import add_camera_args, add_selection_args, add_verbosity_args
+from permo_cli.report import emit
 
 log = get_logger(__name__)
 
@@ -38,11 +38,11 @@ def run(args: argparse.Namespace) -> int:
         "intrinsics": {"fx": cam.fx, "fy": cam.fy, "cx": cam.cx, "cy": cam.cy, "dist": cam.dist,
                        "hfov_deg": cam.hfov_deg, "assumed": assumed},
     }
-    if args.json:
-        print(json.dumps(out, indent=2))
-    else:
+    def text(_report, _args) -> None:
         for k, v in out.items():
             print(f"{k}: {v}")
+
+    emit(out, args, text)
     if assumed:
         log.warning("no --intrinsics or --fov given: assumed a %.0f degree horizontal field of view", cam.hfov_deg)
     return 0

@@ -287,11 +287,7 @@ def _load() -> str:
         return "n/a"
 
 
-def run(args: argparse.Namespace) -> int:
-    from perceive.fsio import check_output_file, write_text_atomic
-
-    if args.out:
-        check_output_file(args.out)
+def run(args: argparse.Namespace) -> dict:
     counts = _ints(args.vehicles, "--vehicles")
     mem_frames = _ints(args.memory_frames, "--memory-frames") if args.memory_frames.strip() else []
     if args.frames < 2 or args.repeat < 1 or args.threads < 1:
@@ -321,11 +317,7 @@ def run(args: argparse.Namespace) -> int:
         mem.append(r)
     rep = {"config": base, "frames_per_run": args.frames, "repeat": args.repeat, "rows": rows, "memory": mem,
            "load_after": _load(), "cpus": os.cpu_count()}
-    text = json.dumps(rep, indent=2)
-    if args.out:
-        write_text_atomic(args.out, text + "\n")
-    print(text if args.json else format_table(rep))
-    return 0
+    return rep
 
 
 def _summary(n: int, runs: list[dict]) -> dict:
@@ -336,7 +328,7 @@ def _summary(n: int, runs: list[dict]) -> dict:
             "runs_frame_ms": [r["timings_ms"]["frame"] for r in runs], "load": [r["load_before"] for r in runs]}
 
 
-def format_table(rep: dict) -> str:
+def format_table(rep: dict, args: argparse.Namespace | None = None) -> str:
     c = rep["config"]
     lines = [(f"permo bench capture: detector {c['detector']}, fit {c['fit']}, texture {'on' if c['texture'] else 'off'}, "
              f"camera motion {c['camera_motion']}, {rep['frames_per_run']} frames x {rep['repeat']} runs, "

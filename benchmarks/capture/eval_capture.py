@@ -363,12 +363,9 @@ def cached_synthetic_clip(frames: int, seed: int, ego_motion: bool, workers: int
 # --------------------------------------------------------------------------------------------
 
 
-def run(args: argparse.Namespace) -> int:
-    from perceive.fsio import check_output_file, write_text_atomic
+def run(args: argparse.Namespace) -> dict:
     from tracking.config import PRESETS
 
-    if args.out:
-        check_output_file(args.out)
     if bool(args.clip) == bool(args.synthetic):
         raise InputError("give --clip DIR (a `permo synth video` folder) or --synthetic, not both" if args.clip
                          else "give --clip DIR (a `permo synth video` folder) or --synthetic")
@@ -403,21 +400,14 @@ def run(args: argparse.Namespace) -> int:
         d.mkdir(parents=True, exist_ok=True)
         write_kitti_tracking(d / "gt.txt", gt_rows)
         write_kitti_tracking(d / "pred.txt", kept)
-    text = json.dumps(rep, indent=2)
-    if args.out:
-        write_text_atomic(args.out, text + "\n")
-    if args.json:
-        print(text)
-    else:
-        print(format_report(rep))
-    return 0
+    return rep
 
 
 def _f(v, spec=".3f", unit="") -> str:
     return "n/a" if v is None or (isinstance(v, float) and not math.isfinite(v)) else f"{v:{spec}}{unit}"
 
 
-def format_report(rep: dict) -> str:
+def format_report(rep: dict, args: argparse.Namespace | None = None) -> str:
     return "\n".join([
         (f"{rep['clip']}: {rep['frames']} frames, {'moving' if rep['ego_motion'] else 'static'} camera, "
         f"detector {rep['detector']}, camera motion {rep['camera_motion']}"),

@@ -7,7 +7,6 @@ The frame is a rendered street scene with exact labels; the fitter gets ground-t
 from __future__ import annotations
 
 import argparse
-import json
 import time
 
 import numpy as np
@@ -48,7 +47,7 @@ def gt_dense(sample, min_visible_px: int = 100):
     return out
 
 
-def run(args: argparse.Namespace) -> int:
+def run(args: argparse.Namespace) -> dict:
     import torch
 
     from perceive.fitting.config import PRESETS
@@ -89,9 +88,4 @@ def run(args: argparse.Namespace) -> int:
            "median_cpu_s_per_frame": float(np.median(cpu)),
            "rotation_error_deg_median": float(np.median(rot)) if rot else None,
            "translation_error_rel_median": float(np.median(rel)) if rel else None}
-    if args.json:
-        print(json.dumps(out, indent=2))
-    else:
-        for k, v in out.items():
-            print(f"{k}: {v}")
-    return 0
+    return out

@@ -33,7 +33,7 @@ def pose6(T: np.ndarray) -> list[float]:
     return [*euler_apollo(T[:3, :3]), *(float(v) for v in T[:3, 3])]
 
 
-def run(args: argparse.Namespace) -> int:
+def run(args: argparse.Namespace) -> dict:
     import dataclasses
 
     from benchmarks.metrics.a3dp import CarInstance, ShapeConfig, a3dp_eval
@@ -46,10 +46,6 @@ def run(args: argparse.Namespace) -> int:
     from perceive.types import CameraIntrinsics, Detection
     from perceive.vehicle_model import load_default_model
 
-    if args.out:
-        from perceive.fsio import check_output_file
-
-        check_output_file(args.out)
     spec = args.presets or ("lm" if args.ablation else "A,A+B,A+B+C,lm,joint")
     preset_names = [p.strip() for p in spec.split(",") if p.strip()]
     unknown = [p for p in preset_names if p not in PRESETS]
@@ -173,25 +169,21 @@ def run(args: argparse.Namespace) -> int:
     if args.ablation:
         results["ablation"] = [{"step": p, "kind": kinds[p], **results["presets"][p]} for p in presets]
         results["ablation_preset"] = preset_names[0]
-    text = json.dumps(results, indent=2)
-    if args.out:
-        from perceive.fsio import write_text_atomic
+    return results
 
-        write_text_atomic(args.out, text + "\n")
-    if args.json:
-        print(text)
-    elif args.ablation:
+
+def format_text(results: dict, args: argparse.Namespace) -> str:
+    """The text form of :func:`run`'s report."""
+    if "ablation" in results:
         from benchmarks.fitting.ablation import SYNTH_COLUMNS, markdown_table
 
-        print(f"{results['images']} images, {results['vehicles']} vehicles, dense={args.dense}, preset "
-              f"{preset_names[0]}, ground-truth boxes")
-        print(markdown_table(results["ablation"], SYNTH_COLUMNS))
-    else:
-        print(f"{results['images']} images, {results['vehicles']} vehicles, dense={args.dense}")
-        for p, r in results["presets"].items():
-            print(f"{p:7s} A3DP-Abs {r['a3dp_abs']['mean']:.1f} (c-l {r['a3dp_abs']['c_l']:.1f}, c-s "
-                  f"{r['a3dp_abs']['c_s']:.1f})  A3DP-Rel {r['a3dp_rel']['mean']:.1f}  W/H/L % "
-                  f"{[round(v, 1) for v in r['whl_error_pct']]}  rot {r['rotation_error_deg_median']:.2f} deg  "
-                  f"t {r['translation_error_m_median']:.2f} m  heading right {r['heading_right_pct']:.1f}% "
-                  f"(flipped {r['heading_flipped_pct']:.1f}%)")
-    return 0
+        return (f"{results['images']} images, {results['vehicles']} vehicles, dense={args.dense}, preset "
+                f"{results['ablation_preset']}, ground-truth boxes\n" + markdown_table(results["ablation"], SYNTH_COLUMNS))
+    lines = [f"{results['images']} images, {results['vehicles']} vehicles, dense={args.dense}"]
+    for p, r in results["presets"].items():
+        lines.append(f"{p:7s} A3DP-Abs {r['a3dp_abs']['mean']:.1f} (c-l {r['a3dp_abs']['c_l']:.1f}, c-s "
+                     f"{r['a3dp_abs']['c_s']:.1f})  A3DP-Rel {r['a3dp_rel']['mean']:.1f}  W/H/L % "
+                     f"{[round(v, 1) for v in r['whl_error_pct']]}  rot {r['rotation_error_deg_median']:.2f} deg  "
+                     f"t {r['translation_error_m_median']:.2f} m  heading right {r['heading_right_pct']:.1f}% "
+                     f"(flipped {r['heading_flipped_pct']:.1f}%)")
+    return "\n".join(lines)

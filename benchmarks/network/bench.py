@@ -3,13 +3,12 @@
 from __future__ import annotations
 
 import argparse
-import json
 import time
 
 import numpy as np
 
 
-def run(args: argparse.Namespace) -> int:
+def run(args: argparse.Namespace) -> dict:
     import torch
 
     from benchmarks.fitting.bench import synthetic_frame
@@ -40,5 +39,4 @@ def run(args: argparse.Namespace) -> int:
     out = {"image": f"{img.shape[1]}x{img.shape[0]}", "vehicles": len(boxes), "detections": found,
            "repeats": args.repeats, "detect_s_median": float(np.median(t_det)),
            "dense_head_s_median": float(np.median(t_dense)), "total_s_median": float(np.median(total))}
-    print(json.dumps(out, indent=2) if args.json else "\n".join(f"{k}: {v}" for k, v in out.items()))
-    return 0
+    return out

@@ -25,7 +25,7 @@ from perceive.log import progress
 from perceive.types import NUM_PART_CLASSES, VEHICLE_TYPES
 
 
-def run(args: argparse.Namespace) -> int:
+def run(args: argparse.Namespace) -> dict:
 
     from benchmarks.metrics.masks import MaskInstance, mask_ap
     from perceive.network.infer import DenseHead
@@ -101,10 +101,4 @@ def run(args: argparse.Namespace) -> int:
            "position_error_m_median_geometric": float(np.median(pos_err)) if pos_err else float("nan"),
            "position_error_m_median_learned": float(np.median(learned_err)) if learned_err else float("nan"),
            "position_weights": str(learned.path)}
-    text = json.dumps(res, indent=2)
-    if args.out:
-        from perceive.fsio import write_text_atomic
-
-        write_text_atomic(args.out, text + "\n")
-    print(text if args.json else "\n".join(f"{k}: {v}" for k, v in res.items()))
-    return 0
+    return res

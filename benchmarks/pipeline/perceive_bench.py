@@ -13,7 +13,6 @@ processes as well, so it is printed beside the load average it was taken under.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import resource
 import shutil
@@ -134,7 +133,7 @@ def _perceive(folder: Path, intrinsics: str | None, out: Path, frames: int, warm
     return Run(frames=frames, cpu_s=cpu, wall_s=wall, load_before=load)
 
 
-def run(args: argparse.Namespace) -> int:
+def run(args: argparse.Namespace) -> dict:
     if args.repeats < 1:
         raise InputError(f"--repeats must be at least 1, got {args.repeats}")
     if args.intrinsics is not None and not Path(args.intrinsics).exists():
@@ -169,15 +168,16 @@ def run(args: argparse.Namespace) -> int:
            "load_average_1min": {"min": min(loads), "median": statistics.median(loads), "max": max(loads)},
            "cores": os.cpu_count(), "target_startup_s": TARGET_STARTUP_S,
            "runs": [[asdict(x), asdict(y)] for x, y in pairs]}
-    if args.json:
-        print(json.dumps(out, indent=2))
-        return 0
-    la = out["load_average_1min"]
-    print(f"permo perceive on {n} images and on {2 * n} (each twice), {args.repeats} pair(s) of fresh processes")
-    print(f"start-up: {out['startup_cpu_s_median']:.2f} CPU-s median "
-          f"(runs {', '.join(f'{s:.2f}' for s in startups)}; target at most {TARGET_STARTUP_S:.0f} s)")
-    print(f"per frame: {out['per_frame_cpu_s_median']:.2f} CPU-s median; the {n}-image folder "
-          f"{out['folder_cpu_s_median']:.2f} CPU-s")
-    print(f"wall: start-up {out['startup_wall_s_median']:.2f} s, {n}-image folder {out['folder_wall_s_median']:.2f} s "
-          f"at load average {la['min']:.1f}-{la['max']:.1f} (median {la['median']:.1f}) on {out['cores']} cores")
-    return 0
+    return out
+
+
+def format_text(out: dict, args: argparse.Namespace | None = None) -> str:
+    n, la, startups = out["frames"], out["load_average_1min"], out["startup_cpu_s_runs"]
+    return "\n".join([
+        f"permo perceive on {n} images and on {2 * n} (each twice), {out['repeats']} pair(s) of fresh processes",
+        (f"start-up: {out['startup_cpu_s_median']:.2f} CPU-s median "
+         f"(runs {', '.join(f'{s:.2f}' for s in startups)}; target at most {TARGET_STARTUP_S:.0f} s)"),
+        (f"per frame: {out['per_frame_cpu_s_median']:.2f} CPU-s median; the {n}-image folder "
+         f"{out['folder_cpu_s_median']:.2f} CPU-s"),
+        (f"wall: start-up {out['startup_wall_s_median']:.2f} s, {n}-image folder {out['folder_wall_s_median']:.2f} s "
+         f"at load average {la['min']:.1f}-{la['max']:.1f} (median {la['median']:.1f}) on {out['cores']} cores")])

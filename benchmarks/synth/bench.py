@@ -3,13 +3,12 @@
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import statistics
 import tempfile
 
 
-def run(args: argparse.Namespace) -> int:
+def run(args: argparse.Namespace) -> dict:
     from perceive.synth.dataset import GenConfig, camera_rig, generate_dataset
 
     rig = camera_rig(args.camera)
@@ -37,14 +36,14 @@ def run(args: argparse.Namespace) -> int:
                    "the with_startup one adds the parent's model loading before the workers fork and counts "
                    "each worker's first image in full (all CPU seconds of the run, none overlapped)",
            "load_average_1min": os.getloadavg()[0], "target_images_per_s": 5.0}
-    if args.json:
-        print(json.dumps(out, indent=2))
-    else:
-        ws = out["idle_projection_with_startup_images_per_s"]
-        start = "" if ws is None else f", {ws:.2f}/s with start-up"
-        print(f"synth {rig.intrinsics.width}x{rig.intrinsics.height}: {out['images_per_s_median']:.2f} labelled "
-              f"images/s wall clock, {out['steady_images_per_s']:.2f} steady state, "
-              f"{out['median_cpu_seconds_per_image']:.3f} CPU s/image -> {out['idle_projection_images_per_s']:.2f}/s "
-              f"on idle cores{start} (median of {args.repeats} x {args.count}, {args.workers} workers, load average "
-              f"{out['load_average_1min']:.1f}; target 5)")
-    return 0
+    return out
+
+
+def format_text(out: dict, args: argparse.Namespace | None = None) -> str:
+    ws = out["idle_projection_with_startup_images_per_s"]
+    start = "" if ws is None else f", {ws:.2f}/s with start-up"
+    return (f"synth {out['width']}x{out['height']}: {out['images_per_s_median']:.2f} labelled "
+            f"images/s wall clock, {out['steady_images_per_s']:.2f} steady state, "
+            f"{out['median_cpu_seconds_per_image']:.3f} CPU s/image -> {out['idle_projection_images_per_s']:.2f}/s "
+            f"on idle cores{start} (median of {out['repeats']} x {out['count']}, {out['workers']} workers, load average "
+            f"{out['load_average_1min']:.1f}; target 5)")

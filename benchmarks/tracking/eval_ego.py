@@ -12,7 +12,7 @@ import numpy as np
 from perceive.errors import InputError
 
 
-def run(args: argparse.Namespace) -> int:
+def run(args: argparse.Namespace) -> dict:
     from perceive.geometry import invert_T
     from perceive.types import CameraIntrinsics
     from tracking.ego_motion import EgoMotion
@@ -42,5 +42,4 @@ def run(args: argparse.Namespace) -> int:
     travelled = float(np.sum(np.linalg.norm(np.diff(g, axis=0), axis=1)))
     out = {"clip": str(clip), "frames": len(est), "travelled_m": travelled, "final_error_m": float(err[-1]),
            "final_error_pct": 100.0 * float(err[-1]) / max(travelled, 1e-9), "rms_error_m": float(np.sqrt(np.mean(err ** 2)))}
-    print(json.dumps(out, indent=2) if args.json else "\n".join(f"{k}: {v}" for k, v in out.items()))
-    return 0
+    return out

@@ -8,6 +8,7 @@ from benchmarks.capture import eval_capture
 from perceive.detect import DETECTOR_NAMES
 from perceive.fitting.config import PRESETS as FIT_PRESETS
 from permo_cli.common import add_verbosity_args
+from permo_cli.report import report_command
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -47,4 +48,4 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--json", action="store_true", help="print JSON on stdout")
     p.add_argument("--out", metavar="FILE", help="also write the JSON report to FILE")
     add_verbosity_args(p)
-    p.set_defaults(func=eval_capture.run)
+    p.set_defaults(func=report_command(eval_capture.run, eval_capture.format_report))

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 
 from benchmarks.network import eval_dense
+from permo_cli.report import report_command
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -17,4 +18,4 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--min-visible-px", type=int, default=100)
     p.add_argument("--json", action="store_true")
     p.add_argument("--out", metavar="JSON")
-    p.set_defaults(func=eval_dense.run)
+    p.set_defaults(func=report_command(eval_dense.run))

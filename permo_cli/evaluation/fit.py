@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 
 from benchmarks.fitting import eval_fit
+from permo_cli.report import report_command
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -36,7 +37,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                         "is toggled on: off by default here); benchmarks.fitting.ablation")
     p.add_argument("--json", action="store_true")
     p.add_argument("--out", metavar="JSON", help="also write the results here")
-    p.set_defaults(func=eval_fit.run)
+    p.set_defaults(func=report_command(eval_fit.run, eval_fit.format_text))
 
 
 def _fit_option(text: str) -> tuple[str, object]:

@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 import argparse
-import json
 
 from permo_cli.common import add_verbosity_args
+from permo_cli.report import emit
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -24,9 +24,9 @@ def run(args: argparse.Namespace) -> int:
     from benchmarks.metrics.masks import mask_ap_from_files
 
     r = mask_ap_from_files(args.gt, args.pred)
-    if args.json:
-        print(json.dumps(r.to_dict(), indent=2))
-    else:
+    def text(_report, _args) -> None:
         print(f"mask mAP {r.map:.2f}  AP50 {r.ap50:.2f}  AP75 {r.ap75:.2f}  ({r.num_det} detections, "
               f"{r.num_gt} ground-truth instances)")
+
+    emit(r.to_dict(), args, text)
     return 0

@@ -10,7 +10,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import math
 from pathlib import Path
 
@@ -19,6 +18,7 @@ import numpy as np
 from perceive.errors import InputError
 from perceive.log import get_logger
 from permo_cli.common import add_verbosity_args
+from permo_cli.report import emit
 
 log = get_logger(__name__)
 
@@ -260,7 +260,7 @@ def _ablation_report(args: argparse.Namespace) -> dict:
 
 
 def run(args: argparse.Namespace) -> int:
-    from perceive.fsio import check_output_file, write_text_atomic
+    from perceive.fsio import check_output_file
 
     if args.out:
         check_output_file(args.out)
@@ -270,26 +270,20 @@ def run(args: argparse.Namespace) -> int:
         from benchmarks.fitting.ablation import KITTI_COLUMNS, markdown_table
 
         report = _clean(_ablation_report(args))
-        text = json.dumps(report, indent=2)
-        if args.out:
-            write_text_atomic(args.out, text + "\n")
-        if args.json:
-            print(text)
-        else:
+        def text(_report, _args) -> None:
             print(f"KITTI fitting ablation: {report['frames']} frames of {report['data']}, Car, R40 moderate "
                   f"(recall sampling {report['sampling']}), ground {report['ground']}; medians of the cars matched at 2D IoU 0.5")
             print(markdown_table(report["rows"], KITTI_COLUMNS))
+
+        emit(report, args, text)
         return 0
     if not args.pred or not args.gt:
         raise InputError("give --pred DIR and --gt DIR (or --ablation KITTI_DIR)")
     fmt = "kitti" if args.kitti_shortcut else (args.format if args.format != "auto" else _detect_format(Path(args.gt)))
     report = _apollo_report(args) if fmt == "apollo" else _kitti_report(args)
     report = _clean(report)
-    text = json.dumps(report, indent=2)
-    if args.out:
-        write_text_atomic(args.out, text + "\n")
-    if args.json:
-        print(text)
-    else:
+    def text(_report, _args) -> None:
         _print_text({**report, "per_object": args.per_object})
+
+    emit(report, args, text)
     return 0

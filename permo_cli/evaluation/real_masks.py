@@ -14,12 +14,12 @@ overlaps); COCO mask AP (pycocotools) scores the predicted set. ``--viz`` writes
 from __future__ import annotations
 
 import argparse
-import json
 
 import numpy as np
 
 from perceive.errors import InputError
 from permo_cli.common import add_verbosity_args
+from permo_cli.report import emit
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -110,12 +110,12 @@ def run(args: argparse.Namespace) -> int:
             cs, _ = cv2.findContours(g.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
             cv2.drawContours(vis, cs, -1, (255, 230, 0), 1)
         write_png(args.viz, vis)
-    if args.json:
-        print(json.dumps(result, indent=2))
-    else:
+    def text(_report, _args) -> None:
         for src in ("gt_boxes", "detector_boxes"):
             r = result[src]
             print(f"{src}: mean IoU {r['mean_iou']:.1f} over {len(gt_masks)} instances "
                   f"(per instance {r['instance_iou']}), mask AP50 {r['mask_ap50']:.1f}, mAP {r['mask_map']:.1f}, "
                   f"{r['predicted']} predicted")
+
+    emit(result, args, text)
     return 0

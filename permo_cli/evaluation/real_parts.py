@@ -14,7 +14,6 @@ Boxes: ``gt`` is the tight box of all the car's polygons (padded by the network 
 from __future__ import annotations
 
 import argparse
-import json
 from collections.abc import Callable, Iterable
 from pathlib import Path
 
@@ -22,6 +21,7 @@ import numpy as np
 
 from perceive.errors import InputError
 from permo_cli.common import add_verbosity_args
+from permo_cli.report import emit
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -157,11 +157,11 @@ def run(args: argparse.Namespace) -> int:
     res = {"miou": res["miou"], "per_class": res["per_class"], "pixel_accuracy": res["pixel_accuracy"],
            "images": res["images"], "boxes": args.boxes, "weights": str(head.path),
            "split": str(args.split) if args.split else None}
-    if args.json:
-        print(json.dumps(res, indent=2))
-    else:
+    def text(_report, _args) -> None:
         print(f"merged part mIoU {res['miou']:.1f}, pixel accuracy {res['pixel_accuracy']:.1f}% "
               f"over {res['images']} images ({args.boxes} boxes)")
         for k, v in res["per_class"].items():
             print(f"  {k:18s} {'-' if v is None else f'{v:5.1f}'}")
+
+    emit(res, args, text)
     return 0

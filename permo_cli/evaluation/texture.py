@@ -4,10 +4,10 @@ and speed on synthetic data with known textures; single frame vs multi-frame on 
 from __future__ import annotations
 
 import argparse
-import json
 
 from perceive.errors import InputError
 from permo_cli.common import add_verbosity_args
+from permo_cli.report import emit
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -43,9 +43,7 @@ def run(args: argparse.Namespace) -> int:
         out["images"] = evaluate_images(args.data, model, args.limit, args.min_visible_px, views=not args.no_views)
     if args.video:
         out["video"] = evaluate_video(args.video, model, args.frames, args.min_visible_px)
-    if args.json:
-        print(json.dumps(out, indent=2))
-    else:
+    def text(_report, _args) -> None:
         for k, r in out.items():
             print(f"## {k}: {r['data']}")
             print(format_table(r))
@@ -54,4 +52,6 @@ def run(args: argparse.Namespace) -> int:
                 print(f"time per vehicle: median {t['median']:.3f} s wall, {t['cpu_median']:.3f} s CPU "
                       f"over {t['vehicles']} vehicles "
                       f"(one-off template setup {r['setup_s']:.2f} s)")
+
+    emit(out, args, text)
     return 0

@@ -7,13 +7,13 @@ KITTI 2D-box protocol (:mod:`benchmarks.tracking.kitti_benchmark`).
 from __future__ import annotations
 
 import argparse
-import json
 import math
 from pathlib import Path
 
 from perceive.errors import InputError
 from perceive.log import get_logger
 from permo_cli.common import add_verbosity_args
+from permo_cli.report import emit
 
 log = get_logger(__name__)
 
@@ -107,7 +107,7 @@ def _synthetic(args: argparse.Namespace):
 def run(args: argparse.Namespace) -> int:
     from benchmarks.tracking.metrics import evaluate
     from perceive.formats.kitti_tracking import read_kitti_tracking
-    from perceive.fsio import check_output_file, write_text_atomic
+    from perceive.fsio import check_output_file
 
     if args.out:
         check_output_file(args.out)
@@ -143,12 +143,7 @@ def run(args: argparse.Namespace) -> int:
     except ImportError as e:
         raise InputError(f"--hota-backend trackeval: {e}") from None
     report = {**source, **_clean(m.as_dict())}
-    text = json.dumps(report, indent=2)
-    if args.out:
-        write_text_atomic(args.out, text + "\n")
-    if args.json:
-        print(text)
-    else:
+    def text(_report, _args) -> None:
         rms = "n/a" if report["traj_rms_m"] is None else f"{report['traj_rms_m']:.3f} m"
         print(f"MOTA {m.mota:.4f}  IDF1 {m.idf1:.4f}  HOTA {m.hota:.4f} (DetA {m.deta:.4f}, AssA {m.assa:.4f}, "
               f"LocA {m.loca:.4f})")
@@ -156,6 +151,8 @@ def run(args: argparse.Namespace) -> int:
               f"objects {m.num_gt}  GT tracks {m.num_gt_tracks}  predicted tracks {m.num_pred_tracks}")
         print(f"trajectory RMS {rms} over {m.traj_count} matches within {m.max_range_m:g} m "
               f"(similarity {m.similarity}, threshold {m.threshold:g})")
+
+    emit(report, args, text)
     return 0
 
 
@@ -179,7 +176,6 @@ def _kitti(args: argparse.Namespace) -> int:
 
     from benchmarks.tracking.kitti_benchmark import run_sequences
     from benchmarks.tracking.trackeval_kitti import evaluate_kitti_2d, import_trackeval
-    from perceive.fsio import write_text_atomic
     from tracking.config import PRESETS
 
     if not (args.kitti_detections and args.labels):
@@ -206,15 +202,12 @@ def _kitti(args: argparse.Namespace) -> int:
               "sequences": list(run.sequences), "frames": run.frames,
               "p2": "estimated from the detections" if run.p2_estimated else "calib files",
               "p2_residual_px": run.max_p2_residual_px}
-    text = json.dumps(report, indent=2)
-    if args.out:
-        write_text_atomic(args.out, text + "\n")
-    if args.json:
-        print(text)
-    else:
+    def text(_report, _args) -> None:
         print(f"HOTA {s.hota:.4f}  MOTA {s.mota:.4f}  IDF1 {s.idf1:.4f}  IDSW {s.idsw}  FP {s.fp}  FN {s.fn}  "
               f"fps {run.fps:.0f} (per CPU second of the tracker; {run.fps_wall:.0f} by the wall clock)")
         print(f"DetA {s.deta:.4f}  AssA {s.assa:.4f}  LocA {s.loca:.4f}  over {len(run.sequences)} sequences, "
               f"{run.frames} frames, {s.num_gt_dets} car labels (TrackEval KITTI 2D box, class car; preset "
               f"{preset}; P2 {report['p2']})")
+
+    emit(report, args, text)
     return 0

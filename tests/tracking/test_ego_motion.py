@@ -42,16 +42,10 @@ def test_moving_camera_trajectory(tmp_path):
     np.testing.assert_allclose(est[0], static_camera_pose(1.65))
     # `permo eval ego` reports the same drift on the same clip.
     import argparse
-    import contextlib
-    import io
-    import json
 
     from benchmarks.tracking.eval_ego import run
 
-    buf = io.StringIO()
-    with contextlib.redirect_stdout(buf):
-        assert run(argparse.Namespace(clip=str(tmp_path), json=True)) == 0
-    rep = json.loads(buf.getvalue())
+    rep = run(argparse.Namespace(clip=str(tmp_path), json=True))
     assert rep["frames"] == 12 and rep["final_error_pct"] < 10.0
     assert rep["final_error_m"] == pytest.approx(np.linalg.norm(est_rel[:3, 3] - gt_rel[:3, 3]), rel=1e-6)
 
