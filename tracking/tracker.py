@@ -104,6 +104,54 @@ def _noise(obs: TrackObservation, cfg: TrackerConfig) -> np.ndarray:
     return kalman.measurement_noise(cfg, obs.position, obs.camera_xyz)
 
 
+@dataclass(frozen=True)
+class Association:
+    """Which observation each track gets in one frame."""
+
+    matched: dict[int, int]
+    """Position of the track in the given list -> index of its observation."""
+    unmatched: tuple[int, ...]
+    """Indices of the observations left over that may start a track (strong enough), in order."""
+
+
+def associate(tracks: Sequence[TrackRecord], boxes: Sequence[np.ndarray | None],
+              observations: Sequence[TrackObservation], noise: dict[int, np.ndarray],
+              cfg: TrackerConfig) -> Association:
+    """Match observations to (predicted) tracks: confirmed tracks first, then tentative ones with what is
+    left; the Hungarian algorithm on a combined gated 3D / 2D-box cost. Pure: changes nothing.
+
+    ``boxes``: each track's last 2D box where it is from the previous frame, else None; ``noise``: the
+    (4, 4) measurement noise of every observation confident enough to be used (its keys)."""
+    obs_idx = [j for j in range(len(observations)) if j in noise]
+    matched: dict[int, int] = {}
+    remaining = list(obs_idx)
+    strong = {j for j in obs_idx if observations[j].confidence >= cfg.birth_min_confidence}
+    for confirmed in (True, False):
+        group = [i for i, r in enumerate(tracks) if r.confirmed == confirmed]
+        if not confirmed:  # weak observations neither start nor confirm a track
+            remaining = [j for j in remaining if j in strong]
+        if not group or not remaining:
+            continue
+        tr = [tracks[i] for i in group]
+        track_xy = np.array([r.x[:2] for r in tr])
+        obs_xy = np.array([observations[j].position[:2] for j in remaining])
+        gated = gated_distance(track_xy, np.array([r.P[:2, :2] for r in tr]), obs_xy,
+                               np.array([noise[j][:2, :2] for j in remaining]), cfg)
+        cost = association_cost(track_xy, None, obs_xy, [boxes[i] for i in group],
+                                [observations[j].box_xyxy for j in remaining], cfg, gated=gated)
+        if cfg.gate_iou_rescue > 0:
+            # Box-overlap rescue only for far observations, whose depth is the uncertain part;
+            # nearer, overlapping boxes of different cars would pull tracks across.
+            near = np.array([_range_m(observations[j]) < cfg.gate_iou_rescue_min_range_m for j in remaining])
+            cost[(gated > 1.0) & near[None, :]] = INFEASIBLE
+        a = assign(cost)
+        for ti, oj in a.matches:
+            matched[group[ti]] = remaining[oj]
+        used = {remaining[oj] for _, oj in a.matches}
+        remaining = [j for j in remaining if j not in used]
+    return Association(matched, tuple(remaining))
+
+
 class Tracker:
     """World-frame multi-vehicle tracker; see the module docstring."""
 
@@ -144,92 +192,78 @@ class Tracker:
     def update(self, observations: Sequence[TrackObservation], frame_index: int, time_s: float
                ) -> list[TrackState]:
         """Process one frame; returns the states of the confirmed live tracks at this frame."""
-        cfg = self.config
         if self._last_time is not None and (frame_index <= self._last_frame or time_s < self._last_time):
             raise ValueError(f"frames must come in increasing order (got {frame_index} after {self._last_frame})")
         self._last_frame, self._last_time = frame_index, float(time_s)
+        cfg = self.config
+        live = self._predict_live(frame_index, float(time_s))
+        noise = {j: _noise(o, cfg) for j, o in enumerate(observations) if o.confidence >= cfg.min_confidence}
+        boxes = [r.last_box if r.last_box_frame == self._prev_frame(r) else None for r in live]
+        a = associate(live, boxes, observations, noise, cfg)
+        self._update_matched(live, a.matched, observations, noise, frame_index, float(time_s))
+        self._start_tracks(a.unmatched, observations, noise, frame_index, float(time_s))
+        self._confirm_and_end(float(time_s))
+        return self._states(frame_index)
 
-        # 1. predict
+    def _predict_live(self, frame_index: int, time_s: float) -> list[TrackRecord]:
+        """Predict every live track to ``time_s`` and open its history step; returns the live tracks."""
         live = self.live
         for r in live:
-            dt = float(time_s) - r.time_s
+            dt = time_s - r.time_s
             F = kalman.transition(dt)
-            x_pr, P_pr = kalman.predict(r.x, r.P, dt, cfg)
-            r.x, r.P, r.time_s = x_pr, P_pr, float(time_s)
-            r.history.append(HistoryStep(frame_index, float(time_s), F, x_pr, P_pr, x_pr, P_pr, None))
+            x_pr, P_pr = kalman.predict(r.x, r.P, dt, self.config)
+            r.x, r.P, r.time_s = x_pr, P_pr, time_s
+            r.history.append(HistoryStep(frame_index, time_s, F, x_pr, P_pr, x_pr, P_pr, None))
+        return live
 
-        # 2. associate: confirmed tracks first, then tentative ones with what is left
-        obs_idx = [j for j, o in enumerate(observations) if o.confidence >= cfg.min_confidence]
-        noise = {j: _noise(observations[j], cfg) for j in obs_idx}
-        matched: dict[int, int] = {}  # record position in live -> observation index
-        remaining = list(obs_idx)
-        strong = {j for j in obs_idx if observations[j].confidence >= cfg.birth_min_confidence}
-        for confirmed in (True, False):
-            group = [i for i, r in enumerate(live) if r.confirmed == confirmed]
-            if not confirmed:  # weak observations neither start nor confirm a track
-                remaining = [j for j in remaining if j in strong]
-            if not group or not remaining:
-                continue
-            tr = [live[i] for i in group]
-            track_xy = np.array([r.x[:2] for r in tr])
-            obs_xy = np.array([observations[j].position[:2] for j in remaining])
-            gated = gated_distance(track_xy, np.array([r.P[:2, :2] for r in tr]), obs_xy,
-                                   np.array([noise[j][:2, :2] for j in remaining]), cfg)
-            cost = association_cost(
-                track_xy, None, obs_xy,
-                [r.last_box if r.last_box_frame == self._prev_frame(r) else None for r in tr],
-                [observations[j].box_xyxy for j in remaining], cfg, gated=gated)
-            if cfg.gate_iou_rescue > 0:
-                # Box-overlap rescue only for far observations, whose depth is the uncertain part;
-                # nearer, overlapping boxes of different cars would pull tracks across.
-                near = np.array([_range_m(observations[j]) < cfg.gate_iou_rescue_min_range_m for j in remaining])
-                cost[(gated > 1.0) & near[None, :]] = INFEASIBLE
-            a = assign(cost)
-            for ti, oj in a.matches:
-                matched[group[ti]] = remaining[oj]
-            used = {remaining[oj] for _, oj in a.matches}
-            remaining = [j for j in remaining if j not in used]
-
-        # 3. update matched, count misses
+    def _update_matched(self, live: list[TrackRecord], matched: dict[int, int],
+                        observations: Sequence[TrackObservation], noise: dict[int, np.ndarray],
+                        frame_index: int, time_s: float) -> None:
+        """Kalman update of the matched tracks (with the 180-degree corrections); the others miss."""
+        cfg = self.config
         for i, r in enumerate(live):
-            step = r.history[-1]
-            if i in matched:
-                j = matched[i]
-                obs = observations[j]
-                res = kalman.update(r.x, r.P, _measurement(obs), cfg, noise[j])
-                r.x, r.P = res.x, res.P
-                step.x_post, step.P_post, step.observation, step.observation_index = res.x, res.P, obs, j
-                step.flipped = res.flipped
-                r.hits += 1
-                r.misses = 0
-                r.last_seen_s = float(time_s)
-                r.flip_streak = r.flip_streak + 1 if res.flipped else 0
-                if obs.box_xyxy is not None:
-                    r.last_box, r.last_box_frame = np.asarray(obs.box_xyxy), frame_index
-                if r.flip_streak >= FLIP_STREAK:
-                    r.turn_around()
-                elif (cfg.heading_from_motion and not r.turned_by_motion
-                      and disagrees_with_motion(r.x, r.P, cfg)):
-                    # once only: where the measurements keep pointing the other way (a parked car
-                    # whose apparent motion comes from an ego-motion error) the flip streak turns it
-                    # back, and the two rules must not take turns for the rest of the track
-                    r.turn_around()
-                    r.turned_by_motion = True
-            else:
+            if i not in matched:
                 r.misses += 1
-
-        # 4. birth of tentative tracks
-        for j in remaining:
+                continue
+            j = matched[i]
             obs = observations[j]
-            x, P = kalman.initial_state(_measurement(obs), cfg, noise[j])
-            r = TrackRecord(key=self._next_key, x=x, P=P, time_s=float(time_s), last_seen_s=float(time_s))
+            res = kalman.update(r.x, r.P, _measurement(obs), cfg, noise[j])
+            r.x, r.P = res.x, res.P
+            step = r.history[-1]
+            step.x_post, step.P_post, step.observation, step.observation_index = res.x, res.P, obs, j
+            step.flipped = res.flipped
+            r.hits += 1
+            r.misses = 0
+            r.last_seen_s = time_s
+            r.flip_streak = r.flip_streak + 1 if res.flipped else 0
+            if obs.box_xyxy is not None:
+                r.last_box, r.last_box_frame = np.asarray(obs.box_xyxy), frame_index
+            if r.flip_streak >= FLIP_STREAK:
+                r.turn_around()
+            elif (cfg.heading_from_motion and not r.turned_by_motion
+                  and disagrees_with_motion(r.x, r.P, cfg)):
+                # once only: where the measurements keep pointing the other way (a parked car
+                # whose apparent motion comes from an ego-motion error) the flip streak turns it
+                # back, and the two rules must not take turns for the rest of the track
+                r.turn_around()
+                r.turned_by_motion = True
+
+    def _start_tracks(self, unmatched: Sequence[int], observations: Sequence[TrackObservation],
+                      noise: dict[int, np.ndarray], frame_index: int, time_s: float) -> None:
+        """A tentative track from each unmatched (strong enough) observation."""
+        for j in unmatched:
+            obs = observations[j]
+            x, P = kalman.initial_state(_measurement(obs), self.config, noise[j])
+            r = TrackRecord(key=self._next_key, x=x, P=P, time_s=time_s, last_seen_s=time_s)
             self._next_key += 1
             if obs.box_xyxy is not None:
                 r.last_box, r.last_box_frame = np.asarray(obs.box_xyxy), frame_index
-            r.history.append(HistoryStep(frame_index, float(time_s), None, x, P, x, P, obs, j))
+            r.history.append(HistoryStep(frame_index, time_s, None, x, P, x, P, obs, j))
             self.records.append(r)
 
-        # 5. confirmation and death
+    def _confirm_and_end(self, time_s: float) -> None:
+        """Confirm tentative tracks with enough hits, end those unseen for too long."""
+        cfg = self.config
         for r in self.records:
             if not r.alive:
                 continue
@@ -237,7 +271,7 @@ class Tracker:
                 r.confirmed, r.track_id = True, self._next_id
                 self._next_id += 1
             if r.confirmed:
-                unseen_s = float(time_s) - r.last_seen_s
+                unseen_s = time_s - r.last_seen_s
                 limit_exceeded = r.misses > cfg.max_age and unseen_s > cfg.max_coast_s + 1e-9
             else:
                 limit_exceeded = r.misses >= cfg.max_tentative_misses
@@ -245,11 +279,12 @@ class Tracker:
                 r.alive = False
         self.records = [r for r in self.records if r.confirmed or r.alive]
 
+    def _states(self, frame_index: int) -> list[TrackState]:
         out = []
         for r in self.records:
             if r.alive and r.confirmed:
                 step = r.history[-1]
-                out.append(r.state(cfg, step.frame_index == frame_index and step.observation is not None,
+                out.append(r.state(self.config, step.frame_index == frame_index and step.observation is not None,
                                    step.observation_index if step.frame_index == frame_index else None))
         return out
 
