@@ -1,4 +1,4 @@
-"""The import direction of the tree (docs/design.md, Layout), checked on the source with ``ast``.
+"""The import direction of the tree (docs/design.md#module-map), checked on the source with ``ast``.
 
 Product (perceive -> tracking -> assets_out -> scenes, data flowing that way) never imports measurement
 (``benchmarks``) or the CLI layer (``permo_cli``); measurement never imports the CLI layer; only the CLI
