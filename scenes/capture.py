@@ -197,25 +197,21 @@ def resolve_camera_ground(cfg: CaptureConfig, est, n_obs: int, n_frames: int, vp
     return out
 
 
-def capture(reader: FrameReader, cam: CameraIntrinsics, cfg: CaptureConfig, rerun_logger=None,
-            labels=None, perceiver: Perceiver | None = None) -> CaptureResult:
-    """Run perception and tracking over a stream and build the traffic scene. ``perceiver``: an
-    already loaded one for ``cfg.perceive`` (and ``labels``), reused across videos by batch workers;
-    it keeps no state between frames or videos."""
-    import itertools
+class StageTimer:
+    """Milliseconds per frame of each named stage, over the frames of a run."""
 
-    from perceive.dense_maps import instance_map_from_dense
-    from perceive.fitting.ground import camera_pose, ground_plane
-    from perceive.geometry import invert_T
-    from scenes.horizon import horizon_check, road_segments, vanishing_point
-    from scenes.quality import frame_detections, quality_figures
-    from scenes.track_priors import match_priors, predicted_camera_pose
-    from tracking.config import PRESETS as TRACKER_PRESETS
-    from tracking.ego_motion import EgoMotion, vehicle_box_mask
-    from tracking.finalize import finalize
-    from tracking.tracker import Tracker
-    from tracking.types import observations_from_perception
+    def __init__(self) -> None:
+        self.ms: dict[str, list[float]] = {}
 
+    def add(self, times_ms: dict[str, float]) -> None:
+        for k, v in times_ms.items():
+            self.ms.setdefault(k, []).append(v)
+
+    def medians(self) -> dict[str, float]:
+        return {k: float(np.median(v)) for k, v in self.ms.items()}
+
+
+def check_capture_config(cfg: CaptureConfig) -> None:
     if cfg.camera_motion not in ("estimate", "static"):
         raise ValueError(f"camera_motion must be 'estimate' or 'static', got {cfg.camera_motion!r}")
     if cfg.texture_views is not None and cfg.texture_views < 1:
@@ -224,146 +220,209 @@ def capture(reader: FrameReader, cam: CameraIntrinsics, cfg: CaptureConfig, reru
         raise ValueError(f"calibration_frames must be at least 1, got {cfg.calibration_frames}")
     if not cfg.calibration_target_std_m > 0:
         raise ValueError(f"calibration_target_std_m must be positive, got {cfg.calibration_target_std_m}")
-    if perceiver is None:
-        perceiver = Perceiver(cfg.perceive, labels=labels)
-    tracker = Tracker(TRACKER_PRESETS[cfg.tracker_preset])
-    bar = iter(progress(iter_frames(reader, cam), total=len(reader), desc="capture", unit="frame"))
-    buffered = []
-    t_cal = time.perf_counter()
-    est, n_obs, vp = None, 0, None
-    if cfg.camera_height_m is None or cfg.camera_pitch_rad is None:
-        est, buffered, n_obs, vp = estimate_camera_ground(perceiver, bar, cfg)
-    ground_info = resolve_camera_ground(cfg, est, n_obs, len(buffered), vp)
-    ground_info["calibration_ms"] = (time.perf_counter() - t_cal) * 1e3 if buffered else 0.0
-    h, pitch, roll = ground_info["height_m"], ground_info["pitch_rad"], ground_info["roll_rad"]
-    plane = ground_plane(h, pitch, roll)
-    T_wc = camera_pose(h, pitch, roll)
-    ego = None
-    if cfg.camera_motion == "estimate":
-        ego = EgoMotion(cam, h, pitch)
-        # EgoMotion knows height and pitch only; give it the rolled start pose and ground normal too.
-        ego.T_world_from_cam = T_wc.copy()
-        ego.n_down_cam = -T_wc[2, :3].copy()
-    texture_every_frame = cfg.perceive.texture and cfg.texture_views is None
-    views = None
-    if cfg.perceive.texture and cfg.texture_views is not None and perceiver.texturer is not None:
-        from scenes.best_views import BestViews
 
-        views = BestViews(cfg.texture_views, perceiver.model.template)
-    textures: dict[int, object] = {}  # record key -> fused texture of an ended track
-    dims_by_track: dict[int, np.ndarray] = {}
-    n_prior = n_fits = 0
-    poses = []
-    stage_ms: dict[str, list[float]] = {}
-    indices = []
-    times = []
-    fps_seen = reader.info.fps
-    stream = itertools.chain(buffered, ((f, None, None) for f in bar))
-    seen, seen_cam = [], cam  # confident detections and masks of every frame, for the quality figures
-    horizon_every = max(1, len(reader) // 12)
-    horizon_vps = []  # (frame index, the road's vanishing point) of sampled frames: the horizon check
-    for frame, dense, dtimes in stream:
+
+class CaptureSession:
+    """One capture run in stages: :meth:`calibrate` (the camera over the road), :meth:`step` for each
+    frame (perception, ego-motion, tracking, best texture views), :meth:`finish` (tracks, scene,
+    timings, quality). :func:`capture` runs them over a whole stream."""
+
+    def __init__(self, reader: FrameReader, cam: CameraIntrinsics, cfg: CaptureConfig, rerun_logger=None,
+                 labels=None, perceiver: Perceiver | None = None) -> None:
+        from tracking.config import PRESETS as TRACKER_PRESETS
+        from tracking.tracker import Tracker
+
+        check_capture_config(cfg)
+        self.reader, self.cam, self.cfg, self.rerun_logger = reader, cam, cfg, rerun_logger
+        self.perceiver = perceiver if perceiver is not None else Perceiver(cfg.perceive, labels=labels)
+        self.tracker = Tracker(TRACKER_PRESETS[cfg.tracker_preset])
+        self.timer = StageTimer()
+        self.textures: dict[int, object] = {}  # record key -> fused texture of an ended track
+        self.dims_by_track: dict[int, np.ndarray] = {}
+        self.n_prior = self.n_fits = 0
+        self.poses: list[np.ndarray] = []
+        self.indices: list[int] = []
+        self.times: list[float] = []
+        self.seen, self.seen_cam = [], cam  # confident detections and masks of every frame, for the quality figures
+        self.horizon_every = max(1, len(reader) // 12)
+        self.horizon_vps = []  # (frame index, the road's vanishing point) of sampled frames: the horizon check
+        self.ego = self.views = None
+        self.ground_info: dict = {}
+
+    def calibrate(self, frames) -> list:
+        """Camera height, pitch and roll over the road (given, or estimated from the first frames of
+        ``frames``); sets up the ground plane, ego-motion and texture views. Returns the frames it
+        consumed, with their detection and dense results, for :meth:`step` to reuse."""
+        from perceive.fitting.ground import camera_pose, ground_plane
+        from tracking.ego_motion import EgoMotion
+
+        cfg = self.cfg
+        buffered = []
+        t_cal = time.perf_counter()
+        est, n_obs, vp = None, 0, None
+        if cfg.camera_height_m is None or cfg.camera_pitch_rad is None:
+            est, buffered, n_obs, vp = estimate_camera_ground(self.perceiver, frames, cfg)
+        self.ground_info = resolve_camera_ground(cfg, est, n_obs, len(buffered), vp)
+        self.ground_info["calibration_ms"] = (time.perf_counter() - t_cal) * 1e3 if buffered else 0.0
+        h, pitch, roll = (self.ground_info[k] for k in ("height_m", "pitch_rad", "roll_rad"))
+        self.plane = ground_plane(h, pitch, roll)
+        self.T_wc = camera_pose(h, pitch, roll)
+        if cfg.camera_motion == "estimate":
+            self.ego = EgoMotion(self.cam, h, pitch)
+            # EgoMotion knows height and pitch only; give it the rolled start pose and ground normal too.
+            self.ego.T_world_from_cam = self.T_wc.copy()
+            self.ego.n_down_cam = -self.T_wc[2, :3].copy()
+        if cfg.perceive.texture and cfg.texture_views is not None and self.perceiver.texturer is not None:
+            from scenes.best_views import BestViews
+
+            self.views = BestViews(cfg.texture_views, self.perceiver.model.template)
+        return buffered
+
+    def step(self, frame, dense=None, dtimes=None) -> None:
+        """One frame through perception, ego-motion, tracking and the texture views (``dense``,
+        ``dtimes``: its detection and dense results where :meth:`calibrate` already made them)."""
+        from perceive.dense_maps import instance_map_from_dense
+        from scenes.horizon import road_segments, vanishing_point
+        from scenes.quality import frame_detections
+        from tracking.ego_motion import vehicle_box_mask
+        from tracking.types import observations_from_perception
+
         t0 = time.perf_counter()
         # A calibration frame's detection and dense results are reused; its frame time still counts them.
         reused_ms = 0.0 if dense is None else dtimes.get("detect", 0.0) + dtimes.get("dense", 0.0)
         if dense is None:
-            dense, dtimes = perceiver.detect_dense(frame)
-        seen.append(frame_detections(frame.index, dense))
-        seen_cam = frame.camera
-        if len(indices) % horizon_every == 0:
-            horizon_vps.append((frame.index, vanishing_point(road_segments(np.asarray(frame.image)), frame.camera.size)))
-        priors = None
-        if cfg.track_priors:
-            T_pred = predicted_camera_pose(poses) if ego is not None else T_wc
-            states = [s for s in tracker.predict(frame.index, frame.time_s) if s.track_id in dims_by_track]
-            if states and dense and T_pred is not None:
-                T_cw = invert_T(T_pred)
-                priors = match_priors([T_cw @ s.T_world_from_vehicle for s in states],
-                                      [dims_by_track[s.track_id] for s in states],
-                                      [max(0.5, 2.0 * s.position_std) for s in states],
-                                      [d.box_xyxy for d in dense], frame.camera)
-                n_prior += sum(p is not None for p in priors)
-        res = perceiver.fit_dense(frame, list(dense), plane, priors, texture=texture_every_frame, times=dtimes)
+            dense, dtimes = self.perceiver.detect_dense(frame)
+        self.seen.append(frame_detections(frame.index, dense))
+        self.seen_cam = frame.camera
+        if len(self.indices) % self.horizon_every == 0:
+            self.horizon_vps.append((frame.index, vanishing_point(road_segments(np.asarray(frame.image)),
+                                                                  frame.camera.size)))
+        priors = self._track_priors(frame, dense) if self.cfg.track_priors else None
+        res = self.perceiver.fit_dense(frame, list(dense), self.plane, priors,
+                                       texture=self.cfg.perceive.texture and self.cfg.texture_views is None,
+                                       times=dtimes)
         t_ego = time.perf_counter()
-        inst = instance_map_from_dense(list(res.dense), frame.camera) if (ego is not None or views) else None
-        if ego is not None:
+        inst = (instance_map_from_dense(list(res.dense), frame.camera)
+                if (self.ego is not None or self.views) else None)
+        if self.ego is not None:
             # Every detection box (grown) is kept from the odometry, not only the reconstructed masks:
             # a detected but unreconstructed, or a moving, vehicle would otherwise feed it.
             boxes = [d.detection.box_xyxy for d in dense] + [d.detection.box_xyxy for d in res.dense]
-            T_wc = ego.update(np.asarray(frame.image),
-                              (inst > 0) | vehicle_box_mask(inst.shape, boxes, ego.cfg.box_dilate))
+            self.T_wc = self.ego.update(np.asarray(frame.image),
+                                        (inst > 0) | vehicle_box_mask(inst.shape, boxes, self.ego.cfg.box_dilate))
+        T_wc = self.T_wc
         res = dataclasses.replace(res, perception=dataclasses.replace(res.perception, T_world_from_cam=T_wc))
-        poses.append(T_wc)
+        self.poses.append(T_wc)
         t1 = time.perf_counter()
-        states = tracker.update(observations_from_perception(res.perception, T_wc), frame.index, frame.time_s)
+        states = self.tracker.update(observations_from_perception(res.perception, T_wc), frame.index, frame.time_s)
         t2 = time.perf_counter()
         fits = [v.fit for v in res.perception.vehicles]
-        n_fits += len(fits)
+        self.n_fits += len(fits)
         for st in states:
             if st.observation_index is not None:
-                dims_by_track[st.track_id] = np.asarray(fits[st.observation_index].dimensions_lwh, np.float64)
-        tex_ms = res.timings_ms.get("texture", 0.0)
+                self.dims_by_track[st.track_id] = np.asarray(fits[st.observation_index].dimensions_lwh, np.float64)
+        tex_ms = self._offer_views(frame, fits, inst) if self.views is not None else res.timings_ms.get("texture", 0.0)
+        t3 = time.perf_counter()
+        self.timer.add({**res.timings_ms, "texture": tex_ms, "ego_motion": (t1 - t_ego) * 1e3,
+                        "track": (t2 - t1) * 1e3, "frame": (t3 - t0) * 1e3 + reused_ms})
+        self.indices.append(frame.index)
+        self.times.append(frame.time_s)
+        if self.rerun_logger is not None:
+            self.rerun_logger.log_frame(frame, res, states, T_wc)
+
+    def _track_priors(self, frame, dense):
+        """Pose priors of the detections that match a confirmed track's predicted box (or None)."""
+        from perceive.geometry import invert_T
+        from scenes.track_priors import match_priors, predicted_camera_pose
+
+        T_pred = predicted_camera_pose(self.poses) if self.ego is not None else self.T_wc
+        states = [s for s in self.tracker.predict(frame.index, frame.time_s) if s.track_id in self.dims_by_track]
+        if not (states and dense and T_pred is not None):
+            return None
+        T_cw = invert_T(T_pred)
+        priors = match_priors([T_cw @ s.T_world_from_vehicle for s in states],
+                              [self.dims_by_track[s.track_id] for s in states],
+                              [max(0.5, 2.0 * s.position_std) for s in states],
+                              [d.box_xyxy for d in dense], frame.camera)
+        self.n_prior += sum(p is not None for p in priors)
+        return priors
+
+    def _offer_views(self, frame, fits, inst) -> float:
+        """Offer this frame's observed tracks to the best views; texture the tracks that ended.
+        Returns the texture milliseconds spent."""
+        views, records = self.views, self.tracker.records
+        before = views.texture_ms
+        cands = [(r.key, r.history[-1].observation_index) for r in records
+                 if r.alive and r.history[-1].frame_index == frame.index and r.history[-1].observation is not None]
+        if cands:
+            views.offer_frame(np.asarray(frame.image), frame.camera, fits, inst, cands, frame.index)
+        # Tracks that ended: complete their texture now and free their views (bounded memory).
+        live = {r.key for r in records if r.alive}
+        confirmed = {r.key for r in records if r.confirmed}
+        for key in views.pending():
+            if key not in live:
+                if key in confirmed:
+                    self.textures[key] = views.texture(key)
+                else:
+                    views.drop(key)
+        return views.texture_ms - before
+
+    def finish(self) -> CaptureResult:
+        """Tracks from the tracker's history, the scene, per-stage timings and the quality figures."""
+        from perceive.texture import fuse_textures
+        from scenes.horizon import horizon_check
+        from scenes.quality import quality_figures
+        from tracking.finalize import finalize
+
+        if not self.indices:
+            from perceive.errors import InputError
+
+            raise InputError(f"{self.reader.path}: no frame could be used")
+        views = self.views
+        tracks = finalize(self.tracker, self.perceiver.model.mesh, fuse_textures)
+        tail_ms = 0.0
         if views is not None:
             before = views.texture_ms
-            cands = [(r.key, r.history[-1].observation_index) for r in tracker.records
-                     if r.alive and r.history[-1].frame_index == frame.index and r.history[-1].observation is not None]
-            if cands:
-                views.offer_frame(np.asarray(frame.image), frame.camera, fits, inst, cands, frame.index)
-            # Tracks that ended: complete their texture now and free their views (bounded memory).
-            live = {r.key for r in tracker.records if r.alive}
-            confirmed = {r.key for r in tracker.records if r.confirmed}
+            by_key = {r.key: r for r in self.tracker.confirmed}
             for key in views.pending():
-                if key not in live:
-                    if key in confirmed:
-                        textures[key] = views.texture(key)
-                    else:
-                        views.drop(key)
-            tex_ms = views.texture_ms - before
-        t3 = time.perf_counter()
-        for k, v in {**res.timings_ms, "texture": tex_ms, "ego_motion": (t1 - t_ego) * 1e3,
-                     "track": (t2 - t1) * 1e3, "frame": (t3 - t0) * 1e3 + reused_ms}.items():
-            stage_ms.setdefault(k, []).append(v)
-        indices.append(frame.index)
-        times.append(frame.time_s)
-        if rerun_logger is not None:
-            rerun_logger.log_frame(frame, res, states, T_wc)
-    if not indices:
-        from perceive.errors import InputError
+                if key in by_key:
+                    self.textures[key] = views.texture(key)
+            tail_ms = views.texture_ms - before
+            tex_by_id = {by_key[k].track_id: t for k, t in self.textures.items() if k in by_key}
+            tracks = tuple(dataclasses.replace(t, texture=tex_by_id.get(t.track_id, t.texture)) for t in tracks)
+        scene = TrafficScene(fps=self.reader.info.fps, frame_indices=np.asarray(self.indices), camera=self.cam,
+                             T_world_from_cam=np.stack(self.poses), tracks=tracks, source=str(self.reader.path))
+        if self.rerun_logger is not None:
+            self.rerun_logger.log_tracks(scene)
+        med = self.timer.medians()
+        stats = {"fits_from_track_prior": self.n_prior, "fits": self.n_fits}
+        if views is not None:
+            # Texture work happens when tracks end, not every frame: report its mean per frame.
+            med["texture"] = float((np.sum(self.timer.ms["texture"]) + tail_ms) / len(self.indices))
+            stats.update(texture_views_per_track=self.cfg.texture_views, textured_views=views.textured_views,
+                         texture_completions=views.completions, texture_total_ms=views.texture_ms)
+        peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+        t_q = time.perf_counter()
+        quality = quality_figures(scene, self.seen, self.seen_cam)
+        quality["horizon"] = horizon_check(scene, self.horizon_vps, self.seen_cam)
+        quality["ms"] = (time.perf_counter() - t_q) * 1e3
+        return CaptureResult(scene=scene, frames=len(self.indices), timings_ms=med, peak_rss_mb=peak,
+                             quality=quality, camera_ground=self.ground_info, stats=stats)
 
-        raise InputError(f"{reader.path}: no frame could be used")
-    from perceive.texture import fuse_textures
 
-    tracks = finalize(tracker, perceiver.model.mesh, fuse_textures)
-    tail_ms = 0.0
-    if views is not None:
-        before = views.texture_ms
-        by_key = {r.key: r for r in tracker.confirmed}
-        for key in views.pending():
-            if key in by_key:
-                textures[key] = views.texture(key)
-        tail_ms = views.texture_ms - before
-        tex_by_id = {by_key[k].track_id: t for k, t in textures.items() if k in by_key}
-        tracks = tuple(dataclasses.replace(t, texture=tex_by_id.get(t.track_id, t.texture)) for t in tracks)
-    scene = TrafficScene(fps=fps_seen,
-                         frame_indices=np.asarray(indices), camera=cam,
-                         T_world_from_cam=np.stack(poses), tracks=tracks,
-                         source=str(reader.path))
-    if rerun_logger is not None:
-        rerun_logger.log_tracks(scene)
-    med = {k: float(np.median(v)) for k, v in stage_ms.items()}
-    stats = {"fits_from_track_prior": n_prior, "fits": n_fits}
-    if views is not None:
-        # Texture work happens when tracks end, not every frame: report its mean per frame.
-        med["texture"] = float((np.sum(stage_ms["texture"]) + tail_ms) / len(indices))
-        stats.update(texture_views_per_track=cfg.texture_views, textured_views=views.textured_views,
-                     texture_completions=views.completions, texture_total_ms=views.texture_ms)
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-    t_q = time.perf_counter()
-    quality = quality_figures(scene, seen, seen_cam)
-    quality["horizon"] = horizon_check(scene, horizon_vps, seen_cam)
-    quality["ms"] = (time.perf_counter() - t_q) * 1e3
-    return CaptureResult(scene=scene, frames=len(indices), timings_ms=med, peak_rss_mb=peak, quality=quality,
-                         camera_ground=ground_info, stats=stats)
+def capture(reader: FrameReader, cam: CameraIntrinsics, cfg: CaptureConfig, rerun_logger=None,
+            labels=None, perceiver: Perceiver | None = None) -> CaptureResult:
+    """Run perception and tracking over a stream and build the traffic scene. ``perceiver``: an
+    already loaded one for ``cfg.perceive`` (and ``labels``), reused across videos by batch workers;
+    it keeps no state between frames or videos."""
+    import itertools
+
+    session = CaptureSession(reader, cam, cfg, rerun_logger, labels, perceiver)
+    bar = iter(progress(iter_frames(reader, cam), total=len(reader), desc="capture", unit="frame"))
+    buffered = session.calibrate(bar)
+    for frame, dense, dtimes in itertools.chain(buffered, ((f, None, None) for f in bar)):
+        session.step(frame, dense, dtimes)
+    return session.finish()
 
 
 def report_json(result: CaptureResult, cfg: CaptureConfig, args: dict, weights_path: str | None) -> str:
