@@ -1,4 +1,4 @@
-"""The start-up helpers of perceive.cli_common: no collections while models load, and none of the
+"""The start-up helpers (perceive.runtime, permo_cli.common): no collections while models load, and none of the
 whole heap at exit (issue 19: `permo perceive` start-up)."""
 
 from __future__ import annotations

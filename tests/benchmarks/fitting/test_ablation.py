@@ -52,8 +52,8 @@ def test_synthetic_ladder_leaves_the_size_prior_to_a_toggle():
 
 def test_kitti_plane_file_in_the_camera_2_frame(tmp_path):
     import numpy as np
-    from perceive.evaluation.ablation import read_kitti_plane
 
+    from benchmarks.fitting.ablation import read_kitti_plane
     from perceive.fitting.ground import ground_plane
 
     f = tmp_path / "p.txt"
