@@ -70,16 +70,9 @@ def demo_clip(frames: int = DEMO_FRAMES) -> Path:
     return mp4
 
 
-def run(args: argparse.Namespace, load_perceiver=None) -> int:
-    """``load_perceiver(PerceiveConfig, labels) -> Perceiver``, where given, supplies an already loaded
-    model (``permo batch`` workers keep one across videos); by default the capture loads its own."""
-    import math
-
-    from perceive.frames import FrameReader, resolve_intrinsics
-
-    if args.demo == bool(args.video):
-        raise InputError("give a video (or folder or image) or --demo, not both" if args.demo
-                         else "no input given: pass a video file, a folder of frames, an image, or --demo")
+def check_outputs(args: argparse.Namespace) -> tuple[list[Path], Path]:
+    """Every output path checked before any work: the scenes (``--out``), the capture file beside the
+    first, assets, report, preview and rerun file. Returns the scene paths and the capture file's."""
     outs = [Path(o) for o in (args.out if isinstance(args.out, list) else [args.out])]
     for o in outs:
         check_output_file(o, overwrite=args.overwrite)
@@ -90,11 +83,9 @@ def run(args: argparse.Namespace, load_perceiver=None) -> int:
     if args.flatten and not any(o.suffix.lower() in SCENE_SUFFIXES[:3] for o in outs):
         raise InputError("--flatten applies to USD scenes only (.usd, .usda, .usdc)")
     out = outs[0]
-    from scenes.export import capture_file_path
+    from scenes.export import assets_dirs, capture_file_path, check_assets_dirs, default_assets_dir
 
     capture_json = check_output_file(capture_file_path(out), overwrite=args.overwrite)
-    from scenes.export import assets_dirs, default_assets_dir
-
     own_assets = Path(args.assets_dir) if args.assets_dir else default_assets_dir(out)
     if (own_assets not in assets_dirs(outs, args.assets_dir) and not args.overwrite and own_assets.is_dir()
             and any(own_assets.glob("track_*"))):
@@ -118,9 +109,16 @@ def run(args: argparse.Namespace, load_perceiver=None) -> int:
                             **{f"--out {o}": o for o in outs}, "the capture file": capture_json,
                             "--report": args.report, "--preview": getattr(args, "preview", None),
                             "--rerun save:": rerun_file})
-    from scenes.export import check_assets_dirs
-
     check_assets_dirs(outs, args.assets_dir, args.overwrite)
+    return outs, capture_json
+
+
+def open_input(args: argparse.Namespace):
+    """(video path, FrameReader, camera intrinsics) of the input (the demo clip with ``--demo``)."""
+    import math
+
+    from perceive.frames import FrameReader, resolve_intrinsics
+
     video = args.video
     if args.demo:
         video = demo_clip()
@@ -134,13 +132,17 @@ def run(args: argparse.Namespace, load_perceiver=None) -> int:
     cam, assumed = resolve_intrinsics(reader.info.width, reader.info.height, args.intrinsics, args.fov)
     if assumed:
         log.warning("no --intrinsics or --fov given: assuming a %.0f degree horizontal field of view", cam.hfov_deg)
-    # Heavy imports only once the inputs are known to be good: bad input fails fast.
+    return video, reader, cam
+
+
+def capture_config(args: argparse.Namespace):
+    """The capture configuration of the arguments (the torch device resolved)."""
+    import math
+
     import torch
 
     from perceive.pipeline import PerceiveConfig
-    from scenes.capture import CaptureConfig, capture, write_report
-    from scenes.capture_file import write_capture_file
-    from scenes.export import assets_dirs, default_assets_dir, export_scenes
+    from scenes.capture import CaptureConfig
 
     device = "cuda" if args.device == "auto" and torch.cuda.is_available() else ("cpu" if args.device == "auto"
                                                                                else args.device)
@@ -151,10 +153,55 @@ def run(args: argparse.Namespace, load_perceiver=None) -> int:
     pcfg = PerceiveConfig(detector=args.detector, weights=args.weights, fit_preset=args.fit,
                           camera_height_m=args.camera_height or 1.65, camera_pitch_rad=pitch or 0.0,
                           texture=not args.no_texture, device=device)
-    cfg = CaptureConfig(perceive=pcfg, camera_height_m=args.camera_height, camera_pitch_rad=pitch,
-                        camera_motion=args.camera_motion, calibration_frames=args.calibration_frames,
-                        calibration_max_frames=3 * args.calibration_frames,
-                        track_priors=args.track_priors, texture_views=args.texture_views or None)
+    return CaptureConfig(perceive=pcfg, camera_height_m=args.camera_height, camera_pitch_rad=pitch,
+                         camera_motion=args.camera_motion, calibration_frames=args.calibration_frames,
+                         calibration_max_frames=3 * args.calibration_frames,
+                         track_priors=args.track_priors, texture_views=args.texture_views or None)
+
+
+def write_outputs(args: argparse.Namespace, result, cfg, outs: list[Path], capture_json: Path, video, cam) -> list:
+    """Scenes, capture file, preview and report of a finished capture, all or nothing: an interrupt
+    or error while writing removes what this run wrote, so the same command can be run again as it was."""
+    from perceive.frames import FrameReader
+    from scenes.capture import write_report
+    from scenes.capture_file import write_capture_file
+    from scenes.export import assets_dirs, default_assets_dir, export_scenes
+
+    adir = Path(args.assets_dir) if args.assets_dir else default_assets_dir(outs[0])
+    extra = [Path(p) for p in (args.report, getattr(args, "preview", None)) if p]
+    with undo_on_failure([*outs, capture_json, *extra], sorted(assets_dirs(outs, args.assets_dir) | {adir})):
+        written = export_scenes(result.scene, outs, args.assets_dir, overwrite=args.overwrite,
+                                flatten=args.flatten)
+        # The capture file points at the first --out's assets; a .txt first writes them itself.
+        written += write_capture_file(capture_json, result.scene, adir, overwrite=args.overwrite,
+                                      write_assets=adir not in assets_dirs(outs, args.assets_dir))
+        if getattr(args, "preview", None):
+            from perceive.frames import iter_frames
+            from scenes.preview import write_preview
+
+            # The frames are decoded again rather than kept: a long clip would not fit in memory.
+            frames = iter_frames(FrameReader(video, args.start, args.stride, args.max_frames), cam)
+            written.append(write_preview(args.preview, result.scene, frames, overwrite=args.overwrite))
+        if args.report:
+            from perceive.network.infer import DEFAULT_WEIGHTS
+
+            write_report(args.report, result, cfg, {k: v for k, v in vars(args).items() if k != "func"},
+                         str(args.weights or DEFAULT_WEIGHTS))
+    return written
+
+
+def run(args: argparse.Namespace, load_perceiver=None) -> int:
+    """``load_perceiver(PerceiveConfig, labels) -> Perceiver``, where given, supplies an already loaded
+    model (``permo batch`` workers keep one across videos); by default the capture loads its own."""
+    if args.demo == bool(args.video):
+        raise InputError("give a video (or folder or image) or --demo, not both" if args.demo
+                         else "no input given: pass a video file, a folder of frames, an image, or --demo")
+    outs, capture_json = check_outputs(args)
+    video, reader, cam = open_input(args)
+    # Heavy imports only once the inputs are known to be good: bad input fails fast.
+    cfg = capture_config(args)
+    from scenes.capture import capture
+
     rerun_logger = None
     if args.rerun != "off":
         from scenes.viz_rerun import RerunLogger
@@ -162,30 +209,9 @@ def run(args: argparse.Namespace, load_perceiver=None) -> int:
         rerun_logger = RerunLogger(args.rerun)
     ok = False
     try:
-        perceiver = None if load_perceiver is None else load_perceiver(pcfg, args.labels)
+        perceiver = None if load_perceiver is None else load_perceiver(cfg.perceive, args.labels)
         result = capture(reader, cam, cfg, rerun_logger=rerun_logger, labels=args.labels, perceiver=perceiver)
-        # The outputs of one run are all or nothing: an interrupt or error while writing removes what
-        # this run wrote, so the same command can be run again as it was.
-        adir = Path(args.assets_dir) if args.assets_dir else default_assets_dir(out)
-        extra = [Path(p) for p in (args.report, getattr(args, "preview", None)) if p]
-        with undo_on_failure([*outs, capture_json, *extra], sorted(assets_dirs(outs, args.assets_dir) | {adir})):
-            written = export_scenes(result.scene, outs, args.assets_dir, overwrite=args.overwrite,
-                                    flatten=args.flatten)
-            # The capture file points at the first --out's assets; a .txt first writes them itself.
-            written += write_capture_file(capture_json, result.scene, adir, overwrite=args.overwrite,
-                                          write_assets=adir not in assets_dirs(outs, args.assets_dir))
-            if getattr(args, "preview", None):
-                from perceive.frames import iter_frames
-                from scenes.preview import write_preview
-
-                # The frames are decoded again rather than kept: a long clip would not fit in memory.
-                frames = iter_frames(FrameReader(video, args.start, args.stride, args.max_frames), cam)
-                written.append(write_preview(args.preview, result.scene, frames, overwrite=args.overwrite))
-            if args.report:
-                from perceive.network.infer import DEFAULT_WEIGHTS
-
-                write_report(args.report, result, cfg, {k: v for k, v in vars(args).items() if k != "func"},
-                             str(args.weights or DEFAULT_WEIGHTS))
+        written = write_outputs(args, result, cfg, outs, capture_json, video, cam)
         ok = True
     finally:
         if rerun_logger is not None:
