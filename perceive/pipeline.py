@@ -16,11 +16,12 @@ import numpy as np
 
 from perceive.dense_maps import instance_map_from_dense
 from perceive.fitting.config import PRESETS as FIT_PRESETS
+from perceive.fitting.config import FitConfig
 from perceive.fitting.fit import FitPrior, Fitter
 from perceive.fitting.ground import ground_plane, position_on_ground
 from perceive.fitting.sanity import SanityConfig, implausibility
 from perceive.log import get_logger
-from perceive.types import DenseCorrespondence, Frame, FramePerception, TexturedVehicle
+from perceive.types import DenseCorrespondence, Frame, FramePerception, GroundPlane, TexturedVehicle
 
 log = get_logger(__name__)
 
@@ -70,6 +71,11 @@ class PerceiveConfig:
     more than ten times faster when other processes share them (measured 0.06 s against 0.8 s for
     10 crops at load 5 on 2 cores): torch's worker threads spin-wait for each other."""
 
+    def fit_config(self) -> FitConfig:
+        """The fitting settings this configuration stands for: the preset's values with the metric size
+        prior of the data (real photos or the synthetic library), which belongs to the data, not the preset."""
+        return dataclasses.replace(FIT_PRESETS[self.fit_preset], size_source=self.size_prior)
+
 
 @dataclass(frozen=True)
 class FrameResult:
@@ -103,8 +109,7 @@ class Perceiver:
 
             torch.set_num_threads(max(1, cfg.torch_threads))
         self.dense_head = DenseHead(cfg.weights, cfg.device, self.model.template.mesh)
-        # The metric size prior belongs to the data (real photos or the synthetic library), not to the preset.
-        self.fitter = Fitter(self.model, dataclasses.replace(FIT_PRESETS[cfg.fit_preset], size_source=cfg.size_prior))
+        self.fitter = Fitter(self.model, cfg.fit_config())
         self.position_net = None
         if cfg.initial_position == "learned":
             from perceive.network.position_net import LearnedPosition
@@ -121,7 +126,7 @@ class Perceiver:
 
             self.texturer = texture_vehicles
 
-    def ground_plane(self) -> tuple[np.ndarray, float] | None:
+    def ground_plane(self) -> GroundPlane | None:
         """The configured ground plane (n, d) in the camera frame, or None (no camera height)."""
         c = self.cfg
         return (None if c.camera_height_m is None

@@ -59,6 +59,7 @@ background (19 classes).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
@@ -106,6 +107,23 @@ def _frozen_array(a: np.ndarray | None, dtype=None) -> np.ndarray | None:
 def _freeze_fields(obj, names_dtypes: dict[str, object]) -> None:
     for name, dtype in names_dtypes.items():
         object.__setattr__(obj, name, _frozen_array(getattr(obj, name), dtype))
+
+
+# --------------------------------------------------------------------------------------------
+# Ground
+# --------------------------------------------------------------------------------------------
+
+
+class GroundPlane(NamedTuple):
+    """The road plane in the camera frame: the points X on it satisfy ``normal @ X + offset == 0``.
+
+    A named tuple rather than a dataclass so that ``n, d = plane`` and ``plane[0]`` keep working where
+    the fitting maths takes the pair apart."""
+
+    normal: np.ndarray
+    """(3,) float64 unit normal of the ground, camera frame, pointing up (to the camera's side)."""
+    offset: float
+    """Metres: the camera centre's height above the plane (positive for a camera over the road)."""
 
 
 # --------------------------------------------------------------------------------------------

@@ -425,6 +425,17 @@ def capture(reader: FrameReader, cam: CameraIntrinsics, cfg: CaptureConfig, reru
     return session.finish()
 
 
+def resolved_config(cfg: CaptureConfig) -> dict:
+    """The values behind the configuration's preset names: what the run used, not only what it was called."""
+    from perceive.detect import preset as detector_preset
+    from tracking.config import PRESETS as TRACKER_PRESETS
+
+    p = cfg.perceive
+    detector = asdict(detector_preset(p.detector_preset)) if p.detector == "ssd-mobilenet" else None
+    return {"fit": asdict(p.fit_config()), "tracker": asdict(TRACKER_PRESETS[cfg.tracker_preset]),
+            "detector": detector}
+
+
 def report_json(result: CaptureResult, cfg: CaptureConfig, args: dict, weights_path: str | None) -> str:
     """The run report: frames, tracks, per-stage timings, peak memory, versions, hashes, configuration."""
     import importlib.metadata as md
@@ -448,7 +459,7 @@ def report_json(result: CaptureResult, cfg: CaptureConfig, args: dict, weights_p
            "timings_ms_per_frame_median": result.timings_ms, "peak_rss_mb": result.peak_rss_mb,
            "camera_ground": result.camera_ground, "stats": result.stats, "quality": result.quality,
            "python": platform.python_version(), "versions": versions, "hashes": hashes,
-           "config": asdict(cfg), "arguments": args}
+           "config": asdict(cfg), "resolved": resolved_config(cfg), "arguments": args}
     return json.dumps(rep, indent=2, default=str) + "\n"
 
 

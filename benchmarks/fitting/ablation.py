@@ -26,6 +26,7 @@ import numpy as np
 from perceive.errors import InputError
 from perceive.fitting.config import FitConfig
 from perceive.log import get_logger, progress
+from perceive.types import GroundPlane
 
 log = get_logger(__name__)
 
@@ -161,7 +162,7 @@ def check_kitti_root(root: Path, planes: bool = False) -> tuple[Path, list[str]]
     return root, names
 
 
-def read_kitti_plane(path: Path, offset: np.ndarray) -> tuple[np.ndarray, float]:
+def read_kitti_plane(path: Path, offset: np.ndarray) -> GroundPlane:
     """The road plane of a KITTI ``planes/*.txt`` file (a x + b y + c z + d = 0 in the rectified
     camera-0 frame, fitted to the LiDAR road points; the normal points up, -y) as (n, d) in the
     camera-2 frame of :func:`perceive.fitting.ground.ground_plane`."""
@@ -176,7 +177,7 @@ def read_kitti_plane(path: Path, offset: np.ndarray) -> tuple[np.ndarray, float]
     if n[1] > 0:  # the normal must point up (camera -y)
         n, d = -n, -d
     # A camera-2 point X2 is X_rect + offset: n . (X2 - offset) + d = 0.
-    return n, float(d - n @ np.asarray(offset, np.float64))
+    return GroundPlane(n, float(d - n @ np.asarray(offset, np.float64)))
 
 
 def load_kitti_frames(root: Path, names: Sequence[str], perceiver, ground: str = "rig") -> list[KittiFrame]:

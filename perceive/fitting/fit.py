@@ -16,7 +16,7 @@ from perceive.fitting.optimize import FitProblem, ShapeSpace, optimize
 from perceive.fitting.size_priors import SizePrior, size_prior_from_probs
 from perceive.fitting.surface import SurfaceLookup
 from perceive.geometry import make_T
-from perceive.types import CameraIntrinsics, DenseCorrespondence, VehicleFit
+from perceive.types import CameraIntrinsics, DenseCorrespondence, GroundPlane, VehicleFit
 
 
 @dataclass(frozen=True)
@@ -29,7 +29,7 @@ class FitPrior:
     """Std of the predicted position, metres."""
 
 
-def ground_plane_in_camera(camera_height_m: float, pitch_rad: float = 0.0) -> tuple[np.ndarray, float]:
+def ground_plane_in_camera(camera_height_m: float, pitch_rad: float = 0.0) -> GroundPlane:
     """Ground plane (n, d), n . X + d = 0 in the camera frame, for a camera ``camera_height_m`` above
     flat ground and pitched down by ``pitch_rad`` (n points up, i.e. towards camera -y).
 
@@ -42,11 +42,11 @@ def ground_plane_in_camera(camera_height_m: float, pitch_rad: float = 0.0) -> tu
     return ground_plane(camera_height_m, pitch_rad)
 
 
-def ground_plane_from_pose(T_world_from_cam: np.ndarray, ground_z: float = 0.0) -> tuple[np.ndarray, float]:
+def ground_plane_from_pose(T_world_from_cam: np.ndarray, ground_z: float = 0.0) -> GroundPlane:
     """Ground plane (n, d) in the camera frame of the world plane z = ground_z (n points up)."""
     R, t = T_world_from_cam[:3, :3], T_world_from_cam[:3, 3]
     # z_w = e_z . (R X_c + t) = ground_z  <=>  (R^T e_z) . X_c + (t_z - ground_z) = 0
-    return R[2, :].copy(), float(t[2] - ground_z)
+    return GroundPlane(R[2, :].copy(), float(t[2] - ground_z))
 
 
 class Fitter:
@@ -73,7 +73,7 @@ class Fitter:
         return A0, Ad
 
     def fit(self, dense: DenseCorrespondence, cam: CameraIntrinsics, ignore: np.ndarray | None = None,
-            ground: tuple[np.ndarray, float] | None = None, prior: FitPrior | None = None,
+            ground: GroundPlane | None = None, prior: FitPrior | None = None,
             cfg: FitConfig | None = None) -> VehicleFit | None:
         """Fit one vehicle; None when its correspondences cannot support a pose."""
         cfg = cfg or self.cfg
@@ -215,7 +215,7 @@ class Fitter:
         return R, t, s, keep, {"hypothesis": float(k), "hypothesis_margin": margin}
 
     def fit_frame(self, denses: list[DenseCorrespondence], cam: CameraIntrinsics,
-                  ground: tuple[np.ndarray, float] | None = None,
+                  ground: GroundPlane | None = None,
                   priors: list[FitPrior | None] | None = None) -> list[VehicleFit | None]:
         """Fit every vehicle of an image; cells another vehicle's mask claims are ignored in Es."""
         ignores = occlusion_masks(denses)

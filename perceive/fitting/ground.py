@@ -27,7 +27,7 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from perceive.geometry import R_WORLD_FROM_CAM_LEVEL, make_T, rot_x, rot_z
-from perceive.types import VehicleFit
+from perceive.types import GroundPlane, VehicleFit
 
 
 def pitch_words(pitch_down_rad: float, std_rad: float | None = None) -> str:
@@ -53,10 +53,10 @@ def ground_normal(pitch_rad: float, roll_rad: float = 0.0) -> np.ndarray:
     return camera_rotation(pitch_rad, roll_rad)[2].copy()
 
 
-def ground_plane(height_m: float, pitch_rad: float = 0.0, roll_rad: float = 0.0) -> tuple[np.ndarray, float]:
+def ground_plane(height_m: float, pitch_rad: float = 0.0, roll_rad: float = 0.0) -> GroundPlane:
     """Ground plane (n, d) in the camera frame; for roll 0 the same as
     :func:`perceive.fitting.fit.ground_plane_in_camera`."""
-    return ground_normal(pitch_rad, roll_rad), float(height_m)
+    return GroundPlane(ground_normal(pitch_rad, roll_rad), float(height_m))
 
 
 @dataclass(frozen=True)
@@ -95,7 +95,7 @@ class GroundEstimate:
     rms_residual_m: float
     """RMS of the inliers' distances to the plane, metres."""
 
-    def plane(self) -> tuple[np.ndarray, float]:
+    def plane(self) -> GroundPlane:
         return ground_plane(self.height_m, self.pitch_rad, self.roll_rad)
 
     def T_world_from_cam(self) -> np.ndarray:
@@ -240,7 +240,7 @@ def estimate_ground(obs: list[GroundObservation], height_m: float | None = None,
                           estimated=tuple(free), rms_residual_m=float(np.sqrt(np.mean(r_all[keep] ** 2))))
 
 
-def position_on_ground(dense, cam, plane: tuple[np.ndarray, float]) -> np.ndarray | None:
+def position_on_ground(dense, cam, plane: GroundPlane) -> np.ndarray | None:
     """(3,) initial camera-frame position of a vehicle's bottom centre from a ground plane: the ray
     through the dense mask's bottom-centre cell meets the plane there (the visible bottom edge), and
     the box centre lies about half a vehicle width further along the ground-projected forward axis.

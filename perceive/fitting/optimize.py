@@ -26,7 +26,7 @@ import torch
 
 from perceive.fitting.config import FitConfig
 from perceive.fitting.soft_raster import soft_part_image
-from perceive.types import NUM_PART_CLASSES
+from perceive.types import NUM_PART_CLASSES, GroundPlane
 
 
 @dataclass(frozen=True)
@@ -101,7 +101,7 @@ class FitProblem:
     """(r,) prior mean coefficients."""
     type_std: np.ndarray
     """(r,) prior standard deviations."""
-    ground: tuple[np.ndarray, float] | None = None
+    ground: GroundPlane | None = None
     """Ground plane in the camera frame (n, d) with n . X + d = 0 and n pointing up, or None."""
     prior_T: np.ndarray | None = None
     """(4, 4) external pose prior camera <- vehicle (tracking), or None."""

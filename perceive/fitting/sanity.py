@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from perceive.fitting.size_priors import size_prior
-from perceive.types import CameraIntrinsics, VehicleFit
+from perceive.types import CameraIntrinsics, GroundPlane, VehicleFit
 
 
 @dataclass(frozen=True)
@@ -43,7 +43,7 @@ class SanityConfig:
     misfit) of a converged fit."""
 
 
-def horizon_row(cam: CameraIntrinsics, plane: tuple[np.ndarray, float], u: float) -> float | None:
+def horizon_row(cam: CameraIntrinsics, plane: GroundPlane, u: float) -> float | None:
     """Image row of the ground plane's horizon line at column ``u`` (None when the line is vertical,
     a camera rolled by 90 degrees). Rows below it (larger v) see the ground."""
     n = np.asarray(plane[0], np.float64)
@@ -54,7 +54,7 @@ def horizon_row(cam: CameraIntrinsics, plane: tuple[np.ndarray, float], u: float
     return float(-(a * u + c) / b)
 
 
-def below_horizon(cam: CameraIntrinsics, plane: tuple[np.ndarray, float], u: float, v: float,
+def below_horizon(cam: CameraIntrinsics, plane: GroundPlane, u: float, v: float,
                   margin_px: float = 0.0) -> bool:
     """Whether pixel (u, v) sees the ground ahead, at least ``margin_px`` below the horizon."""
     n = np.asarray(plane[0], np.float64)
@@ -63,7 +63,7 @@ def below_horizon(cam: CameraIntrinsics, plane: tuple[np.ndarray, float], u: flo
     return bool(n @ ray < -margin_px * abs(n[1]) / cam.fy)
 
 
-def implausibility(fit: VehicleFit, cam: CameraIntrinsics, plane: tuple[np.ndarray, float] | None = None,
+def implausibility(fit: VehicleFit, cam: CameraIntrinsics, plane: GroundPlane | None = None,
                    cfg: SanityConfig = SanityConfig(), model=None) -> str | None:
     """The reason ``fit`` is implausible ('range', 'horizon', 'off-ground', 'dimensions',
     'not-converged', with details), or None when it is sane. ``plane``: the ground plane (n, d) in
