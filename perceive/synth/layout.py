@@ -140,6 +140,89 @@ def _in_view(x: float, y: float, cam_xy: tuple[float, float], cam_yaw: float, hf
     return abs(np.arctan2(lat, fwd)) < hfov / 2 + np.radians(12)
 
 
+class _Slots:
+    """Candidate placements of one image's vehicles by kind (lane, queue, parked, crossing), with
+    each lane's running cursor (how far along it the next vehicle goes)."""
+
+    def __init__(self, rng: np.random.Generator, road: Road, dims: list[tuple[float, float]],
+                 cam_xy: tuple[float, float], max_range: float, queue_front: float | None) -> None:
+        self.rng, self.road, self.dims, self.cam_xy, self.max_range = rng, road, dims, cam_xy, max_range
+        self.queue_front = queue_front
+        self.lanes = lanes = [k for k in range(road.lanes_ego)] + [-(k + 1) for k in range(road.lanes_oncoming)]
+        # The lane the camera drives in keeps a following distance (about 1-2 s at urban speeds) to the
+        # car ahead; neighbouring lanes may have a car right beside the camera.
+        self.ego_lane = ego_lane = min(lanes, key=lambda k: abs(road.lane_center(k) - cam_xy[1])) if lanes else None
+        self.lane_cursor = lane_cursor = {k: float(rng.uniform(2.0, 10.0)) for k in lanes}
+        if ego_lane is not None:
+            lane_cursor[ego_lane] = 4.0 + 2.0 * lane_cursor[ego_lane]
+        if queue_front is not None:
+            for k in lanes:
+                if k >= 0:
+                    lane_cursor[k] = 0.0
+
+    def lane(self, i: int, queue: bool) -> Placement | None:
+        L, W = self.dims[i]
+        k = int(self.rng.choice(self.lanes))
+        gap = self.rng.uniform(0.8, 3.0) if queue else self.rng.uniform(3.0, 25.0)
+        if queue and k >= 0 and self.queue_front is not None:
+            x = self.queue_front - self.lane_cursor[k] - L / 2
+            self.lane_cursor[k] += L + gap
+            # Standing in a queue leaves 1-3 m to the car ahead (the ego's front is 0.8 m ahead of
+            # the camera).
+            if x < self.cam_xy[0] + 2 or (k == self.ego_lane and x - L / 2 < self.cam_xy[0] + 2.5):
+                return None
+        else:
+            x = self.cam_xy[0] + self.lane_cursor[k] + L / 2
+            self.lane_cursor[k] += L + gap
+        y = self.road.lane_center(k) + self.rng.normal(0, 0.25)
+        yaw = (0.0 if k >= 0 else np.pi) + self.rng.normal(0, 0.03)
+        if self.rng.random() < 0.06:  # changing lanes
+            yaw += self.rng.choice([-1, 1]) * self.rng.uniform(0.05, 0.2)
+            y += self.rng.uniform(-0.5, 0.5) * self.road.lane_width
+        speed = 0.0 if queue else float(self.rng.uniform(3, 16))
+        if self.road.cross_x is not None and abs(x - self.road.cross_x) < self.road.cross_half_width + L / 2:
+            return None
+        return Placement(float(x), float(y), float(yaw), L, W, "queue" if queue else "lane", speed, k)
+
+    def parking(self, i: int) -> Placement | None:
+        L, W = self.dims[i]
+        sides = [s for s, w in (("right", self.road.parking_right), ("left", self.road.parking_left)) if w > 0]
+        if not sides:
+            return None
+        side = sides[int(self.rng.integers(len(sides)))]
+        width = self.road.parking_right if side == "right" else self.road.parking_left
+        sgn = -1.0 if side == "right" else 1.0
+        edge = self.road.y_right_edge if side == "right" else self.road.y_left_edge
+        x = self.cam_xy[0] + self.rng.uniform(-2.0, self.max_range * 0.7)
+        if width > 3.0:  # perpendicular or angled bays
+            ang = self.rng.choice([np.pi / 2, np.radians(60)])
+            yaw = sgn * ang if self.rng.random() < 0.5 else sgn * ang + np.pi
+            yaw += self.rng.normal(0, 0.05)
+            y = edge - sgn * (L / 2 * abs(np.sin(ang)) + 0.2)
+        else:  # parallel
+            yaw = (0.0 if side == "right" else np.pi) + self.rng.normal(0, 0.04)
+            y = edge - sgn * (W / 2 + self.rng.uniform(0.05, 0.3))
+        if self.road.cross_x is not None and abs(x - self.road.cross_x) < self.road.cross_half_width + 3 + L / 2:
+            return None
+        return Placement(float(x), float(y), float(yaw), L, W, "parked", 0.0, None, {"side": side})
+
+    def crossing(self, i: int) -> Placement | None:
+        if self.road.cross_x is None:
+            return None
+        L, W = self.dims[i]
+        d = int(self.rng.choice([-1, 1]))  # +1: driving towards +Y
+        k = int(self.rng.integers(self.road.cross_lanes))
+        x = self.road.cross_x + (k + 0.5) * self.road.lane_width * (1 if d > 0 else -1)
+        y = float(self.rng.uniform(-25.0, 25.0))
+        yaw = d * np.pi / 2 + self.rng.normal(0, 0.03)
+        role = "crossing"
+        if self.rng.random() < 0.25:  # turning inside the box
+            yaw += self.rng.choice([-1, 1]) * self.rng.uniform(0.3, 1.0)
+            y = float(self.rng.uniform(-self.road.cross_half_width, self.road.cross_half_width) * 1.5)
+            role = "turning"
+        return Placement(float(x), float(y), float(yaw), L, W, role, float(self.rng.uniform(0, 10)), k)
+
+
 def place_vehicles(rng: np.random.Generator, road: Road, scenario: str, dims: list[tuple[float, float]],
                    cam_xy: tuple[float, float], cam_yaw: float, hfov: float, max_range: float = 70.0
                    ) -> list[Placement]:
@@ -149,83 +232,9 @@ def place_vehicles(rng: np.random.Generator, road: Road, scenario: str, dims: li
     slot is dropped), each with ``extra['index']`` = its index in ``dims``.
     """
     placer = Placer(cam_xy, cam_yaw)
-    lw = road.lane_width
     order = list(range(len(dims)))
     queue_front = road.stop_line_x if (scenario == "queue" and road.stop_line_x) else None
-
-    lanes = [k for k in range(road.lanes_ego)] + [-(k + 1) for k in range(road.lanes_oncoming)]
-    # The lane the camera drives in keeps a following distance (about 1-2 s at urban speeds) to the
-    # car ahead; neighbouring lanes may have a car right beside the camera.
-    ego_lane = min(lanes, key=lambda k: abs(road.lane_center(k) - cam_xy[1])) if lanes else None
-    lane_cursor = {k: float(rng.uniform(2.0, 10.0)) for k in lanes}
-    if ego_lane is not None:
-        lane_cursor[ego_lane] = 4.0 + 2.0 * lane_cursor[ego_lane]
-    if queue_front is not None:
-        for k in lanes:
-            if k >= 0:
-                lane_cursor[k] = 0.0
-
-    def lane_slot(i: int, queue: bool) -> Placement | None:
-        L, W = dims[i]
-        k = int(rng.choice(lanes))
-        gap = rng.uniform(0.8, 3.0) if queue else rng.uniform(3.0, 25.0)
-        if queue and k >= 0 and queue_front is not None:
-            x = queue_front - lane_cursor[k] - L / 2
-            lane_cursor[k] += L + gap
-            # Standing in a queue leaves 1-3 m to the car ahead (the ego's front is 0.8 m ahead of
-            # the camera).
-            if x < cam_xy[0] + 2 or (k == ego_lane and x - L / 2 < cam_xy[0] + 2.5):
-                return None
-        else:
-            x = cam_xy[0] + lane_cursor[k] + L / 2
-            lane_cursor[k] += L + gap
-        y = road.lane_center(k) + rng.normal(0, 0.25)
-        yaw = (0.0 if k >= 0 else np.pi) + rng.normal(0, 0.03)
-        if rng.random() < 0.06:  # changing lanes
-            yaw += rng.choice([-1, 1]) * rng.uniform(0.05, 0.2)
-            y += rng.uniform(-0.5, 0.5) * lw
-        speed = 0.0 if queue else float(rng.uniform(3, 16))
-        if road.cross_x is not None and abs(x - road.cross_x) < road.cross_half_width + L / 2:
-            return None
-        return Placement(float(x), float(y), float(yaw), L, W, "queue" if queue else "lane", speed, k)
-
-    def parking_slot(i: int) -> Placement | None:
-        L, W = dims[i]
-        sides = [s for s, w in (("right", road.parking_right), ("left", road.parking_left)) if w > 0]
-        if not sides:
-            return None
-        side = sides[int(rng.integers(len(sides)))]
-        width = road.parking_right if side == "right" else road.parking_left
-        sgn = -1.0 if side == "right" else 1.0
-        edge = road.y_right_edge if side == "right" else road.y_left_edge
-        x = cam_xy[0] + rng.uniform(-2.0, max_range * 0.7)
-        if width > 3.0:  # perpendicular or angled bays
-            ang = rng.choice([np.pi / 2, np.radians(60)])
-            yaw = sgn * ang if rng.random() < 0.5 else sgn * ang + np.pi
-            yaw += rng.normal(0, 0.05)
-            y = edge - sgn * (L / 2 * abs(np.sin(ang)) + 0.2)
-        else:  # parallel
-            yaw = (0.0 if side == "right" else np.pi) + rng.normal(0, 0.04)
-            y = edge - sgn * (W / 2 + rng.uniform(0.05, 0.3))
-        if road.cross_x is not None and abs(x - road.cross_x) < road.cross_half_width + 3 + L / 2:
-            return None
-        return Placement(float(x), float(y), float(yaw), L, W, "parked", 0.0, None, {"side": side})
-
-    def crossing_slot(i: int) -> Placement | None:
-        if road.cross_x is None:
-            return None
-        L, W = dims[i]
-        d = int(rng.choice([-1, 1]))  # +1: driving towards +Y
-        k = int(rng.integers(road.cross_lanes))
-        x = road.cross_x + (k + 0.5) * lw * (1 if d > 0 else -1)
-        y = float(rng.uniform(-25.0, 25.0))
-        yaw = d * np.pi / 2 + rng.normal(0, 0.03)
-        role = "crossing"
-        if rng.random() < 0.25:  # turning inside the box
-            yaw += rng.choice([-1, 1]) * rng.uniform(0.3, 1.0)
-            y = float(rng.uniform(-road.cross_half_width, road.cross_half_width) * 1.5)
-            role = "turning"
-        return Placement(float(x), float(y), float(yaw), L, W, role, float(rng.uniform(0, 10)), k)
+    slots = _Slots(rng, road, dims, cam_xy, max_range, queue_front)
 
     weights = {
         "lanes": {"lane": 0.75, "queue": 0.0, "parked": 0.2, "cross": 0.05},
@@ -240,13 +249,13 @@ def place_vehicles(rng: np.random.Generator, road: Road, scenario: str, dims: li
         for _attempt in range(12):
             kind = kinds[int(rng.choice(len(kinds), p=p))]
             if kind == "lane":
-                pl = lane_slot(i, False)
+                pl = slots.lane(i, False)
             elif kind == "queue":
-                pl = lane_slot(i, True) if queue_front is not None else lane_slot(i, False)
+                pl = slots.lane(i, True) if queue_front is not None else slots.lane(i, False)
             elif kind == "parked":
-                pl = parking_slot(i)
+                pl = slots.parking(i)
             else:
-                pl = crossing_slot(i)
+                pl = slots.crossing(i)
             if pl is None or not _in_view(pl.x, pl.y, cam_xy, cam_yaw, hfov, max_range):
                 continue
             pl.extra["index"] = i

@@ -162,9 +162,30 @@ def _pow5(x: np.ndarray) -> np.ndarray:
     return x2 * x2 * x
 
 
+@dataclass
+class _Shading:
+    """What the stages of :func:`shade` share: the environment's light, and the world-frame view rays
+    (not normalised) and hit points of the covered pixels (order of ``hits.pix``)."""
+
+    env: object
+    sun: np.ndarray
+    sun_rgb: np.ndarray
+    hor: np.ndarray
+    amb_col: np.ndarray
+    R32: np.ndarray
+    ray_w: np.ndarray
+    P_w: np.ndarray
+
+    def unit_view(self, sel):
+        v = self.ray_w[sel]
+        v /= np.sqrt(np.einsum("ij,ij->i", v, v))[:, None]
+        return v
+
+
 def shade(geo: SceneGeometry, hits: _Hits, labels: LabelMaps, look: TemplateLook, bg, env, road,
           T_world_from_cam: np.ndarray, vehicle_heights: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """(H, W, 3) float32 linear radiance of the scene (before exposure and sensor effects)."""
+    """(H, W, 3) float32 linear radiance of the scene (before exposure and sensor effects), by stage:
+    sky, vehicle shadows on the ground, the ground, the other background objects, the vehicles."""
     from perceive.synth import background as bgm
 
     H, W = geo.cam.height, geo.cam.width
@@ -172,18 +193,10 @@ def shade(geo: SceneGeometry, hits: _Hits, labels: LabelMaps, look: TemplateLook
     cam_pos = T_world_from_cam[:3, 3]
     out = np.zeros((H * W, 3), np.float32)
     sun = np.asarray(env.sun_dir_world, np.float32)
-    sun_rgb = np.asarray(env.sun_rgb, np.float32)
     zen = np.asarray(env.sky_zenith, np.float32)
     hor = np.asarray(env.sky_horizon, np.float32)
     R32 = R.astype(np.float32)
-    # Sky.
-    empty = np.ones(H * W, bool)
-    empty[hits.pix] = False
-    sky_pix = np.flatnonzero(empty)
-    if len(sky_pix):
-        d = xf(pixel_rays(geo.cam, sky_pix).astype(np.float32), R32)
-        d /= np.sqrt(np.einsum("ij,ij->i", d, d))[:, None]
-        out[sky_pix] = bgm.sky_colour(env, d)
+    _shade_sky(out, geo, hits, env, R32)
     if not len(hits.pix):
         return out.reshape(H, W, 3)
     # World-frame view rays (not normalised) and hit points.
@@ -195,12 +208,36 @@ def shade(geo: SceneGeometry, hits: _Hits, labels: LabelMaps, look: TemplateLook
     P_w = ray_w * hits.depth.astype(np.float32)[:, None]
     P_w += cam_pos.astype(np.float32)
     amb_col = (zen * 0.6 + hor * 0.4) * np.float32(env.ambient)
+    sh = _Shading(env, sun, np.asarray(env.sun_rgb, np.float32), hor, amb_col, R32, ray_w, P_w)
+    shadows = _shadow_of_vehicles(geo, T_world_from_cam, sun, cam_pos)
+    # Background: the ground plane (normal +Z, by far the most pixels) and the other objects.
+    bsel = np.flatnonzero(hits.tri >= geo.n_vehicle_faces)
+    bf_all = hits.tri[bsel] - geo.n_vehicle_faces
+    is_ground = bg.material[bf_all] == bgm.GROUND
+    gsel = bsel[is_ground]
+    _shade_ground(out, sh, hits, gsel, bg, road, shadows)
+    _shade_objects(out, sh, geo, hits, bsel, bf_all, is_ground, bg)
+    _shade_vehicles(out, sh, geo, hits, labels, look, R, vehicle_heights)
+    return out.reshape(H, W, 3)
 
-    def unit_view(sel):
-        v = ray_w[sel]
-        v /= np.sqrt(np.einsum("ij,ij->i", v, v))[:, None]
-        return v
 
+def _shade_sky(out: np.ndarray, geo: SceneGeometry, hits: _Hits, env, R32: np.ndarray) -> None:
+    from perceive.synth import background as bgm
+
+    H, W = geo.cam.height, geo.cam.width
+    # Sky.
+    empty = np.ones(H * W, bool)
+    empty[hits.pix] = False
+    sky_pix = np.flatnonzero(empty)
+    if len(sky_pix):
+        d = xf(pixel_rays(geo.cam, sky_pix).astype(np.float32), R32)
+        d /= np.sqrt(np.einsum("ij,ij->i", d, d))[:, None]
+        out[sky_pix] = bgm.sky_colour(env, d)
+
+
+def _shadow_of_vehicles(geo: SceneGeometry, T_world_from_cam: np.ndarray, sun: np.ndarray, cam_pos: np.ndarray):
+    """(shadow map, ambient-occlusion map, x0, y0, metres per cell, map size) of the vehicles'
+    footprints on the ground around the camera (maps None without vehicles)."""
     # Footprints for shadows.
     foot = []
     for k, v in enumerate(geo.vehicles):
@@ -215,11 +252,15 @@ def shade(geo: SceneGeometry, hits: _Hits, labels: LabelMaps, look: TemplateLook
     size = (960, 1080)  # rows (y), cols (x): 120 m x 135 m around the camera
     shadow_map, ao_map = _shadow_maps(foot, sun.astype(np.float64), x0, y0, res, size) if foot else (None, None)
 
-    # Background: the ground plane (normal +Z, by far the most pixels) and the other objects.
-    bsel = np.flatnonzero(hits.tri >= geo.n_vehicle_faces)
-    bf_all = hits.tri[bsel] - geo.n_vehicle_faces
-    is_ground = bg.material[bf_all] == bgm.GROUND
-    gsel = bsel[is_ground]
+    return shadow_map, ao_map, x0, y0, res, size
+
+
+def _shade_ground(out: np.ndarray, sh: _Shading, hits: _Hits, gsel: np.ndarray, bg, road, shadows) -> None:
+    """The ground plane: road albedo, vehicle shadows and occlusion, sun and sky, mirrored sky."""
+    from perceive.synth import background as bgm
+
+    env, sun, sun_rgb, hor, amb_col, ray_w, P_w = sh.env, sh.sun, sh.sun_rgb, sh.hor, sh.amb_col, sh.ray_w, sh.P_w
+    shadow_map, ao_map, x0, y0, res, size = shadows
     if len(gsel):
         gx, gy = P_w[gsel, 0], P_w[gsel, 1]
         a, spec_w = bgm.ground_albedo(env, road, gx, gy)
@@ -242,6 +283,15 @@ def shade(geo: SceneGeometry, hits: _Hits, labels: LabelMaps, look: TemplateLook
         lit *= (1 - fres)[:, None]
         lit += (hor[None] * 0.9) * (fres * occl)[:, None]
         out[hits.pix[gsel]] = lit
+
+
+def _shade_objects(out: np.ndarray, sh: _Shading, geo: SceneGeometry, hits: _Hits, bsel: np.ndarray,
+                   bf_all: np.ndarray, is_ground: np.ndarray, bg) -> None:
+    """The background objects other than the ground: facades with windows, poles, kerbs, ..."""
+    from perceive.synth import background as bgm
+
+    env, sun, sun_rgb, amb_col, R32, P_w = sh.env, sh.sun, sh.sun_rgb, sh.amb_col, sh.R32, sh.P_w
+    unit_view = sh.unit_view
     osel = bsel[~is_ground]
     if len(osel):
         bf = bf_all[~is_ground]
@@ -299,6 +349,16 @@ def shade(geo: SceneGeometry, hits: _Hits, labels: LabelMaps, look: TemplateLook
             lit[glow] = col[glow] * 0.6
         out[hits.pix[osel]] = lit
 
+
+
+def _shade_vehicles(out: np.ndarray, sh: _Shading, geo: SceneGeometry, hits: _Hits, labels: LabelMaps,
+                    look: TemplateLook, R: np.ndarray, vehicle_heights: np.ndarray) -> None:
+    """The vehicles: albedo from the appearance and the atlas, sun and sky, Fresnel reflections,
+    metallic paint, sun highlights, lamps."""
+    from perceive.synth import background as bgm
+
+    env, sun, sun_rgb, amb_col, P_w = sh.env, sh.sun, sh.sun_rgb, sh.amb_col, sh.P_w
+    unit_view = sh.unit_view
     # Vehicles: every per-vehicle property is gathered per pixel, so all vehicles shade in one pass.
     if len(hits.veh):
         vsel, vi = hits.veh, hits.vi
@@ -378,7 +438,6 @@ def shade(geo: SceneGeometry, hits: _Hits, labels: LabelMaps, look: TemplateLook
             col[hl] += spec[:, None] * sun_rgb[None]
         col += emit
         out[pv] = col
-    return out.reshape(H, W, 3)
 
 
 _BANK = None

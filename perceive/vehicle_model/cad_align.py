@@ -598,6 +598,48 @@ def tyre_contacts(vertices: np.ndarray, faces: np.ndarray, height: float, rng: n
     return found
 
 
+def _fit_wheels(V1: np.ndarray, F: np.ndarray, part: np.ndarray, body_vid: np.ndarray, Vc: np.ndarray,
+                Fc: np.ndarray, cad_pts: np.ndarray, s_wheel0: float, opts: AlignOptions,
+                rng: np.random.Generator) -> tuple[np.ndarray, dict[str, float]]:
+    """(vertices with each wheel placed, each wheel's scale): rigid + scale ICP of each wheel, on area
+    samples of the template wheel's surface, started from the CAD's tyre contact patch in the wheel's
+    quadrant (the lowest CAD points). A wheel with too few CAD points near it keeps the global scale."""
+    V2 = V1.copy()
+    contact = tyre_contacts(Vc, Fc, opts.contact_height, rng)
+    wheel_scales: dict[str, float] = {}
+    for pid in WHEEL_PART_IDS:
+        wf = F[part == pid]
+        vids = np.setdiff1d(np.unique(wf), body_vid)
+        if len(vids) < 4:
+            continue
+        W = V1[vids]
+        c = W.mean(0)
+        target = contact.get((int(np.sign(c[0])), int(np.sign(c[1]))))
+        if target is not None:
+            shift = target - np.array([c[0], c[1], W[:, 2].min()])
+            W = W + shift
+            c = c + shift
+        ext = np.ptp(W, axis=0)
+        radius = 0.5 * max(ext[0], ext[2])
+        half_w = 0.5 * ext[1]
+        near = ((np.abs(cad_pts[:, 0] - c[0]) < opts.wheel_margin * radius)
+                & (np.abs(cad_pts[:, 2] - c[2]) < opts.wheel_margin * radius)
+                & (np.abs(cad_pts[:, 1] - c[1]) < half_w + 0.35 * radius))
+        if near.sum() < 20:
+            wheel_scales[PART_NAMES[pid]] = s_wheel0
+            continue
+        pts = cad_pts[near] - c
+        Vw = V1.copy()
+        Vw[vids] = W
+        ws, _, _ = sample_surface(Vw - c, wf, 800, rng)
+        s, R, t = _similarity_icp(ws, pts, cKDTree(pts), iters=15,
+                                  trims=[f * radius for f in (0.4, 0.3, 0.2, 0.15, 0.1, 0.07)],
+                                  wheel=True)
+        V2[vids] = s * (W - c) @ R.T + t + c
+        wheel_scales[PART_NAMES[pid]] = float(s * s_wheel0)
+    return V2, wheel_scales
+
+
 def align_template_to_cad(template, cad, mirror: np.ndarray | None = None,
                           options: AlignOptions | None = None) -> AlignResult:
     """Deform the template's vertices onto a CAD mesh (both in the vehicle frame).
@@ -644,41 +686,8 @@ def align_template_to_cad(template, cad, mirror: np.ndarray | None = None,
     body_vid = np.unique(body_faces)
     # vertices on both a wheel face and a body face belong to the body
 
-    # 2. wheels: rigid + scale ICP each, on area samples of the template wheel's surface, started
-    # from the CAD's tyre contact patch in the wheel's quadrant (the lowest CAD points)
-    V2 = V1.copy()
-    contact = tyre_contacts(Vc, Fc, opts.contact_height, rng)
-    wheel_scales: dict[str, float] = {}
-    for pid in WHEEL_PART_IDS:
-        wf = F[part == pid]
-        vids = np.setdiff1d(np.unique(wf), body_vid)
-        if len(vids) < 4:
-            continue
-        W = V1[vids]
-        c = W.mean(0)
-        target = contact.get((int(np.sign(c[0])), int(np.sign(c[1]))))
-        if target is not None:
-            shift = target - np.array([c[0], c[1], W[:, 2].min()])
-            W = W + shift
-            c = c + shift
-        ext = np.ptp(W, axis=0)
-        radius = 0.5 * max(ext[0], ext[2])
-        half_w = 0.5 * ext[1]
-        near = ((np.abs(cad_pts[:, 0] - c[0]) < opts.wheel_margin * radius)
-                & (np.abs(cad_pts[:, 2] - c[2]) < opts.wheel_margin * radius)
-                & (np.abs(cad_pts[:, 1] - c[1]) < half_w + 0.35 * radius))
-        if near.sum() < 20:
-            wheel_scales[PART_NAMES[pid]] = s_wheel0
-            continue
-        pts = cad_pts[near] - c
-        Vw = V1.copy()
-        Vw[vids] = W
-        ws, _, _ = sample_surface(Vw - c, wf, 800, rng)
-        s, R, t = _similarity_icp(ws, pts, cKDTree(pts), iters=15,
-                                  trims=[f * radius for f in (0.4, 0.3, 0.2, 0.15, 0.1, 0.07)],
-                                  wheel=True)
-        V2[vids] = s * (W - c) @ R.T + t + c
-        wheel_scales[PART_NAMES[pid]] = float(s * s_wheel0)
+    # 2. wheels: rigid + scale ICP each, from the CAD's tyre contact patches
+    V2, wheel_scales = _fit_wheels(V1, F, part, body_vid, Vc, Fc, cad_pts, s_wheel0, opts, rng)
 
     # 3. body NICP (the placed wheels take the CAD's tyre points out of the body's data term)
     V2 = _nicp_body(V2, F, body_vid, body_faces, _Correspondences(cadq, cad_pts, cad_nrm, opts), opts,

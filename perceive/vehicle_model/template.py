@@ -343,32 +343,65 @@ def _segment_columns(cfg: TemplateConfig) -> tuple[int, int, int, int, int]:
     return a1, a2, a3, a4, a5
 
 
-def build_topology(cfg: TemplateConfig) -> GridTopology:
-    """Vertex ids, faces, parts and materials for ``cfg`` (pure function of the config)."""
-    nx, ny, nz, kb = cfg.nx, cfg.n_across, cfg.nz, cfg.n_lower
-    a1, a2, a3, a4, a5 = _segment_columns(cfg)
-    vid = -np.ones((nx + 1, ny + 1, nz + 1), dtype=np.int32)
-    ii, jj, kk = np.meshgrid(np.arange(nx + 1), np.arange(ny + 1), np.arange(nz + 1), indexing="ij")
-    surf = (ii == 0) | (ii == nx) | (jj == 0) | (jj == ny) | (kk == 0) | (kk == nz)
-    vid[surf] = np.arange(int(surf.sum()), dtype=np.int32)  # C order: deterministic
-    n_body = int(surf.sum())
+class _Faces:
+    """Triangles being collected with their part, material, cube face (patch) and grid cell."""
 
-    faces, parts, mats, patch, cells = [], [], [], [], []
+    def __init__(self) -> None:
+        self.faces, self.parts, self.mats, self.patch, self.cells = [], [], [], [], []
 
+    @staticmethod
     def quad(v00, v10, v11, v01, flip_diag: bool):
         # Two triangles of the quad v00-v10-v11-v01 (counter-clockwise as listed).
         if flip_diag:
             return [(v00, v10, v01), (v10, v11, v01)]
         return [(v00, v10, v11), (v00, v11, v01)]
 
-    def add(tris, part, mat, face_id, cell):
+    def add(self, tris, part, mat, face_id, cell) -> None:
         for t in tris:
-            faces.append(t)
-            parts.append(PART_INDEX[part])
-            mats.append(MATERIAL_INDEX[mat])
-            patch.append(face_id)
-            cells.append(cell)
+            self.faces.append(t)
+            self.parts.append(PART_INDEX[part])
+            self.mats.append(MATERIAL_INDEX[mat])
+            self.patch.append(face_id)
+            self.cells.append(cell)
 
+
+def _region_front(j: int, k: int, ny: int, kb: int) -> str:
+    """Material of front-face cell (j, k); regions as fractions of the grid."""
+    s = -1 + 2 * (j + 0.5) / ny
+    t = (k + 0.5) / kb
+    if k >= kb:
+        return "paint"
+    if 0.62 < t < 0.95 and 0.5 < abs(s) < 0.93:
+        return "headlight"
+    if 0.55 < t < 0.95 and abs(s) < 0.42:
+        return "grille"
+    if 0.2 < t < 0.42 and abs(s) < 0.3:
+        return "plate"
+    if t < 0.18:
+        return "trim"
+    return "paint"
+
+
+def _region_rear(j: int, k: int, ny: int, kb: int) -> str:
+    """Material of rear-face cell (j, k)."""
+    s = -1 + 2 * (j + 0.5) / ny
+    t = (k + 0.5) / kb
+    if k >= kb:
+        return "paint"
+    if 0.6 < t < 0.97 and 0.55 < abs(s) < 0.95:
+        return "taillight"
+    if 0.45 < t < 0.8 and abs(s) < 0.3:
+        return "plate"
+    if t < 0.2:
+        return "trim"
+    return "paint"
+
+
+def _body_faces(f: _Faces, vid: np.ndarray, cfg: TemplateConfig) -> None:
+    """The body's quads on the six cube faces, with their parts and materials."""
+    nx, ny, nz, kb = cfg.nx, cfg.n_across, cfg.nz, cfg.n_lower
+    a1, a2, a3, a4, a5 = _segment_columns(cfg)
+    quad, add = f.quad, f.add
     half = ny // 2
     # ---- top (k = nz): cell (i, j)
     for i in range(nx):
@@ -384,41 +417,13 @@ def build_topology(cfg: TemplateConfig) -> GridTopology:
         for j in range(ny):
             v = (vid[i, j, 0], vid[i + 1, j, 0], vid[i + 1, j + 1, 0], vid[i, j + 1, 0])
             add(quad(*v, flip_diag=j >= half), "chassis", "chassis", FACE_BOTTOM, (i, j))
-    # ---- front (i = 0) and rear (i = nx): cell (j, k); regions as fractions of the grid
-    def region_front(j, k):
-        s = -1 + 2 * (j + 0.5) / ny
-        t = (k + 0.5) / kb
-        if k >= kb:
-            return "paint"
-        if 0.62 < t < 0.95 and 0.5 < abs(s) < 0.93:
-            return "headlight"
-        if 0.55 < t < 0.95 and abs(s) < 0.42:
-            return "grille"
-        if 0.2 < t < 0.42 and abs(s) < 0.3:
-            return "plate"
-        if t < 0.18:
-            return "trim"
-        return "paint"
-
-    def region_rear(j, k):
-        s = -1 + 2 * (j + 0.5) / ny
-        t = (k + 0.5) / kb
-        if k >= kb:
-            return "paint"
-        if 0.6 < t < 0.97 and 0.55 < abs(s) < 0.95:
-            return "taillight"
-        if 0.45 < t < 0.8 and abs(s) < 0.3:
-            return "plate"
-        if t < 0.2:
-            return "trim"
-        return "paint"
-
-    for face_id, i, part, region in ((FACE_FRONT, 0, "front_face", region_front),
-                                     (FACE_REAR, nx, "rear_face", region_rear)):
+    # ---- front (i = 0) and rear (i = nx): cell (j, k)
+    for face_id, i, part, region in ((FACE_FRONT, 0, "front_face", _region_front),
+                                     (FACE_REAR, nx, "rear_face", _region_rear)):
         for j in range(ny):
             for k in range(nz):
                 v = (vid[i, j, k], vid[i, j + 1, k], vid[i, j + 1, k + 1], vid[i, j, k + 1])
-                add(quad(*v, flip_diag=j >= half), part, region(j, k), face_id, (j, k))
+                add(quad(*v, flip_diag=j >= half), part, region(j, k, ny, kb), face_id, (j, k))
     # ---- sides (j = 0 right, j = ny left): cell (i, k)
     for face_id, j, side in ((FACE_RIGHT, 0, "right"), (FACE_LEFT, ny, "left")):
         for i in range(nx):
@@ -431,8 +436,12 @@ def build_topology(cfg: TemplateConfig) -> GridTopology:
                 v = (vid[i, j, k], vid[i + 1, j, k], vid[i + 1, j, k + 1], vid[i, j, k + 1])
                 add(quad(*v, flip_diag=False), part, mat, face_id, (i, k))
 
-    # ---- wheels: [outer ring n][rim ring n][hub 1][inner ring n][inner centre 1]
-    n = cfg.wheel_segments
+
+def _wheel_faces(f: _Faces, n: int, n_body: int) -> tuple[list[int], int]:
+    """The four wheels' triangles (``n`` segments each) after the body's vertices: (first vertex of
+    each wheel, total number of vertices). Per wheel: [outer ring n][rim ring n][hub 1][inner ring n]
+    [inner centre 1]."""
+    quad, add = f.quad, f.add
     wheel_offset = []
     base = n_body
     for w, part in enumerate(WHEEL_PARTS):
@@ -449,7 +458,21 @@ def build_topology(cfg: TemplateConfig) -> GridTopology:
             add([(rim[m], rim[m2], hub)], part, "rim", 6 + 3 * w + 1, (m, 1))
             add([(inner[m], inner[m2], icen)], part, "chassis", 6 + 3 * w + 2, (m, 0))
         base += 3 * n + 2
-    n_vertices = base
+    return wheel_offset, base
+
+
+def build_topology(cfg: TemplateConfig) -> GridTopology:
+    """Vertex ids, faces, parts and materials for ``cfg`` (pure function of the config)."""
+    nx, ny, nz, kb = cfg.nx, cfg.n_across, cfg.nz, cfg.n_lower
+    vid = -np.ones((nx + 1, ny + 1, nz + 1), dtype=np.int32)
+    ii, jj, kk = np.meshgrid(np.arange(nx + 1), np.arange(ny + 1), np.arange(nz + 1), indexing="ij")
+    surf = (ii == 0) | (ii == nx) | (jj == 0) | (jj == ny) | (kk == 0) | (kk == nz)
+    vid[surf] = np.arange(int(surf.sum()), dtype=np.int32)  # C order: deterministic
+    n_body = int(surf.sum())
+    f = _Faces()
+    _body_faces(f, vid, cfg)
+    n = cfg.wheel_segments
+    wheel_offset, n_vertices = _wheel_faces(f, n, n_body)
 
     # ---- mirror map: body j <-> ny - j; wheels left <-> right with the same local order
     mirror = np.empty(n_vertices, dtype=np.int32)
@@ -462,11 +485,11 @@ def build_topology(cfg: TemplateConfig) -> GridTopology:
         mirror[lb] = la
 
     return GridTopology(
-        config=cfg, nx=nx, ny=ny, nz=nz, kb=kb, a=(a1, a2, a3, a4, a5), vid=vid, n_body=n_body,
+        config=cfg, nx=nx, ny=ny, nz=nz, kb=kb, a=_segment_columns(cfg), vid=vid, n_body=n_body,
         wheel_offset=tuple(wheel_offset), n_vertices=n_vertices,
-        faces=np.asarray(faces, dtype=np.int32), face_part=np.asarray(parts, dtype=np.int16),
-        face_material=np.asarray(mats, dtype=np.uint8), face_patch=np.asarray(patch, dtype=np.int16),
-        face_cell=np.asarray(cells, dtype=np.int32), mirror_vertex=mirror)
+        faces=np.asarray(f.faces, dtype=np.int32), face_part=np.asarray(f.parts, dtype=np.int16),
+        face_material=np.asarray(f.mats, dtype=np.uint8), face_patch=np.asarray(f.patch, dtype=np.int16),
+        face_cell=np.asarray(f.cells, dtype=np.int32), mirror_vertex=mirror)
 
 
 # --------------------------------------------------------------------------------------------
@@ -518,9 +541,40 @@ def vehicle_vertices(p: VehicleParams, topo: GridTopology) -> np.ndarray:
     bad = p.check()
     if bad:
         raise ValueError("invalid vehicle parameters: " + "; ".join(bad))
-    nx, ny, nz, kb = topo.nx, topo.ny, topo.nz, topo.kb
-    a1, a2, a3, a4, a5 = topo.a
-    L, W = p.length, p.width
+    side = _side_grid(p, topo)
+    out = np.zeros((topo.n_vertices, 3))
+    _place_body(out, p, topo, side)
+    _place_wheels(out, p, topo, side.x_front_axle, side.x_rear_axle)
+    return out
+
+
+@dataclass(frozen=True)
+class _SideGrid:
+    """The left side of the body as (nx + 1, nz + 1) grids, and the top edge's profile."""
+
+    xs: np.ndarray
+    ys: np.ndarray
+    zs: np.ndarray
+    xt: np.ndarray
+    """(nx + 1,) x of the side's top edge per column."""
+    yt: np.ndarray
+    """(nx + 1,) half width of the top edge per column."""
+    zt: np.ndarray
+    """(nx + 1,) z of the top edge per column."""
+    wf: np.ndarray
+    """(nx + 1,) weight of the front corner's bend per column (1 at the nose, 0 from the fender on)."""
+    wr: np.ndarray
+    """(nx + 1,) the same for the rear corner."""
+    x_front_axle: float
+    x_rear_axle: float
+
+
+def _lower_columns(p: VehicleParams, topo: GridTopology):
+    """(x per column, which columns span a wheel arch, arch outline height per column, x of the door's
+    trailing edge, x of the front axle, x of the rear axle) of the side's lower band."""
+    nx = topo.nx
+    a1, _, a3, _, _ = topo.a
+    L = p.length
     xf, xr = L / 2, -L / 2
     x_fa = xf - p.front_overhang
     x_ra = x_fa - p.wheelbase
@@ -550,6 +604,19 @@ def vehicle_vertices(p: VehicleParams, topo: GridTopology) -> np.ndarray:
     z_split = np.full(nx + 1, p.wheel_radius)
     z_split[cf0:cf0 + na + 1] += ra * np.sqrt(np.clip(1 - xi ** 2, 0, None))
     z_split[cr0:cr0 + na + 1] += ra * np.sqrt(np.clip(1 - xi ** 2, 0, None))
+    return xl, arch_cols, z_split, x_door_rear, x_fa, x_ra
+
+
+def _side_grid(p: VehicleParams, topo: GridTopology) -> _SideGrid:
+    """The side grid: lower band sill -> beltline, upper band beltline -> top edge, wheel openings
+    recessed, the door mirror pulled out."""
+    nx, nz, kb = topo.nx, topo.nz, topo.kb
+    a1, a2, _, a4, a5 = topo.a
+    L, W = p.length, p.width
+    xf, xr = L / 2, -L / 2
+    P = p.profile_points()
+    cfg = topo.config
+    xl, arch_cols, z_split, x_door_rear, x_fa, x_ra = _lower_columns(p, topo)
     roof_len = P[2, 0] - P[3, 0]
     x_split = float(np.clip(x_door_rear - 0.05, P[3, 0] + 0.2 * roof_len, P[2, 0] - 0.2 * roof_len))
     xt, zt = _top_profile(p, topo, x_split)
@@ -610,7 +677,15 @@ def vehicle_vertices(p: VehicleParams, topo: GridTopology) -> np.ndarray:
     for (i, k), frac in zip(mirror_cells, (1.0, 0.7), strict=True):
         ys[i, k] += frac * p.mirror_out
 
-    out = np.zeros((topo.n_vertices, 3))
+    return _SideGrid(xs, ys, zs, xt, yt, zt, wf, wr, x_fa, x_ra)
+
+
+def _place_body(out: np.ndarray, p: VehicleParams, topo: GridTopology, side: _SideGrid) -> None:
+    """Write the body's vertices into ``out``: both sides, top, bottom, front and rear faces."""
+    nx, ny, nz = topo.nx, topo.ny, topo.nz
+    a1, a2, _, a4, a5 = topo.a
+    xs, ys, zs, xt, yt, zt, wf, wr = side.xs, side.ys, side.zs, side.xt, side.yt, side.zt, side.wf, side.wr
+    cols = np.arange(nx + 1)
     vid = topo.vid
     # Sides (left y > 0, right mirrored).
     for j, sgn in ((ny, 1.0), (0, -1.0)):
@@ -648,6 +723,10 @@ def vehicle_vertices(p: VehicleParams, topo: GridTopology) -> np.ndarray:
         out[ids, 1] = ys[i][None, :] * s[:, None]
         out[ids, 2] = zs[i][None, :]
 
+
+def _place_wheels(out: np.ndarray, p: VehicleParams, topo: GridTopology, x_fa: float, x_ra: float) -> None:
+    """Write the four wheels' vertices into ``out``."""
+    W = p.width
     # Wheels: outer face at W/2 - inset, tyre bottom on the ground.
     n = topo.config.wheel_segments
     th = -np.pi / 2 + 2 * np.pi * np.arange(n) / n  # m = 0 is the contact point
@@ -668,7 +747,6 @@ def vehicle_vertices(p: VehicleParams, topo: GridTopology) -> np.ndarray:
         ])
         local[:, 1] *= sgn
         out[b:b + 3 * n + 2] = local
-    return out
 
 
 def mirror_vertex_cells(topo: GridTopology) -> tuple[tuple[int, int], tuple[int, int]]:
