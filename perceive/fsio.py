@@ -37,6 +37,18 @@ def _why(e: OSError) -> str:
     return e.strerror or str(e) or type(e).__name__
 
 
+def read_input_text(path: str | os.PathLike, missing: str = "no such file") -> str:
+    """The UTF-8 text of an input file; a missing one is ``InputError("PATH: <missing>")``, an unreadable
+    one ``InputError("PATH: cannot read (why)")``."""
+    p = Path(path)
+    try:
+        return p.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise InputError(f"{p}: {missing}") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise InputError(f"{p}: cannot read ({e})") from None
+
+
 def probe_writable(folder: str | os.PathLike) -> None:
     """Create and remove a file in ``folder``; InputError saying why that fails.
 

@@ -28,6 +28,7 @@ import numpy as np
 
 from perceive.errors import InputError
 from perceive.formats.kitti_tracking import KittiTrackingRow, box_corners_vehicle, write_kitti_tracking
+from perceive.fsio import read_input_text
 from perceive.geometry import (
     R_WORLD_FROM_CAM_LEVEL,
     T_cam_from_vehicle_to_kitti,
@@ -78,12 +79,7 @@ class Projection:
 def read_detections(path: str | os.PathLike, name: str, n_frames: int) -> SequenceDetections:
     """The detections of one sequence; frames at or past ``n_frames`` are an error."""
     p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise InputError(f"{p}: no detection file for sequence {name}") from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise InputError(f"{p}: cannot read ({e})") from None
+    text = read_input_text(p, missing=f"no detection file for sequence {name}")
     rows = []
     for n, line in enumerate(text.splitlines(), 1):
         if not line.strip():
@@ -110,12 +106,7 @@ def read_detections(path: str | os.PathLike, name: str, n_frames: int) -> Sequen
 def read_calib_P2(path: str | os.PathLike) -> np.ndarray:
     """(3, 4) P2 of a KITTI calib file (a line ``P2: 12 numbers``; ``P2`` without colon as in tracking)."""
     p = Path(path)
-    try:
-        lines = p.read_text(encoding="utf-8").splitlines()
-    except FileNotFoundError:
-        raise InputError(f"{p}: no such calib file") from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise InputError(f"{p}: cannot read ({e})") from None
+    lines = read_input_text(p, missing="no such calib file").splitlines()
     for line in lines:
         f = line.replace(":", " ").split()
         if f and f[0] == "P2":

@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from perceive.errors import InputError
+from perceive.fsio import read_input_text
 
 
 @dataclass(frozen=True)
@@ -66,12 +67,7 @@ def import_trackeval():
 def read_seqmap(path: str | os.PathLike) -> list[tuple[str, int]]:
     """(sequence, number of frames) per line of a KITTI seqmap (``SEQ empty FIRST LAST_PLUS_ONE``)."""
     p = Path(path)
-    try:
-        lines = p.read_text(encoding="utf-8").splitlines()
-    except FileNotFoundError:
-        raise InputError(f"{p}: no such seqmap file") from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise InputError(f"{p}: cannot read ({e})") from None
+    lines = read_input_text(p, missing="no such seqmap file").splitlines()
     out = []
     for n, line in enumerate(lines, 1):
         f = line.split()

@@ -21,7 +21,7 @@ import numpy as np
 
 from perceive.camera import project
 from perceive.errors import InputError
-from perceive.fsio import write_text_atomic
+from perceive.fsio import read_input_text, write_text_atomic
 from perceive.geometry import (
     T_cam_from_vehicle_to_kitti,
     invert_T,
@@ -91,12 +91,7 @@ def parse_line(line: str, where: str = "") -> KittiTrackingRow:
 def read_kitti_tracking(path: str | os.PathLike) -> list[KittiTrackingRow]:
     """All rows of a KITTI tracking file (blank lines skipped)."""
     p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise InputError(f"{p}: no such file") from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise InputError(f"{p}: cannot read ({e})") from None
+    text = read_input_text(p)
     return [parse_line(line, f"{p}:{n}") for n, line in enumerate(text.splitlines(), 1) if line.strip()]
 
 
