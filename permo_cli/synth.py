@@ -52,11 +52,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def load_cad_shapes(folder: str, model) -> list[tuple[str, str, object]]:
     """[(name, vehicle type, template-topology vertices)] for every CAD mesh in ``folder``."""
-    try:
-        from perceive.vehicle_model.cad_io import DEFAULT_FORWARD, DEFAULT_UP
-        from permo_cli.basis import align_folder
-    except ImportError as e:
-        raise InputError(f"--cad needs perceive.vehicle_model.cad_align, which is not available: {e}") from None
+    from perceive.vehicle_model.cad_io import DEFAULT_FORWARD, DEFAULT_UP
+    from permo_cli.basis import align_folder
+
     if not Path(folder).is_dir():
         raise InputError(f"--cad {folder} is not a folder")
     aligned = align_folder(folder, model.template, DEFAULT_UP, DEFAULT_FORWARD, "notchback")

@@ -174,10 +174,8 @@ def is_complete(out: Path, index: int) -> bool:
 
 def default_model_factory():
     """The project's default deformable vehicle model (``perceive.vehicle_model``)."""
-    try:
-        from perceive.vehicle_model import load_default_model
-    except ImportError as e:
-        raise InputError(f"the vehicle model (perceive.vehicle_model) is not available: {e}") from None
+    from perceive.vehicle_model import load_default_model
+
     return load_default_model()
 
 

@@ -70,10 +70,7 @@ class ShapeSource:
         t = model.template
         names = None
         if getattr(t, "face_material", None) is not None:
-            try:
-                from perceive.vehicle_model.template import MATERIAL_NAMES as names
-            except ImportError:
-                names = None
+            from perceive.vehicle_model.template import MATERIAL_NAMES as names
         self.look = TemplateLook(t.prior_atlas, t.atlas_part, getattr(t, "face_material", None), names)
 
     def sample(self, rng: np.random.Generator, night: bool) -> VehicleSpec:
