@@ -9,6 +9,7 @@ from pathlib import Path
 
 from perceive.errors import InputError
 from perceive.log import get_logger, progress
+from perceive.network.real_parts import DEFAULT_SPLIT
 from permo_cli.common import add_verbosity_args
 
 log = get_logger(__name__)
@@ -101,9 +102,6 @@ def run(args: argparse.Namespace) -> int:
                    init_weights=args.init, real_bank=real_train, real_val_bank=real_val)
     print(json.dumps(result, indent=2))
     return 0
-
-
-DEFAULT_SPLIT = Path(__file__).resolve().parents[1] / "data" / "car_parts_split.json"
 
 
 def _real_banks(args, net):

@@ -47,6 +47,9 @@ SOURCE_TO_MERGED: dict[str, str] = {
 }
 """Car Parts class name -> merged class name (classes not listed, e.g. ``_background_``, are dropped)."""
 
+DEFAULT_SPLIT = Path(__file__).resolve().parents[1] / "data" / "car_parts_split.json"
+"""The shipped train/val split of the Car Parts photos (``{"train": [...], "val": [...]}`` stems)."""
+
 UNANNOTATED = 0
 """Value of pixels without a label in a merged label map."""
 

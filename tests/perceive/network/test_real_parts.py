@@ -137,7 +137,7 @@ def test_split_is_fixed_and_disjoint(tmp_path):
 
 
 def test_shipped_split_covers_the_training_set(testdata):
-    from permo_cli.train import DEFAULT_SPLIT
+    from perceive.network.real_parts import DEFAULT_SPLIT
 
     split = read_split(DEFAULT_SPLIT)
     assert len(split["val"]) == 60 and len(split["train"]) == 340 and not set(split["train"]) & set(split["val"])
@@ -224,8 +224,8 @@ def test_train_with_real_parts_freezes_and_saves(tmp_path):
 def test_shipped_head_on_car_parts_validation(testdata, tmp_path, capsys):
     """The shipped weights on the 60 held-out real photos: the issue's target is merged mIoU 60
     (dense_v3, trained on synthetic data only, scored 11.2 here)."""
+    from perceive.network.real_parts import DEFAULT_SPLIT
     from permo_cli.main import permo_main
-    from permo_cli.train import DEFAULT_SPLIT
 
     root = testdata / "car_parts" / "trainingset"
     pred = tmp_path / "pred"
