@@ -70,6 +70,16 @@ class CaptureConfig:
     """Texture each track from its this many best views (scenes.best_views); None: texture every
     frame and fuse them all (slower)."""
 
+    def __post_init__(self) -> None:
+        if self.camera_motion not in ("estimate", "static"):
+            raise ValueError(f"camera_motion must be 'estimate' or 'static', got {self.camera_motion!r}")
+        if self.texture_views is not None and self.texture_views < 1:
+            raise ValueError(f"texture_views must be at least 1 (or None), got {self.texture_views}")
+        if self.calibration_frames < 1:
+            raise ValueError(f"calibration_frames must be at least 1, got {self.calibration_frames}")
+        if not self.calibration_target_std_m > 0:
+            raise ValueError(f"calibration_target_std_m must be positive, got {self.calibration_target_std_m}")
+
 
 @dataclass(frozen=True)
 class CaptureResult:
@@ -211,17 +221,6 @@ class StageTimer:
         return {k: float(np.median(v)) for k, v in self.ms.items()}
 
 
-def check_capture_config(cfg: CaptureConfig) -> None:
-    if cfg.camera_motion not in ("estimate", "static"):
-        raise ValueError(f"camera_motion must be 'estimate' or 'static', got {cfg.camera_motion!r}")
-    if cfg.texture_views is not None and cfg.texture_views < 1:
-        raise ValueError(f"texture_views must be at least 1 (or None), got {cfg.texture_views}")
-    if cfg.calibration_frames < 1:
-        raise ValueError(f"calibration_frames must be at least 1, got {cfg.calibration_frames}")
-    if not cfg.calibration_target_std_m > 0:
-        raise ValueError(f"calibration_target_std_m must be positive, got {cfg.calibration_target_std_m}")
-
-
 class CaptureSession:
     """One capture run in stages: :meth:`calibrate` (the camera over the road), :meth:`step` for each
     frame (perception, ego-motion, tracking, best texture views), :meth:`finish` (tracks, scene,
@@ -232,7 +231,6 @@ class CaptureSession:
         from tracking.config import PRESETS as TRACKER_PRESETS
         from tracking.tracker import Tracker
 
-        check_capture_config(cfg)
         self.reader, self.cam, self.cfg, self.rerun_logger = reader, cam, cfg, rerun_logger
         self.perceiver = perceiver if perceiver is not None else Perceiver(cfg.perceive, labels=labels)
         self.tracker = Tracker(TRACKER_PRESETS[cfg.tracker_preset])

@@ -43,3 +43,10 @@ def test_ground_plane_is_the_world_ground_in_the_camera_frame(h, pitch, roll):
         assert n @ X + d == pytest.approx(0.0, abs=1e-9)
     above = T_cw[:3, :3] @ np.array([5.0, 0.0, 1.0]) + T_cw[:3, 3]
     assert n @ above + d == pytest.approx(1.0)  # the normal points up, distances in metres
+
+
+@pytest.mark.parametrize("bad", [{"camera_motion": "moving"}, {"texture_views": 0}, {"calibration_frames": 0},
+                                 {"calibration_target_std_m": 0.0}])
+def test_capture_config_is_checked_when_made(bad):
+    with pytest.raises(ValueError, match=next(iter(bad))):
+        CaptureConfig(perceive=PerceiveConfig(), **bad)
