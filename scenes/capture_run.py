@@ -43,9 +43,10 @@ def check_capture_options(args: argparse.Namespace) -> None:
 
 def demo_clip(frames: int = DEMO_FRAMES) -> Path:
     """The demo clip, rendered once into the user cache (a few minutes on 2 cores)."""
+    from perceive.synth import generator_fingerprint
     from perceive.synth.video import make_demo_clip
 
-    cache = Path(os.environ.get("PERMO_CACHE", Path.home() / ".cache" / "permo-capture")) / f"demo_{frames}_{DEMO_SEED}"
+    cache = Path(os.environ.get("PERMO_CACHE", Path.home() / ".cache" / "permo-capture")) / f"demo_{frames}_{DEMO_SEED}_{generator_fingerprint()}"
     mp4 = cache / "video.mp4"
     if mp4.is_file():
         return mp4

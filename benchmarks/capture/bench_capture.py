@@ -134,7 +134,9 @@ def bench_clip(n_vehicles: int, frames: int = BENCH_FRAMES, seed: int = BENCH_SE
     from perceive.fsio import ensure_dir, write_text_atomic
     from perceive.synth.dataset import single_threaded_children, stem
 
-    d = clip_cache_root() / "bench" / f"kitti_n{n_vehicles}_f{frames}_s{seed}"
+    from perceive.synth import generator_fingerprint
+
+    d = clip_cache_root() / "bench" / f"kitti_n{n_vehicles}_f{frames}_s{seed}_{generator_fingerprint()}"
     if (d / "done.json").is_file():
         return d
     ensure_dir(d)

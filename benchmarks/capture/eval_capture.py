@@ -345,13 +345,13 @@ def clip_cache_root() -> Path:
 
 
 def cached_synthetic_clip(frames: int, seed: int, ego_motion: bool, workers: int = 2) -> Path:
-    """A ``permo synth video`` clip in the user cache, keyed by its parameters (made once; resumable).
-    The key holds no version of the generator: after changing ``perceive/synth`` remove
-    ``~/.cache/permo-capture/clips`` to compare against freshly rendered clips."""
+    """A ``permo synth video`` clip in the user cache, keyed by its parameters and the generator's
+    source (made once; resumable)."""
+    from perceive.synth import generator_fingerprint
     from perceive.synth.dataset import camera_rig
     from perceive.synth.video import VideoConfig, make_clip
 
-    d = clip_cache_root() / "clips" / f"kitti_f{frames}_s{seed}_{'ego' if ego_motion else 'static'}"
+    d = clip_cache_root() / "clips" / f"kitti_f{frames}_s{seed}_{'ego' if ego_motion else 'static'}_{generator_fingerprint()}"
     if not (d / "video.mp4").is_file():
         log.info("rendering synthetic clip into %s (once)", d)
         make_clip(d, VideoConfig(camera_rig("kitti"), seed, frames, 10.0, ego_motion), workers=workers)

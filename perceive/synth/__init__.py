@@ -74,3 +74,19 @@ triangle. A pixel belongs to a triangle when its centre is inside it (OpenGL's f
 """
 
 LAYOUT_VERSION = "permo-synth/1"
+
+
+def generator_fingerprint() -> str:
+    """8 hex digits of the sha256 of the synthetic generator's source (``perceive/synth`` and the
+    rendering layer ``perceive/render``): the cache key of rendered clips, so that a changed renderer
+    never serves clips of an older one."""
+    import hashlib
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent
+    h = hashlib.sha256()
+    for folder in (root, root.parent / "render"):
+        for f in sorted(folder.glob("*.py")):
+            h.update(f.name.encode())
+            h.update(f.read_bytes())
+    return h.hexdigest()[:8]

@@ -141,7 +141,9 @@ def test_two_first_demo_runs_at_once_both_succeed(tmp_path):
     assert [p.returncode for p in procs] == [0, 0], [err for _, err in results]
     mp4s = {out.strip() for out, _ in results}
     assert len(mp4s) == 1 and Path(mp4s.pop()).stat().st_size > 1000
-    assert sorted(os.listdir(tmp_path / "cache")) == ["demo_2_0"], "the loser's render is removed"
+    from perceive.synth import generator_fingerprint
+
+    assert sorted(os.listdir(tmp_path / "cache")) == [f"demo_2_0_{generator_fingerprint()}"], "the loser's render is removed"
 
 
 @pytest.mark.slow
