@@ -151,7 +151,9 @@ SECTIONS: tuple[Section, ...] = (
             (VAL, *(f"permo eval fit --data VAL --dense {d} --presets lm,joint --max-images 4" for d in ("net", "gt"))),
             tables=("inputs | lm: A3DP-Abs / c-l / c-s",)),
     Section("fit-ablation", "Pose and shape: the fitting changes of issue 14, step by step, on held-out synthetic data",
-            15, False, (VAL, "permo eval fit --data VAL --ablation"), tables=("step | A3DP-Abs",)),
+            15, False, ("[ -d /tmp/permo-46630b0 ] || git -C $ROOT worktree add --detach /tmp/permo-46630b0 46630b0",
+                        "[ -f VAL_OLD/manifest.json ] || PYTHONPATH=/tmp/permo-46630b0 permo synth images --out VAL_OLD --count 100 --seed 200",
+                        "permo eval fit --data VAL_OLD --ablation"), tables=("step | A3DP-Abs",)),
     Section("kitti", "Real KITTI frames", 2, True, (KITTI_PERCEIVE, KITTI_POSE), tables=("IoU | difficulty",)),
     Section("kitti-ablation", "Real KITTI frames: the fitting changes of issue 14, step by step", 5, True,
             ("permo eval pose --ablation $K --kitti-sampling interp",
@@ -197,8 +199,6 @@ SECTIONS: tuple[Section, ...] = (
 )
 
 NOT_REGENERATED: dict[str, str] = {
-    "clip | pitch source": ("Camera pitch from the road: the README says it came from a one-off script that is "
-                            "not in the repository (capture() with horizon_from_lanes off / on)"),
 }
 """README Results tables (named as in :attr:`Section.tables`) that no command regenerates, and why."""
 
