@@ -10,7 +10,6 @@ from pathlib import Path
 from perceive.errors import InputError
 from perceive.log import get_logger
 from permo_cli.common import add_verbosity_args
-from permo_cli.report import emit
 
 log = get_logger(__name__)
 
@@ -98,8 +97,9 @@ def run_video(args: argparse.Namespace) -> int:
     if args.preview:
         n = args.frames
         st["preview"] = str(contact_sheet(args.out, sorted({0, n // 3, (2 * n) // 3, n - 1})))
-    def text(_report, _args) -> None:
+    # --out is the clip's folder here, not a report file: print only (emit would write JSON onto it).
+    if args.json:
+        print(json.dumps(st, indent=2))
+    else:
         print(f"{st['mp4']}: {st['frames']} frames, {st['tracks']} tracks")
-
-    emit(st, args, text)
     return 0

@@ -30,7 +30,10 @@ def _console_scripts() -> Path:
         module, func = target.split(":")
         path = folder / name
         path.write_text(f"#!{sys.executable}\nimport sys\nsys.path.insert(0, {str(REPO)!r})\n"
-                        f"from {module} import {func}\nsys.exit({func}())\n")
+                        f"from {module} import {func}\n"
+                        # The guard matters: spawned workers (the demo render) import this file as
+                        # __mp_main__, and without it each would run the command again.
+                        f"if __name__ == '__main__':\n    sys.exit({func}())\n")
         path.chmod(0o755)
     return folder
 
