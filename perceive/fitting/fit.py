@@ -186,7 +186,7 @@ class Fitter:
         for k, ang in enumerate((0.0, np.pi, 0.5 * np.pi, -0.5 * np.pi)):
             Rk = R0 @ _rot_z(ang)
             # Rigid only (the shape follows in the full solve of the winner): a quarter of the cost.
-            Rh, th, sh, _ = lm.solve(sub_problem, self.space, cfg, Rk, t0, s0, optimise_shape=False,
+            Rh, th, sh, _ = lm.solve(sub_problem, self.space, cfg, Rk, t0, s0, optimize_shape=False,
                                        iterations=cfg.hypothesis_iterations, tolerance=1e-3)
             if not np.all(np.isfinite(th)) or th[2] <= 0:
                 scores.append(np.inf)

@@ -71,10 +71,10 @@ def _lap_gram(space: ShapeSpace) -> np.ndarray:
 
 
 class _Problem:
-    def __init__(self, p: FitProblem, space: ShapeSpace, cfg: FitConfig, optimise_shape: bool):
+    def __init__(self, p: FitProblem, space: ShapeSpace, cfg: FitConfig, optimize_shape: bool):
         self.p, self.cfg = p, cfg
         self.n = len(p.pixels)
-        self.r = p.Ad.shape[2] if optimise_shape else 0
+        self.r = p.Ad.shape[2] if optimize_shape else 0
         self.scale = 0.02 * p.box_diag
         self.wc = cfg.lambda_c / self.n
         self.AdT = np.ascontiguousarray(np.transpose(p.Ad, (0, 2, 1)))  # (N, r, 3)
@@ -217,80 +217,32 @@ class _Problem:
         return st
 
     def _system(self, R, t, s, st: dict):
-        """The IRLS-weighted Gauss-Newton system (H, g) in (w, t, s) at the point of ``st``."""
+        """The IRLS-weighted Gauss-Newton system (H, g) in (w, t, s) at the point of ``st``: the
+        correspondence term, then the shape, ground, size, box and external-prior terms added in
+        that order (each stage below is a pure function of the residuals in ``st``)."""
         p, K = self.p, self.p.K
-        RX, Xc, z, e, rn, d, ground = (st[k] for k in ("RX", "Xc", "z", "e", "rn", "d", "ground"))
-        if ground is not None:
-            nrm, eh, eu, gw = (st[k] for k in ("nrm", "eh", "eu", "gw"))
-        ep = st.get("ep")
-        ls, lb = self.cfg.lambda_size, self.cfg.lambda_box
-        if self.size_on:
-            size_terms, es = st["size_terms"], st["es"]
-        if self.box_on:
-            RXh, Xch, zh, wts_b, eb, ab, db = (st[k] for k in ("RXh", "Xch", "zh", "wts_b", "eb", "ab", "db"))
         m = 6 + self.r
-        # d(uv)/d(Xc) rows (a0, 0, a2) and (0, b1, b2), chained by hand with d(Xc)/d(w, t, s):
-        # left increment d(exp(w) R X) = w x RX = -[RX]x w, d/dt = I, d/ds = R Ad.
-        iz = 1.0 / z
-        a0, a2 = K[0, 0] * iz, -K[0, 0] * Xc[:, 0] * iz * iz
-        b1, b2 = K[1, 1] * iz, -K[1, 1] * Xc[:, 1] * iz * iz
-        v0, v1, v2 = RX[:, 0], RX[:, 1], RX[:, 2]
-        J = np.zeros((self.n, 2, m))
-        J[:, 0, 0], J[:, 0, 1], J[:, 0, 2] = a2 * v1, a0 * v2 - a2 * v0, -a0 * v1
-        J[:, 1, 0], J[:, 1, 1], J[:, 1, 2] = b2 * v1 - b1 * v2, -b2 * v0, b1 * v0
-        J[:, 0, 3], J[:, 0, 5] = a0, a2
-        J[:, 1, 4], J[:, 1, 5] = b1, b2
-        if self.r:
-            RAd = self.AdT[:, :self.r] @ R.T  # (N, r, 3)
-            J[:, 0, 6:] = a0[:, None] * RAd[:, :, 0] + a2[:, None] * RAd[:, :, 2]
-            J[:, 1, 6:] = b1[:, None] * RAd[:, :, 1] + b2[:, None] * RAd[:, :, 2]
-        J /= self.scale
-        wts = np.where(rn <= d, 1.0, d / np.maximum(rn, 1e-12))  # IRLS weights of the Huber loss
-        # IRLS: huber(|e|) ~ 0.5 w |e|^2 around the current e, so the gradient is wc sum w J^T e.
-        Jf = J.reshape(-1, m)
-        Jw = Jf * np.repeat(wts * self.wc, 2)[:, None]
-        H = Jw.T @ Jf
-        g = Jw.T @ e.ravel()
+        AdT = self.AdT[:, :self.r] if self.r else None
+        J = _reprojection_jacobian(K, R, st["RX"], st["Xc"], st["z"], AdT, self.scale)
+        H, g = _correspondence_system(J, st["e"], st["rn"], st["d"], self.wc)
         if self.r:
             H[6:, 6:] += self.H_shape
             g[6:] += self.H_shape @ s - self.b_shape
-        if ground is not None:
-            Jh = np.zeros(m)
-            Jh[3:6] = nrm / p.ground_sigma_m
-            Ju = np.zeros((3, m))
-            Ju[:, 0:3] = -_skew3(R[:, 2]) / np.sqrt(0.004)
-            H += 2.0 * gw * (np.outer(Jh, Jh) + Ju.T @ Ju)
-            g += 2.0 * gw * (Jh * eh + Ju.T @ eu)
+        if st["ground"] is not None:
+            dH, dg = _ground_system(R, st["nrm"], st["eh"], st["eu"], st["gw"], p.ground_sigma_m, m)
+            H += dH
+            g += dg
         if self.size_on and self.r:
-            Jd = np.zeros((3, self.r))
-            for k, (hi, lo) in enumerate(size_terms):
-                Jd[k] = hi[2] @ self.hb[hi[1], k, :self.r] - lo[2] @ self.hb[lo[1], k, :self.r]
-            Jd /= self.size_std[:, None]
+            ls = self.cfg.lambda_size
+            Jd = _size_jacobian(st["size_terms"], self.hb[:, :, :self.r], self.size_std)
             H[6:, 6:] += 2.0 * ls * Jd.T @ Jd
-            g[6:] += 2.0 * ls * Jd.T @ es
-        if self.box_on and wts_b is not None:
+            g[6:] += 2.0 * ls * Jd.T @ st["es"]
+        if self.box_on and st["wts_b"] is not None:
+            lb, eb, ab, db = self.cfg.lambda_box, st["eb"], st["ab"], st["db"]
             wb = self.box_w * np.where(ab <= db, 1.0, db / np.maximum(ab, 1e-12))  # IRLS weights
-            for k in range(4):
-                if wb[k] <= 0:
-                    continue
-                idx = np.flatnonzero(wts_b[k])
-                sw = wts_b[k, idx]
-                a_ = k % 2
-                q, Xi, zi = RXh[idx], Xch[idx], zh[idx]  # (P, 3) the vertices that carry the extreme
-                ca = K[a_, a_] / zi
-                cz = -K[a_, a_] * Xi[:, a_] / zi ** 2
-                # d(image coordinate a)/d(Xc) = ca e_a + cz e_z; through -[q]x for w, I for t, R B for s.
-                Jp_ = np.zeros((len(idx), m))
-                if a_ == 0:
-                    Jp_[:, 0], Jp_[:, 1], Jp_[:, 2] = cz * q[:, 1], ca * q[:, 2] - cz * q[:, 0], -ca * q[:, 1]
-                    Jp_[:, 3], Jp_[:, 5] = ca, cz
-                else:
-                    Jp_[:, 0], Jp_[:, 1], Jp_[:, 2] = cz * q[:, 1] - ca * q[:, 2], -cz * q[:, 0], ca * q[:, 0]
-                    Jp_[:, 4], Jp_[:, 5] = ca, cz
-                if self.r:
-                    RB = np.einsum("ij,pjr->pir", R, self.hb[idx, :, :self.r])  # (P, 3, r)
-                    Jp_[:, 6:] = ca[:, None] * RB[:, a_] + cz[:, None] * RB[:, 2]
-                Jr = (sw @ Jp_) / self.scale
+            hb = self.hb[:, :, :self.r] if self.r else None
+            for k, Jr in _box_edge_jacobians(K, R, st["RXh"], st["Xch"], st["zh"], st["wts_b"], wb, hb, m,
+                                             self.scale):
                 # The Huber cost is 0.5 e^2 near zero, so H = w J J^T and g = w J e.
                 H += lb * wb[k] * np.outer(Jr, Jr)
                 g += lb * wb[k] * Jr * eb[k]
@@ -298,8 +250,106 @@ class _Problem:
             Jp = np.zeros((3, m))
             Jp[:, 3:6] = np.eye(3) / p.prior_sigma_t
             H += 2.0 * Jp.T @ Jp
-            g += 2.0 * Jp.T @ ep
+            g += 2.0 * Jp.T @ st["ep"]
         return H, g
+
+
+def _reprojection_jacobian(K: np.ndarray, R: np.ndarray, RX: np.ndarray, Xc: np.ndarray, z: np.ndarray,
+                           AdT: np.ndarray | None, scale: float) -> np.ndarray:
+    """(N, 2, 6 + r) Jacobian of the scaled reprojection residuals (N, 2) in (w, t, s).
+
+    ``K`` (3, 3); ``R`` (3, 3) the rotation; ``RX`` (N, 3) the rotated points, ``Xc`` (N, 3) in the
+    camera frame, ``z`` (N,) their clamped depths; ``AdT`` (N, r, 3) the points' change per shape
+    coefficient (None when the shape is fixed, r = 0); ``scale`` the residuals' scale, pixels.
+    d(uv)/d(Xc) rows (a0, 0, a2) and (0, b1, b2), chained by hand with d(Xc)/d(w, t, s): left increment
+    d(exp(w) R X) = w x RX = -[RX]x w, d/dt = I, d/ds = R Ad.
+    """
+    r = 0 if AdT is None else AdT.shape[1]
+    iz = 1.0 / z
+    a0, a2 = K[0, 0] * iz, -K[0, 0] * Xc[:, 0] * iz * iz
+    b1, b2 = K[1, 1] * iz, -K[1, 1] * Xc[:, 1] * iz * iz
+    v0, v1, v2 = RX[:, 0], RX[:, 1], RX[:, 2]
+    J = np.zeros((len(z), 2, 6 + r))
+    J[:, 0, 0], J[:, 0, 1], J[:, 0, 2] = a2 * v1, a0 * v2 - a2 * v0, -a0 * v1
+    J[:, 1, 0], J[:, 1, 1], J[:, 1, 2] = b2 * v1 - b1 * v2, -b2 * v0, b1 * v0
+    J[:, 0, 3], J[:, 0, 5] = a0, a2
+    J[:, 1, 4], J[:, 1, 5] = b1, b2
+    if r:
+        RAd = AdT @ R.T  # (N, r, 3)
+        J[:, 0, 6:] = a0[:, None] * RAd[:, :, 0] + a2[:, None] * RAd[:, :, 2]
+        J[:, 1, 6:] = b1[:, None] * RAd[:, :, 1] + b2[:, None] * RAd[:, :, 2]
+    J /= scale
+    return J
+
+
+def _correspondence_system(J: np.ndarray, e: np.ndarray, rn: np.ndarray, d: float, wc: float
+                           ) -> tuple[np.ndarray, np.ndarray]:
+    """(H (m, m), g (m,)) of the Huber correspondence term by IRLS: huber(|e|) ~ 0.5 w |e|^2 around the
+    current residuals ``e`` (N, 2) of norms ``rn`` (N,), so the gradient is wc sum w J^T e.
+    ``J`` (N, 2, m) from :func:`_reprojection_jacobian`; ``d`` the Huber delta; ``wc`` the term's weight."""
+    m = J.shape[2]
+    wts = np.where(rn <= d, 1.0, d / np.maximum(rn, 1e-12))  # IRLS weights of the Huber loss
+    Jf = J.reshape(-1, m)
+    Jw = Jf * np.repeat(wts * wc, 2)[:, None]
+    return Jw.T @ Jf, Jw.T @ e.ravel()
+
+
+def _ground_system(R: np.ndarray, nrm: np.ndarray, eh: float, eu: np.ndarray, gw: float, sigma_m: float,
+                   m: int) -> tuple[np.ndarray, np.ndarray]:
+    """(dH (m, m), dg (m,)) of the ground term: height residual ``eh`` of the vehicle origin above the
+    plane of normal ``nrm`` (3,) (std ``sigma_m``) and up-axis residual ``eu`` (3,) of ``R`` (3, 3),
+    weighted by ``gw``."""
+    Jh = np.zeros(m)
+    Jh[3:6] = nrm / sigma_m
+    Ju = np.zeros((3, m))
+    Ju[:, 0:3] = -_skew3(R[:, 2]) / np.sqrt(0.004)
+    return 2.0 * gw * (np.outer(Jh, Jh) + Ju.T @ Ju), 2.0 * gw * (Jh * eh + Ju.T @ eu)
+
+
+def _size_jacobian(size_terms: list, hb: np.ndarray, size_std: np.ndarray) -> np.ndarray:
+    """(3, r) Jacobian of the size residuals (length, width, height over ``size_std`` (3,)) in the
+    shape coefficients: each dimension is a smooth maximum minus a smooth minimum over hull vertices
+    (``size_terms`` from :func:`_soft_ext` per axis), ``hb`` (Vh, 3, r) the hull's basis."""
+    Jd = np.zeros((3, hb.shape[2]))
+    for k, (hi, lo) in enumerate(size_terms):
+        Jd[k] = hi[2] @ hb[hi[1], k, :] - lo[2] @ hb[lo[1], k, :]
+    Jd /= size_std[:, None]
+    return Jd
+
+
+def _box_edge_jacobians(K: np.ndarray, R: np.ndarray, RXh: np.ndarray, Xch: np.ndarray, zh: np.ndarray,
+                        wts_b: np.ndarray, wb: np.ndarray, hb: np.ndarray | None, m: int, scale: float
+                        ) -> list[tuple[int, np.ndarray]]:
+    """[(edge k, Jr (m,))]: the Jacobian of each box edge's scaled residual (min u, min v, max u, max v)
+    in (w, t, s), for the edges of positive IRLS weight ``wb`` (4,).
+
+    ``RXh`` (Vh, 3) the rotated hull vertices, ``Xch`` (Vh, 3) in the camera frame, ``zh`` (Vh,) their
+    clamped depths; ``wts_b`` (4, Vh) the smooth extremes' softmax weights; ``hb`` (Vh, 3, r) the
+    hull's basis (None when the shape is fixed); ``scale`` the residuals' scale, pixels.
+    """
+    rows = []
+    for k in range(4):
+        if wb[k] <= 0:
+            continue
+        idx = np.flatnonzero(wts_b[k])
+        sw = wts_b[k, idx]
+        a_ = k % 2
+        q, Xi, zi = RXh[idx], Xch[idx], zh[idx]  # (P, 3) the vertices that carry the extreme
+        ca = K[a_, a_] / zi
+        cz = -K[a_, a_] * Xi[:, a_] / zi ** 2
+        # d(image coordinate a)/d(Xc) = ca e_a + cz e_z; through -[q]x for w, I for t, R B for s.
+        Jp_ = np.zeros((len(idx), m))
+        if a_ == 0:
+            Jp_[:, 0], Jp_[:, 1], Jp_[:, 2] = cz * q[:, 1], ca * q[:, 2] - cz * q[:, 0], -ca * q[:, 1]
+            Jp_[:, 3], Jp_[:, 5] = ca, cz
+        else:
+            Jp_[:, 0], Jp_[:, 1], Jp_[:, 2] = cz * q[:, 1] - ca * q[:, 2], -cz * q[:, 0], ca * q[:, 0]
+            Jp_[:, 4], Jp_[:, 5] = ca, cz
+        if hb is not None:
+            RB = np.einsum("ij,pjr->pir", R, hb[idx])  # (P, 3, r)
+            Jp_[:, 6:] = ca[:, None] * RB[:, a_] + cz[:, None] * RB[:, 2]
+        rows.append((k, (sw @ Jp_) / scale))
+    return rows
 
 
 def energy(problem: FitProblem, space: ShapeSpace, cfg: FitConfig, R: np.ndarray, t: np.ndarray,
@@ -310,7 +360,7 @@ def energy(problem: FitProblem, space: ShapeSpace, cfg: FitConfig, R: np.ndarray
 
 
 def solve(problem: FitProblem, space: ShapeSpace, cfg: FitConfig, R0: np.ndarray, t0: np.ndarray,
-          s0: np.ndarray, optimise_shape: bool = True,
+          s0: np.ndarray, optimize_shape: bool = True,
           iterations: int = 30, tolerance: float = 1e-10
           ) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, float]]:
     """Jointly refine (R, t, s) on Ec + Er + type prior (+ ground / external priors).
@@ -318,7 +368,7 @@ def solve(problem: FitProblem, space: ShapeSpace, cfg: FitConfig, R0: np.ndarray
     Returns the refined pose and shape and the final {'Ec', 'E_lm', 'converged'} (Ec unweighted,
     E_lm the cost, converged 1.0 or 0.0). ``tolerance``: stop once an accepted step lowers the cost
     by less than this fraction (loose for quick hypothesis refinement)."""
-    pr = _Problem(problem, space, cfg, optimise_shape and len(s0) > 0)
+    pr = _Problem(problem, space, cfg, optimize_shape and len(s0) > 0)
     R, t, s = np.asarray(R0, float), np.asarray(t0, float).copy(), np.asarray(s0, float).copy()
     lam = 1e-3
     cost, H, g = pr.evaluate(R, t, s, jac=True)
