@@ -235,29 +235,54 @@ def surface_detail(albedo: np.ndarray, emit: np.ndarray, spec: np.ndarray, mater
 
     ``materials`` (N,) uint8 material, ``part`` (N,) part index, ``vehicle`` (N,) vehicle of each point,
     ``uv`` (N, 2) atlas UV (placement inside a part's chart; pillars and bands are skipped without it).
+
+    The stages below run in this order (a later one paints over an earlier one), each in place on the
+    same (N,) points.
     """
-    x, y, z = pos[:, 0], pos[:, 1], pos[:, 2]
+    x, z = pos[:, 0], pos[:, 2]
     v = vehicle
-    f32 = np.float32
-    black_bumper = np.array([_variant(a, 1) < 0.4 for a in apps], bool)
-    bumper_top = np.array([0.42 + 0.14 * _variant(a, 2) for a in apps], np.float32)
-    rim_spokes = np.array([5 + int(_variant(a, 3) * 4) for a in apps], np.float32)
     face = (part == _PID["front_face"]) | (part == _PID["rear_face"])
     paint = materials == PAINT
-    # Bumpers: a shut line at the top; black plastic below it on some cars.
-    zt = bumper_top[v]
+    zt = np.array([0.42 + 0.14 * _variant(a, 2) for a in apps], np.float32)[v]  # bumper top, (N,)
+    black_bumper = np.array([_variant(a, 1) < 0.4 for a in apps], bool)
+    _bumpers(albedo, spec, materials, face, paint, z, zt, black_bumper[v])
+    side = np.isin(part, (_PID["left_doors"], _PID["right_doors"]))
+    d0, d1 = info.doors[v, 0], info.doors[v, 1]
+    t = (x - d0) / np.maximum(d1 - d0, np.float32(0.5))  # position along the doors, (N,)
+    _side_panels(albedo, spec, materials, part, face, paint, side, t, z, info.doors[v, 2])
+    paint_rgb = np.array([a.paint for a in apps], np.float32)
+    if uv is not None:
+        _windscreen_pillars(albedo, materials, part, uv, v, info.charts, paint_rgb)
+        _c_pillars(albedo, materials, part, x, v, info.quarter_glass, paint_rgb)
+    _plates(albedo, materials, pos, v, info.plate, paint_rgb)
+    _grilles(albedo, materials, face, z, zt)
+    _lamps(albedo, spec, materials, pos, v, info)
+    rim_spokes = np.array([5 + int(_variant(a, 3) * 4) for a in apps], np.float32)
+    _wheels(albedo, spec, materials, part, x, z, v, info.wheels, rim_spokes)
+
+
+def _bumpers(albedo: np.ndarray, spec: np.ndarray, materials: np.ndarray, face: np.ndarray, paint: np.ndarray,
+             z: np.ndarray, zt: np.ndarray, black: np.ndarray) -> None:
+    """Bumpers (in place): black plastic below the bumper top ``zt`` (N,) on the points whose car has
+    ``black`` (N,) bumpers, a shut line along that top. ``face`` (N,) front/rear face points,
+    ``paint`` (N,) painted points, ``z`` (N,) height."""
+    f32 = np.float32
     fb = np.flatnonzero(face & (paint | (materials == TRIM)) & (z < zt))
     if len(fb):
-        blk = fb[black_bumper[v[fb]]]
+        blk = fb[black[fb]]
         albedo[blk] = albedo[blk] * f32(0.15) + f32(0.025)
         spec[blk] *= f32(0.3)
     seam = np.flatnonzero(face & paint & (np.abs(z - zt) < f32(0.012)))
     albedo[seam] *= f32(0.25)
-    # Side panels: door shut lines, handles, a dark sill.
-    side = np.isin(part, (_PID["left_doors"], _PID["right_doors"]))
-    d0, d1, belt = info.doors[v, 0], info.doors[v, 1], info.doors[v, 2]
-    span = np.maximum(d1 - d0, f32(0.5))
-    t = (x - d0) / span
+
+
+def _side_panels(albedo: np.ndarray, spec: np.ndarray, materials: np.ndarray, part: np.ndarray,
+                 face: np.ndarray, paint: np.ndarray, side: np.ndarray, t: np.ndarray, z: np.ndarray,
+                 belt: np.ndarray) -> None:
+    """Side panels (in place): door shut lines and handles at fractions of the door span ``t`` (N,)
+    below the beltline ``belt`` (N,), a dark sill, the black B-pillar between the side windows.
+    ``side`` (N,) door-part points; ``face``, ``paint``, ``z`` as :func:`_bumpers`."""
+    f32 = np.float32
     sp = np.flatnonzero(side & paint)
     if len(sp):
         ts, zs = t[sp], z[sp]
@@ -272,50 +297,75 @@ def surface_detail(albedo: np.ndarray, emit: np.ndarray, spec: np.ndarray, mater
     bp = np.flatnonzero(side & (materials == GLASS) & (np.abs(t - 0.5) < 0.035))
     albedo[bp] = f32(0.02)
     spec[bp] *= f32(0.5)
-    # Windscreens: body-coloured pillars at the sides, a black ceramic band along the edges (the
-    # charts map across the car to u and along it to v). Rear side glass: its rear half is the
-    # C-pillar on most cars.
-    paint_rgb = np.array([a.paint for a in apps], np.float32)
-    if uv is not None:
-        for name, pillar, top, bottom in (("front_windshield", 0.06, 0.95, 0.05), ("rear_windshield", 0.1, 0.05, 0.93)):
-            pid = _PID[name]
-            g = np.flatnonzero((part == pid) & (materials == GLASS))
-            if not len(g):
-                continue
-            u0, u1, v0, v1 = info.charts[pid]
-            a = (uv[g, 0] - u0) / max(u1 - u0, 1e-6)
-            b = (uv[g, 1] - v0) / max(v1 - v0, 1e-6)
-            edge = np.minimum(a, 1 - a)
-            pil = edge < pillar
-            band = ~pil & ((edge < pillar + 0.035) | (b < min(top, bottom)) | (b > max(top, bottom)))
-            albedo[g[pil]] = paint_rgb[v[g[pil]]]
-            materials[g[pil]] = PAINT
-            albedo[g[band]] = f32(0.012)
-        q = np.flatnonzero(np.isin(part, (_PID["left_rear_quarter"], _PID["right_rear_quarter"])) & (materials == GLASS))
-        if len(q):
-            q0, q1 = info.quarter_glass[v[q], 0], info.quarter_glass[v[q], 1]
-            cp = x[q] < q0 + f32(0.55) * (q1 - q0)
-            albedo[q[cp]] = paint_rgb[v[q[cp]]]
-            materials[q[cp]] = PAINT
-    # Number plates: white with dark characters; grilles: dark slats; headlights: a clear housing
-    # over a chrome reflector (mostly reflection, not a white patch).
+
+
+def _windscreen_pillars(albedo: np.ndarray, materials: np.ndarray, part: np.ndarray, uv: np.ndarray,
+                        v: np.ndarray, charts: np.ndarray, paint_rgb: np.ndarray) -> None:
+    """Windscreens (in place): body-coloured pillars at the sides (their ``materials`` become paint), a
+    black ceramic band along the edges. The charts (``charts`` (18, 4) UV boxes) map across the car to
+    u and along it to v; ``uv`` (N, 2) atlas UV, ``v`` (N,) vehicle, ``paint_rgb`` (n, 3) per vehicle."""
+    f32 = np.float32
+    for name, pillar, top, bottom in (("front_windshield", 0.06, 0.95, 0.05), ("rear_windshield", 0.1, 0.05, 0.93)):
+        pid = _PID[name]
+        g = np.flatnonzero((part == pid) & (materials == GLASS))
+        if not len(g):
+            continue
+        u0, u1, v0, v1 = charts[pid]
+        a = (uv[g, 0] - u0) / max(u1 - u0, 1e-6)
+        b = (uv[g, 1] - v0) / max(v1 - v0, 1e-6)
+        edge = np.minimum(a, 1 - a)
+        pil = edge < pillar
+        band = ~pil & ((edge < pillar + 0.035) | (b < min(top, bottom)) | (b > max(top, bottom)))
+        albedo[g[pil]] = paint_rgb[v[g[pil]]]
+        materials[g[pil]] = PAINT
+        albedo[g[band]] = f32(0.012)
+
+
+def _c_pillars(albedo: np.ndarray, materials: np.ndarray, part: np.ndarray, x: np.ndarray, v: np.ndarray,
+               quarter_glass: np.ndarray, paint_rgb: np.ndarray) -> None:
+    """Rear side glass (in place): its rear half is the body-coloured C-pillar on most cars (``materials``
+    become paint). ``x`` (N,) position along the car, ``quarter_glass`` (n, 2) the glass's x span."""
+    q = np.flatnonzero(np.isin(part, (_PID["left_rear_quarter"], _PID["right_rear_quarter"])) & (materials == GLASS))
+    if len(q):
+        q0, q1 = quarter_glass[v[q], 0], quarter_glass[v[q], 1]
+        cp = x[q] < q0 + np.float32(0.55) * (q1 - q0)
+        albedo[q[cp]] = paint_rgb[v[q[cp]]]
+        materials[q[cp]] = PAINT
+
+
+def _plates(albedo: np.ndarray, materials: np.ndarray, pos: np.ndarray, v: np.ndarray, plate: np.ndarray,
+            paint_rgb: np.ndarray) -> None:
+    """Number plates (in place): white with dark characters. A real plate is about 0.5 x 0.11 m: the
+    rest of the template's plate patch is the body-coloured recess around it. ``pos`` (N, 3) vehicle
+    frame, ``plate`` (n, 2) the plate faces' z span, ``paint_rgb`` (n, 3)."""
+    f32 = np.float32
     pl = np.flatnonzero(materials == PLATE)
     if len(pl):
-        # A real plate is about 0.5 x 0.11 m: the rest of the template's plate patch is the
-        # body-coloured recess around it.
-        zc = (info.plate[v[pl], 0] + info.plate[v[pl], 1]) / 2
-        zl, yl = z[pl] - zc, np.abs(y[pl])
+        zc = (plate[v[pl], 0] + plate[v[pl], 1]) / 2
+        zl, yl = pos[pl, 2] - zc, np.abs(pos[pl, 1])
         on = (np.abs(zl) < f32(0.06)) & (yl < f32(0.26))
         cell = (yl / f32(0.05)) % f32(1.0)
         chars = on & (np.abs(zl) < f32(0.035)) & (yl < f32(0.22)) & ((cell < 0.25) | ((cell > 0.5) & (cell < 0.7)))
         albedo[pl] = paint_rgb[v[pl]] * f32(0.8)
         albedo[pl[on]] = f32(0.6)
         albedo[pl[chars]] = f32(0.02)
+
+
+def _grilles(albedo: np.ndarray, materials: np.ndarray, face: np.ndarray, z: np.ndarray, zt: np.ndarray) -> None:
+    """Grilles (in place): dark slats on the front/rear trim above the bumper top ``zt`` (N,)."""
+    f32 = np.float32
     gr = np.flatnonzero(face & (materials == TRIM) & (z >= zt))
     if len(gr):
         slat = (z[gr] % f32(0.035)) < f32(0.012)
         albedo[gr] = f32(0.015)
         albedo[gr[slat]] = f32(0.09)
+
+
+def _lamps(albedo: np.ndarray, spec: np.ndarray, materials: np.ndarray, pos: np.ndarray, v: np.ndarray,
+           info: VehicleFrameInfo) -> None:
+    """Headlights (in place): a clear housing over a chrome reflector (mostly reflection, not a white
+    patch); tail lights: lens ribs. ``pos`` (N, 3) vehicle frame, ``v`` (N,) vehicle."""
+    f32 = np.float32
     hl = np.flatnonzero(materials == HEADLIGHT)
     if len(hl):
         # Housing: dark behind clear glass (its look is the reflection); the lamp's reflector is a
@@ -323,18 +373,24 @@ def surface_detail(albedo: np.ndarray, emit: np.ndarray, spec: np.ndarray, mater
         hw = (info.hi[v[hl], 1] - info.lo[v[hl], 1]) / 2
         albedo[hl] = albedo[hl] * f32(0.25) + f32(0.02)
         spec[hl] = f32(1.0)
-        lamp = np.abs(np.abs(y[hl]) - (hw - f32(0.22))) < f32(0.09)
+        lamp = np.abs(np.abs(pos[hl, 1]) - (hw - f32(0.22))) < f32(0.09)
         albedo[hl[lamp]] = f32(0.55)
     tl = np.flatnonzero(materials == TAILLIGHT)
     if len(tl):  # lens ribs
-        rib = (z[tl] % f32(0.05)) < f32(0.015)
+        rib = (pos[tl, 2] % f32(0.05)) < f32(0.015)
         albedo[tl[rib]] *= f32(0.6)
         spec[tl] = f32(0.8)
-    # Wheels: spokes of the rim (dark gaps show the brake), the tyre sidewall ring.
+
+
+def _wheels(albedo: np.ndarray, spec: np.ndarray, materials: np.ndarray, part: np.ndarray, x: np.ndarray,
+            z: np.ndarray, v: np.ndarray, wheels: np.ndarray, rim_spokes: np.ndarray) -> None:
+    """Wheels (in place): spokes of the rim (dark gaps show the brake), the tyre sidewall ring.
+    ``wheels`` (n, 4, 3) hub x, z and tyre radius per wheel part; ``rim_spokes`` (n,) spokes per car."""
+    f32 = np.float32
     wheel = np.flatnonzero(part >= _PID["wheel_front_left"])
     if len(wheel):
         k = part[wheel] - _PID["wheel_front_left"]
-        c = info.wheels[v[wheel], k]
+        c = wheels[v[wheel], k]
         dx, dz = x[wheel] - c[:, 0], z[wheel] - c[:, 1]
         r = np.sqrt(dx * dx + dz * dz) / np.maximum(c[:, 2], f32(0.1))
         ang = np.arctan2(dz, dx)

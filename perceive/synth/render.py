@@ -354,90 +354,131 @@ def _shade_objects(out: np.ndarray, sh: _Shading, geo: SceneGeometry, hits: _Hit
 def _shade_vehicles(out: np.ndarray, sh: _Shading, geo: SceneGeometry, hits: _Hits, labels: LabelMaps,
                     look: TemplateLook, R: np.ndarray, vehicle_heights: np.ndarray) -> None:
     """The vehicles: albedo from the appearance and the atlas, sun and sky, Fresnel reflections,
-    metallic paint, sun highlights, lamps."""
+    metallic paint, sun highlights, lamps. Every per-vehicle property is gathered per pixel, so all
+    vehicles shade in one pass, by stage: materials and painted-on detail, ambient occlusion, shading
+    normals, then the colour."""
+    if not len(hits.veh):
+        return
+    vsel, vi = hits.veh, hits.vi
+    tri = hits.tri[vsel]
+    pv = hits.pix[vsel]
+    w = hits.bary.astype(np.float32)
+    fc = geo.faces[tri]
+    apps = [v.appearance or _DEFAULT_APPEARANCE for v in geo.vehicles]
+    uv = labels.uv.reshape(-1, 2)[pv]
+    # Vehicle-frame position of each point: where the painted-on detail goes.
+    pos = _interpolate(geo.vehicle_frame_vertices, fc, w)
+    info = vehicle_frame_info(geo.vehicles, look.face_material)
+    part_ix = labels.part.reshape(-1)[pv].astype(np.int64) - 1
+    height01 = np.clip(sh.P_w[vsel, 2] / np.maximum(vehicle_heights[vi], 0.5).astype(np.float32), 0, 1)
+    albedo, emit, mats, spec_w = _vehicle_materials(look, geo, uv, tri, vi, apps, height01, pos, part_ix, info)
+    ao = _body_occlusion(pos, part_ix, vi, info)
+    vd = sh.unit_view(vsel)
+    nrm, cosv = _facing_normals(_interpolate(geo.world_vertex_normals(R), fc, w), vd)
+    out[pv] = _vehicle_colour(sh, albedo, emit, mats, spec_w, ao, nrm, cosv, vd, vi, apps)
+
+
+def _interpolate(values: np.ndarray, fc: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """(N, 3) barycentric interpolation of per-vertex ``values`` (V, 3) over the hit faces' vertex
+    indices ``fc`` (N, 3) with weights ``w`` (N, 3) float32."""
+    x = values[fc[:, 0]] * w[:, 0:1]
+    x += values[fc[:, 1]] * w[:, 1:2]
+    x += values[fc[:, 2]] * w[:, 2:3]
+    return x
+
+
+def _vehicle_materials(look: TemplateLook, geo: SceneGeometry, uv: np.ndarray, tri: np.ndarray, vi: np.ndarray,
+                       apps: list, height01: np.ndarray, pos: np.ndarray, part_ix: np.ndarray, info
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(albedo (N, 3), emit (N, 3), materials (N,) uint8, specular weight (N,)) of the N vehicle points:
+    the atlas's prior colour and material at their UVs ``uv`` (N, 2) (or the per-face material of hit
+    face ``tri`` (N,)), recoloured by the appearance ``apps[vi]`` with the relative height ``height01``
+    (N,), then the painted-on detail (:func:`appm.surface_detail`, which turns pillars into paint) at
+    the vehicle-frame positions ``pos`` (N, 3) of part ``part_ix`` (N,)."""
+    prior, mats, det = look.sample(uv, materials=look.face_material is None)
+    if look.face_material is not None:
+        mats = look.face_material[tri - np.asarray(geo.f_off, np.intp)[vi]]
+    albedo, emit = appm.albedo_many(prior, mats, det, height01, vi, apps)
+    spec_w = np.ones(len(vi), np.float32)
+    mats = np.array(mats, np.uint8)  # surface_detail turns pillars into paint
+    appm.surface_detail(albedo, emit, spec_w, mats, part_ix, pos, vi, info, apps, uv)
+    return albedo, emit, mats, spec_w
+
+
+def _body_occlusion(pos: np.ndarray, part_ix: np.ndarray, vi: np.ndarray, info) -> np.ndarray:
+    """(N,) ambient occlusion of the body at vehicle-frame ``pos`` (N, 3): the road and the car's own
+    underside hide most of the sky from its lower panels; wheels sit in their arches and the underbody
+    (parts from ``chassis`` on, ``part_ix`` (N,)) sees only the road."""
+    zrel = (pos[:, 2] - info.lo[vi, 2]) / np.maximum(info.hi[vi, 2] - info.lo[vi, 2], np.float32(0.5))
+    ao = np.clip(np.float32(0.35) + np.float32(1.6) * zrel, np.float32(0.35), np.float32(1.0))
+    ao[part_ix >= PART_NAMES.index("chassis")] = np.float32(0.3)
+    return ao
+
+
+def _facing_normals(nrm: np.ndarray, vd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(unit normals (N, 3), their cosines with the unit view directions ``vd`` (N, 3)) from the
+    interpolated normals ``nrm`` (N, 3, normalised in place): a back-facing normal is mirrored
+    towards the viewer."""
+    nrm /= np.maximum(np.sqrt(np.einsum("ij,ij->i", nrm, nrm)), 1e-12)[:, None]
+    cosv = np.einsum("ij,ij->i", nrm, vd)
+    back = np.flatnonzero(cosv > 0)  # back-facing: mirror towards the viewer
+    if len(back):
+        nb = nrm[back] - 2 * cosv[back, None] * vd[back]
+        nb /= np.maximum(np.sqrt(np.einsum("ij,ij->i", nb, nb)), 1e-12)[:, None]
+        nrm[back] = nb
+        cosv[back] = np.einsum("ij,ij->i", nb, vd[back])
+    return nrm, cosv
+
+
+def _vehicle_colour(sh: _Shading, albedo: np.ndarray, emit: np.ndarray, mats: np.ndarray, spec_w: np.ndarray,
+                    ao: np.ndarray, nrm: np.ndarray, cosv: np.ndarray, vd: np.ndarray, vi: np.ndarray,
+                    apps: list) -> np.ndarray:
+    """(N, 3) linear radiance of the N vehicle points: sun and sky on ``albedo`` (N, 3), the Fresnel
+    reflection of the environment (clear coat, glass), metallic paint, sun highlights, then ``emit``
+    (N, 3). ``mats`` (N,) materials, ``spec_w`` (N,) specular weights, ``ao`` (N,) occlusion,
+    ``nrm`` (N, 3) unit normals with cosines ``cosv`` (N,) to the unit view directions ``vd`` (N, 3),
+    ``vi`` (N,) vehicle of each point in ``apps``."""
     from perceive.synth import background as bgm
 
-    env, sun, sun_rgb, amb_col, P_w = sh.env, sh.sun, sh.sun_rgb, sh.amb_col, sh.P_w
-    unit_view = sh.unit_view
-    # Vehicles: every per-vehicle property is gathered per pixel, so all vehicles shade in one pass.
-    if len(hits.veh):
-        vsel, vi = hits.veh, hits.vi
-        tri = hits.tri[vsel]
-        pv = hits.pix[vsel]
-        w = hits.bary.astype(np.float32)
-        prior, mats, det = look.sample(labels.uv.reshape(-1, 2)[pv], materials=look.face_material is None)
-        if look.face_material is not None:
-            mats = look.face_material[tri - np.asarray(geo.f_off, np.intp)[vi]]
-        apps = [v.appearance or _DEFAULT_APPEARANCE for v in geo.vehicles]
-        height01 = np.clip(P_w[vsel, 2] / np.maximum(vehicle_heights[vi], 0.5).astype(np.float32), 0, 1)
-        albedo, emit = appm.albedo_many(prior, mats, det, height01, vi, apps)
-        metal = np.array([a.metallic for a in apps], np.float32)[vi]
-        gloss = np.array([a.gloss for a in apps], np.float32)[vi]
-        vn = geo.world_vertex_normals(R)
-        fc = geo.faces[tri]
-        # Vehicle-frame position of each point: where the painted-on detail goes.
-        vfv = geo.vehicle_frame_vertices
-        pos = vfv[fc[:, 0]] * w[:, 0:1]
-        pos += vfv[fc[:, 1]] * w[:, 1:2]
-        pos += vfv[fc[:, 2]] * w[:, 2:3]
-        info = vehicle_frame_info(geo.vehicles, look.face_material)
-        part_ix = labels.part.reshape(-1)[pv].astype(np.int64) - 1
-        spec_w = np.ones(len(vsel), np.float32)
-        mats = np.array(mats, np.uint8)  # surface_detail turns pillars into paint
-        appm.surface_detail(albedo, emit, spec_w, mats, part_ix, pos, vi, info, apps, labels.uv.reshape(-1, 2)[pv])
-        # Ambient occlusion of the body: the road and the car's own underside hide most of the sky
-        # from its lower panels; wheels sit in their arches and the underbody sees only the road.
-        zrel = (pos[:, 2] - info.lo[vi, 2]) / np.maximum(info.hi[vi, 2] - info.lo[vi, 2], np.float32(0.5))
-        ao = np.clip(np.float32(0.35) + np.float32(1.6) * zrel, np.float32(0.35), np.float32(1.0))
-        ao[part_ix >= PART_NAMES.index("chassis")] = np.float32(0.3)
-        nrm = vn[fc[:, 0]] * w[:, 0:1]
-        nrm += vn[fc[:, 1]] * w[:, 1:2]
-        nrm += vn[fc[:, 2]] * w[:, 2:3]
-        nrm /= np.maximum(np.sqrt(np.einsum("ij,ij->i", nrm, nrm)), 1e-12)[:, None]
-        vd = unit_view(vsel)
-        cosv = np.einsum("ij,ij->i", nrm, vd)
-        back = np.flatnonzero(cosv > 0)  # back-facing: mirror towards the viewer
-        if len(back):
-            nb = nrm[back] - 2 * cosv[back, None] * vd[back]
-            nb /= np.maximum(np.sqrt(np.einsum("ij,ij->i", nb, nb)), 1e-12)[:, None]
-            nrm[back] = nb
-            cosv[back] = np.einsum("ij,ij->i", nb, vd[back])
-        refl = vd - (2 * cosv)[:, None] * nrm
-        cosv = np.clip(-cosv, 0, 1)
-        ndl = np.clip(nrm @ sun, 0, 1)
-        hemi = 0.55 + 0.45 * nrm[:, 2]
-        hemi *= ao
-        lit = albedo * (amb_col[None] * hemi[:, None] + sun_rgb[None] * ndl[:, None])
-        phase = np.array([appm._variant(a, 4) for a in apps], np.float32)[vi]
-        env_c = bgm.environment_colour(env, refl, phase)
-        is_paint = mats == appm.PAINT
-        is_glass = mats == appm.GLASS
-        pg = is_paint | is_glass | (mats == appm.HEADLIGHT) | (mats == appm.TAILLIGHT)
-        f0 = np.where(is_glass, np.float32(0.07), np.where(is_paint, 0.04 + 0.06 * metal, np.float32(0.03)))
-        fres = f0 + (1 - f0) * _pow5(1 - cosv)
-        # Clear coat: the reflection's strength follows the paint's polish; glass is always smooth.
-        fres *= np.where(is_glass, np.float32(1.0), np.where(pg, 0.4 + 0.6 * gloss, np.float32(0.2)))
-        fres *= spec_w
-        fres[mats == appm.TYRE] *= 0.2
-        env_c *= np.minimum(ao * np.float32(1.5), np.float32(1.0))[:, None]
-        col = lit * (1 - fres)[:, None]
-        col += env_c * fres[:, None]
-        # Metallic paint: coloured reflection of the environment.
-        mp = np.flatnonzero(is_paint & (metal > 0.3))
-        if len(mp):
-            col[mp] += albedo[mp] * env_c[mp] * (0.5 * metal[mp] * gloss[mp])[:, None]
-        # Sun highlight (exponents >= 20: below ndh = 0.5 it is under 1e-6 and not worth evaluating).
-        hvec = sun[None] - vd
-        hvec /= np.maximum(np.sqrt(np.einsum("ij,ij->i", hvec, hvec)), 1e-12)[:, None]
-        ndh = np.einsum("ij,ij->i", nrm, hvec)
-        hl = np.flatnonzero((ndh > 0.5) & (ndl > 0))
-        if len(hl):
-            g = gloss[hl]
-            expo = 20 + 400 * g
-            spec = np.exp(expo * np.log(ndh[hl])) * np.where(pg[hl], 0.8 * g, np.float32(0.05)) * ndl[hl]
-            col[hl] += spec[:, None] * sun_rgb[None]
-        col += emit
-        out[pv] = col
+    sun, sun_rgb = sh.sun, sh.sun_rgb
+    metal = np.array([a.metallic for a in apps], np.float32)[vi]
+    gloss = np.array([a.gloss for a in apps], np.float32)[vi]
+    refl = vd - (2 * cosv)[:, None] * nrm
+    cosv = np.clip(-cosv, 0, 1)
+    ndl = np.clip(nrm @ sun, 0, 1)
+    hemi = 0.55 + 0.45 * nrm[:, 2]
+    hemi *= ao
+    lit = albedo * (sh.amb_col[None] * hemi[:, None] + sun_rgb[None] * ndl[:, None])
+    phase = np.array([appm._variant(a, 4) for a in apps], np.float32)[vi]
+    env_c = bgm.environment_colour(sh.env, refl, phase)
+    is_paint = mats == appm.PAINT
+    is_glass = mats == appm.GLASS
+    pg = is_paint | is_glass | (mats == appm.HEADLIGHT) | (mats == appm.TAILLIGHT)
+    f0 = np.where(is_glass, np.float32(0.07), np.where(is_paint, 0.04 + 0.06 * metal, np.float32(0.03)))
+    fres = f0 + (1 - f0) * _pow5(1 - cosv)
+    # Clear coat: the reflection's strength follows the paint's polish; glass is always smooth.
+    fres *= np.where(is_glass, np.float32(1.0), np.where(pg, 0.4 + 0.6 * gloss, np.float32(0.2)))
+    fres *= spec_w
+    fres[mats == appm.TYRE] *= 0.2
+    env_c *= np.minimum(ao * np.float32(1.5), np.float32(1.0))[:, None]
+    col = lit * (1 - fres)[:, None]
+    col += env_c * fres[:, None]
+    # Metallic paint: coloured reflection of the environment.
+    mp = np.flatnonzero(is_paint & (metal > 0.3))
+    if len(mp):
+        col[mp] += albedo[mp] * env_c[mp] * (0.5 * metal[mp] * gloss[mp])[:, None]
+    # Sun highlight (exponents >= 20: below ndh = 0.5 it is under 1e-6 and not worth evaluating).
+    hvec = sun[None] - vd
+    hvec /= np.maximum(np.sqrt(np.einsum("ij,ij->i", hvec, hvec)), 1e-12)[:, None]
+    ndh = np.einsum("ij,ij->i", nrm, hvec)
+    hl = np.flatnonzero((ndh > 0.5) & (ndl > 0))
+    if len(hl):
+        g = gloss[hl]
+        expo = 20 + 400 * g
+        spec = np.exp(expo * np.log(ndh[hl])) * np.where(pg[hl], 0.8 * g, np.float32(0.05)) * ndl[hl]
+        col[hl] += spec[:, None] * sun_rgb[None]
+    col += emit
+    return col
 
 
 _BANK = None

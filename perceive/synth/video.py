@@ -142,83 +142,115 @@ def step(agents: list[Agent], dt: float, t: float, red: bool) -> None:
 
 
 def simulate(rng: np.random.Generator, shapes: ShapeSource, frames: int, fps: float, ego_motion: bool):
-    """Road, agents (with per-frame states), ego states and the light phase for a whole clip."""
-    road = lay.sample_road(rng, "intersection")
-    if road.cross_x is None:
-        road = lay.Road(**{**road.__dict__, "cross_x": 60.0, "stop_line_x": 60.0 - road.lane_width - 2.0})
+    """Road, agents (with per-frame states), ego states and the light phase for a whole clip.
+
+    Returns (road, env, agents, states (frames, A, 4), ego_states (frames, 4), red_until): a state
+    is (x, y, yaw, v) in the world frame (m, rad, m/s) at the start of each frame; the main road's
+    light is red until ``red_until`` seconds (-1: never). Stages: the road, the agents (one random
+    draw order, fixed by the seed), their initial overlaps removed, the ego, the integration.
+    """
+    road = _intersection_road(rng)
     env = bgm.sample_environment(rng)
     dt = 1.0 / fps
     T = frames * dt
-    lw = road.lane_width
-    agents: list[Agent] = []
     n = int(rng.integers(12, 22))
     red_until = float(rng.uniform(0.3, 0.9)) * T if rng.random() < 0.7 else -1.0
     ego_lane = 0 if road.lanes_ego == 1 else int(rng.integers(road.lanes_ego))
     ego_y = road.lane_center(ego_lane)
     ego_v = float(rng.uniform(6, 11)) if ego_motion else 0.0
-    for i in range(n):
-        spec = shapes.sample(rng, env.night)
-        L = float(spec.dims[0])
-        wb = 0.6 * L
-        kind = rng.choice(["lane", "lane", "lane", "oncoming", "parked", "turn", "cross"])
-        if kind == "parked" and (road.parking_right > 0 or road.parking_left > 0):
-            side = -1 if road.parking_right > 0 else 1
-            edge = road.y_right_edge if side < 0 else road.y_left_edge
-            x = float(rng.uniform(5, 80))
-            if road.cross_x is not None and abs(x - road.cross_x) < road.cross_half_width + 6:
-                continue
-            y = edge - side * (spec.dims[1] / 2 + 0.2)
-            yaw = 0.0 if side < 0 else np.pi
-            agents.append(Agent(spec, np.array([[x, y], [x + 1, y]]), x, y, yaw, 0.0, 0.0, wb, parked=True))
-            continue
-        if kind in ("lane", "turn") or (kind == "oncoming" and road.lanes_oncoming == 0):
-            k = int(rng.integers(road.lanes_ego))
-            y = road.lane_center(k)
-            x = float(rng.uniform(-10, 55))
-            v = float(rng.uniform(4, 13))
-            if kind == "turn" and road.cross_x is not None and x < road.cross_x - road.cross_half_width - 8:
-                out_dir = -1 if rng.random() < 0.5 else 1
-                r = 6.0 + (k + 0.5) * lw if out_dir > 0 else 5.0
-                path = _turn_path(y, road.cross_x - road.cross_half_width, out_dir, r, x - 5)
-            else:
-                change = None
-                y1 = None
-                if road.lanes_ego > 1 and rng.random() < 0.35:
-                    k2 = k + (1 if k + 1 < road.lanes_ego else -1)
-                    y1, change = road.lane_center(k2), x + float(rng.uniform(10, 40))
-                path = _lane_path(y, x - 5, x + 400, 1, change, y1)
-            agents.append(Agent(spec, path, x, y, 0.0, v, v, wb, stops_at=road.stop_line_x))
-        elif kind == "oncoming":
-            k = int(rng.integers(road.lanes_oncoming))
-            y = road.lane_center(-(k + 1))
-            x = float(rng.uniform(10, 120))
-            v = float(rng.uniform(5, 13))
-            agents.append(Agent(spec, _lane_path(y, x - 400, x + 5, -1), x, y, np.pi, v, v, wb))
-        else:  # crossing road traffic (drives through while the main road has red)
-            if road.cross_x is None:
-                continue
-            d = 1 if rng.random() < 0.5 else -1
-            k = int(rng.integers(road.cross_lanes))
-            x = road.cross_x + (k + 0.5) * lw * (1 if d > 0 else -1)
-            y = float(-d * rng.uniform(10, 60))
-            v = float(rng.uniform(5, 12))
-            ys = np.arange(y, y + d * 200, d * 0.5)
-            agents.append(Agent(spec, np.stack([np.full(len(ys), x), ys], 1), x, y, d * np.pi / 2, v, v, wb))
-    # Remove initial overlaps (BEV), ego included.
+    agents = []
+    for _ in range(n):
+        ag = _sample_agent(rng, road, shapes.sample(rng, env.night))
+        if ag is not None:
+            agents.append(ag)
+    agents = _without_overlaps(agents, ego_y)
+    ego = Agent(_EgoShape(), _lane_path(ego_y, -5, 600, 1), 0.0, ego_y, 0.0, ego_v, ego_v, 2.8,
+                parked=not ego_motion, stops_at=road.stop_line_x)
+    states, ego_states = _integrate(agents, ego, frames, dt, red_until, ego_motion)
+    return road, env, agents, states, ego_states, red_until
+
+
+class _EgoShape:
+    """The ego vehicle's size (length, width, height, m) for the other agents' car following."""
+
+    dims = np.array([4.6, 1.9, 1.5])
+
+
+def _intersection_road(rng: np.random.Generator) -> lay.Road:
+    """A sampled intersection road; one without a crossing road gets one 60 m ahead."""
+    road = lay.sample_road(rng, "intersection")
+    if road.cross_x is None:
+        road = lay.Road(**{**road.__dict__, "cross_x": 60.0, "stop_line_x": 60.0 - road.lane_width - 2.0})
+    return road
+
+
+def _sample_agent(rng: np.random.Generator, road: lay.Road, spec) -> Agent | None:
+    """One agent of vehicle ``spec``: parked at the kerb, in an ego-direction lane (possibly changing
+    lanes or turning at the crossing), oncoming, or on the crossing road; None where its kind has no
+    place on this road (the random draws made so far stay drawn)."""
+    lw = road.lane_width
+    wb = 0.6 * float(spec.dims[0])
+    kind = rng.choice(["lane", "lane", "lane", "oncoming", "parked", "turn", "cross"])
+    if kind == "parked" and (road.parking_right > 0 or road.parking_left > 0):
+        side = -1 if road.parking_right > 0 else 1
+        edge = road.y_right_edge if side < 0 else road.y_left_edge
+        x = float(rng.uniform(5, 80))
+        if road.cross_x is not None and abs(x - road.cross_x) < road.cross_half_width + 6:
+            return None
+        y = edge - side * (spec.dims[1] / 2 + 0.2)
+        yaw = 0.0 if side < 0 else np.pi
+        return Agent(spec, np.array([[x, y], [x + 1, y]]), x, y, yaw, 0.0, 0.0, wb, parked=True)
+    if kind in ("lane", "turn") or (kind == "oncoming" and road.lanes_oncoming == 0):
+        k = int(rng.integers(road.lanes_ego))
+        y = road.lane_center(k)
+        x = float(rng.uniform(-10, 55))
+        v = float(rng.uniform(4, 13))
+        if kind == "turn" and road.cross_x is not None and x < road.cross_x - road.cross_half_width - 8:
+            out_dir = -1 if rng.random() < 0.5 else 1
+            r = 6.0 + (k + 0.5) * lw if out_dir > 0 else 5.0
+            path = _turn_path(y, road.cross_x - road.cross_half_width, out_dir, r, x - 5)
+        else:
+            change = None
+            y1 = None
+            if road.lanes_ego > 1 and rng.random() < 0.35:
+                k2 = k + (1 if k + 1 < road.lanes_ego else -1)
+                y1, change = road.lane_center(k2), x + float(rng.uniform(10, 40))
+            path = _lane_path(y, x - 5, x + 400, 1, change, y1)
+        return Agent(spec, path, x, y, 0.0, v, v, wb, stops_at=road.stop_line_x)
+    if kind == "oncoming":
+        k = int(rng.integers(road.lanes_oncoming))
+        y = road.lane_center(-(k + 1))
+        x = float(rng.uniform(10, 120))
+        v = float(rng.uniform(5, 13))
+        return Agent(spec, _lane_path(y, x - 400, x + 5, -1), x, y, np.pi, v, v, wb)
+    # crossing road traffic (drives through while the main road has red)
+    if road.cross_x is None:
+        return None
+    d = 1 if rng.random() < 0.5 else -1
+    k = int(rng.integers(road.cross_lanes))
+    x = road.cross_x + (k + 0.5) * lw * (1 if d > 0 else -1)
+    y = float(-d * rng.uniform(10, 60))
+    v = float(rng.uniform(5, 12))
+    ys = np.arange(y, y + d * 200, d * 0.5)
+    return Agent(spec, np.stack([np.full(len(ys), x), ys], 1), x, y, d * np.pi / 2, v, v, wb)
+
+
+def _without_overlaps(agents: list[Agent], ego_y: float) -> list[Agent]:
+    """The agents, in order, less those whose initial footprint (BEV) overlaps an earlier one or the
+    ego's at (0, ``ego_y``)."""
     placer = lay.Placer((0.0, ego_y))
     kept = []
     for ag in agents:
         p = lay.Placement(ag.x, ag.y, ag.yaw, float(ag.spec.dims[0]), float(ag.spec.dims[1]), "agent")
         if placer.try_add(p):
             kept.append(ag)
-    agents = kept
-    ego = Agent(None, _lane_path(ego_y, -5, 600, 1), 0.0, ego_y, 0.0, ego_v, ego_v, 2.8, parked=not ego_motion,
-                stops_at=road.stop_line_x)
+    return kept
 
-    class _Dims:
-        dims = np.array([4.6, 1.9, 1.5])
 
-    ego.spec = _Dims()
+def _integrate(agents: list[Agent], ego: Agent, frames: int, dt: float, red_until: float, ego_motion: bool
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """(states (frames, A, 4), ego_states (frames, 4)): (x, y, yaw, v) of every agent and the ego at
+    the start of each frame, stepping them (the ego only with ``ego_motion``) by ``dt`` in place."""
     states = np.zeros((frames, len(agents), 4))
     ego_states = np.zeros((frames, 4))
     for f in range(frames):
@@ -228,7 +260,7 @@ def simulate(rng: np.random.Generator, shapes: ShapeSource, frames: int, fps: fl
         ego_states[f] = (ego.x, ego.y, ego.yaw, ego.v)
         red = t < red_until
         step(agents + ([ego] if ego_motion else []), dt, t, red)
-    return road, env, agents, states, ego_states, red_until
+    return states, ego_states
 
 
 @dataclass(frozen=True)

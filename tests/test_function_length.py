@@ -1,0 +1,60 @@
+"""No function in the product is over about 80 lines (issue 18): a long function is split into named
+stages. Checked on the source with ``ast``; a data table may stay long, and is then named below with
+its reason.
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+PRODUCT = ("perceive", "tracking", "assets_out", "scenes")
+MAX_LINES = 80
+"""Lines of a function, ``def`` to its last line (docstring and comments included)."""
+
+ALLOWED: dict[str, str] = {}
+"""``path:qualified.name`` -> why it may be longer (data tables only); empty today."""
+
+
+def _lengths(node: ast.AST, prefix: str = ""):
+    """(qualified name, lines) of every function in ``node``, methods and nested functions included."""
+    for child in ast.iter_child_nodes(node):
+        if isinstance(child, (ast.FunctionDef, ast.AsyncFunctionDef)):
+            yield prefix + child.name, child.end_lineno - child.lineno + 1
+            yield from _lengths(child, prefix + child.name + ".")
+        elif isinstance(child, ast.ClassDef):
+            yield from _lengths(child, prefix + child.name + ".")
+        else:
+            yield from _lengths(child, prefix)
+
+
+def long_functions(root: Path = REPO, max_lines: int = MAX_LINES) -> dict[str, int]:
+    """``path:qualified.name`` -> its length in lines, for every product function under ``root`` over
+    ``max_lines``."""
+    out: dict[str, int] = {}
+    for top in PRODUCT:
+        for path in sorted((root / top).rglob("*.py")):
+            rel = path.relative_to(root).as_posix()
+            for name, n in _lengths(ast.parse(path.read_text(encoding="utf-8"))):
+                if n > max_lines:
+                    out[f"{rel}:{name}"] = n
+    return out
+
+
+def test_no_long_functions_in_the_product():
+    long = {k: n for k, n in long_functions().items() if k not in ALLOWED}
+    assert not long, ("split into named stages, or, for a data table, name it in ALLOWED: "
+                      + ", ".join(f"{k} ({n} lines)" for k, n in sorted(long.items())))
+
+
+def test_allow_list_names_only_long_functions_that_exist():
+    stale = set(ALLOWED) - set(long_functions())
+    assert not stale, f"ALLOWED names functions that are no longer long (or gone): {sorted(stale)}"
+
+
+def test_the_check_sees_a_long_method(tmp_path):
+    pkg = tmp_path / "perceive"
+    pkg.mkdir()
+    (pkg / "m.py").write_text("class C:\n    def f(self):\n" + "        x = 1\n" * 90 + "\n\ndef g():\n    pass\n")
+    assert long_functions(tmp_path) == {"perceive/m.py:C.f": 91}
