@@ -22,51 +22,19 @@ from __future__ import annotations
 
 import argparse
 import json
-import time
-from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from perceive.errors import InputError
 from perceive.fsio import check_output_file, write_text_atomic
-from perceive.log import get_logger, progress
+from perceive.log import progress
 from perceive.types import VEHICLE_TYPES
 from permo_cli.common import add_verbosity_args
 
-log = get_logger(__name__)
-
-APOLLO_TYPES = {"suv": "suv", "2x": "hatchback", "3x": "notchback"}
-"""ApolloCar3D ``car_type`` (lower case) -> VEHICLE_TYPES."""
-
-
-@dataclass(frozen=True)
-class AlignedSet:
-    """Every CAD mesh of a folder with the template aligned to it."""
-
-    names: list[str]
-    types: list[str]
-    vertices: np.ndarray
-    """(N, V, 3) float64 aligned template vertices."""
-    stats: list[dict]
-    """Per mesh: surface distances (metres), flipped faces, seconds."""
-    cads: list
-    """The loaded :class:`cad_io.CadMesh` objects (same order)."""
-
-
-def vehicle_type_of(cad, default: str) -> str:
-    """Our vehicle type for a CAD mesh (ApolloCar3D label, a type in the file name, else ``default``)."""
-    if cad.car_type is not None:
-        t = APOLLO_TYPES.get(cad.car_type.strip().lower())
-        if t is not None:
-            return t
-        if cad.car_type.strip().lower() in VEHICLE_TYPES:
-            return cad.car_type.strip().lower()
-    stem = cad.name.lower()
-    for t in VEHICLE_TYPES:
-        if t in stem:
-            return t
-    return default
+if TYPE_CHECKING:
+    from perceive.vehicle_model.cad_folder import AlignedSet
 
 
 def _template(preset: str):
@@ -76,82 +44,13 @@ def _template(preset: str):
     return build_template(PRESETS[preset])
 
 
-def align_folder(folder: str, template, up: str, forward: str, default_type: str, symmetric: bool = True,
-                 samples: int = 20000) -> AlignedSet:
-    """Load and align every CAD mesh in ``folder``; surface distances measured for each."""
-    from perceive.vehicle_model.cad_align import (
-        AlignOptions,
-        align_template_to_cad,
-        surface_distance,
-        underbody_faces,
-    )
-    from perceive.vehicle_model.cad_io import find_cad_files, load_cad
+def _aligned(args, template) -> AlignedSet:
+    """The CAD folder of ``args`` aligned (through ``args.cache``; the product's
+    :func:`perceive.vehicle_model.cad_folder.align_folder_cached`)."""
+    from perceive.vehicle_model.cad_folder import align_folder_cached
 
-    files = find_cad_files(folder)
-    opts = AlignOptions(symmetric=symmetric)
-    mesh = template.mesh
-    names, types, verts, stats, cads = [], [], [], [], []
-    for f in progress(files, total=len(files), desc="aligning", unit="mesh"):
-        cad = load_cad(f, up=up, forward=forward)
-        t0 = time.perf_counter()
-        res = align_template_to_cad(mesh, cad, mirror=template.mirror_vertex, options=opts)
-        secs = time.perf_counter() - t0
-        full = surface_distance(res.vertices, mesh.faces, cad.vertices, cad.faces, samples=samples)
-        keep = ~underbody_faces(res.vertices, mesh.faces, mesh.face_part)
-        outer = surface_distance(res.vertices, mesh.faces, cad.vertices, cad.faces, samples=samples,
-                                 cad_exterior_only=True)
-        ext = surface_distance(res.vertices, mesh.faces, cad.vertices, cad.faces, samples=samples,
-                               mesh_face_mask=keep)
-        st = {"name": cad.name, "type": vehicle_type_of(cad, default_type), "seconds": round(secs, 2),
-              "flipped_faces": res.flipped_faces, **full.as_dict(),
-              "mesh_to_cad_mean_m_no_underbody": ext.mesh_to_cad_mean,
-              "mesh_to_cad_p95_m_no_underbody": ext.mesh_to_cad_p95,
-              "cad_to_mesh_mean_m_exterior": outer.cad_to_mesh_mean,
-              "cad_to_mesh_p95_m_exterior": outer.cad_to_mesh_p95,
-              "symmetric_mean_m_exterior": 0.5 * (outer.cad_to_mesh_mean + ext.mesh_to_cad_mean),
-              "dimensions_lwh_m": [float(x) for x in cad.dimensions_lwh]}
-        log.info("%-24s %5.1fs  CAD->aligned mean %5.1f p95 %5.1f mm (exterior %5.1f / %5.1f) | aligned->CAD "
-                 "mean %5.1f p95 %5.1f mm (no underbody %5.1f / %5.1f) | symmetric mean %5.1f mm", cad.name, secs,
-                 1000 * full.cad_to_mesh_mean, 1000 * full.cad_to_mesh_p95, 1000 * outer.cad_to_mesh_mean,
-                 1000 * outer.cad_to_mesh_p95, 1000 * full.mesh_to_cad_mean,
-                 1000 * full.mesh_to_cad_p95, 1000 * ext.mesh_to_cad_mean, 1000 * ext.mesh_to_cad_p95,
-                 1000 * full.symmetric_mean)
-        names.append(cad.name)
-        types.append(st["type"])
-        verts.append(res.vertices)
-        stats.append(st)
-        cads.append(cad)
-    return AlignedSet(names, types, np.stack(verts), stats, cads)
-
-
-def align_folder_cached(args, template) -> AlignedSet:
-    """:func:`align_folder`, reusing ``args.cache`` (an .npz of aligned shapes) when it matches the
-    folder's files, the template and the options; the cache is (re)written atomically otherwise."""
-    from perceive.fsio import atomic_path
-    from perceive.vehicle_model.cad_io import find_cad_files, load_cad
-
-    key = json.dumps({"files": [f.name for f in find_cad_files(args.cad)], "template": template.fingerprint(),
-                      "up": args.up, "forward": args.forward, "symmetric": not args.no_symmetric,
-                      "default_type": args.default_type}, sort_keys=True)
-    if args.cache and Path(args.cache).is_file():
-        try:
-            with np.load(args.cache, allow_pickle=False) as z:
-                if str(z["key"]) == key:
-                    stats = json.loads(str(z["stats"]))
-                    cads = [load_cad(f, up=args.up, forward=args.forward) for f in find_cad_files(args.cad)]
-                    log.info("reusing the aligned shapes in %s", args.cache)
-                    return AlignedSet([c.name for c in cads], [st["type"] for st in stats],
-                                      np.asarray(z["vertices"], np.float64), stats, cads)
-                log.info("cache %s was made for other inputs; aligning again", args.cache)
-        except (OSError, KeyError, ValueError) as e:
-            log.warning("cannot read cache %s (%s); aligning again", args.cache, e)
-    aligned = align_folder(args.cad, template, args.up, args.forward, args.default_type,
-                           symmetric=not args.no_symmetric)
-    if args.cache:
-        with atomic_path(args.cache) as tmp, open(tmp, "wb") as fh:
-            np.savez_compressed(fh, key=np.array(key), vertices=aligned.vertices.astype(np.float32),
-                                stats=np.array(json.dumps(aligned.stats)))
-    return aligned
+    return align_folder_cached(args.cad, template, args.up, args.forward, args.default_type,
+                               symmetric=not args.no_symmetric, cache=args.cache)
 
 
 def alignment_summary(stats: list[dict]) -> dict:
@@ -330,7 +229,7 @@ def run_build(args: argparse.Namespace) -> int:
     if args.holdout < 0:
         raise InputError("--holdout must be >= 0")
     template = _template(args.template)
-    aligned = align_folder_cached(args, template)
+    aligned = _aligned(args, template)
     n = len(aligned.names)
     held = holdout_indices(n, args.holdout) if args.holdout else np.zeros(0, dtype=int)
     train = np.setdiff1d(np.arange(n), held)
@@ -361,7 +260,7 @@ def run_build(args: argparse.Namespace) -> int:
 def run_eval(args: argparse.Namespace) -> int:
     _check_common(args)
     template = _template(args.template)
-    aligned = align_folder_cached(args, template)
+    aligned = _aligned(args, template)
     n = len(aligned.names)
     k = args.leave_out
     if k < 1 or n - k < 3:
@@ -379,5 +278,4 @@ def run_eval(args: argparse.Namespace) -> int:
     return 0
 
 
-__all__ = ["add_parser", "align_folder", "alignment_summary", "leave_out_errors", "run_build", "run_eval",
-           "vehicle_type_of"]
+__all__ = ["add_parser", "alignment_summary", "leave_out_errors", "run_build", "run_eval"]

@@ -51,8 +51,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def load_cad_shapes(folder: str, model) -> list[tuple[str, str, object]]:
     """[(name, vehicle type, template-topology vertices)] for every CAD mesh in ``folder``."""
+    from perceive.vehicle_model.cad_folder import align_folder
     from perceive.vehicle_model.cad_io import DEFAULT_FORWARD, DEFAULT_UP
-    from permo_cli.basis import align_folder
 
     if not Path(folder).is_dir():
         raise InputError(f"--cad {folder} is not a folder")

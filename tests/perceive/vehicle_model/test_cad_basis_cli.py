@@ -9,9 +9,10 @@ import pytest
 import trimesh
 
 from perceive.vehicle_model.basis import load_basis
+from perceive.vehicle_model.cad_folder import APOLLO_TYPES, vehicle_type_of
 from perceive.vehicle_model.cad_io import CadMesh, axis_rotation
 from perceive.vehicle_model.model import build_template
-from permo_cli.basis import APOLLO_TYPES, holdout_indices, vehicle_type_of
+from permo_cli.basis import holdout_indices
 from permo_cli.main import permo_main
 
 
