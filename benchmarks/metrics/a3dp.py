@@ -281,7 +281,8 @@ def match_image(sim: np.ndarray, trans: np.ndarray, rot: np.ndarray, scores: np.
     """Greedy matching of one image at every level (module doc, step 2).
 
     ``sim``, ``trans``, ``rot`` are (D, G) in the detections' given order; ``scores`` (D,);
-    ``gt_ignore`` (G,) bool; ``det_out_of_area`` (D,) bool.
+    ``gt_ignore`` (G,) bool; ``det_out_of_area`` (D,) bool. The criterion is reset per detection (the
+    current reference); ``legacy_carry_over`` resets it once per level (the July-2018 release only).
     """
     scores = np.asarray(scores, dtype=np.float64)
     order = np.argsort(-scores, kind="mergesort")[:max_dets]
@@ -376,6 +377,8 @@ def a3dp_eval(preds: Mapping[str, Sequence[CarInstance]], gts: Mapping[str, Sequ
     Every ground-truth image is evaluated; an image missing from ``preds`` has no detections.
     Prediction images without ground truth are evaluated too (their detections are false positives).
     ``similarity_fn(dets, gts)`` may replace :func:`pose_similarity` (it must return three (D, G)).
+    ``legacy_carry_over=True`` reproduces the July-2018 dataset-api release only (the criterion carried
+    over between detections of a level); the default is what the current reference does.
     """
     criteria = a3dp_criteria(mode, levels)
     shape = shape or ShapeConfig()
