@@ -21,17 +21,17 @@ Vehicle types: ApolloCar3D's ``car_type`` maps SUV -> suv, 2x (two-box) -> hatch
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from perceive.errors import InputError
-from perceive.fsio import check_output_file, write_text_atomic
+from perceive.fsio import check_output_file
 from perceive.log import progress
 from perceive.types import VEHICLE_TYPES
 from permo_cli.common import add_verbosity_args
+from permo_cli.report import emit
 
 if TYPE_CHECKING:
     from perceive.vehicle_model.cad_folder import AlignedSet
@@ -179,16 +179,6 @@ def _check_common(args) -> None:
         check_output_file(args.report)
 
 
-def _emit(args, out: dict, lines: list[str]) -> None:
-    if args.report:
-        write_text_atomic(args.report, json.dumps(out, indent=2) + "\n")
-    if args.json:
-        print(json.dumps(out, indent=2))
-    else:
-        for line in lines:
-            print(line)
-
-
 def _summary_lines(summ: dict) -> list[str]:
     s = summ
     return [
@@ -253,7 +243,7 @@ def run_build(args: argparse.Namespace) -> int:
         lines += _leave_out_lines(lo)
     save_basis(args.out, basis)
     lines.append(f"wrote {args.out}: {basis.num_components} components from {len(train)} meshes")
-    _emit(args, out, lines)
+    emit(out, args, lambda _r, _args: "\n".join(lines), out=args.report)  # --out is the basis file
     return 0
 
 
@@ -274,7 +264,8 @@ def run_eval(args: argparse.Namespace) -> int:
     summ = alignment_summary(aligned.stats)
     out = {"alignment_summary": summ, "per_mesh": aligned.stats,
            "leave_out": {"summary": lo, "folds": len(folds), "per_mesh": rows}}
-    _emit(args, out, _summary_lines(summ) + _leave_out_lines(lo))
+    lines = _summary_lines(summ) + _leave_out_lines(lo)
+    emit(out, args, lambda _r, _args: "\n".join(lines), out=args.report)
     return 0
 
 

@@ -3,17 +3,17 @@
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 import cv2
 
 from perceive.errors import InputError
 from perceive.frames import _read_image_rgb
-from perceive.fsio import atomic_path, check_output_file, write_text_atomic
+from perceive.fsio import atomic_path, check_output_file
 from perceive.log import get_logger
 from permo_cli.common import add_verbosity_args
 from permo_cli.detect_args import add_detector_args, detector_from_args
+from permo_cli.report import emit
 
 log = get_logger(__name__)
 
@@ -49,9 +49,6 @@ def run(args: argparse.Namespace) -> int:
               "preset": args.preset if det.name == "ssd-mobilenet" else None,
               "detections": [{"box_xyxy": [round(float(v), 2) for v in d.box_xyxy], "score": round(d.score, 4),
                               "label": d.label} for d in dets]}
-    text = json.dumps(result, indent=2)
-    if args.out:
-        write_text_atomic(args.out, text + "\n")
     if args.viz:
         from perceive.detect.base import tile_boxes
         from perceive.detect.viz import draw_detections
@@ -66,11 +63,12 @@ def run(args: argparse.Namespace) -> int:
         with atomic_path(args.viz) as tmp:
             if not cv2.imwrite(str(tmp), cv2.cvtColor(overlay, cv2.COLOR_RGB2BGR)):
                 raise InputError(f"cannot write {args.viz}: use a .png or .jpg name")
-    if args.json:
-        print(text)
-    else:
+
+    def text(_report: dict, _args: argparse.Namespace) -> None:
         for d in dets:
             x1, y1, x2, y2 = d.box_xyxy
             print(f"{d.label:5s} {d.score:.2f}  {x1:7.1f} {y1:6.1f} {x2:7.1f} {y2:6.1f}")
         log.info("%d vehicles in %s (%s)", len(dets), path.name, det.name)
+
+    emit(result, args, text)
     return 0

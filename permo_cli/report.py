@@ -30,11 +30,30 @@ def check_out(args: argparse.Namespace) -> None:
         check_output_file(args.out)
 
 
-def emit(report: dict, args: argparse.Namespace, text: Text = key_values) -> None:
-    """Write ``report`` to ``args.out`` when given; print it as JSON with ``args.json``, else as text."""
-    dumped = json.dumps(report, indent=2)
-    if getattr(args, "out", None):
-        write_text_atomic(args.out, dumped + "\n")
+class _ArgsOut:
+    def __repr__(self) -> str:
+        return "ARGS_OUT"
+
+
+ARGS_OUT = _ArgsOut()
+"""Default report file of :func:`emit`: the command's ``--out``."""
+
+
+def as_json(report: dict, args: argparse.Namespace | None = None) -> str:
+    """The report as indented JSON (the text form of commands that always print JSON)."""
+    return json.dumps(report, indent=2)
+
+
+def emit(report: dict, args: argparse.Namespace, text: Text = key_values, *, out: str | _ArgsOut | None = ARGS_OUT,
+         indent: int | None = 2) -> None:
+    """Write ``report`` to the report file when given; print it as JSON with ``args.json``, else as text.
+
+    The report file is ``args.out`` unless ``out`` names another (``--report``), or None where the
+    command's ``--out`` is not a report (a dataset folder, a weights file). ``indent`` of the JSON."""
+    dumped = json.dumps(report, indent=indent)
+    path = getattr(args, "out", None) if out is ARGS_OUT else out
+    if path:
+        write_text_atomic(path, dumped + "\n")
     if getattr(args, "json", False):
         print(dumped)
         return

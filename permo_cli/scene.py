@@ -194,23 +194,23 @@ def run_render_over(args: argparse.Namespace) -> int:
 
 
 def run_fill_psnr(args: argparse.Namespace) -> int:
-    import json
-
     from perceive.errors import InputError
+    from permo_cli.report import emit
     from scenes.render_over import FillConfig, measure_fill
 
     if args.frames < 2 or args.window < 0:
         raise InputError("--frames must be at least 2 and --window at least 0")
     m = measure_fill(seed=args.seed, frames=args.frames, fps=args.fps, ego_motion=args.ego_motion,
                      vehicle=args.vehicle, cfg=FillConfig(window=args.window))
-    if args.json:
-        print(json.dumps(m.to_json()))
-    else:
-        print(f"clip seed {args.seed}, {args.frames} frames{' (ego-motion)' if args.ego_motion else ''}: vehicle "
-              f"{m.vehicle} removed in {m.frames} frames, {m.region_px} px filled "
-              f"({100 * m.from_neighbours:.1f}% from neighbouring frames)")
-        print(f"PSNR of the filled region: {m.psnr_db:.2f} dB (inpainting only {m.psnr_inpaint_only_db:.2f} dB, "
-              f"unedited {m.psnr_unedited_db:.2f} dB); over the vehicle's own pixels {m.psnr_vehicle_px_db:.2f} dB")
+
+    def text(_report: dict, _args: argparse.Namespace) -> str:
+        return (f"clip seed {args.seed}, {args.frames} frames{' (ego-motion)' if args.ego_motion else ''}: vehicle "
+                f"{m.vehicle} removed in {m.frames} frames, {m.region_px} px filled "
+                f"({100 * m.from_neighbours:.1f}% from neighbouring frames)\n"
+                f"PSNR of the filled region: {m.psnr_db:.2f} dB (inpainting only {m.psnr_inpaint_only_db:.2f} dB, "
+                f"unedited {m.psnr_unedited_db:.2f} dB); over the vehicle's own pixels {m.psnr_vehicle_px_db:.2f} dB")
+
+    emit(m.to_json(), args, text, indent=None)
     return 0
 
 

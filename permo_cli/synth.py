@@ -4,12 +4,12 @@
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 from perceive.errors import InputError
 from perceive.log import get_logger
 from permo_cli.common import add_verbosity_args
+from permo_cli.report import emit
 
 log = get_logger(__name__)
 
@@ -79,11 +79,13 @@ def run_images(args: argparse.Namespace) -> int:
         st["preview"] = str(contact_sheet(args.out, list(range(min(args.count, 4)))))
     rate = st["made"] / st["wall_s"] if st["made"] and st["wall_s"] > 0 else None
     st["images_per_s"] = rate
-    if args.json:
-        print(json.dumps({k: v for k, v in st.items() if k != "sample_s"}, indent=2))
-    else:
-        print(f"{args.out}: {st['made']} made, {st['skipped']} already complete"
-              + (f", {rate:.2f} images/s" if rate else ""))
+
+    def text(report: dict, _args: argparse.Namespace) -> str:
+        return (f"{args.out}: {report['made']} made, {report['skipped']} already complete"
+                + (f", {rate:.2f} images/s" if rate else ""))
+
+    # --out is the dataset's folder, not a report file: print only.
+    emit({k: v for k, v in st.items() if k != "sample_s"}, args, text, out=None)
     return 0
 
 
@@ -97,9 +99,6 @@ def run_video(args: argparse.Namespace) -> int:
     if args.preview:
         n = args.frames
         st["preview"] = str(contact_sheet(args.out, sorted({0, n // 3, (2 * n) // 3, n - 1})))
-    # --out is the clip's folder here, not a report file: print only (emit would write JSON onto it).
-    if args.json:
-        print(json.dumps(st, indent=2))
-    else:
-        print(f"{st['mp4']}: {st['frames']} frames, {st['tracks']} tracks")
+    # --out is the clip's folder, not a report file: print only.
+    emit(st, args, lambda r, _args: f"{r['mp4']}: {r['frames']} frames, {r['tracks']} tracks", out=None)
     return 0

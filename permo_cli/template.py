@@ -16,6 +16,7 @@ import numpy as np
 from perceive.errors import InputError
 from perceive.log import get_logger, progress
 from permo_cli.common import add_verbosity_args
+from permo_cli.report import emit
 
 log = get_logger(__name__)
 
@@ -72,13 +73,13 @@ def _model(path: str | None):
 
 
 def run_info(args: argparse.Namespace) -> int:
-    from perceive.vehicle_model.model import info_dict, info_json
+    from perceive.vehicle_model.model import info_dict
 
-    model = _model(args.basis)
-    if args.json:
-        print(info_json(model))
-        return 0
-    d = info_dict(model)
+    emit(info_dict(_model(args.basis)), args, _info_text)
+    return 0
+
+
+def _info_text(d: dict, _args: argparse.Namespace) -> None:
     ev = d["explained_variance"]
     print(f"vehicle model {d['version']}: {d['vertices']} vertices, {d['faces']} faces, "
           f"{len(d['components'])} components, {d['keypoints']['count']} keypoints, "
@@ -97,7 +98,6 @@ def run_info(args: argparse.Namespace) -> int:
     for t in d["types"]:
         L, W, H = t["dims_mean_lwh_m"]
         print(f"{t['name']:<11}{t['train_shapes'] or 0:>6}  {L:.2f} x {W:.2f} x {H:.2f}")
-    return 0
 
 
 def _parse_size(text: str) -> tuple[int, int]:

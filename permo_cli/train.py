@@ -11,6 +11,7 @@ from perceive.errors import InputError
 from perceive.log import get_logger, progress
 from perceive.network.real_parts import DEFAULT_SPLIT
 from permo_cli.common import add_verbosity_args
+from permo_cli.report import as_json, emit
 
 log = get_logger(__name__)
 
@@ -100,7 +101,7 @@ def run(args: argparse.Namespace) -> int:
         meta["data"]["real_parts"] = real_meta
     result = train(bank, val, net, cfg, args.out, device=args.device, resume=args.resume, meta=meta,
                    init_weights=args.init, real_bank=real_train, real_val_bank=real_val)
-    print(json.dumps(result, indent=2))
+    emit(result, args, as_json, out=None)  # --out is the run folder
     return 0
 
 

@@ -17,6 +17,7 @@ import numpy as np
 from perceive.errors import InputError
 from perceive.log import get_logger, progress
 from permo_cli.common import add_verbosity_args
+from permo_cli.report import as_json, emit
 
 log = get_logger(__name__)
 
@@ -137,5 +138,5 @@ def run(args: argparse.Namespace) -> int:
                                                           and v is not None)}
     save_position_net(args.out, net, meta)
     LearnedPosition(args.out, model.template.mesh, model.basis.mean_vertices)  # round trip: it loads
-    print(json.dumps(val, indent=2))
+    emit(val, args, as_json, out=None)  # --out is the weights file
     return 0

@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import argparse
-import json
 
 from permo_cli.common import add_verbosity_args
 from permo_cli.detect_args import add_detector_args, detector_from_args
+from permo_cli.report import emit
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -73,13 +73,15 @@ def run(args: argparse.Namespace) -> int:
                           max_images=args.max_images, iou_threshold=args.iou, refine_boxes=refine)
     r["tight_boxes"] = bool(args.tight_boxes)
     r["preset"] = args.preset if r["detector"] == "ssd-mobilenet" else None
-    if args.json:
-        print(json.dumps(r, indent=2))
-        return 0
-    print(f"{r['detector']} ({r['preset'] or '-'}) on {r['images']} images, Car at IoU {r['iou_threshold']}"
-          f"{', tight boxes' if r['tight_boxes'] else ''}")
-    for d, m in r["metrics"].items():
-        print(f"  {d:9s} recall {m['recall']:.3f} ({m['tp']}/{m['n_gt']})  precision {m['precision']:.3f}  "
-              f"AP50(R40) {m['ap50_r40']:.3f}")
-    print(f"  time per image {r['time_per_image_s'] * 1000:.0f} ms")
+    emit(r, args, _text)
     return 0
+
+
+def _text(r: dict, _args: argparse.Namespace) -> str:
+    lines = [(f"{r['detector']} ({r['preset'] or '-'}) on {r['images']} images, Car at IoU {r['iou_threshold']}"
+              f"{', tight boxes' if r['tight_boxes'] else ''}")]
+    for d, m in r["metrics"].items():
+        lines.append(f"  {d:9s} recall {m['recall']:.3f} ({m['tp']}/{m['n_gt']})  precision {m['precision']:.3f}  "
+                     f"AP50(R40) {m['ap50_r40']:.3f}")
+    lines.append(f"  time per image {r['time_per_image_s'] * 1000:.0f} ms")
+    return "\n".join(lines)
