@@ -12,13 +12,23 @@ import numpy as np
 from perceive.types import CameraIntrinsics, DenseCorrespondence
 
 
+def _covered(out: np.ndarray, dense: DenseCorrespondence, dense_map) -> tuple[np.ndarray, np.ndarray] | None:
+    """(the part of the image-sized ``out`` (H, W) that ``dense``'s region covers, as a view; the dense
+    map ``dense_map`` (h, w) at each of its pixels), or None where the region is off the image."""
+    cells = dense.image_cells(*out.shape[:2])
+    if cells is None:
+        return None
+    rs, cs, rows, cols = cells
+    return out[rs, cs], np.asarray(dense_map)[rows[:, None], cols[None, :]]
+
+
 def mask_in_image(dense: DenseCorrespondence, height: int, width: int) -> np.ndarray:
     """(height, width) bool: one vehicle's dense mask painted into the image."""
     out = np.zeros((height, width), bool)
-    cells = dense.image_cells(height, width)
-    if cells is not None:
-        rs, cs, rows, cols = cells
-        out[rs, cs] = np.asarray(dense.mask)[rows[:, None], cols[None, :]]
+    covered = _covered(out, dense, dense.mask)
+    if covered is not None:
+        region, m = covered
+        region[...] = m
     return out
 
 
@@ -26,13 +36,10 @@ def instance_map_from_dense(denses: list[DenseCorrespondence], cam: CameraIntrin
     """(H, W) int32: k + 1 where vehicle k's mask covers the pixel, 0 elsewhere."""
     inst = np.zeros((cam.height, cam.width), np.int32)
     for k, d in enumerate(denses):
-        cells = d.image_cells(cam.height, cam.width)
-        if cells is None:
-            continue
-        rs, cs, rows, cols = cells
-        m = np.asarray(d.mask)[rows[:, None], cols[None, :]]
-        region = inst[rs, cs]
-        region[m & (region == 0)] = k + 1
+        covered = _covered(inst, d, d.mask)
+        if covered is not None:
+            region, m = covered
+            region[m & (region == 0)] = k + 1
     return inst
 
 
@@ -40,12 +47,9 @@ def part_map_from_dense(denses: list[DenseCorrespondence], cam: CameraIntrinsics
     """(H, W) uint8 part class (0 background, 1..18) painted from the dense part maps."""
     out = np.zeros((cam.height, cam.width), np.uint8)
     for d in denses:
-        cells = d.image_cells(cam.height, cam.width)
-        if cells is None:
-            continue
-        rs, cs, rows, cols = cells
-        parts = np.asarray(d.part)[rows[:, None], cols[None, :]]
-        region = out[rs, cs]
-        free = (region == 0) & (parts > 0)
-        region[free] = parts[free]
+        covered = _covered(out, d, d.part)
+        if covered is not None:
+            region, parts = covered
+            free = (region == 0) & (parts > 0)
+            region[free] = parts[free]
     return out

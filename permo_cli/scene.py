@@ -22,6 +22,13 @@ def _add_scene_outputs(p: argparse.ArgumentParser) -> None:
     add_verbosity_args(p)
 
 
+def _add_edit_inputs(p: argparse.ArgumentParser) -> None:
+    """The capture, its edit file and the overlap switch that `scene edit` and `scene render-over` share."""
+    p.add_argument("input", metavar="CAPTURE", help=CAPTURE_HELP)
+    p.add_argument("--edits", required=True, metavar="EDITS", help="edit file (.yaml/.yml or .json)")
+    p.add_argument("--allow-overlap", action="store_true", help="keep edits whose vehicles overlap (warned)")
+
+
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("scene", help="check exported scenes and assets",
                        description="Tools for exported traffic scenes.")
@@ -56,9 +63,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                                     "scenes/edit_file.py) to a capture in order, then write the edited scene. "
                                     "An edit that makes vehicles' 3D boxes intersect is refused (exit 2) "
                                     "unless --allow-overlap.")
-    e.add_argument("input", metavar="CAPTURE", help=CAPTURE_HELP)
-    e.add_argument("--edits", required=True, metavar="EDITS", help="edit file (.yaml/.yml or .json)")
-    e.add_argument("--allow-overlap", action="store_true", help="keep edits whose vehicles overlap (warned)")
+    _add_edit_inputs(e)
     e.add_argument("--rerun", metavar="save:PATH", help="also write a rerun recording of the edited scene")
     _add_scene_outputs(e)
     e.set_defaults(func=run_edit)
@@ -67,12 +72,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                                     "frames (through the camera motion), then OpenCV inpainting; edited and inserted "
                                     "vehicles are rendered over the frames with a contact shadow.")
     r.add_argument("video", metavar="VIDEO", help="the video (or image folder) the capture was made from")
-    r.add_argument("input", metavar="CAPTURE", help=CAPTURE_HELP)
-    r.add_argument("--edits", required=True, metavar="EDITS", help="edit file (.yaml/.yml or .json)")
+    _add_edit_inputs(r)
     r.add_argument("--out", required=True, metavar="MP4", help="edited video (.mp4, H.264)")
     r.add_argument("--frames-dir", metavar="DIR", help="also write each edited frame as PNG")
     r.add_argument("--window", type=int, default=30, metavar="N", help="frames searched each side for background (default 30)")
-    r.add_argument("--allow-overlap", action="store_true", help="keep edits whose vehicles overlap (warned)")
     r.add_argument("--overwrite", action="store_true", help="replace an existing --out")
     add_verbosity_args(r)
     r.set_defaults(func=run_render_over)
