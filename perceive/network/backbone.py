@@ -60,6 +60,17 @@ class _MBConv(nn.Module):
         return x + y if self.residual else y
 
 
+def tapped_features(x: torch.Tensor, blocks: nn.ModuleList, taps: tuple[int, ...]) -> list[torch.Tensor]:
+    """Run ``x`` through ``blocks`` in order and return the outputs of the blocks numbered in ``taps``
+    (the multi-scale features an encoder hands the decoder), shallowest first."""
+    feats = []
+    for i, block in enumerate(blocks):
+        x = block(x)
+        if i in taps:
+            feats.append(x)
+    return feats
+
+
 class EfficientNetLite0Features(nn.Module):
     """(N, 3, S, S) crops in [0, 1] -> features at S/2, S/4, S/8, S/16 (16, 24, 40, 112 channels)."""
 
@@ -78,12 +89,7 @@ class EfficientNetLite0Features(nn.Module):
 
     def forward(self, crops: torch.Tensor) -> list[torch.Tensor]:
         x = self.act(self._bn0(self._conv_stem((crops - INPUT_MEAN) / INPUT_STD)))
-        feats = []
-        for i, block in enumerate(self._blocks):
-            x = block(x)
-            if i in FEATURE_BLOCKS:
-                feats.append(x)
-        return feats
+        return tapped_features(x, self._blocks, FEATURE_BLOCKS)
 
     def frozen_modules(self, blocks: int) -> list[nn.Module]:
         """The stem and the first ``blocks`` blocks (what ``TrainConfig.freeze_blocks`` fixes)."""

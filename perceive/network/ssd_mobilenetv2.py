@@ -24,6 +24,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from perceive.network.backbone import tapped_features
+
 # (expand ratio, stride, out channels) of expanded_conv .. expanded_conv_12 of MobileNetV2 (depth 1.0).
 MBV2_BLOCKS: tuple[tuple[int, int, int], ...] = (
     (1, 1, 16),
@@ -102,12 +104,7 @@ class MobileNetV2Features(nn.Module):
 
     def forward(self, crops: torch.Tensor) -> list[torch.Tensor]:
         x = self.act(self.stem((crops - INPUT_MEAN) / INPUT_STD))
-        feats = []
-        for i, block in enumerate(self.blocks):
-            x = block(x)
-            if i in FEATURE_BLOCKS:
-                feats.append(x)
-        return feats
+        return tapped_features(x, self.blocks, FEATURE_BLOCKS)
 
     def frozen_modules(self, blocks: int) -> list[nn.Module]:
         """The stem and the first ``blocks`` blocks (what ``TrainConfig.freeze_blocks`` fixes)."""
