@@ -6,7 +6,8 @@ predicted maps are painted back into the image and compared with the exact label
 * mask mAP / AP50 / AP75: COCO (pycocotools) over instance masks, one per box;
 * part mIoU: per-pixel IoU of the 18 part classes over all pixels of the image;
 * UV error: atlas distance in texels where the predicted part is right;
-* type accuracy; error of the initial position, metres: the learned regressor (paper §6.5,
+* type accuracy, with its confusion matrix and by visible size (a crop of a car half hidden behind
+  another shows too little to tell a coupe from a notchback); error of the initial position, metres: the learned regressor (paper §6.5,
   :mod:`perceive.network.position_net`) and the geometric estimate on the same boxes.
 
 Definitions: docs/design.md#part-miou.
@@ -23,6 +24,29 @@ import numpy as np
 from perceive.errors import InputError
 from perceive.log import progress
 from perceive.types import NUM_PART_CLASSES, VEHICLE_TYPES
+
+
+VISIBLE_PX_BINS: tuple[int, ...] = (500, 2000, 8000)
+"""Edges of the visible-pixel bins of the type accuracy (a box of 2000 px is about 60 x 35 px)."""
+
+
+def type_scores(true: np.ndarray, pred: np.ndarray, visible_px: np.ndarray) -> dict:
+    """Type accuracy (percent), the confusion matrix (rows: true type, columns: predicted, in
+    VEHICLE_TYPES order) and the accuracy per visible-pixel bin (:data:`VISIBLE_PX_BINS`).
+
+    true, pred: (N,) type indices; visible_px: (N,) visible pixels of each vehicle."""
+    k = len(VEHICLE_TYPES)
+    conf = np.bincount(true * k + pred, minlength=k * k).reshape(k, k) if true.size else np.zeros((k, k), int)
+    edges = (0, *VISIBLE_PX_BINS, None)
+    bins = []
+    for lo, hi in zip(edges[:-1], edges[1:]):
+        sel = (visible_px >= lo) & (visible_px < hi if hi is not None else True)
+        n = int(sel.sum())
+        bins.append({"visible_px": f"{lo}-{hi}" if hi is not None else f"{lo}+", "boxes": n,
+                     "type_accuracy": 100.0 * float(np.mean(true[sel] == pred[sel])) if n else float("nan")})
+    return {"type_accuracy": 100.0 * float(np.mean(true == pred)) if true.size else float("nan"),
+            "type_confusion": {"types": list(VEHICLE_TYPES), "rows_true_cols_pred": conf.tolist()},
+            "type_accuracy_by_visible_px": bins}
 
 
 def run(args: argparse.Namespace) -> dict:
@@ -43,7 +67,7 @@ def run(args: argparse.Namespace) -> dict:
     root = Path(args.data)
     conf = np.zeros((NUM_PART_CLASSES, NUM_PART_CLASSES), np.int64)
     preds, gts = {}, {}
-    uv_err, type_ok, pos_err, learned_err = [], [], [], []
+    uv_err, type_true, type_pred, visible, pos_err, learned_err = [], [], [], [], [], []
     n_boxes = 0
     for stem in progress(sample_ids(root)[: args.max_images], desc="eval dense", unit="img"):
         meta = json.loads((root / "labels" / f"{stem}.json").read_text())
@@ -74,7 +98,9 @@ def run(args: argparse.Namespace) -> dict:
                 uvr = uv_pred[rs, cs]
                 uvr[free] = d.uv[rows[:, None], cols[None, :]][free]
             preds[stem].append(MaskInstance(m, score=float(d.mask.mean())))
-            type_ok.append(VEHICLE_TYPES[int(np.argmax(d.type_probs))] == v["type"])
+            type_true.append(VEHICLE_TYPES.index(v["type"]))
+            type_pred.append(int(np.argmax(d.type_probs)))
+            visible.append(int(v.get("visible_px", 0)))
             pos = geometric_position(d, cam, float(heights[int(np.argmax(d.type_probs))]), c.get("height_m"))
             truth = np.asarray(v["T_cam_from_vehicle"])[:3, 3]
             # A method that gives no estimate counts as an infinite error, so both medians are taken
@@ -97,7 +123,8 @@ def run(args: argparse.Namespace) -> dict:
     res = {"data": str(root), "images": len(gts), "boxes": n_boxes, "weights": str(head.path),
            "mask_map": ap.map, "mask_ap50": ap.ap50, "mask_ap75": ap.ap75, "part_miou": miou,
            "uv_error_texels_median": float(np.median(uv)), "uv_error_texels_mean": float(np.mean(uv)),
-           "atlas_size": int(atlas), "type_accuracy": 100.0 * float(np.mean(type_ok)) if type_ok else float("nan"),
+           "atlas_size": int(atlas), **type_scores(np.asarray(type_true, int), np.asarray(type_pred, int),
+                                                     np.asarray(visible, int)),
            "position_error_m_median_geometric": float(np.median(pos_err)) if pos_err else float("nan"),
            "position_error_m_median_learned": float(np.median(learned_err)) if learned_err else float("nan"),
            "position_weights": str(learned.path)}

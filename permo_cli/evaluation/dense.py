@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 
 from benchmarks.network import eval_dense
+from permo_cli.common import add_verbosity_args
 from permo_cli.report import report_command
 
 
@@ -18,4 +19,5 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--min-visible-px", type=int, default=100)
     p.add_argument("--json", action="store_true")
     p.add_argument("--out", metavar="JSON")
+    add_verbosity_args(p)
     p.set_defaults(func=report_command(eval_dense.run))
