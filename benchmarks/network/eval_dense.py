@@ -26,15 +26,18 @@ from perceive.log import progress
 from perceive.types import NUM_PART_CLASSES, VEHICLE_TYPES
 
 
+CLEAR = 0.1
+"""A vehicle is *clear* with at most this fraction occluded and at most this fraction outside the image."""
 VISIBLE_PX_BINS: tuple[int, ...] = (500, 2000, 8000)
 """Edges of the visible-pixel bins of the type accuracy (a box of 2000 px is about 60 x 35 px)."""
 
 
-def type_scores(true: np.ndarray, pred: np.ndarray, visible_px: np.ndarray) -> dict:
+def type_scores(true: np.ndarray, pred: np.ndarray, visible_px: np.ndarray, clear: np.ndarray | None = None) -> dict:
     """Type accuracy (percent), the confusion matrix (rows: true type, columns: predicted, in
     VEHICLE_TYPES order) and the accuracy per visible-pixel bin (:data:`VISIBLE_PX_BINS`).
 
-    true, pred: (N,) type indices; visible_px: (N,) visible pixels of each vehicle."""
+    true, pred: (N,) type indices; visible_px: (N,) visible pixels of each vehicle; clear: (N,) bool, the
+    vehicles neither occluded nor truncated (:data:`CLEAR`), scored apart as ``type_accuracy_clear``."""
     k = len(VEHICLE_TYPES)
     conf = np.bincount(true * k + pred, minlength=k * k).reshape(k, k) if true.size else np.zeros((k, k), int)
     edges = (0, *VISIBLE_PX_BINS, None)
@@ -44,7 +47,10 @@ def type_scores(true: np.ndarray, pred: np.ndarray, visible_px: np.ndarray) -> d
         n = int(sel.sum())
         bins.append({"visible_px": f"{lo}-{hi}" if hi is not None else f"{lo}+", "boxes": n,
                      "type_accuracy": 100.0 * float(np.mean(true[sel] == pred[sel])) if n else float("nan")})
+    clear = np.zeros(true.shape, bool) if clear is None else clear
     return {"type_accuracy": 100.0 * float(np.mean(true == pred)) if true.size else float("nan"),
+            "type_accuracy_clear": 100.0 * float(np.mean(true[clear] == pred[clear])) if clear.any() else float("nan"),
+            "clear_boxes": int(clear.sum()),
             "type_confusion": {"types": list(VEHICLE_TYPES), "rows_true_cols_pred": conf.tolist()},
             "type_accuracy_by_visible_px": bins}
 
@@ -67,7 +73,7 @@ def run(args: argparse.Namespace) -> dict:
     root = Path(args.data)
     conf = np.zeros((NUM_PART_CLASSES, NUM_PART_CLASSES), np.int64)
     preds, gts = {}, {}
-    uv_err, type_true, type_pred, visible, pos_err, learned_err = [], [], [], [], [], []
+    uv_err, type_true, type_pred, visible, clear, pos_err, learned_err = [], [], [], [], [], [], []
     n_boxes = 0
     for stem in progress(sample_ids(root)[: args.max_images], desc="eval dense", unit="img"):
         meta = json.loads((root / "labels" / f"{stem}.json").read_text())
@@ -101,6 +107,7 @@ def run(args: argparse.Namespace) -> dict:
             type_true.append(VEHICLE_TYPES.index(v["type"]))
             type_pred.append(int(np.argmax(d.type_probs)))
             visible.append(int(v.get("visible_px", 0)))
+            clear.append(v.get("occlusion", 1.0) <= CLEAR and v.get("truncation", 1.0) <= CLEAR)
             pos = geometric_position(d, cam, float(heights[int(np.argmax(d.type_probs))]), c.get("height_m"))
             truth = np.asarray(v["T_cam_from_vehicle"])[:3, 3]
             # A method that gives no estimate counts as an infinite error, so both medians are taken
@@ -124,7 +131,7 @@ def run(args: argparse.Namespace) -> dict:
            "mask_map": ap.map, "mask_ap50": ap.ap50, "mask_ap75": ap.ap75, "part_miou": miou,
            "uv_error_texels_median": float(np.median(uv)), "uv_error_texels_mean": float(np.mean(uv)),
            "atlas_size": int(atlas), **type_scores(np.asarray(type_true, int), np.asarray(type_pred, int),
-                                                     np.asarray(visible, int)),
+                                                     np.asarray(visible, int), np.asarray(clear, bool)),
            "position_error_m_median_geometric": float(np.median(pos_err)) if pos_err else float("nan"),
            "position_error_m_median_learned": float(np.median(learned_err)) if learned_err else float("nan"),
            "position_weights": str(learned.path)}

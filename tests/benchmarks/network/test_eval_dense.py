@@ -16,7 +16,8 @@ def test_type_scores_confusion_and_visibility_bins():
     true = np.array([0, 0, 1, 3, 3, 6])
     pred = np.array([0, 2, 1, 3, 4, 6])
     vis = np.array([100, 600, 2500, 9000, 300, 50_000])
-    s = type_scores(true, pred, vis)
+    s = type_scores(true, pred, vis, np.array([True, True, False, False, False, True]))
+    assert s["clear_boxes"] == 3 and s["type_accuracy_clear"] == pytest.approx(100.0 * 2 / 3)
     assert s["type_accuracy"] == pytest.approx(100.0 * 4 / 6)
     m = np.array(s["type_confusion"]["rows_true_cols_pred"])
     assert s["type_confusion"]["types"] == list(VEHICLE_TYPES)
@@ -37,6 +38,7 @@ def test_eval_dense_on_a_tiny_render(tmp_path, capsys):
     assert r["images"] == 2 and r["boxes"] >= 2
     conf = np.array(r["type_confusion"]["rows_true_cols_pred"])
     assert conf.sum() == r["boxes"] == sum(b["boxes"] for b in r["type_accuracy_by_visible_px"])
+    assert 0 <= r["clear_boxes"] <= r["boxes"]
     assert abs(r["type_accuracy"] - 100.0 * np.trace(conf) / conf.sum()) < 1e-9
     # The shipped head finds the vehicles of exact boxes: a metric that fails for a broken head.
     assert r["mask_ap50"] > 50 and r["part_miou"] > 15
