@@ -24,8 +24,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", required=True, metavar="RUN", help="run folder (checkpoint, metrics.jsonl, model.pt)")
     from perceive.network.config import PRESETS
 
-    p.add_argument("--preset", default="lite0", choices=tuple(PRESETS),
-                   help="network/training preset (default lite0: the pretrained encoder of the shipped weights)")
+    p.add_argument("--preset", default="ssd-mbv2", choices=tuple(PRESETS),
+                   help="network/training preset (default ssd-mbv2: the pretrained encoder of the shipped weights)")
     p.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"))
     p.add_argument("--epochs", type=int, help="override the preset's epochs")
     p.add_argument("--batch-size", type=int)

@@ -87,17 +87,18 @@ class TrainConfig:
 
 
 PRESETS: dict[str, tuple[NetConfig, TrainConfig]] = {
-    # Default: the shipped weights (CPU-trainable in tens of minutes on 2 cores).
+    # The from-scratch 192k-parameter head of dense_v1-v3 (NetConfig's defaults).
     "default": (NetConfig(), TrainConfig()),
-    # The pretrained EfficientNet-Lite0 encoder on 128 px crops (the shipped dense_v4).
-    # Measured on 2 loaded cores (32 crops of 128 px, forward + backward): 12-14 s with blocks 0-2 frozen or
-    # none, 4-5 s with blocks 0-4 frozen, because depthwise backward passes at strides 2-8 dominate.
+    # The pretrained EfficientNet-Lite0 encoder on 128 px crops (dense_v4).
+    # Measured on 2 cores at load 7 (32 crops of 128 px, forward + backward): 12-14 s with blocks 0-2 frozen or
+    # none, 4-5 s with blocks 0-4 frozen, because depthwise backward passes at strides 2-8 dominate; on quiet
+    # cores 0.39 s (README, "Dense network").
     "lite0": (NetConfig(crop_size=128, decoder_width=48, encoder="efficientnet-lite0"),
               TrainConfig(epochs=5, batch_size=24, optimizer="adamw", lr=0.001, lr_step_epochs=4, freeze_blocks=5,
                           real_per_step=8)),
     # The COCO MobileNetV2 of the SSD detector graph, otherwise as lite0 (the second encoder candidate of
-    # issue 13). freeze_blocks=6 fixes the stem and blocks up to the first stride-8 one plus its two repeats,
-    # the same depth (all of strides 2-8) as lite0's 5.
+    # issue 13, better at a matched budget; the shipped dense_v5). freeze_blocks=6 fixes the stem and blocks up
+    # to the first stride-8 one plus its two repeats, the same depth (all of strides 2-8) as lite0's 5.
     "ssd-mbv2": (NetConfig(crop_size=128, decoder_width=48, encoder="ssd-mobilenetv2"),
                  TrainConfig(epochs=5, batch_size=24, optimizer="adamw", lr=0.001, lr_step_epochs=4, freeze_blocks=6,
                              real_per_step=8)),

@@ -14,9 +14,10 @@ from perceive.network.uvcoding import chart_rects
 from perceive.network.weights import load_weights
 from perceive.types import DenseCorrespondence, Detection
 
-DEFAULT_WEIGHTS = Path(__file__).resolve().parents[1] / "data" / "dense_v4.pt"
-"""Weights shipped with the package: `permo train --preset lite0` on `permo synth images` data and the Car Parts
-photos (dense_v4.meta.json names every source). dense_v3.pt, the synthetic-only scratch head, stays for comparison."""
+DEFAULT_WEIGHTS = Path(__file__).resolve().parents[1] / "data" / "dense_v5.pt"
+"""Weights shipped with the package: `permo train --preset ssd-mbv2` on `permo synth images` data and the Car
+Parts photos (dense_v5.meta.json names every source). dense_v4.pt (the ImageNet Lite0 encoder) and dense_v3.pt
+(the synthetic-only scratch head) stay for comparison and for the README tables measured with them."""
 
 
 class DenseHead:

@@ -31,8 +31,9 @@ from perceive.errors import InputError
 from perceive.types import VEHICLE_TYPES, CameraIntrinsics, DenseCorrespondence
 
 FORMAT = "permo-position/1"
-DEFAULT_POSITION_WEIGHTS = Path(__file__).resolve().parents[1] / "data" / "position_v2.pt"
-"""Regressor shipped with the package (``permo train-position`` on the shipped dense head's outputs)."""
+DEFAULT_POSITION_WEIGHTS = Path(__file__).resolve().parents[1] / "data" / "position_v3.pt"
+"""Regressor shipped with the package (``permo train-position`` on the shipped dense head's outputs,
+dense_v5; position_v2.pt belongs to dense_v4)."""
 NUM_ANCHORS = 48
 MAX_POINTS = 1500
 
