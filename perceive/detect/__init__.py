@@ -12,7 +12,17 @@ from __future__ import annotations
 
 import os
 
-from perceive.detect.base import DEFAULT, FAST, PRESETS, TILED, Detector, DetectorConfig, tile_boxes
+from perceive.detect.base import (
+    DEFAULT,
+    FAST,
+    PRESETS,
+    TILED,
+    Detector,
+    DetectorConfig,
+    DetectSettings,
+    GtBoxes,
+    tile_boxes,
+)
 from perceive.errors import InputError
 
 DETECTOR_NAMES: tuple[str, ...] = ("ssd-mobilenet", "gt")
@@ -27,7 +37,11 @@ __all__ = [
     "PRESETS",
     "TILED",
     "Detector",
+    "DetectSettings",
     "DetectorConfig",
+    "GtBoxes",
+    "build_detector",
+    "detect_settings",
     "make_detector",
     "preset",
     "tile_boxes",
@@ -40,6 +54,24 @@ def preset(name: str) -> DetectorConfig:
         return PRESETS[name]
     except KeyError:
         raise InputError(f"unknown detector preset {name!r}; choose one of {', '.join(PRESETS)}") from None
+
+
+def detect_settings(name: str, preset_name: str = "default") -> DetectSettings:
+    """The detection settings of a backend name (``--detector``) and, for ``ssd-mobilenet``, a preset
+    name of :data:`PRESETS`: the values a configuration holds. InputError for an unknown name."""
+    if name == "gt":
+        return GtBoxes()
+    if name == "ssd-mobilenet":
+        return preset(preset_name)
+    make_detector(name)  # the message of an unknown (or unavailable) backend
+    raise AssertionError(name)
+
+
+def build_detector(settings: DetectSettings, *, model_dir: str | os.PathLike | None = None,
+                   labels: str | os.PathLike | None = None) -> Detector:
+    """The detector of a settings value (:func:`make_detector` by its backend)."""
+    return make_detector(settings.backend, settings if isinstance(settings, DetectorConfig) else None,
+                         model_dir=model_dir, labels=labels)
 
 
 def make_detector(name: str, config: DetectorConfig | str | None = None, *,

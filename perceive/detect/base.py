@@ -22,7 +22,7 @@ border (a car cut by the tile) is dropped when a larger detection from another p
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Protocol, runtime_checkable
 
 import numpy as np
@@ -35,7 +35,12 @@ COCO_VEHICLE_CLASSES: tuple[tuple[int, str], ...] = ((3, "car"), (6, "bus"), (8,
 
 @dataclass(frozen=True)
 class DetectorConfig:
-    """How a detector is run. Pixel quantities are in the original image unless said otherwise."""
+    """How the ``ssd-mobilenet`` detector is run. Pixel quantities are in the original image unless said
+    otherwise."""
+
+    backend: str = field(default="ssd-mobilenet", init=False)
+    """The backend these settings are for (fixed: not a choice, it names the value's kind in a
+    serialised configuration)."""
 
     score_threshold: float = 0.25
     """Keep detections with a score >= this, in [0, 1]."""
@@ -111,6 +116,21 @@ horizon band (4 forwards, ~30 px overlap, ~3.8x the time of FAST): on the 10 KIT
 many moderate Cars as DEFAULT (12/12), one fewer of all Cars and twice the false positives."""
 
 PRESETS: dict[str, DetectorConfig] = {"default": DEFAULT, "fast": FAST, "tiled": TILED}
+"""Named settings of the ``ssd-mobilenet`` backend (``--preset`` of ``permo detect``)."""
+
+
+@dataclass(frozen=True)
+class GtBoxes:
+    """Detection by the ``gt`` backend: the boxes of KITTI-format label files (for evaluating the later
+    stages without detector errors). It has no settings; the label folder is input data, given with
+    the frames (``labels=`` of :class:`perceive.pipeline.Perceiver` and :func:`scenes.capture.capture`)."""
+
+    backend: str = field(default="gt", init=False)
+    """The backend (fixed), as in :class:`DetectorConfig`."""
+
+
+DetectSettings = DetectorConfig | GtBoxes
+"""How vehicles are detected: ``ssd-mobilenet`` with its settings, or the label boxes (``gt``)."""
 
 
 def tile_boxes(width: int, height: int, config: DetectorConfig) -> np.ndarray:

@@ -31,6 +31,9 @@ import numpy as np
 
 from perceive.types import VEHICLE_TYPES
 
+SIZE_SOURCES: tuple[str, ...] = ("kitti", "model")
+"""Sources of a metric size prior (:func:`size_prior`; :attr:`perceive.fitting.config.FitConfig.size_source`)."""
+
 KITTI_CAR_LWH_MEAN = (3.8840, 1.6286, 1.5261)
 KITTI_CAR_LWH_STD = (0.4259, 0.1022, 0.1367)
 KITTI_VAN_LWH_MEAN = (5.0676, 1.9007, 2.2053)
