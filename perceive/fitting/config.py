@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 
 @dataclass(frozen=True)
@@ -64,7 +64,7 @@ class FitConfig:
     size_source: str | None = None
     """Metric size prior on the fitted length, width, height (perceive.fitting.size_priors): 'kitti'
     (real vehicles), 'model' (the CAD library the synthetic data is rendered from) or None (off).
-    The perception pipeline sets it from PerceiveConfig.size_prior."""
+    It belongs to the data, not to a preset: :func:`fit_config` gives a preset with the data's."""
     lambda_size: float = 0.3
     """Weight of the size prior: cost per squared standard deviation, summed over l, w, h."""
     tight_boxes: bool = True
@@ -103,3 +103,14 @@ PRESETS: dict[str, FitConfig] = {
     "fast": FitConfig(alternations=1, lbfgs_iters=6, max_correspondences=300, hypothesis_points=60,
                       hypothesis_iterations=3),
 }
+
+
+def fit_config(preset: str, size_source: str | None) -> FitConfig:
+    """The values of fitting preset ``preset`` (:data:`PRESETS`) with the data's metric size prior
+    ``size_source`` (see :attr:`FitConfig.size_source`); InputError for an unknown name."""
+    try:
+        return replace(PRESETS[preset], size_source=size_source)
+    except KeyError:
+        from perceive.errors import InputError
+
+        raise InputError(f"unknown fitting preset {preset!r}; choose one of {', '.join(PRESETS)}") from None
