@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from perceive.config import CameraConfig, PerceiveConfig
 from perceive.errors import InputError
 from perceive.fsio import (
     check_distinct_outputs,
@@ -177,11 +178,10 @@ def is_kitti_calib(path: Path | None) -> bool:
     return path is not None and path.suffix.lower() == ".txt"
 
 
-def run(args: argparse.Namespace) -> int:
+def run(args: argparse.Namespace, cfg: PerceiveConfig, camera: CameraConfig | None) -> int:
+    """Perceive the images of ``args`` (inputs and outputs) with ``cfg``; ``camera``: the camera over the
+    road (its None values estimated per image, or KITTI's rig for a KITTI calib), None for no ground prior."""
     t_start = time.perf_counter()
-    h = args.camera_height
-    if h is not None and h != 0 and not 0.2 <= h <= 10.0:  # the range permo-capture enforces; NaN fails too
-        raise InputError(f"--camera-height must be between 0.2 and 10 m (or 0 for no ground prior), got {h}")
     jobs = plan_jobs(args)
     cams: dict = {}
     for j in jobs:  # every intrinsics file is read (and checked) before any model loads
@@ -191,11 +191,8 @@ def run(args: argparse.Namespace) -> int:
         log.warning("no --intrinsics or --fov given: assumed a %.0f degree horizontal field of view", hfov)
 
     with loading_models():
-        from perceive.pipeline import PerceiveConfig, Perceiver
+        from perceive.pipeline import Perceiver
 
-        # The ground plane is chosen per image (camera_ground), so the configuration holds none.
-        cfg = PerceiveConfig(detector=args.detector, weights=args.weights, fit_preset=args.fit, camera_height_m=None,
-                             texture=bool(args.assets_dir), initial_position=args.initial_position)
         perceiver = Perceiver(cfg, labels=args.labels)
     log.info("models loaded in %.1f s after start", time.perf_counter() - t_start)
     # Folders are made only now, so a bad weights file (the last check) leaves nothing behind.
@@ -204,7 +201,7 @@ def run(args: argparse.Namespace) -> int:
     frame_s, n_vehicles, done = [], 0, 0
     for j in jobs:
         t0 = time.perf_counter()
-        n = perceive_one(perceiver, j, cams, args)
+        n = perceive_one(perceiver, j, cams, args, camera)
         if n is None:
             continue
         frame_s.append(time.perf_counter() - t0)
@@ -220,24 +217,26 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def camera_ground(perceiver, frame, dense, job: Job, given: float | None):
+def camera_ground(perceiver, frame, dense, job: Job, camera: CameraConfig | None):
     """The ground plane for the fit of one image and a JSON record of where its height came from.
 
-    A given height (0: none) is used as given; a KITTI calib means KITTI's rig; otherwise the camera
-    height, pitch and roll are estimated from the image's vehicles fitted without the ground prior
-    (as permo-capture does over its first frames), and the 1.65 m fallback is said loudly."""
+    No camera: no ground prior (``--camera-height 0``); a given one is used as given; with nothing given
+    a KITTI calib means KITTI's rig; otherwise what is not given of the camera's height, pitch and roll
+    is estimated from the image's vehicles fitted without the ground prior (as permo-capture does over
+    its first frames), and the 1.65 m fallback is said loudly."""
     from perceive.fitting.ground import estimate_ground, ground_plane, observations_from_fits, pitch_words
 
-    if given is not None:
-        if given == 0:
-            return None, {"height_m": None, "height_source": "none (--camera-height 0)"}
-        return ground_plane(given), {"height_m": given, "pitch_deg": 0.0, "height_source": "given"}
-    if is_kitti_calib(job.intrinsics):
+    if camera is None:
+        return None, {"height_m": None, "height_source": "none (--camera-height 0)"}
+    if not camera.estimated:
+        return camera.plane(), {"height_m": camera.height_m, "pitch_deg": math.degrees(camera.pitch_rad),
+                                "height_source": "given"}
+    if camera.height_m is None and camera.pitch_rad is None and is_kitti_calib(job.intrinsics):
         return (ground_plane(KITTI_CAMERA_HEIGHT_M),
                 {"height_m": KITTI_CAMERA_HEIGHT_M, "pitch_deg": 0.0, "height_source": "KITTI rig (calib file)"})
     res = perceiver.fit_dense(frame, dense, ground=None, texture=False)
     obs = observations_from_fits([v.fit for v in res.perception.vehicles], frame.index)
-    est = estimate_ground(obs)
+    est = estimate_ground(obs, camera.height_m, camera.pitch_rad, camera.roll_rad)
     lo, hi = PLAUSIBLE_HEIGHT_M
     if est is not None and lo <= est.height_m <= hi:
         # One image has few vehicles: the bootstrap spread is usually well above permo-capture's 0.1 m.
@@ -255,7 +254,7 @@ def camera_ground(perceiver, frame, dense, job: Job, given: float | None):
                                                 "height_source": "assumed", "why": why}
 
 
-def perceive_one(perceiver, job: Job, cams: dict, args: argparse.Namespace) -> int | None:
+def perceive_one(perceiver, job: Job, cams: dict, args: argparse.Namespace, camera: CameraConfig | None) -> int | None:
     """Perceive one image and write its outputs; the number of vehicles, or None when it cannot be read."""
     from perceive.camera import load_kitti_calib
     from perceive.frames import _read_image_rgb, iter_frames
@@ -270,7 +269,7 @@ def perceive_one(perceiver, job: Job, cams: dict, args: argparse.Namespace) -> i
         log.warning("image %s is not %dx%d like its header; skipped", job.image, cam.width, cam.height)
         return None
     dense, times = perceiver.detect_dense(frame, frame_id=job.image.stem)
-    plane, ground_info = camera_ground(perceiver, frame, dense, job, args.camera_height)
+    plane, ground_info = camera_ground(perceiver, frame, dense, job, camera)
     res = perceiver.fit_dense(frame, dense, ground=plane, times=times)
     offset = np.zeros(3)
     if is_kitti_calib(job.intrinsics):

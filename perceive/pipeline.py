@@ -7,74 +7,22 @@ results for visualisation.
 
 from __future__ import annotations
 
-import dataclasses
 import time
 from dataclasses import dataclass, field
-from typing import Literal
 
 import numpy as np
 
+from perceive.config import CameraConfig, NetworkConfig, PerceiveConfig
 from perceive.dense_maps import instance_map_from_dense
-from perceive.fitting.config import PRESETS as FIT_PRESETS
-from perceive.fitting.config import FitConfig
 from perceive.fitting.fit import FitPrior, Fitter
-from perceive.fitting.ground import ground_plane, position_on_ground
+from perceive.fitting.ground import position_on_ground
 from perceive.fitting.sanity import SanityConfig, implausibility
 from perceive.log import get_logger
 from perceive.types import DenseCorrespondence, Frame, FramePerception, GroundPlane, TexturedVehicle
 
 log = get_logger(__name__)
 
-
-@dataclass(frozen=True)
-class PerceiveConfig:
-    """Settings of single-frame perception."""
-
-    detector: str = "ssd-mobilenet"
-    """Detection backend ('ssd-mobilenet' or 'gt')."""
-    detector_preset: str = "default"
-    """Preset of the detector (see perceive.detect)."""
-    weights: str | None = None
-    """Dense-network weights (None: the shipped ones)."""
-    initial_position: Literal["learned", "geometric"] = "learned"
-    """Initial 3D position (C): the learned regressor of paper §6.5 (median error 1.9 m on held-out
-    synthetic data) or the geometric estimate from the mask's bottom edge (5.5 m); see README."""
-    position_weights: str | None = None
-    """Weights of the learned position regressor (None: the shipped ones)."""
-    fit_preset: str = "lm"
-    """Fitting preset (perceive.fitting.config.PRESETS): 'A', 'A+B', 'A+B+C', 'lm', 'joint', 'fast'."""
-    camera_height_m: float | None = 1.65
-    """Camera height over flat ground for the ground-plane prior and initial depth; None: no prior."""
-    camera_pitch_rad: float = 0.0
-    """Camera pitch down from horizontal, radians."""
-    camera_roll_rad: float = 0.0
-    """Camera roll about its optical axis, radians (convention of perceive.fitting.ground)."""
-    min_box_px: float = 12.0
-    """Boxes smaller than this (height) are not reconstructed."""
-    min_mask_cells: int = 40
-    """Dense results with fewer vehicle cells are dropped (too little evidence for a fit)."""
-    texture: bool = True
-    """Extract textures (needs perceive.texture)."""
-    sanity: bool = True
-    """Drop implausible fits (beyond ``max_range_m``, box above the horizon, dimensions outside the
-    type's range, not converged; perceive.fitting.sanity) with a debug message, so they are never written."""
-    max_range_m: float = 150.0
-    """Farthest plausible vehicle, metres (sanity filter)."""
-    size_prior: str | None = "kitti"
-    """Metric size statistics of the fit's size prior and the sanity ranges (perceive.fitting.size_priors):
-    'kitti' (real vehicles: KITTI training labels), 'model' (the CAD library of the synthetic data) or
-    None (no size prior in the fit; the sanity ranges then use 'kitti')."""
-    device: str = "cpu"
-    """Torch device of the dense head."""
-    torch_threads: int = 1
-    """CPU threads of the dense head. One is as fast as two for this small network on idle cores and
-    more than ten times faster when other processes share them (measured 0.06 s against 0.8 s for
-    10 crops at load 5 on 2 cores): torch's worker threads spin-wait for each other."""
-
-    def fit_config(self) -> FitConfig:
-        """The fitting settings this configuration stands for: the preset's values with the metric size
-        prior of the data (real photos or the synthetic library), which belongs to the data, not the preset."""
-        return dataclasses.replace(FIT_PRESETS[self.fit_preset], size_source=self.size_prior)
+__all__ = ["DEFAULT_GROUND", "FrameResult", "NetworkConfig", "PerceiveConfig", "Perceiver"]
 
 
 @dataclass(frozen=True)
@@ -89,48 +37,59 @@ class FrameResult:
     """Per-stage wall time of this frame, milliseconds."""
 
 
-CONFIG_GROUND = object()
-"""Sentinel of :meth:`Perceiver.perceive`'s ``ground``: the plane of the configured camera height."""
+DEFAULT_GROUND: GroundPlane = CameraConfig().plane()
+"""The ground plane :meth:`Perceiver.perceive` and :meth:`Perceiver.fit_dense` use unless given one: a
+level camera :data:`perceive.fitting.ground.DEFAULT_CAMERA_HEIGHT_M` (1.65 m) over the road
+(``CameraConfig()``)."""
+DEFAULT_GROUND.normal.setflags(write=False)  # shared by every call: read-only
+
+
+def resolve_device(device: str) -> str:
+    """The torch device of a :attr:`NetworkConfig.device` ('auto': 'cuda' where torch sees a device, else
+    'cpu'); InputError for a CUDA device that is not there."""
+    import torch
+
+    from perceive.errors import InputError
+
+    if device == "auto":
+        return "cuda" if torch.cuda.is_available() else "cpu"
+    if device.startswith("cuda") and not torch.cuda.is_available():
+        raise InputError(f"--device {device}: no CUDA device is available here; use --device cpu")
+    return device
 
 
 class Perceiver:
     """Loaded detector, dense head, fitter (and texturer)."""
 
     def __init__(self, cfg: PerceiveConfig = PerceiveConfig(), detector=None, labels=None):
-        from perceive.detect import make_detector
+        from perceive.detect import build_detector
         from perceive.network.infer import DenseHead
         from perceive.vehicle_model import load_default_model
 
         self.cfg = cfg
         self.model = load_default_model()
-        self.detector = detector or make_detector(cfg.detector, cfg.detector_preset, labels=labels)
-        if cfg.device == "cpu":
+        self.detector = detector or build_detector(cfg.detect, labels=labels)
+        net = cfg.network
+        device = resolve_device(net.device)
+        if device == "cpu":
             import torch
 
-            torch.set_num_threads(max(1, cfg.torch_threads))
-        self.dense_head = DenseHead(cfg.weights, cfg.device, self.model.template.mesh)
-        self.fitter = Fitter(self.model, cfg.fit_config())
+            torch.set_num_threads(net.torch_threads)
+        self.dense_head = DenseHead(net.dense_weights, device, self.model.template.mesh)
+        self.fitter = Fitter(self.model, cfg.fit)
         self.position_net = None
         if cfg.initial_position == "learned":
             from perceive.network.position_net import LearnedPosition
 
-            self.position_net = LearnedPosition(cfg.position_weights, self.model.template.mesh,
+            self.position_net = LearnedPosition(net.position_weights, self.model.template.mesh,
                                                 self.model.basis.mean_vertices, lookup=self.fitter.lookup)
-        elif cfg.initial_position != "geometric":
-            raise ValueError(f"initial_position must be 'learned' or 'geometric', got {cfg.initial_position!r}")
         self._type_heights = np.asarray(self.model.basis.type_dims_mean)[:, 2]
-        self._sanity_cfg = SanityConfig(max_range_m=cfg.max_range_m, size_source=cfg.size_prior or "kitti")
+        self._sanity_cfg = SanityConfig(max_range_m=cfg.max_range_m, size_source=cfg.fit.size_source or "kitti")
         self.texturer = None
         if cfg.texture:
             from perceive.texture import texture_vehicles
 
             self.texturer = texture_vehicles
-
-    def ground_plane(self) -> GroundPlane | None:
-        """The configured ground plane (n, d) in the camera frame, or None (no camera height)."""
-        c = self.cfg
-        return (None if c.camera_height_m is None
-                else ground_plane(c.camera_height_m, c.camera_pitch_rad, c.camera_roll_rad))
 
     def _sane(self, fit, cam, plane) -> bool:
         """Whether a fit passes the sanity filter (always, with ``sanity`` off); says why not at debug level."""
@@ -158,20 +117,21 @@ class Perceiver:
         times["dense"] = (time.perf_counter() - t0) * 1e3
         return dense, times
 
-    def fit_dense(self, frame: Frame, dense: list[DenseCorrespondence], ground=CONFIG_GROUND,
+    def fit_dense(self, frame: Frame, dense: list[DenseCorrespondence], ground: GroundPlane | None = DEFAULT_GROUND,
                   priors: list[FitPrior | None] | None = None, texture: bool | None = None,
                   T_world_from_cam: np.ndarray | None = None, times: dict[str, float] | None = None) -> FrameResult:
         """Initial positions, pose/shape fits and (optionally) textures of a frame's dense results.
 
-        ``ground``: the plane (n, d) for the fitting's ground prior and the initial depths, None for
-        no ground prior (the vehicles' size priors alone set their distance), or the configured one.
+        ``ground``: the plane (n, d) in the camera frame for the fitting's ground prior and the initial
+        depths (default :data:`DEFAULT_GROUND`), or None for no ground prior (the vehicles' size priors
+        alone set their distance).
         ``texture``: None follows the configuration. ``priors``: one per dense result (or None)."""
         import dataclasses
 
         from perceive.network.position import geometric_position
 
         times = dict(times or {})
-        plane = self.ground_plane() if ground is CONFIG_GROUND else ground
+        plane = ground
         t0 = time.perf_counter()
         cam = frame.camera
         with_pos = []
@@ -203,7 +163,7 @@ class Perceiver:
 
     def perceive(self, frame: Frame, priors: list[FitPrior | None] | None = None,
                  T_world_from_cam: np.ndarray | None = None, frame_id: str | None = None,
-                 ground=CONFIG_GROUND, texture: bool | None = None) -> FrameResult:
+                 ground: GroundPlane | None = DEFAULT_GROUND, texture: bool | None = None) -> FrameResult:
         """Perceive one frame; ``frame_id`` names its label file for the gt detector (default: the
         zero-padded frame index, KITTI style). ``priors`` must match the frame's dense results one
         to one, so a caller with per-vehicle priors uses :meth:`detect_dense` and :meth:`fit_dense`."""

@@ -82,8 +82,14 @@ def run(args: argparse.Namespace) -> int:
         raise InputError("the same --scene is given twice")
     if args.address not in ("local", "auto") and not (args.address.startswith("ray://") or ":" in args.address):
         raise InputError(f"--address must be local, auto, ray://HOST:PORT or HOST:PORT, got {args.address!r}")
-    job = BatchJob(out_dir=Path(args.out_dir).absolute(), scenes=scenes, options=capture_options(args),
-                   defaults=capture_defaults(), verbose=args.verbose)
+    from permo_cli.capture import capture_config_from_args, capture_presets_from_args
+
+    options, defaults = capture_options(args), capture_defaults()
+    # Resolved once, here, from the options as each video gets them (file paths made absolute).
+    video_args = argparse.Namespace(**{**defaults, **options})
+    job = BatchJob(out_dir=Path(args.out_dir).absolute(), scenes=scenes, options=options, defaults=defaults,
+                   verbose=args.verbose, config=capture_config_from_args(video_args),
+                   presets=capture_presets_from_args(video_args))
     videos = collect_videos(args.inputs)
     report = run_batch(videos, job, workers=args.workers, address=args.address, retries=args.retries,
                        cpus_per_task=args.cpus_per_task, gpus_per_task=args.gpus_per_task, overwrite=args.overwrite)

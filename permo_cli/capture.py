@@ -1,13 +1,27 @@
-"""``permo-capture VIDEO --out scene.usd``: the main job's command line (the job is :mod:`scenes.capture_run`)."""
+"""``permo-capture VIDEO --out scene.usd``: the main job's command line (the job is :mod:`scenes.capture_run`).
+
+The arguments become the typed configuration in one place, :func:`capture_config_from_args` (preset
+names resolved into their values once, here); the job takes that configuration.
+"""
 
 from __future__ import annotations
 
 import argparse
+import math
 
-from perceive.detect import DETECTOR_NAMES
+from perceive.config import CameraConfig, NetworkConfig, PerceiveConfig
+from perceive.detect import DETECTOR_NAMES, detect_settings
+from perceive.errors import InputError
 from perceive.fitting.config import PRESETS as FIT_PRESETS
+from perceive.fitting.config import fit_config
 from permo_cli.common import ArgumentParser, add_camera_args, add_selection_args, add_verbosity_args
-from scenes.capture_run import DEMO_FRAMES
+from scenes.capture_run import DEMO_FRAMES, check_capture_options
+from scenes.config import CAMERA_MOTIONS, CaptureConfig
+
+DEVICES = ("auto", "cpu", "cuda")
+"""``--device`` choices: 'auto' is CUDA where torch sees a device (decided on the machine that captures)."""
+SIZE_PRIOR = "kitti"
+"""Metric size prior of the fit in ``permo-capture`` (real video: real vehicles' sizes)."""
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -46,7 +60,7 @@ def add_capture_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--calibration-frames", type=int, default=10, metavar="N",
                    help="frames used to estimate the camera height/pitch (default 10; up to 3N while the "
                         "estimate is uncertain)")
-    p.add_argument("--camera-motion", default="estimate", choices=("estimate", "static"),
+    p.add_argument("--camera-motion", default="estimate", choices=CAMERA_MOTIONS,
                    help="estimate the camera's motion from the background (default) or assume it stands still")
     add_selection_args(p)
     p.add_argument("--detector", default="ssd-mobilenet", choices=DETECTOR_NAMES,
@@ -62,5 +76,45 @@ def add_capture_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--track-priors", action="store_true",
                    help="fit detections that match a track from the track's predicted pose (experimental: "
                         "not better on the demo clip, see the README)")
-    p.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"), help="torch device")
+    p.add_argument("--device", default="auto", choices=DEVICES, help="torch device")
     p.add_argument("--flatten", action="store_true", help="USD: write one flattened layer (best for Blender)")
+
+
+def camera_config_from_args(args: argparse.Namespace) -> CameraConfig:
+    """The camera over the road: ``--camera-height`` / ``--camera-pitch`` where given, the rest estimated
+    (the roll with the pitch)."""
+    pitch = None if args.camera_pitch is None else math.radians(args.camera_pitch)
+    return CameraConfig(height_m=args.camera_height, pitch_rad=pitch, roll_rad=None)
+
+
+def perceive_config_from_args(args: argparse.Namespace) -> PerceiveConfig:
+    """Single-frame perception of a capture: the detector, weights, fitting preset (with the KITTI size
+    prior), texture and device of the arguments ('auto' device resolved by the job)."""
+    return PerceiveConfig(detect=detect_settings(args.detector), fit=fit_config(args.fit, SIZE_PRIOR),
+                          network=NetworkConfig(dense_weights=args.weights, device=args.device),
+                          texture=not args.no_texture)
+
+
+def capture_config_from_args(args: argparse.Namespace) -> CaptureConfig:
+    """The configuration tree of :func:`add_capture_options`' values, checked (InputError)."""
+    check_capture_options(args)
+    try:
+        return CaptureConfig(perceive=perceive_config_from_args(args), camera=camera_config_from_args(args),
+                             camera_motion=args.camera_motion, calibration_frames=args.calibration_frames,
+                             calibration_max_frames=3 * args.calibration_frames,
+                             track_priors=args.track_priors, texture_views=args.texture_views or None)
+    except ValueError as e:
+        raise InputError(str(e)) from None
+
+
+def capture_presets_from_args(args: argparse.Namespace) -> dict[str, str | None]:
+    """The preset names the configuration's values came from (report.json's ``presets``: provenance)."""
+    return {"detector": args.detector, "detector_preset": "default" if args.detector == "ssd-mobilenet" else None,
+            "fit": args.fit, "size_prior": SIZE_PRIOR, "tracker": "default"}
+
+
+def command(args: argparse.Namespace) -> int:
+    """``permo-capture``: the arguments' configuration, then the job (:func:`scenes.capture_run.run`)."""
+    from scenes.capture_run import run
+
+    return run(args, capture_config_from_args(args), capture_presets_from_args(args))

@@ -76,12 +76,11 @@ def permo_main(argv: list[str] | None = None) -> int:
 
 def capture_main(argv: list[str] | None = None) -> int:
     from permo_cli import capture as capture_cli
-    from scenes.capture_run import run
 
     parser = capture_cli.build_parser()
     add_version_arg(parser, "permo-capture")
     args = parser.parse_args(argv)
-    return run_command("permo-capture", run, args)
+    return run_command("permo-capture", capture_cli.command, args)
 
 
 if __name__ == "__main__":  # pragma: no cover

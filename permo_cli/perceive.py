@@ -1,13 +1,20 @@
-"""``permo perceive IMAGE... | DIR``: the parser; the job is :mod:`perceive.folder`."""
+"""``permo perceive IMAGE... | DIR``: the parser and the arguments' configuration
+(:func:`perceive_config_from_args`, :func:`camera_config_from_args`); the job is :mod:`perceive.folder`."""
 
 from __future__ import annotations
 
 import argparse
 
 from perceive import folder
-from perceive.detect import DETECTOR_NAMES
+from perceive.config import INITIAL_POSITIONS, CameraConfig, NetworkConfig, PerceiveConfig
+from perceive.detect import DETECTOR_NAMES, detect_settings
+from perceive.errors import InputError
 from perceive.fitting.config import PRESETS as FIT_PRESETS
+from perceive.fitting.config import fit_config
 from permo_cli.common import add_camera_args, add_verbosity_args
+
+SIZE_PRIOR = "kitti"
+"""Metric size prior of the fit in ``permo perceive`` (photos: real vehicles' sizes)."""
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -42,8 +49,33 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="camera height over the ground for the ground prior; 0 = no ground prior. Default: "
                         f"{folder.KITTI_CAMERA_HEIGHT_M} m with a KITTI calib (.txt), otherwise estimated from the "
                         f"image's vehicles ({folder.KITTI_CAMERA_HEIGHT_M} m, with a warning, when that fails)")
-    p.add_argument("--initial-position", default="learned", choices=("learned", "geometric"),
+    p.add_argument("--initial-position", default="learned", choices=INITIAL_POSITIONS,
                    help="initial 3D position for the fit: the learned regressor (default) or the mask-based estimate")
     p.add_argument("--overwrite", action="store_true", help="replace existing output files")
     add_verbosity_args(p)
-    p.set_defaults(func=folder.run)
+    p.set_defaults(func=command)
+
+
+def perceive_config_from_args(args: argparse.Namespace) -> PerceiveConfig:
+    """Perception of ``permo perceive``: detector, weights, fitting preset (KITTI size prior), initial
+    position; textures only where they are written (``--assets-dir``)."""
+    return PerceiveConfig(detect=detect_settings(args.detector), network=NetworkConfig(dense_weights=args.weights),
+                          fit=fit_config(args.fit, SIZE_PRIOR), texture=bool(args.assets_dir),
+                          initial_position=args.initial_position)
+
+
+def camera_config_from_args(args: argparse.Namespace) -> CameraConfig | None:
+    """The camera over the road of ``--camera-height``: None for 0 (no ground prior), a level camera at
+    that height, or, not given, everything estimated per image (KITTI's rig with a KITTI calib)."""
+    h = args.camera_height
+    if h is not None and h != 0 and not 0.2 <= h <= 10.0:  # the range permo-capture enforces; NaN fails too
+        raise InputError(f"--camera-height must be between 0.2 and 10 m (or 0 for no ground prior), got {h}")
+    if h == 0:
+        return None
+    return CameraConfig(height_m=None, pitch_rad=None) if h is None else CameraConfig(height_m=h, pitch_rad=0.0)
+
+
+def command(args: argparse.Namespace) -> int:
+    """``permo perceive``: the arguments' configuration, then the job (:func:`perceive.folder.run`)."""
+    camera = camera_config_from_args(args)
+    return folder.run(args, perceive_config_from_args(args), camera)

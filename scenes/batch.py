@@ -33,6 +33,7 @@ from perceive.errors import InputError
 from perceive.frames import IMAGE_SUFFIXES
 from perceive.fsio import check_output_dir, ensure_dir, write_text_atomic
 from perceive.log import get_logger, progress
+from scenes.config import CaptureConfig
 
 log = get_logger(__name__)
 
@@ -71,6 +72,11 @@ class BatchJob:
     them by default; the CLI fills it (:func:`permo_cli.batch.capture_defaults`), so a video is
     captured with exactly permo-capture's arguments."""
     verbose: int = 0
+    config: CaptureConfig = field(default_factory=CaptureConfig)
+    """The configuration every video is captured with: the CLI resolves it from ``options`` once
+    (:func:`permo_cli.capture.capture_config_from_args`); a torch device 'auto' is decided by each worker."""
+    presets: dict | None = None
+    """The preset names ``config`` came from (each video's report.json records them)."""
 
 
 @dataclass(frozen=True)
@@ -289,7 +295,7 @@ class CaptureWorker:
         remove_staging(job, v)
         stage = ensure_dir(staging_dir(job, v))
         try:
-            capture(capture_args(job, v, stage), load_perceiver=self._perceiver)
+            capture(capture_args(job, v, stage), job.config, job.presets, load_perceiver=self._perceiver)
             _final_paths_in_report(stage, video_dir(job, v))
             _publish(job, v)
         except Exception as e:  # noqa: BLE001 - one video's failure, whatever it is, must not end the batch

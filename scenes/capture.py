@@ -17,69 +17,15 @@ from pathlib import Path
 
 import numpy as np
 
+from perceive.config import DEFAULT_CAMERA_HEIGHT_M
 from perceive.frames import FrameReader, iter_frames
 from perceive.fsio import write_text_atomic
 from perceive.log import get_logger, progress
-from perceive.pipeline import PerceiveConfig, Perceiver
+from perceive.pipeline import Perceiver
 from perceive.types import CameraIntrinsics, TrafficScene
+from scenes.config import CaptureConfig
 
 log = get_logger(__name__)
-
-DEFAULT_CAMERA_HEIGHT_M = 1.65
-"""Camera height assumed when it is neither given nor estimable (a typical car roof camera)."""
-
-
-@dataclass(frozen=True)
-class CaptureConfig:
-    """Settings of one capture run.
-
-    The camera's height and pitch over the road are given here (they override the ``perceive``
-    settings of the same name) or, as None, estimated from the first ``calibration_frames`` frames:
-    vehicles fitted without the ground prior give ground contact points through their size priors,
-    and a robust plane through them gives height, pitch and roll (:mod:`perceive.fitting.ground`).
-    """
-
-    perceive: PerceiveConfig
-    """Single-frame perception settings."""
-    camera_height_m: float | None = DEFAULT_CAMERA_HEIGHT_M
-    """Camera height over the ground, metres (world origin is below the camera); None: estimate."""
-    tracker_preset: str = "default"
-    """Tracker preset name (tracking.config.PRESETS)."""
-    camera_motion: str = "estimate"
-    """'estimate' (visual odometry on the background) or 'static'."""
-    camera_pitch_rad: float | None = 0.0
-    """Camera pitch down from horizontal, radians; None: estimate (with the roll)."""
-    calibration_frames: int = 10
-    """Frames whose vehicles estimate the camera height/pitch when one of them is None."""
-    calibration_max_frames: int = 30
-    """While the estimate's bootstrap height std exceeds ``calibration_target_std_m`` (few or
-    disagreeing vehicles), calibration goes on, re-estimating every 5 frames, up to this many frames."""
-    calibration_target_std_m: float = 0.1
-    """Height std (metres) at which calibration stops early."""
-    track_priors: bool = False
-    """Fit each detection that matches a confirmed track's predicted box from the track's predicted
-    pose (scenes.track_priors). Off by default: on the demo clip (gt boxes, shipped dense network) it
-    made the per-frame translation error worse (median 1.16 -> 1.82 m) and left the 180-degree flips
-    as they were (58 -> 55 of 214 fits); on a 30-frame clip with fewer vehicles it helped a little."""
-    horizon_from_lanes: bool = True
-    """Where the pitch is estimated: take it from the road's vanishing point (lane and road-edge lines,
-    scenes.horizon) when the calibration frames show one consistently (3 or more frames within 3 px),
-    and estimate the height from the vehicles with that pitch. On the demo clip the vanishing point
-    is 0.6 px from the true horizon, the vehicles' plane 14 px (1.1 degrees) off."""
-    texture_views: int | None = 3
-    """Texture each track from its this many best views (scenes.best_views); None: texture every
-    frame and fuse them all (slower)."""
-
-    def __post_init__(self) -> None:
-        if self.camera_motion not in ("estimate", "static"):
-            raise ValueError(f"camera_motion must be 'estimate' or 'static', got {self.camera_motion!r}")
-        if self.texture_views is not None and self.texture_views < 1:
-            raise ValueError(f"texture_views must be at least 1 (or None), got {self.texture_views}")
-        if self.calibration_frames < 1:
-            raise ValueError(f"calibration_frames must be at least 1, got {self.calibration_frames}")
-        if not self.calibration_target_std_m > 0:
-            raise ValueError(f"calibration_target_std_m must be positive, got {self.calibration_target_std_m}")
-
 
 @dataclass(frozen=True)
 class CaptureResult:
@@ -105,6 +51,7 @@ def estimate_camera_ground(perceiver: Perceiver, frames, cfg: CaptureConfig, fra
 
     buffered, obs = [], []
     est = None
+    cam = cfg.camera
 
     def confident(e) -> bool:
         return e is not None and e.height_std_m <= cfg.calibration_target_std_m
@@ -118,13 +65,13 @@ def estimate_camera_ground(perceiver: Perceiver, frames, cfg: CaptureConfig, fra
         if n >= cfg.calibration_frames and (n - cfg.calibration_frames) % 5 == 0:
             # A handful of vehicles can leave the plane badly determined (the bootstrap spread says
             # so): look at more frames rather than trust it.
-            est = estimate_ground(obs, height_m=cfg.camera_height_m, pitch_rad=cfg.camera_pitch_rad)
+            est = estimate_ground(obs, cam.height_m, cam.pitch_rad, cam.roll_rad)
             if confident(est) or n >= max(cfg.calibration_max_frames, cfg.calibration_frames):
                 break
     else:
-        est = estimate_ground(obs, height_m=cfg.camera_height_m, pitch_rad=cfg.camera_pitch_rad)
+        est = estimate_ground(obs, cam.height_m, cam.pitch_rad, cam.roll_rad)
     vp = None
-    if cfg.camera_pitch_rad is None and cfg.horizon_from_lanes and buffered:
+    if cam.pitch_rad is None and cfg.horizon_from_lanes and buffered:
         est, vp = _pitch_from_lanes(buffered, obs, est, cfg)
     if est is not None and not confident(est):
         log.warning("the camera height estimate is uncertain (+- %.2f m from %d vehicles in %d frames)",
@@ -148,7 +95,7 @@ def _pitch_from_lanes(buffered, obs, est, cfg: CaptureConfig):
         return est, vp
     vp["pitch_rad"] = math.atan2(cam.cy - vp["v"], cam.fy)
     vp["fy"] = cam.fy
-    redo = estimate_ground(obs, height_m=cfg.camera_height_m, pitch_rad=vp["pitch_rad"])
+    redo = estimate_ground(obs, cfg.camera.height_m, vp["pitch_rad"], cfg.camera.roll_rad)
     vp["used"] = redo is not None
     if redo is None:
         return est, vp
@@ -163,17 +110,17 @@ def resolve_camera_ground(cfg: CaptureConfig, est, n_obs: int, n_frames: int, vp
 
     from perceive.fitting.ground import pitch_words
 
-    out = {"height_m": cfg.camera_height_m, "pitch_rad": cfg.camera_pitch_rad, "roll_rad": 0.0,
+    camera = cfg.camera
+    out = {"height_m": camera.height_m, "pitch_rad": camera.pitch_rad, "roll_rad": camera.roll_rad or 0.0,
            "height_source": "given", "pitch_source": "given"}
-    need = cfg.camera_height_m is None or cfg.camera_pitch_rad is None
-    if not need:
+    if not camera.estimated:
         return out
     ok = est is not None and 0.3 <= est.height_m <= 6.0
     if ok:
         out["estimate"] = est.as_dict()
-        if cfg.camera_height_m is None:
+        if camera.height_m is None:
             out.update(height_m=est.height_m, height_source="estimated")
-        if cfg.camera_pitch_rad is None:
+        if camera.pitch_rad is None:
             out.update(pitch_rad=est.pitch_rad, roll_rad=est.roll_rad,
                        pitch_source="lane vanishing point" if vp and vp.get("used") else "estimated")
         # A pitch held at the vanishing point's has the spread of the point's row, not the fit's (0).
@@ -186,9 +133,9 @@ def resolve_camera_ground(cfg: CaptureConfig, est, n_obs: int, n_frames: int, vp
     else:
         why = (f"only {n_obs} usable vehicles in the first {n_frames} frames" if est is None
                else f"the estimate ({est.height_m:.2f} m) is implausible")
-        if cfg.camera_height_m is None:
+        if camera.height_m is None:
             out.update(height_m=DEFAULT_CAMERA_HEIGHT_M, height_source="default")
-        if cfg.camera_pitch_rad is None:
+        if camera.pitch_rad is None:
             if vp and vp.get("pitch_rad") is not None:
                 out.update(pitch_rad=vp["pitch_rad"], pitch_source="lane vanishing point")
             else:
@@ -228,12 +175,11 @@ class CaptureSession:
 
     def __init__(self, reader: FrameReader, cam: CameraIntrinsics, cfg: CaptureConfig, rerun_logger=None,
                  labels=None, perceiver: Perceiver | None = None) -> None:
-        from tracking.config import PRESETS as TRACKER_PRESETS
         from tracking.tracker import Tracker
 
         self.reader, self.cam, self.cfg, self.rerun_logger = reader, cam, cfg, rerun_logger
         self.perceiver = perceiver if perceiver is not None else Perceiver(cfg.perceive, labels=labels)
-        self.tracker = Tracker(TRACKER_PRESETS[cfg.tracker_preset])
+        self.tracker = Tracker(cfg.tracker)
         self.timer = StageTimer()
         self.textures: dict[int, object] = {}  # record key -> fused texture of an ended track
         self.dims_by_track: dict[int, np.ndarray] = {}
@@ -258,7 +204,7 @@ class CaptureSession:
         buffered = []
         t_cal = time.perf_counter()
         est, n_obs, vp = None, 0, None
-        if cfg.camera_height_m is None or cfg.camera_pitch_rad is None:
+        if cfg.camera.estimated:
             est, buffered, n_obs, vp = estimate_camera_ground(self.perceiver, frames, cfg)
         self.ground_info = resolve_camera_ground(cfg, est, n_obs, len(buffered), vp)
         self.ground_info["calibration_ms"] = (time.perf_counter() - t_cal) * 1e3 if buffered else 0.0
@@ -424,18 +370,16 @@ def capture(reader: FrameReader, cam: CameraIntrinsics, cfg: CaptureConfig, reru
 
 
 def resolved_config(cfg: CaptureConfig) -> dict:
-    """The values behind the configuration's preset names: what the run used, not only what it was called."""
-    from perceive.detect import preset as detector_preset
-    from tracking.config import PRESETS as TRACKER_PRESETS
-
-    p = cfg.perceive
-    detector = asdict(detector_preset(p.detector_preset)) if p.detector == "ssd-mobilenet" else None
-    return {"fit": asdict(p.fit_config()), "tracker": asdict(TRACKER_PRESETS[cfg.tracker_preset]),
-            "detector": detector}
+    """The configuration tree as the run used it, every value (not only the names of the presets it came
+    from): ``report.json``'s ``resolved``."""
+    return asdict(cfg)
 
 
-def report_json(result: CaptureResult, cfg: CaptureConfig, args: dict, weights_path: str | None) -> str:
-    """The run report: frames, tracks, per-stage timings, peak memory, versions, hashes, configuration."""
+def report_json(result: CaptureResult, cfg: CaptureConfig, args: dict, weights_path: str | None,
+                presets: dict[str, str | None] | None = None) -> str:
+    """The run report: frames, tracks, per-stage timings, peak memory, versions, hashes, configuration
+    (``resolved``: the values of the whole tree; ``presets``: the names the values were resolved from,
+    as provenance, where the command line chose them; ``arguments``: the command line)."""
     import importlib.metadata as md
 
     from perceive.network.weights import sha256_file
@@ -457,7 +401,7 @@ def report_json(result: CaptureResult, cfg: CaptureConfig, args: dict, weights_p
            "timings_ms_per_frame_median": result.timings_ms, "peak_rss_mb": result.peak_rss_mb,
            "camera_ground": result.camera_ground, "stats": result.stats, "quality": result.quality,
            "python": platform.python_version(), "versions": versions, "hashes": hashes,
-           "config": asdict(cfg), "resolved": resolved_config(cfg), "arguments": args}
+           "resolved": resolved_config(cfg), "presets": presets, "arguments": args}
     return json.dumps(rep, indent=2, default=str) + "\n"
 
 

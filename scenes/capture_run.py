@@ -4,6 +4,7 @@ input and output first, then captures and writes the scenes, the assets and the 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import shutil
 from pathlib import Path
@@ -18,6 +19,7 @@ from perceive.fsio import (
     undo_on_failure,
 )
 from perceive.log import get_logger
+from scenes.config import CaptureConfig
 
 log = get_logger(__name__)
 
@@ -136,31 +138,18 @@ def open_input(args: argparse.Namespace):
     return video, reader, cam
 
 
-def capture_config(args: argparse.Namespace):
-    """The capture configuration of the arguments (the torch device resolved)."""
-    import math
+def with_device(cfg: CaptureConfig) -> CaptureConfig:
+    """``cfg`` with its torch device resolved on this machine ('auto': CUDA where torch sees a device), so
+    the report holds the device used; InputError for a CUDA device that is not there."""
+    from perceive.pipeline import resolve_device
 
-    import torch
-
-    from perceive.pipeline import PerceiveConfig
-    from scenes.capture import CaptureConfig
-
-    device = "cuda" if args.device == "auto" and torch.cuda.is_available() else ("cpu" if args.device == "auto"
-                                                                               else args.device)
-    if device == "cuda" and not torch.cuda.is_available():
-        raise InputError("--device cuda: no CUDA device is available here; use --device cpu")
-    pitch = None if args.camera_pitch is None else math.radians(args.camera_pitch)
-    # The capture configuration's camera height/pitch (given or estimated) override these.
-    pcfg = PerceiveConfig(detector=args.detector, weights=args.weights, fit_preset=args.fit,
-                          camera_height_m=args.camera_height or 1.65, camera_pitch_rad=pitch or 0.0,
-                          texture=not args.no_texture, device=device)
-    return CaptureConfig(perceive=pcfg, camera_height_m=args.camera_height, camera_pitch_rad=pitch,
-                         camera_motion=args.camera_motion, calibration_frames=args.calibration_frames,
-                         calibration_max_frames=3 * args.calibration_frames,
-                         track_priors=args.track_priors, texture_views=args.texture_views or None)
+    net = cfg.perceive.network
+    return dataclasses.replace(cfg, perceive=dataclasses.replace(
+        cfg.perceive, network=dataclasses.replace(net, device=resolve_device(net.device))))
 
 
-def write_outputs(args: argparse.Namespace, result, cfg, outs: list[Path], capture_json: Path, video, cam) -> list:
+def write_outputs(args: argparse.Namespace, result, cfg: CaptureConfig, presets: dict | None, outs: list[Path],
+                  capture_json: Path, video, cam) -> list:
     """Scenes, capture file, preview and report of a finished capture, all or nothing: an interrupt
     or error while writing removes what this run wrote, so the same command can be run again as it was."""
     from perceive.frames import FrameReader
@@ -187,20 +176,22 @@ def write_outputs(args: argparse.Namespace, result, cfg, outs: list[Path], captu
             from perceive.network.infer import DEFAULT_WEIGHTS
 
             write_report(args.report, result, cfg, {k: v for k, v in vars(args).items() if k != "func"},
-                         str(args.weights or DEFAULT_WEIGHTS))
+                         str(cfg.perceive.network.dense_weights or DEFAULT_WEIGHTS), presets)
     return written
 
 
-def run(args: argparse.Namespace, load_perceiver=None) -> int:
-    """``load_perceiver(PerceiveConfig, labels) -> Perceiver``, where given, supplies an already loaded
-    model (``permo batch`` workers keep one across videos); by default the capture loads its own."""
+def run(args: argparse.Namespace, cfg: CaptureConfig, presets: dict | None = None, load_perceiver=None) -> int:
+    """Capture ``args.video`` (or the demo clip) with ``cfg`` into the outputs of ``args``; ``presets``:
+    the preset names ``cfg`` was resolved from, for the report. ``load_perceiver(PerceiveConfig, labels)
+    -> Perceiver``, where given, supplies an already loaded model (``permo batch`` workers keep one
+    across videos); by default the capture loads its own."""
     if args.demo == bool(args.video):
         raise InputError("give a video (or folder or image) or --demo, not both" if args.demo
                          else "no input given: pass a video file, a folder of frames, an image, or --demo")
     outs, capture_json = check_outputs(args)
     video, reader, cam = open_input(args)
     # Heavy imports only once the inputs are known to be good: bad input fails fast.
-    cfg = capture_config(args)
+    cfg = with_device(cfg)
     from scenes.capture import capture
 
     rerun_logger = None
@@ -212,7 +203,7 @@ def run(args: argparse.Namespace, load_perceiver=None) -> int:
     try:
         perceiver = None if load_perceiver is None else load_perceiver(cfg.perceive, args.labels)
         result = capture(reader, cam, cfg, rerun_logger=rerun_logger, labels=args.labels, perceiver=perceiver)
-        written = write_outputs(args, result, cfg, outs, capture_json, video, cam)
+        written = write_outputs(args, result, cfg, presets, outs, capture_json, video, cam)
         ok = True
     finally:
         if rerun_logger is not None:

@@ -218,14 +218,28 @@ class _RssProbe:
         pass
 
 
+def capture_config(spec: dict, height_m: float):
+    """The capture configuration a measurement's ``spec`` names (detector, fit preset, texture, camera
+    motion), the preset names resolved here; the camera stands ``height_m`` over the road, level."""
+    from perceive.config import DEFAULT_FIT, CameraConfig, NetworkConfig, PerceiveConfig
+    from perceive.detect import detect_settings
+    from perceive.fitting.config import fit_config
+    from scenes.config import CaptureConfig
+
+    fit = fit_config(spec["fit"], DEFAULT_FIT.size_source)  # permo-capture's size prior
+    pcfg = PerceiveConfig(detect=detect_settings(spec["detector"]), fit=fit, texture=spec["texture"],
+                          network=NetworkConfig(device="cpu"))
+    return CaptureConfig(perceive=pcfg, camera=CameraConfig(height_m=height_m, pitch_rad=0.0),
+                         camera_motion=spec["camera_motion"])
+
+
 def measure(spec: dict) -> dict:
     """Run one capture as ``spec`` says: vehicles, frames, detector, texture, fit, camera_motion,
     threads, and optionally clip_frames (length of the rendered clip, default :data:`BENCH_FRAMES`)."""
     import torch
 
-    from perceive.pipeline import PerceiveConfig
     from perceive.synth.dataset import camera_rig
-    from scenes.capture import CaptureConfig, capture
+    from scenes.capture import capture
 
     torch.set_num_threads(int(spec.get("threads", 2)))
     clip = bench_clip(spec["vehicles"], spec.get("clip_frames", BENCH_FRAMES))
@@ -241,9 +255,7 @@ def measure(spec: dict) -> dict:
             src = clip / "label_2" / f"{reader.source_frame(k):06d}.txt"
             os.symlink(src, Path(tmp.name) / f"{k:06d}.txt")
         labels = tmp.name
-    pcfg = PerceiveConfig(detector=spec["detector"], fit_preset=spec["fit"], camera_height_m=rig.height_m,
-                          texture=spec["texture"], device="cpu")
-    cfg = CaptureConfig(perceive=pcfg, camera_height_m=rig.height_m, camera_motion=spec["camera_motion"])
+    cfg = capture_config(spec, rig.height_m)
     probe = _RssProbe()
     t0 = time.perf_counter()
     try:

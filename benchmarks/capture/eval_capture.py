@@ -35,11 +35,15 @@ import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from perceive.errors import InputError
 from perceive.log import get_logger
+
+if TYPE_CHECKING:
+    from scenes.config import CaptureConfig
 
 log = get_logger(__name__)
 
@@ -304,22 +308,24 @@ def retrack(rec: FitRecorder, scene, config):
     return dataclasses.replace(scene, tracks=finalize(tr, box_mesh))
 
 
-def capture_clip(truth: ClipTruth, detector: str = "ssd-mobilenet", camera_motion: str = "estimate",
-                 fit_preset: str = "lm", texture: bool = False, max_frames: int | None = None,
-                 tracker_preset: str = "default", device: str = "cpu", keep_observations: bool = False,
-                 size_prior: str | None = None):
-    """Run :func:`scenes.capture.capture` on a clip's video with its intrinsics and camera height;
-    returns (CaptureResult, FitRecorder).
+def capture_clip(truth: ClipTruth, cfg: CaptureConfig, max_frames: int | None = None,
+                 keep_observations: bool = False, labels: str | None = None):
+    """Run :func:`scenes.capture.capture` with ``cfg`` on a clip's video with its intrinsics and camera
+    height; returns (CaptureResult, FitRecorder). The camera of ``cfg`` is replaced by the clip's
+    height (pitch held level, as the capture of the clip always was); the gt detector reads the clip's
+    ``label_2`` boxes unless ``labels`` names others.
 
-    ``size_prior`` (PerceiveConfig.size_prior) is None by default, as in ``permo eval fit``: the
-    synthetic vehicles come from the CAD library, whose sizes the shape prior already holds, and the
-    KITTI prior that ``permo-capture`` uses on real video pulls them to real cars' sizes (about 1.6 m
-    wide against up to 2.2 m here), which moves the fits closer by up to 2 m at 17 m."""
+    The configuration of ``permo eval capture`` (:func:`permo_cli.evaluation.capture.capture_config_from_args`)
+    has no metric size prior by default, as in ``permo eval fit``: the synthetic vehicles come from the
+    CAD library, whose sizes the shape prior already holds, and the KITTI prior that ``permo-capture``
+    uses on real video pulls them to real cars' sizes (about 1.6 m wide against up to 2.2 m here),
+    which moves the fits closer by up to 2 m at 17 m."""
     import dataclasses
 
+    from perceive.config import CameraConfig
+    from perceive.detect import GtBoxes
     from perceive.frames import FrameReader
-    from perceive.pipeline import PerceiveConfig
-    from scenes.capture import CaptureConfig, capture
+    from scenes.capture import capture
 
     reader = FrameReader(truth.clip / "video.mp4", max_frames=max_frames)
     w, h = reader.info.width, reader.info.height
@@ -329,13 +335,10 @@ def capture_clip(truth: ClipTruth, detector: str = "ssd-mobilenet", camera_motio
         raise InputError(f"{truth.clip}/video.mp4 is {w}x{h}, the labels are for "
                          f"{truth.camera.width}x{truth.camera.height}")
     cam = dataclasses.replace(truth.camera, width=w, height=h)
-    pcfg = PerceiveConfig(detector=detector, fit_preset=fit_preset, camera_height_m=truth.height_m,
-                          camera_pitch_rad=math.radians(truth.pitch_deg), texture=texture, device=device,
-                          size_prior=size_prior)
-    cfg = CaptureConfig(perceive=pcfg, camera_height_m=truth.height_m, camera_motion=camera_motion,
-                        tracker_preset=tracker_preset)
+    cfg = dataclasses.replace(cfg, camera=CameraConfig(height_m=truth.height_m, pitch_rad=0.0))
     rec = FitRecorder(keep_observations)
-    labels = str(truth.clip / "label_2") if detector == "gt" else None
+    if labels is None and isinstance(cfg.perceive.detect, GtBoxes):
+        labels = str(truth.clip / "label_2")
     result = capture(reader, cam, cfg, rerun_logger=rec, labels=labels)
     return result, rec
 
@@ -363,16 +366,13 @@ def cached_synthetic_clip(frames: int, seed: int, ego_motion: bool, workers: int
 # --------------------------------------------------------------------------------------------
 
 
-def run(args: argparse.Namespace) -> dict:
-    from tracking.config import PRESETS
-
+def run(args: argparse.Namespace, cfg: CaptureConfig) -> dict:
+    """``permo eval capture``: capture the clip of ``args`` with ``cfg`` (the camera: the clip's) and score it."""
     if bool(args.clip) == bool(args.synthetic):
         raise InputError("give --clip DIR (a `permo synth video` folder) or --synthetic, not both" if args.clip
                          else "give --clip DIR (a `permo synth video` folder) or --synthetic")
     if args.threshold <= 0 or args.max_range <= 0:
         raise InputError("--threshold and --max-range must be positive")
-    if args.tracker_preset not in PRESETS:
-        raise InputError(f"unknown --tracker-preset {args.tracker_preset!r}; choose one of {', '.join(PRESETS)}")
     if args.max_frames is not None and args.max_frames < 2:
         raise InputError("--max-frames must be at least 2")
     if args.synthetic:
@@ -384,8 +384,7 @@ def run(args: argparse.Namespace) -> dict:
         if not clip.is_dir():
             raise InputError(f"--clip {clip} is not a folder")
     truth = load_clip_truth(clip, args.max_range)
-    result, rec = capture_clip(truth, args.detector, args.camera_motion, args.fit, args.texture, args.max_frames,
-                               args.tracker_preset, size_prior=None if args.size_prior == "none" else args.size_prior)
+    result, rec = capture_clip(truth, cfg, args.max_frames)
     rep = score_capture(truth, result.scene, rec.fits, args.threshold, args.max_range, rec.inits)
     rep = {"clip": str(clip), "ego_motion": truth.ego_motion, "detector": args.detector,
            "camera_motion": args.camera_motion, "fit": args.fit, "size_prior": args.size_prior,

@@ -5,10 +5,15 @@ from __future__ import annotations
 import argparse
 
 from benchmarks.capture import eval_capture
-from perceive.detect import DETECTOR_NAMES
+from perceive.config import PerceiveConfig
+from perceive.detect import DETECTOR_NAMES, detect_settings
 from perceive.fitting.config import PRESETS as FIT_PRESETS
+from perceive.fitting.config import fit_config
+from perceive.fitting.size_priors import SIZE_SOURCES
 from permo_cli.common import add_verbosity_args
 from permo_cli.report import report_command
+from scenes.config import CAMERA_MOTIONS, CaptureConfig
+from tracking.config import PRESETS as TRACKER_PRESETS
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -30,15 +35,16 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     c = p.add_argument_group("capture")
     c.add_argument("--detector", default="ssd-mobilenet", choices=DETECTOR_NAMES,
                    help="2D detection backend (gt: the clip's label_2 boxes)")
-    c.add_argument("--camera-motion", default="estimate", choices=("estimate", "static"),
+    c.add_argument("--camera-motion", default="estimate", choices=CAMERA_MOTIONS,
                    help="estimate the camera's motion from the background (default) or assume it stands still")
     c.add_argument("--fit", default="lm", choices=tuple(FIT_PRESETS),
                    help="fitting preset (default lm)")
-    c.add_argument("--size-prior", default="none", choices=("none", "model", "kitti"),
+    c.add_argument("--size-prior", default="none", choices=("none", *SIZE_SOURCES),
                    help="metric size prior of the fit: none (default, as `permo eval fit` on synthetic data: the "
                         "shape prior holds the CAD vehicles' sizes), model (the CAD library's statistics) or kitti "
                         "(real cars, what permo-capture uses on video)")
-    c.add_argument("--tracker-preset", default="default", help="tracking.config.PRESETS name (default 'default')")
+    c.add_argument("--tracker-preset", default="default", choices=tuple(TRACKER_PRESETS),
+                   help="tracker preset of tracking.config.PRESETS (default 'default')")
     c.add_argument("--texture", action="store_true", help="also extract textures (slower; not scored)")
     m = p.add_argument_group("scoring")
     m.add_argument("--threshold", type=float, default=2.0, metavar="M", help="BEV match distance, metres (default 2)")
@@ -48,4 +54,17 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--json", action="store_true", help="print JSON on stdout")
     p.add_argument("--out", metavar="FILE", help="also write the JSON report to FILE")
     add_verbosity_args(p)
-    p.set_defaults(func=report_command(eval_capture.run, eval_capture.format_report))
+    p.set_defaults(func=report_command(run, eval_capture.format_report))
+
+
+def capture_config_from_args(args: argparse.Namespace) -> CaptureConfig:
+    """The capture of ``permo eval capture`` (the camera is the clip's: set by the evaluation)."""
+    size = None if args.size_prior == "none" else args.size_prior
+    pcfg = PerceiveConfig(detect=detect_settings(args.detector), fit=fit_config(args.fit, size), texture=args.texture)
+    return CaptureConfig(perceive=pcfg, tracker=TRACKER_PRESETS[args.tracker_preset], camera_motion=args.camera_motion)
+
+
+def run(args: argparse.Namespace) -> dict:
+    """``permo eval capture``: the arguments' configuration, then the evaluation
+    (:func:`benchmarks.capture.eval_capture.run`)."""
+    return eval_capture.run(args, capture_config_from_args(args))

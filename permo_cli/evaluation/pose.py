@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from perceive.detect import DEFAULT_DETECTOR, DETECTOR_NAMES
 from perceive.errors import InputError
 from perceive.log import get_logger
 from permo_cli.common import add_verbosity_args
@@ -95,7 +96,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                         "hypotheses, + fit-quality score = the default) and with each switched off alone, and "
                         "print the table of Car AP3D/BEV/AOS (R40 moderate), per-object medians and 2D recall")
     a.add_argument("--weights", metavar="PT", help="with --ablation: dense-network weights (default: shipped)")
-    a.add_argument("--detector", default="ssd-mobilenet", choices=("ssd-mobilenet", "gt"),
+    a.add_argument("--detector", default=DEFAULT_DETECTOR, choices=DETECTOR_NAMES,
                    help="with --ablation: the 2D detector (gt: the boxes of label_2)")
     a.add_argument("--ground", default="rig", choices=("rig", "planes"),
                    help="with --ablation: the ground prior: rig (default; the KITTI camera 1.65 m over a level road, "
@@ -240,17 +241,26 @@ def _print_text(report: dict) -> None:
                   f"H {a['height']:.3f} m ({pc['height']:.2f}%)  L {a['length']:.3f} m ({pc['length']:.2f}%)")
 
 
+def ablation_config_from_args(args: argparse.Namespace):
+    """The perception of ``--ablation``: the default PerceiveConfig with the detector and weights of the
+    arguments, no texture (the rows vary the fitting themselves)."""
+    from perceive.config import NetworkConfig, PerceiveConfig
+    from perceive.detect import detect_settings
+
+    return PerceiveConfig(detect=detect_settings(args.detector), network=NetworkConfig(dense_weights=args.weights),
+                          texture=False)
+
+
 def _ablation_report(args: argparse.Namespace) -> dict:
     from benchmarks.fitting import ablation
-    from perceive.pipeline import PerceiveConfig, Perceiver
+    from perceive.pipeline import Perceiver
 
     root, names = ablation.check_kitti_root(Path(args.ablation), planes=args.ground == "planes")
     classes = tuple(c.strip() for c in args.classes.split(",") if c.strip())
     if classes != ("Car",):
         raise InputError("--ablation evaluates the Car class only; leave --classes at its default")
     # The default of permo perceive on a KITTI frame (KITTI size prior, camera at the rig's height).
-    perceiver = Perceiver(PerceiveConfig(detector=args.detector, weights=args.weights, texture=False),
-                          labels=str(root / "label_2") if args.detector == "gt" else None)
+    perceiver = Perceiver(ablation_config_from_args(args), labels=str(root / "label_2") if args.detector == "gt" else None)
     frames = ablation.load_kitti_frames(root, names, perceiver, ground=args.ground)
     rows = ablation.variants(perceiver.fitter.cfg.size_source)
     out = ablation.run_kitti(frames, perceiver, rows, args.kitti_sampling,

@@ -149,13 +149,17 @@ def test_in_process_batch_reports_the_corrupt_video_and_retries_failures(clips, 
     """--workers 1 (and a machine without Ray) runs the same worker in this process."""
     import argparse
 
+    import dataclasses
+
+    from perceive.config import NetworkConfig
     from permo_cli.batch import capture_defaults, capture_options
-    from permo_cli.capture import add_capture_options
+    from permo_cli.capture import add_capture_options, capture_config_from_args
 
     p = argparse.ArgumentParser()
     add_capture_options(p)
     opts = capture_options(p.parse_args(OPTIONS))
-    job = BatchJob(out_dir=tmp_path / "out", scenes=(SCENE,), options=opts, defaults=capture_defaults())
+    cfg = capture_config_from_args(argparse.Namespace(**{**capture_defaults(), **opts}))
+    job = BatchJob(out_dir=tmp_path / "out", scenes=(SCENE,), options=opts, defaults=capture_defaults(), config=cfg)
     videos = collect_videos([str(clips / "clip_b.mp4"), str(clips / "corrupt.mp4")])
     report = run_batch(videos, job, workers=1, retries=2)
     assert report["mode"] == "in-process"
@@ -167,13 +171,14 @@ def test_in_process_batch_reports_the_corrupt_video_and_retries_failures(clips, 
     table = summary_table(report)
     assert table.splitlines()[0].split() == ["video", "frames", "tracks", "coverage", "time", "status"]
     assert "1 done, 0 skipped, 1 failed" in table
-    # A failure that is not bad input (here an unknown fitting preset past the CLI's choices) is tried
-    # 1 + retries times, then reported.
-    broken = BatchJob(out_dir=tmp_path / "broken", scenes=(SCENE,), options={**opts, "fit": "no-such-preset"},
-                      defaults=capture_defaults())
+    # A failure that is not bad input (here a torch device name torch does not know, past the CLI's
+    # choices) is tried 1 + retries times, then reported.
+    odd = dataclasses.replace(cfg, perceive=dataclasses.replace(cfg.perceive, network=NetworkConfig(device="no-such-device")))
+    broken = BatchJob(out_dir=tmp_path / "broken", scenes=(SCENE,), options=opts, defaults=capture_defaults(),
+                      config=odd)
     report = run_batch(videos[:1], broken, workers=1, retries=2)
     row = report["videos"][0]
-    assert row["status"] == "failed" and row["attempts"] == 3 and row["reason"].startswith("KeyError")
+    assert row["status"] == "failed" and row["attempts"] == 3 and row["reason"].startswith("RuntimeError")
     assert no_staging_left(broken.out_dir) and not (broken.out_dir / "clip_b").exists()
     # One worker, one loaded model for every video of a configuration, and reusing it changes nothing.
     first = outputs(job.out_dir / "clip_b")

@@ -30,13 +30,15 @@ def clip(tmp_path_factory):
 @pytest.fixture(scope="module")
 def captured(clip):
     from perceive.frames import FrameReader, resolve_intrinsics
-    from perceive.pipeline import PerceiveConfig
+    from perceive.config import CameraConfig, PerceiveConfig
+    from perceive.detect import GtBoxes
     from scenes.capture import CaptureConfig, capture
 
     reader = FrameReader(clip / "video.mp4", 0, 1, None)
     cam, _ = resolve_intrinsics(reader.info.width, reader.info.height, clip / "tracking" / "calib" / "0000.txt", None)
-    cfg = CaptureConfig(perceive=PerceiveConfig(detector="gt", texture=False), camera_height_m=None,
-                        camera_pitch_rad=None, camera_motion="static", calibration_frames=CALIBRATION_FRAMES)
+    cfg = CaptureConfig(perceive=PerceiveConfig(detect=GtBoxes(), texture=False),
+                        camera=CameraConfig(height_m=None, pitch_rad=None), camera_motion="static",
+                        calibration_frames=CALIBRATION_FRAMES)
     return capture(reader, cam, cfg, labels=str(clip / "label_2")), cam
 
 

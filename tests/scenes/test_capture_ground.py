@@ -27,15 +27,17 @@ def test_capture_estimates_camera_height_and_pitch(pitched_clip, tmp_path):
     1.42 +- 0.04 m and 2.93 +- 0.11 degrees with dense_v2 (1.14 m and 2.5 degrees with dense_v1),
     against 1.65 m and 0 degrees assumed before; the bounds hold for both weights."""
     from perceive.frames import FrameReader, resolve_intrinsics
-    from perceive.pipeline import PerceiveConfig
+    from perceive.config import CameraConfig, PerceiveConfig
+    from perceive.detect import GtBoxes
     from scenes.capture import CaptureConfig, capture, report_json
 
     clip = pitched_clip
     reader = FrameReader(clip / "video.mp4", 0, 1, None)
     cam, _ = resolve_intrinsics(reader.info.width, reader.info.height, clip / "tracking" / "calib" / "0000.txt", None)
     # The vehicles' own estimate (the road's vanishing point is tested below).
-    cfg = CaptureConfig(perceive=PerceiveConfig(detector="gt", texture=False), camera_height_m=None,
-                        camera_pitch_rad=None, camera_motion="static", calibration_frames=8, horizon_from_lanes=False)
+    cfg = CaptureConfig(perceive=PerceiveConfig(detect=GtBoxes(), texture=False),
+                        camera=CameraConfig(height_m=None, pitch_rad=None), camera_motion="static",
+                        calibration_frames=8, horizon_from_lanes=False)
     res = capture(reader, cam, cfg, labels=str(clip / "label_2"))
     g = res.camera_ground
     assert g["height_source"] == "estimated" and g["pitch_source"] == "estimated"
@@ -57,14 +59,16 @@ def test_pitch_from_the_roads_vanishing_point(pitched_clip):
     """The same clip with the pitch taken from the lane lines' vanishing point and the height then
     from the vehicles: the horizon lands where the video's is."""
     from perceive.frames import FrameReader, resolve_intrinsics
-    from perceive.pipeline import PerceiveConfig
+    from perceive.config import CameraConfig, PerceiveConfig
+    from perceive.detect import GtBoxes
     from scenes.capture import CaptureConfig, capture
 
     clip = pitched_clip
     reader = FrameReader(clip / "video.mp4", 0, 1, None)
     cam, _ = resolve_intrinsics(reader.info.width, reader.info.height, clip / "tracking" / "calib" / "0000.txt", None)
-    cfg = CaptureConfig(perceive=PerceiveConfig(detector="gt", texture=False), camera_height_m=None,
-                        camera_pitch_rad=None, camera_motion="static", calibration_frames=8)
+    cfg = CaptureConfig(perceive=PerceiveConfig(detect=GtBoxes(), texture=False),
+                        camera=CameraConfig(height_m=None, pitch_rad=None), camera_motion="static",
+                        calibration_frames=8)
     res = capture(reader, cam, cfg, labels=str(clip / "label_2"))
     g = res.camera_ground
     assert g["pitch_source"] == "lane vanishing point" and g["vanishing_point"]["frames"] >= 3, g
@@ -77,14 +81,15 @@ def test_pitch_from_the_roads_vanishing_point(pitched_clip):
 @pytest.mark.slow
 def test_given_height_and_pitch_are_used_as_they_are(pitched_clip):
     from perceive.frames import FrameReader, resolve_intrinsics
-    from perceive.pipeline import PerceiveConfig
+    from perceive.config import CameraConfig, PerceiveConfig
+    from perceive.detect import GtBoxes
     from scenes.capture import CaptureConfig, capture
 
     clip = pitched_clip
     reader = FrameReader(clip / "video.mp4", 0, 1, 3)
     cam, _ = resolve_intrinsics(reader.info.width, reader.info.height, clip / "tracking" / "calib" / "0000.txt", None)
-    cfg = CaptureConfig(perceive=PerceiveConfig(detector="gt", texture=False), camera_height_m=1.35,
-                        camera_pitch_rad=math.radians(3.0), camera_motion="static")
+    cfg = CaptureConfig(perceive=PerceiveConfig(detect=GtBoxes(), texture=False),
+                        camera=CameraConfig(height_m=1.35, pitch_rad=math.radians(3.0)), camera_motion="static")
     res = capture(reader, cam, cfg, labels=str(clip / "label_2"))
     assert res.camera_ground["height_source"] == "given" and "estimate" not in res.camera_ground
     from perceive.fitting.ground import camera_pose

@@ -1,35 +1,77 @@
-"""report.json records the values behind the preset names, and the ground plane is a value type."""
+"""report.json records the configuration tree of values (and the preset names as provenance); the
+defaults are today's; the ground plane is a value type."""
 
 from __future__ import annotations
 
 import dataclasses
 import json
+import math
 
 import numpy as np
 import pytest
 
+from perceive.config import CameraConfig, PerceiveConfig
+from perceive.detect import PRESETS as DETECTOR_PRESETS
+from perceive.detect import GtBoxes
 from perceive.fitting.config import PRESETS as FIT_PRESETS
+from perceive.fitting.config import fit_config
 from perceive.fitting.ground import camera_pose, ground_plane
 from perceive.geometry import invert_T
-from perceive.pipeline import PerceiveConfig
+from perceive.pipeline import DEFAULT_GROUND
 from perceive.types import GroundPlane
 from scenes.capture import CaptureConfig, resolved_config
 from tracking.config import PRESETS as TRACKER_PRESETS
 
 
-def test_resolved_config_holds_the_preset_values():
-    cfg = CaptureConfig(perceive=PerceiveConfig(fit_preset="fast", size_prior="model"), tracker_preset="default")
+def test_resolved_config_is_the_tree_of_values():
+    cfg = CaptureConfig(perceive=PerceiveConfig(fit=fit_config("fast", "model")), tracker=TRACKER_PRESETS["default"])
     r = json.loads(json.dumps(resolved_config(cfg), default=str))  # what report.json holds
-    assert r["fit"]["size_source"] == "model"  # the data's size prior, not the preset's
+    assert set(r) >= {"perceive", "tracker", "camera", "camera_motion"}
+    assert r["perceive"]["fit"]["size_source"] == "model"  # the data's size prior, not the preset's
     fast = dataclasses.asdict(FIT_PRESETS["fast"])
-    assert {k: v for k, v in r["fit"].items() if k != "size_source"} == \
+    assert {k: v for k, v in r["perceive"]["fit"].items() if k != "size_source"} == \
         json.loads(json.dumps({k: v for k, v in fast.items() if k != "size_source"}, default=str))
-    assert r["fit"] != json.loads(json.dumps(resolved_config(dataclasses.replace(
-        cfg, perceive=dataclasses.replace(cfg.perceive, fit_preset="lm")))["fit"], default=str))
     assert r["tracker"]["max_age"] == TRACKER_PRESETS["default"].max_age
-    assert r["detector"] is not None
-    gt = dataclasses.replace(cfg, perceive=dataclasses.replace(cfg.perceive, detector="gt"))
-    assert resolved_config(gt)["detector"] is None  # label boxes: no detector settings apply
+    assert r["perceive"]["detect"]["backend"] == "ssd-mobilenet"
+    assert r["perceive"]["detect"]["full_pixels"] == DETECTOR_PRESETS["default"].full_pixels
+    assert r["camera"] == {"height_m": 1.65, "pitch_rad": 0.0, "roll_rad": None}
+    gt = dataclasses.replace(cfg, perceive=dataclasses.replace(cfg.perceive, detect=GtBoxes()))
+    assert resolved_config(gt)["perceive"]["detect"] == {"backend": "gt"}  # label boxes: no detector settings
+
+
+def test_default_configs_are_todays_defaults():
+    """``PerceiveConfig()`` and ``CaptureConfig()`` are what permo perceive / the capture ran by default
+    when they held preset names: detector preset 'default', fit 'lm' with the KITTI size prior, tracker
+    'default', a level camera 1.65 m up for the ground prior."""
+    p = PerceiveConfig()
+    assert p.detect == DETECTOR_PRESETS["default"]
+    assert p.fit == dataclasses.replace(FIT_PRESETS["lm"], size_source="kitti")
+    assert p.network.dense_weights is None and p.network.device == "cpu" and p.network.torch_threads == 1
+    c = CaptureConfig()
+    assert c.perceive == p and c.tracker == TRACKER_PRESETS["default"]
+    assert not c.camera.estimated and c.camera.plane().offset == pytest.approx(1.65)
+    np.testing.assert_array_equal(DEFAULT_GROUND.normal, ground_plane(1.65).normal)
+    assert DEFAULT_GROUND.offset == 1.65
+
+
+@pytest.mark.parametrize("bad", [{"height_m": 0.0}, {"height_m": float("nan")}, {"pitch_rad": 2.0},
+                                 {"roll_rad": -1.6}])
+def test_camera_config_is_checked_when_made(bad):
+    with pytest.raises(ValueError, match=next(iter(bad))):
+        CameraConfig(**bad)
+
+
+def test_capture_report_records_the_resolved_tree_and_the_preset_names():
+    """permo-capture's arguments become the tree once; the names they were resolved from are kept."""
+    from permo_cli.capture import build_parser, capture_config_from_args, capture_presets_from_args
+
+    args = build_parser().parse_args(["clip.mp4", "--out", "scene.usd", "--fit", "fast", "--camera-pitch", "2"])
+    cfg = capture_config_from_args(args)
+    assert cfg.perceive.fit == fit_config("fast", "kitti")
+    assert cfg.camera == CameraConfig(height_m=None, pitch_rad=math.radians(2.0), roll_rad=None)
+    assert cfg.calibration_max_frames == 30 and cfg.texture_views == 3
+    assert capture_presets_from_args(args) == {"detector": "ssd-mobilenet", "detector_preset": "default",
+                                               "fit": "fast", "size_prior": "kitti", "tracker": "default"}
 
 
 @pytest.mark.parametrize("h, pitch, roll", [(1.65, 0.0, 0.0), (1.4, 0.08, -0.03)])
@@ -49,4 +91,4 @@ def test_ground_plane_is_the_world_ground_in_the_camera_frame(h, pitch, roll):
                                  {"calibration_target_std_m": 0.0}])
 def test_capture_config_is_checked_when_made(bad):
     with pytest.raises(ValueError, match=next(iter(bad))):
-        CaptureConfig(perceive=PerceiveConfig(), **bad)
+        CaptureConfig(**bad)

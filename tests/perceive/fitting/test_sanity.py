@@ -3,6 +3,8 @@ written; plausible ones are kept."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -104,6 +106,7 @@ def test_perception_never_returns_a_vehicle_above_the_horizon(model):
     """A degenerate detection (a tiny box above the horizon, here a car rendered in the sky) is
     dropped by the pipeline, so `permo perceive` and captures never write it; a car on the road in
     the same frame is kept with a sane pose."""
+    from perceive.fitting.config import fit_config
     from perceive.pipeline import PerceiveConfig, Perceiver
     from perceive.types import Frame
 
@@ -115,8 +118,8 @@ def test_perception_never_returns_a_vehicle_above_the_horizon(model):
     assert sky.detection.box_xyxy[3] < CAM.cy and sky.detection.box_xyxy[3] - sky.detection.box_xyxy[1] < 20
     road = _rendered_dense(model, (-2.0, 1.65, 14.0), 1.2)
     # The rendered car is a library shape: its size prior is the library's (KITTI's cars are a metre shorter).
-    perceiver = Perceiver(PerceiveConfig(texture=False, initial_position="geometric", size_prior="model"),
-                          detector=NoDetector())
+    cfg = PerceiveConfig(texture=False, initial_position="geometric", fit=fit_config("lm", "model"))
+    perceiver = Perceiver(cfg, detector=NoDetector())
     frame = Frame(index=0, time_s=0.0, image=np.zeros((CAM.height, CAM.width, 3), np.uint8), camera=CAM)
     res = perceiver.fit_dense(frame, [sky, road], texture=False)
     kept = res.perception.vehicles
@@ -124,6 +127,5 @@ def test_perception_never_returns_a_vehicle_above_the_horizon(model):
     T = kept[0].fit.T_cam_from_vehicle
     assert np.linalg.norm(T[:3, 3] - np.array([-2.0, 1.65, 14.0])) < 1.0
     # With the filter off the sky car comes through: the filter, not the fit, removed it.
-    loose = Perceiver(PerceiveConfig(texture=False, initial_position="geometric", size_prior="model", sanity=False),
-                      detector=NoDetector())
+    loose = Perceiver(dataclasses.replace(cfg, sanity=False), detector=NoDetector())
     assert len(loose.fit_dense(frame, [sky, road], texture=False).perception.vehicles) == 2
