@@ -11,9 +11,12 @@ from benchmarks.network import bench as network_bench
 from benchmarks.pipeline import perceive_bench
 from benchmarks.synth import bench as synth_bench
 from perceive.detect import DETECTOR_NAMES
+from perceive.detect import PRESETS as DETECTOR_PRESETS
 from perceive.fitting.config import PRESETS as FIT_PRESETS
+from perceive.fitting.size_priors import SIZE_SOURCES
 from permo_cli.common import add_verbosity_args
 from permo_cli.report import report_command
+from scenes.config import CAMERA_MOTIONS
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -44,10 +47,10 @@ def _fit(sub: argparse._SubParsersAction) -> None:
                        description="Median time of Fitter.fit_frame on a rendered frame with exact dense inputs.")
     p.add_argument("--vehicles", type=int, default=10)
     p.add_argument("--repeats", type=int, default=5)
-    p.add_argument("--preset", default="lm", help="fitting preset (default lm)")
+    p.add_argument("--preset", default="lm", choices=tuple(FIT_PRESETS), help="fitting preset (default lm)")
     p.add_argument("--seed", type=int, default=3)
     p.add_argument("--threads", type=int, default=1, help="torch threads (the silhouette step)")
-    p.add_argument("--size-prior", default="model", choices=("model", "kitti", "none"),
+    p.add_argument("--size-prior", default="model", choices=(*SIZE_SOURCES, "none"),
                    help="metric size prior of the fit (default model: the synthetic frame's own library)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=report_command(fit_bench.run))
@@ -57,7 +60,7 @@ def _network(sub: argparse._SubParsersAction) -> None:
                        description="Median wall time of the detector and of the dense head on a rendered frame.")
     p.add_argument("--vehicles", type=int, default=10)
     p.add_argument("--repeats", type=int, default=5)
-    p.add_argument("--preset", default="default", help="detector preset")
+    p.add_argument("--preset", default="default", choices=tuple(DETECTOR_PRESETS), help="detector preset")
     p.add_argument("--weights", metavar="PT")
     p.add_argument("--threads", type=int, default=1, help="torch threads of the dense head (default 1, as permo-capture uses)")
     p.add_argument("--seed", type=int, default=3)
@@ -88,7 +91,7 @@ def _capture(sub: argparse._SubParsersAction) -> None:
                    help="2D detection backend (default ssd-mobilenet; gt: the clip's exact boxes)")
     p.add_argument("--fit", default="lm", choices=tuple(FIT_PRESETS))
     p.add_argument("--texture", action="store_true", help="also extract textures (the texture column)")
-    p.add_argument("--camera-motion", default="estimate", choices=("estimate", "static"))
+    p.add_argument("--camera-motion", default="estimate", choices=CAMERA_MOTIONS)
     p.add_argument("--threads", type=int, default=2,
                    help="torch intra-op threads (default 2: what permo-capture gets from torch on a 2-core "
                         "machine, as it sets none). On a shared, oversubscribed machine 1 can be much faster")

@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 
 from benchmarks.fitting import eval_fit
+from perceive.config import INITIAL_POSITIONS
+from perceive.fitting.size_priors import SIZE_SOURCES
 from permo_cli.report import report_command
 
 
@@ -19,11 +21,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--max-images", type=int, default=40)
     p.add_argument("--min-visible-px", type=int, default=400)
     p.add_argument("--no-ground", action="store_true", help="fit without the ground-plane prior")
-    p.add_argument("--position", default="learned", choices=("learned", "geometric"),
+    p.add_argument("--position", default="learned", choices=INITIAL_POSITIONS,
                    help="initial position for (C): the learned regressor or the geometric estimate")
     p.add_argument("--position-weights", metavar="PT", help="learned position regressor (default: shipped)")
     p.add_argument("--views", type=int, default=10, help="silhouette azimuths for shape similarity")
-    p.add_argument("--size-prior", default="none", choices=("model", "kitti", "none"),
+    p.add_argument("--size-prior", default="none", choices=(*SIZE_SOURCES, "none"),
                    help="metric size prior of the fit: none (default: on synthetic data the type prior on the shape "
                         "coefficients already holds the size; the metric prior measured 27.7 against 34.7 A3DP-Abs), "
                         "model (the CAD library's statistics) or kitti (real cars)")

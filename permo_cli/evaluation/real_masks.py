@@ -17,6 +17,8 @@ import argparse
 
 import numpy as np
 
+from perceive.detect import DEFAULT_DETECTOR, DETECTOR_NAMES
+from perceive.detect import PRESETS as DETECTOR_PRESETS
 from perceive.errors import InputError
 from permo_cli.common import add_verbosity_args
 from permo_cli.report import emit
@@ -31,8 +33,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="instance ids are label * this + k (Cityscapes: 1000); 0: every non-zero id")
     p.add_argument("--label", type=int, default=26, help="label of the class to score (Cityscapes car: 26)")
     p.add_argument("--min-px", type=int, default=50, help="ground-truth instances smaller than this are skipped")
-    p.add_argument("--detector", default="ssd-mobilenet", help="detector for the 'detector' box source")
-    p.add_argument("--detector-preset", default="default")
+    p.add_argument("--detector", default=DEFAULT_DETECTOR, choices=DETECTOR_NAMES,
+                   help="detector for the 'detector' box source")
+    p.add_argument("--detector-preset", default="default", choices=tuple(DETECTOR_PRESETS))
     p.add_argument("--weights", metavar="PT", help="dense-network weights (default: shipped)")
     p.add_argument("--viz", metavar="PNG", help="write an overlay (detector boxes) here")
     p.add_argument("--json", action="store_true")

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from perceive.detect import DEFAULT_DETECTOR, DETECTOR_NAMES
 from perceive.errors import InputError
 from permo_cli.common import add_verbosity_args
 from permo_cli.report import emit
@@ -33,7 +34,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--split", metavar="JSON", help="score only the 'val' list of this split file "
                                                   "(e.g. perceive/data/car_parts_split.json); default: every image")
     p.add_argument("--boxes", choices=("gt", "detector"), default="gt", help="where the dense head's boxes come from")
-    p.add_argument("--detector", default="ssd-mobilenet", help="detector for --boxes detector")
+    p.add_argument("--detector", default=DEFAULT_DETECTOR, choices=DETECTOR_NAMES, help="detector for --boxes detector")
     p.add_argument("--weights", metavar="PT", help="dense-network weights (default: shipped)")
     p.add_argument("--viz", metavar="DIR", help="write side-by-side pictures (labels | prediction) here")
     p.add_argument("--save-pred", metavar="DIR",
