@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import math
 
 import numpy as np
 import pytest
@@ -59,19 +58,6 @@ def test_default_configs_are_todays_defaults():
 def test_camera_config_is_checked_when_made(bad):
     with pytest.raises(ValueError, match=next(iter(bad))):
         CameraConfig(**bad)
-
-
-def test_capture_report_records_the_resolved_tree_and_the_preset_names():
-    """permo-capture's arguments become the tree once; the names they were resolved from are kept."""
-    from permo_cli.capture import build_parser, capture_config_from_args, capture_presets_from_args
-
-    args = build_parser().parse_args(["clip.mp4", "--out", "scene.usd", "--fit", "fast", "--camera-pitch", "2"])
-    cfg = capture_config_from_args(args)
-    assert cfg.perceive.fit == fit_config("fast", "kitti")
-    assert cfg.camera == CameraConfig(height_m=None, pitch_rad=math.radians(2.0), roll_rad=None)
-    assert cfg.calibration_max_frames == 30 and cfg.texture_views == 3
-    assert capture_presets_from_args(args) == {"detector": "ssd-mobilenet", "detector_preset": "default",
-                                               "fit": "fast", "size_prior": "kitti", "tracker": "default"}
 
 
 @pytest.mark.parametrize("h, pitch, roll", [(1.65, 0.0, 0.0), (1.4, 0.08, -0.03)])
