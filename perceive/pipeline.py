@@ -39,7 +39,7 @@ class FrameResult:
 
 DEFAULT_GROUND: GroundPlane = CameraConfig().plane()
 """The ground plane :meth:`Perceiver.perceive` and :meth:`Perceiver.fit_dense` use unless given one: a
-level camera :data:`perceive.fitting.ground.DEFAULT_CAMERA_HEIGHT_M` (1.65 m) over the road
+level camera :data:`perceive.config.DEFAULT_CAMERA_HEIGHT_M` (1.65 m) over the road
 (``CameraConfig()``)."""
 DEFAULT_GROUND.normal.setflags(write=False)  # shared by every call: read-only
 
