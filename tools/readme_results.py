@@ -47,6 +47,8 @@ DATA300 = "[ -f DATA/manifest.json ] || permo synth images --out DATA --count 30
 # The README does not name the training set of train-position; seed 100 as the ablation's training set.
 DATA600 = "[ -f DATA600/manifest.json ] || permo synth images --out DATA600 --count 600 --seed 100"
 V3 = "--weights $ROOT/perceive/data/dense_v3.pt"
+# dense_v4 with its own position regressor: the README tables measured with it, and its column of the dense table.
+V4 = "--weights $ROOT/perceive/data/dense_v4.pt --position-weights $ROOT/perceive/data/position_v2.pt"
 CARPARTS = "$T/car_parts/trainingset/annotations.json"
 REAL_PARTS = f"permo eval real-parts --annotations {CARPARTS} --split $ROOT/perceive/data/car_parts_split.json"
 CITYSCAPES = ("C=$T/cityscapes_sample; permo eval real-masks "
@@ -108,11 +110,12 @@ SECTIONS: tuple[Section, ...] = (
     Section("tight-boxes", "Detection: tight boxes", 2, True,
             tuple(f"permo eval detect --images $K/image_2 --labels $K/label_2 --iou {iou}{tight} {V3}"
                   for iou in ("0.5", "0.7") for tight in ("", " --tight-boxes")), tables=("Car recall | easy",)),
-    # v4 (shipped) column; the v3 column is the same commands with the v3 weights. The KITTI rows of
-    # that table come from the "kitti" section (with V3 for the v3 column), the initial-position row
-    # from "position".
+    # v5 (shipped) column; the v3 and v4 columns are the same commands with their weights (the real-photo
+    # rows of v3 and v4 were measured before and are not rerun here). The KITTI rows of that table come
+    # from the "kitti" section, the initial-position row from "position".
     Section("dense", "Dense network", 30, True,
-            (VAL, "permo eval dense --data VAL --max-images 100", f"permo eval dense --data VAL --max-images 100 {V3}",
+            (VAL, "permo eval dense --data VAL --max-images 100", f"permo eval dense --data VAL --max-images 100 {V4}",
+             f"permo eval dense --data VAL --max-images 100 {V3}",
              REAL_PARTS, f"{REAL_PARTS} --boxes detector", f"{REAL_PARTS} {V3}",
              CITYSCAPES, f"{CITYSCAPES} {V3}",
              KITTI_PERCEIVE.replace("-q --overwrite", f"-q --overwrite {V3}"), KITTI_POSE),
@@ -151,9 +154,7 @@ SECTIONS: tuple[Section, ...] = (
             (VAL, *(f"permo eval fit --data VAL --dense {d} --presets lm,joint --max-images 4" for d in ("net", "gt"))),
             tables=("inputs | lm: A3DP-Abs / c-l / c-s",)),
     Section("fit-ablation", "Pose and shape: the fitting changes of issue 14, step by step, on held-out synthetic data",
-            15, False, ("[ -d /tmp/permo-46630b0 ] || git -C $ROOT worktree add --detach /tmp/permo-46630b0 46630b0",
-                        "[ -f VAL_OLD/manifest.json ] || PYTHONPATH=/tmp/permo-46630b0 permo synth images --out VAL_OLD --count 100 --seed 200",
-                        "permo eval fit --data VAL_OLD --ablation"), tables=("step | A3DP-Abs",)),
+            15, False, (VAL, "permo eval fit --data VAL --ablation"), tables=("step | A3DP-Abs",)),
     Section("kitti", "Real KITTI frames", 2, True, (KITTI_PERCEIVE, KITTI_POSE), tables=("IoU | difficulty",)),
     Section("kitti-ablation", "Real KITTI frames: the fitting changes of issue 14, step by step", 5, True,
             ("permo eval pose --ablation $K --kitti-sampling interp",
