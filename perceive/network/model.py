@@ -1,8 +1,9 @@
 """The dense head: a U-Net-style encoder/decoder over RoI crops with four sub-branches.
 
-Two encoders (``NetConfig.encoder``): ImageNet-pretrained EfficientNet-Lite0 up to stride 16
-(:mod:`perceive.network.backbone`, the default since dense_v4: real-image features are what made the
-part maps hold on real photos), or a small from-scratch stack of depthwise-separable residual stages
+Encoders (``NetConfig.encoder``): a pretrained one, the COCO MobileNetV2 of the detector's SSD graph
+(:mod:`perceive.network.ssd_mobilenetv2`, dense_v5, the default) or ImageNet EfficientNet-Lite0
+(:mod:`perceive.network.backbone`, dense_v4), each up to stride 16 (real-image features are what made the
+part maps hold on real photos); or a small from-scratch stack of depthwise-separable residual stages
 (dense_v1-v3). Either feeds an FPN-style decoder back to half the crop resolution. Heads (paper
 §6.2-6.4):
 
