@@ -45,7 +45,7 @@ def test_cityscapes_cars(testdata, tmp_path, capsys):
     assert permo_main(["eval", "real-masks", str(img), "--instances", str(inst), "--viz", str(viz), "--json"]) == 0
     r = json.loads(capsys.readouterr().out)
     assert r["gt_instances"] == 2  # the third car has 6 pixels
-    # Measured 71 and 84 % IoU with dense_v4 (73 and 82 with the synthetic-only dense_v3).
+    # Measured with dense_v5: 68 and 82 % IoU on gt boxes (63 and 84 on detector boxes).
     assert min(r["gt_boxes"]["instance_iou"]) > 0.5
     assert r["detector_boxes"]["predicted"] >= 2
     assert cv2.imread(str(viz)).shape == (128, 256, 3)
