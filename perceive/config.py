@@ -21,6 +21,11 @@ from perceive.fitting.config import PRESETS as FIT_PRESETS
 from perceive.fitting.config import FitConfig
 from perceive.types import GroundPlane
 
+DEVICES: tuple[str, ...] = ("auto", "cpu", "cuda")
+"""``--device`` choices of the commands that run the dense network (:func:`perceive.network.device.resolve_device`)."""
+REAL_SIZE_PRIOR = "kitti"
+"""Metric size prior of the fit on real photos and video (``permo perceive``, ``permo-capture``): real
+vehicles' sizes (:mod:`perceive.fitting.size_priors`)."""
 DEFAULT_CAMERA_HEIGHT_M = 1.65
 """Camera height assumed when it is neither given nor estimable (a typical car roof camera, and KITTI's rig)."""
 
@@ -75,7 +80,7 @@ class NetworkConfig:
     """Weights of the learned position regressor (None: the shipped ones)."""
     device: str = "cpu"
     """Torch device of the dense head ('cpu', 'cuda', 'cuda:1', ...), or 'auto': CUDA where torch sees a
-    device, else the CPU, decided where the model loads (:func:`perceive.pipeline.resolve_device`; the
+    device, else the CPU, decided where the model loads (:func:`perceive.network.device.resolve_device`; the
     ``permo-capture`` job resolves it first, so its report holds the device used)."""
     torch_threads: int = 1
     """CPU threads of the dense head. One is as fast as two for this small network on idle cores and
@@ -89,7 +94,7 @@ class NetworkConfig:
 
 INITIAL_POSITIONS = ("learned", "geometric")
 """Values of :attr:`PerceiveConfig.initial_position`."""
-DEFAULT_FIT = dataclasses.replace(FIT_PRESETS["lm"], size_source="kitti")
+DEFAULT_FIT = dataclasses.replace(FIT_PRESETS["lm"], size_source=REAL_SIZE_PRIOR)
 """The fitting of :class:`PerceiveConfig` by default: preset 'lm' with the metric size prior of real
 vehicles (KITTI), what ``permo perceive`` and ``permo-capture`` use."""
 

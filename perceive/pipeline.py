@@ -44,25 +44,12 @@ level camera :data:`perceive.config.DEFAULT_CAMERA_HEIGHT_M` (1.65 m) over the r
 DEFAULT_GROUND.normal.setflags(write=False)  # shared by every call: read-only
 
 
-def resolve_device(device: str) -> str:
-    """The torch device of a :attr:`NetworkConfig.device` ('auto': 'cuda' where torch sees a device, else
-    'cpu'); InputError for a CUDA device that is not there."""
-    import torch
-
-    from perceive.errors import InputError
-
-    if device == "auto":
-        return "cuda" if torch.cuda.is_available() else "cpu"
-    if device.startswith("cuda") and not torch.cuda.is_available():
-        raise InputError(f"--device {device}: no CUDA device is available here; use --device cpu")
-    return device
-
-
 class Perceiver:
     """Loaded detector, dense head, fitter (and texturer)."""
 
     def __init__(self, cfg: PerceiveConfig = PerceiveConfig(), detector=None, labels=None):
         from perceive.detect import build_detector
+        from perceive.network.device import resolve_device
         from perceive.network.infer import DenseHead
         from perceive.vehicle_model import load_default_model
 

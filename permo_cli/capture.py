@@ -9,7 +9,7 @@ from __future__ import annotations
 import argparse
 import math
 
-from perceive.config import CameraConfig, NetworkConfig, PerceiveConfig
+from perceive.config import DEVICES, REAL_SIZE_PRIOR, CameraConfig, NetworkConfig, PerceiveConfig
 from perceive.detect import DETECTOR_NAMES, detect_settings
 from perceive.errors import InputError
 from perceive.fitting.config import PRESETS as FIT_PRESETS
@@ -17,11 +17,6 @@ from perceive.fitting.config import fit_config
 from permo_cli.common import ArgumentParser, add_camera_args, add_selection_args, add_verbosity_args
 from scenes.capture_run import DEMO_FRAMES, check_capture_options
 from scenes.config import CAMERA_MOTIONS, CaptureConfig
-
-DEVICES = ("auto", "cpu", "cuda")
-"""``--device`` choices: 'auto' is CUDA where torch sees a device (decided on the machine that captures)."""
-SIZE_PRIOR = "kitti"
-"""Metric size prior of the fit in ``permo-capture`` (real video: real vehicles' sizes)."""
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -90,7 +85,7 @@ def camera_config_from_args(args: argparse.Namespace) -> CameraConfig:
 def perceive_config_from_args(args: argparse.Namespace) -> PerceiveConfig:
     """Single-frame perception of a capture: the detector, weights, fitting preset (with the KITTI size
     prior), texture and device of the arguments ('auto' device resolved by the job)."""
-    return PerceiveConfig(detect=detect_settings(args.detector), fit=fit_config(args.fit, SIZE_PRIOR),
+    return PerceiveConfig(detect=detect_settings(args.detector), fit=fit_config(args.fit, REAL_SIZE_PRIOR),
                           network=NetworkConfig(dense_weights=args.weights, device=args.device),
                           texture=not args.no_texture)
 
@@ -110,7 +105,7 @@ def capture_config_from_args(args: argparse.Namespace) -> CaptureConfig:
 def capture_presets_from_args(args: argparse.Namespace) -> dict[str, str | None]:
     """The preset names the configuration's values came from (report.json's ``presets``: provenance)."""
     return {"detector": args.detector, "detector_preset": "default" if args.detector == "ssd-mobilenet" else None,
-            "fit": args.fit, "size_prior": SIZE_PRIOR, "tracker": "default"}
+            "fit": args.fit, "size_prior": REAL_SIZE_PRIOR, "tracker": "default"}
 
 
 def command(args: argparse.Namespace) -> int:

@@ -6,15 +6,12 @@ from __future__ import annotations
 import argparse
 
 from perceive import folder
-from perceive.config import INITIAL_POSITIONS, CameraConfig, NetworkConfig, PerceiveConfig
+from perceive.config import INITIAL_POSITIONS, REAL_SIZE_PRIOR, CameraConfig, NetworkConfig, PerceiveConfig
 from perceive.detect import DETECTOR_NAMES, detect_settings
 from perceive.errors import InputError
 from perceive.fitting.config import PRESETS as FIT_PRESETS
 from perceive.fitting.config import fit_config
 from permo_cli.common import add_camera_args, add_verbosity_args
-
-SIZE_PRIOR = "kitti"
-"""Metric size prior of the fit in ``permo perceive`` (photos: real vehicles' sizes)."""
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -60,7 +57,7 @@ def perceive_config_from_args(args: argparse.Namespace) -> PerceiveConfig:
     """Perception of ``permo perceive``: detector, weights, fitting preset (KITTI size prior), initial
     position; textures only where they are written (``--assets-dir``)."""
     return PerceiveConfig(detect=detect_settings(args.detector), network=NetworkConfig(dense_weights=args.weights),
-                          fit=fit_config(args.fit, SIZE_PRIOR), texture=bool(args.assets_dir),
+                          fit=fit_config(args.fit, REAL_SIZE_PRIOR), texture=bool(args.assets_dir),
                           initial_position=args.initial_position)
 
 

@@ -7,6 +7,7 @@ import dataclasses
 import json
 from pathlib import Path
 
+from perceive.config import DEVICES
 from perceive.errors import InputError
 from perceive.log import get_logger, progress
 from perceive.network.real_parts import DEFAULT_SPLIT
@@ -27,7 +28,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
     p.add_argument("--preset", default="ssd-mbv2", choices=tuple(PRESETS),
                    help="network/training preset (default ssd-mbv2: the pretrained encoder of the shipped weights)")
-    p.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"))
+    p.add_argument("--device", default="auto", choices=DEVICES)
     p.add_argument("--epochs", type=int, help="override the preset's epochs")
     p.add_argument("--batch-size", type=int)
     p.add_argument("--lr", type=float)

@@ -141,7 +141,7 @@ def open_input(args: argparse.Namespace):
 def with_device(cfg: CaptureConfig) -> CaptureConfig:
     """``cfg`` with its torch device resolved on this machine ('auto': CUDA where torch sees a device), so
     the report holds the device used; InputError for a CUDA device that is not there."""
-    from perceive.pipeline import resolve_device
+    from perceive.network.device import resolve_device
 
     net = cfg.perceive.network
     return dataclasses.replace(cfg, perceive=dataclasses.replace(

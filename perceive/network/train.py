@@ -25,19 +25,12 @@ from perceive.log import get_logger, progress
 from perceive.network.config import NetConfig, TrainConfig
 from perceive.network.crop_metrics import CropMetrics
 from perceive.network.data import CropBank, RealCropBank, make_batch, make_real_batch
+from perceive.network.device import resolve_device
 from perceive.network.losses import dense_loss, merged_membership, partial_label_loss
 from perceive.network.model import DenseNet, PretrainedDenseNet, make_dense_net
 from perceive.network.weights import save_weights
 
 log = get_logger(__name__)
-
-
-def resolve_device(name: str) -> torch.device:
-    if name == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    if name == "cuda" and not torch.cuda.is_available():
-        raise InputError("--device cuda: no CUDA device is available here; use --device cpu")
-    return torch.device(name)
 
 
 def _optimizer(model: DenseNet | PretrainedDenseNet, cfg: TrainConfig):
@@ -181,7 +174,7 @@ def train(train_bank: CropBank, val_bank: CropBank, net: NetConfig, cfg: TrainCo
     starts from its ImageNet weights otherwise. ``real_bank`` adds ``cfg.real_per_step`` real crops with
     partial part labels to every step; ``real_val_bank`` is scored after every epoch."""
     out = ensure_dir(out_dir)
-    dev = resolve_device(device)
+    dev = torch.device(resolve_device(device))
     torch.manual_seed(cfg.seed)
     if dev.type == "cpu":
         torch.set_num_threads(cfg.num_threads)
