@@ -221,12 +221,12 @@ class _RssProbe:
 def capture_config(spec: dict, height_m: float):
     """The capture configuration a measurement's ``spec`` names (detector, fit preset, texture, camera
     motion), the preset names resolved here; the camera stands ``height_m`` over the road, level."""
-    from perceive.config import DEFAULT_FIT, CameraConfig, NetworkConfig, PerceiveConfig
+    from perceive.config import REAL_SIZE_PRIOR, CameraConfig, NetworkConfig, PerceiveConfig
     from perceive.detect import detect_settings
     from perceive.fitting.config import fit_config
     from scenes.config import CaptureConfig
 
-    fit = fit_config(spec["fit"], DEFAULT_FIT.size_source)  # permo-capture's size prior
+    fit = fit_config(spec["fit"], REAL_SIZE_PRIOR)  # permo-capture's size prior
     pcfg = PerceiveConfig(detect=detect_settings(spec["detector"]), fit=fit, texture=spec["texture"],
                           network=NetworkConfig(device="cpu"))
     return CaptureConfig(perceive=pcfg, camera=CameraConfig(height_m=height_m, pitch_rad=0.0),
