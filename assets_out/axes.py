@@ -1,4 +1,4 @@
-"""Axis and quaternion conversions at the export edge (conventions in :mod:`perceive.types`).
+"""Axis and quaternion conversions at the export edge (conventions in :mod:`core.types`).
 
 Inside the code the world is Z up and quaternions are xyzw. Two foreign conventions meet here:
 

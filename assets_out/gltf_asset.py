@@ -17,9 +17,9 @@ import numpy as np
 from assets_out.axes import zup_to_yup
 from assets_out.gltf_builder import ARRAY_BUFFER, ELEMENT_ARRAY_BUFFER, GltfBuilder
 from assets_out.metadata import asset_metadata, asset_name
-from perceive.errors import InputError
-from perceive.fsio import check_output_file, write_bytes_atomic
-from perceive.types import PART_NAMES, Track, VehicleMesh, VehicleTexture
+from core.errors import InputError
+from core.fsio import check_output_file, write_bytes_atomic
+from core.types import PART_NAMES, Track, VehicleMesh, VehicleTexture
 
 UNTEXTURED_RGBA = (0.55, 0.56, 0.58, 1.0)
 """Base colour of a vehicle without a texture (neutral grey)."""

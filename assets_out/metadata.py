@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from perceive.types import PART_NAMES, Track
+from core.types import PART_NAMES, Track
 
 METADATA_VERSION = 1
 

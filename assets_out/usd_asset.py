@@ -23,8 +23,8 @@ from pxr import Gf, Kind, Sdf, Usd, UsdGeom, UsdShade, Vt
 
 from assets_out.gltf_asset import UNTEXTURED_RGBA, encode_png
 from assets_out.metadata import asset_metadata, asset_name
-from perceive.fsio import atomic_path, check_output_file, write_bytes_atomic
-from perceive.types import PART_NAMES, Track
+from core.fsio import atomic_path, check_output_file, write_bytes_atomic
+from core.types import PART_NAMES, Track
 
 PART_FAMILY = "part"
 """familyName of the per-part GeomSubsets."""

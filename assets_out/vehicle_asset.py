@@ -9,8 +9,8 @@ from pathlib import Path
 from assets_out.gltf_asset import write_vehicle_glb
 from assets_out.metadata import asset_name
 from assets_out.usd_asset import texture_file_name, write_vehicle_usd
-from perceive.fsio import check_output_file
-from perceive.types import Track
+from core.fsio import check_output_file
+from core.types import Track
 
 
 @dataclass(frozen=True)

@@ -15,11 +15,11 @@ import math
 from dataclasses import dataclass
 from typing import Literal
 
+from core.types import GroundPlane
 from perceive.detect.base import DEFAULT as DETECTOR_DEFAULT
 from perceive.detect.base import DetectorConfig, DetectSettings, GtBoxes
 from perceive.fitting.config import PRESETS as FIT_PRESETS
 from perceive.fitting.config import FitConfig
-from perceive.types import GroundPlane
 
 DEVICES: tuple[str, ...] = ("auto", "cpu", "cuda")
 """``--device`` choices of the commands that run the dense network (:func:`perceive.network.device.resolve_device`)."""

@@ -1,6 +1,6 @@
 """Paint per-vehicle dense results back into image-sized maps (instance ids, part classes).
 
-One place for the region-to-pixel mapping of :meth:`perceive.types.DenseCorrespondence.image_cells`,
+One place for the region-to-pixel mapping of :meth:`core.types.DenseCorrespondence.image_cells`,
 shared by texture (occluder masks), ego-motion (background masks), viewers and evaluation.
 Earlier vehicles keep overlapping pixels (callers order them nearest first when they can).
 """
@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from perceive.types import CameraIntrinsics, DenseCorrespondence
+from core.types import CameraIntrinsics, DenseCorrespondence
 
 
 def _covered(out: np.ndarray, dense: DenseCorrespondence, dense_map) -> tuple[np.ndarray, np.ndarray] | None:

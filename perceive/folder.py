@@ -17,16 +17,16 @@ from pathlib import Path
 
 import numpy as np
 
-from perceive.config import CameraConfig, PerceiveConfig
-from perceive.errors import InputError
-from perceive.fsio import (
+from core.errors import InputError
+from core.fsio import (
     check_distinct_outputs,
     check_output_dir,
     check_output_file,
     ensure_dir,
     write_text_atomic,
 )
-from perceive.log import get_logger
+from core.log import get_logger
+from perceive.config import CameraConfig, PerceiveConfig
 from perceive.runtime import loading_models
 
 log = get_logger(__name__)
@@ -77,7 +77,7 @@ def _image_size(path: Path) -> tuple[int, int]:
 
 def collect_images(inputs: list[str]) -> list[Path]:
     """Image files of the arguments (folders expanded, sorted); InputError for anything else."""
-    from perceive.frames import IMAGE_SUFFIXES
+    from core.frames import IMAGE_SUFFIXES
 
     out: list[Path] = []
     for arg in inputs:
@@ -166,7 +166,7 @@ def plan_jobs(args: argparse.Namespace) -> list[Job]:
 
 def camera_of(job: Job, fov: float | None, cache: dict):
     """(intrinsics, assumed) of a job; files are read once per (file, image size)."""
-    from perceive.frames import resolve_intrinsics
+    from core.frames import resolve_intrinsics
 
     key = (job.intrinsics, job.width, job.height)
     if key not in cache:
@@ -256,8 +256,8 @@ def camera_ground(perceiver, frame, dense, job: Job, camera: CameraConfig | None
 
 def perceive_one(perceiver, job: Job, cams: dict, args: argparse.Namespace, camera: CameraConfig | None) -> int | None:
     """Perceive one image and write its outputs; the number of vehicles, or None when it cannot be read."""
-    from perceive.camera import load_kitti_calib
-    from perceive.frames import _read_image_rgb, iter_frames
+    from core.camera import load_kitti_calib
+    from core.frames import _read_image_rgb, iter_frames
 
     cam, assumed = camera_of(job, args.fov, cams)
     rgb = _read_image_rgb(job.image)
@@ -311,8 +311,8 @@ def write_textures(job: Job, frame, cam, res, debug_texture: bool) -> None:
 
 
 def vehicle_json(fit, dense, offset: np.ndarray) -> dict:
-    from perceive.geometry import quat_from_matrix
-    from perceive.types import VEHICLE_TYPES
+    from core.geometry import quat_from_matrix
+    from core.types import VEHICLE_TYPES
 
     T = fit.T_cam_from_vehicle
     return {"box_xyxy": [float(v) for v in fit.detection.box_xyxy], "score": float(fit.detection.score),
@@ -328,7 +328,7 @@ def vehicle_json(fit, dense, offset: np.ndarray) -> dict:
 
 def kitti_line(fit, offset: np.ndarray) -> str:
     """A KITTI label line (type trunc occ alpha x1 y1 x2 y2 h w l x y z ry score) for one fit."""
-    from perceive.geometry import T_cam_from_vehicle_to_kitti
+    from core.geometry import T_cam_from_vehicle_to_kitti
 
     loc, ry = T_cam_from_vehicle_to_kitti(fit.T_cam_from_vehicle)
     loc = loc - offset

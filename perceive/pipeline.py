@@ -1,7 +1,7 @@
 """Single-frame perception: detect -> dense head -> initial position -> fit pose and shape -> texture.
 
 :class:`Perceiver` holds the loaded components (thin state); ``perceive(frame)`` returns the frozen
-:class:`perceive.types.FramePerception` that tracking consumes, plus the intermediate dense
+:class:`core.types.FramePerception` that tracking consumes, plus the intermediate dense
 results for visualisation.
 """
 
@@ -12,13 +12,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from core.log import get_logger
+from core.types import DenseCorrespondence, Frame, FramePerception, GroundPlane, TexturedVehicle
 from perceive.config import CameraConfig, NetworkConfig, PerceiveConfig
 from perceive.dense_maps import instance_map_from_dense
 from perceive.fitting.fit import FitPrior, Fitter
 from perceive.fitting.ground import position_on_ground
 from perceive.fitting.sanity import SanityConfig, implausibility
-from perceive.log import get_logger
-from perceive.types import DenseCorrespondence, Frame, FramePerception, GroundPlane, TexturedVehicle
 
 log = get_logger(__name__)
 

@@ -8,10 +8,10 @@ import colorsys
 import cv2
 import numpy as np
 
-from perceive.camera import project
-from perceive.fsio import atomic_path
-from perceive.geometry import transform_points
-from perceive.types import NUM_PART_CLASSES
+from core.camera import project
+from core.fsio import atomic_path
+from core.geometry import transform_points
+from core.types import NUM_PART_CLASSES
 
 
 def part_palette() -> np.ndarray:
@@ -121,7 +121,7 @@ def place_labels(boxes, sizes, width: int, height: int) -> list[tuple[int, int, 
 
 def legend_strip(width: int) -> np.ndarray:
     """(H, width, 3) uint8 strip: what the box and label colours mean, then a swatch per part."""
-    from perceive.types import PART_NAMES
+    from core.types import PART_NAMES
 
     items = [(BOX_2D, "2D detection"), (BOX_3D_FRONT, "3D box, front"), (BOX_3D, "3D box"),
              (LABEL, "type, distance")]

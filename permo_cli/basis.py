@@ -26,15 +26,15 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from perceive.errors import InputError
-from perceive.fsio import check_output_file
-from perceive.log import progress
-from perceive.types import VEHICLE_TYPES
+from core.errors import InputError
+from core.fsio import check_output_file
+from core.log import progress
+from core.types import VEHICLE_TYPES
 from permo_cli.common import add_verbosity_args
 from permo_cli.report import emit
 
 if TYPE_CHECKING:
-    from perceive.vehicle_model.cad_folder import AlignedSet
+    from training.cad_folder import AlignedSet
 
 
 def _template(preset: str):
@@ -46,8 +46,8 @@ def _template(preset: str):
 
 def _aligned(args, template) -> AlignedSet:
     """The CAD folder of ``args`` aligned (through ``args.cache``; the product's
-    :func:`perceive.vehicle_model.cad_folder.align_folder_cached`)."""
-    from perceive.vehicle_model.cad_folder import align_folder_cached
+    :func:`training.cad_folder.align_folder_cached`)."""
+    from training.cad_folder import align_folder_cached
 
     return align_folder_cached(args.cad, template, args.up, args.forward, args.default_type,
                                symmetric=not args.no_symmetric, cache=args.cache)
@@ -82,7 +82,7 @@ def leave_out_errors(aligned: AlignedSet, held: np.ndarray, template, variance: 
                      samples: int = 20000) -> list[dict]:
     """Build a basis without ``held`` and reconstruct each held-out mesh from it."""
     from perceive.vehicle_model.basis import build_basis
-    from perceive.vehicle_model.cad_align import surface_distance, underbody_faces
+    from training.cad_align import surface_distance, underbody_faces
 
     n = len(aligned.names)
     train = np.setdiff1d(np.arange(n), held)
@@ -128,7 +128,7 @@ def leave_out_summary(rows: list[dict]) -> dict:
 
 
 def _common(p: argparse.ArgumentParser) -> None:
-    from perceive.vehicle_model.cad_io import DEFAULT_FORWARD, DEFAULT_UP
+    from training.cad_io import DEFAULT_FORWARD, DEFAULT_UP
 
     p.add_argument("--cad", required=True, metavar="DIR",
                    help="folder of CAD meshes: ApolloCar3D car_models_json .json, or .obj/.glb/.gltf/.ply/.stl/.off")

@@ -9,9 +9,9 @@ from __future__ import annotations
 import argparse
 import math
 
+from core.errors import InputError
 from perceive.config import DEVICES, REAL_SIZE_PRIOR, CameraConfig, NetworkConfig, PerceiveConfig
 from perceive.detect import DETECTOR_NAMES, detect_settings
-from perceive.errors import InputError
 from perceive.fitting.config import PRESETS as FIT_PRESETS
 from perceive.fitting.config import fit_config
 from permo_cli.common import ArgumentParser, add_camera_args, add_selection_args, add_verbosity_args

@@ -1,6 +1,6 @@
 """Argument groups and the error boundary shared by every command-line entry point.
 
-Commands raise :class:`perceive.errors.InputError` for bad input; :func:`run_command` turns it into
+Commands raise :class:`core.errors.InputError` for bad input; :func:`run_command` turns it into
 one line on stderr and exit status 2, Ctrl-C into status 130 and SIGTERM into 143 (outputs are
 written atomically and partial ones removed, so nothing half-written is left). Usage errors of the
 parsers are one line too (:class:`ArgumentParser`).
@@ -15,8 +15,8 @@ import signal
 import sys
 from collections.abc import Callable
 
-from perceive.errors import EXIT_BAD_INPUT, EXIT_INTERRUPTED, EXIT_TERMINATED, InputError, Terminated
-from perceive.log import quiet_library_warnings, setup_logging
+from core.errors import EXIT_BAD_INPUT, EXIT_INTERRUPTED, EXIT_TERMINATED, InputError, Terminated
+from core.log import quiet_library_warnings, setup_logging
 
 
 class ArgumentParser(argparse.ArgumentParser):

@@ -7,10 +7,10 @@ from pathlib import Path
 
 import cv2
 
-from perceive.errors import InputError
-from perceive.frames import _read_image_rgb
-from perceive.fsio import atomic_path, check_output_file
-from perceive.log import get_logger
+from core.errors import InputError
+from core.frames import _read_image_rgb
+from core.fsio import atomic_path, check_output_file
+from core.log import get_logger
 from permo_cli.common import add_verbosity_args
 from permo_cli.detect_args import add_detector_args, detector_from_args
 from permo_cli.report import emit

@@ -26,7 +26,7 @@ def detector_from_args(args: argparse.Namespace) -> Detector:
 
     config = PRESETS[args.preset]
     if args.score_threshold is not None:
-        from perceive.errors import InputError
+        from core.errors import InputError
 
         if not 0.0 <= args.score_threshold <= 1.0:
             raise InputError(f"--score-threshold must be in [0, 1], got {args.score_threshold}")

@@ -5,10 +5,10 @@ from __future__ import annotations
 
 import argparse
 
+from core.errors import InputError
 from perceive import folder
 from perceive.config import INITIAL_POSITIONS, REAL_SIZE_PRIOR, CameraConfig, NetworkConfig, PerceiveConfig
 from perceive.detect import DETECTOR_NAMES, detect_settings
-from perceive.errors import InputError
 from perceive.fitting.config import PRESETS as FIT_PRESETS
 from perceive.fitting.config import fit_config
 from permo_cli.common import add_camera_args, add_verbosity_args

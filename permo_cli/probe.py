@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import argparse
 
-from perceive.frames import FrameReader, resolve_intrinsics
-from perceive.log import get_logger, progress
+from core.frames import FrameReader, resolve_intrinsics
+from core.log import get_logger, progress
 from permo_cli.common import add_camera_args, add_selection_args, add_verbosity_args
 from permo_cli.report import emit
 

@@ -12,7 +12,7 @@ import argparse
 import json
 from collections.abc import Callable
 
-from perceive.fsio import check_output_file, write_text_atomic
+from core.fsio import check_output_file, write_text_atomic
 
 Text = Callable[[dict, argparse.Namespace], "str | None"]
 """Text form of a report (given the command's arguments too): returns the text, or prints it itself

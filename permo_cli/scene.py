@@ -111,8 +111,8 @@ def run_validate(args: argparse.Namespace) -> int:
 def run_convert(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from perceive.errors import InputError
-    from perceive.fsio import check_output_file
+    from core.errors import InputError
+    from core.fsio import check_output_file
     from scenes.capture_file import read_scene_file
     from scenes.export import assets_dirs, export_asset_paths, export_scenes
 
@@ -144,8 +144,8 @@ def run_convert(args: argparse.Namespace) -> int:
 def run_edit(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from perceive.errors import InputError
-    from perceive.fsio import check_output_file
+    from core.errors import InputError
+    from core.fsio import check_output_file
     from scenes.capture_file import capture_assets_dir, is_capture_file, read_scene_file, write_capture_file
     from scenes.edit import apply_edits, track_ids
     from scenes.edit_file import load_edits
@@ -183,7 +183,7 @@ def run_edit(args: argparse.Namespace) -> int:
 
 
 def run_render_over(args: argparse.Namespace) -> int:
-    from perceive.errors import InputError
+    from core.errors import InputError
     from scenes.render_over import FillConfig, render_over_video
 
     if args.window < 0:
@@ -197,7 +197,7 @@ def run_render_over(args: argparse.Namespace) -> int:
 
 
 def run_fill_psnr(args: argparse.Namespace) -> int:
-    from perceive.errors import InputError
+    from core.errors import InputError
     from permo_cli.report import emit
     from scenes.render_over import FillConfig, measure_fill
 
@@ -220,8 +220,8 @@ def run_fill_psnr(args: argparse.Namespace) -> int:
 def run_preview(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from perceive.errors import InputError
-    from perceive.frames import FrameReader, iter_frames
+    from core.errors import InputError
+    from core.frames import FrameReader, iter_frames
     from scenes.capture_file import read_scene_file
     from scenes.preview import check_preview_path, write_preview
 

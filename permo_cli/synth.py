@@ -1,13 +1,13 @@
 """``permo synth images`` and ``permo synth video``: labelled synthetic street data (layout:
-:mod:`perceive.synth`)."""
+:mod:`synth`)."""
 
 from __future__ import annotations
 
 import argparse
 from pathlib import Path
 
-from perceive.errors import InputError
-from perceive.log import get_logger
+from core.errors import InputError
+from core.log import get_logger
 from permo_cli.common import add_verbosity_args
 from permo_cli.report import emit
 
@@ -51,8 +51,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def load_cad_shapes(folder: str, model) -> list[tuple[str, str, object]]:
     """[(name, vehicle type, template-topology vertices)] for every CAD mesh in ``folder``."""
-    from perceive.vehicle_model.cad_folder import align_folder
-    from perceive.vehicle_model.cad_io import DEFAULT_FORWARD, DEFAULT_UP
+    from training.cad_folder import align_folder
+    from training.cad_io import DEFAULT_FORWARD, DEFAULT_UP
 
     if not Path(folder).is_dir():
         raise InputError(f"--cad {folder} is not a folder")
@@ -63,8 +63,8 @@ def load_cad_shapes(folder: str, model) -> list[tuple[str, str, object]]:
 
 
 def run_images(args: argparse.Namespace) -> int:
-    from perceive.synth.dataset import GenConfig, camera_rig, default_model_factory, generate_dataset
-    from perceive.synth.preview import contact_sheet
+    from synth.dataset import GenConfig, camera_rig, default_model_factory, generate_dataset
+    from synth.preview import contact_sheet
 
     if not 1 <= args.min_vehicles <= args.max_vehicles:
         raise InputError("need 1 <= --min-vehicles <= --max-vehicles")
@@ -90,9 +90,9 @@ def run_images(args: argparse.Namespace) -> int:
 
 
 def run_video(args: argparse.Namespace) -> int:
-    from perceive.synth.dataset import camera_rig
-    from perceive.synth.preview import contact_sheet
-    from perceive.synth.video import VideoConfig, make_clip
+    from synth.dataset import camera_rig
+    from synth.preview import contact_sheet
+    from synth.video import VideoConfig, make_clip
 
     st = make_clip(args.out, VideoConfig(camera_rig(args.camera), args.seed, args.frames, args.fps, args.ego_motion),
                    workers=args.workers)

@@ -13,8 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
-from perceive.errors import InputError
-from perceive.log import get_logger, progress
+from core.errors import InputError
+from core.log import get_logger, progress
 from permo_cli.common import add_verbosity_args
 from permo_cli.report import emit
 
@@ -111,8 +111,8 @@ def _parse_size(text: str) -> tuple[int, int]:
 
 
 def run_render(args: argparse.Namespace) -> int:
-    from perceive.fsio import ensure_dir
-    from perceive.types import PART_NAMES
+    from core.fsio import ensure_dir
+    from core.types import PART_NAMES
     from perceive.vehicle_model.atlas import PART_RGB, part_atlas_rgb
     from perceive.vehicle_model.render import PartRenderer, grid_image, label_image, write_png
 
@@ -163,7 +163,7 @@ def run_render(args: argparse.Namespace) -> int:
 
 
 def run_build_basis(args: argparse.Namespace) -> int:
-    from perceive.fsio import check_output_file
+    from core.fsio import check_output_file
     from perceive.vehicle_model.basis import save_basis
     from perceive.vehicle_model.model import build_library_basis
     from perceive.vehicle_model.template import PRESETS

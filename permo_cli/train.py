@@ -7,12 +7,12 @@ import dataclasses
 import json
 from pathlib import Path
 
+from core.errors import InputError
+from core.log import get_logger, progress
 from perceive.config import DEVICES
-from perceive.errors import InputError
-from perceive.log import get_logger, progress
-from perceive.network.real_parts import DEFAULT_SPLIT
 from permo_cli.common import add_verbosity_args
 from permo_cli.report import as_json, emit
+from training.real_parts import DEFAULT_SPLIT
 
 log = get_logger(__name__)
 
@@ -52,11 +52,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from perceive.network.config import PRESETS
-    from perceive.network.data import build_bank
-    from perceive.network.synth_data import read_sample, sample_ids
-    from perceive.network.train import train
     from perceive.network.uvcoding import chart_rects
     from perceive.vehicle_model import load_default_model
+    from training.data import build_bank
+    from training.synth_data import read_sample, sample_ids
+    from training.train import train
 
     net, cfg = PRESETS[args.preset]
     overrides = {k: v for k, v in {"epochs": args.epochs, "batch_size": args.batch_size, "lr": args.lr,
@@ -108,8 +108,8 @@ def run(args: argparse.Namespace) -> int:
 
 def _real_banks(args, net):
     """Real train/val crop banks from the Car Parts annotations and the split, with their metadata."""
-    from perceive.network.data import build_real_bank
-    from perceive.network.real_parts import iter_real_parts, read_split
+    from training.data import build_real_bank
+    from training.real_parts import iter_real_parts, read_split
 
     ann = Path(args.real_parts)
     images = Path(args.real_images) if args.real_images else ann.parent / "JPEGImages"

@@ -14,8 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from perceive.errors import InputError
-from perceive.log import get_logger, progress
+from core.errors import InputError
+from core.log import get_logger, progress
 from permo_cli.common import add_verbosity_args
 from permo_cli.report import as_json, emit
 
@@ -42,10 +42,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def collect(root: str | Path, stems: list[str], head, featurizer, type_heights: np.ndarray, min_visible_px: int,
             jitter: float, rng: np.random.Generator, desc: str) -> dict[str, np.ndarray]:
     """Features, targets, references, true and geometric positions of every usable vehicle."""
+    from core.types import CameraIntrinsics, Detection
     from perceive.network.position import geometric_position
     from perceive.network.position_net import PositionFeaturizer
-    from perceive.network.synth_data import read_sample
-    from perceive.types import CameraIntrinsics, Detection
+    from training.synth_data import read_sample
 
     rows: dict[str, list] = {"features": [], "targets": [], "refs": [], "truth": [], "geometric": []}
     for stem in progress(stems, desc=desc, unit="img"):
@@ -97,8 +97,8 @@ def run(args: argparse.Namespace) -> int:
         fit_position_net,
         save_position_net,
     )
-    from perceive.network.synth_data import sample_ids
     from perceive.vehicle_model import load_default_model
+    from training.synth_data import sample_ids
 
     torch.set_num_threads(args.threads)
     model = load_default_model()

@@ -29,10 +29,10 @@ from collections.abc import Iterator
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-from perceive.errors import InputError
-from perceive.frames import IMAGE_SUFFIXES
-from perceive.fsio import check_output_dir, ensure_dir, write_text_atomic
-from perceive.log import get_logger, progress
+from core.errors import InputError
+from core.frames import IMAGE_SUFFIXES
+from core.fsio import check_output_dir, ensure_dir, write_text_atomic
+from core.log import get_logger, progress
 from scenes.config import CaptureConfig
 
 log = get_logger(__name__)
@@ -269,7 +269,7 @@ class CaptureWorker:
 
     def __init__(self, verbose: int = 0, own_process: bool = False):
         if own_process:
-            from perceive.log import quiet_library_warnings, setup_logging
+            from core.log import quiet_library_warnings, setup_logging
 
             # A Ray worker's output goes to the driver's terminal: warnings, no progress bars.
             setup_logging(verbose, quiet=verbose <= 0)

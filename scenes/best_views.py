@@ -15,8 +15,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from perceive.log import get_logger
-from perceive.types import CameraIntrinsics, VehicleFit, VehicleTexture
+from core.log import get_logger
+from core.types import CameraIntrinsics, VehicleFit, VehicleTexture
 
 log = get_logger(__name__)
 

@@ -17,12 +17,12 @@ from pathlib import Path
 
 import numpy as np
 
+from core.frames import FrameReader, iter_frames
+from core.fsio import write_text_atomic
+from core.log import get_logger, progress
+from core.types import CameraIntrinsics, TrafficScene
 from perceive.config import DEFAULT_CAMERA_HEIGHT_M
-from perceive.frames import FrameReader, iter_frames
-from perceive.fsio import write_text_atomic
-from perceive.log import get_logger, progress
 from perceive.pipeline import Perceiver
-from perceive.types import CameraIntrinsics, TrafficScene
 from scenes.config import CaptureConfig
 
 log = get_logger(__name__)
@@ -276,7 +276,7 @@ class CaptureSession:
 
     def _track_priors(self, frame, dense):
         """Pose priors of the detections that match a confirmed track's predicted box (or None)."""
-        from perceive.geometry import invert_T
+        from core.geometry import invert_T
         from scenes.track_priors import match_priors, predicted_camera_pose
 
         T_pred = predicted_camera_pose(self.poses) if self.ego is not None else self.T_wc
@@ -319,7 +319,7 @@ class CaptureSession:
         from tracking.finalize import finalize
 
         if not self.indices:
-            from perceive.errors import InputError
+            from core.errors import InputError
 
             raise InputError(f"{self.reader.path}: no frame could be used")
         views = self.views

@@ -17,7 +17,7 @@ unit quaternions; world frame Z up, on the ground below the first camera centre)
       },
       "tracks": [{
         "track_id": 1,
-        "type": "sedan",                 # one of perceive.types.VEHICLE_TYPES
+        "type": "sedan",                 # one of core.types.VEHICLE_TYPES
         "dimensions_lwh": [l, w, h],
         "shape_coeffs": [...],           # PCA coefficients of the vehicle model, in standard deviations
         "confidence": 0.8,
@@ -50,9 +50,9 @@ from pathlib import Path
 import numpy as np
 
 from assets_out.vehicle_asset import planned_asset_files
-from perceive.errors import InputError
-from perceive.fsio import check_output_file, write_bytes_atomic, write_text_atomic
-from perceive.types import CameraIntrinsics, Track, TrafficScene, VehicleTexture
+from core.errors import InputError
+from core.fsio import check_output_file, write_bytes_atomic, write_text_atomic
+from core.types import CameraIntrinsics, Track, TrafficScene, VehicleTexture
 
 FORMAT = "permo-capture/1"
 SUFFIX = ".permo.json"

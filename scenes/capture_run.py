@@ -9,8 +9,8 @@ import os
 import shutil
 from pathlib import Path
 
-from perceive.errors import InputError
-from perceive.fsio import (
+from core.errors import InputError
+from core.fsio import (
     check_distinct_outputs,
     check_output_file,
     ensure_dir,
@@ -18,7 +18,7 @@ from perceive.fsio import (
     remove_stale_parts,
     undo_on_failure,
 )
-from perceive.log import get_logger
+from core.log import get_logger
 from scenes.config import CaptureConfig
 
 log = get_logger(__name__)
@@ -45,8 +45,8 @@ def check_capture_options(args: argparse.Namespace) -> None:
 
 def demo_clip(frames: int = DEMO_FRAMES) -> Path:
     """The demo clip, rendered once into the user cache (a few minutes on 2 cores)."""
-    from perceive.synth import generator_fingerprint
-    from perceive.synth.video import make_demo_clip
+    from synth import generator_fingerprint
+    from synth.video import make_demo_clip
 
     cache = Path(os.environ.get("PERMO_CACHE", Path.home() / ".cache" / "permo-capture")) / f"demo_{frames}_{DEMO_SEED}_{generator_fingerprint()}"
     mp4 = cache / "video.mp4"
@@ -120,14 +120,14 @@ def open_input(args: argparse.Namespace):
     """(video path, FrameReader, camera intrinsics) of the input (the demo clip with ``--demo``)."""
     import math
 
-    from perceive.frames import FrameReader, resolve_intrinsics
+    from core.frames import FrameReader, resolve_intrinsics
 
     video = args.video
     if args.demo:
         video = demo_clip()
         if args.intrinsics is None and args.fov is None:
             # The demo clip is rendered with the KITTI camera preset.
-            from perceive.synth.dataset import camera_rig
+            from synth.dataset import camera_rig
 
             rig = camera_rig("kitti")
             args.fov = math.degrees(2 * math.atan(rig.intrinsics.width / (2 * rig.intrinsics.fx)))
@@ -152,7 +152,7 @@ def write_outputs(args: argparse.Namespace, result, cfg: CaptureConfig, presets:
                   capture_json: Path, video, cam) -> list:
     """Scenes, capture file, preview and report of a finished capture, all or nothing: an interrupt
     or error while writing removes what this run wrote, so the same command can be run again as it was."""
-    from perceive.frames import FrameReader
+    from core.frames import FrameReader
     from scenes.capture import write_report
     from scenes.capture_file import write_capture_file
     from scenes.export import assets_dirs, default_assets_dir, export_scenes
@@ -166,7 +166,7 @@ def write_outputs(args: argparse.Namespace, result, cfg: CaptureConfig, presets:
         written += write_capture_file(capture_json, result.scene, adir, overwrite=args.overwrite,
                                       write_assets=adir not in assets_dirs(outs, args.assets_dir))
         if getattr(args, "preview", None):
-            from perceive.frames import iter_frames
+            from core.frames import iter_frames
             from scenes.preview import write_preview
 
             # The frames are decoded again rather than kept: a long clip would not fit in memory.

@@ -32,9 +32,9 @@ import numpy as np
 from scipy.interpolate import PchipInterpolator
 from scipy.spatial.transform import Rotation, Slerp
 
-from perceive.errors import InputError
-from perceive.log import get_logger
-from perceive.types import VEHICLE_TYPES, Track, TrafficScene, VehicleTexture
+from core.errors import InputError
+from core.log import get_logger
+from core.types import VEHICLE_TYPES, Track, TrafficScene, VehicleTexture
 
 log = get_logger(__name__)
 
@@ -344,8 +344,8 @@ def asset_of(track: Track) -> VehicleAsset:
 
 def model_asset(vehicle_type: str, colour="grey", model=None) -> VehicleAsset:
     """The deformable model's mean vehicle of a type, its prior atlas repainted in ``colour``."""
-    from perceive.synth.appearance import VehicleAppearance, recolour_atlas, srgb_to_linear
     from perceive.vehicle_model.model import load_default_model
+    from synth.appearance import VehicleAppearance, recolour_atlas, srgb_to_linear
 
     if vehicle_type not in VEHICLE_TYPES:
         raise InputError(f"unknown vehicle type {vehicle_type!r}; use one of {', '.join(VEHICLE_TYPES)}")

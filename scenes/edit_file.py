@@ -17,7 +17,7 @@
 Targeted operations (remove, keep_only, move, retime, swap) take ``track`` (an id or a list) or
 ``select`` (``type``, ``min_distance_m``, ``max_distance_m``, ``from_s``, ``to_s``). Everything is
 checked here, before the scene is read: an unknown op or field, a wrong type or a missing field is
-an :class:`~perceive.errors.InputError` naming the edit and the field.
+an :class:`~core.errors.InputError` naming the edit and the field.
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ from pathlib import Path
 
 import yaml
 
-from perceive.errors import InputError
+from core.errors import InputError
 
 NUMBER, INT, BOOL, STR = "number", "integer", "true/false", "string"
 _TARGET = {"track": "track", "select": "select"}

@@ -21,10 +21,10 @@ from dataclasses import replace
 from pathlib import Path
 
 from assets_out.vehicle_asset import check_asset_outputs, planned_asset_files, write_vehicle_asset
-from perceive.errors import InputError
-from perceive.fsio import check_output_dir, check_output_file, undo_on_failure
-from perceive.log import get_logger
-from perceive.types import SceneAsset, TrafficScene
+from core.errors import InputError
+from core.fsio import check_output_dir, check_output_file, undo_on_failure
+from core.log import get_logger
+from core.types import SceneAsset, TrafficScene
 from scenes.gltf_scene import write_gltf_scene
 from scenes.kitti_tracking import write_scene_kitti_tracking
 from scenes.usd_scene import USD_SUFFIXES, write_usd_scene

@@ -23,9 +23,9 @@ from assets_out.axes import camera_quat_zup_to_yup, quat_zup_to_yup, zup_to_yup
 from assets_out.gltf_asset import add_vehicle_mesh
 from assets_out.gltf_builder import ARRAY_BUFFER, ELEMENT_ARRAY_BUFFER, GltfBuilder
 from assets_out.metadata import asset_metadata, asset_name
-from perceive.fsio import check_output_file, write_bytes_atomic
-from perceive.geometry import quat_from_matrix
-from perceive.types import TrafficScene
+from core.fsio import check_output_file, write_bytes_atomic
+from core.geometry import quat_from_matrix
+from core.types import TrafficScene
 from scenes.scene_math import T_CV_FROM_GLCAM, camera_is_static, scene_extent_xy, time_s, visibility_keys
 
 ANIMATION_NAME = "capture"

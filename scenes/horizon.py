@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from perceive.types import CameraIntrinsics
+from core.types import CameraIntrinsics
 
 
 @dataclass(frozen=True)

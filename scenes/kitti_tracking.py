@@ -2,7 +2,7 @@
 
 The row format and the Track -> row conversion live in :mod:`perceive.formats.kitti_tracking` (shared
 with the tracking metrics, so the file the exporter writes is exactly what the evaluators read);
-this module only applies it to a :class:`perceive.types.TrafficScene`: its camera poses per frame,
+this module only applies it to a :class:`core.types.TrafficScene`: its camera poses per frame,
 its intrinsics for the 2D boxes, and the export's no-clobber rule. One line per track state in
 view, sorted by frame then track id::
 
@@ -14,14 +14,14 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+from core.fsio import check_output_file
+from core.types import TrafficScene
 from perceive.formats.kitti_tracking import (
     KittiTrackingRow,
     read_kitti_tracking,
     tracks_to_rows,
     write_kitti_tracking,
 )
-from perceive.fsio import check_output_file
-from perceive.types import TrafficScene
 
 __all__ = ["KittiTrackingRow", "kitti_rows", "read_kitti_tracking", "write_scene_kitti_tracking"]
 

@@ -21,11 +21,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from perceive.errors import InputError
-from perceive.fsio import atomic_path, check_output_file
-from perceive.geometry import invert_T
-from perceive.log import get_logger, progress
-from perceive.types import CameraIntrinsics, TrafficScene
+from core.errors import InputError
+from core.fsio import atomic_path, check_output_file
+from core.geometry import invert_T
+from core.log import get_logger, progress
+from core.types import CameraIntrinsics, TrafficScene
 
 log = get_logger(__name__)
 
@@ -43,7 +43,7 @@ def track_colour(track_id: int) -> tuple[int, int, int]:
 
 
 def _pose_at(track, frame: int) -> np.ndarray | None:
-    from perceive.geometry import make_T, matrix_from_quat
+    from core.geometry import make_T, matrix_from_quat
 
     k = np.searchsorted(track.frame_indices, frame)
     if k >= len(track.frame_indices) or track.frame_indices[k] != frame:
@@ -206,7 +206,7 @@ def check_preview_path(path: str | os.PathLike, overwrite: bool) -> Path:
 
 def write_preview(path: str | os.PathLike, scene: TrafficScene, frames, overwrite: bool = False,
                   max_width: int = 1920) -> Path:
-    """Write the preview video of ``scene`` from ``frames`` (perceive.types.Frame, the capture's
+    """Write the preview video of ``scene`` from ``frames`` (core.types.Frame, the capture's
     source frames; those not in the scene are skipped). Panels are scaled down so the video is at
     most ``max_width`` wide; sizes are rounded to even numbers, as yuv420p needs."""
     import imageio_ffmpeg

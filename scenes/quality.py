@@ -32,7 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from perceive.types import CameraIntrinsics, DenseCorrespondence, TrafficScene
+from core.types import CameraIntrinsics, DenseCorrespondence, TrafficScene
 
 
 @dataclass(frozen=True)

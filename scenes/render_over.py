@@ -18,7 +18,7 @@ For every frame of the capture:
    model vehicles (the deformable model's prior look) are scaled to the frame's exposure (median
    brightness of the road around them against a mid-grey road).
 
-:func:`measure_fill` renders a synthetic clip with and without one vehicle (``perceive.synth.video``)
+:func:`measure_fill` renders a synthetic clip with and without one vehicle (``synth.video``)
 and reports the PSNR of the filled region against the true background.
 
 Fill PSNR: docs/design.md#fill-psnr.
@@ -33,10 +33,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from perceive.errors import InputError
-from perceive.geometry import invert_T, make_T, matrix_from_quat
-from perceive.log import get_logger, progress
-from perceive.types import CameraIntrinsics, Track, TrafficScene
+from core.errors import InputError
+from core.geometry import invert_T, make_T, matrix_from_quat
+from core.log import get_logger, progress
+from core.types import CameraIntrinsics, Track, TrafficScene
 
 log = get_logger(__name__)
 
@@ -355,12 +355,12 @@ def psnr(a: np.ndarray, b: np.ndarray) -> float:
 
 
 def clip_scene(world) -> TrafficScene:
-    """The ground-truth TrafficScene of a :class:`perceive.synth.video.ClipWorld`: every agent as a
+    """The ground-truth TrafficScene of a :class:`synth.video.ClipWorld`: every agent as a
     track (id = agent index + 1) over the frames where it is in view, with the rendered mesh."""
-    from perceive.geometry import quat_from_matrix, rot_z
-    from perceive.synth import layout as lay
-    from perceive.synth.sample import pose_in_view
-    from perceive.types import VehicleTexture
+    from core.geometry import quat_from_matrix, rot_z
+    from core.types import VehicleTexture
+    from synth import layout as lay
+    from synth.sample import pose_in_view
 
     cfg = world.cfg
     cam = cfg.rig.intrinsics
@@ -422,9 +422,9 @@ def measure_fill(seed: int = 0, frames: int = 40, fps: float = 10.0, ego_motion:
     """Render the synthetic clip ``seed`` with and without one vehicle (``vehicle``: agent index + 1;
     default the moving one covering most pixels), remove it from the ground-truth scene with
     :func:`render_over`, and compare the filled region with the true background."""
-    from perceive.synth.dataset import camera_rig, default_model_factory
-    from perceive.synth.video import ClipWorld, VideoConfig
     from scenes.edit import remove
+    from synth.dataset import camera_rig, default_model_factory
+    from synth.video import ClipWorld, VideoConfig
 
     vcfg = VideoConfig(camera_rig(camera), seed, frames, fps, ego_motion)
     world = ClipWorld((model_factory or default_model_factory)(), vcfg)
@@ -480,7 +480,7 @@ def measure_fill(seed: int = 0, frames: int = 40, fps: float = 10.0, ego_motion:
 
 
 def check_video_output(path: str | os.PathLike, overwrite: bool) -> Path:
-    from perceive.fsio import check_output_file
+    from core.fsio import check_output_file
 
     p = Path(path)
     if p.suffix.lower() != ".mp4":
@@ -490,7 +490,7 @@ def check_video_output(path: str | os.PathLike, overwrite: bool) -> Path:
 
 def read_scene_frames(video: str | os.PathLike, scene: TrafficScene) -> list[np.ndarray]:
     """The video's frames of ``scene.frame_indices`` (RGB), checked against the capture's camera."""
-    from perceive.frames import FrameReader
+    from core.frames import FrameReader
 
     reader = FrameReader(video)
     want = {int(f): k for k, f in enumerate(scene.frame_indices)}
@@ -517,7 +517,7 @@ def write_video(path: Path, frames, fps: float, total: int) -> Path:
     """H.264 yuv420p .mp4 (odd sizes padded by one black row/column), written atomically."""
     import imageio_ffmpeg
 
-    from perceive.fsio import atomic_path
+    from core.fsio import atomic_path
 
     writer = None
     with atomic_path(path) as tmp:
@@ -560,7 +560,7 @@ def render_over_video(video: str | os.PathLike, capture: str | os.PathLike, edit
     stats = {"filled_px": 0, "inpainted_px": 0}
     fdir = None
     if frames_dir is not None:
-        from perceive.fsio import ensure_dir
+        from core.fsio import ensure_dir
 
         fdir = ensure_dir(frames_dir)
 
@@ -569,7 +569,7 @@ def render_over_video(video: str | os.PathLike, capture: str | os.PathLike, edit
             stats["filled_px"] += int(hole.sum())
             stats["inpainted_px"] += int(left.sum())
             if fdir is not None:
-                from perceive.fsio import write_bytes_atomic
+                from core.fsio import write_bytes_atomic
 
                 _, png = cv2.imencode(".png", img[:, :, ::-1])
                 write_bytes_atomic(fdir / f"{int(scene.frame_indices[k]):06d}.png", png.tobytes())

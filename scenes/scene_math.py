@@ -1,6 +1,6 @@
 """Shared maths of the scene exporters: time codes, camera models and per-track visibility.
 
-Pure functions on :mod:`perceive.types` objects. Time code = frame index (``TrafficScene``); a time
+Pure functions on :mod:`core.types` objects. Time code = frame index (``TrafficScene``); a time
 in seconds is ``frame_index / fps`` in every format (USD ``timeCodesPerSecond = fps``, glTF
 animation times, OpenSCENARIO trajectory times after subtracting the first frame).
 """
@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from perceive.types import CameraIntrinsics, TrafficScene
+from core.types import CameraIntrinsics, TrafficScene
 
 T_CV_FROM_GLCAM = np.diag([1.0, -1.0, -1.0, 1.0])
 """(4, 4) OpenCV camera <- USD/glTF camera (x right, y up, looking along -z): flip y and z."""

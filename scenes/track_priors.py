@@ -14,9 +14,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from core.geometry import invert_T
+from core.types import CameraIntrinsics
 from perceive.fitting.fit import FitPrior
-from perceive.geometry import invert_T
-from perceive.types import CameraIntrinsics
 from scenes.scene_math import gated_matches
 
 

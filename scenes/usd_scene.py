@@ -30,10 +30,10 @@ from pxr import Gf, Kind, Sdf, Usd, UsdGeom, UsdLux, UsdShade, Vt
 from assets_out.axes import quat_xyzw_to_wxyz
 from assets_out.metadata import asset_name
 from assets_out.usd_asset import set_stage_metadata
-from perceive.errors import InputError
-from perceive.fsio import atomic_path, check_output_file
-from perceive.geometry import make_T, matrix_from_quat, quat_from_matrix
-from perceive.types import PART_NAMES, CameraIntrinsics, Track, TrafficScene, VehicleMesh, VehicleTexture
+from core.errors import InputError
+from core.fsio import atomic_path, check_output_file
+from core.geometry import make_T, matrix_from_quat, quat_from_matrix
+from core.types import PART_NAMES, CameraIntrinsics, Track, TrafficScene, VehicleMesh, VehicleTexture
 from scenes.scene_math import T_CV_FROM_GLCAM, camera_is_static, film_camera, scene_extent_xy, visibility_keys
 
 USD_SUFFIXES = (".usd", ".usda", ".usdc")

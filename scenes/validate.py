@@ -6,7 +6,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from perceive.errors import InputError
+from core.errors import InputError
 
 
 def usd_validation_errors(stage_or_path) -> list[str]:

@@ -14,8 +14,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from core.geometry import quat_from_matrix, transform_points
 from perceive.dense_maps import part_map_from_dense
-from perceive.geometry import quat_from_matrix, transform_points
 from perceive.viz import part_palette
 
 
@@ -33,7 +33,7 @@ class RerunLogger:
         elif mode.startswith("save:"):
             from pathlib import Path
 
-            from perceive.fsio import ensure_dir, part_path, remove_stale_parts
+            from core.fsio import ensure_dir, part_path, remove_stale_parts
 
             self.save_path = Path(mode[5:])
             folder = ensure_dir(self.save_path.parent if str(self.save_path.parent) else ".")

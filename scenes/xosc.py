@@ -26,8 +26,8 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from assets_out.metadata import asset_name
-from perceive.fsio import check_output_file, write_bytes_atomic
-from perceive.types import Track, TrafficScene
+from core.fsio import check_output_file, write_bytes_atomic
+from core.types import Track, TrafficScene
 
 # OpenSCENARIO vehicleCategory per vehicle type.
 VEHICLE_CATEGORY = {"coupe": "car", "hatchback": "car", "notchback": "car", "suv": "car", "mpv": "car",

@@ -1,7 +1,7 @@
 """docs/design.md cannot silently rot: what it names exists, and what cites it names its headings.
 
 Checked: every repository path in the document (``perceive/...``, ``tests/...``, ...), every dotted
-module name (``perceive.types.Track``: the module file exists and defines the name at its top level),
+module name (``core.types.Track``: the module file exists and defines the name at its top level),
 every name given right after a module path (``perceive/fitting/fit.py`` (``Fitter``)), every
 in-document link ``(#anchor)``, and every reference from the code (``docs/design.md#anchor`` or
 ``docs/design.md §anchor``) names a heading of the document. Code must not cite the original
@@ -17,7 +17,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 DOC = ROOT / "docs" / "design.md"
 
-PACKAGES = ("perceive", "tracking", "assets_out", "scenes", "benchmarks", "permo_cli")
+PACKAGES = ("core", "synth", "training", "perceive", "tracking", "assets_out", "scenes", "benchmarks", "permo_cli")
 """Importable top-level packages (dotted names starting with one of them are checked)."""
 ROOTS = PACKAGES + ("tests", "tools", "docs")
 """Top-level folders whose paths in the document are checked."""

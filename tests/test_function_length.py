@@ -9,7 +9,7 @@ import ast
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-PRODUCT = ("perceive", "tracking", "assets_out", "scenes")
+PRODUCT = ("core", "perceive", "synth", "training", "tracking", "assets_out", "scenes")
 MAX_LINES = 80
 """Lines of a function, ``def`` to its last line (docstring and comments included)."""
 

@@ -1,8 +1,11 @@
 """The import direction of the tree (docs/design.md#module-map), checked on the source with ``ast``.
 
-Product (perceive -> tracking -> assets_out -> scenes, data flowing that way) never imports measurement
-(``benchmarks``) or the CLI layer (``permo_cli``); measurement never imports the CLI layer; only the CLI
-layer imports its helpers. Every import counts, also those inside functions and under TYPE_CHECKING.
+``core`` is the floor and imports no other package of the project. Product (core -> perceive -> tracking
+-> assets_out -> scenes, data flowing that way) never imports measurement (``benchmarks``) or the CLI
+layer (``permo_cli``); ``tracking`` and ``assets_out`` see only ``core`` of what lies below them;
+synthetic data (``synth``) sits on perception, training (``training``) on both, and no product stage
+imports training. Measurement never imports the CLI layer; only the CLI layer imports its helpers and
+``argparse``. Every import counts, also those inside functions and under TYPE_CHECKING.
 """
 
 from __future__ import annotations
@@ -13,16 +16,19 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-PRODUCT = ("perceive", "tracking", "assets_out", "scenes")
+PRODUCT = ("core", "perceive", "synth", "training", "tracking", "assets_out", "scenes")
 MEASUREMENT = ("benchmarks",)
 CLI = ("permo_cli",)
 TOPS = PRODUCT + MEASUREMENT + CLI
 
 FORBIDDEN: dict[str, tuple[str, ...]] = {
-    "perceive": ("tracking", "assets_out", "scenes", *MEASUREMENT, *CLI),
-    "tracking": ("assets_out", "scenes", *MEASUREMENT, *CLI),
-    "assets_out": ("tracking", "scenes", *MEASUREMENT, *CLI),
-    "scenes": (*MEASUREMENT, *CLI),
+    "core": tuple(t for t in TOPS if t != "core"),
+    "perceive": ("synth", "training", "tracking", "assets_out", "scenes", *MEASUREMENT, *CLI),
+    "synth": ("training", "tracking", "assets_out", "scenes", *MEASUREMENT, *CLI),
+    "training": ("tracking", "assets_out", "scenes", *MEASUREMENT, *CLI),
+    "tracking": ("perceive", "synth", "training", "assets_out", "scenes", *MEASUREMENT, *CLI),
+    "assets_out": ("perceive", "synth", "training", "tracking", "scenes", *MEASUREMENT, *CLI),
+    "scenes": ("training", *MEASUREMENT, *CLI),
     "benchmarks": CLI,
     "permo_cli": (),
 }
@@ -98,7 +104,7 @@ def test_the_check_catches_a_wrong_import(module, source, expected):
 def test_allowed_imports_pass():
     assert not violations("scenes.capture", imported_modules("from perceive.fitting import fit\n", "scenes.capture"))
     assert not violations("benchmarks.tracking.metrics",
-                          imported_modules("import tracking.tracker\nimport perceive.types\n", "benchmarks.tracking.metrics"))
+                          imported_modules("import tracking.tracker\nimport core.types\n", "benchmarks.tracking.metrics"))
     assert not violations("permo_cli.eval", imported_modules("from permo_cli.common import run_command\n"
                                                              "from benchmarks.metrics import a3dp\n", "permo_cli.eval"))
     # relative imports resolve inside the package

@@ -17,9 +17,9 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from perceive.geometry import R_WORLD_FROM_CAM_LEVEL, invert_T, make_T, rot_x
-from perceive.log import get_logger
-from perceive.types import CameraIntrinsics
+from core.geometry import R_WORLD_FROM_CAM_LEVEL, invert_T, make_T, rot_x
+from core.log import get_logger
+from core.types import CameraIntrinsics
 
 log = get_logger(__name__)
 

@@ -1,4 +1,4 @@
-"""Turn a tracker's histories into frozen :class:`perceive.types.Track` objects: RTS smoothing,
+"""Turn a tracker's histories into frozen :class:`core.types.Track` objects: RTS smoothing,
 heading from motion, trimming of the predicted tail, one fused shape, type and texture per track."""
 
 from __future__ import annotations
@@ -8,7 +8,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from perceive.types import Track, VehicleMesh
+from core.types import Track, VehicleMesh
 from tracking.fusion import TextureFuser, fuse_dimensions, fuse_shape, fuse_texture, majority_type
 from tracking.heading import blend_heading, blend_weights, speed_and_std
 from tracking.smoothing import rts_smooth
@@ -111,7 +111,7 @@ def finalize(tracker: Tracker, mesh_fn: MeshFn, texture_fuser: TextureFuser | No
 
 def track_perceptions(frames, mesh_fn: MeshFn, config=None, texture_fuser: TextureFuser | None = None,
                       T_world_from_cam=None) -> tuple[Track, ...]:
-    """Track a stream of :class:`perceive.types.FramePerception` and finalize: the whole tracking
+    """Track a stream of :class:`core.types.FramePerception` and finalize: the whole tracking
     stage in one call. ``T_world_from_cam``: None (each frame's own pose), one (4, 4) pose for a
     static camera, or a mapping frame index -> (4, 4)."""
     from collections.abc import Mapping

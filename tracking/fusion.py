@@ -6,7 +6,7 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from perceive.types import VEHICLE_TYPES, VehicleTexture
+from core.types import VEHICLE_TYPES, VehicleTexture
 
 TextureFuser = Callable[[list[VehicleTexture], np.ndarray], VehicleTexture]
 """``fuse_textures(textures, weights) -> VehicleTexture`` (supplied by ``perceive.texture``)."""

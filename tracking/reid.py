@@ -46,7 +46,7 @@ class _Summary:
 
 def colour_histogram(textures) -> np.ndarray | None:
     """(64,) normalised RGB histogram of the observed texels (source 1) of some
-    :class:`perceive.types.VehicleTexture`, weighted by their confidence; None without any."""
+    :class:`core.types.VehicleTexture`, weighted by their confidence; None without any."""
     hist = np.zeros(HIST_BINS ** 3)
     for t in textures:
         if t is None:

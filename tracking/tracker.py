@@ -9,7 +9,7 @@ A track whose yaw disagrees with a confident motion, or whose updates keep needi
 correction, had been started the wrong way round: its whole history is turned by 180 degrees.
 
 Call :meth:`Tracker.update` for every frame in time order, with an empty list where nothing was
-detected; :func:`tracking.finalize.finalize` turns the history into :class:`perceive.types.Track`.
+detected; :func:`tracking.finalize.finalize` turns the history into :class:`core.types.Track`.
 """
 
 from __future__ import annotations

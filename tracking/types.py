@@ -1,6 +1,6 @@
 """Tracking's own small types: what the tracker takes per detection and what it reports per frame.
 
-Conventions as in :mod:`perceive.types` (world Z up, metres, ``T_a_from_b``, quaternions xyzw).
+Conventions as in :mod:`core.types` (world Z up, metres, ``T_a_from_b``, quaternions xyzw).
 """
 
 from __future__ import annotations
@@ -9,7 +9,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from perceive.types import VEHICLE_TYPES, FramePerception, VehicleTexture, _freeze_fields
+from core.types import VEHICLE_TYPES, FramePerception, VehicleTexture, _freeze_fields
 
 
 def yaw_of_T(T: np.ndarray) -> float:

@@ -30,8 +30,8 @@ from pathlib import Path
 
 import numpy as np
 
-from perceive.errors import InputError
-from perceive.log import get_logger
+from core.errors import InputError
+from core.log import get_logger
 
 log = get_logger(__name__)
 
@@ -71,13 +71,13 @@ MAX_VEHICLES = 36
 
 
 class BenchWorld:
-    """A :class:`perceive.synth.video.ClipWorld` (road, light, background and rendering of the seed)
+    """A :class:`synth.video.ClipWorld` (road, light, background and rendering of the seed)
     whose traffic is replaced by N scripted vehicles at constant speed."""
 
     def __init__(self, model, n_vehicles: int, frames: int = BENCH_FRAMES, seed: int = BENCH_SEED):
-        from perceive.synth.dataset import camera_rig
-        from perceive.synth.sample import sample_rng
-        from perceive.synth.video import Agent, ClipWorld, VideoConfig
+        from synth.dataset import camera_rig
+        from synth.sample import sample_rng
+        from synth.video import Agent, ClipWorld, VideoConfig
 
         self._world = w = ClipWorld(model, VideoConfig(camera_rig("kitti"), seed, frames, FPS, False))
         slots = bench_slots(w.road)[:MAX_VEHICLES]
@@ -105,7 +105,7 @@ _BW: dict = {}
 def _init_worker(n: int, frames: int, seed: int, out: str) -> None:
     import cv2
 
-    from perceive.synth.dataset import default_model_factory
+    from synth.dataset import default_model_factory
 
     cv2.setNumThreads(1)
     _BW.update(world=BenchWorld(default_model_factory(), n, frames, seed), out=Path(out))
@@ -114,10 +114,10 @@ def _init_worker(n: int, frames: int, seed: int, out: str) -> None:
 def _render(f: int) -> int:
     import cv2
 
-    from perceive.fsio import write_bytes_atomic, write_text_atomic
-    from perceive.synth import kitti_export as kx
-    from perceive.synth.dataset import _png, stem
-    from perceive.synth.sample import kitti_fields
+    from core.fsio import write_bytes_atomic, write_text_atomic
+    from synth import kitti_export as kx
+    from synth.dataset import _png, stem
+    from synth.sample import kitti_fields
 
     s = _BW["world"].render(f)
     out = _BW["out"]
@@ -131,10 +131,9 @@ def bench_clip(n_vehicles: int, frames: int = BENCH_FRAMES, seed: int = BENCH_SE
     """The cached bench clip with ``n_vehicles`` (rendered on first use): folder with image_2/ and
     label_2/, complete when ``done.json`` exists."""
     from benchmarks.capture.eval_capture import clip_cache_root
-    from perceive.fsio import ensure_dir, write_text_atomic
-    from perceive.synth.dataset import single_threaded_children, stem
-
-    from perceive.synth import generator_fingerprint
+    from core.fsio import ensure_dir, write_text_atomic
+    from synth import generator_fingerprint
+    from synth.dataset import single_threaded_children, stem
 
     d = clip_cache_root() / "bench" / f"kitti_n{n_vehicles}_f{frames}_s{seed}_{generator_fingerprint()}"
     if (d / "done.json").is_file():
@@ -162,11 +161,11 @@ def bench_clip(n_vehicles: int, frames: int = BENCH_FRAMES, seed: int = BENCH_SE
 
 
 class PingPongReader:
-    """A :class:`perceive.frames.FrameReader` look-alike that streams ``length`` frames from a clip's
+    """A :class:`core.frames.FrameReader` look-alike that streams ``length`` frames from a clip's
     ``image_2`` PNGs by playing it forwards and backwards, decoding one frame at a time (nothing is held)."""
 
     def __init__(self, clip: Path, length: int):
-        from perceive.frames import FrameReader
+        from core.frames import FrameReader
 
         self._inner = FrameReader(Path(clip) / "image_2", folder_fps=FPS)
         self.info = self._inner.info
@@ -238,8 +237,8 @@ def measure(spec: dict) -> dict:
     threads, and optionally clip_frames (length of the rendered clip, default :data:`BENCH_FRAMES`)."""
     import torch
 
-    from perceive.synth.dataset import camera_rig
     from scenes.capture import capture
+    from synth.dataset import camera_rig
 
     torch.set_num_threads(int(spec.get("threads", 2)))
     clip = bench_clip(spec["vehicles"], spec.get("clip_frames", BENCH_FRAMES))
@@ -366,7 +365,7 @@ def format_table(rep: dict, args: argparse.Namespace | None = None) -> str:
 
 
 if __name__ == "__main__":  # one measurement, JSON on the last line of stdout (see run_measurement)
-    from perceive.log import setup_logging
+    from core.log import setup_logging
 
     setup_logging(0, True)
     print(json.dumps(measure(json.loads(sys.argv[1]))))

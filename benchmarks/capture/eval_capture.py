@@ -39,8 +39,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from perceive.errors import InputError
-from perceive.log import get_logger
+from core.errors import InputError
+from core.log import get_logger
 
 if TYPE_CHECKING:
     from scenes.config import CaptureConfig
@@ -76,7 +76,7 @@ class GtVehicle:
 class ClipTruth:
     clip: Path
     camera: object
-    """:class:`perceive.types.CameraIntrinsics` of the clip."""
+    """:class:`core.types.CameraIntrinsics` of the clip."""
     height_m: float
     pitch_deg: float
     ego_motion: bool
@@ -88,8 +88,8 @@ class ClipTruth:
 
 def load_clip_truth(clip: str | os.PathLike, max_range_m: float = 30.0) -> ClipTruth:
     """The ground truth of a ``permo synth video`` folder (manifest, poses.txt, labels/*.json)."""
+    from core.types import CameraIntrinsics
     from perceive.formats.kitti_tracking import KittiTrackingRow, read_poses
-    from perceive.types import CameraIntrinsics
 
     clip = Path(clip)
     try:
@@ -173,7 +173,7 @@ def _rms(e) -> float | None:
 
 def world_alignment(truth: ClipTruth, scene) -> np.ndarray:
     """(4, 4) ``T_gtworld_from_capworld`` from the first captured frame's camera poses (no fit)."""
-    from perceive.geometry import invert_T
+    from core.geometry import invert_T
 
     f0 = int(scene.frame_indices[0])
     return truth.T_world_from_cam[f0] @ invert_T(scene.T_world_from_cam[0])
@@ -322,9 +322,9 @@ def capture_clip(truth: ClipTruth, cfg: CaptureConfig, max_frames: int | None = 
     which moves the fits closer by up to 2 m at 17 m."""
     import dataclasses
 
+    from core.frames import FrameReader
     from perceive.config import CameraConfig
     from perceive.detect import GtBoxes
-    from perceive.frames import FrameReader
     from scenes.capture import capture
 
     reader = FrameReader(truth.clip / "video.mp4", max_frames=max_frames)
@@ -350,9 +350,9 @@ def clip_cache_root() -> Path:
 def cached_synthetic_clip(frames: int, seed: int, ego_motion: bool, workers: int = 2) -> Path:
     """A ``permo synth video`` clip in the user cache, keyed by its parameters and the generator's
     source (made once; resumable)."""
-    from perceive.synth import generator_fingerprint
-    from perceive.synth.dataset import camera_rig
-    from perceive.synth.video import VideoConfig, make_clip
+    from synth import generator_fingerprint
+    from synth.dataset import camera_rig
+    from synth.video import VideoConfig, make_clip
 
     d = clip_cache_root() / "clips" / f"kitti_f{frames}_s{seed}_{'ego' if ego_motion else 'static'}_{generator_fingerprint()}"
     if not (d / "video.mp4").is_file():

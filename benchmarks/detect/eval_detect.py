@@ -31,12 +31,12 @@ from pathlib import Path
 
 import numpy as np
 
+from core.errors import InputError
+from core.frames import IMAGE_SUFFIXES, _read_image_rgb
+from core.types import Detection
 from perceive.detect.base import Detector
 from perceive.detect.gt import KittiObject, read_kitti_labels
 from perceive.detect.merge import intersection, iou_matrix
-from perceive.errors import InputError
-from perceive.frames import IMAGE_SUFFIXES, _read_image_rgb
-from perceive.types import Detection
 
 DIFFICULTIES: dict[str, tuple[float, int, float]] = {
     "easy": (40.0, 0, 0.15),

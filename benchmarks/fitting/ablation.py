@@ -23,10 +23,10 @@ from pathlib import Path
 
 import numpy as np
 
-from perceive.errors import InputError
+from core.errors import InputError
+from core.log import get_logger, progress
+from core.types import GroundPlane
 from perceive.fitting.config import FitConfig
-from perceive.log import get_logger, progress
-from perceive.types import GroundPlane
 
 log = get_logger(__name__)
 
@@ -132,7 +132,7 @@ class KittiFrame:
     name: str
     """File stem ('000008')."""
     frame: object
-    """The perceive.types.Frame (image and intrinsics)."""
+    """The core.types.Frame (image and intrinsics)."""
     plane: tuple
     """Ground plane (n, d) of the KITTI rig in the camera frame (as ``permo perceive`` uses with a KITTI calib)."""
     offset: np.ndarray
@@ -184,11 +184,11 @@ def load_kitti_frames(root: Path, names: Sequence[str], perceiver, ground: str =
     """Read, detect and run the dense head on every frame once. ``ground``: 'rig' (the KITTI rig's
     camera 1.65 m over a level road, as ``permo perceive`` assumes with a KITTI calib) or 'planes'
     (each frame's LiDAR road plane: the ground a perfect estimate would give; a diagnostic)."""
-    from perceive.camera import load_kitti_calib
+    from core.camera import load_kitti_calib
+    from core.frames import _read_image_rgb, iter_frames, resolve_intrinsics
     from perceive.fitting.ground import ground_plane
     from perceive.folder import KITTI_CAMERA_HEIGHT_M
     from perceive.formats.kitti import read_label_file
-    from perceive.frames import _read_image_rgb, iter_frames, resolve_intrinsics
 
     out = []
     for n in progress(names, desc="detect + dense", unit="frame"):

@@ -14,9 +14,9 @@ import numpy as np
 
 def synthetic_frame(n_vehicles: int, seed: int):
     """A rendered KITTI-camera frame with exactly ``n_vehicles`` placed vehicles (a Sample)."""
-    from perceive.synth.dataset import camera_rig
-    from perceive.synth.sample import ShapeSource, generate_sample
     from perceive.vehicle_model import load_default_model
+    from synth.dataset import camera_rig
+    from synth.sample import ShapeSource, generate_sample
 
     shapes, rig = ShapeSource(load_default_model()), camera_rig("kitti")
     best = None
@@ -34,7 +34,7 @@ def synthetic_frame(n_vehicles: int, seed: int):
 def gt_dense(sample, min_visible_px: int = 100):
     """Ground-truth DenseCorrespondence per sufficiently visible vehicle of a synthetic sample."""
     from benchmarks.network.oracle import dense_from_labels
-    from perceive.types import Detection
+    from core.types import Detection
 
     lab = sample.labels
     out = []

@@ -15,8 +15,8 @@ import time
 
 import numpy as np
 
-from perceive.errors import InputError
-from perceive.log import get_logger, progress
+from core.errors import InputError
+from core.log import get_logger, progress
 
 log = get_logger(__name__)
 
@@ -39,12 +39,12 @@ def run(args: argparse.Namespace) -> dict:
     from benchmarks.metrics.a3dp import CarInstance, ShapeConfig, a3dp_eval
     from benchmarks.metrics.shape_metrics import dimension_errors
     from benchmarks.network.oracle import dense_from_labels
+    from core.types import CameraIntrinsics, Detection
     from perceive.fitting.config import PRESETS
     from perceive.fitting.fit import Fitter, ground_plane_from_pose
     from perceive.network.position import geometric_position
-    from perceive.network.synth_data import read_sample, sample_ids
-    from perceive.types import CameraIntrinsics, Detection
     from perceive.vehicle_model import load_default_model
+    from training.synth_data import read_sample, sample_ids
 
     spec = args.presets or ("lm" if args.ablation else "A,A+B,A+B+C,lm,joint")
     preset_names = [p.strip() for p in spec.split(",") if p.strip()]

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from perceive.errors import InputError
+from core.errors import InputError
 
 
 @dataclass(frozen=True)

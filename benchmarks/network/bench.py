@@ -12,9 +12,9 @@ def run(args: argparse.Namespace) -> dict:
     import torch
 
     from benchmarks.fitting.bench import synthetic_frame
+    from core.types import Detection
     from perceive.detect import make_detector
     from perceive.network.infer import DenseHead
-    from perceive.types import Detection
 
     torch.set_num_threads(args.threads)
     sample = synthetic_frame(args.vehicles, args.seed)

@@ -21,10 +21,9 @@ from pathlib import Path
 
 import numpy as np
 
-from perceive.errors import InputError
-from perceive.log import progress
-from perceive.types import NUM_PART_CLASSES, VEHICLE_TYPES
-
+from core.errors import InputError
+from core.log import progress
+from core.types import NUM_PART_CLASSES, VEHICLE_TYPES
 
 CLEAR = 0.1
 """A vehicle is *clear* with at most this fraction occluded and at most this fraction outside the image."""
@@ -58,12 +57,12 @@ def type_scores(true: np.ndarray, pred: np.ndarray, visible_px: np.ndarray, clea
 def run(args: argparse.Namespace) -> dict:
 
     from benchmarks.metrics.masks import MaskInstance, mask_ap
+    from core.types import CameraIntrinsics, Detection
     from perceive.network.infer import DenseHead
     from perceive.network.position import geometric_position
     from perceive.network.position_net import LearnedPosition
-    from perceive.network.synth_data import read_sample, sample_ids
-    from perceive.types import CameraIntrinsics, Detection
     from perceive.vehicle_model import load_default_model
+    from training.synth_data import read_sample, sample_ids
 
     model = load_default_model()
     head = DenseHead(args.weights, "cpu", model.template.mesh)

@@ -8,8 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from core.types import VEHICLE_TYPES, DenseCorrespondence, Detection
 from perceive.network.roi import square_boxes
-from perceive.types import VEHICLE_TYPES, DenseCorrespondence, Detection
 
 
 def dense_from_labels(instance: np.ndarray, part: np.ndarray, uv: np.ndarray, instance_id: int,

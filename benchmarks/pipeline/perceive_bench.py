@@ -24,7 +24,7 @@ import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from perceive.errors import InputError
+from core.errors import InputError
 
 TARGET_STARTUP_S = 3.0
 """Issue 19: a folder costs at most 3 s of start-up plus the per-frame time."""
@@ -55,7 +55,7 @@ def startup_and_per_frame(one: Run, two: Run) -> tuple[float, float]:
 
 
 def _images(folder: str, limit: int | None) -> list[Path]:
-    from perceive.frames import IMAGE_SUFFIXES
+    from core.frames import IMAGE_SUFFIXES
 
     d = Path(folder)
     if not d.is_dir():

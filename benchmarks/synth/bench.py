@@ -9,7 +9,7 @@ import tempfile
 
 
 def run(args: argparse.Namespace) -> dict:
-    from perceive.synth.dataset import GenConfig, camera_rig, generate_dataset
+    from synth.dataset import GenConfig, camera_rig, generate_dataset
 
     rig = camera_rig(args.camera)
     rates, walls, cpus, full = [], [], [], []

@@ -27,7 +27,7 @@ import numpy as np
 
 from benchmarks.texture.metrics import psnr, ssim_map
 from benchmarks.texture.synthdata import GTSample, gt_atlas, load_sample, sample_indices
-from perceive.log import get_logger, progress
+from core.log import get_logger, progress
 from perceive.texture.api import TextureConfig, complete_state, visible_states
 from perceive.texture.complete import STAGE_NAMES, linear_to_srgb, srgb_to_linear
 from perceive.texture.fuse import fuse_visible

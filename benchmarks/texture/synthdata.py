@@ -11,9 +11,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from perceive.errors import InputError
-from perceive.synth import appearance as appm
-from perceive.types import CameraIntrinsics, VehicleFit
+from core.errors import InputError
+from core.types import CameraIntrinsics, VehicleFit
+from synth import appearance as appm
 
 
 @dataclass

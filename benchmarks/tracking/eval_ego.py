@@ -9,12 +9,12 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from perceive.errors import InputError
+from core.errors import InputError
 
 
 def run(args: argparse.Namespace) -> dict:
-    from perceive.geometry import invert_T
-    from perceive.types import CameraIntrinsics
+    from core.geometry import invert_T
+    from core.types import CameraIntrinsics
     from tracking.ego_motion import EgoMotion
 
     clip = Path(args.clip)

@@ -3,7 +3,7 @@ TrackEval's KITTI 2D-box protocol (:mod:`benchmarks.tracking.trackeval_kitti`), 
 
 The detections are tracked as the peers track them: in each frame's camera frame, without ego-motion
 (the camera frame stands in for the world frame, so parked cars appear to move while the car drives).
-The camera frame is only turned Z up (:data:`perceive.geometry.R_WORLD_FROM_CAM_LEVEL`), the frame the
+The camera frame is only turned Z up (:data:`core.geometry.R_WORLD_FROM_CAM_LEVEL`), the frame the
 tracker works in. The result's 2D boxes are the tracked 3D boxes projected with the sequence's full
 P2 (intrinsics and the translation of camera 2 from the reference camera) and clipped to the image.
 
@@ -26,14 +26,14 @@ from pathlib import Path
 
 import numpy as np
 
-from perceive.errors import InputError
-from perceive.formats.kitti_tracking import KittiTrackingRow, box_corners_vehicle, write_kitti_tracking
-from perceive.fsio import read_input_text
-from perceive.geometry import (
+from core.errors import InputError
+from core.fsio import read_input_text
+from core.geometry import (
     R_WORLD_FROM_CAM_LEVEL,
     T_cam_from_vehicle_to_kitti,
     kitti_box_to_T_cam_from_vehicle,
 )
+from perceive.formats.kitti_tracking import KittiTrackingRow, box_corners_vehicle, write_kitti_tracking
 from tracking.config import TrackerConfig
 from tracking.finalize import finalize
 from tracking.tracker import Tracker

@@ -16,9 +16,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from benchmarks.tracking.metrics import TrackingMetrics, evaluate
+from core.geometry import R_WORLD_FROM_CAM_LEVEL
+from core.types import CameraIntrinsics, Track, VehicleMesh
 from perceive.formats.kitti_tracking import KittiTrackingRow, pose_row, row_T_cam_from_vehicle, tracks_to_rows
-from perceive.geometry import R_WORLD_FROM_CAM_LEVEL
-from perceive.types import CameraIntrinsics, Track, VehicleMesh
 from tracking.config import DEFAULT, TrackerConfig
 from tracking.finalize import finalize
 from tracking.tracker import Tracker

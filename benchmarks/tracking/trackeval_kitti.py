@@ -25,8 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
-from perceive.errors import InputError
-from perceive.fsio import read_input_text
+from core.errors import InputError
+from core.fsio import read_input_text
 
 
 @dataclass(frozen=True)

@@ -30,8 +30,8 @@ from export_fixtures import (
     toy_car_texture,
 )
 
-from perceive.geometry import make_T, rot_y
-from perceive.types import CameraIntrinsics, TrafficScene, VehicleTexture
+from core.geometry import make_T, rot_y
+from core.types import CameraIntrinsics, TrafficScene, VehicleTexture
 from scenes.export import export_scene
 
 PAINT = [(150, 20, 24), (30, 70, 150), (210, 210, 205), (40, 40, 44), (200, 150, 30)]

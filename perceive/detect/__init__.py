@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import os
 
+from core.errors import InputError
 from perceive.detect.base import (
     DEFAULT,
     FAST,
@@ -23,7 +24,6 @@ from perceive.detect.base import (
     GtBoxes,
     tile_boxes,
 )
-from perceive.errors import InputError
 
 DETECTOR_NAMES: tuple[str, ...] = ("ssd-mobilenet", "gt")
 """Names accepted by --detector (first = default)."""

@@ -1,6 +1,6 @@
 """The detector interface, its configuration and the tile layout.
 
-A detector turns one RGB image into 2D vehicle boxes (:class:`perceive.types.Detection`). Backends
+A detector turns one RGB image into 2D vehicle boxes (:class:`core.types.Detection`). Backends
 (``ssd-mobilenet``, ``gt``) share the :class:`Detector` protocol and are built by
 :func:`perceive.detect.make_detector`.
 
@@ -27,7 +27,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from perceive.types import Detection
+from core.types import Detection
 
 COCO_VEHICLE_CLASSES: tuple[tuple[int, str], ...] = ((3, "car"), (6, "bus"), (8, "truck"))
 """COCO class ids of the TF model-zoo graphs (1-based, 0 = background) -> our vehicle labels."""

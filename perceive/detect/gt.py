@@ -23,8 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
-from perceive.errors import InputError
-from perceive.types import VEHICLE_TYPES, Detection
+from core.errors import InputError
+from core.types import VEHICLE_TYPES, Detection
 
 KITTI_TO_LABEL: dict[str, str] = {"Car": "car", "Van": "car", "Truck": "truck"}
 """KITTI object types that are vehicles for the detector, and the label they get."""

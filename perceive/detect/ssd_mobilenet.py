@@ -18,11 +18,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from core.errors import InputError
+from core.log import get_logger
+from core.types import Detection
 from perceive.detect.base import DEFAULT, DetectorConfig, tile_boxes
 from perceive.detect.merge import merge_detections
-from perceive.errors import InputError
-from perceive.log import get_logger
-from perceive.types import Detection
 
 log = get_logger(__name__)
 

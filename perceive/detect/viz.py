@@ -5,7 +5,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from perceive.types import Detection
+from core.types import Detection
 
 COLORS_RGB = {"car": (0, 220, 0), "bus": (255, 160, 0), "truck": (255, 60, 200)}
 

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from perceive.types import DenseCorrespondence
+from core.types import DenseCorrespondence
 
 
 @dataclass(frozen=True)

@@ -111,6 +111,6 @@ def fit_config(preset: str, size_source: str | None) -> FitConfig:
     try:
         return replace(PRESETS[preset], size_source=size_source)
     except KeyError:
-        from perceive.errors import InputError
+        from core.errors import InputError
 
         raise InputError(f"unknown fitting preset {preset!r}; choose one of {', '.join(PRESETS)}") from None

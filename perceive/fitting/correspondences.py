@@ -6,8 +6,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from core.types import DenseCorrespondence
 from perceive.fitting.surface import SurfaceLookup
-from perceive.types import DenseCorrespondence
 
 
 @dataclass(frozen=True)

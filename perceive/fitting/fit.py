@@ -7,6 +7,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from core.geometry import make_T
+from core.types import CameraIntrinsics, DenseCorrespondence, GroundPlane, VehicleFit
 from perceive.fitting import lm
 from perceive.fitting.boxes import TightBox, tight_box
 from perceive.fitting.config import FitConfig
@@ -15,8 +17,6 @@ from perceive.fitting.init_pose import pnp_init
 from perceive.fitting.optimize import FitProblem, ShapeSpace, optimize
 from perceive.fitting.size_priors import SizePrior, size_prior_from_probs
 from perceive.fitting.surface import SurfaceLookup
-from perceive.geometry import make_T
-from perceive.types import CameraIntrinsics, DenseCorrespondence, GroundPlane, VehicleFit
 
 
 @dataclass(frozen=True)

@@ -14,7 +14,7 @@ with depth, roll from how it varies across the image.
 
 Conventions: camera frame OpenCV; the plane is (n, d) with ``n . X + d = 0``, n the unit up normal
 (camera -y for a level camera) and d the camera height. Pitch (down) and roll follow
-:func:`perceive.synth.sample.T_world_from_cam`: ``R_world_from_cam = R_LEVEL @ rot_x(-pitch) @
+:func:`synth.sample.T_world_from_cam`: ``R_world_from_cam = R_LEVEL @ rot_x(-pitch) @
 rot_z(roll)``, so the world of :func:`camera_pose` has its origin on the ground below the camera.
 """
 
@@ -26,8 +26,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import least_squares
 
-from perceive.geometry import R_WORLD_FROM_CAM_LEVEL, make_T, rot_x, rot_z
-from perceive.types import GroundPlane, VehicleFit
+from core.geometry import R_WORLD_FROM_CAM_LEVEL, make_T, rot_x, rot_z
+from core.types import GroundPlane, VehicleFit
 
 
 def pitch_words(pitch_down_rad: float, std_rad: float | None = None) -> str:

@@ -24,9 +24,9 @@ import numpy as np
 import scipy.sparse as sp
 import torch
 
+from core.types import NUM_PART_CLASSES, GroundPlane
 from perceive.fitting.config import FitConfig
 from perceive.fitting.soft_raster import soft_part_image
-from perceive.types import NUM_PART_CLASSES, GroundPlane
 
 
 @dataclass(frozen=True)

@@ -20,8 +20,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from core.types import CameraIntrinsics, GroundPlane, VehicleFit
 from perceive.fitting.size_priors import size_prior
-from perceive.types import CameraIntrinsics, GroundPlane, VehicleFit
 
 
 @dataclass(frozen=True)

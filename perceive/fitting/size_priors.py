@@ -29,7 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from perceive.types import VEHICLE_TYPES
+from core.types import VEHICLE_TYPES
 
 SIZE_SOURCES: tuple[str, ...] = ("kitti", "model")
 """Sources of a metric size prior (:func:`size_prior`; :attr:`perceive.fitting.config.FitConfig.size_source`)."""

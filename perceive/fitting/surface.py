@@ -12,7 +12,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from perceive.types import NUM_PARTS, VehicleMesh
+from core.types import NUM_PARTS, VehicleMesh
 
 
 class SurfaceLookup:

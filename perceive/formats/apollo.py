@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from perceive.errors import InputError
+from core.errors import InputError
 
 
 def _readonly(a: np.ndarray) -> np.ndarray:

@@ -9,7 +9,7 @@ observation angle (radians); ``x1 y1 x2 y2`` 2D box in pixels; ``h w l`` metres;
 centre of the 3D box in the rectified camera-2 frame (metres); ``rotation_y`` yaw about camera y.
 Results files carry a 16th column ``score``. DontCare lines use -1 / -1000 / -10 placeholders.
 This is the I/O edge where KITTI's box convention stays as is; conversion to the project's vehicle
-frame is :func:`perceive.geometry.kitti_box_to_T_cam_from_vehicle`.
+frame is :func:`core.geometry.kitti_box_to_T_cam_from_vehicle`.
 """
 
 from __future__ import annotations
@@ -21,8 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
-from perceive.errors import InputError
-from perceive.fsio import write_text_atomic
+from core.errors import InputError
+from core.fsio import write_text_atomic
 
 
 @dataclass(frozen=True)

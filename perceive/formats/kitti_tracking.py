@@ -7,7 +7,7 @@ Line format (KITTI tracking devkit)::
 ``x y z`` is the bottom centre of the 3D box in the rectified camera frame of that frame (metres),
 ``rotation_y`` the yaw about camera y; ``track_id`` -1 (with type DontCare) marks ignore regions.
 Also: a camera-pose file with one 3x4 ``T_world_from_cam`` per line (12 numbers, row major, as
-KITTI odometry ``poses/NN.txt``), and conversion of :class:`perceive.types.Track` objects to rows.
+KITTI odometry ``poses/NN.txt``), and conversion of :class:`core.types.Track` objects to rows.
 """
 
 from __future__ import annotations
@@ -19,17 +19,17 @@ from pathlib import Path
 
 import numpy as np
 
-from perceive.camera import project
-from perceive.errors import InputError
-from perceive.fsio import read_input_text, write_text_atomic
-from perceive.geometry import (
+from core.camera import project
+from core.errors import InputError
+from core.fsio import read_input_text, write_text_atomic
+from core.geometry import (
     T_cam_from_vehicle_to_kitti,
     invert_T,
     kitti_box_to_T_cam_from_vehicle,
     make_T,
     matrix_from_quat,
 )
-from perceive.types import CameraIntrinsics, Track, _freeze_fields
+from core.types import CameraIntrinsics, Track, _freeze_fields
 
 KITTI_TYPE_OF_VEHICLE = {"van": "Van", "mpv": "Van"}
 """KITTI class of a vehicle type (others are 'Car')."""

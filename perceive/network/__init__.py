@@ -3,6 +3,6 @@ regression (eq. 1: classify the part, then regress UV with that part's regressor
 (docs/design.md#dense-network).
 
 Raw network tensors (:mod:`perceive.network.outputs`) stay inside this package; callers receive the
-decoded :class:`perceive.types.DenseCorrespondence` (:mod:`perceive.network.decode`), the split
+decoded :class:`core.types.DenseCorrespondence` (:mod:`perceive.network.decode`), the split
 DensePose makes between its chart predictor output and chart result. Torch is imported here only.
 """

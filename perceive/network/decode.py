@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from core.types import DenseCorrespondence, Detection
 from perceive.network.outputs import RawDenseOutput
 from perceive.network.uvcoding import local_to_atlas
-from perceive.types import DenseCorrespondence, Detection
 
 
 def decode(raw: RawDenseOutput, detections: list[Detection], regions_xyxy: np.ndarray, rects: np.ndarray,

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from perceive.errors import InputError
+from core.errors import InputError
 
 
 def resolve_device(name: str) -> str:

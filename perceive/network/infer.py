@@ -7,12 +7,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from perceive.errors import InputError
+from core.errors import InputError
+from core.types import DenseCorrespondence, Detection
 from perceive.network.decode import decode
 from perceive.network.roi import roi_crop, square_boxes
 from perceive.network.uvcoding import chart_rects
 from perceive.network.weights import load_weights
-from perceive.types import DenseCorrespondence, Detection
 
 DEFAULT_WEIGHTS = Path(__file__).resolve().parents[1] / "data" / "dense_v5.pt"
 """Weights shipped with the package: `permo train --preset ssd-mbv2` on `permo synth images` data and the Car

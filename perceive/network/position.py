@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from perceive.types import CameraIntrinsics, DenseCorrespondence
+from core.types import CameraIntrinsics, DenseCorrespondence
 
 
 def geometric_position(dense: DenseCorrespondence, cam: CameraIntrinsics, mean_height_m: float,

@@ -27,8 +27,8 @@ import numpy as np
 import torch
 from torch import nn
 
-from perceive.errors import InputError
-from perceive.types import VEHICLE_TYPES, CameraIntrinsics, DenseCorrespondence
+from core.errors import InputError
+from core.types import VEHICLE_TYPES, CameraIntrinsics, DenseCorrespondence
 
 FORMAT = "permo-position/1"
 DEFAULT_POSITION_WEIGHTS = Path(__file__).resolve().parents[1] / "data" / "position_v3.pt"

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from perceive.types import NUM_PARTS, VehicleMesh
+from core.types import NUM_PARTS, VehicleMesh
 
 
 def chart_rects(mesh: VehicleMesh) -> np.ndarray:

@@ -15,8 +15,8 @@ from pathlib import Path
 
 import torch
 
-from perceive.errors import InputError
-from perceive.fsio import atomic_path, write_text_atomic
+from core.errors import InputError
+from core.fsio import atomic_path, write_text_atomic
 from perceive.network.config import NetConfig, net_config_from_dict
 from perceive.network.model import DenseNet, PretrainedDenseNet, make_dense_net
 

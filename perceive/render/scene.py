@@ -6,23 +6,19 @@ is drawn once into an integer triangle-id buffer (:mod:`perceive.render.raster`,
 anti-aliasing); for each covered pixel the pixel-centre ray is intersected with its triangle, which
 gives the depth (camera z, metres), the barycentric weights and from them UV, part, instance and the
 interpolated normal. Labels are therefore exact (no blending at edges) and agree with a re-projection
-of the posed meshes. Colour shading of synthetic images is :mod:`perceive.synth.render`.
+of the posed meshes. Colour shading of synthetic images is :mod:`synth.render`.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
 
-from perceive.geometry import transform_points
+from core.geometry import transform_points
+from core.types import CameraIntrinsics, VehicleMesh
 from perceive.render.raster import get_rasterizer
-from perceive.types import CameraIntrinsics, VehicleMesh
-
-if TYPE_CHECKING:  # only the annotation: the rendering layer does not depend on the synthetic data
-    from perceive.synth.appearance import VehicleAppearance
 
 
 @dataclass
@@ -30,7 +26,9 @@ class RenderVehicle:
     mesh: VehicleMesh
     """Mesh in the vehicle frame."""
     T_cam_from_vehicle: np.ndarray
-    appearance: VehicleAppearance | None = None
+    appearance: object | None = None
+    """Carried for a colour shader above this layer (``synth.appearance.VehicleAppearance``); the geometry
+    passes here never read it, so the rendering layer does not depend on the synthetic data."""
 
 
 @dataclass

@@ -10,12 +10,12 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from core.fsio import write_bytes_atomic, write_text_atomic
+from core.types import CameraIntrinsics, VehicleFit, VehicleTexture
 from perceive.dense_maps import instance_map_from_dense  # noqa: F401  (re-exported)
-from perceive.fsio import write_bytes_atomic, write_text_atomic
 from perceive.texture.complete import STAGE_NAMES, CompletionConfig, TexelState, complete
 from perceive.texture.layout import TexelLayout, texel_layout
 from perceive.texture.visible import VisibleTexels, render_fits, visible_texels
-from perceive.types import CameraIntrinsics, VehicleFit, VehicleTexture
 
 
 @dataclass(frozen=True)

@@ -14,8 +14,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from core.types import VehicleTexture
 from perceive.texture.complete import VISIBLE, TexelState
-from perceive.types import VehicleTexture
 
 
 def fuse_visible(states: list[TexelState], weights, sharpness: float = 4.0, match_exposure: bool = True

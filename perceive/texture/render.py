@@ -5,9 +5,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from perceive.geometry import make_T
+from core.geometry import make_T
+from core.types import CameraIntrinsics, VehicleMesh
 from perceive.texture.visible import bilinear
-from perceive.types import CameraIntrinsics, VehicleMesh
 
 
 def render_atlas(mesh: VehicleMesh, T_cam_from_vehicle: np.ndarray, cam: CameraIntrinsics, atlas: np.ndarray,

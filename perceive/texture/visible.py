@@ -23,10 +23,10 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from perceive.geometry import transform_points
-from perceive.log import get_logger
+from core.geometry import transform_points
+from core.log import get_logger
+from core.types import CameraIntrinsics, VehicleFit
 from perceive.texture.layout import TexelLayout, face_normals, texel_points
-from perceive.types import CameraIntrinsics, VehicleFit
 
 log = get_logger(__name__)
 

@@ -10,7 +10,7 @@ packing (portrait charts turned by 90 degrees first) and ``gutter_texels`` of em
 Every chart has the same handedness: with u to the right and v *up*, a face's corners run
 counter-clockwise as they do seen from outside the vehicle (textures are never mirrored).
 
-UV convention (perceive.types): origin top-left, u right, v down, texel (row, col) =
+UV convention (core.types): origin top-left, u right, v down, texel (row, col) =
 (v * H, u * W); texel centres at ((col + 0.5) / W, (row + 0.5) / H).
 """
 
@@ -21,7 +21,7 @@ import math
 import numpy as np
 from scipy import ndimage
 
-from perceive.types import NUM_PARTS, PART_NAMES
+from core.types import NUM_PARTS, PART_NAMES
 from perceive.vehicle_model.template import (
     FACE_BOTTOM,
     FACE_FRONT,

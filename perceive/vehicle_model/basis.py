@@ -19,9 +19,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from perceive.errors import InputError
-from perceive.fsio import atomic_path
-from perceive.types import VEHICLE_TYPES, _freeze_fields
+from core.errors import InputError
+from core.fsio import atomic_path
+from core.types import VEHICLE_TYPES, _freeze_fields
 
 BASIS_FORMAT = "permo-shape-basis/1"
 """File-format tag stored in every basis file; bump when keys or meanings change."""

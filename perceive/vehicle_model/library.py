@@ -35,7 +35,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from perceive.types import VEHICLE_TYPES
+from core.types import VEHICLE_TYPES
 from perceive.vehicle_model.template import VehicleParams
 
 # (model [model year], length, width, height, wheelbase) in metres.

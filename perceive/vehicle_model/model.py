@@ -18,8 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
-from perceive.log import get_logger
-from perceive.types import NUM_PARTS, PART_NAMES, VEHICLE_TYPES, VehicleMesh, _freeze_fields
+from core.log import get_logger
+from core.types import NUM_PARTS, PART_NAMES, VEHICLE_TYPES, VehicleMesh, _freeze_fields
 from perceive.vehicle_model import atlas as _atlas
 from perceive.vehicle_model.basis import (
     BasisFileError,

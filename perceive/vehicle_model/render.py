@@ -10,7 +10,7 @@ import os
 
 import numpy as np
 
-from perceive.types import VehicleMesh
+from core.types import VehicleMesh
 from perceive.vehicle_model.atlas import PART_RGB
 
 os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
@@ -95,7 +95,7 @@ def write_png(path, rgb: np.ndarray) -> None:
     """Write an RGB uint8 image as PNG atomically."""
     import cv2
 
-    from perceive.fsio import atomic_path
+    from core.fsio import atomic_path
 
     with atomic_path(path) as tmp:
         if not cv2.imwrite(str(tmp), cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2BGR)):

@@ -53,7 +53,7 @@ from dataclasses import asdict, dataclass, fields
 
 import numpy as np
 
-from perceive.types import PART_NAMES
+from core.types import PART_NAMES
 
 PART_INDEX = {name: i for i, name in enumerate(PART_NAMES)}
 

@@ -58,7 +58,7 @@ def _tight_box_refiner(weights: str | None):
 
 def run(args: argparse.Namespace) -> int:
     from benchmarks.detect.eval_detect import evaluate_detector
-    from perceive.errors import InputError
+    from core.errors import InputError
 
     if not args.labels:
         raise InputError("--labels DIR is required (KITTI-format label_2 folder)")

@@ -15,9 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
+from core.errors import InputError
+from core.log import get_logger
 from perceive.detect import DEFAULT_DETECTOR, DETECTOR_NAMES
-from perceive.errors import InputError
-from perceive.log import get_logger
 from permo_cli.common import add_verbosity_args
 from permo_cli.report import emit
 
@@ -270,7 +270,7 @@ def _ablation_report(args: argparse.Namespace) -> dict:
 
 
 def run(args: argparse.Namespace) -> int:
-    from perceive.fsio import check_output_file
+    from core.fsio import check_output_file
 
     if args.out:
         check_output_file(args.out)

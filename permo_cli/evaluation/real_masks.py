@@ -17,9 +17,9 @@ import argparse
 
 import numpy as np
 
+from core.errors import InputError
 from perceive.detect import DEFAULT_DETECTOR, DETECTOR_NAMES
 from perceive.detect import PRESETS as DETECTOR_PRESETS
-from perceive.errors import InputError
 from permo_cli.common import add_verbosity_args
 from permo_cli.report import emit
 
@@ -71,9 +71,9 @@ def run(args: argparse.Namespace) -> int:
     import cv2
 
     from benchmarks.metrics.masks import masks_from_instance_map
+    from core.types import Detection
     from perceive.detect import make_detector
     from perceive.network.infer import DenseHead
-    from perceive.types import Detection
 
     bgr = cv2.imread(args.image, cv2.IMREAD_COLOR)
     if bgr is None:

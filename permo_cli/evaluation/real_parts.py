@@ -1,6 +1,6 @@
 """``permo eval real-parts``: part maps of the dense head on real photos with part polygons.
 
-Scored on the 9 merged classes of :mod:`perceive.network.real_parts` (front_face, hood,
+Scored on the 9 merged classes of :mod:`training.real_parts` (front_face, hood,
 front_windshield, rear_windshield, trunk, rear_face, left_doors, right_doors, wheel; a prediction of
 any of the four wheels counts as wheel), over the annotated pixels only: unannotated car pixels
 (roof, fenders, quarters) are unknown, so predicting e.g. "roof" there is neither right nor wrong,
@@ -19,8 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
+from core.errors import InputError
 from perceive.detect import DEFAULT_DETECTOR, DETECTOR_NAMES
-from perceive.errors import InputError
 from permo_cli.common import add_verbosity_args
 from permo_cli.report import emit
 
@@ -48,8 +48,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def paint_parts(dense: list, height: int, width: int) -> np.ndarray:
     """(height, width) uint8 part class map painted from dense results (earlier ones keep overlaps)."""
+    from core.types import CameraIntrinsics
     from perceive.dense_maps import part_map_from_dense
-    from perceive.types import CameraIntrinsics
 
     # part_map_from_dense only reads the image size from the camera.
     cam = CameraIntrinsics(fx=1.0, fy=1.0, cx=width / 2, cy=height / 2, width=width, height=height)
@@ -61,7 +61,7 @@ def evaluate(samples: Iterable, predict: Callable[[np.ndarray, np.ndarray], np.n
     """Score ``predict(image, gt_box) -> (H, W) uint8 part map`` on RealPartsImage samples.
 
     ``on_image(sample, part_map)`` is called per image (for pictures and saved predictions)."""
-    from perceive.network.real_parts import confusion, part_to_merged_lut, scores
+    from training.real_parts import confusion, part_to_merged_lut, scores
 
     lut = part_to_merged_lut()
     conf = None
@@ -84,8 +84,8 @@ def side_by_side(sample, part: np.ndarray) -> np.ndarray:
     """RGB picture: the photo with its merged labels | the photo with the predicted parts."""
     import cv2
 
-    from perceive.network.real_parts import MERGED_MEMBERS
     from perceive.viz import part_palette
+    from training.real_parts import MERGED_MEMBERS
 
     pal = part_palette()
     # Show labels in the colour of their first member part, so both halves share one palette.
@@ -107,8 +107,8 @@ def side_by_side(sample, part: np.ndarray) -> np.ndarray:
 def run(args: argparse.Namespace) -> int:
     import cv2
 
-    from perceive.network.real_parts import iter_real_parts, load_annotations, read_split
-    from perceive.types import Detection
+    from core.types import Detection
+    from training.real_parts import iter_real_parts, load_annotations, read_split
 
     ann = Path(args.annotations)
     images = Path(args.images) if args.images else ann.parent / "JPEGImages"
@@ -139,7 +139,7 @@ def run(args: argparse.Namespace) -> int:
         return paint_parts(head.predict(image, dets), *image.shape[:2])
 
     def on_image(sample, part):
-        from perceive.fsio import atomic_path
+        from core.fsio import atomic_path
         from perceive.viz import write_png
 
         if args.save_pred:
@@ -152,7 +152,7 @@ def run(args: argparse.Namespace) -> int:
     samples = iter_real_parts(ann, images, stems)
     if args.max_images:
         samples = (s for i, s in zip(range(args.max_images), samples))
-    from perceive.log import progress
+    from core.log import progress
 
     res = evaluate(progress(samples, desc="eval real-parts", unit="img"), predict, on_image)
     res = {"miou": res["miou"], "per_class": res["per_class"], "pixel_accuracy": res["pixel_accuracy"],

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import argparse
 
-from perceive.errors import InputError
+from core.errors import InputError
 from permo_cli.common import add_verbosity_args
 from permo_cli.report import emit
 

@@ -10,8 +10,8 @@ import argparse
 import math
 from pathlib import Path
 
-from perceive.errors import InputError
-from perceive.log import get_logger
+from core.errors import InputError
+from core.log import get_logger
 from permo_cli.common import add_verbosity_args
 from permo_cli.report import emit
 
@@ -106,8 +106,8 @@ def _synthetic(args: argparse.Namespace):
 
 def run(args: argparse.Namespace) -> int:
     from benchmarks.tracking.metrics import evaluate
+    from core.fsio import check_output_file
     from perceive.formats.kitti_tracking import read_kitti_tracking
-    from perceive.fsio import check_output_file
 
     if args.out:
         check_output_file(args.out)

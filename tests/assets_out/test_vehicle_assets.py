@@ -13,8 +13,8 @@ from pxr import Usd, UsdGeom, UsdShade
 from assets_out.axes import yup_to_zup
 from assets_out.gltf_builder import read_accessor, read_glb, read_view_bytes
 from assets_out.vehicle_asset import write_vehicle_asset
-from perceive.errors import InputError
-from perceive.types import PART_NAMES, VehicleTexture
+from core.errors import InputError
+from core.types import PART_NAMES, VehicleTexture
 from scenes.validate import usd_validation_errors
 
 

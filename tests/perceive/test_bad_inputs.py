@@ -13,7 +13,7 @@ import cv2
 import numpy as np
 import pytest
 
-from perceive.errors import InputError
+from core.errors import InputError
 from tests.cli_probe import ENV, assert_one_line_exit_2, listing, run
 
 
@@ -66,7 +66,7 @@ def test_implausible_json_intrinsics_are_refused(tmp_path, clip, field, value, e
 
 
 def test_plausible_calib_still_loads(tmp_path):
-    from perceive.camera import load_intrinsics_file
+    from core.camera import load_intrinsics_file
 
     (tmp_path / "calib.txt").write_text(kitti_calib())
     cam = load_intrinsics_file(tmp_path / "calib.txt", image_size=(64, 48))
@@ -106,7 +106,7 @@ def test_text_file_as_input_is_refused(tmp_path, prog):
 
 
 def test_real_video_is_not_mistaken_for_text(clip):
-    from perceive.frames import FrameReader
+    from core.frames import FrameReader
 
     assert FrameReader(clip).info.kind == "video"
 
@@ -288,13 +288,13 @@ def test_png_with_a_bad_icc_profile_prints_no_libpng_warning(tmp_path):
     r = run(["permo", "probe", "bad.png", "--fov", "60", "--decode"], tmp_path)
     assert r.returncode == 0 and "width: 64" in r.stdout
     assert r.stderr.strip() == "", r.stderr
-    from perceive.frames import _read_image_rgb
+    from core.frames import _read_image_rgb
 
     assert _read_image_rgb(tmp_path / "bad.png").shape == (48, 64, 3)
 
 
 def test_16_bit_png_is_still_read_by_opencv(tmp_path):
-    from perceive.frames import _read_image_rgb
+    from core.frames import _read_image_rgb
 
     cv2.imwrite(str(tmp_path / "deep.png"), np.full((8, 8, 3), 256 * 200, np.uint16))
     rgb = _read_image_rgb(tmp_path / "deep.png")

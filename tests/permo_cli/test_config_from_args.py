@@ -8,10 +8,10 @@ import math
 
 import pytest
 
+from core.errors import InputError
 from perceive.config import CameraConfig, NetworkConfig, PerceiveConfig
 from perceive.detect import PRESETS as DETECTOR_PRESETS
 from perceive.detect import GtBoxes
-from perceive.errors import InputError
 from perceive.fitting.config import fit_config
 from tracking.config import PRESETS as TRACKER_PRESETS
 

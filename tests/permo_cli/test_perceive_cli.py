@@ -124,8 +124,8 @@ def test_folder_run_writes_one_json_per_image_and_says_the_assumed_height(tmp_pa
 @pytest.mark.external
 @pytest.mark.slow
 def test_type_probs_by_name_and_height_estimated_off_kitti(testdata, tmp_path):
-    from perceive.camera import load_kitti_calib
-    from perceive.types import VEHICLE_TYPES
+    from core.camera import load_kitti_calib
+    from core.types import VEHICLE_TYPES
 
     k = testdata / "kitti_object" / "training"
     K = load_kitti_calib(k / "calib" / "000008.txt").K

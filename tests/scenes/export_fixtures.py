@@ -10,8 +10,8 @@ import numpy as np
 import trimesh
 from scipy.spatial.transform import Rotation
 
-from perceive.geometry import make_T
-from perceive.types import NUM_PARTS, CameraIntrinsics, Track, TrafficScene, VehicleMesh, VehicleTexture
+from core.geometry import make_T
+from core.types import NUM_PARTS, CameraIntrinsics, Track, TrafficScene, VehicleMesh, VehicleTexture
 
 ATLAS_GRID = (3, 6)  # rows, cols: one atlas cell per part
 
@@ -56,7 +56,7 @@ def box_vehicle_mesh(length: float = 4.2, width: float = 1.8, height: float = 1.
 def toy_car_mesh(length: float = 4.4, width: float = 1.8, height: float = 1.45) -> VehicleMesh:
     """A recognisable toy car for pictures and multi-component tests: body and cabin boxes and four
     wheel cylinders, faces labelled with the 18 parts by position and normal."""
-    from perceive.types import PART_NAMES
+    from core.types import PART_NAMES
 
     P = {n: i for i, n in enumerate(PART_NAMES)}
     r_wheel = 0.33
@@ -107,7 +107,7 @@ def toy_car_mesh(length: float = 4.4, width: float = 1.8, height: float = 1.45) 
 def toy_car_texture(body_rgb=(180, 30, 30), size: int = 96) -> VehicleTexture:
     """An atlas for :func:`toy_car_mesh`: body colour, dark glass (windshields and the upper door
     band), black tyres, light bands on the front and rear faces."""
-    from perceive.types import PART_NAMES
+    from core.types import PART_NAMES
 
     rows, cols = ATLAS_GRID
     atlas = np.zeros((size, size, 3), dtype=np.uint8)

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from perceive.errors import InputError
+from core.errors import InputError
 from tests.cli_probe import assert_one_line_exit_2, listing, run
 
 LINUX_PROC = Path("/proc/self").is_dir()
@@ -70,7 +70,7 @@ def test_legal_long_names_get_legal_temporary_names(tmp_path, static_scene):
 
 
 def test_writability_is_probed_not_assumed(tmp_path):
-    from perceive.fsio import check_output_dir, check_output_file, probe_writable
+    from core.fsio import check_output_dir, check_output_file, probe_writable
 
     probe_writable(tmp_path)
     assert list(tmp_path.iterdir()) == []  # the probe file is gone

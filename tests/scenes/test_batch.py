@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from perceive.errors import InputError
+from core.errors import InputError
 from scenes.batch import BatchJob, CaptureWorker, collect_videos, is_complete, run_batch, summary_table
 from tests.cli_probe import BIN
 
@@ -26,9 +26,9 @@ SCENE = "scene.usda"
 @pytest.fixture(scope="module")
 def clips(tmp_path_factory):
     """Three 4-frame clips at half the KITTI size, each with its own calib file, and a list file."""
-    from perceive.camera import scaled
-    from perceive.synth.dataset import KITTI_CAM, CameraRig
-    from perceive.synth.video import VideoConfig, make_clip
+    from core.camera import scaled
+    from synth.dataset import KITTI_CAM, CameraRig
+    from synth.video import VideoConfig, make_clip
 
     base = tmp_path_factory.mktemp("batch_clips")
     root = base / "videos"
@@ -148,7 +148,6 @@ def test_ray_batch_equals_single_captures_and_resumes(clips, tmp_path):
 def test_in_process_batch_reports_the_corrupt_video_and_retries_failures(clips, tmp_path):
     """--workers 1 (and a machine without Ray) runs the same worker in this process."""
     import argparse
-
     import dataclasses
 
     from perceive.config import NetworkConfig

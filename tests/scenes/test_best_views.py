@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from perceive.geometry import R_CAM_FROM_VEHICLE_RY0, make_T, rot_y
-from perceive.types import CameraIntrinsics, VehicleFit
+from core.geometry import R_CAM_FROM_VEHICLE_RY0, make_T, rot_y
+from core.types import CameraIntrinsics, VehicleFit
 
 
 @pytest.fixture(scope="module")

@@ -16,8 +16,8 @@ from tests.cli_probe import BIN
 
 @pytest.fixture(scope="module")
 def clip(tmp_path_factory):
-    from perceive.synth.dataset import camera_rig
-    from perceive.synth.video import VideoConfig, make_clip
+    from synth.dataset import camera_rig
+    from synth.video import VideoConfig, make_clip
 
     out = tmp_path_factory.mktemp("clip")
     make_clip(out, VideoConfig(camera_rig("kitti"), seed=4, frames=8, fps=10.0, ego_motion=False), workers=1)

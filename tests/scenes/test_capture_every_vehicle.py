@@ -18,8 +18,8 @@ CALIBRATION_FRAMES = 4
 
 @pytest.fixture(scope="module")
 def clip(tmp_path_factory):
-    from perceive.synth.dataset import camera_rig
-    from perceive.synth.video import VideoConfig, make_clip
+    from synth.dataset import camera_rig
+    from synth.video import VideoConfig, make_clip
 
     out = tmp_path_factory.mktemp("clip")
     # seed 4: a car cut by the left border 6-7 m away in frames 0-1, one cut by the right border at 23 m
@@ -29,7 +29,7 @@ def clip(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def captured(clip):
-    from perceive.frames import FrameReader, resolve_intrinsics
+    from core.frames import FrameReader, resolve_intrinsics
     from perceive.config import CameraConfig, PerceiveConfig
     from perceive.detect import GtBoxes
     from scenes.capture import CaptureConfig, capture

@@ -12,7 +12,7 @@ import pytest
 
 from assets_out.axes import quat_yup_to_zup, yup_to_zup
 from assets_out.gltf_builder import read_accessor, read_glb
-from perceive.errors import InputError
+from core.errors import InputError
 from scenes.capture_file import read_capture_file, read_scene_file, write_capture_file
 from scenes.export import export_scene, export_scenes
 from tests.cli_probe import BIN

@@ -11,9 +11,9 @@ import pytest
 
 @pytest.fixture(scope="module")
 def pitched_clip(tmp_path_factory):
-    from perceive.synth.dataset import KITTI_CAM
-    from perceive.synth.sample import CameraRig
-    from perceive.synth.video import VideoConfig, make_clip
+    from synth.dataset import KITTI_CAM
+    from synth.sample import CameraRig
+    from synth.video import VideoConfig, make_clip
 
     out = tmp_path_factory.mktemp("pitched")
     make_clip(out, VideoConfig(CameraRig("test", KITTI_CAM, 1.35, 3.0), seed=4, frames=10, fps=10.0,
@@ -26,7 +26,7 @@ def test_capture_estimates_camera_height_and_pitch(pitched_clip, tmp_path):
     """Camera 1.35 m high, pitched 3 degrees down; gt boxes, the shipped dense network. Measured:
     1.42 +- 0.04 m and 2.93 +- 0.11 degrees with dense_v2 (1.14 m and 2.5 degrees with dense_v1),
     against 1.65 m and 0 degrees assumed before; the bounds hold for both weights."""
-    from perceive.frames import FrameReader, resolve_intrinsics
+    from core.frames import FrameReader, resolve_intrinsics
     from perceive.config import CameraConfig, PerceiveConfig
     from perceive.detect import GtBoxes
     from scenes.capture import CaptureConfig, capture, report_json
@@ -58,7 +58,7 @@ def test_capture_estimates_camera_height_and_pitch(pitched_clip, tmp_path):
 def test_pitch_from_the_roads_vanishing_point(pitched_clip):
     """The same clip with the pitch taken from the lane lines' vanishing point and the height then
     from the vehicles: the horizon lands where the video's is."""
-    from perceive.frames import FrameReader, resolve_intrinsics
+    from core.frames import FrameReader, resolve_intrinsics
     from perceive.config import CameraConfig, PerceiveConfig
     from perceive.detect import GtBoxes
     from scenes.capture import CaptureConfig, capture
@@ -80,7 +80,7 @@ def test_pitch_from_the_roads_vanishing_point(pitched_clip):
 
 @pytest.mark.slow
 def test_given_height_and_pitch_are_used_as_they_are(pitched_clip):
-    from perceive.frames import FrameReader, resolve_intrinsics
+    from core.frames import FrameReader, resolve_intrinsics
     from perceive.config import CameraConfig, PerceiveConfig
     from perceive.detect import GtBoxes
     from scenes.capture import CaptureConfig, capture

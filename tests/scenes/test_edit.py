@@ -6,9 +6,9 @@ import pytest
 from export_fixtures import R_WORLD_FROM_CAM_FORWARD_X, box_vehicle_mesh, straight_track
 from scipy.spatial.transform import Rotation
 
-from perceive.errors import InputError
-from perceive.geometry import make_T
-from perceive.types import CameraIntrinsics, TrafficScene
+from core.errors import InputError
+from core.geometry import make_T
+from core.types import CameraIntrinsics, TrafficScene
 from scenes.edit import (
     EditableScene,
     OverlapError,
@@ -186,8 +186,8 @@ def test_swap_with_a_captured_track_takes_its_asset_keeps_the_poses(scene):
 
 
 def test_swap_with_a_model_vehicle_of_a_type_and_colour(scene):
-    from perceive.synth.appearance import PAINT, material_atlas
     from perceive.vehicle_model.model import load_default_model
+    from synth.appearance import PAINT, material_atlas
 
     model = load_default_model()
     out = swap(scene, 4, type="van", colour="red").tracks[3]

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from export_fixtures import R_WORLD_FROM_CAM_FORWARD_X, box_vehicle_mesh, straight_track
 
-from perceive.geometry import make_T
-from perceive.types import CameraIntrinsics, TrafficScene
+from core.geometry import make_T
+from core.types import CameraIntrinsics, TrafficScene
 from scenes.edit import EditableScene, remove
 from scenes.render_over import FillConfig, map_pixels, psnr, render_over, render_tracks
 

@@ -12,7 +12,7 @@ from test_edit import lane_scene
 
 from assets_out.axes import quat_yup_to_zup, yup_to_zup
 from assets_out.gltf_builder import read_accessor, read_glb
-from perceive.geometry import make_T, matrix_from_quat
+from core.geometry import make_T, matrix_from_quat
 from permo_cli.main import permo_main
 from scenes.capture_file import read_capture_file, read_scene_file, write_capture_file
 from scenes.edit import apply_edits
@@ -185,7 +185,7 @@ def test_blender_imports_the_edited_scene(edited, tmp_path):
 def test_capture_preview_renders_the_edited_scene(edited):
     """scenes.preview (permo-capture --preview) on the edited scene: the inserted waypoint car is
     drawn where it was put, the removed van is gone."""
-    from perceive.types import Frame
+    from core.types import Frame
     from scenes.preview import preview_frame, render_frame, write_preview
 
     d, exp = edited

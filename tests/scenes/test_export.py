@@ -3,7 +3,7 @@
 import pytest
 
 import scenes.export as export_mod
-from perceive.errors import InputError
+from core.errors import InputError
 from permo_cli.main import permo_main
 from scenes.export import export_scene
 

@@ -6,7 +6,7 @@ import trimesh
 
 from assets_out.axes import quat_yup_to_zup, yup_to_zup
 from assets_out.gltf_builder import read_accessor, read_glb
-from perceive.geometry import make_T, matrix_from_quat
+from core.geometry import make_T, matrix_from_quat
 from scenes.export import export_scene
 from scenes.validate import glb_errors
 

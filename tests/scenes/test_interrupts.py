@@ -94,7 +94,7 @@ def test_signal_during_export_keeps_what_was_there(tmp_path):
 
 KILLED_CHILD = """
 import os, signal, sys
-from perceive.fsio import atomic_path
+from core.fsio import atomic_path
 with atomic_path(sys.argv[1]) as tmp:
     tmp.write_text("half written")
     os.kill(os.getpid(), signal.SIGKILL)
@@ -115,7 +115,7 @@ def test_part_of_a_killed_run_is_removed_by_the_next(tmp_path, static_scene):
 
 
 def test_part_of_a_live_writer_is_left_alone(tmp_path):
-    from perceive.fsio import part_path, remove_stale_parts
+    from core.fsio import part_path, remove_stale_parts
 
     mine = part_path(tmp_path / "x.usda")
     mine.write_text("being written")
@@ -141,7 +141,7 @@ def test_two_first_demo_runs_at_once_both_succeed(tmp_path):
     assert [p.returncode for p in procs] == [0, 0], [err for _, err in results]
     mp4s = {out.strip() for out, _ in results}
     assert len(mp4s) == 1 and Path(mp4s.pop()).stat().st_size > 1000
-    from perceive.synth import generator_fingerprint
+    from synth import generator_fingerprint
 
     assert sorted(os.listdir(tmp_path / "cache")) == [f"demo_2_0_{generator_fingerprint()}"], "the loser's render is removed"
 
@@ -186,8 +186,8 @@ sys.exit(capture_main(sys.argv[2:]))
 
 @pytest.fixture(scope="module")
 def small_clip(tmp_path_factory):
-    from perceive.synth.dataset import camera_rig
-    from perceive.synth.video import VideoConfig, make_clip
+    from synth.dataset import camera_rig
+    from synth.video import VideoConfig, make_clip
 
     out = tmp_path_factory.mktemp("clip3")
     make_clip(out, VideoConfig(camera_rig("kitti"), seed=4, frames=3, fps=10.0, ego_motion=False), workers=1)

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from export_fixtures import straight_track
 
-from perceive.geometry import kitti_box_to_T_cam_from_vehicle
+from core.geometry import kitti_box_to_T_cam_from_vehicle
 from scenes.export import export_scene
 from scenes.kitti_tracking import kitti_rows, read_kitti_tracking
 

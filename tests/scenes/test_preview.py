@@ -8,8 +8,8 @@ import imageio_ffmpeg
 import numpy as np
 import pytest
 
-from perceive.errors import InputError
-from perceive.types import Frame
+from core.errors import InputError
+from core.types import Frame
 from scenes.preview import preview_frame, render_frame, track_colour, write_preview
 
 

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from perceive.geometry import R_CAM_FROM_VEHICLE_RY0, make_T, rot_y, rot_z
-from perceive.types import CameraIntrinsics
+from core.geometry import R_CAM_FROM_VEHICLE_RY0, make_T, rot_y, rot_z
+from core.types import CameraIntrinsics
 from scenes.track_priors import match_priors, predicted_camera_pose, projected_box
 
 CAM = CameraIntrinsics(fx=700.0, fy=700.0, cx=620.0, cy=190.0, width=1240, height=375)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from pxr import Gf, Usd, UsdGeom
 
-from perceive.geometry import invert_T, make_T, matrix_from_quat
+from core.geometry import invert_T, make_T, matrix_from_quat
 from scenes.export import export_scene
 from scenes.validate import usd_validation_errors
 

@@ -8,13 +8,13 @@ import cv2
 import numpy as np
 import pytest
 
-from perceive.geometry import invert_T
+from core.geometry import invert_T
 from tracking.ego_motion import EgoMotion, static_camera_pose
 
 
 def run_clip(tmp_path, ego_motion: bool, frames: int):
-    from perceive.synth.dataset import camera_rig
-    from perceive.synth.video import VideoConfig, make_clip
+    from synth.dataset import camera_rig
+    from synth.video import VideoConfig, make_clip
 
     rig = camera_rig("kitti")
     make_clip(tmp_path, VideoConfig(rig, seed=5, frames=frames, fps=5.0, ego_motion=ego_motion), workers=1)
@@ -52,8 +52,8 @@ def test_moving_camera_trajectory(tmp_path):
 
 @pytest.mark.slow
 def test_static_camera_stays_put(tmp_path):
-    from perceive.synth.dataset import camera_rig
-    from perceive.synth.video import VideoConfig, make_clip
+    from synth.dataset import camera_rig
+    from synth.video import VideoConfig, make_clip
 
     rig = camera_rig("kitti")
     make_clip(tmp_path, VideoConfig(rig, seed=5, frames=1, fps=5.0, ego_motion=False), workers=1)
@@ -95,8 +95,8 @@ def test_a_static_bonnet_does_not_park_a_driving_camera(tmp_path):
     """A driving camera whose bottom 12 % is a bonnet: its corners stand still, and the road above flows.
     Without the band check the median road corner does not move, so the camera stood still
     (``static_band=False``: under 10 % of the distance driven)."""
-    from perceive.synth.dataset import camera_rig
-    from perceive.synth.video import VideoConfig, make_clip
+    from synth.dataset import camera_rig
+    from synth.video import VideoConfig, make_clip
     from tracking.ego_motion import EgoMotionConfig
 
     rig = camera_rig("kitti")
@@ -123,8 +123,8 @@ def test_a_static_bonnet_does_not_park_a_driving_camera(tmp_path):
 
 @pytest.mark.slow
 def test_a_parked_camera_with_a_bonnet_stays_put(tmp_path):
-    from perceive.synth.dataset import camera_rig
-    from perceive.synth.video import VideoConfig, make_clip
+    from synth.dataset import camera_rig
+    from synth.video import VideoConfig, make_clip
 
     rig = camera_rig("kitti")
     make_clip(tmp_path, VideoConfig(rig, seed=5, frames=1, fps=5.0, ego_motion=False), workers=1)
@@ -144,8 +144,8 @@ def test_a_parked_camera_stays_put_among_undetected_moving_cars(tmp_path):
     """No vehicle mask at all (every car missed by the detector): the cars fill the road band with
     flowing corners, the background stands still. Measured on this clip: 0.00 m over 8 frames; by the
     road corners alone (``still_median_px=0``) 2.9 m."""
-    from perceive.synth.dataset import camera_rig
-    from perceive.synth.video import VideoConfig, make_clip
+    from synth.dataset import camera_rig
+    from synth.video import VideoConfig, make_clip
     from tracking.ego_motion import EgoMotionConfig
 
     rig = camera_rig("kitti")
@@ -168,8 +168,8 @@ def test_the_dashcam_drives_from_its_first_frame(testdata):
     the camera moves forward from the second frame pair on, about 1.1-1.3 m a frame. Before the static
     band and the 3/4 quantile it stood still for 15 frames. The two cars ahead are masked as the
     capture masks them (their detector boxes in these frames, grown)."""
-    from perceive.camera import load_intrinsics_file
-    from perceive.frames import FrameReader
+    from core.camera import load_intrinsics_file
+    from core.frames import FrameReader
     from scenes.capture import iter_frames
     from tracking.ego_motion import vehicle_box_mask
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from benchmarks.tracking.scenario import box_mesh
-from perceive.types import VehicleTexture
+from core.types import VehicleTexture
 from tracking.config import DEFAULT
 from tracking.finalize import finalize
 from tracking.reid import colour_histogram

@@ -288,8 +288,8 @@ def test_association_cost_combines_distance_and_box_iou():
 
 def test_observations_from_perception_and_the_camera_frame_prior():
     from benchmarks.tracking.scenario import CAMERA, camera_pose
-    from perceive.geometry import kitti_box_to_T_cam_from_vehicle
-    from perceive.types import Detection, FramePerception, TexturedVehicle, VehicleFit
+    from core.geometry import kitti_box_to_T_cam_from_vehicle
+    from core.types import Detection, FramePerception, TexturedVehicle, VehicleFit
     from tracking.types import observations_from_perception
 
     T_wc = camera_pose(0.0, 0.0)  # 1.6 m up, looking along world +X
@@ -312,8 +312,8 @@ def test_observations_from_perception_and_the_camera_frame_prior():
 
 def test_track_perceptions_runs_the_whole_stage():
     from benchmarks.tracking.scenario import CAMERA, camera_pose
-    from perceive.geometry import kitti_box_to_T_cam_from_vehicle
-    from perceive.types import FramePerception, TexturedVehicle, VehicleFit
+    from core.geometry import kitti_box_to_T_cam_from_vehicle
+    from core.types import FramePerception, TexturedVehicle, VehicleFit
     from tracking.finalize import track_perceptions
 
     T_wc = camera_pose(0.0, 0.0)

@@ -11,7 +11,7 @@ from benchmarks.capture.bench_capture import BenchWorld, PingPongReader, bench_c
 
 
 def test_slots_are_nearest_first_and_distinct():
-    from perceive.synth import layout as lay
+    from synth import layout as lay
 
     road = lay.Road(lane_width=3.5, lanes_ego=2, lanes_oncoming=2, parking_right=2.4, parking_left=2.4,
                     sidewalk=2.0, building_setback=1.0)
@@ -31,7 +31,7 @@ def test_ping_pong_stream_is_continuous(tmp_path):
 
 
 def test_bench_world_has_the_vehicles_asked_for():
-    from perceive.synth.dataset import default_model_factory
+    from synth.dataset import default_model_factory
 
     w = BenchWorld(default_model_factory(), 5, frames=3)
     s = w.render(0)

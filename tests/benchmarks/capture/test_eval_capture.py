@@ -14,15 +14,15 @@ import pytest
 
 from benchmarks.capture.eval_capture import load_clip_truth, score_capture
 from benchmarks.tracking.scenario import box_mesh
-from perceive.geometry import invert_T, make_T, rot_z
-from perceive.types import Track, TrafficScene
+from core.geometry import invert_T, make_T, rot_z
+from core.types import Track, TrafficScene
 from tests.cli_probe import BIN
 
 
 @pytest.fixture(scope="module")
 def clip(tmp_path_factory):
-    from perceive.synth.dataset import camera_rig
-    from perceive.synth.video import VideoConfig, make_clip
+    from synth.dataset import camera_rig
+    from synth.video import VideoConfig, make_clip
 
     out = tmp_path_factory.mktemp("clip")
     make_clip(out, VideoConfig(camera_rig("kitti"), seed=4, frames=8, fps=10.0, ego_motion=True), workers=1)

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from benchmarks.detect.eval_detect import average_precision_r40, match_image, summarize
+from core.types import Detection
 from perceive.detect.gt import KittiObject
-from perceive.types import Detection
 
 
 def obj(t, box, trunc=0.0, occ=0):

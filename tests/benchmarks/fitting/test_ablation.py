@@ -9,7 +9,7 @@ import json
 import pytest
 
 from benchmarks.fitting.ablation import SWITCHES, variants
-from perceive.errors import InputError
+from core.errors import InputError
 from perceive.fitting.config import PRESETS, FitConfig
 
 

@@ -16,7 +16,7 @@ from benchmarks.metrics.shape_metrics import (
     point_triangle_distance,
 )
 from benchmarks.metrics.silhouette import rasterize_triangles, render_silhouettes, silhouette_iou
-from perceive.errors import InputError
+from core.errors import InputError
 
 
 def square(h, w, r0, r1, c0, c1):

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from benchmarks.network.eval_dense import type_scores
+from core.types import VEHICLE_TYPES
 from permo_cli.main import permo_main
-from perceive.types import VEHICLE_TYPES
 
 
 def test_type_scores_confusion_and_visibility_bins():

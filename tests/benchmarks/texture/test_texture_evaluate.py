@@ -11,7 +11,7 @@ import pytest
 
 @pytest.fixture(scope="module")
 def synth_dir(tmp_path_factory):
-    from perceive.synth.dataset import GenConfig, camera_rig, generate_dataset
+    from synth.dataset import GenConfig, camera_rig, generate_dataset
 
     out = tmp_path_factory.mktemp("texsynth")
     generate_dataset(out, 1, GenConfig(rig=camera_rig("kitti"), seed=5, min_vehicles=2, max_vehicles=3), workers=1)

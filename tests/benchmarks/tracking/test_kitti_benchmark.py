@@ -15,7 +15,7 @@ from benchmarks.tracking.kitti_benchmark import (
     project_boxes,
     read_detections,
 )
-from perceive.errors import InputError
+from core.errors import InputError
 from permo_cli.common import run_command
 from permo_cli.main import build_permo_parser
 

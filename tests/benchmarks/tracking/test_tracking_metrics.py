@@ -8,7 +8,8 @@ import pytest
 
 from benchmarks.tracking.metrics import ALPHAS, evaluate, hota
 from benchmarks.tracking.scenario import CAMERA, box_mesh, camera_pose, measure_scenario
-from perceive.errors import InputError
+from core.errors import InputError
+from core.types import Track
 from perceive.formats.kitti_tracking import (
     KittiTrackingRow,
     pose_row,
@@ -18,7 +19,6 @@ from perceive.formats.kitti_tracking import (
     write_kitti_tracking,
     write_poses,
 )
-from perceive.types import Track
 from tracking.types import T_from_xyz_yaw
 
 

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from core.errors import InputError
 from perceive.detect import DETECTOR_NAMES, make_detector
 from perceive.detect.gt import GtDetector, read_kitti_labels
-from perceive.errors import InputError
 
 LABELS = """\
 Car 0.00 0 -1.58 587.01 173.33 614.12 200.12 1.65 1.67 3.64 -0.65 1.71 46.70 -1.59

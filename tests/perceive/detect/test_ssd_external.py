@@ -7,10 +7,10 @@ import json
 import numpy as np
 import pytest
 
+from core.frames import _read_image_rgb
 from perceive.detect import make_detector
 from perceive.detect.gt import read_kitti_labels
 from perceive.detect.merge import iou_matrix
-from perceive.frames import _read_image_rgb
 
 pytestmark = pytest.mark.external
 

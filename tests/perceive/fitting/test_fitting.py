@@ -7,15 +7,15 @@ import pytest
 import torch
 
 from benchmarks.network.oracle import dense_from_labels
-from perceive.camera import project
+from core.camera import project
+from core.geometry import kitti_box_to_T_cam_from_vehicle, transform_points
+from core.types import VEHICLE_TYPES, CameraIntrinsics, Detection
 from perceive.fitting.config import PRESETS, FitConfig
 from perceive.fitting.correspondences import from_dense
 from perceive.fitting.fit import Fitter, ground_plane_in_camera, occlusion_masks
 from perceive.fitting.optimize import Energy, FitProblem
 from perceive.fitting.soft_raster import pixel_face_pairs, soft_part_image
-from perceive.geometry import kitti_box_to_T_cam_from_vehicle, transform_points
 from perceive.render.scene import RenderVehicle, SceneGeometry
-from perceive.types import VEHICLE_TYPES, CameraIntrinsics, Detection
 from perceive.vehicle_model import load_default_model
 
 CAM = CameraIntrinsics(fx=721.5, fy=721.5, cx=609.6, cy=172.9, width=1242, height=375)

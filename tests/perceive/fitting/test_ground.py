@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from core.geometry import invert_T, transform_points
 from perceive.fitting.fit import ground_plane_from_pose, ground_plane_in_camera
 from perceive.fitting.ground import (
     GroundObservation,
@@ -13,7 +14,6 @@ from perceive.fitting.ground import (
     ground_plane,
     position_on_ground,
 )
-from perceive.geometry import invert_T, transform_points
 from tracking.ego_motion import static_camera_pose
 
 
@@ -85,8 +85,8 @@ def test_given_values_are_held_and_too_few_vehicles_give_none():
 
 
 def test_position_on_ground_matches_the_level_formula_and_honours_pitch():
+    from core.types import CameraIntrinsics, DenseCorrespondence, Detection
     from perceive.network.position import geometric_position
-    from perceive.types import CameraIntrinsics, DenseCorrespondence, Detection
 
     cam = CameraIntrinsics(fx=700.0, fy=700.0, cx=600.0, cy=180.0, width=1200, height=375)
     mask = np.zeros((8, 8), bool)
@@ -113,16 +113,16 @@ def test_estimate_on_a_rendered_clip_with_ground_truth_dense_inputs(tmp_path):
     import json
 
     from benchmarks.network.oracle import dense_from_labels
+    from core.types import CameraIntrinsics, Detection
     from perceive.fitting.config import PRESETS
     from perceive.fitting.fit import Fitter
     from perceive.fitting.ground import observations_from_fits
     from perceive.network.position import geometric_position
-    from perceive.network.synth_data import read_sample, sample_ids
-    from perceive.synth.dataset import KITTI_CAM
-    from perceive.synth.sample import CameraRig
-    from perceive.synth.video import VideoConfig, make_clip
-    from perceive.types import CameraIntrinsics, Detection
     from perceive.vehicle_model import load_default_model
+    from synth.dataset import KITTI_CAM
+    from synth.sample import CameraRig
+    from synth.video import VideoConfig, make_clip
+    from training.synth_data import read_sample, sample_ids
 
     make_clip(tmp_path, VideoConfig(CameraRig("test", KITTI_CAM, 1.35, 3.0), seed=4, frames=6, fps=10.0,
                                     ego_motion=False), write_mp4=False, workers=1)

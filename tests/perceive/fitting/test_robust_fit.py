@@ -7,6 +7,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from core.geometry import kitti_box_to_T_cam_from_vehicle
+from core.types import CameraIntrinsics, DenseCorrespondence, Detection
 from perceive.fitting import lm
 from perceive.fitting.boxes import tight_box
 from perceive.fitting.config import PRESETS, FitConfig
@@ -14,8 +16,6 @@ from perceive.fitting.correspondences import from_dense
 from perceive.fitting.fit import Fitter, ground_plane_in_camera
 from perceive.fitting.optimize import FitProblem, ShapeSpace
 from perceive.fitting.size_priors import size_prior
-from perceive.geometry import kitti_box_to_T_cam_from_vehicle
-from perceive.types import CameraIntrinsics, DenseCorrespondence, Detection
 from perceive.vehicle_model import load_default_model
 
 CAM = CameraIntrinsics(fx=721.5, fy=721.5, cx=609.6, cy=172.9, width=1242, height=375)

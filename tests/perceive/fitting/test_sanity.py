@@ -8,11 +8,11 @@ import dataclasses
 import numpy as np
 import pytest
 
+from core.geometry import kitti_box_to_T_cam_from_vehicle
+from core.types import VEHICLE_TYPES, CameraIntrinsics, Detection, VehicleFit
 from perceive.fitting.fit import ground_plane_in_camera
 from perceive.fitting.sanity import SanityConfig, below_horizon, horizon_row, implausibility
 from perceive.fitting.size_priors import KITTI_CAR_LWH_MEAN, size_prior, size_prior_from_probs
-from perceive.geometry import kitti_box_to_T_cam_from_vehicle
-from perceive.types import VEHICLE_TYPES, CameraIntrinsics, Detection, VehicleFit
 from perceive.vehicle_model import load_default_model
 
 CAM = CameraIntrinsics(fx=721.5, fy=721.5, cx=609.6, cy=172.9, width=1242, height=375)
@@ -106,9 +106,9 @@ def test_perception_never_returns_a_vehicle_above_the_horizon(model):
     """A degenerate detection (a tiny box above the horizon, here a car rendered in the sky) is
     dropped by the pipeline, so `permo perceive` and captures never write it; a car on the road in
     the same frame is kept with a sane pose."""
+    from core.types import Frame
     from perceive.fitting.config import fit_config
     from perceive.pipeline import PerceiveConfig, Perceiver
-    from perceive.types import Frame
 
     class NoDetector:
         def detect(self, image, frame_id=None):

@@ -8,17 +8,17 @@ import numpy as np
 import pytest
 import torch
 
-from perceive.errors import InputError
+from core.errors import InputError
+from core.types import Detection
 from perceive.network.config import PRESETS
-from perceive.network.data import LabelledImage, VehicleLabel, build_bank, make_batch
 from perceive.network.decode import decode
-from perceive.network.losses import dense_loss
 from perceive.network.model import DenseNet
 from perceive.network.roi import roi_crop, roi_crop_nearest, square_boxes
-from perceive.network.train import evaluate, train
 from perceive.network.uvcoding import atlas_to_local, local_to_atlas
 from perceive.network.weights import load_weights, meta_path, save_weights
-from perceive.types import Detection
+from training.data import LabelledImage, VehicleLabel, build_bank, make_batch
+from training.losses import dense_loss
+from training.train import evaluate, train
 
 NET, TRAIN = PRESETS["tiny"]
 # 18 chart rectangles on a 6x3 grid of the atlas.

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 import torch
 
-from perceive.errors import InputError
+from core.errors import InputError
+from core.types import CameraIntrinsics, Detection
 from perceive.network.position_net import (
     PositionFeaturizer,
     PositionNet,
@@ -18,12 +19,11 @@ from perceive.network.position_net import (
     load_position_net,
     save_position_net,
 )
-from perceive.types import CameraIntrinsics, Detection
 
 
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory):
-    from perceive.synth.dataset import GenConfig, camera_rig, generate_dataset
+    from synth.dataset import GenConfig, camera_rig, generate_dataset
 
     out = tmp_path_factory.mktemp("pos") / "data"
     generate_dataset(out, 3, GenConfig(rig=camera_rig("kitti"), seed=21, min_vehicles=2, max_vehicles=4), workers=1)
@@ -39,7 +39,7 @@ def model():
 
 def _oracle_dense(dataset, stem="000000"):
     from benchmarks.network.oracle import dense_from_labels
-    from perceive.network.synth_data import read_sample
+    from training.synth_data import read_sample
 
     meta = json.loads((dataset / "labels" / f"{stem}.json").read_text())
     s = read_sample(dataset, stem)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from perceive.errors import InputError
+from core.errors import InputError
 from perceive.network.config import PRESETS
 from perceive.network.ssd_mobilenetv2 import (
     FEATURE_BLOCKS,
@@ -101,11 +101,11 @@ def test_fused_batch_norm_graph_gives_the_same_encoder(ssd_net):
 
 def test_train_starts_from_the_graph_and_freezes(ssd_net, tmp_path):
     """A tiny run: the encoder starts from the graph, frozen blocks stay as read, the metafile names it."""
-    from perceive.network.data import build_bank
     from perceive.network.model import PretrainedDenseNet, make_dense_net
-    from perceive.network.train import train
     from perceive.network.weights import load_weights
     from tests.perceive.network.test_dense_network import RECTS, toy_image
+    from training.data import build_bank
+    from training.train import train
 
     net, cfg = PRESETS["tiny-mbv2"]
     bank = build_bank([toy_image(s) for s in range(3)], net, RECTS, cfg.min_visible_px)

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from benchmarks.texture.metrics import psnr, ssim
+from core.types import PART_NAMES
 from perceive.texture.api import complete_state, state_to_texture, texture_to_state
 from perceive.texture.complete import (
     EMPTY,
@@ -23,7 +24,6 @@ from perceive.texture.complete import (
 )
 from perceive.texture.fuse import fuse_textures, fuse_visible
 from perceive.texture.layout import TexelLayout, graph_laplacian, texel_layout
-from perceive.types import PART_NAMES
 
 
 @pytest.fixture(scope="module")

@@ -10,10 +10,10 @@ import cv2
 import numpy as np
 import pytest
 
-from perceive.geometry import kitti_box_to_T_cam_from_vehicle, make_T
+from core.geometry import kitti_box_to_T_cam_from_vehicle, make_T
+from core.types import CameraIntrinsics, VehicleFit
 from perceive.texture import TextureConfig, debug_figure, texture_vehicles, write_texture_outputs
 from perceive.texture.complete import VISIBLE
-from perceive.types import CameraIntrinsics, VehicleFit
 
 
 @pytest.fixture(scope="module")
@@ -84,7 +84,7 @@ def test_occluder_does_not_leak_into_the_car_behind(model, tmp_path):
 
 @pytest.mark.external
 def test_kitti_frames_get_complete_textures(testdata, model):
-    from perceive.camera import load_kitti_calib
+    from core.camera import load_kitti_calib
     from perceive.formats.kitti import read_label_file
 
     root = testdata / "kitti_object" / "training"
@@ -147,8 +147,8 @@ def test_dashcam_frames_get_complete_textures(testdata, model):
 
 
 def test_instance_map_from_dense_masks():
+    from core.types import DenseCorrespondence, Detection
     from perceive.texture import instance_map_from_dense
-    from perceive.types import DenseCorrespondence, Detection
 
     cam = CameraIntrinsics(fx=100, fy=100, cx=15.5, cy=9.5, width=32, height=20)
 

@@ -9,11 +9,11 @@ import pytest
 import trimesh
 
 from perceive.vehicle_model.basis import load_basis
-from perceive.vehicle_model.cad_folder import APOLLO_TYPES, vehicle_type_of
-from perceive.vehicle_model.cad_io import CadMesh, axis_rotation
 from perceive.vehicle_model.model import build_template
 from permo_cli.basis import holdout_indices
 from permo_cli.main import permo_main
+from training.cad_folder import APOLLO_TYPES, vehicle_type_of
+from training.cad_io import CadMesh, axis_rotation
 
 
 def _err_line(capsys) -> str:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from perceive.types import VEHICLE_TYPES
+from core.types import VEHICLE_TYPES
 from perceive.vehicle_model.basis import (
     BasisFileError,
     build_basis,

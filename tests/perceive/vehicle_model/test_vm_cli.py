@@ -8,7 +8,7 @@ import sys
 
 import numpy as np
 
-from perceive.types import PART_NAMES, VEHICLE_TYPES
+from core.types import PART_NAMES, VEHICLE_TYPES
 from permo_cli.main import COMMANDS, permo_main
 
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from perceive.types import NUM_PARTS, PART_NAMES
+from core.types import NUM_PARTS, PART_NAMES
 from perceive.vehicle_model.atlas import rasterize_faces, triangle_texels
 from perceive.vehicle_model.keypoints import mirror_name
 from perceive.vehicle_model.library import sample_library

@@ -1,0 +1,237 @@
+"""Streaming frame input: a video file, a folder of images, or one image.
+
+Frames are decoded one at a time, so memory stays flat however long the video. Selection is
+``start`` (first source index), ``stride`` (keep every k-th) and ``max_frames`` (stop after n kept).
+
+Bad frames mid-stream are reported with their index and skipped (an unreadable image in a folder, a
+frame whose size differs from the first) or end the stream cleanly (a video that stops decoding
+before its announced end): the frames read so far stay valid.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from core.camera import DEFAULT_HFOV_DEG, Undistorter, intrinsics_from_fov, load_intrinsics_file
+from core.errors import InputError
+from core.log import get_logger
+from core.types import CameraIntrinsics, Frame
+
+log = get_logger(__name__)
+
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
+DEFAULT_FOLDER_FPS = 10.0
+"""Frame rate assumed for a folder of images or a single image (KITTI's rate)."""
+
+
+@dataclass(frozen=True)
+class SourceInfo:
+    """What is known about an input before decoding it all."""
+
+    path: str
+    """The input path as given."""
+    kind: str
+    """'video', 'folder' or 'image'."""
+    fps: float
+    """Frames per second (from the container for video, DEFAULT_FOLDER_FPS otherwise)."""
+    width: int
+    """Width of the first frame, pixels."""
+    height: int
+    """Height of the first frame, pixels."""
+    frame_count: int
+    """Frames in the source (the container's count for video, which may be approximate)."""
+
+    def selected_count(self, start: int, stride: int, max_frames: int | None) -> int:
+        """How many frames the selection will yield at most (for progress bars)."""
+        n = max(0, -(-(self.frame_count - start) // stride))
+        return n if max_frames is None else min(n, max_frames)
+
+
+def _read_png_rgb(data: bytes) -> np.ndarray | None:
+    """8-bit PNGs through Pillow: OpenCV's libpng prints warnings (bad iCCP profiles, common in
+    phone and web images) straight to stderr, which no log level silences."""
+    import io
+
+    from PIL import Image, UnidentifiedImageError
+
+    try:
+        with Image.open(io.BytesIO(data)) as im:
+            if im.mode not in ("1", "L", "LA", "P", "PA", "RGB", "RGBA"):
+                return None  # 16-bit and float PNGs: OpenCV scales them to 8 bits properly
+            return np.asarray(im.convert("RGB"))
+    except (UnidentifiedImageError, OSError, ValueError, SyntaxError):
+        return None
+
+
+def _read_image_rgb(path: Path) -> np.ndarray | None:
+    data = np.fromfile(str(path), dtype=np.uint8)
+    if not data.size:
+        return None
+    if data[:8].tobytes() == b"\x89PNG\r\n\x1a\n":
+        rgb = _read_png_rgb(data.tobytes())
+        if rgb is not None:
+            return rgb
+    img = cv2.imdecode(data, cv2.IMREAD_COLOR)
+    return None if img is None else cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+
+
+def _looks_like_text(path: Path) -> bool:
+    """True for a file whose first 4 KiB are UTF-8 text without NUL bytes. FFmpeg opens text files
+    as 'tty' videos (ANSI art), so a calib or JSON file given as the input would otherwise "decode";
+    every real container (mp4, avi, mkv, ts, webm) has NUL bytes or binary data in its first block."""
+    with open(path, "rb") as f:
+        head = f.read(4096)
+    if b"\0" in head:
+        return False
+    try:
+        head.decode("utf-8")
+    except UnicodeDecodeError as e:
+        # A multi-byte character cut at the 4 KiB boundary is still text.
+        return e.start >= len(head) - 3
+    return True
+
+
+class FrameReader:
+    """Opens and validates an input, then yields ``(index, time_s, rgb)`` lazily.
+
+    Validation happens in the constructor (the path exists, is readable, decodes, is not empty), so a
+    command can fail with a clear message before it writes anything.
+    """
+
+    def __init__(self, path: str | os.PathLike, start: int = 0, stride: int = 1, max_frames: int | None = None,
+                 folder_fps: float = DEFAULT_FOLDER_FPS):
+        if start < 0:
+            raise InputError(f"--start must be >= 0, got {start}")
+        if stride < 1:
+            raise InputError(f"--stride must be >= 1, got {stride}")
+        if max_frames is not None and max_frames < 1:
+            raise InputError(f"--max-frames must be >= 1, got {max_frames}")
+        self.path = Path(path)
+        self.start, self.stride, self.max_frames = start, stride, max_frames
+        p = self.path
+        if not p.exists():
+            raise InputError(f"input {p} does not exist")
+        if not os.access(p, os.R_OK):
+            raise InputError(f"input {p} is not readable (check its permissions)")
+        if p.is_dir():
+            self._files = sorted(f for f in p.iterdir() if f.suffix.lower() in IMAGE_SUFFIXES)
+            if not self._files:
+                raise InputError(f"folder {p} holds no images ({', '.join(IMAGE_SUFFIXES)})")
+            first = _read_image_rgb(self._files[0])
+            if first is None:
+                raise InputError(f"image {self._files[0]} cannot be decoded")
+            self.info = SourceInfo(str(p), "folder", folder_fps, first.shape[1], first.shape[0], len(self._files))
+        elif p.suffix.lower() in IMAGE_SUFFIXES:
+            first = _read_image_rgb(p)
+            if first is None:
+                raise InputError(f"image {p} cannot be decoded; is it an image file?")
+            self._files = [p]
+            self.info = SourceInfo(str(p), "image", folder_fps, first.shape[1], first.shape[0], 1)
+        else:
+            if p.stat().st_size == 0:
+                raise InputError(f"video {p} is empty (0 bytes)")
+            if _looks_like_text(p):
+                raise InputError(f"{p} is a text file, not a video or image (a calib or intrinsics file "
+                                 "goes to --intrinsics)")
+            cap = cv2.VideoCapture(str(p))
+            if not cap.isOpened():
+                raise InputError(f"{p} is not a video OpenCV can open (mp4, avi, mkv) nor an image")
+            ok, first = cap.read()
+            count = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
+            fps = float(cap.get(cv2.CAP_PROP_FPS))
+            cap.release()
+            if not ok or first is None:
+                if count <= 0:
+                    raise InputError(f"video {p} has no frames")
+                raise InputError(f"video {p}: the first frame cannot be decoded")
+            self._files = None
+            fps = fps if np.isfinite(fps) and fps > 0 else 25.0
+            self.info = SourceInfo(str(p), "video", fps, first.shape[1], first.shape[0], max(count, 1))
+        if start >= self.info.frame_count:
+            raise InputError(f"--start {start} is past the end of {p} ({self.info.frame_count} frames)")
+
+    def __len__(self) -> int:
+        return self.info.selected_count(self.start, self.stride, self.max_frames)
+
+    def _selected(self, index: int) -> bool:
+        return index >= self.start and (index - self.start) % self.stride == 0
+
+    def __iter__(self) -> Iterator[tuple[int, float, np.ndarray]]:
+        fps = self.info.fps
+        kept = 0
+        if self._files is not None:
+            for index in range(self.start, len(self._files), self.stride):
+                if self.max_frames is not None and kept >= self.max_frames:
+                    return
+                img = _read_image_rgb(self._files[index])
+                if img is None:
+                    log.warning("frame %d (%s) cannot be decoded; skipped", index, self._files[index].name)
+                    continue
+                kept += 1
+                yield index, index / fps, img
+            return
+        cap = cv2.VideoCapture(str(self.path))
+        try:
+            index = 0
+            while self.max_frames is None or kept < self.max_frames:
+                if not self._selected(index):
+                    # grab() demuxes without decoding to RGB: skipping frames stays cheap.
+                    if not cap.grab():
+                        break
+                    index += 1
+                    continue
+                ok, bgr = cap.read()
+                if not ok or bgr is None:
+                    if index < self.info.frame_count - 1:
+                        log.warning("frame %d of %s cannot be decoded; the stream ends here", index, self.path.name)
+                    break
+                kept += 1
+                yield index, index / fps, cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+                index += 1
+        finally:
+            cap.release()
+
+
+def resolve_intrinsics(width: int, height: int, intrinsics: str | os.PathLike | None = None,
+                       fov_deg: float | None = None) -> tuple[CameraIntrinsics, bool]:
+    """Intrinsics for images of (width, height): from a file, from ``fov_deg``, or assumed.
+
+    Returns the intrinsics and whether they were assumed (the caller then says what it assumed).
+    A file whose image size differs from the frames is rescaled when the aspect ratio agrees.
+    """
+    if intrinsics is not None and fov_deg is not None:
+        raise InputError("give either --intrinsics or --fov, not both")
+    if intrinsics is not None:
+        cam = load_intrinsics_file(intrinsics, image_size=(width, height))
+        if (cam.width, cam.height) != (width, height):
+            if abs(cam.width / cam.height - width / height) > 0.01:
+                raise InputError(f"intrinsics {intrinsics} are for {cam.width}x{cam.height} images but the "
+                                 f"input is {width}x{height}")
+            from core.camera import scaled
+
+            cam = scaled(cam, width, height)
+        return cam, False
+    if fov_deg is not None:
+        return intrinsics_from_fov(width, height, fov_deg), False
+    return intrinsics_from_fov(width, height, DEFAULT_HFOV_DEG), True
+
+
+def iter_frames(reader: FrameReader, cam: CameraIntrinsics) -> Iterator[Frame]:
+    """Frames with intrinsics attached, undistorted when ``cam`` has distortion.
+
+    A frame whose size differs from ``cam`` is reported with its index and skipped.
+    """
+    undistort = Undistorter(cam) if cam.dist is not None else None
+    out_cam = undistort.target if undistort else cam
+    for index, t, rgb in reader:
+        if rgb.shape[1] != cam.width or rgb.shape[0] != cam.height:
+            log.warning("frame %d is %dx%d, not %dx%d like the others; skipped", index, rgb.shape[1],
+                        rgb.shape[0], cam.width, cam.height)
+            continue
+        yield Frame(index=index, time_s=t, image=undistort(rgb) if undistort else rgb, camera=out_cam)

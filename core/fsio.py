@@ -1,0 +1,315 @@
+"""File-system helpers: output paths checked up front, atomic writes, and no stale leftovers.
+
+Every file the product writes goes through :func:`atomic_path` (write to a temporary name in the same
+folder, then ``os.replace``), so an interrupted run never leaves a half-written output behind.
+
+Temporary names carry the writing process's id (``.STEM.PID-TOKEN.part.SUFFIX``): a run killed with
+SIGKILL cannot remove its own, so the next write into the same folder removes every one whose
+process is gone (:func:`remove_stale_parts`).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import errno
+import hashlib
+import os
+import re
+import secrets
+import shutil
+import signal
+from collections.abc import Iterable, Iterator
+from pathlib import Path
+
+from core.errors import InputError
+
+NAME_MAX = 255
+"""Longest file name (bytes) of Linux, macOS and Windows file systems."""
+
+_PART = re.compile(r"^\..+\.(?P<pid>\d+)-[0-9a-f]{8}\.part(\.[^/]*)?$")
+
+# Errors that are the machine's state, not a bug: the user can act on them (free space, permissions).
+_USER_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM, errno.ENAMETOOLONG,
+                errno.EFBIG}
+
+
+def _why(e: OSError) -> str:
+    return e.strerror or str(e) or type(e).__name__
+
+
+def read_input_text(path: str | os.PathLike, missing: str = "no such file") -> str:
+    """The UTF-8 text of an input file; a missing one is ``InputError("PATH: <missing>")``, an unreadable
+    one ``InputError("PATH: cannot read (why)")``."""
+    p = Path(path)
+    try:
+        return p.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise InputError(f"{p}: {missing}") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise InputError(f"{p}: cannot read ({e})") from None
+
+
+def probe_writable(folder: str | os.PathLike) -> None:
+    """Create and remove a file in ``folder``; InputError saying why that fails.
+
+    ``os.access`` is not enough: it answers yes to root for /proc, /sys and read-only mounts.
+    """
+    folder = Path(folder)
+    name = folder / f".permo-probe.{os.getpid()}-{secrets.token_hex(4)}"
+    try:
+        fd = os.open(name, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    except OSError as e:
+        raise InputError(f"cannot write into folder {folder}: {_why(e)}") from None
+    try:
+        # One byte, so a full disk shows here rather than after the run (creating a name needs no block).
+        os.write(fd, b"\0")
+    except OSError as e:
+        raise InputError(f"cannot write into folder {folder}: {_why(e)}") from None
+    finally:
+        os.close(fd)
+        with contextlib.suppress(OSError):
+            os.unlink(name)
+
+
+def _check_name(p: Path) -> None:
+    for part in p.parts:
+        if len(os.fsencode(part)) > NAME_MAX:
+            raise InputError(f"output path name {part[:40]}... is {len(os.fsencode(part))} bytes "
+                             f"long; file systems allow {NAME_MAX}")
+
+
+def ensure_dir(path: str | os.PathLike) -> Path:
+    """Create ``path`` (and parents) or raise InputError saying why it cannot be created or written."""
+    p = Path(path)
+    _check_name(p)
+    if p.exists() and not p.is_dir():
+        raise InputError(f"output folder {p} exists and is not a folder; choose another path")
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise InputError(f"cannot create output folder {p}: {_why(e)}") from None
+    probe_writable(p)
+    return p
+
+
+def _existing_ancestor(p: Path) -> Path:
+    probe = p
+    while not probe.exists() and probe != probe.parent:
+        probe = probe.parent
+    return probe
+
+
+def check_output_dir(path: str | os.PathLike) -> Path:
+    """Validate an output folder before any work starts, creating nothing: it is a folder (or can be
+    made inside a writable one) and a file can be written there."""
+    p = Path(path)
+    _check_name(p)
+    if p.exists() and not p.is_dir():
+        raise InputError(f"output folder {p} exists and is not a folder; choose another path")
+    probe = _existing_ancestor(p)
+    if not probe.is_dir():
+        raise InputError(f"cannot create output folder {p}: {probe} is not a folder")
+    probe_writable(probe)
+    return p
+
+
+def check_output_file(path: str | os.PathLike, overwrite: bool = True) -> Path:
+    """Validate an output file path before any work starts (parent creatable and writable, the name
+    short enough, no clobbering); nothing is created."""
+    p = Path(path)
+    _check_name(p)
+    if p.exists() and p.is_dir():
+        raise InputError(f"output {p} is a folder; give a file name")
+    if p.exists() and not overwrite:
+        raise InputError(f"output {p} exists; pass --overwrite to replace it")
+    parent = p.parent if str(p.parent) else Path(".")
+    probe = _existing_ancestor(parent)
+    if not probe.is_dir():
+        raise InputError(f"cannot create output folder {parent}: {probe} is not a folder")
+    try:
+        probe_writable(probe)
+    except InputError:
+        if probe == parent:
+            raise
+        raise InputError(f"cannot create output folder {parent}: {probe} is not a writable folder") from None
+    return p
+
+
+def check_distinct_outputs(named: dict[str, str | os.PathLike | None]) -> None:
+    """InputError when two outputs (option name -> path, None for not given) are the same file."""
+    seen: dict[Path, str] = {}
+    for opt, path in named.items():
+        if not path:
+            continue
+        key = Path(os.path.abspath(path)).resolve()
+        if key in seen:
+            raise InputError(f"{seen[key]} and {opt} are the same file ({path}); give each output its own path")
+        seen[key] = opt
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OverflowError):
+        return True
+    return True
+
+
+def remove_stale_parts(folder: str | os.PathLike) -> int:
+    """Remove temporary files and folders left in ``folder`` by processes that no longer run (a run
+    killed with SIGKILL or by a power cut). Returns how many were removed."""
+    removed = 0
+    try:
+        entries = list(os.scandir(folder))
+    except OSError:
+        return 0
+    for entry in entries:
+        m = _PART.match(entry.name)
+        if m is None or int(m["pid"]) == os.getpid() or _pid_alive(int(m["pid"])):
+            continue
+        with contextlib.suppress(OSError):
+            if entry.is_dir(follow_symlinks=False):
+                shutil.rmtree(entry.path)
+            else:
+                os.unlink(entry.path)
+            removed += 1
+    return removed
+
+
+def part_path(final: str | os.PathLike) -> Path:
+    """A fresh temporary name beside ``final`` (nothing is created), within NAME_MAX bytes.
+
+    It keeps the final suffix so libraries that pick a format by suffix (USD, PNG) write the right one;
+    a long stem is replaced by its hash so a legal final name never gives an illegal temporary one.
+    """
+    final = Path(final)
+    tag = f"{os.getpid()}-{secrets.token_hex(4)}"
+    suffix = final.suffix if len(os.fsencode(final.suffix)) <= 32 else ""
+    name = f".{final.stem}.{tag}.part{suffix}"
+    if len(os.fsencode(name)) > NAME_MAX:
+        name = f".{hashlib.sha1(os.fsencode(final.stem)).hexdigest()[:16]}.{tag}.part{suffix}"
+    return final.with_name(name)
+
+
+def user_os_error(e: OSError, what: str) -> InputError | None:
+    """The InputError to raise for an OSError the user can act on (disk full, read-only, no
+    permission) while writing ``what``; None for one that is a bug."""
+    if e.errno in _USER_ERRNOS:
+        return InputError(f"cannot write {what}: {_why(e)}")
+    return None
+
+
+def _disk_full(folder: Path) -> bool:
+    try:
+        return shutil.disk_usage(folder).free < (1 << 20)
+    except OSError:
+        return False
+
+
+@contextlib.contextmanager
+def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
+    """Yield a temporary path next to ``path``; on success it replaces ``path``, on error it is removed.
+
+    A full disk or a read-only folder while writing becomes an InputError naming the output.
+    """
+    final = Path(path)
+    folder = final.parent if str(final.parent) else Path(".")
+    ensure_dir(folder)
+    remove_stale_parts(folder)
+    tmp_path = part_path(final)
+    try:
+        fd = os.open(tmp_path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    except OSError as e:
+        err = user_os_error(e, str(final))
+        if err is None:
+            raise
+        raise err from None
+    os.close(fd)
+    try:
+        yield tmp_path
+        # The placeholder is 0600; outputs get the usual permissions (0666 minus the umask).
+        umask = os.umask(0)
+        os.umask(umask)
+        if tmp_path.exists():
+            os.chmod(tmp_path, 0o666 & ~umask)
+        os.replace(tmp_path, final)
+    except BaseException as e:
+        with contextlib.suppress(FileNotFoundError):
+            tmp_path.unlink()
+        if isinstance(e, OSError) and (err := user_os_error(e, str(final))) is not None:
+            raise err from None
+        if isinstance(e, Exception) and _disk_full(folder):
+            # Writers such as USD and torch wrap ENOSPC in their own exception types.
+            raise InputError(f"cannot write {final}: no space left on device") from None
+        raise
+
+
+def _missing_dirs(p: Path) -> list[Path]:
+    out = []
+    p = Path(os.path.abspath(p))
+    while not p.exists() and p != p.parent:
+        out.append(p)
+        p = p.parent
+    return out
+
+
+@contextlib.contextmanager
+def undo_on_failure(files: Iterable[str | os.PathLike], folders: Iterable[str | os.PathLike] = ()) -> Iterator[None]:
+    """Make a group of outputs all-or-nothing: when the block raises (an error, Ctrl-C, SIGTERM), remove
+    each of ``files`` that did not exist before it, every entry of ``folders`` that is new, and the
+    folders the block created that are left empty. Files that existed before are kept (whether or not
+    the block replaced them: each is whole, being written atomically), so the same command can be run
+    again as it was."""
+    files = [Path(f) for f in files]
+    folders = [Path(d) for d in folders]
+    existed = {f for f in files if f.exists()}
+    before = {d: (set(os.listdir(d)) if d.is_dir() else set()) for d in folders}
+    created = {m for p in [*(f.parent for f in files), *folders] for m in _missing_dirs(p)}
+    try:
+        yield
+    except BaseException:
+        # A second Ctrl-C (or SIGTERM) must not cut the cleanup short: hold signals until it is done.
+        held = _hold_signals()
+        try:
+            _undo(files, existed, before, created)
+        finally:
+            if held is not None:
+                signal.pthread_sigmask(signal.SIG_SETMASK, held)
+        raise
+
+
+def _hold_signals():
+    if not hasattr(signal, "pthread_sigmask"):
+        return None
+    return signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
+
+
+def _undo(files: list[Path], existed: set[Path], before: dict[Path, set[str]], created: set[Path]) -> None:
+    for f in files:
+        if f not in existed:
+            with contextlib.suppress(OSError):
+                f.unlink()
+    for d, names in before.items():
+        with contextlib.suppress(OSError):
+            for entry in os.scandir(d):
+                if entry.name not in names:
+                    with contextlib.suppress(OSError):
+                        if entry.is_dir(follow_symlinks=False):
+                            shutil.rmtree(entry.path)
+                        else:
+                            os.unlink(entry.path)
+    for d in sorted(created, key=lambda p: len(p.parts), reverse=True):
+        with contextlib.suppress(OSError):
+            d.rmdir()  # only when empty
+
+
+def write_bytes_atomic(path: str | os.PathLike, data: bytes) -> Path:
+    with atomic_path(path) as tmp:
+        tmp.write_bytes(data)
+    return Path(path)
+
+
+def write_text_atomic(path: str | os.PathLike, text: str) -> Path:
+    return write_bytes_atomic(path, text.encode("utf-8"))

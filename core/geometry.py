@@ -1,0 +1,92 @@
+"""Rigid-transform maths on numpy arrays (conventions in :mod:`core.types`).
+
+Pure functions; quaternions are xyzw, transforms are 4x4 ``T_a_from_b``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+
+def make_T(R: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """(4, 4) transform from a (3, 3) rotation and a (3,) translation."""
+    T = np.eye(4)
+    T[:3, :3] = R
+    T[:3, 3] = np.asarray(t, dtype=np.float64).reshape(3)
+    return T
+
+
+def invert_T(T: np.ndarray) -> np.ndarray:
+    """Inverse of a rigid (4, 4) transform (or a stack (..., 4, 4))."""
+    T = np.asarray(T, dtype=np.float64)
+    R = T[..., :3, :3]
+    t = T[..., :3, 3]
+    Ti = np.zeros_like(T)
+    Rt = np.swapaxes(R, -1, -2)
+    Ti[..., :3, :3] = Rt
+    Ti[..., :3, 3] = -np.einsum("...ij,...j->...i", Rt, t)
+    Ti[..., 3, 3] = 1.0
+    return Ti
+
+
+def transform_points(T: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Apply a (4, 4) transform to (N, 3) points."""
+    points = np.asarray(points, dtype=np.float64)
+    return points @ T[:3, :3].T + T[:3, 3]
+
+
+def quat_from_matrix(R: np.ndarray) -> np.ndarray:
+    """(4,) xyzw unit quaternion (w >= 0) of a (3, 3) rotation."""
+    q = Rotation.from_matrix(R).as_quat()
+    return q if q[3] >= 0 else -q
+
+
+def matrix_from_quat(q_xyzw: np.ndarray) -> np.ndarray:
+    """(3, 3) rotation of an xyzw quaternion (normalised first)."""
+    return Rotation.from_quat(np.asarray(q_xyzw, dtype=np.float64)).as_matrix()
+
+
+def rot_x(a: float) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[1, 0, 0], [0, c, -s], [0, s, c]], dtype=np.float64)
+
+
+def rot_y(a: float) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]], dtype=np.float64)
+
+
+def rot_z(a: float) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]], dtype=np.float64)
+
+
+R_WORLD_FROM_CAM_LEVEL = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+"""A level camera looking along world +X: camera z (forward) -> world X, camera x (right) -> world -Y,
+camera y (down) -> world -Z."""
+
+
+R_CAM_FROM_VEHICLE_RY0 = np.array([[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]])
+"""Rotation camera <- vehicle at KITTI ``ry = 0``: vehicle x (forward) -> camera +x, vehicle z (up)
+-> camera -y, hence vehicle y (left) = z cross x -> (-y_c) cross x_c = camera +z."""
+
+
+def kitti_box_to_T_cam_from_vehicle(location: np.ndarray, ry: float) -> np.ndarray:
+    """Vehicle pose in the camera frame from a KITTI box (bottom-centre ``location``, yaw ``ry``).
+
+    KITTI rotates the object by ``ry`` about camera +y (down) with R = rot_y(ry); at ``ry = 0`` the
+    box length lies along camera +x. The vehicle heading in the camera is (cos ry, 0, -sin ry).
+    """
+    R = rot_y(ry) @ R_CAM_FROM_VEHICLE_RY0
+    return make_T(R, np.asarray(location, dtype=np.float64))
+
+
+def T_cam_from_vehicle_to_kitti(T: np.ndarray) -> tuple[np.ndarray, float]:
+    """Inverse of :func:`kitti_box_to_T_cam_from_vehicle`: (location (3,), ry in [-pi, pi]).
+
+    Any roll or pitch is dropped: KITTI boxes only carry yaw about the camera y axis.
+    """
+    heading = T[:3, :3] @ np.array([1.0, 0.0, 0.0])
+    ry = float(np.arctan2(-heading[2], heading[0]))
+    return T[:3, 3].copy(), ry
