@@ -90,3 +90,25 @@ def T_cam_from_vehicle_to_kitti(T: np.ndarray) -> tuple[np.ndarray, float]:
     heading = T[:3, :3] @ np.array([1.0, 0.0, 0.0])
     ry = float(np.arctan2(-heading[2], heading[0]))
     return T[:3, 3].copy(), ry
+
+
+def box_area(boxes: np.ndarray) -> np.ndarray:
+    """(N,) areas of (N, 4) xyxy boxes, image pixels (0 for degenerate boxes)."""
+    b = np.asarray(boxes, np.float64).reshape(-1, 4)
+    return np.clip(b[:, 2] - b[:, 0], 0, None) * np.clip(b[:, 3] - b[:, 1], 0, None)
+
+
+def box_intersection(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(N, M) intersection areas of (N, 4) and (M, 4) xyxy boxes."""
+    a = np.asarray(a, np.float64).reshape(-1, 4)
+    b = np.asarray(b, np.float64).reshape(-1, 4)
+    w = np.minimum(a[:, None, 2], b[None, :, 2]) - np.maximum(a[:, None, 0], b[None, :, 0])
+    h = np.minimum(a[:, None, 3], b[None, :, 3]) - np.maximum(a[:, None, 1], b[None, :, 1])
+    return np.clip(w, 0, None) * np.clip(h, 0, None)
+
+
+def box_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(N, M) IoU of (N, 4) and (M, 4) xyxy boxes (0 where both are empty): the project's one box IoU."""
+    inter = box_intersection(a, b)
+    union = box_area(a)[:, None] + box_area(b)[None, :] - inter
+    return np.where(union > 0, inter / np.maximum(union, 1e-12), 0.0)

@@ -64,7 +64,7 @@ class CameraConfig:
         """The ground plane (n, d) in the camera frame of these values (height and pitch given)."""
         if self.estimated:
             raise ValueError("the ground plane of a camera whose height or pitch is to be estimated is not known yet")
-        from perceive.fitting.ground import ground_plane
+        from core.road import ground_plane
 
         return ground_plane(self.height_m, self.pitch_rad, self.roll_rad or 0.0)
 

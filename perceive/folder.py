@@ -224,7 +224,8 @@ def camera_ground(perceiver, frame, dense, job: Job, camera: CameraConfig | None
     a KITTI calib means KITTI's rig; otherwise what is not given of the camera's height, pitch and roll
     is estimated from the image's vehicles fitted without the ground prior (as permo-capture does over
     its first frames), and the 1.65 m fallback is said loudly."""
-    from perceive.fitting.ground import estimate_ground, ground_plane, observations_from_fits, pitch_words
+    from core.road import ground_plane, pitch_words
+    from perceive.fitting.ground import estimate_ground, observations_from_fits
 
     if camera is None:
         return None, {"height_m": None, "height_source": "none (--camera-height 0)"}

@@ -108,7 +108,7 @@ def resolve_camera_ground(cfg: CaptureConfig, est, n_obs: int, n_frames: int, vp
     """Height, pitch and roll to use, with where each came from (logged: the user should know)."""
     import math
 
-    from perceive.fitting.ground import pitch_words
+    from core.road import pitch_words
 
     camera = cfg.camera
     out = {"height_m": camera.height_m, "pitch_rad": camera.pitch_rad, "roll_rad": camera.roll_rad or 0.0,
@@ -197,7 +197,7 @@ class CaptureSession:
         """Camera height, pitch and roll over the road (given, or estimated from the first frames of
         ``frames``); sets up the ground plane, ego-motion and texture views. Returns the frames it
         consumed, with their detection and dense results, for :meth:`step` to reuse."""
-        from perceive.fitting.ground import camera_pose, ground_plane
+        from core.road import camera_pose, ground_plane
         from tracking.ego_motion import EgoMotion
 
         cfg = self.cfg

@@ -32,6 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from core.geometry import box_iou
 from core.types import CameraIntrinsics, DenseCorrespondence, TrafficScene
 
 
@@ -91,16 +92,6 @@ def projected_box(mesh, T_cam_from_vehicle: np.ndarray, cam: CameraIntrinsics, n
     w = cam.fy * v[:, 1] / v[:, 2] + cam.cy
     box = np.array([max(u.min(), 0.0), max(w.min(), 0.0), min(u.max(), cam.width - 1.0), min(w.max(), cam.height - 1.0)])
     return box if box[2] > box[0] and box[3] > box[1] else None
-
-
-def box_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """(A, B) IoU of (A, 4) and (B, 4) boxes."""
-    a, b = np.asarray(a, np.float64).reshape(-1, 4), np.asarray(b, np.float64).reshape(-1, 4)
-    lt = np.maximum(a[:, None, :2], b[None, :, :2])
-    rb = np.minimum(a[:, None, 2:], b[None, :, 2:])
-    inter = np.prod(np.clip(rb - lt, 0, None), axis=2)
-    area = lambda x: np.prod(x[:, 2:] - x[:, :2], axis=1)
-    return inter / np.maximum(area(a)[:, None] + area(b)[None, :] - inter, 1e-9)
 
 
 def quality_figures(scene: TrafficScene, detections: list[FrameDetections], cam: CameraIntrinsics,

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from core.geometry import invert_T
+from core.geometry import box_iou, invert_T
 from core.types import CameraIntrinsics
 from perceive.fitting.fit import FitPrior
 from scenes.scene_math import gated_matches
@@ -40,14 +40,6 @@ def projected_box(T_cam_from_vehicle: np.ndarray, dims_lwh: np.ndarray, cam: Cam
     return b if b[2] > b[0] + 1 and b[3] > b[1] + 1 else None
 
 
-def box_iou(a: np.ndarray, b: np.ndarray) -> float:
-    ix = max(0.0, min(a[2], b[2]) - max(a[0], b[0]))
-    iy = max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
-    inter = ix * iy
-    union = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter
-    return float(inter / union) if union > 0 else 0.0
-
-
 def predicted_camera_pose(poses: list[np.ndarray]) -> np.ndarray | None:
     """The camera pose expected at the next frame: constant velocity from the last two poses (the
     ego-motion of the new frame is only known after its vehicles are masked out)."""
@@ -69,7 +61,7 @@ def match_priors(pred_T_cam_from_vehicle: list[np.ndarray], dims_lwh: list[np.nd
     tracks = [k for k, b in enumerate(boxes) if b is not None]
     if not tracks or not det_boxes:
         return out
-    iou = np.array([[box_iou(boxes[k], np.asarray(db, np.float64)) for db in det_boxes] for k in tracks])
+    iou = box_iou(np.stack([boxes[k] for k in tracks]), np.asarray(det_boxes, np.float64))
     for r, c in gated_matches(-iou, iou >= min_iou):
         k = tracks[r]
         out[c] = FitPrior(T_cam_from_vehicle=np.asarray(pred_T_cam_from_vehicle[k], np.float64),

@@ -8,25 +8,11 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
+from core.geometry import box_iou
 from tracking.config import TrackerConfig
 
 INFEASIBLE = 1e6
 """Cost given to gated-out pairs (never accepted as a match)."""
-
-
-def iou_xyxy(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """(N, M) IoU of boxes ``a`` (N, 4) and ``b`` (M, 4) given as (x1, y1, x2, y2)."""
-    a = np.asarray(a, dtype=np.float64).reshape(-1, 4)
-    b = np.asarray(b, dtype=np.float64).reshape(-1, 4)
-    x1 = np.maximum(a[:, None, 0], b[None, :, 0])
-    y1 = np.maximum(a[:, None, 1], b[None, :, 1])
-    x2 = np.minimum(a[:, None, 2], b[None, :, 2])
-    y2 = np.minimum(a[:, None, 3], b[None, :, 3])
-    inter = np.clip(x2 - x1, 0, None) * np.clip(y2 - y1, 0, None)
-    area_a = np.clip(a[:, 2] - a[:, 0], 0, None) * np.clip(a[:, 3] - a[:, 1], 0, None)
-    area_b = np.clip(b[:, 2] - b[:, 0], 0, None) * np.clip(b[:, 3] - b[:, 1], 0, None)
-    union = area_a[:, None] + area_b[None, :] - inter
-    return np.where(union > 0, inter / np.maximum(union, 1e-12), 0.0)
 
 
 def gate_radius(position_std: np.ndarray, cfg: TrackerConfig) -> np.ndarray:
@@ -81,7 +67,7 @@ def association_cost(track_xy: np.ndarray, radius: np.ndarray | None, obs_xy: np
         ti = [i for i, b in enumerate(track_boxes) if b is not None]
         oj = [j for j, b in enumerate(obs_boxes) if b is not None]
         if ti and oj:
-            iou = iou_xyxy(np.stack([track_boxes[i] for i in ti]), np.stack([obs_boxes[j] for j in oj]))
+            iou = box_iou(np.stack([track_boxes[i] for i in ti]), np.stack([obs_boxes[j] for j in oj]))
             if cfg.weight_2d > 0:
                 w3, w2 = cfg.weight_3d, cfg.weight_2d
                 cost[np.ix_(ti, oj)] = (w3 * c3[np.ix_(ti, oj)] + w2 * (1.0 - iou)) / (w3 + w2)

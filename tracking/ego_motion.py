@@ -7,7 +7,7 @@ essential matrix (RANSAC) gives the rotation and the direction of travel, which 
 camera's forward axis on the ground plane (a car moves along its heading), and the metric scale comes
 from the ground: inlier points triangulated below the horizon are assumed to lie on the road, whose
 distance below the camera is the known camera height. The world frame is the one of
-:func:`static_camera_pose` at the first frame (ground below the first camera centre, Z up).
+:func:`core.road.camera_pose` at the first frame (ground below the first camera centre, Z up).
 """
 
 from __future__ import annotations
@@ -17,16 +17,12 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from core.geometry import R_WORLD_FROM_CAM_LEVEL, invert_T, make_T, rot_x
+from core.geometry import invert_T, make_T
 from core.log import get_logger
+from core.road import camera_pose
 from core.types import CameraIntrinsics
 
 log = get_logger(__name__)
-
-def static_camera_pose(height_m: float, pitch_rad: float = 0.0) -> np.ndarray:
-    """T_world_from_cam of a camera ``height_m`` above the world origin, pitched down by ``pitch_rad``."""
-    return make_T(R_WORLD_FROM_CAM_LEVEL @ rot_x(-pitch_rad), [0.0, 0.0, height_m])
-
 
 def vehicle_box_mask(shape: tuple[int, int], boxes_xyxy, dilate: float = 0.15, pad_px: float = 4.0) -> np.ndarray:
     """(H, W) bool: the detection boxes, each grown by ``dilate`` of its width/height (plus ``pad_px``)
@@ -101,7 +97,7 @@ class EgoMotion:
                  cfg: EgoMotionConfig = EgoMotionConfig()):
         self.cam, self.height, self.cfg = cam, height_m, cfg
         self.K = cam.K
-        self.T_world_from_cam = static_camera_pose(height_m, pitch_rad)
+        self.T_world_from_cam = camera_pose(height_m, pitch_rad)
         # Ground normal pointing down, in the camera frame (fixed relative to the camera).
         self.n_down_cam = self.T_world_from_cam[:3, :3].T @ np.array([0.0, 0.0, -1.0])
         self._prev = None

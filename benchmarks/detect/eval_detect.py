@@ -33,10 +33,10 @@ import numpy as np
 
 from core.errors import InputError
 from core.frames import IMAGE_SUFFIXES, _read_image_rgb
+from core.geometry import box_intersection, box_iou
 from core.types import Detection
 from perceive.detect.base import Detector
 from perceive.detect.gt import KittiObject, read_kitti_labels
-from perceive.detect.merge import intersection, iou_matrix
 
 DIFFICULTIES: dict[str, tuple[float, int, float]] = {
     "easy": (40.0, 0, 0.15),
@@ -85,10 +85,10 @@ def match_image(dets: list[Detection], gt: list[KittiObject], difficulty: str,
     dontcare = np.array(dontcare, np.float64).reshape(-1, 4)
     dets = sorted((d for d in dets if d.label in det_labels), key=lambda d: -d.score)
     boxes = np.array([d.box_xyxy for d in dets], np.float64).reshape(-1, 4)
-    iou_v = iou_matrix(boxes, valid)
-    iou_i = iou_matrix(boxes, ignored)
+    iou_v = box_iou(boxes, valid)
+    iou_i = box_iou(boxes, ignored)
     area = np.maximum((boxes[:, 2] - boxes[:, 0]) * (boxes[:, 3] - boxes[:, 1]), 1e-12)
-    in_dc = (intersection(boxes, dontcare) / area[:, None]).max(axis=1, initial=0.0) > 0.5
+    in_dc = (box_intersection(boxes, dontcare) / area[:, None]).max(axis=1, initial=0.0) > 0.5
     taken = np.zeros(len(valid), bool)
     scores, tp = [], []
     for k, d in enumerate(dets):

@@ -186,7 +186,7 @@ def load_kitti_frames(root: Path, names: Sequence[str], perceiver, ground: str =
     (each frame's LiDAR road plane: the ground a perfect estimate would give; a diagnostic)."""
     from core.camera import load_kitti_calib
     from core.frames import _read_image_rgb, iter_frames, resolve_intrinsics
-    from perceive.fitting.ground import ground_plane
+    from core.road import ground_plane
     from perceive.folder import KITTI_CAMERA_HEIGHT_M
     from perceive.formats.kitti import read_label_file
 

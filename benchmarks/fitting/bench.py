@@ -50,8 +50,9 @@ def gt_dense(sample, min_visible_px: int = 100):
 def run(args: argparse.Namespace) -> dict:
     import torch
 
+    from core.road import ground_plane_from_pose
     from perceive.fitting.config import PRESETS
-    from perceive.fitting.fit import Fitter, ground_plane_from_pose
+    from perceive.fitting.fit import Fitter
     from perceive.vehicle_model import load_default_model
 
     torch.set_num_threads(args.threads)

@@ -39,9 +39,10 @@ def run(args: argparse.Namespace) -> dict:
     from benchmarks.metrics.a3dp import CarInstance, ShapeConfig, a3dp_eval
     from benchmarks.metrics.shape_metrics import dimension_errors
     from benchmarks.network.oracle import dense_from_labels
+    from core.road import ground_plane_from_pose
     from core.types import CameraIntrinsics, Detection
     from perceive.fitting.config import PRESETS
-    from perceive.fitting.fit import Fitter, ground_plane_from_pose
+    from perceive.fitting.fit import Fitter
     from perceive.network.position import geometric_position
     from perceive.vehicle_model import load_default_model
     from training.synth_data import read_sample, sample_ids

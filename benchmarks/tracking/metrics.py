@@ -30,8 +30,8 @@ from dataclasses import asdict, dataclass
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
+from core.geometry import box_iou
 from perceive.formats.kitti_tracking import KittiTrackingRow
-from tracking.association import iou_xyxy
 
 ALPHAS = np.arange(0.05, 0.99, 0.05)
 """HOTA localisation thresholds 0.05, 0.10, ..., 0.95 (19 values, as TrackEval)."""
@@ -196,7 +196,7 @@ def similarity_matrix(gt: Sequence[KittiTrackingRow], pred: Sequence[KittiTracki
         d = np.linalg.norm(a[:, None] - b[None], axis=2)
         return np.clip(1.0 - d / (2.0 * threshold), 0.0, 1.0)
     if kind == "iou":  # a row without a 2D box (x1 = -1) cannot be matched
-        s = iou_xyxy(np.array([r.bbox_xyxy for r in gt]), np.array([r.bbox_xyxy for r in pred]))
+        s = box_iou(np.array([r.bbox_xyxy for r in gt]), np.array([r.bbox_xyxy for r in pred]))
         s[[not r.has_box for r in gt], :] = 0.0
         s[:, [not r.has_box for r in pred]] = 0.0
         return s

@@ -4,27 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-
-def box_area(boxes: np.ndarray) -> np.ndarray:
-    """(N,) areas of (N, 4) xyxy boxes (0 for degenerate boxes)."""
-    b = np.asarray(boxes, np.float64).reshape(-1, 4)
-    return np.clip(b[:, 2] - b[:, 0], 0, None) * np.clip(b[:, 3] - b[:, 1], 0, None)
-
-
-def intersection(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """(N, M) intersection areas of (N, 4) and (M, 4) xyxy boxes."""
-    a = np.asarray(a, np.float64).reshape(-1, 4)
-    b = np.asarray(b, np.float64).reshape(-1, 4)
-    w = np.minimum(a[:, None, 2], b[None, :, 2]) - np.maximum(a[:, None, 0], b[None, :, 0])
-    h = np.minimum(a[:, None, 3], b[None, :, 3]) - np.maximum(a[:, None, 1], b[None, :, 1])
-    return np.clip(w, 0, None) * np.clip(h, 0, None)
-
-
-def iou_matrix(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """(N, M) IoU of (N, 4) and (M, 4) xyxy boxes."""
-    inter = intersection(a, b)
-    union = box_area(a)[:, None] + box_area(b)[None, :] - inter
-    return np.where(union > 0, inter / np.maximum(union, 1e-12), 0.0)
+from core.geometry import box_area, box_intersection, box_iou
 
 
 def nms(boxes: np.ndarray, scores: np.ndarray, iou_threshold: float, labels=None) -> np.ndarray:
@@ -39,7 +19,7 @@ def nms(boxes: np.ndarray, scores: np.ndarray, iou_threshold: float, labels=None
     if len(boxes) == 0:
         return np.zeros(0, np.int64)
     order = np.argsort(-scores, kind="stable")
-    iou = iou_matrix(boxes, boxes)
+    iou = box_iou(boxes, boxes)
     same = np.ones_like(iou, bool) if labels is None else (np.asarray(labels)[:, None] == np.asarray(labels)[None, :])
     suppressed = np.zeros(len(boxes), bool)
     keep = []
@@ -88,7 +68,7 @@ def merge_detections(boxes: np.ndarray, scores: np.ndarray, labels: np.ndarray, 
         return np.zeros(0, np.int64)
     cut = cut_by_tile_border(boxes, tiles, tile_index, width, height, margin)
     area = box_area(boxes)
-    inter = intersection(boxes, boxes)
+    inter = box_intersection(boxes, boxes)
     alive = np.ones(len(boxes), bool)
     for i in np.flatnonzero(cut):
         covered = ((inter[i] >= cover_frac * max(area[i], 1e-12)) & (area > area[i]) & (labels == labels[i])

@@ -29,26 +29,6 @@ class FitPrior:
     """Std of the predicted position, metres."""
 
 
-def ground_plane_in_camera(camera_height_m: float, pitch_rad: float = 0.0) -> GroundPlane:
-    """Ground plane (n, d), n . X + d = 0 in the camera frame, for a camera ``camera_height_m`` above
-    flat ground and pitched down by ``pitch_rad`` (n points up, i.e. towards camera -y).
-
-    Same convention as :func:`ground_plane_from_pose` of ``static_camera_pose(h, pitch)``: a camera
-    pitched down sees the up normal tilted towards it (negative z). (Before, the z sign was flipped,
-    so a pitched camera's ground prior tilted the wrong way.)"""
-    from perceive.fitting.ground import ground_plane
-
-    # Points on the ground satisfy n . X = -h, since the camera centre is h above the plane.
-    return ground_plane(camera_height_m, pitch_rad)
-
-
-def ground_plane_from_pose(T_world_from_cam: np.ndarray, ground_z: float = 0.0) -> GroundPlane:
-    """Ground plane (n, d) in the camera frame of the world plane z = ground_z (n points up)."""
-    R, t = T_world_from_cam[:3, :3], T_world_from_cam[:3, 3]
-    # z_w = e_z . (R X_c + t) = ground_z  <=>  (R^T e_z) . X_c + (t_z - ground_z) = 0
-    return GroundPlane(R[2, :].copy(), float(t[2] - ground_z))
-
-
 class Fitter:
     """Per-model state (surface lookup, torch shape space); :meth:`fit_frame` is the entry point."""
 

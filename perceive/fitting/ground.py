@@ -14,49 +14,19 @@ with depth, roll from how it varies across the image.
 
 Conventions: camera frame OpenCV; the plane is (n, d) with ``n . X + d = 0``, n the unit up normal
 (camera -y for a level camera) and d the camera height. Pitch (down) and roll follow
-:func:`synth.sample.T_world_from_cam`: ``R_world_from_cam = R_LEVEL @ rot_x(-pitch) @
-rot_z(roll)``, so the world of :func:`camera_pose` has its origin on the ground below the camera.
+:mod:`core.road` (``R_world_from_cam = R_LEVEL @ rot_x(-pitch) @ rot_z(roll)``), so the world of
+:func:`core.road.camera_pose` has its origin on the ground below the camera.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 from scipy.optimize import least_squares
 
-from core.geometry import R_WORLD_FROM_CAM_LEVEL, make_T, rot_x, rot_z
+from core.road import camera_pose, ground_normal, ground_plane
 from core.types import GroundPlane, VehicleFit
-
-
-def pitch_words(pitch_down_rad: float, std_rad: float | None = None) -> str:
-    """'pitch 3.03 deg up' for a pitch of -3.03 degrees down (optionally '+- 0.10'): no sign to decode."""
-    deg = math.degrees(pitch_down_rad)
-    spread = "" if std_rad is None else f" +- {math.degrees(std_rad):.2f}"
-    return f"pitch {abs(deg):.2f}{spread} deg {'down' if deg >= 0 else 'up'}"
-
-
-def camera_rotation(pitch_rad: float, roll_rad: float = 0.0) -> np.ndarray:
-    """(3, 3) R_world_from_cam of a camera pitched down by ``pitch_rad`` and rolled by ``roll_rad``
-    (world X along the camera's forward direction projected on the ground)."""
-    return R_WORLD_FROM_CAM_LEVEL @ rot_x(-pitch_rad) @ rot_z(roll_rad)
-
-
-def camera_pose(height_m: float, pitch_rad: float = 0.0, roll_rad: float = 0.0) -> np.ndarray:
-    """(4, 4) T_world_from_cam, camera ``height_m`` above the world origin."""
-    return make_T(camera_rotation(pitch_rad, roll_rad), [0.0, 0.0, height_m])
-
-
-def ground_normal(pitch_rad: float, roll_rad: float = 0.0) -> np.ndarray:
-    """(3,) unit up normal of the ground in the camera frame (row 2 of R_world_from_cam)."""
-    return camera_rotation(pitch_rad, roll_rad)[2].copy()
-
-
-def ground_plane(height_m: float, pitch_rad: float = 0.0, roll_rad: float = 0.0) -> GroundPlane:
-    """Ground plane (n, d) in the camera frame; for roll 0 the same as
-    :func:`perceive.fitting.fit.ground_plane_in_camera`."""
-    return GroundPlane(ground_normal(pitch_rad, roll_rad), float(height_m))
 
 
 @dataclass(frozen=True)

@@ -26,9 +26,9 @@ def clip(tmp_path_factory):
 
 def gt_positions_in_capture_world(clip: Path, height: float) -> dict[int, np.ndarray]:
     """Ground-truth vehicle origins per frame, moved into permo-capture's static-camera world."""
-    from tracking.ego_motion import static_camera_pose
+    from core.road import camera_pose
 
-    T_ours = static_camera_pose(height)
+    T_ours = camera_pose(height)
     out = {}
     for f in sorted((clip / "labels").glob("*.json")):
         meta = json.loads(f.read_text())

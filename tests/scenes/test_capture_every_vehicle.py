@@ -77,7 +77,7 @@ def test_calibration_frames_are_in_the_scene(captured, clip):
 
 @pytest.mark.slow
 def test_truncated_vehicle_at_the_border_is_kept(captured, clip):
-    from scenes.quality import box_iou
+    from core.geometry import box_iou
 
     res, cam = captured
     cases = 0

@@ -92,6 +92,6 @@ def test_given_height_and_pitch_are_used_as_they_are(pitched_clip):
                         camera=CameraConfig(height_m=1.35, pitch_rad=math.radians(3.0)), camera_motion="static")
     res = capture(reader, cam, cfg, labels=str(clip / "label_2"))
     assert res.camera_ground["height_source"] == "given" and "estimate" not in res.camera_ground
-    from perceive.fitting.ground import camera_pose
+    from core.road import camera_pose
 
     np.testing.assert_allclose(res.scene.T_world_from_cam[0], camera_pose(1.35, math.radians(3.0)))

@@ -10,13 +10,13 @@ import numpy as np
 import pytest
 
 from core.geometry import invert_T
+from core.road import camera_pose, ground_plane
 from core.types import GroundPlane
 from perceive.config import CameraConfig, PerceiveConfig
 from perceive.detect import PRESETS as DETECTOR_PRESETS
 from perceive.detect import GtBoxes
 from perceive.fitting.config import PRESETS as FIT_PRESETS
 from perceive.fitting.config import fit_config
-from perceive.fitting.ground import camera_pose, ground_plane
 from perceive.pipeline import DEFAULT_GROUND
 from scenes.capture import CaptureConfig, resolved_config
 from tracking.config import PRESETS as TRACKER_PRESETS

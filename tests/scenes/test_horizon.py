@@ -8,8 +8,8 @@ import cv2
 import numpy as np
 import pytest
 
+from core.road import camera_pose
 from core.types import CameraIntrinsics
-from perceive.fitting.ground import camera_pose
 from scenes.horizon import horizon_row, road_segments, vanishing_point, video_vanishing_point
 
 CAM = CameraIntrinsics(fx=700.0, fy=700.0, cx=639.5, cy=359.5, width=1280, height=720)

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from core.geometry import invert_T
-from tracking.ego_motion import EgoMotion, static_camera_pose
+from core.road import camera_pose
+from tracking.ego_motion import EgoMotion
 
 
 def run_clip(tmp_path, ego_motion: bool, frames: int):
@@ -39,7 +40,7 @@ def test_moving_camera_trajectory(tmp_path):
     assert travelled > 5.0
     assert np.linalg.norm(est_rel[:3, 3] - gt_rel[:3, 3]) < 0.1 * travelled
     # The first pose is the static-camera world frame (ground below the camera, Z up).
-    np.testing.assert_allclose(est[0], static_camera_pose(1.65))
+    np.testing.assert_allclose(est[0], camera_pose(1.65))
     # `permo eval ego` reports the same drift on the same clip.
     import argparse
 

@@ -273,9 +273,10 @@ def test_gating_starts_a_new_track_instead_of_teleporting():
 
 
 def test_association_cost_combines_distance_and_box_iou():
-    from tracking.association import INFEASIBLE, assign, association_cost, iou_xyxy
+    from core.geometry import box_iou
+    from tracking.association import INFEASIBLE, assign, association_cost
 
-    assert iou_xyxy([[0, 0, 10, 10]], [[5, 0, 15, 10], [20, 20, 30, 30]]) == pytest.approx(np.array([[1 / 3, 0.0]]))
+    assert box_iou([[0, 0, 10, 10]], [[5, 0, 15, 10], [20, 20, 30, 30]]) == pytest.approx(np.array([[1 / 3, 0.0]]))
     # two observations at the same BEV distance from the track: the box decides
     cost = association_cost(np.array([[0.0, 0.0]]), np.array([2.5]), np.array([[1.0, 0.0], [-1.0, 0.0]]),
                             [np.array([0, 0, 10, 10.0])], [np.array([50, 0, 60, 10.0]), np.array([1, 0, 11, 10.0])],

@@ -54,7 +54,7 @@ def test_kitti_plane_file_in_the_camera_2_frame(tmp_path):
     import numpy as np
 
     from benchmarks.fitting.ablation import read_kitti_plane
-    from perceive.fitting.ground import ground_plane
+    from core.road import ground_plane
 
     f = tmp_path / "p.txt"
     # The level road 1.65 m below the camera, as KITTI writes it (normal up: -y).

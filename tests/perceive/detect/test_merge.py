@@ -5,14 +5,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from core.geometry import box_iou
 from perceive.detect import DEFAULT, FAST, TILED, DetectorConfig, tile_boxes
-from perceive.detect.merge import cut_by_tile_border, iou_matrix, merge_detections, nms
+from perceive.detect.merge import cut_by_tile_border, merge_detections, nms
 
 
 def test_iou_hand_worked():
     a = np.array([[0, 0, 10, 10]])
     b = np.array([[5, 0, 15, 10], [20, 20, 30, 30], [0, 0, 10, 10]])
-    np.testing.assert_allclose(iou_matrix(a, b), [[50 / 150, 0.0, 1.0]])
+    np.testing.assert_allclose(box_iou(a, b), [[50 / 150, 0.0, 1.0]])
 
 
 def test_nms_suppresses_overlap_keeps_order():

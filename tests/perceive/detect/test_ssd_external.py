@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from core.frames import _read_image_rgb
+from core.geometry import box_iou
 from perceive.detect import make_detector
 from perceive.detect.gt import read_kitti_labels
-from perceive.detect.merge import iou_matrix
 
 pytestmark = pytest.mark.external
 
@@ -30,7 +30,7 @@ def _frame(testdata, stem):
 def _best_iou(gt_box, dets):
     if not dets:
         return 0.0
-    return float(iou_matrix(np.asarray(gt_box)[None], np.array([d.box_xyxy for d in dets])).max())
+    return float(box_iou(np.asarray(gt_box)[None], np.array([d.box_xyxy for d in dets])).max())
 
 
 def test_frame_000001_finds_the_nearest_vehicles(testdata, detector):

@@ -9,10 +9,11 @@ import torch
 from benchmarks.network.oracle import dense_from_labels
 from core.camera import project
 from core.geometry import kitti_box_to_T_cam_from_vehicle, transform_points
+from core.road import ground_plane
 from core.types import VEHICLE_TYPES, CameraIntrinsics, Detection
 from perceive.fitting.config import PRESETS, FitConfig
 from perceive.fitting.correspondences import from_dense
-from perceive.fitting.fit import Fitter, ground_plane_in_camera, occlusion_masks
+from perceive.fitting.fit import Fitter, occlusion_masks
 from perceive.fitting.optimize import Energy, FitProblem
 from perceive.fitting.soft_raster import pixel_face_pairs, soft_part_image
 from perceive.render.scene import RenderVehicle, SceneGeometry
@@ -67,7 +68,7 @@ def test_correspondences_land_on_the_rendered_surface(model, fitter):
 def test_fit_recovers_known_pose_with_exact_dense_inputs(model, fitter, case):
     vtype, xyz, ry = CASES[case]
     s, T, dense = render_case(model, vtype, xyz, ry, seed=case)
-    fit = fitter.fit(dense, CAM, ground=ground_plane_in_camera(1.65), cfg=PRESETS["lm"])
+    fit = fitter.fit(dense, CAM, ground=ground_plane(1.65), cfg=PRESETS["lm"])
     rot, rel_t = pose_errors(fit.T_cam_from_vehicle, T)
     assert rot < 3.0 and rel_t < 0.02, (rot, rel_t)
     true_dims = model.dimensions(model.vertices(s))
@@ -80,7 +81,7 @@ def test_fit_recovers_known_pose_with_exact_dense_inputs(model, fitter, case):
 
 def test_joint_silhouette_step_keeps_a_good_fit(model, fitter):
     s, T, dense = render_case(model, "notchback", (-2.0, 1.65, 10.0), 0.9, 11)
-    fit = fitter.fit(dense, CAM, ground=ground_plane_in_camera(1.65), cfg=PRESETS["joint"])
+    fit = fitter.fit(dense, CAM, ground=ground_plane(1.65), cfg=PRESETS["joint"])
     rot, rel_t = pose_errors(fit.T_cam_from_vehicle, T)
     assert rot < 3.0 and rel_t < 0.02 and {"Ec", "Es", "Er", "E"} <= set(fit.residuals)
 
@@ -158,7 +159,7 @@ def test_recovery_rate_over_many_shapes(model, fitter):
     for k, (vtype, xyz, ry) in enumerate(CASES):
         for seed in range(100, 104):
             s, T, dense = render_case(model, vtype, xyz, ry, seed)
-            fit = fitter.fit(dense, CAM, ground=ground_plane_in_camera(1.65), cfg=PRESETS["lm"])
+            fit = fitter.fit(dense, CAM, ground=ground_plane(1.65), cfg=PRESETS["lm"])
             r, t = pose_errors(fit.T_cam_from_vehicle, T)
             rot.append(r)
             rel.append(t)

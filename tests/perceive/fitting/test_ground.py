@@ -6,15 +6,8 @@ import numpy as np
 import pytest
 
 from core.geometry import invert_T, transform_points
-from perceive.fitting.fit import ground_plane_from_pose, ground_plane_in_camera
-from perceive.fitting.ground import (
-    GroundObservation,
-    camera_pose,
-    estimate_ground,
-    ground_plane,
-    position_on_ground,
-)
-from tracking.ego_motion import static_camera_pose
+from core.road import camera_pose, ground_plane, ground_plane_from_pose
+from perceive.fitting.ground import GroundObservation, estimate_ground, position_on_ground
 
 
 def _contacts(h, pitch, roll, n=30, seed=0, noise_m=0.0, scale=1.0, outliers=0):
@@ -34,8 +27,8 @@ def test_plane_conventions_agree():
     # The fitting's ground prior, the static camera pose and the estimator's plane are one convention:
     # a pitched-down camera sees the up normal tilted towards it (n_z < 0).
     for pitch in (0.0, np.radians(4.0)):
-        n1, d1 = ground_plane_in_camera(1.4, pitch)
-        n2, d2 = ground_plane_from_pose(static_camera_pose(1.4, pitch))
+        n1, d1 = ground_plane(1.4, pitch)
+        n2, d2 = ground_plane_from_pose(camera_pose(1.4, pitch))
         n3, d3 = ground_plane(1.4, pitch)
         np.testing.assert_allclose(n1, n2, atol=1e-12)
         np.testing.assert_allclose(n3, n2, atol=1e-12)
@@ -151,7 +144,7 @@ def test_estimate_on_a_rendered_clip_with_ground_truth_dense_inputs(tmp_path):
 def test_pitch_words_say_up_or_down_without_a_sign():
     import math
 
-    from perceive.fitting.ground import pitch_words
+    from core.road import pitch_words
 
     assert pitch_words(math.radians(-3.03)) == "pitch 3.03 deg up"
     assert pitch_words(math.radians(1.4), math.radians(0.1)) == "pitch 1.40 +- 0.10 deg down"

@@ -8,12 +8,13 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from core.geometry import kitti_box_to_T_cam_from_vehicle
+from core.road import ground_plane
 from core.types import CameraIntrinsics, DenseCorrespondence, Detection
 from perceive.fitting import lm
 from perceive.fitting.boxes import tight_box
 from perceive.fitting.config import PRESETS, FitConfig
 from perceive.fitting.correspondences import from_dense
-from perceive.fitting.fit import Fitter, ground_plane_in_camera
+from perceive.fitting.fit import Fitter
 from perceive.fitting.optimize import FitProblem, ShapeSpace
 from perceive.fitting.size_priors import size_prior
 from perceive.vehicle_model import load_default_model
@@ -66,7 +67,7 @@ def test_least_squares_gradient_with_size_and_box_terms_matches_finite_differenc
     prob = FitProblem(K=K, pixels=rng.uniform(400, 800, (n, 2)), A0=rng.normal(size=(n, 3)),
                       Ad=rng.normal(size=(n, 3, r)) * 0.05, region=np.array([0, 0, 100, 100.0]),
                       target_parts=np.zeros((4, 4), np.uint8), valid=np.ones((4, 4), bool), box_diag=300.0,
-                      type_mean=np.zeros(r), type_std=np.ones(r), ground=ground_plane_in_camera(1.65),
+                      type_mean=np.zeros(r), type_std=np.ones(r), ground=ground_plane(1.65),
                       size_mean=prior.mean_lwh, size_std=prior.std_lwh, box_xyxy=np.array([450, 150, 750, 260.0]),
                       box_weights=np.array([1.0, 1.0, 0.3, 0.0]))
     pr = lm._Problem(prob, space, FitConfig(lambda_box=0.3), True)
@@ -123,7 +124,7 @@ def test_yaw_hypotheses_recover_a_turned_start(model, turn):
     s0 = np.asarray(model.basis.type_mean_coeffs[model.type_index("suv")], np.float64)
     b = dense.detection.box_xyxy.astype(np.float64)
     diag = float(np.hypot(b[2] - b[0], b[3] - b[1]))
-    ground = ground_plane_in_camera(1.65)
+    ground = ground_plane(1.65)
 
     def problem_on(sel, light=False):
         return FitProblem(K=CAM.K, pixels=corr.pixels[sel], A0=A0[sel], Ad=Ad[sel], region=dense.box_xyxy.astype(float),

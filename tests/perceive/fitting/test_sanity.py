@@ -9,14 +9,14 @@ import numpy as np
 import pytest
 
 from core.geometry import kitti_box_to_T_cam_from_vehicle
+from core.road import ground_plane
 from core.types import VEHICLE_TYPES, CameraIntrinsics, Detection, VehicleFit
-from perceive.fitting.fit import ground_plane_in_camera
 from perceive.fitting.sanity import SanityConfig, below_horizon, horizon_row, implausibility
 from perceive.fitting.size_priors import KITTI_CAR_LWH_MEAN, size_prior, size_prior_from_probs
 from perceive.vehicle_model import load_default_model
 
 CAM = CameraIntrinsics(fx=721.5, fy=721.5, cx=609.6, cy=172.9, width=1242, height=375)
-PLANE = ground_plane_in_camera(1.65)
+PLANE = ground_plane(1.65)
 
 
 @pytest.fixture(scope="module")
@@ -40,7 +40,7 @@ def test_horizon_of_a_level_camera_is_the_principal_row():
     assert below_horizon(CAM, PLANE, 600.0, CAM.cy + 5.0, margin_px=1.0)
     assert not below_horizon(CAM, PLANE, 600.0, CAM.cy - 5.0)
     # A camera pitched down sees the horizon higher in the image.
-    assert horizon_row(CAM, ground_plane_in_camera(1.65, np.radians(3.0)), 600.0) < CAM.cy - 30
+    assert horizon_row(CAM, ground_plane(1.65, np.radians(3.0)), 600.0) < CAM.cy - 30
 
 
 def test_each_kind_of_implausible_fit_is_named(model):
