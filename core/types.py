@@ -399,6 +399,10 @@ class FramePerception:
 # --------------------------------------------------------------------------------------------
 
 
+MOTION_MODELS = ("static", "moving")
+"""Motion model of a track: parked or standing still for the whole track, or moving."""
+
+
 @dataclass(frozen=True)
 class Track:
     """One vehicle followed over time, in the world frame."""
@@ -427,8 +431,13 @@ class Track:
     """Fused texture, or None."""
     confidence: float
     """In [0, 1]."""
+    motion: str = "moving"
+    """MOTION_MODELS: 'static' (one world pose for the whole track) or 'moving' (poses tied by a
+    vehicle motion model); chosen per track from the evidence by the track-level refit."""
 
     def __post_init__(self) -> None:
+        if self.motion not in MOTION_MODELS:
+            raise ValueError(f"unknown motion model {self.motion!r}; expected one of {MOTION_MODELS}")
         _freeze_fields(self, {"frame_indices": np.int64, "times_s": np.float64, "translations": np.float64,
                               "quaternions_xyzw": np.float64, "observed": bool, "shape_coeffs": np.float32,
                               "dimensions_lwh": np.float32})
