@@ -1,24 +1,21 @@
-"""Regenerate the numbers of README.md's Results section by running its commands.
+"""Generate docs/results.md, the detailed results, by running its commands; check it against today's code.
 
-    .venv/bin/python tools/readme_results.py --list              # sections, with their rough cost
-    .venv/bin/python tools/readme_results.py --only demo,kitti   # a subset (the whole set takes hours)
-    .venv/bin/python tools/readme_results.py --all --work runs/results
+    .venv/bin/python tools/readme_results.py --list                     # sections, with their rough cost
+    .venv/bin/python tools/readme_results.py --write --only demo,kitti  # rerun sections, rewrite their blocks
+    .venv/bin/python tools/readme_results.py --check                    # rerun the cheap sections and compare
+    .venv/bin/python tools/readme_results.py --check --only detect      # ... or the named ones
 
-Each section runs the README's commands as written there (``permo`` and ``permo-capture`` of this
-venv, in a scratch folder; ``--work DIR`` keeps it), prints each command's own table or JSON, and for
-the capture runs also prints the README table row built from report.json. Sections that need the
-third-party data of ../shared/testdata (``PERMO_TESTDATA`` elsewhere) are skipped, saying so, where it
-is absent. Timings depend on the machine and its load: the script prints ``uptime`` before each
-section.
+Each section of docs/results.md holds one generated block (between ``<!-- results:NAME -->`` and
+``<!-- /results:NAME -->``): the date, commit, CPU count and load average it ran under, then every
+command of the section as a shell line with its own output (``permo`` and ``permo-capture`` of this
+venv, run in a scratch folder; ``--work DIR`` keeps it). The prose around the blocks says what the
+figures mean. ``--check`` reruns sections and fails where a figure differs from the block (timings and
+memory within a factor of :data:`TIMING_TOLERANCE`, everything else to the last printed digit), and
+where a headline figure of the README's results table is not in the block it links. Sections that
+need the third-party evaluation data (``PERMO_TESTDATA``) are skipped, saying so, where it is absent.
 
-Every table of the Results section is either named by a section (:attr:`Section.tables`) or listed,
-with the reason, in :data:`NOT_REGENERATED`; tests/tools/test_readme_results.py checks both that and
-that every command here is accepted by the command-line parsers. Where the README says a table was
-measured with the earlier ``dense_v3.pt`` weights, the command passes them, so it regenerates that
-table as it stands.
-
-tests/scenes/test_readme_demo.py uses :func:`readme_demo_row` and :func:`demo_row` to check the
-quick-start demo's figures against the README.
+tests/tools/test_readme_results.py checks that every section has its block and that every command
+here is accepted by the command-line parsers; tests/scenes/test_readme_demo.py checks the demo row.
 """
 
 from __future__ import annotations
@@ -46,8 +43,10 @@ CLIP = "[ -f CLIP/manifest.json ] || permo synth video --out CLIP --frames 30 --
 DATA300 = "[ -f DATA/manifest.json ] || permo synth images --out DATA --count 300 --seed 100"
 # The README does not name the training set of train-position; seed 100 as the ablation's training set.
 DATA600 = "[ -f DATA600/manifest.json ] || permo synth images --out DATA600 --count 600 --seed 100"
+# Earlier trees of this repository, checked out inside the work folder for the before/after rows.
+OLD_TREE = "tree-"
 V3 = "--weights $ROOT/perceive/data/dense_v3.pt"
-# dense_v4 with its own position regressor: the README tables measured with it, and its column of the dense table.
+# dense_v4 with its own position regressor: the tables measured with it, and its column of the dense table.
 V4 = "--weights $ROOT/perceive/data/dense_v4.pt --position-weights $ROOT/perceive/data/position_v2.pt"
 CARPARTS = "$T/car_parts/trainingset/annotations.json"
 REAL_PARTS = f"permo eval real-parts --annotations {CARPARTS} --split $ROOT/perceive/data/car_parts_split.json"
@@ -64,7 +63,7 @@ KITTI_TRACK = ("permo eval track --kitti-detections $T/kitti_tracking_val/detect
 
 @dataclass(frozen=True)
 class Section:
-    """One part of the README's Results section: its commands and the tables they regenerate."""
+    """One section of docs/results.md: its commands, whose outputs make its generated block."""
 
     name: str
     """Short name for --only."""
@@ -73,14 +72,10 @@ class Section:
     minutes: float
     """Rough cost on the 2-core development machine, minutes."""
     testdata: bool
-    """Needs ../shared/testdata."""
+    """Needs the third-party evaluation data (``PERMO_TESTDATA``)."""
     commands: tuple[str, ...]
     """Shell lines, as in the README; $K is the KITTI object folder, $T the testdata folder, $ROOT the
     checkout."""
-    tables: tuple[str, ...] = ()
-    """The README tables it regenerates, each named by the first two cells of its header row
-    (:func:`table_key`); tests/tools/test_readme_results.py checks that every table of the Results
-    section is named by a section here or in NOT_REGENERATED."""
     report: str | None = None
     """A capture report.json (relative to the work folder) to print as a README row."""
 
@@ -88,28 +83,26 @@ class Section:
 SECTIONS: tuple[Section, ...] = (
     Section("model", "Vehicle model", 1, False,
             ("permo template info",
-             "permo template build-basis --out vehicle_model_v1.npz --seed 0"), tables=(" | value",)),
+             "permo template build-basis --out vehicle_model_v1.npz --seed 0")),
     Section("cad", "Template-to-CAD alignment", 20, True,
             (("permo basis build --cad $T/apollocar3d_models --out basis_all.npz --report build_report.json "
              "--cache aligned.npz"),
-             "permo basis eval  --cad $T/apollocar3d_models --leave-out 6 --cache aligned.npz"),
-            tables=("measure (mean over meshes of the per-mesh value) | mean",)),
+             "permo basis eval  --cad $T/apollocar3d_models --leave-out 6 --cache aligned.npz")),
     Section("synth", "Synthetic data", 2, False, ("permo bench synth --count 20 --repeats 3",)),
     Section("realism", "Synthetic realism", 10, True,
-            ("[ -d /tmp/permo-46630b0 ] || git -C $ROOT worktree add --detach /tmp/permo-46630b0 46630b0",
-             "[ -f REALISM_BEFORE/manifest.json ] || PYTHONPATH=/tmp/permo-46630b0 permo synth images --out REALISM_BEFORE --count 100 --seed 300",
+            (f"[ -d {OLD_TREE}46630b0 ] || git -C $ROOT worktree add --detach $PWD/{OLD_TREE}46630b0 46630b0",
+             f"[ -f REALISM_BEFORE/manifest.json ] || PYTHONPATH={OLD_TREE}46630b0 permo synth images --out REALISM_BEFORE --count 100 --seed 300",
              "[ -f REALISM_AFTER/manifest.json ] || permo synth images --out REALISM_AFTER --count 100 --seed 300",
              "permo eval detect --images REALISM_BEFORE/image_2 --labels REALISM_BEFORE/label_2 --json",
              "permo eval detect --images REALISM_AFTER/image_2 --labels REALISM_AFTER/label_2 --json",
-             "permo eval detect --images $K/image_2 --labels $K/label_2 --json"),
-            tables=("data (SSD `permo eval detect`) | easy",)),
+             "permo eval detect --images $K/image_2 --labels $K/label_2 --json")),
     Section("detect", "Detection", 3, True,
             tuple(f"permo eval detect --images $K/image_2 --labels $K/label_2 --preset {p} --repeats 3"
-                  for p in ("default", "fast", "tiled")), tables=("preset | easy",)),
+                  for p in ("default", "fast", "tiled"))),
     # The README measured the tight boxes with dense_v3.pt (the masks give the tight boxes).
     Section("tight-boxes", "Detection: tight boxes", 2, True,
             tuple(f"permo eval detect --images $K/image_2 --labels $K/label_2 --iou {iou}{tight} {V3}"
-                  for iou in ("0.5", "0.7") for tight in ("", " --tight-boxes")), tables=("Car recall | easy",)),
+                  for iou in ("0.5", "0.7") for tight in ("", " --tight-boxes"))),
     # v5 (shipped) column; the v3 and v4 columns are the same commands with their weights (the real-photo
     # rows of v3 and v4 were measured before and are not rerun here). The KITTI rows of that table come
     # from the "kitti" section, the initial-position row from "position".
@@ -118,8 +111,7 @@ SECTIONS: tuple[Section, ...] = (
              f"permo eval dense --data VAL --max-images 100 {V3}",
              REAL_PARTS, f"{REAL_PARTS} --boxes detector", f"{REAL_PARTS} {V3}",
              CITYSCAPES, f"{CITYSCAPES} {V3}",
-             KITTI_PERCEIVE.replace("-q --overwrite", f"-q --overwrite {V3}"), KITTI_POSE),
-            tables=("metric | v3 (scratch, synthetic only, 40 epochs)",)),
+             KITTI_PERCEIVE.replace("-q --overwrite", f"-q --overwrite {V3}"), KITTI_POSE)),
     Section("real-masks", "Dense network: real photos", 1, True, (CITYSCAPES + " --viz cs.png",)),
     Section("position", "Dense network: initial position, learned against geometric", 60, False,
             (VAL, DATA600,
@@ -128,8 +120,8 @@ SECTIONS: tuple[Section, ...] = (
     # the realism work (commit 46630b0), made from a worktree of that commit; the realism row on the
     # renderer of commit 527f206 (later renderer changes make other pixels).
     Section("train-ablation", "Dense network: ablation at a matched budget", 600, True,
-            (*(f"[ -d /tmp/permo-{c} ] || git -C $ROOT worktree add --detach /tmp/permo-{c} {c}" for c in ("46630b0", "527f206")),
-             *(f"[ -f {d}/manifest.json ] || PYTHONPATH=/tmp/permo-{c} permo synth images --out {d} --count {n} --seed {seed}"
+            (*(f"[ -d {OLD_TREE}{c} ] || git -C $ROOT worktree add --detach $PWD/{OLD_TREE}{c} {c}" for c in ("46630b0", "527f206")),
+             *(f"[ -f {d}/manifest.json ] || PYTHONPATH={OLD_TREE}{c} permo synth images --out {d} --count {n} --seed {seed}"
                for c, tag in (("46630b0", "OLD"), ("527f206", "REAL")) for d, n, seed in ((f"DATA_{tag}", 300, 100), (f"VAL_{tag}", 100, 200))),
              *(f"permo train --data DATA_OLD --val VAL_OLD --max-images 300 --epochs 2 --lr-step-epochs 2 --optimizer adamw "
                f"--lr 0.001 --preset {preset} --real-parts {CARPARTS} --real-per-step {k} --out ablation_{preset}_{k}"
@@ -141,50 +133,42 @@ SECTIONS: tuple[Section, ...] = (
                for r in ("ablation_default_0", "ablation_default_8", "ablation_lite0_0", "ablation_lite0_8",
                          "ablation_ssd-mbv2_8", "ablation_lite0_8_realism")),
              *(f"permo eval dense --data {v} --max-images 100 --weights {r}/model.pt"
-               for r in ("ablation_lite0_8", "ablation_lite0_8_realism") for v in ("VAL_OLD", "VAL_REAL"))),
-            tables=("encoder, supervision, renders | synthetic val: part mIoU / mask IoU / type (crops)",
-                    "trained on | old-renderer val: mask AP50 / mAP, part mIoU, type")),
+               for r in ("ablation_lite0_8", "ablation_lite0_8_realism") for v in ("VAL_OLD", "VAL_REAL")))),
     Section("fit", "Pose and shape: the paper's ablation", 15, False,
             (VAL,
              "permo eval fit --data VAL --dense gt --presets A,A+B,A+B+C,lm --max-images 15",
              f"permo eval fit --data VAL --dense net --presets A,A+B,A+B+C,lm --max-images 15 {V3}",
              "permo bench fit --repeats 5",
-             "permo bench perceive --vehicles 10 --repeats 5"), tables=("inputs | method",)),
+             "permo bench perceive --vehicles 10 --repeats 5")),
     Section("fit-joint", "Pose and shape: least squares against the joint optimisation with Es", 30, False,
-            (VAL, *(f"permo eval fit --data VAL --dense {d} --presets lm,joint --max-images 4" for d in ("net", "gt"))),
-            tables=("inputs | lm: A3DP-Abs / c-l / c-s",)),
-    Section("fit-ablation", "Pose and shape: the fitting changes of issue 14, step by step, on held-out synthetic data",
-            15, False, (VAL, "permo eval fit --data VAL --ablation"), tables=("step | A3DP-Abs",)),
-    Section("kitti", "Real KITTI frames", 2, True, (KITTI_PERCEIVE, KITTI_POSE), tables=("IoU | difficulty",)),
-    Section("kitti-ablation", "Real KITTI frames: the fitting changes of issue 14, step by step", 5, True,
+            (VAL, *(f"permo eval fit --data VAL --dense {d} --presets lm,joint --max-images 4" for d in ("net", "gt")))),
+    Section("fit-ablation", "Pose and shape: the fitting steps one by one, on held-out synthetic data",
+            15, False, (VAL, "permo eval fit --data VAL --ablation")),
+    Section("kitti", "Real KITTI frames", 2, True, (KITTI_PERCEIVE, KITTI_POSE)),
+    Section("kitti-ablation", "Real KITTI frames: the fitting steps one by one", 5, True,
             ("permo eval pose --ablation $K --kitti-sampling interp",
-             "permo eval pose --ablation $K --kitti-sampling interp --ground planes"),
-            tables=("step | AP3D@0.5",)),
+             "permo eval pose --ablation $K --kitti-sampling interp --ground planes")),
     Section("perceive-folder", "permo perceive on a folder: start-up and per-frame cost", 8, True,
-            ("permo bench perceive-folder --images $K/image_2 --intrinsics $K/calib --repeats 5",),
-            tables=("run | CPU, 1 frame", "run | start-up, CPU-s")),
+            ("permo bench perceive-folder --images $K/image_2 --intrinsics $K/calib --repeats 5",)),
     Section("texture", "Texture", 10, False,
             ("[ -f TEX/manifest.json ] || permo synth images --out TEX --count 20 --seed 7",
-             "permo eval texture --data TEX", CLIP, "permo eval texture --video CLIP --frames 8"),
-            tables=("region / view | PSNR (dB)",)),
+             "permo eval texture --data TEX", CLIP, "permo eval texture --video CLIP --frames 8")),
     Section("track", "Tracking", 2, False,
             ("permo eval track --synthetic", "permo eval track --synthetic --ego-speed 8")),
     Section("track-kitti", "Tracking: peer benchmark, KITTI tracking val on PointRCNN detections", 3, True,
-            (KITTI_TRACK, f"{KITTI_TRACK} --preset default"), tables=("tracker | HOTA",)),
+            (KITTI_TRACK, f"{KITTI_TRACK} --preset default")),
     Section("capture-eval", "Tracking: through the whole capture", 50, False,
             (*(f"permo eval capture --synthetic --frames 60 --seed {s}{' --ego-motion' if drive else ''} "
                f"--detector {d} --camera-motion {'estimate' if drive else 'static'} "
                f"--out capture_{s}_{'driving' if drive else 'static'}_{d}.json"
                for d in ("gt", "ssd-mobilenet") for s in (0, 1) for drive in (False, True)),
              "permo eval capture --synthetic --frames 60 --seed 1",
-             "permo eval capture --synthetic --frames 60 --seed 0 --ego-motion"),
-            tables=("clip (60 frames) | detector",)),
+             "permo eval capture --synthetic --frames 60 --seed 0 --ego-motion")),
     Section("ego", "Tracking: ego-motion", 3, False, (CLIP, "permo eval ego --clip CLIP")),
     Section("fill", "Scene editing: background fill", 17, False,
-            ("permo scene fill-psnr --seed 0 --frames 40", "permo scene fill-psnr --seed 0 --frames 40 --ego-motion"),
-            tables=("clip | removed",)),
-    Section("demo", "Capture end to end: demo", 2, False, (DEMO,), tables=("clip | frames",), report="report.json"),
-    Section("dashcam", "Capture end to end: Udacity dashcam", 2, True, (DASHCAM,), tables=("clip | frames",),
+            ("permo scene fill-psnr --seed 0 --frames 40", "permo scene fill-psnr --seed 0 --frames 40 --ego-motion")),
+    Section("demo", "Capture end to end: demo", 2, False, (DEMO,), report="report.json"),
+    Section("dashcam", "Capture end to end: Udacity dashcam", 2, True, (DASHCAM,),
             report="dash.json"),
     Section("quality", "Capture end to end: label-free quality figures", 6, True,
             (("mkdir -p q_demo && cd q_demo && permo-capture --demo --out scene.usd --out scene.glb --out scene.xosc "
@@ -192,17 +176,11 @@ SECTIONS: tuple[Section, ...] = (
              ("mkdir -p q_dash && cd q_dash && permo-capture $T/dashcam_udacity/test_video.mp4 --intrinsics "
               "$T/dashcam_udacity/camera_intrinsics.json --max-frames 40 --out scene.usd --preview preview.mp4 "
               "--report report.json --overwrite"),
-             "permo eval capture --synthetic --frames 40 --seed 0 --json"),
-            tables=("clip | command",)),
+             "permo eval capture --synthetic --frames 40 --seed 0 --json")),
     Section("bench-capture", "Capture end to end: benchmark", 30, False,
             tuple(f"permo bench capture --frames 20 --repeat 3{extra} --memory-frames 100,1000"
-                  for extra in ("", " --detector gt", " --texture")), tables=("detector | vehicles",)),
+                  for extra in ("", " --detector gt", " --texture"))),
 )
-
-NOT_REGENERATED: dict[str, str] = {
-}
-"""README Results tables (named as in :attr:`Section.tables`) that no command regenerates, and why."""
-
 
 def table_key(header_row: str) -> str:
     """A README table's name: the first two cells of its header row, e.g. ``"preset | easy"``."""
@@ -210,16 +188,11 @@ def table_key(header_row: str) -> str:
     return " | ".join(cells[:2])
 
 
-def results_tables(readme: str) -> list[str]:
-    """:func:`table_key` of every table in the README's Results section, in order."""
-    lines = readme.splitlines()
-    try:
-        start = next(i for i, line in enumerate(lines) if line.strip() == "## Results")
-    except StopIteration:
-        raise ValueError("README has no '## Results' section") from None
-    end = next((i for i in range(start + 1, len(lines)) if lines[i].startswith("## ")), len(lines))
+def results_tables(results: str) -> list[str]:
+    """:func:`table_key` of every table in docs/results.md, in order."""
+    lines = results.splitlines()
     sep = re.compile(r"^\|(\s*:?-{3,}:?\s*\|)+\s*$")
-    return [table_key(lines[i - 1]) for i in range(start + 1, end) if sep.match(lines[i]) and lines[i - 1].startswith("|")]
+    return [table_key(lines[i - 1]) for i in range(1, len(lines)) if sep.match(lines[i]) and lines[i - 1].startswith("|")]
 
 
 # ------------------------------------------------------------------------------------------------
@@ -260,19 +233,21 @@ def format_row(name: str, row: dict) -> str:
 _NUM = r"(-?\d+(?:\.\d+)?)"
 
 
-def readme_demo_row(readme: str) -> dict:
-    """frames, tracks, height (m), height std, pitch (deg down), pitch std of the README's demo row."""
-    for line in readme.splitlines():
-        if line.startswith("| demo (synthetic"):
+def readme_demo_row(results: str) -> dict:
+    """frames, tracks, height (m), height std, pitch (deg down), pitch std of the demo row of
+    docs/results.md's demo block (the row :func:`format_row` wrote)."""
+    body = read_block(results, "demo") or ""
+    for line in body.splitlines():
+        if line.startswith("| demo |"):
             cells = [c.strip() for c in line.strip().strip("|").split("|")]
-            m = re.fullmatch(rf"{_NUM} \+- {_NUM} m / {_NUM} \+- {_NUM} deg (down|up)", cells[3])
+            m = re.fullmatch(rf"{_NUM}(?: \+- {_NUM})? m / {_NUM}(?: \+- {_NUM})? deg (down|up)", cells[3])
             if m is None:
-                raise ValueError(f"README demo row: cannot read the camera cell {cells[3]!r}")
+                raise ValueError(f"docs/results.md demo row: cannot read the camera cell {cells[3]!r}")
             sign = 1.0 if m.group(5) == "down" else -1.0
             return {"frames": int(cells[1]), "tracks": int(cells[2]), "height_m": float(m.group(1)),
-                    "height_std_m": float(m.group(2)), "pitch_deg": sign * float(m.group(3)),
-                    "pitch_std_deg": float(m.group(4))}
-    raise ValueError("README has no '| demo (synthetic' row in its capture table")
+                    "height_std_m": float(m.group(2) or 0.0), "pitch_deg": sign * float(m.group(3)),
+                    "pitch_std_deg": float(m.group(4) or 0.0)}
+    raise ValueError("docs/results.md's demo block has no '| demo |' row: run tools/readme_results.py --write --only demo")
 
 
 # ------------------------------------------------------------------------------------------------
@@ -284,35 +259,202 @@ def testdata_dir() -> Path | None:
     return p if p.is_dir() else None
 
 
-def run_section(s: Section, work: Path, testdata: Path | None) -> bool:
-    print(f"\n## {s.heading}  [{s.name}]  ({os.popen('uptime').read().strip()})\n", flush=True)
+# ------------------------------------------------------------------------------------------------
+# docs/results.md: one generated block per section
+# ------------------------------------------------------------------------------------------------
+
+RESULTS = ROOT / "docs" / "results.md"
+RECORDED = "<!-- recorded -->"
+"""First line of a block whose figures were written down from an earlier run rather than generated by
+--write with this script; --check cannot compare it and says so."""
+TIMING_TOLERANCE = 2.0
+"""--check: a timing or memory figure may differ from the recorded one by this factor either way (load
+and machine differ); every other figure must agree to the last printed digit."""
+
+
+def block_re(name: str) -> re.Pattern:
+    return re.compile(rf"(<!-- results:{re.escape(name)} -->\n)(.*?)(<!-- /results:{re.escape(name)} -->)", re.S)
+
+
+def read_block(text: str, name: str) -> str | None:
+    m = block_re(name).search(text)
+    return None if m is None else m.group(2)
+
+
+def replace_block(text: str, name: str, body: str) -> str:
+    if block_re(name).search(text) is None:
+        raise KeyError(f"docs/results.md has no block for section {name!r} (add '<!-- results:{name} -->' "
+                       f"and '<!-- /results:{name} -->' where it belongs)")
+    return block_re(name).sub(lambda m: m.group(1) + body + m.group(3), text, count=1)
+
+
+@dataclass(frozen=True)
+class Run:
+    """One command of a section as it ran: its shell line, its standard output and exit status."""
+
+    command: str
+    output: str
+    returncode: int
+    wall_s: float
+
+
+def _load() -> str:
+    return f"{os.getloadavg()[0]:.1f}"
+
+
+def _commit() -> str:
+    r = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"], capture_output=True, text=True)
+    dirty = subprocess.run(["git", "-C", str(ROOT), "status", "--porcelain", "--untracked-files=no"],
+                           capture_output=True, text=True).stdout.strip()
+    return (r.stdout.strip() or "unknown") + (" with uncommitted changes" if dirty else "")
+
+
+def run_section(s: Section, work: Path, testdata: Path | None) -> list[Run] | None:
+    """Run a section's commands in ``work``; their output goes to the terminal and is kept. None when the
+    section needs the third-party data and it is not here."""
+    print(f"\n## {s.heading}  [{s.name}]  (load {_load()})\n", flush=True)
     if s.testdata and testdata is None:
-        print("skipped: ../shared/testdata is not here (set PERMO_TESTDATA)")
-        return True
+        print("skipped: the third-party data is not here (set PERMO_TESTDATA)")
+        return None
     env = {**os.environ, "PATH": f"{BIN}{os.pathsep}{os.environ.get('PATH', '')}", "ROOT": str(ROOT)}
     if testdata is not None:
         env.update(T=str(testdata), K=str(testdata / "kitti_object" / "training"))
-    ok = True
+    runs = []
     for cmd in s.commands:
         print(f"$ {cmd}", flush=True)
         t0 = time.perf_counter()
-        r = subprocess.run(["bash", "-c", cmd], cwd=work, env=env, check=False)
-        print(f"(exit {r.returncode}, {time.perf_counter() - t0:.0f} s wall)", flush=True)
-        ok &= r.returncode == 0
+        r = subprocess.run(["bash", "-c", cmd], cwd=work, env=env, check=False, stdout=subprocess.PIPE, text=True)
+        sys.stdout.write(r.stdout)
+        runs.append(Run(cmd, r.stdout, r.returncode, time.perf_counter() - t0))
+        print(f"(exit {r.returncode}, {runs[-1].wall_s:.0f} s wall)", flush=True)
     if s.report and (work / s.report).is_file():
         row = demo_row(json.loads((work / s.report).read_text()))
-        print("\nREADME row (wall time not measured here):")
-        print(format_row(s.name, row))
-    return ok
+        runs.append(Run(f"# the capture table's row, from {s.report}", format_row(s.name, row) + "\n", 0, 0.0))
+        print(runs[-1].output)
+    return runs
+
+
+def render_block(s: Section, runs: list[Run], load_before: str) -> str:
+    """The Markdown of a generated block: when, where and under which load, then each command with its output."""
+    stamp = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
+    total = sum(r.wall_s for r in runs)
+    out = [f"*Generated by `tools/readme_results.py --write --only {s.name}` on {stamp}, commit {_commit()}, "
+           f"{os.cpu_count()} CPUs, load average {load_before} before and {_load()} after; {total:.0f} s.*", ""]
+    for r in runs:
+        out += ["```", f"$ {r.command}", r.output.rstrip("\n"), "```", ""]
+    return "\n".join(out)
+
+
+# Paths (the scratch folder's random name) and clock times carry digits that are no figures.
+_NOISE = re.compile(r"\S*/\S*|\d\d:\d\d(:\d\d)?|\d{4}-\d\d-\d\d")
+_FIGURE = re.compile(r"(?<![\w.])[-+]?\d+(?:\.\d+)?(?:[eE][-+]?\d+)?")
+_TIMING = re.compile(r"\b(ms|s|min|wall|time|times|fps|frames/s|per frame|rss|memory|mb|gb|mib|load|cpu)\b", re.I)
+
+
+def figures(line: str) -> list[str]:
+    """The numbers of one output line, paths and clock times left out."""
+    return _FIGURE.findall(_NOISE.sub(" ", line))
+
+
+def _agree(old: str, new: str, timing: bool) -> bool:
+    a, b = float(old), float(new)
+    if timing:
+        return a == b or (a > 0 and b > 0 and 1 / TIMING_TOLERANCE <= b / a <= TIMING_TOLERANCE) or abs(a - b) < 1
+    decimals = len(old.split(".")[1]) if "." in old and "e" not in old.lower() else 0
+    return abs(a - b) <= 1.01 * 10.0 ** -decimals
+
+
+def compare_outputs(recorded: str, fresh: str) -> list[str]:
+    """Differences between a recorded command output and a fresh one, figure by figure and line by line
+    (timing and memory lines within :data:`TIMING_TOLERANCE`)."""
+    old = [ln for ln in recorded.splitlines() if figures(ln)]
+    new = [ln for ln in fresh.splitlines() if figures(ln)]
+    if len(old) != len(new):
+        return [f"{len(old)} lines with figures recorded, {len(new)} now"]
+    diffs = []
+    for lo, ln in zip(old, new):
+        fo, fn = figures(lo), figures(ln)
+        timing = bool(_TIMING.search(lo))
+        if len(fo) != len(fn) or not all(_agree(a, b, timing) for a, b in zip(fo, fn)):
+            diffs.append(f"recorded: {lo.strip()}\n      now: {ln.strip()}")
+    return diffs
+
+
+def block_outputs(body: str) -> list[tuple[str, str]]:
+    """(command, output) of every fenced command in a generated block."""
+    pairs = []
+    for fence in re.findall(r"```\n(.*?)```", body, re.S):
+        first, _, rest = fence.partition("\n")
+        if first.startswith("$ "):
+            pairs.append((first[2:], rest))
+    return pairs
+
+
+def check_section(s: Section, runs: list[Run], results: str) -> list[str]:
+    body = read_block(results, s.name)
+    if body is None:
+        return [f"docs/results.md has no block for {s.name}"]
+    if body.startswith(RECORDED):
+        return [f"{s.name}: its block is recorded, not generated; run --write --only {s.name} first"]
+    recorded = dict(block_outputs(body))
+    problems = []
+    for r in runs:
+        if r.returncode != 0:
+            problems.append(f"{s.name}: `{r.command}` exited {r.returncode}")
+        elif r.command not in recorded:
+            problems.append(f"{s.name}: `{r.command}` is not in the recorded block (the commands changed)")
+        else:
+            problems += [f"{s.name}: {d}" for d in compare_outputs(recorded[r.command], r.output)]
+    return problems
+
+
+# ------------------------------------------------------------------------------------------------
+# The README's results table: each headline figure must be in the block it links to
+# ------------------------------------------------------------------------------------------------
+
+_LINK = re.compile(r"\]\(docs/results\.md#([\w-]+)\)")
+
+
+def readme_claims(readme: str) -> list[tuple[str, str, list[str]]]:
+    """(capability, section, figures) of every row of the README's results table (the rows that link a
+    docs/results.md section)."""
+    claims = []
+    for line in readme.splitlines():
+        m = _LINK.search(line)
+        if line.startswith("|") and m:
+            cells = [c.strip() for c in line.strip().strip("|").split("|")]
+            claims.append((cells[0], m.group(1), figures(cells[1])))
+    return claims
+
+
+def readme_mismatches(readme: str, results: str) -> list[str]:
+    """README headline figures that the linked docs/results.md block does not contain."""
+    out = []
+    for what, name, figs in readme_claims(readme):
+        body = read_block(results, name)
+        if body is None:
+            out.append(f"README '{what}' links docs/results.md#{name}, which has no block")
+            continue
+        have = set(figures(body))
+        missing = [f for f in figs if f not in have]
+        if missing:
+            out.append(f"README '{what}': {', '.join(missing)} not in docs/results.md#{name}")
+    return out
+
+
+CHEAP_MINUTES = 3
+"""--check without --only reruns the sections estimated at this many minutes or fewer."""
 
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="readme_results", description=__doc__.split("\n\n")[0])
     g = p.add_mutually_exclusive_group(required=True)
     g.add_argument("--list", action="store_true", help="list the sections and their rough cost")
-    g.add_argument("--only", metavar="NAMES", help="comma-separated section names (see --list)")
-    g.add_argument("--all", action="store_true", help="every section (about 16 hours on 2 cores, 10 of them "
-                                                       "the training ablation)")
+    g.add_argument("--write", action="store_true", help="run the sections (--only, or all) and write their "
+                                                        "blocks of docs/results.md")
+    g.add_argument("--check", action="store_true", help="rerun the sections (--only, default: the cheap ones) "
+                                                        "and fail where a figure differs from docs/results.md")
+    p.add_argument("--only", metavar="NAMES", help="comma-separated section names (see --list)")
     p.add_argument("--work", metavar="DIR", help="scratch folder to keep (default: a temporary one)")
     args = p.parse_args(argv)
     by_name = {s.name: s for s in SECTIONS}
@@ -320,19 +462,39 @@ def main(argv: list[str] | None = None) -> int:
         for s in SECTIONS:
             print(f"{s.name:16s} ~{s.minutes:>4.0f} min  {'testdata ' if s.testdata else '         '}{s.heading}")
         return 0
-    names = list(by_name) if args.all else [n.strip() for n in args.only.split(",") if n.strip()]
+    if args.only:
+        names = [n.strip() for n in args.only.split(",") if n.strip()]
+    else:
+        names = [s.name for s in SECTIONS if args.write or s.minutes <= CHEAP_MINUTES]
     unknown = [n for n in names if n not in by_name]
     if unknown:
         p.error(f"unknown section(s) {', '.join(unknown)}; choose from {', '.join(by_name)}")
     testdata = testdata_dir()
+    problems = readme_mismatches((ROOT / "README.md").read_text(), RESULTS.read_text()) if args.check else []
     with tempfile.TemporaryDirectory(prefix="readme_results.") as tmp:
         work = Path(args.work) if args.work else Path(tmp)
         work.mkdir(parents=True, exist_ok=True)
-        failed = [n for n in names if not run_section(by_name[n], work, testdata)]
-    if failed:
-        print(f"\nfailed: {', '.join(failed)}", file=sys.stderr)
-        return 1
-    return 0
+        for n in names:
+            load = _load()
+            runs = run_section(by_name[n], work, testdata)
+            if runs is None:
+                continue
+            if args.check:
+                problems += check_section(by_name[n], runs, RESULTS.read_text())
+            elif all(r.returncode == 0 for r in runs):
+                write_text(RESULTS, replace_block(RESULTS.read_text(), n, render_block(by_name[n], runs, load)))
+                print(f"wrote the {n} block of docs/results.md")
+            else:
+                problems.append(f"{n}: a command failed; its block is left as it was")
+    for line in problems:
+        print(line, file=sys.stderr)
+    return 1 if problems else 0
+
+
+def write_text(path: Path, text: str) -> None:
+    tmp = path.with_suffix(".md.part")
+    tmp.write_text(text, encoding="utf-8")
+    os.replace(tmp, path)
 
 
 if __name__ == "__main__":

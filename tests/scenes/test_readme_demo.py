@@ -1,7 +1,6 @@
-"""The quick-start demo gives the figures the README's Results section states for it (frames, tracks,
-estimated camera height and pitch), within the spread the README states; the README row is read from
-README.md and the figures from a fresh `permo-capture --demo` report, both by tools/readme_results.py,
-the script that regenerates that table."""
+"""The quick-start demo gives the figures docs/results.md states for it (frames, tracks, estimated camera
+height and pitch), within the spread stated there; the row is read from the demo block and the figures
+from a fresh `permo-capture --demo` report, both by tools/readme_results.py, which generates that block."""
 
 from __future__ import annotations
 
@@ -26,23 +25,23 @@ def _results_module():
     return mod
 
 
-def test_readme_demo_row_is_readable():
-    row = _results_module().readme_demo_row((ROOT / "README.md").read_text())
+def test_results_demo_row_is_readable():
+    row = _results_module().readme_demo_row((ROOT / "docs" / "results.md").read_text())
     assert row["frames"] > 0 and row["tracks"] > 0 and 0.3 < row["height_m"] < 6.0
 
 
 @pytest.mark.slow
-def test_demo_report_matches_readme(tmp_path):
+def test_demo_report_matches_results(tmp_path):
     rr = _results_module()
-    want = rr.readme_demo_row((ROOT / "README.md").read_text())
+    want = rr.readme_demo_row((ROOT / "docs" / "results.md").read_text())
     report = tmp_path / "report.json"
     r = subprocess.run([str(BIN / "permo-capture"), "--demo", "--out", str(tmp_path / "scene.usd"), "--report",
                         str(report), "-q"], capture_output=True, text=True, timeout=1800)
     assert r.returncode == 0, r.stderr[-3000:]
     got = rr.demo_row(json.loads(report.read_text()))
-    msg = f"README demo row {want} but a fresh run gives {got}: rerun tools/readme_results.py --only demo"
+    msg = f"docs/results.md demo row {want} but a fresh run gives {got}: rerun tools/readme_results.py --write --only demo"
     assert got["frames"] == want["frames"], msg
     assert got["tracks"] == want["tracks"], msg
-    # The README rounds to 0.01 m / 0.1 deg and states a spread; a fresh run must fall within it.
+    # The row rounds to 0.01 m / 0.1 deg and states a spread; a fresh run must fall within it.
     assert abs(got["height_m"] - want["height_m"]) <= max(want["height_std_m"], 0.01) + 0.005, msg
     assert abs(got["pitch_deg"] - want["pitch_deg"]) <= max(want["pitch_std_deg"], 0.1) + 0.05, msg
