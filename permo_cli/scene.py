@@ -30,8 +30,11 @@ def _add_edit_inputs(p: argparse.ArgumentParser) -> None:
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("scene", help="check exported scenes and assets",
-                       description="Tools for exported traffic scenes.")
+    p = sub.add_parser("scene", help="work on a capture: validate, convert, preview, edit, render-over",
+                       description="Work on a saved capture (scene.permo.json, or a USD scene permo-capture wrote) "
+                                   "without running perception again: validate written files, convert to another "
+                                   "format, preview it over its video, edit it, draw the edit over the video, "
+                                   "measure the background fill.")
     ssub = p.add_subparsers(dest="scene_command", metavar="ACTION")
     ssub.required = True
     v = ssub.add_parser("validate", help="print validation errors of .usd/.usda/.usdc/.glb/.xosc/.txt files",
@@ -48,6 +51,15 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     c.add_argument("input", metavar="CAPTURE", help=CAPTURE_HELP)
     _add_scene_outputs(c)
     c.set_defaults(func=run_convert)
+    i = ssub.add_parser("info", help="list the tracks of a capture (ids, types, times) for an edit file",
+                        description="Print one line per track of a capture (SCENE.permo.json or a permo USD scene): "
+                                    "id, type, motion (static or moving), time span, frames with a state and with "
+                                    "a detection, closest distance to the camera and length, i.e. what an edit "
+                                    "file's track ids and selections refer to.")
+    i.add_argument("input", metavar="CAPTURE", help=CAPTURE_HELP)
+    i.add_argument("--json", action="store_true", help="print a JSON list instead of the table")
+    add_verbosity_args(i)
+    i.set_defaults(func=run_info)
     pv = ssub.add_parser("preview", help="H.264 video of a capture against its source video",
                          description="Render a capture (SCENE.permo.json or a permo USD scene) from its captured "
                                      "camera beside each source frame, as permo-capture --preview does, without "
@@ -106,6 +118,27 @@ def run_validate(args: argparse.Namespace) -> int:
             print(f"  {e}")
         bad += bool(errors)
     return 1 if bad else 0
+
+
+def run_info(args: argparse.Namespace) -> int:
+    import dataclasses
+    import json
+
+    from scenes.capture_file import read_scene_file
+    from scenes.edit import track_summaries
+
+    scene = read_scene_file(args.input)
+    rows = track_summaries(scene)
+    if args.json:
+        print(json.dumps([dataclasses.asdict(r) for r in rows], indent=1))
+        return 0
+    print(f"{args.input}: {len(rows)} tracks, {len(scene.frame_indices)} frames at {scene.fps:g} fps")
+    print(f"{'track':>5}  {'type':10} {'motion':7} {'from_s':>6} {'to_s':>6} {'frames':>6} {'seen':>5} "
+          f"{'closest_m':>9} {'length_m':>8}")
+    for r in rows:
+        print(f"{r.track_id:>5}  {r.vehicle_type:10} {r.motion:7} {r.from_s:6.1f} {r.to_s:6.1f} {r.frames:6d} "
+              f"{r.observed:5d} {r.closest_m:9.1f} {r.length_m:8.2f}")
+    return 0
 
 
 def run_convert(args: argparse.Namespace) -> int:

@@ -22,29 +22,34 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     s.required = True
     a = s.add_parser("images", help="labelled street images", description="Labelled street images, 1-25 vehicles "
                      "each; resumes in an existing --out made with the same options.")
-    a.add_argument("--out", required=True, metavar="DIR")
-    a.add_argument("--count", type=int, required=True, metavar="N")
-    a.add_argument("--seed", type=int, default=0, metavar="S")
+    a.add_argument("--out", required=True, metavar="DIR", help="output folder (created)")
+    a.add_argument("--count", type=int, required=True, metavar="N", help="number of images")
+    a.add_argument("--seed", type=int, default=0, metavar="S", help="seed of the first image (default 0)")
     a.add_argument("--camera", default="kitti", metavar="kitti|apollo|apollo-full|FILE",
                    help="camera preset or intrinsics file (JSON/YAML with size; default kitti 1242x375)")
     a.add_argument("--cad", metavar="DIR", help="also use CAD meshes from DIR, aligned to the template")
-    a.add_argument("--min-vehicles", type=int, default=1)
-    a.add_argument("--max-vehicles", type=int, default=25)
+    a.add_argument("--min-vehicles", type=int, default=1, help="fewest vehicles per image (default 1)")
+    a.add_argument("--max-vehicles", type=int, default=25, help="most vehicles per image (default 25)")
     a.add_argument("--workers", type=int, default=2, help="parallel processes (default 2)")
     a.add_argument("--preview", action="store_true", help="write preview/contact_sheet.png (RGB, parts, UV, depth)")
     a.add_argument("--json", action="store_true", help="print run statistics as JSON")
     add_verbosity_args(a)
     a.set_defaults(func=run_images)
-    v = s.add_parser("video", help="a labelled traffic clip (mp4 + per-frame labels + KITTI tracking GT)")
-    v.add_argument("--out", required=True, metavar="DIR")
-    v.add_argument("--frames", type=int, required=True, metavar="N")
-    v.add_argument("--fps", type=float, default=10.0, metavar="F")
-    v.add_argument("--seed", type=int, default=0, metavar="S")
-    v.add_argument("--camera", default="kitti", metavar="kitti|apollo|apollo-full|FILE")
-    v.add_argument("--ego-motion", action="store_true", help="the camera drives along its lane")
-    v.add_argument("--workers", type=int, default=2, help="parallel processes (default 2)")
+    v = s.add_parser("video", help="a labelled traffic clip (mp4 + per-frame labels + KITTI tracking GT)",
+                     description="A labelled traffic clip: video.mp4, per-frame labels and maps as for images, KITTI "
+                                 "tracking ground truth, camera poses and every vehicle's trajectory; the same seed "
+                                 "and options give the same files. Resumes in an existing --out made with the same "
+                                 "options.")
+    v.add_argument("--out", required=True, metavar="DIR", help="output folder (created)")
+    v.add_argument("--frames", type=int, required=True, metavar="N", help="number of frames")
+    v.add_argument("--fps", type=float, default=10.0, metavar="F", help="frame rate of the clip and its labels (default 10)")
+    v.add_argument("--seed", type=int, default=0, metavar="S", help="scene seed: layout, vehicles, lighting (default 0)")
+    v.add_argument("--camera", default="kitti", metavar="kitti|apollo|apollo-full|FILE",
+                   help="camera preset or intrinsics file (JSON/YAML with size; default kitti 1242x375)")
+    v.add_argument("--ego-motion", action="store_true", help="the camera drives along its lane (default: it is parked)")
+    v.add_argument("--workers", type=int, default=2, help="parallel rendering processes (default 2)")
     v.add_argument("--preview", action="store_true", help="write preview/contact_sheet.png of a few frames")
-    v.add_argument("--json", action="store_true")
+    v.add_argument("--json", action="store_true", help="print run statistics as JSON")
     add_verbosity_args(v)
     v.set_defaults(func=run_video)
 

@@ -88,6 +88,47 @@ def _camera_xy(scene: TrafficScene, frames: np.ndarray) -> np.ndarray:
     return np.asarray(scene.T_world_from_cam)[idx, :2, 3]
 
 
+def closest_approach_m(scene: TrafficScene, track: Track) -> float:
+    """The track's smallest ground distance to the camera over its frames, metres (what
+    ``Selection.min_distance_m`` / ``max_distance_m`` compare)."""
+    return float(np.linalg.norm(track.translations[:, :2] - _camera_xy(scene, track.frame_indices), axis=1).min())
+
+
+@dataclass(frozen=True)
+class TrackSummary:
+    """One line of ``permo scene info``: what an edit file needs to name a track."""
+
+    track_id: int
+    vehicle_type: str
+    motion: str
+    """Track.motion: 'static' or 'moving'."""
+    from_s: float
+    """First time with a state, seconds."""
+    to_s: float
+    """Last time with a state, seconds."""
+    frames: int
+    """Frames with a state."""
+    observed: int
+    """Frames with a detection."""
+    closest_m: float
+    """Closest ground distance to the camera, metres."""
+    length_m: float
+    """Vehicle length, metres."""
+
+
+def track_summaries(scene: TrafficScene) -> list[TrackSummary]:
+    """Every non-empty track of the scene, in scene order."""
+    out = []
+    for t in scene.tracks:
+        if not len(t.frame_indices):
+            continue
+        times = _times(scene, t.frame_indices)
+        out.append(TrackSummary(t.track_id, t.vehicle_type, t.motion, float(times[0]), float(times[-1]),
+                                len(t.frame_indices), int(np.count_nonzero(t.observed)),
+                                closest_approach_m(scene, t), float(t.dimensions_lwh[0])))
+    return out
+
+
 def select(scene: TrafficScene, target: Target) -> list[int]:
     """Track ids a target names, in scene order; InputError for ids not in the scene."""
     if isinstance(target, Selection):
@@ -103,7 +144,7 @@ def select(scene: TrafficScene, target: Target) -> list[int]:
             if target.to_s is not None and times[0] > target.to_s:
                 continue
             if target.min_distance_m is not None or target.max_distance_m is not None:
-                d = np.linalg.norm(t.translations[:, :2] - _camera_xy(scene, t.frame_indices), axis=1).min()
+                d = closest_approach_m(scene, t)
                 if target.min_distance_m is not None and d < target.min_distance_m:
                     continue
                 if target.max_distance_m is not None and d > target.max_distance_m:

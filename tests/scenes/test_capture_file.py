@@ -169,3 +169,23 @@ def test_convert_beside_the_capture_reuses_its_assets(tmp_path, moving_scene):
                   tmp_path)
     assert r.returncode == 0, r.stderr
     assert_same_scene(read_capture_file(tmp_path / "scene.permo.json"), read_capture_file(tmp_path / "again.permo.json"))
+
+
+def test_scene_info_lists_what_edits_refer_to(tmp_path, moving_scene):
+    import json
+
+    from scenes.edit import Selection, select, track_summaries
+
+    export_scene(moving_scene, tmp_path / "scene.usd")
+    r = run_permo(["scene", "info", "scene.usd", "--json"], tmp_path)
+    assert r.returncode == 0, r.stderr
+    rows = json.loads(r.stdout)
+    assert [row["track_id"] for row in rows] == [t.track_id for t in moving_scene.tracks if len(t.frame_indices)]
+    for row, t in zip(rows, moving_scene.tracks):
+        assert row["vehicle_type"] == t.vehicle_type and row["frames"] == len(t.frame_indices)
+        assert row["to_s"] == pytest.approx(t.frame_indices[-1] / moving_scene.fps)
+    # The closest distance it prints is the one a max_distance_m selection compares.
+    near = min(track_summaries(moving_scene), key=lambda s: s.closest_m)
+    assert near.track_id in select(moving_scene, Selection(max_distance_m=near.closest_m + 1e-6))
+    r = run_permo(["scene", "info", "scene.usd"], tmp_path)
+    assert r.returncode == 0 and len(r.stdout.splitlines()) == len(rows) + 2
