@@ -38,7 +38,7 @@ def test_every_section_has_one_block():
 
 
 def test_every_table_lies_in_a_block():
-    outside = re.sub(r"<!-- results:([\w-]+) -->.*?<!-- /results:\1 -->", "", RESULTS, flags=re.S)
+    outside = re.sub(r"<!-- results:([\w-]+) -->.*?<!-- /results:\1 -->", "", RESULTS, flags=re.DOTALL)
     assert rr.results_tables(RESULTS), "docs/results.md has no tables at all"
     assert rr.results_tables(outside) == [], "a table outside the generated blocks cannot be regenerated"
 
