@@ -23,3 +23,18 @@ def testdata() -> Path:
     if not TESTDATA.is_dir():
         pytest.skip(f"external test data not found at {TESTDATA} (set PERMO_TESTDATA or check out ../shared)")
     return TESTDATA
+
+
+@pytest.fixture(scope="session")
+def demo_capture(tmp_path_factory) -> Path:
+    """A folder holding one `permo-capture --demo` run (scene.usd, scene.permo.json, scene_assets/,
+    report.json), made once per test session for the slow tests that need a real capture."""
+    import subprocess
+
+    from tests.cli_probe import BIN
+
+    out = tmp_path_factory.mktemp("demo_capture")
+    r = subprocess.run([str(BIN / "permo-capture"), "--demo", "--out", str(out / "scene.usd"),
+                        "--report", str(out / "report.json"), "-q"], capture_output=True, text=True, timeout=1800)
+    assert r.returncode == 0, r.stderr[-3000:]
+    return out

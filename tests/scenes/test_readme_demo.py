@@ -31,14 +31,10 @@ def test_results_demo_row_is_readable():
 
 
 @pytest.mark.slow
-def test_demo_report_matches_results(tmp_path):
+def test_demo_report_matches_results(demo_capture):
     rr = _results_module()
     want = rr.readme_demo_row((ROOT / "docs" / "results.md").read_text())
-    report = tmp_path / "report.json"
-    r = subprocess.run([str(BIN / "permo-capture"), "--demo", "--out", str(tmp_path / "scene.usd"), "--report",
-                        str(report), "-q"], capture_output=True, text=True, timeout=1800)
-    assert r.returncode == 0, r.stderr[-3000:]
-    got = rr.demo_row(json.loads(report.read_text()))
+    got = rr.demo_row(json.loads((demo_capture / "report.json").read_text()))
     msg = f"docs/results.md demo row {want} but a fresh run gives {got}: rerun tools/readme_results.py --write --only demo"
     assert got["frames"] == want["frames"], msg
     assert got["tracks"] == want["tracks"], msg
