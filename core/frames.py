@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import cv2
@@ -209,6 +209,12 @@ def resolve_intrinsics(width: int, height: int, intrinsics: str | os.PathLike | 
         raise InputError("give either --intrinsics or --fov, not both")
     if intrinsics is not None:
         cam = load_intrinsics_file(intrinsics, image_size=(width, height))
+        if _padded_by_encoder(cam, width, height):
+            # H.264 (yuv420p) needs even sizes, so an encoder pads an odd image by one black row or
+            # column at the bottom or right: the pixels keep their coordinates and K holds as it is.
+            log.info("the input is %dx%d, the intrinsics are for %dx%d: taken as encoder padding at the "
+                     "bottom/right, intrinsics used unchanged", width, height, cam.width, cam.height)
+            return replace(cam, width=width, height=height), False
         if (cam.width, cam.height) != (width, height):
             if abs(cam.width / cam.height - width / height) > 0.01:
                 raise InputError(f"intrinsics {intrinsics} are for {cam.width}x{cam.height} images but the "
@@ -220,6 +226,13 @@ def resolve_intrinsics(width: int, height: int, intrinsics: str | os.PathLike | 
     if fov_deg is not None:
         return intrinsics_from_fov(width, height, fov_deg), False
     return intrinsics_from_fov(width, height, DEFAULT_HFOV_DEG), True
+
+
+def _padded_by_encoder(cam: CameraIntrinsics, width: int, height: int) -> bool:
+    """Whether (width, height) is ``cam``'s odd size rounded up to even, as video encoders pad."""
+    pad_w, pad_h = width - cam.width, height - cam.height
+    return (pad_w, pad_h) != (0, 0) and pad_w in (0, 1) and pad_h in (0, 1) and \
+        (pad_w == 0 or cam.width % 2 == 1) and (pad_h == 0 or cam.height % 2 == 1)
 
 
 def iter_frames(reader: FrameReader, cam: CameraIntrinsics) -> Iterator[Frame]:

@@ -133,6 +133,18 @@ def test_intrinsics_size_mismatch(tmp_path):
         resolve_intrinsics(100, 100, p, 60.0)
 
 
+def test_encoder_padding_keeps_the_intrinsics(tmp_path):
+    """A 1242x375 calibration on the 1242x376 frames an H.264 encoder makes of it: same K, no fy rescale."""
+    p = tmp_path / "cam.json"
+    p.write_text('{"fx": 721.5, "fy": 721.5, "cx": 609.6, "cy": 172.9, "width": 1242, "height": 375}')
+    cam, assumed = resolve_intrinsics(1242, 376, p)
+    assert (cam.fx, cam.fy, cam.cx, cam.cy) == (721.5, 721.5, 609.6, 172.9) and not assumed
+    assert (cam.width, cam.height) == (1242, 376)
+    # An even calibration one row short is not encoder padding: it is rescaled like any same-aspect size.
+    p.write_text('{"fx": 100, "fy": 100, "cx": 50, "cy": 50, "width": 100, "height": 100}')
+    assert resolve_intrinsics(100, 101, p)[0].fy == pytest.approx(101)
+
+
 @pytest.mark.slow
 def test_memory_stays_flat_over_a_long_video(tmp_path):
     # 600 frames of 640x480 would hold about 550 MB if frames were kept; streaming keeps a few.
