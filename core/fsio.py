@@ -58,6 +58,11 @@ def probe_writable(folder: str | os.PathLike) -> None:
     name = folder / f".permo-probe.{os.getpid()}-{secrets.token_hex(4)}"
     try:
         fd = os.open(name, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    except FileNotFoundError:
+        # The folder exists (checked by the callers) yet a new name in it "does not exist": a virtual
+        # file system such as /proc or /sys, where strerror's wording misleads.
+        raise InputError(f"cannot write into folder {folder}: its file system does not take new files "
+                         "(a virtual file system such as /proc or /sys); choose another folder") from None
     except OSError as e:
         raise InputError(f"cannot write into folder {folder}: {_why(e)}") from None
     try:
