@@ -8,5 +8,9 @@ tests/test_import_direction.py); it imports them. One subpackage per product are
   :mod:`benchmarks.texture`, :mod:`benchmarks.synth`: evaluation drivers and throughput benchmarks of
   the perception stages (with the label oracle that stands in for the network);
 - :mod:`benchmarks.tracking`: MOTA/IDF1/HOTA, scripted traffic scenarios, the KITTI tracking benchmark;
-- :mod:`benchmarks.capture`: the whole capture on synthetic clips and KITTI tracking sequences.
+- :mod:`benchmarks.capture`: the whole capture on synthetic clips and KITTI tracking sequences;
+- :mod:`benchmarks.basis`: the leave-out error of a CAD shape basis.
+
+Each command's driver takes a frozen job dataclass (``EvalFitJob``, ``CaptureBenchJob``, ...) that
+the command line makes from its arguments; nothing here sees ``argparse``.
 """

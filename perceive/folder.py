@@ -7,12 +7,11 @@ argument fails in well under a second; the models are then loaded once for all i
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import statistics
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -40,6 +39,38 @@ PLAUSIBLE_HEIGHT_M = (0.3, 6.0)
 UNCERTAIN_HEIGHT_STD_M = 0.1
 """A height estimate with a larger bootstrap spread is used but said to be uncertain (permo-capture's
 calibration target)."""
+
+
+@dataclass(frozen=True)
+class PerceiveJob:
+    """One ``permo perceive`` run, typed (:func:`permo_cli.perceive.perceive_job_from_args` makes it
+    from the command line): the images, where their results go, the configuration."""
+
+    inputs: tuple[str, ...]
+    """Image files or folders of images."""
+    config: PerceiveConfig = field(default_factory=PerceiveConfig)
+    camera: CameraConfig | None = field(default_factory=lambda: CameraConfig(height_m=None, pitch_rad=None))
+    """The camera over the road: None values estimated per image (KITTI's rig with a KITTI calib);
+    None for no ground prior."""
+    out: str | None = None
+    """Result JSON of the one image; or ``out_dir``."""
+    out_dir: str | None = None
+    """One STEM.json per image."""
+    kitti: str | None = None
+    """KITTI label lines (a file, or a folder with ``out_dir``)."""
+    viz: str | None = None
+    """Overlay PNG (a file, or a folder with ``out_dir``)."""
+    assets_dir: str | None = None
+    """Texture atlas and confidence PNGs (in DIR/STEM/ with ``out_dir``)."""
+    debug_texture: bool = False
+    """With ``assets_dir``: the four-stage texture figure too."""
+    intrinsics: str | None = None
+    """Intrinsics file for every image, or a folder of one per image stem."""
+    fov: float | None = None
+    """Horizontal field of view, degrees, where no intrinsics are given."""
+    labels: str | None = None
+    """KITTI label_2 folder (or file) of the ground-truth detector."""
+    overwrite: bool = False
 
 
 @dataclass(frozen=True)
@@ -123,27 +154,28 @@ def intrinsics_for(image: Path, intrinsics: str | None) -> Path | None:
     raise InputError(f"--intrinsics folder {p} has no {image.stem}.txt/.json/.yaml for image {image}")
 
 
-def plan_jobs(args: argparse.Namespace) -> list[Job]:
-    images = collect_images(args.inputs)
-    if args.out is not None and len(images) > 1:
+def plan_jobs(pjob: PerceiveJob) -> list[Job]:
+    """One :class:`Job` per image of ``pjob``, every output path checked."""
+    images = collect_images(pjob.inputs)
+    if pjob.out is not None and len(images) > 1:
         raise InputError(f"{len(images)} images given: use --out-dir DIR (one JSON per image) instead of --out")
-    if args.debug_texture and not args.assets_dir:
+    if pjob.debug_texture and not pjob.assets_dir:
         raise InputError("--debug-texture needs --assets-dir")
     jobs = []
     for img in images:
         w, h = _image_size(img)
-        if args.out is not None:
-            out, kitti, viz, assets = (Path(args.out), args.kitti and Path(args.kitti), args.viz and Path(args.viz),
-                                       args.assets_dir and Path(args.assets_dir))
+        if pjob.out is not None:
+            out, kitti, viz, assets = (Path(pjob.out), pjob.kitti and Path(pjob.kitti), pjob.viz and Path(pjob.viz),
+                                       pjob.assets_dir and Path(pjob.assets_dir))
         else:
-            out = Path(args.out_dir) / f"{img.stem}.json"
-            kitti = args.kitti and Path(args.kitti) / f"{img.stem}.txt"
-            viz = args.viz and Path(args.viz) / f"{img.stem}.png"
-            assets = args.assets_dir and Path(args.assets_dir) / img.stem
-        jobs.append(Job(img, w, h, intrinsics_for(img, args.intrinsics), out, kitti or None, viz or None,
+            out = Path(pjob.out_dir) / f"{img.stem}.json"
+            kitti = pjob.kitti and Path(pjob.kitti) / f"{img.stem}.txt"
+            viz = pjob.viz and Path(pjob.viz) / f"{img.stem}.png"
+            assets = pjob.assets_dir and Path(pjob.assets_dir) / img.stem
+        jobs.append(Job(img, w, h, intrinsics_for(img, pjob.intrinsics), out, kitti or None, viz or None,
                         assets or None))
-    if args.out_dir is not None:
-        for opt, folder in (("--out-dir", args.out_dir), ("--kitti", args.kitti), ("--viz", args.viz)):
+    if pjob.out_dir is not None:
+        for opt, folder in (("--out-dir", pjob.out_dir), ("--kitti", pjob.kitti), ("--viz", pjob.viz)):
             if folder and Path(folder).exists() and not Path(folder).is_dir():
                 raise InputError(f"with --out-dir, {opt} names a folder; {folder} is a file")
     # An output on an input (--viz into the image folder, --kitti into the calib folder) would destroy
@@ -158,7 +190,7 @@ def plan_jobs(args: argparse.Namespace) -> list[Job]:
                 raise InputError(f"{opt} {path} is the {what}; write the results elsewhere")
         for path in (j.out, j.kitti, j.viz):
             if path is not None:
-                check_output_file(path, overwrite=args.overwrite)
+                check_output_file(path, overwrite=pjob.overwrite)
         if j.assets is not None:
             check_output_dir(j.assets)
     return jobs
@@ -178,14 +210,16 @@ def is_kitti_calib(path: Path | None) -> bool:
     return path is not None and path.suffix.lower() == ".txt"
 
 
-def run(args: argparse.Namespace, cfg: PerceiveConfig, camera: CameraConfig | None) -> int:
-    """Perceive the images of ``args`` (inputs and outputs) with ``cfg``; ``camera``: the camera over the
-    road (its None values estimated per image, or KITTI's rig for a KITTI calib), None for no ground prior."""
+def run(pjob: PerceiveJob) -> int:
+    """Perceive the images of ``pjob`` (inputs and outputs) with ``pjob.config``; ``pjob.camera``: the
+    camera over the road (its None values estimated per image, or KITTI's rig for a KITTI calib), None
+    for no ground prior."""
+    cfg, camera = pjob.config, pjob.camera
     t_start = time.perf_counter()
-    jobs = plan_jobs(args)
+    jobs = plan_jobs(pjob)
     cams: dict = {}
     for j in jobs:  # every intrinsics file is read (and checked) before any model loads
-        camera_of(j, args.fov, cams)
+        camera_of(j, pjob.fov, cams)
     if any(assumed for _, assumed in cams.values()):
         hfov = next(cam.hfov_deg for cam, assumed in cams.values() if assumed)
         log.warning("no --intrinsics or --fov given: assumed a %.0f degree horizontal field of view", hfov)
@@ -193,7 +227,7 @@ def run(args: argparse.Namespace, cfg: PerceiveConfig, camera: CameraConfig | No
     with loading_models():
         from perceive.pipeline import Perceiver
 
-        perceiver = Perceiver(cfg, labels=args.labels)
+        perceiver = Perceiver(cfg, labels=pjob.labels)
     log.info("models loaded in %.1f s after start", time.perf_counter() - t_start)
     # Folders are made only now, so a bad weights file (the last check) leaves nothing behind.
     for d in {j.out.parent for j in jobs} | {p.parent for j in jobs for p in (j.kitti, j.viz) if p}:
@@ -201,7 +235,7 @@ def run(args: argparse.Namespace, cfg: PerceiveConfig, camera: CameraConfig | No
     frame_s, n_vehicles, done = [], 0, 0
     for j in jobs:
         t0 = time.perf_counter()
-        n = perceive_one(perceiver, j, cams, args, camera)
+        n = perceive_one(perceiver, j, cams, pjob, camera)
         if n is None:
             continue
         frame_s.append(time.perf_counter() - t0)
@@ -255,12 +289,12 @@ def camera_ground(perceiver, frame, dense, job: Job, camera: CameraConfig | None
                                                 "height_source": "assumed", "why": why}
 
 
-def perceive_one(perceiver, job: Job, cams: dict, args: argparse.Namespace, camera: CameraConfig | None) -> int | None:
+def perceive_one(perceiver, job: Job, cams: dict, pjob: PerceiveJob, camera: CameraConfig | None) -> int | None:
     """Perceive one image and write its outputs; the number of vehicles, or None when it cannot be read."""
     from core.camera import load_kitti_calib
     from core.frames import _read_image_rgb, iter_frames
 
-    cam, assumed = camera_of(job, args.fov, cams)
+    cam, assumed = camera_of(job, pjob.fov, cams)
     rgb = _read_image_rgb(job.image)
     if rgb is None:
         log.warning("image %s cannot be decoded; skipped", job.image)
@@ -288,8 +322,8 @@ def perceive_one(perceiver, job: Job, cams: dict, args: argparse.Namespace, came
         from perceive.viz import overlay, write_png
 
         write_png(job.viz, overlay(np.asarray(frame.image), res.dense, res.perception.vehicles, cam, legend=True))
-    if job.assets and perceiver.texturer is not None:
-        write_textures(job, frame, cam, res, args.debug_texture)
+    if job.assets and perceiver.makes_textures:
+        write_textures(job, frame, cam, res, pjob.debug_texture)
     log.info("%s: %d vehicles reconstructed (%s)", job.image.name, len(vehicles),
              ", ".join(f"{k} {v:.0f} ms" for k, v in res.timings_ms.items()))
     return len(vehicles)

@@ -78,6 +78,11 @@ class Perceiver:
 
             self.texturer = texture_vehicles
 
+    @property
+    def makes_textures(self) -> bool:
+        """Whether this perceiver textures vehicles (``cfg.texture`` and a texturer could be loaded)."""
+        return self.texturer is not None
+
     def _sane(self, fit, cam, plane) -> bool:
         """Whether a fit passes the sanity filter (always, with ``sanity`` off); says why not at debug level."""
         if not self.cfg.sanity:
@@ -138,7 +143,7 @@ class Perceiver:
         times["fit"] = (time.perf_counter() - t0) * 1e3
         t0 = time.perf_counter()
         textures = [None] * len(kept)
-        do_texture = self.texturer is not None and (texture is None or texture)
+        do_texture = self.makes_textures and (texture is None or texture)
         if do_texture and kept:
             textures = self.texturer(np.asarray(frame.image), cam, [f for f, _ in kept],
                                      instance_map=instance_map_from_dense([d for _, d in kept], cam))

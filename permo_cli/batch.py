@@ -7,6 +7,7 @@ from pathlib import Path
 
 from core.errors import InputError
 from permo_cli.common import add_verbosity_args
+from scenes.capture_run import CaptureJob
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -45,10 +46,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
+PATH_OPTIONS = ("intrinsics", "labels", "weights")
+"""Capture options that name files: made absolute, since Ray workers run in folders of their own."""
+
+
 def capture_options(args: argparse.Namespace) -> dict:
     """The parsed values of permo-capture's own options (:func:`add_capture_options`), by name."""
     from permo_cli.capture import add_capture_options
-    from scenes.batch import PATH_OPTIONS
 
     probe = argparse.ArgumentParser(add_help=False)
     add_capture_options(probe)
@@ -69,9 +73,21 @@ def capture_defaults() -> dict:
     return vars(build_parser().parse_args(["--out", "scene.usd"]))
 
 
+def batch_capture_job(args: argparse.Namespace) -> CaptureJob:
+    """The capture every video of the batch shares: permo-capture's defaults with the batch's
+    capture options (file paths absolute); the video and its outputs are each video's own."""
+    from permo_cli.capture import capture_job_from_args
+
+    video_args = argparse.Namespace(**{**capture_defaults(), **capture_options(args)})
+    video_args.quiet, video_args.verbose = True, args.verbose
+    return capture_job_from_args(video_args)
+
+
 def run(args: argparse.Namespace) -> int:
+    """``permo batch``: the arguments' typed jobs, then the batch (:func:`scenes.batch.run_batch`)."""
+    from permo_cli.capture import check_capture_options
     from scenes.batch import BatchJob, collect_videos, run_batch, summary_table
-    from scenes.capture_run import SCENE_SUFFIXES, check_capture_options
+    from scenes.capture_run import SCENE_SUFFIXES
 
     check_capture_options(args)
     scenes = tuple(args.scene or ["scene.usd"])
@@ -82,14 +98,8 @@ def run(args: argparse.Namespace) -> int:
         raise InputError("the same --scene is given twice")
     if args.address not in ("local", "auto") and not (args.address.startswith("ray://") or ":" in args.address):
         raise InputError(f"--address must be local, auto, ray://HOST:PORT or HOST:PORT, got {args.address!r}")
-    from permo_cli.capture import capture_config_from_args, capture_presets_from_args
-
-    options, defaults = capture_options(args), capture_defaults()
-    # Resolved once, here, from the options as each video gets them (file paths made absolute).
-    video_args = argparse.Namespace(**{**defaults, **options})
-    job = BatchJob(out_dir=Path(args.out_dir).absolute(), scenes=scenes, options=options, defaults=defaults,
-                   verbose=args.verbose, config=capture_config_from_args(video_args),
-                   presets=capture_presets_from_args(video_args))
+    job = BatchJob(out_dir=Path(args.out_dir).absolute(), scenes=scenes, capture=batch_capture_job(args),
+                   verbose=args.verbose)
     videos = collect_videos(args.inputs)
     report = run_batch(videos, job, workers=args.workers, address=args.address, retries=args.retries,
                        cpus_per_task=args.cpus_per_task, gpus_per_task=args.gpus_per_task, overwrite=args.overwrite)

@@ -40,7 +40,7 @@ def _synth(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", action="store_true")
     add_verbosity_args(p)
-    p.set_defaults(func=report_command(synth_bench.run, synth_bench.format_text))
+    p.set_defaults(func=report_command(synth_bench.run, synth_bench.format_text, job=synth_bench.SynthBenchJob))
 
 def _fit(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("fit", help="pose+shape fitting time per frame with N vehicles",
@@ -53,7 +53,7 @@ def _fit(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--size-prior", default="model", choices=(*SIZE_SOURCES, "none"),
                    help="metric size prior of the fit (default model: the synthetic frame's own library)")
     p.add_argument("--json", action="store_true")
-    p.set_defaults(func=report_command(fit_bench.run))
+    p.set_defaults(func=report_command(fit_bench.run, job=fit_bench.FitBenchJob))
 
 def _network(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("perceive", help="detection + dense head time per 1242x375 frame with N vehicles",
@@ -65,7 +65,7 @@ def _network(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--threads", type=int, default=1, help="torch threads of the dense head (default 1, as permo-capture uses)")
     p.add_argument("--seed", type=int, default=3)
     p.add_argument("--json", action="store_true")
-    p.set_defaults(func=report_command(network_bench.run))
+    p.set_defaults(func=report_command(network_bench.run, job=network_bench.NetworkBenchJob))
 
 def _perceive_folder(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("perceive-folder", help="start-up and per-frame CPU of `permo perceive DIR --out-dir OUT`",
@@ -77,7 +77,7 @@ def _perceive_folder(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--frames", type=int, default=None, metavar="N", help="use the first N images (default all)")
     p.add_argument("--repeats", type=int, default=3, metavar="R", help="pairs of runs (default 3)")
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")
-    p.set_defaults(func=report_command(perceive_bench.run, perceive_bench.format_text))
+    p.set_defaults(func=report_command(perceive_bench.run, perceive_bench.format_text, job=perceive_bench.PerceiveBenchJob))
 
 def _capture(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
@@ -104,4 +104,4 @@ def _capture(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--json", action="store_true", help="print JSON on stdout")
     p.add_argument("--out", metavar="FILE", help="also write the JSON report to FILE")
     add_verbosity_args(p)
-    p.set_defaults(func=report_command(bench_capture.run, bench_capture.format_table))
+    p.set_defaults(func=report_command(bench_capture.run, bench_capture.format_table, job=bench_capture.CaptureBenchJob))

@@ -15,7 +15,7 @@ from perceive.detect import DETECTOR_NAMES, detect_settings
 from perceive.fitting.config import PRESETS as FIT_PRESETS
 from perceive.fitting.config import fit_config
 from permo_cli.common import ArgumentParser, add_camera_args, add_selection_args, add_verbosity_args
-from scenes.capture_run import DEMO_FRAMES, check_capture_options
+from scenes.capture_run import DEMO_FRAMES, CaptureJob
 from scenes.config import CAMERA_MOTIONS, CaptureConfig
 
 
@@ -75,6 +75,21 @@ def add_capture_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--flatten", action="store_true", help="USD: write one flattened layer (best for Blender)")
 
 
+def check_capture_options(args: argparse.Namespace) -> None:
+    """The checks of :func:`add_capture_options`' values that need no input file (``permo batch``
+    makes them once, before any video)."""
+    if args.camera_height is not None and not 0.2 <= args.camera_height <= 10.0:
+        raise InputError(f"--camera-height must be between 0.2 and 10 m, got {args.camera_height}")
+    if args.camera_pitch is not None and not -45.0 <= args.camera_pitch <= 45.0:
+        raise InputError(f"--camera-pitch must be between -45 and 45 degrees, got {args.camera_pitch}")
+    if args.calibration_frames < 1:
+        raise InputError(f"--calibration-frames must be at least 1, got {args.calibration_frames}")
+    if args.texture_views < 0:
+        raise InputError(f"--texture-views must be 0 (every frame) or more, got {args.texture_views}")
+    if args.detector == "gt" and not args.labels:
+        raise InputError("--detector gt needs --labels (a KITTI label_2 folder)")
+
+
 def camera_config_from_args(args: argparse.Namespace) -> CameraConfig:
     """The camera over the road: ``--camera-height`` / ``--camera-pitch`` where given, the rest estimated
     (the roll with the pitch)."""
@@ -108,8 +123,20 @@ def capture_presets_from_args(args: argparse.Namespace) -> dict[str, str | None]
             "fit": args.fit, "size_prior": REAL_SIZE_PRIOR, "tracker": "default"}
 
 
+def capture_job_from_args(args: argparse.Namespace) -> CaptureJob:
+    """The typed job of permo-capture's (or a batch video's) arguments: inputs, outputs, the checked
+    configuration and its preset names; the arguments themselves as the report's record."""
+    return CaptureJob(outs=tuple(args.out if isinstance(args.out, list) else [args.out]),
+                      config=capture_config_from_args(args), video=args.video, demo=args.demo,
+                      intrinsics=args.intrinsics, fov=args.fov, start=args.start, stride=args.stride,
+                      max_frames=args.max_frames, labels=args.labels, assets_dir=args.assets_dir,
+                      report=args.report, preview=args.preview, rerun=args.rerun, overwrite=args.overwrite,
+                      flatten=args.flatten, presets=capture_presets_from_args(args),
+                      arguments={k: v for k, v in vars(args).items() if k != "func"})
+
+
 def command(args: argparse.Namespace) -> int:
-    """``permo-capture``: the arguments' configuration, then the job (:func:`scenes.capture_run.run`)."""
+    """``permo-capture``: the arguments' typed job, then the job (:func:`scenes.capture_run.run`)."""
     from scenes.capture_run import run
 
-    return run(args, capture_config_from_args(args), capture_presets_from_args(args))
+    return run(capture_job_from_args(args))

@@ -72,7 +72,16 @@ def camera_config_from_args(args: argparse.Namespace) -> CameraConfig | None:
     return CameraConfig(height_m=None, pitch_rad=None) if h is None else CameraConfig(height_m=h, pitch_rad=0.0)
 
 
-def command(args: argparse.Namespace) -> int:
-    """``permo perceive``: the arguments' configuration, then the job (:func:`perceive.folder.run`)."""
+def perceive_job_from_args(args: argparse.Namespace) -> folder.PerceiveJob:
+    """The typed job of ``permo perceive``'s arguments (the camera checked first: InputError)."""
     camera = camera_config_from_args(args)
-    return folder.run(args, perceive_config_from_args(args), camera)
+    return folder.PerceiveJob(inputs=tuple(args.inputs), config=perceive_config_from_args(args), camera=camera,
+                              out=args.out, out_dir=args.out_dir, kitti=args.kitti, viz=args.viz,
+                              assets_dir=args.assets_dir, debug_texture=args.debug_texture,
+                              intrinsics=args.intrinsics, fov=args.fov, labels=args.labels,
+                              overwrite=args.overwrite)
+
+
+def command(args: argparse.Namespace) -> int:
+    """``permo perceive``: the arguments' typed job, then the job (:func:`perceive.folder.run`)."""
+    return folder.run(perceive_job_from_args(args))

@@ -9,14 +9,27 @@ any work, so a bad output path fails in well under a second.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 from collections.abc import Callable
+from typing import Any
 
 from core.fsio import check_output_file, write_text_atomic
 
-Text = Callable[[dict, argparse.Namespace], "str | None"]
-"""Text form of a report (given the command's arguments too): returns the text, or prints it itself
-and returns None."""
+Text = Callable[[dict, Any], "str | None"]
+"""Text form of a report (given the command's typed job, or its arguments where it has none): returns
+the text, or prints it itself and returns None."""
+
+
+def typed_job(cls: type) -> Callable[[argparse.Namespace], Any]:
+    """``args -> cls(...)``: the frozen job dataclass ``cls`` of a command's arguments, each field from the
+    argument of its name (lists become tuples: a job is immutable)."""
+
+    def make(args: argparse.Namespace):
+        values = {f.name: getattr(args, f.name) for f in dataclasses.fields(cls) if hasattr(args, f.name)}
+        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in values.items()})
+
+    return make
 
 
 def key_values(report: dict, args: argparse.Namespace | None = None) -> str:
@@ -45,11 +58,12 @@ def as_json(report: dict, args: argparse.Namespace | None = None) -> str:
 
 
 def emit(report: dict, args: argparse.Namespace, text: Text = key_values, *, out: str | _ArgsOut | None = ARGS_OUT,
-         indent: int | None = 2) -> None:
+         indent: int | None = 2, job: Any = None) -> None:
     """Write ``report`` to the report file when given; print it as JSON with ``args.json``, else as text.
 
     The report file is ``args.out`` unless ``out`` names another (``--report``), or None where the
-    command's ``--out`` is not a report (a dataset folder, a weights file). ``indent`` of the JSON."""
+    command's ``--out`` is not a report (a dataset folder, a weights file). ``indent`` of the JSON;
+    ``job``: the typed job ``text`` is given instead of ``args``, where the command has one."""
     dumped = json.dumps(report, indent=indent)
     path = getattr(args, "out", None) if out is ARGS_OUT else out
     if path:
@@ -57,18 +71,22 @@ def emit(report: dict, args: argparse.Namespace, text: Text = key_values, *, out
     if getattr(args, "json", False):
         print(dumped)
         return
-    shown = text(report, args)
+    shown = text(report, args if job is None else job)
     if shown is not None:
         print(shown)
 
 
-def report_command(run: Callable[[argparse.Namespace], dict], text: Text = key_values
-                   ) -> Callable[[argparse.Namespace], int]:
-    """The command function of a report command: check ``--out``, run, emit the report; exit status 0."""
+def report_command(run: Callable[[Any], dict], text: Text = key_values,
+                   job: Callable[[argparse.Namespace], Any] | None = None) -> Callable[[argparse.Namespace], int]:
+    """The command function of a report command: check ``--out``, make the typed job of the arguments
+    (``job``: a job dataclass, or a function of the arguments; None: ``run`` takes the arguments, for
+    commands of the CLI layer itself), run it, emit the report; exit status 0."""
+    make = typed_job(job) if dataclasses.is_dataclass(job) else job
 
     def command(args: argparse.Namespace) -> int:
         check_out(args)
-        emit(run(args), args, text)
+        value = args if make is None else make(args)
+        emit(run(value), args, text, job=None if make is None else value)
         return 0
 
     command.__name__ = command.__qualname__ = getattr(run, "__name__", "command")

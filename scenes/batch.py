@@ -15,7 +15,6 @@ rerun skips such videos. An interrupted or killed run leaves only staging folder
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import fcntl
 import hashlib
@@ -26,14 +25,14 @@ import shutil
 import time
 from collections import deque
 from collections.abc import Iterator
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 from core.errors import InputError
 from core.frames import IMAGE_SUFFIXES
 from core.fsio import check_output_dir, ensure_dir, write_text_atomic
 from core.log import get_logger, progress
-from scenes.config import CaptureConfig
+from scenes.capture_run import CaptureJob
 
 log = get_logger(__name__)
 
@@ -42,8 +41,6 @@ LIST_SUFFIXES = (".txt", ".list")
 REPORT_NAME = "batch_report.json"
 REPORT_FORMAT = "permo-batch/1"
 CAPTURE_REPORT = "report.json"
-PATH_OPTIONS = ("intrinsics", "labels", "weights")
-"""Capture options that name files: made absolute, since Ray workers run in folders of their own."""
 
 
 @dataclass(frozen=True)
@@ -64,19 +61,12 @@ class BatchJob:
     out_dir: Path
     """Absolute; each video's outputs go to ``out_dir / name``."""
     scenes: tuple[str, ...]
-    """Scene file names written in each video's folder (``scene.usd``, ...), passed as --out in order."""
-    options: dict
-    """Capture option name (argparse dest of :func:`permo_cli.capture.add_capture_options`) -> value."""
-    defaults: dict = field(default_factory=dict)
-    """permo-capture's value of every other argument (input, outputs, report, ...) as its parser gives
-    them by default; the CLI fills it (:func:`permo_cli.batch.capture_defaults`), so a video is
-    captured with exactly permo-capture's arguments."""
+    """Scene file names written in each video's folder (``scene.usd``, ...), in order."""
+    capture: CaptureJob = field(default_factory=lambda: CaptureJob(outs=()))
+    """Every video's capture as ``permo-capture`` would run it, less the video, its outputs and its
+    intrinsics (:func:`video_job` fills them): configuration (a torch device 'auto' is decided by each
+    worker), preset names, file paths absolute (Ray workers run in folders of their own)."""
     verbose: int = 0
-    config: CaptureConfig = field(default_factory=CaptureConfig)
-    """The configuration every video is captured with: the CLI resolves it from ``options`` once
-    (:func:`permo_cli.capture.capture_config_from_args`); a torch device 'auto' is decided by each worker."""
-    presets: dict | None = None
-    """The preset names ``config`` came from (each video's report.json records them)."""
 
 
 @dataclass(frozen=True)
@@ -241,18 +231,18 @@ def _report_figures(folder: Path) -> dict:
             "coverage": float(cov) if isinstance(cov, (int, float)) else None}
 
 
-def capture_args(job: BatchJob, v: BatchVideo, folder: Path) -> argparse.Namespace:
-    """The ``permo-capture`` arguments of one video, writing into ``folder``: permo-capture's defaults,
-    given the video, its outputs and the batch's capture options."""
-    args = argparse.Namespace(**{**job.defaults, **job.options})
-    args.video = str(v.path)
-    args.out = [str(folder / s) for s in job.scenes]
-    args.report = str(folder / CAPTURE_REPORT)
-    args.quiet = True
-    if v.intrinsics is not None:
-        args.intrinsics, args.fov = v.intrinsics, None
-    args.verbose = job.verbose
-    return args
+def video_job(job: BatchJob, v: BatchVideo, folder: Path) -> CaptureJob:
+    """The capture job of one video, writing into ``folder``: the batch's capture with the video, its
+    outputs and report, and its own intrinsics file where the list names one."""
+    outs = tuple(str(folder / s) for s in job.scenes)
+    report = str(folder / CAPTURE_REPORT)
+    intrinsics, fov = ((v.intrinsics, None) if v.intrinsics is not None
+                       else (job.capture.intrinsics, job.capture.fov))
+    # The report's record of the run's arguments names this video's input and outputs.
+    record = {**job.capture.arguments, "video": str(v.path), "out": list(outs), "report": report,
+              "intrinsics": intrinsics, "fov": fov}
+    return replace(job.capture, video=str(v.path), demo=False, outs=outs, report=report, intrinsics=intrinsics,
+                   fov=fov, arguments=record)
 
 
 # ----------------------------------------------------------------------------------------- worker
@@ -295,7 +285,7 @@ class CaptureWorker:
         remove_staging(job, v)
         stage = ensure_dir(staging_dir(job, v))
         try:
-            capture(capture_args(job, v, stage), job.config, job.presets, load_perceiver=self._perceiver)
+            capture(video_job(job, v, stage), load_perceiver=self._perceiver)
             _final_paths_in_report(stage, video_dir(job, v))
             _publish(job, v)
         except Exception as e:  # noqa: BLE001 - one video's failure, whatever it is, must not end the batch

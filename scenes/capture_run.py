@@ -3,11 +3,12 @@ input and output first, then captures and writes the scenes, the assets and the 
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import os
 import shutil
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from core.errors import InputError
 from core.fsio import (
@@ -21,6 +22,9 @@ from core.fsio import (
 from core.log import get_logger
 from scenes.config import CaptureConfig
 
+if TYPE_CHECKING:
+    from scenes.capture_stages import RefineFn
+
 log = get_logger(__name__)
 
 SCENE_SUFFIXES = (".usd", ".usda", ".usdc", ".glb", ".xosc", ".txt")
@@ -28,19 +32,44 @@ DEMO_FRAMES = 40
 DEMO_SEED = 0
 
 
-def check_capture_options(args: argparse.Namespace) -> None:
-    """The checks of :func:`add_capture_options`' values that need no input file (``permo batch``
-    makes them once, before any video)."""
-    if args.camera_height is not None and not 0.2 <= args.camera_height <= 10.0:
-        raise InputError(f"--camera-height must be between 0.2 and 10 m, got {args.camera_height}")
-    if args.camera_pitch is not None and not -45.0 <= args.camera_pitch <= 45.0:
-        raise InputError(f"--camera-pitch must be between -45 and 45 degrees, got {args.camera_pitch}")
-    if args.calibration_frames < 1:
-        raise InputError(f"--calibration-frames must be at least 1, got {args.calibration_frames}")
-    if args.texture_views < 0:
-        raise InputError(f"--texture-views must be 0 (every frame) or more, got {args.texture_views}")
-    if args.detector == "gt" and not args.labels:
-        raise InputError("--detector gt needs --labels (a KITTI label_2 folder)")
+@dataclass(frozen=True)
+class CaptureJob:
+    """One ``permo-capture`` run, typed: the input, every output path and the configuration
+    (:func:`permo_cli.capture.capture_job_from_args` makes it from the command line)."""
+
+    outs: tuple[str, ...]
+    """Scene files (.usd/.usda/.usdc/.glb/.xosc/.txt), in order; the capture file goes beside the first."""
+    config: CaptureConfig = field(default_factory=CaptureConfig)
+    video: str | None = None
+    """A video file, a folder of frames or one image; None with ``demo``."""
+    demo: bool = False
+    """Capture the project's own rendered demo clip instead of ``video``."""
+    intrinsics: str | None = None
+    """Camera intrinsics file; None: ``fov`` (or an assumed field of view)."""
+    fov: float | None = None
+    """Horizontal field of view, degrees, where no intrinsics file is given."""
+    start: int = 0
+    """First frame index used."""
+    stride: int = 1
+    """Every ``stride``-th frame is used."""
+    max_frames: int | None = None
+    labels: str | None = None
+    """KITTI label_2 folder of the ground-truth detector."""
+    assets_dir: str | None = None
+    """Where the vehicle assets go; None: beside the first scene."""
+    report: str | None = None
+    """Run report (JSON) path."""
+    preview: str | None = None
+    """Preview video (MP4) path."""
+    rerun: str = "off"
+    """'off', 'spawn' or 'save:PATH'."""
+    overwrite: bool = False
+    flatten: bool = False
+    """USD: one flattened layer."""
+    presets: dict | None = None
+    """The preset names ``config`` was resolved from (report.json's ``presets``)."""
+    arguments: dict = field(default_factory=dict)
+    """The command line's values, as report.json records them (``arguments``): provenance only."""
 
 
 def demo_clip(frames: int = DEMO_FRAMES) -> Path:
@@ -73,69 +102,69 @@ def demo_clip(frames: int = DEMO_FRAMES) -> Path:
     return mp4
 
 
-def check_outputs(args: argparse.Namespace) -> tuple[list[Path], Path]:
+def check_outputs(job: CaptureJob) -> tuple[list[Path], Path]:
     """Every output path checked before any work: the scenes (``--out``), the capture file beside the
     first, assets, report, preview and rerun file. Returns the scene paths and the capture file's."""
-    outs = [Path(o) for o in (args.out if isinstance(args.out, list) else [args.out])]
+    outs = [Path(o) for o in job.outs]
     for o in outs:
-        check_output_file(o, overwrite=args.overwrite)
+        check_output_file(o, overwrite=job.overwrite)
         if o.suffix.lower() not in SCENE_SUFFIXES:
             raise InputError(f"--out {o}: unknown scene format {o.suffix!r}; use one of {', '.join(SCENE_SUFFIXES)}")
     if len({o.resolve() for o in outs}) < len(outs):
         raise InputError("the same --out is given twice")
-    if args.flatten and not any(o.suffix.lower() in SCENE_SUFFIXES[:3] for o in outs):
+    if job.flatten and not any(o.suffix.lower() in SCENE_SUFFIXES[:3] for o in outs):
         raise InputError("--flatten applies to USD scenes only (.usd, .usda, .usdc)")
     out = outs[0]
     from scenes.export import assets_dirs, capture_file_path, check_assets_dirs, default_assets_dir
 
-    capture_json = check_output_file(capture_file_path(out), overwrite=args.overwrite)
-    own_assets = Path(args.assets_dir) if args.assets_dir else default_assets_dir(out)
-    if (own_assets not in assets_dirs(outs, args.assets_dir) and not args.overwrite and own_assets.is_dir()
+    capture_json = check_output_file(capture_file_path(out), overwrite=job.overwrite)
+    own_assets = Path(job.assets_dir) if job.assets_dir else default_assets_dir(out)
+    if (own_assets not in assets_dirs(outs, job.assets_dir) and not job.overwrite and own_assets.is_dir()
             and any(own_assets.glob("track_*"))):
         # The capture file writes its own assets here (a .txt first --out has none); the track names
         # are known only after the capture, so any earlier vehicle asset counts as one to clobber.
         raise InputError(f"{own_assets} already holds vehicle assets; pass --overwrite to replace them")
-    if args.report:
-        check_output_file(args.report, overwrite=args.overwrite)
-    if getattr(args, "preview", None):
+    if job.report:
+        check_output_file(job.report, overwrite=job.overwrite)
+    if job.preview:
         from scenes.preview import check_preview_path
 
-        check_preview_path(args.preview, overwrite=args.overwrite)
-    check_capture_options(args)
-    if args.rerun != "off" and args.rerun != "spawn" and not args.rerun.startswith("save:"):
-        raise InputError(f"--rerun must be off, spawn or save:PATH, got {args.rerun!r}")
-    if args.rerun.startswith("save:"):
-        check_output_file(args.rerun[5:], overwrite=args.overwrite)
-    rerun_file = args.rerun[5:] if args.rerun.startswith("save:") else None
+        check_preview_path(job.preview, overwrite=job.overwrite)
+    if job.rerun != "off" and job.rerun != "spawn" and not job.rerun.startswith("save:"):
+        raise InputError(f"--rerun must be off, spawn or save:PATH, got {job.rerun!r}")
+    if job.rerun.startswith("save:"):
+        check_output_file(job.rerun[5:], overwrite=job.overwrite)
+    rerun_file = job.rerun[5:] if job.rerun.startswith("save:") else None
     # The inputs come first so that an output on one (--report video.mp4) is refused, not written over it.
-    check_distinct_outputs({"the input video": None if args.demo else args.video, "--intrinsics": args.intrinsics,
+    check_distinct_outputs({"the input video": None if job.demo else job.video, "--intrinsics": job.intrinsics,
                             **{f"--out {o}": o for o in outs}, "the capture file": capture_json,
-                            "--report": args.report, "--preview": getattr(args, "preview", None),
+                            "--report": job.report, "--preview": job.preview,
                             "--rerun save:": rerun_file})
-    check_assets_dirs(outs, args.assets_dir, args.overwrite)
+    check_assets_dirs(outs, job.assets_dir, job.overwrite)
     return outs, capture_json
 
 
-def open_input(args: argparse.Namespace):
-    """(video path, FrameReader, camera intrinsics) of the input (the demo clip with ``--demo``)."""
+def open_input(job: CaptureJob):
+    """(video path, FrameReader, camera intrinsics, the field of view used or None) of the input (the
+    demo clip with ``demo``)."""
     import math
 
     from core.frames import FrameReader, resolve_intrinsics
 
-    video = args.video
-    if args.demo:
+    video, fov = job.video, job.fov
+    if job.demo:
         video = demo_clip()
-        if args.intrinsics is None and args.fov is None:
+        if job.intrinsics is None and fov is None:
             # The demo clip is rendered with the KITTI camera preset.
             from synth.dataset import camera_rig
 
             rig = camera_rig("kitti")
-            args.fov = math.degrees(2 * math.atan(rig.intrinsics.width / (2 * rig.intrinsics.fx)))
-    reader = FrameReader(video, args.start, args.stride, args.max_frames)
-    cam, assumed = resolve_intrinsics(reader.info.width, reader.info.height, args.intrinsics, args.fov)
+            fov = math.degrees(2 * math.atan(rig.intrinsics.width / (2 * rig.intrinsics.fx)))
+    reader = FrameReader(video, job.start, job.stride, job.max_frames)
+    cam, assumed = resolve_intrinsics(reader.info.width, reader.info.height, job.intrinsics, fov)
     if assumed:
         log.warning("no --intrinsics or --fov given: assuming a %.0f degree horizontal field of view", cam.hfov_deg)
-    return video, reader, cam
+    return video, reader, cam, fov
 
 
 def with_device(cfg: CaptureConfig) -> CaptureConfig:
@@ -148,62 +177,68 @@ def with_device(cfg: CaptureConfig) -> CaptureConfig:
         cfg.perceive, network=dataclasses.replace(net, device=resolve_device(net.device))))
 
 
-def write_outputs(args: argparse.Namespace, result, cfg: CaptureConfig, presets: dict | None, outs: list[Path],
-                  capture_json: Path, video, cam) -> list:
-    """Scenes, capture file, preview and report of a finished capture, all or nothing: an interrupt
-    or error while writing removes what this run wrote, so the same command can be run again as it was."""
+def write_outputs(job: CaptureJob, result, cfg: CaptureConfig, outs: list[Path], capture_json: Path, video, cam,
+                  arguments: dict) -> list:
+    """The export stage: scenes, capture file, preview and report of a finished capture, all or
+    nothing: an interrupt or error while writing removes what this run wrote, so the same command can
+    be run again as it was. ``cfg``: the configuration as run (device resolved); ``arguments``: the
+    report's record of the command line."""
     from core.frames import FrameReader
     from scenes.capture import write_report
     from scenes.capture_file import write_capture_file
     from scenes.export import assets_dirs, default_assets_dir, export_scenes
 
-    adir = Path(args.assets_dir) if args.assets_dir else default_assets_dir(outs[0])
-    extra = [Path(p) for p in (args.report, getattr(args, "preview", None)) if p]
-    with undo_on_failure([*outs, capture_json, *extra], sorted(assets_dirs(outs, args.assets_dir) | {adir})):
-        written = export_scenes(result.scene, outs, args.assets_dir, overwrite=args.overwrite,
-                                flatten=args.flatten)
+    adir = Path(job.assets_dir) if job.assets_dir else default_assets_dir(outs[0])
+    extra = [Path(p) for p in (job.report, job.preview) if p]
+    with undo_on_failure([*outs, capture_json, *extra], sorted(assets_dirs(outs, job.assets_dir) | {adir})):
+        written = export_scenes(result.scene, outs, job.assets_dir, overwrite=job.overwrite,
+                                flatten=job.flatten)
         # The capture file points at the first --out's assets; a .txt first writes them itself.
-        written += write_capture_file(capture_json, result.scene, adir, overwrite=args.overwrite,
-                                      write_assets=adir not in assets_dirs(outs, args.assets_dir))
-        if getattr(args, "preview", None):
+        written += write_capture_file(capture_json, result.scene, adir, overwrite=job.overwrite,
+                                      write_assets=adir not in assets_dirs(outs, job.assets_dir))
+        if job.preview:
             from core.frames import iter_frames
             from scenes.preview import write_preview
 
             # The frames are decoded again rather than kept: a long clip would not fit in memory.
-            frames = iter_frames(FrameReader(video, args.start, args.stride, args.max_frames), cam)
-            written.append(write_preview(args.preview, result.scene, frames, overwrite=args.overwrite))
-        if args.report:
+            frames = iter_frames(FrameReader(video, job.start, job.stride, job.max_frames), cam)
+            written.append(write_preview(job.preview, result.scene, frames, overwrite=job.overwrite))
+        if job.report:
             from perceive.network.infer import DEFAULT_WEIGHTS
 
-            write_report(args.report, result, cfg, {k: v for k, v in vars(args).items() if k != "func"},
-                         str(cfg.perceive.network.dense_weights or DEFAULT_WEIGHTS), presets)
+            write_report(job.report, result, cfg, arguments, str(cfg.perceive.network.dense_weights or DEFAULT_WEIGHTS),
+                         job.presets)
     return written
 
 
-def run(args: argparse.Namespace, cfg: CaptureConfig, presets: dict | None = None, load_perceiver=None) -> int:
-    """Capture ``args.video`` (or the demo clip) with ``cfg`` into the outputs of ``args``; ``presets``:
-    the preset names ``cfg`` was resolved from, for the report. ``load_perceiver(PerceiveConfig, labels)
-    -> Perceiver``, where given, supplies an already loaded model (``permo batch`` workers keep one
-    across videos); by default the capture loads its own."""
-    if args.demo == bool(args.video):
-        raise InputError("give a video (or folder or image) or --demo, not both" if args.demo
+def run(job: CaptureJob, load_perceiver=None, refine: RefineFn | None = None) -> int:
+    """Capture ``job.video`` (or the demo clip) with ``job.config`` into the job's outputs.
+    ``load_perceiver(PerceiveConfig, labels) -> Perceiver``, where given, supplies an already loaded
+    model (``permo batch`` workers keep one across videos); by default the capture loads its own.
+    ``refine``: the capture's refine stage (default: the tracks as tracked)."""
+    if job.demo == bool(job.video):
+        raise InputError("give a video (or folder or image) or --demo, not both" if job.demo
                          else "no input given: pass a video file, a folder of frames, an image, or --demo")
-    outs, capture_json = check_outputs(args)
-    video, reader, cam = open_input(args)
+    outs, capture_json = check_outputs(job)
+    video, reader, cam, fov = open_input(job)
+    # The report records the field of view the run used where the demo assumed its camera's.
+    arguments = job.arguments if fov == job.fov else {**job.arguments, "fov": fov}
     # Heavy imports only once the inputs are known to be good: bad input fails fast.
-    cfg = with_device(cfg)
+    cfg = with_device(job.config)
     from scenes.capture import capture
+    from scenes.capture_stages import identity_refine
 
     rerun_logger = None
-    if args.rerun != "off":
+    if job.rerun != "off":
         from scenes.viz_rerun import RerunLogger
 
-        rerun_logger = RerunLogger(args.rerun)
+        rerun_logger = RerunLogger(job.rerun)
     ok = False
     try:
-        perceiver = None if load_perceiver is None else load_perceiver(cfg.perceive, args.labels)
-        result = capture(reader, cam, cfg, rerun_logger=rerun_logger, labels=args.labels, perceiver=perceiver)
-        written = write_outputs(args, result, cfg, presets, outs, capture_json, video, cam)
+        perceiver = None if load_perceiver is None else load_perceiver(cfg.perceive, job.labels)
+        result = capture(reader, cam, cfg, rerun_logger=rerun_logger, labels=job.labels, perceiver=perceiver,
+                         refine=refine or identity_refine)
+        written = write_outputs(job, result, cfg, outs, capture_json, video, cam, arguments)
         ok = True
     finally:
         if rerun_logger is not None:

@@ -110,3 +110,37 @@ def test_allowed_imports_pass():
     # relative imports resolve inside the package
     assert imported_modules("from .fit import Fitter\n", "perceive.fitting.bench") == {"perceive.fitting.fit",
                                                                                        "perceive.fitting.fit.Fitter"}
+
+
+ARGPARSE_EXCEPTIONS = {"scenes.blender_import"}
+"""Modules outside the CLI layer that may import argparse: Blender's script has its own entry point
+(it runs inside Blender, apart from ``permo``)."""
+
+
+def argparse_users(mods: dict[str, tuple[str, bool]]) -> list[str]:
+    """Modules outside ``permo_cli`` (and :data:`ARGPARSE_EXCEPTIONS`) that import ``argparse``."""
+    bad = []
+    for m, (src, _) in mods.items():
+        if m.split(".")[0] in CLI or m in ARGPARSE_EXCEPTIONS:
+            continue
+        for node in ast.walk(ast.parse(src)):
+            names = ([a.name for a in node.names] if isinstance(node, ast.Import)
+                     else [node.module or ""] if isinstance(node, ast.ImportFrom) and not node.level else [])
+            if any(n == "argparse" or n.startswith("argparse.") for n in names):
+                bad.append(m)
+                break
+    return bad
+
+
+def test_only_the_command_line_imports_argparse():
+    bad = argparse_users(project_modules())
+    assert not bad, "argparse outside permo_cli (the command line makes typed jobs): " + ", ".join(bad)
+
+
+def test_the_argparse_check_catches_an_import():
+    mods = {"scenes.capture_run": ("def f():\n    import argparse\n", False),
+            "benchmarks.fitting.bench": ("from argparse import Namespace\n", False),
+            "permo_cli.capture": ("import argparse\n", False),
+            "scenes.blender_import": ("import argparse\n", False),
+            "tracking.tracker": ("import argparse_like\n", False)}
+    assert argparse_users(mods) == ["scenes.capture_run", "benchmarks.fitting.bench"]

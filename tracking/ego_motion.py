@@ -94,12 +94,20 @@ class EgoMotion:
     """Thin state: the previous grey frame and the accumulated camera pose."""
 
     def __init__(self, cam: CameraIntrinsics, height_m: float, pitch_rad: float = 0.0,
-                 cfg: EgoMotionConfig = EgoMotionConfig()):
+                 cfg: EgoMotionConfig = EgoMotionConfig(), T_world_from_cam: np.ndarray | None = None):
+        """``T_world_from_cam``: the (4, 4) start pose where it is known with more than height and
+        pitch (a rolled camera, :func:`core.road.camera_pose`); default the level-roll pose of
+        ``height_m`` and ``pitch_rad``."""
         self.cam, self.height, self.cfg = cam, height_m, cfg
         self.K = cam.K
-        self.T_world_from_cam = camera_pose(height_m, pitch_rad)
-        # Ground normal pointing down, in the camera frame (fixed relative to the camera).
-        self.n_down_cam = self.T_world_from_cam[:3, :3].T @ np.array([0.0, 0.0, -1.0])
+        if T_world_from_cam is None:
+            self.T_world_from_cam = camera_pose(height_m, pitch_rad)
+            # Ground normal pointing down, in the camera frame (fixed relative to the camera).
+            self.n_down_cam = self.T_world_from_cam[:3, :3].T @ np.array([0.0, 0.0, -1.0])
+        else:
+            self.T_world_from_cam = np.array(T_world_from_cam, dtype=np.float64)
+            # The world's down axis seen from the camera: minus the third row of R_world_from_cam.
+            self.n_down_cam = -self.T_world_from_cam[2, :3].copy()
         self._prev = None
         self._last_motion = np.eye(4)
         self.band_row: float | None = None

@@ -19,13 +19,13 @@ The command line (``permo bench capture``) is :mod:`permo_cli.bench`.
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import subprocess
 import sys
 import tempfile
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -300,23 +300,51 @@ def _load() -> str:
         return "n/a"
 
 
-def run(args: argparse.Namespace) -> dict:
-    counts = _ints(args.vehicles, "--vehicles")
-    mem_frames = _ints(args.memory_frames, "--memory-frames") if args.memory_frames.strip() else []
-    if args.frames < 2 or args.repeat < 1 or args.threads < 1:
+@dataclass(frozen=True)
+class CaptureBenchJob:
+    """``permo bench capture``: the clips, stages and memory check timed."""
+
+    vehicles: str
+    """Vehicle counts, comma-separated."""
+    frames: int
+    """Frames per timing run."""
+    repeat: int
+    """Runs per configuration (median)."""
+    detector: str
+    """2D detection backend."""
+    fit: str
+    """Fitting preset."""
+    texture: bool
+    """Also extract textures."""
+    camera_motion: str
+    """'estimate' or 'static'."""
+    threads: int
+    """Torch intra-op threads."""
+    memory_frames: str
+    """Stream lengths of the memory check, comma-separated ('' to skip it)."""
+    memory_vehicles: int
+    """Vehicles in the memory check."""
+    memory_detector: str
+    """Detector of the memory check."""
+
+
+def run(job: CaptureBenchJob) -> dict:
+    counts = _ints(job.vehicles, "--vehicles")
+    mem_frames = _ints(job.memory_frames, "--memory-frames") if job.memory_frames.strip() else []
+    if job.frames < 2 or job.repeat < 1 or job.threads < 1:
         raise InputError("--frames must be at least 2, --repeat and --threads at least 1")
-    if any(n > MAX_VEHICLES for n in counts + [args.memory_vehicles]):
+    if any(n > MAX_VEHICLES for n in counts + [job.memory_vehicles]):
         raise InputError(f"at most {MAX_VEHICLES} vehicles")
-    for n in sorted(set(counts + ([args.memory_vehicles] if mem_frames else []))):
+    for n in sorted(set(counts + ([job.memory_vehicles] if mem_frames else []))):
         bench_clip(n)  # render (once) before timing anything
-    base = {"detector": args.detector, "fit": args.fit, "texture": args.texture, "camera_motion": args.camera_motion,
-            "threads": args.threads}
+    base = {"detector": job.detector, "fit": job.fit, "texture": job.texture, "camera_motion": job.camera_motion,
+            "threads": job.threads}
     rows = []
     for n in counts:
         runs = []
-        for k in range(args.repeat):
+        for k in range(job.repeat):
             load = _load()
-            r = run_measurement({**base, "vehicles": n, "frames": args.frames})
+            r = run_measurement({**base, "vehicles": n, "frames": job.frames})
             r["load_before"] = load
             runs.append(r)
             log.info("%d vehicles, run %d: %.0f ms per frame (load %s)", n, k + 1, r["timings_ms"]["frame"], load)
@@ -324,11 +352,11 @@ def run(args: argparse.Namespace) -> dict:
     mem = []
     for fr in mem_frames:
         load = _load()
-        r = run_measurement({**base, "detector": args.memory_detector, "texture": False, "vehicles": args.memory_vehicles,
+        r = run_measurement({**base, "detector": job.memory_detector, "texture": False, "vehicles": job.memory_vehicles,
                              "frames": fr})
         r["load_before"] = load
         mem.append(r)
-    rep = {"config": base, "frames_per_run": args.frames, "repeat": args.repeat, "rows": rows, "memory": mem,
+    rep = {"config": base, "frames_per_run": job.frames, "repeat": job.repeat, "rows": rows, "memory": mem,
            "load_after": _load(), "cpus": os.cpu_count()}
     return rep
 
@@ -341,7 +369,7 @@ def _summary(n: int, runs: list[dict]) -> dict:
             "runs_frame_ms": [r["timings_ms"]["frame"] for r in runs], "load": [r["load_before"] for r in runs]}
 
 
-def format_table(rep: dict, args: argparse.Namespace | None = None) -> str:
+def format_table(rep: dict, job: CaptureBenchJob | None = None) -> str:
     c = rep["config"]
     lines = [(f"permo bench capture: detector {c['detector']}, fit {c['fit']}, texture {'on' if c['texture'] else 'off'}, "
              f"camera motion {c['camera_motion']}, {rep['frames_per_run']} frames x {rep['repeat']} runs, "

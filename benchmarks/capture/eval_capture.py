@@ -29,7 +29,6 @@ The command line (``permo eval capture``) is :mod:`permo_cli.evaluation.capture`
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import os
@@ -366,36 +365,72 @@ def cached_synthetic_clip(frames: int, seed: int, ego_motion: bool, workers: int
 # --------------------------------------------------------------------------------------------
 
 
-def run(args: argparse.Namespace, cfg: CaptureConfig) -> dict:
-    """``permo eval capture``: capture the clip of ``args`` with ``cfg`` (the camera: the clip's) and score it."""
-    if bool(args.clip) == bool(args.synthetic):
-        raise InputError("give --clip DIR (a `permo synth video` folder) or --synthetic, not both" if args.clip
+@dataclass(frozen=True)
+class EvalCaptureJob:
+    """``permo eval capture``: the clip, the capture's configuration and the scoring."""
+
+    config: CaptureConfig
+    """The capture (its camera is set from the clip)."""
+    clip: str | None
+    """A ``permo synth video`` folder; or ``synthetic``."""
+    synthetic: bool
+    """Render (once, cached) a clip of ``frames`` frames from ``seed``."""
+    frames: int
+    """Synthetic clip length."""
+    seed: int
+    """Synthetic clip seed."""
+    ego_motion: bool
+    """Synthetic clip: the camera drives along its lane."""
+    max_frames: int | None
+    """Capture only the first N frames."""
+    detector: str
+    """Detector name (recorded in the report)."""
+    camera_motion: str
+    """Recorded in the report."""
+    fit: str
+    """Fitting preset name (recorded)."""
+    size_prior: str
+    """Size prior name (recorded)."""
+    tracker_preset: str
+    """Tracker preset name (recorded)."""
+    threshold: float
+    """BEV match distance, metres."""
+    max_range: float
+    """Scored range, metres."""
+    dump: str | None
+    """Folder for gt.txt and pred.txt of what was scored."""
+
+
+def run(job: EvalCaptureJob) -> dict:
+    """``permo eval capture``: capture the clip of ``job`` with ``job.config`` (the camera: the clip's) and score it."""
+    if bool(job.clip) == bool(job.synthetic):
+        raise InputError("give --clip DIR (a `permo synth video` folder) or --synthetic, not both" if job.clip
                          else "give --clip DIR (a `permo synth video` folder) or --synthetic")
-    if args.threshold <= 0 or args.max_range <= 0:
+    if job.threshold <= 0 or job.max_range <= 0:
         raise InputError("--threshold and --max-range must be positive")
-    if args.max_frames is not None and args.max_frames < 2:
+    if job.max_frames is not None and job.max_frames < 2:
         raise InputError("--max-frames must be at least 2")
-    if args.synthetic:
-        if args.frames < 2:
+    if job.synthetic:
+        if job.frames < 2:
             raise InputError("--frames must be at least 2")
-        clip = cached_synthetic_clip(args.frames, args.seed, args.ego_motion)
+        clip = cached_synthetic_clip(job.frames, job.seed, job.ego_motion)
     else:
-        clip = Path(args.clip)
+        clip = Path(job.clip)
         if not clip.is_dir():
             raise InputError(f"--clip {clip} is not a folder")
-    truth = load_clip_truth(clip, args.max_range)
-    result, rec = capture_clip(truth, cfg, args.max_frames)
-    rep = score_capture(truth, result.scene, rec.fits, args.threshold, args.max_range, rec.inits)
-    rep = {"clip": str(clip), "ego_motion": truth.ego_motion, "detector": args.detector,
-           "camera_motion": args.camera_motion, "fit": args.fit, "size_prior": args.size_prior,
-           "tracker_preset": args.tracker_preset, **rep,
+    truth = load_clip_truth(clip, job.max_range)
+    result, rec = capture_clip(truth, job.config, job.max_frames)
+    rep = score_capture(truth, result.scene, rec.fits, job.threshold, job.max_range, rec.inits)
+    rep = {"clip": str(clip), "ego_motion": truth.ego_motion, "detector": job.detector,
+           "camera_motion": job.camera_motion, "fit": job.fit, "size_prior": job.size_prior,
+           "tracker_preset": job.tracker_preset, **rep,
            "ms_per_frame": result.timings_ms.get("frame"), "label_free": result.quality}
-    if args.dump:
+    if job.dump:
         from perceive.formats.kitti_tracking import write_kitti_tracking
         from scenes.kitti_tracking import kitti_rows
 
-        gt_rows, kept, _ = split_predictions(truth, kitti_rows(result.scene), args.threshold, args.max_range)
-        d = Path(args.dump)
+        gt_rows, kept, _ = split_predictions(truth, kitti_rows(result.scene), job.threshold, job.max_range)
+        d = Path(job.dump)
         d.mkdir(parents=True, exist_ok=True)
         write_kitti_tracking(d / "gt.txt", gt_rows)
         write_kitti_tracking(d / "pred.txt", kept)
@@ -406,7 +441,7 @@ def _f(v, spec=".3f", unit="") -> str:
     return "n/a" if v is None or (isinstance(v, float) and not math.isfinite(v)) else f"{v:{spec}}{unit}"
 
 
-def format_report(rep: dict, args: argparse.Namespace | None = None) -> str:
+def format_report(rep: dict, job: EvalCaptureJob | None = None) -> str:
     return "\n".join([
         (f"{rep['clip']}: {rep['frames']} frames, {'moving' if rep['ego_motion'] else 'static'} camera, "
         f"detector {rep['detector']}, camera motion {rep['camera_motion']}"),

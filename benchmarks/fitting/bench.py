@@ -6,8 +6,8 @@ The frame is a rendered street scene with exact labels; the fitter gets ground-t
 
 from __future__ import annotations
 
-import argparse
 import time
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -47,7 +47,25 @@ def gt_dense(sample, min_visible_px: int = 100):
     return out
 
 
-def run(args: argparse.Namespace) -> dict:
+@dataclass(frozen=True)
+class FitBenchJob:
+    """``permo bench fit``: the rendered frame and the fitting preset timed."""
+
+    vehicles: int
+    """Vehicles in the frame."""
+    repeats: int
+    """Timed runs (median)."""
+    preset: str
+    """Fitting preset."""
+    seed: int
+    """Seed of the rendered frame."""
+    threads: int
+    """Torch threads (the silhouette step)."""
+    size_prior: str
+    """Metric size prior of the fit ('model', a size source, or 'none')."""
+
+
+def run(job: FitBenchJob) -> dict:
     import torch
 
     from core.road import ground_plane_from_pose
@@ -55,20 +73,20 @@ def run(args: argparse.Namespace) -> dict:
     from perceive.fitting.fit import Fitter
     from perceive.vehicle_model import load_default_model
 
-    torch.set_num_threads(args.threads)
-    sample = synthetic_frame(args.vehicles, args.seed)
+    torch.set_num_threads(job.threads)
+    sample = synthetic_frame(job.vehicles, job.seed)
     pairs = gt_dense(sample)
     dense = [d for _, d in pairs]
     import dataclasses
 
-    cfg = dataclasses.replace(PRESETS[args.preset], size_source=None if args.size_prior == "none" else args.size_prior)
+    cfg = dataclasses.replace(PRESETS[job.preset], size_source=None if job.size_prior == "none" else job.size_prior)
     fitter = Fitter(load_default_model(), cfg)
     cam = sample.rig.intrinsics
     # The synthetic camera's true height and pitch (a user gives --camera-height and --camera-pitch).
     ground = ground_plane_from_pose(sample.T_world_from_cam)
     fitter.fit_frame(dense, cam, ground=ground)  # warm-up (lazy imports, caches)
     times, cpu = [], []
-    for _ in range(args.repeats):
+    for _ in range(job.repeats):
         t0, c0 = time.perf_counter(), time.process_time()
         fits = fitter.fit_frame(dense, cam, ground=ground)
         times.append(time.perf_counter() - t0)
@@ -81,8 +99,8 @@ def run(args: argparse.Namespace) -> dict:
         rot.append(np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1))))
         rel.append(np.linalg.norm(f.T_cam_from_vehicle[:3, 3] - v.T_cam_from_vehicle[:3, 3])
                    / np.linalg.norm(v.T_cam_from_vehicle[:3, 3]))
-    out = {"vehicles_placed": len(sample.vehicles), "vehicles_fitted": len(dense), "preset": args.preset,
-           "repeats": args.repeats, "median_s_per_frame": float(np.median(times)),
+    out = {"vehicles_placed": len(sample.vehicles), "vehicles_fitted": len(dense), "preset": job.preset,
+           "repeats": job.repeats, "median_s_per_frame": float(np.median(times)),
            "median_ms_per_vehicle": float(np.median(times)) / max(len(dense), 1) * 1e3,
            # CPU time of this process: what the wall time would be on an idle core (the fit is
            # single-threaded) when other jobs share the machine.

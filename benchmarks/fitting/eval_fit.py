@@ -9,9 +9,9 @@ The ground-plane prior uses the synthetic camera's true pose, as a user's --came
 
 from __future__ import annotations
 
-import argparse
 import json
 import time
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -33,7 +33,39 @@ def pose6(T: np.ndarray) -> list[float]:
     return [*euler_apollo(T[:3, :3]), *(float(v) for v in T[:3, 3])]
 
 
-def run(args: argparse.Namespace) -> dict:
+@dataclass(frozen=True)
+class EvalFitJob:
+    """``permo eval fit``: the data, the dense inputs and the fitting presets scored."""
+
+    data: str
+    """A ``permo synth images`` folder."""
+    dense: str
+    """'gt' (exact) or 'net' (predicted) dense inputs."""
+    weights: str | None
+    """Dense-network weights for 'net'; None: shipped."""
+    presets: str | None
+    """Comma-separated presets; None: the default list (or 'lm' with ``ablation``)."""
+    max_images: int
+    """Images scored at most."""
+    min_visible_px: int
+    """Smaller vehicles are not scored."""
+    no_ground: bool
+    """Fit without the ground-plane prior."""
+    position: str
+    """Initial position source."""
+    position_weights: str | None
+    """Learned position regressor; None: shipped."""
+    views: int
+    """Silhouette azimuths for shape similarity."""
+    size_prior: str
+    """Size prior ('none' for none)."""
+    set: tuple
+    """(key, value) fit option overrides."""
+    ablation: bool
+    """Run the ablation instead."""
+
+
+def run(job: EvalFitJob) -> dict:
     import dataclasses
 
     from benchmarks.metrics.a3dp import CarInstance, ShapeConfig, a3dp_eval
@@ -47,14 +79,14 @@ def run(args: argparse.Namespace) -> dict:
     from perceive.vehicle_model import load_default_model
     from training.synth_data import read_sample, sample_ids
 
-    spec = args.presets or ("lm" if args.ablation else "A,A+B,A+B+C,lm,joint")
+    spec = job.presets or ("lm" if job.ablation else "A,A+B,A+B+C,lm,joint")
     preset_names = [p.strip() for p in spec.split(",") if p.strip()]
     unknown = [p for p in preset_names if p not in PRESETS]
     if unknown:
         raise InputError(f"unknown fitting preset(s) {unknown}; choose from {sorted(PRESETS)}")
-    overrides = dict(args.set)
-    overrides.setdefault("size_source", None if args.size_prior == "none" else args.size_prior)
-    if args.ablation:
+    overrides = dict(job.set)
+    overrides.setdefault("size_source", None if job.size_prior == "none" else job.size_prior)
+    if job.ablation:
         from benchmarks.fitting.ablation import variants
 
         if len(preset_names) != 1:
@@ -73,32 +105,32 @@ def run(args: argparse.Namespace) -> dict:
     model = load_default_model()
     fitter = Fitter(model)
     head = None
-    if args.dense == "net":
+    if job.dense == "net":
         from perceive.network.infer import DenseHead
 
-        head = DenseHead(args.weights, "cpu", model.template.mesh)
+        head = DenseHead(job.weights, "cpu", model.template.mesh)
     learned = None
-    if args.position == "learned":
+    if job.position == "learned":
         from perceive.network.position_net import LearnedPosition
 
-        learned = LearnedPosition(args.position_weights, model.template.mesh, model.basis.mean_vertices)
+        learned = LearnedPosition(job.position_weights, model.template.mesh, model.basis.mean_vertices)
     heights = np.asarray(model.basis.type_dims_mean)[:, 2]
     faces = np.asarray(model.template.mesh.faces, np.int64)
     from pathlib import Path
 
-    root = Path(args.data)
+    root = Path(job.data)
     preds = {p: {} for p in presets}
     gts = {}
     dims = {p: ([], []) for p in presets}
     errs = {p: ([], [], []) for p in presets}
     times = {p: [] for p in presets}
-    for stem in progress(sample_ids(root)[: args.max_images], desc="eval fit", unit="img"):
+    for stem in progress(sample_ids(root)[: job.max_images], desc="eval fit", unit="img"):
         meta = json.loads((root / "labels" / f"{stem}.json").read_text())
         c = meta["camera"]
         cam = CameraIntrinsics(fx=c["fx"], fy=c["fy"], cx=c["cx"], cy=c["cy"], width=c["width"], height=c["height"])
-        ground = None if args.no_ground else ground_plane_from_pose(np.asarray(meta["T_world_from_cam"]))
+        ground = None if job.no_ground else ground_plane_from_pose(np.asarray(meta["T_world_from_cam"]))
         sample = read_sample(root, stem)
-        vehicles = [v for v in meta["vehicles"] if v.get("visible_px", 0) >= args.min_visible_px]
+        vehicles = [v for v in meta["vehicles"] if v.get("visible_px", 0) >= job.min_visible_px]
         if not vehicles:
             continue
         dets = [Detection(np.asarray(v["box2d_visible_xyxy"], np.float64), 1.0, "car", "gt") for v in vehicles]
@@ -145,9 +177,9 @@ def run(args: argparse.Namespace) -> dict:
                 fa, fb = f.T_cam_from_vehicle[:3, 0] - (f.T_cam_from_vehicle[:3, 0] @ up) * up, T[:3, 0]
                 errs[p][2].append(np.degrees(np.arccos(np.clip(fa @ fb / max(np.linalg.norm(fa), 1e-12), -1, 1))))
     if not gts:
-        raise InputError(f"{root}: no vehicle with at least {args.min_visible_px} visible pixels")
-    shape_cfg = ShapeConfig(n_views=args.views)
-    results = {"data": str(root), "dense": args.dense, "ground_prior": not args.no_ground,
+        raise InputError(f"{root}: no vehicle with at least {job.min_visible_px} visible pixels")
+    shape_cfg = ShapeConfig(n_views=job.views)
+    results = {"data": str(root), "dense": job.dense, "ground_prior": not job.no_ground,
                "fit_overrides": {k: v for k, v in overrides.items()},
                "images": len(gts), "vehicles": sum(len(v) for v in gts.values()), "presets": {}}
     for p in presets:
@@ -167,20 +199,20 @@ def run(args: argparse.Namespace) -> dict:
             "heading_right_pct": float(100.0 * np.mean(np.asarray(errs[p][2]) < 45.0)) if errs[p][2] else None,
             "heading_flipped_pct": float(100.0 * np.mean(np.asarray(errs[p][2]) > 135.0)) if errs[p][2] else None,
         }
-    if args.ablation:
+    if job.ablation:
         results["ablation"] = [{"step": p, "kind": kinds[p], **results["presets"][p]} for p in presets]
         results["ablation_preset"] = preset_names[0]
     return results
 
 
-def format_text(results: dict, args: argparse.Namespace) -> str:
+def format_text(results: dict, job: EvalFitJob) -> str:
     """The text form of :func:`run`'s report."""
     if "ablation" in results:
         from benchmarks.fitting.ablation import SYNTH_COLUMNS, markdown_table
 
-        return (f"{results['images']} images, {results['vehicles']} vehicles, dense={args.dense}, preset "
+        return (f"{results['images']} images, {results['vehicles']} vehicles, dense={job.dense}, preset "
                 f"{results['ablation_preset']}, ground-truth boxes\n" + markdown_table(results["ablation"], SYNTH_COLUMNS))
-    lines = [f"{results['images']} images, {results['vehicles']} vehicles, dense={args.dense}"]
+    lines = [f"{results['images']} images, {results['vehicles']} vehicles, dense={job.dense}"]
     for p, r in results["presets"].items():
         lines.append(f"{p:7s} A3DP-Abs {r['a3dp_abs']['mean']:.1f} (c-l {r['a3dp_abs']['c_l']:.1f}, c-s "
                      f"{r['a3dp_abs']['c_s']:.1f})  A3DP-Rel {r['a3dp_rel']['mean']:.1f}  W/H/L % "

@@ -2,13 +2,31 @@
 
 from __future__ import annotations
 
-import argparse
 import time
+from dataclasses import dataclass
 
 import numpy as np
 
 
-def run(args: argparse.Namespace) -> dict:
+@dataclass(frozen=True)
+class NetworkBenchJob:
+    """``permo bench perceive``: the rendered frame and the detector timed."""
+
+    vehicles: int
+    """Vehicles in the frame."""
+    repeats: int
+    """Timed runs (median)."""
+    preset: str
+    """Detector preset."""
+    weights: str | None
+    """Dense-network weights; None: shipped."""
+    threads: int
+    """Torch threads of the dense head."""
+    seed: int
+    """Seed of the rendered frame."""
+
+
+def run(job: NetworkBenchJob) -> dict:
     import torch
 
     from benchmarks.fitting.bench import synthetic_frame
@@ -16,18 +34,18 @@ def run(args: argparse.Namespace) -> dict:
     from perceive.detect import make_detector
     from perceive.network.infer import DenseHead
 
-    torch.set_num_threads(args.threads)
-    sample = synthetic_frame(args.vehicles, args.seed)
+    torch.set_num_threads(job.threads)
+    sample = synthetic_frame(job.vehicles, job.seed)
     img = sample.rgb
-    det = make_detector("ssd-mobilenet", args.preset)
-    head = DenseHead(args.weights)
+    det = make_detector("ssd-mobilenet", job.preset)
+    head = DenseHead(job.weights)
     # The dense head always gets the frame's N vehicles (ground-truth boxes), whatever the detector finds.
     boxes = [Detection(np.asarray(v.box_visible, float), 1.0, "car", "gt") for v in sample.vehicles
              if v.box_visible is not None]
     det.detect(img)
     head.predict(img, boxes)
     t_det, t_dense, found = [], [], 0
-    for _ in range(args.repeats):
+    for _ in range(job.repeats):
         t0 = time.perf_counter()
         found = len(det.detect(img))
         t1 = time.perf_counter()
@@ -37,6 +55,6 @@ def run(args: argparse.Namespace) -> dict:
         t_dense.append(t2 - t1)
     total = np.array(t_det) + np.array(t_dense)
     out = {"image": f"{img.shape[1]}x{img.shape[0]}", "vehicles": len(boxes), "detections": found,
-           "repeats": args.repeats, "detect_s_median": float(np.median(t_det)),
+           "repeats": job.repeats, "detect_s_median": float(np.median(t_det)),
            "dense_head_s_median": float(np.median(t_dense)), "total_s_median": float(np.median(total))}
     return out

@@ -15,8 +15,8 @@ Definitions: docs/design.md#part-miou.
 
 from __future__ import annotations
 
-import argparse
 import json
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -54,7 +54,23 @@ def type_scores(true: np.ndarray, pred: np.ndarray, visible_px: np.ndarray, clea
             "type_accuracy_by_visible_px": bins}
 
 
-def run(args: argparse.Namespace) -> dict:
+@dataclass(frozen=True)
+class EvalDenseJob:
+    """``permo eval dense``: held-out synthetic data and the networks to score."""
+
+    data: str
+    """A ``permo synth images`` folder."""
+    weights: str | None
+    """Dense-network weights; None: the shipped ones."""
+    position_weights: str | None
+    """Learned position regressor; None: the shipped one."""
+    max_images: int
+    """Images scored at most."""
+    min_visible_px: int
+    """Vehicles with fewer visible pixels are not scored."""
+
+
+def run(job: EvalDenseJob) -> dict:
 
     from benchmarks.metrics.masks import MaskInstance, mask_ap
     from core.types import CameraIntrinsics, Detection
@@ -65,21 +81,21 @@ def run(args: argparse.Namespace) -> dict:
     from training.synth_data import read_sample, sample_ids
 
     model = load_default_model()
-    head = DenseHead(args.weights, "cpu", model.template.mesh)
-    learned = LearnedPosition(args.position_weights, model.template.mesh, model.basis.mean_vertices)
+    head = DenseHead(job.weights, "cpu", model.template.mesh)
+    learned = LearnedPosition(job.position_weights, model.template.mesh, model.basis.mean_vertices)
     heights = np.asarray(model.basis.type_dims_mean)[:, 2]
     atlas = model.template.atlas_size
-    root = Path(args.data)
+    root = Path(job.data)
     conf = np.zeros((NUM_PART_CLASSES, NUM_PART_CLASSES), np.int64)
     preds, gts = {}, {}
     uv_err, type_true, type_pred, visible, clear, pos_err, learned_err = [], [], [], [], [], [], []
     n_boxes = 0
-    for stem in progress(sample_ids(root)[: args.max_images], desc="eval dense", unit="img"):
+    for stem in progress(sample_ids(root)[: job.max_images], desc="eval dense", unit="img"):
         meta = json.loads((root / "labels" / f"{stem}.json").read_text())
         c = meta["camera"]
         cam = CameraIntrinsics(fx=c["fx"], fy=c["fy"], cx=c["cx"], cy=c["cy"], width=c["width"], height=c["height"])
         s = read_sample(root, stem)
-        vehicles = [v for v in meta["vehicles"] if v.get("visible_px", 0) >= args.min_visible_px]
+        vehicles = [v for v in meta["vehicles"] if v.get("visible_px", 0) >= job.min_visible_px]
         gts[stem] = [MaskInstance(s.instance == int(v["instance_id"])) for v in vehicles]
         dets = [Detection(np.asarray(v["box2d_visible_xyxy"], np.float64), 1.0, "car", "gt") for v in vehicles]
         dense = head.predict(s.image, dets)

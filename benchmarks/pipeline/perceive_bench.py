@@ -12,7 +12,6 @@ processes as well, so it is printed beside the load average it was taken under.
 
 from __future__ import annotations
 
-import argparse
 import os
 import resource
 import shutil
@@ -133,21 +132,35 @@ def _perceive(folder: Path, intrinsics: str | None, out: Path, frames: int, warm
     return Run(frames=frames, cpu_s=cpu, wall_s=wall, load_before=load)
 
 
-def run(args: argparse.Namespace) -> dict:
-    if args.repeats < 1:
-        raise InputError(f"--repeats must be at least 1, got {args.repeats}")
-    if args.intrinsics is not None and not Path(args.intrinsics).exists():
-        raise InputError(f"--intrinsics {args.intrinsics} does not exist")
-    images = _images(args.images, args.frames)
+@dataclass(frozen=True)
+class PerceiveBenchJob:
+    """``permo bench perceive-folder``: the images timed."""
+
+    images: str
+    """Folder of images."""
+    intrinsics: str | None
+    """Calib file, or folder of per-stem calibs."""
+    frames: int | None
+    """Use the first N images; None: all."""
+    repeats: int
+    """Pairs of runs (median)."""
+
+
+def run(job: PerceiveBenchJob) -> dict:
+    if job.repeats < 1:
+        raise InputError(f"--repeats must be at least 1, got {job.repeats}")
+    if job.intrinsics is not None and not Path(job.intrinsics).exists():
+        raise InputError(f"--intrinsics {job.intrinsics} does not exist")
+    images = _images(job.images, job.frames)
     n = len(images)
     pairs: list[tuple[Run, Run]] = []
     with tempfile.TemporaryDirectory(prefix="permo-bench-perceive-") as tmp:
         root = Path(tmp)
-        one, two, intrinsics = _stage(images, args.intrinsics, root)
+        one, two, intrinsics = _stage(images, job.intrinsics, root)
         # An untimed first run: byte code and the OS file cache (the 69 MB detector graph) as a user's
         # second and later runs find them.
         _perceive(one, intrinsics, root / "warmup", n, warmup=True)
-        for r in range(args.repeats):
+        for r in range(job.repeats):
             # Alternating the order spreads a load change over both kinds of run.
             a, b = ((one, n), (two, 2 * n)) if r % 2 == 0 else ((two, 2 * n), (one, n))
             ra = _perceive(a[0], intrinsics, root / f"out{r}a", a[1])
@@ -159,7 +172,7 @@ def run(args: argparse.Namespace) -> dict:
     # Wall time, the same split: only meaningful on an idle machine.
     wall_startups = [2 * x.wall_s - y.wall_s for x, y in pairs]
     loads = [r.load_before for pair in pairs for r in pair]
-    out = {"benchmark": "perceive-folder", "images": str(args.images), "frames": n, "repeats": args.repeats,
+    out = {"benchmark": "perceive-folder", "images": str(job.images), "frames": n, "repeats": job.repeats,
            "startup_cpu_s_median": statistics.median(startups), "startup_cpu_s_runs": startups,
            "per_frame_cpu_s_median": statistics.median(per_frame), "per_frame_cpu_s_runs": per_frame,
            "folder_cpu_s_median": statistics.median(x.cpu_s for x, _ in pairs),
@@ -171,7 +184,7 @@ def run(args: argparse.Namespace) -> dict:
     return out
 
 
-def format_text(out: dict, args: argparse.Namespace | None = None) -> str:
+def format_text(out: dict, job: PerceiveBenchJob | None = None) -> str:
     n, la, startups = out["frames"], out["load_average_1min"], out["startup_cpu_s_runs"]
     return "\n".join([
         f"permo perceive on {n} images and on {2 * n} (each twice), {out['repeats']} pair(s) of fresh processes",

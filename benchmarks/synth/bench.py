@@ -2,21 +2,37 @@
 
 from __future__ import annotations
 
-import argparse
 import os
 import statistics
 import tempfile
+from dataclasses import dataclass
 
 
-def run(args: argparse.Namespace) -> dict:
+@dataclass(frozen=True)
+class SynthBenchJob:
+    """``permo bench synth``: how many images, how often, with how many workers."""
+
+    count: int
+    """Images per run."""
+    repeats: int
+    """Runs (median)."""
+    workers: int
+    """Worker processes."""
+    camera: str
+    """Camera rig preset."""
+    seed: int
+    """Seed of the first run."""
+
+
+def run(job: SynthBenchJob) -> dict:
     from synth.dataset import GenConfig, camera_rig, generate_dataset
 
-    rig = camera_rig(args.camera)
+    rig = camera_rig(job.camera)
     rates, walls, cpus, full = [], [], [], []
-    for r in range(args.repeats):
+    for r in range(job.repeats):
         with tempfile.TemporaryDirectory(prefix="permo-bench-") as d:
-            cfg = GenConfig(rig=rig, seed=args.seed + r)
-            st = generate_dataset(d, args.count, cfg, workers=args.workers)
+            cfg = GenConfig(rig=rig, seed=job.seed + r)
+            st = generate_dataset(d, job.count, cfg, workers=job.workers)
             rates.append(st["made"] / st["wall_s"])
             walls.append(statistics.median(st["sample_s"]))
             cpus.append(statistics.median(st["sample_cpu_s"]))
@@ -24,12 +40,12 @@ def run(args: argparse.Namespace) -> dict:
                 n = min(st["workers"], os.cpu_count() or 1)
                 full.append(st["made"] / (st["start_cpu_s"] + sum(st["sample_cpu_s"]) / n))
     out = {"benchmark": "synth", "camera": rig.name, "width": rig.intrinsics.width, "height": rig.intrinsics.height,
-           "workers": args.workers, "count": args.count, "repeats": args.repeats,
+           "workers": job.workers, "count": job.count, "repeats": job.repeats,
            "images_per_s_median": statistics.median(rates), "images_per_s_runs": rates,
-           "steady_images_per_s": min(args.workers, args.count) / statistics.median(walls),
+           "steady_images_per_s": min(job.workers, job.count) / statistics.median(walls),
            "median_seconds_per_image": statistics.median(walls),
            "median_cpu_seconds_per_image": statistics.median(cpus),
-           "idle_projection_images_per_s": min(args.workers, os.cpu_count() or 1) / statistics.median(cpus),
+           "idle_projection_images_per_s": min(job.workers, os.cpu_count() or 1) / statistics.median(cpus),
            "idle_projection_with_startup_images_per_s": statistics.median(full) if full else None,
            "note": "images_per_s includes worker start-up and model loading; idle_projection assumes the "
                    "workers had the cores to themselves (CPU seconds per image, llvmpipe threads included); "
@@ -39,7 +55,7 @@ def run(args: argparse.Namespace) -> dict:
     return out
 
 
-def format_text(out: dict, args: argparse.Namespace | None = None) -> str:
+def format_text(out: dict, job: SynthBenchJob | None = None) -> str:
     ws = out["idle_projection_with_startup_images_per_s"]
     start = "" if ws is None else f", {ws:.2f}/s with start-up"
     return (f"synth {out['width']}x{out['height']}: {out['images_per_s_median']:.2f} labelled "

@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-import argparse
 import json
+from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
@@ -12,12 +12,20 @@ import numpy as np
 from core.errors import InputError
 
 
-def run(args: argparse.Namespace) -> dict:
+@dataclass(frozen=True)
+class EvalEgoJob:
+    """``permo eval ego``: the clip whose camera poses are known."""
+
+    clip: str
+    """A ``permo synth video --ego-motion`` folder."""
+
+
+def run(job: EvalEgoJob) -> dict:
     from core.geometry import invert_T
     from core.types import CameraIntrinsics
     from tracking.ego_motion import EgoMotion
 
-    clip = Path(args.clip)
+    clip = Path(job.clip)
     try:
         meta = json.loads((clip / "manifest.json").read_text())["camera"]
         P = np.loadtxt(clip / "poses.txt").reshape(-1, 3, 4)

@@ -54,7 +54,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--json", action="store_true", help="print JSON on stdout")
     p.add_argument("--out", metavar="FILE", help="also write the JSON report to FILE")
     add_verbosity_args(p)
-    p.set_defaults(func=report_command(run, eval_capture.format_report))
+    p.set_defaults(func=report_command(eval_capture.run, eval_capture.format_report, job=eval_capture_job))
 
 
 def capture_config_from_args(args: argparse.Namespace) -> CaptureConfig:
@@ -64,7 +64,12 @@ def capture_config_from_args(args: argparse.Namespace) -> CaptureConfig:
     return CaptureConfig(perceive=pcfg, tracker=TRACKER_PRESETS[args.tracker_preset], camera_motion=args.camera_motion)
 
 
-def run(args: argparse.Namespace) -> dict:
-    """``permo eval capture``: the arguments' configuration, then the evaluation
-    (:func:`benchmarks.capture.eval_capture.run`)."""
-    return eval_capture.run(args, capture_config_from_args(args))
+def eval_capture_job(args: argparse.Namespace) -> eval_capture.EvalCaptureJob:
+    """The typed job of ``permo eval capture``'s arguments: its configuration and the clip and scoring."""
+    from dataclasses import replace
+
+    from permo_cli.report import typed_job
+
+    # ``config`` is no argument: the placeholder is replaced at once by the resolved tree.
+    job = typed_job(eval_capture.EvalCaptureJob)(argparse.Namespace(**vars(args), config=None))
+    return replace(job, config=capture_config_from_args(args))

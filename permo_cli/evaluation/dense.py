@@ -20,4 +20,4 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--json", action="store_true")
     p.add_argument("--out", metavar="JSON")
     add_verbosity_args(p)
-    p.set_defaults(func=report_command(eval_dense.run))
+    p.set_defaults(func=report_command(eval_dense.run, job=eval_dense.EvalDenseJob))

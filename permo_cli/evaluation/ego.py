@@ -13,4 +13,4 @@ def add_parser(evsub: argparse._SubParsersAction) -> None:
                          description=eval_ego.__doc__)
     p.add_argument("--clip", required=True, metavar="DIR", help="a `permo synth video --ego-motion` folder")
     p.add_argument("--json", action="store_true")
-    p.set_defaults(func=report_command(eval_ego.run))
+    p.set_defaults(func=report_command(eval_ego.run, job=eval_ego.EvalEgoJob))

@@ -39,7 +39,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                         "is toggled on: off by default here); benchmarks.fitting.ablation")
     p.add_argument("--json", action="store_true")
     p.add_argument("--out", metavar="JSON", help="also write the results here")
-    p.set_defaults(func=report_command(eval_fit.run, eval_fit.format_text))
+    p.set_defaults(func=report_command(eval_fit.run, eval_fit.format_text, job=eval_fit.EvalFitJob))
 
 
 def _fit_option(text: str) -> tuple[str, object]:

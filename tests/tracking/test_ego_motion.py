@@ -42,11 +42,9 @@ def test_moving_camera_trajectory(tmp_path):
     # The first pose is the static-camera world frame (ground below the camera, Z up).
     np.testing.assert_allclose(est[0], camera_pose(1.65))
     # `permo eval ego` reports the same drift on the same clip.
-    import argparse
+    from benchmarks.tracking.eval_ego import EvalEgoJob, run
 
-    from benchmarks.tracking.eval_ego import run
-
-    rep = run(argparse.Namespace(clip=str(tmp_path), json=True))
+    rep = run(EvalEgoJob(clip=str(tmp_path)))
     assert rep["frames"] == 12 and rep["final_error_pct"] < 10.0
     assert rep["final_error_m"] == pytest.approx(np.linalg.norm(est_rel[:3, 3] - gt_rel[:3, 3]), rel=1e-6)
 

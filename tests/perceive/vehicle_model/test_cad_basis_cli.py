@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 import trimesh
 
+from benchmarks.basis.leave_out import holdout_indices
 from perceive.vehicle_model.basis import load_basis
 from perceive.vehicle_model.model import build_template
-from permo_cli.basis import holdout_indices
 from permo_cli.main import permo_main
 from training.cad_folder import APOLLO_TYPES, vehicle_type_of
 from training.cad_io import CadMesh, axis_rotation

@@ -1,0 +1,1 @@
+"""Measurements of the CAD shape basis."""
