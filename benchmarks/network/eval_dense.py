@@ -15,6 +15,7 @@ Definitions: docs/design.md#part-miou.
 
 from __future__ import annotations
 
+import itertools
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -41,7 +42,7 @@ def type_scores(true: np.ndarray, pred: np.ndarray, visible_px: np.ndarray, clea
     conf = np.bincount(true * k + pred, minlength=k * k).reshape(k, k) if true.size else np.zeros((k, k), int)
     edges = (0, *VISIBLE_PX_BINS, None)
     bins = []
-    for lo, hi in zip(edges[:-1], edges[1:]):
+    for lo, hi in itertools.pairwise(edges):
         sel = (visible_px >= lo) & (visible_px < hi if hi is not None else True)
         n = int(sel.sum())
         bins.append({"visible_px": f"{lo}-{hi}" if hi is not None else f"{lo}+", "boxes": n,
@@ -70,8 +71,25 @@ class EvalDenseJob:
     """Vehicles with fewer visible pixels are not scored."""
 
 
-def run(job: EvalDenseJob) -> dict:
+def _paint(d, cam, part_pred: np.ndarray, uv_pred: np.ndarray) -> np.ndarray:
+    """Paint one vehicle's dense maps into the image-sized ``part_pred`` (H, W) and ``uv_pred``
+    (H, W, 2) where no nearer vehicle painted yet; its (H, W) bool mask in the image."""
+    m = np.zeros(part_pred.shape, bool)
+    cells = d.image_cells(cam.height, cam.width)
+    if cells is not None:
+        rs, cs, rows, cols = cells
+        m[rs, cs] = d.mask[rows[:, None], cols[None, :]]
+        pp = d.part[rows[:, None], cols[None, :]]
+        reg = part_pred[rs, cs]
+        free = (reg == 0) & (pp > 0)
+        reg[free] = pp[free]
+        uvr = uv_pred[rs, cs]
+        uvr[free] = d.uv[rows[:, None], cols[None, :]][free]
+    return m
 
+
+def run(job: EvalDenseJob) -> dict:
+    """Mask AP, part mIoU, UV and type errors and position errors of the dense network on ``job.data``."""
     from benchmarks.metrics.masks import MaskInstance, mask_ap
     from core.types import CameraIntrinsics, Detection
     from perceive.network.infer import DenseHead
@@ -107,17 +125,7 @@ def run(job: EvalDenseJob) -> dict:
         order = np.argsort([lp[2] if lp is not None else np.inf for lp in lps], kind="stable")
         for v, d, lp in ((vehicles[i], dense[i], lps[i]) for i in order):
             n_boxes += 1
-            m = np.zeros(s.part.shape, bool)
-            cells = d.image_cells(cam.height, cam.width)
-            if cells is not None:
-                rs, cs, rows, cols = cells
-                m[rs, cs] = d.mask[rows[:, None], cols[None, :]]
-                pp = d.part[rows[:, None], cols[None, :]]
-                reg = part_pred[rs, cs]
-                free = (reg == 0) & (pp > 0)
-                reg[free] = pp[free]
-                uvr = uv_pred[rs, cs]
-                uvr[free] = d.uv[rows[:, None], cols[None, :]][free]
+            m = _paint(d, cam, part_pred, uv_pred)
             preds[stem].append(MaskInstance(m, score=float(d.mask.mean())))
             type_true.append(VEHICLE_TYPES.index(v["type"]))
             type_pred.append(int(np.argmax(d.type_probs)))
