@@ -323,13 +323,15 @@ def perceive_one(perceiver, job: Job, cams: dict, pjob: PerceiveJob, camera: Cam
 
         write_png(job.viz, overlay(np.asarray(frame.image), res.dense, res.perception.vehicles, cam, legend=True))
     if job.assets and perceiver.makes_textures:
-        write_textures(job, frame, cam, res, pjob.debug_texture)
+        write_textures(job, frame, cam, res, pjob.debug_texture, perceiver.model.template)
     log.info("%s: %d vehicles reconstructed (%s)", job.image.name, len(vehicles),
              ", ".join(f"{k} {v:.0f} ms" for k, v in res.timings_ms.items()))
     return len(vehicles)
 
 
-def write_textures(job: Job, frame, cam, res, debug_texture: bool) -> None:
+def write_textures(job: Job, frame, cam, res, debug_texture: bool, template) -> None:
+    """The texture atlases of ``res``'s vehicles into ``job.assets`` (``template``: the vehicle model's
+    template of the fits), with the stage figure where ``debug_texture``."""
     from perceive.dense_maps import instance_map_from_dense
     from perceive.texture import TextureConfig, texture_vehicles, write_texture_outputs
 
@@ -338,7 +340,7 @@ def write_textures(job: Job, frame, cam, res, debug_texture: bool) -> None:
     stages: list = []
     if debug_texture and fits:
         # Recomputed with the intermediate stages kept (debug only: the pipeline keeps just the result).
-        texture_vehicles(np.asarray(frame.image), cam, fits, instance_map=instance_map_from_dense(list(res.dense), cam),
+        texture_vehicles(np.asarray(frame.image), cam, fits, template, instance_map=instance_map_from_dense(list(res.dense), cam),
                          config=TextureConfig(keep_stages=True), stages_out=stages)
     for i, tv in enumerate(res.perception.vehicles):
         if tv.texture is not None:

@@ -145,7 +145,7 @@ class Perceiver:
         textures = [None] * len(kept)
         do_texture = self.makes_textures and (texture is None or texture)
         if do_texture and kept:
-            textures = self.texturer(np.asarray(frame.image), cam, [f for f, _ in kept],
+            textures = self.texturer(np.asarray(frame.image), cam, [f for f, _ in kept], self.model.template,
                                      instance_map=instance_map_from_dense([d for _, d in kept], cam))
         times["texture"] = (time.perf_counter() - t0) * 1e3
         vehicles = tuple(TexturedVehicle(fit=f, texture=tx) for (f, _), tx in zip(kept, textures))

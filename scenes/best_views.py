@@ -35,7 +35,8 @@ class BestViews:
     """Per-key (a tracker record) top-``n`` views; ``texture(key)`` fuses and completes them."""
 
     n: int
-    template: object = None
+    template: object
+    """The vehicle model's template the fits are made with (its atlas layout and prior)."""
     min_gain: float = 1.25
     """Once ``n`` views are kept, a new one must score this much more than the worst kept one: a
     vehicle coming closer grows a little every frame, and without the margin nearly every frame
@@ -50,10 +51,6 @@ class BestViews:
     def __post_init__(self) -> None:
         if self.n < 1:
             raise ValueError(f"n must be at least 1, got {self.n}")
-        if self.template is None:
-            from perceive.vehicle_model import load_default_model
-
-            self.template = load_default_model().template
 
     def wants(self, key: int, score: float) -> bool:
         """Would a view of this score enter ``key``'s top n?"""
@@ -78,7 +75,7 @@ class BestViews:
             if score > 0 and self.wants(key, score):
                 chosen.append((key, k, score))
         if chosen:
-            states = visible_states(image_rgb, cam, fits, im, template=self.template, only=[k for _, k, _ in chosen])
+            states = visible_states(image_rgb, cam, fits, self.template, im, only=[k for _, k, _ in chosen])
             for (key, k, score), st in zip(chosen, states):
                 # Kept in float32 (about 2.8 MB a view instead of 5.4): n views of every live track
                 # are held at once, and sampled colours do not need more.

@@ -117,7 +117,7 @@ class CaptureSession:
 
     def finish(self) -> CaptureResult:
         """Tracks from the tracker's history, refined and textured; the scene, timings and quality."""
-        from perceive.texture import fuse_textures
+        from perceive.texture import texture_fuser
         from scenes.capture_stages import RefineContext
 
         if not self.indices:
@@ -125,7 +125,7 @@ class CaptureSession:
 
             raise InputError(f"{self.reader.path}: no frame could be used")
         poses, cal = np.stack(self.motion.poses), self.calibration
-        tracks = self.track.tracks(self.perceiver.model.mesh, fuse_textures)
+        tracks = self.track.tracks(self.perceiver.model.mesh, texture_fuser(self.perceiver.model.template))
         tracks = self.refine(tracks, RefineContext(camera=self.cam, frame_indices=np.asarray(self.indices),
                                                    T_world_from_cam=poses, fps=self.reader.info.fps,
                                                    plane=cal.plane, camera_ground=cal.ground))

@@ -9,7 +9,7 @@ import numpy as np
 from core.types import VEHICLE_TYPES, VehicleTexture
 
 TextureFuser = Callable[[list[VehicleTexture], np.ndarray], VehicleTexture]
-"""``fuse_textures(textures, weights) -> VehicleTexture`` (supplied by ``perceive.texture``)."""
+"""``fuser(textures, weights) -> VehicleTexture`` (supplied by ``perceive.texture.texture_fuser``)."""
 
 
 def _weights(weights: Sequence[float], n: int) -> np.ndarray:

@@ -33,12 +33,13 @@ def run(job: NetworkBenchJob) -> dict:
     from core.types import Detection
     from perceive.detect import make_detector
     from perceive.network.infer import DenseHead
+    from perceive.vehicle_model import load_default_model
 
     torch.set_num_threads(job.threads)
     sample = synthetic_frame(job.vehicles, job.seed)
     img = sample.rgb
     det = make_detector("ssd-mobilenet", job.preset)
-    head = DenseHead(job.weights)
+    head = DenseHead(job.weights, "cpu", load_default_model().template.mesh)
     # The dense head always gets the frame's N vehicles (ground-truth boxes), whatever the detector finds.
     boxes = [Detection(np.asarray(v.box_visible, float), 1.0, "car", "gt") for v in sample.vehicles
              if v.box_visible is not None]

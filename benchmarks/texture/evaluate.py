@@ -150,7 +150,7 @@ def evaluate_images(data: str | Path, model, limit: int | None = None, min_visib
         fits = [v.fit for v in s.vehicles]
         im = _instance_map(s)
         c0, p0 = time.perf_counter(), time.process_time()
-        states = visible_states(s.image, s.camera, fits, im, config, template)
+        states = visible_states(s.image, s.camera, fits, template, im, config)
         vis_s = (time.perf_counter() - c0) / len(fits)
         vis_cpu = (time.process_time() - p0) / len(fits)
         for k, v in enumerate(s.vehicles):

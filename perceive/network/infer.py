@@ -21,9 +21,10 @@ Parts photos (dense_v5.meta.json names every source). dense_v4.pt (the ImageNet 
 
 
 class DenseHead:
-    """Loaded network + template chart rectangles; ``predict`` runs one batched forward per image."""
+    """Loaded network + template chart rectangles; ``predict`` runs one batched forward per image.
+    ``template_mesh``: the vehicle model's template mesh (its UV charts decode the network's UV)."""
 
-    def __init__(self, weights: str | Path | None = None, device: str = "cpu", template_mesh=None):
+    def __init__(self, weights: str | Path | None, device: str, template_mesh):
         path = Path(weights) if weights is not None else DEFAULT_WEIGHTS
         if weights is None and not path.is_file():
             raise InputError(f"no default dense-network weights at {path}; train some with `permo train` and pass "
@@ -34,10 +35,6 @@ class DenseHead:
         self.memory_format = (torch.channels_last if self.model.cfg.encoder != "scratch"
                               else torch.contiguous_format)
         self.model.to(self.device, memory_format=self.memory_format).eval()
-        if template_mesh is None:
-            from perceive.vehicle_model import load_default_model
-
-            template_mesh = load_default_model().template.mesh
         self.rects = chart_rects(template_mesh)
         self.path = path
 

@@ -5,7 +5,7 @@ part-level, symmetric and prior (Poisson) completion, multi-frame fusion and out
 Public API::
 
     from perceive.texture import texture_vehicles, write_texture_outputs, debug_figure, fuse_textures
-    textures = texture_vehicles(image_rgb, cam, fits, instance_map=None, config=TextureConfig())
+    textures = texture_vehicles(image_rgb, cam, fits, model.template, instance_map=None, config=TextureConfig())
     write_texture_outputs(out_dir, index, textures[i], debug_stages=None)
 
 Modules: ``layout`` (per-template texel tables and surface graph), ``visible``, ``complete``,
@@ -23,7 +23,7 @@ from perceive.texture.api import (
     write_texture_outputs,
 )
 from perceive.texture.complete import CompletionConfig
-from perceive.texture.fuse import fuse_textures
+from perceive.texture.fuse import fuse_textures, texture_fuser
 
 __all__ = ["CompletionConfig", "TextureConfig", "complete_state", "debug_figure", "fuse_textures",
-           "instance_map_from_dense", "texture_vehicles", "visible_states", "write_texture_outputs"]
+           "instance_map_from_dense", "texture_fuser", "texture_vehicles", "visible_states", "write_texture_outputs"]

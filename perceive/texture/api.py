@@ -31,12 +31,6 @@ class TextureConfig:
     """Keep the atlas after each completion stage (for ``--debug-texture``)."""
 
 
-def _model():
-    from perceive.vehicle_model import load_default_model
-
-    return load_default_model()
-
-
 def state_from_visible(vis: VisibleTexels) -> TexelState:
     seen = vis.confidence > 0
     return TexelState(rgb=vis.rgb.astype(np.float64), confidence=vis.confidence.astype(np.float64),
@@ -79,11 +73,11 @@ def prior_texels(template, layout: TexelLayout) -> np.ndarray:
     return np.asarray(template.prior_atlas, np.float64)[layout.rows, layout.cols]
 
 
-def complete_state(state: TexelState, template=None, config: TextureConfig = TextureConfig(),
+def complete_state(state: TexelState, template, config: TextureConfig = TextureConfig(),
                    keep_stages: bool = False) -> tuple[VehicleTexture, list[VehicleTexture]]:
     """Run the completion stages on a visible-texel state; returns the final texture and (with
-    ``keep_stages``) one texture per stage: visible, part, symmetric, prior."""
-    template = template or _model().template
+    ``keep_stages``) one texture per stage: visible, part, symmetric, prior. ``template``: the vehicle
+    model's template (its atlas layout and prior)."""
     layout = texel_layout(template)
     k = config.completion.prior_solve_scale
     coarse = texel_layout(template, template.atlas_size // k) if k > 1 else None
@@ -93,12 +87,12 @@ def complete_state(state: TexelState, template=None, config: TextureConfig = Tex
             [state_to_texture(s, layout, None) for s in stages])
 
 
-def visible_states(image_rgb: np.ndarray, cam: CameraIntrinsics, fits: list[VehicleFit],
+def visible_states(image_rgb: np.ndarray, cam: CameraIntrinsics, fits: list[VehicleFit], template,
                    instance_map: np.ndarray | None = None, config: TextureConfig = TextureConfig(),
-                   template=None, only: list[int] | None = None) -> list[TexelState]:
+                   only: list[int] | None = None) -> list[TexelState]:
     """Visible texels of every fit (one z-buffer over all of them), or of the fits numbered in
-    ``only`` (in that order; the others still occlude them)."""
-    template = template or _model().template
+    ``only`` (in that order; the others still occlude them). ``template``: the vehicle model's
+    template the fits were made with."""
     layout = texel_layout(template)
     img = np.asarray(image_rgb)
     if img.shape[:2] != (cam.height, cam.width):
@@ -114,18 +108,18 @@ def visible_states(image_rgb: np.ndarray, cam: CameraIntrinsics, fits: list[Vehi
             for k in ks]
 
 
-def texture_vehicles(image_rgb: np.ndarray, cam: CameraIntrinsics, fits: list[VehicleFit],
+def texture_vehicles(image_rgb: np.ndarray, cam: CameraIntrinsics, fits: list[VehicleFit], template,
                      instance_map: np.ndarray | None = None, config: TextureConfig = TextureConfig(),
-                     template=None, stages_out: list | None = None) -> list[VehicleTexture]:
+                     stages_out: list | None = None) -> list[VehicleTexture]:
     """Complete texture atlas of every fitted vehicle of one image.
 
+    ``template``: the vehicle model's template the fits were made with (atlas layout and prior).
     ``instance_map``: optional (H, W) int observed instance labels, ``k + 1`` for ``fits[k]`` and 0
     for no vehicle (e.g. :func:`instance_map_from_dense`); texels landing on another vehicle's
     label are rejected. ``stages_out``: a list that receives, per vehicle, the four stage textures
     (visible, part, symmetric, prior) when ``config.keep_stages`` is set.
     """
-    template = template or _model().template
-    states = visible_states(image_rgb, cam, fits, instance_map, config, template)
+    states = visible_states(image_rgb, cam, fits, template, instance_map, config)
     out = []
     for s in states:
         tex, stages = complete_state(s, template, config, config.keep_stages)

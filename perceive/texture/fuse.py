@@ -1,6 +1,6 @@
 """Multi-frame texture fusion (per track): texels of every observation, best views first.
 
-``fuse_textures(textures, weights)`` is the ``texture_fuser`` that ``tracking`` injects. Per texel,
+``texture_fuser(template)`` gives the ``texture_fuser(textures, weights)`` that ``tracking`` is handed. Per texel,
 the observations that *saw* it (source 1) are ranked by ``confidence * weight``; the best one wins,
 blended softly with those close to it (weights ``(c w)^sharpness``, so a clearly better view
 dominates and near-equal views average out noise). Before that every observation's exposure is
@@ -54,16 +54,14 @@ def fuse_visible(states: list[TexelState], weights, sharpness: float = 4.0, matc
                       source=np.where(any_seen, VISIBLE, 0).astype(np.uint8))
 
 
-def fuse_textures(textures: list[VehicleTexture], weights, template=None, config=None) -> VehicleTexture:
-    """Fused, re-completed texture of several observations of one vehicle (tracking's
-    ``texture_fuser``). ``weights``: per observation (e.g. the fit confidence)."""
+def fuse_textures(textures: list[VehicleTexture], weights, template, config=None) -> VehicleTexture:
+    """Fused, re-completed texture of several observations of one vehicle. ``weights``: per
+    observation (e.g. the fit confidence); ``template``: the vehicle model's template the textures
+    are laid out in. Tracking's ``texture_fuser`` is this with the template bound
+    (:func:`texture_fuser`)."""
     from perceive.texture.api import TextureConfig, complete_state, texture_to_state
     from perceive.texture.layout import texel_layout
 
-    if template is None:
-        from perceive.vehicle_model import load_default_model
-
-        template = load_default_model().template
     textures = list(textures)
     if len(textures) == 1:
         return textures[0]
@@ -72,3 +70,10 @@ def fuse_textures(textures: list[VehicleTexture], weights, template=None, config
     fused = fuse_visible(states, weights)
     tex, _ = complete_state(fused, template, config or TextureConfig())
     return tex
+
+
+def texture_fuser(template, config=None):
+    """Tracking's ``texture_fuser(textures, weights) -> VehicleTexture`` for ``template``."""
+    import functools
+
+    return functools.partial(fuse_textures, template=template, config=config)

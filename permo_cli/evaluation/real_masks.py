@@ -74,6 +74,7 @@ def run(args: argparse.Namespace) -> int:
     from core.types import Detection
     from perceive.detect import make_detector
     from perceive.network.infer import DenseHead
+    from perceive.vehicle_model import load_default_model
 
     bgr = cv2.imread(args.image, cv2.IMREAD_COLOR)
     if bgr is None:
@@ -90,7 +91,7 @@ def run(args: argparse.Namespace) -> int:
     if not gts:
         raise InputError(f"{args.instances}: no instance of label {args.label} with at least {args.min_px} pixels")
     gt_masks = [g.mask for g in gts]
-    head = DenseHead(args.weights, "cpu")
+    head = DenseHead(args.weights, "cpu", load_default_model().template.mesh)
     result = {"image": args.image, "gt_instances": len(gt_masks), "weights": str(head.path)}
     gt_boxes = []
     for g in gt_masks:

@@ -123,8 +123,9 @@ def run(args: argparse.Namespace) -> int:
         d.mkdir(parents=True, exist_ok=True)
 
     from perceive.network.infer import DenseHead
+    from perceive.vehicle_model import load_default_model
 
-    head = DenseHead(args.weights, "cpu")
+    head = DenseHead(args.weights, "cpu", load_default_model().template.mesh)
     detector = None
     if args.boxes == "detector":
         from perceive.detect import make_detector

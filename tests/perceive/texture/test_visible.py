@@ -52,7 +52,7 @@ def test_occluder_does_not_leak_into_the_car_behind(model, tmp_path):
     img[lab.instance == 2] = (20, 20, 230)
     assert (lab.instance == 2).sum() > 2000 and (lab.instance == 1).sum() > 5000
     stages: list = []
-    texs = texture_vehicles(img, cam, [front, back], config=TextureConfig(keep_stages=True), stages_out=stages)
+    texs = texture_vehicles(img, cam, [front, back], model.template, config=TextureConfig(keep_stages=True), stages_out=stages)
     assert len(texs) == 2 and len(stages) == 2
     vis_back = texs[1].source == VISIBLE
     assert vis_back.sum() > 1000
@@ -64,7 +64,7 @@ def test_occluder_does_not_leak_into_the_car_behind(model, tmp_path):
     # The occluded part of the back car is not marked visible: far fewer texels than the front one.
     assert vis_back.sum() < 0.8 * vis_front.sum()
     # Same with an observed instance map that gives the overlap to the front car.
-    texs2 = texture_vehicles(img, cam, [front, back], instance_map=lab.instance.astype(np.int32))
+    texs2 = texture_vehicles(img, cam, [front, back], model.template, instance_map=lab.instance.astype(np.int32))
     assert texs2[1].atlas[texs2[1].source == VISIBLE][:, 0].max() < 40
     # Complete (no empty texel inside the charts) and written out.
     inside = np.asarray(model.template.atlas_part) >= 0
@@ -105,7 +105,7 @@ def test_kitti_frames_get_complete_textures(testdata, model):
             fits.append(_fit(model, T, "van" if o.type == "Van" else "notchback", (l, w, h)))
         if not fits:
             continue
-        texs = texture_vehicles(img, cam, fits)
+        texs = texture_vehicles(img, cam, fits, model.template)
         for t in texs:
             n_cars += 1
             assert t.atlas.shape == (512, 512, 3)
@@ -139,7 +139,7 @@ def test_dashcam_frames_get_complete_textures(testdata, model):
             fits.append(_fit(model, kitti_box_to_T_cam_from_vehicle(np.array([x, 1.2, z]), -np.pi / 2)))
         if not fits:
             continue
-        for t in texture_vehicles(img, cam, fits):
+        for t in texture_vehicles(img, cam, fits, model.template):
             n_cars += 1
             assert np.all(t.source[inside] > 0), "holes in a dashcam texture"
             assert (t.source == VISIBLE).sum() > 200
