@@ -5,6 +5,8 @@ Pure functions; quaternions are xyzw, transforms are 4x4 ``T_a_from_b``.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from scipy.spatial.transform import Rotation
 
@@ -112,3 +114,100 @@ def box_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     inter = box_intersection(a, b)
     union = box_area(a)[:, None] + box_area(b)[None, :] - inter
     return np.where(union > 0, inter / np.maximum(union, 1e-12), 0.0)
+
+
+def kitti_bev_corners(x: float, z: float, length: float, width: float, ry: float) -> np.ndarray:
+    """(4, 2) counter-clockwise (in the x-z plane) footprint corners of a KITTI box, camera (x, z), metres.
+
+    The box length lies along (cos ry, -sin ry) in (x, z), as in :func:`kitti_box_to_T_cam_from_vehicle`;
+    the corners are counter-clockwise for any ``ry`` (the map from the box's own axes is a rotation).
+    """
+    return np.array(_bev_corners(float(x), float(z), float(length), float(width), float(ry)))
+
+
+def _bev_corners(x: float, z: float, length: float, width: float, ry: float) -> list[tuple[float, float]]:
+    c, s = math.cos(ry), math.sin(ry)
+    hl, hw = 0.5 * length, 0.5 * width
+    return [(c * px + s * pz + x, -s * px + c * pz + z)
+            for px, pz in ((hl, hw), (-hl, hw), (-hl, -hw), (hl, -hw))]
+
+
+def polygon_signed_area(pts: np.ndarray) -> float:
+    """Signed area of a simple polygon (K, 2) by the shoelace formula (positive counter-clockwise)."""
+    x, y = pts[:, 0], pts[:, 1]
+    return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
+
+
+def convex_intersection_area(a: np.ndarray, b: np.ndarray) -> float:
+    """Area of the intersection of two counter-clockwise convex polygons (K, 2) and (L, 2).
+
+    Sutherland-Hodgman: ``a`` is clipped by each edge of ``b`` in turn.
+    """
+    # plain floats: this runs for every box pair, and numpy scalars cost ten times more here
+    poly = [tuple(p) for p in np.asarray(a, dtype=np.float64).tolist()] if isinstance(a, np.ndarray) else list(a)
+    b = np.asarray(b, dtype=np.float64).tolist() if isinstance(b, np.ndarray) else b
+    for k in range(len(b)):
+        if not poly:
+            return 0.0
+        p0, p1 = b[k], b[(k + 1) % len(b)]
+        ex, ey = p1[0] - p0[0], p1[1] - p0[1]
+        side = [ex * (q[1] - p0[1]) - ey * (q[0] - p0[0]) for q in poly]
+        out = []
+        for i, q in enumerate(poly):
+            r, sr = poly[i - 1], side[i - 1]
+            if side[i] >= 0:
+                if sr < 0:
+                    out.append(_cross_point(r, q, sr, side[i]))
+                out.append(q)
+            elif sr >= 0:
+                out.append(_cross_point(r, q, sr, side[i]))
+        poly = out
+    return max(_shoelace(poly), 0.0) if len(poly) >= 3 else 0.0
+
+
+def _shoelace(poly) -> float:
+    """Signed area of a polygon given as a list of (x, y) floats."""
+    return 0.5 * sum(poly[i - 1][0] * q[1] - q[0] * poly[i - 1][1] for i, q in enumerate(poly))
+
+
+def _cross_point(r, q, sr: float, sq: float) -> tuple[float, float]:
+    """Where the segment r -> q crosses the clipping line (signed sides sr and sq of its ends)."""
+    t = sr / (sr - sq)
+    return (r[0] + t * (q[0] - r[0]), r[1] + t * (q[1] - r[1]))
+
+
+def kitti_box3d_iou(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
+    """(3D IoU, 3D GIoU) of two KITTI boxes ``(h, w, l, x, y, z, ry)`` (camera frame, y down,
+    bottom-centre location, metres): footprints in the x-z plane times the overlap along y.
+
+    GIoU (Rezatofighi et al. 2019) in the form AB3DMOT associates with: I / U - (C - U) / C, with C
+    the convex hull of both footprints times the extent of both boxes along y.
+    """
+    ha, wa, la, xa, ya, za, ra = (float(v) for v in a)
+    hb, wb, lb, xb, yb, zb, rb = (float(v) for v in b)
+    pa, pb = _bev_corners(xa, za, la, wa, ra), _bev_corners(xb, zb, lb, wb, rb)
+    overlap_h = max(0.0, min(ya, yb) - max(ya - ha, yb - hb))
+    extent_h = max(ya, yb) - min(ya - ha, yb - hb)
+    inter = convex_intersection_area(pa, pb) * overlap_h if overlap_h > 0 else 0.0
+    union = ha * wa * la + hb * wb * lb - inter
+    hull = convex_hull_area(pa + pb) * extent_h
+    iou = inter / union if union > 0 else 0.0
+    return iou, (iou - (hull - union) / hull if hull > 0 else iou)
+
+
+def convex_hull_area(pts: np.ndarray) -> float:
+    """Area of the convex hull of a few 2D points (K, 2) (Andrew's monotone chain; a handful of
+    points, where qhull's set-up costs far more than the hull)."""
+    p = sorted(map(tuple, np.asarray(pts, dtype=np.float64).tolist() if isinstance(pts, np.ndarray) else pts))
+
+    def half(seq):
+        h = []
+        for q in seq:
+            while len(h) >= 2 and ((h[-1][0] - h[-2][0]) * (q[1] - h[-2][1])
+                                   - (h[-1][1] - h[-2][1]) * (q[0] - h[-2][0])) <= 0:
+                h.pop()
+            h.append(q)
+        return h
+
+    hull = half(p)[:-1] + half(p[::-1])[:-1]
+    return _shoelace(hull) if len(hull) >= 3 else 0.0
