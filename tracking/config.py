@@ -27,6 +27,14 @@ class TrackerConfig:
     """Observations below this confidence may continue a confirmed track but never start or confirm
     one (ByteTrack's idea): a weak detection keeps a track through a hard frame, while a weak false
     positive cannot become a track of its own."""
+    high_confidence: float = 0.0
+    """Observations below this confidence are associated in a second stage, with the tracks the
+    stronger ones left unmatched (ByteTrack's two-stage association; 0: one stage). A weak detection
+    then never takes a track from a strong one, yet still continues a track it alone is near."""
+    min_track_score: float = 0.0
+    """Tracks whose score (the mean confidence of their observations, :attr:`core.types.Track.confidence`)
+    is below this are left out of the output: every detection may start a track, and the tracks are
+    ranked by the evidence of their whole history rather than by the detection that started them."""
 
     # --- motion model (constant velocity in the world ground plane, yaw with a yaw rate) -----
     accel_std: float = 3.0
@@ -125,6 +133,12 @@ class TrackerConfig:
     max_gap_fill: int = 1000
     """Predicted states between two observations of a track are kept in its output only where the
     gap is at most this many frames; a longer gap is left empty (the track keeps its ID across it)."""
+    online: bool = False
+    """Causal output: each frame's state is the one the tracker reported at that frame (the filtered
+    state, no smoothing over later frames), a track appears only from the frame it is confirmed in
+    (its tentative frames are not back-filled), missed frames are never filled afterwards, ended
+    tracks are not re-identified, and a track is reported at a frame only while its score so far
+    (mean confidence up to that frame) is at least ``min_track_score``."""
 
     def __post_init__(self) -> None:
         if self.min_hits < 1 or self.max_age < 0 or self.max_tentative_misses < 1:
@@ -139,6 +153,8 @@ class TrackerConfig:
             raise ValueError("max_gap_fill must be >= 0")
         if not 0.0 <= self.gate_iou_rescue <= 1.0:
             raise ValueError("gate_iou_rescue must be in [0, 1]")
+        if not (0.0 <= self.min_track_score <= 1.0 and 0.0 <= self.high_confidence <= 1.0):
+            raise ValueError("min_track_score and high_confidence must be in [0, 1]")
         if self.heading_full_speed <= self.heading_min_speed:
             raise ValueError("heading_full_speed must exceed heading_min_speed")
 

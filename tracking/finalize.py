@@ -9,6 +9,7 @@ from collections.abc import Callable
 import numpy as np
 
 from core.types import Track, VehicleMesh
+from tracking.config import TrackerConfig
 from tracking.fusion import TextureFuser, fuse_dimensions, fuse_shape, fuse_texture, majority_type
 from tracking.heading import blend_heading, blend_weights, speed_and_std
 from tracking.smoothing import rts_smooth
@@ -64,16 +65,38 @@ def _kept_steps(observed: np.ndarray, max_gap_fill: int) -> np.ndarray:
     return np.flatnonzero(keep)
 
 
-def finalize_record(record: TrackRecord, tracker: Tracker, mesh_fn: MeshFn,
-                    texture_fuser: TextureFuser | None = None) -> Track:
-    """One Track from one confirmed record."""
-    cfg = tracker.config
+def online_steps(record: TrackRecord, min_hits: int, min_track_score: float) -> np.ndarray:
+    """Indices of the steps a causal tracker reports: observed, from the step that confirmed the
+    track (its ``min_hits``-th observation) on, where the mean confidence so far reaches
+    ``min_track_score``. Each decision uses only the steps up to its own."""
+    observed = np.array([s.observation is not None for s in record.history])
+    conf = np.array([s.observation.confidence if s.observation is not None else 0.0 for s in record.history])
+    hits = np.cumsum(observed)
+    score = np.cumsum(conf) / np.maximum(hits, 1)
+    return np.flatnonzero(observed & (hits >= min_hits) & (score >= min_track_score - 1e-12))
+
+
+def _output_steps(record: TrackRecord, cfg: TrackerConfig) -> tuple[np.ndarray, np.ndarray, list]:
+    """(K, 8) states, (K, 8, 8) covariances and the K history steps of a record's output."""
     h = record.history
+    if cfg.online:
+        sel = online_steps(record, cfg.min_hits, cfg.min_track_score)
+        return (np.stack([h[k].x_reported for k in sel]).reshape(-1, 8),
+                np.stack([h[k].P_post for k in sel]).reshape(-1, 8, 8), [h[k] for k in sel])
     last_obs = max(k for k, s in enumerate(h) if s.observation is not None)
     keep = len(h) if cfg.keep_predicted_tail else last_obs + 1
     xs, Ps = smoothed_states(record, cfg.smooth)
     sel = _kept_steps(np.array([s.observation is not None for s in h[:keep]]), cfg.max_gap_fill)
-    xs, Ps, h = xs[sel], Ps[sel], [h[k] for k in sel]
+    return xs[sel], Ps[sel], [h[k] for k in sel]
+
+
+def finalize_record(record: TrackRecord, tracker: Tracker, mesh_fn: MeshFn,
+                    texture_fuser: TextureFuser | None = None) -> Track | None:
+    """One Track from one confirmed record (None where ``online`` reports none of its steps)."""
+    cfg = tracker.config
+    xs, Ps, h = _output_steps(record, cfg)
+    if not h:
+        return None
 
     if cfg.heading_from_motion:
         sp = np.array([speed_and_std(x, P) for x, P in zip(xs, Ps)]).reshape(-1, 2)
@@ -102,11 +125,14 @@ def finalize_record(record: TrackRecord, tracker: Tracker, mesh_fn: MeshFn,
 
 
 def finalize(tracker: Tracker, mesh_fn: MeshFn, texture_fuser: TextureFuser | None = None) -> tuple[Track, ...]:
-    """Frozen tracks (ID order) of every confirmed track of ``tracker``, ended or still alive."""
+    """Frozen tracks (ID order) of every confirmed track of ``tracker``, ended or still alive, whose
+    score reaches ``min_track_score`` (with ``online``: whose score so far reaches it at some frame)."""
     from tracking.reid import stitch
 
-    return tuple(finalize_record(r, tracker, mesh_fn, texture_fuser)
-                 for r in stitch(tracker.confirmed, tracker.config))
+    cfg = tracker.config
+    records = tracker.confirmed if cfg.online else stitch(tracker.confirmed, cfg)
+    tracks = (finalize_record(r, tracker, mesh_fn, texture_fuser) for r in records)
+    return tuple(t for t in tracks if t is not None and (cfg.online or t.confidence >= cfg.min_track_score - 1e-12))
 
 
 def track_perceptions(frames, mesh_fn: MeshFn, config=None, texture_fuser: TextureFuser | None = None,

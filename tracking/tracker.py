@@ -45,6 +45,9 @@ class HistoryStep:
     observation_index: int | None = None
     flipped: bool = False
     """The observation's yaw was turned by 180 degrees to fit the track."""
+    x_reported: np.ndarray | None = None
+    """(8,) the state as the tracker held it at the end of this frame (later turn-rounds of the
+    history leave it alone): the causal output of ``TrackerConfig.online``."""
 
 
 @dataclass
@@ -117,39 +120,64 @@ class Association:
 def associate(tracks: Sequence[TrackRecord], boxes: Sequence[np.ndarray | None],
               observations: Sequence[TrackObservation], noise: dict[int, np.ndarray],
               cfg: TrackerConfig) -> Association:
-    """Match observations to (predicted) tracks: confirmed tracks first, then tentative ones with what is
-    left; the Hungarian algorithm on a combined gated 3D / 2D-box cost. Pure: changes nothing.
+    """Match observations to (predicted) tracks in two stages (ByteTrack, Zhang et al. 2022): the
+    observations of confidence at least ``cfg.high_confidence`` first, then the weaker ones with the
+    tracks left over; within a stage confirmed tracks first, then tentative ones with what is left;
+    the Hungarian algorithm on a combined gated 3D / 2D-box cost. Observations under
+    ``cfg.birth_min_confidence`` never start or confirm a track. Pure: changes nothing.
 
     ``boxes``: each track's last 2D box where it is from the previous frame, else None; ``noise``: the
     (4, 4) measurement noise of every observation confident enough to be used (its keys)."""
     obs_idx = [j for j in range(len(observations)) if j in noise]
+    high = [j for j in obs_idx if observations[j].confidence >= cfg.high_confidence]
+    low = [j for j in obs_idx if observations[j].confidence < cfg.high_confidence]
     matched: dict[int, int] = {}
-    remaining = list(obs_idx)
-    strong = {j for j in obs_idx if observations[j].confidence >= cfg.birth_min_confidence}
+    left_over: list[int] = []
+    for stage in (high, low):
+        left_over += _match_stage(tracks, boxes, observations, noise, cfg, stage, matched)
+    order = {j: k for k, j in enumerate(obs_idx)}
+    born = sorted((j for j in left_over if observations[j].confidence >= cfg.birth_min_confidence), key=order.get)
+    return Association(matched, tuple(born))
+
+
+def _match_stage(tracks: Sequence[TrackRecord], boxes: Sequence[np.ndarray | None],
+                 observations: Sequence[TrackObservation], noise: dict[int, np.ndarray], cfg: TrackerConfig,
+                 stage: list[int], matched: dict[int, int]) -> list[int]:
+    """One association stage: ``stage`` observations to the tracks not yet in ``matched`` (which it
+    extends); returns the observations left unmatched."""
+    remaining = list(stage)
     for confirmed in (True, False):
-        group = [i for i, r in enumerate(tracks) if r.confirmed == confirmed]
         if not confirmed:  # weak observations neither start nor confirm a track
-            remaining = [j for j in remaining if j in strong]
-        if not group or not remaining:
-            continue
-        tr = [tracks[i] for i in group]
-        track_xy = np.array([r.x[:2] for r in tr])
-        obs_xy = np.array([observations[j].position[:2] for j in remaining])
-        gated = gated_distance(track_xy, np.array([r.P[:2, :2] for r in tr]), obs_xy,
-                               np.array([noise[j][:2, :2] for j in remaining]), cfg)
-        cost = association_cost(track_xy, None, obs_xy, [boxes[i] for i in group],
-                                [observations[j].box_xyxy for j in remaining], cfg, gated=gated)
-        if cfg.gate_iou_rescue > 0:
-            # Box-overlap rescue only for far observations, whose depth is the uncertain part;
-            # nearer, overlapping boxes of different cars would pull tracks across.
-            near = np.array([_range_m(observations[j]) < cfg.gate_iou_rescue_min_range_m for j in remaining])
-            cost[(gated > 1.0) & near[None, :]] = INFEASIBLE
-        a = assign(cost)
-        for ti, oj in a.matches:
-            matched[group[ti]] = remaining[oj]
-        used = {remaining[oj] for _, oj in a.matches}
-        remaining = [j for j in remaining if j not in used]
-    return Association(matched, tuple(remaining))
+            weak = [j for j in remaining if observations[j].confidence < cfg.birth_min_confidence]
+            remaining = [j for j in remaining if j not in set(weak)]
+        group = [i for i, r in enumerate(tracks) if r.confirmed == confirmed and i not in matched]
+        if group and remaining:
+            for ti, oj in _hungarian(tracks, boxes, observations, noise, cfg, group, remaining):
+                matched[group[ti]] = remaining[oj]
+            used = set(matched.values())
+            remaining = [j for j in remaining if j not in used]
+        if not confirmed:
+            remaining += weak
+    return remaining
+
+
+def _hungarian(tracks: Sequence[TrackRecord], boxes: Sequence[np.ndarray | None],
+               observations: Sequence[TrackObservation], noise: dict[int, np.ndarray], cfg: TrackerConfig,
+               group: list[int], remaining: list[int]) -> tuple[tuple[int, int], ...]:
+    """(row in ``group``, column in ``remaining``) matches of the gated combined cost."""
+    tr = [tracks[i] for i in group]
+    track_xy = np.array([r.x[:2] for r in tr])
+    obs_xy = np.array([observations[j].position[:2] for j in remaining])
+    gated = gated_distance(track_xy, np.array([r.P[:2, :2] for r in tr]), obs_xy,
+                           np.array([noise[j][:2, :2] for j in remaining]), cfg)
+    cost = association_cost(track_xy, None, obs_xy, [boxes[i] for i in group],
+                            [observations[j].box_xyxy for j in remaining], cfg, gated=gated)
+    if cfg.gate_iou_rescue > 0:
+        # Box-overlap rescue only for far observations, whose depth is the uncertain part;
+        # nearer, overlapping boxes of different cars would pull tracks across.
+        near = np.array([_range_m(observations[j]) < cfg.gate_iou_rescue_min_range_m for j in remaining])
+        cost[(gated > 1.0) & near[None, :]] = INFEASIBLE
+    return assign(cost).matches
 
 
 class Tracker:
@@ -203,6 +231,9 @@ class Tracker:
         self._update_matched(live, a.matched, observations, noise, frame_index, float(time_s))
         self._start_tracks(a.unmatched, observations, noise, frame_index, float(time_s))
         self._confirm_and_end(float(time_s))
+        for r in self.records:
+            if r.alive and r.history[-1].frame_index == frame_index:
+                r.history[-1].x_reported = r.x.copy()
         return self._states(frame_index)
 
     def _predict_live(self, frame_index: int, time_s: float) -> list[TrackRecord]:
