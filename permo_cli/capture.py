@@ -16,7 +16,7 @@ from perceive.fitting.config import PRESETS as FIT_PRESETS
 from perceive.fitting.config import fit_config
 from permo_cli.common import ArgumentParser, add_camera_args, add_selection_args, add_verbosity_args
 from scenes.capture_run import DEMO_FRAMES, check_capture_options
-from scenes.config import CAMERA_MOTIONS, CaptureConfig
+from scenes.config import CAMERA_MOTIONS, TRACKER_DEFAULT, CaptureConfig
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -71,6 +71,10 @@ def add_capture_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--track-priors", action="store_true",
                    help="fit detections that match a track from the track's predicted pose (experimental: "
                         "not better on the demo clip, see the README)")
+    p.add_argument("--online", action="store_true",
+                   help="causal tracking: each frame's poses use only that frame and earlier ones (no smoothing "
+                        "over later frames, no back-fill of a track's first frames or gaps, no re-identification "
+                        "after the fact), as a live system would see them")
     p.add_argument("--device", default="auto", choices=DEVICES, help="torch device")
     p.add_argument("--flatten", action="store_true", help="USD: write one flattened layer (best for Blender)")
 
@@ -97,7 +101,8 @@ def capture_config_from_args(args: argparse.Namespace) -> CaptureConfig:
         return CaptureConfig(perceive=perceive_config_from_args(args), camera=camera_config_from_args(args),
                              camera_motion=args.camera_motion, calibration_frames=args.calibration_frames,
                              calibration_max_frames=3 * args.calibration_frames,
-                             track_priors=args.track_priors, texture_views=args.texture_views or None)
+                             track_priors=args.track_priors, texture_views=args.texture_views or None,
+                             tracker=TRACKER_DEFAULT.with_(online=args.online))
     except ValueError as e:
         raise InputError(str(e)) from None
 

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import os
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -190,7 +191,7 @@ def observations(rows: np.ndarray) -> list[TrackObservation]:
         T_cv = kitti_box_to_T_cam_from_vehicle(r[10:13], float(r[13]))
         out.append(TrackObservation(
             T_world_from_vehicle=T_WORLD_FROM_CAM @ T_cv, confidence=float(1.0 / (1.0 + np.exp(-r[6]))),
-            box_xyxy=r[2:6], dimensions_lwh=np.array([r[9], r[8], r[7]]), payload=i))
+            box_xyxy=r[2:6], dimensions_lwh=np.array([r[9], r[8], r[7]]), payload=i, camera_xyz=np.zeros(3)))
     return out
 
 
@@ -230,9 +231,18 @@ def track_sequence(dets: SequenceDetections, config: TrackerConfig, proj: Projec
     return rows
 
 
+TrackFn = Callable[[SequenceDetections, Projection], list[KittiTrackingRow]]
+"""``track_fn(detections, projection) -> result rows`` of one sequence."""
+
+
+def permo_tracker(config: TrackerConfig) -> TrackFn:
+    """This project's tracker with ``config``."""
+    return lambda dets, proj: track_sequence(dets, config, proj)
+
+
 @dataclass(frozen=True)
 class BenchmarkRun:
-    """Result files of the tracker on every sequence of a seqmap, and its speed."""
+    """Result rows of a tracker on every sequence of a seqmap, and its speed."""
 
     sequences: tuple[str, ...]
     frames: int
@@ -244,6 +254,9 @@ class BenchmarkRun:
     """Wall-clock time of the same work, seconds."""
     max_p2_residual_px: float
     p2_estimated: bool
+    rows: dict[str, list[KittiTrackingRow]]
+    """Sequence -> every result row the tracker gave (before ``output_filter``: the 3D protocol's
+    confidence sweep ranks them all)."""
 
     @property
     def fps(self) -> float:
@@ -255,24 +268,32 @@ class BenchmarkRun:
         return self.frames / max(self.tracker_wall_seconds, 1e-9)
 
 
-def run_sequences(det_dir: str | os.PathLike, seqmap: list[tuple[str, int]], config: TrackerConfig,
-                  out_dir: str | os.PathLike, calib_dir: str | os.PathLike | None = None) -> BenchmarkRun:
-    """Track every sequence of ``seqmap`` from ``det_dir/SEQ.txt`` and write ``out_dir/SEQ.txt``."""
-    det_dir, out_dir = Path(det_dir), Path(out_dir)
+def load_sequences(det_dir: str | os.PathLike, seqmap: list[tuple[str, int]],
+                   calib_dir: str | os.PathLike | None = None) -> list[tuple[SequenceDetections, Projection]]:
+    """Read and check every sequence's detections (and P2) before any is tracked."""
     loaded = []
-    for seq, n in seqmap:  # read and check everything before the first sequence is tracked
-        dets = read_detections(det_dir / f"{seq}.txt", seq, n)
+    for seq, n in seqmap:
+        dets = read_detections(Path(det_dir) / f"{seq}.txt", seq, n)
         P2 = None if calib_dir is None else read_calib_P2(Path(calib_dir) / f"{seq}.txt")
         loaded.append((dets, estimate_projection(dets, P2)))
+    return loaded
+
+
+def run_sequences(loaded: list[tuple[SequenceDetections, Projection]], track_fn: TrackFn,
+                  out_dir: str | os.PathLike,
+                  output_filter: Callable[[list[KittiTrackingRow]], list[KittiTrackingRow]] | None = None
+                  ) -> BenchmarkRun:
+    """Track every loaded sequence and write ``out_dir/SEQ.txt`` (the rows ``output_filter`` keeps)."""
     cpu, wall, frames, rows_by_seq = 0.0, 0.0, 0, {}
     for dets, proj in loaded:
         c0, t0 = time.process_time(), time.perf_counter()
-        rows_by_seq[dets.name] = track_sequence(dets, config, proj)
+        rows_by_seq[dets.name] = track_fn(dets, proj)
         cpu += time.process_time() - c0
         wall += time.perf_counter() - t0
         frames += dets.n_frames
+    out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     for seq, rows in rows_by_seq.items():
-        write_kitti_tracking(out_dir / f"{seq}.txt", rows)
-    return BenchmarkRun(tuple(s for s, _ in seqmap), frames, cpu, wall,
-                        max(p.residual_px for _, p in loaded), any(p.estimated for _, p in loaded))
+        write_kitti_tracking(out_dir / f"{seq}.txt", rows if output_filter is None else output_filter(rows))
+    return BenchmarkRun(tuple(d.name for d, _ in loaded), frames, cpu, wall,
+                        max(p.residual_px for _, p in loaded), any(p.estimated for _, p in loaded), rows_by_seq)

@@ -55,6 +55,10 @@ def add_parser(evsub: argparse._SubParsersAction) -> None:
     k.add_argument("--calib", metavar="DIR",
                    help="KITTI calib files SEQ.txt with P2 (default: P2 estimated from the detections' 2D boxes)")
     k.add_argument("--results", metavar="DIR", help="also keep the result files SEQ.txt in DIR")
+    k.add_argument("--baseline", choices=("ab3dmot",), default=None,
+                   help="side by side in one run: this tracker (as chosen), its other mode (--online or "
+                        "not) and AB3DMOT (Weng et al. 2020, its published settings; the 2D protocol with "
+                        "its score threshold 3.24 on the mean track score, the 3D protocol on all its tracks)")
     m = p.add_argument_group("matching")
     m.add_argument("--similarity", choices=("bev", "iou"), default="bev",
                    help="bev: BEV centre distance (camera x-z); iou: 2D box IoU (default bev)")
@@ -66,6 +70,10 @@ def add_parser(evsub: argparse._SubParsersAction) -> None:
                    help="trajectory error only for ground truth within this BEV distance of the camera (default 30)")
     m.add_argument("--hota-backend", choices=("builtin", "trackeval"), default="builtin",
                    help="HOTA implementation (trackeval only where that package is installed)")
+    p.add_argument("--online", action="store_true",
+                   help="causal tracking: each frame's output uses only that frame and earlier ones (no "
+                        "smoothing over later frames, no back-fill of a track's first frames or of its gaps, "
+                        "no re-identification after the fact)")
     p.add_argument("--json", action="store_true", help="print JSON on stdout")
     p.add_argument("--out", metavar="FILE", help="also write the JSON report to FILE")
     add_verbosity_args(p)
@@ -91,7 +99,7 @@ def _synthetic(args: argparse.Namespace):
     if args.frames < 2:
         raise InputError("--frames must be at least 2")
     sc = make_scenario(n_frames=args.frames, ego_speed=args.ego_speed, seed=args.seed)
-    tracks = run_tracker(sc, PRESETS[args.preset])
+    tracks = run_tracker(sc, PRESETS[args.preset].with_(online=args.online))
     pred = [r for r in tracks_to_rows(tracks, sc.T_world_from_cam, sc.camera)
             if in_view(row_T_cam_from_vehicle(r), sc.max_depth_m, sc.camera)]
     gt = list(sc.gt_rows)
@@ -122,7 +130,7 @@ def run(args: argparse.Namespace) -> int:
             raise InputError("--synthetic makes its own ground truth and result: leave out --pred and --gt")
         gt, pred = _synthetic(args)
         source = {"synthetic": {"frames": args.frames, "ego_speed": args.ego_speed, "seed": args.seed,
-                                "preset": args.preset}}
+                                "preset": args.preset, "online": args.online}}
     else:
         if not (args.pred and args.gt):
             raise InputError("give --pred FILE and --gt FILE (KITTI tracking format), or --synthetic")
@@ -171,11 +179,29 @@ def _find_seqmap(args: argparse.Namespace, labels: Path) -> list[tuple[str, int]
     return [(f.stem, max((r.frame for r in read_kitti_tracking(f)), default=0) + 1) for f in seqs]
 
 
-def _kitti(args: argparse.Namespace) -> int:
-    import tempfile
+def _kitti_entries(args: argparse.Namespace, preset: str) -> list:
+    """The trackers of the table: the chosen one first, then (with --baseline) its other mode and AB3DMOT."""
+    from benchmarks.tracking import ab3dmot
+    from benchmarks.tracking.kitti_benchmark import permo_tracker
+    from benchmarks.tracking.peer_table import Entry
+    from tracking.config import PRESETS
 
-    from benchmarks.tracking.kitti_benchmark import run_sequences
-    from benchmarks.tracking.trackeval_kitti import evaluate_kitti_2d, import_trackeval
+    def permo(online: bool) -> Entry:
+        return Entry(f"permo {preset}{' --online' if online else ''}",
+                     permo_tracker(PRESETS[preset].with_(online=online)))
+
+    entries = [permo(args.online)]
+    if args.baseline == "ab3dmot":
+        entries += [permo(not args.online),
+                    Entry(f"AB3DMOT (mean score >= {ab3dmot.SCORE_THRESHOLD:.2f})",
+                          lambda dets, proj: ab3dmot.track_sequence(dets), ab3dmot.threshold_mean_score)]
+    return entries
+
+
+def _kitti(args: argparse.Namespace) -> int:
+    from benchmarks.tracking.kitti_benchmark import load_sequences
+    from benchmarks.tracking.peer_table import peer_table, table_lines
+    from benchmarks.tracking.trackeval_kitti import import_trackeval
     from tracking.config import PRESETS
 
     if not (args.kitti_detections and args.labels):
@@ -192,22 +218,30 @@ def _kitti(args: argparse.Namespace) -> int:
     for seq, _ in seqmap:
         if not (labels / f"{seq}.txt").is_file():
             raise InputError(f"{labels / (seq + '.txt')}: no label file for sequence {seq}")
-    with tempfile.TemporaryDirectory(prefix="permo-kitti-") as tmp:
-        out_dir = Path(args.results) if args.results else Path(tmp)
-        run = run_sequences(dets, seqmap, PRESETS[preset], out_dir, calib_dir=args.calib)
-        s = evaluate_kitti_2d(out_dir, labels, seqmap)
+    loaded = load_sequences(dets, seqmap, args.calib)
+    rows = peer_table(loaded, labels, seqmap, _kitti_entries(args, preset), args.results)
+    first = rows[0]
+    run, s, s3 = first.run, first.kitti_2d, first.kitti_3d
     report = {"HOTA": s.hota, "MOTA": s.mota, "IDF1": s.idf1, "IDSW": s.idsw, "FP": s.fp, "FN": s.fn,
-              "fps": run.fps, "fps_wall": run.fps_wall, "DetA": s.deta, "AssA": s.assa, "LocA": s.loca, "TP": s.tp, "gt_dets": s.num_gt_dets,
-              "gt_tracks": s.num_gt_ids, "tracks": s.num_tracker_ids, "preset": preset,
-              "sequences": list(run.sequences), "frames": run.frames,
+              "sAMOTA": s3.samota, "AMOTA": s3.amota, "AMOTP": s3.amotp, "MOTA_3d": s3.mota,
+              "fps": run.fps, "fps_wall": run.fps_wall, "DetA": s.deta, "AssA": s.assa, "LocA": s.loca, "TP": s.tp,
+              "gt_dets": s.num_gt_dets, "gt_tracks": s.num_gt_ids, "tracks": s.num_tracker_ids, "preset": preset,
+              "online": bool(args.online), "sequences": list(run.sequences), "frames": run.frames,
               "p2": "estimated from the detections" if run.p2_estimated else "calib files",
-              "p2_residual_px": run.max_p2_residual_px}
+              "p2_residual_px": run.max_p2_residual_px,
+              "table": [{"tracker": r.name, **r.kitti_2d.as_dict(), "kitti_3d": r.kitti_3d.as_dict(), "fps": r.run.fps}
+                        for r in rows]}
+
     def text(_report, _args) -> None:
-        print(f"HOTA {s.hota:.4f}  MOTA {s.mota:.4f}  IDF1 {s.idf1:.4f}  IDSW {s.idsw}  FP {s.fp}  FN {s.fn}  "
-              f"fps {run.fps:.0f} (per CPU second of the tracker; {run.fps_wall:.0f} by the wall clock)")
+        if len(rows) > 1:
+            print("\n".join(table_lines(rows)))
+        else:
+            print(f"HOTA {s.hota:.4f}  MOTA {s.mota:.4f}  IDF1 {s.idf1:.4f}  IDSW {s.idsw}  FP {s.fp}  FN {s.fn}  "
+                  f"sAMOTA {s3.samota:.4f}  fps {run.fps:.0f} (per CPU second of the tracker; {run.fps_wall:.0f} "
+                  f"by the wall clock)")
         print(f"DetA {s.deta:.4f}  AssA {s.assa:.4f}  LocA {s.loca:.4f}  over {len(run.sequences)} sequences, "
-              f"{run.frames} frames, {s.num_gt_dets} car labels (TrackEval KITTI 2D box, class car; preset "
-              f"{preset}; P2 {report['p2']})")
+              f"{run.frames} frames, {s.num_gt_dets} car labels (TrackEval KITTI 2D box, class car; 3D: AB3DMOT's "
+              f"protocol, 3D IoU 0.25; preset {preset}{', online' if args.online else ''}; P2 {report['p2']})")
 
     emit(report, args, text)
     return 0
