@@ -158,6 +158,29 @@ def test_eval_track_kitti_end_to_end(tmp_path, capsys):
     assert "HOTA" in capsys.readouterr().out
 
 
+def test_eval_track_kitti_side_by_side_with_ab3dmot(tmp_path, capsys):
+    _trackeval()
+    _scene(tmp_path, miss=())
+    argv = ["eval", "track", "--kitti-detections", str(tmp_path / "det"), "--labels", str(tmp_path / "lab"),
+            "--seqmap", str(tmp_path / "seqmap"), "--baseline", "ab3dmot", "--online", "--json"]
+    assert _main(argv) == 0
+    rep = json.loads(capsys.readouterr().out)
+    names = [r["tracker"] for r in rep["table"]]
+    assert names[0] == "permo kitti --online" and names[1] == "permo kitti" and names[2].startswith("AB3DMOT")
+    assert rep["online"] and rep["MOTA"] == rep["table"][0]["mota"]
+    online, batch, ab = rep["table"]
+    # both cars in every frame: the batch output back-fills the frames before confirmation, the causal
+    # one cannot (2 cars x 2 frames missed); AB3DMOT reports its first 3 frames unconfirmed
+    assert batch["fn"] == 0 and online["fn"] == 4 and ab["fn"] == 0
+    assert batch["kitti_3d"]["samota"] > 0.9 and all(r["idsw"] == 0 for r in rep["table"])
+    # score 5 > 3.24 keeps AB3DMOT's tracks for the 2D protocol; the one-frame false positive never
+    # reaches its 3 hits
+    assert ab["tp"] == 60 and ab["fp"] == 0 and ab["kitti_3d"]["fp"] == 0
+    assert _main(argv[:-1]) == 0
+    out = capsys.readouterr().out
+    assert "sAMOTA" in out and "AB3DMOT" in out
+
+
 def test_eval_track_kitti_bad_input(tmp_path, capsys):
     _scene(tmp_path)
     base = ["eval", "track", "--kitti-detections", str(tmp_path / "det"), "--labels", str(tmp_path / "lab")]
