@@ -18,6 +18,25 @@ def asset_name(track: Track) -> str:
     return f"track_{int(track.track_id)}"
 
 
+def body_type_class(vehicle_type: str) -> str:
+    """The class a body type implies: van for ``van``, car for the others."""
+    return "van" if vehicle_type == "van" else "car"
+
+
+def own_vehicle_class(vehicle_type: str, cls: str | None) -> str | None:
+    """``Track.vehicle_class`` of a vehicle read back from a file: None where ``cls`` is the one its
+    body type implies (or absent: files written before classes), else ``cls``."""
+    return None if cls is None or cls == body_type_class(vehicle_type) else cls
+
+
+def vehicle_class(track: Track) -> str:
+    """The track's class in :data:`~core.types.VEHICLE_CLASSES`: its own ``vehicle_class`` when set
+    (trucks and buses), otherwise from the body type (``van`` -> van, the other types -> car)."""
+    if track.vehicle_class is not None:
+        return track.vehicle_class
+    return body_type_class(track.vehicle_type)
+
+
 def asset_metadata(track: Track) -> dict:
     """Type, dimensions (m), confidence and source frames of one track's vehicle asset.
 
@@ -30,6 +49,7 @@ def asset_metadata(track: Track) -> dict:
         "metadata_version": METADATA_VERSION,
         "track_id": int(track.track_id),
         "vehicle_type": track.vehicle_type,
+        "vehicle_class": vehicle_class(track),
         "dimensions_lwh_m": [round(float(d), 6) for d in track.dimensions_lwh],
         "confidence": round(float(track.confidence), 6),
         "source_frames": [int(f) for f in track.frame_indices[track.observed]],

@@ -2,14 +2,19 @@
 
 Layout (the root prim is the defaultPrim, so a scene can reference the file without a prim path)::
 
-    /track_N                 Xform, kind=component, customData permo metadata, permo:* attributes
-        Body                 Mesh (vehicle frame, Z up, metres), primvars:st faceVarying (indexed)
-            <part name>      GeomSubset, elementType face, familyName "part" (a partition)
+    /track_N                 Xform, kind=component, customData permo metadata, permo:* attributes;
+                             SemanticsLabelsAPI (class: vehicle + car/van/truck/bus, vehicle_type),
+                             PhysicsRigidBodyAPI, PhysicsMassAPI (kg, from class and size)
+        Body                 Mesh (vehicle frame, Z up, metres, origin on the ground at the vehicle's
+                             centre), primvars:st faceVarying (indexed); PhysicsCollisionAPI (convex hull)
+            <part name>      GeomSubset, elementType face, familyName "part" (a partition);
+                             SemanticsLabelsAPI (class: wheel/door/window/body/chassis, part: its name)
         Looks/Material       Material <- Surface (UsdPreviewSurface) <- Atlas (UsdUVTexture)
                                                                    <- StReader (UsdPrimvarReader_float2 "st")
 
 The atlas PNG sits next to the .usd and is referenced by a relative path, so the asset folder can
-be moved as a whole. UVs are flipped to USD's st convention here: st = (u, 1 - v).
+be moved as a whole. UVs are flipped to USD's st convention here: st = (u, 1 - v). The labels and
+physics are described in :mod:`assets_out.simready`.
 """
 
 from __future__ import annotations
@@ -23,6 +28,7 @@ from pxr import Gf, Kind, Sdf, Usd, UsdGeom, UsdShade, Vt
 
 from assets_out.gltf_asset import UNTEXTURED_RGBA, encode_png
 from assets_out.metadata import asset_metadata, asset_name
+from assets_out.simready import add_vehicle_physics, label_vehicle
 from core.fsio import atomic_path, check_output_file, write_bytes_atomic
 from core.types import PART_NAMES, Track
 
@@ -74,10 +80,14 @@ def define_vehicle(stage: Usd.Stage, root: Sdf.Path, track: Track, texture_asset
     pv.Set(Vt.Vec2fArray.FromNumpy(st))
     pv.SetIndices(Vt.IntArray.FromNumpy(np.asarray(mesh.uv_faces, dtype=np.int32).reshape(-1)))
 
+    subsets = []
     for part in np.unique(mesh.face_part):
         faces = np.flatnonzero(mesh.face_part == part).astype(np.int32)
-        UsdGeom.Subset.CreateGeomSubset(body, PART_NAMES[int(part)], UsdGeom.Tokens.face,
-                                        Vt.IntArray.FromNumpy(faces), PART_FAMILY, UsdGeom.Tokens.partition)
+        subsets.append(UsdGeom.Subset.CreateGeomSubset(body, PART_NAMES[int(part)], UsdGeom.Tokens.face,
+                                                       Vt.IntArray.FromNumpy(faces), PART_FAMILY,
+                                                       UsdGeom.Tokens.partition))
+    label_vehicle(prim, subsets, track)
+    add_vehicle_physics(prim, body, track)
 
     looks = UsdGeom.Scope.Define(stage, root.AppendChild("Looks"))
     material = UsdShade.Material.Define(stage, looks.GetPath().AppendChild("Material"))

@@ -92,6 +92,10 @@ NUM_PART_CLASSES = NUM_PARTS + 1
 VEHICLE_TYPES: tuple[str, ...] = ("coupe", "hatchback", "notchback", "suv", "mpv", "pickup", "van")
 """Vehicle types: the paper's five plus pickup and van."""
 
+VEHICLE_CLASSES: tuple[str, ...] = ("car", "van", "truck", "bus")
+"""Vehicle classes of the exports' semantic labels. Cars and vans follow from the body type; trucks
+and buses are classes of their own (``Track.vehicle_class``)."""
+
 
 def _frozen_array(a: np.ndarray | None, dtype=None) -> np.ndarray | None:
     """Copy-free read-only view so a frozen dataclass is frozen all the way down."""
@@ -434,8 +438,13 @@ class Track:
     motion: str = "moving"
     """MOTION_MODELS: 'static' (one world pose for the whole track) or 'moving' (poses tied by a
     vehicle motion model); chosen per track from the evidence by the track-level refit."""
+    vehicle_class: str | None = None
+    """One of VEHICLE_CLASSES where the class is not the body type's (a truck or a bus reconstructed
+    with the nearest body type); None: the body type's class (van for ``van``, car for the others)."""
 
     def __post_init__(self) -> None:
+        if self.vehicle_class is not None and self.vehicle_class not in VEHICLE_CLASSES:
+            raise ValueError(f"unknown vehicle class {self.vehicle_class!r}; expected one of {VEHICLE_CLASSES}")
         if self.motion not in MOTION_MODELS:
             raise ValueError(f"unknown motion model {self.motion!r}; expected one of {MOTION_MODELS}")
         _freeze_fields(self, {"frame_indices": np.int64, "times_s": np.float64, "translations": np.float64,

@@ -18,6 +18,8 @@ unit quaternions; world frame Z up, on the ground below the first camera centre)
       "tracks": [{
         "track_id": 1,
         "type": "sedan",                 # one of core.types.VEHICLE_TYPES
+        "class": "car",                  # one of core.types.VEHICLE_CLASSES (absent in older files:
+                                         # the body type's class)
         "dimensions_lwh": [l, w, h],
         "shape_coeffs": [...],           # PCA coefficients of the vehicle model, in standard deviations
         "confidence": 0.8,
@@ -49,6 +51,7 @@ from pathlib import Path
 
 import numpy as np
 
+from assets_out.metadata import own_vehicle_class, vehicle_class
 from assets_out.vehicle_asset import planned_asset_files
 from core.errors import InputError
 from core.fsio import check_output_file, write_bytes_atomic, write_text_atomic
@@ -130,7 +133,7 @@ def capture_dict(scene: TrafficScene, folder: Path, assets_dir: Path | None) -> 
                 assets.update(atlas=_rel(files.texture, folder), atlas_confidence=_rel(conf_p, folder),
                               atlas_source=_rel(src_p, folder))
         tracks.append({
-            "track_id": int(t.track_id), "type": t.vehicle_type,
+            "track_id": int(t.track_id), "type": t.vehicle_type, "class": vehicle_class(t),
             "dimensions_lwh": _floats(t.dimensions_lwh), "shape_coeffs": _floats(t.shape_coeffs),
             "confidence": float(t.confidence), "assets": assets,
             "frames": [int(f) for f in t.frame_indices], "times_s": _floats(t.times_s),
@@ -228,6 +231,7 @@ def scene_from_dict(d: dict, folder: Path, where: str = "capture file") -> Traff
                 translations=np.asarray(td["translations"], np.float64).reshape(k, 3),
                 quaternions_xyzw=np.asarray(td["quaternions_xyzw"], np.float64).reshape(k, 4),
                 observed=np.asarray(td["observed"], bool).reshape(k), vehicle_type=td["type"],
+                vehicle_class=own_vehicle_class(td["type"], td.get("class")),
                 shape_coeffs=shape, dimensions_lwh=np.asarray(td["dimensions_lwh"], np.float32),
                 mesh=mesh, texture=texture, confidence=float(td["confidence"])))
         frames = np.asarray(cam_d["frames"], np.int64)

@@ -3,14 +3,16 @@
 Layout (``/World`` is the defaultPrim; Z up, metres; time code = frame index)::
 
     /World                      Xform, kind=assembly
-        Ground                  Mesh: a square at z = ground_z covering every track, grey
+        Ground                  Mesh: a square at z = ground_z covering every track, grey; a collider
+        PhysicsScene            gravity -Z, 9.81 m/s2
         Sun                     DistantLight
         Camera                  Camera: 36 mm film back from the intrinsics (in tenths of a metre, as
                                 UsdGeomCamera specifies); xformOp:translate + orient
                                 (time samples when the camera moves)
         Vehicles                Xform, kind=group
             track_N             references the asset's defaultPrim; xformOp:translate + xformOp:orient
-                                sampled at the track's frames; visibility invisible outside its life
+                                sampled at the track's frames; visibility invisible outside its life;
+                                physics:kinematicEnabled (the trajectory moves the rigid body)
 
 ``flatten=True`` composes the references into one layer (Blender imports that best). Texture paths
 in the flattened layer are rewritten relative to the scene file so the folder stays movable.
@@ -28,7 +30,8 @@ import numpy as np
 from pxr import Gf, Kind, Sdf, Usd, UsdGeom, UsdLux, UsdShade, Vt
 
 from assets_out.axes import quat_xyzw_to_wxyz
-from assets_out.metadata import asset_name
+from assets_out.metadata import asset_name, own_vehicle_class
+from assets_out.simready import define_physics_scene, make_kinematic
 from assets_out.usd_asset import set_stage_metadata
 from core.errors import InputError
 from core.fsio import atomic_path, check_output_file
@@ -127,6 +130,7 @@ def _define_vehicles(stage: Usd.Stage, parent: Sdf.Path, scene: TrafficScene, as
         prim_path = parent.AppendChild(asset_name(track))
         xf = UsdGeom.Xform.Define(stage, prim_path)
         xf.GetPrim().GetReferences().AddReference(asset_usd[track.track_id])
+        make_kinematic(xf.GetPrim())
         translate, orient = _pose_ops(xf)
         prev = None
         for f, t, q in zip(track.frame_indices, track.translations, track.quaternions_xyzw):
@@ -156,6 +160,7 @@ def populate_stage(stage: Usd.Stage, scene: TrafficScene, asset_usd: dict[int, s
     stage.SetStartTimeCode(float(scene.frame_indices[0]))
     stage.SetEndTimeCode(float(scene.frame_indices[-1]))
     _define_ground(stage, Sdf.Path("/World/Ground"), scene, cfg)
+    define_physics_scene(stage, Sdf.Path("/World/PhysicsScene"), stage.GetPrimAtPath("/World/Ground"))
     sun = UsdLux.DistantLight.Define(stage, "/World/Sun")
     sun.CreateIntensityAttr(cfg.sun_intensity)
     sun.CreateAngleAttr(0.53)
@@ -257,7 +262,7 @@ def read_usd_scene(path: str | os.PathLike,
     """The TrafficScene of a USD scene written by :func:`write_usd_scene` (referencing or flattened).
 
     Poses come from the time samples (double precision, so they are the written ones); type, shape
-    coefficients, dimensions, confidence and observed frames from each vehicle's ``permo:metadata``;
+    coefficients, class, dimensions, confidence and observed frames from each vehicle's ``permo:metadata``;
     the mesh from its ``Body``. ``load_texture(atlas_png)`` turns an atlas path into the vehicle's
     texture (None: untextured scene). Raises InputError for a stage this project did not write.
     """
@@ -307,7 +312,8 @@ def read_usd_scene(path: str | os.PathLike,
             translations=np.asarray([v for _, v in tr], dtype=np.float64).reshape(-1, 3),
             quaternions_xyzw=np.stack([_quat_xyzw(ori[t]) for t, _ in tr]),
             observed=np.isin(f_idx, np.asarray(meta["source_frames"], dtype=np.int64)),
-            vehicle_type=meta["vehicle_type"], shape_coeffs=np.asarray(meta["shape_coeffs"], np.float32),
+            vehicle_type=meta["vehicle_type"],
+            vehicle_class=own_vehicle_class(meta["vehicle_type"], meta.get("vehicle_class")), shape_coeffs=np.asarray(meta["shape_coeffs"], np.float32),
             dimensions_lwh=np.asarray(meta["dimensions_lwh_m"], np.float32),
             mesh=read_vehicle_mesh(prim.GetPrimAtPath("Body")),
             texture=load_texture(atlas) if (atlas is not None and load_texture is not None) else None,
