@@ -4,6 +4,7 @@ ASAM schema, glTF binaries by parsing their structure, KITTI tracking text by pa
 from __future__ import annotations
 
 import os
+from dataclasses import dataclass
 from pathlib import Path
 
 from core.errors import InputError
@@ -102,3 +103,66 @@ def validate_file(path: str | os.PathLike) -> list[str]:
             return [str(e)]
         return []
     raise InputError(f"{p}: cannot validate {suffix!r} files (use .usd, .usda, .usdc, .glb, .xosc or .txt)")
+
+
+@dataclass(frozen=True)
+class QualityReport:
+    """What an ASAM Quality Checker bundle found in one file."""
+
+    bundle: str
+    """Checker bundle name (``xodrBundle``, ``xoscBundle``)."""
+    issues: tuple[str, ...]
+    """``<checker id>: <level>: <description>`` of every issue, errors and warnings alike."""
+    errors: tuple[str, ...]
+    """The issues of level ERROR, and checkers that failed to run."""
+    skipped: dict[str, str]
+    """Checker id -> the bundle's reason, for every checker that did not run."""
+    completed: tuple[str, ...]
+    """Ids of the checkers that ran to completion."""
+
+
+QC_BUNDLES = {".xodr": "qc_opendrive", ".xosc": "qc_openscenario"}
+"""Suffix -> the ASAM Quality Checker package that checks it (PyPI asam-qc-opendrive,
+asam-qc-openscenarioxml; dev dependencies)."""
+
+
+def asam_quality_check(path: str | os.PathLike) -> QualityReport:
+    """Run the ASAM Quality Checker bundle of an .xodr or .xosc file in-process (every checker the
+    bundle has, with its default parameters). Raises ImportError where the bundle is not installed."""
+    import importlib
+
+    p = Path(path).resolve()
+    package = QC_BUNDLES.get(p.suffix.lower())
+    if package is None:
+        raise InputError(f"{p}: no ASAM checker bundle for {p.suffix!r} files (use .xodr or .xosc)")
+    try:
+        main = importlib.import_module(f"{package}.main")
+        constants = importlib.import_module(f"{package}.constants")
+        from qc_baselib import Configuration, IssueSeverity, Result, StatusType
+    except ImportError as e:
+        raise ImportError(f"the ASAM checker {package} is not installed (make test installs it): {e}") from None
+    config = Configuration()
+    config.set_config_param("InputFile", str(p))
+    result = Result()
+    result.register_checker_bundle(name=constants.BUNDLE_NAME, description="", version=constants.BUNDLE_VERSION,
+                                   summary="")
+    cwd = os.getcwd()
+    try:  # the OpenSCENARIO bundle changes directory to resolve the road network file
+        main.run_checks(config, result)
+    finally:
+        os.chdir(cwd)
+    issues, errors, skipped, completed = [], [], {}, []
+    for checker in result.get_checker_results(constants.BUNDLE_NAME):
+        for issue in checker.issues:
+            line = f"{checker.checker_id}: {IssueSeverity(issue.level).name}: {issue.description}"
+            issues.append(line)
+            if issue.level == IssueSeverity.ERROR:
+                errors.append(line)
+        if checker.status == StatusType.SKIPPED:
+            skipped[checker.checker_id] = checker.summary
+        elif checker.status == StatusType.ERROR:
+            errors.append(f"{checker.checker_id}: did not run: {checker.summary}")
+        else:
+            completed.append(checker.checker_id)
+    return QualityReport(bundle=constants.BUNDLE_NAME, issues=tuple(issues), errors=tuple(errors), skipped=skipped,
+                         completed=tuple(completed))

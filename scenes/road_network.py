@@ -1,0 +1,254 @@
+"""The road of a captured scene as OpenDRIVE (.xodr): one road along the camera's path, with lanes
+for every vehicle.
+
+The reference line follows the recording camera over the ground (the ego vehicle's path, world x, y):
+a chain of arcs of constant curvature, one per :attr:`RoadConfig.segment_length_m` of path, fitted to
+the camera positions by least squares (start point, start heading and curvatures), with straight
+lead-in and lead-out lines so that every tracked vehicle lies along it. A static camera gives a
+straight road along its viewing direction. The chain is written with scenariogeneration's
+``Line``/``Arc`` geometries and evaluated here in closed form (:func:`reference_points`), so a point's
+road coordinates (:func:`road_coordinates`) are those of the written file.
+
+Lanes: right-hand traffic; the camera drives in the centre of lane -1 (a ``laneOffset`` of half a
+lane moves the centre lane left of the reference line). Lane width: :attr:`RoadConfig.lane_width_m`,
+a documented default of 3.5 m (the EU and US motorway lane is 3.5 - 3.75 m): the video's lane lines
+are not measured yet. Lane count per side: as many lanes as it takes for every vehicle state to lie
+inside a lane (at least :attr:`RoadConfig.min_lanes_per_side`). The road's elevation is the scene's
+ground height. Revision: OpenDRIVE 1.8 (:data:`XODR_REV_MINOR`).
+"""
+
+from __future__ import annotations
+
+import os
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from scipy.optimize import least_squares
+
+from core.fsio import check_output_file, write_bytes_atomic
+from core.types import TrafficScene
+
+XODR_REV_MINOR = 8
+"""OpenDRIVE 1.8: the newest revision the ASAM checker bundle knows."""
+ROAD_ID = 1
+"""The road's id (referenced by RoadPosition and LanePosition)."""
+_STRAIGHT = 1e-6
+"""Curvatures below this (1/m) are straight lines (off by 5 mm over 100 m)."""
+
+
+@dataclass(frozen=True)
+class RoadConfig:
+    """Options of the road built from a scene."""
+
+    lane_width_m: float = 3.5
+    """Lane width, metres (default: the video's lane lines are not measured)."""
+    segment_length_m: float = 20.0
+    """Path length per arc of the reference line, metres."""
+    margin_m: float = 15.0
+    """Road length beyond the first and last vehicle or camera position along the road, metres."""
+    min_lanes_per_side: int = 1
+    """Fewest lanes on each side of the centre lane."""
+    max_lanes_per_side: int = 8
+    """Most lanes on each side (a vehicle farther out lies off the road)."""
+    min_path_length_m: float = 2.0
+    """A camera path shorter than this counts as a static camera (straight road)."""
+
+
+@dataclass(frozen=True)
+class RoadLayout:
+    """A road's plan view and lanes in the world frame (x, y metres, heading rad from +x)."""
+
+    start_xy: tuple[float, float]
+    """Start of the reference line, metres."""
+    start_heading: float
+    """Heading of the reference line at its start, rad."""
+    segments: tuple[tuple[float, float], ...]
+    """(length m, curvature 1/m) of each piece of the reference line, in order; curvature 0: a line."""
+    lane_width_m: float
+    """Width of every lane, metres."""
+    lanes_left: int
+    """Lanes left of the centre lane (positive t, oncoming traffic)."""
+    lanes_right: int
+    """Lanes right of the centre lane (negative t, the camera's direction)."""
+    lane_offset_m: float
+    """Centre lane's offset left of the reference line, metres."""
+    elevation_m: float
+    """Road surface height (world z), metres."""
+
+    @property
+    def length(self) -> float:
+        """Length of the reference line, metres."""
+        return float(sum(length for length, _ in self.segments))
+
+    def lane_band(self) -> tuple[float, float]:
+        """(t_min, t_max): lateral extent of the road's lanes, metres."""
+        w = self.lane_width_m
+        return self.lane_offset_m - w * self.lanes_right, self.lane_offset_m + w * self.lanes_left
+
+
+def _arc_points(x: float, y: float, h: float, k: float, u: np.ndarray) -> np.ndarray:
+    """(K, 3) x, y, heading at distances ``u`` along an arc of curvature ``k`` from (x, y, h)."""
+    if abs(k) < _STRAIGHT:
+        return np.stack([x + u * np.cos(h), y + u * np.sin(h), np.full_like(u, h)], axis=1)
+    hu = h + k * u
+    return np.stack([x + (np.sin(hu) - np.sin(h)) / k, y - (np.cos(hu) - np.cos(h)) / k, hu], axis=1)
+
+
+def _chain(start_xy, start_heading: float, segments, s: np.ndarray) -> np.ndarray:
+    """(K, 3) x, y, heading of a chain of arcs at arc lengths ``s``; before the start and past the end
+    the first and last pieces are extended."""
+    lengths = np.array([length for length, _ in segments], dtype=np.float64)
+    starts = np.r_[0.0, np.cumsum(lengths)[:-1]]
+    idx = np.clip(np.searchsorted(starts, s, side="right") - 1, 0, len(segments) - 1)
+    out = np.empty((len(s), 3))
+    pose = np.array([start_xy[0], start_xy[1], start_heading], dtype=np.float64)
+    for i, (length, k) in enumerate(segments):
+        sel = idx == i
+        out[sel] = _arc_points(*pose, k, s[sel] - starts[i])
+        pose = _arc_points(*pose, k, np.array([length]))[0]
+    return out
+
+
+def reference_points(layout: RoadLayout, s: np.ndarray) -> np.ndarray:
+    """(K, 3) world x, y and heading of the reference line at arc lengths ``s`` (metres)."""
+    return _chain(layout.start_xy, layout.start_heading, layout.segments, np.asarray(s, dtype=np.float64))
+
+
+def road_coordinates(layout: RoadLayout, xy: np.ndarray, step_m: float = 0.25) -> np.ndarray:
+    """(K, 2) road coordinates (s along the reference line, t to its left; metres) of world points
+    ``xy`` (K, 2): the nearest point of the reference line sampled every ``step_m``, refined on its
+    tangent. Points beyond the ends get s < 0 or s > length."""
+    xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+    s_grid = np.linspace(0.0, layout.length, max(2, int(np.ceil(layout.length / step_m)) + 1))
+    ref = reference_points(layout, s_grid)
+    d2 = ((xy[:, None, :] - ref[None, :, :2]) ** 2).sum(axis=2)
+    i = np.argmin(d2, axis=1)
+    x0, h = ref[i, :2], ref[i, 2]
+    tangent = np.stack([np.cos(h), np.sin(h)], axis=1)
+    rel = xy - x0
+    ds = (rel * tangent).sum(axis=1)
+    t = tangent[:, 0] * rel[:, 1] - tangent[:, 1] * rel[:, 0]
+    return np.stack([s_grid[i] + ds, t], axis=1)
+
+
+def camera_path(scene: TrafficScene) -> tuple[np.ndarray, float]:
+    """(N, 2) camera positions over the ground (world x, y) and the viewing direction's heading (rad)
+    at the first frame (the camera's optical axis, OpenCV z, projected on the ground)."""
+    T = np.asarray(scene.T_world_from_cam, dtype=np.float64)
+    forward = T[0, :3, 2]
+    return T[:, :2, 3].copy(), float(np.arctan2(forward[1], forward[0]))
+
+
+def _path_arclength(path: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Path points with repeats removed and their cumulative distance along the path."""
+    keep = np.r_[True, np.linalg.norm(np.diff(path, axis=0), axis=1) > 1e-6]
+    p = path[keep]
+    return p, np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))]
+
+
+def fit_reference_line(path: np.ndarray, cfg: RoadConfig) -> tuple[np.ndarray, float, tuple[tuple[float, float], ...]]:
+    """Start point, start heading and arc segments of the chain nearest to ``path`` (N, 2), each point
+    matched to the chain at its own distance along the path (least squares over x0, y0, h0, curvatures)."""
+    p, s = _path_arclength(path)
+    n_seg = max(1, int(round(s[-1] / cfg.segment_length_m)))
+    seg_len = s[-1] / n_seg
+    d = p[min(len(p) - 1, int(np.searchsorted(s, min(5.0, s[-1]))))] - p[0]  # the first metres' direction
+    x_init = np.r_[p[0], np.arctan2(d[1], d[0]), np.zeros(n_seg)]
+
+    def residuals(x):
+        segs = tuple((seg_len, k) for k in x[3:])
+        return (_chain(x[:2], x[2], segs, s)[:, :2] - p).ravel()
+
+    fit = least_squares(residuals, x_init, x_scale=np.r_[1.0, 1.0, 0.1, np.full(n_seg, 0.01)])
+    return fit.x[:2], float(fit.x[2]), tuple((float(seg_len), float(k)) for k in fit.x[3:])
+
+
+def merge_lines(segments) -> tuple[tuple[float, float], ...]:
+    """Segments with near-zero curvatures made straight and neighbouring straight ones joined (one
+    line, not several in a row: what the ASAM checker's redundancy rule asks)."""
+    out: list[tuple[float, float]] = []
+    for length, k in segments:
+        k = 0.0 if abs(k) < _STRAIGHT else float(k)
+        if out and k == 0.0 and out[-1][1] == 0.0:
+            out[-1] = (out[-1][0] + float(length), 0.0)
+        else:
+            out.append((float(length), k))
+    return tuple(out)
+
+
+def _vehicle_xy(scene: TrafficScene) -> np.ndarray:
+    rows = [np.asarray(t.translations, dtype=np.float64)[:, :2] for t in scene.tracks if len(t.frame_indices)]
+    return np.concatenate(rows) if rows else np.zeros((0, 2))
+
+
+def _lanes_for(offsets: np.ndarray, cfg: RoadConfig) -> int:
+    """Lanes of width ``lane_width_m`` that hold lateral offsets ``offsets`` (>= 0, metres)."""
+    need = int(np.ceil(offsets.max() / cfg.lane_width_m - 1e-9)) if len(offsets) else 0
+    return int(np.clip(need, cfg.min_lanes_per_side, cfg.max_lanes_per_side))
+
+
+def road_layout(scene: TrafficScene, cfg: RoadConfig = RoadConfig()) -> RoadLayout:
+    """The road of a scene: reference line along the camera's path, extended past every vehicle, and
+    lanes holding every vehicle state (see the module docstring)."""
+    path, view_heading = camera_path(scene)
+    _, s_path = _path_arclength(path)
+    if s_path[-1] < cfg.min_path_length_m:
+        start, heading, segs = path[0], view_heading, ()
+    else:
+        start, heading, segs = fit_reference_line(path, cfg)
+    core = RoadLayout(start_xy=tuple(start), start_heading=heading, segments=segs or ((0.0, 0.0),),
+                      lane_width_m=cfg.lane_width_m, lanes_left=1, lanes_right=1,
+                      lane_offset_m=cfg.lane_width_m / 2, elevation_m=float(scene.ground_z))
+    along = road_coordinates(core, np.concatenate([path, _vehicle_xy(scene)]))[:, 0] if segs else None
+    if along is None:  # a static camera: distances along its viewing direction
+        pts = np.concatenate([path, _vehicle_xy(scene)]) - path[0]
+        along = pts @ np.array([np.cos(heading), np.sin(heading)])
+    lead_in = max(0.0, -float(along.min())) + cfg.margin_m
+    lead_out = max(0.0, float(along.max()) - core.length) + cfg.margin_m
+    lead_in, lead_out = np.ceil(lead_in * 1000) / 1000, np.ceil(lead_out * 1000) / 1000  # whole millimetres
+    start = np.asarray(core.start_xy) - lead_in * np.array([np.cos(heading), np.sin(heading)])
+    road = RoadLayout(start_xy=(float(start[0]), float(start[1])), start_heading=float(heading),
+                      segments=merge_lines(((lead_in, 0.0), *segs, (lead_out, 0.0))), lane_width_m=cfg.lane_width_m,
+                      lanes_left=1, lanes_right=1, lane_offset_m=cfg.lane_width_m / 2,
+                      elevation_m=float(scene.ground_z))
+    t = road_coordinates(road, _vehicle_xy(scene))[:, 1] - road.lane_offset_m
+    return RoadLayout(**{**road.__dict__, "lanes_left": _lanes_for(np.maximum(t, 0.0), cfg),
+                         "lanes_right": _lanes_for(np.maximum(-t, 0.0), cfg)})
+
+
+def opendrive(layout: RoadLayout, name: str = "permo capture"):
+    """The scenariogeneration ``OpenDrive`` object of a layout (one road, one lane section)."""
+    from scenariogeneration import xodr
+
+    plan = xodr.PlanView(x_start=layout.start_xy[0], y_start=layout.start_xy[1], h_start=layout.start_heading)
+    for length, k in layout.segments:
+        plan.add_geometry(xodr.Line(length) if abs(k) < _STRAIGHT else xodr.Arc(k, length=length))
+    section = xodr.LaneSection(0, xodr.standard_lane(rm=xodr.std_roadmark_solid()))
+    for side, count in ((section.add_left_lane, layout.lanes_left), (section.add_right_lane, layout.lanes_right)):
+        for i in range(count):
+            # lanes of one direction are parted by broken lines, the road's edge is a solid one
+            mark = xodr.std_roadmark_solid() if i == count - 1 else xodr.std_roadmark_broken()
+            side(xodr.standard_lane(layout.lane_width_m, rm=mark))
+    lanes = xodr.Lanes()
+    lanes.add_lanesection(section)
+    lanes.add_laneoffset(xodr.LaneOffset(s=0.0, a=layout.lane_offset_m))
+    road = xodr.Road(ROAD_ID, plan, lanes, name="capture road")
+    road.add_elevation(0.0, layout.elevation_m, 0.0, 0.0, 0.0)
+    odr = xodr.OpenDrive(name, revMinor=str(XODR_REV_MINOR))
+    odr.add_road(road)
+    odr.adjust_roads_and_lanes()
+    return odr
+
+
+def xml_bytes(element: ET.Element) -> bytes:
+    """An XML document of ``element``, indented, UTF-8 with a declaration."""
+    ET.indent(element, space="  ")
+    return ET.tostring(element, encoding="utf-8", xml_declaration=True) + b"\n"
+
+
+def write_xodr(layout: RoadLayout, out_path: str | os.PathLike, overwrite: bool = False) -> Path:
+    """Write the road as OpenDRIVE atomically."""
+    out = check_output_file(out_path, overwrite=overwrite)
+    return write_bytes_atomic(out, xml_bytes(opendrive(layout).get_element()))
