@@ -52,3 +52,68 @@ def pitch_words(pitch_down_rad: float, std_rad: float | None = None) -> str:
     deg = math.degrees(pitch_down_rad)
     spread = "" if std_rad is None else f" +- {math.degrees(std_rad):.2f}"
     return f"pitch {abs(deg):.2f}{spread} deg {'down' if deg >= 0 else 'up'}"
+
+
+# The plan view of a road (OpenDRIVE's reference line): a chain of pieces of constant curvature, each
+# (length m, curvature 1/m; 0 is a straight line), from a start point and heading in the world's x, y.
+# Arc length s runs along the chain, t is the lateral offset to its left (OpenDRIVE's s, t).
+
+STRAIGHT_CURVATURE = 1e-6
+"""Curvatures below this (1/m) are straight lines (off by 5 mm over 100 m)."""
+
+
+def arc_points(x: float, y: float, h: float, k: float, u: np.ndarray) -> np.ndarray:
+    """(K, 3) x, y, heading (rad) at distances ``u`` (metres) along an arc of curvature ``k`` (1/m)
+    that starts at (x, y) with heading ``h``."""
+    u = np.asarray(u, dtype=np.float64)
+    if abs(k) < STRAIGHT_CURVATURE:
+        return np.stack([x + u * np.cos(h), y + u * np.sin(h), np.full_like(u, h)], axis=1)
+    hu = h + k * u
+    return np.stack([x + (np.sin(hu) - np.sin(h)) / k, y - (np.cos(hu) - np.cos(h)) / k, hu], axis=1)
+
+
+def arc_chain_points(start_xy, start_heading: float, segments, s: np.ndarray) -> np.ndarray:
+    """(K, 3) x, y, heading of a chain of arcs ``segments`` ((length, curvature), ...) at arc lengths
+    ``s``; before the start and past the end the first and last pieces are extended."""
+    s = np.asarray(s, dtype=np.float64)
+    lengths = np.array([length for length, _ in segments], dtype=np.float64)
+    starts = np.r_[0.0, np.cumsum(lengths)[:-1]]
+    idx = np.clip(np.searchsorted(starts, s, side="right") - 1, 0, len(segments) - 1)
+    out = np.empty((len(s), 3))
+    pose = np.array([start_xy[0], start_xy[1], start_heading], dtype=np.float64)
+    for i, (length, k) in enumerate(segments):
+        sel = idx == i
+        out[sel] = arc_points(*pose, k, s[sel] - starts[i])
+        pose = arc_points(*pose, k, np.array([length]))[0]
+    return out
+
+
+def arc_chain_world(start_xy, start_heading: float, segments, st: np.ndarray) -> np.ndarray:
+    """(K, 3) world x, y and the chain's heading at road coordinates ``st`` (K, 2): s along the
+    chain, t to its left (metres)."""
+    st = np.asarray(st, dtype=np.float64).reshape(-1, 2)
+    ref = arc_chain_points(start_xy, start_heading, segments, st[:, 0])
+    left = np.stack([-np.sin(ref[:, 2]), np.cos(ref[:, 2])], axis=1)
+    return np.concatenate([ref[:, :2] + st[:, 1:2] * left, ref[:, 2:]], axis=1)
+
+
+def arc_chain_coordinates(start_xy, start_heading: float, segments, xy: np.ndarray,
+                          step_m: float = 0.25) -> np.ndarray:
+    """(K, 2) road coordinates (s, t; metres) of world points ``xy`` (K, 2) on a chain of arcs: the
+    nearest of the chain's points sampled every ``step_m``, then two projections on the local tangent
+    (exact to well under a millimetre). Points beyond the ends get s < 0 or s > the chain's length."""
+    from scipy.spatial import cKDTree
+
+    xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+    total = float(sum(length for length, _ in segments))
+    s_grid = np.linspace(0.0, total, max(2, int(np.ceil(total / step_m)) + 1))
+    ref = arc_chain_points(start_xy, start_heading, segments, s_grid)
+    s = s_grid[cKDTree(ref[:, :2]).query(xy)[1]] if len(xy) else np.zeros(0)
+    for _ in range(2):
+        at = arc_chain_points(start_xy, start_heading, segments, s)
+        rel = xy - at[:, :2]
+        s = s + rel[:, 0] * np.cos(at[:, 2]) + rel[:, 1] * np.sin(at[:, 2])
+    at = arc_chain_points(start_xy, start_heading, segments, s)
+    rel = xy - at[:, :2]
+    t = np.cos(at[:, 2]) * rel[:, 1] - np.sin(at[:, 2]) * rel[:, 0]
+    return np.stack([s, t], axis=1)

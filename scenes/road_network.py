@@ -28,14 +28,14 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from core.fsio import check_output_file, write_bytes_atomic
+from core.road import STRAIGHT_CURVATURE, arc_chain_coordinates, arc_chain_points, arc_chain_world
 from core.types import TrafficScene
 
 XODR_REV_MINOR = 8
-"""OpenDRIVE 1.8: the newest revision the ASAM checker bundle knows."""
+"""OpenDRIVE 1.8, the newest revision. The ASAM checker bundle runs every check on it but one, a
+junction rule for 1.7 and older (1.7 would skip instead a junction rule defined from 1.8 on)."""
 ROAD_ID = 1
 """The road's id (referenced by RoadPosition and LanePosition)."""
-_STRAIGHT = 1e-6
-"""Curvatures below this (1/m) are straight lines (off by 5 mm over 100 m)."""
 
 
 @dataclass(frozen=True)
@@ -88,49 +88,20 @@ class RoadLayout:
         return self.lane_offset_m - w * self.lanes_right, self.lane_offset_m + w * self.lanes_left
 
 
-def _arc_points(x: float, y: float, h: float, k: float, u: np.ndarray) -> np.ndarray:
-    """(K, 3) x, y, heading at distances ``u`` along an arc of curvature ``k`` from (x, y, h)."""
-    if abs(k) < _STRAIGHT:
-        return np.stack([x + u * np.cos(h), y + u * np.sin(h), np.full_like(u, h)], axis=1)
-    hu = h + k * u
-    return np.stack([x + (np.sin(hu) - np.sin(h)) / k, y - (np.cos(hu) - np.cos(h)) / k, hu], axis=1)
-
-
-def _chain(start_xy, start_heading: float, segments, s: np.ndarray) -> np.ndarray:
-    """(K, 3) x, y, heading of a chain of arcs at arc lengths ``s``; before the start and past the end
-    the first and last pieces are extended."""
-    lengths = np.array([length for length, _ in segments], dtype=np.float64)
-    starts = np.r_[0.0, np.cumsum(lengths)[:-1]]
-    idx = np.clip(np.searchsorted(starts, s, side="right") - 1, 0, len(segments) - 1)
-    out = np.empty((len(s), 3))
-    pose = np.array([start_xy[0], start_xy[1], start_heading], dtype=np.float64)
-    for i, (length, k) in enumerate(segments):
-        sel = idx == i
-        out[sel] = _arc_points(*pose, k, s[sel] - starts[i])
-        pose = _arc_points(*pose, k, np.array([length]))[0]
-    return out
-
-
 def reference_points(layout: RoadLayout, s: np.ndarray) -> np.ndarray:
     """(K, 3) world x, y and heading of the reference line at arc lengths ``s`` (metres)."""
-    return _chain(layout.start_xy, layout.start_heading, layout.segments, np.asarray(s, dtype=np.float64))
+    return arc_chain_points(layout.start_xy, layout.start_heading, layout.segments, s)
 
 
-def road_coordinates(layout: RoadLayout, xy: np.ndarray, step_m: float = 0.25) -> np.ndarray:
+def road_coordinates(layout: RoadLayout, xy: np.ndarray) -> np.ndarray:
     """(K, 2) road coordinates (s along the reference line, t to its left; metres) of world points
-    ``xy`` (K, 2): the nearest point of the reference line sampled every ``step_m``, refined on its
-    tangent. Points beyond the ends get s < 0 or s > length."""
-    xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
-    s_grid = np.linspace(0.0, layout.length, max(2, int(np.ceil(layout.length / step_m)) + 1))
-    ref = reference_points(layout, s_grid)
-    d2 = ((xy[:, None, :] - ref[None, :, :2]) ** 2).sum(axis=2)
-    i = np.argmin(d2, axis=1)
-    x0, h = ref[i, :2], ref[i, 2]
-    tangent = np.stack([np.cos(h), np.sin(h)], axis=1)
-    rel = xy - x0
-    ds = (rel * tangent).sum(axis=1)
-    t = tangent[:, 0] * rel[:, 1] - tangent[:, 1] * rel[:, 0]
-    return np.stack([s_grid[i] + ds, t], axis=1)
+    ``xy`` (K, 2). Points beyond the ends get s < 0 or s > length."""
+    return arc_chain_coordinates(layout.start_xy, layout.start_heading, layout.segments, xy)
+
+
+def world_points(layout: RoadLayout, st: np.ndarray) -> np.ndarray:
+    """(K, 3) world x, y and the reference line's heading at road coordinates ``st`` (K, 2)."""
+    return arc_chain_world(layout.start_xy, layout.start_heading, layout.segments, st)
 
 
 def camera_path(scene: TrafficScene) -> tuple[np.ndarray, float]:
@@ -152,14 +123,14 @@ def fit_reference_line(path: np.ndarray, cfg: RoadConfig) -> tuple[np.ndarray, f
     """Start point, start heading and arc segments of the chain nearest to ``path`` (N, 2), each point
     matched to the chain at its own distance along the path (least squares over x0, y0, h0, curvatures)."""
     p, s = _path_arclength(path)
-    n_seg = max(1, int(round(s[-1] / cfg.segment_length_m)))
+    n_seg = max(1, int(np.round(s[-1] / cfg.segment_length_m)))
     seg_len = s[-1] / n_seg
     d = p[min(len(p) - 1, int(np.searchsorted(s, min(5.0, s[-1]))))] - p[0]  # the first metres' direction
     x_init = np.r_[p[0], np.arctan2(d[1], d[0]), np.zeros(n_seg)]
 
     def residuals(x):
         segs = tuple((seg_len, k) for k in x[3:])
-        return (_chain(x[:2], x[2], segs, s)[:, :2] - p).ravel()
+        return (arc_chain_points(x[:2], x[2], segs, s)[:, :2] - p).ravel()
 
     fit = least_squares(residuals, x_init, x_scale=np.r_[1.0, 1.0, 0.1, np.full(n_seg, 0.01)])
     return fit.x[:2], float(fit.x[2]), tuple((float(seg_len), float(k)) for k in fit.x[3:])
@@ -170,7 +141,7 @@ def merge_lines(segments) -> tuple[tuple[float, float], ...]:
     line, not several in a row: what the ASAM checker's redundancy rule asks)."""
     out: list[tuple[float, float]] = []
     for length, k in segments:
-        k = 0.0 if abs(k) < _STRAIGHT else float(k)
+        k = 0.0 if abs(k) < STRAIGHT_CURVATURE else float(k)
         if out and k == 0.0 and out[-1][1] == 0.0:
             out[-1] = (out[-1][0] + float(length), 0.0)
         else:
@@ -224,7 +195,7 @@ def opendrive(layout: RoadLayout, name: str = "permo capture"):
 
     plan = xodr.PlanView(x_start=layout.start_xy[0], y_start=layout.start_xy[1], h_start=layout.start_heading)
     for length, k in layout.segments:
-        plan.add_geometry(xodr.Line(length) if abs(k) < _STRAIGHT else xodr.Arc(k, length=length))
+        plan.add_geometry(xodr.Line(length) if abs(k) < STRAIGHT_CURVATURE else xodr.Arc(k, length=length))
     section = xodr.LaneSection(0, xodr.standard_lane(rm=xodr.std_roadmark_solid()))
     for side, count in ((section.add_left_lane, layout.lanes_left), (section.add_right_lane, layout.lanes_right)):
         for i in range(count):
