@@ -5,13 +5,17 @@ suffix                     output
 =========================  ======================================================================
 ``.usd .usda .usdc``       USD stage referencing the assets' .usd (``flatten``: one layer)
 ``.glb``                   glTF binary with every vehicle embedded and animated
-``.xosc``                  OpenSCENARIO 1.x, vehicles pointing at their .glb (``model3d``)
+``.xosc``                  OpenSCENARIO 1.2 on the scene's road, vehicles pointing at their .glb
+                           (``model3d``); its road is written too (:func:`road_file_of`)
+``.xodr``                  OpenDRIVE road of the scene (no assets)
 ``.txt``                   KITTI tracking text of all tracks (no assets)
 =========================  ======================================================================
 
 Every output is checked before anything is written (no clobbering without ``overwrite``), each
 file is written atomically, and the scene file comes last, so an interrupted export never leaves a
-scene that points at a missing or half-written asset.
+scene that points at a missing or half-written asset. An .xosc names its road by a path relative to
+itself: the .xodr among the outputs where exactly one is given, else ``<stem>.xodr`` beside it, written
+with it (one road for every output: both come from the same scene).
 """
 
 from __future__ import annotations
@@ -27,12 +31,38 @@ from core.log import get_logger
 from core.types import SceneAsset, TrafficScene
 from scenes.gltf_scene import write_gltf_scene
 from scenes.kitti_tracking import write_scene_kitti_tracking
+from scenes.road_network import road_layout, write_xodr
 from scenes.usd_scene import USD_SUFFIXES, write_usd_scene
 from scenes.xosc import write_xosc
 
 log = get_logger(__name__)
 
-SCENE_FORMATS = (*USD_SUFFIXES, ".glb", ".xosc", ".txt")
+SCENE_FORMATS = (*USD_SUFFIXES, ".glb", ".xosc", ".xodr", ".txt")
+NO_ASSETS = (".txt", ".xodr")
+"""Formats that reference no vehicle assets."""
+
+
+def road_file_of(xosc_path: str | os.PathLike, out_paths=()) -> Path:
+    """The .xodr an .xosc references: the one .xodr of ``out_paths`` where exactly one is given, else
+    ``<stem>.xodr`` beside the .xosc."""
+    roads = [Path(p) for p in out_paths if Path(p).suffix.lower() == ".xodr"]
+    if len(roads) == 1:
+        return roads[0]
+    return Path(xosc_path).with_suffix(".xodr")
+
+
+def with_roads(out_paths) -> list[Path]:
+    """``out_paths`` and the road file of every .xosc among them (each path once, roads first so a
+    scenario is written after its road)."""
+    outs = [Path(p) for p in out_paths]
+    roads = [road_file_of(o, outs) for o in outs if o.suffix.lower() == ".xosc"]
+    known = {o.resolve() for o in outs}
+    extra = []
+    for road in roads:
+        if road.resolve() not in known:
+            known.add(road.resolve())
+            extra.append(road)
+    return sorted([*extra, *outs], key=lambda o: o.suffix.lower() != ".xodr")
 
 
 def default_assets_dir(out_path: str | os.PathLike) -> Path:
@@ -54,7 +84,7 @@ def capture_file_path(out_path: str | os.PathLike) -> Path:
 def assets_dirs(out_paths, assets_dir: str | os.PathLike | None = None) -> set[Path]:
     """The assets folders :func:`export_scenes` writes for these scene files (none for .txt)."""
     return {Path(assets_dir) if assets_dir is not None else default_assets_dir(o)
-            for o in map(Path, out_paths) if o.suffix.lower() != ".txt"}
+            for o in map(Path, out_paths) if o.suffix.lower() not in NO_ASSETS}
 
 
 def check_assets_dirs(out_paths, assets_dir: str | os.PathLike | None, overwrite: bool) -> None:
@@ -102,7 +132,7 @@ def _check_outputs(scene: TrafficScene, outs: list[Path], assets_dir, overwrite:
         raise InputError("--flatten applies to USD scenes only (.usd, .usda, .usdc)")
     by_dir: dict[Path, list[Path]] = {}
     for out in outs:
-        if out.suffix.lower() != ".txt":
+        if out.suffix.lower() not in NO_ASSETS:
             adir = Path(assets_dir) if assets_dir is not None else default_assets_dir(out)
             by_dir.setdefault(adir, []).append(out)
     for adir in by_dir:
@@ -131,8 +161,8 @@ def export_scenes(scene: TrafficScene, out_paths, assets_dir: str | os.PathLike 
     scene files share it (``scene.usd`` and ``scene.glb`` both use ``scene_assets/``). ``flatten``
     applies to the USD ones. ``existing_assets``: a folder that already holds this scene's assets
     (the one a converted capture was read from), referenced as it is where an output uses it.
-    Returns every written path, each scene file after its assets."""
-    outs = [Path(p) for p in out_paths]
+    Returns every written path, each scene file after its assets and an .xosc after its road."""
+    outs = with_roads(out_paths)
     scene = without_empty_tracks(scene)
     reuse = Path(existing_assets) if existing_assets is not None and _assets_present(scene, Path(existing_assets)) else None
     by_dir = _check_outputs(scene, outs, assets_dir, overwrite, flatten, reuse)
@@ -159,9 +189,12 @@ def _write_scenes(scene: TrafficScene, outs: list[Path], by_dir: dict[Path, list
         for out in dir_outs:
             assets_of[out] = {k: SceneAsset(track_id=k, glb_path=_rel(g, out.parent), usd_path=_rel(u, out.parent))
                               for k, (g, u) in assets.items()}
+    road = road_layout(scene) if any(o.suffix.lower() in (".xosc", ".xodr") for o in outs) else None
     for out in outs:
         suffix = out.suffix.lower()
-        if suffix == ".txt":
+        if suffix == ".xodr":
+            written.append(write_xodr(road, out, overwrite=overwrite))
+        elif suffix == ".txt":
             written.append(write_scene_kitti_tracking(scene, out, overwrite=overwrite))
         elif suffix in USD_SUFFIXES:
             written.append(write_usd_scene(scene, out, {k: a.usd_path for k, a in assets_of[out].items()},
@@ -169,8 +202,8 @@ def _write_scenes(scene: TrafficScene, outs: list[Path], by_dir: dict[Path, list
         elif suffix == ".glb":
             written.append(write_gltf_scene(scene, out, overwrite=overwrite))
         else:
-            written.append(write_xosc(scene, out, {k: a.glb_path for k, a in assets_of[out].items()},
-                                      overwrite=overwrite))
+            written.append(write_xosc(scene, out, road, _rel(road_file_of(out, outs), out.parent),
+                                      {k: a.glb_path for k, a in assets_of[out].items()}, overwrite=overwrite))
         log.info("wrote %s", out)
     return written
 
