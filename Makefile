@@ -24,6 +24,7 @@ KEY := $(shell cat pyproject.toml 2>/dev/null | sha256sum | cut -c1-16)
 STAMP := $(VENV)/.permo-installed-$(KEY)
 BPY_STAMP := $(VENV)/.permo-bpy-5.0.1
 TRACKEVAL_STAMP := $(VENV)/.permo-trackeval-1.3.0
+QC_OPENDRIVE_STAMP := $(VENV)/.permo-qc-opendrive-1.0.0
 
 .PHONY: demo test setup system-packages blender clean-stamps
 
@@ -36,7 +37,7 @@ test: setup $(if $(filter 1,$(BLENDER)),blender)
 	if [ $$rc -eq 5 ]; then echo "make test: pytest collected no tests; that is a failure" >&2; exit 1; fi; \
 	exit $$rc
 
-setup: system-packages $(STAMP) $(TRACKEVAL_STAMP)
+setup: system-packages $(STAMP) $(TRACKEVAL_STAMP) $(QC_OPENDRIVE_STAMP)
 
 # libosmesa6 gives exact (not anti-aliased) label renders; apt-get runs only for a missing package.
 system-packages:
@@ -69,5 +70,11 @@ $(TRACKEVAL_STAMP): $(STAMP)
 	$(BIN)/pip install --no-deps trackeval==1.3.0
 	@touch $@
 
+# The ASAM OpenDRIVE checker (the tests check every written .xodr with it) pins numpy<2 although it runs
+# under numpy 2; its other dependencies come with the dev extra, hence --no-deps.
+$(QC_OPENDRIVE_STAMP): $(STAMP)
+	$(BIN)/pip install --no-deps asam-qc-opendrive==1.0.0
+	@touch $@
+
 clean-stamps:
-	rm -f $(VENV)/.permo-installed-* $(BPY_STAMP) $(TRACKEVAL_STAMP)
+	rm -f $(VENV)/.permo-installed-* $(BPY_STAMP) $(TRACKEVAL_STAMP) $(QC_OPENDRIVE_STAMP)

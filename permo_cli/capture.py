@@ -26,7 +26,8 @@ def build_parser() -> argparse.ArgumentParser:
                     "textured, part-labelled model with its 6-DoF trajectory, as USD/glTF.")
     p.add_argument("video", nargs="?", help="video file (mp4/avi/mkv), folder of frames, or one image")
     p.add_argument("--out", required=True, action="append", metavar="SCENE",
-                   help="output scene: .usd/.usda/.usdc (USD), .glb (glTF), .xosc (OpenSCENARIO), .txt (KITTI "
+                   help="output scene: .usd/.usda/.usdc (USD), .glb (glTF), .xosc (OpenSCENARIO, with its OpenDRIVE "
+                        "road beside it), .xodr (the road alone), .txt (KITTI "
                         "tracking); may be given several times. The capture is also saved as SCENE.permo.json "
                         "beside the first (for `permo scene convert`)")
     p.add_argument("--demo", action="store_true",

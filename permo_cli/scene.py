@@ -15,7 +15,8 @@ CAPTURE_HELP = ".permo.json capture file or .usd/.usda/.usdc scene"
 def _add_scene_outputs(p: argparse.ArgumentParser) -> None:
     """The scene-writing options that `scene convert` and `scene edit` share, and verbosity."""
     p.add_argument("--out", action="append", required=True, metavar="SCENE",
-                   help="output scene (.usd/.usda/.usdc, .glb, .xosc, .txt, or .permo.json); may be given several times")
+                   help="output scene (.usd/.usda/.usdc, .glb, .xosc with its .xodr road, .xodr, .txt, or .permo.json); "
+                        "may be given several times")
     p.add_argument("--assets-dir", metavar="DIR", help="where per-vehicle assets go (default: SCENE_assets/)")
     p.add_argument("--flatten", action="store_true", help="USD: write one flattened layer")
     p.add_argument("--overwrite", action="store_true", help="replace existing outputs")
@@ -37,9 +38,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                                    "measure the background fill.")
     ssub = p.add_subparsers(dest="scene_command", metavar="ACTION")
     ssub.required = True
-    v = ssub.add_parser("validate", help="print validation errors of .usd/.usda/.usdc/.glb/.xosc/.txt files",
+    v = ssub.add_parser("validate", help="print validation errors of .usd/.usda/.usdc/.glb/.xosc/.xodr/.txt files",
                         description="USD: usd-core's UsdValidation with every validator; .glb: structure; "
-                                    ".xosc: the ASAM OpenSCENARIO 1.0 schema; .txt: KITTI tracking lines. "
+                                    ".xosc, .xodr: the ASAM Quality Checker bundles (schema and rules, errors only); "
+                                    ".txt: KITTI tracking lines. "
                                     "Exit status 1 if any file has errors.")
     v.add_argument("files", nargs="+", metavar="FILE")
     add_verbosity_args(v)

@@ -23,7 +23,7 @@ from scenes.config import CaptureConfig
 
 log = get_logger(__name__)
 
-SCENE_SUFFIXES = (".usd", ".usda", ".usdc", ".glb", ".xosc", ".txt")
+SCENE_SUFFIXES = (".usd", ".usda", ".usdc", ".glb", ".xosc", ".txt", ".xodr")
 DEMO_FRAMES = 40
 DEMO_SEED = 0
 

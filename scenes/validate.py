@@ -1,8 +1,10 @@
-"""Checks of written scene files: USD through usd-core's UsdValidation, OpenSCENARIO against the
-ASAM schema, glTF binaries by parsing their structure, KITTI tracking text by parsing every line."""
+"""Checks of written scene files: USD through usd-core's UsdValidation, OpenSCENARIO and OpenDRIVE
+through the ASAM Quality Checker bundles (schema and rules), glTF binaries by parsing their structure,
+KITTI tracking text by parsing every line."""
 
 from __future__ import annotations
 
+import logging
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -78,7 +80,7 @@ def glb_errors(path: str | os.PathLike) -> list[str]:
 
 
 def validate_file(path: str | os.PathLike) -> list[str]:
-    """Errors of a scene or asset file, by suffix (.usd/.usda/.usdc, .glb, .xosc, .txt)."""
+    """Errors of a scene or asset file, by suffix (.usd/.usda/.usdc, .glb, .xosc, .xodr, .txt)."""
     p = Path(path)
     if not p.is_file():
         raise InputError(f"{p}: no such file")
@@ -87,11 +89,9 @@ def validate_file(path: str | os.PathLike) -> list[str]:
         return usd_validation_errors(p) + usd_nonfinite_errors(p)
     if suffix == ".glb":
         return glb_errors(p)
-    if suffix == ".xosc":
-        from scenes.xosc import validate_xosc
-
+    if suffix in QC_BUNDLES:
         try:
-            return validate_xosc(p)
+            return list(asam_quality_check(p).errors)
         except ImportError as e:
             raise InputError(f"cannot validate {p}: {e}") from None
     if suffix == ".txt":  # KITTI tracking text: every line must parse
@@ -102,7 +102,7 @@ def validate_file(path: str | os.PathLike) -> list[str]:
         except InputError as e:
             return [str(e)]
         return []
-    raise InputError(f"{p}: cannot validate {suffix!r} files (use .usd, .usda, .usdc, .glb, .xosc or .txt)")
+    raise InputError(f"{p}: cannot validate {suffix!r} files (use .usd, .usda, .usdc, .glb, .xosc, .xodr or .txt)")
 
 
 @dataclass(frozen=True)
@@ -123,7 +123,7 @@ class QualityReport:
 
 QC_BUNDLES = {".xodr": "qc_opendrive", ".xosc": "qc_openscenario"}
 """Suffix -> the ASAM Quality Checker package that checks it (PyPI asam-qc-opendrive,
-asam-qc-openscenarioxml; dev dependencies)."""
+asam-qc-openscenarioxml; dev dependencies, the first installed with --no-deps by make setup)."""
 
 
 def asam_quality_check(path: str | os.PathLike) -> QualityReport:
@@ -135,22 +135,28 @@ def asam_quality_check(path: str | os.PathLike) -> QualityReport:
     package = QC_BUNDLES.get(p.suffix.lower())
     if package is None:
         raise InputError(f"{p}: no ASAM checker bundle for {p.suffix!r} files (use .xodr or .xosc)")
+    root_logger = logging.getLogger()
+    handlers, level = list(root_logger.handlers), root_logger.level
     try:
         main = importlib.import_module(f"{package}.main")
         constants = importlib.import_module(f"{package}.constants")
         from qc_baselib import Configuration, IssueSeverity, Result, StatusType
     except ImportError as e:
         raise ImportError(f"the ASAM checker {package} is not installed (make test installs it): {e}") from None
+    finally:  # the bundles configure the root logger on import; ours stays as it was
+        root_logger.handlers[:], root_logger.level = handlers, level
     config = Configuration()
     config.set_config_param("InputFile", str(p))
     result = Result()
     result.register_checker_bundle(name=constants.BUNDLE_NAME, description="", version=constants.BUNDLE_VERSION,
                                    summary="")
-    cwd = os.getcwd()
+    cwd, disabled = os.getcwd(), logging.root.manager.disable
+    logging.disable(logging.INFO)  # the bundles log every check they run at INFO on the root logger
     try:  # the OpenSCENARIO bundle changes directory to resolve the road network file
         main.run_checks(config, result)
     finally:
         os.chdir(cwd)
+        logging.disable(disabled)
     issues, errors, skipped, completed = [], [], {}, []
     for checker in result.get_checker_results(constants.BUNDLE_NAME):
         for issue in checker.issues:
