@@ -196,3 +196,47 @@ def demo_scene(n_frames: int = 30, fps: float = 10.0, moving_camera: bool = Fals
     )
     return TrafficScene(fps=fps, frame_indices=frames, camera=cam, T_world_from_cam=np.stack(poses),
                         tracks=tracks, ground_z=0.0, source="scripted test clip")
+
+
+def read_xodr_road(path) -> tuple[tuple[float, float], float, tuple[tuple[float, float], ...], float]:
+    """Start (x, y), start heading, (length, curvature) pieces and elevation of the one road of an
+    .xodr file, parsed from its planView (lines and arcs) and elevationProfile."""
+    import xml.etree.ElementTree as ET
+
+    road = ET.parse(str(path)).getroot().find("road")
+    geoms = road.findall("./planView/geometry")
+    segments = []
+    for g in geoms:
+        arc = g.find("arc")
+        segments.append((float(g.get("length")), float(arc.get("curvature")) if arc is not None else 0.0))
+    elevation = float(road.find("./elevationProfile/elevation").get("a"))
+    first = geoms[0]
+    return (float(first.get("x")), float(first.get("y"))), float(first.get("hdg")), tuple(segments), elevation
+
+
+def read_xosc_trajectories(xosc_path) -> dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """Entity name -> (times s, world translations (K, 3), quaternions xyzw (K, 4)) of every track's
+    trajectory in an .xosc: its RoadPositions mapped to the world through the road file it names
+    (z: the road's elevation; the heading relative to the road made absolute)."""
+    import xml.etree.ElementTree as ET
+    from pathlib import Path
+
+    from core.road import arc_chain_world
+
+    root = ET.parse(str(xosc_path)).getroot()
+    road_file = Path(xosc_path).parent / root.find("./RoadNetwork/LogicFile").get("filepath")
+    start, heading, segments, elevation = read_xodr_road(road_file)
+    out = {}
+    for group in root.findall(".//ManeuverGroup"):
+        name = group.find("./Actors/EntityRef").get("entityRef")
+        verts = group.findall(".//Trajectory/Shape/Polyline/Vertex")
+        times = np.array([float(v.get("time")) for v in verts])
+        road_pos = [v.find("./Position/RoadPosition") for v in verts]
+        assert all(p.find("Orientation").get("type") == "relative" for p in road_pos)
+        st = np.array([[float(p.get("s")), float(p.get("t"))] for p in road_pos])
+        hpr = np.array([[float(p.find("Orientation").get(k)) for k in "hpr"] for p in road_pos])
+        world = arc_chain_world(start, heading, segments, st)
+        hpr[:, 0] += world[:, 2]
+        trans = np.concatenate([world[:, :2], np.full((len(st), 1), elevation)], axis=1)
+        out[name] = (times, trans, Rotation.from_euler("ZYX", hpr).as_quat())
+    return out
