@@ -67,7 +67,10 @@ def arc_points(x: float, y: float, h: float, k: float, u: np.ndarray) -> np.ndar
     that starts at (x, y) with heading ``h``."""
     u = np.asarray(u, dtype=np.float64)
     if abs(k) < STRAIGHT_CURVATURE:
-        return np.stack([x + u * np.cos(h), y + u * np.sin(h), np.full_like(u, h)], axis=1)
+        # the series to first order in k (off by k^2 u^3 / 6: a micrometre at 100 m) keeps the points
+        # differentiable in k at 0, which a fit of curvatures starting from straight lines needs
+        return np.stack([x + u * np.cos(h) - 0.5 * k * u**2 * np.sin(h),
+                         y + u * np.sin(h) + 0.5 * k * u**2 * np.cos(h), h + k * u], axis=1)
     hu = h + k * u
     return np.stack([x + (np.sin(hu) - np.sin(h)) / k, y - (np.cos(hu) - np.cos(h)) / k, hu], axis=1)
 
@@ -100,8 +103,9 @@ def arc_chain_world(start_xy, start_heading: float, segments, st: np.ndarray) ->
 def arc_chain_coordinates(start_xy, start_heading: float, segments, xy: np.ndarray,
                           step_m: float = 0.25) -> np.ndarray:
     """(K, 2) road coordinates (s, t; metres) of world points ``xy`` (K, 2) on a chain of arcs: the
-    nearest of the chain's points sampled every ``step_m``, then two projections on the local tangent
-    (exact to well under a millimetre). Points beyond the ends get s < 0 or s > the chain's length."""
+    nearest of the chain's points sampled every ``step_m``, then Newton steps on the foot point (the
+    tangent projection scaled by 1 / (1 - k t) on an arc), exact to well under a micrometre. Points
+    beyond the ends get s < 0 or s > the chain's length."""
     from scipy.spatial import cKDTree
 
     xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
@@ -109,10 +113,17 @@ def arc_chain_coordinates(start_xy, start_heading: float, segments, xy: np.ndarr
     s_grid = np.linspace(0.0, total, max(2, int(np.ceil(total / step_m)) + 1))
     ref = arc_chain_points(start_xy, start_heading, segments, s_grid)
     s = s_grid[cKDTree(ref[:, :2]).query(xy)[1]] if len(xy) else np.zeros(0)
-    for _ in range(2):
+    lengths = np.array([length for length, _ in segments], dtype=np.float64)
+    starts = np.r_[0.0, np.cumsum(lengths)[:-1]]
+    curvature = np.array([k for _, k in segments], dtype=np.float64)
+    for _ in range(6):
         at = arc_chain_points(start_xy, start_heading, segments, s)
         rel = xy - at[:, :2]
-        s = s + rel[:, 0] * np.cos(at[:, 2]) + rel[:, 1] * np.sin(at[:, 2])
+        along = rel[:, 0] * np.cos(at[:, 2]) + rel[:, 1] * np.sin(at[:, 2])
+        t = np.cos(at[:, 2]) * rel[:, 1] - np.sin(at[:, 2]) * rel[:, 0]
+        k = curvature[np.clip(np.searchsorted(starts, s, side="right") - 1, 0, len(segments) - 1)]
+        # 1 - k t > 0 off the centre of curvature; the clip keeps a far point's step bounded
+        s = s + along / np.clip(1.0 - k * t, 0.2, None)
     at = arc_chain_points(start_xy, start_heading, segments, s)
     rel = xy - at[:, :2]
     t = np.cos(at[:, 2]) * rel[:, 1] - np.sin(at[:, 2]) * rel[:, 0]

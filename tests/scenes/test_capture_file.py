@@ -109,7 +109,7 @@ def test_convert_usd_to_permo_json_to_glb_keeps_poses(tmp_path, moving_scene):
     assert r.returncode == 0, r.stderr
     from scenes.validate import validate_file
 
-    for name in ("c.glb", "c.xosc", "c.txt"):
+    for name in ("c.glb", "c.xosc", "c.xodr", "c.txt"):
         assert validate_file(tmp_path / name) == [], name
     poses = _glb_poses(tmp_path / "c.glb")
     for track in moving_scene.tracks:
@@ -148,7 +148,7 @@ def test_several_outputs_share_one_assets_folder(tmp_path, static_scene):
         assert o in written and o.is_file()
     assets = sorted(p.name for p in (tmp_path / "scene_assets").iterdir())
     n = len(static_scene.tracks)
-    assert len([a for a in assets if a.endswith(".usd")]) == n and len(written) == len(assets) + 4
+    assert len([a for a in assets if a.endswith(".usd")]) == n and len(written) == len(assets) + 5  # and scene.xodr
     # One bad output: nothing written at all.
     with pytest.raises(InputError, match="unknown scene format"):
         export_scenes(static_scene, [tmp_path / "new.usd", tmp_path / "new.fbx"])

@@ -7,7 +7,7 @@ import cv2
 import numpy as np
 import pytest
 from pxr import Usd, UsdGeom
-from scipy.spatial.transform import Rotation
+from export_fixtures import read_xosc_trajectories
 from test_edit import lane_scene
 
 from assets_out.axes import quat_yup_to_zup, yup_to_zup
@@ -101,14 +101,12 @@ def test_openscenario_round_trip(edited):
     root = ET.parse(d / "edited.xosc").getroot()
     assert [o.get("name") for o in root.findall("./Entities/ScenarioObject")] == [f"track_{t.track_id}" for t in exp.tracks]
     f0 = exp.frame_indices[0]
+    trajectories = read_xosc_trajectories(d / "edited.xosc")  # through the road it lies on
     got = {}
     for t in exp.tracks:
-        verts = root.findall(f".//ManeuverGroup[@name='track_{t.track_id}_group']//Trajectory/Shape/Polyline/Vertex")
-        times = np.array([float(v.get("time")) for v in verts])
-        pos = np.array([[float(v.find("./Position/WorldPosition").get(k)) for k in "xyzhpr"] for v in verts])
-        q = Rotation.from_euler("ZYX", pos[:, 3:]).as_quat()
-        got[t.track_id] = (np.round(times * exp.fps).astype(int) + f0, pos[:, :3], q)
-    _check_tracks(got, exp, 1e-8)
+        times, trans, q = trajectories[f"track_{t.track_id}"]
+        got[t.track_id] = (np.round(times * exp.fps).astype(int) + f0, trans, q)
+    _check_tracks(got, exp, 1e-6)
 
 
 def test_capture_file_round_trip_is_exact_and_editable_again(edited, tmp_path):

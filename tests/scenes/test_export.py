@@ -12,6 +12,9 @@ from scenes.export import export_scene
 def test_each_format_writes_assets_then_the_scene(tmp_path, static_scene, name):
     paths = export_scene(static_scene, tmp_path / name)
     assert paths[-1] == tmp_path / name and paths[-1].stat().st_size > 0
+    if name.endswith(".xosc"):  # its road comes before it, beside it
+        assert paths[-2] == tmp_path / "s.xodr"
+        paths = [*paths[:-2], paths[-1]]
     names = sorted(p.name for p in paths[:-1])
     assert names == sorted(["track_1.glb", "track_1.usd", "track_1_atlas.png", "track_2.glb", "track_2.usd",
                             "track_2_atlas.png", "track_3.glb", "track_3.usd"])
@@ -77,13 +80,13 @@ def test_permo_scene_validate(tmp_path, static_scene, capsys):
     assert "MissingDefaultPrim" in capsys.readouterr().out
     assert permo_main(["scene", "validate", str(tmp_path / "missing.usd")]) == 2
     kitti = export_scene(static_scene, tmp_path / "t.txt")[-1]
-    assert permo_main(["scene", "validate", str(files[2]), str(kitti)]) == 0
+    assert permo_main(["scene", "validate", str(files[2]), str(files[2].with_suffix(".xodr")), str(kitti)]) == 0
     kitti.write_text("0 1 Car 0\n")
     assert permo_main(["scene", "validate", str(kitti)]) == 1
 
 
 def test_export_module_lists_formats():
-    assert set(export_mod.SCENE_FORMATS) == {".usd", ".usda", ".usdc", ".glb", ".xosc", ".txt"}
+    assert set(export_mod.SCENE_FORMATS) == {".usd", ".usda", ".usdc", ".glb", ".xosc", ".xodr", ".txt"}
 
 
 def test_tracks_without_states_are_skipped(tmp_path, static_scene):
