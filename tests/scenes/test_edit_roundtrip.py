@@ -6,8 +6,8 @@ import xml.etree.ElementTree as ET
 import cv2
 import numpy as np
 import pytest
-from pxr import Usd, UsdGeom
 from export_fixtures import read_xosc_trajectories
+from pxr import Usd, UsdGeom
 from test_edit import lane_scene
 
 from assets_out.axes import quat_yup_to_zup, yup_to_zup
