@@ -111,7 +111,7 @@ def test_one_capture_several_outputs_capture_file_and_preview(clip, tmp_path):
     r = subprocess.run(cmd, check=False, cwd=tmp_path, capture_output=True, text=True, timeout=900,
                        env={**os.environ, "PYTHONWARNINGS": "ignore"})
     assert r.returncode == 0, r.stderr
-    for o in outs:
+    for o in [*outs, "s.xodr"]:  # .xosc and .xodr: the ASAM Quality Checkers, no error
         assert validate_file(tmp_path / o) == [], o
     assert (tmp_path / "s_assets").is_dir() and not (tmp_path / "t_assets").exists()
     capture = read_capture_file(tmp_path / "s.permo.json")
