@@ -62,33 +62,44 @@ STRAIGHT_CURVATURE = 1e-6
 """Curvatures below this (1/m) are straight lines (off by 5 mm over 100 m)."""
 
 
-def arc_points(x: float, y: float, h: float, k: float, u: np.ndarray) -> np.ndarray:
-    """(K, 3) x, y, heading (rad) at distances ``u`` (metres) along an arc of curvature ``k`` (1/m)
-    that starts at (x, y) with heading ``h``."""
-    u = np.asarray(u, dtype=np.float64)
-    if abs(k) < STRAIGHT_CURVATURE:
-        # the series to first order in k (off by k^2 u^3 / 6: a micrometre at 100 m) keeps the points
-        # differentiable in k at 0, which a fit of curvatures starting from straight lines needs
-        return np.stack([x + u * np.cos(h) - 0.5 * k * u**2 * np.sin(h),
-                         y + u * np.sin(h) + 0.5 * k * u**2 * np.cos(h), h + k * u], axis=1)
+def arc_points(x, y, h, k, u) -> np.ndarray:
+    """(K, 3) x, y, heading (rad) at distances ``u`` (metres) along arcs of curvature ``k`` (1/m)
+    that start at (x, y) with heading ``h``; each argument a scalar or K values."""
+    x, y, h, k, u = np.broadcast_arrays(*(np.asarray(a, dtype=np.float64) for a in (x, y, h, k, u)))
     hu = h + k * u
-    return np.stack([x + (np.sin(hu) - np.sin(h)) / k, y - (np.cos(hu) - np.cos(h)) / k, hu], axis=1)
+    straight = np.abs(k) < STRAIGHT_CURVATURE
+    k_safe = np.where(straight, 1.0, k)
+    # below STRAIGHT_CURVATURE the series to first order in k (off by k^2 u^3 / 6: a micrometre at
+    # 100 m) keeps the points differentiable in k at 0, which a fit of curvatures starting from
+    # straight lines needs
+    px = np.where(straight, x + u * np.cos(h) - 0.5 * k * u**2 * np.sin(h), x + (np.sin(hu) - np.sin(h)) / k_safe)
+    py = np.where(straight, y + u * np.sin(h) + 0.5 * k * u**2 * np.cos(h), y - (np.cos(hu) - np.cos(h)) / k_safe)
+    return np.stack([px, py, hu], axis=-1).reshape(-1, 3)
+
+
+def _arc_end(x: float, y: float, h: float, k: float, u: float) -> tuple[float, float, float]:
+    """:func:`arc_points` of one point, in scalars."""
+    hu = h + k * u
+    if abs(k) < STRAIGHT_CURVATURE:
+        return (x + u * math.cos(h) - 0.5 * k * u * u * math.sin(h),
+                y + u * math.sin(h) + 0.5 * k * u * u * math.cos(h), hu)
+    return x + (math.sin(hu) - math.sin(h)) / k, y - (math.cos(hu) - math.cos(h)) / k, hu
 
 
 def arc_chain_points(start_xy, start_heading: float, segments, s: np.ndarray) -> np.ndarray:
     """(K, 3) x, y, heading of a chain of arcs ``segments`` ((length, curvature), ...) at arc lengths
     ``s``; before the start and past the end the first and last pieces are extended."""
-    s = np.asarray(s, dtype=np.float64)
-    lengths = np.array([length for length, _ in segments], dtype=np.float64)
-    starts = np.r_[0.0, np.cumsum(lengths)[:-1]]
-    idx = np.clip(np.searchsorted(starts, s, side="right") - 1, 0, len(segments) - 1)
-    out = np.empty((len(s), 3))
-    pose = np.array([start_xy[0], start_xy[1], start_heading], dtype=np.float64)
-    for i, (length, k) in enumerate(segments):
-        sel = idx == i
-        out[sel] = arc_points(*pose, k, s[sel] - starts[i])
-        pose = arc_points(*pose, k, np.array([length]))[0]
-    return out
+    s = np.asarray(s, dtype=np.float64).reshape(-1)
+    seg = np.asarray(segments, dtype=np.float64).reshape(-1, 2)
+    starts = np.r_[0.0, np.cumsum(seg[:, 0])[:-1]]
+    pose = (float(start_xy[0]), float(start_xy[1]), float(start_heading))
+    poses = [pose]  # the start pose of every piece, one piece after the other (scalars: fast)
+    for length, k in seg[:-1].tolist():
+        pose = _arc_end(*pose, k, length)
+        poses.append(pose)
+    poses = np.asarray(poses)
+    idx = np.clip(np.searchsorted(starts, s, side="right") - 1, 0, len(seg) - 1)
+    return arc_points(poses[idx, 0], poses[idx, 1], poses[idx, 2], seg[idx, 1], s - starts[idx])
 
 
 def arc_chain_world(start_xy, start_heading: float, segments, st: np.ndarray) -> np.ndarray:

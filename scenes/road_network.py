@@ -119,14 +119,23 @@ def _path_arclength(path: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return p, np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))]
 
 
+def _knot_headings_and_curvatures(p: np.ndarray, s: np.ndarray, seg_len: float, n_seg: int) -> np.ndarray:
+    """The start heading and each piece's curvature from the path's chord headings (unwrapped) at the
+    pieces' ends: the fit's starting point, close enough for a few iterations on a long drive."""
+    chord = np.diff(p, axis=0)
+    heading = np.unwrap(np.arctan2(chord[:, 1], chord[:, 0]))
+    mid = (s[:-1] + s[1:]) / 2
+    knots = np.interp(np.arange(n_seg + 1) * seg_len, mid, heading)
+    return np.r_[knots[0], np.diff(knots) / seg_len]
+
+
 def fit_reference_line(path: np.ndarray, cfg: RoadConfig) -> tuple[np.ndarray, float, tuple[tuple[float, float], ...]]:
     """Start point, start heading and arc segments of the chain nearest to ``path`` (N, 2), each point
     matched to the chain at its own distance along the path (least squares over x0, y0, h0, curvatures)."""
     p, s = _path_arclength(path)
     n_seg = max(1, int(np.round(s[-1] / cfg.segment_length_m)))
     seg_len = s[-1] / n_seg
-    d = p[min(len(p) - 1, int(np.searchsorted(s, min(5.0, s[-1]))))] - p[0]  # the first metres' direction
-    x_init = np.r_[p[0], np.arctan2(d[1], d[0]), np.zeros(n_seg)]
+    x_init = np.r_[p[0], _knot_headings_and_curvatures(p, s, seg_len, n_seg)]
 
     def residuals(x):
         segs = tuple((seg_len, k) for k in x[3:])
