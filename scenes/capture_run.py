@@ -27,7 +27,7 @@ if TYPE_CHECKING:
 
 log = get_logger(__name__)
 
-SCENE_SUFFIXES = (".usd", ".usda", ".usdc", ".glb", ".xosc", ".txt")
+SCENE_SUFFIXES = (".usd", ".usda", ".usdc", ".glb", ".xosc", ".txt", ".xodr")
 DEMO_FRAMES = 40
 DEMO_SEED = 0
 
