@@ -11,7 +11,6 @@ Sources of intrinsics, in the order ``resolve_intrinsics`` tries them:
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -32,6 +31,13 @@ MAX_DIST_COEFF = 1000.0
 """Largest |distortion coefficient|: real lenses stay far below (rational-model terms reach tens)."""
 MAX_NESTING = 64
 """Deepest nesting of lists/objects read from an intrinsics file (the parsers recurse)."""
+MAX_CALIB_BYTES = 16 << 20
+"""Largest calibration or intrinsics file read (a KITTI calib file is about 1 KB; a deeply indented
+YAML file is refused for its nesting first)."""
+MAX_BASELINE_M = 10.0
+"""Largest camera offset P2 may encode (KITTI's camera 2 is 6 cm from the reference camera)."""
+RIGID_TOL = 1e-3
+"""How far R0_rect may be from a rotation (KITTI prints 6 digits)."""
 
 
 def checked_intrinsics(fx: float, fy: float, cx: float, cy: float, width: int, height: int,
@@ -64,6 +70,23 @@ def checked_intrinsics(fx: float, fy: float, cx: float, cy: float, width: int, h
     return CameraIntrinsics(fx=fx, fy=fy, cx=cx, cy=cy, width=width, height=height, dist=dist)
 
 
+def check_K(K: np.ndarray, source: str) -> np.ndarray:
+    """A pinhole camera matrix: finite, upper triangular with K[2,2] = 1 and no skew (the product's
+    projection has none: a skewed K would be silently squared)."""
+    K = np.asarray(K, dtype=np.float64)
+    if not np.all(np.isfinite(K)):
+        raise InputError(f"{source}: K has non-finite values (nan or inf)")
+    scale = max(abs(K[0, 0]), abs(K[1, 1]), 1.0)
+    if abs(K[2, 2] - 1.0) > 1e-6:
+        raise InputError(f"{source}: K[2,2] must be 1, got {K[2, 2]:g}")
+    if max(abs(K[1, 0]), abs(K[2, 0]), abs(K[2, 1])) > 1e-9 * scale:
+        raise InputError(f"{source}: K must be upper triangular (K[1,0], K[2,0], K[2,1] = 0), got "
+                         f"{K[1, 0]:g}, {K[2, 0]:g}, {K[2, 1]:g}")
+    if abs(K[0, 1]) > 1e-6 * scale:
+        raise InputError(f"{source}: K has skew {K[0, 1]:g} (K[0,1]); only cameras without skew are supported")
+    return K
+
+
 def _depth(data, limit: int = MAX_NESTING) -> int:
     """Nesting depth of parsed JSON/YAML, stopping at ``limit`` (iterative: no recursion to exhaust)."""
     stack = [(data, 1)]
@@ -76,19 +99,6 @@ def _depth(data, limit: int = MAX_NESTING) -> int:
         children = node.values() if isinstance(node, dict) else node if isinstance(node, list) else ()
         stack.extend((c, d + 1) for c in children if isinstance(c, (dict, list)))
     return deepest
-
-
-def _nesting_upper_bound(text: str) -> int:
-    """Deepest bracket nesting of the raw text, ignoring strings only roughly: an upper bound that
-    lets a file of 100k brackets be refused before a recursive parser sees it."""
-    depth = best = 0
-    for ch in text:
-        if ch in "[{":
-            depth += 1
-            best = max(best, depth)
-        elif ch in "]}":
-            depth -= 1
-    return best
 
 
 @dataclass(frozen=True)
@@ -121,16 +131,9 @@ class KittiCalib:
 
 
 def _read_text(path: Path, what: str) -> str:
-    if not path.exists():
-        raise InputError(f"{what} {path} does not exist")
-    if path.is_dir():
-        raise InputError(f"{what} {path} is a folder, expected a file")
-    try:
-        return path.read_text(encoding="utf-8")
-    except UnicodeDecodeError:
-        raise InputError(f"{what} {path} is not a text file") from None
-    except OSError as e:
-        raise InputError(f"cannot read {what} {path}: {e.strerror or e}") from None
+    from core.validate import read_bounded_text
+
+    return read_bounded_text(path, what, limit=MAX_CALIB_BYTES)
 
 
 def _parse_row(values: list[str], n: int, key: str, path: Path) -> np.ndarray:
@@ -145,22 +148,38 @@ def _parse_row(values: list[str], n: int, key: str, path: Path) -> np.ndarray:
     return arr
 
 
-def load_kitti_calib(path: str | Path) -> KittiCalib:
-    """Parse a KITTI object calib file (``P0..P3``, ``R0_rect``, ``Tr_velo_to_cam`` lines)."""
-    path = Path(path)
-    text = _read_text(path, "calib file")
+def _calib_rows(text: str, path: Path) -> dict[str, list[str]]:
     rows: dict[str, list[str]] = {}
     for line in text.splitlines():
         if ":" not in line:
             continue
         key, _, rest = line.partition(":")
-        rows[key.strip()] = rest.split()
+        key = key.strip()
+        if key in rows and rows[key] != rest.split():
+            raise InputError(f"KITTI calib {path} has two different {key} lines; keep one")
+        rows[key] = rest.split()
+    return rows
+
+
+def load_kitti_calib(path: str | Path, text: str | None = None) -> KittiCalib:
+    """Parse a KITTI object calib file (``P0..P3``, ``R0_rect``, ``Tr_velo_to_cam`` lines), already read
+    as ``text`` where given (a pipe can be read only once). Every value the product uses is checked:
+    P2 = K [I | t] with a pinhole K, a plausible offset t, and R0_rect a rotation."""
+    path = Path(path)
+    rows = _calib_rows(_read_text(path, "calib file") if text is None else text, path)
     if "P2" not in rows:
         raise InputError(f"calib file {path} has no P2 line; expected a KITTI object calib file")
     P2 = _parse_row(rows["P2"], 12, "P2", path).reshape(3, 4)
     if abs(np.linalg.det(P2[:, :3])) < 1e-9:
         raise InputError(f"calib file {path}: P2 is singular")
+    check_K(P2[:, :3], f"KITTI calib {path}: P2")
+    t = np.linalg.solve(P2[:, :3], P2[:, 3])
+    if np.linalg.norm(t) > MAX_BASELINE_M:
+        raise InputError(f"KITTI calib {path}: P2 puts camera 2 {np.linalg.norm(t):.3g} m from the reference "
+                         f"camera; at most {MAX_BASELINE_M:g} m is plausible")
     R0 = _parse_row(rows["R0_rect"], 9, "R0_rect", path).reshape(3, 3) if "R0_rect" in rows else np.eye(3)
+    if np.abs(R0 @ R0.T - np.eye(3)).max() > RIGID_TOL or np.linalg.det(R0) < 0:
+        raise InputError(f"KITTI calib {path}: R0_rect is not a rotation matrix")
     return KittiCalib(P2=P2, R0_rect=R0)
 
 
@@ -177,29 +196,17 @@ def load_intrinsics_file(path: str | Path, image_size: tuple[int, int] | None = 
     path = Path(path)
     text = _read_text(path, "intrinsics file")
     if path.suffix.lower() == ".txt" or text.lstrip().startswith("P0:") or "\nP2:" in text:
-        calib = load_kitti_calib(path)
+        calib = load_kitti_calib(path, text)
         if image_size is None:
             raise InputError(f"calib file {path} has no image size; it is taken from the images")
         return calib.intrinsics(*image_size, source=f"calib file {path}")
-    if _nesting_upper_bound(text) > MAX_NESTING:
-        raise InputError(f"intrinsics file {path} is nested more than {MAX_NESTING} levels deep; expected "
-                         "an object with K or fx/fy/cx/cy")
-    if path.suffix.lower() in (".yaml", ".yml"):
-        import yaml
+    from core.validate import load_json_text, load_yaml_text
 
-        try:
-            data = yaml.safe_load(text)
-        except yaml.YAMLError as e:
-            raise InputError(f"intrinsics file {path} is not valid YAML: {(str(e).splitlines() or ['?'])[0]}") from None
-        except RecursionError:  # YAML nests by indentation too, which the bracket count does not see
-            raise InputError(f"intrinsics file {path} is nested too deeply") from None
+    where = f"intrinsics file {path}"
+    if path.suffix.lower() in (".yaml", ".yml"):
+        data = load_yaml_text(text, where)
     else:
-        try:
-            data = json.loads(text)
-        except json.JSONDecodeError as e:
-            raise InputError(f"intrinsics file {path} is not valid JSON: {e.msg} at line {e.lineno}") from None
-        except RecursionError:
-            raise InputError(f"intrinsics file {path} is nested too deeply") from None
+        data = load_json_text(text, where, max_depth=MAX_NESTING)
     if _depth(data) > MAX_NESTING:
         raise InputError(f"intrinsics file {path} is nested more than {MAX_NESTING} levels deep")
     if not isinstance(data, dict):
@@ -209,8 +216,7 @@ def load_intrinsics_file(path: str | Path, image_size: tuple[int, int] | None = 
             K = np.asarray(data["K"], dtype=np.float64).reshape(3, 3)
         except (ValueError, TypeError):
             raise InputError(f"intrinsics file {path}: K must be a 3x3 matrix of numbers") from None
-        if not np.all(np.isfinite(K)):
-            raise InputError(f"intrinsics file {path}: K has non-finite values")
+        check_K(K, f"intrinsics file {path}")
         fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
     elif all(k in data for k in ("fx", "fy", "cx", "cy")):
         fx, fy, cx, cy = (_num(data, k, path) for k in ("fx", "fy", "cx", "cy"))

@@ -313,3 +313,153 @@ def write_bytes_atomic(path: str | os.PathLike, data: bytes) -> Path:
 
 def write_text_atomic(path: str | os.PathLike, text: str) -> Path:
     return write_bytes_atomic(path, text.encode("utf-8"))
+
+
+def _identity(path: str | os.PathLike) -> tuple[Path, tuple[int, int] | None]:
+    """(resolved path, (device, inode) where the file exists): two names of one file share the second
+    even through hard links or bind mounts, where the resolved paths differ."""
+    p = Path(os.path.abspath(path)).resolve()
+    try:
+        st = os.stat(p)
+    except OSError:
+        return p, None
+    return p, (st.st_dev, st.st_ino)
+
+
+def check_inputs_outputs(inputs: dict[str, str | os.PathLike | None],
+                         outputs: dict[str, str | os.PathLike | None]) -> None:
+    """Refuse, before any work, an output that is one of the inputs or another output (option name ->
+    path; None for not given). Files are compared by resolved path and by device and inode, so a
+    symlink or hard link to an input counts as the input. Output folders (``--frames-dir``) are
+    compared the same way. The messages say which is which: an input given twice, an output onto an
+    input (it would be destroyed), or two outputs on one path."""
+    seen_in: dict[object, str] = {}
+    for opt, path in inputs.items():
+        if not path:
+            continue
+        p, ident = _identity(path)
+        for key in (p, ident):
+            if key is not None and key in seen_in and seen_in[key] != opt:
+                raise InputError(f"{opt} {path} is the same file as {seen_in[key]}; give each its own file")
+        seen_in.setdefault(p, opt)
+        if ident is not None:
+            seen_in.setdefault(ident, opt)
+    seen_out: dict[object, str] = {}
+    for opt, path in outputs.items():
+        if not path:
+            continue
+        p, ident = _identity(path)
+        for key in (p, ident):
+            if key is not None and key in seen_in:
+                raise InputError(f"{opt} {path} is {seen_in[key]}: an output may not replace an input; "
+                                 "choose another path")
+            if key is not None and key in seen_out:
+                raise InputError(f"{seen_out[key]} and {opt} are the same path ({path}); give each output "
+                                 "its own path")
+        seen_out[p] = opt
+        if ident is not None:
+            seen_out[ident] = opt
+
+
+LOCK_SUFFIX = ".permo-lock"
+
+
+def lock_path(output: str | os.PathLike) -> Path:
+    """The lock file of an output file or folder: ``.NAME.permo-lock`` beside it."""
+    p = Path(os.path.abspath(output))
+    return p.with_name(f".{p.name}{LOCK_SUFFIX}")
+
+
+def _open_locked(lock: Path) -> int | None:
+    """An fd holding an exclusive flock on ``lock`` (created if missing), None when another process
+    holds it. Re-checked after locking: a run that finished may have unlinked the file meanwhile."""
+    import fcntl
+
+    while True:
+        fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(fd)
+            return None
+        try:
+            same = os.stat(lock).st_ino == os.fstat(fd).st_ino
+        except FileNotFoundError:
+            same = False
+        if same:
+            return fd
+        os.close(fd)
+
+
+def _recover(fd: int, output: Path) -> None:
+    """Undo what a killed run (its lock file left behind, its process gone) made of ``output``: the file
+    if it was new to that run, or the entries new to it in a folder; and its stale temporary files."""
+    import json
+
+    raw = os.pread(fd, 1 << 20, 0)
+    try:
+        journal = json.loads(raw) if raw else None
+    except ValueError:
+        journal = None
+    if not isinstance(journal, dict) or _pid_alive(int(journal.get("pid", 0)) or os.getpid()):
+        return
+    if journal.get("before") is None and output.is_file():
+        with contextlib.suppress(OSError):
+            output.unlink()
+    elif isinstance(journal.get("before"), list) and output.is_dir():
+        _undo([], set(), {output: set(journal["before"])}, set())
+    remove_stale_parts(output.parent)
+    if output.is_dir():
+        remove_stale_parts(output)
+
+
+def _claim_one(output: Path, created: list[Path]) -> int | None:
+    """Lock ``output`` (creating its missing parent folders, recorded in ``created``) and write its
+    journal; None where its folder cannot be made (the output checks say why, in their words)."""
+    import json
+
+    parent = output.parent
+    missing = _missing_dirs(parent)
+    try:
+        probe_writable(_existing_ancestor(parent))
+        parent.mkdir(parents=True, exist_ok=True)
+    except (InputError, OSError):
+        return None
+    created.extend(m for m in missing if m not in created)
+    try:
+        fd = _open_locked(lock_path(output))
+    except OSError:
+        return None
+    if fd is None:
+        raise InputError(f"another run is writing {output} now; wait for it to finish or choose another output")
+    _recover(fd, output)
+    before = sorted(os.listdir(output)) if output.is_dir() else (None if not output.exists() else "file")
+    os.ftruncate(fd, 0)
+    os.pwrite(fd, json.dumps({"pid": os.getpid(), "before": before}).encode(), 0)
+    return fd
+
+
+@contextlib.contextmanager
+def claim_outputs(outputs: Iterable[str | os.PathLike | None]) -> Iterator[None]:
+    """Hold every output (files and folders) of one run for its duration, so that two runs on one output
+    never mix or delete each other's files: the second is refused with one line. A run killed with
+    SIGKILL leaves its lock files; the next run on the same outputs removes what that run had made
+    (new files, new folder entries, temporary ``.part`` files) before it starts. The lock files (and
+    folders made only for them) are removed when the block ends."""
+    paths = sorted({Path(os.path.abspath(o)) for o in outputs if o})
+    held: list[tuple[Path, int]] = []
+    created: list[Path] = []
+    try:
+        for p in paths:
+            fd = _claim_one(p, created)
+            if fd is not None:
+                held.append((p, fd))
+        yield
+    finally:
+        for p, fd in held:
+            with contextlib.suppress(OSError):
+                os.unlink(lock_path(p))
+            os.close(fd)
+        for d in sorted(created, key=lambda q: len(q.parts), reverse=True):
+            with contextlib.suppress(OSError):
+                d.rmdir()  # only when empty

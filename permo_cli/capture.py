@@ -109,7 +109,11 @@ def capture_presets_from_args(args: argparse.Namespace) -> dict[str, str | None]
 
 
 def command(args: argparse.Namespace) -> int:
-    """``permo-capture``: the arguments' configuration, then the job (:func:`scenes.capture_run.run`)."""
-    from scenes.capture_run import run
+    """``permo-capture``: the arguments' configuration, then the job (:func:`scenes.capture_run.run`) with its
+    outputs claimed (a second run on one of them is refused; a killed run's leftovers are removed)."""
+    from core.fsio import claim_outputs
+    from scenes.capture_run import claimed_outputs, run
 
-    return run(args, capture_config_from_args(args), capture_presets_from_args(args))
+    cfg = capture_config_from_args(args)
+    with claim_outputs(claimed_outputs(args)):
+        return run(args, cfg, capture_presets_from_args(args))

@@ -11,7 +11,7 @@ from pathlib import Path
 
 from core.errors import InputError
 from core.fsio import (
-    check_distinct_outputs,
+    check_inputs_outputs,
     check_output_file,
     ensure_dir,
     part_path,
@@ -108,12 +108,31 @@ def check_outputs(args: argparse.Namespace) -> tuple[list[Path], Path]:
         check_output_file(args.rerun[5:], overwrite=args.overwrite)
     rerun_file = args.rerun[5:] if args.rerun.startswith("save:") else None
     # The inputs come first so that an output on one (--report video.mp4) is refused, not written over it.
-    check_distinct_outputs({"the input video": None if args.demo else args.video, "--intrinsics": args.intrinsics,
-                            **{f"--out {o}": o for o in outs}, "the capture file": capture_json,
-                            "--report": args.report, "--preview": getattr(args, "preview", None),
-                            "--rerun save:": rerun_file})
+    check_inputs_outputs(*capture_paths(args, outs, capture_json, rerun_file))
     check_assets_dirs(outs, args.assets_dir, args.overwrite)
     return outs, capture_json
+
+
+def capture_paths(args: argparse.Namespace, outs: list[Path], capture_json: Path, rerun_file: str | None):
+    """(inputs, outputs) of a capture, option name -> path, for :func:`core.fsio.check_inputs_outputs`."""
+    inputs = {"the input video": None if args.demo else args.video, "--intrinsics": args.intrinsics,
+              "--weights": getattr(args, "weights", None), "--labels": getattr(args, "labels", None)}
+    outputs = {**{f"--out {o}": o for o in outs}, "the capture file": capture_json, "--report": args.report,
+               "--preview": getattr(args, "preview", None), "--rerun save:": rerun_file}
+    return inputs, outputs
+
+
+def claimed_outputs(args: argparse.Namespace) -> list[Path]:
+    """Every file and folder a capture of ``args`` writes (for :func:`core.fsio.claim_outputs`), derived
+    from the arguments alone so it can be taken before the outputs are checked."""
+    from scenes.export import assets_dirs, capture_file_path, default_assets_dir
+
+    outs = [Path(o) for o in (args.out if isinstance(args.out, list) else [args.out])]
+    rerun = args.rerun[5:] if isinstance(args.rerun, str) and args.rerun.startswith("save:") else None
+    own = Path(args.assets_dir) if args.assets_dir else default_assets_dir(outs[0])
+    extra = [args.report, getattr(args, "preview", None), rerun]
+    return [*outs, capture_file_path(outs[0]), *sorted(assets_dirs(outs, args.assets_dir) | {own}),
+            *(Path(p) for p in extra if p)]
 
 
 def open_input(args: argparse.Namespace):

@@ -57,7 +57,7 @@ def test_implausible_calib_stops_the_capture_before_any_output(tmp_path, clip):
     ("dist", [1e6, 0, 0, 0], "implausibly large"),
     ("dist", [0.1, float("nan"), 0, 0], "finite"),
     ("fx", 1e300, "field of view"),
-    ("width", 1e400, "image size must be two integers"),  # json writes Infinity
+    ("width", 1e400, "Infinity is not a finite number"),  # json writes Infinity
 ])
 def test_implausible_json_intrinsics_are_refused(tmp_path, clip, field, value, expected):
     cam = {"fx": 50.0, "fy": 50.0, "cx": 31.5, "cy": 23.5, "width": 64, "height": 48, field: value}
