@@ -23,12 +23,9 @@ an :class:`~core.errors.InputError` naming the edit and the field.
 from __future__ import annotations
 
 import difflib
-import json
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
-
-import yaml
 
 from core.errors import InputError
 
@@ -45,6 +42,18 @@ FIELDS: dict[str, dict[str, str]] = {
     "mirror": {},
 }
 """Fields of each operation and their kinds."""
+MAX_ID = 2**31 - 1
+"""Largest track id (USD stores them as int)."""
+RANGES: dict[str, tuple[float, float]] = {
+    "lateral_m": (-1e3, 1e3), "longitudinal_m": (-1e3, 1e3), "from_s": (-1e5, 1e5), "to_s": (-1e5, 1e5),
+    "time_offset_s": (-1e5, 1e5), "speed_scale": (1e-3, 1e3), "freeze": (-1e5, 1e5),
+    "min_distance_m": (0.0, 1e5), "max_distance_m": (0.0, 1e5),
+    "track": (0, MAX_ID), "with_track": (0, MAX_ID), "asset": (0, MAX_ID), "copy_of": (0, MAX_ID), "id": (0, MAX_ID),
+}
+"""Plausible values of each numeric field (metres, seconds, a speed factor, ids): beyond them a value is
+a typo or an attack, and downstream maths would overflow (1e308 m) or underflow (a denormal speed)."""
+WAYPOINT_RANGES = ((-1e5, 1e5), (-1e5, 1e5), (-1e5, 1e5), (-1e3, 1e3))
+"""Ranges of a waypoint's t (s), x, y (m) and yaw (radians)."""
 SELECT_FIELDS = {"type": STR, "min_distance_m": NUMBER, "max_distance_m": NUMBER, "from_s": NUMBER, "to_s": NUMBER}
 TARGETED = ("remove", "keep_only", "move", "retime", "swap")
 
@@ -73,6 +82,24 @@ class Edit:
         elif "select" in self.fields:
             kw["target"] = Selection(**self.fields["select"])
         return kw
+
+
+def _check_range(where: str, name: str, v) -> None:
+    """Finite values within :data:`RANGES` (ids, lists of ids and waypoints element-wise)."""
+    from core.validate import check_number
+
+    key = name.split(".")[-1]
+    if key == "waypoints":
+        for row in v:
+            for c, (lo, hi) in zip(row, WAYPOINT_RANGES, strict=True):
+                check_number(c, f"{where}: waypoints [t, x, y, yaw] value", lo, hi)
+    elif key in RANGES and not isinstance(v, bool):
+        lo, hi = RANGES[key]
+        for x in (v if isinstance(v, list) else [v]):
+            check_number(x, f"{where}: {name}", lo, hi)
+    elif key == "colour" and isinstance(v, list):
+        for c in v:
+            check_number(c, f"{where}: colour value", 0, 255)
 
 
 def _hint(name: str, allowed) -> str:
@@ -107,6 +134,7 @@ def _check_value(where: str, name: str, kind: str, v) -> None:
         bad = "a list of at least two [t, x, y, yaw] rows"
     if bad:
         raise InputError(f"{where}: {name} must be {bad}, got {v!r}")
+    _check_range(where, name, v)
 
 
 def parse_edits(data, source: str = "edits") -> list[Edit]:
@@ -139,6 +167,9 @@ def parse_edits(data, source: str = "edits") -> list[Edit]:
                         raise InputError(f"{where}: unknown select field {sk!r}{_hint(str(sk), SELECT_FIELDS)}; "
                                          f"use {', '.join(SELECT_FIELDS)}")
                     _check_value(where, f"select.{sk}", SELECT_FIELDS[sk], sv)
+                for lo_k, hi_k in (("min_distance_m", "max_distance_m"), ("from_s", "to_s")):
+                    if lo_k in v and hi_k in v and v[lo_k] > v[hi_k]:
+                        raise InputError(f"{where}: select.{lo_k} {v[lo_k]:g} is above select.{hi_k} {v[hi_k]:g}")
             else:
                 _check_value(where, k, allowed[k], v)
         _check_required(where, op, fields)
@@ -166,20 +197,16 @@ def _check_required(where: str, op: str, f: dict) -> None:
         raise InputError(f"{where}: colour goes with type")
 
 
+MAX_EDIT_BYTES = 4 << 20
+"""Largest edit file read (thousands of edits are tens of KB)."""
+
+
 def load_edits(path: str | os.PathLike) -> list[Edit]:
-    """Read and check an edit file (.json as JSON, anything else as YAML, which also reads JSON)."""
+    """Read and check an edit file (.json as JSON, anything else as YAML, which also reads JSON), through
+    the bounded readers of :mod:`core.validate` (size, depth, alias expansion, finite numbers)."""
+    from core.validate import load_json_text, load_yaml_text, read_bounded_text
+
     p = Path(path)
-    if not p.is_file():
-        raise InputError(f"{p}: no such edit file")
-    text = p.read_text(encoding="utf-8")
-    try:
-        if p.suffix.lower() == ".json":
-            data = json.loads(text)
-        else:
-            data = yaml.safe_load(text)
-    except (json.JSONDecodeError, ValueError) as e:
-        raise InputError(f"{p}: not valid JSON: {e}") from None
-    except yaml.YAMLError as e:
-        first = str(e).strip().splitlines()
-        raise InputError(f"{p}: not valid YAML: {' '.join(s.strip() for s in first[:3])}") from None
+    text = read_bounded_text(p, "edit file", limit=MAX_EDIT_BYTES)
+    data = load_json_text(text, str(p)) if p.suffix.lower() == ".json" else load_yaml_text(text, str(p))
     return parse_edits(data, source=str(p))
