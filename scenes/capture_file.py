@@ -137,7 +137,7 @@ def capture_dict(scene: TrafficScene, folder: Path, assets_dir: Path | None) -> 
             "observed": [bool(o) for o in t.observed], "translations": _floats(t.translations),
             "quaternions_xyzw": _floats(t.quaternions_xyzw)})
     return {
-        "format": FORMAT, "fps": float(scene.fps), "source": scene.source, "ground_z": float(scene.ground_z),
+        "format": FORMAT, "fps": float(scene.fps), "source": source_for_file(scene.source, folder), "ground_z": float(scene.ground_z),
         "camera": {"intrinsics": {"fx": c.fx, "fy": c.fy, "cx": c.cx, "cy": c.cy, "width": c.width,
                                   "height": c.height, "dist": list(c.dist) if c.dist else None},
                    "frames": [int(f) for f in scene.frame_indices],
@@ -197,14 +197,40 @@ def _mesh_from_shape(shape: np.ndarray):
     return model.mesh(shape if len(shape) else None)
 
 
+def source_from_file(source: str, folder: Path) -> str:
+    """The source video a capture file names, relative to the file's folder (as written by
+    :func:`capture_dict`), as a path that works from the current folder; other text unchanged."""
+    if source and not Path(source).is_absolute() and (folder / source).exists():
+        return str(folder / source)
+    return source
+
+
+def source_for_file(source: str, folder: Path) -> str:
+    """``source`` as a capture file in ``folder`` stores it: an existing path relative to that folder
+    (so the file, moved with its video or read from another folder, still finds it)."""
+    if source and Path(source).exists():
+        return _rel(Path(source), folder)
+    return source
+
+
+def read_asset_mesh(path: Path, where: str):
+    """The Body mesh of a vehicle asset .usd this project wrote; InputError for a file usd-core cannot
+    open or one that is no vehicle asset (a scene, another program's USD)."""
+    from scenes.usd_scene import open_stage, read_vehicle_mesh
+
+    stage = open_stage(path, where)
+    prim = stage.GetDefaultPrim()
+    body = prim.GetChild("Body") if prim and prim.IsValid() else None
+    if body is None or not body.IsValid():
+        raise InputError(f"{where} {path} is not a vehicle asset written by permo (no default prim with a Body)")
+    return read_vehicle_mesh(body)
+
+
 def scene_from_dict(d: dict, folder: Path, where: str = "capture file") -> TrafficScene:
     """The TrafficScene of a capture file's JSON object (asset paths relative to ``folder``)."""
-    from pxr import Usd
+    from scenes.capture_file_check import check_capture_dict
 
-    from scenes.usd_scene import read_vehicle_mesh
-
-    if d.get("format") != FORMAT:
-        raise InputError(f"{where}: format {d.get('format')!r} is not {FORMAT!r}")
+    check_capture_dict(d, where, FORMAT)
     try:
         cam_d, ci = d["camera"], d["camera"]["intrinsics"]
         cam = CameraIntrinsics(fx=ci["fx"], fy=ci["fy"], cx=ci["cx"], cy=ci["cy"], width=ci["width"],
@@ -214,8 +240,7 @@ def scene_from_dict(d: dict, folder: Path, where: str = "capture file") -> Traff
             assets = td.get("assets") or {}
             mesh = texture = None
             if assets.get("usd") and (folder / assets["usd"]).is_file():
-                stage = Usd.Stage.Open(str(folder / assets["usd"]))
-                mesh = read_vehicle_mesh(stage.GetDefaultPrim().GetChild("Body"))
+                mesh = read_asset_mesh(folder / assets["usd"], f"{where}: track {td['track_id']} asset")
             shape = np.asarray(td["shape_coeffs"], np.float32)
             if mesh is None:
                 mesh = _mesh_from_shape(shape)
@@ -233,20 +258,21 @@ def scene_from_dict(d: dict, folder: Path, where: str = "capture file") -> Traff
         frames = np.asarray(cam_d["frames"], np.int64)
         return TrafficScene(fps=float(d["fps"]), frame_indices=frames, camera=cam,
                             T_world_from_cam=np.asarray(cam_d["T_world_from_cam"], np.float64).reshape(len(frames), 4, 4),
-                            tracks=tuple(tracks), ground_z=float(d.get("ground_z", 0.0)), source=d.get("source", ""))
+                            tracks=tuple(tracks), ground_z=float(d.get("ground_z", 0.0)),
+                            source=source_from_file(d.get("source", ""), folder))
     except (KeyError, TypeError, ValueError) as e:
         raise InputError(f"{where}: malformed capture file ({type(e).__name__}: {e})") from None
 
 
 def read_capture_file(path: str | os.PathLike) -> TrafficScene:
-    """The TrafficScene of a ``.permo.json`` file."""
+    """The TrafficScene of a ``.permo.json`` file, read through the bounded JSON reader of
+    :mod:`core.validate` and checked field by field (:mod:`scenes.capture_file_check`)."""
+    from core.validate import load_json_text, read_bounded_text
+
     p = Path(path)
-    if not p.is_file():
+    if not p.exists():
         raise InputError(f"{p}: no such file")
-    try:
-        d = json.loads(p.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise InputError(f"{p}: not a capture file ({e})") from None
+    d = load_json_text(read_bounded_text(p, "capture file"), f"capture file {p}")
     if not isinstance(d, dict):
         raise InputError(f"{p}: not a capture file (no JSON object)")
     return scene_from_dict(d, p.parent, str(p))
@@ -264,11 +290,10 @@ def source_assets_dir(path: str | os.PathLike) -> Path | None:
             if (t.get("assets") or {}).get("usd"):
                 return (p.parent / t["assets"]["usd"]).parent
         return None
-    from pxr import Usd
-
     from scenes.export import default_assets_dir
+    from scenes.usd_scene import open_stage
 
-    stage = Usd.Stage.Open(str(p))
+    stage = open_stage(p, "scene")
     vehicles = stage.GetPrimAtPath("/World/Vehicles") if stage else None
     for prim in (vehicles.GetChildren() if vehicles else []):
         refs = prim.GetMetadata("references")
@@ -286,9 +311,15 @@ def read_scene_file(path: str | os.PathLike) -> TrafficScene:
     if not p.is_file():
         raise InputError(f"{p}: no such file")
     if p.suffix.lower() in USD_SUFFIXES:
+        from scenes.capture_file_check import check_scene
         from scenes.usd_scene import read_usd_scene
 
-        return read_usd_scene(p, load_texture)
+        try:
+            scene = read_usd_scene(p, load_texture)
+        except (KeyError, TypeError, ValueError, IndexError) as e:
+            raise InputError(f"{p}: malformed permo USD scene ({type(e).__name__}: {e})") from None
+        check_scene(scene, str(p))
+        return scene
     if p.suffix.lower() == ".json":
         return read_capture_file(p)
     raise InputError(f"{p}: give a {SUFFIX} capture file or a .usd/.usda/.usdc scene written by permo-capture")

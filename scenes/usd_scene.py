@@ -252,6 +252,20 @@ def _quat_xyzw(q) -> np.ndarray:
     return np.array([im[0], im[1], im[2], q.GetReal()], dtype=np.float64)
 
 
+def open_stage(path: str | os.PathLike, what: str = "USD file") -> Usd.Stage:
+    """An existing USD file opened with usd-core; InputError (one line, not usd-core's C++ error text)
+    for one it cannot read."""
+    from pxr import Tf
+
+    try:
+        stage = Usd.Stage.Open(str(path))
+    except Tf.ErrorException:
+        stage = None
+    if stage is None:
+        raise InputError(f"{what} {path} cannot be read as USD (not a USD file, or damaged)")
+    return stage
+
+
 def read_usd_scene(path: str | os.PathLike,
                    load_texture: Callable[[Path], VehicleTexture | None] | None = None) -> TrafficScene:
     """The TrafficScene of a USD scene written by :func:`write_usd_scene` (referencing or flattened).
@@ -262,9 +276,7 @@ def read_usd_scene(path: str | os.PathLike,
     texture (None: untextured scene). Raises InputError for a stage this project did not write.
     """
     p = Path(path)
-    stage = Usd.Stage.Open(str(p))
-    if stage is None:
-        raise InputError(f"{p}: cannot be opened as a USD stage")
+    stage = open_stage(p, "scene")
     world = stage.GetPrimAtPath("/World")
     cam_prim = stage.GetPrimAtPath("/World/Camera")
     frames_attr = world.GetAttribute(FRAMES_ATTR) if world.IsValid() else None

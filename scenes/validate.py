@@ -69,11 +69,43 @@ def glb_errors(path: str | os.PathLike) -> list[str]:
         need = a["count"] * widths[a["type"]] * sizes[a["componentType"]] + a.get("byteOffset", 0)
         if need > views[a["bufferView"]]["byteLength"]:
             errors.append(f"accessor {i} is larger than its bufferView")
+    errors += glb_nonfinite_errors(doc, binary)
     for m, mesh in enumerate(doc.get("meshes", [])):
         for p, prim in enumerate(mesh["primitives"]):
             if "POSITION" not in prim["attributes"]:
                 errors.append(f"mesh {m} primitive {p} has no POSITION")
     return errors
+
+
+def glb_nonfinite_errors(doc: dict, binary: bytes) -> list[str]:
+    """NaN or infinity in a glb's JSON (node transforms, accessor bounds) or in its float accessors (vertex
+    data, animation samples): no viewer can place such a node."""
+    import math
+
+    import numpy as np
+
+    from assets_out.gltf_builder import read_accessor
+
+    errors = []
+    stack = [("", doc)]
+    while stack:
+        where, v = stack.pop()
+        if isinstance(v, float) and not math.isfinite(v):
+            errors.append(f"NonFiniteValue: JSON {where} holds {v}")
+        elif isinstance(v, dict):
+            stack.extend((f"{where}.{k}", x) for k, x in v.items())
+        elif isinstance(v, list):
+            stack.extend((f"{where}[{i}]", x) for i, x in enumerate(v))
+    for i, a in enumerate(doc.get("accessors", [])):
+        if a.get("componentType") != 5126:
+            continue
+        try:
+            data = read_accessor(doc, binary, i)
+        except (KeyError, ValueError, IndexError):
+            continue  # a structural error, reported by glb_errors
+        if not np.all(np.isfinite(data)):
+            errors.append(f"NonFiniteValue: accessor {i} holds nan or inf")
+    return errors[:20]
 
 
 def validate_file(path: str | os.PathLike) -> list[str]:
@@ -83,7 +115,13 @@ def validate_file(path: str | os.PathLike) -> list[str]:
         raise InputError(f"{p}: no such file")
     suffix = p.suffix.lower()
     if suffix in (".usd", ".usda", ".usdc"):
-        return usd_validation_errors(p) + usd_nonfinite_errors(p)
+        from scenes.usd_scene import open_stage
+
+        try:
+            stage = open_stage(p)
+        except InputError as e:
+            return [str(e)]
+        return usd_validation_errors(stage) + usd_nonfinite_errors(stage)
     if suffix == ".glb":
         return glb_errors(p)
     if suffix == ".xosc":
