@@ -23,6 +23,10 @@ from core.errors import InputError
 from core.log import get_logger
 from core.types import CameraIntrinsics, Frame
 
+# Decoding problems are reported as one InputError; OpenCV's own warnings would add lines of their own
+# (where OpenCV was imported before OPENCV_LOG_LEVEL could be set).
+cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_ERROR)
+
 log = get_logger(__name__)
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")

@@ -326,15 +326,21 @@ def _identity(path: str | os.PathLike) -> tuple[Path, tuple[int, int] | None]:
     return p, (st.st_dev, st.st_ino)
 
 
-def check_inputs_outputs(inputs: dict[str, str | os.PathLike | None],
-                         outputs: dict[str, str | os.PathLike | None]) -> None:
+Named = dict[str, str | os.PathLike | None] | Iterable[tuple[str, str | os.PathLike | None]]
+
+
+def _pairs(named: Named) -> list[tuple[str, str | os.PathLike | None]]:
+    return list(named.items()) if isinstance(named, dict) else list(named)
+
+
+def check_inputs_outputs(inputs: Named, outputs: Named) -> None:
     """Refuse, before any work, an output that is one of the inputs or another output (option name ->
-    path; None for not given). Files are compared by resolved path and by device and inode, so a
+    path, as a dict or (name, path) pairs, so one option may be given several times; None for not given). Files are compared by resolved path and by device and inode, so a
     symlink or hard link to an input counts as the input. Output folders (``--frames-dir``) are
     compared the same way. The messages say which is which: an input given twice, an output onto an
     input (it would be destroyed), or two outputs on one path."""
     seen_in: dict[object, str] = {}
-    for opt, path in inputs.items():
+    for opt, path in _pairs(inputs):
         if not path:
             continue
         p, ident = _identity(path)
@@ -345,7 +351,7 @@ def check_inputs_outputs(inputs: dict[str, str | os.PathLike | None],
         if ident is not None:
             seen_in.setdefault(ident, opt)
     seen_out: dict[object, str] = {}
-    for opt, path in outputs.items():
+    for opt, path in _pairs(outputs):
         if not path:
             continue
         p, ident = _identity(path)
@@ -354,7 +360,7 @@ def check_inputs_outputs(inputs: dict[str, str | os.PathLike | None],
                 raise InputError(f"{opt} {path} is {seen_in[key]}: an output may not replace an input; "
                                  "choose another path")
             if key is not None and key in seen_out:
-                raise InputError(f"{seen_out[key]} and {opt} are the same path ({path}); give each output "
+                raise InputError(f"{seen_out[key]} and {opt} are the same file ({path}); give each output "
                                  "its own path")
         seen_out[p] = opt
         if ident is not None:

@@ -69,6 +69,23 @@ def capture_defaults() -> dict:
     return vars(build_parser().parse_args(["--out", "scene.usd"]))
 
 
+def check_cameras(videos, options: dict) -> None:
+    """Each video's camera (its list line's intrinsics, else --intrinsics or --fov) resolved from its first
+    frame before Ray or any capture starts, so a bad file or value is one line and exit 2 up front rather
+    than one failure per video."""
+    import math
+
+    from core.frames import FrameReader, resolve_intrinsics
+
+    fov = options.get("fov")
+    if fov is not None and not (math.isfinite(fov) and 1.0 <= fov <= 179.0):
+        raise InputError(f"--fov must be between 1 and 179 degrees, got {fov}")
+    for v in videos:
+        info = FrameReader(v.path, 0, 1, 1).info
+        resolve_intrinsics(info.width, info.height, v.intrinsics or options.get("intrinsics"),
+                           None if v.intrinsics else fov)
+
+
 def run(args: argparse.Namespace) -> int:
     from scenes.batch import BatchJob, collect_videos, run_batch, summary_table
     from scenes.capture_run import SCENE_SUFFIXES, check_capture_options
@@ -91,6 +108,7 @@ def run(args: argparse.Namespace) -> int:
                    verbose=args.verbose, config=capture_config_from_args(video_args),
                    presets=capture_presets_from_args(video_args))
     videos = collect_videos(args.inputs)
+    check_cameras(videos, options)
     report = run_batch(videos, job, workers=args.workers, address=args.address, retries=args.retries,
                        cpus_per_task=args.cpus_per_task, gpus_per_task=args.gpus_per_task, overwrite=args.overwrite)
     print(summary_table(report))

@@ -12,7 +12,12 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
+
+# OpenCV's own "[ WARN:0@...]" lines (a corrupt PNG, a truncated video) would reach stderr beside the one
+# line the command prints for the same problem; read by OpenCV when it is first imported.
+os.environ.setdefault("OPENCV_LOG_LEVEL", "ERROR")
 
 from permo_cli.common import ArgumentParser, run_command
 

@@ -107,6 +107,31 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     m.set_defaults(func=run_fill_psnr)
 
 
+def _rerun_file(args: argparse.Namespace) -> str | None:
+    """The file of ``--rerun save:PATH`` (None without --rerun); InputError for another form."""
+    from core.errors import InputError
+
+    rerun = getattr(args, "rerun", None)
+    if rerun is None:
+        return None
+    if not rerun.startswith("save:") or not rerun[5:]:
+        raise InputError(f"--rerun {rerun}: use save:PATH")
+    return rerun[5:]
+
+
+def check_scene_io(args: argparse.Namespace) -> None:
+    """Every output of `scene convert` / `scene edit` checked before the capture is read: none is an input
+    (the capture, the edit file) or another output, by resolved path and inode; each is writable and
+    replaces an existing file only with --overwrite."""
+    from core.fsio import check_inputs_outputs, check_output_file
+
+    rerun = _rerun_file(args)
+    check_inputs_outputs([("CAPTURE", args.input), ("--edits", getattr(args, "edits", None))],
+                         [*(("--out", o) for o in args.out), ("--rerun save:", rerun)])
+    for o in [*args.out, *([rerun] if rerun else [])]:
+        check_output_file(o, overwrite=args.overwrite)
+
+
 def run_validate(args: argparse.Namespace) -> int:
     from scenes.validate import validate_file
 
@@ -144,21 +169,18 @@ def run_info(args: argparse.Namespace) -> int:
 def run_convert(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from core.errors import InputError
-    from core.fsio import check_output_file
-    from scenes.capture_file import read_scene_file
+    from scenes.capture_file import (
+        capture_assets_dir,
+        is_capture_file,
+        read_scene_file,
+        source_assets_dir,
+        write_capture_file,
+    )
     from scenes.export import assets_dirs, export_asset_paths, export_scenes
 
-    src = Path(args.input).resolve()
-    for o in args.out:
-        if Path(o).resolve() == src:
-            raise InputError(f"--out {o} is the input; choose another path")
-    from scenes.capture_file import capture_assets_dir, is_capture_file, source_assets_dir, write_capture_file
-
+    check_scene_io(args)  # before the scene is read or anything is written
     captures = [o for o in args.out if is_capture_file(o)]
     scenes_out = [o for o in args.out if not is_capture_file(o)]
-    for o in captures:  # checked before the scene is read or anything is written
-        check_output_file(o, overwrite=args.overwrite)
     scene = read_scene_file(args.input)
     src_assets = source_assets_dir(args.input)
     written = (export_scenes(scene, scenes_out, args.assets_dir, overwrite=args.overwrite, flatten=args.flatten,
@@ -177,21 +199,13 @@ def run_convert(args: argparse.Namespace) -> int:
 def run_edit(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from core.errors import InputError
-    from core.fsio import check_output_file
     from scenes.capture_file import capture_assets_dir, is_capture_file, read_scene_file, write_capture_file
     from scenes.edit import apply_edits, track_ids
     from scenes.edit_file import load_edits
     from scenes.export import assets_dirs, export_scenes
 
-    edits = load_edits(args.edits)  # the edit file and every output are checked before the scene is read
-    src = Path(args.input).resolve()
-    for o in args.out:
-        if Path(o).resolve() == src:
-            raise InputError(f"--out {o} is the input; choose another path")
-        check_output_file(o, overwrite=args.overwrite)
-    if args.rerun is not None and not args.rerun.startswith("save:"):
-        raise InputError(f"--rerun {args.rerun}: use save:PATH")
+    check_scene_io(args)  # the outputs and the edit file are checked before the scene is read
+    edits = load_edits(args.edits)
     scene = read_scene_file(args.input)
     ed = apply_edits(scene, edits, allow_overlap=args.allow_overlap)
     captures = [o for o in args.out if is_capture_file(o)]
@@ -255,9 +269,11 @@ def run_preview(args: argparse.Namespace) -> int:
 
     from core.errors import InputError
     from core.frames import FrameReader, iter_frames
+    from core.fsio import check_inputs_outputs
     from scenes.capture_file import read_scene_file
     from scenes.preview import check_preview_path, write_preview
 
+    check_inputs_outputs({"CAPTURE": args.input, "--video": args.video}, {"--out": args.out})
     check_preview_path(args.out, overwrite=args.overwrite)
     scene = read_scene_file(args.input)
     video = args.video or scene.source

@@ -399,6 +399,27 @@ def _ray_available() -> bool:
     return importlib.util.find_spec("ray") is not None
 
 
+UNIX_PATH_MAX = 107
+"""Longest AF_UNIX socket path (bytes) on Linux; Ray puts its sockets under its temporary folder."""
+RAY_SOCKET_TAIL = len("/ray/session_2026-12-25_03-07-34_326558_4194304/sockets/plasma_store")
+"""The part of Ray's longest socket path below its temporary root."""
+
+
+def ray_temp_root() -> str | None:
+    """A temporary root for a local Ray whose socket paths fit :data:`UNIX_PATH_MAX`: None (Ray's own
+    choice, under $TMPDIR) where that is short enough, else the first writable folder of those Python's
+    ``tempfile`` falls back to; a deep $TMPDIR would otherwise stop Ray with an OSError."""
+    import tempfile
+
+    if len(os.fsencode(tempfile.gettempdir())) + RAY_SOCKET_TAIL <= UNIX_PATH_MAX:
+        return None
+    for d in tempfile._candidate_tempdir_list():  # the system's folders after the environment's
+        if len(os.fsencode(d)) + RAY_SOCKET_TAIL <= UNIX_PATH_MAX and os.path.isdir(d) and os.access(d, os.W_OK):
+            return d
+    raise InputError(f"the temporary folder {tempfile.gettempdir()} is too deep for Ray's socket paths "
+                     f"({UNIX_PATH_MAX} bytes); set TMPDIR to a shorter folder")
+
+
 @contextlib.contextmanager
 def _ray_session(address: str):
     import logging
@@ -410,9 +431,11 @@ def _ray_session(address: str):
         os.environ.setdefault("RAY_worker_niceness", "0")
     import ray
 
+    root = ray_temp_root() if address == "local" else None
+    extra = {"_temp_dir": os.path.join(root, "ray")} if root else {}
     try:
         ray.init(address=address, include_dashboard=False, logging_level=logging.WARNING,
-                 configure_logging=True, log_to_driver=True)
+                 configure_logging=True, log_to_driver=True, **extra)
     except (ConnectionError, RuntimeError, ValueError) as e:
         raise InputError(f"--address {address}: cannot start or reach Ray: {' '.join(str(e).split())}") from None
     try:

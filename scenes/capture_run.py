@@ -117,8 +117,8 @@ def capture_paths(args: argparse.Namespace, outs: list[Path], capture_json: Path
     """(inputs, outputs) of a capture, option name -> path, for :func:`core.fsio.check_inputs_outputs`."""
     inputs = {"the input video": None if args.demo else args.video, "--intrinsics": args.intrinsics,
               "--weights": getattr(args, "weights", None), "--labels": getattr(args, "labels", None)}
-    outputs = {**{f"--out {o}": o for o in outs}, "the capture file": capture_json, "--report": args.report,
-               "--preview": getattr(args, "preview", None), "--rerun save:": rerun_file}
+    outputs = [*(("--out", o) for o in outs), ("the capture file", capture_json), ("--report", args.report),
+               ("--preview", getattr(args, "preview", None)), ("--rerun save:", rerun_file)]
     return inputs, outputs
 
 

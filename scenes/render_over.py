@@ -546,11 +546,17 @@ def render_over_video(video: str | os.PathLike, capture: str | os.PathLike, edit
                       cfg: FillConfig = FillConfig(), frames_dir: str | os.PathLike | None = None) -> dict:
     """``permo scene render-over``: every input checked before the frames are read; returns a summary.
     ``frames_dir``: also write each edited frame as PNG there."""
+    from core.fsio import check_inputs_outputs, check_output_dir
     from scenes.capture_file import read_scene_file
     from scenes.edit import apply_edits, track_ids
     from scenes.edit_file import load_edits
 
+    # By path and inode: --out onto the source video, or --frames-dir onto its frame folder, destroys it.
+    check_inputs_outputs({"VIDEO": video, "CAPTURE": capture, "--edits": edits_path},
+                         {"--out": out, "--frames-dir": frames_dir})
     out = check_video_output(out, overwrite)
+    if frames_dir is not None:
+        check_output_dir(frames_dir)
     edits = load_edits(edits_path)
     scene = read_scene_file(capture)
     ed = apply_edits(scene, edits, allow_overlap=allow_overlap)

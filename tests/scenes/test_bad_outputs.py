@@ -125,7 +125,7 @@ def test_full_disk_is_refused_before_the_capture(tiny_tmpfs, tmp_path, clip):
     (["permo-capture", "{clip}", "--out", "s.usd", "--rerun", "save:s.usd"], "--rerun save: are the same file"),
     (["permo-capture", "{clip}", "--out", "s.usd", "--report", "s.permo.json"], "the same file"),
     (["permo-capture", "{clip}", "--out", "s.usd", "--report", "{clip}", "--overwrite"],
-     "the input video and --report are the same file"),
+     "is the input video: an output may not replace an input"),
     (["permo", "perceive", "{image}", "--out", "r.json", "--kitti", "r.json"], "--out and --kitti are the same file"),
     (["permo", "perceive", "{image}", "--out", "r.json", "--viz", "./r.json"], "--out and --viz are the same file"),
 ])
