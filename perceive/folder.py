@@ -152,6 +152,8 @@ def plan_jobs(args: argparse.Namespace) -> list[Job]:
     inputs.update({j.intrinsics.resolve(): f"intrinsics file {j.intrinsics}" for j in jobs if j.intrinsics})
     for j in jobs:
         check_distinct_outputs({"--out": j.out, "--kitti": j.kitti, "--viz": j.viz})
+        if j.viz is not None and j.viz.suffix.lower() != ".png":
+            raise InputError(f"--viz {j.viz}: the overlay is written as PNG; give a file name ending in .png")
         for opt, path in (("--out", j.out), ("--kitti", j.kitti), ("--viz", j.viz)):
             what = path is not None and inputs.get(path.resolve())
             if what:
