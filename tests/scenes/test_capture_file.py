@@ -189,3 +189,48 @@ def test_scene_info_lists_what_edits_refer_to(tmp_path, moving_scene):
     assert near.track_id in select(moving_scene, Selection(max_distance_m=near.closest_m + 1e-6))
     r = run_permo(["scene", "info", "scene.usd"], tmp_path)
     assert r.returncode == 0 and len(r.stdout.splitlines()) == len(rows) + 2
+
+
+def test_the_source_video_is_found_from_any_folder(tmp_path, static_scene, monkeypatch):
+    """The capture file names its source relative to itself: a preview run from another folder, or
+    after moving the capture together with its video, still finds the video."""
+    import dataclasses
+
+    (tmp_path / "clips").mkdir()
+    (tmp_path / "clips" / "v.mp4").write_bytes(b"video")
+    monkeypatch.chdir(tmp_path)
+    scene = dataclasses.replace(static_scene, source="clips/v.mp4")
+    write_capture_file(tmp_path / "out" / "s.permo.json", scene, tmp_path / "out" / "s_assets", write_assets=True)
+    assert json.loads((tmp_path / "out" / "s.permo.json").read_text())["source"] == "../clips/v.mp4"
+    monkeypatch.chdir(tmp_path / "out")
+    assert Path(read_capture_file("s.permo.json").source).resolve() == (tmp_path / "clips" / "v.mp4").resolve()
+    os.rename(tmp_path, tmp_path.with_name(tmp_path.name + "_moved"))
+    moved = tmp_path.with_name(tmp_path.name + "_moved")
+    monkeypatch.chdir(moved.parent)
+    assert Path(read_capture_file(moved / "out" / "s.permo.json").source).is_file()
+    # Descriptions that are no path stay as they are.
+    assert read_capture_file(moved / "out" / "s.permo.json").source.endswith("v.mp4")
+
+
+@pytest.mark.parametrize("field, value, match", [
+    (("fps",), float("nan"), "NaN is not a finite number"),
+    (("fps",), 1e308, "fps must be between"),
+    (("tracks",), {}, "tracks must be a list"),
+    (("tracks", 0, "translations", 0, 0), 1e30, "translations holds 1e\\+30, above"),
+    (("tracks", 0, "quaternions_xyzw", 0), [0.0, 0.0, 0.0, 0.0], "length 0 is no rotation"),
+    (("tracks", 0, "track_id"), -1, "track_id must be between 0"),
+    (("tracks", 0, "observed", 0), "yes", "observed must be a list of true/false"),
+    (("camera", "T_world_from_cam", 0), [5.0] * 16, "pose 0 is not a rigid transform"),
+    (("camera", "intrinsics", "fx"), -5.0, "focal lengths must be positive"),
+])
+def test_capture_file_values_are_checked_at_the_boundary(tmp_path, static_scene, field, value, match):
+    path = tmp_path / "s.permo.json"
+    write_capture_file(path, static_scene, tmp_path / "s_assets", write_assets=True)
+    d = json.loads(path.read_text())
+    o = d
+    for k in field[:-1]:
+        o = o[k]
+    o[field[-1]] = value
+    path.write_text(json.dumps(d))
+    with pytest.raises(InputError, match=match):
+        read_capture_file(path)
