@@ -186,7 +186,7 @@ def nan_glb(src: Path, dst: Path) -> None:
     from assets_out.gltf_builder import read_glb
 
     data = bytearray(src.read_bytes())
-    doc, binary = read_glb(bytes(data))
+    doc, _binary = read_glb(bytes(data))
     acc = next(a for a in doc["accessors"] if a["componentType"] == 5126)
     view = doc["bufferViews"][acc["bufferView"]]
     # The BIN chunk starts after the 12-byte header, the JSON chunk (8-byte chunk header + payload) and

@@ -88,17 +88,17 @@ def _cases() -> list[tuple[str, str, str, str | None]]:
         ("cap.convert_same_capture_twice", "scene convert {CAP} --out c.permo.json --out c.permo.json", REFUSED, None),
         ("wide.validate_garbage", "scene validate {BASE}/garbage.usd {IN}/clip.mp4 x.glb x.xosc x.txt", REPORTS,
          "garbage_files"),
-        ("wide.render_over_out_eq_video", "scene render-over v.mp4 {CAP} --edits {IN}/edits/ok_remove.yaml --out v.mp4 "
-         "--overwrite", REFUSED, "v.mp4"),
-        ("wide.render_over_frames_dir_eq_input", "scene render-over fr {CAP} --edits {IN}/edits/ok_remove.yaml "
-         "--out r.mp4 --frames-dir fr --overwrite", REFUSED, "fr"),
+        ("wide.render_over_out_eq_video", ("scene render-over v.mp4 {CAP} --edits {IN}/edits/ok_remove.yaml --out v.mp4 "
+         "--overwrite"), REFUSED, "v.mp4"),
+        ("wide.render_over_frames_dir_eq_input", ("scene render-over fr {CAP} --edits {IN}/edits/ok_remove.yaml "
+         "--out r.mp4 --frames-dir fr --overwrite"), REFUSED, "fr"),
         ("wide.preview_pose_1e308", "scene preview {BASE}/t_pose_1e308.permo.json --video {IN}/clip.mp4 --out p.mp4",
          REFUSED, None),
         ("wide.validate_nan_glb", "scene validate e.glb", REPORTS, "nan_glb"),
-        ("full.report_eq_weights", "@capture {V} --intrinsics {CAL} --weights w.pt --out s.usd --report w.pt "
-         "--overwrite --max-frames 2 --no-texture -q", REFUSED, "w.pt"),
-        ("full.rerun_eq_weights", "@capture {V} --intrinsics {CAL} --weights w.pt --out s.usd --rerun save:w.pt "
-         "--overwrite --max-frames 2 --no-texture -q", REFUSED, "w.pt"),
+        ("full.report_eq_weights", ("@capture {V} --intrinsics {CAL} --weights w.pt --out s.usd --report w.pt "
+         "--overwrite --max-frames 2 --no-texture -q"), REFUSED, "w.pt"),
+        ("full.rerun_eq_weights", ("@capture {V} --intrinsics {CAL} --weights w.pt --out s.usd --rerun save:w.pt "
+         "--overwrite --max-frames 2 --no-texture -q"), REFUSED, "w.pt"),
     ]
     return cases
 
@@ -163,8 +163,8 @@ def _prepare(need: str | None, d: Path, root: Path) -> list[threading.Thread]:
         for i in range(3):
             shutil.copy(root / "image.png", d / "fr" / f"{i:06d}.png")
     elif need == "nan_glb":
-        from scenes.export import export_scene
         from scenes.capture_file import read_scene_file
+        from scenes.export import export_scene
 
         export_scene(read_scene_file(root / "base" / "scene.permo.json"), d / "ok.glb")
         files.nan_glb(d / "ok.glb", d / "e.glb")
