@@ -23,6 +23,10 @@ from core.errors import InputError
 from core.log import get_logger
 from core.types import CameraIntrinsics, Frame
 
+# Decoding problems are reported as one InputError; OpenCV's own warnings would add lines of their own
+# (where OpenCV was imported before OPENCV_LOG_LEVEL could be set).
+cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_ERROR)
+
 log = get_logger(__name__)
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
@@ -208,24 +212,30 @@ def resolve_intrinsics(width: int, height: int, intrinsics: str | os.PathLike | 
     if intrinsics is not None and fov_deg is not None:
         raise InputError("give either --intrinsics or --fov, not both")
     if intrinsics is not None:
-        cam = load_intrinsics_file(intrinsics, image_size=(width, height))
-        if _padded_by_encoder(cam, width, height):
-            # H.264 (yuv420p) needs even sizes, so an encoder pads an odd image by one black row or
-            # column at the bottom or right: the pixels keep their coordinates and K holds as it is.
-            log.info("the input is %dx%d, the intrinsics are for %dx%d: taken as encoder padding at the "
-                     "bottom/right, intrinsics used unchanged", width, height, cam.width, cam.height)
-            return replace(cam, width=width, height=height), False
-        if (cam.width, cam.height) != (width, height):
-            if abs(cam.width / cam.height - width / height) > 0.01:
-                raise InputError(f"intrinsics {intrinsics} are for {cam.width}x{cam.height} images but the "
-                                 f"input is {width}x{height}")
-            from core.camera import scaled
-
-            cam = scaled(cam, width, height)
-        return cam, False
+        return intrinsics_for_frames(load_intrinsics_file(intrinsics, image_size=(width, height)), width, height,
+                                     f"intrinsics {intrinsics}"), False
     if fov_deg is not None:
         return intrinsics_from_fov(width, height, fov_deg), False
     return intrinsics_from_fov(width, height, DEFAULT_HFOV_DEG), True
+
+
+def intrinsics_for_frames(cam: CameraIntrinsics, width: int, height: int, origin: str) -> CameraIntrinsics:
+    """``cam`` for frames of (width, height): as it is where the sizes agree or the frames are the
+    encoder's padding of an odd size, rescaled where the aspect ratio agrees; InputError naming
+    ``origin`` otherwise."""
+    if (cam.width, cam.height) == (width, height):
+        return cam
+    if _padded_by_encoder(cam, width, height):
+        # H.264 (yuv420p) needs even sizes, so an encoder pads an odd image by one black row or
+        # column at the bottom or right: the pixels keep their coordinates and K holds as it is.
+        log.info("the input is %dx%d, %s are for %dx%d: taken as encoder padding at the bottom/right, "
+                 "intrinsics used unchanged", width, height, origin, cam.width, cam.height)
+        return replace(cam, width=width, height=height)
+    if abs(cam.width / cam.height - width / height) > 0.01:
+        raise InputError(f"{origin} are for {cam.width}x{cam.height} images but the input is {width}x{height}")
+    from core.camera import scaled
+
+    return scaled(cam, width, height)
 
 
 def _padded_by_encoder(cam: CameraIntrinsics, width: int, height: int) -> bool:

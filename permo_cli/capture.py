@@ -142,7 +142,11 @@ def capture_job_from_args(args: argparse.Namespace) -> CaptureJob:
 
 
 def command(args: argparse.Namespace) -> int:
-    """``permo-capture``: the arguments' typed job, then the job (:func:`scenes.capture_run.run`)."""
-    from scenes.capture_run import run
+    """``permo-capture``: the arguments' typed job, then the job (:func:`scenes.capture_run.run`) with its
+    outputs claimed (a second run on one of them is refused; a killed run's leftovers are removed)."""
+    from core.fsio import claim_outputs
+    from scenes.capture_run import claimed_outputs, run
 
-    return run(capture_job_from_args(args))
+    job = capture_job_from_args(args)
+    with claim_outputs(claimed_outputs(job)):
+        return run(job)
