@@ -490,3 +490,42 @@ class TrafficScene:
             raise ValueError("T_world_from_cam must hold one 4x4 pose per frame index")
         if self.fps <= 0:
             raise ValueError("fps must be positive")
+
+
+@dataclass(frozen=True)
+class VehicleEvidence:
+    """What one frame saw of one vehicle, kept for the track-level refit (``tracking.refit``).
+
+    Filled by the capture from the frame's fit; the refit uses the fitted pose with a range-dependent
+    uncertainty (a monocular depth is good to about 10 %), the 2D box against the projection of the
+    vehicle's 3D box, and the frame's road plane for the ground contact."""
+
+    frame_index: int
+    """Frame.index of the frame."""
+    time_s: float
+    """Frame.time_s, seconds."""
+    camera: CameraIntrinsics
+    """Intrinsics of the frame."""
+    T_world_from_cam: np.ndarray
+    """(4, 4) float64 camera pose in the world frame at this frame."""
+    T_cam_from_vehicle: np.ndarray
+    """(4, 4) float64 the single-frame fit's vehicle pose, camera frame."""
+    ground_normal_cam: np.ndarray
+    """(3,) float64 unit normal of this frame's road plane in the camera frame, pointing up
+    (:class:`GroundPlane`)."""
+    ground_offset_m: float
+    """Metres: the camera centre's height over this frame's road plane (``normal @ X + offset == 0``)."""
+    box_xyxy: np.ndarray | None = None
+    """(4,) float32 detection box (x1, y1, x2, y2), image pixels, or None."""
+    confidence: float = 1.0
+    """In [0, 1]: the fit's confidence (weights the frame's terms)."""
+
+    def __post_init__(self) -> None:
+        _freeze_fields(self, {"T_world_from_cam": np.float64, "T_cam_from_vehicle": np.float64,
+                              "ground_normal_cam": np.float64, "box_xyxy": np.float32})
+        if self.T_world_from_cam.shape != (4, 4) or self.T_cam_from_vehicle.shape != (4, 4):
+            raise ValueError("evidence poses must be 4x4")
+        if self.ground_normal_cam.shape != (3,):
+            raise ValueError("ground_normal_cam must have shape (3,)")
+        object.__setattr__(self, "ground_offset_m", float(self.ground_offset_m))
+        object.__setattr__(self, "confidence", float(self.confidence))
