@@ -156,7 +156,7 @@ def test_robustify_matches_scipy_robust_cost():
 def test_evidence_by_track_follows_the_association():
     from tracking.config import DEFAULT as TRACKER
     from tracking.tracker import Tracker
-    from tracking.types import TrackObservation, T_from_xyz_yaw
+    from tracking.types import T_from_xyz_yaw, TrackObservation
 
     tracker = Tracker(TRACKER)
     frames = {}
