@@ -71,6 +71,8 @@ def add_capture_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--track-priors", action="store_true",
                    help="fit detections that match a track from the track's predicted pose (experimental: "
                         "not better on the demo clip, see the README)")
+    p.add_argument("--no-refit", action="store_true",
+                   help="leave the tracks as the tracker smoothed them (no track-level refit over all frames)")
     p.add_argument("--device", default="auto", choices=DEVICES, help="torch device")
     p.add_argument("--flatten", action="store_true", help="USD: write one flattened layer (best for Blender)")
 
@@ -97,7 +99,8 @@ def capture_config_from_args(args: argparse.Namespace) -> CaptureConfig:
         return CaptureConfig(perceive=perceive_config_from_args(args), camera=camera_config_from_args(args),
                              camera_motion=args.camera_motion, calibration_frames=args.calibration_frames,
                              calibration_max_frames=3 * args.calibration_frames,
-                             track_priors=args.track_priors, texture_views=args.texture_views or None)
+                             track_priors=args.track_priors, texture_views=args.texture_views or None,
+                             refit=not args.no_refit)
     except ValueError as e:
         raise InputError(str(e)) from None
 

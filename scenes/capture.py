@@ -192,6 +192,7 @@ class CaptureSession:
         self.horizon_vps = []  # (frame index, the road's vanishing point) of sampled frames: the horizon check
         self.ego = self.views = None
         self.ground_info: dict = {}
+        self.evidence: dict[int, list] = {}  # frame index -> what each fit saw, for the track-level refit
 
     def calibrate(self, frames) -> list:
         """Camera height, pitch and roll over the road (given, or estimated from the first frames of
@@ -257,6 +258,10 @@ class CaptureSession:
         T_wc = self.T_wc
         res = dataclasses.replace(res, perception=dataclasses.replace(res.perception, T_world_from_cam=T_wc))
         self.poses.append(T_wc)
+        if self.cfg.refit:
+            from scenes.track_refit import frame_evidence
+
+            self.evidence[frame.index] = frame_evidence(res.perception, self.plane)
         t1 = time.perf_counter()
         states = self.tracker.update(observations_from_perception(res.perception, T_wc), frame.index, frame.time_s)
         t2 = time.perf_counter()
@@ -324,6 +329,14 @@ class CaptureSession:
             raise InputError(f"{self.reader.path}: no frame could be used")
         views = self.views
         tracks = finalize(self.tracker, self.perceiver.model.mesh, fuse_textures)
+        refit_ms = 0.0
+        if self.cfg.refit:
+            from scenes.track_refit import refit_capture_tracks
+            from tracking.refit import DEFAULT as REFIT
+
+            t_r = time.perf_counter()
+            tracks = refit_capture_tracks(tracks, self.tracker, self.evidence, REFIT)
+            refit_ms = (time.perf_counter() - t_r) * 1e3
         tail_ms = 0.0
         if views is not None:
             before = views.texture_ms
@@ -340,6 +353,10 @@ class CaptureSession:
             self.rerun_logger.log_tracks(scene)
         med = self.timer.medians()
         stats = {"fits_from_track_prior": self.n_prior, "fits": self.n_fits}
+        if self.cfg.refit:
+            # The refit runs once, when the tracks are done: its time spread over the frames, like texture's.
+            med["refit"] = refit_ms / len(self.indices)
+            stats.update(refit_total_ms=refit_ms, static_tracks=sum(t.motion == "static" for t in tracks))
         if views is not None:
             # Texture work happens when tracks end, not every frame: report its mean per frame.
             med["texture"] = float((np.sum(self.timer.ms["texture"]) + tail_ms) / len(self.indices))

@@ -55,6 +55,10 @@ class CaptureConfig:
     scenes.horizon) when the calibration frames show one consistently (3 or more frames within 3 px),
     and estimate the height from the vehicles with that pitch. On the demo clip the vanishing point
     is 0.6 px from the true horizon, the vehicles' plane 14 px (1.1 degrees) off."""
+    refit: bool = True
+    """Refit every finished track over all of its frames: one size, poses tied by a static or a moving
+    motion model chosen per track, robust to single-frame depth jumps (:mod:`tracking.refit`,
+    docs/design.md#track-level-refit). False: the tracker's smoothed tracks as they are."""
     texture_views: int | None = 3
     """Texture each track from its this many best views (scenes.best_views); None: texture every
     frame and fuse them all (slower)."""

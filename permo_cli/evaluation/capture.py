@@ -46,6 +46,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     c.add_argument("--tracker-preset", default="default", choices=tuple(TRACKER_PRESETS),
                    help="tracker preset of tracking.config.PRESETS (default 'default')")
     c.add_argument("--texture", action="store_true", help="also extract textures (slower; not scored)")
+    c.add_argument("--no-refit", action="store_true",
+                   help="leave the tracks as the tracker smoothed them (no track-level refit)")
     m = p.add_argument_group("scoring")
     m.add_argument("--threshold", type=float, default=2.0, metavar="M", help="BEV match distance, metres (default 2)")
     m.add_argument("--max-range", type=float, default=30.0, metavar="M",
@@ -61,7 +63,8 @@ def capture_config_from_args(args: argparse.Namespace) -> CaptureConfig:
     """The capture of ``permo eval capture`` (the camera is the clip's: set by the evaluation)."""
     size = None if args.size_prior == "none" else args.size_prior
     pcfg = PerceiveConfig(detect=detect_settings(args.detector), fit=fit_config(args.fit, size), texture=args.texture)
-    return CaptureConfig(perceive=pcfg, tracker=TRACKER_PRESETS[args.tracker_preset], camera_motion=args.camera_motion)
+    return CaptureConfig(perceive=pcfg, tracker=TRACKER_PRESETS[args.tracker_preset], camera_motion=args.camera_motion,
+                         refit=not args.no_refit)
 
 
 def run(args: argparse.Namespace) -> dict:
