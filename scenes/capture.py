@@ -413,7 +413,7 @@ def report_json(result: CaptureResult, cfg: CaptureConfig, args: dict, weights_p
     tracks = [{"track_id": t.track_id, "type": t.vehicle_type, "frames": [int(t.frame_indices[0]), int(t.frame_indices[-1])],
                "observed_frames": int(t.observed.sum()), "dimensions_lwh": [float(v) for v in t.dimensions_lwh],
                "mean_distance_m": float(np.mean(np.linalg.norm(t.translations[:, :2], axis=1))),
-               "confidence": t.confidence} for t in result.scene.tracks]
+               "confidence": t.confidence, "motion": t.motion} for t in result.scene.tracks]
     rep = {"frames": result.frames, "fps": result.scene.fps, "tracks": tracks,
            "timings_ms_per_frame_median": result.timings_ms, "peak_rss_mb": result.peak_rss_mb,
            "camera_ground": result.camera_ground, "stats": result.stats, "quality": result.quality,

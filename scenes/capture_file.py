@@ -21,6 +21,7 @@ unit quaternions; world frame Z up, on the ground below the first camera centre)
         "dimensions_lwh": [l, w, h],
         "shape_coeffs": [...],           # PCA coefficients of the vehicle model, in standard deviations
         "confidence": 0.8,
+        "motion": "static",              # 'static' | 'moving': the track-level refit's motion model
         "assets": {                      # relative to this file's folder; null where not written
           "usd": "scene_assets/track_1.usd", "glb": "scene_assets/track_1.glb",
           "atlas": "scene_assets/track_1_atlas.png",                  # RGB texture atlas
@@ -132,7 +133,7 @@ def capture_dict(scene: TrafficScene, folder: Path, assets_dir: Path | None) -> 
         tracks.append({
             "track_id": int(t.track_id), "type": t.vehicle_type,
             "dimensions_lwh": _floats(t.dimensions_lwh), "shape_coeffs": _floats(t.shape_coeffs),
-            "confidence": float(t.confidence), "assets": assets,
+            "confidence": float(t.confidence), "motion": t.motion, "assets": assets,
             "frames": [int(f) for f in t.frame_indices], "times_s": _floats(t.times_s),
             "observed": [bool(o) for o in t.observed], "translations": _floats(t.translations),
             "quaternions_xyzw": _floats(t.quaternions_xyzw)})
@@ -229,7 +230,8 @@ def scene_from_dict(d: dict, folder: Path, where: str = "capture file") -> Traff
                 quaternions_xyzw=np.asarray(td["quaternions_xyzw"], np.float64).reshape(k, 4),
                 observed=np.asarray(td["observed"], bool).reshape(k), vehicle_type=td["type"],
                 shape_coeffs=shape, dimensions_lwh=np.asarray(td["dimensions_lwh"], np.float32),
-                mesh=mesh, texture=texture, confidence=float(td["confidence"])))
+                mesh=mesh, texture=texture, confidence=float(td["confidence"]),
+                motion=td.get("motion", "moving")))
         frames = np.asarray(cam_d["frames"], np.int64)
         return TrafficScene(fps=float(d["fps"]), frame_indices=frames, camera=cam,
                             T_world_from_cam=np.asarray(cam_d["T_world_from_cam"], np.float64).reshape(len(frames), 4, 4),

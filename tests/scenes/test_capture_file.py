@@ -189,3 +189,24 @@ def test_scene_info_lists_what_edits_refer_to(tmp_path, moving_scene):
     assert near.track_id in select(moving_scene, Selection(max_distance_m=near.closest_m + 1e-6))
     r = run_permo(["scene", "info", "scene.usd"], tmp_path)
     assert r.returncode == 0 and len(r.stdout.splitlines()) == len(rows) + 2
+
+
+def test_capture_file_keeps_each_tracks_motion_model(tmp_path, moving_scene):
+    import dataclasses
+
+    tracks = tuple(dataclasses.replace(t, motion="static" if i == 0 else "moving")
+                   for i, t in enumerate(moving_scene.tracks))
+    path = tmp_path / "scene.permo.json"
+    write_capture_file(path, dataclasses.replace(moving_scene, tracks=tracks), tmp_path / "scene_assets",
+                       write_assets=True)
+    d = json.loads(path.read_text())
+    assert [t["motion"] for t in d["tracks"]] == [t.motion for t in tracks]
+    assert [t.motion for t in read_capture_file(path).tracks] == [t.motion for t in tracks]
+    for td in d["tracks"]:  # a file written before the refit existed: every track 'moving'
+        del td["motion"]
+    path.write_text(json.dumps(d))
+    assert {t.motion for t in read_capture_file(path).tracks} == {"moving"}
+    d["tracks"][0]["motion"] = "flying"
+    path.write_text(json.dumps(d))
+    with pytest.raises(InputError, match="motion"):
+        read_capture_file(path)
