@@ -67,6 +67,10 @@ class RefitConfig:
     """Largest number of function evaluations per solve (``least_squares``' ``max_nfev``): on a
     generated 40-frame turning track the moving solve's cost is within 0.1 % of its converged value
     after 15 (trajectory RMS 0.16 m; 8 gave 0.33 m)."""
+    moving_method: str = "dogbox"
+    """``least_squares``' method for the moving model: 'dogbox' (its few active bounds make it cheaper
+    per iteration than 'trf' here: 0.37 against 0.66 s CPU on a generated 40-frame turning track, the
+    same trajectory error) or 'trf'."""
     tol: float = 1e-4
     """``least_squares``' ``ftol`` and ``xtol`` (relative change of the cost and of the parameters)."""
     bic_margin: float = 0.0
@@ -83,6 +87,8 @@ class RefitConfig:
             raise ValueError(f"refit settings must be positive: {', '.join(bad)}")
         if self.loss not in ("linear", "soft_l1", "huber", "cauchy", "arctan"):
             raise ValueError(f"unknown robust loss {self.loss!r}")
+        if self.moving_method not in ("trf", "dogbox"):
+            raise ValueError(f"moving_method must be 'trf' or 'dogbox', got {self.moving_method!r}")
         if self.max_nfev < 1 or self.reverse_max < 0 or not self.tol > 0:
             raise ValueError("max_nfev >= 1, reverse_max >= 0 and tol > 0 are required")
 

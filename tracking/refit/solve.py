@@ -3,8 +3,9 @@
 Static: one pose (4 parameters) against every observed frame; the depth comes from all frames at
 once (under ego-motion the lines of sight of a parked car cross: parallax). Moving: per-step states
 tied by :mod:`tracking.refit.motion`; the prior fuses the depth over time. Both are solved with
-``scipy.optimize.least_squares`` (trust region reflective; the moving model with a sparse
-``jac_sparsity``, so its finite-difference Jacobian costs a few dozen evaluations whatever the length).
+``scipy.optimize.least_squares`` (the static model by 'trf', the moving one by ``cfg.moving_method``
+with a sparse ``jac_sparsity``, so its finite-difference Jacobian costs a few dozen evaluations
+whatever the length).
 """
 
 from __future__ import annotations
@@ -104,7 +105,7 @@ def fit_moving(obs: ObservationArrays, times_s: np.ndarray, dims: np.ndarray, po
 
     x0 = motion.moving_initial(positions, yaw, times_s, cfg)
     res = least_squares(fun, x0, jac_sparsity=_moving_sparsity(obs, k), bounds=motion.moving_bounds(k, cfg),
-                        method="trf", x_scale="jac", max_nfev=cfg.max_nfev, ftol=cfg.tol, xtol=cfg.tol)
+                        method=cfg.moving_method, x_scale="jac", max_nfev=cfg.max_nfev, ftol=cfg.tol, xtol=cfg.tol)
     s = res.x.reshape(k, motion.MOVING_STATE)
     r = fun(res.x)[:n_obs_rows]
     return ModelFit("moving", s[:, :3].copy(), s[:, 3].copy(), s[:, 4].copy(), s[:, 5].copy(), float(r @ r),
