@@ -354,8 +354,10 @@ class CaptureSession:
         med = self.timer.medians()
         stats = {"fits_from_track_prior": self.n_prior, "fits": self.n_fits}
         if self.cfg.refit:
-            # The refit runs once, when the tracks are done: its time spread over the frames, like texture's.
+            # The refit runs once, when the tracks are done: its time spread over the frames, like texture's,
+            # and counted in the frame time so that frames per second include it.
             med["refit"] = refit_ms / len(self.indices)
+            med["frame"] = med.get("frame", 0.0) + med["refit"]
             stats.update(refit_total_ms=refit_ms, static_tracks=sum(t.motion == "static" for t in tracks))
         if views is not None:
             # Texture work happens when tracks end, not every frame: report its mean per frame.

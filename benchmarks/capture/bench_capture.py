@@ -40,7 +40,7 @@ BENCH_SEED = 5
 BENCH_FRAMES = 100
 """Frames rendered per bench clip (longer streams loop over them)."""
 FPS = 10.0
-STAGES = ("detect", "dense", "fit", "texture", "ego_motion", "track", "frame")
+STAGES = ("detect", "dense", "fit", "texture", "ego_motion", "track", "refit", "frame")
 
 
 # --------------------------------------------------------------------------------------------
@@ -346,13 +346,14 @@ def format_table(rep: dict, args: argparse.Namespace | None = None) -> str:
     lines = [(f"permo bench capture: detector {c['detector']}, fit {c['fit']}, texture {'on' if c['texture'] else 'off'}, "
              f"camera motion {c['camera_motion']}, {rep['frames_per_run']} frames x {rep['repeat']} runs, "
              f"medians (ms per frame)"),
-             "| vehicles | fitted/frame | detect | dense | fit | texture | ego_motion | track | total | frames/s | peak RSS MB |",
-             "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+             ("| vehicles | fitted/frame | detect | dense | fit | texture | ego_motion | track | refit | total | frames/s "
+              "| peak RSS MB |"),
+             "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for r in rep["rows"]:
         m = r["ms_per_frame"]
         lines.append(f"| {r['vehicles']} | {r['fitted_per_frame']:.1f} | {m['detect']:.0f} | {m['dense']:.0f} | "
                      f"{m['fit']:.0f} | {m['texture']:.0f} | {m['ego_motion']:.0f} | {m['track']:.1f} | "
-                     f"{m['frame']:.0f} | {r['fps']:.2f} | {r['peak_rss_mb']:.0f} |")
+                     f"{m['refit']:.1f} | {m['frame']:.0f} | {r['fps']:.2f} | {r['peak_rss_mb']:.0f} |")
     if rep["memory"]:
         lines += ["", "| stream frames | vehicles | detector | ms/frame | RSS at frame 100 MB | RSS at end MB | peak RSS MB |",
                   "|---:|---:|---|---:|---:|---:|---:|"]

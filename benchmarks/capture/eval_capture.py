@@ -389,7 +389,8 @@ def run(args: argparse.Namespace, cfg: CaptureConfig) -> dict:
     rep = {"clip": str(clip), "ego_motion": truth.ego_motion, "detector": args.detector,
            "camera_motion": args.camera_motion, "fit": args.fit, "size_prior": args.size_prior,
            "tracker_preset": args.tracker_preset, **rep,
-           "ms_per_frame": result.timings_ms.get("frame"), "label_free": result.quality}
+           "ms_per_frame": result.timings_ms.get("frame"), "refit_ms_per_frame": result.timings_ms.get("refit"),
+           "static_tracks": result.stats.get("static_tracks"), "label_free": result.quality}
     if args.dump:
         from perceive.formats.kitti_tracking import write_kitti_tracking
         from scenes.kitti_tracking import kitti_rows
