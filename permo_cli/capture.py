@@ -76,6 +76,8 @@ def add_capture_options(p: argparse.ArgumentParser) -> None:
                    help="causal tracking: each frame's poses use only that frame and earlier ones (no smoothing "
                         "over later frames, no back-fill of a track's first frames or gaps, no re-identification "
                         "after the fact), as a live system would see them")
+    p.add_argument("--no-refit", action="store_true",
+                   help="leave the tracks as the tracker smoothed them (no track-level refit over all frames)")
     p.add_argument("--device", default="auto", choices=DEVICES, help="torch device")
     p.add_argument("--flatten", action="store_true", help="USD: write one flattened layer (best for Blender)")
 
@@ -118,7 +120,7 @@ def capture_config_from_args(args: argparse.Namespace) -> CaptureConfig:
                              camera_motion=args.camera_motion, calibration_frames=args.calibration_frames,
                              calibration_max_frames=3 * args.calibration_frames,
                              track_priors=args.track_priors, texture_views=args.texture_views or None,
-                             tracker=TRACKER_DEFAULT.with_(online=args.online))
+                             tracker=TRACKER_DEFAULT.with_(online=args.online), refit=not args.no_refit)
     except ValueError as e:
         raise InputError(str(e)) from None
 
