@@ -112,3 +112,42 @@ def box_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     inter = box_intersection(a, b)
     union = box_area(a)[:, None] + box_area(b)[None, :] - inter
     return np.where(union > 0, inter / np.maximum(union, 1e-12), 0.0)
+
+
+def footprint_corners(centre_xy: np.ndarray, yaw: float, length: float, width: float) -> np.ndarray:
+    """(4, 2) ground-footprint corners of a vehicle box (world XY, metres), counter-clockwise from
+    front-left; ``centre_xy`` is the vehicle-frame origin (the box's bottom centre), ``yaw`` the
+    direction of its x axis about world Z (radians)."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    fwd, left = np.array([c, s]) * (length / 2.0), np.array([-s, c]) * (width / 2.0)
+    o = np.asarray(centre_xy, np.float64).reshape(2)
+    return np.stack([o + fwd + left, o - fwd + left, o - fwd - left, o + fwd - left])
+
+
+def footprint_penetration(a: np.ndarray, b: np.ndarray) -> tuple[float, np.ndarray]:
+    """Overlap of two convex ground footprints ((4, 2) corners each, e.g. :func:`footprint_corners`) by
+    the separating-axis test: (depth, axis). ``depth`` (metres) is the smallest push that separates
+    them, 0 where they do not overlap; moving ``b`` by ``depth * axis`` (unit (2,), pointing from ``a``
+    to ``b``) separates them. The project's one oriented-box overlap."""
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    best, best_axis = np.inf, np.zeros(2)
+    for poly in (a, b):
+        edges = np.roll(poly, -1, axis=0) - poly
+        for e in edges:
+            n = np.array([-e[1], e[0]])
+            norm = np.linalg.norm(n)
+            if norm < 1e-12:
+                continue
+            n /= norm
+            pa, pb = a @ n, b @ n
+            depth = min(pa.max() - pb.min(), pb.max() - pa.min())
+            if depth <= 0.0:
+                return 0.0, np.zeros(2)
+            if depth < best:
+                best, best_axis = depth, n
+    if not np.isfinite(best):
+        return 0.0, np.zeros(2)
+    # Orient the axis from a's centre to b's, so the push moves b away from a.
+    if (b.mean(axis=0) - a.mean(axis=0)) @ best_axis < 0:
+        best_axis = -best_axis
+    return float(best), best_axis

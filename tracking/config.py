@@ -174,3 +174,75 @@ split: as the peers' thresholds, it is tuned on val)."""
 
 PRESETS: dict[str, TrackerConfig] = {"default": DEFAULT, "noisy": NOISY, "static-camera": STATIC_CAMERA,
                                      "kitti": KITTI}
+
+
+@dataclass(frozen=True)
+class PlausibilityConfig:
+    """Physical bounds every exported trajectory obeys, and how :func:`tracking.plausibility.make_plausible`
+    enforces them (units in each field's docstring)."""
+
+    enabled: bool = True
+    """Check and repair the tracks at export (off: the tracks are exported as tracked, figures still
+    measured)."""
+    max_speed_mps: float = 40.0
+    """Largest speed between two consecutive states, m/s (144 km/h)."""
+    max_accel_mps2: float = 12.0
+    """Largest magnitude of the acceleration (longitudinal and lateral together), m/s^2: above what
+    tyres give on dry asphalt (about 10), below what per-frame depth noise produces."""
+    max_lateral_accel_mps2: float = 8.0
+    """Largest lateral acceleration of a turn, m/s^2: with :attr:`min_turn_radius_m` it bounds the yaw
+    rate from the speed, |yaw rate| <= min(v / min_turn_radius_m, max_lateral_accel_mps2 / v)."""
+    min_turn_radius_m: float = 5.0
+    """Smallest turning radius of a car, metres."""
+    yaw_rate_floor_radps: float = 0.3
+    """Yaw rate allowed at any speed, rad/s (a car manoeuvring at walking pace, and the slack of the
+    speed estimate near standstill)."""
+    max_slip_deg: float = 15.0
+    """Largest angle between the heading and the direction of travel, degrees, checked where the speed
+    is at least :attr:`slip_min_speed_mps` (moving vehicles face their direction of travel)."""
+    slip_min_speed_mps: float = 3.0
+    """Speed above which the direction of travel is known well enough to check the heading, m/s."""
+    smooth_pos_sigma_m: float = 0.5
+    """Position noise of the repair smoother, metres: residuals up to about this size are quadratic,
+    larger ones (a depth spike) count linearly (soft-L1 loss)."""
+    smooth_accel_sigma_mps2: float = 3.0
+    """Acceleration scale of the repair smoother's motion prior, m/s^2."""
+    predicted_weight: float = 0.2
+    """Weight of a predicted (unobserved) state relative to an observed one in the repair smoother."""
+    min_track_states: int = 5
+    """A split keeps a part only when it has at least this many states; shorter tracks that break the
+    bounds are dropped."""
+    static_max_speed_mps: float = 0.5
+    """A track the refit left 'moving' is taken as static where its net speed (distance between the
+    medians of its first and last thirds over the time between them) is below this, m/s, and it has
+    at least :attr:`min_track_states` states."""
+    detect_static: bool = True
+    """Apply :attr:`static_max_speed_mps` (off: only the refit's 'static' tracks are static)."""
+    overlap_tolerance_m: float = 0.1
+    """Footprint penetration (metres) below which two vehicles count as touching, not overlapping."""
+    max_push_m: float = 1.0
+    """Overlaps up to this deep are resolved by pushing the less confident vehicle apart along the
+    ground; deeper ones (mostly two tracks of one car) drop its overlapping states."""
+    push_ramp_s: float = 1.0
+    """A push is faded in and out over this many seconds either side, so that it adds no jump."""
+    rate_candidates: tuple[float, ...] = (1.0, 2.0, 5.0, 10.0, 12.5, 15.0, 20.0, 24.0, 25.0, 30.0, 50.0, 60.0)
+    """Frame rates the wrong-rate check considers, frames per second."""
+    rate_check_quantile: float = 0.75
+    """The wrong-rate check warns when this quantile of the typical speeds (each track's median speed,
+    and the camera's) exceeds :attr:`max_speed_mps` at the given rate."""
+
+    def __post_init__(self) -> None:
+        if min(self.max_speed_mps, self.max_accel_mps2, self.max_lateral_accel_mps2, self.min_turn_radius_m,
+               self.smooth_pos_sigma_m, self.smooth_accel_sigma_mps2) <= 0:
+            raise ValueError("plausibility bounds and smoother scales must be positive")
+        if self.min_track_states < 2:
+            raise ValueError("min_track_states must be at least 2")
+        if not 0.0 < self.rate_check_quantile <= 1.0:
+            raise ValueError("rate_check_quantile must be in (0, 1]")
+
+    def max_yaw_rate(self, speed_mps: np.ndarray) -> np.ndarray:
+        """Largest plausible |yaw rate| (rad/s) at each speed (m/s): a kinematic car turns no tighter
+        than its turning radius and no harder than its lateral grip."""
+        v = np.abs(np.asarray(speed_mps, np.float64))
+        turn = np.minimum(v / self.min_turn_radius_m, self.max_lateral_accel_mps2 / np.maximum(v, 1e-6))
+        return np.maximum(turn, self.yaw_rate_floor_radps)

@@ -1,0 +1,162 @@
+"""The export check: kinematic bounds (split or drop), one pose for static vehicles, heading along
+the motion, no overlapping vehicles, and the wrong-frame-rate warning."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from benchmarks.tracking.scenario import box_mesh
+from core.geometry import footprint_corners, footprint_penetration
+from core.types import Track
+from tracking.config import PlausibilityConfig
+from tracking.plausibility import (
+    kinematic_figures,
+    make_plausible,
+    pair_overlaps,
+    suggest_frame_rate,
+    track_yaws,
+)
+
+CFG = PlausibilityConfig()
+
+
+def _track(track_id, xy, yaw, fps=10.0, start=0, confidence=0.8, motion="moving", observed=None):
+    xy = np.asarray(xy, np.float64)
+    k = len(xy)
+    frames = np.arange(start, start + k)
+    yaw = np.broadcast_to(np.asarray(yaw, np.float64), (k,))
+    return Track(track_id=track_id, frame_indices=frames, times_s=frames / fps,
+                 translations=np.c_[xy, np.zeros(k)], quaternions_xyzw=Rotation.from_euler("z", yaw[:, None]).as_quat(),
+                 observed=np.ones(k, bool) if observed is None else observed, vehicle_type="notchback",
+                 shape_coeffs=np.zeros(3, np.float32), dimensions_lwh=np.array([4.4, 1.8, 1.5], np.float32),
+                 mesh=box_mesh(np.zeros(3)), texture=None, confidence=confidence, motion=motion)
+
+
+def _straight(track_id, n=30, speed=10.0, y=0.0, x0=0.0, **kw):
+    t = np.arange(n) / 10.0
+    return _track(track_id, np.c_[x0 + speed * t, np.full(n, y)], 0.0, **kw)
+
+
+def test_footprint_penetration_is_the_separating_push():
+    a = footprint_corners([0.0, 0.0], 0.0, 4.0, 2.0)
+    b = footprint_corners([0.0, 1.5], 0.0, 4.0, 2.0)  # 0.5 m into a from the left
+    depth, axis = footprint_penetration(a, b)
+    assert depth == pytest.approx(0.5)
+    assert axis == pytest.approx([0.0, 1.0])
+    moved = footprint_corners(np.array([0.0, 1.5]) + depth * axis, 0.0, 4.0, 2.0)
+    assert footprint_penetration(a, moved)[0] == pytest.approx(0.0, abs=1e-9)
+    rotated = footprint_corners([3.5, 0.0], np.pi / 4, 4.0, 2.0)  # corner into a's front
+    assert footprint_penetration(a, rotated)[0] > 0
+    assert footprint_penetration(a, footprint_corners([10.0, 0.0], 0.3, 4.0, 2.0)) == (0.0, pytest.approx([0, 0]))
+
+
+def test_a_plausible_track_passes_unchanged():
+    t = _straight(1)
+    out, rep = make_plausible([t], CFG)
+    assert len(out) == 1 and rep.within_bounds_before == 1.0 and rep.split == rep.dropped == 0
+    np.testing.assert_allclose(out[0].translations, t.translations)
+
+
+def test_an_implausible_track_is_split_at_the_offending_step():
+    # 20 frames along one road, then a jump of 60 m in one frame (an identity switch), 20 more.
+    a = _straight(1, n=40).translations[:, :2].copy()
+    a[20:, 0] += 60.0
+    out, rep = make_plausible([_track(1, a, 0.0)], CFG)
+    assert rep.within_bounds_before == 0.0 and rep.split == 1 and rep.dropped == 0
+    assert [len(t.frame_indices) for t in out] == [20, 20]
+    assert [t.track_id for t in out] == [1, 2]
+    assert all(kinematic_figures(t, CFG).within(CFG) for t in out) and rep.within_bounds_after == 1.0
+
+
+def test_an_implausible_short_track_is_dropped():
+    xy = _straight(1, n=8).translations[:, :2].copy()
+    xy[4:, 0] += 30.0  # parts of 4 states: too short to keep
+    out, rep = make_plausible([_track(1, xy, 0.0), _straight(2, y=20.0)], CFG)
+    assert [t.track_id for t in out] == [2] and rep.dropped == 1 and rep.tracks_out == 1
+    assert any("dropped" in w for w in rep.warnings)
+
+
+def test_a_depth_spike_is_absorbed_by_the_smoother():
+    xy = _straight(1).translations[:, :2].copy()
+    xy[15, 0] += 4.0  # one frame's monocular depth 4 m off: 40 m/s and 800 m/s^2 as tracked
+    out, rep = make_plausible([_track(1, xy, 0.0)], CFG)
+    assert rep.within_bounds_before == 0.0 and rep.smoothed == 1 and len(out) == 1
+    assert abs(out[0].translations[15, 0] - 15.0) < 0.5
+    assert kinematic_figures(out[0], CFG).within(CFG)
+
+
+def test_static_vehicles_get_one_pose_and_the_majority_heading():
+    rng = np.random.default_rng(0)
+    xy = np.array([12.0, 4.0]) + rng.normal(0, 0.3, (30, 2))
+    yaw = np.where(rng.random(30) < 0.2, np.pi, 0.0) + rng.normal(0, 0.05, 30)  # some 180-degree flips
+    out, rep = make_plausible([_track(1, xy, yaw, motion="static")], CFG)
+    t = out[0]
+    assert t.motion == "static" and rep.static_tracks == 1 and rep.static_detected == 0
+    assert np.ptp(t.translations, axis=0).max() == 0.0
+    assert np.allclose(track_yaws(t), track_yaws(t)[0]) and abs(track_yaws(t)[0]) < 0.1
+    assert 0.2 < rep.static_spread_median_m < 0.6
+
+
+def test_a_standing_track_left_moving_is_made_static():
+    rng = np.random.default_rng(1)
+    out, rep = make_plausible([_track(1, np.array([20.0, -3.0]) + rng.normal(0, 0.2, (25, 2)), 0.5)], CFG)
+    assert out[0].motion == "static" and rep.static_detected == 1
+
+
+def test_moving_vehicles_face_their_direction_of_travel():
+    t = _straight(1, speed=8.0)
+    yaw = np.where(np.arange(30) % 7 == 3, np.pi, 0.0)  # flipped in some frames
+    yaw[20:] = np.pi  # and backwards for the last third
+    out, rep = make_plausible([_track(1, t.translations[:, :2], yaw)], CFG)
+    assert np.abs(np.angle(np.exp(1j * track_yaws(out[0])))).max() < np.radians(CFG.max_slip_deg)
+    assert rep.headings_turned >= 10 and kinematic_figures(out[0], CFG).within(CFG)
+
+
+def test_a_turning_car_stays_within_the_bounds():
+    t = np.arange(40) / 10.0
+    r, w = 20.0, 0.5  # 10 m/s on a 20 m radius: 5 m/s^2 lateral
+    a = w * t
+    xy = np.c_[r * np.sin(a), r * (1 - np.cos(a))]
+    tr = _track(1, xy, a)
+    figs = kinematic_figures(tr, CFG)
+    assert figs.max_speed_mps == pytest.approx(10.0, rel=0.01) and figs.within(CFG)
+    out, rep = make_plausible([tr], CFG)
+    np.testing.assert_allclose(out[0].translations, tr.translations)
+    assert rep.within_bounds_after == 1.0
+
+
+def test_overlapping_vehicles_are_pushed_apart():
+    strong = _straight(1, y=0.0, confidence=0.9)
+    weak = _straight(2, y=1.2, confidence=0.5)  # driving alongside, 0.6 m into it
+    out, rep = make_plausible([weak, strong], CFG)
+    assert rep.overlaps_pushed >= 1 and rep.overlaps_left == 0
+    by_id = {t.track_id: t for t in out}
+    np.testing.assert_allclose(by_id[1].translations, strong.translations)
+    assert by_id[2].translations[:, 1].min() >= 1.8 - 1e-6
+    assert not pair_overlaps(by_id[1], by_id[2], CFG.overlap_tolerance_m)
+
+
+def test_a_duplicate_track_loses_its_overlapping_states():
+    strong = _straight(1, confidence=0.9)
+    dup = _straight(2, n=10, x0=5.3, start=5, confidence=0.4)  # the same car, a second track
+    out, rep = make_plausible([strong, dup], CFG)
+    assert [t.track_id for t in out] == [1] and rep.overlap_states_dropped == 10 and rep.overlaps_left == 0
+
+
+def test_a_wrong_frame_rate_is_suggested():
+    # Vehicles at 15 m/s filmed at 2 Hz, read as 20 frames/s: they seem to drive at 150 m/s.
+    fast = [_straight(i, speed=75.0, y=5.0 * i, fps=20.0) for i in range(1, 5)]  # 7.5 m per frame
+    assert suggest_frame_rate(np.array([150.0] * 4), 20.0, CFG) == 5.0
+    assert suggest_frame_rate(np.array([12.0, 8.0]), 20.0, CFG) is None
+    _, rep = make_plausible(fast, CFG, fps=20.0)
+    assert rep.suggested_fps == 5.0 and any("--fps" in w for w in rep.warnings)
+
+
+def test_disabled_check_measures_but_keeps_the_tracks():
+    xy = _straight(1, n=40).translations[:, :2].copy()
+    xy[20:, 0] += 60.0
+    tracks = [_track(1, xy, 0.0)]
+    out, rep = make_plausible(tracks, PlausibilityConfig(enabled=False))
+    assert out[0] is tracks[0] and rep.within_bounds_before == 0.0 and rep.split == 0
