@@ -19,7 +19,8 @@ def asset_name(track: Track) -> str:
 
 
 def asset_metadata(track: Track) -> dict:
-    """Type, dimensions (m), confidence and source frames of one track's vehicle asset.
+    """Type, dimensions (m), confidence, motion model ('static' | 'moving') and source frames of one
+    track's vehicle asset.
 
     ``source_frames`` are the frame indices where a detection was associated (the observations the
     shape and texture were fused from); ``frame_range`` spans all states, predicted ones included.
@@ -32,6 +33,7 @@ def asset_metadata(track: Track) -> dict:
         "vehicle_type": track.vehicle_type,
         "dimensions_lwh_m": [round(float(d), 6) for d in track.dimensions_lwh],
         "confidence": round(float(track.confidence), 6),
+        "motion": track.motion,
         "source_frames": [int(f) for f in track.frame_indices[track.observed]],
         "frame_range": [int(track.frame_indices[0]), int(track.frame_indices[-1])] if len(track.frame_indices) else [],
         "shape_coeffs": [round(float(s), 6) for s in track.shape_coeffs],

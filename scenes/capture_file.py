@@ -21,6 +21,8 @@ unit quaternions; world frame Z up, on the ground below the first camera centre)
         "dimensions_lwh": [l, w, h],
         "shape_coeffs": [...],           # PCA coefficients of the vehicle model, in standard deviations
         "confidence": 0.8,
+        "motion": "moving",              # core.types.MOTION_MODELS: "static" (one world pose) or "moving";
+                                         # files written before it existed read as "moving"
         "assets": {                      # relative to this file's folder; null where not written
           "usd": "scene_assets/track_1.usd", "glb": "scene_assets/track_1.glb",
           "atlas": "scene_assets/track_1_atlas.png",                  # RGB texture atlas
@@ -52,7 +54,7 @@ import numpy as np
 from assets_out.vehicle_asset import planned_asset_files
 from core.errors import InputError
 from core.fsio import check_output_file, write_bytes_atomic, write_text_atomic
-from core.types import CameraIntrinsics, Track, TrafficScene, VehicleTexture
+from core.types import MOTION_MODELS, CameraIntrinsics, Track, TrafficScene, VehicleTexture
 
 FORMAT = "permo-capture/1"
 SUFFIX = ".permo.json"
@@ -132,7 +134,7 @@ def capture_dict(scene: TrafficScene, folder: Path, assets_dir: Path | None) -> 
         tracks.append({
             "track_id": int(t.track_id), "type": t.vehicle_type,
             "dimensions_lwh": _floats(t.dimensions_lwh), "shape_coeffs": _floats(t.shape_coeffs),
-            "confidence": float(t.confidence), "assets": assets,
+            "confidence": float(t.confidence), "motion": t.motion, "assets": assets,
             "frames": [int(f) for f in t.frame_indices], "times_s": _floats(t.times_s),
             "observed": [bool(o) for o in t.observed], "translations": _floats(t.translations),
             "quaternions_xyzw": _floats(t.quaternions_xyzw)})
@@ -222,6 +224,10 @@ def scene_from_dict(d: dict, folder: Path, where: str = "capture file") -> Traff
             if assets.get("atlas"):
                 texture = load_texture(folder / assets["atlas"])
             k = len(td["frames"])
+            motion = td.get("motion", "moving")
+            if motion not in MOTION_MODELS:
+                raise InputError(f"{where}: track {td.get('track_id')} has motion {motion!r}; expected one of "
+                                 f"{', '.join(MOTION_MODELS)}")
             tracks.append(Track(
                 track_id=int(td["track_id"]), frame_indices=np.asarray(td["frames"], np.int64).reshape(k),
                 times_s=np.asarray(td["times_s"], np.float64).reshape(k),
@@ -229,7 +235,7 @@ def scene_from_dict(d: dict, folder: Path, where: str = "capture file") -> Traff
                 quaternions_xyzw=np.asarray(td["quaternions_xyzw"], np.float64).reshape(k, 4),
                 observed=np.asarray(td["observed"], bool).reshape(k), vehicle_type=td["type"],
                 shape_coeffs=shape, dimensions_lwh=np.asarray(td["dimensions_lwh"], np.float32),
-                mesh=mesh, texture=texture, confidence=float(td["confidence"])))
+                mesh=mesh, texture=texture, confidence=float(td["confidence"]), motion=motion))
         frames = np.asarray(cam_d["frames"], np.int64)
         return TrafficScene(fps=float(d["fps"]), frame_indices=frames, camera=cam,
                             T_world_from_cam=np.asarray(cam_d["T_world_from_cam"], np.float64).reshape(len(frames), 4, 4),

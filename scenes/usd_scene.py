@@ -257,7 +257,8 @@ def read_usd_scene(path: str | os.PathLike,
     """The TrafficScene of a USD scene written by :func:`write_usd_scene` (referencing or flattened).
 
     Poses come from the time samples (double precision, so they are the written ones); type, shape
-    coefficients, dimensions, confidence and observed frames from each vehicle's ``permo:metadata``;
+    coefficients, dimensions, confidence, motion model (``'moving'`` where an older file has none) and
+    observed frames from each vehicle's ``permo:metadata``;
     the mesh from its ``Body``. ``load_texture(atlas_png)`` turns an atlas path into the vehicle's
     texture (None: untextured scene). Raises InputError for a stage this project did not write.
     """
@@ -311,7 +312,7 @@ def read_usd_scene(path: str | os.PathLike,
             dimensions_lwh=np.asarray(meta["dimensions_lwh_m"], np.float32),
             mesh=read_vehicle_mesh(prim.GetPrimAtPath("Body")),
             texture=load_texture(atlas) if (atlas is not None and load_texture is not None) else None,
-            confidence=float(meta["confidence"])))
+            confidence=float(meta["confidence"]), motion=meta.get("motion", "moving")))
     source = world.GetCustomDataByKey("permo:source") or ""
     return TrafficScene(fps=fps, frame_indices=frames, camera=cam, T_world_from_cam=T_cam,
                         tracks=tuple(sorted(tracks, key=lambda t: t.track_id)), ground_z=ground_z, source=source)

@@ -31,6 +31,7 @@ def assert_same_scene(a, b, pose_atol=0.0, maps=True):
         dots = np.abs(np.sum(s.quaternions_xyzw * t.quaternions_xyzw, axis=1))
         np.testing.assert_allclose(dots, 1.0, atol=1e-9)
         assert s.vehicle_type == t.vehicle_type and s.confidence == pytest.approx(t.confidence, abs=1e-6)
+        assert s.motion == t.motion
         np.testing.assert_allclose(s.shape_coeffs, t.shape_coeffs, atol=1e-6)
         np.testing.assert_allclose(s.dimensions_lwh, t.dimensions_lwh, atol=1e-6)
         np.testing.assert_array_equal(s.mesh.faces, t.mesh.faces)
@@ -169,3 +170,38 @@ def test_convert_beside_the_capture_reuses_its_assets(tmp_path, moving_scene):
                   tmp_path)
     assert r.returncode == 0, r.stderr
     assert_same_scene(read_capture_file(tmp_path / "scene.permo.json"), read_capture_file(tmp_path / "again.permo.json"))
+
+
+def _with_a_static_track(scene):
+    import dataclasses
+
+    tracks = list(scene.tracks)
+    tracks[1] = dataclasses.replace(tracks[1], motion="static")
+    return dataclasses.replace(scene, tracks=tuple(tracks))
+
+
+def test_motion_round_trips_through_the_capture_file_usd_and_gltf(tmp_path, moving_scene):
+    scene = _with_a_static_track(moving_scene)
+    path = tmp_path / "scene.permo.json"
+    write_capture_file(path, scene, tmp_path / "scene_assets", write_assets=True)
+    assert [t["motion"] for t in json.loads(path.read_text())["tracks"]] == ["moving", "static", "moving"]
+    assert [t.motion for t in read_capture_file(path).tracks] == ["moving", "static", "moving"]
+    usd = export_scene(scene, tmp_path / "out.usda")[-1]
+    assert [t.motion for t in read_scene_file(usd).tracks] == ["moving", "static", "moving"]
+    doc, _ = read_glb(export_scene(scene, tmp_path / "glb" / "out.glb")[-1].read_bytes())
+    extras = {n["name"]: n["extras"]["permo"]["motion"] for n in doc["nodes"] if n["name"].startswith("track_")}
+    assert extras == {"track_1": "moving", "track_2": "static", "track_3": "moving"}
+
+
+def test_a_capture_file_without_motion_reads_as_moving_and_a_bad_one_is_refused(tmp_path, static_scene):
+    path = tmp_path / "scene.permo.json"
+    write_capture_file(path, _with_a_static_track(static_scene), tmp_path / "scene_assets", write_assets=True)
+    d = json.loads(path.read_text())
+    for t in d["tracks"]:
+        del t["motion"]
+    path.write_text(json.dumps(d))
+    assert {t.motion for t in read_capture_file(path).tracks} == {"moving"}
+    d["tracks"][0]["motion"] = "parked"
+    path.write_text(json.dumps(d))
+    with pytest.raises(InputError, match="motion 'parked'"):
+        read_capture_file(path)
