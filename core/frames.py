@@ -46,6 +46,9 @@ class SourceInfo:
     """Height of the first frame, pixels."""
     frame_count: int
     """Frames in the source (the container's count for video, which may be approximate)."""
+    source_fps: float | None = None
+    """The container's rate (DEFAULT_FOLDER_FPS for images) where the caller overrode it with ``fps``;
+    None where ``fps`` is the source's own."""
 
     def selected_count(self, start: int, stride: int, max_frames: int | None) -> int:
         """How many frames the selection will yield at most (for progress bars)."""
@@ -105,7 +108,11 @@ class FrameReader:
     """
 
     def __init__(self, path: str | os.PathLike, start: int = 0, stride: int = 1, max_frames: int | None = None,
-                 folder_fps: float = DEFAULT_FOLDER_FPS):
+                 folder_fps: float = DEFAULT_FOLDER_FPS, fps: float | None = None):
+        """``fps``: the frame rate to time the frames with, overriding the container's (for a clip whose
+        metadata is wrong) or ``folder_fps``; None keeps the source's."""
+        if fps is not None and not (np.isfinite(fps) and fps > 0):
+            raise InputError(f"--fps must be a positive number of frames per second, got {fps}")
         if start < 0:
             raise InputError(f"--start must be >= 0, got {start}")
         if stride < 1:
@@ -153,6 +160,10 @@ class FrameReader:
             self._files = None
             fps = fps if np.isfinite(fps) and fps > 0 else 25.0
             self.info = SourceInfo(str(p), "video", fps, first.shape[1], first.shape[0], max(count, 1))
+        if fps is not None and fps != self.info.fps:
+            from dataclasses import replace
+
+            self.info = replace(self.info, fps=float(fps), source_fps=self.info.fps)
         if start >= self.info.frame_count:
             raise InputError(f"--start {start} is past the end of {p} ({self.info.frame_count} frames)")
 

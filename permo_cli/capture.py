@@ -58,6 +58,9 @@ def add_capture_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--camera-motion", default="estimate", choices=CAMERA_MOTIONS,
                    help="estimate the camera's motion from the background (default) or assume it stands still")
     add_selection_args(p)
+    p.add_argument("--fps", type=float, default=None, metavar="RATE",
+                   help="frames per second of the input, overriding the video container's (for clips whose "
+                        "metadata is wrong; a folder of images defaults to 10); the times written follow it")
     p.add_argument("--detector", default="ssd-mobilenet", choices=DETECTOR_NAMES,
                    help="2D detection backend (default ssd-mobilenet; gt needs --labels)")
     p.add_argument("--labels", metavar="DIR", help="KITTI label_2 folder for --detector gt")

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
 import os
 import shutil
 from pathlib import Path
@@ -39,6 +40,9 @@ def check_capture_options(args: argparse.Namespace) -> None:
         raise InputError(f"--calibration-frames must be at least 1, got {args.calibration_frames}")
     if args.texture_views < 0:
         raise InputError(f"--texture-views must be 0 (every frame) or more, got {args.texture_views}")
+    fps = getattr(args, "fps", None)
+    if fps is not None and not (math.isfinite(fps) and fps > 0):
+        raise InputError(f"--fps must be a positive number of frames per second, got {fps}")
     if args.detector == "gt" and not args.labels:
         raise InputError("--detector gt needs --labels (a KITTI label_2 folder)")
 
@@ -118,7 +122,6 @@ def check_outputs(args: argparse.Namespace) -> tuple[list[Path], Path]:
 
 def open_input(args: argparse.Namespace):
     """(video path, FrameReader, camera intrinsics) of the input (the demo clip with ``--demo``)."""
-    import math
 
     from core.frames import FrameReader, resolve_intrinsics
 
@@ -131,7 +134,10 @@ def open_input(args: argparse.Namespace):
 
             rig = camera_rig("kitti")
             args.fov = math.degrees(2 * math.atan(rig.intrinsics.width / (2 * rig.intrinsics.fx)))
-    reader = FrameReader(video, args.start, args.stride, args.max_frames)
+    reader = FrameReader(video, args.start, args.stride, args.max_frames, fps=getattr(args, "fps", None))
+    if reader.info.source_fps is not None:
+        log.info("timing the frames at %g frames/s (--fps), not the source's %g", reader.info.fps,
+                 reader.info.source_fps)
     cam, assumed = resolve_intrinsics(reader.info.width, reader.info.height, args.intrinsics, args.fov)
     if assumed:
         log.warning("no --intrinsics or --fov given: assuming a %.0f degree horizontal field of view", cam.hfov_deg)
@@ -170,7 +176,8 @@ def write_outputs(args: argparse.Namespace, result, cfg: CaptureConfig, presets:
             from scenes.preview import write_preview
 
             # The frames are decoded again rather than kept: a long clip would not fit in memory.
-            frames = iter_frames(FrameReader(video, args.start, args.stride, args.max_frames), cam)
+            frames = iter_frames(FrameReader(video, args.start, args.stride, args.max_frames,
+                                             fps=getattr(args, "fps", None)), cam)
             written.append(write_preview(args.preview, result.scene, frames, overwrite=args.overwrite))
         if args.report:
             from perceive.network.infer import DEFAULT_WEIGHTS

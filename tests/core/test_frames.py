@@ -49,6 +49,18 @@ def test_video_selection(tmp_path):
     assert len(list(FrameReader(path))) == 20
 
 
+def test_fps_overrides_the_container_rate(tmp_path):
+    path = write_video(tmp_path / "clip.mp4", 6, fps=20.0)
+    reader = FrameReader(path, stride=2, fps=2.0)
+    assert reader.info.fps == 2.0 and reader.info.source_fps == 20.0
+    assert [f[1] for f in reader] == pytest.approx([0.0, 1.0, 2.0])
+    assert FrameReader(path).info.source_fps is None
+    assert [f[1] for f in FrameReader(tmp_path / "clip.mp4", max_frames=2)] == pytest.approx([0.0, 0.05])
+    for bad in (0.0, -5.0, float("nan")):
+        with pytest.raises(InputError, match="--fps"):
+            FrameReader(path, fps=bad)
+
+
 def test_folder_and_image(tmp_path):
     for i in range(5):
         img = np.full((30, 40, 3), i * 40, np.uint8)
