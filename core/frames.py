@@ -10,6 +10,8 @@ before its announced end): the frames read so far stay valid.
 
 from __future__ import annotations
 
+import dataclasses
+import math
 import os
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -28,6 +30,14 @@ log = get_logger(__name__)
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
 DEFAULT_FOLDER_FPS = 10.0
 """Frame rate assumed for a folder of images or a single image (KITTI's rate)."""
+MAX_FPS = 1000.0
+"""Largest frame rate ``--fps`` accepts, frames per second (high-speed cameras; a larger number is a typo)."""
+
+
+def check_fps(fps: float | None) -> None:
+    """Refuse an ``--fps`` override that is not a finite rate in (0, MAX_FPS] (None: no override)."""
+    if fps is not None and not (math.isfinite(fps) and 0.0 < fps <= MAX_FPS):
+        raise InputError(f"--fps must be a frame rate in (0, {MAX_FPS:g}] frames per second, got {fps}")
 
 
 @dataclass(frozen=True)
@@ -111,8 +121,7 @@ class FrameReader:
                  folder_fps: float = DEFAULT_FOLDER_FPS, fps: float | None = None):
         """``fps``: the frame rate to time the frames with, overriding the container's (for a clip whose
         metadata is wrong) or ``folder_fps``; None keeps the source's."""
-        if fps is not None and not (np.isfinite(fps) and fps > 0):
-            raise InputError(f"--fps must be a positive number of frames per second, got {fps}")
+        check_fps(fps)
         if start < 0:
             raise InputError(f"--start must be >= 0, got {start}")
         if stride < 1:
@@ -151,19 +160,17 @@ class FrameReader:
                 raise InputError(f"{p} is not a video OpenCV can open (mp4, avi, mkv) nor an image")
             ok, first = cap.read()
             count = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
-            fps = float(cap.get(cv2.CAP_PROP_FPS))
+            container_fps = float(cap.get(cv2.CAP_PROP_FPS))
             cap.release()
             if not ok or first is None:
                 if count <= 0:
                     raise InputError(f"video {p} has no frames")
                 raise InputError(f"video {p}: the first frame cannot be decoded")
             self._files = None
-            fps = fps if np.isfinite(fps) and fps > 0 else 25.0
-            self.info = SourceInfo(str(p), "video", fps, first.shape[1], first.shape[0], max(count, 1))
+            container_fps = container_fps if np.isfinite(container_fps) and container_fps > 0 else 25.0
+            self.info = SourceInfo(str(p), "video", container_fps, first.shape[1], first.shape[0], max(count, 1))
         if fps is not None and fps != self.info.fps:
-            from dataclasses import replace
-
-            self.info = replace(self.info, fps=float(fps), source_fps=self.info.fps)
+            self.info = dataclasses.replace(self.info, fps=float(fps), source_fps=self.info.fps)
         if start >= self.info.frame_count:
             raise InputError(f"--start {start} is past the end of {p} ({self.info.frame_count} frames)")
 

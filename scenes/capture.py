@@ -315,6 +315,7 @@ class CaptureSession:
         """Tracks from the tracker's history, the scene, per-stage timings and the quality figures."""
         from perceive.texture import fuse_textures
         from scenes.horizon import horizon_check
+        from scenes.plausible import plausible_scene
         from scenes.quality import quality_figures
         from tracking.finalize import finalize
 
@@ -336,6 +337,7 @@ class CaptureSession:
             tracks = tuple(dataclasses.replace(t, texture=tex_by_id.get(t.track_id, t.texture)) for t in tracks)
         scene = TrafficScene(fps=self.reader.info.fps, frame_indices=np.asarray(self.indices), camera=self.cam,
                              T_world_from_cam=np.stack(self.poses), tracks=tracks, source=str(self.reader.path))
+        scene, plausibility = plausible_scene(scene, self.cfg.plausibility)
         if self.rerun_logger is not None:
             self.rerun_logger.log_tracks(scene)
         med = self.timer.medians()
@@ -349,6 +351,7 @@ class CaptureSession:
         t_q = time.perf_counter()
         quality = quality_figures(scene, self.seen, self.seen_cam)
         quality["horizon"] = horizon_check(scene, self.horizon_vps, self.seen_cam)
+        quality["plausibility"] = plausibility
         quality["ms"] = (time.perf_counter() - t_q) * 1e3
         return CaptureResult(scene=scene, frames=len(self.indices), timings_ms=med, peak_rss_mb=peak,
                              quality=quality, camera_ground=self.ground_info, stats=stats)

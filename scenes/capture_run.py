@@ -40,9 +40,9 @@ def check_capture_options(args: argparse.Namespace) -> None:
         raise InputError(f"--calibration-frames must be at least 1, got {args.calibration_frames}")
     if args.texture_views < 0:
         raise InputError(f"--texture-views must be 0 (every frame) or more, got {args.texture_views}")
-    fps = getattr(args, "fps", None)
-    if fps is not None and not (math.isfinite(fps) and fps > 0):
-        raise InputError(f"--fps must be a positive number of frames per second, got {fps}")
+    from core.frames import check_fps
+
+    check_fps(getattr(args, "fps", None))
     if args.detector == "gt" and not args.labels:
         raise InputError("--detector gt needs --labels (a KITTI label_2 folder)")
 

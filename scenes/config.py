@@ -10,7 +10,7 @@ from typing import Literal
 
 from perceive.config import CameraConfig, PerceiveConfig
 from tracking.config import PRESETS as TRACKER_PRESETS
-from tracking.config import TrackerConfig
+from tracking.config import PlausibilityConfig, TrackerConfig
 
 TRACKER_DEFAULT = TRACKER_PRESETS["default"]
 """The tracker of :class:`CaptureConfig` by default (preset 'default')."""
@@ -55,6 +55,9 @@ class CaptureConfig:
     scenes.horizon) when the calibration frames show one consistently (3 or more frames within 3 px),
     and estimate the height from the vehicles with that pitch. On the demo clip the vanishing point
     is 0.6 px from the true horizon, the vehicles' plane 14 px (1.1 degrees) off."""
+    plausibility: PlausibilityConfig = PlausibilityConfig()
+    """Motion bounds every exported trajectory obeys, and how the export check enforces them
+    (:func:`scenes.plausible.plausible_scene`; off: tracks as tracked, figures still measured)."""
     texture_views: int | None = 3
     """Texture each track from its this many best views (scenes.best_views); None: texture every
     frame and fuse them all (slower)."""

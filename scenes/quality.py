@@ -18,7 +18,11 @@ rendered from the captured camera (:func:`scenes.preview.render_instances`):
     IoU of the union of the rendered silhouettes against the union of the confident detections'
     masks, pooled over all frames (missed and spurious vehicles both lower it);
 ``reprojection_iou_matched``
-    mean mask IoU of each matched detection against its vehicle's visible silhouette.
+    mean mask IoU of each matched detection against its vehicle's visible silhouette;
+``detection_chains`` / ``tracks_per_vehicle``
+    distinct vehicles seen, counted label-free as chains of confident detections linked frame to
+    frame by 2D box IoU (:func:`detection_chains`), and the fragmentation: observed scene tracks over
+    those chains (1 where every vehicle seen is one track; above 1 where tracks break).
 
 Missed detections (a car the detector never saw) are invisible to these figures; the supervised
 ``permo eval capture`` on synthetic clips is the check of that.
@@ -94,6 +98,30 @@ def projected_box(mesh, T_cam_from_vehicle: np.ndarray, cam: CameraIntrinsics, n
     return box if box[2] > box[0] and box[3] > box[1] else None
 
 
+def detection_chains(detections: list[FrameDetections], link_iou: float = 0.3, max_gap: int = 2,
+                     min_length: int = 3) -> int:
+    """Distinct vehicles the confident detections show: chains linking a detection to the chain whose
+    last box (at most ``max_gap`` frames of the list back) it overlaps most, one-to-one at box IoU at
+    least ``link_iou``; chains of fewer than ``min_length`` detections (what the tracker would not
+    confirm) do not count. Frames are taken in the list's order (one entry per captured frame).
+    A vehicle that moves more than its own size between frames (a very low frame rate) breaks into
+    several chains, which lowers the fragmentation measured against it."""
+    from scenes.scene_math import gated_matches
+
+    chains: list[list] = []  # [position of the last frame, last box, length]
+    for pos, d in enumerate(detections):
+        live = [c for c in chains if pos - c[0] <= max_gap + 1]
+        taken = set()
+        if live and len(d.boxes):
+            iou = box_iou(np.stack([c[1] for c in live]), d.boxes)
+            for r, k in gated_matches(-iou, iou >= link_iou):
+                live[r][0], live[r][1] = pos, d.boxes[k]
+                live[r][2] += 1
+                taken.add(k)
+        chains += [[pos, d.boxes[k], 1] for k in range(len(d.boxes)) if k not in taken]
+    return sum(c[2] >= min_length for c in chains)
+
+
 def quality_figures(scene: TrafficScene, detections: list[FrameDetections], cam: CameraIntrinsics,
                     match_iou: float = 0.5, min_score: float = 0.5) -> dict:
     """The figures of the module docstring (fractions in [0, 1]; None where undefined); detections
@@ -156,12 +184,24 @@ def quality_figures(scene: TrafficScene, detections: list[FrameDetections], cam:
         "detections_per_frame": float(np.mean(det_counts)) if det_counts else 0.0,
         "reprojection_iou": inter / union if union else None,
         "reprojection_iou_matched": float(np.mean(matched_ious)) if matched_ious else None,
+        **_fragmentation(scene, [by_frame.get(int(f), _NONE) for f in scene.frame_indices]),
         "min_score": min_score, "match_iou": match_iou,
     }
 
 
+_NONE = FrameDetections(-1, np.zeros((0, 4), np.float32), np.zeros(0, np.float32), np.zeros((0, 4), np.float32), ())
+
+
+def _fragmentation(scene: TrafficScene, detections: list[FrameDetections]) -> dict:
+    chains = detection_chains(detections)
+    observed = sum(bool(np.any(t.observed)) for t in scene.tracks)
+    return {"detection_chains": chains, "tracks_per_vehicle": observed / chains if chains else None}
+
+
 def format_quality(q: dict) -> str:
     """Lines for the end of a capture run."""
+    from tracking.plausibility import format_plausibility
+
     def f(v, spec=".2f"):
         return "n/a" if v is None else format(v, spec)
 
@@ -171,7 +211,9 @@ def format_quality(q: dict) -> str:
             f"{f(q['mean_track_length'], '.1f')} frames ({f(q['mean_observed_length'], '.1f')} observed); "
             f"{f(q['tracks_per_frame'], '.1f')} scene vehicles and {f(q['detections_per_frame'], '.1f')} confident "
             f"detections per frame; re-projection IoU against the masks {f(q['reprojection_iou'])} "
-            f"(matched vehicles {f(q['reprojection_iou_matched'])})"
+            f"(matched vehicles {f(q['reprojection_iou_matched'])}); {f(q.get('tracks_per_vehicle'))} tracks per "
+            f"vehicle seen ({q.get('detection_chains', 'n/a')} confident-detection chains)"
             + ("" if not q.get("horizon") else
                f"; horizon {q['horizon']['error_px']:+.1f} px from the road's vanishing point "
-               f"({q['horizon']['frames']} frames)"))
+               f"({q['horizon']['frames']} frames)")
+            + ("" if not q.get("plausibility") else "\nplausibility: " + format_plausibility(q["plausibility"])))

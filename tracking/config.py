@@ -207,6 +207,13 @@ class PlausibilityConfig:
     larger ones (a depth spike) count linearly (soft-L1 loss)."""
     smooth_accel_sigma_mps2: float = 3.0
     """Acceleration scale of the repair smoother's motion prior, m/s^2."""
+    smooth_max_shift_m: float = 3.0
+    """The smoother's repair is kept only where it moves few observed states more than this (metres):
+    a repair that moves many invents a trajectory (a jump of an identity switch smoothed into a
+    drive the vehicle never made); the track is split instead."""
+    smooth_max_moved_share: float = 0.2
+    """Share of a track's observed states (at least one) the smoother may move more than
+    :attr:`smooth_max_shift_m` (the depth spikes it absorbs)."""
     predicted_weight: float = 0.2
     """Weight of a predicted (unobserved) state relative to an observed one in the repair smoother."""
     min_track_states: int = 5
@@ -237,6 +244,8 @@ class PlausibilityConfig:
             raise ValueError("plausibility bounds and smoother scales must be positive")
         if self.min_track_states < 2:
             raise ValueError("min_track_states must be at least 2")
+        if not 0.0 <= self.smooth_max_moved_share <= 1.0 or not self.smooth_max_shift_m > 0:
+            raise ValueError("smooth_max_shift_m must be positive and smooth_max_moved_share in [0, 1]")
         if not 0.0 < self.rate_check_quantile <= 1.0:
             raise ValueError("rate_check_quantile must be in (0, 1]")
 

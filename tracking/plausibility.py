@@ -12,8 +12,9 @@ Pure functions on :class:`core.types.Track` (world frame Z up, metres, seconds; 
    car can turn at its speed;
 3. a moving track outside the speed or acceleration bounds is smoothed (a robust least-squares
    trajectory: soft-L1 on the positions, so a single depth spike is absorbed, and an acceleration
-   prior); one that is still outside is split at its worst step, or dropped where a part would be
-   shorter than ``min_track_states``;
+   prior), the repair kept only where it stays near the observations (``smooth_max_shift_m``); one
+   that is still outside is split at its worst step, or dropped where a part would be shorter than
+   ``min_track_states``;
 4. overlapping ground footprints (separating-axis test, :func:`core.geometry.footprint_penetration`)
    are pushed apart, the less confident vehicle moving (faded in and out), or, where deeper than
    ``max_push_m``, the less confident vehicle loses its overlapping states;
@@ -253,6 +254,16 @@ def smooth_positions(track: Track, cfg: PlausibilityConfig) -> np.ndarray:
     return out
 
 
+def stays_near(track: Track, positions: np.ndarray, cfg: PlausibilityConfig) -> bool:
+    """True where ``positions`` ((K, 3), a repair of ``track``) move at most a
+    ``smooth_max_moved_share`` of its observed states (and at least one) further than
+    ``smooth_max_shift_m`` from where they were observed."""
+    obs = np.asarray(track.observed)
+    moved = np.linalg.norm(np.asarray(positions) - np.asarray(track.translations), axis=1)[obs]
+    allowed = max(1, int(cfg.smooth_max_moved_share * int(obs.sum())))
+    return int(np.sum(moved > cfg.smooth_max_shift_m)) <= allowed
+
+
 def face_travel(track: Track, cfg: PlausibilityConfig) -> tuple[Track, int, int]:
     """A moving track turned to face its direction of travel, its yaw rate limited to the speed's
     bound: (track, states turned round, states set to the direction of travel)."""
@@ -323,8 +334,9 @@ def bounded_pieces(track: Track, cfg: PlausibilityConfig, counts: _Counts, smoot
     if figs.within(cfg):
         return [track]
     if smooth and track.motion == "moving" and len(track.frame_indices) >= 3:
-        fixed, _, _ = face_travel(dataclasses.replace(track, translations=smooth_positions(track, cfg)), cfg)
-        if kinematic_figures(fixed, cfg).within(cfg):
+        smoothed = smooth_positions(track, cfg)
+        fixed, _, _ = face_travel(dataclasses.replace(track, translations=smoothed), cfg)
+        if kinematic_figures(fixed, cfg).within(cfg) and stays_near(track, smoothed, cfg):
             counts.smoothed += 1
             return [fixed]
         # The smoother spread the break over its neighbours: split where the data break, and let each
@@ -510,9 +522,10 @@ def _heading_pass(tracks, cfg: PlausibilityConfig):
     return out, turned, to_motion
 
 
-def _renumber(pieces: list[list[Track]]) -> list[Track]:
-    """Flat tracks; the first part of a split keeps its id, later parts get new ids past the largest."""
-    next_id = max((t.track_id for ps in pieces for t in ps), default=0) + 1
+def _renumber(pieces: list[list[Track]], first_new_id: int = 0) -> list[Track]:
+    """Flat tracks; the first part of a split keeps its id, later parts get new ids past the largest
+    and from ``first_new_id`` on (so that no id of a dropped track comes back)."""
+    next_id = max(first_new_id, max((t.track_id for ps in pieces for t in ps), default=0) + 1)
     out = []
     for ps in pieces:
         for n, t in enumerate(ps):
@@ -560,10 +573,12 @@ def make_plausible(tracks, config: PlausibilityConfig, fps: float | None = None,
     out, n_static, n_detected, spreads = _static_pass(tracks, cfg)
     out, turned, to_motion = _heading_pass(out, cfg)
     counts = _Counts()
-    out = _renumber([bounded_pieces(t, cfg, counts) for t in out])
+    first_new_id = max((t.track_id for t in tracks), default=0) + 1
+    out = _renumber([bounded_pieces(t, cfg, counts) for t in out], first_new_id)
     out, pushed, dropped_states = resolve_overlaps(out, cfg)
     # What a push broke is split or dropped without smoothing (which could move it back into another).
-    out = _renumber([bounded_pieces(t, cfg, counts, smooth=False) for t in out])
+    first_new_id = max([first_new_id - 1, *(t.track_id for t in out)]) + 1
+    out = _renumber([bounded_pieces(t, cfg, counts, smooth=False) for t in out], first_new_id)
     out = sorted(out, key=lambda t: t.track_id)
     if counts.split or counts.dropped:
         warnings.insert(0, f"{counts.split} tracks split and {counts.dropped} dropped: outside the motion bounds "

@@ -56,7 +56,7 @@ def test_fps_overrides_the_container_rate(tmp_path):
     assert [f[1] for f in reader] == pytest.approx([0.0, 1.0, 2.0])
     assert FrameReader(path).info.source_fps is None
     assert [f[1] for f in FrameReader(tmp_path / "clip.mp4", max_frames=2)] == pytest.approx([0.0, 0.05])
-    for bad in (0.0, -5.0, float("nan")):
+    for bad in (0.0, -5.0, float("nan"), float("inf"), 5000.0):
         with pytest.raises(InputError, match="--fps"):
             FrameReader(path, fps=bad)
 

@@ -75,3 +75,43 @@ def test_low_scores_and_spurious_detections(moving_scene, dets):
     q = quality_figures(moving_scene, extra, moving_scene.camera)
     n = q["confident_detections"]
     assert q["coverage"] == pytest.approx((n - len(dets)) / n)
+
+
+def _frames(boxes_per_frame):
+    return [FrameDetections(i, np.asarray(b, np.float32).reshape(-1, 4), np.full(len(b), 0.9, np.float32),
+                            np.asarray(b, np.float32).reshape(-1, 4), tuple(np.ones((4, 4), bool) for _ in b))
+            for i, b in enumerate(boxes_per_frame)]
+
+
+def test_detection_chains_count_the_vehicles_seen():
+    from scenes.quality import detection_chains
+
+    car = [[10 + 4 * i, 50, 60 + 4 * i, 90] for i in range(10)]
+    # One car in every frame but a missed one, another whose view breaks for longer than the gap, one
+    # spurious box in a single frame.
+    frames = [[car[i]] if i != 3 else [] for i in range(10)]
+    for i in (0, 1, 2, 6, 7, 8):
+        frames[i] = frames[i] + [[200, 40, 260, 100]]
+    frames[4] = frames[4] + [[400, 10, 420, 30]]
+    assert detection_chains(_frames(frames)) == 3  # the first car, the second car twice
+    assert detection_chains(_frames(frames), max_gap=3) == 2
+    assert detection_chains(_frames(frames), min_length=1) == 4  # the spurious box too
+
+
+def test_fragmentation_is_tracks_over_the_vehicles_seen(moving_scene, dets):
+    q = quality_figures(moving_scene, dets, moving_scene.camera)
+    assert q["detection_chains"] == 3 and q["tracks_per_vehicle"] == pytest.approx(1.0)
+    # The first vehicle as two tracks: one vehicle seen, two tracks.
+    t = moving_scene.tracks[0]
+    half = len(t.frame_indices) // 2
+
+    def part(sel, tid):
+        return replace(t, track_id=tid, frame_indices=t.frame_indices[sel], times_s=t.times_s[sel],
+                       translations=t.translations[sel], quaternions_xyzw=t.quaternions_xyzw[sel],
+                       observed=t.observed[sel])
+
+    split = replace(moving_scene, tracks=(part(slice(None, half), t.track_id), part(slice(half, None), 99),
+                                          *moving_scene.tracks[1:]))
+    q = quality_figures(split, dets, moving_scene.camera)
+    assert q["tracks_per_vehicle"] == pytest.approx(4 / 3)
+    assert "1.33 tracks per vehicle seen (3 confident-detection chains)" in format_quality(q)
