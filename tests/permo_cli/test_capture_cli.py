@@ -82,6 +82,12 @@ def bad_case(kind, tmp_path, clip):
         return ["permo-capture", str(clip), "--texture-views", "-1", "--out", "x.usd"], "--texture-views must be"
     if kind == "bad_calibration_frames":
         return ["permo-capture", str(clip), "--calibration-frames", "0", "--out", "x.usd"], "--calibration-frames must"
+    if kind == "bad_fps":
+        return ["permo-capture", str(clip), "--fps", "0", "--out", "x.usd"], "--fps must be a frame rate"
+    if kind == "bad_fps_nan":
+        return ["permo-capture", str(clip), "--fps", "nan", "--out", "x.usd"], "--fps must be a frame rate"
+    if kind == "bad_fps_huge":
+        return ["permo-capture", str(clip), "--fps", "1e6", "--out", "x.usd"], "--fps must be a frame rate"
     if kind == "probe_missing":
         return ["permo", "probe", "nothing.avi"], "does not exist"
     raise AssertionError(kind)
@@ -89,7 +95,8 @@ def bad_case(kind, tmp_path, clip):
 
 CASES = ["missing", "not_video", "empty_video", "calib_without_p2", "malformed_json", "unwritable_out",
          "bad_suffix", "bad_second_out", "same_out_twice", "capture_file_exists", "txt_first_assets_exist",
-         "no_input", "bad_pitch", "bad_texture_views", "bad_calibration_frames", "probe_missing"]
+         "no_input", "bad_pitch", "bad_texture_views", "bad_calibration_frames", "bad_fps", "bad_fps_nan",
+         "bad_fps_huge", "probe_missing"]
 
 
 @pytest.mark.parametrize("kind", CASES)
@@ -111,3 +118,16 @@ def test_probe_reports_the_clip(tmp_path, clip):
 
     info = json.loads(r.stdout)
     assert info["frame_count"] == 3 and info["decoded"] == 3 and info["intrinsics"]["fx"] == pytest.approx(32)
+
+
+def test_fps_overrides_the_rate_the_frames_are_timed_with(tmp_path, clip):
+    from permo_cli.capture import build_parser
+    from scenes.capture_run import open_input
+
+    def times(*extra):
+        args = build_parser().parse_args([str(clip), "--out", str(tmp_path / "x.usd"), "--fov", "90", *extra])
+        _, reader, _ = open_input(args)
+        return reader.info.fps, [t for _, t, _ in reader]
+
+    assert times() == (10.0, pytest.approx([0.0, 0.1, 0.2]))
+    assert times("--fps", "2") == (2.0, pytest.approx([0.0, 0.5, 1.0]))

@@ -138,3 +138,20 @@ def test_one_capture_several_outputs_capture_file_and_preview(clip, tmp_path):
     frames = imageio_ffmpeg.read_frames(str(tmp_path / "p.mp4"))
     meta = next(frames)
     assert sum(1 for _ in frames) == 5 and meta["codec"] == "h264"
+
+
+@pytest.mark.slow
+def test_fps_changes_the_times_written(clip, tmp_path):
+    """The clip is 10 frames/s; captured with --fps 5 every time written is frame index / 5."""
+    out = tmp_path / "scene.usda"
+    cmd = [str(BIN / "permo-capture"), str(clip / "video.mp4"), "--intrinsics", str(clip / "tracking" / "calib" / "0000.txt"),
+           "--detector", "gt", "--labels", str(clip / "label_2"), "--camera-motion", "static", "--no-texture",
+           "--fps", "5", "--out", str(out), "--report", str(tmp_path / "r.json"), "-q"]
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=900, env={**os.environ, "PYTHONWARNINGS": "ignore"})
+    assert r.returncode == 0, r.stderr
+    doc = json.loads((tmp_path / "scene.permo.json").read_text())
+    assert doc["fps"] == 5.0 and doc["tracks"]
+    for t in doc["tracks"]:
+        np.testing.assert_allclose(t["times_s"], np.asarray(t["frames"]) / 5.0)
+    report = json.loads((tmp_path / "r.json").read_text())
+    assert report["fps"] == 5.0 and report["quality"]["plausibility"]["fps"] == 5.0
