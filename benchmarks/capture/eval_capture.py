@@ -421,4 +421,16 @@ def format_report(rep: dict, args: argparse.Namespace | None = None) -> str:
         f"(recall {_f(rep.get('init_recall'), '.3f')})"),
         (f"camera position error RMS {_f(rep['camera_rms_m'], '.3f', ' m')}, last frame "
         f"{_f(rep['camera_final_m'], '.3f', ' m')}"),
+        *([] if not rep.get("label_free") else [format_label_free(rep["label_free"])]),
     ])
+
+
+def format_label_free(q: dict) -> str:
+    """The label-free plausibility figures of a capture (what any video gets), to read beside the
+    supervised ones: a label-free figure that moves with them can be trusted where no labels are."""
+    p = q.get("plausibility") or {}
+    return (f"label-free: tracks within the motion bounds {_f(p.get('within_bounds_before'), '.2f')} as tracked, "
+            f"{_f(p.get('within_bounds_after'), '.2f')} exported ({p.get('split', 0)} split, {p.get('dropped', 0)} "
+            f"dropped); static vehicles' median world spread {_f(p.get('static_spread_median_m'), '.2f', ' m')} "
+            f"({p.get('static_tracks', 0)} static); {_f(q.get('tracks_per_vehicle'), '.2f')} tracks per vehicle seen; "
+            f"re-projection IoU {_f(q.get('reprojection_iou'), '.3f')}; coverage {_f(q.get('coverage'), '.3f')}")

@@ -17,7 +17,7 @@ from tests.cli_probe import BIN
 def run(args, cwd):
     exe = BIN / args[0]
     cmd = [str(exe), *args[1:]] if exe.exists() else [sys.executable, "-m", "permo_cli.main", *args[1:]]
-    return subprocess.run(cmd, cwd=cwd, capture_output=True, text=True, timeout=120,
+    return subprocess.run(cmd, check=False, cwd=cwd, capture_output=True, text=True, timeout=120,
                           env={**os.environ, "PYTHONWARNINGS": "ignore"})
 
 

@@ -147,7 +147,8 @@ def test_fps_changes_the_times_written(clip, tmp_path):
     cmd = [str(BIN / "permo-capture"), str(clip / "video.mp4"), "--intrinsics", str(clip / "tracking" / "calib" / "0000.txt"),
            "--detector", "gt", "--labels", str(clip / "label_2"), "--camera-motion", "static", "--no-texture",
            "--fps", "5", "--out", str(out), "--report", str(tmp_path / "r.json"), "-q"]
-    r = subprocess.run(cmd, capture_output=True, text=True, timeout=900, env={**os.environ, "PYTHONWARNINGS": "ignore"})
+    r = subprocess.run(cmd, check=False, capture_output=True, text=True, timeout=900,
+                       env={**os.environ, "PYTHONWARNINGS": "ignore"})
     assert r.returncode == 0, r.stderr
     doc = json.loads((tmp_path / "scene.permo.json").read_text())
     assert doc["fps"] == 5.0 and doc["tracks"]

@@ -158,6 +158,22 @@ def test_eval_capture_runs_the_whole_capture(clip, tmp_path):
     assert rep["size_prior"] == "none"
     assert rep["traj_rms_world_m"] is not None and rep["traj_rms_world_m"] < 0.8, rep
     assert rep["fit_rms_cam_m"] < 0.8 and rep["fit_recall"] >= 0.8 and rep["camera_rms_m"] < 0.5, rep
+    plaus = rep["label_free"]["plausibility"]
+    assert plaus["within_bounds_after"] == 1.0 and plaus["overlaps_left"] == 0, plaus
+    assert rep["label_free"]["tracks_per_vehicle"] is not None
+
+
+def test_the_label_free_figures_are_printed_beside_the_supervised_ones():
+    from benchmarks.capture.eval_capture import format_label_free
+
+    q = {"plausibility": {"within_bounds_before": 0.5, "within_bounds_after": 1.0, "split": 2, "dropped": 1,
+                          "static_spread_median_m": 0.123, "static_tracks": 3},
+         "tracks_per_vehicle": 1.25, "reprojection_iou": 0.612, "coverage": 0.9}
+    line = format_label_free(q)
+    for text in ("within the motion bounds 0.50 as tracked, 1.00 exported (2 split, 1 dropped)",
+                 "median world spread 0.12 m (3 static)", "1.25 tracks per vehicle seen", "re-projection IoU 0.612"):
+        assert text in line, line
+    assert "n/a tracks per vehicle" in format_label_free({"coverage": None})
 
 
 def _row(frame, tid, x, z):
