@@ -151,3 +151,27 @@ def footprint_penetration(a: np.ndarray, b: np.ndarray) -> tuple[float, np.ndarr
     if (b.mean(axis=0) - a.mean(axis=0)) @ best_axis < 0:
         best_axis = -best_axis
     return float(best), best_axis
+
+
+def footprint_push_along(a: np.ndarray, b: np.ndarray, direction: np.ndarray) -> float:
+    """Smallest t >= 0 (metres) such that footprint ``b`` moved by ``t * direction`` (unit (2,)) no
+    longer overlaps footprint ``a`` (both convex, (4, 2) corners as :func:`footprint_corners`): the
+    separating-axis test of :func:`footprint_penetration` with the push held to one direction
+    (0 where they do not overlap; inf where no push along it separates them)."""
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    u = np.asarray(direction, np.float64).reshape(2)
+    best = np.inf
+    for poly in (a, b):
+        for e in np.roll(poly, -1, axis=0) - poly:
+            n = np.array([-e[1], e[0]])
+            norm = np.linalg.norm(n)
+            if norm < 1e-12:
+                continue
+            n /= norm
+            pa, pb, un = a @ n, b @ n, float(u @ n)
+            if pb.min() >= pa.max() or pa.min() >= pb.max():
+                return 0.0
+            if abs(un) > 1e-9:
+                # Moving b by t shifts its projection by t * un: past a's far end, or its near end.
+                best = min(best, ((pa.max() - pb.min()) if un > 0 else (pa.min() - pb.max())) / un)
+    return float(best)

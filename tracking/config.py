@@ -205,13 +205,17 @@ class PlausibilityConfig:
     smooth_pos_sigma_m: float = 0.5
     """Position noise of the repair smoother, metres: residuals up to about this size are quadratic,
     larger ones (a depth spike) count linearly (soft-L1 loss)."""
-    smooth_accel_sigma_mps2: float = 3.0
-    """Acceleration scale of the repair smoother's motion prior, m/s^2."""
+    smooth_accel_sigmas_mps2: tuple[float, ...] = (3.0, 1.0, 0.3)
+    """Acceleration scales of the repair smoother's motion prior, m/s^2, tried in turn (weakest
+    first) until the track is within the bounds or the repair moves it too far."""
     smooth_max_shift_m: float = 3.0
     """The smoother's repair is kept only where it moves few observed states more than this (metres):
     a repair that moves many invents a trajectory (a jump of an identity switch smoothed into a
     drive the vehicle never made); the track is split instead."""
-    smooth_max_moved_share: float = 0.2
+    smooth_max_shift_frac: float = 0.1
+    """... or this share of the state's ground distance to the camera, where more (monocular depth
+    error grows with the range)."""
+    smooth_max_moved_share: float = 0.1
     """Share of a track's observed states (at least one) the smoother may move more than
     :attr:`smooth_max_shift_m` (the depth spikes it absorbs)."""
     predicted_weight: float = 0.2
@@ -230,6 +234,9 @@ class PlausibilityConfig:
     max_push_m: float = 1.0
     """Overlaps up to this deep are resolved by pushing the less confident vehicle apart along the
     ground; deeper ones (mostly two tracks of one car) drop its overlapping states."""
+    max_push_frac: float = 0.1
+    """... or up to this share of the weaker vehicle's ground distance to the camera, where more (two
+    cars one behind the other at 20 m overlap by up to 2 m from monocular depth error alone)."""
     push_ramp_s: float = 1.0
     """A push is faded in and out over this many seconds either side, so that it adds no jump."""
     rate_candidates: tuple[float, ...] = (1.0, 2.0, 5.0, 10.0, 12.5, 15.0, 20.0, 24.0, 25.0, 30.0, 50.0, 60.0)
@@ -240,7 +247,7 @@ class PlausibilityConfig:
 
     def __post_init__(self) -> None:
         if min(self.max_speed_mps, self.max_accel_mps2, self.max_lateral_accel_mps2, self.min_turn_radius_m,
-               self.smooth_pos_sigma_m, self.smooth_accel_sigma_mps2) <= 0:
+               self.smooth_pos_sigma_m, *self.smooth_accel_sigmas_mps2) <= 0 or not self.smooth_accel_sigmas_mps2:
             raise ValueError("plausibility bounds and smoother scales must be positive")
         if self.min_track_states < 2:
             raise ValueError("min_track_states must be at least 2")

@@ -13,12 +13,15 @@ Pure functions on :class:`core.types.Track` (world frame Z up, metres, seconds; 
 3. a moving track outside the speed or acceleration bounds is smoothed (a robust least-squares
    trajectory: soft-L1 on the positions, so a single depth spike is absorbed, and an acceleration
    prior), the repair kept only where it stays near the observations (``smooth_max_shift_m``); one
-   that is still outside is split at its worst step, or dropped where a part would be shorter than
-   ``min_track_states``;
+   that is still outside is split at its worst step, a part shorter than ``min_track_states``
+   dropped;
 4. overlapping ground footprints (separating-axis test, :func:`core.geometry.footprint_penetration`)
    are pushed apart, the less confident vehicle moving (faded in and out), or, where deeper than
-   ``max_push_m``, the less confident vehicle loses its overlapping states;
-5. a last pass splits or drops whatever the push broke, so every exported track is within the bounds.
+   ``max_push_m`` (or ``max_push_frac`` of its range), the less confident vehicle loses its
+   overlapping states;
+5. what a push broke is smoothed again, a last overlap pass drops the states that still overlap, and
+   a last kinematic pass splits or drops whatever remains outside, so every exported track is within
+   the bounds and overlaps no other.
 """
 
 from __future__ import annotations
@@ -31,7 +34,7 @@ import scipy.sparse as sp
 from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
-from core.geometry import footprint_corners, footprint_penetration
+from core.geometry import footprint_corners, footprint_penetration, footprint_push_along
 from core.types import Track
 from tracking.config import PlausibilityConfig
 
@@ -84,7 +87,7 @@ class PlausibilityReport:
     split: int
     """Splits made at an offending step."""
     dropped: int
-    """Tracks (or parts) dropped: outside the bounds and too short to split."""
+    """Tracks, or parts of a split, dropped: outside the bounds and shorter than ``min_track_states``."""
     static_tracks: int
     """Tracks given one world pose."""
     static_detected: int
@@ -219,7 +222,7 @@ def make_static(track: Track) -> Track:
     return with_yaws(out, np.full(k, yaw0))
 
 
-def _smoothing_matrix(t: np.ndarray, weights: np.ndarray, cfg: PlausibilityConfig) -> sp.csr_matrix:
+def _smoothing_matrix(t: np.ndarray, weights: np.ndarray, cfg: PlausibilityConfig, accel_sigma: float) -> sp.csr_matrix:
     """Sparse (K + K-2, K) design of the 1D smoother: weighted identity rows (positions / sigma) over
     second-difference rows (acceleration / sigma_a) for uneven time steps."""
     k = len(t)
@@ -227,7 +230,7 @@ def _smoothing_matrix(t: np.ndarray, weights: np.ndarray, cfg: PlausibilityConfi
     rows, cols, vals = [], [], []
     for i in range(1, k - 1):
         d1, d2 = dt[i - 1], dt[i]
-        c = 2.0 / (d1 + d2) / cfg.smooth_accel_sigma_mps2
+        c = 2.0 / (d1 + d2) / accel_sigma
         rows += [i - 1] * 3
         cols += [i - 1, i, i + 1]
         vals += [c / d1, -c * (1 / d1 + 1 / d2), c / d2]
@@ -235,16 +238,17 @@ def _smoothing_matrix(t: np.ndarray, weights: np.ndarray, cfg: PlausibilityConfi
     return sp.vstack([sp.diags(weights / cfg.smooth_pos_sigma_m), acc]).tocsr()
 
 
-def smooth_positions(track: Track, cfg: PlausibilityConfig) -> np.ndarray:
+def smooth_positions(track: Track, cfg: PlausibilityConfig, accel_sigma: float | None = None) -> np.ndarray:
     """(K, 3) robustly smoothed positions: least squares with a soft-L1 loss on the position
     residuals (an outlier costs linearly, so one frame's depth spike is absorbed) and a quadratic-
-    then-linear acceleration prior, each coordinate solved with its sparse Jacobian."""
+    then-linear acceleration prior of scale ``accel_sigma`` (m/s^2; default the config's first), each
+    coordinate solved with its sparse Jacobian."""
     t = np.asarray(track.times_s, np.float64)
     z = np.asarray(track.translations, np.float64)
     if len(t) < 3:
         return z.copy()
     w = np.where(np.asarray(track.observed), 1.0, cfg.predicted_weight)
-    A = _smoothing_matrix(t, w, cfg)
+    A = _smoothing_matrix(t, w, cfg, cfg.smooth_accel_sigmas_mps2[0] if accel_sigma is None else accel_sigma)
     out = np.empty_like(z)
     for d in range(3):
         b = np.r_[w * z[:, d] / cfg.smooth_pos_sigma_m, np.zeros(len(t) - 2)]
@@ -254,14 +258,29 @@ def smooth_positions(track: Track, cfg: PlausibilityConfig) -> np.ndarray:
     return out
 
 
-def stays_near(track: Track, positions: np.ndarray, cfg: PlausibilityConfig) -> bool:
+def stays_near(track: Track, positions: np.ndarray, cfg: PlausibilityConfig, ranges: np.ndarray | None = None) -> bool:
     """True where ``positions`` ((K, 3), a repair of ``track``) move at most a
-    ``smooth_max_moved_share`` of its observed states (and at least one) further than
-    ``smooth_max_shift_m`` from where they were observed."""
+    ``smooth_max_moved_share`` of its observed states (and at least one) further than their
+    tolerance from where they were observed: ``smooth_max_shift_m``, or ``smooth_max_shift_frac`` of
+    the state's ground distance to the camera (``ranges``, (K,) m) where more."""
     obs = np.asarray(track.observed)
-    moved = np.linalg.norm(np.asarray(positions) - np.asarray(track.translations), axis=1)[obs]
+    moved = np.linalg.norm(np.asarray(positions) - np.asarray(track.translations), axis=1)
+    tol = np.full(len(moved), cfg.smooth_max_shift_m)
+    if ranges is not None:
+        tol = np.maximum(tol, cfg.smooth_max_shift_frac * np.asarray(ranges))
     allowed = max(1, int(cfg.smooth_max_moved_share * int(obs.sum())))
-    return int(np.sum(moved > cfg.smooth_max_shift_m)) <= allowed
+    return int(np.sum((moved > tol)[obs])) <= allowed
+
+
+def camera_ranges(track: Track, camera: tuple[np.ndarray, np.ndarray] | None) -> np.ndarray | None:
+    """(K,) ground distance (m) of each state from the camera at its time, the camera given as
+    (times (N,), ground positions (N, 2)) and interpolated; None without one."""
+    if camera is None or len(camera[0]) == 0:
+        return None
+    ct, cxy = np.asarray(camera[0], np.float64), np.asarray(camera[1], np.float64)
+    t = np.asarray(track.times_s, np.float64)
+    c = np.stack([np.interp(t, ct, cxy[:, 0]), np.interp(t, ct, cxy[:, 1])], axis=1)
+    return np.linalg.norm(np.asarray(track.translations)[:, :2] - c, axis=1)
 
 
 def face_travel(track: Track, cfg: PlausibilityConfig) -> tuple[Track, int, int]:
@@ -326,17 +345,33 @@ def _long_enough(track: Track, cfg: PlausibilityConfig) -> bool:
     return len(track.frame_indices) >= cfg.min_track_states and bool(np.any(track.observed))
 
 
-def bounded_pieces(track: Track, cfg: PlausibilityConfig, counts: _Counts, smooth: bool = True) -> list[Track]:
-    """``track`` as a list of tracks inside the bounds: itself, smoothed (``smooth``), or split at its
-    worst step into parts that are each made plausible the same way; parts too short are dropped.
-    Split parts keep the track id (renumbered by the caller)."""
+def smoothed_within(track: Track, cfg: PlausibilityConfig, camera=None) -> Track | None:
+    """``track`` smoothed into the bounds with the weakest acceleration prior of
+    ``smooth_accel_sigmas_mps2`` that does it while staying near the observations (:func:`stays_near`,
+    ``camera`` as in :func:`camera_ranges`); None where none does."""
+    ranges = camera_ranges(track, camera)
+    for sigma in cfg.smooth_accel_sigmas_mps2:
+        smoothed = smooth_positions(track, cfg, sigma)
+        if not stays_near(track, smoothed, cfg, ranges):
+            return None  # a stronger prior only moves the states further
+        fixed, _, _ = face_travel(dataclasses.replace(track, translations=smoothed), cfg)
+        if kinematic_figures(fixed, cfg).within(cfg):
+            return fixed
+    return None
+
+
+def bounded_pieces(track: Track, cfg: PlausibilityConfig, counts: _Counts, smooth: bool = True,
+                   camera=None) -> list[Track]:
+    """``track`` as a list of tracks inside the bounds: itself, smoothed (``smooth``,
+    :func:`smoothed_within`), or split at its worst step into parts that are each made plausible the
+    same way; a part too short is dropped (the other kept). Split parts keep the track id (renumbered
+    by the caller)."""
     figs = kinematic_figures(track, cfg)
     if figs.within(cfg):
         return [track]
     if smooth and track.motion == "moving" and len(track.frame_indices) >= 3:
-        smoothed = smooth_positions(track, cfg)
-        fixed, _, _ = face_travel(dataclasses.replace(track, translations=smoothed), cfg)
-        if kinematic_figures(fixed, cfg).within(cfg) and stays_near(track, smoothed, cfg):
+        fixed = smoothed_within(track, cfg, camera)
+        if fixed is not None:
             counts.smoothed += 1
             return [fixed]
         # The smoother spread the break over its neighbours: split where the data break, and let each
@@ -350,11 +385,12 @@ def bounded_pieces(track: Track, cfg: PlausibilityConfig, counts: _Counts, smoot
         return []
     parts = [take_states(track, np.arange(len(track.frame_indices)) < s),
              take_states(track, np.arange(len(track.frame_indices)) >= s)]
-    if not all(_long_enough(p, cfg) for p in parts):
-        counts.dropped += 1
-        return []
-    counts.split += 1
-    return [q for p in parts for q in bounded_pieces(p, cfg, counts, smooth)]
+    # A part too short to be a track is dropped alone: a jump near either end costs the few states
+    # beyond it, not the whole track.
+    kept = [p for p in parts if _long_enough(p, cfg)]
+    counts.dropped += 1 if not kept else len(parts) - len(kept)  # a track, or one part of it
+    counts.split += len(kept) == 2
+    return [q for p in kept for q in bounded_pieces(p, cfg, counts, smooth, camera)]
 
 
 # --------------------------------------------------------------------------------------------
@@ -392,23 +428,27 @@ def pair_overlaps(a: Track, b: Track, tolerance_m: float) -> list[tuple[int, int
     return out
 
 
-def push_track(track: Track, pushes: dict[int, np.ndarray], ramp_s: float) -> Track:
+def push_track(track: Track, pushes: dict[int, np.ndarray], ramp_s: float, accel_budget_mps2: float = 3.0) -> Track:
     """``track`` moved along the ground by ``pushes`` (state index -> (2,) metres): a static track by
-    its largest push as a whole, a moving one faded in and out over ``ramp_s`` either side of each
-    pushed state (each state takes the largest of the faded pushes)."""
+    its largest push as a whole, a moving one faded in and out either side of each pushed state by a
+    raised cosine (where fades overlap, their weighted mean). The fade lasts ``ramp_s``, or
+    longer where a push of A metres needs it: a raised cosine over T seconds peaks at pi^2 A / (2 T^2)
+    of acceleration, kept under ``accel_budget_mps2``, so a push adds no jump of its own."""
     xyz = np.asarray(track.translations, np.float64).copy()
     vecs = list(pushes.values())
     if track.motion == "static":
         xyz[:, :2] += max(vecs, key=lambda v: float(np.linalg.norm(v)))
         return dataclasses.replace(track, translations=xyz)
     t = np.asarray(track.times_s)
-    disp = np.zeros((len(t), 2))
+    disp, weight = np.zeros((len(t), 2)), np.zeros(len(t))
     for k, v in pushes.items():
-        w = np.clip(1.0 - np.abs(t - t[k]) / max(ramp_s, 1e-6), 0.0, 1.0)
-        cand = w[:, None] * v[None, :]
-        better = np.linalg.norm(cand, axis=1) > np.linalg.norm(disp, axis=1)
-        disp[better] = cand[better]
-    xyz[:, :2] += disp
+        span = max(ramp_s, float(np.sqrt(np.pi ** 2 * np.linalg.norm(v) / (2.0 * accel_budget_mps2))), 1e-6)
+        w = np.where(np.abs(t - t[k]) < span, 0.5 * (1.0 + np.cos(np.pi * np.abs(t - t[k]) / span)), 0.0)
+        disp += w[:, None] * v[None, :]
+        weight += w
+    # Where faded pushes meet, their weighted mean: continuous even where the separating axis turns
+    # from one frame to the next (the largest of them would jump between directions).
+    xyz[:, :2] += disp / np.maximum(weight, 1.0)[:, None]
     return dataclasses.replace(track, translations=xyz)
 
 
@@ -422,9 +462,35 @@ def _ranked_pairs(tracks: list[Track]):
             yield (i, j) if (a.confidence, -a.track_id) < (b.confidence, -b.track_id) else (j, i)
 
 
-def resolve_overlaps(tracks: list[Track], cfg: PlausibilityConfig, rounds: int = 3) -> tuple[list[Track], int, int]:
+def push_vector(strong: Track, weak: Track, i: int, j: int, depth: float, axis: np.ndarray, camera=None,
+                margin_m: float = 0.05) -> np.ndarray:
+    """(2,) ground push (metres) that moves state ``j`` of ``weak`` off state ``i`` of ``strong``: along
+    the camera's line of sight to the weak vehicle, nearer or further whichever is shorter, where the
+    camera is known and that push is at most twice the smallest one (a monocular position is
+    uncertain mostly in depth, and a push along the ray keeps the vehicle where the image has it);
+    else along the separating axis ``axis`` by ``depth``. ``margin_m`` is added."""
+    if camera is not None and len(camera[0]):
+        ct, cxy = np.asarray(camera[0], np.float64), np.asarray(camera[1], np.float64)
+        t = float(weak.times_s[j])
+        cam = np.array([np.interp(t, ct, cxy[:, 0]), np.interp(t, ct, cxy[:, 1])])
+        ray = np.asarray(weak.translations[j][:2], np.float64) - cam
+        if np.linalg.norm(ray) > 1e-6:
+            ray /= np.linalg.norm(ray)
+            fa = footprint_corners(strong.translations[i][:2], track_yaws(strong)[i], *strong.dimensions_lwh[:2])
+            fb = footprint_corners(weak.translations[j][:2], track_yaws(weak)[j], *weak.dimensions_lwh[:2])
+            far, near = footprint_push_along(fa, fb, ray), footprint_push_along(fa, fb, -ray)
+            t_ray, sign = (far, 1.0) if far <= near else (near, -1.0)
+            if t_ray <= 2.0 * depth + 1e-9:
+                return sign * (t_ray + margin_m) * ray
+    return (depth + margin_m) * np.asarray(axis, np.float64)
+
+
+def resolve_overlaps(tracks: list[Track], cfg: PlausibilityConfig, rounds: int = 3,
+                     camera=None) -> tuple[list[Track], int, int]:
     """No two vehicles overlap: shallow overlaps push the less confident vehicle apart (a few rounds,
-    since one push can make another), deep or remaining ones drop its overlapping states.
+    since one push can make another), deep or remaining ones drop its overlapping states. Shallow:
+    at most ``max_push_m`` deep, or ``max_push_frac`` of the weaker vehicle's ground distance to the
+    camera where more (``camera`` as in :func:`camera_ranges`: monocular depth errors grow with range).
     Returns (tracks, pairs pushed, states dropped); tracks left too short are removed."""
     tracks = list(tracks)
     pushed = dropped = 0
@@ -435,9 +501,12 @@ def resolve_overlaps(tracks: list[Track], cfg: PlausibilityConfig, rounds: int =
             if not hits:
                 continue
             changed = True
-            if r < rounds and max(h[2] for h in hits) <= cfg.max_push_m:
-                # The axis points from the strong box to the weak one: push the weak one along it.
-                tracks[weak] = push_track(tracks[weak], {j: (d + 0.05) * ax for _, j, d, ax in hits}, cfg.push_ramp_s)
+            ranges = camera_ranges(tracks[weak], camera)
+            limit = [cfg.max_push_m if ranges is None else max(cfg.max_push_m, cfg.max_push_frac * ranges[j])
+                     for _, j, _, _ in hits]
+            pushes = {j: push_vector(tracks[strong], tracks[weak], i, j, d, ax, camera) for i, j, d, ax in hits}
+            if r < rounds and all(np.linalg.norm(pushes[h[1]]) <= lim for h, lim in zip(hits, limit)):
+                tracks[weak] = push_track(tracks[weak], pushes, cfg.push_ramp_s, 0.25 * cfg.max_accel_mps2)
                 pushed += 1
             else:
                 keep = np.ones(len(tracks[weak].frame_indices), bool)
@@ -574,9 +643,15 @@ def make_plausible(tracks, config: PlausibilityConfig, fps: float | None = None,
     out, turned, to_motion = _heading_pass(out, cfg)
     counts = _Counts()
     first_new_id = max((t.track_id for t in tracks), default=0) + 1
-    out = _renumber([bounded_pieces(t, cfg, counts) for t in out], first_new_id)
-    out, pushed, dropped_states = resolve_overlaps(out, cfg)
-    # What a push broke is split or dropped without smoothing (which could move it back into another).
+    camera = None if camera_xy is None or camera_t is None else (camera_t, camera_xy)
+    out = _renumber([bounded_pieces(t, cfg, counts, camera=camera) for t in out], first_new_id)
+    out, pushed, dropped_states = resolve_overlaps(out, cfg, camera=camera)
+    # What a push broke is smoothed again; the smoother may move it back into another, so a last
+    # overlap pass only drops states, and what that breaks is split or dropped without smoothing.
+    first_new_id = max([first_new_id - 1, *(t.track_id for t in out)]) + 1
+    out = _renumber([bounded_pieces(t, cfg, counts, camera=camera) for t in out], first_new_id)
+    out, _, more_dropped = resolve_overlaps(out, cfg, rounds=0)
+    dropped_states += more_dropped
     first_new_id = max([first_new_id - 1, *(t.track_id for t in out)]) + 1
     out = _renumber([bounded_pieces(t, cfg, counts, smooth=False) for t in out], first_new_id)
     out = sorted(out, key=lambda t: t.track_id)

@@ -8,7 +8,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from benchmarks.tracking.scenario import box_mesh
-from core.geometry import footprint_corners, footprint_penetration
+from core.geometry import footprint_corners, footprint_penetration, footprint_push_along
 from core.types import Track
 from tracking.config import PlausibilityConfig
 from tracking.plausibility import (
@@ -50,6 +50,15 @@ def test_footprint_penetration_is_the_separating_push():
     rotated = footprint_corners([3.5, 0.0], np.pi / 4, 4.0, 2.0)  # corner into a's front
     assert footprint_penetration(a, rotated)[0] > 0
     assert footprint_penetration(a, footprint_corners([10.0, 0.0], 0.3, 4.0, 2.0)) == (0.0, pytest.approx([0, 0]))
+
+
+def test_footprint_push_along_one_direction():
+    a = footprint_corners([0.0, 0.0], 0.0, 4.0, 2.0)
+    b = footprint_corners([3.0, 0.0], 0.0, 4.0, 2.0)  # 1 m into a's front
+    assert footprint_push_along(a, b, np.array([1.0, 0.0])) == pytest.approx(1.0)
+    assert footprint_push_along(a, b, np.array([-1.0, 0.0])) == pytest.approx(7.0)  # through to the far side
+    assert footprint_push_along(a, b, np.array([0.0, 1.0])) == pytest.approx(2.0)
+    assert footprint_push_along(a, footprint_corners([6.0, 0.0], 0.0, 4.0, 2.0), np.array([0.0, 1.0])) == 0.0
 
 
 def test_a_plausible_track_passes_unchanged():
@@ -135,6 +144,29 @@ def test_overlapping_vehicles_are_pushed_apart():
     by_id = {t.track_id: t for t in out}
     np.testing.assert_allclose(by_id[1].translations, strong.translations)
     assert by_id[2].translations[:, 1].min() >= 1.8 - 1e-6
+    assert not pair_overlaps(by_id[1], by_id[2], CFG.overlap_tolerance_m)
+
+
+def test_a_jump_near_the_end_costs_the_states_beyond_it_only():
+    xy = _straight(1, n=30).translations[:, :2].copy()
+    xy[26:, 1] += 25.0  # the last 4 states on another car: more than the smoother may absorb
+    out, rep = make_plausible([_track(1, xy, 0.0)], CFG)
+    assert [len(t.frame_indices) for t in out] == [26] and rep.dropped == 1 and rep.split == 0
+    np.testing.assert_allclose(out[0].translations[:, :2], xy[:26], atol=1e-6)
+
+
+def test_overlapping_vehicles_ahead_are_pushed_along_the_line_of_sight():
+    # Two cars in one lane 20 m ahead of a camera at the origin, the less confident 1 m into the other
+    # (a monocular depth error): it moves along the ray, so it stays where the image has it.
+    strong = _straight(1, x0=20.0, speed=5.0, confidence=0.9)
+    weak = _straight(2, x0=23.4, speed=5.0, confidence=0.5)
+    cam_t, cam_xy = np.arange(30) / 10.0, np.zeros((30, 2))
+    out, rep = make_plausible([strong, weak], CFG, fps=10.0, camera_xy=cam_xy, camera_t=cam_t)
+    by_id = {t.track_id: t for t in out}
+    assert rep.overlaps_pushed >= 1 and rep.overlaps_left == 0 and rep.overlap_states_dropped == 0
+    np.testing.assert_allclose(by_id[2].translations[:, 1], 0.0, atol=1e-6)  # no sideways push
+    gap = by_id[2].translations[:, 0] - by_id[1].translations[:, 0]
+    assert gap.min() >= 4.4 - CFG.overlap_tolerance_m and gap.max() < 4.6  # pushed further, just apart
     assert not pair_overlaps(by_id[1], by_id[2], CFG.overlap_tolerance_m)
 
 
