@@ -10,6 +10,8 @@ before its announced end): the frames read so far stay valid.
 
 from __future__ import annotations
 
+import dataclasses
+import math
 import os
 from collections.abc import Iterator
 from dataclasses import dataclass, replace
@@ -32,6 +34,14 @@ log = get_logger(__name__)
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
 DEFAULT_FOLDER_FPS = 10.0
 """Frame rate assumed for a folder of images or a single image (KITTI's rate)."""
+MAX_FPS = 1000.0
+"""Largest frame rate ``--fps`` accepts, frames per second (high-speed cameras; a larger number is a typo)."""
+
+
+def check_fps(fps: float | None) -> None:
+    """Refuse an ``--fps`` override that is not a finite rate in (0, MAX_FPS] (None: no override)."""
+    if fps is not None and not (math.isfinite(fps) and 0.0 < fps <= MAX_FPS):
+        raise InputError(f"--fps must be a frame rate in (0, {MAX_FPS:g}] frames per second, got {fps}")
 
 
 @dataclass(frozen=True)
@@ -50,6 +60,9 @@ class SourceInfo:
     """Height of the first frame, pixels."""
     frame_count: int
     """Frames in the source (the container's count for video, which may be approximate)."""
+    source_fps: float | None = None
+    """The container's rate (DEFAULT_FOLDER_FPS for images) where the caller overrode it with ``fps``;
+    None where ``fps`` is the source's own."""
 
     def selected_count(self, start: int, stride: int, max_frames: int | None) -> int:
         """How many frames the selection will yield at most (for progress bars)."""
@@ -109,7 +122,10 @@ class FrameReader:
     """
 
     def __init__(self, path: str | os.PathLike, start: int = 0, stride: int = 1, max_frames: int | None = None,
-                 folder_fps: float = DEFAULT_FOLDER_FPS):
+                 folder_fps: float = DEFAULT_FOLDER_FPS, fps: float | None = None):
+        """``fps``: the frame rate to time the frames with, overriding the container's (for a clip whose
+        metadata is wrong) or ``folder_fps``; None keeps the source's."""
+        check_fps(fps)
         if start < 0:
             raise InputError(f"--start must be >= 0, got {start}")
         if stride < 1:
@@ -148,15 +164,17 @@ class FrameReader:
                 raise InputError(f"{p} is not a video OpenCV can open (mp4, avi, mkv) nor an image")
             ok, first = cap.read()
             count = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
-            fps = float(cap.get(cv2.CAP_PROP_FPS))
+            container_fps = float(cap.get(cv2.CAP_PROP_FPS))
             cap.release()
             if not ok or first is None:
                 if count <= 0:
                     raise InputError(f"video {p} has no frames")
                 raise InputError(f"video {p}: the first frame cannot be decoded")
             self._files = None
-            fps = fps if np.isfinite(fps) and fps > 0 else 25.0
-            self.info = SourceInfo(str(p), "video", fps, first.shape[1], first.shape[0], max(count, 1))
+            container_fps = container_fps if np.isfinite(container_fps) and container_fps > 0 else 25.0
+            self.info = SourceInfo(str(p), "video", container_fps, first.shape[1], first.shape[0], max(count, 1))
+        if fps is not None and fps != self.info.fps:
+            self.info = dataclasses.replace(self.info, fps=float(fps), source_fps=self.info.fps)
         if start >= self.info.frame_count:
             raise InputError(f"--start {start} is past the end of {p} ({self.info.frame_count} frames)")
 

@@ -124,6 +124,7 @@ class CaptureSession:
         """Tracks from the tracker's history, refined and textured; the scene, timings and quality."""
         from perceive.texture import texture_fuser
         from scenes.capture_stages import RefineContext
+        from scenes.plausible import plausible_scene
 
         if not self.indices:
             from core.errors import InputError
@@ -147,6 +148,7 @@ class CaptureSession:
             tracks, tail_ms = self.texture.attach(tracks, self.track.tracker.confirmed)
         scene = TrafficScene(fps=self.reader.info.fps, frame_indices=np.asarray(self.indices), camera=self.cam,
                              T_world_from_cam=poses, tracks=tracks, source=str(self.reader.path))
+        scene, plausibility = plausible_scene(scene, self.cfg.plausibility)
         med = self.timing.medians()
         stats = {"fits_from_track_prior": self.track.n_prior, "fits": self.n_fits}
         if self.cfg.refit:
@@ -163,7 +165,8 @@ class CaptureSession:
         for obs in self.observers:
             obs.on_finish(scene)
         return CaptureResult(scene=scene, frames=len(self.indices), timings_ms=med, peak_rss_mb=peak,
-                             quality=self.quality.figures, camera_ground=cal.ground, stats=stats)
+                             quality={**self.quality.figures, "plausibility": plausibility},
+                             camera_ground=cal.ground, stats=stats)
 
 
 def capture(reader: FrameReader, cam: CameraIntrinsics, cfg: CaptureConfig, rerun_logger=None,

@@ -23,7 +23,8 @@ unit quaternions; world frame Z up, on the ground below the first camera centre)
         "dimensions_lwh": [l, w, h],
         "shape_coeffs": [...],           # PCA coefficients of the vehicle model, in standard deviations
         "confidence": 0.8,
-        "motion": "static",              # 'static' | 'moving': the track-level refit's motion model
+        "motion": "moving",              # core.types.MOTION_MODELS: "static" (one world pose) or "moving";
+                                         # files written before it existed read as "moving"
         "assets": {                      # relative to this file's folder; null where not written
           "usd": "scene_assets/track_1.usd", "glb": "scene_assets/track_1.glb",
           "atlas": "scene_assets/track_1_atlas.png",                  # RGB texture atlas
@@ -56,7 +57,7 @@ from assets_out.metadata import own_vehicle_class, vehicle_class
 from assets_out.vehicle_asset import planned_asset_files
 from core.errors import InputError
 from core.fsio import check_output_file, write_bytes_atomic, write_text_atomic
-from core.types import CameraIntrinsics, Track, TrafficScene, VehicleTexture
+from core.types import MOTION_MODELS, CameraIntrinsics, Track, TrafficScene, VehicleTexture
 
 FORMAT = "permo-capture/1"
 SUFFIX = ".permo.json"
@@ -251,6 +252,10 @@ def scene_from_dict(d: dict, folder: Path, where: str = "capture file") -> Traff
             if assets.get("atlas"):
                 texture = load_texture(folder / assets["atlas"])
             k = len(td["frames"])
+            motion = td.get("motion", "moving")
+            if motion not in MOTION_MODELS:
+                raise InputError(f"{where}: track {td.get('track_id')} has motion {motion!r}; expected one of "
+                                 f"{', '.join(MOTION_MODELS)}")
             tracks.append(Track(
                 track_id=int(td["track_id"]), frame_indices=np.asarray(td["frames"], np.int64).reshape(k),
                 times_s=np.asarray(td["times_s"], np.float64).reshape(k),
@@ -259,8 +264,7 @@ def scene_from_dict(d: dict, folder: Path, where: str = "capture file") -> Traff
                 observed=np.asarray(td["observed"], bool).reshape(k), vehicle_type=td["type"],
                 vehicle_class=own_vehicle_class(td["type"], td.get("class")),
                 shape_coeffs=shape, dimensions_lwh=np.asarray(td["dimensions_lwh"], np.float32),
-                mesh=mesh, texture=texture, confidence=float(td["confidence"]),
-                motion=td.get("motion", "moving")))
+                mesh=mesh, texture=texture, confidence=float(td["confidence"]), motion=motion))
         frames = np.asarray(cam_d["frames"], np.int64)
         return TrafficScene(fps=float(d["fps"]), frame_indices=frames, camera=cam,
                             T_world_from_cam=np.asarray(cam_d["T_world_from_cam"], np.float64).reshape(len(frames), 4, 4),

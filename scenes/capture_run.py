@@ -53,6 +53,8 @@ class CaptureJob:
     stride: int = 1
     """Every ``stride``-th frame is used."""
     max_frames: int | None = None
+    fps: float | None = None
+    """The video's true frame rate, overriding the container's (None: the container's)."""
     labels: str | None = None
     """KITTI label_2 folder of the ground-truth detector."""
     assets_dir: str | None = None
@@ -169,7 +171,10 @@ def open_input(job: CaptureJob):
     from core.frames import FrameReader, intrinsics_for_frames, resolve_intrinsics
 
     video = demo_clip() if job.demo else job.video
-    reader = FrameReader(video, job.start, job.stride, job.max_frames)
+    reader = FrameReader(video, job.start, job.stride, job.max_frames, fps=job.fps)
+    if reader.info.source_fps is not None:
+        log.info("timing the frames at %g frames/s (--fps), not the source's %g", reader.info.fps,
+                 reader.info.source_fps)
     if job.demo and job.intrinsics is None and job.fov is None:
         # The demo clip is rendered with the KITTI camera preset: its own intrinsics, principal point
         # included (a field of view would put it at the image centre, 15 rows off).
@@ -218,7 +223,7 @@ def write_outputs(job: CaptureJob, result, cfg: CaptureConfig, outs: list[Path],
             from scenes.preview import write_preview
 
             # The frames are decoded again rather than kept: a long clip would not fit in memory.
-            frames = iter_frames(FrameReader(video, job.start, job.stride, job.max_frames), cam)
+            frames = iter_frames(FrameReader(video, job.start, job.stride, job.max_frames, fps=job.fps), cam)
             written.append(write_preview(job.preview, result.scene, frames, overwrite=job.overwrite))
         if job.report:
             from perceive.network.infer import DEFAULT_WEIGHTS
