@@ -55,6 +55,14 @@ class RoadConfig:
     min_path_length_m: float = 2.0
     """A camera path shorter than this counts as a static camera (straight road)."""
 
+    def __post_init__(self) -> None:
+        for name in ("lane_width_m", "segment_length_m", "margin_m", "min_path_length_m"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value >= 0) or (value == 0 and name != "margin_m"):
+                raise ValueError(f"RoadConfig.{name} must be a positive number of metres, got {value!r}")
+        if not 1 <= self.min_lanes_per_side <= self.max_lanes_per_side:
+            raise ValueError("RoadConfig needs 1 <= min_lanes_per_side <= max_lanes_per_side")
+
 
 @dataclass(frozen=True)
 class RoadLayout:
@@ -199,7 +207,8 @@ def road_layout(scene: TrafficScene, cfg: RoadConfig = RoadConfig()) -> RoadLayo
 
 
 def opendrive(layout: RoadLayout, name: str = "permo capture"):
-    """The scenariogeneration ``OpenDrive`` object of a layout (one road, one lane section)."""
+    """The scenariogeneration ``OpenDrive`` object of a layout (one road, one lane section); imported
+    here because importing scenariogeneration takes seconds (see :mod:`scenes.xosc`)."""
     from scenariogeneration import xodr
 
     plan = xodr.PlanView(x_start=layout.start_xy[0], y_start=layout.start_xy[1], h_start=layout.start_heading)

@@ -17,6 +17,8 @@ Visibility follows the track's life as in the USD scene: a ``VisibilityAction`` 
 track that starts later, timed events show it at its first frame and hide it after its last.
 
 Revision: OpenSCENARIO 1.2 (``XoscConfig.rev_minor``; 1.3 also), checked with the ASAM checkers.
+scenariogeneration is imported inside the functions that use it: importing it takes seconds (it
+loads its esmini runner), which every command importing the exporters would pay otherwise.
 """
 
 from __future__ import annotations

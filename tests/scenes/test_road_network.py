@@ -77,3 +77,10 @@ def test_the_written_file_is_the_layout(tmp_path):
     except ImportError as e:
         pytest.skip(str(e))
     assert report.issues == () and len(report.skipped) == 1
+
+
+@pytest.mark.parametrize("bad", [{"lane_width_m": 0.0}, {"segment_length_m": float("nan")}, {"margin_m": -1.0},
+                                 {"min_lanes_per_side": 0}, {"min_lanes_per_side": 3, "max_lanes_per_side": 2}])
+def test_bad_road_options_are_refused(bad):
+    with pytest.raises(ValueError, match="RoadConfig"):
+        RoadConfig(**bad)
