@@ -70,6 +70,13 @@ def test_the_written_file_is_the_layout(tmp_path):
     st = np.array([[0.0, 0.0], [30.0, 2.0], [road.length, -3.0]])
     assert np.allclose(arc_chain_world(start, heading, segments, st), arc_chain_world(
         road.start_xy, road.start_heading, road.segments, st), atol=1e-9)
+    # every geometry starts where the closed form puts it (scenariogeneration chains them itself)
+    import xml.etree.ElementTree as ET
+
+    geoms = ET.parse(path).getroot().findall("./road/planView/geometry")
+    written = np.array([[float(g.get(k)) for k in ("x", "y", "hdg")] for g in geoms])
+    at = arc_chain_world(start, heading, segments, np.array([[float(g.get("s")), 0.0] for g in geoms]))
+    assert len(geoms) == len(road.segments) > 2 and np.allclose(written, at, atol=1e-6)
     from scenes.validate import asam_quality_check
 
     try:
