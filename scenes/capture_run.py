@@ -86,8 +86,16 @@ def check_outputs(args: argparse.Namespace) -> tuple[list[Path], Path]:
     if args.flatten and not any(o.suffix.lower() in SCENE_SUFFIXES[:3] for o in outs):
         raise InputError("--flatten applies to USD scenes only (.usd, .usda, .usdc)")
     out = outs[0]
-    from scenes.export import assets_dirs, capture_file_path, check_assets_dirs, default_assets_dir
+    from scenes.export import (
+        assets_dirs,
+        capture_file_path,
+        check_assets_dirs,
+        default_assets_dir,
+        with_roads,
+    )
 
+    for road in [p for p in with_roads(outs) if p not in outs]:  # the .xodr an .xosc writes beside it
+        check_output_file(road, overwrite=args.overwrite)
     capture_json = check_output_file(capture_file_path(out), overwrite=args.overwrite)
     own_assets = Path(args.assets_dir) if args.assets_dir else default_assets_dir(out)
     if (own_assets not in assets_dirs(outs, args.assets_dir) and not args.overwrite and own_assets.is_dir()

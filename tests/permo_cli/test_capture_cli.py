@@ -17,7 +17,7 @@ from tests.cli_probe import BIN
 def run(args, cwd):
     exe = BIN / args[0]
     cmd = [str(exe), *args[1:]] if exe.exists() else [sys.executable, "-m", "permo_cli.main", *args[1:]]
-    return subprocess.run(cmd, cwd=cwd, capture_output=True, text=True, timeout=120,
+    return subprocess.run(cmd, check=False, cwd=cwd, capture_output=True, text=True, timeout=120,
                           env={**os.environ, "PYTHONWARNINGS": "ignore"})
 
 
@@ -70,6 +70,9 @@ def bad_case(kind, tmp_path, clip):
     if kind == "capture_file_exists":
         (tmp_path / "x.permo.json").write_text("{}")
         return ["permo-capture", str(clip), "--out", "x.usd", "--out", "y.glb"], "x.permo.json exists"
+    if kind == "road_beside_the_scenario_exists":
+        (tmp_path / "x.xodr").write_text("<OpenDRIVE/>")
+        return ["permo-capture", str(clip), "--out", "x.xosc"], "x.xodr exists"
     if kind == "txt_first_assets_exist":
         (tmp_path / "t_assets").mkdir()
         (tmp_path / "t_assets" / "track_1.glb").write_bytes(b"old")
@@ -88,7 +91,8 @@ def bad_case(kind, tmp_path, clip):
 
 
 CASES = ["missing", "not_video", "empty_video", "calib_without_p2", "malformed_json", "unwritable_out",
-         "bad_suffix", "bad_second_out", "same_out_twice", "capture_file_exists", "txt_first_assets_exist",
+         "bad_suffix", "bad_second_out", "same_out_twice", "capture_file_exists", "road_beside_the_scenario_exists",
+         "txt_first_assets_exist",
          "no_input", "bad_pitch", "bad_texture_views", "bad_calibration_frames", "probe_missing"]
 
 
