@@ -65,6 +65,7 @@ class CaptureSession:
         self.observers: tuple[CaptureObserver, ...] = (self.timing, self.quality, *observers)
         self.n_fits = 0
         self.indices: list[int] = []
+        self.evidence: dict[int, list] = {}  # frame index -> what each fit saw, for the track-level refit
         self.calibration = self.motion = self.texture = None
 
     def calibrate(self, frames) -> list:
@@ -99,6 +100,10 @@ class CaptureSession:
         T_wc = self.motion.update(frame, inst, [d.detection.box_xyxy for d in dense]
                                   + [d.detection.box_xyxy for d in res.dense])
         res = dataclasses.replace(res, perception=dataclasses.replace(res.perception, T_world_from_cam=T_wc))
+        if self.cfg.refit:
+            from scenes.track_refit import frame_evidence
+
+            self.evidence[frame.index] = frame_evidence(res.perception, self.calibration.plane)
         t1 = time.perf_counter()
         states = self.track.update(res, frame, T_wc)
         t2 = time.perf_counter()
@@ -129,6 +134,14 @@ class CaptureSession:
         tracks = self.refine(tracks, RefineContext(camera=self.cam, frame_indices=np.asarray(self.indices),
                                                    T_world_from_cam=poses, fps=self.reader.info.fps,
                                                    plane=cal.plane, camera_ground=cal.ground))
+        refit_ms = 0.0
+        if self.cfg.refit:
+            from scenes.track_refit import refit_capture_tracks
+            from tracking.refit import DEFAULT as REFIT
+
+            t_r = time.perf_counter()
+            tracks = refit_capture_tracks(tracks, self.track.tracker, self.evidence, REFIT)
+            refit_ms = (time.perf_counter() - t_r) * 1e3
         tail_ms = 0.0
         if self.texture is not None:
             tracks, tail_ms = self.texture.attach(tracks, self.track.tracker.confirmed)
@@ -136,6 +149,12 @@ class CaptureSession:
                              T_world_from_cam=poses, tracks=tracks, source=str(self.reader.path))
         med = self.timing.medians()
         stats = {"fits_from_track_prior": self.track.n_prior, "fits": self.n_fits}
+        if self.cfg.refit:
+            # The refit runs once, when the tracks are done: its time spread over the frames, like texture's,
+            # and counted in the frame time so that frames per second include it.
+            med["refit"] = refit_ms / len(self.indices)
+            med["frame"] = med.get("frame", 0.0) + med["refit"]
+            stats.update(refit_total_ms=refit_ms, static_tracks=sum(t.motion == "static" for t in tracks))
         if self.texture is not None:
             # Texture work happens when tracks end, not every frame: report its mean per frame.
             med["texture"] = float((np.sum(self.timing.ms["texture"]) + tail_ms) / len(self.indices))
@@ -194,7 +213,7 @@ def report_json(result: CaptureResult, cfg: CaptureConfig, args: dict, weights_p
     tracks = [{"track_id": t.track_id, "type": t.vehicle_type, "frames": [int(t.frame_indices[0]), int(t.frame_indices[-1])],
                "observed_frames": int(t.observed.sum()), "dimensions_lwh": [float(v) for v in t.dimensions_lwh],
                "mean_distance_m": float(np.mean(np.linalg.norm(t.translations[:, :2], axis=1))),
-               "confidence": t.confidence} for t in result.scene.tracks]
+               "confidence": t.confidence, "motion": t.motion} for t in result.scene.tracks]
     rep = {"frames": result.frames, "fps": result.scene.fps, "tracks": tracks,
            "timings_ms_per_frame_median": result.timings_ms, "peak_rss_mb": result.peak_rss_mb,
            "camera_ground": result.camera_ground, "stats": result.stats, "quality": result.quality,

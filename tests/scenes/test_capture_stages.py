@@ -53,7 +53,7 @@ def run(clip):
     cam, _ = resolve_intrinsics(reader.info.width, reader.info.height, clip / "tracking" / "calib" / "0000.txt", None)
     cfg = CaptureConfig(perceive=PerceiveConfig(detect=GtBoxes(), texture=False),
                         camera=CameraConfig(height_m=HEIGHT_M, pitch_rad=math.radians(PITCH_DEG)),
-                        camera_motion="static")
+                        camera_motion="static", refit=False)  # the refine slot alone
     seen = {}
 
     def keep_first_track(tracks, context):
@@ -70,8 +70,9 @@ def test_observers_see_every_frame_in_order_and_the_finished_scene(run):
     assert rec.frames == list(range(FRAMES)) == [int(i) for i in result.scene.frame_indices]
     assert rec.scenes == [result.scene]
     assert all({"detect", "fit", "track", "frame"} <= set(t) for t in rec.timings)
-    # The session's own timing observer gives the report its medians of the same per-frame figures.
-    assert result.timings_ms["frame"] == pytest.approx(float(np.median([t["frame"] for t in rec.timings])))
+    # The session's own timing observer gives the report its medians of the same per-frame figures
+    # (plus the track-level refit's time per frame, which runs once at the end).
+    assert result.timings_ms["frame"] - result.timings_ms.get("refit", 0.0) == pytest.approx(float(np.median([t["frame"] for t in rec.timings])))
 
 
 def test_the_refine_stage_gets_the_tracks_and_the_capture_and_its_tracks_are_the_scene(run):
