@@ -126,11 +126,14 @@ def check_scene_io(args: argparse.Namespace) -> None:
     (the capture, the edit file) or another output, by resolved path and inode; each is writable and
     replaces an existing file only with --overwrite."""
     from core.fsio import check_inputs_outputs, check_output_file
+    from scenes.export import implied_roads
 
     rerun = _rerun_file(args)
+    roads = implied_roads(args.out)  # the .xodr an .xosc writes beside it
     check_inputs_outputs([("CAPTURE", args.input), ("--edits", getattr(args, "edits", None))],
-                         [*(("--out", o) for o in args.out), ("--rerun save:", rerun)])
-    for o in [*args.out, *([rerun] if rerun else [])]:
+                         [*(("--out", o) for o in args.out), *(("the road of the .xosc", r) for r in roads),
+                          ("--rerun save:", rerun)])
+    for o in [*args.out, *roads, *([rerun] if rerun else [])]:
         check_output_file(o, overwrite=args.overwrite)
 
 

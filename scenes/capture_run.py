@@ -117,8 +117,16 @@ def check_outputs(job: CaptureJob) -> tuple[list[Path], Path]:
     if job.flatten and not any(o.suffix.lower() in SCENE_SUFFIXES[:3] for o in outs):
         raise InputError("--flatten applies to USD scenes only (.usd, .usda, .usdc)")
     out = outs[0]
-    from scenes.export import assets_dirs, capture_file_path, check_assets_dirs, default_assets_dir
+    from scenes.export import (
+        assets_dirs,
+        capture_file_path,
+        check_assets_dirs,
+        default_assets_dir,
+        implied_roads,
+    )
 
+    for road in implied_roads(outs):  # the .xodr an .xosc writes beside it
+        check_output_file(road, overwrite=job.overwrite)
     capture_json = check_output_file(capture_file_path(out), overwrite=job.overwrite)
     own_assets = Path(job.assets_dir) if job.assets_dir else default_assets_dir(out)
     if (own_assets not in assets_dirs(outs, job.assets_dir) and not job.overwrite and own_assets.is_dir()
@@ -145,10 +153,13 @@ def check_outputs(job: CaptureJob) -> tuple[list[Path], Path]:
 
 def capture_paths(job: CaptureJob, outs: list[Path], capture_json: Path, rerun_file: str | None):
     """(inputs, outputs) of a capture, option name -> path, for :func:`core.fsio.check_inputs_outputs`."""
+    from scenes.export import implied_roads
+
     net = job.config.perceive.network
     inputs = {"the input video": None if job.demo else job.video, "--intrinsics": job.intrinsics,
               "--weights": net.dense_weights, "--position-weights": net.position_weights, "--labels": job.labels}
-    outputs = [*(("--out", o) for o in outs), ("the capture file", capture_json), ("--report", job.report),
+    outputs = [*(("--out", o) for o in outs), *(("the road of the .xosc", r) for r in implied_roads(outs)),
+               ("the capture file", capture_json), ("--report", job.report),
                ("--preview", job.preview), ("--rerun save:", rerun_file)]
     return inputs, outputs
 
@@ -156,13 +167,13 @@ def capture_paths(job: CaptureJob, outs: list[Path], capture_json: Path, rerun_f
 def claimed_outputs(job: CaptureJob) -> list[Path]:
     """Every file and folder a capture of ``job`` writes (for :func:`core.fsio.claim_outputs`), derived
     from the job alone so it can be taken before the outputs are checked."""
-    from scenes.export import assets_dirs, capture_file_path, default_assets_dir
+    from scenes.export import assets_dirs, capture_file_path, default_assets_dir, implied_roads
 
     outs = [Path(o) for o in job.outs]
     rerun = job.rerun[5:] if job.rerun.startswith("save:") else None
     own = Path(job.assets_dir) if job.assets_dir else default_assets_dir(outs[0])
     extra = [job.report, job.preview, rerun]
-    return [*outs, capture_file_path(outs[0]), *sorted(assets_dirs(outs, job.assets_dir) | {own}),
+    return [*outs, *implied_roads(outs), capture_file_path(outs[0]), *sorted(assets_dirs(outs, job.assets_dir) | {own}),
             *(Path(p) for p in extra if p)]
 
 
