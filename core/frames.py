@@ -276,3 +276,57 @@ def iter_frames(reader: FrameReader, cam: CameraIntrinsics) -> Iterator[Frame]:
                         rgb.shape[0], cam.width, cam.height)
             continue
         yield Frame(index=index, time_s=t, image=undistort(rgb) if undistort else rgb, camera=out_cam)
+
+
+THUMBNAIL_SIZE = 8
+"""Side of a frame's content fingerprint, pixels (:func:`frame_thumbnail`)."""
+THUMBNAIL_TOLERANCE = 12.0
+"""Mean absolute difference of two thumbnails (grey levels) below which they show the same frame: a
+re-encoded or re-decoded copy differs by a few levels, another clip of the same size by tens."""
+
+
+def frame_thumbnail(rgb: np.ndarray) -> list[float]:
+    """The frame as THUMBNAIL_SIZE x THUMBNAIL_SIZE mean grey levels (0-255, row-major): a fingerprint
+    of its content that survives re-encoding."""
+    grey = cv2.cvtColor(np.ascontiguousarray(rgb, np.uint8), cv2.COLOR_RGB2GRAY)
+    small = cv2.resize(grey, (THUMBNAIL_SIZE, THUMBNAIL_SIZE), interpolation=cv2.INTER_AREA)
+    return [round(float(v), 1) for v in small.reshape(-1)]
+
+
+def _frame_at(path: str | os.PathLike, index: int) -> np.ndarray | None:
+    try:
+        return next(iter(FrameReader(path, index, 1, 1)))[2]
+    except (InputError, StopIteration):
+        return None
+
+
+def source_signature(path: str | os.PathLike, first_index: int) -> dict:
+    """What tells a capture's source video from another: the container's frame count and the thumbnail
+    of the first captured frame (``first_index``); the capture file keeps it as ``source_check``."""
+    info = FrameReader(path, 0, 1, 1).info
+    rgb = _frame_at(path, first_index)
+    return {"frame_count": int(info.frame_count), "frame": int(first_index),
+            "thumbnail": None if rgb is None else frame_thumbnail(rgb)}
+
+
+def check_source(path: str | os.PathLike, last_index: int, signature: dict | None, what: str) -> None:
+    """InputError unless ``path`` can be the source of a capture that used frames up to ``last_index``
+    and recorded ``signature`` (:func:`source_signature`; None: frame count only)."""
+    info = FrameReader(path, 0, 1, 1).info
+    if info.frame_count <= last_index:
+        raise InputError(f"{path} has {info.frame_count} frames but {what} uses frames up to {last_index}: "
+                         "not its source video; pass the video it was captured from")
+    if not signature:
+        return
+    if signature.get("frame_count") and int(signature["frame_count"]) != info.frame_count:
+        raise InputError(f"{path} has {info.frame_count} frames, the video {what} was made from had "
+                         f"{signature['frame_count']}: not its source video; pass the video it was captured from")
+    thumb = signature.get("thumbnail")
+    rgb = _frame_at(path, int(signature.get("frame", 0)))
+    if thumb and rgb is not None:
+        diff = float(np.mean(np.abs(np.asarray(frame_thumbnail(rgb)) - np.asarray(thumb, np.float64))))
+        if diff > THUMBNAIL_TOLERANCE:
+            raise InputError(f"{path}: frame {signature.get('frame', 0)} does not show what {what} was made "
+                             f"from (mean difference {diff:.0f} grey levels): not its source video; pass the "
+                             "video it was captured from")
+

@@ -178,6 +178,7 @@ def run_convert(args: argparse.Namespace) -> int:
         capture_assets_dir,
         is_capture_file,
         read_scene_file,
+        read_source_check,
         source_assets_dir,
         write_capture_file,
     )
@@ -195,7 +196,8 @@ def run_convert(args: argparse.Namespace) -> int:
         adir = Path(args.assets_dir) if args.assets_dir else capture_assets_dir(o)
         there = adir in shared or (src_assets is not None and adir.resolve() == src_assets.resolve()
                                    and all(p.is_file() for p in export_asset_paths(scene, adir)))
-        written += write_capture_file(o, scene, adir, overwrite=args.overwrite, write_assets=not there)
+        written += write_capture_file(o, scene, adir, overwrite=args.overwrite, write_assets=not there,
+                                      source_check=read_source_check(args.input))
     print(f"{args.input}: {len(scene.tracks)} tracks, {len(scene.frame_indices)} frames -> "
           f"{', '.join(args.out)} ({len(written)} files)")
     return 0
@@ -204,7 +206,13 @@ def run_convert(args: argparse.Namespace) -> int:
 def run_edit(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from scenes.capture_file import capture_assets_dir, is_capture_file, read_scene_file, write_capture_file
+    from scenes.capture_file import (
+        capture_assets_dir,
+        is_capture_file,
+        read_scene_file,
+        read_source_check,
+        write_capture_file,
+    )
     from scenes.edit import apply_edits, track_ids
     from scenes.edit_file import load_edits
     from scenes.export import assets_dirs, export_scenes
@@ -221,7 +229,8 @@ def run_edit(args: argparse.Namespace) -> int:
     shared = assets_dirs(scenes_out, args.assets_dir)
     for o in captures:
         adir = Path(args.assets_dir) if args.assets_dir else capture_assets_dir(o)
-        written += write_capture_file(o, ed.scene, adir, overwrite=args.overwrite, write_assets=adir not in shared)
+        written += write_capture_file(o, ed.scene, adir, overwrite=args.overwrite, write_assets=adir not in shared,
+                                      source_check=read_source_check(args.input))
     if args.rerun is not None:
         from scenes.viz_rerun import RerunLogger
 
@@ -273,9 +282,9 @@ def run_preview(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from core.errors import InputError
-    from core.frames import FrameReader, iter_frames
+    from core.frames import FrameReader, check_source, iter_frames
     from core.fsio import check_inputs_outputs
-    from scenes.capture_file import read_scene_file
+    from scenes.capture_file import read_scene_file, read_source_check
     from scenes.preview import check_preview_path, write_preview
 
     check_inputs_outputs({"CAPTURE": args.input, "--video": args.video}, {"--out": args.out})
@@ -288,6 +297,7 @@ def run_preview(args: argparse.Namespace) -> int:
     if (reader.info.width, reader.info.height) != scene.camera.size:
         raise InputError(f"{video} is {reader.info.width}x{reader.info.height}, the capture's camera "
                          f"{scene.camera.width}x{scene.camera.height}: not its source video")
+    check_source(video, int(scene.frame_indices[-1]), read_source_check(args.input), "the capture")
     write_preview(args.out, scene, iter_frames(reader, scene.camera), overwrite=args.overwrite)
     print(f"{args.input}: {len(scene.frame_indices)} frames -> {args.out}")
     return 0

@@ -120,8 +120,9 @@ def _floats(a) -> list:
     return np.asarray(a, dtype=np.float64).tolist()
 
 
-def capture_dict(scene: TrafficScene, folder: Path, assets_dir: Path | None) -> dict:
-    """The JSON object of a scene; asset paths (of ``assets_dir``, if given) relative to ``folder``."""
+def capture_dict(scene: TrafficScene, folder: Path, assets_dir: Path | None, source_check: dict | None = None) -> dict:
+    """The JSON object of a scene; asset paths (of ``assets_dir``, if given) relative to ``folder``;
+    ``source_check``: what tells its source video from another (:func:`core.frames.source_signature`)."""
     c = scene.camera
     tracks = []
     for t in scene.tracks:
@@ -147,11 +148,11 @@ def capture_dict(scene: TrafficScene, folder: Path, assets_dir: Path | None) -> 
                                   "height": c.height, "dist": list(c.dist) if c.dist else None},
                    "frames": [int(f) for f in scene.frame_indices],
                    "T_world_from_cam": np.asarray(scene.T_world_from_cam, np.float64).reshape(-1, 16).tolist()},
-        "tracks": tracks}
+        "tracks": tracks, **({"source_check": source_check} if source_check else {})}
 
 
 def write_capture_file(path: str | os.PathLike, scene: TrafficScene, assets_dir: str | os.PathLike | None = None,
-                       overwrite: bool = False, write_assets: bool = False) -> list[Path]:
+                       overwrite: bool = False, write_assets: bool = False, source_check: dict | None = None) -> list[Path]:
     """Write ``scene`` as a capture file; return the written paths (the JSON last).
 
     ``assets_dir`` holds the vehicles' assets (``track_N.usd/.glb/_atlas.png``) the file points at;
@@ -187,7 +188,7 @@ def write_capture_file(path: str | os.PathLike, scene: TrafficScene, assets_dir:
             else:
                 img = np.asarray(t.texture.source, np.uint8)
             written.append(write_bytes_atomic(p, _png(img)))
-    written.append(write_text_atomic(out, json.dumps(capture_dict(scene, out.parent, adir)) + "\n"))
+    written.append(write_text_atomic(out, json.dumps(capture_dict(scene, out.parent, adir, source_check)) + "\n"))
     return written
 
 
@@ -286,6 +287,23 @@ def read_capture_file(path: str | os.PathLike) -> TrafficScene:
     if not isinstance(d, dict):
         raise InputError(f"{p}: not a capture file (no JSON object)")
     return scene_from_dict(d, p.parent, str(p))
+
+
+def read_source_check(path: str | os.PathLike) -> dict | None:
+    """The ``source_check`` of a capture file (checked with the rest of the file), None where it has
+    none (a USD scene, or a file written before it existed)."""
+    from core.validate import load_json_text, read_bounded_text
+
+    p = Path(path)
+    if p.suffix.lower() != ".json":
+        return None
+    d = load_json_text(read_bounded_text(p, "capture file"), f"capture file {p}")
+    if not isinstance(d, dict):
+        return None
+    from scenes.capture_file_check import check_source_check
+
+    check_source_check(d.get("source_check"), str(p))
+    return d.get("source_check")
 
 
 def source_assets_dir(path: str | os.PathLike) -> Path | None:

@@ -142,6 +142,22 @@ def check_capture_dict(d, where: str, fmt: str) -> None:
     seen: set[int] = set()
     for i, td in enumerate(_list(_field(d, "tracks", where), f"{where}: tracks")):
         _check_track(td, i, where, seen)
+    check_source_check(d.get("source_check"), where)
+
+
+def check_source_check(sc, where: str) -> None:
+    """The optional ``source_check`` (:func:`core.frames.source_signature`): counts and a thumbnail."""
+    if sc is None:
+        return
+    from core.frames import THUMBNAIL_SIZE
+
+    sc = _dict(sc, f"{where}: source_check")
+    check_number(_field(sc, "frame_count", f"{where}: source_check"), f"{where}: source_check frame_count", 0,
+                 1e9, integer=True)
+    check_number(_field(sc, "frame", f"{where}: source_check"), f"{where}: source_check frame", 0, 1e9, integer=True)
+    if sc.get("thumbnail") is not None:
+        check_array(_list(sc["thumbnail"], f"{where}: source_check thumbnail"), f"{where}: source_check thumbnail",
+                    (THUMBNAIL_SIZE * THUMBNAIL_SIZE,), 0.0, 255.0)
 
 
 def check_intrinsics_dict(ci: dict, where: str) -> None:

@@ -227,8 +227,11 @@ def write_outputs(job: CaptureJob, result, cfg: CaptureConfig, outs: list[Path],
         written = export_scenes(result.scene, outs, job.assets_dir, overwrite=job.overwrite,
                                 flatten=job.flatten)
         # The capture file points at the first --out's assets; a .txt first writes them itself.
+        from core.frames import source_signature
+
         written += write_capture_file(capture_json, result.scene, adir, overwrite=job.overwrite,
-                                      write_assets=adir not in assets_dirs(outs, job.assets_dir))
+                                      write_assets=adir not in assets_dirs(outs, job.assets_dir),
+                                      source_check=source_signature(video, int(result.scene.frame_indices[0])))
         if job.preview:
             from core.frames import iter_frames
             from scenes.preview import write_preview

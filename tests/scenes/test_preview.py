@@ -99,3 +99,31 @@ def test_scene_preview_command_from_a_capture_file(tmp_path, moving_scene):
     r = subprocess.run([permo, "scene", "preview", "s.permo.json", "--video", "w.mp4", "--out", "q.mp4"], check=False,
                        cwd=tmp_path, capture_output=True, text=True, timeout=300, env=env)
     assert r.returncode == 2 and "not its source video" in r.stderr and not (tmp_path / "q.mp4").exists()
+
+
+def test_preview_refuses_a_shorter_or_another_clip_of_the_same_size(tmp_path, moving_scene):
+    """The capture file keeps the source's frame count and its first frame's thumbnail: a shorter clip of
+    the same size, or another clip of the same length, is refused; the source itself is accepted."""
+    import cv2
+
+    from core.frames import check_source, source_signature
+
+    cam, n = moving_scene.camera, int(moving_scene.frame_indices[-1]) + 1
+    rng = np.random.default_rng(0)
+
+    def clip(name, frames, seed_image):
+        vw = cv2.VideoWriter(str(tmp_path / name), cv2.VideoWriter_fourcc(*"mp4v"), moving_scene.fps, cam.size)
+        for _ in range(frames):
+            vw.write(seed_image)
+        vw.release()
+        return tmp_path / name
+
+    scene_img = cv2.resize(rng.integers(0, 255, (6, 8, 3), dtype=np.uint8), cam.size, interpolation=cv2.INTER_NEAREST)
+    source = clip("source.mp4", n, scene_img)
+    signature = source_signature(source, 0)
+    assert signature["frame_count"] == n and len(signature["thumbnail"]) == 64
+    check_source(source, n - 1, signature, "the capture")
+    with pytest.raises(InputError, match=f"has {n - 5} frames but the capture uses frames up to {n - 1}"):
+        check_source(clip("short.mp4", n - 5, scene_img), n - 1, signature, "the capture")
+    with pytest.raises(InputError, match="does not show what the capture was made from"):
+        check_source(clip("other.mp4", n, 255 - scene_img), n - 1, signature, "the capture")
