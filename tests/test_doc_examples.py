@@ -122,7 +122,7 @@ def _run(example: Example, folder: Path) -> None:
     else:
         runs = [["bash", "-c", command] for command in shell_commands(example)]
     for argv in runs:
-        r = subprocess.run(argv, cwd=folder, env=env, capture_output=True, text=True, timeout=900)
+        r = subprocess.run(argv, cwd=folder, env=env, capture_output=True, text=True, timeout=900, check=False)
         assert r.returncode == 0, f"{example.where}: the example fails ({r.returncode}):\n{argv[-1]}\n{r.stderr[-2000:]}"
 
 
