@@ -35,6 +35,6 @@ def demo_capture(tmp_path_factory) -> Path:
 
     out = tmp_path_factory.mktemp("demo_capture")
     r = subprocess.run([str(BIN / "permo-capture"), "--demo", "--out", str(out / "scene.usd"),
-                        "--report", str(out / "report.json"), "-q"], capture_output=True, text=True, timeout=1800)
+                        "--report", str(out / "report.json"), "-q"], capture_output=True, text=True, timeout=1800, check=False)
     assert r.returncode == 0, r.stderr[-3000:]
     return out
