@@ -82,7 +82,8 @@ class VideoOutcome:
     coverage: float | None = None
     """The capture report's coverage figure where it has one (issue 15), else None."""
     time_s: float = 0.0
-    """Wall time of the last attempt (seconds); 0 for skipped videos."""
+    """Wall time of the last attempt (seconds); a skipped video keeps the time of the run that captured
+    it (from the earlier batch report; 0 where there is none)."""
     attempts: int = 0
     reason: str | None = None
     """Failed: one line saying why (the last attempt's error)."""
@@ -217,6 +218,23 @@ def _final_paths_in_report(stage: Path, final: Path) -> None:
     if rep.is_file():
         text = rep.read_text()
         write_text_atomic(rep, text.replace(json.dumps(str(stage))[1:-1], json.dumps(str(final))[1:-1]))
+
+
+def _earlier_rows(path: Path) -> dict[str, dict]:
+    """Per video name, the capture time and attempts an earlier batch report gives it (so a rerun that
+    skips a complete video does not report it as taking no time); {} where there is no readable report."""
+    from core.validate import check_number
+
+    try:
+        rows = json.loads(path.read_text()).get("videos", [])
+        out = {}
+        for r in rows:
+            if r.get("status") in ("done", "skipped") and isinstance(r.get("name"), str):
+                out[r["name"]] = {"time_s": check_number(r.get("time_s", 0.0), "time_s", 0.0, 1e7),
+                                  "attempts": int(check_number(r.get("attempts", 0), "attempts", 0, 1e3, integer=True))}
+        return out
+    except (OSError, ValueError, AttributeError, TypeError, InputError):
+        return {}
 
 
 def _report_figures(folder: Path) -> dict:
@@ -419,6 +437,9 @@ def _ray_session(address: str):
         # machine they then starve. Here they are the job: the captures run at the driver's priority,
         # as permo-capture would (measured: at load 16 on 2 cores, nice 19 workers got 2% CPU each).
         os.environ.setdefault("RAY_worker_niceness", "0")
+    # Ray's C++ parts (raylet, object store) print their warnings as glog lines on the driver's
+    # stdout, among the batch's own table; errors still come through.
+    os.environ.setdefault("RAY_BACKEND_LOG_LEVEL", "error")
     import ray
 
     root = ray_temp_root() if address == "local" else None
@@ -470,9 +491,11 @@ def run_batch(videos: list[BatchVideo], job: BatchJob, *, workers: int | None = 
             remove_staging(job, v)  # left by a killed run
         rows: dict[str, VideoOutcome] = {}
         todo = []
+        earlier = _earlier_rows(job.out_dir / REPORT_NAME)
         for v in videos:
             if is_complete(job, v) and not overwrite:
-                rows[v.name] = VideoOutcome(str(v.path), v.name, "skipped", **_report_figures(video_dir(job, v)))
+                rows[v.name] = VideoOutcome(str(v.path), v.name, "skipped", **_report_figures(video_dir(job, v)),
+                                            **earlier.get(v.name, {}))
             else:
                 todo.append(v)
         in_process = not todo or not have_ray or (workers == 1 and address == "local")

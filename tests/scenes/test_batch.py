@@ -139,8 +139,11 @@ def test_ray_batch_equals_single_captures_and_resumes(clips, tmp_path):
     r = batch(clips / "videos.txt", clips / "corrupt.mp4", "--out-dir", out, "--workers", "2",
               "--scene", SCENE, *OPTIONS)
     assert r.returncode == 1, r.stderr
-    again = {row["name"]: row["status"] for row in json.loads((out / "batch_report.json").read_text())["videos"]}
+    rerun_rows = {row["name"]: row for row in json.loads((out / "batch_report.json").read_text())["videos"]}
+    again = {name: row["status"] for name, row in rerun_rows.items()}
     assert again == {"clip_a": "skipped", "clip_b": "skipped", "clip_c": "skipped", "corrupt": "failed"}
+    for name in ("clip_a", "clip_b", "clip_c"):  # a skipped video keeps the time of the run that captured it
+        assert rerun_rows[name]["time_s"] == rows[name]["time_s"] > 0
     assert stamps == {p: p.stat().st_mtime_ns for p in stamps}
 
 
@@ -213,3 +216,20 @@ def test_ctrl_c_leaves_no_half_written_output(clips, tmp_path, workers):
     for v in collect_videos([str(clips / "videos.txt")]):
         assert not (out / v.name).exists() or is_complete(job, v)
     assert not (out / "batch_report.json").exists()
+
+
+def test_a_rerun_reads_the_capture_times_of_the_earlier_report(tmp_path):
+    from scenes.batch import _earlier_rows
+
+    p = tmp_path / "batch_report.json"
+    assert _earlier_rows(p) == {}
+    p.write_text(json.dumps({"videos": [{"name": "a", "status": "done", "time_s": 12.5, "attempts": 2},
+                                        {"name": "b", "status": "failed", "time_s": 3.0, "attempts": 1},
+                                        {"name": "c", "status": "skipped", "time_s": float("nan")}]}))
+    # A failed row is not a capture time; a non-finite time makes the report unreadable, not a figure.
+    assert _earlier_rows(p) == {}
+    p.write_text(json.dumps({"videos": [{"name": "a", "status": "done", "time_s": 12.5, "attempts": 2},
+                                        {"name": "b", "status": "failed", "time_s": 3.0, "attempts": 1}]}))
+    assert _earlier_rows(p) == {"a": {"time_s": 12.5, "attempts": 2}}
+    p.write_text("{not json")
+    assert _earlier_rows(p) == {}
