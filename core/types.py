@@ -58,7 +58,7 @@ background (19 classes).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
@@ -323,6 +323,102 @@ class DenseCorrespondence:
 
 
 @dataclass(frozen=True)
+class YawChoice:
+    """Which yaw hypothesis the fit kept (PnP's pose or its turns about the vehicle's up axis)."""
+
+    turn: int
+    """0 PnP's pose, 1 turned by 180 degrees, 2 by +90, 3 by -90; -1 when no turn gave a finite score."""
+    margin: float | None = None
+    """Score of the second best hypothesis minus the best's (energy units); None with ``turn`` -1."""
+
+
+@dataclass(frozen=True)
+class LmTerms:
+    """The Levenberg-Marquardt solve's final terms (:func:`perceive.fitting.lm.solve`)."""
+
+    ec: float
+    """Ec: mean Huber reprojection energy of the correspondences, unweighted (2%-of-diagonal units)."""
+    cost: float
+    """The whole weighted cost the solve minimised."""
+    converged: bool
+    """The cost stopped falling (not merely out of iterations) and the result is finite."""
+    esize: float | None = None
+    """Size-prior term (squared z-scores of length, width, height); None when the prior is off."""
+    ebox: float | None = None
+    """Mean Huber 2D-box edge term; None when the box term is off."""
+
+
+@dataclass(frozen=True)
+class EnergyTerms:
+    """The silhouette alternation's final energy (:class:`perceive.fitting.optimize.Energy`), unitless."""
+
+    ec: float
+    """Ec: mean Huber reprojection energy."""
+    es: float
+    """Es: soft part-silhouette difference."""
+    er: float
+    """Er: Laplacian shape regulariser."""
+    etype: float
+    """Type prior: mean squared z-score of the shape coefficients."""
+    eprior: float
+    """Ground and external pose priors."""
+    esize: float
+    """Size prior."""
+    e: float
+    """The weighted total."""
+
+
+@dataclass(frozen=True)
+class FitDiagnostics:
+    """How a vehicle's fit went, stage by stage (None: the stage did not run)."""
+
+    pnp_median_px: float
+    """Median reprojection error of the PnP initialisation's inliers, pixels."""
+    inlier_ratio: float
+    """Share of the correspondences PnP kept as inliers, in [0, 1]."""
+    yaw: YawChoice | None = None
+    lm: LmTerms | None = None
+    layout_inconsistency: float | None = None
+    """Share of the part layout seen from behind (back-facing) at the final pose, in [0, 1]."""
+    silhouette: EnergyTerms | None = None
+
+    @property
+    def ec(self) -> float | None:
+        """The final reprojection energy Ec: the last solve's that ran, None before any solve."""
+        if self.silhouette is not None:
+            return self.silhouette.ec
+        return None if self.lm is None else self.lm.ec
+
+    @property
+    def converged(self) -> bool:
+        """Whether the least-squares solve converged (True where none ran)."""
+        return self.lm is None or self.lm.converged
+
+    def as_dict(self) -> dict[str, float]:
+        """The flat record of the result files (``residuals``): ``pnp_median_px``, ``inlier_ratio``,
+        ``hypothesis``, ``hypothesis_margin``, ``Ec``, ``E_lm``, ``converged`` (1.0/0.0), ``Esize``,
+        ``Ebox``, ``layout_inconsistency``, then the silhouette step's ``Es``, ``Er``, ``Etype``,
+        ``Eprior``, ``E``; a stage's later value (Ec, Esize) replaces the earlier one in place."""
+        out = {"pnp_median_px": float(self.pnp_median_px), "inlier_ratio": float(self.inlier_ratio)}
+        if self.yaw is not None:
+            out["hypothesis"] = float(self.yaw.turn)
+            if self.yaw.margin is not None:
+                out["hypothesis_margin"] = float(self.yaw.margin)
+        if self.lm is not None:
+            out.update(Ec=float(self.lm.ec), E_lm=float(self.lm.cost), converged=float(self.lm.converged))
+            if self.lm.esize is not None:
+                out["Esize"] = float(self.lm.esize)
+            if self.lm.ebox is not None:
+                out["Ebox"] = float(self.lm.ebox)
+        if self.layout_inconsistency is not None:
+            out["layout_inconsistency"] = float(self.layout_inconsistency)
+        if self.silhouette is not None:
+            e = self.silhouette
+            out.update(Ec=e.ec, Es=e.es, Er=e.er, Etype=e.etype, Eprior=e.eprior, Esize=e.esize, E=e.e)
+        return out
+
+
+@dataclass(frozen=True)
 class VehicleFit:
     """Pose and shape of one vehicle fitted in one image."""
 
@@ -338,8 +434,9 @@ class VehicleFit:
     """Fitted mesh in the vehicle frame (template topology)."""
     confidence: float
     """In [0, 1]: detection score combined with fit quality."""
-    residuals: dict[str, float] = field(default_factory=dict)
-    """Final energy terms by name ('Ec', 'Es', 'Er', 'E'), unitless."""
+    residuals: FitDiagnostics | None = None
+    """How the fit went (PnP, yaw choice, solves and their energy terms); None for a pose not fitted
+    by :class:`perceive.fitting.fit.Fitter` (e.g. from labels)."""
     detection: Detection | None = None
     """The 2D detection this fit came from."""
 

@@ -359,7 +359,7 @@ def vehicle_json(fit, dense, offset: np.ndarray) -> dict:
             "quaternion_xyzw_cam": [float(v) for v in quat_from_matrix(T[:3, :3])],
             "dimensions_lwh": [float(v) for v in fit.dimensions_lwh],
             "shape_coeffs": [float(v) for v in fit.shape_coeffs], "confidence": fit.confidence,
-            "residuals": {k: float(v) for k, v in fit.residuals.items()},
+            "residuals": {} if fit.residuals is None else fit.residuals.as_dict(),
             "mask_cells": int(dense.mask.sum()), "kitti": kitti_line(fit, offset)}
 
 

@@ -8,7 +8,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from core.geometry import make_T
-from core.types import CameraIntrinsics, DenseCorrespondence, GroundPlane, VehicleFit
+from core.types import (
+    CameraIntrinsics,
+    DenseCorrespondence,
+    FitDiagnostics,
+    GroundPlane,
+    VehicleFit,
+    YawChoice,
+)
 from perceive.fitting import lm
 from perceive.fitting.boxes import TightBox, tight_box
 from perceive.fitting.config import FitConfig
@@ -83,7 +90,7 @@ class Fitter:
         if init is None:
             return None
         R, t, s = init.R, init.t, s0
-        terms: dict[str, float] = {"pnp_median_px": init.median_px, "inlier_ratio": float(init.inliers.mean())}
+        diag_fit = FitDiagnostics(pnp_median_px=init.median_px, inlier_ratio=float(init.inliers.mean()))
         if cfg.optimize:
             centres = dense.cell_centres()
             valid = ((centres[..., 0] >= -0.5) & (centres[..., 0] <= cam.width - 0.5)
@@ -111,27 +118,27 @@ class Fitter:
             clear = (init.inliers.mean() >= cfg.hypothesis_skip_inliers
                      and self._backfacing(corr.faces, X0, init.R, init.t) <= 0.05)
             if cfg.yaw_hypotheses and prior is None and not clear:
-                R, t, s, keep, hyp = self._best_hypothesis(corr, A0, Ad, problem_on, cfg, R, t, s0, ground, diag, cam)
-                terms.update(hyp)
+                R, t, s, keep, yaw = self._best_hypothesis(corr, A0, Ad, problem_on, cfg, R, t, s0, ground, diag, cam)
+                diag_fit = dataclasses.replace(diag_fit, yaw=yaw)
             problem = problem_on(keep)
             R, t, s, final = lm.solve(problem, self.space, cfg, R, t, s, tolerance=1e-6)
-            terms.update(final)
-            terms["layout_inconsistency"] = self._backfacing(corr.faces, A0 + Ad @ s, R, t)
+            diag_fit = dataclasses.replace(diag_fit, lm=final,
+                                           layout_inconsistency=self._backfacing(corr.faces, A0 + Ad @ s, R, t))
             if cfg.use_silhouette and cfg.alternations > 0:
-                R, t, s, final = optimize(problem, self.space, cfg, R, t, s)
-                terms.update(final)
+                R, t, s, energy = optimize(problem, self.space, cfg, R, t, s)
+                diag_fit = dataclasses.replace(diag_fit, silhouette=energy)
         vertices = self.model.vertices(s.astype(np.float32))
         detection = dense.detection
         if tb is not None:
             detection = dataclasses.replace(detection, box_xyxy=tb.box_xyxy.astype(np.float32))
         dims = self.model.dimensions(vertices)
-        confidence = fit_confidence(float(dense.detection.score), terms, init.median_px, diag,
+        confidence = fit_confidence(float(dense.detection.score), diag_fit, init.median_px, diag,
                                     box_iou=projected_box_iou(vertices, R, t, cam, tb.box_xyxy if tb is not None else b),
                                     size_z2=None if size is None else size.mahalanobis2(dims), cfg=cfg)
         return VehicleFit(T_cam_from_vehicle=make_T(R, t), shape_coeffs=s.astype(np.float32),
                           dimensions_lwh=dims, vehicle_type=vtype,
                           mesh=self.model.mesh(s.astype(np.float32)), confidence=confidence,
-                          residuals=terms, detection=detection)
+                          residuals=diag_fit, detection=detection)
 
     def _size_prior(self, dense: DenseCorrespondence, cfg: FitConfig) -> SizePrior | None:
         if cfg.size_source is None:
@@ -180,7 +187,7 @@ class Fitter:
             if best is None or score < best[0]:
                 best = (score, k, Rh, th, sh)
         if best is None:
-            return R0, t0, s0, np.ones(n, bool), {"hypothesis": -1.0}
+            return R0, t0, s0, np.ones(n, bool), YawChoice(turn=-1)
         _, k, R, t, s = best
         X = A0 + Ad @ s
         Xc = X @ R.T + t
@@ -192,7 +199,7 @@ class Fitter:
         finite = [v for v in scores if np.isfinite(v)]
         ranked = sorted(finite)
         margin = float(ranked[1] - ranked[0]) if len(ranked) > 1 else 0.0
-        return R, t, s, keep, {"hypothesis": float(k), "hypothesis_margin": margin}
+        return R, t, s, keep, YawChoice(turn=k, margin=margin)
 
     def fit_frame(self, denses: list[DenseCorrespondence], cam: CameraIntrinsics,
                   ground: GroundPlane | None = None,
@@ -281,13 +288,13 @@ def projected_box_iou(vertices: np.ndarray, R: np.ndarray, t: np.ndarray, cam: C
     return float(inter / union) if union > 0 else 0.0
 
 
-def fit_confidence(det_score: float, terms: dict[str, float], pnp_median_px: float, diag: float,
+def fit_confidence(det_score: float, terms: FitDiagnostics, pnp_median_px: float, diag: float,
                    box_iou: float, size_z2: float | None, cfg: FitConfig) -> float:
     """Confidence in [0, 1] that ranks vehicles for AP: the detector's score times the fit's quality,
     i.e. how well the correspondences are explained (Ec, inlier share), how well the projected model
     fills the tight box, and how close its size is to real vehicles'."""
-    ec = terms.get("Ec", 0.5 * (pnp_median_px / (0.02 * diag)) ** 2)
-    quality = np.exp(-0.5 * ec) * (0.5 + 0.5 * terms["inlier_ratio"])
+    ec = terms.ec if terms.ec is not None else 0.5 * (pnp_median_px / (0.02 * diag)) ** 2
+    quality = np.exp(-0.5 * ec) * (0.5 + 0.5 * terms.inlier_ratio)
     quality *= 0.2 + 0.8 * box_iou
     if size_z2 is not None:
         quality *= np.exp(-0.25 * size_z2)
@@ -295,5 +302,5 @@ def fit_confidence(det_score: float, terms: dict[str, float], pnp_median_px: flo
         return float(np.clip(det_score, 0, 1))
     if cfg.score_mode == "legacy":
         fit_quality = float(np.exp(-ec))
-        return float(np.clip(det_score * (0.5 + 0.5 * terms["inlier_ratio"]) * (0.3 + 0.7 * fit_quality), 0, 1))
+        return float(np.clip(det_score * (0.5 + 0.5 * terms.inlier_ratio) * (0.3 + 0.7 * fit_quality), 0, 1))
     return float(np.clip(np.sqrt(max(det_score, 0.0)) * quality, 0, 1))

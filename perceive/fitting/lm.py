@@ -13,8 +13,11 @@ the coefficients, so they enter the normal equations as constant matrices.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
+from core.types import LmTerms
 from perceive.fitting.config import FitConfig
 from perceive.fitting.optimize import FitProblem, ShapeSpace
 
@@ -68,6 +71,79 @@ def _lap_gram(space: ShapeSpace) -> np.ndarray:
         lap = space.lap_basis.numpy().reshape(space.lap_basis.shape[0], -1)  # (r, 3V)
         _GRAM[key] = lap @ lap.T
     return _GRAM[key]
+
+
+@dataclass(frozen=True)
+class _Reprojection:
+    """The correspondence term at one point of the solve."""
+
+    RX: np.ndarray
+    """(N, 3) model points rotated into the camera's axes."""
+    Xc: np.ndarray
+    """(N, 3) model points in the camera frame, metres."""
+    z: np.ndarray
+    """(N,) their depths, clamped at 1 mm."""
+    e: np.ndarray
+    """(N, 2) reprojection residuals in units of 2% of the box diagonal."""
+    rn: np.ndarray
+    """(N,) their norms."""
+    ec: float
+    """Ec: the mean Huber energy."""
+    hub_sum: float
+    """The summed Huber energy (the cost's share, before its weight)."""
+
+
+@dataclass(frozen=True)
+class _GroundTerm:
+    """The ground prior at one point: ``eh`` height residual (in ground sigmas), ``eu`` (3,) up-axis
+    residual, ``nrm`` (3,) the plane's normal, ``gw`` its weight, ``cost`` its weighted share."""
+
+    nrm: np.ndarray
+    eh: float
+    eu: np.ndarray
+    gw: float
+    cost: float
+
+
+@dataclass(frozen=True)
+class _SizeTerm:
+    """The size prior at one shape: ``extremes`` the smooth (max, min) of the hull along each axis,
+    ``es`` (3,) z-scores of length, width, height, ``value`` their squared sum."""
+
+    extremes: list
+    es: np.ndarray
+    value: float
+
+
+@dataclass(frozen=True)
+class _BoxTerm:
+    """The 2D-box term at one point: the hull in the camera (``RXh``, ``Xch`` (Vh, 3), ``zh`` (Vh,)),
+    the soft-extreme ``weights`` (4, Vh) (None when no vertex is in front), ``eb`` (4,) edge residuals
+    and ``ab`` their magnitudes, ``weighted`` the edge-weighted Huber sum, ``value`` its mean."""
+
+    RXh: np.ndarray
+    Xch: np.ndarray
+    zh: np.ndarray
+    weights: np.ndarray | None
+    eb: np.ndarray
+    ab: np.ndarray
+    weighted: float
+    value: float
+
+
+@dataclass(frozen=True)
+class _Point:
+    """The cost at one (R, t, s) of the solve, with each term's residuals for its Gauss-Newton system
+    (a term that is off is None)."""
+
+    cost: float
+    ec: float
+    reproj: _Reprojection
+    ground: _GroundTerm | None
+    prior: np.ndarray | None
+    """(3,) the external position prior's residual in its sigmas."""
+    size: _SizeTerm | None
+    box: _BoxTerm | None
 
 
 class _Problem:
@@ -130,19 +206,39 @@ class _Problem:
             self._states[key] = st
             if len(self._states) > 2:
                 self._states.pop(next(iter(self._states)))
-        self.last_ec = st["last_ec"]
-        if "last_size" in st:
-            self.last_size = st["last_size"]
-        if "last_box" in st:
-            self.last_box = st["last_box"]
+        self.last_ec = st.ec
+        if st.size is not None:
+            self.last_size = st.size.value
+        if st.box is not None:
+            self.last_box = st.box.value
         if not jac:
-            return st["cost"], None, None
-        return (st["cost"], *self._system(R, t, s, st))
+            return st.cost, None, None
+        return (st.cost, *self._system(R, t, s, st))
 
-    def _residuals(self, R, t, s) -> dict:
-        """The cost at (R, t, s) and what its Gauss-Newton system needs."""
+    def _residuals(self, R, t, s) -> _Point:
+        """The cost at (R, t, s) and what its Gauss-Newton system needs. The terms are added in one
+        fixed order (correspondences and shape, ground, external prior, size, box): the cost is the
+        same to the last bit whichever terms are on."""
+        reproj = self._reprojection(R, t, s)
+        cost = self.wc * reproj.hub_sum + self.shape_cost(s)
+        ground = self._ground_term(R, t)
+        if ground is not None:
+            cost += ground.cost
+        ep = None
+        if self.p.prior_T is not None:
+            ep = (t - self.p.prior_T[:3, 3]) / self.p.prior_sigma_t
+            cost += ep @ ep
+        size = self._size_term(s) if self.size_on else None
+        if size is not None:
+            cost += self.cfg.lambda_size * size.value
+        box = self._box_term(R, t, s) if self.box_on else None
+        if box is not None:
+            cost += self.cfg.lambda_box * box.weighted
+        return _Point(cost=cost, ec=reproj.ec, reproj=reproj, ground=ground, prior=ep, size=size, box=box)
+
+    def _reprojection(self, R, t, s) -> _Reprojection:
+        """The Huber reprojection term of the correspondences at (R, t, s)."""
         p, K = self.p, self.p.K
-        st: dict = {}
         X = p.A0 + p.Ad @ s
         RX = X @ R.T
         Xc = RX + t
@@ -152,97 +248,91 @@ class _Problem:
         rn = np.sqrt((e * e).sum(1))
         d = self.cfg.huber_delta
         hub = np.where(rn <= d, 0.5 * rn * rn, d * (rn - 0.5 * d))
-        st["last_ec"] = float(hub.mean())
-        cost = self.wc * hub.sum() + self.shape_cost(s)
-        ground = p.ground
-        if ground is not None:
-            nrm, dd = ground
-            gw = self.cfg.ground_weight
-            eh = (nrm @ t + dd) / p.ground_sigma_m
-            eu = (R[:, 2] - nrm) / np.sqrt(0.004)
-            cost += gw * (eh * eh + eu @ eu)
-        ep = None
-        if p.prior_T is not None:
-            ep = (t - p.prior_T[:3, 3]) / p.prior_sigma_t
-            cost += ep @ ep
-        ls = self.cfg.lambda_size
-        if self.size_on:
-            # Smooth extremes (log-sum-exp over the hull vertices, 1 cm temperature): a hard max
-            # switches vertex between steps and makes LM cycle. They depend on the shape only.
-            Vb = self.hull_at(s)
-            if self._size_terms is None:
-                self._size_terms = [(_soft_ext(Vb[:, k], 0.01, 1.0), _soft_ext(Vb[:, k], 0.01, -1.0)) for k in range(3)]
-            size_terms = self._size_terms
-            dims = np.array([hi[0] - lo[0] for hi, lo in size_terms])
-            es = (dims - self.size_mean) / self.size_std
-            cost += ls * float(es @ es)
-            st["last_size"] = float(es @ es)
-        lb = self.cfg.lambda_box
-        if self.box_on:
-            RXh = self.hull_at(s) @ R.T
-            Xch = RXh + t
-            front = Xch[:, 2] > 1e-2
-            zh = np.maximum(Xch[:, 2], 1e-3)
-            uvh = np.empty((len(zh), 2))
-            uvh[:, 0] = K[0, 0] * Xch[:, 0] / zh + K[0, 2]
-            uvh[:, 1] = K[1, 1] * Xch[:, 1] / zh + K[1, 2]
-            tau = 0.05 * self.scale  # 0.1% of the box diagonal: smooth for LM, biased by a pixel at most
-            # The four smooth extremes at once (log-sum-exp of (min u, min v, max u, max v)), over the
-            # vertices in front of the camera; weights under e^-12 are dropped as in _soft_ext.
-            x = self._box_sign[:, None] * np.concatenate([uvh.T, uvh.T])  # (4, Vh)
-            if not front.all():
-                x[:, ~front] = -np.inf
-            mx = x.max(1)
-            if not np.all(np.isfinite(mx)):  # nothing in front: the edges sit on the box (no gradient)
-                ext, wts_b = self.box.copy(), None
-            else:
-                wts_b = np.exp((x - mx[:, None]) / tau)
-                wts_b[wts_b < np.exp(-12.0)] = 0.0
-                ssum = wts_b.sum(1)
-                wts_b /= ssum[:, None]
-                ext = self._box_sign * (mx + tau * np.log(ssum))
-            eb = (ext - self.box) / self.scale
-            db = self.cfg.box_huber_delta
-            ab = np.abs(eb)
-            hb = np.where(ab <= db, 0.5 * ab * ab, db * (ab - 0.5 * db))
-            cost += lb * float(self.box_w @ hb)
-            st["last_box"] = float(self.box_w @ hb / max(self.box_w.sum(), 1e-9))
-        st.update(cost=cost, RX=RX, Xc=Xc, z=z, e=e, rn=rn, d=d, ground=ground, ep=ep)
-        if ground is not None:
-            st.update(nrm=nrm, eh=eh, eu=eu, gw=gw)
-        if self.size_on:
-            st.update(size_terms=size_terms, es=es)
-        if self.box_on:
-            st.update(RXh=RXh, Xch=Xch, zh=zh, wts_b=wts_b, eb=eb, ab=ab, db=db)
-        return st
+        return _Reprojection(RX=RX, Xc=Xc, z=z, e=e, rn=rn, ec=float(hub.mean()), hub_sum=hub.sum())
 
-    def _system(self, R, t, s, st: dict):
+    def _ground_term(self, R, t) -> _GroundTerm | None:
+        """The ground prior at (R, t): height of the origin over the plane, up axis along its normal."""
+        if self.p.ground is None:
+            return None
+        nrm, dd = self.p.ground
+        gw = self.cfg.ground_weight
+        eh = (nrm @ t + dd) / self.p.ground_sigma_m
+        eu = (R[:, 2] - nrm) / np.sqrt(0.004)
+        return _GroundTerm(nrm=nrm, eh=eh, eu=eu, gw=gw, cost=gw * (eh * eh + eu @ eu))
+
+    def _size_term(self, s) -> _SizeTerm:
+        """The size prior at shape ``s``: the hull's extents against the prior's mean and spread."""
+        # Smooth extremes (log-sum-exp over the hull vertices, 1 cm temperature): a hard max
+        # switches vertex between steps and makes LM cycle. They depend on the shape only.
+        Vb = self.hull_at(s)
+        if self._size_terms is None:
+            self._size_terms = [(_soft_ext(Vb[:, k], 0.01, 1.0), _soft_ext(Vb[:, k], 0.01, -1.0)) for k in range(3)]
+        size_terms = self._size_terms
+        dims = np.array([hi[0] - lo[0] for hi, lo in size_terms])
+        es = (dims - self.size_mean) / self.size_std
+        return _SizeTerm(extremes=size_terms, es=es, value=float(es @ es))
+
+    def _box_term(self, R, t, s) -> _BoxTerm:
+        """The 2D-box term at (R, t, s): the projected hull's smooth extremes against the box edges."""
+        K = self.p.K
+        RXh = self.hull_at(s) @ R.T
+        Xch = RXh + t
+        front = Xch[:, 2] > 1e-2
+        zh = np.maximum(Xch[:, 2], 1e-3)
+        uvh = np.empty((len(zh), 2))
+        uvh[:, 0] = K[0, 0] * Xch[:, 0] / zh + K[0, 2]
+        uvh[:, 1] = K[1, 1] * Xch[:, 1] / zh + K[1, 2]
+        tau = 0.05 * self.scale  # 0.1% of the box diagonal: smooth for LM, biased by a pixel at most
+        # The four smooth extremes at once (log-sum-exp of (min u, min v, max u, max v)), over the
+        # vertices in front of the camera; weights under e^-12 are dropped as in _soft_ext.
+        x = self._box_sign[:, None] * np.concatenate([uvh.T, uvh.T])  # (4, Vh)
+        if not front.all():
+            x[:, ~front] = -np.inf
+        mx = x.max(1)
+        if not np.all(np.isfinite(mx)):  # nothing in front: the edges sit on the box (no gradient)
+            ext, wts_b = self.box.copy(), None
+        else:
+            wts_b = np.exp((x - mx[:, None]) / tau)
+            wts_b[wts_b < np.exp(-12.0)] = 0.0
+            ssum = wts_b.sum(1)
+            wts_b /= ssum[:, None]
+            ext = self._box_sign * (mx + tau * np.log(ssum))
+        eb = (ext - self.box) / self.scale
+        db = self.cfg.box_huber_delta
+        ab = np.abs(eb)
+        hb = np.where(ab <= db, 0.5 * ab * ab, db * (ab - 0.5 * db))
+        return _BoxTerm(RXh=RXh, Xch=Xch, zh=zh, weights=wts_b, eb=eb, ab=ab, weighted=float(self.box_w @ hb),
+                        value=float(self.box_w @ hb / max(self.box_w.sum(), 1e-9)))
+
+    def _system(self, R, t, s, st: _Point):
         """The IRLS-weighted Gauss-Newton system (H, g) in (w, t, s) at the point of ``st``: the
         correspondence term, then the shape, ground, size, box and external-prior terms added in
         that order (each stage below is a pure function of the residuals in ``st``)."""
         p, K = self.p, self.p.K
         m = 6 + self.r
         AdT = self.AdT[:, :self.r] if self.r else None
-        J = _reprojection_jacobian(K, R, st["RX"], st["Xc"], st["z"], AdT, self.scale)
-        H, g = _correspondence_system(J, st["e"], st["rn"], st["d"], self.wc)
+        rp = st.reproj
+        J = _reprojection_jacobian(K, R, rp.RX, rp.Xc, rp.z, AdT, self.scale)
+        H, g = _correspondence_system(J, rp.e, rp.rn, self.cfg.huber_delta, self.wc)
         if self.r:
             H[6:, 6:] += self.H_shape
             g[6:] += self.H_shape @ s - self.b_shape
-        if st["ground"] is not None:
-            dH, dg = _ground_system(R, st["nrm"], st["eh"], st["eu"], st["gw"], p.ground_sigma_m, m)
+        if st.ground is not None:
+            gt = st.ground
+            dH, dg = _ground_system(R, gt.nrm, gt.eh, gt.eu, gt.gw, p.ground_sigma_m, m)
             H += dH
             g += dg
         if self.size_on and self.r:
             ls = self.cfg.lambda_size
-            Jd = _size_jacobian(st["size_terms"], self.hb[:, :, :self.r], self.size_std)
+            Jd = _size_jacobian(st.size.extremes, self.hb[:, :, :self.r], self.size_std)
             H[6:, 6:] += 2.0 * ls * Jd.T @ Jd
-            g[6:] += 2.0 * ls * Jd.T @ st["es"]
-        if self.box_on and st["wts_b"] is not None:
-            lb, eb, ab, db = self.cfg.lambda_box, st["eb"], st["ab"], st["db"]
+            g[6:] += 2.0 * ls * Jd.T @ st.size.es
+        if self.box_on and st.box.weights is not None:
+            bx = st.box
+            lb, eb, ab, db = self.cfg.lambda_box, bx.eb, bx.ab, self.cfg.box_huber_delta
             wb = self.box_w * np.where(ab <= db, 1.0, db / np.maximum(ab, 1e-12))  # IRLS weights
             hb = self.hb[:, :, :self.r] if self.r else None
-            for k, Jr in _box_edge_jacobians(K, R, st["RXh"], st["Xch"], st["zh"], st["wts_b"], wb, hb, m,
-                                             self.scale):
+            for k, Jr in _box_edge_jacobians(K, R, bx.RXh, bx.Xch, bx.zh, bx.weights, wb, hb, m, self.scale):
                 # The Huber cost is 0.5 e^2 near zero, so H = w J J^T and g = w J e.
                 H += lb * wb[k] * np.outer(Jr, Jr)
                 g += lb * wb[k] * Jr * eb[k]
@@ -250,7 +340,7 @@ class _Problem:
             Jp = np.zeros((3, m))
             Jp[:, 3:6] = np.eye(3) / p.prior_sigma_t
             H += 2.0 * Jp.T @ Jp
-            g += 2.0 * Jp.T @ st["ep"]
+            g += 2.0 * Jp.T @ st.prior
         return H, g
 
 
@@ -362,11 +452,10 @@ def energy(problem: FitProblem, space: ShapeSpace, cfg: FitConfig, R: np.ndarray
 def solve(problem: FitProblem, space: ShapeSpace, cfg: FitConfig, R0: np.ndarray, t0: np.ndarray,
           s0: np.ndarray, optimize_shape: bool = True,
           iterations: int = 30, tolerance: float = 1e-10
-          ) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, float]]:
+          ) -> tuple[np.ndarray, np.ndarray, np.ndarray, LmTerms]:
     """Jointly refine (R, t, s) on Ec + Er + type prior (+ ground / external priors).
 
-    Returns the refined pose and shape and the final {'Ec', 'E_lm', 'converged'} (Ec unweighted,
-    E_lm the cost, converged 1.0 or 0.0). ``tolerance``: stop once an accepted step lowers the cost
+    Returns the refined pose and shape and the final terms. ``tolerance``: stop once an accepted step lowers the cost
     by less than this fraction (loose for quick hypothesis refinement)."""
     pr = _Problem(problem, space, cfg, optimize_shape and len(s0) > 0)
     R, t, s = np.asarray(R0, float), np.asarray(t0, float).copy(), np.asarray(s0, float).copy()
@@ -400,9 +489,5 @@ def solve(problem: FitProblem, space: ShapeSpace, cfg: FitConfig, R0: np.ndarray
                 break
     pr.evaluate(R, t, s, jac=False)
     converged = converged and bool(np.isfinite(cost)) and bool(np.all(np.isfinite(t)))
-    out = {"Ec": pr.last_ec, "E_lm": float(cost), "converged": float(converged)}
-    if pr.size_on:
-        out["Esize"] = pr.last_size
-    if pr.box_on:
-        out["Ebox"] = pr.last_box
-    return R, t, s, out
+    return R, t, s, LmTerms(ec=pr.last_ec, cost=float(cost), converged=converged,
+                            esize=pr.last_size if pr.size_on else None, ebox=pr.last_box if pr.box_on else None)

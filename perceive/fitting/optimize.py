@@ -24,7 +24,7 @@ import numpy as np
 import scipy.sparse as sp
 import torch
 
-from core.types import NUM_PART_CLASSES, GroundPlane
+from core.types import NUM_PART_CLASSES, EnergyTerms, GroundPlane
 from perceive.fitting.config import FitConfig
 from perceive.fitting.soft_raster import soft_part_image
 
@@ -253,8 +253,8 @@ def _lbfgs(params: list[torch.Tensor], closure, iters: int) -> None:
 
 
 def optimize(problem: FitProblem, space: ShapeSpace, cfg: FitConfig, R0: np.ndarray, t0: np.ndarray,
-             s0: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, float]]:
-    """Alternate rigid and shape steps from (R0, t0, s0); returns (R, t, s, final terms)."""
+             s0: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, EnergyTerms]:
+    """Alternate rigid and shape steps from (R0, t0, s0); returns (R, t, s, the final energy terms)."""
     energy = Energy(problem, space, cfg)
     R_base = torch.from_numpy(np.asarray(R0, np.float64))
     w = torch.zeros(3, dtype=torch.float64, requires_grad=True)
@@ -272,15 +272,21 @@ def optimize(problem: FitProblem, space: ShapeSpace, cfg: FitConfig, R0: np.ndar
             _lbfgs([s], lambda: energy.terms(rot().detach(), t.detach(), s)["E"], cfg.lbfgs_iters)
     with torch.no_grad():
         R = rot()
-        final = {k: float(v) for k, v in energy.terms(R, t, s).items()}
+        final = energy_terms({k: float(v) for k, v in energy.terms(R, t, s).items()})
     return R.numpy(), t.detach().numpy(), s.detach().numpy(), final
 
 
+def energy_terms(terms: dict[str, float]) -> EnergyTerms:
+    """The typed record of :meth:`Energy.terms`' values (by their names there)."""
+    return EnergyTerms(ec=terms["Ec"], es=terms["Es"], er=terms["Er"], etype=terms["Etype"], eprior=terms["Eprior"],
+                       esize=terms["Esize"], e=terms["E"])
+
+
 def evaluate_terms(problem: FitProblem, space: ShapeSpace, cfg: FitConfig, R: np.ndarray, t: np.ndarray,
-                   s: np.ndarray) -> dict[str, float]:
+                   s: np.ndarray) -> EnergyTerms:
     """The energy terms at a given pose and shape (for reporting)."""
     energy = Energy(problem, space, cfg)
     Rt, tt, st = (torch.from_numpy(np.asarray(a, np.float64)) for a in (R, t, s))
     energy.choose_front_faces(Rt, tt, st)
     with torch.no_grad():
-        return {k: float(v) for k, v in energy.terms(Rt, tt, st).items()}
+        return energy_terms({k: float(v) for k, v in energy.terms(Rt, tt, st).items()})

@@ -92,9 +92,11 @@ def implausibility(fit: VehicleFit, cam: CameraIntrinsics, plane: GroundPlane | 
         text = " or ".join(f"{lo[0]:.2f}-{hi[0]:.2f}/{lo[1]:.2f}-{hi[1]:.2f}/{lo[2]:.2f}-{hi[2]:.2f}" for lo, hi in ranges)
         return f"dimensions: l/w/h {lwh[0]:.2f}/{lwh[1]:.2f}/{lwh[2]:.2f} m outside the {fit.vehicle_type} range {text} m"
     res = fit.residuals
-    if res.get("converged", 1.0) < 0.5:
+    if res is None:
+        return None
+    if not res.converged:
         return "not-converged: the least-squares solve did not converge"
-    ec = res.get("Ec")
+    ec = res.ec
     if ec is not None and not (np.isfinite(ec) and ec <= cfg.max_ec):
         return f"not-converged: reprojection energy Ec {ec:.1f} above {cfg.max_ec:.1f}"
     return None

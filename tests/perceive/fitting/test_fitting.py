@@ -83,7 +83,9 @@ def test_joint_silhouette_step_keeps_a_good_fit(model, fitter):
     s, T, dense = render_case(model, "notchback", (-2.0, 1.65, 10.0), 0.9, 11)
     fit = fitter.fit(dense, CAM, ground=ground_plane(1.65), cfg=PRESETS["joint"])
     rot, rel_t = pose_errors(fit.T_cam_from_vehicle, T)
-    assert rot < 3.0 and rel_t < 0.02 and {"Ec", "Es", "Er", "E"} <= set(fit.residuals)
+    assert rot < 3.0 and rel_t < 0.02 and fit.residuals.silhouette is not None
+    assert {"Ec", "Es", "Er", "E", "E_lm", "converged"} <= set(fit.residuals.as_dict())
+    assert fit.residuals.ec == fit.residuals.silhouette.ec
 
 
 def test_soft_silhouette_matches_labels_and_has_gradients(model, fitter):

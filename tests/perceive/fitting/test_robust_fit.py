@@ -135,4 +135,4 @@ def test_yaw_hypotheses_recover_a_turned_start(model, turn):
     R_start = T[:3, :3] @ np.array([[c, -s_, 0], [s_, c, 0], [0, 0, 1.0]])
     R, _t, _, keep, info = fitter._best_hypothesis(corr, A0, Ad, problem_on, cfg, R_start, T[:3, 3], s0, ground, diag, CAM)
     err = np.degrees(np.arccos(np.clip((np.trace(R.T @ T[:3, :3]) - 1) / 2, -1, 1)))
-    assert err < 5.0 and keep.mean() > 0.8 and info["hypothesis_margin"] > 0.0
+    assert err < 5.0 and keep.mean() > 0.8 and info.margin > 0.0

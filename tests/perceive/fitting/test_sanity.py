@@ -10,7 +10,7 @@ import pytest
 
 from core.geometry import kitti_box_to_T_cam_from_vehicle
 from core.road import ground_plane
-from core.types import VEHICLE_TYPES, CameraIntrinsics, Detection, VehicleFit
+from core.types import VEHICLE_TYPES, CameraIntrinsics, Detection, FitDiagnostics, LmTerms, VehicleFit
 from perceive.fitting.sanity import SanityConfig, below_horizon, horizon_row, implausibility
 from perceive.fitting.size_priors import KITTI_CAR_LWH_MEAN, size_prior, size_prior_from_probs
 from perceive.vehicle_model import load_default_model
@@ -24,6 +24,10 @@ def model():
     return load_default_model()
 
 
+def solved(ec: float, converged: bool) -> FitDiagnostics:
+    return FitDiagnostics(pnp_median_px=1.0, inlier_ratio=0.9, lm=LmTerms(ec=ec, cost=ec, converged=converged))
+
+
 def make_fit(model, xyz, box, dims_scale=1.0, residuals=None):
     s = np.zeros(model.num_components, np.float32)
     mesh = model.mesh(s)
@@ -31,7 +35,7 @@ def make_fit(model, xyz, box, dims_scale=1.0, residuals=None):
     return VehicleFit(T_cam_from_vehicle=T, shape_coeffs=s,
                       dimensions_lwh=np.asarray(KITTI_CAR_LWH_MEAN, np.float32) * dims_scale,
                       vehicle_type="notchback", mesh=mesh, confidence=0.5,
-                      residuals=residuals or {"Ec": 0.5, "converged": 1.0},
+                      residuals=residuals or solved(0.5, True),
                       detection=Detection(np.asarray(box, np.float32), 0.6, "car", "ssd-mobilenet"))
 
 
@@ -60,9 +64,9 @@ def test_each_kind_of_implausible_fit_is_named(model):
     assert implausibility(squashed, CAM, PLANE).startswith("dimensions")
     huge = make_fit(model, (2.0, 1.65, 20.0), (640, 160, 720, 215), dims_scale=2.0)
     assert implausibility(huge, CAM, PLANE).startswith("dimensions")
-    stuck = make_fit(model, (2.0, 1.65, 20.0), (640, 160, 720, 215), residuals={"Ec": 0.5, "converged": 0.0})
+    stuck = make_fit(model, (2.0, 1.65, 20.0), (640, 160, 720, 215), residuals=solved(0.5, False))
     assert implausibility(stuck, CAM, PLANE).startswith("not-converged")
-    misfit = make_fit(model, (2.0, 1.65, 20.0), (640, 160, 720, 215), residuals={"Ec": 40.0, "converged": 1.0})
+    misfit = make_fit(model, (2.0, 1.65, 20.0), (640, 160, 720, 215), residuals=solved(40.0, True))
     assert implausibility(misfit, CAM, PLANE).startswith("not-converged")
     assert implausibility(make_fit(model, (2.0, 1.65, 140.0), (640, 174, 644, 177)), CAM, PLANE) is None
     assert implausibility(make_fit(model, (2.0, 1.65, 140.0), (640, 174, 644, 177)), CAM, PLANE,
