@@ -98,6 +98,12 @@ def run(args: argparse.Namespace) -> int:
         raise InputError("the same --scene is given twice")
     if args.address not in ("local", "auto") and not (args.address.startswith("ray://") or ":" in args.address):
         raise InputError(f"--address must be local, auto, ray://HOST:PORT or HOST:PORT, got {args.address!r}")
+    if args.retries < 0:
+        raise InputError(f"--retries must be 0 or more, got {args.retries}")
+    if args.workers is not None and args.workers < 1:
+        raise InputError(f"--workers must be at least 1, got {args.workers}")
+    if not args.cpus_per_task > 0 or args.gpus_per_task < 0:
+        raise InputError("--cpus-per-task must be positive and --gpus-per-task 0 or more")
     job = BatchJob(out_dir=Path(args.out_dir).absolute(), scenes=scenes, capture=batch_capture_job(args),
                    verbose=args.verbose)
     videos = collect_videos(args.inputs)

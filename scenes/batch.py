@@ -48,10 +48,10 @@ class BatchVideo:
     path: Path
     """The input, absolute: a video file, a folder of frames or one image."""
     name: str
-    """Its output folder under the batch's --out-dir: the file (or folder) name without suffix, with
+    """Its output folder under the batch's output folder: the file (or folder) name without suffix, with
     8 hex digits of the path's hash appended where two inputs share a name (stable across reruns)."""
     intrinsics: str | None = None
-    """This video's intrinsics file (absolute) from a list file; None: the batch's --intrinsics/--fov."""
+    """This video's intrinsics file (absolute) from a list file; None: the batch's own intrinsics or field of view."""
 
 
 @dataclass(frozen=True)
@@ -404,7 +404,7 @@ def _ray_session(address: str):
         ray.init(address=address, include_dashboard=False, logging_level=logging.WARNING,
                  configure_logging=True, log_to_driver=True)
     except (ConnectionError, RuntimeError, ValueError) as e:
-        raise InputError(f"--address {address}: cannot start or reach Ray: {' '.join(str(e).split())}") from None
+        raise InputError(f"Ray at {address}: cannot start or reach it: {' '.join(str(e).split())}") from None
     try:
         yield ray
     finally:
@@ -431,14 +431,14 @@ def run_batch(videos: list[BatchVideo], job: BatchJob, *, workers: int | None = 
     """Capture every video not yet complete; returns the batch report (also written to
     ``out_dir/batch_report.json``). ``workers`` None: one per CPU Ray offers (capped by the videos)."""
     if retries < 0:
-        raise InputError(f"--retries must be 0 or more, got {retries}")
+        raise InputError(f"retries must be 0 or more, got {retries}")
     if workers is not None and workers < 1:
-        raise InputError(f"--workers must be at least 1, got {workers}")
+        raise InputError(f"workers must be at least 1, got {workers}")
     if not cpus_per_task > 0 or gpus_per_task < 0:
-        raise InputError("--cpus-per-task must be positive and --gpus-per-task 0 or more")
+        raise InputError("cpus_per_task must be positive and gpus_per_task 0 or more")
     have_ray = _ray_available()
     if address != "local" and not have_ray:
-        raise InputError(f"--address {address} needs Ray: pip install -e '.[batch]'")
+        raise InputError(f"the Ray address {address} needs Ray: pip install -e '.[batch]'")
     check_output_dir(job.out_dir)
     ensure_dir(job.out_dir)
     t0 = time.perf_counter()
@@ -483,7 +483,7 @@ def _ray_workers(ray, videos: int, workers: int | None, cpus: float, gpus: float
     fit = int(res.get("CPU", 1) // cpus)
     if gpus > 0:
         if res.get("GPU", 0) < gpus:
-            raise InputError(f"--gpus-per-task {gpus:g}: the Ray cluster has {res.get('GPU', 0):g} GPUs")
+            raise InputError(f"{gpus:g} GPUs per task: the Ray cluster has {res.get('GPU', 0):g} GPUs")
         fit = min(fit, int(res["GPU"] // gpus))
     return max(1, min(videos, workers if workers is not None else max(1, fit)))
 
