@@ -164,6 +164,7 @@ def calibrate(perceiver: Perceiver, frames: Iterable[Frame], cfg: CaptureConfig)
     """The calibrate stage: the camera height, pitch and roll given in ``cfg.camera``, or estimated from
     the vehicles (and the road's vanishing point) in the first frames of ``frames``."""
     from core.road import camera_pose, ground_plane
+
     buffered = []
     t_cal = time.perf_counter()
     est, n_obs, vp = None, 0, None
