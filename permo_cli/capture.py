@@ -16,7 +16,7 @@ from perceive.fitting.config import PRESETS as FIT_PRESETS
 from perceive.fitting.config import fit_config
 from permo_cli.common import ArgumentParser, add_camera_args, add_selection_args, add_verbosity_args
 from scenes.capture_run import DEMO_FRAMES, CaptureJob
-from scenes.config import CAMERA_MOTIONS, CaptureConfig
+from scenes.config import CAMERA_MOTIONS, TRACKER_DEFAULT, CaptureConfig
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -26,7 +26,8 @@ def build_parser() -> argparse.ArgumentParser:
                     "textured, part-labelled model with its 6-DoF trajectory, as USD/glTF.")
     p.add_argument("video", nargs="?", help="video file (mp4/avi/mkv), folder of frames, or one image")
     p.add_argument("--out", required=True, action="append", metavar="SCENE",
-                   help="output scene: .usd/.usda/.usdc (USD), .glb (glTF), .xosc (OpenSCENARIO), .txt (KITTI "
+                   help="output scene: .usd/.usda/.usdc (USD), .glb (glTF), .xosc (OpenSCENARIO, with its OpenDRIVE "
+                        "road beside it), .xodr (the road alone), .txt (KITTI "
                         "tracking); may be given several times. The capture is also saved as SCENE.permo.json "
                         "beside the first (for `permo scene convert`)")
     p.add_argument("--demo", action="store_true",
@@ -71,6 +72,12 @@ def add_capture_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--track-priors", action="store_true",
                    help="fit detections that match a track from the track's predicted pose (experimental: "
                         "not better on the demo clip, see the README)")
+    p.add_argument("--online", action="store_true",
+                   help="causal tracking: each frame's poses use only that frame and earlier ones (no smoothing "
+                        "over later frames, no back-fill of a track's first frames or gaps, no re-identification "
+                        "after the fact), as a live system would see them")
+    p.add_argument("--no-refit", action="store_true",
+                   help="leave the tracks as the tracker smoothed them (no track-level refit over all frames)")
     p.add_argument("--device", default="auto", choices=DEVICES, help="torch device")
     p.add_argument("--flatten", action="store_true", help="USD: write one flattened layer (best for Blender)")
 
@@ -112,7 +119,8 @@ def capture_config_from_args(args: argparse.Namespace) -> CaptureConfig:
         return CaptureConfig(perceive=perceive_config_from_args(args), camera=camera_config_from_args(args),
                              camera_motion=args.camera_motion, calibration_frames=args.calibration_frames,
                              calibration_max_frames=3 * args.calibration_frames,
-                             track_priors=args.track_priors, texture_views=args.texture_views or None)
+                             track_priors=args.track_priors, texture_views=args.texture_views or None,
+                             tracker=TRACKER_DEFAULT.with_(online=args.online), refit=not args.no_refit)
     except ValueError as e:
         raise InputError(str(e)) from None
 
@@ -136,7 +144,11 @@ def capture_job_from_args(args: argparse.Namespace) -> CaptureJob:
 
 
 def command(args: argparse.Namespace) -> int:
-    """``permo-capture``: the arguments' typed job, then the job (:func:`scenes.capture_run.run`)."""
-    from scenes.capture_run import run
+    """``permo-capture``: the arguments' typed job, then the job (:func:`scenes.capture_run.run`) with its
+    outputs claimed (a second run on one of them is refused; a killed run's leftovers are removed)."""
+    from core.fsio import claim_outputs
+    from scenes.capture_run import claimed_outputs, run
 
-    return run(capture_job_from_args(args))
+    job = capture_job_from_args(args)
+    with claim_outputs(claimed_outputs(job)):
+        return run(job)

@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING
 
 from core.errors import InputError
 from core.fsio import (
-    check_distinct_outputs,
+    check_inputs_outputs,
     check_output_file,
     ensure_dir,
     part_path,
@@ -27,7 +27,7 @@ if TYPE_CHECKING:
 
 log = get_logger(__name__)
 
-SCENE_SUFFIXES = (".usd", ".usda", ".usdc", ".glb", ".xosc", ".txt")
+SCENE_SUFFIXES = (".usd", ".usda", ".usdc", ".glb", ".xosc", ".txt", ".xodr")
 DEMO_FRAMES = 40
 DEMO_SEED = 0
 
@@ -136,35 +136,52 @@ def check_outputs(job: CaptureJob) -> tuple[list[Path], Path]:
         check_output_file(job.rerun[5:], overwrite=job.overwrite)
     rerun_file = job.rerun[5:] if job.rerun.startswith("save:") else None
     # The inputs come first so that an output on one (--report video.mp4) is refused, not written over it.
-    check_distinct_outputs({"the input video": None if job.demo else job.video, "--intrinsics": job.intrinsics,
-                            **{f"--out {o}": o for o in outs}, "the capture file": capture_json,
-                            "--report": job.report, "--preview": job.preview,
-                            "--rerun save:": rerun_file})
+    check_inputs_outputs(*capture_paths(job, outs, capture_json, rerun_file))
     check_assets_dirs(outs, job.assets_dir, job.overwrite)
     return outs, capture_json
 
 
+def capture_paths(job: CaptureJob, outs: list[Path], capture_json: Path, rerun_file: str | None):
+    """(inputs, outputs) of a capture, option name -> path, for :func:`core.fsio.check_inputs_outputs`."""
+    net = job.config.perceive.network
+    inputs = {"the input video": None if job.demo else job.video, "--intrinsics": job.intrinsics,
+              "--weights": net.dense_weights, "--position-weights": net.position_weights, "--labels": job.labels}
+    outputs = [*(("--out", o) for o in outs), ("the capture file", capture_json), ("--report", job.report),
+               ("--preview", job.preview), ("--rerun save:", rerun_file)]
+    return inputs, outputs
+
+
+def claimed_outputs(job: CaptureJob) -> list[Path]:
+    """Every file and folder a capture of ``job`` writes (for :func:`core.fsio.claim_outputs`), derived
+    from the job alone so it can be taken before the outputs are checked."""
+    from scenes.export import assets_dirs, capture_file_path, default_assets_dir
+
+    outs = [Path(o) for o in job.outs]
+    rerun = job.rerun[5:] if job.rerun.startswith("save:") else None
+    own = Path(job.assets_dir) if job.assets_dir else default_assets_dir(outs[0])
+    extra = [job.report, job.preview, rerun]
+    return [*outs, capture_file_path(outs[0]), *sorted(assets_dirs(outs, job.assets_dir) | {own}),
+            *(Path(p) for p in extra if p)]
+
+
 def open_input(job: CaptureJob):
-    """(video path, FrameReader, camera intrinsics, the field of view used or None) of the input (the
-    demo clip with ``demo``)."""
-    import math
+    """(video path, FrameReader, camera intrinsics) of the input (the demo clip with ``demo``)."""
+    from core.frames import FrameReader, intrinsics_for_frames, resolve_intrinsics
 
-    from core.frames import FrameReader, resolve_intrinsics
-
-    video, fov = job.video, job.fov
-    if job.demo:
-        video = demo_clip()
-        if job.intrinsics is None and fov is None:
-            # The demo clip is rendered with the KITTI camera preset.
-            from synth.dataset import camera_rig
-
-            rig = camera_rig("kitti")
-            fov = math.degrees(2 * math.atan(rig.intrinsics.width / (2 * rig.intrinsics.fx)))
+    video = demo_clip() if job.demo else job.video
     reader = FrameReader(video, job.start, job.stride, job.max_frames)
-    cam, assumed = resolve_intrinsics(reader.info.width, reader.info.height, job.intrinsics, fov)
+    if job.demo and job.intrinsics is None and job.fov is None:
+        # The demo clip is rendered with the KITTI camera preset: its own intrinsics, principal point
+        # included (a field of view would put it at the image centre, 15 rows off).
+        from synth.dataset import camera_rig
+
+        cam = intrinsics_for_frames(camera_rig("kitti").intrinsics, reader.info.width, reader.info.height,
+                                    "the demo camera's intrinsics")
+        return video, reader, cam
+    cam, assumed = resolve_intrinsics(reader.info.width, reader.info.height, job.intrinsics, job.fov)
     if assumed:
         log.warning("no --intrinsics or --fov given: assuming a %.0f degree horizontal field of view", cam.hfov_deg)
-    return video, reader, cam, fov
+    return video, reader, cam
 
 
 def with_device(cfg: CaptureConfig) -> CaptureConfig:
@@ -220,9 +237,8 @@ def run(job: CaptureJob, load_perceiver=None, refine: RefineFn | None = None) ->
         raise InputError("give a video (or folder or image) or --demo, not both" if job.demo
                          else "no input given: pass a video file, a folder of frames, an image, or --demo")
     outs, capture_json = check_outputs(job)
-    video, reader, cam, fov = open_input(job)
-    # The report records the field of view the run used where the demo assumed its camera's.
-    arguments = job.arguments if fov == job.fov else {**job.arguments, "fov": fov}
+    video, reader, cam = open_input(job)
+    arguments = job.arguments
     # Heavy imports only once the inputs are known to be good: bad input fails fast.
     cfg = with_device(job.config)
     from scenes.capture import capture

@@ -424,7 +424,8 @@ def run(job: EvalCaptureJob) -> dict:
     rep = {"clip": str(clip), "ego_motion": truth.ego_motion, "detector": job.detector,
            "camera_motion": job.camera_motion, "fit": job.fit, "size_prior": job.size_prior,
            "tracker_preset": job.tracker_preset, **rep,
-           "ms_per_frame": result.timings_ms.get("frame"), "label_free": result.quality}
+           "ms_per_frame": result.timings_ms.get("frame"), "refit_ms_per_frame": result.timings_ms.get("refit"),
+           "static_tracks": result.stats.get("static_tracks"), "label_free": result.quality}
     if job.dump:
         from perceive.formats.kitti_tracking import write_kitti_tracking
         from scenes.kitti_tracking import kitti_rows
