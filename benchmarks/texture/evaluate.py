@@ -208,7 +208,7 @@ def evaluate_video(data: str | Path, model, frames: int = 8, min_visible_px: int
     vis = {}
     for i in progress(sorted(need), total=len(need), desc="visible texels", unit="frame"):
         s = samples[i]
-        states = visible_states(s.image, s.camera, [v.fit for v in s.vehicles], _instance_map(s), config, template)
+        states = visible_states(s.image, s.camera, [v.fit for v in s.vehicles], template, _instance_map(s), config)
         for k in need[i]:
             vis[(i, k)] = states[k]
     single, multi, cover_s, cover_m, tfuse = [], [], [], [], []
