@@ -85,6 +85,22 @@ def _read_image_rgb(path: Path) -> np.ndarray | None:
     return None if img is None else cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
 
 
+def undecodable_image(path: Path) -> str:
+    """Why an image file could not be read as 8-bit RGB, for the message: a float or otherwise unusual
+    sample format that OpenCV can open but not convert, a damaged (truncated) file, or no image at all."""
+    data = np.fromfile(str(path), dtype=np.uint8)
+    if not data.size:
+        return f"image {path} is empty"
+    raw = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
+    if raw is not None and raw.dtype not in (np.uint8, np.uint16):
+        return (f"image {path} holds {raw.dtype} samples; give 8- or 16-bit images (convert it, e.g. "
+                "scaled to 0-255 as 8-bit PNG)")
+    known = (b"\x89PNG", b"\xff\xd8\xff", b"II*\x00", b"MM\x00*", b"BM")
+    if any(data[:len(m)].tobytes() == m for m in known):
+        return f"image {path} is damaged (truncated or corrupt) and cannot be decoded"
+    return f"image {path} cannot be decoded; is it an image file?"
+
+
 def _looks_like_text(path: Path) -> bool:
     """True for a file whose first 4 KiB are UTF-8 text without NUL bytes. FFmpeg opens text files
     as 'tty' videos (ANSI art), so a calib or JSON file given as the input would otherwise "decode";
@@ -129,12 +145,12 @@ class FrameReader:
                 raise InputError(f"folder {p} holds no images ({', '.join(IMAGE_SUFFIXES)})")
             first = _read_image_rgb(self._files[0])
             if first is None:
-                raise InputError(f"image {self._files[0]} cannot be decoded")
+                raise InputError(undecodable_image(self._files[0]))
             self.info = SourceInfo(str(p), "folder", folder_fps, first.shape[1], first.shape[0], len(self._files))
         elif p.suffix.lower() in IMAGE_SUFFIXES:
             first = _read_image_rgb(p)
             if first is None:
-                raise InputError(f"image {p} cannot be decoded; is it an image file?")
+                raise InputError(undecodable_image(p))
             self._files = [p]
             self.info = SourceInfo(str(p), "image", folder_fps, first.shape[1], first.shape[0], 1)
         else:

@@ -58,6 +58,10 @@ def probe_writable(folder: str | os.PathLike) -> None:
     name = folder / f".permo-probe.{os.getpid()}-{secrets.token_hex(4)}"
     try:
         fd = os.open(name, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    except FileNotFoundError:
+        # An existing folder that answers "no such file" to a new name is a virtual file system.
+        why = "it takes no new files (a virtual file system)" if folder.is_dir() else "no such folder"
+        raise InputError(f"cannot write into folder {folder}: {why}") from None
     except OSError as e:
         raise InputError(f"cannot write into folder {folder}: {_why(e)}") from None
     try:

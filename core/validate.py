@@ -189,23 +189,24 @@ def load_yaml_text(text: str, where: str):
         raise InputError(f"{where}: not valid YAML: {' '.join(s.strip() for s in first[:3])}") from None
     bad = first_nonfinite(data)
     if bad is not None:
-        raise InputError(f"{where}: {bad} is not a finite number")
+        raise InputError(f"{where}: {bad[1]} is not a finite number (at {bad[0]})")
     return data
 
 
-def first_nonfinite(data) -> str | None:
-    """The first NaN or infinity in parsed JSON/YAML data (as text), or None (iterative walk)."""
-    stack = [data]
+def first_nonfinite(data) -> tuple[str, str] | None:
+    """(where, value) of the first NaN or infinity in parsed JSON/YAML data, ``where`` like
+    ``[0].lateral_m`` (item 0, field lateral_m); None where there is none (iterative walk)."""
+    stack = [("", data)]
     seen = 0
     while stack and seen <= MAX_YAML_NODES:
-        node = stack.pop()
+        where, node = stack.pop()
         seen += 1
         if isinstance(node, float) and not math.isfinite(node):
-            return str(node)
+            return where or "the top", str(node)
         if isinstance(node, dict):
-            stack.extend(node.values())
+            stack.extend((f"{where}.{k}" if where else str(k), v) for k, v in reversed(node.items()))
         elif isinstance(node, list):
-            stack.extend(node)
+            stack.extend((f"{where}[{i}]", v) for i, v in reversed(list(enumerate(node))))
     return None
 
 
@@ -221,10 +222,16 @@ def check_number(v, where: str, lo: float | None = None, hi: float | None = None
     if not math.isfinite(float(v)):
         raise InputError(f"{where} must be a finite number, got {v!r}")
     if (lo is not None and v < lo) or (hi is not None and v > hi):
-        raise InputError(f"{where} must be between {lo:g} and {hi:g}, got {v:g}" if lo is not None and hi is not None
+        raise InputError(f"{where} must be between {_num(lo)} and {_num(hi)}, got {_num(v)}"
+                         if lo is not None and hi is not None
                          else f"{where} must be {'>=' if lo is not None else '<='} "
-                              f"{lo if lo is not None else hi:g}, got {v:g}")
+                              f"{_num(lo if lo is not None else hi)}, got {_num(v)}")
     return float(v)
+
+
+def _num(x: float) -> str:
+    """A bound or value for a message: whole numbers in full up to 10 digits (2147483647), else %g."""
+    return str(int(x)) if float(x).is_integer() and abs(x) < 1e10 else f"{float(x):g}"
 
 
 def check_array(a, where: str, shape: tuple[int | None, ...] | None = None, lo: float | None = None,

@@ -65,14 +65,21 @@ class Job:
 
 
 def _image_size(path: Path) -> tuple[int, int]:
-    """(width, height) from the image header: cheap, so every input is checked before any model loads."""
+    """(width, height) from the image header, after checking the file is whole (PIL's verify reads its
+    chunks and checksums without decoding pixels): cheap, so every input is checked before any model loads."""
     from PIL import Image, UnidentifiedImageError
+
+    from core.frames import undecodable_image
 
     try:
         with Image.open(path) as im:
-            return int(im.width), int(im.height)
-    except (UnidentifiedImageError, OSError, ValueError):
-        raise InputError(f"image {path} cannot be decoded; is it an image file?") from None
+            size, mode = (int(im.width), int(im.height)), im.mode
+            im.verify()
+    except (UnidentifiedImageError, OSError, ValueError, SyntaxError):
+        raise InputError(undecodable_image(path)) from None
+    if mode == "F":
+        raise InputError(undecodable_image(path))
+    return size
 
 
 def collect_images(inputs: list[str]) -> list[Path]:

@@ -42,7 +42,9 @@ def run(args: argparse.Namespace) -> int:
             check_output_file(out)
     img = _read_image_rgb(path)
     if img is None:
-        raise InputError(f"image {path} cannot be decoded; is it an image file?")
+        from core.frames import undecodable_image
+
+        raise InputError(undecodable_image(path))
     det = detector_from_args(args)
     dets = det.detect(img, frame_id=path.stem)
     result = {"image": str(path), "width": img.shape[1], "height": img.shape[0], "detector": det.name,

@@ -135,9 +135,14 @@ def check_scene_io(args: argparse.Namespace) -> None:
 def run_validate(args: argparse.Namespace) -> int:
     from scenes.validate import validate_file
 
+    from core.errors import InputError
+
     bad = 0
     for f in args.files:
-        errors = validate_file(f)
+        try:
+            errors = validate_file(f)
+        except InputError as e:  # a missing file or one of another format is this file's verdict
+            errors = [str(e)]
         print(f"{f}: {len(errors)} error(s)")
         for e in errors:
             print(f"  {e}")

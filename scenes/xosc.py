@@ -203,7 +203,10 @@ def validate_xosc(path: str | os.PathLike, revision: str = "1.0.0") -> list[str]
     from lxml import etree
 
     schema = etree.XMLSchema(etree.parse(str(schema_path(revision))))
-    doc = etree.parse(str(path))
+    try:
+        doc = etree.parse(str(path))
+    except etree.XMLSyntaxError as e:
+        return [f"not well-formed XML: {e}"]
     if schema.validate(doc):
         return []
     return [f"line {e.line}: {e.message}" for e in schema.error_log]

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pytest
 
-from tests import bad_input_files as files
+from tests import probe_inputs as files
 
 REFUSED, REPORTS, WORKS = "refused", "reports errors", "works"
 C = "--out s.usda --max-frames 2 --no-texture -q"
@@ -105,7 +105,7 @@ def _cases() -> list[tuple[str, str, str, str | None]]:
 
 CASES = _cases()
 SLOW_CASES = ["batch.ray_tmpdir_43_chars", "sig.kill_export_rerun", "conc.same_out_repeat7"]
-"""The probe's cases that run whole captures: tests/test_bad_inputs_slow.py."""
+"""The probe's cases that run whole captures: tests/test_probe_table_slow.py."""
 
 
 @pytest.fixture(scope="module")
@@ -221,6 +221,7 @@ def test_bad_input_case(case_id, command, expect, need, inputs, tmp_path, monkey
         t.join(timeout=10)
     lines = [ln for ln in err.splitlines() if ln.strip() and not LOG_LINE.match(ln)]
     assert "Traceback" not in err, err
+    print(f"{case_id}: exit {rc}: {lines[-1] if lines else ''}")  # shown with -rP: the wording of each refusal
     if expect == REFUSED:
         assert rc == 2, f"exit {rc}; stderr: {err}"
         assert len(lines) == 1 and ": error: " in lines[0], err

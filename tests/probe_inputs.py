@@ -1,4 +1,4 @@
-"""The crafted inputs of the bad-input table (tests/test_bad_inputs.py), every one generated here: a
+"""The crafted inputs of the bad-input table (tests/test_probe_table.py), every one generated here: a
 KITTI-sized clip and calib with their broken variants, broken JSON/YAML intrinsics, media that cannot
 be decoded, a small capture (tracks 1, 2 and 3, with assets) with tampered copies, and broken edit files.
 """
