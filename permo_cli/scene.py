@@ -133,9 +133,8 @@ def check_scene_io(args: argparse.Namespace) -> None:
 
 
 def run_validate(args: argparse.Namespace) -> int:
-    from scenes.validate import validate_file
-
     from core.errors import InputError
+    from scenes.validate import validate_file
 
     bad = 0
     for f in args.files:
