@@ -170,7 +170,30 @@ def run_info(args: argparse.Namespace) -> int:
     return 0
 
 
+def scene_claims(args: argparse.Namespace) -> list:
+    """Every file and folder `scene convert` / `scene edit` writes (scene files, capture files, their assets
+    folders, the rerun recording), for :func:`core.fsio.claim_outputs`: a second run on one of them is
+    refused while the first writes, so two runs never mix their files."""
+    from pathlib import Path
+
+    from scenes.capture_file import capture_assets_dir, is_capture_file
+    from scenes.export import assets_dirs
+
+    scenes_out = [o for o in args.out if not is_capture_file(o)]
+    dirs = assets_dirs(scenes_out, args.assets_dir) | {Path(args.assets_dir) if args.assets_dir else
+                                                       capture_assets_dir(o) for o in args.out if is_capture_file(o)}
+    rerun = getattr(args, "rerun", None)
+    return [*args.out, *sorted(dirs), *([rerun[5:]] if rerun and rerun.startswith("save:") else [])]
+
+
 def run_convert(args: argparse.Namespace) -> int:
+    from core.fsio import claim_outputs
+
+    with claim_outputs(scene_claims(args)):
+        return _convert(args)
+
+
+def _convert(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from scenes.capture_file import (
@@ -201,6 +224,13 @@ def run_convert(args: argparse.Namespace) -> int:
 
 
 def run_edit(args: argparse.Namespace) -> int:
+    from core.fsio import claim_outputs
+
+    with claim_outputs(scene_claims(args)):
+        return _edit(args)
+
+
+def _edit(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from scenes.capture_file import capture_assets_dir, is_capture_file, read_scene_file, write_capture_file
