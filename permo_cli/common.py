@@ -66,6 +66,41 @@ def add_camera_args(p: argparse.ArgumentParser, intrinsics_help: str | None = No
                    help="horizontal field of view in degrees, principal point at the centre")
 
 
+INPUT_OPTIONS = ("input", "video", "image", "images", "inputs", "intrinsics", "weights", "labels", "edits", "init",
+                 "data", "calib")
+"""Argument names (argparse dests) that name files or folders a command reads."""
+OUTPUT_OPTIONS = ("out", "viz", "kitti", "report", "preview", "frames_dir", "rerun")
+"""Argument names that name files or folders a command writes (``--rerun save:PATH``: PATH)."""
+
+
+def _named_paths(args: argparse.Namespace, names: tuple[str, ...]) -> list[tuple[str, str]]:
+    pairs = []
+    for name in names:
+        values = getattr(args, name, None)
+        for v in values if isinstance(values, list) else [values]:
+            if name == "rerun" and isinstance(v, str):
+                v = v[5:] if v.startswith("save:") else None
+            if isinstance(v, str) and v and v != "-":
+                pairs.append((_SHOWN.get(name, "--" + name.replace("_", "-")), v))
+    return pairs
+
+
+_SHOWN = {"input": "the input", "video": "the input video", "image": "the input image", "images": "the input",
+          "inputs": "the input", "rerun": "--rerun save:"}
+"""How a message names the positional arguments and --rerun."""
+
+
+def check_no_output_is_an_input(args: argparse.Namespace) -> None:
+    """Every command: no output may be one of its inputs or another output, compared by resolved path and
+    by device and inode (:func:`core.fsio.check_inputs_outputs`), before any work (a report written over
+    the weights file, a video over its source, would destroy the input)."""
+    from core.fsio import check_inputs_outputs
+
+    outputs = _named_paths(args, OUTPUT_OPTIONS)
+    if outputs:
+        check_inputs_outputs(_named_paths(args, INPUT_OPTIONS), outputs)
+
+
 def run_command(prog: str, func: Callable[[argparse.Namespace], int | None], args: argparse.Namespace) -> int:
     """Run a command function behind the user-facing error boundary and return its exit status."""
     setup_logging(getattr(args, "verbose", 0), getattr(args, "quiet", False))
@@ -76,6 +111,7 @@ def run_command(prog: str, func: Callable[[argparse.Namespace], int | None], arg
     except ValueError:  # not the main thread: signals stay as they are
         previous = None
     try:
+        check_no_output_is_an_input(args)
         rc = func(args)
         return 0 if rc is None else int(rc)
     except InputError as e:
