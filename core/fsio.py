@@ -363,6 +363,8 @@ def check_inputs_outputs(inputs: Named, outputs: Named) -> None:
             if key is not None and key in seen_in:
                 raise InputError(f"{opt} {path} is {seen_in[key]}: an output may not replace an input; "
                                  "choose another path")
+            if key is not None and key in seen_out and seen_out[key] == opt:
+                raise InputError(f"{opt} {path} is given twice; give each output its own path")
             if key is not None and key in seen_out:
                 raise InputError(f"{seen_out[key]} and {opt} are the same file ({path}); give each output "
                                  "its own path")

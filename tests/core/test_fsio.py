@@ -25,7 +25,7 @@ def test_an_output_on_an_input_is_refused_through_links(tmp_path):
 
 
 def test_one_option_given_twice_is_caught_and_folders_compare_too(tmp_path):
-    with pytest.raises(InputError, match="--out and --out are the same file"):
+    with pytest.raises(InputError, match="--out .*a.usda is given twice"):
         check_inputs_outputs({}, [("--out", tmp_path / "a.usda"), ("--out", tmp_path / "a.usda")])
     frames = tmp_path / "fr"
     frames.mkdir()
