@@ -213,3 +213,22 @@ def test_ctrl_c_leaves_no_half_written_output(clips, tmp_path, workers):
     for v in collect_videos([str(clips / "videos.txt")]):
         assert not (out / v.name).exists() or is_complete(job, v)
     assert not (out / "batch_report.json").exists()
+
+
+def test_ray_gets_a_temporary_root_short_enough_for_its_sockets(tmp_path, monkeypatch):
+    """Under a deep $TMPDIR Ray's socket paths pass AF_UNIX's 107 bytes and Ray stops with an OSError;
+    the batch then hands Ray one of the system's own short temporary folders."""
+    import tempfile
+
+    from scenes.batch import RAY_SOCKET_TAIL, UNIX_PATH_MAX, ray_temp_root
+
+    monkeypatch.setattr(tempfile, "tempdir", None)
+    monkeypatch.setenv("TMPDIR", str(tmp_path))
+    if len(str(tmp_path)) + RAY_SOCKET_TAIL <= UNIX_PATH_MAX:
+        assert ray_temp_root() is None  # short enough: Ray's own choice
+    deep = tmp_path / ("t" * 60)
+    deep.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", None)
+    monkeypatch.setenv("TMPDIR", str(deep))
+    root = ray_temp_root()
+    assert root is not None and len(os.fsencode(root)) + RAY_SOCKET_TAIL <= UNIX_PATH_MAX and Path(root).is_dir()
