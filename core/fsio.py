@@ -415,7 +415,10 @@ def _recover(fd: int, output: Path) -> None:
         journal = None
     if not isinstance(journal, dict) or _pid_alive(int(journal.get("pid", 0)) or os.getpid()):
         return
-    if journal.get("before") is None and output.is_file():
+    if journal.get("before") is None and output.is_dir() and not output.is_symlink():
+        # A folder the killed run created: everything in it is that run's (the claim kept others out).
+        shutil.rmtree(output, ignore_errors=True)
+    elif journal.get("before") is None and output.is_file():
         with contextlib.suppress(OSError):
             output.unlink()
     elif isinstance(journal.get("before"), list) and output.is_dir():

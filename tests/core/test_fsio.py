@@ -58,3 +58,14 @@ def test_a_killed_runs_new_files_are_removed_before_the_next_run(tmp_path):
     with claim_outputs([out, assets]):
         assert not out.exists()
         assert sorted(os.listdir(assets)) == ["old.glb"]
+
+
+def test_a_folder_a_killed_run_created_is_removed_whole(tmp_path):
+    assets = tmp_path / "scene_assets"
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True,
+                          text=True, check=True)
+    lock_path(assets).write_text(json.dumps({"pid": int(dead.stdout), "before": None}))
+    assets.mkdir()
+    (assets / "track_1.glb").write_text("from the killed run")
+    with claim_outputs([assets]):
+        assert not assets.exists()
