@@ -135,8 +135,18 @@ def _prepare(need: str | None, d: Path, root: Path) -> list[threading.Thread]:
         def write():
             with open(fifo, "w") as f:
                 f.write((root / "calib.txt").read_text())
+        def unblock():
+            """A reader that opens the pipe a second time would wait forever: give it an end of file."""
+            try:
+                os.close(os.open(fifo, os.O_WRONLY | os.O_NONBLOCK))
+            except OSError:
+                pass  # no reader waiting
+
         t = threading.Thread(target=write, daemon=True)
         t.start()
+        watchdog = threading.Timer(30.0, unblock)
+        watchdog.daemon = True
+        watchdog.start()
         return [t]
     if need == "list_bad_intrinsics":
         (d / "bad.txt").write_text(files._p2_with({0: "nan"}))
