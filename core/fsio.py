@@ -59,9 +59,10 @@ def probe_writable(folder: str | os.PathLike) -> None:
     try:
         fd = os.open(name, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
     except FileNotFoundError:
-        # An existing folder that answers "no such file" to a new name is a virtual file system.
-        why = "it takes no new files (a virtual file system)" if folder.is_dir() else "no such folder"
-        raise InputError(f"cannot write into folder {folder}: {why}") from None
+        # The folder exists (checked by the callers) yet a new name in it "does not exist": a virtual
+        # file system such as /proc or /sys, where strerror's wording misleads.
+        raise InputError(f"cannot write into folder {folder}: its file system does not take new files "
+                         "(a virtual file system such as /proc or /sys); choose another folder") from None
     except OSError as e:
         raise InputError(f"cannot write into folder {folder}: {_why(e)}") from None
     try:

@@ -109,7 +109,7 @@ def test_convert_usd_to_permo_json_to_glb_keeps_poses(tmp_path, moving_scene):
     assert r.returncode == 0, r.stderr
     from scenes.validate import validate_file
 
-    for name in ("c.glb", "c.xosc", "c.txt"):
+    for name in ("c.glb", "c.xosc", "c.xodr", "c.txt"):
         assert validate_file(tmp_path / name) == [], name
     poses = _glb_poses(tmp_path / "c.glb")
     for track in moving_scene.tracks:
@@ -148,7 +148,7 @@ def test_several_outputs_share_one_assets_folder(tmp_path, static_scene):
         assert o in written and o.is_file()
     assets = sorted(p.name for p in (tmp_path / "scene_assets").iterdir())
     n = len(static_scene.tracks)
-    assert len([a for a in assets if a.endswith(".usd")]) == n and len(written) == len(assets) + 4
+    assert len([a for a in assets if a.endswith(".usd")]) == n and len(written) == len(assets) + 5  # and scene.xodr
     # One bad output: nothing written at all.
     with pytest.raises(InputError, match="unknown scene format"):
         export_scenes(static_scene, [tmp_path / "new.usd", tmp_path / "new.fbx"])
@@ -233,4 +233,25 @@ def test_capture_file_values_are_checked_at_the_boundary(tmp_path, static_scene,
     o[field[-1]] = value
     path.write_text(json.dumps(d))
     with pytest.raises(InputError, match=match):
+        read_capture_file(path)
+
+
+def test_capture_file_keeps_each_tracks_motion_model(tmp_path, moving_scene):
+    import dataclasses
+
+    tracks = tuple(dataclasses.replace(t, motion="static" if i == 0 else "moving")
+                   for i, t in enumerate(moving_scene.tracks))
+    path = tmp_path / "scene.permo.json"
+    write_capture_file(path, dataclasses.replace(moving_scene, tracks=tracks), tmp_path / "scene_assets",
+                       write_assets=True)
+    d = json.loads(path.read_text())
+    assert [t["motion"] for t in d["tracks"]] == [t.motion for t in tracks]
+    assert [t.motion for t in read_capture_file(path).tracks] == [t.motion for t in tracks]
+    for td in d["tracks"]:  # a file written before the refit existed: every track 'moving'
+        del td["motion"]
+    path.write_text(json.dumps(d))
+    assert {t.motion for t in read_capture_file(path).tracks} == {"moving"}
+    d["tracks"][0]["motion"] = "flying"
+    path.write_text(json.dumps(d))
+    with pytest.raises(InputError, match="motion"):
         read_capture_file(path)
