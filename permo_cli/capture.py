@@ -59,6 +59,9 @@ def add_capture_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--camera-motion", default="estimate", choices=CAMERA_MOTIONS,
                    help="estimate the camera's motion from the background (default) or assume it stands still")
     add_selection_args(p)
+    p.add_argument("--fps", type=float, default=None, metavar="RATE",
+                   help="frames per second of the input, overriding the video container's (for clips whose "
+                        "metadata is wrong; a folder of images defaults to 10); the times written follow it")
     p.add_argument("--detector", default="ssd-mobilenet", choices=DETECTOR_NAMES,
                    help="2D detection backend (default ssd-mobilenet; gt needs --labels)")
     p.add_argument("--labels", metavar="DIR", help="KITTI label_2 folder for --detector gt")
@@ -93,6 +96,9 @@ def check_capture_options(args: argparse.Namespace) -> None:
         raise InputError(f"--calibration-frames must be at least 1, got {args.calibration_frames}")
     if args.texture_views < 0:
         raise InputError(f"--texture-views must be 0 (every frame) or more, got {args.texture_views}")
+    from core.frames import check_fps
+
+    check_fps(getattr(args, "fps", None))
     if args.detector == "gt" and not args.labels:
         raise InputError("--detector gt needs --labels (a KITTI label_2 folder)")
 
@@ -137,7 +143,7 @@ def capture_job_from_args(args: argparse.Namespace) -> CaptureJob:
     return CaptureJob(outs=tuple(args.out if isinstance(args.out, list) else [args.out]),
                       config=capture_config_from_args(args), video=args.video, demo=args.demo,
                       intrinsics=args.intrinsics, fov=args.fov, start=args.start, stride=args.stride,
-                      max_frames=args.max_frames, labels=args.labels, assets_dir=args.assets_dir,
+                      max_frames=args.max_frames, fps=args.fps, labels=args.labels, assets_dir=args.assets_dir,
                       report=args.report, preview=args.preview, rerun=args.rerun, overwrite=args.overwrite,
                       flatten=args.flatten, presets=capture_presets_from_args(args),
                       arguments={k: v for k, v in vars(args).items() if k != "func"})

@@ -23,7 +23,8 @@ unit quaternions; world frame Z up, on the ground below the first camera centre)
         "dimensions_lwh": [l, w, h],
         "shape_coeffs": [...],           # PCA coefficients of the vehicle model, in standard deviations
         "confidence": 0.8,
-        "motion": "static",              # 'static' | 'moving': the track-level refit's motion model
+        "motion": "moving",              # core.types.MOTION_MODELS: "static" (one world pose) or "moving";
+                                         # files written before it existed read as "moving"
         "assets": {                      # relative to this file's folder; null where not written
           "usd": "scene_assets/track_1.usd", "glb": "scene_assets/track_1.glb",
           "atlas": "scene_assets/track_1_atlas.png",                  # RGB texture atlas
@@ -56,7 +57,7 @@ from assets_out.metadata import own_vehicle_class, vehicle_class
 from assets_out.vehicle_asset import planned_asset_files
 from core.errors import InputError
 from core.fsio import check_output_file, write_bytes_atomic, write_text_atomic
-from core.types import CameraIntrinsics, Track, TrafficScene, VehicleTexture
+from core.types import MOTION_MODELS, CameraIntrinsics, Track, TrafficScene, VehicleTexture
 
 FORMAT = "permo-capture/1"
 SUFFIX = ".permo.json"
@@ -119,8 +120,9 @@ def _floats(a) -> list:
     return np.asarray(a, dtype=np.float64).tolist()
 
 
-def capture_dict(scene: TrafficScene, folder: Path, assets_dir: Path | None) -> dict:
-    """The JSON object of a scene; asset paths (of ``assets_dir``, if given) relative to ``folder``."""
+def capture_dict(scene: TrafficScene, folder: Path, assets_dir: Path | None, source_check: dict | None = None) -> dict:
+    """The JSON object of a scene; asset paths (of ``assets_dir``, if given) relative to ``folder``;
+    ``source_check``: what tells its source video from another (:func:`core.frames.source_signature`)."""
     c = scene.camera
     tracks = []
     for t in scene.tracks:
@@ -146,11 +148,11 @@ def capture_dict(scene: TrafficScene, folder: Path, assets_dir: Path | None) -> 
                                   "height": c.height, "dist": list(c.dist) if c.dist else None},
                    "frames": [int(f) for f in scene.frame_indices],
                    "T_world_from_cam": np.asarray(scene.T_world_from_cam, np.float64).reshape(-1, 16).tolist()},
-        "tracks": tracks}
+        "tracks": tracks, **({"source_check": source_check} if source_check else {})}
 
 
 def write_capture_file(path: str | os.PathLike, scene: TrafficScene, assets_dir: str | os.PathLike | None = None,
-                       overwrite: bool = False, write_assets: bool = False) -> list[Path]:
+                       overwrite: bool = False, write_assets: bool = False, source_check: dict | None = None) -> list[Path]:
     """Write ``scene`` as a capture file; return the written paths (the JSON last).
 
     ``assets_dir`` holds the vehicles' assets (``track_N.usd/.glb/_atlas.png``) the file points at;
@@ -186,7 +188,7 @@ def write_capture_file(path: str | os.PathLike, scene: TrafficScene, assets_dir:
             else:
                 img = np.asarray(t.texture.source, np.uint8)
             written.append(write_bytes_atomic(p, _png(img)))
-    written.append(write_text_atomic(out, json.dumps(capture_dict(scene, out.parent, adir)) + "\n"))
+    written.append(write_text_atomic(out, json.dumps(capture_dict(scene, out.parent, adir, source_check)) + "\n"))
     return written
 
 
@@ -251,6 +253,10 @@ def scene_from_dict(d: dict, folder: Path, where: str = "capture file") -> Traff
             if assets.get("atlas"):
                 texture = load_texture(folder / assets["atlas"])
             k = len(td["frames"])
+            motion = td.get("motion", "moving")
+            if motion not in MOTION_MODELS:
+                raise InputError(f"{where}: track {td.get('track_id')} has motion {motion!r}; expected one of "
+                                 f"{', '.join(MOTION_MODELS)}")
             tracks.append(Track(
                 track_id=int(td["track_id"]), frame_indices=np.asarray(td["frames"], np.int64).reshape(k),
                 times_s=np.asarray(td["times_s"], np.float64).reshape(k),
@@ -259,8 +265,7 @@ def scene_from_dict(d: dict, folder: Path, where: str = "capture file") -> Traff
                 observed=np.asarray(td["observed"], bool).reshape(k), vehicle_type=td["type"],
                 vehicle_class=own_vehicle_class(td["type"], td.get("class")),
                 shape_coeffs=shape, dimensions_lwh=np.asarray(td["dimensions_lwh"], np.float32),
-                mesh=mesh, texture=texture, confidence=float(td["confidence"]),
-                motion=td.get("motion", "moving")))
+                mesh=mesh, texture=texture, confidence=float(td["confidence"]), motion=motion))
         frames = np.asarray(cam_d["frames"], np.int64)
         return TrafficScene(fps=float(d["fps"]), frame_indices=frames, camera=cam,
                             T_world_from_cam=np.asarray(cam_d["T_world_from_cam"], np.float64).reshape(len(frames), 4, 4),
@@ -282,6 +287,23 @@ def read_capture_file(path: str | os.PathLike) -> TrafficScene:
     if not isinstance(d, dict):
         raise InputError(f"{p}: not a capture file (no JSON object)")
     return scene_from_dict(d, p.parent, str(p))
+
+
+def read_source_check(path: str | os.PathLike) -> dict | None:
+    """The ``source_check`` of a capture file (checked with the rest of the file), None where it has
+    none (a USD scene, or a file written before it existed)."""
+    from core.validate import load_json_text, read_bounded_text
+
+    p = Path(path)
+    if p.suffix.lower() != ".json":
+        return None
+    d = load_json_text(read_bounded_text(p, "capture file"), f"capture file {p}")
+    if not isinstance(d, dict):
+        return None
+    from scenes.capture_file_check import check_source_check
+
+    check_source_check(d.get("source_check"), str(p))
+    return d.get("source_check")
 
 
 def source_assets_dir(path: str | os.PathLike) -> Path | None:

@@ -10,7 +10,7 @@ from typing import Literal
 
 from perceive.config import CameraConfig, PerceiveConfig
 from tracking.config import PRESETS as TRACKER_PRESETS
-from tracking.config import TrackerConfig
+from tracking.config import PlausibilityConfig, TrackerConfig
 
 TRACKER_DEFAULT = TRACKER_PRESETS["default"]
 """The tracker of :class:`CaptureConfig` by default (preset 'default')."""
@@ -59,6 +59,9 @@ class CaptureConfig:
     """Refit every finished track over all of its frames: one size, poses tied by a static or a moving
     motion model chosen per track, robust to single-frame depth jumps (:mod:`tracking.refit`,
     docs/design.md#track-level-refit). False: the tracker's smoothed tracks as they are."""
+    plausibility: PlausibilityConfig = PlausibilityConfig()
+    """Motion bounds every exported trajectory obeys, and how the export check enforces them
+    (:func:`scenes.plausible.plausible_scene`; off: tracks as tracked, figures still measured)."""
     texture_views: int | None = 3
     """Texture each track from its this many best views (scenes.best_views); None: texture every
     frame and fuse them all (slower)."""

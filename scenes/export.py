@@ -51,6 +51,13 @@ def road_file_of(xosc_path: str | os.PathLike, out_paths=()) -> Path:
     return Path(xosc_path).with_suffix(".xodr")
 
 
+def implied_roads(out_paths) -> list[Path]:
+    """The road files of the .xosc among ``out_paths`` that are not themselves among them."""
+    outs = [Path(p) for p in out_paths]
+    known = {o.resolve() for o in outs}
+    return [r for r in with_roads(outs) if r.resolve() not in known]
+
+
 def with_roads(out_paths) -> list[Path]:
     """``out_paths`` and the road file of every .xosc among them (each path once, roads first so a
     scenario is written after its road)."""

@@ -48,12 +48,14 @@ def run(clip):
     from perceive.config import CameraConfig, PerceiveConfig
     from perceive.detect import GtBoxes
     from scenes.capture import CaptureConfig, capture
+    from tracking.config import PlausibilityConfig
 
     reader = FrameReader(clip / "video.mp4", 0, 1, None)
     cam, _ = resolve_intrinsics(reader.info.width, reader.info.height, clip / "tracking" / "calib" / "0000.txt", None)
     cfg = CaptureConfig(perceive=PerceiveConfig(detect=GtBoxes(), texture=False),
                         camera=CameraConfig(height_m=HEIGHT_M, pitch_rad=math.radians(PITCH_DEG)),
-                        camera_motion="static", refit=False)  # the refine slot alone
+                        camera_motion="static", refit=False,  # the refine slot alone
+                        plausibility=PlausibilityConfig(enabled=False))
     seen = {}
 
     def keep_first_track(tracks, context):
