@@ -364,6 +364,8 @@ def check_inputs_outputs(inputs: Named, outputs: Named) -> None:
             if key is not None and key in seen_in:
                 raise InputError(f"{opt} {path} is {seen_in[key]}: an output may not replace an input; "
                                  "choose another path")
+            if key is not None and key in seen_out and seen_out[key] == opt:
+                raise InputError(f"{opt} {path} is given twice; give each output its own path")
             if key is not None and key in seen_out:
                 raise InputError(f"{seen_out[key]} and {opt} are the same file ({path}); give each output "
                                  "its own path")
@@ -414,7 +416,10 @@ def _recover(fd: int, output: Path) -> None:
         journal = None
     if not isinstance(journal, dict) or _pid_alive(int(journal.get("pid", 0)) or os.getpid()):
         return
-    if journal.get("before") is None and output.is_file():
+    if journal.get("before") is None and output.is_dir() and not output.is_symlink():
+        # A folder the killed run created: everything in it is that run's (the claim kept others out).
+        shutil.rmtree(output, ignore_errors=True)
+    elif journal.get("before") is None and output.is_file():
         with contextlib.suppress(OSError):
             output.unlink()
     elif isinstance(journal.get("before"), list) and output.is_dir():

@@ -214,8 +214,11 @@ def validate_xosc(path: str | os.PathLike, revision: str | None = None) -> list[
     (empty list: valid). Needs lxml."""
     from lxml import etree
 
-    schema = etree.XMLSchema(etree.parse(str(schema_path(revision or file_revision(path)))))
-    doc = etree.parse(str(path))
+    try:
+        doc = etree.parse(str(path))
+        schema = etree.XMLSchema(etree.parse(str(schema_path(revision or file_revision(path)))))
+    except (etree.XMLSyntaxError, ET.ParseError) as e:
+        return [f"not well-formed XML: {e}"]
     if schema.validate(doc):
         return []
     return [f"line {e.line}: {e.message}" for e in schema.error_log]

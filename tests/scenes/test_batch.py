@@ -233,3 +233,22 @@ def test_a_rerun_reads_the_capture_times_of_the_earlier_report(tmp_path):
     assert _earlier_rows(p) == {"a": {"time_s": 12.5, "attempts": 2}}
     p.write_text("{not json")
     assert _earlier_rows(p) == {}
+
+
+def test_ray_gets_a_temporary_root_short_enough_for_its_sockets(tmp_path, monkeypatch):
+    """Under a deep $TMPDIR Ray's socket paths pass AF_UNIX's 107 bytes and Ray stops with an OSError;
+    the batch then hands Ray one of the system's own short temporary folders."""
+    import tempfile
+
+    from scenes.batch import RAY_SOCKET_TAIL, UNIX_PATH_MAX, ray_temp_root
+
+    monkeypatch.setattr(tempfile, "tempdir", None)
+    monkeypatch.setenv("TMPDIR", str(tmp_path))
+    if len(str(tmp_path)) + RAY_SOCKET_TAIL <= UNIX_PATH_MAX:
+        assert ray_temp_root() is None  # short enough: Ray's own choice
+    deep = tmp_path / ("t" * 60)
+    deep.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", None)
+    monkeypatch.setenv("TMPDIR", str(deep))
+    root = ray_temp_root()
+    assert root is not None and len(os.fsencode(root)) + RAY_SOCKET_TAIL <= UNIX_PATH_MAX and Path(root).is_dir()
