@@ -81,6 +81,8 @@ def _output_steps(record: TrackRecord, cfg: TrackerConfig) -> tuple[np.ndarray, 
     h = record.history
     if cfg.online:
         sel = online_steps(record, cfg.min_hits, cfg.min_track_score)
+        if not len(sel):
+            return np.zeros((0, 8)), np.zeros((0, 8, 8)), []
         return (np.stack([h[k].x_reported for k in sel]).reshape(-1, 8),
                 np.stack([h[k].P_post for k in sel]).reshape(-1, 8, 8), [h[k] for k in sel])
     last_obs = max(k for k, s in enumerate(h) if s.observation is not None)

@@ -59,6 +59,10 @@ def test_tracks_are_ranked_by_their_score_not_by_their_first_detection():
     assert len(kept) == 1 and list(kept[0].frame_indices) == list(range(20))
     assert kept[0].confidence == pytest.approx((4 * 0.4 + 16 * 0.95) / 20)
     assert len(tr.confirmed) == 2  # the ghost was tracked, and left out by its score
+    _, online = run(frames, ranked.with_(online=True))
+    # causal: A is reported once its score so far reaches 0.8 (frame 8: (4 * 0.4 + 5 * 0.95) / 9 = 0.71,
+    # frame 10: (1.6 + 7 * 0.95) / 11 = 0.75, frame 13: (1.6 + 10 * 0.95) / 14 = 0.79, frame 14: 0.80)
+    assert len(online) == 1 and online[0].frame_indices[0] == 14
     with pytest.raises(ValueError):
         DEFAULT.with_(min_track_score=1.5)
 
