@@ -1,7 +1,7 @@
 """The side-by-side table of the peer benchmark: trackers on the same loaded KITTI detections, each
 scored by TrackEval's KITTI 2D-box protocol (:mod:`benchmarks.tracking.trackeval_kitti`, on the rows
-its output filter keeps) and by AB3DMOT's 3D protocol (:mod:`benchmarks.tracking.kitti3d`, on all
-its rows: the sAMOTA sweep sets its own thresholds).
+of its single operating point) and by AB3DMOT's 3D protocol (:mod:`benchmarks.tracking.kitti3d`, on
+all its tracks: the sAMOTA sweep sets its own thresholds on the mean track score).
 """
 
 from __future__ import annotations
@@ -34,6 +34,9 @@ class Entry:
     track_fn: TrackFn
     output_filter: RowFilter | None = None
     """Rows kept for the 2D protocol's single operating point (None: all)."""
+    sweep_fn: TrackFn | None = None
+    """The rows of the 3D protocol, whose confidence sweep sets its own thresholds (None: the rows of
+    ``track_fn`` before ``output_filter``)."""
 
 
 @dataclass(frozen=True)
@@ -58,7 +61,8 @@ def peer_table(loaded: list[tuple[SequenceDetections, Projection]], labels_dir: 
             out_dir = Path(results_dir) if (results_dir is not None and k == 0) else Path(tmp)
             run = run_sequences(loaded, e.track_fn, out_dir, e.output_filter)
             s2 = evaluate_kitti_2d(out_dir, labels_dir, seqmap)
-        out.append(PeerRow(e.name, run, s2, evaluate_kitti_3d(gt, run.rows, seqmap)))
+        sweep = run.rows if e.sweep_fn is None else {d.name: e.sweep_fn(d, p) for d, p in loaded}
+        out.append(PeerRow(e.name, run, s2, evaluate_kitti_3d(gt, sweep, seqmap)))
     return out
 
 

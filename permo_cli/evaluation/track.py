@@ -187,8 +187,10 @@ def _kitti_entries(args: argparse.Namespace, preset: str) -> list:
     from tracking.config import PRESETS
 
     def permo(online: bool) -> Entry:
-        return Entry(f"permo {preset}{' --online' if online else ''}",
-                     permo_tracker(PRESETS[preset].with_(online=online)))
+        # the 3D protocol's sweep ranks every track itself, as AB3DMOT's are: no track-score cut there
+        cfg = PRESETS[preset].with_(online=online)
+        return Entry(f"permo {preset}{' --online' if online else ''}", permo_tracker(cfg),
+                     sweep_fn=permo_tracker(cfg.with_(min_track_score=0.0)) if cfg.min_track_score > 0 else None)
 
     entries = [permo(args.online)]
     if args.baseline == "ab3dmot":
