@@ -156,7 +156,7 @@ SECTIONS: tuple[Section, ...] = (
     Section("track", "Tracking", 2, False,
             ("permo eval track --synthetic", "permo eval track --synthetic --ego-speed 8")),
     Section("track-kitti", "Tracking: peer benchmark, KITTI tracking val on PointRCNN detections", 3, True,
-            (KITTI_TRACK, f"{KITTI_TRACK} --preset default")),
+            (f"{KITTI_TRACK} --baseline ab3dmot",)),
     Section("capture-eval", "Tracking: through the whole capture", 50, False,
             (*(f"permo eval capture --synthetic --frames 60 --seed {s}{' --ego-motion' if drive else ''} "
                f"--detector {d} --camera-motion {'estimate' if drive else 'static'} "

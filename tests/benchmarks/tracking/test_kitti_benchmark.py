@@ -199,13 +199,18 @@ def test_eval_track_kitti_bad_input(tmp_path, capsys):
 @pytest.mark.external
 @pytest.mark.slow
 def test_beats_ab3dmot_on_kitti_val(testdata, capsys):
-    """AB3DMOT on the same 9 sequences and detections, same protocol: HOTA 0.690, MOTA 0.675, IDF1 0.806."""
+    """Side by side on the same 9 sequences and detections: AB3DMOT with its published score threshold
+    gives HOTA 0.751, MOTA 0.856, IDF1 0.891 (TrackEval KITTI 2D box) and sAMOTA 0.939 (its 3D
+    protocol); the kitti preset must beat every one of them."""
     _trackeval()
     d = testdata / "kitti_tracking_val"
     assert _main(["eval", "track", "--kitti-detections", str(d / "detections_pointrcnn_car"),
                   "--labels", str(d / "label_02"), "--seqmap", str(d / "evaluate_tracking.seqmap.val"),
-                  "--json"]) == 0
+                  "--baseline", "ab3dmot", "--json"]) == 0
     rep = json.loads(capsys.readouterr().out)
-    assert rep["frames"] == 3252 and rep["gt_dets"] > 5000
-    assert rep["HOTA"] > 0.690 and rep["MOTA"] > 0.675 and rep["IDF1"] > 0.806
-    assert rep["p2_residual_px"] < 0.01
+    assert rep["frames"] == 3252 and rep["gt_dets"] > 5000 and rep["p2_residual_px"] < 0.01
+    ours, _, ab = rep["table"]
+    assert ab["hota"] == pytest.approx(0.751, abs=0.002) and ab["mota"] == pytest.approx(0.856, abs=0.002)
+    for k in ("hota", "mota", "idf1"):
+        assert ours[k] > ab[k]
+    assert ours["kitti_3d"]["samota"] > ab["kitti_3d"]["samota"]
