@@ -139,6 +139,9 @@ class TrackerConfig:
     (its tentative frames are not back-filled), missed frames are never filled afterwards, ended
     tracks are not re-identified, and a track is reported at a frame only while its score so far
     (mean confidence up to that frame) is at least ``min_track_score``."""
+    online_coast_frames: int = 1
+    """With ``online``: a confirmed track missed for at most this many frames in a row is reported
+    at its prediction (AB3DMOT's rule, 1), which is known when the frame is; longer gaps are not."""
 
     def __post_init__(self) -> None:
         if self.min_hits < 1 or self.max_age < 0 or self.max_tentative_misses < 1:
@@ -149,8 +152,8 @@ class TrackerConfig:
             raise ValueError("need reid_max_gap_s >= 0 and 0 < reid_gate_min_m <= reid_gate_max_m")
         if self.max_coast_s < 0:
             raise ValueError("max_coast_s must be >= 0")
-        if self.max_gap_fill < 0:
-            raise ValueError("max_gap_fill must be >= 0")
+        if self.max_gap_fill < 0 or self.online_coast_frames < 0:
+            raise ValueError("max_gap_fill and online_coast_frames must be >= 0")
         if not 0.0 <= self.gate_iou_rescue <= 1.0:
             raise ValueError("gate_iou_rescue must be in [0, 1]")
         if not (0.0 <= self.min_track_score <= 1.0 and 0.0 <= self.high_confidence <= 1.0):

@@ -65,22 +65,26 @@ def _kept_steps(observed: np.ndarray, max_gap_fill: int) -> np.ndarray:
     return np.flatnonzero(keep)
 
 
-def online_steps(record: TrackRecord, min_hits: int, min_track_score: float) -> np.ndarray:
-    """Indices of the steps a causal tracker reports: observed, from the step that confirmed the
-    track (its ``min_hits``-th observation) on, where the mean confidence so far reaches
-    ``min_track_score``. Each decision uses only the steps up to its own."""
+def online_steps(record: TrackRecord, min_hits: int, min_track_score: float, coast_frames: int = 0) -> np.ndarray:
+    """Indices of the steps a causal tracker reports: from the step that confirmed the track (its
+    ``min_hits``-th observation) on, where the mean confidence so far reaches ``min_track_score``,
+    observed ones and predicted ones at most ``coast_frames`` misses after an observation. Each
+    decision uses only the steps up to its own."""
     observed = np.array([s.observation is not None for s in record.history])
     conf = np.array([s.observation.confidence if s.observation is not None else 0.0 for s in record.history])
     hits = np.cumsum(observed)
     score = np.cumsum(conf) / np.maximum(hits, 1)
-    return np.flatnonzero(observed & (hits >= min_hits) & (score >= min_track_score - 1e-12))
+    misses = np.zeros(len(observed), int)
+    for k in range(1, len(observed)):
+        misses[k] = 0 if observed[k] else misses[k - 1] + 1
+    return np.flatnonzero((misses <= coast_frames) & (hits >= min_hits) & (score >= min_track_score - 1e-12))
 
 
 def _output_steps(record: TrackRecord, cfg: TrackerConfig) -> tuple[np.ndarray, np.ndarray, list]:
     """(K, 8) states, (K, 8, 8) covariances and the K history steps of a record's output."""
     h = record.history
     if cfg.online:
-        sel = online_steps(record, cfg.min_hits, cfg.min_track_score)
+        sel = online_steps(record, cfg.min_hits, cfg.min_track_score, cfg.online_coast_frames)
         if not len(sel):
             return np.zeros((0, 8)), np.zeros((0, 8, 8)), []
         return (np.stack([h[k].x_reported for k in sel]).reshape(-1, 8),

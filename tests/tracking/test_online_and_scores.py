@@ -110,11 +110,16 @@ def test_online_output_never_uses_later_frames(cut):
     assert any(not np.allclose(a[k][0], b[k][0]) for k in a.keys() & b.keys())
 
 
-def test_online_tracks_start_at_their_confirmation_and_skip_missed_frames():
-    seen = [f for f in range(20) if f not in (8, 9)]
+def test_online_tracks_start_at_their_confirmation_and_coast_one_frame():
+    seen = [f for f in range(20) if f not in (8, 9, 10)]
     frames = [[obs(10.0 + 0.5 * f, 0.0, 0.0, f)] if f in seen else [] for f in range(20)]
     _, batch = run(frames, DEFAULT)
     _, online = run(frames, DEFAULT.with_(online=True))
     assert list(batch[0].frame_indices) == list(range(20))  # back-filled from frame 0, gap filled
-    assert list(online[0].frame_indices) == [f for f in seen if f >= DEFAULT.min_hits - 1]
-    assert online[0].observed.all()
+    # from the confirming (3rd) observation on; the first missed frame at its prediction, then nothing
+    # until the car is seen again
+    assert list(online[0].frame_indices) == [f for f in range(2, 20) if f not in (9, 10)]
+    assert list(online[0].frame_indices[~online[0].observed]) == [8]
+    assert online[0].translations[list(online[0].frame_indices).index(8), 0] == pytest.approx(14.0, abs=0.1)
+    _, none = run(frames, DEFAULT.with_(online=True, online_coast_frames=0))
+    assert none[0].observed.all()
