@@ -211,3 +211,66 @@ def convex_hull_area(pts: np.ndarray) -> float:
 
     hull = half(p)[:-1] + half(p[::-1])[:-1]
     return _shoelace(hull) if len(hull) >= 3 else 0.0
+
+
+def footprint_corners(centre_xy: np.ndarray, yaw: float, length: float, width: float) -> np.ndarray:
+    """(4, 2) ground-footprint corners of a vehicle box (world XY, metres), counter-clockwise from
+    front-left; ``centre_xy`` is the vehicle-frame origin (the box's bottom centre), ``yaw`` the
+    direction of its x axis about world Z (radians)."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    fwd, left = np.array([c, s]) * (length / 2.0), np.array([-s, c]) * (width / 2.0)
+    o = np.asarray(centre_xy, np.float64).reshape(2)
+    return np.stack([o + fwd + left, o - fwd + left, o - fwd - left, o + fwd - left])
+
+
+def footprint_penetration(a: np.ndarray, b: np.ndarray) -> tuple[float, np.ndarray]:
+    """Overlap of two convex ground footprints ((4, 2) corners each, e.g. :func:`footprint_corners`) by
+    the separating-axis test: (depth, axis). ``depth`` (metres) is the smallest push that separates
+    them, 0 where they do not overlap; moving ``b`` by ``depth * axis`` (unit (2,), pointing from ``a``
+    to ``b``) separates them. The project's one oriented-box overlap."""
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    best, best_axis = np.inf, np.zeros(2)
+    for poly in (a, b):
+        edges = np.roll(poly, -1, axis=0) - poly
+        for e in edges:
+            n = np.array([-e[1], e[0]])
+            norm = np.linalg.norm(n)
+            if norm < 1e-12:
+                continue
+            n /= norm
+            pa, pb = a @ n, b @ n
+            depth = min(pa.max() - pb.min(), pb.max() - pa.min())
+            if depth <= 0.0:
+                return 0.0, np.zeros(2)
+            if depth < best:
+                best, best_axis = depth, n
+    if not np.isfinite(best):
+        return 0.0, np.zeros(2)
+    # Orient the axis from a's centre to b's, so the push moves b away from a.
+    if (b.mean(axis=0) - a.mean(axis=0)) @ best_axis < 0:
+        best_axis = -best_axis
+    return float(best), best_axis
+
+
+def footprint_push_along(a: np.ndarray, b: np.ndarray, direction: np.ndarray) -> float:
+    """Smallest t >= 0 (metres) such that footprint ``b`` moved by ``t * direction`` (unit (2,)) no
+    longer overlaps footprint ``a`` (both convex, (4, 2) corners as :func:`footprint_corners`): the
+    separating-axis test of :func:`footprint_penetration` with the push held to one direction
+    (0 where they do not overlap; inf where no push along it separates them)."""
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    u = np.asarray(direction, np.float64).reshape(2)
+    best = np.inf
+    for poly in (a, b):
+        for e in np.roll(poly, -1, axis=0) - poly:
+            n = np.array([-e[1], e[0]])
+            norm = np.linalg.norm(n)
+            if norm < 1e-12:
+                continue
+            n /= norm
+            pa, pb, un = a @ n, b @ n, float(u @ n)
+            if pb.min() >= pa.max() or pa.min() >= pb.max():
+                return 0.0
+            if abs(un) > 1e-9:
+                # Moving b by t shifts its projection by t * un: past a's far end, or its near end.
+                best = min(best, ((pa.max() - pb.min()) if un > 0 else (pa.min() - pb.max())) / un)
+    return float(best)
