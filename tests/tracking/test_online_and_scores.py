@@ -59,6 +59,10 @@ def test_tracks_are_ranked_by_their_score_not_by_their_first_detection():
     assert len(kept) == 1 and list(kept[0].frame_indices) == list(range(20))
     assert kept[0].confidence == pytest.approx((4 * 0.4 + 16 * 0.95) / 20)
     assert len(tr.confirmed) == 2  # the ghost was tracked, and left out by its score
+    _, online = run(frames, ranked.with_(online=True))
+    # causal: A is reported once its score so far reaches 0.8 (frame 8: (4 * 0.4 + 5 * 0.95) / 9 = 0.71,
+    # frame 10: (1.6 + 7 * 0.95) / 11 = 0.75, frame 13: (1.6 + 10 * 0.95) / 14 = 0.79, frame 14: 0.80)
+    assert len(online) == 1 and online[0].frame_indices[0] == 14
     with pytest.raises(ValueError):
         DEFAULT.with_(min_track_score=1.5)
 
@@ -106,11 +110,16 @@ def test_online_output_never_uses_later_frames(cut):
     assert any(not np.allclose(a[k][0], b[k][0]) for k in a.keys() & b.keys())
 
 
-def test_online_tracks_start_at_their_confirmation_and_skip_missed_frames():
-    seen = [f for f in range(20) if f not in (8, 9)]
+def test_online_tracks_start_at_their_confirmation_and_coast_one_frame():
+    seen = [f for f in range(20) if f not in (8, 9, 10)]
     frames = [[obs(10.0 + 0.5 * f, 0.0, 0.0, f)] if f in seen else [] for f in range(20)]
     _, batch = run(frames, DEFAULT)
     _, online = run(frames, DEFAULT.with_(online=True))
     assert list(batch[0].frame_indices) == list(range(20))  # back-filled from frame 0, gap filled
-    assert list(online[0].frame_indices) == [f for f in seen if f >= DEFAULT.min_hits - 1]
-    assert online[0].observed.all()
+    # from the confirming (3rd) observation on; the first missed frame at its prediction, then nothing
+    # until the car is seen again
+    assert list(online[0].frame_indices) == [f for f in range(2, 20) if f not in (9, 10)]
+    assert list(online[0].frame_indices[~online[0].observed]) == [8]
+    assert online[0].translations[list(online[0].frame_indices).index(8), 0] == pytest.approx(14.0, abs=0.1)
+    _, none = run(frames, DEFAULT.with_(online=True, online_coast_frames=0))
+    assert none[0].observed.all()
