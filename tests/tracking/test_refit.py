@@ -135,12 +135,20 @@ def test_bic_picks_moving_for_moving_cars(speed):
 
 
 def test_refit_tracks_keeps_tracks_without_evidence_and_honours_enabled():
-    track, ev = _parked(k=10)
-    other, _ = _parked(k=10, seed=5)
+    track, ev = _parked(k=15)
+    other, _ = _parked(k=15, seed=5)
     other = Track(**{**other.__dict__, "track_id": 2})
     out = refit_tracks([track, other], {1: ev})
     assert out[0].motion == "static" and out[1] is other
     assert refit_tracks([track], {1: ev}, DEFAULT.with_(enabled=False))[0] is track
+
+
+def test_short_tracks_stay_moving_even_where_static_fits_better():
+    track, ev = _parked(k=8)
+    static, moving = solve_track(track, ev)
+    assert static.bic < moving.bic  # the evidence says parked ...
+    assert refit_track(track, ev).motion == "moving"  # ... but 8 frames are too few to freeze a vehicle
+    assert refit_track(track, ev, DEFAULT.with_(static_min_observations=5, static_min_span_s=0.5)).motion == "static"
 
 
 def test_robustify_matches_scipy_robust_cost():

@@ -54,7 +54,9 @@ def refit_track(track: Track, evidence: Sequence[VehicleEvidence], cfg: RefitCon
     fits = solve_track(track, evidence, cfg)
     if fits is None:
         return track
-    best = select(*fits, cfg)
+    seen = np.asarray(track.times_s)[np.asarray(track.observed, bool)]
+    span = float(seen[-1] - seen[0]) if len(seen) else 0.0
+    best = select(*fits, cfg, int(np.sum(track.observed)), span)
     return dataclasses.replace(track, translations=best.positions, quaternions_xyzw=yaw_to_quaternions(best.yaw),
                                motion=best.model)
 

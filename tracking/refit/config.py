@@ -73,6 +73,11 @@ class RefitConfig:
     same trajectory error) or 'trf'."""
     tol: float = 1e-4
     """``least_squares``' ``ftol`` and ``xtol`` (relative change of the cost and of the parameters)."""
+    static_min_observations: int = 10
+    """A track is static only with at least this many observed frames ... """
+    static_min_span_s: float = 1.0
+    """... over at least this many seconds; shorter tracks are moving (on a generated 40-frame driving
+    clip 7 of 8 tracks chosen static were moving vehicles seen for 3-13 frames)."""
     bic_margin: float = 0.0
     """The moving model is chosen where its BIC is lower than the static model's by more than this."""
 

@@ -112,6 +112,11 @@ def fit_moving(obs: ObservationArrays, times_s: np.ndarray, dims: np.ndarray, po
                     active_observation_terms(obs), _effective_dof(res.jac, n_obs_rows))
 
 
-def select(static: ModelFit, moving: ModelFit, cfg: RefitConfig) -> ModelFit:
-    """The model with the lower BIC (moving only when lower by more than ``cfg.bic_margin``)."""
+def select(static: ModelFit, moving: ModelFit, cfg: RefitConfig, observed: int, span_s: float) -> ModelFit:
+    """The model with the lower BIC (moving only when lower by more than ``cfg.bic_margin``), where the
+    track has at least ``cfg.static_min_observations`` observed frames over ``cfg.static_min_span_s``;
+    shorter tracks stay moving: over a few frames a vehicle driving along the line of sight moves less
+    than its depth noise, and a moving vehicle frozen is worse than a parked one left to drift."""
+    if observed < cfg.static_min_observations or span_s < cfg.static_min_span_s:
+        return moving
     return moving if moving.bic + cfg.bic_margin < static.bic else static
