@@ -62,6 +62,16 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     i.add_argument("--json", action="store_true", help="print a JSON list instead of the table")
     add_verbosity_args(i)
     i.set_defaults(func=run_info)
+    bp = ssub.add_parser("plot", help="bird's-eye view of a capture's trajectories (PNG)",
+                         description="Draw a capture (SCENE.permo.json or a permo USD scene) from above: the "
+                                     "camera's path, every track's trajectory on the ground with its footprint at "
+                                     "its first and last state (static vehicles filled), a 10 m grid.")
+    bp.add_argument("input", metavar="CAPTURE", help=CAPTURE_HELP)
+    bp.add_argument("--out", required=True, metavar="PNG", help="output picture (.png)")
+    bp.add_argument("--size", type=int, default=900, metavar="PX", help="longer side in pixels (default 900)")
+    bp.add_argument("--overwrite", action="store_true", help="replace an existing output")
+    add_verbosity_args(bp)
+    bp.set_defaults(func=run_plot)
     pv = ssub.add_parser("preview", help="H.264 video of a capture against its source video",
                          description="Render a capture (SCENE.permo.json or a permo USD scene) from its captured "
                                      "camera beside each source frame, as permo-capture --preview does, without "
@@ -172,6 +182,26 @@ def run_info(args: argparse.Namespace) -> int:
     for r in rows:
         print(f"{r.track_id:>5}  {r.vehicle_type:10} {r.motion:7} {r.from_s:6.1f} {r.to_s:6.1f} {r.frames:6d} "
               f"{r.observed:5d} {r.closest_m:9.1f} {r.length_m:8.2f}")
+    return 0
+
+
+def run_plot(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from core.errors import InputError
+    from core.fsio import check_inputs_outputs, check_output_file
+    from scenes.bev_plot import write_bev_plot
+    from scenes.capture_file import read_scene_file
+
+    if Path(args.out).suffix.lower() != ".png":
+        raise InputError(f"--out {args.out}: the plot is a PNG; give a .png path")
+    if not 200 <= args.size <= 8000:
+        raise InputError(f"--size must be between 200 and 8000 pixels, got {args.size}")
+    check_inputs_outputs({"CAPTURE": args.input}, {"--out": args.out})
+    check_output_file(args.out, overwrite=args.overwrite)
+    scene = read_scene_file(args.input)
+    write_bev_plot(args.out, scene, args.size)
+    print(f"{args.input}: {len(scene.tracks)} tracks -> {args.out}")
     return 0
 
 
