@@ -40,8 +40,8 @@ def bev_mapping(scene: TrafficScene, size_px: int = 900):
     lo, hi = _extent(scene)
     span = hi - lo
     scale = (size_px - 2 * MARGIN_PX) / max(span.max(), 1.0)  # pixels per metre
-    w = int(round(span[1] * scale)) + 2 * MARGIN_PX
-    h = int(round(span[0] * scale)) + 2 * MARGIN_PX
+    w = round(span[1] * scale) + 2 * MARGIN_PX
+    h = round(span[0] * scale) + 2 * MARGIN_PX
 
     def to_pixel(xy: np.ndarray) -> np.ndarray:
         xy = np.asarray(xy, np.float64).reshape(-1, 2)
