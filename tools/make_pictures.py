@@ -1,6 +1,7 @@
 """Regenerate the README's pictures of the demo capture from today's code:
 
 - docs/images/demo_preview.png: frame 30 of `permo-capture --demo --preview` (source | render);
+- docs/images/demo_bev.png: the demo capture from above (`permo scene plot`);
 - docs/images/edit_before_after.jpg: the demo clip's frame 30 over the same frame after
   `permo scene render-over` with the edits below;
 - docs/images/captured_scene.png: the clip's frame 30 over the capture rendered in Blender (bpy) in a
@@ -79,6 +80,8 @@ def make(work: Path, frame: int) -> None:
         "--overwrite", "-q")
     run(str(BIN / "permo"), "scene", "info", str(work / "scene.permo.json"))
     write(IMAGES / "demo_preview.png", video_frame(work / "preview.mp4", frame))
+    run(str(BIN / "permo"), "scene", "plot", str(work / "scene.permo.json"), "--out", str(IMAGES / "demo_bev.png"),
+        "--size", "700", "--overwrite")
 
     (work / "edits.yaml").write_text(picture_edits())
     run(str(BIN / "permo"), "scene", "render-over", str(clip), str(work / "scene.permo.json"), "--edits",
