@@ -261,3 +261,45 @@ def format_table(res: dict) -> str:
     else:
         region_rows(res)
     return "\n".join(lines)
+
+
+def evaluate_video_holdout(data: str | Path, model, frames: int = 8, min_visible_px: int = 500,
+                           config: TextureConfig | None = None, max_tracks: int | None = None,
+                           texture_fn=None) -> dict:
+    """Held-out-view PSNR/SSIM per track of a ``permo synth video`` clip (``benchmarks.texture.holdout``)
+    beside the albedo PSNR of the same atlas against the true one, so the two can be compared where
+    the truth is known. Up to ``frames`` observations per track (evenly spread), at least 2."""
+    from benchmarks.texture.holdout import TrackView, holdout_track, summarise_tracks
+
+    config = config or TextureConfig()
+    data = Path(data)
+    template = model.template
+    inside = np.asarray(template.atlas_part) >= 0
+    samples = {i: load_sample(data, i, model) for i in sample_indices(data)}
+    per_track: dict[int, list] = {}
+    for i, s in samples.items():
+        for k, v in enumerate(s.vehicles):
+            if v.track_id is not None and v.visible_px >= min_visible_px:
+                per_track.setdefault(v.track_id, []).append((i, k))
+    tracks = [t for t in sorted(per_track, key=lambda t: -len(per_track[t])) if len(per_track[t]) >= 2][:max_tracks]
+    rows = []
+    for t in progress(tracks, total=len(tracks), desc="held-out views", unit="track"):
+        obs = per_track[t]
+        sel = np.unique(np.round(np.linspace(0, len(obs) - 1, min(frames, len(obs)))).astype(int))
+        views = [TrackView(samples[i].image, samples[i].camera, tuple(v.fit for v in samples[i].vehicles), k,
+                           _instance_map(samples[i])) for i, k in (obs[j] for j in sel)]
+        r = holdout_track(views, template, texture_fn, config)
+        if r is None:
+            continue
+        i0, k0 = obs[0]
+        truth = gt_atlas(template, samples[i0].vehicles[k0].appearance)
+        r["albedo_psnr_db"] = psnr(r.pop("atlas"), truth, inside)
+        r["track_id"] = int(t)
+        rows.append(r)
+    out = {"data": str(data), "frames_per_track_max": frames, "min_visible_px": min_visible_px,
+           **summarise_tracks(rows), "per_track": rows}
+    out["albedo_psnr_db"] = _mean([r["albedo_psnr_db"] for r in rows])
+    if len(rows) >= 3:
+        out["pearson_holdout_vs_albedo"] = float(np.corrcoef([r["psnr_db"] for r in rows],
+                                                             [r["albedo_psnr_db"] for r in rows])[0, 1])
+    return out

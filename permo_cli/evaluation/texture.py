@@ -18,7 +18,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                                    "novel views, time per vehicle. With --video, also per track: best single frame "
                                    "against fusing up to --frames frames.")
     p.add_argument("--data", metavar="DIR", help="`permo synth images` output")
-    p.add_argument("--video", metavar="DIR", help="`permo synth video` output (multi-frame fusion)")
+    p.add_argument("--video", metavar="CLIP",
+                   help="`permo synth video` output (multi-frame fusion); with --holdout-views also a capture's "
+                        "scene.permo.json (a real clip: its video and captured poses)")
+    p.add_argument("--holdout-views", action="store_true",
+                   help="with --video: per track, texture from every other view and score PSNR/SSIM of the "
+                        "re-render in the held-out views, inside the vehicle's mask (and, on a synthetic clip, "
+                        "the albedo PSNR of the same atlas)")
     p.add_argument("--frames", type=int, default=8, metavar="K", help="frames fused per track (default 8)")
     p.add_argument("--limit", type=int, metavar="N", help="use the first N images only")
     p.add_argument("--min-visible-px", type=int, default=500, metavar="P",
@@ -31,20 +37,34 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from benchmarks.texture.evaluate import evaluate_images, evaluate_video, format_table
+    from benchmarks.texture.holdout import format_holdout
     from perceive.vehicle_model import load_default_model
 
     if not args.data and not args.video:
         raise InputError("give --data DIR (synthetic images) and/or --video DIR (synthetic clip)")
     if args.frames < 1:
         raise InputError("--frames must be at least 1")
+    if args.holdout_views and not args.video:
+        raise InputError("--holdout-views needs --video CLIP")
+    capture = bool(args.video) and args.video.endswith(".permo.json")
+    if capture and not args.holdout_views:
+        raise InputError(f"{args.video} is a capture file: give --holdout-views to score it")
+    if args.holdout_views and args.frames < 2:
+        raise InputError("--holdout-views needs --frames of at least 2 (one view to texture, one held out)")
     model = load_default_model()
     out = {}
     if args.data:
         out["images"] = evaluate_images(args.data, model, args.limit, args.min_visible_px, views=not args.no_views)
-    if args.video:
+    if args.video and args.holdout_views:
+        out["holdout_views"] = _holdout(args, model, capture)
+    elif args.video:
         out["video"] = evaluate_video(args.video, model, args.frames, args.min_visible_px)
+
     def text(_report, _args) -> None:
         for k, r in out.items():
+            if k == "holdout_views":
+                print(format_holdout(r))
+                continue
             print(f"## {k}: {r['data']}")
             print(format_table(r))
             if k == "images":
@@ -55,3 +75,13 @@ def run(args: argparse.Namespace) -> int:
 
     emit(out, args, text)
     return 0
+
+
+def _holdout(args: argparse.Namespace, model, capture: bool) -> dict:
+    if capture:
+        from benchmarks.texture.holdout_capture import evaluate_capture_holdout
+
+        return evaluate_capture_holdout(args.video, model, args.frames)
+    from benchmarks.texture.evaluate import evaluate_video_holdout
+
+    return evaluate_video_holdout(args.video, model, args.frames, args.min_visible_px)

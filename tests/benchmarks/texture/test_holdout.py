@@ -1,0 +1,83 @@
+"""Held-out-view texture metric: high for the texture the frames show, lower for a wrong one, and
+in step with the albedo PSNR where the truth is known (a tiny synthetic clip)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import numpy as np
+import pytest
+
+from core.errors import InputError
+
+
+@pytest.fixture(scope="module")
+def clip(tmp_path_factory):
+    from synth.dataset import camera_rig
+    from synth.video import VideoConfig, make_clip
+
+    out = tmp_path_factory.mktemp("holdout_clip")
+    make_clip(out, VideoConfig(camera_rig("kitti"), seed=4, frames=3, fps=10.0, ego_motion=False), workers=1)
+    return out
+
+
+@pytest.fixture(scope="module")
+def model():
+    from perceive.vehicle_model import load_default_model
+
+    return load_default_model()
+
+
+def test_split_alternates_and_needs_two_views():
+    from benchmarks.texture.holdout import split_views
+
+    assert split_views(5) == ([0, 2, 4], [1, 3])
+    assert split_views(2) == ([0], [1])
+    with pytest.raises(ValueError):
+        split_views(1)
+
+
+def test_scored_mask_keeps_only_this_vehicle_inside_its_rim():
+    from benchmarks.texture.holdout import BORDER_PX, scored_mask
+
+    render = np.zeros((20, 20), bool)
+    render[2:18, 2:18] = True
+    inst = np.zeros((20, 20), np.int32)
+    inst[2:18, 2:18] = 1
+    inst[2:18, 10:18] = 2  # another vehicle in front of the right half
+    m = scored_mask(render, inst, 0)
+    assert m.sum() == (16 - 2 * BORDER_PX) * (8 - 2 * BORDER_PX)
+    assert not m[:, 10:].any()
+
+
+def test_holdout_psnr_is_high_for_the_true_texture_and_drops_for_a_wrong_one(clip, model):
+    from benchmarks.texture.evaluate import evaluate_video_holdout
+    from benchmarks.texture.holdout import default_texture_fn
+
+    right = default_texture_fn(model.template)
+    good = evaluate_video_holdout(clip, model, frames=3, min_visible_px=500, max_tracks=2)
+    bad = evaluate_video_holdout(clip, model, frames=3, min_visible_px=500, max_tracks=2,
+                                 texture_fn=lambda s, w: right(s, w)[..., ::-1].copy())  # red and blue swapped
+    assert good["tracks"] >= 1 and good["held_views"] >= 1, good
+    assert good["psnr_db"] > 20 and good["ssim"] > 0.5, good
+    assert bad["psnr_db"] < good["psnr_db"] - 3, (good, bad)
+    # Agreement with the truth: the albedo PSNR falls with it.
+    assert bad["albedo_psnr_db"] < good["albedo_psnr_db"], (good, bad)
+
+
+def test_cli_holdout_views_json_and_bad_input(clip, capsys):
+    from permo_cli.evaluation import texture as eval_cli
+
+    p = argparse.ArgumentParser()
+    eval_cli.add_parser(p.add_subparsers())
+    args = p.parse_args(["texture", "--video", str(clip), "--holdout-views", "--frames", "2", "--json"])
+    assert args.func(args) == 0
+    r = json.loads(capsys.readouterr().out)["holdout_views"]
+    assert r["tracks"] >= 1 and np.isfinite(r["psnr_db"]) and 0 < r["ssim"] <= 1
+    assert all({"psnr_db", "ssim", "pixels", "albedo_psnr_db"} <= set(t) for t in r["per_track"])
+    for bad in (["texture", "--holdout-views"], ["texture", "--video", str(clip), "--holdout-views", "--frames", "1"],
+                ["texture", "--video", "scene.permo.json"]):
+        a = p.parse_args(bad)
+        with pytest.raises(InputError):
+            a.func(a)
