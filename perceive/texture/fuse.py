@@ -12,15 +12,72 @@ mirror is missing.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from core.types import VehicleTexture
 from perceive.texture.complete import VISIBLE, TexelState
 
 
-def fuse_visible(states: list[TexelState], weights, sharpness: float = 4.0, match_exposure: bool = True
-                 ) -> TexelState:
-    """Fused visible texels of several observations of one vehicle (completion not applied)."""
+@dataclass(frozen=True)
+class FusionConfig:
+    """How the views of one vehicle are combined per texel."""
+
+    sharpness: float = 4.0
+    """Exponent of the soft blend weights ``(c w / best)^sharpness``."""
+    match_exposure: bool = True
+    """Match every view's exposure and white balance to the best-covered view first."""
+    robust_exposure: bool = False
+    """Per-channel gain as the median of the texel ratios over the overlap (shadows, highlights and
+    misregistered texels do not pull it) instead of the ratio of the sums."""
+    highlight_ratio: float | None = None
+    """Drop a texel sample brighter than this times the texel's lower-median luminance over the views
+    (plus ``HIGHLIGHT_SLACK``): specular highlights and reflections move with the view, the paint
+    does not. None keeps every sample."""
+
+
+HIGHLIGHT_SLACK = 8.0
+"""Grey levels added to the highlight threshold, so noise on dark paint is not taken for a highlight."""
+MIN_OVERLAP = 50
+"""Texels two views must share for an exposure gain to be fitted."""
+
+
+def _exposure_gains(rgb: np.ndarray, seen: np.ndarray, ref: int, robust: bool) -> np.ndarray:
+    """(K, 3) per-view, per-channel gains mapping each view onto view ``ref`` (1 where too little overlap)."""
+    g = np.ones((len(rgb), 3))
+    for k in range(len(rgb)):
+        both = seen[k] & seen[ref]
+        if k == ref or both.sum() < MIN_OVERLAP:
+            continue
+        a, b = rgb[ref][both], rgb[k][both]
+        if robust:
+            ok = (a > 8) & (b > 8)
+            g[k] = [np.median(a[ok[:, c], c] / b[ok[:, c], c]) if ok[:, c].sum() >= MIN_OVERLAP else 1.0
+                    for c in range(3)]
+        else:
+            g[k] = a.sum(0) / np.maximum(b.sum(0), 1e-6)
+    return np.clip(g, 0.5, 2.0)
+
+
+def highlight_mask(rgb: np.ndarray, seen: np.ndarray, ratio: float) -> np.ndarray:
+    """(K, N) bool samples kept: seen and not brighter than ``ratio`` x the texel's lower-median
+    luminance over its seen samples + HIGHLIGHT_SLACK (with two views the lower median is the darker)."""
+    lum = np.where(seen, rgb.mean(2), np.nan)
+    srt = np.sort(lum, axis=0)  # NaN (unseen) last
+    cnt = seen.sum(0)
+    idx = np.maximum(cnt - 1, 0) // 2
+    ref = np.take_along_axis(srt, idx[None], 0)[0]
+    with np.errstate(invalid="ignore"):
+        return seen & ~(lum > ratio * ref[None] + HIGHLIGHT_SLACK)
+
+
+def fuse_visible(states: list[TexelState], weights, sharpness: float | None = None,
+                 match_exposure: bool | None = None, config: FusionConfig | None = None) -> TexelState:
+    """Fused visible texels of several observations of one vehicle (completion not applied).
+    ``sharpness`` and ``match_exposure`` override ``config``'s."""
+    cfg = config or FusionConfig()
+    sharp = cfg.sharpness if sharpness is None else sharpness
     w = np.clip(np.asarray(weights, np.float64).reshape(-1), 0, None)
     if len(w) != len(states):
         raise ValueError(f"{len(states)} textures but {len(w)} weights")
@@ -29,28 +86,25 @@ def fuse_visible(states: list[TexelState], weights, sharpness: float = 4.0, matc
     if w.sum() <= 0:
         w = np.ones(len(states))
     seen = np.stack([s.source == VISIBLE for s in states])  # (K, N)
-    score = np.stack([s.confidence for s in states]) * w[:, None] * seen
-    rgb = np.stack([s.rgb for s in states])  # (K, N, 3)
-    if match_exposure and len(states) > 1:
-        ref = int(np.argmax(score.sum(1)))
-        for k in range(len(states)):
-            both = seen[k] & seen[ref]
-            if k == ref or both.sum() < 50:
-                continue
-            g = rgb[ref][both].sum(0) / np.maximum(rgb[k][both].sum(0), 1e-6)
-            rgb[k] = rgb[k] * np.clip(g, 0.5, 2.0)
+    conf = np.stack([s.confidence for s in states])
+    score = conf * w[:, None] * seen
+    rgb = np.stack([s.rgb for s in states]).astype(np.float64)  # (K, N, 3)
+    if (cfg.match_exposure if match_exposure is None else match_exposure) and len(states) > 1:
+        rgb = rgb * _exposure_gains(rgb, seen, int(np.argmax(score.sum(1))), cfg.robust_exposure)[:, None]
+    use = seen if cfg.highlight_ratio is None or len(states) < 2 else highlight_mask(rgb, seen, cfg.highlight_ratio)
+    score = score * use
     best = score.max(0)
     any_seen = best > 0
     rel = np.where(any_seen[None], score / np.maximum(best, 1e-12)[None], 0.0)
-    ww = rel ** sharpness * seen
+    ww = rel ** sharp * use
     tot = ww.sum(0)
     n = rgb.shape[1]
     out_rgb = np.zeros((n, 3))
     out_rgb[any_seen] = (ww[:, any_seen, None] * rgb[:, any_seen]).sum(0) / tot[any_seen, None]
-    conf = np.zeros(n)
+    out_conf = np.zeros(n)
     k_best = np.argmax(score, axis=0)
-    conf[any_seen] = np.stack([s.confidence for s in states])[k_best[any_seen], np.flatnonzero(any_seen)]
-    return TexelState(rgb=np.clip(out_rgb, 0, 255), confidence=conf,
+    out_conf[any_seen] = conf[k_best[any_seen], np.flatnonzero(any_seen)]
+    return TexelState(rgb=np.clip(out_rgb, 0, 255), confidence=out_conf,
                       source=np.where(any_seen, VISIBLE, 0).astype(np.uint8))
 
 
