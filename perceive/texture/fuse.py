@@ -35,6 +35,9 @@ class FusionConfig:
     """Drop a texel sample brighter than this times the texel's lower-median luminance over the views
     (plus ``HIGHLIGHT_SLACK``): specular highlights and reflections move with the view, the paint
     does not. None keeps every sample."""
+    median: bool = False
+    """Per texel and channel, the median of the kept samples instead of the soft blend (robust to a
+    view whose sample is off: a highlight, a shadow, a misregistered edge)."""
 
 
 HIGHLIGHT_SLACK = 8.0
@@ -101,6 +104,10 @@ def fuse_visible(states: list[TexelState], weights, sharpness: float | None = No
     n = rgb.shape[1]
     out_rgb = np.zeros((n, 3))
     out_rgb[any_seen] = (ww[:, any_seen, None] * rgb[:, any_seen]).sum(0) / tot[any_seen, None]
+    if cfg.median and len(states) > 2:
+        # Only where three or more views saw the texel: the median of two is their mean.
+        many = any_seen & (use.sum(0) >= 3)
+        out_rgb[many] = np.nanmedian(np.where(use[:, many, None], rgb[:, many], np.nan), axis=0)
     out_conf = np.zeros(n)
     k_best = np.argmax(score, axis=0)
     out_conf[any_seen] = conf[k_best[any_seen], np.flatnonzero(any_seen)]

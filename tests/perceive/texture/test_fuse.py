@@ -47,3 +47,15 @@ def test_fusion_with_highlight_rejection_recovers_the_paint():
     assert plain.rgb[:50].mean() > 150
     assert np.allclose(clean.rgb, 90.0)
     assert np.all(clean.source == VISIBLE)
+
+
+def test_median_fusion_ignores_one_view_off_where_three_saw():
+    n = 50
+    views = [_view(np.full((n, 3), v)) for v in (80.0, 84.0, 200.0)]
+    views[2].confidence[:] = 1.0  # the off view is the most confident: the soft blend follows it
+    soft = fuse_visible(views, [1, 1, 1], config=FusionConfig(match_exposure=False))
+    med = fuse_visible(views, [1, 1, 1], config=FusionConfig(match_exposure=False, median=True))
+    assert soft.rgb.mean() > 120
+    assert np.allclose(med.rgb, 84.0)
+    two = fuse_visible(views[:2], [1, 1], config=FusionConfig(match_exposure=False, median=True))
+    assert np.allclose(two.rgb, 82.0)
