@@ -102,14 +102,15 @@ def view_errors(image: np.ndarray, render: np.ndarray, mask: np.ndarray) -> tupl
 
 
 def holdout_track(views: Sequence[TrackView], template, texture_fn: TextureFn | None = None,
-                  config=None) -> dict | None:
+                  config=None, split: tuple[list[int], list[int]] | None = None) -> dict | None:
     """Held-out-view PSNR/SSIM of one track; None when no held-out view has ``MIN_HELD_PX`` pixels.
-    ``template``: the vehicle model's template the fits use."""
+    ``template``: the vehicle model's template the fits use; ``split``: (training, held-out) view
+    indices, :func:`split_views` by default."""
     from perceive.texture.api import TextureConfig, visible_states
 
     cfg = config or TextureConfig()
     fn = texture_fn or default_texture_fn(template, cfg)
-    train, held = split_views(len(views))
+    train, held = split or split_views(len(views))
     states, weights = [], []
     for i in train:
         v = views[i]
