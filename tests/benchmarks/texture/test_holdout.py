@@ -81,3 +81,49 @@ def test_cli_holdout_views_json_and_bad_input(clip, capsys):
         a = p.parse_args(bad)
         with pytest.raises(InputError):
             a.func(a)
+
+
+def _capture_of_clip(clip, model, tmp_path):
+    """A capture file of the synthetic clip with its true poses and shapes (static camera at the world
+    origin), its source the clip's frame folder."""
+    from benchmarks.texture.synthdata import load_sample, sample_indices
+    from core.geometry import quat_from_matrix
+    from core.types import Track, TrafficScene
+    from scenes.capture_file import write_capture_file
+
+    idx = sample_indices(clip)
+    per: dict[int, list] = {}
+    first = None
+    for i in idx:
+        s = load_sample(clip, i, model)
+        first = first or s
+        for v in s.vehicles:
+            per.setdefault(v.track_id, []).append((i, v.fit))
+    tracks = []
+    for tid, obs in per.items():
+        f = np.array([i for i, _ in obs])
+        T = [np.asarray(fit.T_cam_from_vehicle) for _, fit in obs]
+        fit0 = obs[0][1]
+        tracks.append(Track(track_id=int(tid) + 1, frame_indices=f, times_s=f / 10.0,
+                            translations=np.array([t[:3, 3] for t in T]),
+                            quaternions_xyzw=np.array([quat_from_matrix(t[:3, :3]) for t in T]),
+                            observed=np.ones(len(f), bool), vehicle_type=fit0.vehicle_type,
+                            shape_coeffs=fit0.shape_coeffs, dimensions_lwh=fit0.dimensions_lwh, mesh=fit0.mesh,
+                            texture=None, confidence=1.0))
+    scene = TrafficScene(fps=10.0, frame_indices=np.array(idx), camera=first.camera,
+                         T_world_from_cam=np.repeat(np.eye(4)[None], len(idx), 0), tracks=tracks,
+                         source=str(clip / "image_2"))
+    path = tmp_path / "scene.permo.json"
+    write_capture_file(path, scene)
+    return path
+
+
+def test_holdout_on_a_capture_file_reads_its_video_and_poses(clip, model, tmp_path):
+    from benchmarks.texture.holdout_capture import evaluate_capture_holdout
+
+    path = _capture_of_clip(clip, model, tmp_path)
+    r = evaluate_capture_holdout(path, model, frames=3)
+    assert r["tracks"] >= 1 and r["held_views"] >= 1, r
+    # True poses and shapes: the captured-pose path scores like the synthetic one (rendered masks
+    # instead of the true instance map, so not identically).
+    assert r["psnr_db"] > 20 and 0.5 < r["ssim"] <= 1, r
