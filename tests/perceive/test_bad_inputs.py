@@ -258,7 +258,8 @@ def test_perceive_never_writes_over_its_inputs(tmp_path, image, case):
     argv = {"viz into the image folder": [str(images), "--out-dir", "out", "--viz", str(images)],
             "kitti onto the calib": [str(img), "--out", "r.json", "--kitti", "calib.txt"],
             "out onto the image": [str(img), "--out", str(img)]}[case]
-    expected = "is the intrinsics file" if case == "kitti onto the calib" else "is the input image"
+    expected = ("is --intrinsics" if case == "kitti onto the calib" else "is the input") + \
+        ": an output may not replace an input"
     before = {p: p.read_bytes() for p in tmp_path.rglob("*") if p.is_file()}
     r = run(["permo", "perceive", *argv, "--intrinsics", "calib.txt", "--overwrite"], tmp_path)
     assert_one_line_exit_2(r, expected)
