@@ -138,9 +138,14 @@ def check_scene_io(args: argparse.Namespace) -> None:
 
 
 def run_validate(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
     from core.errors import InputError
     from scenes.validate import validate_file
 
+    for f in args.files:  # a file that is not there is a mistyped argument: refused before any check
+        if not Path(f).exists():
+            raise InputError(f"{f}: no such file")
     bad = 0
     for f in args.files:
         try:
