@@ -48,10 +48,10 @@ class BatchVideo:
     path: Path
     """The input, absolute: a video file, a folder of frames or one image."""
     name: str
-    """Its output folder under the batch's --out-dir: the file (or folder) name without suffix, with
+    """Its output folder under the batch's output folder: the file (or folder) name without suffix, with
     8 hex digits of the path's hash appended where two inputs share a name (stable across reruns)."""
     intrinsics: str | None = None
-    """This video's intrinsics file (absolute) from a list file; None: the batch's --intrinsics/--fov."""
+    """This video's intrinsics file (absolute) from a list file; None: the batch's own intrinsics or field of view."""
 
 
 @dataclass(frozen=True)
@@ -82,7 +82,8 @@ class VideoOutcome:
     coverage: float | None = None
     """The capture report's coverage figure where it has one (issue 15), else None."""
     time_s: float = 0.0
-    """Wall time of the last attempt (seconds); 0 for skipped videos."""
+    """Wall time of the last attempt (seconds); a skipped video keeps the time of the run that captured
+    it (from the earlier batch report; 0 where there is none)."""
     attempts: int = 0
     reason: str | None = None
     """Failed: one line saying why (the last attempt's error)."""
@@ -217,6 +218,23 @@ def _final_paths_in_report(stage: Path, final: Path) -> None:
     if rep.is_file():
         text = rep.read_text()
         write_text_atomic(rep, text.replace(json.dumps(str(stage))[1:-1], json.dumps(str(final))[1:-1]))
+
+
+def _earlier_rows(path: Path) -> dict[str, dict]:
+    """Per video name, the capture time and attempts an earlier batch report gives it (so a rerun that
+    skips a complete video does not report it as taking no time); {} where there is no readable report."""
+    from core.validate import check_number
+
+    try:
+        rows = json.loads(path.read_text()).get("videos", [])
+        out = {}
+        for r in rows:
+            if r.get("status") in ("done", "skipped") and isinstance(r.get("name"), str):
+                out[r["name"]] = {"time_s": check_number(r.get("time_s", 0.0), "time_s", 0.0, 1e7),
+                                  "attempts": int(check_number(r.get("attempts", 0), "attempts", 0, 1e3, integer=True))}
+        return out
+    except (OSError, ValueError, AttributeError, TypeError, InputError):
+        return {}
 
 
 def _report_figures(folder: Path) -> dict:
@@ -419,6 +437,9 @@ def _ray_session(address: str):
         # machine they then starve. Here they are the job: the captures run at the driver's priority,
         # as permo-capture would (measured: at load 16 on 2 cores, nice 19 workers got 2% CPU each).
         os.environ.setdefault("RAY_worker_niceness", "0")
+    # Ray's C++ parts (raylet, object store) print their warnings as glog lines on the driver's
+    # stdout, among the batch's own table; errors still come through.
+    os.environ.setdefault("RAY_BACKEND_LOG_LEVEL", "error")
     import ray
 
     root = ray_temp_root() if address == "local" else None
@@ -427,7 +448,7 @@ def _ray_session(address: str):
         ray.init(address=address, include_dashboard=False, logging_level=logging.WARNING,
                  configure_logging=True, log_to_driver=True, **extra)
     except (ConnectionError, RuntimeError, ValueError) as e:
-        raise InputError(f"--address {address}: cannot start or reach Ray: {' '.join(str(e).split())}") from None
+        raise InputError(f"Ray at {address}: cannot start or reach it: {' '.join(str(e).split())}") from None
     try:
         yield ray
     finally:
@@ -454,14 +475,14 @@ def run_batch(videos: list[BatchVideo], job: BatchJob, *, workers: int | None = 
     """Capture every video not yet complete; returns the batch report (also written to
     ``out_dir/batch_report.json``). ``workers`` None: one per CPU Ray offers (capped by the videos)."""
     if retries < 0:
-        raise InputError(f"--retries must be 0 or more, got {retries}")
+        raise InputError(f"retries must be 0 or more, got {retries}")
     if workers is not None and workers < 1:
-        raise InputError(f"--workers must be at least 1, got {workers}")
+        raise InputError(f"workers must be at least 1, got {workers}")
     if not cpus_per_task > 0 or gpus_per_task < 0:
-        raise InputError("--cpus-per-task must be positive and --gpus-per-task 0 or more")
+        raise InputError("cpus_per_task must be positive and gpus_per_task 0 or more")
     have_ray = _ray_available()
     if address != "local" and not have_ray:
-        raise InputError(f"--address {address} needs Ray: pip install -e '.[batch]'")
+        raise InputError(f"the Ray address {address} needs Ray: pip install -e '.[batch]'")
     check_output_dir(job.out_dir)
     ensure_dir(job.out_dir)
     t0 = time.perf_counter()
@@ -470,9 +491,11 @@ def run_batch(videos: list[BatchVideo], job: BatchJob, *, workers: int | None = 
             remove_staging(job, v)  # left by a killed run
         rows: dict[str, VideoOutcome] = {}
         todo = []
+        earlier = _earlier_rows(job.out_dir / REPORT_NAME)
         for v in videos:
             if is_complete(job, v) and not overwrite:
-                rows[v.name] = VideoOutcome(str(v.path), v.name, "skipped", **_report_figures(video_dir(job, v)))
+                rows[v.name] = VideoOutcome(str(v.path), v.name, "skipped", **_report_figures(video_dir(job, v)),
+                                            **earlier.get(v.name, {}))
             else:
                 todo.append(v)
         in_process = not todo or not have_ray or (workers == 1 and address == "local")
@@ -506,7 +529,7 @@ def _ray_workers(ray, videos: int, workers: int | None, cpus: float, gpus: float
     fit = int(res.get("CPU", 1) // cpus)
     if gpus > 0:
         if res.get("GPU", 0) < gpus:
-            raise InputError(f"--gpus-per-task {gpus:g}: the Ray cluster has {res.get('GPU', 0):g} GPUs")
+            raise InputError(f"{gpus:g} GPUs per task: the Ray cluster has {res.get('GPU', 0):g} GPUs")
         fit = min(fit, int(res["GPU"] // gpus))
     return max(1, min(videos, workers if workers is not None else max(1, fit)))
 
