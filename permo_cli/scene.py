@@ -82,6 +82,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     pv.add_argument("--overwrite", action="store_true", help="replace an existing output")
     add_verbosity_args(pv)
     pv.set_defaults(func=run_preview)
+    _add_edit_actions(ssub)
+
+
+def _add_edit_actions(ssub: argparse._SubParsersAction) -> None:
+    """`scene edit`, `scene render-over` and `scene fill-psnr`: the actions that change a capture."""
     e = ssub.add_parser("edit", help="remove, move, retime, swap, insert or mirror vehicles of a capture",
                         description="Apply an edit file (YAML or JSON list of {op: ..., fields}; see "
                                     "scenes/edit_file.py) to a capture in order, then write the edited scene. "
