@@ -15,7 +15,6 @@ from scenes.track_refit import frame_evidence, refit_capture_tracks
 from tracking.config import DEFAULT as TRACKER
 from tracking.finalize import finalize
 from tracking.refit import DEFAULT as REFIT
-from tracking.refit.terms import box_corners
 from tracking.tracker import Tracker
 from tracking.types import observations_from_perception
 
@@ -29,7 +28,7 @@ def _fit(T_cv: np.ndarray, rng) -> VehicleFit:
     p = T_cv[:3, 3]
     T = T_cv.copy()
     T[:3, 3] = p * (1.0 + 0.08 * rng.standard_normal())
-    uv, _ = project(CAM, (T_cv[:3, :3] @ box_corners(DIMS).T).T + p)
+    uv, _ = project(CAM, (T_cv[:3, :3] @ np.asarray(box_mesh(np.zeros(0)).vertices, np.float64).T).T + p)
     det = Detection(box_xyxy=np.r_[uv.min(0), uv.max(0)], score=0.9, label="car", detector="gt")
     return VehicleFit(T_cam_from_vehicle=T, shape_coeffs=np.zeros(0, np.float32), dimensions_lwh=DIMS,
                       vehicle_type="notchback", mesh=box_mesh(np.zeros(0)), confidence=0.9, detection=det)

@@ -13,11 +13,12 @@ from core.road import camera_pose, ground_plane_from_pose
 from core.types import CameraIntrinsics, Track, VehicleEvidence
 from tracking.finalize import yaw_to_quaternions
 from tracking.refit import DEFAULT, evidence_by_track, refit_track, refit_tracks, solve_track
-from tracking.refit.terms import box_corners, robustify
+from tracking.refit.terms import box_corners, outline_points, robustify
 
 CAM = CameraIntrinsics(fx=720.0, fy=720.0, cx=620.0, cy=187.0, width=1242, height=375)
 DIMS = np.array([4.5, 1.8, 1.5])
 DT = 0.1
+MESH = box_mesh(np.zeros(0))
 
 
 def _evidence(T_wc, T_wv, rng, depth_frac=0.10, box_px=0.7, spike_m=0.0):
@@ -30,7 +31,7 @@ def _evidence(T_wc, T_wv, rng, depth_frac=0.10, box_px=0.7, spike_m=0.0):
     T_fit[:3, 3] = p + ray * (depth_frac * np.linalg.norm(p) * rng.standard_normal() + spike_m) \
         + 0.02 * rng.standard_normal(3)
     T_fit[:3, :3] = T_cv[:3, :3] @ rot_z(np.radians(3.0) * rng.standard_normal())
-    corners = (T_cv[:3, :3] @ box_corners(DIMS).T).T + T_cv[:3, 3]
+    corners = (T_cv[:3, :3] @ np.asarray(MESH.vertices, np.float64).T).T + T_cv[:3, 3]
     uv, _ = project(CAM, corners)
     box = np.r_[uv.min(0), uv.max(0)] + box_px * rng.standard_normal(4)
     plane = ground_plane_from_pose(T_wc)
@@ -57,7 +58,7 @@ def _track_and_evidence(positions, yaws, cam_positions, seed=0, spike_at=None, s
     track = Track(track_id=track_id, frame_indices=np.arange(k), times_s=np.arange(k) * DT,
                   translations=np.array(fit_pos), quaternions_xyzw=yaw_to_quaternions(np.array(fit_yaw)),
                   observed=np.ones(k, bool), vehicle_type="notchback", shape_coeffs=np.zeros(0, np.float32),
-                  dimensions_lwh=DIMS.astype(np.float32), mesh=box_mesh(np.zeros(0)), texture=None, confidence=0.9)
+                  dimensions_lwh=DIMS.astype(np.float32), mesh=MESH, texture=None, confidence=0.9)
     return track, ev
 
 
@@ -149,6 +150,20 @@ def test_short_tracks_stay_moving_even_where_static_fits_better():
     assert static.bic < moving.bic  # the evidence says parked ...
     assert refit_track(track, ev).motion == "moving"  # ... but 8 frames are too few to freeze a vehicle
     assert refit_track(track, ev, DEFAULT.with_(static_min_observations=5, static_min_span_s=0.5)).motion == "static"
+
+
+def test_outline_is_the_extreme_mesh_points_or_the_box_corners():
+    rng = np.random.default_rng(0)
+    blob = rng.standard_normal((2000, 3)) * [2.0, 0.8, 0.6] + [0.0, 0.0, 0.8]
+    pts = outline_points(blob, DIMS)
+    assert 8 <= len(pts) <= 64
+    # Seen from any side, the outline's extent is the blob's within 5 %.
+    for d in rng.standard_normal((20, 3)):
+        d /= np.linalg.norm(d)
+        full, part = blob @ d, pts @ d
+        assert part.max() <= full.max() + 1e-12 and part.max() > full.max() - 0.05 * np.ptp(full)
+    np.testing.assert_array_equal(outline_points(None, DIMS), box_corners(DIMS))
+    np.testing.assert_array_equal(outline_points(np.zeros((5, 3)), DIMS), box_corners(DIMS))  # flat: no hull
 
 
 def test_robustify_matches_scipy_robust_cost():

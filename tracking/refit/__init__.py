@@ -20,7 +20,7 @@ from core.types import Track, VehicleEvidence
 from tracking.refit.config import DEFAULT, RefitConfig
 from tracking.refit.evidence import evidence_by_track
 from tracking.refit.solve import ModelFit, fit_moving, fit_static, select
-from tracking.refit.terms import observation_arrays
+from tracking.refit.terms import observation_arrays, outline_points
 
 __all__ = ["DEFAULT", "ModelFit", "RefitConfig", "evidence_by_track", "refit_track", "refit_tracks", "solve_track"]
 
@@ -40,10 +40,10 @@ def solve_track(track: Track, evidence: Sequence[VehicleEvidence], cfg: RefitCon
     obs = observation_arrays(evidence, track.frame_indices, cfg)
     if len(obs) < cfg.min_observations:
         return None
-    dims = np.asarray(track.dimensions_lwh, np.float64)
+    outline = outline_points(None if track.mesh is None else track.mesh.vertices, track.dimensions_lwh)
     pos, yaw = np.asarray(track.translations, np.float64), _track_yaw(track)
-    static = fit_static(obs, len(track.frame_indices), dims, pos, yaw, cfg)
-    moving = fit_moving(obs, np.asarray(track.times_s, np.float64), dims, pos, yaw, cfg)
+    static = fit_static(obs, len(track.frame_indices), outline, pos, yaw, cfg)
+    moving = fit_moving(obs, np.asarray(track.times_s, np.float64), outline, pos, yaw, cfg)
     return static, moving
 
 

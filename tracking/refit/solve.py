@@ -57,12 +57,12 @@ def _static_initial(obs: ObservationArrays, positions: np.ndarray, yaw: np.ndarr
     return np.array([p[0], p[1], p[2], float(np.median(y))])
 
 
-def fit_static(obs: ObservationArrays, k: int, dims: np.ndarray, positions: np.ndarray, yaw: np.ndarray,
+def fit_static(obs: ObservationArrays, k: int, outline: np.ndarray, positions: np.ndarray, yaw: np.ndarray,
                cfg: RefitConfig) -> ModelFit:
     """The static model's solution (one world pose for all K steps)."""
     def fun(theta):
         return observation_residuals(np.broadcast_to(theta[:3], (len(obs), 3)), np.full(len(obs), theta[3]),
-                                     dims, obs, cfg).ravel()
+                                     outline, obs, cfg).ravel()
 
     res = least_squares(fun, _static_initial(obs, positions, yaw), method="trf", x_scale="jac",
                         max_nfev=cfg.max_nfev, ftol=cfg.tol, xtol=cfg.tol)
@@ -92,7 +92,7 @@ def _effective_dof(jac, n_obs_rows: int) -> float:
         return float(J.shape[1])
 
 
-def fit_moving(obs: ObservationArrays, times_s: np.ndarray, dims: np.ndarray, positions: np.ndarray,
+def fit_moving(obs: ObservationArrays, times_s: np.ndarray, outline: np.ndarray, positions: np.ndarray,
                yaw: np.ndarray, cfg: RefitConfig) -> ModelFit:
     """The moving model's solution (per-step states over all K steps of the track, observed or not)."""
     k = len(times_s)
@@ -100,7 +100,7 @@ def fit_moving(obs: ObservationArrays, times_s: np.ndarray, dims: np.ndarray, po
 
     def fun(theta):
         pos, y = motion.moving_poses(theta)
-        r_obs = observation_residuals(pos[obs.steps], y[obs.steps], dims, obs, cfg).ravel()
+        r_obs = observation_residuals(pos[obs.steps], y[obs.steps], outline, obs, cfg).ravel()
         return np.concatenate([r_obs, motion.moving_prior_residuals(theta, times_s, cfg)])
 
     x0 = motion.moving_initial(positions, yaw, times_s, cfg)

@@ -21,6 +21,8 @@ OBS_TERMS = 9
 edges (x1, y1, x2, y2), 1 ground contact."""
 
 _MIN_DEPTH_M = 0.1
+_OUTLINE_DIRECTIONS = 64
+"""Directions whose extreme mesh points stand for the vehicle's outline (:func:`outline_points`)."""
 
 
 @dataclass(frozen=True)
@@ -115,15 +117,41 @@ def box_corners(dims_lwh: np.ndarray) -> np.ndarray:
     return np.stack([x.ravel(), y.ravel(), z.ravel()], axis=1)
 
 
+def outline_points(mesh_vertices: np.ndarray | None, dims_lwh: np.ndarray) -> np.ndarray:
+    """(P, 3) vehicle-frame points whose image extent is the vehicle's image box: the convex hull
+    vertices of its mesh. The 3D box's corners stand out of a car's rounded body (on a generated
+    driving clip they pushed the refitted vehicles 0.44 m too far, median); they are used only where
+    there is no usable mesh."""
+    from scipy.spatial import ConvexHull
+    from scipy.spatial import QhullError
+
+    v = None if mesh_vertices is None else np.asarray(mesh_vertices, np.float64).reshape(-1, 3)
+    if v is None or len(v) < 4 or not np.all(np.isfinite(v)):
+        return box_corners(dims_lwh)
+    try:
+        hull = v[ConvexHull(v).vertices]
+    except QhullError:
+        return box_corners(dims_lwh)
+    # The extreme points along evenly spread directions: a few dozen points instead of the hull's
+    # hundreds, with image boxes within a few millimetres' worth of the whole hull's.
+    n = _OUTLINE_DIRECTIONS
+    k = np.arange(n) + 0.5
+    z = 1.0 - 2.0 * k / n
+    phi = np.pi * (1.0 + 5 ** 0.5) * k
+    dirs = np.stack([np.sqrt(1.0 - z ** 2) * np.cos(phi), np.sqrt(1.0 - z ** 2) * np.sin(phi), z], axis=1)
+    return hull[np.unique(np.argmax(hull @ dirs.T, axis=0))]
+
+
 def _wrap_half_turn(a: np.ndarray) -> np.ndarray:
     """Angles modulo pi, in [-pi/2, pi/2): a fit's yaw is known up to front and back."""
     return np.mod(a + np.pi / 2, np.pi) - np.pi / 2
 
 
-def observation_residuals(pos_w: np.ndarray, yaw: np.ndarray, dims_lwh: np.ndarray,
+def observation_residuals(pos_w: np.ndarray, yaw: np.ndarray, outline: np.ndarray,
                           obs: ObservationArrays, cfg: RefitConfig) -> np.ndarray:
     """(M, OBS_TERMS) whitened, robustified residuals of the poses (``pos_w`` (M, 3) vehicle origins in
-    the world, ``yaw`` (M,) radians, one per observation) against the evidence."""
+    the world, ``yaw`` (M,) radians, one per observation) against the evidence; ``outline``: (P, 3)
+    :func:`outline_points` of the vehicle."""
     R, t = obs.T_cam_from_world[:, :3, :3], obs.T_cam_from_world[:, :3, 3]
     p_cam = np.einsum("mij,mj->mi", R, pos_w) + t
     # Position: split along the fitted line of sight (the depth, good to depth_frac of the range) and across.
@@ -139,13 +167,12 @@ def observation_residuals(pos_w: np.ndarray, yaw: np.ndarray, dims_lwh: np.ndarr
     s_across = np.maximum(cfg.position_floor_m, cfg.lateral_frac * rng)
     r_pos = np.stack([along / s_along, np.sum(across * e1, 1) / s_across, np.sum(across * e2, 1) / s_across], 1)
     r_yaw = _wrap_half_turn(yaw - obs.yaw_world) / cfg.yaw_std
-    # Box: the detection box against the image box of the projected 3D box (its bottom edge on the road
+    # Box: the detection box against the image box of the projected vehicle (its bottom edge on the road
     # gives the depth where the fitted depth is poor).
     c, s = np.cos(yaw), np.sin(yaw)
-    corners = box_corners(dims_lwh)
-    cw = np.stack([c[:, None] * corners[:, 0] - s[:, None] * corners[:, 1],
-                   s[:, None] * corners[:, 0] + c[:, None] * corners[:, 1],
-                   np.broadcast_to(corners[:, 2], (len(yaw), 8))], axis=2) + pos_w[:, None, :]
+    cw = np.stack([c[:, None] * outline[:, 0] - s[:, None] * outline[:, 1],
+                   s[:, None] * outline[:, 0] + c[:, None] * outline[:, 1],
+                   np.broadcast_to(outline[:, 2], (len(yaw), len(outline)))], axis=2) + pos_w[:, None, :]
     cc = np.einsum("mij,mkj->mki", R, cw) + t[:, None, :]
     z = np.maximum(cc[..., 2], _MIN_DEPTH_M)
     fx, fy, cx, cy = obs.intrinsics.T
