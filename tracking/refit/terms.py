@@ -122,8 +122,7 @@ def outline_points(mesh_vertices: np.ndarray | None, dims_lwh: np.ndarray) -> np
     vertices of its mesh. The 3D box's corners stand out of a car's rounded body (on a generated
     driving clip they pushed the refitted vehicles 0.44 m too far, median); they are used only where
     there is no usable mesh."""
-    from scipy.spatial import ConvexHull
-    from scipy.spatial import QhullError
+    from scipy.spatial import ConvexHull, QhullError
 
     v = None if mesh_vertices is None else np.asarray(mesh_vertices, np.float64).reshape(-1, 3)
     if v is None or len(v) < 4 or not np.all(np.isfinite(v)):
