@@ -3,6 +3,8 @@ sees a vehicle; the single-frame fits carry 10 % depth noise, the boxes a pixel 
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -13,6 +15,7 @@ from core.road import camera_pose, ground_plane_from_pose
 from core.types import CameraIntrinsics, Track, VehicleEvidence
 from tracking.finalize import yaw_to_quaternions
 from tracking.refit import DEFAULT, evidence_by_track, refit_track, refit_tracks, solve_track
+from tracking.refit.solve import select
 from tracking.refit.terms import box_corners, outline_points, robustify
 
 CAM = CameraIntrinsics(fx=720.0, fy=720.0, cx=620.0, cy=187.0, width=1242, height=375)
@@ -145,7 +148,7 @@ def test_refit_tracks_keeps_tracks_without_evidence_and_honours_enabled():
 
 
 def test_short_tracks_stay_moving_even_where_static_fits_better():
-    track, ev = _parked(k=8)
+    track, ev = _parked(k=8, seed=1)  # (seed 0's 8 frames make its moving solution drift at 3 m/s)
     static, moving = solve_track(track, ev)
     assert static.bic < moving.bic  # the evidence says parked ...
     assert refit_track(track, ev).motion == "moving"  # ... but 8 frames are too few to freeze a vehicle
@@ -164,6 +167,15 @@ def test_outline_is_the_extreme_mesh_points_or_the_box_corners():
         assert part.max() <= full.max() + 1e-12 and part.max() > full.max() - 0.05 * np.ptp(full)
     np.testing.assert_array_equal(outline_points(None, DIMS), box_corners(DIMS))
     np.testing.assert_array_equal(outline_points(np.zeros((5, 3)), DIMS), box_corners(DIMS))  # flat: no hull
+
+
+def test_a_track_whose_moving_solution_drives_is_not_static_whatever_bic_says():
+    track, ev = _parked()
+    static, moving = solve_track(track, ev)
+    fast = dataclasses.replace(moving, speed=np.full(len(moving.speed), 12.0))
+    n, span = int(track.observed.sum()), float(track.times_s[-1] - track.times_s[0])
+    assert select(static, moving, DEFAULT, n, span).model == "static"
+    assert select(static, fast, DEFAULT, n, span).model == "moving"
 
 
 def test_robustify_matches_scipy_robust_cost():

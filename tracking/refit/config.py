@@ -78,6 +78,10 @@ class RefitConfig:
     static_min_span_s: float = 1.0
     """... over at least this many seconds; shorter tracks are moving (on a generated 40-frame driving
     clip 7 of 8 tracks chosen static were moving vehicles seen for 3-13 frames)."""
+    static_max_speed: float = 2.0
+    """m/s: a track whose moving solution's median speed exceeds this is moving whatever BIC says (on
+    generated clips the parked cars' moving solutions drove at 0.02-1.0 m/s; the moving vehicles BIC
+    called static, 50-60 m away, at 12-13 m/s)."""
     bic_margin: float = 0.0
     """The moving model is chosen where its BIC is lower than the static model's by more than this."""
 
@@ -85,7 +89,7 @@ class RefitConfig:
         if self.min_observations < 2:
             raise ValueError("min_observations must be at least 2")
         positive = ("depth_frac", "lateral_frac", "position_floor_m", "yaw_std_deg", "box_std_px",
-                    "ground_std_m", "f_scale", "accel_std", "accel_max", "yaw_accel_std", "yaw_rate_max",
+                    "ground_std_m", "f_scale", "static_max_speed", "accel_std", "accel_max", "yaw_accel_std", "yaw_rate_max",
                     "lateral_accel_max", "slip_std", "speed_max", "step_std_m", "z_step_std_m", "bound_weight")
         bad = [n for n in positive if not getattr(self, n) > 0]
         if bad:

@@ -116,7 +116,11 @@ def select(static: ModelFit, moving: ModelFit, cfg: RefitConfig, observed: int, 
     """The model with the lower BIC (moving only when lower by more than ``cfg.bic_margin``), where the
     track has at least ``cfg.static_min_observations`` observed frames over ``cfg.static_min_span_s``;
     shorter tracks stay moving: over a few frames a vehicle driving along the line of sight moves less
-    than its depth noise, and a moving vehicle frozen is worse than a parked one left to drift."""
+    than its depth noise, and a moving vehicle frozen is worse than a parked one left to drift. Nor
+    is a track static whose moving solution drives faster than ``cfg.static_max_speed`` (median): the
+    robust loss makes a far vehicle's frames cheap to ignore, so BIC alone can prefer a frozen pose."""
     if observed < cfg.static_min_observations or span_s < cfg.static_min_span_s:
+        return moving
+    if float(np.median(np.abs(moving.speed))) > cfg.static_max_speed:
         return moving
     return moving if moving.bic + cfg.bic_margin < static.bic else static
