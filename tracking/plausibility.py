@@ -485,9 +485,14 @@ def push_vector(strong: Track, weak: Track, i: int, j: int, depth: float, axis: 
     return (depth + margin_m) * np.asarray(axis, np.float64)
 
 
+def _observed_share(track: Track, states: list[int]) -> float:
+    return float(np.mean(np.asarray(track.observed)[states]))
+
+
 def resolve_overlaps(tracks: list[Track], cfg: PlausibilityConfig, rounds: int = 3,
                      camera=None) -> tuple[list[Track], int, int]:
-    """No two vehicles overlap: shallow overlaps push the less confident vehicle apart (a few rounds,
+    """No two vehicles overlap: shallow overlaps push the less confident vehicle apart (the one with
+    fewer detections in the overlapping frames, else the less confident one; a few rounds,
     since one push can make another), deep or remaining ones drop its overlapping states. Shallow:
     at most ``max_push_m`` deep, or ``max_push_frac`` of the weaker vehicle's ground distance to the
     camera where more (``camera`` as in :func:`camera_ranges`: monocular depth errors grow with range).
@@ -500,6 +505,10 @@ def resolve_overlaps(tracks: list[Track], cfg: PlausibilityConfig, rounds: int =
             hits = pair_overlaps(tracks[strong], tracks[weak], cfg.overlap_tolerance_m)
             if not hits:
                 continue
+            if _observed_share(tracks[weak], [h[1] for h in hits]) > _observed_share(tracks[strong], [h[0] for h in hits]):
+                # A detection outranks a prediction: the vehicle coasting through the overlap gives way.
+                weak, strong = strong, weak
+                hits = pair_overlaps(tracks[strong], tracks[weak], cfg.overlap_tolerance_m)
             changed = True
             ranges = camera_ranges(tracks[weak], camera)
             limit = [cfg.max_push_m if ranges is None else max(cfg.max_push_m, cfg.max_push_frac * ranges[j])

@@ -170,6 +170,18 @@ def test_overlapping_vehicles_ahead_are_pushed_along_the_line_of_sight():
     assert not pair_overlaps(by_id[1], by_id[2], CFG.overlap_tolerance_m)
 
 
+def test_a_coasting_vehicle_gives_way_to_a_detected_one():
+    # The more confident track is only predicted where the two meet; the detected one stays put.
+    obs = np.ones(30, bool)
+    obs[10:20] = False
+    coasting = _straight(1, y=0.0, confidence=0.9, observed=obs)
+    seen = _straight(2, y=1.2, confidence=0.5)
+    out, rep = make_plausible([coasting, seen], CFG)
+    by_id = {t.track_id: t for t in out}
+    assert rep.overlaps_left == 0 and rep.overlaps_pushed >= 1
+    np.testing.assert_allclose(by_id[2].translations, seen.translations)
+
+
 def test_a_duplicate_track_loses_its_overlapping_states():
     strong = _straight(1, confidence=0.9)
     dup = _straight(2, n=10, x0=5.3, start=5, confidence=0.4)  # the same car, a second track
