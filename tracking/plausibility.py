@@ -31,7 +31,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.optimize import least_squares
+from scipy.sparse.linalg import spsolve
 from scipy.spatial.transform import Rotation
 
 from core.geometry import footprint_corners, footprint_penetration, footprint_push_along
@@ -251,11 +251,28 @@ def smooth_positions(track: Track, cfg: PlausibilityConfig, accel_sigma: float |
     A = _smoothing_matrix(t, w, cfg, cfg.smooth_accel_sigmas_mps2[0] if accel_sigma is None else accel_sigma)
     out = np.empty_like(z)
     for d in range(3):
-        b = np.r_[w * z[:, d] / cfg.smooth_pos_sigma_m, np.zeros(len(t) - 2)]
-        res = least_squares(lambda x, b=b: A @ x - b, z[:, d], jac=lambda x: A, loss="soft_l1", f_scale=1.0,
-                            method="trf", x_scale="jac")
-        out[:, d] = res.x
+        out[:, d] = soft_l1_solve(A, np.r_[w * z[:, d] / cfg.smooth_pos_sigma_m, np.zeros(len(t) - 2)], z[:, d])
     return out
+
+
+def soft_l1_solve(A: sp.csr_matrix, b: np.ndarray, x0: np.ndarray, iterations: int = 30, tol: float = 1e-9) -> np.ndarray:
+    """argmin_x sum rho((A x - b)_i^2), rho(s) = 2 (sqrt(1 + s) - 1) (scipy's 'soft_l1'), by iteratively
+    reweighted least squares: each step a sparse direct solve with the weights rho'(r^2) =
+    1 / sqrt(1 + r^2). A direct solve stays fast where short time steps make A ill-conditioned (an
+    iterative trust-region solver stalls there)."""
+    x = np.asarray(x0, np.float64).copy()
+    At = A.T.tocsr()
+    for _ in range(iterations):
+        r = A @ x - b
+        W = sp.diags(1.0 / np.sqrt(1.0 + r * r))
+        x_new = spsolve((At @ W @ A).tocsc(), At @ (W @ b))
+        if not np.all(np.isfinite(x_new)):
+            break
+        done = np.max(np.abs(x_new - x)) <= tol * (1.0 + np.max(np.abs(x)))
+        x = x_new
+        if done:
+            break
+    return x
 
 
 def stays_near(track: Track, positions: np.ndarray, cfg: PlausibilityConfig, ranges: np.ndarray | None = None) -> bool:
@@ -627,7 +644,7 @@ def _rate_warning(tracks, cfg: PlausibilityConfig, fps, camera_xy, camera_t) -> 
         return None, []
     q = float(np.quantile(speeds, cfg.rate_check_quantile))
     return rate, [(f"at {fps:g} frames/s the typical speeds ({cfg.rate_check_quantile:.0%} quantile {q:.1f} "
-                   f"m/s over {len(speeds)} tracks and the camera) exceed {cfg.max_speed_mps:g} m/s but are "
+                   f"m/s of {len(speeds)} tracks and the camera together) exceed {cfg.max_speed_mps:g} m/s but are "
                    f"plausible at {rate:g} frames/s: is the container's frame rate wrong? pass --fps")]
 
 

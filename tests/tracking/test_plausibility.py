@@ -204,3 +204,24 @@ def test_disabled_check_measures_but_keeps_the_tracks():
     tracks = [_track(1, xy, 0.0)]
     out, rep = make_plausible(tracks, PlausibilityConfig(enabled=False))
     assert out[0] is tracks[0] and rep.within_bounds_before == 0.0 and rep.split == 0
+
+
+def test_the_robust_solver_is_scipys_soft_l1_and_stays_fast_when_ill_conditioned():
+    import time
+
+    import scipy.sparse as sp
+    from scipy.optimize import least_squares
+
+    from tracking.plausibility import soft_l1_solve
+
+    rng = np.random.default_rng(3)
+    A = sp.csr_matrix(np.vstack([np.eye(12), np.diff(np.eye(12), 2, axis=0) * 3.0]))
+    b = np.r_[np.linspace(0, 5, 12) + rng.normal(0, 0.3, 12), np.zeros(10)]
+    b[6] += 8.0  # an outlier
+    ref = least_squares(lambda x: A @ x - b, np.zeros(12), jac=lambda x: A, loss="soft_l1").x
+    np.testing.assert_allclose(soft_l1_solve(A, b, np.zeros(12)), ref, atol=1e-4)
+    # 4 ms between frames (a clip read at ten times its rate): the trust-region solver stalled for minutes.
+    xy = _straight(1, n=40, speed=300.0).translations[:, :2] + rng.normal(0, 2.0, (40, 2))
+    t0 = time.perf_counter()
+    make_plausible([_track(1, xy, 0.0, fps=250.0)], CFG, fps=250.0)
+    assert time.perf_counter() - t0 < 20.0
