@@ -14,7 +14,7 @@ import dataclasses
 import math
 import os
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import cv2
@@ -24,6 +24,10 @@ from core.camera import DEFAULT_HFOV_DEG, Undistorter, intrinsics_from_fov, load
 from core.errors import InputError
 from core.log import get_logger
 from core.types import CameraIntrinsics, Frame
+
+# Decoding problems are reported as one InputError; OpenCV's own warnings would add lines of their own
+# (where OpenCV was imported before OPENCV_LOG_LEVEL could be set).
+cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_ERROR)
 
 log = get_logger(__name__)
 
@@ -94,6 +98,22 @@ def _read_image_rgb(path: Path) -> np.ndarray | None:
     return None if img is None else cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
 
 
+def undecodable_image(path: Path) -> str:
+    """Why an image file could not be read as 8-bit RGB, for the message: a float or otherwise unusual
+    sample format that OpenCV can open but not convert, a damaged (truncated) file, or no image at all."""
+    data = np.fromfile(str(path), dtype=np.uint8)
+    if not data.size:
+        return f"image {path} is empty"
+    raw = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
+    if raw is not None and raw.dtype not in (np.uint8, np.uint16):
+        return (f"image {path} holds {raw.dtype} samples; give 8- or 16-bit images (convert it, e.g. "
+                "scaled to 0-255 as 8-bit PNG)")
+    known = (b"\x89PNG", b"\xff\xd8\xff", b"II*\x00", b"MM\x00*", b"BM")
+    if any(data[:len(m)].tobytes() == m for m in known):
+        return f"image {path} is damaged (truncated or corrupt) and cannot be decoded"
+    return f"image {path} cannot be decoded; is it an image file?"
+
+
 def _looks_like_text(path: Path) -> bool:
     """True for a file whose first 4 KiB are UTF-8 text without NUL bytes. FFmpeg opens text files
     as 'tty' videos (ANSI art), so a calib or JSON file given as the input would otherwise "decode";
@@ -141,12 +161,12 @@ class FrameReader:
                 raise InputError(f"folder {p} holds no images ({', '.join(IMAGE_SUFFIXES)})")
             first = _read_image_rgb(self._files[0])
             if first is None:
-                raise InputError(f"image {self._files[0]} cannot be decoded")
+                raise InputError(undecodable_image(self._files[0]))
             self.info = SourceInfo(str(p), "folder", folder_fps, first.shape[1], first.shape[0], len(self._files))
         elif p.suffix.lower() in IMAGE_SUFFIXES:
             first = _read_image_rgb(p)
             if first is None:
-                raise InputError(f"image {p} cannot be decoded; is it an image file?")
+                raise InputError(undecodable_image(p))
             self._files = [p]
             self.info = SourceInfo(str(p), "image", folder_fps, first.shape[1], first.shape[0], 1)
         else:
@@ -226,18 +246,37 @@ def resolve_intrinsics(width: int, height: int, intrinsics: str | os.PathLike | 
     if intrinsics is not None and fov_deg is not None:
         raise InputError("give either --intrinsics or --fov, not both")
     if intrinsics is not None:
-        cam = load_intrinsics_file(intrinsics, image_size=(width, height))
-        if (cam.width, cam.height) != (width, height):
-            if abs(cam.width / cam.height - width / height) > 0.01:
-                raise InputError(f"intrinsics {intrinsics} are for {cam.width}x{cam.height} images but the "
-                                 f"input is {width}x{height}")
-            from core.camera import scaled
-
-            cam = scaled(cam, width, height)
-        return cam, False
+        return intrinsics_for_frames(load_intrinsics_file(intrinsics, image_size=(width, height)), width, height,
+                                     f"intrinsics {intrinsics}"), False
     if fov_deg is not None:
         return intrinsics_from_fov(width, height, fov_deg), False
     return intrinsics_from_fov(width, height, DEFAULT_HFOV_DEG), True
+
+
+def intrinsics_for_frames(cam: CameraIntrinsics, width: int, height: int, origin: str) -> CameraIntrinsics:
+    """``cam`` for frames of (width, height): as it is where the sizes agree or the frames are the
+    encoder's padding of an odd size, rescaled where the aspect ratio agrees; InputError naming
+    ``origin`` otherwise."""
+    if (cam.width, cam.height) == (width, height):
+        return cam
+    if _padded_by_encoder(cam, width, height):
+        # H.264 (yuv420p) needs even sizes, so an encoder pads an odd image by one black row or
+        # column at the bottom or right: the pixels keep their coordinates and K holds as it is.
+        log.info("the input is %dx%d, %s are for %dx%d: taken as encoder padding at the bottom/right, "
+                 "intrinsics used unchanged", width, height, origin, cam.width, cam.height)
+        return replace(cam, width=width, height=height)
+    if abs(cam.width / cam.height - width / height) > 0.01:
+        raise InputError(f"{origin} are for {cam.width}x{cam.height} images but the input is {width}x{height}")
+    from core.camera import scaled
+
+    return scaled(cam, width, height)
+
+
+def _padded_by_encoder(cam: CameraIntrinsics, width: int, height: int) -> bool:
+    """Whether (width, height) is ``cam``'s odd size rounded up to even, as video encoders pad."""
+    pad_w, pad_h = width - cam.width, height - cam.height
+    return (pad_w, pad_h) != (0, 0) and pad_w in (0, 1) and pad_h in (0, 1) and \
+        (pad_w == 0 or cam.width % 2 == 1) and (pad_h == 0 or cam.height % 2 == 1)
 
 
 def iter_frames(reader: FrameReader, cam: CameraIntrinsics) -> Iterator[Frame]:
@@ -253,3 +292,57 @@ def iter_frames(reader: FrameReader, cam: CameraIntrinsics) -> Iterator[Frame]:
                         rgb.shape[0], cam.width, cam.height)
             continue
         yield Frame(index=index, time_s=t, image=undistort(rgb) if undistort else rgb, camera=out_cam)
+
+
+THUMBNAIL_SIZE = 8
+"""Side of a frame's content fingerprint, pixels (:func:`frame_thumbnail`)."""
+THUMBNAIL_TOLERANCE = 12.0
+"""Mean absolute difference of two thumbnails (grey levels) below which they show the same frame: a
+re-encoded or re-decoded copy differs by a few levels, another clip of the same size by tens."""
+
+
+def frame_thumbnail(rgb: np.ndarray) -> list[float]:
+    """The frame as THUMBNAIL_SIZE x THUMBNAIL_SIZE mean grey levels (0-255, row-major): a fingerprint
+    of its content that survives re-encoding."""
+    grey = cv2.cvtColor(np.ascontiguousarray(rgb, np.uint8), cv2.COLOR_RGB2GRAY)
+    small = cv2.resize(grey, (THUMBNAIL_SIZE, THUMBNAIL_SIZE), interpolation=cv2.INTER_AREA)
+    return [round(float(v), 1) for v in small.reshape(-1)]
+
+
+def _frame_at(path: str | os.PathLike, index: int) -> np.ndarray | None:
+    try:
+        return next(iter(FrameReader(path, index, 1, 1)))[2]
+    except (InputError, StopIteration):
+        return None
+
+
+def source_signature(path: str | os.PathLike, first_index: int) -> dict:
+    """What tells a capture's source video from another: the container's frame count and the thumbnail
+    of the first captured frame (``first_index``); the capture file keeps it as ``source_check``."""
+    info = FrameReader(path, 0, 1, 1).info
+    rgb = _frame_at(path, first_index)
+    return {"frame_count": int(info.frame_count), "frame": int(first_index),
+            "thumbnail": None if rgb is None else frame_thumbnail(rgb)}
+
+
+def check_source(path: str | os.PathLike, last_index: int, signature: dict | None, what: str) -> None:
+    """InputError unless ``path`` can be the source of a capture that used frames up to ``last_index``
+    and recorded ``signature`` (:func:`source_signature`; None: frame count only)."""
+    info = FrameReader(path, 0, 1, 1).info
+    if info.frame_count <= last_index:
+        raise InputError(f"{path} has {info.frame_count} frames but {what} uses frames up to {last_index}: "
+                         "not its source video; pass the video it was captured from")
+    if not signature:
+        return
+    if signature.get("frame_count") and int(signature["frame_count"]) != info.frame_count:
+        raise InputError(f"{path} has {info.frame_count} frames, the video {what} was made from had "
+                         f"{signature['frame_count']}: not its source video; pass the video it was captured from")
+    thumb = signature.get("thumbnail")
+    rgb = _frame_at(path, int(signature.get("frame", 0)))
+    if thumb and rgb is not None:
+        diff = float(np.mean(np.abs(np.asarray(frame_thumbnail(rgb)) - np.asarray(thumb, np.float64))))
+        if diff > THUMBNAIL_TOLERANCE:
+            raise InputError(f"{path}: frame {signature.get('frame', 0)} does not show what {what} was made "
+                             f"from (mean difference {diff:.0f} grey levels): not its source video; pass the "
+                             "video it was captured from")
+

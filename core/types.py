@@ -58,7 +58,7 @@ background (19 classes).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
@@ -91,6 +91,10 @@ NUM_PART_CLASSES = NUM_PARTS + 1
 
 VEHICLE_TYPES: tuple[str, ...] = ("coupe", "hatchback", "notchback", "suv", "mpv", "pickup", "van")
 """Vehicle types: the paper's five plus pickup and van."""
+
+VEHICLE_CLASSES: tuple[str, ...] = ("car", "van", "truck", "bus")
+"""Vehicle classes of the exports' semantic labels. Cars and vans follow from the body type; trucks
+and buses are classes of their own (``Track.vehicle_class``)."""
 
 
 def _frozen_array(a: np.ndarray | None, dtype=None) -> np.ndarray | None:
@@ -323,6 +327,102 @@ class DenseCorrespondence:
 
 
 @dataclass(frozen=True)
+class YawChoice:
+    """Which yaw hypothesis the fit kept (PnP's pose or its turns about the vehicle's up axis)."""
+
+    turn: int
+    """0 PnP's pose, 1 turned by 180 degrees, 2 by +90, 3 by -90; -1 when no turn gave a finite score."""
+    margin: float | None = None
+    """Score of the second best hypothesis minus the best's (energy units); None with ``turn`` -1."""
+
+
+@dataclass(frozen=True)
+class LmTerms:
+    """The Levenberg-Marquardt solve's final terms (:func:`perceive.fitting.lm.solve`)."""
+
+    ec: float
+    """Ec: mean Huber reprojection energy of the correspondences, unweighted (2%-of-diagonal units)."""
+    cost: float
+    """The whole weighted cost the solve minimised."""
+    converged: bool
+    """The cost stopped falling (not merely out of iterations) and the result is finite."""
+    esize: float | None = None
+    """Size-prior term (squared z-scores of length, width, height); None when the prior is off."""
+    ebox: float | None = None
+    """Mean Huber 2D-box edge term; None when the box term is off."""
+
+
+@dataclass(frozen=True)
+class EnergyTerms:
+    """The silhouette alternation's final energy (:class:`perceive.fitting.optimize.Energy`), unitless."""
+
+    ec: float
+    """Ec: mean Huber reprojection energy."""
+    es: float
+    """Es: soft part-silhouette difference."""
+    er: float
+    """Er: Laplacian shape regulariser."""
+    etype: float
+    """Type prior: mean squared z-score of the shape coefficients."""
+    eprior: float
+    """Ground and external pose priors."""
+    esize: float
+    """Size prior."""
+    e: float
+    """The weighted total."""
+
+
+@dataclass(frozen=True)
+class FitDiagnostics:
+    """How a vehicle's fit went, stage by stage (None: the stage did not run)."""
+
+    pnp_median_px: float
+    """Median reprojection error of the PnP initialisation's inliers, pixels."""
+    inlier_ratio: float
+    """Share of the correspondences PnP kept as inliers, in [0, 1]."""
+    yaw: YawChoice | None = None
+    lm: LmTerms | None = None
+    layout_inconsistency: float | None = None
+    """Share of the part layout seen from behind (back-facing) at the final pose, in [0, 1]."""
+    silhouette: EnergyTerms | None = None
+
+    @property
+    def ec(self) -> float | None:
+        """The final reprojection energy Ec: the last solve's that ran, None before any solve."""
+        if self.silhouette is not None:
+            return self.silhouette.ec
+        return None if self.lm is None else self.lm.ec
+
+    @property
+    def converged(self) -> bool:
+        """Whether the least-squares solve converged (True where none ran)."""
+        return self.lm is None or self.lm.converged
+
+    def as_dict(self) -> dict[str, float]:
+        """The flat record of the result files (``residuals``): ``pnp_median_px``, ``inlier_ratio``,
+        ``hypothesis``, ``hypothesis_margin``, ``Ec``, ``E_lm``, ``converged`` (1.0/0.0), ``Esize``,
+        ``Ebox``, ``layout_inconsistency``, then the silhouette step's ``Es``, ``Er``, ``Etype``,
+        ``Eprior``, ``E``; a stage's later value (Ec, Esize) replaces the earlier one in place."""
+        out = {"pnp_median_px": float(self.pnp_median_px), "inlier_ratio": float(self.inlier_ratio)}
+        if self.yaw is not None:
+            out["hypothesis"] = float(self.yaw.turn)
+            if self.yaw.margin is not None:
+                out["hypothesis_margin"] = float(self.yaw.margin)
+        if self.lm is not None:
+            out.update(Ec=float(self.lm.ec), E_lm=float(self.lm.cost), converged=float(self.lm.converged))
+            if self.lm.esize is not None:
+                out["Esize"] = float(self.lm.esize)
+            if self.lm.ebox is not None:
+                out["Ebox"] = float(self.lm.ebox)
+        if self.layout_inconsistency is not None:
+            out["layout_inconsistency"] = float(self.layout_inconsistency)
+        if self.silhouette is not None:
+            e = self.silhouette
+            out.update(Ec=e.ec, Es=e.es, Er=e.er, Etype=e.etype, Eprior=e.eprior, Esize=e.esize, E=e.e)
+        return out
+
+
+@dataclass(frozen=True)
 class VehicleFit:
     """Pose and shape of one vehicle fitted in one image."""
 
@@ -338,8 +438,9 @@ class VehicleFit:
     """Fitted mesh in the vehicle frame (template topology)."""
     confidence: float
     """In [0, 1]: detection score combined with fit quality."""
-    residuals: dict[str, float] = field(default_factory=dict)
-    """Final energy terms by name ('Ec', 'Es', 'Er', 'E'), unitless."""
+    residuals: FitDiagnostics | None = None
+    """How the fit went (PnP, yaw choice, solves and their energy terms); None for a pose not fitted
+    by :class:`perceive.fitting.fit.Fitter` (e.g. from labels)."""
     detection: Detection | None = None
     """The 2D detection this fit came from."""
 
@@ -434,8 +535,13 @@ class Track:
     motion: str = "moving"
     """MOTION_MODELS: 'static' (one world pose for the whole track) or 'moving' (poses tied by a
     vehicle motion model); chosen per track from the evidence by the track-level refit."""
+    vehicle_class: str | None = None
+    """One of VEHICLE_CLASSES where the class is not the body type's (a truck or a bus reconstructed
+    with the nearest body type); None: the body type's class (van for ``van``, car for the others)."""
 
     def __post_init__(self) -> None:
+        if self.vehicle_class is not None and self.vehicle_class not in VEHICLE_CLASSES:
+            raise ValueError(f"unknown vehicle class {self.vehicle_class!r}; expected one of {VEHICLE_CLASSES}")
         if self.motion not in MOTION_MODELS:
             raise ValueError(f"unknown motion model {self.motion!r}; expected one of {MOTION_MODELS}")
         _freeze_fields(self, {"frame_indices": np.int64, "times_s": np.float64, "translations": np.float64,
@@ -490,3 +596,42 @@ class TrafficScene:
             raise ValueError("T_world_from_cam must hold one 4x4 pose per frame index")
         if self.fps <= 0:
             raise ValueError("fps must be positive")
+
+
+@dataclass(frozen=True)
+class VehicleEvidence:
+    """What one frame saw of one vehicle, kept for the track-level refit (``tracking.refit``).
+
+    Filled by the capture from the frame's fit; the refit uses the fitted pose with a range-dependent
+    uncertainty (a monocular depth is good to about 10 %), the 2D box against the projection of the
+    vehicle's 3D box, and the frame's road plane for the ground contact."""
+
+    frame_index: int
+    """Frame.index of the frame."""
+    time_s: float
+    """Frame.time_s, seconds."""
+    camera: CameraIntrinsics
+    """Intrinsics of the frame."""
+    T_world_from_cam: np.ndarray
+    """(4, 4) float64 camera pose in the world frame at this frame."""
+    T_cam_from_vehicle: np.ndarray
+    """(4, 4) float64 the single-frame fit's vehicle pose, camera frame."""
+    ground_normal_cam: np.ndarray
+    """(3,) float64 unit normal of this frame's road plane in the camera frame, pointing up
+    (:class:`GroundPlane`)."""
+    ground_offset_m: float
+    """Metres: the camera centre's height over this frame's road plane (``normal @ X + offset == 0``)."""
+    box_xyxy: np.ndarray | None = None
+    """(4,) float32 detection box (x1, y1, x2, y2), image pixels, or None."""
+    confidence: float = 1.0
+    """In [0, 1]: the fit's confidence (weights the frame's terms)."""
+
+    def __post_init__(self) -> None:
+        _freeze_fields(self, {"T_world_from_cam": np.float64, "T_cam_from_vehicle": np.float64,
+                              "ground_normal_cam": np.float64, "box_xyxy": np.float32})
+        if self.T_world_from_cam.shape != (4, 4) or self.T_cam_from_vehicle.shape != (4, 4):
+            raise ValueError("evidence poses must be 4x4")
+        if self.ground_normal_cam.shape != (3,):
+            raise ValueError("ground_normal_cam must have shape (3,)")
+        object.__setattr__(self, "ground_offset_m", float(self.ground_offset_m))
+        object.__setattr__(self, "confidence", float(self.confidence))

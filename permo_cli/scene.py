@@ -15,7 +15,8 @@ CAPTURE_HELP = ".permo.json capture file or .usd/.usda/.usdc scene"
 def _add_scene_outputs(p: argparse.ArgumentParser) -> None:
     """The scene-writing options that `scene convert` and `scene edit` share, and verbosity."""
     p.add_argument("--out", action="append", required=True, metavar="SCENE",
-                   help="output scene (.usd/.usda/.usdc, .glb, .xosc, .txt, or .permo.json); may be given several times")
+                   help="output scene (.usd/.usda/.usdc, .glb, .xosc with its .xodr road, .xodr, .txt, or .permo.json); "
+                        "may be given several times")
     p.add_argument("--assets-dir", metavar="DIR", help="where per-vehicle assets go (default: SCENE_assets/)")
     p.add_argument("--flatten", action="store_true", help="USD: write one flattened layer")
     p.add_argument("--overwrite", action="store_true", help="replace existing outputs")
@@ -37,9 +38,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                                    "measure the background fill.")
     ssub = p.add_subparsers(dest="scene_command", metavar="ACTION")
     ssub.required = True
-    v = ssub.add_parser("validate", help="print validation errors of .usd/.usda/.usdc/.glb/.xosc/.txt files",
+    v = ssub.add_parser("validate", help="print validation errors of .usd/.usda/.usdc/.glb/.xosc/.xodr/.txt files",
                         description="USD: usd-core's UsdValidation with every validator; .glb: structure; "
-                                    ".xosc: the ASAM OpenSCENARIO 1.0 schema; .txt: KITTI tracking lines. "
+                                    ".xosc, .xodr: the ASAM Quality Checker bundles (schema and rules, errors only); "
+                                    ".txt: KITTI tracking lines. "
                                     "Exit status 1 if any file has errors.")
     v.add_argument("files", nargs="+", metavar="FILE")
     add_verbosity_args(v)
@@ -60,6 +62,16 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     i.add_argument("--json", action="store_true", help="print a JSON list instead of the table")
     add_verbosity_args(i)
     i.set_defaults(func=run_info)
+    bp = ssub.add_parser("plot", help="bird's-eye view of a capture's trajectories (PNG)",
+                         description="Draw a capture (SCENE.permo.json or a permo USD scene) from above: the "
+                                     "camera's path, every track's trajectory on the ground with its footprint at "
+                                     "its first and last state (static vehicles filled), a 10 m grid.")
+    bp.add_argument("input", metavar="CAPTURE", help=CAPTURE_HELP)
+    bp.add_argument("--out", required=True, metavar="PNG", help="output picture (.png)")
+    bp.add_argument("--size", type=int, default=900, metavar="PX", help="longer side in pixels (default 900)")
+    bp.add_argument("--overwrite", action="store_true", help="replace an existing output")
+    add_verbosity_args(bp)
+    bp.set_defaults(func=run_plot)
     pv = ssub.add_parser("preview", help="H.264 video of a capture against its source video",
                          description="Render a capture (SCENE.permo.json or a permo USD scene) from its captured "
                                      "camera beside each source frame, as permo-capture --preview does, without "
@@ -107,12 +119,44 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     m.set_defaults(func=run_fill_psnr)
 
 
+def _rerun_file(args: argparse.Namespace) -> str | None:
+    """The file of ``--rerun save:PATH`` (None without --rerun); InputError for another form."""
+    from core.errors import InputError
+
+    rerun = getattr(args, "rerun", None)
+    if rerun is None:
+        return None
+    if not rerun.startswith("save:") or not rerun[5:]:
+        raise InputError(f"--rerun {rerun}: use save:PATH")
+    return rerun[5:]
+
+
+def check_scene_io(args: argparse.Namespace) -> None:
+    """Every output of `scene convert` / `scene edit` checked before the capture is read: none is an input
+    (the capture, the edit file) or another output, by resolved path and inode; each is writable and
+    replaces an existing file only with --overwrite."""
+    from core.fsio import check_inputs_outputs, check_output_file
+    from scenes.export import implied_roads
+
+    rerun = _rerun_file(args)
+    roads = implied_roads(args.out)  # the .xodr an .xosc writes beside it
+    check_inputs_outputs([("CAPTURE", args.input), ("--edits", getattr(args, "edits", None))],
+                         [*(("--out", o) for o in args.out), *(("the road of the .xosc", r) for r in roads),
+                          ("--rerun save:", rerun)])
+    for o in [*args.out, *roads, *([rerun] if rerun else [])]:
+        check_output_file(o, overwrite=args.overwrite)
+
+
 def run_validate(args: argparse.Namespace) -> int:
+    from core.errors import InputError
     from scenes.validate import validate_file
 
     bad = 0
     for f in args.files:
-        errors = validate_file(f)
+        try:
+            errors = validate_file(f)
+        except InputError as e:  # a missing file or one of another format is this file's verdict
+            errors = [str(e)]
         print(f"{f}: {len(errors)} error(s)")
         for e in errors:
             print(f"  {e}")
@@ -141,24 +185,65 @@ def run_info(args: argparse.Namespace) -> int:
     return 0
 
 
-def run_convert(args: argparse.Namespace) -> int:
+def run_plot(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from core.errors import InputError
-    from core.fsio import check_output_file
+    from core.fsio import check_inputs_outputs, check_output_file
+    from scenes.bev_plot import write_bev_plot
     from scenes.capture_file import read_scene_file
+
+    if Path(args.out).suffix.lower() != ".png":
+        raise InputError(f"--out {args.out}: the plot is a PNG; give a .png path")
+    if not 200 <= args.size <= 8000:
+        raise InputError(f"--size must be between 200 and 8000 pixels, got {args.size}")
+    check_inputs_outputs({"CAPTURE": args.input}, {"--out": args.out})
+    check_output_file(args.out, overwrite=args.overwrite)
+    scene = read_scene_file(args.input)
+    write_bev_plot(args.out, scene, args.size)
+    print(f"{args.input}: {len(scene.tracks)} tracks -> {args.out}")
+    return 0
+
+
+def scene_claims(args: argparse.Namespace) -> list:
+    """Every file and folder `scene convert` / `scene edit` writes (scene files, capture files, their assets
+    folders, the rerun recording), for :func:`core.fsio.claim_outputs`: a second run on one of them is
+    refused while the first writes, so two runs never mix their files."""
+    from pathlib import Path
+
+    from scenes.capture_file import capture_assets_dir, is_capture_file
+    from scenes.export import assets_dirs
+
+    scenes_out = [o for o in args.out if not is_capture_file(o)]
+    dirs = assets_dirs(scenes_out, args.assets_dir) | {Path(args.assets_dir) if args.assets_dir else
+                                                       capture_assets_dir(o) for o in args.out if is_capture_file(o)}
+    rerun = getattr(args, "rerun", None)
+    return [*args.out, *sorted(dirs), *([rerun[5:]] if rerun and rerun.startswith("save:") else [])]
+
+
+def run_convert(args: argparse.Namespace) -> int:
+    from core.fsio import claim_outputs
+
+    with claim_outputs(scene_claims(args)):
+        return _convert(args)
+
+
+def _convert(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from scenes.capture_file import (
+        capture_assets_dir,
+        is_capture_file,
+        read_scene_file,
+        read_source_check,
+        source_assets_dir,
+        write_capture_file,
+    )
     from scenes.export import assets_dirs, export_asset_paths, export_scenes
 
-    src = Path(args.input).resolve()
-    for o in args.out:
-        if Path(o).resolve() == src:
-            raise InputError(f"--out {o} is the input; choose another path")
-    from scenes.capture_file import capture_assets_dir, is_capture_file, source_assets_dir, write_capture_file
-
+    check_scene_io(args)  # before the scene is read or anything is written
     captures = [o for o in args.out if is_capture_file(o)]
     scenes_out = [o for o in args.out if not is_capture_file(o)]
-    for o in captures:  # checked before the scene is read or anything is written
-        check_output_file(o, overwrite=args.overwrite)
     scene = read_scene_file(args.input)
     src_assets = source_assets_dir(args.input)
     written = (export_scenes(scene, scenes_out, args.assets_dir, overwrite=args.overwrite, flatten=args.flatten,
@@ -168,30 +253,36 @@ def run_convert(args: argparse.Namespace) -> int:
         adir = Path(args.assets_dir) if args.assets_dir else capture_assets_dir(o)
         there = adir in shared or (src_assets is not None and adir.resolve() == src_assets.resolve()
                                    and all(p.is_file() for p in export_asset_paths(scene, adir)))
-        written += write_capture_file(o, scene, adir, overwrite=args.overwrite, write_assets=not there)
+        written += write_capture_file(o, scene, adir, overwrite=args.overwrite, write_assets=not there,
+                                      source_check=read_source_check(args.input))
     print(f"{args.input}: {len(scene.tracks)} tracks, {len(scene.frame_indices)} frames -> "
           f"{', '.join(args.out)} ({len(written)} files)")
     return 0
 
 
 def run_edit(args: argparse.Namespace) -> int:
+    from core.fsio import claim_outputs
+
+    with claim_outputs(scene_claims(args)):
+        return _edit(args)
+
+
+def _edit(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from core.errors import InputError
-    from core.fsio import check_output_file
-    from scenes.capture_file import capture_assets_dir, is_capture_file, read_scene_file, write_capture_file
+    from scenes.capture_file import (
+        capture_assets_dir,
+        is_capture_file,
+        read_scene_file,
+        read_source_check,
+        write_capture_file,
+    )
     from scenes.edit import apply_edits, track_ids
     from scenes.edit_file import load_edits
     from scenes.export import assets_dirs, export_scenes
 
-    edits = load_edits(args.edits)  # the edit file and every output are checked before the scene is read
-    src = Path(args.input).resolve()
-    for o in args.out:
-        if Path(o).resolve() == src:
-            raise InputError(f"--out {o} is the input; choose another path")
-        check_output_file(o, overwrite=args.overwrite)
-    if args.rerun is not None and not args.rerun.startswith("save:"):
-        raise InputError(f"--rerun {args.rerun}: use save:PATH")
+    check_scene_io(args)  # the outputs and the edit file are checked before the scene is read
+    edits = load_edits(args.edits)
     scene = read_scene_file(args.input)
     ed = apply_edits(scene, edits, allow_overlap=args.allow_overlap)
     captures = [o for o in args.out if is_capture_file(o)]
@@ -202,7 +293,8 @@ def run_edit(args: argparse.Namespace) -> int:
     shared = assets_dirs(scenes_out, args.assets_dir)
     for o in captures:
         adir = Path(args.assets_dir) if args.assets_dir else capture_assets_dir(o)
-        written += write_capture_file(o, ed.scene, adir, overwrite=args.overwrite, write_assets=adir not in shared)
+        written += write_capture_file(o, ed.scene, adir, overwrite=args.overwrite, write_assets=adir not in shared,
+                                      source_check=read_source_check(args.input))
     if args.rerun is not None:
         from scenes.viz_rerun import RerunLogger
 
@@ -254,10 +346,12 @@ def run_preview(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from core.errors import InputError
-    from core.frames import FrameReader, iter_frames
-    from scenes.capture_file import read_scene_file
+    from core.frames import FrameReader, check_source, iter_frames
+    from core.fsio import check_inputs_outputs
+    from scenes.capture_file import read_scene_file, read_source_check
     from scenes.preview import check_preview_path, write_preview
 
+    check_inputs_outputs({"CAPTURE": args.input, "--video": args.video}, {"--out": args.out})
     check_preview_path(args.out, overwrite=args.overwrite)
     scene = read_scene_file(args.input)
     video = args.video or scene.source
@@ -267,6 +361,7 @@ def run_preview(args: argparse.Namespace) -> int:
     if (reader.info.width, reader.info.height) != scene.camera.size:
         raise InputError(f"{video} is {reader.info.width}x{reader.info.height}, the capture's camera "
                          f"{scene.camera.width}x{scene.camera.height}: not its source video")
+    check_source(video, int(scene.frame_indices[-1]), read_source_check(args.input), "the capture")
     write_preview(args.out, scene, iter_frames(reader, scene.camera), overwrite=args.overwrite)
     print(f"{args.input}: {len(scene.frame_indices)} frames -> {args.out}")
     return 0

@@ -18,6 +18,8 @@ unit quaternions; world frame Z up, on the ground below the first camera centre)
       "tracks": [{
         "track_id": 1,
         "type": "sedan",                 # one of core.types.VEHICLE_TYPES
+        "class": "car",                  # one of core.types.VEHICLE_CLASSES (absent in older files:
+                                         # the body type's class)
         "dimensions_lwh": [l, w, h],
         "shape_coeffs": [...],           # PCA coefficients of the vehicle model, in standard deviations
         "confidence": 0.8,
@@ -51,6 +53,7 @@ from pathlib import Path
 
 import numpy as np
 
+from assets_out.metadata import own_vehicle_class, vehicle_class
 from assets_out.vehicle_asset import planned_asset_files
 from core.errors import InputError
 from core.fsio import check_output_file, write_bytes_atomic, write_text_atomic
@@ -117,8 +120,9 @@ def _floats(a) -> list:
     return np.asarray(a, dtype=np.float64).tolist()
 
 
-def capture_dict(scene: TrafficScene, folder: Path, assets_dir: Path | None) -> dict:
-    """The JSON object of a scene; asset paths (of ``assets_dir``, if given) relative to ``folder``."""
+def capture_dict(scene: TrafficScene, folder: Path, assets_dir: Path | None, source_check: dict | None = None) -> dict:
+    """The JSON object of a scene; asset paths (of ``assets_dir``, if given) relative to ``folder``;
+    ``source_check``: what tells its source video from another (:func:`core.frames.source_signature`)."""
     c = scene.camera
     tracks = []
     for t in scene.tracks:
@@ -132,23 +136,23 @@ def capture_dict(scene: TrafficScene, folder: Path, assets_dir: Path | None) -> 
                 assets.update(atlas=_rel(files.texture, folder), atlas_confidence=_rel(conf_p, folder),
                               atlas_source=_rel(src_p, folder))
         tracks.append({
-            "track_id": int(t.track_id), "type": t.vehicle_type,
+            "track_id": int(t.track_id), "type": t.vehicle_type, "class": vehicle_class(t),
             "dimensions_lwh": _floats(t.dimensions_lwh), "shape_coeffs": _floats(t.shape_coeffs),
             "confidence": float(t.confidence), "motion": t.motion, "assets": assets,
             "frames": [int(f) for f in t.frame_indices], "times_s": _floats(t.times_s),
             "observed": [bool(o) for o in t.observed], "translations": _floats(t.translations),
             "quaternions_xyzw": _floats(t.quaternions_xyzw)})
     return {
-        "format": FORMAT, "fps": float(scene.fps), "source": scene.source, "ground_z": float(scene.ground_z),
+        "format": FORMAT, "fps": float(scene.fps), "source": source_for_file(scene.source, folder), "ground_z": float(scene.ground_z),
         "camera": {"intrinsics": {"fx": c.fx, "fy": c.fy, "cx": c.cx, "cy": c.cy, "width": c.width,
                                   "height": c.height, "dist": list(c.dist) if c.dist else None},
                    "frames": [int(f) for f in scene.frame_indices],
                    "T_world_from_cam": np.asarray(scene.T_world_from_cam, np.float64).reshape(-1, 16).tolist()},
-        "tracks": tracks}
+        "tracks": tracks, **({"source_check": source_check} if source_check else {})}
 
 
 def write_capture_file(path: str | os.PathLike, scene: TrafficScene, assets_dir: str | os.PathLike | None = None,
-                       overwrite: bool = False, write_assets: bool = False) -> list[Path]:
+                       overwrite: bool = False, write_assets: bool = False, source_check: dict | None = None) -> list[Path]:
     """Write ``scene`` as a capture file; return the written paths (the JSON last).
 
     ``assets_dir`` holds the vehicles' assets (``track_N.usd/.glb/_atlas.png``) the file points at;
@@ -184,7 +188,7 @@ def write_capture_file(path: str | os.PathLike, scene: TrafficScene, assets_dir:
             else:
                 img = np.asarray(t.texture.source, np.uint8)
             written.append(write_bytes_atomic(p, _png(img)))
-    written.append(write_text_atomic(out, json.dumps(capture_dict(scene, out.parent, adir)) + "\n"))
+    written.append(write_text_atomic(out, json.dumps(capture_dict(scene, out.parent, adir, source_check)) + "\n"))
     return written
 
 
@@ -199,14 +203,40 @@ def _mesh_from_shape(shape: np.ndarray):
     return model.mesh(shape if len(shape) else None)
 
 
+def source_from_file(source: str, folder: Path) -> str:
+    """The source video a capture file names, relative to the file's folder (as written by
+    :func:`capture_dict`), as a path that works from the current folder; other text unchanged."""
+    if source and not Path(source).is_absolute() and (folder / source).exists():
+        return str(folder / source)
+    return source
+
+
+def source_for_file(source: str, folder: Path) -> str:
+    """``source`` as a capture file in ``folder`` stores it: an existing path relative to that folder
+    (so the file, moved with its video or read from another folder, still finds it)."""
+    if source and Path(source).exists():
+        return _rel(Path(source), folder)
+    return source
+
+
+def read_asset_mesh(path: Path, where: str):
+    """The Body mesh of a vehicle asset .usd this project wrote; InputError for a file usd-core cannot
+    open or one that is no vehicle asset (a scene, another program's USD)."""
+    from scenes.usd_scene import open_stage, read_vehicle_mesh
+
+    stage = open_stage(path, where)
+    prim = stage.GetDefaultPrim()
+    body = prim.GetChild("Body") if prim and prim.IsValid() else None
+    if body is None or not body.IsValid():
+        raise InputError(f"{where} {path} is not a vehicle asset written by permo (no default prim with a Body)")
+    return read_vehicle_mesh(body)
+
+
 def scene_from_dict(d: dict, folder: Path, where: str = "capture file") -> TrafficScene:
     """The TrafficScene of a capture file's JSON object (asset paths relative to ``folder``)."""
-    from pxr import Usd
+    from scenes.capture_file_check import check_capture_dict
 
-    from scenes.usd_scene import read_vehicle_mesh
-
-    if d.get("format") != FORMAT:
-        raise InputError(f"{where}: format {d.get('format')!r} is not {FORMAT!r}")
+    check_capture_dict(d, where, FORMAT)
     try:
         cam_d, ci = d["camera"], d["camera"]["intrinsics"]
         cam = CameraIntrinsics(fx=ci["fx"], fy=ci["fy"], cx=ci["cx"], cy=ci["cy"], width=ci["width"],
@@ -216,8 +246,7 @@ def scene_from_dict(d: dict, folder: Path, where: str = "capture file") -> Traff
             assets = td.get("assets") or {}
             mesh = texture = None
             if assets.get("usd") and (folder / assets["usd"]).is_file():
-                stage = Usd.Stage.Open(str(folder / assets["usd"]))
-                mesh = read_vehicle_mesh(stage.GetDefaultPrim().GetChild("Body"))
+                mesh = read_asset_mesh(folder / assets["usd"], f"{where}: track {td['track_id']} asset")
             shape = np.asarray(td["shape_coeffs"], np.float32)
             if mesh is None:
                 mesh = _mesh_from_shape(shape)
@@ -234,28 +263,47 @@ def scene_from_dict(d: dict, folder: Path, where: str = "capture file") -> Traff
                 translations=np.asarray(td["translations"], np.float64).reshape(k, 3),
                 quaternions_xyzw=np.asarray(td["quaternions_xyzw"], np.float64).reshape(k, 4),
                 observed=np.asarray(td["observed"], bool).reshape(k), vehicle_type=td["type"],
+                vehicle_class=own_vehicle_class(td["type"], td.get("class")),
                 shape_coeffs=shape, dimensions_lwh=np.asarray(td["dimensions_lwh"], np.float32),
                 mesh=mesh, texture=texture, confidence=float(td["confidence"]), motion=motion))
         frames = np.asarray(cam_d["frames"], np.int64)
         return TrafficScene(fps=float(d["fps"]), frame_indices=frames, camera=cam,
                             T_world_from_cam=np.asarray(cam_d["T_world_from_cam"], np.float64).reshape(len(frames), 4, 4),
-                            tracks=tuple(tracks), ground_z=float(d.get("ground_z", 0.0)), source=d.get("source", ""))
+                            tracks=tuple(tracks), ground_z=float(d.get("ground_z", 0.0)),
+                            source=source_from_file(d.get("source", ""), folder))
     except (KeyError, TypeError, ValueError) as e:
         raise InputError(f"{where}: malformed capture file ({type(e).__name__}: {e})") from None
 
 
 def read_capture_file(path: str | os.PathLike) -> TrafficScene:
-    """The TrafficScene of a ``.permo.json`` file."""
+    """The TrafficScene of a ``.permo.json`` file, read through the bounded JSON reader of
+    :mod:`core.validate` and checked field by field (:mod:`scenes.capture_file_check`)."""
+    from core.validate import load_json_text, read_bounded_text
+
     p = Path(path)
-    if not p.is_file():
+    if not p.exists():
         raise InputError(f"{p}: no such file")
-    try:
-        d = json.loads(p.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise InputError(f"{p}: not a capture file ({e})") from None
+    d = load_json_text(read_bounded_text(p, "capture file"), f"capture file {p}")
     if not isinstance(d, dict):
         raise InputError(f"{p}: not a capture file (no JSON object)")
     return scene_from_dict(d, p.parent, str(p))
+
+
+def read_source_check(path: str | os.PathLike) -> dict | None:
+    """The ``source_check`` of a capture file (checked with the rest of the file), None where it has
+    none (a USD scene, or a file written before it existed)."""
+    from core.validate import load_json_text, read_bounded_text
+
+    p = Path(path)
+    if p.suffix.lower() != ".json":
+        return None
+    d = load_json_text(read_bounded_text(p, "capture file"), f"capture file {p}")
+    if not isinstance(d, dict):
+        return None
+    from scenes.capture_file_check import check_source_check
+
+    check_source_check(d.get("source_check"), str(p))
+    return d.get("source_check")
 
 
 def source_assets_dir(path: str | os.PathLike) -> Path | None:
@@ -270,11 +318,10 @@ def source_assets_dir(path: str | os.PathLike) -> Path | None:
             if (t.get("assets") or {}).get("usd"):
                 return (p.parent / t["assets"]["usd"]).parent
         return None
-    from pxr import Usd
-
     from scenes.export import default_assets_dir
+    from scenes.usd_scene import open_stage
 
-    stage = Usd.Stage.Open(str(p))
+    stage = open_stage(p, "scene")
     vehicles = stage.GetPrimAtPath("/World/Vehicles") if stage else None
     for prim in (vehicles.GetChildren() if vehicles else []):
         refs = prim.GetMetadata("references")
@@ -292,9 +339,15 @@ def read_scene_file(path: str | os.PathLike) -> TrafficScene:
     if not p.is_file():
         raise InputError(f"{p}: no such file")
     if p.suffix.lower() in USD_SUFFIXES:
+        from scenes.capture_file_check import check_scene
         from scenes.usd_scene import read_usd_scene
 
-        return read_usd_scene(p, load_texture)
+        try:
+            scene = read_usd_scene(p, load_texture)
+        except (KeyError, TypeError, ValueError, IndexError) as e:
+            raise InputError(f"{p}: malformed permo USD scene ({type(e).__name__}: {e})") from None
+        check_scene(scene, str(p))
+        return scene
     if p.suffix.lower() == ".json":
         return read_capture_file(p)
     raise InputError(f"{p}: give a {SUFFIX} capture file or a .usd/.usda/.usdc scene written by permo-capture")

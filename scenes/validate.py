@@ -1,9 +1,12 @@
-"""Checks of written scene files: USD through usd-core's UsdValidation, OpenSCENARIO against the
-ASAM schema, glTF binaries by parsing their structure, KITTI tracking text by parsing every line."""
+"""Checks of written scene files: USD through usd-core's UsdValidation, OpenSCENARIO and OpenDRIVE
+through the ASAM Quality Checker bundles (schema and rules), glTF binaries by parsing their structure,
+KITTI tracking text by parsing every line."""
 
 from __future__ import annotations
 
+import logging
 import os
+from dataclasses import dataclass
 from pathlib import Path
 
 from core.errors import InputError
@@ -69,6 +72,7 @@ def glb_errors(path: str | os.PathLike) -> list[str]:
         need = a["count"] * widths[a["type"]] * sizes[a["componentType"]] + a.get("byteOffset", 0)
         if need > views[a["bufferView"]]["byteLength"]:
             errors.append(f"accessor {i} is larger than its bufferView")
+    errors += glb_nonfinite_errors(doc, binary)
     for m, mesh in enumerate(doc.get("meshes", [])):
         for p, prim in enumerate(mesh["primitives"]):
             if "POSITION" not in prim["attributes"]:
@@ -76,21 +80,56 @@ def glb_errors(path: str | os.PathLike) -> list[str]:
     return errors
 
 
+def glb_nonfinite_errors(doc: dict, binary: bytes) -> list[str]:
+    """NaN or infinity in a glb's JSON (node transforms, accessor bounds) or in its float accessors (vertex
+    data, animation samples): no viewer can place such a node."""
+    import math
+
+    import numpy as np
+
+    from assets_out.gltf_builder import read_accessor
+
+    errors = []
+    stack = [("", doc)]
+    while stack:
+        where, v = stack.pop()
+        if isinstance(v, float) and not math.isfinite(v):
+            errors.append(f"NonFiniteValue: JSON {where} holds {v}")
+        elif isinstance(v, dict):
+            stack.extend((f"{where}.{k}", x) for k, x in v.items())
+        elif isinstance(v, list):
+            stack.extend((f"{where}[{i}]", x) for i, x in enumerate(v))
+    for i, a in enumerate(doc.get("accessors", [])):
+        if a.get("componentType") != 5126:
+            continue
+        try:
+            data = read_accessor(doc, binary, i)
+        except (KeyError, ValueError, IndexError):
+            continue  # a structural error, reported by glb_errors
+        if not np.all(np.isfinite(data)):
+            errors.append(f"NonFiniteValue: accessor {i} holds nan or inf")
+    return errors[:20]
+
+
 def validate_file(path: str | os.PathLike) -> list[str]:
-    """Errors of a scene or asset file, by suffix (.usd/.usda/.usdc, .glb, .xosc, .txt)."""
+    """Errors of a scene or asset file, by suffix (.usd/.usda/.usdc, .glb, .xosc, .xodr, .txt)."""
     p = Path(path)
     if not p.is_file():
         raise InputError(f"{p}: no such file")
     suffix = p.suffix.lower()
     if suffix in (".usd", ".usda", ".usdc"):
-        return usd_validation_errors(p) + usd_nonfinite_errors(p)
-    if suffix == ".glb":
-        return glb_errors(p)
-    if suffix == ".xosc":
-        from scenes.xosc import validate_xosc
+        from scenes.usd_scene import open_stage
 
         try:
-            return validate_xosc(p)
+            stage = open_stage(p)
+        except InputError as e:
+            return [str(e)]
+        return usd_validation_errors(stage) + usd_nonfinite_errors(stage)
+    if suffix == ".glb":
+        return glb_errors(p)
+    if suffix in QC_BUNDLES:
+        try:
+            return list(asam_quality_check(p).errors)
         except ImportError as e:
             raise InputError(f"cannot validate {p}: {e}") from None
     if suffix == ".txt":  # KITTI tracking text: every line must parse
@@ -101,4 +140,73 @@ def validate_file(path: str | os.PathLike) -> list[str]:
         except InputError as e:
             return [str(e)]
         return []
-    raise InputError(f"{p}: cannot validate {suffix!r} files (use .usd, .usda, .usdc, .glb, .xosc or .txt)")
+    raise InputError(f"{p}: cannot validate {suffix!r} files (use .usd, .usda, .usdc, .glb, .xosc, .xodr or .txt)")
+
+
+@dataclass(frozen=True)
+class QualityReport:
+    """What an ASAM Quality Checker bundle found in one file."""
+
+    bundle: str
+    """Checker bundle name (``xodrBundle``, ``xoscBundle``)."""
+    issues: tuple[str, ...]
+    """``<checker id>: <level>: <description>`` of every issue, errors and warnings alike."""
+    errors: tuple[str, ...]
+    """The issues of level ERROR, and checkers that failed to run."""
+    skipped: dict[str, str]
+    """Checker id -> the bundle's reason, for every checker that did not run."""
+    completed: tuple[str, ...]
+    """Ids of the checkers that ran to completion."""
+
+
+QC_BUNDLES = {".xodr": "qc_opendrive", ".xosc": "qc_openscenario"}
+"""Suffix -> the ASAM Quality Checker package that checks it (PyPI asam-qc-opendrive,
+asam-qc-openscenarioxml; dev dependencies, the first installed with --no-deps by make setup)."""
+
+
+def asam_quality_check(path: str | os.PathLike) -> QualityReport:
+    """Run the ASAM Quality Checker bundle of an .xodr or .xosc file in-process (every checker the
+    bundle has, with its default parameters). Raises ImportError where the bundle is not installed."""
+    import importlib
+
+    p = Path(path).resolve()
+    package = QC_BUNDLES.get(p.suffix.lower())
+    if package is None:
+        raise InputError(f"{p}: no ASAM checker bundle for {p.suffix!r} files (use .xodr or .xosc)")
+    root_logger = logging.getLogger()
+    handlers, level = list(root_logger.handlers), root_logger.level
+    try:
+        main = importlib.import_module(f"{package}.main")
+        constants = importlib.import_module(f"{package}.constants")
+        from qc_baselib import Configuration, IssueSeverity, Result, StatusType
+    except ImportError as e:
+        raise ImportError(f"the ASAM checker {package} is not installed (make test installs it): {e}") from None
+    finally:  # the bundles configure the root logger on import; ours stays as it was
+        root_logger.handlers[:], root_logger.level = handlers, level
+    config = Configuration()
+    config.set_config_param("InputFile", str(p))
+    result = Result()
+    result.register_checker_bundle(name=constants.BUNDLE_NAME, description="", version=constants.BUNDLE_VERSION,
+                                   summary="")
+    cwd, disabled = os.getcwd(), logging.root.manager.disable
+    logging.disable(logging.INFO)  # the bundles log every check they run at INFO on the root logger
+    try:  # the OpenSCENARIO bundle changes directory to resolve the road network file
+        main.run_checks(config, result)
+    finally:
+        os.chdir(cwd)
+        logging.disable(disabled)
+    issues, errors, skipped, completed = [], [], {}, []
+    for checker in result.get_checker_results(constants.BUNDLE_NAME):
+        for issue in checker.issues:
+            line = f"{checker.checker_id}: {IssueSeverity(issue.level).name}: {issue.description}"
+            issues.append(line)
+            if issue.level == IssueSeverity.ERROR:
+                errors.append(line)
+        if checker.status == StatusType.SKIPPED:
+            skipped[checker.checker_id] = checker.summary
+        elif checker.status == StatusType.ERROR:
+            errors.append(f"{checker.checker_id}: did not run: {checker.summary}")
+        else:
+            completed.append(checker.checker_id)
+    return QualityReport(bundle=constants.BUNDLE_NAME, issues=tuple(issues), errors=tuple(errors), skipped=skipped,
+                         completed=tuple(completed))

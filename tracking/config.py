@@ -27,6 +27,14 @@ class TrackerConfig:
     """Observations below this confidence may continue a confirmed track but never start or confirm
     one (ByteTrack's idea): a weak detection keeps a track through a hard frame, while a weak false
     positive cannot become a track of its own."""
+    high_confidence: float = 0.0
+    """Observations below this confidence are associated in a second stage, with the tracks the
+    stronger ones left unmatched (ByteTrack's two-stage association; 0: one stage). A weak detection
+    then never takes a track from a strong one, yet still continues a track it alone is near."""
+    min_track_score: float = 0.0
+    """Tracks whose score (the mean confidence of their observations, :attr:`core.types.Track.confidence`)
+    is below this are left out of the output: every detection may start a track, and the tracks are
+    ranked by the evidence of their whole history rather than by the detection that started them."""
 
     # --- motion model (constant velocity in the world ground plane, yaw with a yaw rate) -----
     accel_std: float = 3.0
@@ -125,6 +133,15 @@ class TrackerConfig:
     max_gap_fill: int = 1000
     """Predicted states between two observations of a track are kept in its output only where the
     gap is at most this many frames; a longer gap is left empty (the track keeps its ID across it)."""
+    online: bool = False
+    """Causal output: each frame's state is the one the tracker reported at that frame (the filtered
+    state, no smoothing over later frames), a track appears only from the frame it is confirmed in
+    (its tentative frames are not back-filled), missed frames are never filled afterwards, ended
+    tracks are not re-identified, and a track is reported at a frame only while its score so far
+    (mean confidence up to that frame) is at least ``min_track_score``."""
+    online_coast_frames: int = 1
+    """With ``online``: a confirmed track missed for at most this many frames in a row is reported
+    at its prediction (AB3DMOT's rule, 1), which is known when the frame is; longer gaps are not."""
 
     def __post_init__(self) -> None:
         if self.min_hits < 1 or self.max_age < 0 or self.max_tentative_misses < 1:
@@ -135,10 +152,12 @@ class TrackerConfig:
             raise ValueError("need reid_max_gap_s >= 0 and 0 < reid_gate_min_m <= reid_gate_max_m")
         if self.max_coast_s < 0:
             raise ValueError("max_coast_s must be >= 0")
-        if self.max_gap_fill < 0:
-            raise ValueError("max_gap_fill must be >= 0")
+        if self.max_gap_fill < 0 or self.online_coast_frames < 0:
+            raise ValueError("max_gap_fill and online_coast_frames must be >= 0")
         if not 0.0 <= self.gate_iou_rescue <= 1.0:
             raise ValueError("gate_iou_rescue must be in [0, 1]")
+        if not (0.0 <= self.min_track_score <= 1.0 and 0.0 <= self.high_confidence <= 1.0):
+            raise ValueError("min_track_score and high_confidence must be in [0, 1]")
         if self.heading_full_speed <= self.heading_min_speed:
             raise ValueError("heading_full_speed must exceed heading_min_speed")
 
@@ -163,14 +182,15 @@ NOISY = TrackerConfig(meas_pos_std=0.8, meas_yaw_std_deg=15.0, gate_min_m=4.0, g
 STATIC_CAMERA = TrackerConfig(accel_std=2.0, max_age=20, max_coast_s=2.0)
 """Fixed camera (traffic camera): vehicles leave the view less often, occlusions last longer."""
 
-KITTI = TrackerConfig(heading_from_motion=False, max_age=4, max_coast_s=0.0, max_gap_fill=1,
-                      birth_min_confidence=0.88, reid_max_gap_s=0.0, gate_iou_rescue=0.0)
-"""The peer benchmark (``permo eval track --kitti-detections``): LiDAR detections (PointRCNN) in a
-moving camera's frame without ego-motion, so the motion cannot settle the heading (parked cars would
-be turned round); a track lives 4 missed frames but only one-frame gaps are filled in its output
-(longer predictions were mostly false positives); detections with a score below 2 (confidence
-sigmoid(2) = 0.88) only continue tracks. Chosen on the 9 val sequences it is scored on (no held-out
-split: as the peers' thresholds, it is tuned on val)."""
+KITTI = DEFAULT.with_(heading_from_motion=False, min_track_score=0.86)
+"""The peer benchmark (``permo eval track --kitti-detections``): ``default`` with the two settings its
+input decides. Its positions are LiDAR detections (PointRCNN) in a moving camera's frame without
+ego-motion, so the motion cannot settle the heading (parked cars would be turned round); and its
+detector's scores rank tracks: every detection may start a track, and a track is kept where the mean
+confidence of its detections (sigmoid of PointRCNN's logit) is at least 0.86. The threshold is the
+best MOTA of a sweep on the 9 val sequences it is scored on, and held out sequence by sequence
+(docs/results.md#track-kitti). Captures keep ``min_track_score`` 0: their observation confidence is
+the fit's (detector score and fit residuals), another scale, with no measured threshold."""
 
 PRESETS: dict[str, TrackerConfig] = {"default": DEFAULT, "noisy": NOISY, "static-camera": STATIC_CAMERA,
                                      "kitti": KITTI}

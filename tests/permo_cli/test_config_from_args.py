@@ -32,6 +32,8 @@ def test_capture_arguments_become_the_tree_and_the_preset_names():
     cfg = capture_config_from_args(gt)
     assert cfg.perceive.detect == GtBoxes() and cfg.texture_views is None and not cfg.perceive.texture
     assert cfg.camera == CameraConfig(height_m=None, pitch_rad=None)
+    online = capture_config_from_args(build_parser().parse_args(["c.mp4", "--out", "s.usd", "--online"]))
+    assert online.tracker == TRACKER_PRESETS["default"].with_(online=True)
     with pytest.raises(InputError, match="--camera-height"):
         capture_config_from_args(build_parser().parse_args(["c.mp4", "--out", "s.usd", "--camera-height", "-1"]))
 
@@ -57,7 +59,8 @@ def test_eval_capture_arguments_become_the_tree():
     from permo_cli.evaluation.capture import capture_config_from_args
 
     ns = argparse.Namespace(detector="gt", fit="lm", size_prior="none", texture=False, tracker_preset="kitti",
-                            camera_motion="static")
+                            camera_motion="static", no_refit=True)
     cfg = capture_config_from_args(ns)
+    assert not cfg.refit
     assert cfg.perceive.detect == GtBoxes() and cfg.perceive.fit == fit_config("lm", None)
     assert cfg.tracker == TRACKER_PRESETS["kitti"] and cfg.camera_motion == "static"
