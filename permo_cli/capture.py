@@ -17,6 +17,7 @@ from perceive.fitting.config import fit_config
 from permo_cli.common import ArgumentParser, add_camera_args, add_selection_args, add_verbosity_args
 from scenes.capture_run import DEMO_FRAMES, CaptureJob
 from scenes.config import CAMERA_MOTIONS, TRACKER_DEFAULT, CaptureConfig
+from tracking.config import PlausibilityConfig
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -78,7 +79,9 @@ def add_capture_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--online", action="store_true",
                    help="causal tracking: each frame's poses use only that frame and earlier ones (no smoothing "
                         "over later frames, no back-fill of a track's first frames or gaps, no re-identification "
-                        "after the fact), as a live system would see them")
+                        "after the fact), as a live system would see them; so also no track-level refit and no "
+                        "plausibility repair at export (both use whole tracks; the plausibility figures are "
+                        "still reported)")
     p.add_argument("--no-refit", action="store_true",
                    help="leave the tracks as the tracker smoothed them (no track-level refit over all frames)")
     p.add_argument("--device", default="auto", choices=DEVICES, help="torch device")
@@ -126,7 +129,9 @@ def capture_config_from_args(args: argparse.Namespace) -> CaptureConfig:
                              camera_motion=args.camera_motion, calibration_frames=args.calibration_frames,
                              calibration_max_frames=3 * args.calibration_frames,
                              track_priors=args.track_priors, texture_views=args.texture_views or None,
-                             tracker=TRACKER_DEFAULT.with_(online=args.online), refit=not args.no_refit)
+                             tracker=TRACKER_DEFAULT.with_(online=args.online),
+                             refit=not (args.no_refit or args.online),
+                             plausibility=PlausibilityConfig(enabled=not args.online))
     except ValueError as e:
         raise InputError(str(e)) from None
 

@@ -34,6 +34,8 @@ def test_capture_arguments_become_the_tree_and_the_preset_names():
     assert cfg.camera == CameraConfig(height_m=None, pitch_rad=None)
     online = capture_config_from_args(build_parser().parse_args(["c.mp4", "--out", "s.usd", "--online"]))
     assert online.tracker == TRACKER_PRESETS["default"].with_(online=True)
+    assert not online.refit and not online.plausibility.enabled  # both use whole tracks
+    assert cfg.refit and cfg.plausibility.enabled
     with pytest.raises(InputError, match="--camera-height"):
         capture_config_from_args(build_parser().parse_args(["c.mp4", "--out", "s.usd", "--camera-height", "-1"]))
 
