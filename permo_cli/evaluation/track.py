@@ -123,6 +123,8 @@ def run(args: argparse.Namespace) -> int:
         if args.synthetic or args.pred or args.gt:
             raise InputError("--kitti-detections runs its own tracker: leave out --synthetic, --pred and --gt")
         return _kitti(args)
+    if args.baseline or (args.online and not args.synthetic):
+        raise InputError("--online and --baseline run a tracker: give --synthetic or --kitti-detections")
     if args.preset is None:
         args.preset = "default"
     if args.synthetic:

@@ -194,6 +194,9 @@ def test_eval_track_kitti_bad_input(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "outside the sequence's 10 frames" in err and err.count("\n") == 1
     assert _main(base + ["--seqmap", str(tmp_path / "nope")]) == 2
+    capsys.readouterr()
+    assert _main(["eval", "track", "--pred", "p.txt", "--gt", "g.txt", "--online"]) == 2
+    assert "run a tracker" in capsys.readouterr().err
 
 
 @pytest.mark.external
