@@ -13,7 +13,8 @@ Protocol (KITTI 2D detection, Car, IoU 0.5):
   highest IoU >= 0.5 (TP); else a detection with IoU >= 0.5 to an ignored box, lower than the
   difficulty's minimum height, or lying more than half inside a ``DontCare`` region is ignored;
   the rest are FP.
-* Recall and precision at the detector's score threshold; AP50 pooled over images, 40-point
+* Recall and precision at the detector's score threshold, and the median IoU of the true positives
+  with the Cars they matched (how tight the boxes are); AP50 pooled over images, 40-point
   interpolated (KITTI R40: mean of the monotone precision at recall 1/40 .. 1).
 * Speed: each image is detected ``repeats`` times (after one warm-up); the median is its time, and
   the mean over images is reported.
@@ -26,7 +27,7 @@ from __future__ import annotations
 import os
 import statistics
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -62,6 +63,8 @@ class ImageMatch:
     """(K,) bool, True for a true positive."""
     missed: tuple[int, ...]
     """Indices (into the label rows) of valid Cars not found."""
+    ious: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    """(TP,) IoU of each true positive with the Car it matched."""
 
 
 def match_image(dets: list[Detection], gt: list[KittiObject], difficulty: str,
@@ -90,13 +93,14 @@ def match_image(dets: list[Detection], gt: list[KittiObject], difficulty: str,
     area = np.maximum((boxes[:, 2] - boxes[:, 0]) * (boxes[:, 3] - boxes[:, 1]), 1e-12)
     in_dc = (box_intersection(boxes, dontcare) / area[:, None]).max(axis=1, initial=0.0) > 0.5
     taken = np.zeros(len(valid), bool)
-    scores, tp = [], []
+    scores, tp, ious = [], [], []
     for k, d in enumerate(dets):
         cand = np.where(taken, -1.0, iou_v[k]) if len(valid) else np.zeros(0)
         if len(cand) and cand.max() >= iou_threshold:
             taken[int(np.argmax(cand))] = True
             scores.append(d.score)
             tp.append(True)
+            ious.append(float(cand.max()))
             continue
         h = boxes[k, 3] - boxes[k, 1]
         if (len(ignored) and iou_i[k].max() >= iou_threshold) or h < min_h or in_dc[k]:
@@ -104,7 +108,8 @@ def match_image(dets: list[Detection], gt: list[KittiObject], difficulty: str,
         scores.append(d.score)
         tp.append(False)
     missed = tuple(valid_rows[i] for i in np.flatnonzero(~taken))
-    return ImageMatch(len(valid), np.array(scores, np.float64), np.array(tp, bool), missed)
+    return ImageMatch(len(valid), np.array(scores, np.float64), np.array(tp, bool), missed,
+                      np.array(ious, np.float64))
 
 
 def average_precision_r40(scores: np.ndarray, tp: np.ndarray, n_gt: int) -> float:
@@ -132,10 +137,12 @@ def summarize(matches: list[ImageMatch]) -> dict[str, float | int]:
     n_gt = sum(m.n_gt for m in matches)
     scores = np.concatenate([m.scores for m in matches]) if matches else np.zeros(0)
     tp = np.concatenate([m.tp for m in matches]) if matches else np.zeros(0, bool)
+    ious = np.concatenate([m.ious for m in matches]) if matches else np.zeros(0)
     n_tp, n_det = int(tp.sum()), len(tp)
     return {"n_gt": n_gt, "tp": n_tp, "fp": n_det - n_tp,
             "recall": n_tp / n_gt if n_gt else float("nan"),
             "precision": n_tp / n_det if n_det else float("nan"),
+            "median_iou": float(np.median(ious)) if len(ious) else float("nan"),
             "ap50_r40": average_precision_r40(scores, tp, n_gt)}
 
 
@@ -197,5 +204,6 @@ def evaluate_detector(detector: Detector, images: str | os.PathLike, labels: str
         "det_labels": list(det_labels),
         "metrics": {d: summarize(ms) for d, ms in per_diff.items()},
         "time_per_image_s": float(np.mean(times)),
+        "median_time_per_image_s": float(np.median(times)),
         "per_image": per_image,
     }

@@ -82,6 +82,7 @@ def _text(r: dict, _args: argparse.Namespace) -> str:
               f"{', tight boxes' if r['tight_boxes'] else ''}")]
     for d, m in r["metrics"].items():
         lines.append(f"  {d:9s} recall {m['recall']:.3f} ({m['tp']}/{m['n_gt']})  precision {m['precision']:.3f}  "
-                     f"AP50(R40) {m['ap50_r40']:.3f}")
-    lines.append(f"  time per image {r['time_per_image_s'] * 1000:.0f} ms")
+                     f"AP50(R40) {m['ap50_r40']:.3f}  median IoU {m['median_iou']:.3f}")
+    lines.append(f"  time per image {r['time_per_image_s'] * 1000:.0f} ms (mean), "
+                 f"{r['median_time_per_image_s'] * 1000:.0f} ms (median)")
     return "\n".join(lines)
