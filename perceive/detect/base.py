@@ -67,6 +67,9 @@ class DetectorConfig:
     span shrinks to ``tile_columns`` tile sides if it is wider, so there are no gaps."""
     tile_input: int = 300
     """Network input side of a tile, pixels (tiles are resized to tile_input x tile_input)."""
+    tile_max_box_frac: float = 1.0
+    """Tile boxes taller than this fraction of the tile side are dropped: with zoomed-in tiles a large
+    car is the whole-image pass's business, and a zoomed tile mostly sees parts of it as false cars."""
     border_margin_px: float = 3.0
     """A tile box within this distance of an internal tile border counts as cut by the border."""
     class_map: tuple[tuple[int, str], ...] = COCO_VEHICLE_CLASSES
@@ -85,6 +88,8 @@ class DetectorConfig:
             raise ValueError("a detector config needs a whole-image pass or tiles")
         if self.tile_columns < 0 or self.tile_side_frac <= 0 or self.tile_input < 32:
             raise ValueError("tile_columns >= 0, tile_side_frac > 0 and tile_input >= 32 are required")
+        if not 0.0 < self.tile_max_box_frac <= 1.0:
+            raise ValueError(f"tile_max_box_frac must be in (0, 1], got {self.tile_max_box_frac}")
         if not 0.0 < self.tile_span_frac <= 1.0:
             raise ValueError(f"tile_span_frac must be in (0, 1], got {self.tile_span_frac}")
         if self.full_input is not None:
@@ -115,7 +120,15 @@ TILED = DetectorConfig(full_input=(300, 300), tile_columns=3, tile_side_frac=0.8
 horizon band (4 forwards, ~30 px overlap, ~3.8x the time of FAST): on the 10 KITTI frames it found as
 many moderate Cars as DEFAULT (12/12), one fewer of all Cars and twice the false positives."""
 
-PRESETS: dict[str, DetectorConfig] = {"default": DEFAULT, "fast": FAST, "tiled": TILED}
+MULTISCALE = DetectorConfig(full_input=None, full_pixels=300_000, tile_columns=7, tile_side_frac=0.4,
+                            tile_span_frac=0.7, tile_max_box_frac=0.4)
+"""DEFAULT's wide pass plus a 2x zoom of the horizon band: seven 0.4H square tiles (150 px for KITTI,
+resized to 300) across the central 70% of the width, overlapping by about 30 px, keeping only tile
+boxes up to 0.4 of the tile side (60 px; larger cars are the wide pass's). A 20-px car becomes 40 px
+in a tile, which the SSD sees; the wide pass shrinks it to 16 px. Measured against DEFAULT in the
+README (recall, box IoU, time); 8 forwards, so several times slower."""
+
+PRESETS: dict[str, DetectorConfig] = {"default": DEFAULT, "fast": FAST, "tiled": TILED, "multiscale": MULTISCALE}
 """Named settings of the ``ssd-mobilenet`` backend (``--preset`` of ``permo detect``)."""
 
 

@@ -1,4 +1,5 @@
-"""Box arithmetic for merging detections: IoU, class-aware NMS, tile-border suppression (plain numpy)."""
+"""Box arithmetic for merging detections: class-aware NMS, joining and suppressing boxes cut by tile borders
+(plain numpy)."""
 
 from __future__ import annotations
 
@@ -48,14 +49,46 @@ def cut_by_tile_border(boxes: np.ndarray, tiles: np.ndarray, tile_index: np.ndar
     return out
 
 
+def join_cut_pairs(boxes: np.ndarray, scores: np.ndarray, labels: np.ndarray, tile_index: np.ndarray,
+                   candidates: np.ndarray, min_row_overlap: float = 0.6) -> tuple[np.ndarray, np.ndarray]:
+    """Join the two halves of a vehicle cut by the border between two tiles into one box.
+
+    Two ``candidates`` (cut boxes) of the same label from different tiles whose columns overlap (the
+    tiles overlap, so both halves see the strip between them) and whose rows overlap by at least
+    ``min_row_overlap`` of the shorter one are the same vehicle: the higher-scoring one becomes their
+    union, the other is dropped. Returns (boxes, dropped), new arrays.
+    """
+    boxes = boxes.copy()
+    dropped = np.zeros(len(boxes), bool)
+    idx = np.flatnonzero(candidates)
+    idx = idx[np.argsort(-scores[idx], kind="stable")]
+    for pos, i in enumerate(idx):
+        if dropped[i]:
+            continue
+        for j in idx[pos + 1:]:
+            if dropped[j] or tile_index[j] == tile_index[i] or labels[j] != labels[i]:
+                continue
+            bi, bj = boxes[i], boxes[j]
+            cols = min(bi[2], bj[2]) - max(bi[0], bj[0])
+            rows = min(bi[3], bj[3]) - max(bi[1], bj[1])
+            if cols > 0 and rows >= min_row_overlap * min(bi[3] - bi[1], bj[3] - bj[1]):
+                boxes[i] = [min(bi[0], bj[0]), min(bi[1], bj[1]), max(bi[2], bj[2]), max(bi[3], bj[3])]
+                dropped[j] = True
+    return boxes, dropped
+
+
 def merge_detections(boxes: np.ndarray, scores: np.ndarray, labels: np.ndarray, tile_index: np.ndarray,
                      tiles: np.ndarray, width: int, height: int, iou_threshold: float,
-                     margin: float = 3.0, cover_frac: float = 0.7, cross_class_iou: float = 0.7) -> np.ndarray:
-    """Indices of the detections kept after merging passes, highest score first.
+                     margin: float = 3.0, cover_frac: float = 0.7,
+                     cross_class_iou: float = 0.7) -> tuple[np.ndarray, np.ndarray]:
+    """Indices of the detections kept after merging passes, highest score first, and the boxes they index
+    (the input boxes, with joined halves replaced by their union).
 
     1. A box cut by an internal tile border is dropped when a larger box of the same label (from any
        pass) covers at least ``cover_frac`` of it: the larger box is the whole car. A cut box nobody
-       covers is kept (it is the best evidence there is).
+       covers is kept (it is the best evidence there is), after joining it with the other half of the
+       same vehicle in the neighbouring tile (:func:`join_cut_pairs`), so a car on a tile border is
+       one box, not two.
     2. Class-aware NMS at ``iou_threshold`` over what is left.
     3. Class-agnostic NMS at ``cross_class_iou``: one vehicle seen as both 'car' and 'truck' (COCO
        often splits SUVs and vans) keeps only its higher-scoring label.
@@ -65,7 +98,7 @@ def merge_detections(boxes: np.ndarray, scores: np.ndarray, labels: np.ndarray, 
     labels = np.asarray(labels)
     tile_index = np.asarray(tile_index, np.int64).reshape(-1)
     if len(boxes) == 0:
-        return np.zeros(0, np.int64)
+        return np.zeros(0, np.int64), boxes
     cut = cut_by_tile_border(boxes, tiles, tile_index, width, height, margin)
     area = box_area(boxes)
     inter = box_intersection(boxes, boxes)
@@ -75,6 +108,7 @@ def merge_detections(boxes: np.ndarray, scores: np.ndarray, labels: np.ndarray, 
                    & (tile_index != tile_index[i]))
         if covered.any():
             alive[i] = False
-    idx = np.flatnonzero(alive)
+    boxes, dropped = join_cut_pairs(boxes, scores, labels, tile_index, cut & alive)
+    idx = np.flatnonzero(alive & ~dropped)
     idx = idx[nms(boxes[idx], scores[idx], iou_threshold, labels[idx])]
-    return idx[nms(boxes[idx], scores[idx], cross_class_iou)]
+    return idx[nms(boxes[idx], scores[idx], cross_class_iou)], boxes

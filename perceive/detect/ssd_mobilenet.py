@@ -127,6 +127,8 @@ class SSDMobileNetDetector:
                     box = np.clip(box, [0, 0, 0, 0], [w, h, w, h])
                     if box[2] - box[0] < cfg.min_box_px or box[3] - box[1] < cfg.min_box_px:
                         continue
+                    if t >= 0 and box[3] - box[1] > cfg.tile_max_box_frac * fh:
+                        continue
                     boxes.append(box)
                     scores.append(float(score))
                     labels.append(label)
@@ -137,7 +139,7 @@ class SSDMobileNetDetector:
     def detect(self, image_rgb: np.ndarray, frame_id: str | None = None) -> list[Detection]:
         boxes, scores, labels, tix, tiles = self.raw_passes(image_rgb)
         h, w = np.asarray(image_rgb).shape[:2]
-        keep = merge_detections(boxes, scores, labels, tix, tiles, w, h, self.config.nms_iou,
+        keep, boxes = merge_detections(boxes, scores, labels, tix, tiles, w, h, self.config.nms_iou,
                                 margin=self.config.border_margin_px, cross_class_iou=self.config.cross_class_iou)
         keep = keep[: self.config.max_detections]
         return [Detection(box_xyxy=boxes[i].astype(np.float32), score=float(scores[i]), label=str(labels[i]),

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from core.geometry import box_iou
-from perceive.detect import DEFAULT, FAST, TILED, DetectorConfig, tile_boxes
+from perceive.detect import DEFAULT, FAST, MULTISCALE, TILED, DetectorConfig, tile_boxes
 from perceive.detect.merge import cut_by_tile_border, merge_detections, nms
 
 
@@ -70,6 +70,10 @@ def test_presets_and_validation():
     assert DEFAULT.full_pass_size(1242, 375) == (1008, 304)
     assert FAST.full_pass_size(1242, 375) == (300, 300)
     assert TILED.tile_columns == 3
+    t = tile_boxes(1242, 375, MULTISCALE)
+    assert len(t) == 7 and np.all(t[:, 2] - t[:, 0] == 150) and np.all(t[1:, 0] <= t[:-1, 2] - 25)  # 2x zoom, overlap
+    with pytest.raises(ValueError):
+        DetectorConfig(tile_max_box_frac=0.0)
     with pytest.raises(ValueError):
         DetectorConfig(full_input=None, tile_columns=0)
     with pytest.raises(ValueError):
@@ -97,20 +101,41 @@ def test_merge_drops_cut_fragment_covered_by_whole_car():
                       [400, 100, 440, 140]])  # another car, tile 1
     scores = np.array([0.95, 0.6, 0.7, 0.8])
     labels = np.array(["car"] * 4, dtype=object)
-    keep = merge_detections(boxes, scores, labels, np.array([0, 1, -1, 1]), TILES, 550, 300, 0.5)
+    keep, _ = merge_detections(boxes, scores, labels, np.array([0, 1, -1, 1]), TILES, 550, 300, 0.5)
     assert keep.tolist() == [3, 2]
 
 
 def test_merge_keeps_uncovered_fragment_and_other_classes():
     boxes = np.array([[240, 100, 300, 140], [244, 100, 300, 140]])  # IoU 0.93
     labels = np.array(["car", "truck"], dtype=object)
-    keep = merge_detections(boxes, np.array([0.9, 0.5]), labels, np.array([0, 0]), TILES, 550, 300, 0.5,
+    keep, _ = merge_detections(boxes, np.array([0.9, 0.5]), labels, np.array([0, 0]), TILES, 550, 300, 0.5,
                             cross_class_iou=1.0)
     assert sorted(keep.tolist()) == [0, 1]
     # with the cross-class pass one vehicle keeps one label
-    keep = merge_detections(boxes, np.array([0.5, 0.9]), labels, np.array([0, 0]), TILES, 550, 300, 0.5)
+    keep, _ = merge_detections(boxes, np.array([0.5, 0.9]), labels, np.array([0, 0]), TILES, 550, 300, 0.5)
     assert keep.tolist() == [1]
     # a car and a truck side by side (IoU 0.6) both stay
     side = np.array([[0, 0, 100, 100], [25, 0, 125, 100]])
-    keep = merge_detections(side, np.array([0.9, 0.8]), labels, np.array([-1, -1]), TILES, 550, 300, 0.5)
+    keep, _ = merge_detections(side, np.array([0.9, 0.8]), labels, np.array([-1, -1]), TILES, 550, 300, 0.5)
+    assert sorted(keep.tolist()) == [0, 1]
+
+
+def test_merge_joins_halves_of_a_car_on_a_tile_border():
+    # A car 220..330 across the 50-px overlap of tiles 0 and 1, seen by neither whole: tile 0 sees its
+    # left part up to its right edge (x=300), tile 1 its right part from its left edge (x=250) on. No
+    # larger box covers either half; one box, the union, must come out, not two.
+    boxes = np.array([[220, 100, 300, 130],   # tile 0, cut on the right
+                      [250, 101, 330, 131],   # tile 1, cut on the left
+                      [400, 100, 440, 140]])  # another car, whole, tile 1
+    labels = np.array(["car"] * 3, dtype=object)
+    keep, out = merge_detections(boxes, np.array([0.6, 0.7, 0.8]), labels, np.array([0, 1, 1]), TILES, 550, 300,
+                                 0.9, cross_class_iou=0.9)
+    assert keep.tolist() == [2, 1]
+    np.testing.assert_array_equal(out[1], [220, 100, 330, 131])
+    # halves of different labels or rows are different vehicles: both stay
+    keep, _ = merge_detections(boxes[:2], np.array([0.6, 0.7]), np.array(["car", "truck"], dtype=object),
+                               np.array([0, 1]), TILES, 550, 300, 0.9, cross_class_iou=0.99)
+    assert sorted(keep.tolist()) == [0, 1]
+    low = boxes[:2] + np.array([[0, 0, 0, 0], [0, 20, 0, 20]])
+    keep, _ = merge_detections(low, np.array([0.6, 0.7]), labels[:2], np.array([0, 1]), TILES, 550, 300, 0.9)
     assert sorted(keep.tolist()) == [0, 1]
