@@ -7,6 +7,11 @@ connected component holds nearly all of it and fills a good share of its own box
 the detector about where the car is (each mask edge within a margin of the detector's edge). An edge
 where the detector box touches the image border is truncated: the car continues outside, so the
 detector's edge (the border) is kept there and that edge carries no weight in the fit's box term.
+
+The amodal box (:func:`amodal_box`) is the full extent of the vehicle, also beyond the image border:
+the box of the fitted mesh's projection. The fit is driven by the visible parts only (truncated
+edges weigh nothing), and the part layout of the template then says how far the car continues: a
+visible front half with its wheel and door tells where the rear must be.
 """
 
 from __future__ import annotations
@@ -16,7 +21,9 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from core.types import DenseCorrespondence
+from core.camera import project
+from core.geometry import transform_points
+from core.types import CameraIntrinsics, DenseCorrespondence, VehicleFit
 
 
 @dataclass(frozen=True)
@@ -88,3 +95,13 @@ def tight_box(dense: DenseCorrespondence, image_size_wh: tuple[int, int],
     if box[2] - box[0] < 1.0 or box[3] - box[1] < 1.0:
         return TightBox(det, none, truncated)
     return TightBox(box, from_mask, truncated)
+
+
+def amodal_box(fit: VehicleFit, cam: CameraIntrinsics) -> np.ndarray | None:
+    """(4,) float64 (x1, y1, x2, y2) box of the fitted mesh's projection, image pixels, not clipped to
+    the image (x1 < 0 for a car cut by the left border); None when part of the mesh is behind the
+    camera (no finite box)."""
+    uv, z = project(cam, transform_points(fit.T_cam_from_vehicle, np.asarray(fit.mesh.vertices, np.float64)))
+    if not np.all(z > 1e-3):
+        return None
+    return np.array([uv[:, 0].min(), uv[:, 1].min(), uv[:, 0].max(), uv[:, 1].max()])
