@@ -71,6 +71,9 @@ def add_capture_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--track-priors", action="store_true",
                    help="fit detections that match a track from the track's predicted pose (experimental: "
                         "not better on the demo clip, see the README)")
+    p.add_argument("--track-search", action="store_true",
+                   help="where a track predicts a vehicle and no detection comes, look again there at twice "
+                        "the scale and with the dense mask (not with --detector gt)")
     p.add_argument("--device", default="auto", choices=DEVICES, help="torch device")
     p.add_argument("--flatten", action="store_true", help="USD: write one flattened layer (best for Blender)")
 
@@ -97,7 +100,8 @@ def capture_config_from_args(args: argparse.Namespace) -> CaptureConfig:
         return CaptureConfig(perceive=perceive_config_from_args(args), camera=camera_config_from_args(args),
                              camera_motion=args.camera_motion, calibration_frames=args.calibration_frames,
                              calibration_max_frames=3 * args.calibration_frames,
-                             track_priors=args.track_priors, texture_views=args.texture_views or None)
+                             track_priors=args.track_priors, track_search=args.track_search,
+                             texture_views=args.texture_views or None)
     except ValueError as e:
         raise InputError(str(e)) from None
 

@@ -183,7 +183,7 @@ class CaptureSession:
         self.timer = StageTimer()
         self.textures: dict[int, object] = {}  # record key -> fused texture of an ended track
         self.dims_by_track: dict[int, np.ndarray] = {}
-        self.n_prior = self.n_fits = 0
+        self.n_prior = self.n_fits = self.n_searched = 0
         self.poses: list[np.ndarray] = []
         self.indices: list[int] = []
         self.times: list[float] = []
@@ -236,6 +236,8 @@ class CaptureSession:
         reused_ms = 0.0 if dense is None else dtimes.get("detect", 0.0) + dtimes.get("dense", 0.0)
         if dense is None:
             dense, dtimes = self.perceiver.detect_dense(frame)
+        if self.cfg.track_search and self.perceiver.detector.name != "gt":
+            dense = list(dense) + self._search_missed(frame, dense)
         self.seen.append(frame_detections(frame.index, dense))
         self.seen_cam = frame.camera
         if len(self.indices) % self.horizon_every == 0:
@@ -274,20 +276,43 @@ class CaptureSession:
         if self.rerun_logger is not None:
             self.rerun_logger.log_frame(frame, res, states, T_wc)
 
-    def _track_priors(self, frame, dense):
-        """Pose priors of the detections that match a confirmed track's predicted box (or None)."""
+    def _predicted(self, frame) -> tuple[list, list, list]:
+        """The confirmed tracks predicted to this frame, in the predicted camera frame: their poses
+        (camera <- vehicle), last fitted dimensions and position sigmas (metres)."""
         from core.geometry import invert_T
-        from scenes.track_priors import match_priors, predicted_camera_pose
+        from scenes.track_priors import predicted_camera_pose
 
         T_pred = predicted_camera_pose(self.poses) if self.ego is not None else self.T_wc
         states = [s for s in self.tracker.predict(frame.index, frame.time_s) if s.track_id in self.dims_by_track]
-        if not (states and dense and T_pred is not None):
-            return None
+        if not states or T_pred is None:
+            return [], [], []
         T_cw = invert_T(T_pred)
-        priors = match_priors([T_cw @ s.T_world_from_vehicle for s in states],
-                              [self.dims_by_track[s.track_id] for s in states],
-                              [max(0.5, 2.0 * s.position_std) for s in states],
-                              [d.box_xyxy for d in dense], frame.camera)
+        return ([T_cw @ s.T_world_from_vehicle for s in states], [self.dims_by_track[s.track_id] for s in states],
+                [max(0.5, 2.0 * s.position_std) for s in states])
+
+    def _search_missed(self, frame, dense) -> list:
+        """Dense results of the vehicles found by the track-guided search where a track predicts one
+        that no detection overlaps."""
+        from perceive.detect.search import search_predicted
+        from scenes.track_priors import projected_box
+
+        poses, dims, _ = self._predicted(frame)
+        boxes = [b for b in (projected_box(T, d, frame.camera) for T, d in zip(poses, dims)) if b is not None]
+        p = self.perceiver
+        found = search_predicted(np.asarray(frame.image), boxes, p.detector, [d.detection for d in dense],
+                                 dense_head=p.dense_head)
+        self.n_searched += len(found)
+        extra = p.dense_head.predict(np.asarray(frame.image), found) if found else []
+        return [d for d in extra if int(d.mask.sum()) >= p.cfg.min_mask_cells]
+
+    def _track_priors(self, frame, dense):
+        """Pose priors of the detections that match a confirmed track's predicted box (or None)."""
+        from scenes.track_priors import match_priors
+
+        poses, dims, sigmas = self._predicted(frame)
+        if not (poses and dense):
+            return None
+        priors = match_priors(poses, dims, sigmas, [d.box_xyxy for d in dense], frame.camera)
         self.n_prior += sum(p is not None for p in priors)
         return priors
 
@@ -339,7 +364,8 @@ class CaptureSession:
         if self.rerun_logger is not None:
             self.rerun_logger.log_tracks(scene)
         med = self.timer.medians()
-        stats = {"fits_from_track_prior": self.n_prior, "fits": self.n_fits}
+        stats = {"fits_from_track_prior": self.n_prior, "fits": self.n_fits,
+                 "found_by_track_search": self.n_searched}
         if views is not None:
             # Texture work happens when tracks end, not every frame: report its mean per frame.
             med["texture"] = float((np.sum(self.timer.ms["texture"]) + tail_ms) / len(self.indices))

@@ -50,6 +50,11 @@ class CaptureConfig:
     pose (scenes.track_priors). Off by default: on the demo clip (gt boxes, shipped dense network) it
     made the per-frame translation error worse (median 1.16 -> 1.82 m) and left the 180-degree flips
     as they were (58 -> 55 of 214 fits); on a 30-frame clip with fewer vehicles it helped a little."""
+    track_search: bool = False
+    """Where a confirmed track predicts a vehicle and no detection overlaps it, look again in that
+    region at twice the scale and, failing that, with the dense head's mask
+    (``perceive.detect.search``), so a car the detector misses for a few frames keeps its
+    observations. Not with the ``gt`` detector (its boxes are the labels)."""
     horizon_from_lanes: bool = True
     """Where the pitch is estimated: take it from the road's vanishing point (lane and road-edge lines,
     scenes.horizon) when the calibration frames show one consistently (3 or more frames within 3 px),
