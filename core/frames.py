@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import cv2
@@ -22,6 +22,10 @@ from core.camera import DEFAULT_HFOV_DEG, Undistorter, intrinsics_from_fov, load
 from core.errors import InputError
 from core.log import get_logger
 from core.types import CameraIntrinsics, Frame
+
+# Decoding problems are reported as one InputError; OpenCV's own warnings would add lines of their own
+# (where OpenCV was imported before OPENCV_LOG_LEVEL could be set).
+cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_ERROR)
 
 log = get_logger(__name__)
 
@@ -208,18 +212,37 @@ def resolve_intrinsics(width: int, height: int, intrinsics: str | os.PathLike | 
     if intrinsics is not None and fov_deg is not None:
         raise InputError("give either --intrinsics or --fov, not both")
     if intrinsics is not None:
-        cam = load_intrinsics_file(intrinsics, image_size=(width, height))
-        if (cam.width, cam.height) != (width, height):
-            if abs(cam.width / cam.height - width / height) > 0.01:
-                raise InputError(f"intrinsics {intrinsics} are for {cam.width}x{cam.height} images but the "
-                                 f"input is {width}x{height}")
-            from core.camera import scaled
-
-            cam = scaled(cam, width, height)
-        return cam, False
+        return intrinsics_for_frames(load_intrinsics_file(intrinsics, image_size=(width, height)), width, height,
+                                     f"intrinsics {intrinsics}"), False
     if fov_deg is not None:
         return intrinsics_from_fov(width, height, fov_deg), False
     return intrinsics_from_fov(width, height, DEFAULT_HFOV_DEG), True
+
+
+def intrinsics_for_frames(cam: CameraIntrinsics, width: int, height: int, origin: str) -> CameraIntrinsics:
+    """``cam`` for frames of (width, height): as it is where the sizes agree or the frames are the
+    encoder's padding of an odd size, rescaled where the aspect ratio agrees; InputError naming
+    ``origin`` otherwise."""
+    if (cam.width, cam.height) == (width, height):
+        return cam
+    if _padded_by_encoder(cam, width, height):
+        # H.264 (yuv420p) needs even sizes, so an encoder pads an odd image by one black row or
+        # column at the bottom or right: the pixels keep their coordinates and K holds as it is.
+        log.info("the input is %dx%d, %s are for %dx%d: taken as encoder padding at the bottom/right, "
+                 "intrinsics used unchanged", width, height, origin, cam.width, cam.height)
+        return replace(cam, width=width, height=height)
+    if abs(cam.width / cam.height - width / height) > 0.01:
+        raise InputError(f"{origin} are for {cam.width}x{cam.height} images but the input is {width}x{height}")
+    from core.camera import scaled
+
+    return scaled(cam, width, height)
+
+
+def _padded_by_encoder(cam: CameraIntrinsics, width: int, height: int) -> bool:
+    """Whether (width, height) is ``cam``'s odd size rounded up to even, as video encoders pad."""
+    pad_w, pad_h = width - cam.width, height - cam.height
+    return (pad_w, pad_h) != (0, 0) and pad_w in (0, 1) and pad_h in (0, 1) and \
+        (pad_w == 0 or cam.width % 2 == 1) and (pad_h == 0 or cam.height % 2 == 1)
 
 
 def iter_frames(reader: FrameReader, cam: CameraIntrinsics) -> Iterator[Frame]:

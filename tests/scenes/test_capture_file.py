@@ -109,7 +109,7 @@ def test_convert_usd_to_permo_json_to_glb_keeps_poses(tmp_path, moving_scene):
     assert r.returncode == 0, r.stderr
     from scenes.validate import validate_file
 
-    for name in ("c.glb", "c.xosc", "c.txt"):
+    for name in ("c.glb", "c.xosc", "c.xodr", "c.txt"):
         assert validate_file(tmp_path / name) == [], name
     poses = _glb_poses(tmp_path / "c.glb")
     for track in moving_scene.tracks:
@@ -148,7 +148,7 @@ def test_several_outputs_share_one_assets_folder(tmp_path, static_scene):
         assert o in written and o.is_file()
     assets = sorted(p.name for p in (tmp_path / "scene_assets").iterdir())
     n = len(static_scene.tracks)
-    assert len([a for a in assets if a.endswith(".usd")]) == n and len(written) == len(assets) + 4
+    assert len([a for a in assets if a.endswith(".usd")]) == n and len(written) == len(assets) + 5  # and scene.xodr
     # One bad output: nothing written at all.
     with pytest.raises(InputError, match="unknown scene format"):
         export_scenes(static_scene, [tmp_path / "new.usd", tmp_path / "new.fbx"])
@@ -189,3 +189,69 @@ def test_scene_info_lists_what_edits_refer_to(tmp_path, moving_scene):
     assert near.track_id in select(moving_scene, Selection(max_distance_m=near.closest_m + 1e-6))
     r = run_permo(["scene", "info", "scene.usd"], tmp_path)
     assert r.returncode == 0 and len(r.stdout.splitlines()) == len(rows) + 2
+
+
+def test_the_source_video_is_found_from_any_folder(tmp_path, static_scene, monkeypatch):
+    """The capture file names its source relative to itself: a preview run from another folder, or
+    after moving the capture together with its video, still finds the video."""
+    import dataclasses
+
+    (tmp_path / "clips").mkdir()
+    (tmp_path / "clips" / "v.mp4").write_bytes(b"video")
+    monkeypatch.chdir(tmp_path)
+    scene = dataclasses.replace(static_scene, source="clips/v.mp4")
+    write_capture_file(tmp_path / "out" / "s.permo.json", scene, tmp_path / "out" / "s_assets", write_assets=True)
+    assert json.loads((tmp_path / "out" / "s.permo.json").read_text())["source"] == "../clips/v.mp4"
+    monkeypatch.chdir(tmp_path / "out")
+    assert Path(read_capture_file("s.permo.json").source).resolve() == (tmp_path / "clips" / "v.mp4").resolve()
+    os.rename(tmp_path, tmp_path.with_name(tmp_path.name + "_moved"))
+    moved = tmp_path.with_name(tmp_path.name + "_moved")
+    monkeypatch.chdir(moved.parent)
+    assert Path(read_capture_file(moved / "out" / "s.permo.json").source).is_file()
+    # Descriptions that are no path stay as they are.
+    assert read_capture_file(moved / "out" / "s.permo.json").source.endswith("v.mp4")
+
+
+@pytest.mark.parametrize("field, value, match", [
+    (("fps",), float("nan"), "NaN is not a finite number"),
+    (("fps",), 1e308, "fps must be between"),
+    (("tracks",), {}, "tracks must be a list"),
+    (("tracks", 0, "translations", 0, 0), 1e30, "translations holds 1e\\+30, above"),
+    (("tracks", 0, "quaternions_xyzw", 0), [0.0, 0.0, 0.0, 0.0], "length 0 is no rotation"),
+    (("tracks", 0, "track_id"), -1, "track_id must be between 0"),
+    (("tracks", 0, "observed", 0), "yes", "observed must be a list of true/false"),
+    (("camera", "T_world_from_cam", 0), [5.0] * 16, "pose 0 is not a rigid transform"),
+    (("camera", "intrinsics", "fx"), -5.0, "focal lengths must be positive"),
+])
+def test_capture_file_values_are_checked_at_the_boundary(tmp_path, static_scene, field, value, match):
+    path = tmp_path / "s.permo.json"
+    write_capture_file(path, static_scene, tmp_path / "s_assets", write_assets=True)
+    d = json.loads(path.read_text())
+    o = d
+    for k in field[:-1]:
+        o = o[k]
+    o[field[-1]] = value
+    path.write_text(json.dumps(d))
+    with pytest.raises(InputError, match=match):
+        read_capture_file(path)
+
+
+def test_capture_file_keeps_each_tracks_motion_model(tmp_path, moving_scene):
+    import dataclasses
+
+    tracks = tuple(dataclasses.replace(t, motion="static" if i == 0 else "moving")
+                   for i, t in enumerate(moving_scene.tracks))
+    path = tmp_path / "scene.permo.json"
+    write_capture_file(path, dataclasses.replace(moving_scene, tracks=tracks), tmp_path / "scene_assets",
+                       write_assets=True)
+    d = json.loads(path.read_text())
+    assert [t["motion"] for t in d["tracks"]] == [t.motion for t in tracks]
+    assert [t.motion for t in read_capture_file(path).tracks] == [t.motion for t in tracks]
+    for td in d["tracks"]:  # a file written before the refit existed: every track 'moving'
+        del td["motion"]
+    path.write_text(json.dumps(d))
+    assert {t.motion for t in read_capture_file(path).tracks} == {"moving"}
+    d["tracks"][0]["motion"] = "flying"
+    path.write_text(json.dumps(d))
+    with pytest.raises(InputError, match="motion"):
+        read_capture_file(path)
