@@ -9,6 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from core.types import PART_NAMES, Track
+from core.vehicle_class import body_type_class
 
 METADATA_VERSION = 1
 
@@ -16,11 +17,6 @@ METADATA_VERSION = 1
 def asset_name(track: Track) -> str:
     """Stable file and prim name of a track's asset (``track_<id>``): a valid USD identifier."""
     return f"track_{int(track.track_id)}"
-
-
-def body_type_class(vehicle_type: str) -> str:
-    """The class a body type implies: van for ``van``, car for the others."""
-    return "van" if vehicle_type == "van" else "car"
 
 
 def own_vehicle_class(vehicle_type: str, cls: str | None) -> str | None:

@@ -25,6 +25,7 @@ from core.fsio import (
     write_text_atomic,
 )
 from core.log import get_logger
+from core.vehicle_class import KITTI_CLASS, apparent_height_m, reconstructed_class
 from perceive.config import CameraConfig, PerceiveConfig
 from perceive.runtime import loading_models
 
@@ -312,7 +313,7 @@ def perceive_one(perceiver, job: Job, cams: dict, pjob: PerceiveJob, camera: Cam
     if is_kitti_calib(job.intrinsics):
         # KITTI labels live in the rectified camera-0 frame; our camera frame is camera 2's.
         offset = load_kitti_calib(job.intrinsics).t_cam2_from_rect
-    vehicles = [vehicle_json(tv.fit, d, offset) for tv, d in zip(res.perception.vehicles, res.dense)]
+    vehicles = [vehicle_json(tv.fit, d, offset, cam.fy) for tv, d in zip(res.perception.vehicles, res.dense)]
     out = {"image": str(job.image),
            "camera": {"fx": cam.fx, "fy": cam.fy, "cx": cam.cx, "cy": cam.cy, "width": cam.width,
                       "height": cam.height, "assumed": assumed, **ground_info},
@@ -349,24 +350,38 @@ def write_textures(job: Job, frame, cam, res, debug_texture: bool, template) -> 
             write_texture_outputs(job.assets, i, tv.texture, debug_stages=stages[i] if stages else None, fit=tv.fit)
 
 
-def vehicle_json(fit, dense, offset: np.ndarray) -> dict:
+def vehicle_json(fit, dense, offset: np.ndarray, fy: float) -> dict:
+    """The JSON record of one fitted vehicle (``fy``: the camera's focal length, pixels, for its class)."""
     from core.geometry import quat_from_matrix
     from core.types import VEHICLE_TYPES
 
     T = fit.T_cam_from_vehicle
     return {"box_xyxy": [float(v) for v in fit.detection.box_xyxy], "score": float(fit.detection.score),
-            "detector_label": fit.detection.label, "type": fit.vehicle_type,
+            "detector_label": fit.detection.label, "type": fit.vehicle_type, "class": fit_class(fit, fy),
             "type_probs": {name: float(p) for name, p in zip(VEHICLE_TYPES, dense.type_probs)},
             "translation_cam": [float(v) for v in T[:3, 3]],
             "quaternion_xyzw_cam": [float(v) for v in quat_from_matrix(T[:3, :3])],
             "dimensions_lwh": [float(v) for v in fit.dimensions_lwh],
             "shape_coeffs": [float(v) for v in fit.shape_coeffs], "confidence": fit.confidence,
             "residuals": {k: float(v) for k, v in fit.residuals.items()},
-            "mask_cells": int(dense.mask.sum()), "kitti": kitti_line(fit, offset)}
+            "mask_cells": int(dense.mask.sum()), "kitti": kitti_line(fit, offset, fy)}
 
 
-def kitti_line(fit, offset: np.ndarray) -> str:
-    """A KITTI label line (type trunc occ alpha x1 y1 x2 y2 h w l x y z ry score) for one fit."""
+def fit_class(fit, fy: float) -> str:
+    """The vehicle class of one fit (:func:`core.vehicle_class.reconstructed_class`): its body type and
+    size, where the size is at least as tall as its box at its depth (a truck fitted with a car
+    template stays as tall as the image shows it); ``fy``: the camera's focal length, pixels."""
+    b = fit.detection.box_xyxy
+    dims = np.asarray(fit.dimensions_lwh, np.float64).copy()
+    h_img = apparent_height_m(float(b[3] - b[1]), float(fit.T_cam_from_vehicle[2, 3]), fy)
+    if np.isfinite(h_img):
+        dims[2] = max(dims[2], h_img)
+    return reconstructed_class(fit.vehicle_type, dims, fit.detection.label)
+
+
+def kitti_line(fit, offset: np.ndarray, fy: float) -> str:
+    """A KITTI label line (type trunc occ alpha x1 y1 x2 y2 h w l x y z ry score) for one fit; the
+    type is the KITTI class of :func:`fit_class` (``fy``: focal length, pixels)."""
     from core.geometry import T_cam_from_vehicle_to_kitti
 
     loc, ry = T_cam_from_vehicle_to_kitti(fit.T_cam_from_vehicle)
@@ -374,8 +389,7 @@ def kitti_line(fit, offset: np.ndarray) -> str:
     alpha = ry - np.arctan2(loc[0], loc[2])
     alpha = (alpha + np.pi) % (2 * np.pi) - np.pi
     L, W, H = (float(v) for v in fit.dimensions_lwh)
-    # KITTI's Car class holds cars, SUVs, MPVs and pickups alike; bus/truck detections are Trucks.
-    kt = "Truck" if fit.detection.label in ("bus", "truck") else "Car"
     x1, y1, x2, y2 = (float(v) for v in fit.detection.box_xyxy)
+    kt = KITTI_CLASS[fit_class(fit, fy)]
     return (f"{kt} -1 -1 {alpha:.2f} {x1:.2f} {y1:.2f} {x2:.2f} {y2:.2f} {H:.2f} {W:.2f} {L:.2f} "
             f"{loc[0]:.2f} {loc[1]:.2f} {loc[2]:.2f} {ry:.2f} {fit.confidence:.4f}")

@@ -244,7 +244,8 @@ def run_kitti(frames: Sequence[KittiFrame], perceiver, rows: Sequence[Variant], 
                 t0 = time.process_time()
                 res = perceiver.fit_dense(f.frame, list(f.dense), ground=f.plane, texture=False)
                 cpu += time.process_time() - t0
-                dets.append([parse_line(kitti_line(tv.fit, f.offset)) for tv in res.perception.vehicles])
+                fy = f.frame.camera.fy
+                dets.append([parse_line(kitti_line(tv.fit, f.offset, fy)) for tv in res.perception.vehicles])
             row = {"step": v.name, "kind": v.kind, "settings": v.settings, **kitti_metrics(names, gts, dets, sampling),
                    "fit_cpu_s_per_frame": cpu / max(len(frames), 1)}
             out.append(row)

@@ -30,9 +30,7 @@ from core.geometry import (
     matrix_from_quat,
 )
 from core.types import CameraIntrinsics, Track, _freeze_fields
-
-KITTI_TYPE_OF_VEHICLE = {"van": "Van", "mpv": "Van"}
-"""KITTI class of a vehicle type (others are 'Car')."""
+from core.vehicle_class import KITTI_CLASS, body_type_class
 
 
 @dataclass(frozen=True)
@@ -168,7 +166,7 @@ def tracks_to_rows(tracks: Sequence[Track], T_world_from_cam: Mapping[int, np.nd
     (or beyond ``max_depth_m``) are left out."""
     rows = []
     for t in tracks:
-        ktype = KITTI_TYPE_OF_VEHICLE.get(t.vehicle_type, "Car")
+        ktype = KITTI_CLASS[t.vehicle_class or body_type_class(t.vehicle_type)]
         for k, f in enumerate(t.frame_indices):
             f = int(f)
             if isinstance(T_world_from_cam, Mapping):
