@@ -125,8 +125,12 @@ MULTISCALE = DetectorConfig(full_input=None, full_pixels=300_000, tile_columns=7
 """DEFAULT's wide pass plus a 2x zoom of the horizon band: seven 0.4H square tiles (150 px for KITTI,
 resized to 300) across the central 70% of the width, overlapping by about 30 px, keeping only tile
 boxes up to 0.4 of the tile side (60 px; larger cars are the wide pass's). A 20-px car becomes 40 px
-in a tile, which the SSD sees; the wide pass shrinks it to 16 px. Measured against DEFAULT in the
-README (recall, box IoU, time); 8 forwards, so several times slower."""
+in a tile, which the SSD sees; the wide pass shrinks it to 16 px (a rendered 20-px car pasted at five
+places on the horizon: found at 5 of 5, DEFAULT 2 of 5). On the 10 KITTI frames it finds the same
+Cars as DEFAULT (12/12 moderate, 19/21 all: the two it misses are cars hidden behind others, scored
+0.1-0.14 at any scale), with tighter boxes (median IoU of matches 0.81 against 0.76 moderate, 0.80
+against 0.75 all), twice the false positives (26 against 13) and about 3.5x the time (8 forwards).
+So it is not the default."""
 
 PRESETS: dict[str, DetectorConfig] = {"default": DEFAULT, "fast": FAST, "tiled": TILED, "multiscale": MULTISCALE}
 """Named settings of the ``ssd-mobilenet`` backend (``--preset`` of ``permo detect``)."""
