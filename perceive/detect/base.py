@@ -67,6 +67,9 @@ class DetectorConfig:
     span shrinks to ``tile_columns`` tile sides if it is wider, so there are no gaps."""
     tile_input: int = 300
     """Network input side of a tile, pixels (tiles are resized to tile_input x tile_input)."""
+    tile_score_threshold: float | None = None
+    """Keep tile boxes with a score >= this (None: ``score_threshold``): zoomed-in tiles see more
+    car-like clutter than the whole-image pass, so they may be held to a higher score."""
     tile_max_box_frac: float = 1.0
     """Tile boxes taller than this fraction of the tile side are dropped: with zoomed-in tiles a large
     car is the whole-image pass's business, and a zoomed tile mostly sees parts of it as false cars."""
@@ -88,6 +91,8 @@ class DetectorConfig:
             raise ValueError("a detector config needs a whole-image pass or tiles")
         if self.tile_columns < 0 or self.tile_side_frac <= 0 or self.tile_input < 32:
             raise ValueError("tile_columns >= 0, tile_side_frac > 0 and tile_input >= 32 are required")
+        if self.tile_score_threshold is not None and not 0.0 <= self.tile_score_threshold <= 1.0:
+            raise ValueError(f"tile_score_threshold must be in [0, 1], got {self.tile_score_threshold}")
         if not 0.0 < self.tile_max_box_frac <= 1.0:
             raise ValueError(f"tile_max_box_frac must be in (0, 1], got {self.tile_max_box_frac}")
         if not 0.0 < self.tile_span_frac <= 1.0:
@@ -121,15 +126,18 @@ horizon band (4 forwards, ~30 px overlap, ~3.8x the time of FAST): on the 10 KIT
 many moderate Cars as DEFAULT (12/12), one fewer of all Cars and twice the false positives."""
 
 MULTISCALE = DetectorConfig(full_input=None, full_pixels=300_000, tile_columns=7, tile_side_frac=0.4,
-                            tile_span_frac=0.7, tile_max_box_frac=0.4)
+                            tile_span_frac=0.7, tile_max_box_frac=0.4, tile_score_threshold=0.35)
 """DEFAULT's wide pass plus a 2x zoom of the horizon band: seven 0.4H square tiles (150 px for KITTI,
 resized to 300) across the central 70% of the width, overlapping by about 30 px, keeping only tile
-boxes up to 0.4 of the tile side (60 px; larger cars are the wide pass's). A 20-px car becomes 40 px
+boxes up to 0.4 of the tile side (60 px; larger cars are the wide pass's) and scored at least 0.35
+(the tiles see more car-like clutter; 0.5 halves the false positives again but loses the weaker
+20-px cars). A 20-px car becomes 40 px
 in a tile, which the SSD sees; the wide pass shrinks it to 16 px (a rendered 20-px car pasted at five
 places on the horizon: found at 5 of 5, DEFAULT 2 of 5). On the 10 KITTI frames it finds the same
 Cars as DEFAULT (12/12 moderate, 19/21 all: the two it misses are cars hidden behind others, scored
 0.1-0.14 at any scale), with tighter boxes (median IoU of matches 0.81 against 0.76 moderate, 0.80
-against 0.75 all), twice the false positives (26 against 13) and about 3.5x the time (8 forwards).
+against 0.75 all), more false positives (19 against 13; 26 with the tiles at the 0.25 threshold)
+and about 3.5x the time (8 forwards).
 So it is not the default."""
 
 PRESETS: dict[str, DetectorConfig] = {"default": DEFAULT, "fast": FAST, "tiled": TILED, "multiscale": MULTISCALE}

@@ -118,7 +118,8 @@ class SSDMobileNetDetector:
         boxes, scores, labels, tix = [], [], [], []
         for rows, frames in parts:
             for b, (ox, oy, fw, fh, t) in enumerate(frames):
-                r = rows[(rows[:, 0] == b) & (rows[:, 2] >= cfg.score_threshold)]
+                thr = cfg.score_threshold if t < 0 or cfg.tile_score_threshold is None else cfg.tile_score_threshold
+                r = rows[(rows[:, 0] == b) & (rows[:, 2] >= thr)]
                 for cls, score, x1, y1, x2, y2 in r[:, 1:]:
                     label = self._class_to_label.get(round(cls))
                     if label is None:

@@ -75,6 +75,8 @@ def test_presets_and_validation():
     with pytest.raises(ValueError):
         DetectorConfig(tile_max_box_frac=0.0)
     with pytest.raises(ValueError):
+        DetectorConfig(tile_score_threshold=1.5)
+    with pytest.raises(ValueError):
         DetectorConfig(full_input=None, tile_columns=0)
     with pytest.raises(ValueError):
         DetectorConfig(score_threshold=1.5)
