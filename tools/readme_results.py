@@ -98,7 +98,7 @@ SECTIONS: tuple[Section, ...] = (
              "permo eval detect --images $K/image_2 --labels $K/label_2 --json")),
     Section("detect", "Detection", 3, True,
             tuple(f"permo eval detect --images $K/image_2 --labels $K/label_2 --preset {p} --repeats 3"
-                  for p in ("default", "fast", "tiled"))),
+                  for p in ("default", "fast", "tiled", "multiscale"))),
     # The README measured the tight boxes with dense_v3.pt (the masks give the tight boxes).
     Section("tight-boxes", "Detection: tight boxes", 2, True,
             tuple(f"permo eval detect --images $K/image_2 --labels $K/label_2 --iou {iou}{tight} {V3}"
