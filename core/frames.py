@@ -10,6 +10,8 @@ before its announced end): the frames read so far stay valid.
 
 from __future__ import annotations
 
+import dataclasses
+import math
 import os
 from collections.abc import Iterator
 from dataclasses import dataclass, replace
@@ -32,6 +34,14 @@ log = get_logger(__name__)
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
 DEFAULT_FOLDER_FPS = 10.0
 """Frame rate assumed for a folder of images or a single image (KITTI's rate)."""
+MAX_FPS = 1000.0
+"""Largest frame rate ``--fps`` accepts, frames per second (high-speed cameras; a larger number is a typo)."""
+
+
+def check_fps(fps: float | None) -> None:
+    """Refuse an ``--fps`` override that is not a finite rate in (0, MAX_FPS] (None: no override)."""
+    if fps is not None and not (math.isfinite(fps) and 0.0 < fps <= MAX_FPS):
+        raise InputError(f"--fps must be a frame rate in (0, {MAX_FPS:g}] frames per second, got {fps}")
 
 
 @dataclass(frozen=True)
@@ -50,6 +60,9 @@ class SourceInfo:
     """Height of the first frame, pixels."""
     frame_count: int
     """Frames in the source (the container's count for video, which may be approximate)."""
+    source_fps: float | None = None
+    """The container's rate (DEFAULT_FOLDER_FPS for images) where the caller overrode it with ``fps``;
+    None where ``fps`` is the source's own."""
 
     def selected_count(self, start: int, stride: int, max_frames: int | None) -> int:
         """How many frames the selection will yield at most (for progress bars)."""
@@ -85,6 +98,22 @@ def _read_image_rgb(path: Path) -> np.ndarray | None:
     return None if img is None else cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
 
 
+def undecodable_image(path: Path) -> str:
+    """Why an image file could not be read as 8-bit RGB, for the message: a float or otherwise unusual
+    sample format that OpenCV can open but not convert, a damaged (truncated) file, or no image at all."""
+    data = np.fromfile(str(path), dtype=np.uint8)
+    if not data.size:
+        return f"image {path} is empty"
+    raw = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
+    if raw is not None and raw.dtype not in (np.uint8, np.uint16):
+        return (f"image {path} holds {raw.dtype} samples; give 8- or 16-bit images (convert it, e.g. "
+                "scaled to 0-255 as 8-bit PNG)")
+    known = (b"\x89PNG", b"\xff\xd8\xff", b"II*\x00", b"MM\x00*", b"BM")
+    if any(data[:len(m)].tobytes() == m for m in known):
+        return f"image {path} is damaged (truncated or corrupt) and cannot be decoded"
+    return f"image {path} cannot be decoded; is it an image file?"
+
+
 def _looks_like_text(path: Path) -> bool:
     """True for a file whose first 4 KiB are UTF-8 text without NUL bytes. FFmpeg opens text files
     as 'tty' videos (ANSI art), so a calib or JSON file given as the input would otherwise "decode";
@@ -109,7 +138,10 @@ class FrameReader:
     """
 
     def __init__(self, path: str | os.PathLike, start: int = 0, stride: int = 1, max_frames: int | None = None,
-                 folder_fps: float = DEFAULT_FOLDER_FPS):
+                 folder_fps: float = DEFAULT_FOLDER_FPS, fps: float | None = None):
+        """``fps``: the frame rate to time the frames with, overriding the container's (for a clip whose
+        metadata is wrong) or ``folder_fps``; None keeps the source's."""
+        check_fps(fps)
         if start < 0:
             raise InputError(f"--start must be >= 0, got {start}")
         if stride < 1:
@@ -129,12 +161,12 @@ class FrameReader:
                 raise InputError(f"folder {p} holds no images ({', '.join(IMAGE_SUFFIXES)})")
             first = _read_image_rgb(self._files[0])
             if first is None:
-                raise InputError(f"image {self._files[0]} cannot be decoded")
+                raise InputError(undecodable_image(self._files[0]))
             self.info = SourceInfo(str(p), "folder", folder_fps, first.shape[1], first.shape[0], len(self._files))
         elif p.suffix.lower() in IMAGE_SUFFIXES:
             first = _read_image_rgb(p)
             if first is None:
-                raise InputError(f"image {p} cannot be decoded; is it an image file?")
+                raise InputError(undecodable_image(p))
             self._files = [p]
             self.info = SourceInfo(str(p), "image", folder_fps, first.shape[1], first.shape[0], 1)
         else:
@@ -148,15 +180,17 @@ class FrameReader:
                 raise InputError(f"{p} is not a video OpenCV can open (mp4, avi, mkv) nor an image")
             ok, first = cap.read()
             count = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
-            fps = float(cap.get(cv2.CAP_PROP_FPS))
+            container_fps = float(cap.get(cv2.CAP_PROP_FPS))
             cap.release()
             if not ok or first is None:
                 if count <= 0:
                     raise InputError(f"video {p} has no frames")
                 raise InputError(f"video {p}: the first frame cannot be decoded")
             self._files = None
-            fps = fps if np.isfinite(fps) and fps > 0 else 25.0
-            self.info = SourceInfo(str(p), "video", fps, first.shape[1], first.shape[0], max(count, 1))
+            container_fps = container_fps if np.isfinite(container_fps) and container_fps > 0 else 25.0
+            self.info = SourceInfo(str(p), "video", container_fps, first.shape[1], first.shape[0], max(count, 1))
+        if fps is not None and fps != self.info.fps:
+            self.info = dataclasses.replace(self.info, fps=float(fps), source_fps=self.info.fps)
         if start >= self.info.frame_count:
             raise InputError(f"--start {start} is past the end of {p} ({self.info.frame_count} frames)")
 
@@ -258,3 +292,57 @@ def iter_frames(reader: FrameReader, cam: CameraIntrinsics) -> Iterator[Frame]:
                         rgb.shape[0], cam.width, cam.height)
             continue
         yield Frame(index=index, time_s=t, image=undistort(rgb) if undistort else rgb, camera=out_cam)
+
+
+THUMBNAIL_SIZE = 8
+"""Side of a frame's content fingerprint, pixels (:func:`frame_thumbnail`)."""
+THUMBNAIL_TOLERANCE = 12.0
+"""Mean absolute difference of two thumbnails (grey levels) below which they show the same frame: a
+re-encoded or re-decoded copy differs by a few levels, another clip of the same size by tens."""
+
+
+def frame_thumbnail(rgb: np.ndarray) -> list[float]:
+    """The frame as THUMBNAIL_SIZE x THUMBNAIL_SIZE mean grey levels (0-255, row-major): a fingerprint
+    of its content that survives re-encoding."""
+    grey = cv2.cvtColor(np.ascontiguousarray(rgb, np.uint8), cv2.COLOR_RGB2GRAY)
+    small = cv2.resize(grey, (THUMBNAIL_SIZE, THUMBNAIL_SIZE), interpolation=cv2.INTER_AREA)
+    return [round(float(v), 1) for v in small.reshape(-1)]
+
+
+def _frame_at(path: str | os.PathLike, index: int) -> np.ndarray | None:
+    try:
+        return next(iter(FrameReader(path, index, 1, 1)))[2]
+    except (InputError, StopIteration):
+        return None
+
+
+def source_signature(path: str | os.PathLike, first_index: int) -> dict:
+    """What tells a capture's source video from another: the container's frame count and the thumbnail
+    of the first captured frame (``first_index``); the capture file keeps it as ``source_check``."""
+    info = FrameReader(path, 0, 1, 1).info
+    rgb = _frame_at(path, first_index)
+    return {"frame_count": int(info.frame_count), "frame": int(first_index),
+            "thumbnail": None if rgb is None else frame_thumbnail(rgb)}
+
+
+def check_source(path: str | os.PathLike, last_index: int, signature: dict | None, what: str) -> None:
+    """InputError unless ``path`` can be the source of a capture that used frames up to ``last_index``
+    and recorded ``signature`` (:func:`source_signature`; None: frame count only)."""
+    info = FrameReader(path, 0, 1, 1).info
+    if info.frame_count <= last_index:
+        raise InputError(f"{path} has {info.frame_count} frames but {what} uses frames up to {last_index}: "
+                         "not its source video; pass the video it was captured from")
+    if not signature:
+        return
+    if signature.get("frame_count") and int(signature["frame_count"]) != info.frame_count:
+        raise InputError(f"{path} has {info.frame_count} frames, the video {what} was made from had "
+                         f"{signature['frame_count']}: not its source video; pass the video it was captured from")
+    thumb = signature.get("thumbnail")
+    rgb = _frame_at(path, int(signature.get("frame", 0)))
+    if thumb and rgb is not None:
+        diff = float(np.mean(np.abs(np.asarray(frame_thumbnail(rgb)) - np.asarray(thumb, np.float64))))
+        if diff > THUMBNAIL_TOLERANCE:
+            raise InputError(f"{path}: frame {signature.get('frame', 0)} does not show what {what} was made "
+                             f"from (mean difference {diff:.0f} grey levels): not its source video; pass the "
+                             "video it was captured from")
+

@@ -97,14 +97,21 @@ class Job:
 
 
 def _image_size(path: Path) -> tuple[int, int]:
-    """(width, height) from the image header: cheap, so every input is checked before any model loads."""
+    """(width, height) from the image header, after checking the file is whole (PIL's verify reads its
+    chunks and checksums without decoding pixels): cheap, so every input is checked before any model loads."""
     from PIL import Image, UnidentifiedImageError
+
+    from core.frames import undecodable_image
 
     try:
         with Image.open(path) as im:
-            return int(im.width), int(im.height)
-    except (UnidentifiedImageError, OSError, ValueError):
-        raise InputError(f"image {path} cannot be decoded; is it an image file?") from None
+            size, mode = (int(im.width), int(im.height)), im.mode
+            im.verify()
+    except (UnidentifiedImageError, OSError, ValueError, SyntaxError):
+        raise InputError(undecodable_image(path)) from None
+    if mode == "F":
+        raise InputError(undecodable_image(path))
+    return size
 
 
 def collect_images(inputs: list[str]) -> list[Path]:
@@ -363,7 +370,7 @@ def vehicle_json(fit, dense, offset: np.ndarray, fy: float) -> dict:
             "quaternion_xyzw_cam": [float(v) for v in quat_from_matrix(T[:3, :3])],
             "dimensions_lwh": [float(v) for v in fit.dimensions_lwh],
             "shape_coeffs": [float(v) for v in fit.shape_coeffs], "confidence": fit.confidence,
-            "residuals": {k: float(v) for k, v in fit.residuals.items()},
+            "residuals": {} if fit.residuals is None else fit.residuals.as_dict(),
             "mask_cells": int(dense.mask.sum()), "kitti": kitti_line(fit, offset, fy)}
 
 

@@ -53,6 +53,8 @@ class CaptureJob:
     stride: int = 1
     """Every ``stride``-th frame is used."""
     max_frames: int | None = None
+    fps: float | None = None
+    """The video's true frame rate, overriding the container's (None: the container's)."""
     labels: str | None = None
     """KITTI label_2 folder of the ground-truth detector."""
     assets_dir: str | None = None
@@ -115,8 +117,16 @@ def check_outputs(job: CaptureJob) -> tuple[list[Path], Path]:
     if job.flatten and not any(o.suffix.lower() in SCENE_SUFFIXES[:3] for o in outs):
         raise InputError("--flatten applies to USD scenes only (.usd, .usda, .usdc)")
     out = outs[0]
-    from scenes.export import assets_dirs, capture_file_path, check_assets_dirs, default_assets_dir
+    from scenes.export import (
+        assets_dirs,
+        capture_file_path,
+        check_assets_dirs,
+        default_assets_dir,
+        implied_roads,
+    )
 
+    for road in implied_roads(outs):  # the .xodr an .xosc writes beside it
+        check_output_file(road, overwrite=job.overwrite)
     capture_json = check_output_file(capture_file_path(out), overwrite=job.overwrite)
     own_assets = Path(job.assets_dir) if job.assets_dir else default_assets_dir(out)
     if (own_assets not in assets_dirs(outs, job.assets_dir) and not job.overwrite and own_assets.is_dir()
@@ -143,10 +153,13 @@ def check_outputs(job: CaptureJob) -> tuple[list[Path], Path]:
 
 def capture_paths(job: CaptureJob, outs: list[Path], capture_json: Path, rerun_file: str | None):
     """(inputs, outputs) of a capture, option name -> path, for :func:`core.fsio.check_inputs_outputs`."""
+    from scenes.export import implied_roads
+
     net = job.config.perceive.network
     inputs = {"the input video": None if job.demo else job.video, "--intrinsics": job.intrinsics,
               "--weights": net.dense_weights, "--position-weights": net.position_weights, "--labels": job.labels}
-    outputs = [*(("--out", o) for o in outs), ("the capture file", capture_json), ("--report", job.report),
+    outputs = [*(("--out", o) for o in outs), *(("the road of the .xosc", r) for r in implied_roads(outs)),
+               ("the capture file", capture_json), ("--report", job.report),
                ("--preview", job.preview), ("--rerun save:", rerun_file)]
     return inputs, outputs
 
@@ -154,13 +167,13 @@ def capture_paths(job: CaptureJob, outs: list[Path], capture_json: Path, rerun_f
 def claimed_outputs(job: CaptureJob) -> list[Path]:
     """Every file and folder a capture of ``job`` writes (for :func:`core.fsio.claim_outputs`), derived
     from the job alone so it can be taken before the outputs are checked."""
-    from scenes.export import assets_dirs, capture_file_path, default_assets_dir
+    from scenes.export import assets_dirs, capture_file_path, default_assets_dir, implied_roads
 
     outs = [Path(o) for o in job.outs]
     rerun = job.rerun[5:] if job.rerun.startswith("save:") else None
     own = Path(job.assets_dir) if job.assets_dir else default_assets_dir(outs[0])
     extra = [job.report, job.preview, rerun]
-    return [*outs, capture_file_path(outs[0]), *sorted(assets_dirs(outs, job.assets_dir) | {own}),
+    return [*outs, *implied_roads(outs), capture_file_path(outs[0]), *sorted(assets_dirs(outs, job.assets_dir) | {own}),
             *(Path(p) for p in extra if p)]
 
 
@@ -169,7 +182,10 @@ def open_input(job: CaptureJob):
     from core.frames import FrameReader, intrinsics_for_frames, resolve_intrinsics
 
     video = demo_clip() if job.demo else job.video
-    reader = FrameReader(video, job.start, job.stride, job.max_frames)
+    reader = FrameReader(video, job.start, job.stride, job.max_frames, fps=job.fps)
+    if reader.info.source_fps is not None:
+        log.info("timing the frames at %g frames/s (--fps), not the source's %g", reader.info.fps,
+                 reader.info.source_fps)
     if job.demo and job.intrinsics is None and job.fov is None:
         # The demo clip is rendered with the KITTI camera preset: its own intrinsics, principal point
         # included (a field of view would put it at the image centre, 15 rows off).
@@ -211,14 +227,17 @@ def write_outputs(job: CaptureJob, result, cfg: CaptureConfig, outs: list[Path],
         written = export_scenes(result.scene, outs, job.assets_dir, overwrite=job.overwrite,
                                 flatten=job.flatten)
         # The capture file points at the first --out's assets; a .txt first writes them itself.
+        from core.frames import source_signature
+
         written += write_capture_file(capture_json, result.scene, adir, overwrite=job.overwrite,
-                                      write_assets=adir not in assets_dirs(outs, job.assets_dir))
+                                      write_assets=adir not in assets_dirs(outs, job.assets_dir),
+                                      source_check=source_signature(video, int(result.scene.frame_indices[0])))
         if job.preview:
             from core.frames import iter_frames
             from scenes.preview import write_preview
 
             # The frames are decoded again rather than kept: a long clip would not fit in memory.
-            frames = iter_frames(FrameReader(video, job.start, job.stride, job.max_frames), cam)
+            frames = iter_frames(FrameReader(video, job.start, job.stride, job.max_frames, fps=job.fps), cam)
             written.append(write_preview(job.preview, result.scene, frames, overwrite=job.overwrite))
         if job.report:
             from perceive.network.infer import DEFAULT_WEIGHTS

@@ -17,6 +17,8 @@ Visibility follows the track's life as in the USD scene: a ``VisibilityAction`` 
 track that starts later, timed events show it at its first frame and hide it after its last.
 
 Revision: OpenSCENARIO 1.2 (``XoscConfig.rev_minor``; 1.3 also), checked with the ASAM checkers.
+scenariogeneration is imported inside the functions that use it: importing it takes seconds (it
+loads its esmini runner), which every command importing the exporters would pay otherwise.
 """
 
 from __future__ import annotations
@@ -212,8 +214,11 @@ def validate_xosc(path: str | os.PathLike, revision: str | None = None) -> list[
     (empty list: valid). Needs lxml."""
     from lxml import etree
 
-    schema = etree.XMLSchema(etree.parse(str(schema_path(revision or file_revision(path)))))
-    doc = etree.parse(str(path))
+    try:
+        doc = etree.parse(str(path))
+        schema = etree.XMLSchema(etree.parse(str(schema_path(revision or file_revision(path)))))
+    except (etree.XMLSyntaxError, ET.ParseError) as e:
+        return [f"not well-formed XML: {e}"]
     if schema.validate(doc):
         return []
     return [f"line {e.line}: {e.message}" for e in schema.error_log]

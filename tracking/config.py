@@ -139,6 +139,9 @@ class TrackerConfig:
     (its tentative frames are not back-filled), missed frames are never filled afterwards, ended
     tracks are not re-identified, and a track is reported at a frame only while its score so far
     (mean confidence up to that frame) is at least ``min_track_score``."""
+    online_coast_frames: int = 1
+    """With ``online``: a confirmed track missed for at most this many frames in a row is reported
+    at its prediction (AB3DMOT's rule, 1), which is known when the frame is; longer gaps are not."""
 
     def __post_init__(self) -> None:
         if self.min_hits < 1 or self.max_age < 0 or self.max_tentative_misses < 1:
@@ -149,8 +152,8 @@ class TrackerConfig:
             raise ValueError("need reid_max_gap_s >= 0 and 0 < reid_gate_min_m <= reid_gate_max_m")
         if self.max_coast_s < 0:
             raise ValueError("max_coast_s must be >= 0")
-        if self.max_gap_fill < 0:
-            raise ValueError("max_gap_fill must be >= 0")
+        if self.max_gap_fill < 0 or self.online_coast_frames < 0:
+            raise ValueError("max_gap_fill and online_coast_frames must be >= 0")
         if not 0.0 <= self.gate_iou_rescue <= 1.0:
             raise ValueError("gate_iou_rescue must be in [0, 1]")
         if not (0.0 <= self.min_track_score <= 1.0 and 0.0 <= self.high_confidence <= 1.0):
@@ -179,14 +182,103 @@ NOISY = TrackerConfig(meas_pos_std=0.8, meas_yaw_std_deg=15.0, gate_min_m=4.0, g
 STATIC_CAMERA = TrackerConfig(accel_std=2.0, max_age=20, max_coast_s=2.0)
 """Fixed camera (traffic camera): vehicles leave the view less often, occlusions last longer."""
 
-KITTI = TrackerConfig(heading_from_motion=False, max_age=4, max_coast_s=0.0, max_gap_fill=1,
-                      birth_min_confidence=0.88, reid_max_gap_s=0.0, gate_iou_rescue=0.0)
-"""The peer benchmark (``permo eval track --kitti-detections``): LiDAR detections (PointRCNN) in a
-moving camera's frame without ego-motion, so the motion cannot settle the heading (parked cars would
-be turned round); a track lives 4 missed frames but only one-frame gaps are filled in its output
-(longer predictions were mostly false positives); detections with a score below 2 (confidence
-sigmoid(2) = 0.88) only continue tracks. Chosen on the 9 val sequences it is scored on (no held-out
-split: as the peers' thresholds, it is tuned on val)."""
+KITTI = DEFAULT.with_(heading_from_motion=False, min_track_score=0.86)
+"""The peer benchmark (``permo eval track --kitti-detections``): ``default`` with the two settings its
+input decides. Its positions are LiDAR detections (PointRCNN) in a moving camera's frame without
+ego-motion, so the motion cannot settle the heading (parked cars would be turned round); and its
+detector's scores rank tracks: every detection may start a track, and a track is kept where the mean
+confidence of its detections (sigmoid of PointRCNN's logit) is at least 0.86. The threshold is the
+best MOTA of a sweep on the 9 val sequences it is scored on, and held out sequence by sequence
+(docs/results.md#track-kitti). Captures keep ``min_track_score`` 0: their observation confidence is
+the fit's (detector score and fit residuals), another scale, with no measured threshold."""
 
 PRESETS: dict[str, TrackerConfig] = {"default": DEFAULT, "noisy": NOISY, "static-camera": STATIC_CAMERA,
                                      "kitti": KITTI}
+
+
+@dataclass(frozen=True)
+class PlausibilityConfig:
+    """Physical bounds every exported trajectory obeys, and how :func:`tracking.plausibility.make_plausible`
+    enforces them (units in each field's docstring)."""
+
+    enabled: bool = True
+    """Check and repair the tracks at export (off: the tracks are exported as tracked, figures still
+    measured)."""
+    max_speed_mps: float = 40.0
+    """Largest speed between two consecutive states, m/s (144 km/h)."""
+    max_accel_mps2: float = 12.0
+    """Largest magnitude of the acceleration (longitudinal and lateral together), m/s^2: above what
+    tyres give on dry asphalt (about 10), below what per-frame depth noise produces."""
+    max_lateral_accel_mps2: float = 8.0
+    """Largest lateral acceleration of a turn, m/s^2: with :attr:`min_turn_radius_m` it bounds the yaw
+    rate from the speed, |yaw rate| <= min(v / min_turn_radius_m, max_lateral_accel_mps2 / v)."""
+    min_turn_radius_m: float = 5.0
+    """Smallest turning radius of a car, metres."""
+    yaw_rate_floor_radps: float = 0.3
+    """Yaw rate allowed at any speed, rad/s (a car manoeuvring at walking pace, and the slack of the
+    speed estimate near standstill)."""
+    max_slip_deg: float = 15.0
+    """Largest angle between the heading and the direction of travel, degrees, checked where the speed
+    is at least :attr:`slip_min_speed_mps` (moving vehicles face their direction of travel)."""
+    slip_min_speed_mps: float = 3.0
+    """Speed above which the direction of travel is known well enough to check the heading, m/s."""
+    smooth_pos_sigma_m: float = 0.5
+    """Position noise of the repair smoother, metres: residuals up to about this size are quadratic,
+    larger ones (a depth spike) count linearly (soft-L1 loss)."""
+    smooth_accel_sigmas_mps2: tuple[float, ...] = (3.0, 1.0, 0.3)
+    """Acceleration scales of the repair smoother's motion prior, m/s^2, tried in turn (weakest
+    first) until the track is within the bounds or the repair moves it too far."""
+    smooth_max_shift_m: float = 3.0
+    """The smoother's repair is kept only where it moves few observed states more than this (metres):
+    a repair that moves many invents a trajectory (a jump of an identity switch smoothed into a
+    drive the vehicle never made); the track is split instead."""
+    smooth_max_shift_frac: float = 0.1
+    """... or this share of the state's ground distance to the camera, where more (monocular depth
+    error grows with the range)."""
+    smooth_max_moved_share: float = 0.1
+    """Share of a track's observed states (at least one) the smoother may move more than
+    :attr:`smooth_max_shift_m` (the depth spikes it absorbs)."""
+    predicted_weight: float = 0.2
+    """Weight of a predicted (unobserved) state relative to an observed one in the repair smoother."""
+    min_track_states: int = 5
+    """A split keeps a part only when it has at least this many states; shorter tracks that break the
+    bounds are dropped."""
+    static_max_speed_mps: float = 0.5
+    """A track the refit left 'moving' is taken as static where its net speed (distance between the
+    medians of its first and last thirds over the time between them) is below this, m/s, and it has
+    at least :attr:`min_track_states` states."""
+    detect_static: bool = True
+    """Apply :attr:`static_max_speed_mps` (off: only the refit's 'static' tracks are static)."""
+    overlap_tolerance_m: float = 0.1
+    """Footprint penetration (metres) below which two vehicles count as touching, not overlapping."""
+    max_push_m: float = 1.0
+    """Overlaps up to this deep are resolved by pushing the less confident vehicle apart along the
+    ground; deeper ones (mostly two tracks of one car) drop its overlapping states."""
+    max_push_frac: float = 0.1
+    """... or up to this share of the weaker vehicle's ground distance to the camera, where more (two
+    cars one behind the other at 20 m overlap by up to 2 m from monocular depth error alone)."""
+    push_ramp_s: float = 1.0
+    """A push is faded in and out over this many seconds either side, so that it adds no jump."""
+    rate_candidates: tuple[float, ...] = (1.0, 2.0, 5.0, 10.0, 12.5, 15.0, 20.0, 24.0, 25.0, 30.0, 50.0, 60.0)
+    """Frame rates the wrong-rate check considers, frames per second."""
+    rate_check_quantile: float = 0.75
+    """The wrong-rate check warns when this quantile of the typical speeds (each track's median speed,
+    and the camera's) exceeds :attr:`max_speed_mps` at the given rate."""
+
+    def __post_init__(self) -> None:
+        if min(self.max_speed_mps, self.max_accel_mps2, self.max_lateral_accel_mps2, self.min_turn_radius_m,
+               self.smooth_pos_sigma_m, *self.smooth_accel_sigmas_mps2) <= 0 or not self.smooth_accel_sigmas_mps2:
+            raise ValueError("plausibility bounds and smoother scales must be positive")
+        if self.min_track_states < 2:
+            raise ValueError("min_track_states must be at least 2")
+        if not 0.0 <= self.smooth_max_moved_share <= 1.0 or not self.smooth_max_shift_m > 0:
+            raise ValueError("smooth_max_shift_m must be positive and smooth_max_moved_share in [0, 1]")
+        if not 0.0 < self.rate_check_quantile <= 1.0:
+            raise ValueError("rate_check_quantile must be in (0, 1]")
+
+    def max_yaw_rate(self, speed_mps: np.ndarray) -> np.ndarray:
+        """Largest plausible |yaw rate| (rad/s) at each speed (m/s): a kinematic car turns no tighter
+        than its turning radius and no harder than its lateral grip."""
+        v = np.abs(np.asarray(speed_mps, np.float64))
+        turn = np.minimum(v / self.min_turn_radius_m, self.max_lateral_accel_mps2 / np.maximum(v, 1e-6))
+        return np.maximum(turn, self.yaw_rate_floor_radps)

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pytest
 
-from tests import bad_input_files as files
+from tests import probe_inputs as files
 
 REFUSED, REPORTS, WORKS = "refused", "reports errors", "works"
 C = "--out s.usda --max-frames 2 --no-texture -q"
@@ -105,7 +105,7 @@ def _cases() -> list[tuple[str, str, str, str | None]]:
 
 CASES = _cases()
 SLOW_CASES = ["batch.ray_tmpdir_43_chars", "sig.kill_export_rerun", "conc.same_out_repeat7"]
-"""The probe's cases that run whole captures: tests/test_bad_inputs_slow.py."""
+"""The probe's cases that run whole captures: tests/test_probe_table_slow.py."""
 
 
 @pytest.fixture(scope="module")
@@ -135,8 +135,18 @@ def _prepare(need: str | None, d: Path, root: Path) -> list[threading.Thread]:
         def write():
             with open(fifo, "w") as f:
                 f.write((root / "calib.txt").read_text())
+        def unblock():
+            """A reader that opens the pipe a second time would wait forever: give it an end of file."""
+            try:
+                os.close(os.open(fifo, os.O_WRONLY | os.O_NONBLOCK))
+            except OSError:
+                pass  # no reader waiting
+
         t = threading.Thread(target=write, daemon=True)
         t.start()
+        watchdog = threading.Timer(30.0, unblock)
+        watchdog.daemon = True
+        watchdog.start()
         return [t]
     if need == "list_bad_intrinsics":
         (d / "bad.txt").write_text(files._p2_with({0: "nan"}))
@@ -221,6 +231,7 @@ def test_bad_input_case(case_id, command, expect, need, inputs, tmp_path, monkey
         t.join(timeout=10)
     lines = [ln for ln in err.splitlines() if ln.strip() and not LOG_LINE.match(ln)]
     assert "Traceback" not in err, err
+    print(f"{case_id}: exit {rc}: {lines[-1] if lines else ''}")  # shown with -rP: the wording of each refusal
     if expect == REFUSED:
         assert rc == 2, f"exit {rc}; stderr: {err}"
         assert len(lines) == 1 and ": error: " in lines[0], err
