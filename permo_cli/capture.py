@@ -76,6 +76,9 @@ def add_capture_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--track-priors", action="store_true",
                    help="fit detections that match a track from the track's predicted pose (experimental: "
                         "not better on the demo clip, see the README)")
+    p.add_argument("--track-search", action="store_true",
+                   help="where a track predicts a vehicle and no detection comes, look again there at twice "
+                        "the scale and with the dense mask (not with --detector gt)")
     p.add_argument("--online", action="store_true",
                    help="causal tracking: each frame's poses use only that frame and earlier ones (no smoothing "
                         "over later frames, no back-fill of a track's first frames or gaps, no re-identification "
@@ -128,7 +131,8 @@ def capture_config_from_args(args: argparse.Namespace) -> CaptureConfig:
         return CaptureConfig(perceive=perceive_config_from_args(args), camera=camera_config_from_args(args),
                              camera_motion=args.camera_motion, calibration_frames=args.calibration_frames,
                              calibration_max_frames=3 * args.calibration_frames,
-                             track_priors=args.track_priors, texture_views=args.texture_views or None,
+                             track_priors=args.track_priors, track_search=args.track_search,
+                             texture_views=args.texture_views or None,
                              tracker=TRACKER_DEFAULT.with_(online=args.online),
                              refit=not (args.no_refit or args.online),
                              plausibility=PlausibilityConfig(enabled=not args.online))
