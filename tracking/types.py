@@ -125,3 +125,37 @@ def observations_from_perception(fp: FramePerception, T_world_from_cam: np.ndarr
             shape_coeffs=fit.shape_coeffs, dimensions_lwh=fit.dimensions_lwh,
             vehicle_type=fit.vehicle_type, texture=tv.texture, payload=i, camera_xyz=T_wc[:3, 3]))
     return out
+
+
+@dataclass(frozen=True)
+class EgoTrajectory:
+    """The camera over the road, per frame, from :class:`tracking.bundle.BundleEgoMotion`.
+
+    World frame as in :func:`core.road.camera_pose` at the first frame (Z up, the road plane z = 0,
+    origin below the first camera centre); per frame the road plane in the camera frame is
+    ``n . X + d = 0`` (docs/design.md#ego-motion-bundle-adjustment)."""
+
+    T_world_from_cam: np.ndarray
+    """(N, 4, 4) float64 camera poses, world <- camera, one per frame fed."""
+    road_normal_cam: np.ndarray
+    """(N, 3) float64 unit up normal of the road plane in each frame's camera frame."""
+    road_offset_m: np.ndarray
+    """(N,) float64 camera centre's height above the road plane in each frame, metres."""
+    pitch_rad: np.ndarray
+    """(N,) float64 camera pitch over the road (positive looking down), radians."""
+    roll_rad: np.ndarray
+    """(N,) float64 camera roll over the road (positive turns the image clockwise), radians."""
+    height_m: float
+    """The camera height the metric scale rests on (given, or self-calibrated), metres."""
+    height_source: str
+    """'given' or 'calibrated' (from static vehicles' metric depth over the fitted road)."""
+
+    def __post_init__(self) -> None:
+        _freeze_fields(self, {"T_world_from_cam": np.float64, "road_normal_cam": np.float64,
+                              "road_offset_m": np.float64, "pitch_rad": np.float64, "roll_rad": np.float64})
+        n = len(self.T_world_from_cam)
+        if self.T_world_from_cam.shape != (n, 4, 4) or self.road_normal_cam.shape != (n, 3):
+            raise ValueError("EgoTrajectory: T_world_from_cam must be (N, 4, 4) and road_normal_cam (N, 3)")
+        if not (self.road_offset_m.shape == self.pitch_rad.shape == self.roll_rad.shape == (n,)):
+            raise ValueError("EgoTrajectory: per-frame road offset, pitch and roll must be (N,)")
+        object.__setattr__(self, "height_m", float(self.height_m))
