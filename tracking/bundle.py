@@ -32,9 +32,8 @@ from scipy.sparse import coo_matrix
 
 from core.geometry import R_WORLD_FROM_CAM_LEVEL, invert_T, make_T
 from core.log import get_logger
-from core.road import camera_pose, ground_plane_from_pose
+from core.road import ground_plane_from_pose
 from core.types import CameraIntrinsics
-from tracking.ego_motion import EgoMotion, EgoMotionConfig
 from tracking.feature_tracks import FeatureObservations, FeatureTrackConfig, FeatureTracks
 from tracking.types import EgoTrajectory
 
@@ -356,20 +355,16 @@ def initial_landmarks(cam: CameraIntrinsics, uv0: np.ndarray, P0: np.ndarray, uv
 class BundleEgoMotion:
     """Thin state around :func:`adjust_bundle`: the corner tracks, the poses so far, the landmarks.
 
-    :meth:`update` has the signature of :meth:`tracking.ego_motion.EgoMotion.update` (whose frame-to-frame
-    estimate starts each new pose) plus the parked vehicles seen in the frame."""
+    :meth:`update` takes each frame with the visual odometry's frame-to-frame motion
+    (:class:`tracking.ego_motion.EgoMotion`, which owns this refiner when ``EgoMotionConfig.bundle``
+    is set): that motion, applied to the refined previous pose, starts the new pose."""
 
-    def __init__(self, cam: CameraIntrinsics, height_m: float, pitch_rad: float = 0.0, roll_rad: float = 0.0,
-                 cfg: BundleConfig = BundleConfig(), ego_cfg: EgoMotionConfig = EgoMotionConfig(),
+    def __init__(self, cam: CameraIntrinsics, T_world_from_cam0: np.ndarray, cfg: BundleConfig = BundleConfig(),
                  track_cfg: FeatureTrackConfig = FeatureTrackConfig()):
         self.cam, self.cfg = cam, cfg
-        self.height, self.height_source = float(height_m), "given"
-        T0 = camera_pose(height_m, pitch_rad, roll_rad)
-        self.ego = EgoMotion(cam, height_m, pitch_rad, ego_cfg)
-        self.ego.T_world_from_cam = T0.copy()
-        self.ego.n_down_cam = -T0[2, :3].copy()
-        self.tracks = FeatureTracks(road_row(cam, pitch_rad), track_cfg)
-        self._start = params_from_T(T0)
+        self._start = params_from_T(T_world_from_cam0)
+        self.height, self.height_source = float(self._start[2]), "given"
+        self.tracks = FeatureTracks(road_row(cam, float(self._start[4])), track_cfg)
         self.poses: list[np.ndarray] = []
         self.observations: list[FeatureObservations] = []
         self.points: dict[int, np.ndarray] = {}
@@ -379,19 +374,17 @@ class BundleEgoMotion:
         self.vehicle_obs: list[tuple[int, int, np.ndarray]] = []
         self.vehicles: dict[int, np.ndarray] = {}
 
-    def update(self, image_rgb: np.ndarray, blocked: np.ndarray | None = None,
+    def update(self, image_rgb: np.ndarray, T_cur_from_prev: np.ndarray | None, blocked: np.ndarray | None = None,
                vehicle_ids: np.ndarray | None = None, vehicle_centres_cam: np.ndarray | None = None) -> np.ndarray:
-        """Feed the next frame (``blocked``: (H, W) bool vehicle pixels; ``vehicle_ids`` (V,) and
-        ``vehicle_centres_cam`` (V, 3), metres: the parked vehicles' fitted centres in this camera);
-        returns its refined T_world_from_cam (4, 4)."""
-        T_prev = self.ego.T_world_from_cam.copy()
-        T_ego = self.ego.update(image_rgb, blocked)
+        """Feed the next frame with the odometry's motion from the previous one (None on the first
+        frame); ``blocked``: (H, W) bool vehicle pixels; ``vehicle_ids`` (V,) and ``vehicle_centres_cam``
+        (V, 3), metres: the parked vehicles' fitted centres in this camera. Returns the frame's refined
+        T_world_from_cam (4, 4)."""
         k = len(self.poses)
-        if k == 0:
-            self.poses.append(self._start.copy())
+        if k == 0 or T_cur_from_prev is None:
+            self.poses.append(self._start.copy() if k == 0 else self.poses[-1].copy())
         else:
-            # The odometry's frame-to-frame motion, applied to the refined previous pose.
-            self.poses.append(params_from_T(T_from_params(self.poses[-1]) @ invert_T(T_prev) @ T_ego))
+            self.poses.append(params_from_T(T_from_params(self.poses[-1]) @ invert_T(T_cur_from_prev)))
         fo = self.tracks.update(image_rgb, blocked)
         self.observations.append(fo)
         self._remember(fo, k)
@@ -522,7 +515,6 @@ class BundleEgoMotion:
         cfg = BundleConfig(**{**self.cfg.__dict__, "max_nfev": 4 * self.cfg.max_nfev})
         sol = self._adjust(0, len(self.poses) - 1, 0, height_free=True, cfg=cfg)
         self.height, self.height_source = float(sol.height_m), "calibrated"
-        self.ego.height = self.height
         log.info("camera height self-calibrated over %d frames from %d parked-vehicle sightings: %.3f m",
                  len(self.poses), len(self.vehicle_obs), self.height)
         return self.height

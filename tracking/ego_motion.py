@@ -77,6 +77,10 @@ class EgoMotionConfig:
     static_band_min_frac: float = 0.03
     """... and is at least this fraction of the image tall: corners in the last few rows cannot
     follow the road out of the image and look static on any driving camera."""
+    bundle: bool = False
+    """Refine each new pose by the sliding-window bundle adjustment of :mod:`tracking.bundle` (corner
+    landmarks over several frames, road corners on the road plane, the camera height over it, the road
+    plane per frame), started from the frame-to-frame motion above."""
 
 
 def _densest_half_median(x: np.ndarray) -> float:
@@ -104,14 +108,24 @@ class EgoMotion:
         self._last_motion = np.eye(4)
         self.band_row: float | None = None
         """Top row of the static band at the image bottom in the last frame pair, or None."""
+        self.bundle = None
+        """The :class:`tracking.bundle.BundleEgoMotion` refiner (``cfg.bundle``), made on the first
+        frame from the start pose then in ``T_world_from_cam`` (a caller may set a rolled one)."""
 
     def update(self, image_rgb: np.ndarray, vehicle_mask: np.ndarray | None = None) -> np.ndarray:
         """Feed the next frame; returns its T_world_from_cam (4, 4)."""
         grey = cv2.cvtColor(np.asarray(image_rgb), cv2.COLOR_RGB2GRAY)
         mask = None if vehicle_mask is None else np.where(vehicle_mask, 0, 255).astype(np.uint8)
+        T_cur_from_prev = None
         if self._prev is not None:
             T_cur_from_prev = self._relative(self._prev[0], grey, self._prev[1])
             self.T_world_from_cam = self.T_world_from_cam @ invert_T(T_cur_from_prev)
+        if self.cfg.bundle:
+            if self.bundle is None:
+                from tracking.bundle import BundleEgoMotion
+
+                self.bundle = BundleEgoMotion(self.cam, self.T_world_from_cam)
+            self.T_world_from_cam = self.bundle.update(image_rgb, T_cur_from_prev, vehicle_mask)
         self._prev = (grey, mask)
         return self.T_world_from_cam.copy()
 

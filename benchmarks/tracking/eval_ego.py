@@ -15,7 +15,7 @@ from core.errors import InputError
 def run(args: argparse.Namespace) -> dict:
     from core.geometry import invert_T
     from core.types import CameraIntrinsics
-    from tracking.ego_motion import EgoMotion
+    from tracking.ego_motion import EgoMotion, EgoMotionConfig
 
     clip = Path(args.clip)
     try:
@@ -27,7 +27,9 @@ def run(args: argparse.Namespace) -> dict:
                            height=meta["height"])
     gt = np.tile(np.eye(4), (len(P), 1, 1))
     gt[:, :3] = P
-    ego = EgoMotion(cam, meta["height_m"], np.radians(meta.get("pitch_deg", 0.0)))
+    bundle = getattr(args, "bundle", None)
+    cfg = EgoMotionConfig() if bundle is None else EgoMotionConfig(bundle=bundle == "on")
+    ego = EgoMotion(cam, meta["height_m"], np.radians(meta.get("pitch_deg", 0.0)), cfg)
     frames = sorted((clip / "image_2").glob("*.png"))[: len(gt)]
     est = []
     for f in frames:
@@ -40,6 +42,6 @@ def run(args: argparse.Namespace) -> dict:
     e = np.stack([invert_T(est[0]) @ T for T in est])[:, :3, 3]
     err = np.linalg.norm(g - e, axis=1)
     travelled = float(np.sum(np.linalg.norm(np.diff(g, axis=0), axis=1)))
-    out = {"clip": str(clip), "frames": len(est), "travelled_m": travelled, "final_error_m": float(err[-1]),
+    out = {"clip": str(clip), "bundle": cfg.bundle, "frames": len(est), "travelled_m": travelled, "final_error_m": float(err[-1]),
            "final_error_pct": 100.0 * float(err[-1]) / max(travelled, 1e-9), "rms_error_m": float(np.sqrt(np.mean(err ** 2)))}
     return out
