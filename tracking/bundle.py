@@ -67,16 +67,20 @@ class BundleConfig:
     """Log depth of a parked vehicle's fitted centre (a single-image fit is good to about 15 %)."""
     sigma_height_prior_m: float = 1.0
     """When the height is calibrated: prior about the starting height (weak)."""
+    loss: str = "huber"
+    """Robust loss, 'huber' or 'cauchy' (:func:`robust_weights`)."""
     huber: float = 2.0
-    """Huber threshold, standard deviations."""
+    """Threshold of the robust loss, standard deviations."""
+    reweight_rounds: int = 3
+    """Rounds of reweighted least squares per adjustment."""
     outlier_sigma: float = 4.0
     """A landmark whose median reprojection error exceeds this many ``sigma_px`` is dropped."""
     min_parallax_deg: float = 1.0
     """An off-road corner becomes a landmark once its rays are this far apart."""
     max_depth_m: float = 150.0
     """... and if it triangulates closer than this."""
-    max_nfev: int = 25
-    """Solver evaluations per window."""
+    max_nfev: int = 15
+    """Solver evaluations per reweighting round."""
 
 
 POSE_DOF = ("x", "y", "z", "yaw", "pitch", "roll")
@@ -288,18 +292,39 @@ def _sparsity(pb: BundleProblem, lay: _Layout) -> coo_matrix:
     return coo_matrix((np.ones(len(r)), (r, c)), shape=(r0, lay.n))
 
 
+def robust_weights(r: np.ndarray, loss: str, k: float) -> np.ndarray:
+    """Square roots of the iteratively reweighted least-squares weights of residuals ``r`` (in
+    standard deviations) under ``loss`` ('huber' or 'cauchy') with threshold ``k``."""
+    a = np.abs(r) / k
+    if loss == "huber":
+        return np.sqrt(np.minimum(1.0, 1.0 / np.maximum(a, 1e-12)))
+    if loss == "cauchy":
+        return np.sqrt(1.0 / (1.0 + a ** 2))
+    raise ValueError(f"unknown robust loss {loss!r}: 'huber' or 'cauchy'")
+
+
 def adjust_bundle(pb: BundleProblem, cam: CameraIntrinsics, cfg: BundleConfig = BundleConfig()) -> BundleSolution:
-    """Solve one bundle adjustment (deterministic: no random start)."""
+    """Solve one bundle adjustment (deterministic: no random start).
+
+    The robust loss is applied by reweighting (a few rounds of plain least squares, each residual
+    scaled by its weight at the previous solution): ``least_squares``' own robust losses converged
+    about a hundred times slower here (1000 evaluations against 11 for the same minimum)."""
     lay = _Layout(pb)
-    x0 = lay.pack(pb)
+    x = lay.pack(pb)
+    cost = 0.0
     if lay.n:
-        res = least_squares(_residuals, x0, jac_sparsity=_sparsity(pb, lay), method="trf", loss="huber",
-                            f_scale=cfg.huber, x_scale="jac", max_nfev=cfg.max_nfev, tr_solver="lsmr",
-                            args=(pb, lay, cam, cfg))
-        x, cost = res.x, float(res.cost)
-        log.debug("bundle: %d residuals, %d unknowns, status %d after %d evaluations, cost %.1f -> %.1f", res.fun.size, lay.n, res.status, res.nfev, 0.5 * float(np.sum(_residuals(x0, pb, lay, cam, cfg) ** 2)), cost)
-    else:
-        x, cost = x0, 0.0
+        sparsity = _sparsity(pb, lay)
+        w = np.ones(sparsity.shape[0])
+        for _ in range(cfg.reweight_rounds):
+            res = least_squares(lambda v, w=w: w * _residuals(v, pb, lay, cam, cfg), x, jac_sparsity=sparsity,
+                                method="trf", x_scale="jac", max_nfev=cfg.max_nfev, tr_solver="lsmr")
+            x = res.x
+            r = _residuals(x, pb, lay, cam, cfg)
+            w = robust_weights(r, cfg.loss, cfg.huber)
+        wr = robust_weights(r, cfg.loss, cfg.huber)
+        cost = 0.5 * float(np.sum((wr * r) ** 2))
+        log.debug("bundle: %d residuals, %d unknowns, %d evaluations in the last round, cost %.1f",
+                  r.size, lay.n, res.nfev, cost)
     poses, pts, h, veh = lay.unpack(x, pb)
     R = rotations(poses)
     uv, _ = _project(R[pb.obs_frame], poses[pb.obs_frame, :3], pts[pb.obs_point], cam)
@@ -360,11 +385,11 @@ class BundleEgoMotion:
     is set): that motion, applied to the refined previous pose, starts the new pose."""
 
     def __init__(self, cam: CameraIntrinsics, T_world_from_cam0: np.ndarray, cfg: BundleConfig = BundleConfig(),
-                 track_cfg: FeatureTrackConfig = FeatureTrackConfig()):
+                 track_cfg: FeatureTrackConfig | None = None):
         self.cam, self.cfg = cam, cfg
         self._start = params_from_T(T_world_from_cam0)
         self.height, self.height_source = float(self._start[2]), "given"
-        self.tracks = FeatureTracks(road_row(cam, float(self._start[4])), track_cfg)
+        self.tracks = FeatureTracks(road_row(cam, float(self._start[4])), track_cfg or FeatureTrackConfig())
         self.poses: list[np.ndarray] = []
         self.observations: list[FeatureObservations] = []
         self.points: dict[int, np.ndarray] = {}
@@ -465,9 +490,9 @@ class BundleEgoMotion:
             return {}
         vids = sorted({o[1] for o in obs})
         row = {v: r for r, v in enumerate(vids)}
-        return dict(vehicles=np.array([self.vehicles[v] for v in vids]),
-                    vobs_frame=np.array([o[0] - frames[0] for o in obs]),
-                    vobs_vehicle=np.array([row[o[1]] for o in obs]), vobs_cam=np.array([o[2] for o in obs]))
+        return {"vehicles": np.array([self.vehicles[v] for v in vids]),
+                "vobs_frame": np.array([o[0] - frames[0] for o in obs]),
+                "vobs_vehicle": np.array([row[o[1]] for o in obs]), "vobs_cam": np.array([o[2] for o in obs])}
 
     def _adjust(self, lo: int, hi: int, anchor_lo: int, height_free: bool = False,
                 cfg: BundleConfig | None = None) -> BundleSolution:

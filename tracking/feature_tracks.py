@@ -85,7 +85,7 @@ class FeatureTracks:
     def _follow(self, grey: np.ndarray, allowed: np.ndarray) -> None:
         """LK from the previous frame, forward and back; tracks that fail or enter ``allowed == 0`` end."""
         cfg = self.cfg
-        lk = dict(winSize=(cfg.win_px, cfg.win_px), maxLevel=cfg.levels)
+        lk = {"winSize": (cfg.win_px, cfg.win_px), "maxLevel": cfg.levels}
         p0 = self._pts.reshape(-1, 1, 2)
         p1, st, _ = cv2.calcOpticalFlowPyrLK(self._prev, grey, p0, None, **lk)
         pb, stb, _ = cv2.calcOpticalFlowPyrLK(grey, self._prev, p1, None, **lk)
@@ -105,7 +105,7 @@ class FeatureTracks:
         cfg = self.cfg
         free = allowed.copy()
         for u, v in self._pts:
-            cv2.circle(free, (int(round(u)), int(round(v))), int(cfg.min_distance_px), 0, -1)
+            cv2.circle(free, (round(u), round(v)), int(cfg.min_distance_px), 0, -1)
         h, w = grey.shape
         road = np.zeros_like(free)
         r0 = int(min(max(self.road_row, 0), h - 1))
@@ -113,7 +113,7 @@ class FeatureTracks:
         n_road = int(np.sum(self._pts[:, 1] >= self.road_row)) if len(self._pts) else 0
         new = [_detect(grey, road, cfg.road_corners - n_road, 0.001, cfg.min_distance_px * 0.6)]
         for u, v in new[0]:
-            cv2.circle(free, (int(round(u)), int(round(v))), int(cfg.min_distance_px), 0, -1)
+            cv2.circle(free, (round(u), round(v)), int(cfg.min_distance_px), 0, -1)
         n_left = cfg.max_corners - len(self._pts) - len(new[0])
         new.append(_detect(grey, free, n_left, 0.01, cfg.min_distance_px))
         pts = np.concatenate(new)
