@@ -303,6 +303,17 @@ def robust_weights(r: np.ndarray, loss: str, k: float) -> np.ndarray:
     raise ValueError(f"unknown robust loss {loss!r}: 'huber' or 'cauchy'")
 
 
+def _robust_rows(pb: BundleProblem) -> np.ndarray:
+    """(R,) bool over the residuals of :func:`_residuals`: the observations (corners, road, vehicles),
+    which get the robust loss; the camera height and smoothness priors stay quadratic (a robust
+    prior gives way exactly where it is needed)."""
+    F, T = len(pb.poses), len(_triplets(len(pb.poses)))
+    Q = 0 if pb.vehicles is None or not len(pb.vehicles) else len(pb.vobs_frame)
+    parts = [(2 * len(pb.obs_frame) + int(np.sum(pb.road)), True), (F + 6 * T, False), (3 * Q, True),
+             (int(pb.height_free), False)]
+    return np.concatenate([np.full(n, flag) for n, flag in parts])
+
+
 def adjust_bundle(pb: BundleProblem, cam: CameraIntrinsics, cfg: BundleConfig = BundleConfig()) -> BundleSolution:
     """Solve one bundle adjustment (deterministic: no random start).
 
@@ -315,13 +326,14 @@ def adjust_bundle(pb: BundleProblem, cam: CameraIntrinsics, cfg: BundleConfig = 
     if lay.n:
         sparsity = _sparsity(pb, lay)
         w = np.ones(sparsity.shape[0])
+        robust = _robust_rows(pb)
         for _ in range(cfg.reweight_rounds):
             res = least_squares(lambda v, w=w: w * _residuals(v, pb, lay, cam, cfg), x, jac_sparsity=sparsity,
                                 method="trf", x_scale="jac", max_nfev=cfg.max_nfev, tr_solver="lsmr")
             x = res.x
             r = _residuals(x, pb, lay, cam, cfg)
-            w = robust_weights(r, cfg.loss, cfg.huber)
-        wr = robust_weights(r, cfg.loss, cfg.huber)
+            w = np.where(robust, robust_weights(r, cfg.loss, cfg.huber), 1.0)
+        wr = w
         cost = 0.5 * float(np.sum((wr * r) ** 2))
         log.debug("bundle: %d residuals, %d unknowns, %d evaluations in the last round, cost %.1f",
                   r.size, lay.n, res.nfev, cost)

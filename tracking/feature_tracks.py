@@ -31,6 +31,10 @@ class FeatureTrackConfig:
     """LK window side, pixels."""
     levels: int = 3
     """LK pyramid levels above the image."""
+    min_isotropy: float = 0.2
+    """A new corner needs the smaller eigenvalue of its structure tensor to be at least this fraction
+    of the larger (0: no check). Low-quality corners on a lane line or a kerb edge slide along it
+    under LK and pass the forward-backward check."""
 
 
 @dataclass(frozen=True)
@@ -51,12 +55,22 @@ class FeatureObservations:
             a.flags.writeable = False
 
 
-def _detect(grey: np.ndarray, mask: np.ndarray, n: int, quality: float, min_dist: float) -> np.ndarray:
-    """(M, 2) float32 new corners under ``mask`` (uint8, 255 = allowed)."""
+def _detect(grey: np.ndarray, mask: np.ndarray, n: int, quality: float, min_dist: float,
+            min_isotropy: float = 0.0) -> np.ndarray:
+    """(M, 2) float32 new corners under ``mask`` (uint8, 255 = allowed), edge-like ones left out
+    (:attr:`FeatureTrackConfig.min_isotropy`)."""
     if n <= 0 or not mask.any():
         return np.zeros((0, 2), np.float32)
     p = cv2.goodFeaturesToTrack(grey, n, quality, min_dist, mask=mask)
-    return np.zeros((0, 2), np.float32) if p is None else p.reshape(-1, 2).astype(np.float32)
+    if p is None:
+        return np.zeros((0, 2), np.float32)
+    p = p.reshape(-1, 2).astype(np.float32)
+    if min_isotropy > 0:
+        ev = cv2.cornerEigenValsAndVecs(grey, 5, 3)
+        ui, vi = np.round(p[:, 0]).astype(int), np.round(p[:, 1]).astype(int)
+        l1, l2 = np.abs(ev[vi, ui, 0]), np.abs(ev[vi, ui, 1])
+        p = p[np.minimum(l1, l2) >= min_isotropy * np.maximum(np.maximum(l1, l2), 1e-12)]
+    return p
 
 
 class FeatureTracks:
@@ -111,11 +125,11 @@ class FeatureTracks:
         r0 = int(min(max(self.road_row, 0), h - 1))
         road[r0:, int(0.1 * w):int(0.9 * w)] = free[r0:, int(0.1 * w):int(0.9 * w)]
         n_road = int(np.sum(self._pts[:, 1] >= self.road_row)) if len(self._pts) else 0
-        new = [_detect(grey, road, cfg.road_corners - n_road, 0.001, cfg.min_distance_px * 0.6)]
+        new = [_detect(grey, road, cfg.road_corners - n_road, 0.001, cfg.min_distance_px * 0.6, cfg.min_isotropy)]
         for u, v in new[0]:
             cv2.circle(free, (round(u), round(v)), int(cfg.min_distance_px), 0, -1)
         n_left = cfg.max_corners - len(self._pts) - len(new[0])
-        new.append(_detect(grey, free, n_left, 0.01, cfg.min_distance_px))
+        new.append(_detect(grey, free, n_left, 0.01, cfg.min_distance_px, cfg.min_isotropy))
         pts = np.concatenate(new)
         if len(pts):
             ids = np.arange(self._next_id, self._next_id + len(pts), dtype=np.int64)
