@@ -376,13 +376,16 @@ def vehicle_json(fit, dense, offset: np.ndarray, fy: float) -> dict:
 
 def fit_class(fit, fy: float) -> str:
     """The vehicle class of one fit (:func:`core.vehicle_class.reconstructed_class`): its body type and
-    size, where the size is at least as tall as its box at its depth (a truck fitted with a car
-    template stays as tall as the image shows it); ``fy``: the camera's focal length, pixels."""
+    size; where the detector also says truck or bus, the size is at least as tall as its box at its
+    depth (a truck fitted with a car template stays as tall as the image shows it). Not otherwise: far
+    away the fitted depth is uncertain, and on the KITTI frames a 23-px hatchback placed at 82 m came
+    out 2.6 m tall by its box. ``fy``: the camera's focal length, pixels."""
     b = fit.detection.box_xyxy
     dims = np.asarray(fit.dimensions_lwh, np.float64).copy()
-    h_img = apparent_height_m(float(b[3] - b[1]), float(fit.T_cam_from_vehicle[2, 3]), fy)
-    if np.isfinite(h_img):
-        dims[2] = max(dims[2], h_img)
+    if fit.detection.label in ("truck", "bus"):
+        h_img = apparent_height_m(float(b[3] - b[1]), float(fit.T_cam_from_vehicle[2, 3]), fy)
+        if np.isfinite(h_img):
+            dims[2] = max(dims[2], h_img)
     return reconstructed_class(fit.vehicle_type, dims, fit.detection.label)
 
 

@@ -34,3 +34,9 @@ def test_truck_fitted_with_a_van_template_stays_a_truck_by_its_image_height():
     assert kitti_line(fit, np.zeros(3), FY).split()[0] == "Truck"
     van = _fit("van", (5.0, 1.9, 2.2), 2.2 * FY / 20.0, "truck")
     assert kitti_line(van, np.zeros(3), FY).split()[0] == "Van"
+
+
+def test_box_height_counts_only_where_the_detector_says_truck_or_bus():
+    # A far hatchback whose fitted depth is too large for its box: by the box it would be 2.6 m tall.
+    far = _fit("hatchback", (4.0, 1.6, 1.55), 2.6 * FY / 80.0, "car", depth_m=80.0)
+    assert fit_class(far, FY) == "car"
