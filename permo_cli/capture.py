@@ -87,6 +87,9 @@ def add_capture_options(p: argparse.ArgumentParser) -> None:
                         "still reported)")
     p.add_argument("--no-refit", action="store_true",
                    help="leave the tracks as the tracker smoothed them (no track-level refit over all frames)")
+    p.add_argument("--no-plausibility", action="store_true",
+                   help="export the tracks without the plausibility repair (motion bounds, headings, overlaps); "
+                        "the plausibility figures are still reported")
     p.add_argument("--device", default="auto", choices=DEVICES, help="torch device")
     p.add_argument("--flatten", action="store_true", help="USD: write one flattened layer (best for Blender)")
 
@@ -135,7 +138,7 @@ def capture_config_from_args(args: argparse.Namespace) -> CaptureConfig:
                              texture_views=args.texture_views or None,
                              tracker=TRACKER_DEFAULT.with_(online=args.online),
                              refit=not (args.no_refit or args.online),
-                             plausibility=PlausibilityConfig(enabled=not args.online))
+                             plausibility=PlausibilityConfig(enabled=not (args.online or args.no_plausibility)))
     except ValueError as e:
         raise InputError(str(e)) from None
 

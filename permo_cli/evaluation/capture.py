@@ -14,6 +14,7 @@ from permo_cli.common import add_verbosity_args
 from permo_cli.report import report_command
 from scenes.config import CAMERA_MOTIONS, CaptureConfig
 from tracking.config import PRESETS as TRACKER_PRESETS
+from tracking.config import PlausibilityConfig
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -48,6 +49,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     c.add_argument("--texture", action="store_true", help="also extract textures (slower; not scored)")
     c.add_argument("--no-refit", action="store_true",
                    help="leave the tracks as the tracker smoothed them (no track-level refit)")
+    c.add_argument("--no-plausibility", action="store_true",
+                   help="score the tracks without the export's plausibility repair (figures still reported)")
     m = p.add_argument_group("scoring")
     m.add_argument("--threshold", type=float, default=2.0, metavar="M", help="BEV match distance, metres (default 2)")
     m.add_argument("--max-range", type=float, default=30.0, metavar="M",
@@ -64,7 +67,8 @@ def capture_config_from_args(args: argparse.Namespace) -> CaptureConfig:
     size = None if args.size_prior == "none" else args.size_prior
     pcfg = PerceiveConfig(detect=detect_settings(args.detector), fit=fit_config(args.fit, size), texture=args.texture)
     return CaptureConfig(perceive=pcfg, tracker=TRACKER_PRESETS[args.tracker_preset], camera_motion=args.camera_motion,
-                         refit=not args.no_refit)
+                         refit=not args.no_refit,
+                         plausibility=PlausibilityConfig(enabled=not args.no_plausibility))
 
 
 def eval_capture_job(args: argparse.Namespace) -> eval_capture.EvalCaptureJob:

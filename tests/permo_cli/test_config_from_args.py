@@ -61,8 +61,8 @@ def test_eval_capture_arguments_become_the_tree():
     from permo_cli.evaluation.capture import capture_config_from_args
 
     ns = argparse.Namespace(detector="gt", fit="lm", size_prior="none", texture=False, tracker_preset="kitti",
-                            camera_motion="static", no_refit=True)
+                            camera_motion="static", no_refit=True, no_plausibility=True)
     cfg = capture_config_from_args(ns)
-    assert not cfg.refit
+    assert not cfg.refit and not cfg.plausibility.enabled
     assert cfg.perceive.detect == GtBoxes() and cfg.perceive.fit == fit_config("lm", None)
     assert cfg.tracker == TRACKER_PRESETS["kitti"] and cfg.camera_motion == "static"
