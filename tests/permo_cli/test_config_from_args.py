@@ -57,7 +57,8 @@ def test_eval_capture_arguments_become_the_tree():
     from permo_cli.evaluation.capture import capture_config_from_args
 
     ns = argparse.Namespace(detector="gt", fit="lm", size_prior="none", texture=False, tracker_preset="kitti",
-                            camera_motion="static")
+                            camera_motion="static", no_refit=False)
     cfg = capture_config_from_args(ns)
     assert cfg.perceive.detect == GtBoxes() and cfg.perceive.fit == fit_config("lm", None)
-    assert cfg.tracker == TRACKER_PRESETS["kitti"] and cfg.camera_motion == "static"
+    assert cfg.tracker == TRACKER_PRESETS["kitti"] and cfg.camera_motion == "static" and cfg.refit
+    assert not capture_config_from_args(argparse.Namespace(**{**vars(ns), "no_refit": True})).refit
