@@ -24,13 +24,14 @@ def test_capture_arguments_become_the_tree_and_the_preset_names():
     assert cfg.perceive == PerceiveConfig(fit=fit_config("fast", "kitti"), network=NetworkConfig(device="auto"))
     assert cfg.perceive.detect == DETECTOR_PRESETS["default"] and cfg.tracker == TRACKER_PRESETS["default"]
     assert cfg.camera == CameraConfig(height_m=None, pitch_rad=math.radians(2.0), roll_rad=None)
-    assert cfg.calibration_max_frames == 30 and cfg.texture_views == 3
+    assert cfg.calibration_max_frames == 30 and cfg.texture_views == 3 and cfg.refit
     assert capture_presets_from_args(args) == {"detector": "ssd-mobilenet", "detector_preset": "default",
                                                "fit": "fast", "size_prior": "kitti", "tracker": "default"}
     gt = build_parser().parse_args(["c.mp4", "--out", "s.usd", "--detector", "gt", "--labels", "L",
-                                    "--texture-views", "0", "--no-texture"])
+                                    "--texture-views", "0", "--no-texture", "--no-refit"])
     cfg = capture_config_from_args(gt)
     assert cfg.perceive.detect == GtBoxes() and cfg.texture_views is None and not cfg.perceive.texture
+    assert not cfg.refit
     assert cfg.camera == CameraConfig(height_m=None, pitch_rad=None)
     with pytest.raises(InputError, match="--camera-height"):
         capture_config_from_args(build_parser().parse_args(["c.mp4", "--out", "s.usd", "--camera-height", "-1"]))
