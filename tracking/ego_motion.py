@@ -77,6 +77,10 @@ class EgoMotionConfig:
     static_band_min_frac: float = 0.03
     """... and is at least this fraction of the image tall: corners in the last few rows cannot
     follow the road out of the image and look static on any driving camera."""
+    bundle: bool = False
+    """Refine each new pose by the sliding-window bundle adjustment of :mod:`tracking.bundle` (corner
+    landmarks over several frames, road corners on the road plane, the camera height over it, the road
+    plane per frame), started from the frame-to-frame motion above."""
 
 
 def _densest_half_median(x: np.ndarray) -> float:
@@ -94,24 +98,42 @@ class EgoMotion:
     """Thin state: the previous grey frame and the accumulated camera pose."""
 
     def __init__(self, cam: CameraIntrinsics, height_m: float, pitch_rad: float = 0.0,
-                 cfg: EgoMotionConfig = EgoMotionConfig()):
+                 cfg: EgoMotionConfig = EgoMotionConfig(), T_world_from_cam: np.ndarray | None = None):
+        """``T_world_from_cam``: the (4, 4) start pose where it is known with more than height and
+        pitch (a rolled camera, :func:`core.road.camera_pose`); default the level-roll pose of
+        ``height_m`` and ``pitch_rad``."""
         self.cam, self.height, self.cfg = cam, height_m, cfg
         self.K = cam.K
-        self.T_world_from_cam = camera_pose(height_m, pitch_rad)
-        # Ground normal pointing down, in the camera frame (fixed relative to the camera).
-        self.n_down_cam = self.T_world_from_cam[:3, :3].T @ np.array([0.0, 0.0, -1.0])
+        if T_world_from_cam is None:
+            self.T_world_from_cam = camera_pose(height_m, pitch_rad)
+            # Ground normal pointing down, in the camera frame (fixed relative to the camera).
+            self.n_down_cam = self.T_world_from_cam[:3, :3].T @ np.array([0.0, 0.0, -1.0])
+        else:
+            self.T_world_from_cam = np.array(T_world_from_cam, dtype=np.float64)
+            # The world's down axis seen from the camera: minus the third row of R_world_from_cam.
+            self.n_down_cam = -self.T_world_from_cam[2, :3].copy()
         self._prev = None
         self._last_motion = np.eye(4)
         self.band_row: float | None = None
         """Top row of the static band at the image bottom in the last frame pair, or None."""
+        self.bundle = None
+        """The :class:`tracking.bundle.BundleEgoMotion` refiner (``cfg.bundle``), made on the first
+        frame from the start pose then in ``T_world_from_cam`` (a caller may set a rolled one)."""
 
     def update(self, image_rgb: np.ndarray, vehicle_mask: np.ndarray | None = None) -> np.ndarray:
         """Feed the next frame; returns its T_world_from_cam (4, 4)."""
         grey = cv2.cvtColor(np.asarray(image_rgb), cv2.COLOR_RGB2GRAY)
         mask = None if vehicle_mask is None else np.where(vehicle_mask, 0, 255).astype(np.uint8)
+        T_cur_from_prev = None
         if self._prev is not None:
             T_cur_from_prev = self._relative(self._prev[0], grey, self._prev[1])
             self.T_world_from_cam = self.T_world_from_cam @ invert_T(T_cur_from_prev)
+        if self.cfg.bundle:
+            if self.bundle is None:
+                from tracking.bundle import BundleEgoMotion
+
+                self.bundle = BundleEgoMotion(self.cam, self.T_world_from_cam)
+            self.T_world_from_cam = self.bundle.update(image_rgb, T_cur_from_prev, vehicle_mask)
         self._prev = (grey, mask)
         return self.T_world_from_cam.copy()
 

@@ -15,8 +15,9 @@ Definitions: docs/design.md#part-miou.
 
 from __future__ import annotations
 
-import argparse
+import itertools
 import json
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -41,7 +42,7 @@ def type_scores(true: np.ndarray, pred: np.ndarray, visible_px: np.ndarray, clea
     conf = np.bincount(true * k + pred, minlength=k * k).reshape(k, k) if true.size else np.zeros((k, k), int)
     edges = (0, *VISIBLE_PX_BINS, None)
     bins = []
-    for lo, hi in zip(edges[:-1], edges[1:]):
+    for lo, hi in itertools.pairwise(edges):
         sel = (visible_px >= lo) & (visible_px < hi if hi is not None else True)
         n = int(sel.sum())
         bins.append({"visible_px": f"{lo}-{hi}" if hi is not None else f"{lo}+", "boxes": n,
@@ -54,8 +55,41 @@ def type_scores(true: np.ndarray, pred: np.ndarray, visible_px: np.ndarray, clea
             "type_accuracy_by_visible_px": bins}
 
 
-def run(args: argparse.Namespace) -> dict:
+@dataclass(frozen=True)
+class EvalDenseJob:
+    """``permo eval dense``: held-out synthetic data and the networks to score."""
 
+    data: str
+    """A ``permo synth images`` folder."""
+    weights: str | None
+    """Dense-network weights; None: the shipped ones."""
+    position_weights: str | None
+    """Learned position regressor; None: the shipped one."""
+    max_images: int
+    """Images scored at most."""
+    min_visible_px: int
+    """Vehicles with fewer visible pixels are not scored."""
+
+
+def _paint(d, cam, part_pred: np.ndarray, uv_pred: np.ndarray) -> np.ndarray:
+    """Paint one vehicle's dense maps into the image-sized ``part_pred`` (H, W) and ``uv_pred``
+    (H, W, 2) where no nearer vehicle painted yet; its (H, W) bool mask in the image."""
+    m = np.zeros(part_pred.shape, bool)
+    cells = d.image_cells(cam.height, cam.width)
+    if cells is not None:
+        rs, cs, rows, cols = cells
+        m[rs, cs] = d.mask[rows[:, None], cols[None, :]]
+        pp = d.part[rows[:, None], cols[None, :]]
+        reg = part_pred[rs, cs]
+        free = (reg == 0) & (pp > 0)
+        reg[free] = pp[free]
+        uvr = uv_pred[rs, cs]
+        uvr[free] = d.uv[rows[:, None], cols[None, :]][free]
+    return m
+
+
+def run(job: EvalDenseJob) -> dict:
+    """Mask AP, part mIoU, UV and type errors and position errors of the dense network on ``job.data``."""
     from benchmarks.metrics.masks import MaskInstance, mask_ap
     from core.types import CameraIntrinsics, Detection
     from perceive.network.infer import DenseHead
@@ -65,21 +99,21 @@ def run(args: argparse.Namespace) -> dict:
     from training.synth_data import read_sample, sample_ids
 
     model = load_default_model()
-    head = DenseHead(args.weights, "cpu", model.template.mesh)
-    learned = LearnedPosition(args.position_weights, model.template.mesh, model.basis.mean_vertices)
+    head = DenseHead(job.weights, "cpu", model.template.mesh)
+    learned = LearnedPosition(job.position_weights, model.template.mesh, model.basis.mean_vertices)
     heights = np.asarray(model.basis.type_dims_mean)[:, 2]
     atlas = model.template.atlas_size
-    root = Path(args.data)
+    root = Path(job.data)
     conf = np.zeros((NUM_PART_CLASSES, NUM_PART_CLASSES), np.int64)
     preds, gts = {}, {}
     uv_err, type_true, type_pred, visible, clear, pos_err, learned_err = [], [], [], [], [], [], []
     n_boxes = 0
-    for stem in progress(sample_ids(root)[: args.max_images], desc="eval dense", unit="img"):
+    for stem in progress(sample_ids(root)[: job.max_images], desc="eval dense", unit="img"):
         meta = json.loads((root / "labels" / f"{stem}.json").read_text())
         c = meta["camera"]
         cam = CameraIntrinsics(fx=c["fx"], fy=c["fy"], cx=c["cx"], cy=c["cy"], width=c["width"], height=c["height"])
         s = read_sample(root, stem)
-        vehicles = [v for v in meta["vehicles"] if v.get("visible_px", 0) >= args.min_visible_px]
+        vehicles = [v for v in meta["vehicles"] if v.get("visible_px", 0) >= job.min_visible_px]
         gts[stem] = [MaskInstance(s.instance == int(v["instance_id"])) for v in vehicles]
         dets = [Detection(np.asarray(v["box2d_visible_xyxy"], np.float64), 1.0, "car", "gt") for v in vehicles]
         dense = head.predict(s.image, dets)
@@ -91,17 +125,7 @@ def run(args: argparse.Namespace) -> dict:
         order = np.argsort([lp[2] if lp is not None else np.inf for lp in lps], kind="stable")
         for v, d, lp in ((vehicles[i], dense[i], lps[i]) for i in order):
             n_boxes += 1
-            m = np.zeros(s.part.shape, bool)
-            cells = d.image_cells(cam.height, cam.width)
-            if cells is not None:
-                rs, cs, rows, cols = cells
-                m[rs, cs] = d.mask[rows[:, None], cols[None, :]]
-                pp = d.part[rows[:, None], cols[None, :]]
-                reg = part_pred[rs, cs]
-                free = (reg == 0) & (pp > 0)
-                reg[free] = pp[free]
-                uvr = uv_pred[rs, cs]
-                uvr[free] = d.uv[rows[:, None], cols[None, :]][free]
+            m = _paint(d, cam, part_pred, uv_pred)
             preds[stem].append(MaskInstance(m, score=float(d.mask.mean())))
             type_true.append(VEHICLE_TYPES.index(v["type"]))
             type_pred.append(int(np.argmax(d.type_probs)))

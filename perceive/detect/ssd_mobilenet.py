@@ -118,7 +118,8 @@ class SSDMobileNetDetector:
         boxes, scores, labels, tix = [], [], [], []
         for rows, frames in parts:
             for b, (ox, oy, fw, fh, t) in enumerate(frames):
-                r = rows[(rows[:, 0] == b) & (rows[:, 2] >= cfg.score_threshold)]
+                thr = cfg.score_threshold if t < 0 or cfg.tile_score_threshold is None else cfg.tile_score_threshold
+                r = rows[(rows[:, 0] == b) & (rows[:, 2] >= thr)]
                 for cls, score, x1, y1, x2, y2 in r[:, 1:]:
                     label = self._class_to_label.get(round(cls))
                     if label is None:
@@ -126,6 +127,8 @@ class SSDMobileNetDetector:
                     box = np.array([ox + x1 * fw, oy + y1 * fh, ox + x2 * fw, oy + y2 * fh])
                     box = np.clip(box, [0, 0, 0, 0], [w, h, w, h])
                     if box[2] - box[0] < cfg.min_box_px or box[3] - box[1] < cfg.min_box_px:
+                        continue
+                    if t >= 0 and box[3] - box[1] > cfg.tile_max_box_frac * fh:
                         continue
                     boxes.append(box)
                     scores.append(float(score))
@@ -137,7 +140,7 @@ class SSDMobileNetDetector:
     def detect(self, image_rgb: np.ndarray, frame_id: str | None = None) -> list[Detection]:
         boxes, scores, labels, tix, tiles = self.raw_passes(image_rgb)
         h, w = np.asarray(image_rgb).shape[:2]
-        keep = merge_detections(boxes, scores, labels, tix, tiles, w, h, self.config.nms_iou,
+        keep, boxes = merge_detections(boxes, scores, labels, tix, tiles, w, h, self.config.nms_iou,
                                 margin=self.config.border_margin_px, cross_class_iou=self.config.cross_class_iou)
         keep = keep[: self.config.max_detections]
         return [Detection(box_xyxy=boxes[i].astype(np.float32), score=float(scores[i]), label=str(labels[i]),

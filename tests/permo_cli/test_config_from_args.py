@@ -24,15 +24,19 @@ def test_capture_arguments_become_the_tree_and_the_preset_names():
     assert cfg.perceive == PerceiveConfig(fit=fit_config("fast", "kitti"), network=NetworkConfig(device="auto"))
     assert cfg.perceive.detect == DETECTOR_PRESETS["default"] and cfg.tracker == TRACKER_PRESETS["default"]
     assert cfg.camera == CameraConfig(height_m=None, pitch_rad=math.radians(2.0), roll_rad=None)
-    assert cfg.calibration_max_frames == 30 and cfg.texture_views == 3 and cfg.refit
+    assert cfg.calibration_max_frames == 30 and cfg.texture_views == 3
     assert capture_presets_from_args(args) == {"detector": "ssd-mobilenet", "detector_preset": "default",
                                                "fit": "fast", "size_prior": "kitti", "tracker": "default"}
     gt = build_parser().parse_args(["c.mp4", "--out", "s.usd", "--detector", "gt", "--labels", "L",
-                                    "--texture-views", "0", "--no-texture", "--no-refit"])
+                                    "--texture-views", "0", "--no-texture"])
     cfg = capture_config_from_args(gt)
     assert cfg.perceive.detect == GtBoxes() and cfg.texture_views is None and not cfg.perceive.texture
-    assert not cfg.refit
     assert cfg.camera == CameraConfig(height_m=None, pitch_rad=None)
+    online = capture_config_from_args(build_parser().parse_args(["c.mp4", "--out", "s.usd", "--online"]))
+    assert online.tracker == TRACKER_PRESETS["default"].with_(online=True)
+    assert not online.refit and not online.plausibility.enabled  # both use whole tracks
+    assert cfg.refit and cfg.plausibility.enabled
+    assert not capture_config_from_args(build_parser().parse_args(["c.mp4", "--out", "s.usd", "--no-refit"])).refit
     with pytest.raises(InputError, match="--camera-height"):
         capture_config_from_args(build_parser().parse_args(["c.mp4", "--out", "s.usd", "--camera-height", "-1"]))
 
@@ -58,8 +62,8 @@ def test_eval_capture_arguments_become_the_tree():
     from permo_cli.evaluation.capture import capture_config_from_args
 
     ns = argparse.Namespace(detector="gt", fit="lm", size_prior="none", texture=False, tracker_preset="kitti",
-                            camera_motion="static", no_refit=False)
+                            camera_motion="static", no_refit=True)
     cfg = capture_config_from_args(ns)
+    assert not cfg.refit
     assert cfg.perceive.detect == GtBoxes() and cfg.perceive.fit == fit_config("lm", None)
-    assert cfg.tracker == TRACKER_PRESETS["kitti"] and cfg.camera_motion == "static" and cfg.refit
-    assert not capture_config_from_args(argparse.Namespace(**{**vars(ns), "no_refit": True})).refit
+    assert cfg.tracker == TRACKER_PRESETS["kitti"] and cfg.camera_motion == "static"

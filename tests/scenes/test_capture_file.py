@@ -31,6 +31,7 @@ def assert_same_scene(a, b, pose_atol=0.0, maps=True):
         dots = np.abs(np.sum(s.quaternions_xyzw * t.quaternions_xyzw, axis=1))
         np.testing.assert_allclose(dots, 1.0, atol=1e-9)
         assert s.vehicle_type == t.vehicle_type and s.confidence == pytest.approx(t.confidence, abs=1e-6)
+        assert s.motion == t.motion
         np.testing.assert_allclose(s.shape_coeffs, t.shape_coeffs, atol=1e-6)
         np.testing.assert_allclose(s.dimensions_lwh, t.dimensions_lwh, atol=1e-6)
         np.testing.assert_array_equal(s.mesh.faces, t.mesh.faces)
@@ -109,7 +110,7 @@ def test_convert_usd_to_permo_json_to_glb_keeps_poses(tmp_path, moving_scene):
     assert r.returncode == 0, r.stderr
     from scenes.validate import validate_file
 
-    for name in ("c.glb", "c.xosc", "c.txt"):
+    for name in ("c.glb", "c.xosc", "c.xodr", "c.txt"):
         assert validate_file(tmp_path / name) == [], name
     poses = _glb_poses(tmp_path / "c.glb")
     for track in moving_scene.tracks:
@@ -148,7 +149,7 @@ def test_several_outputs_share_one_assets_folder(tmp_path, static_scene):
         assert o in written and o.is_file()
     assets = sorted(p.name for p in (tmp_path / "scene_assets").iterdir())
     n = len(static_scene.tracks)
-    assert len([a for a in assets if a.endswith(".usd")]) == n and len(written) == len(assets) + 4
+    assert len([a for a in assets if a.endswith(".usd")]) == n and len(written) == len(assets) + 5  # and scene.xodr
     # One bad output: nothing written at all.
     with pytest.raises(InputError, match="unknown scene format"):
         export_scenes(static_scene, [tmp_path / "new.usd", tmp_path / "new.fbx"])
@@ -171,6 +172,41 @@ def test_convert_beside_the_capture_reuses_its_assets(tmp_path, moving_scene):
     assert_same_scene(read_capture_file(tmp_path / "scene.permo.json"), read_capture_file(tmp_path / "again.permo.json"))
 
 
+def _with_a_static_track(scene):
+    import dataclasses
+
+    tracks = list(scene.tracks)
+    tracks[1] = dataclasses.replace(tracks[1], motion="static")
+    return dataclasses.replace(scene, tracks=tuple(tracks))
+
+
+def test_motion_round_trips_through_the_capture_file_usd_and_gltf(tmp_path, moving_scene):
+    scene = _with_a_static_track(moving_scene)
+    path = tmp_path / "scene.permo.json"
+    write_capture_file(path, scene, tmp_path / "scene_assets", write_assets=True)
+    assert [t["motion"] for t in json.loads(path.read_text())["tracks"]] == ["moving", "static", "moving"]
+    assert [t.motion for t in read_capture_file(path).tracks] == ["moving", "static", "moving"]
+    usd = export_scene(scene, tmp_path / "out.usda")[-1]
+    assert [t.motion for t in read_scene_file(usd).tracks] == ["moving", "static", "moving"]
+    doc, _ = read_glb(export_scene(scene, tmp_path / "glb" / "out.glb")[-1].read_bytes())
+    extras = {n["name"]: n["extras"]["permo"]["motion"] for n in doc["nodes"] if n["name"].startswith("track_")}
+    assert extras == {"track_1": "moving", "track_2": "static", "track_3": "moving"}
+
+
+def test_a_capture_file_without_motion_reads_as_moving_and_a_bad_one_is_refused(tmp_path, static_scene):
+    path = tmp_path / "scene.permo.json"
+    write_capture_file(path, _with_a_static_track(static_scene), tmp_path / "scene_assets", write_assets=True)
+    d = json.loads(path.read_text())
+    for t in d["tracks"]:
+        del t["motion"]
+    path.write_text(json.dumps(d))
+    assert {t.motion for t in read_capture_file(path).tracks} == {"moving"}
+    d["tracks"][0]["motion"] = "parked"
+    path.write_text(json.dumps(d))
+    with pytest.raises(InputError, match="motion 'parked'"):
+        read_capture_file(path)
+
+
 def test_scene_info_lists_what_edits_refer_to(tmp_path, moving_scene):
     import json
 
@@ -189,6 +225,51 @@ def test_scene_info_lists_what_edits_refer_to(tmp_path, moving_scene):
     assert near.track_id in select(moving_scene, Selection(max_distance_m=near.closest_m + 1e-6))
     r = run_permo(["scene", "info", "scene.usd"], tmp_path)
     assert r.returncode == 0 and len(r.stdout.splitlines()) == len(rows) + 2
+
+
+def test_the_source_video_is_found_from_any_folder(tmp_path, static_scene, monkeypatch):
+    """The capture file names its source relative to itself: a preview run from another folder, or
+    after moving the capture together with its video, still finds the video."""
+    import dataclasses
+
+    (tmp_path / "clips").mkdir()
+    (tmp_path / "clips" / "v.mp4").write_bytes(b"video")
+    monkeypatch.chdir(tmp_path)
+    scene = dataclasses.replace(static_scene, source="clips/v.mp4")
+    write_capture_file(tmp_path / "out" / "s.permo.json", scene, tmp_path / "out" / "s_assets", write_assets=True)
+    assert json.loads((tmp_path / "out" / "s.permo.json").read_text())["source"] == "../clips/v.mp4"
+    monkeypatch.chdir(tmp_path / "out")
+    assert Path(read_capture_file("s.permo.json").source).resolve() == (tmp_path / "clips" / "v.mp4").resolve()
+    os.rename(tmp_path, tmp_path.with_name(tmp_path.name + "_moved"))
+    moved = tmp_path.with_name(tmp_path.name + "_moved")
+    monkeypatch.chdir(moved.parent)
+    assert Path(read_capture_file(moved / "out" / "s.permo.json").source).is_file()
+    # Descriptions that are no path stay as they are.
+    assert read_capture_file(moved / "out" / "s.permo.json").source.endswith("v.mp4")
+
+
+@pytest.mark.parametrize("field, value, match", [
+    (("fps",), float("nan"), "NaN is not a finite number"),
+    (("fps",), 1e308, "fps must be between"),
+    (("tracks",), {}, "tracks must be a list"),
+    (("tracks", 0, "translations", 0, 0), 1e30, "translations holds 1e\\+30, above"),
+    (("tracks", 0, "quaternions_xyzw", 0), [0.0, 0.0, 0.0, 0.0], "length 0 is no rotation"),
+    (("tracks", 0, "track_id"), -1, "track_id must be between 0"),
+    (("tracks", 0, "observed", 0), "yes", "observed must be a list of true/false"),
+    (("camera", "T_world_from_cam", 0), [5.0] * 16, "pose 0 is not a rigid transform"),
+    (("camera", "intrinsics", "fx"), -5.0, "focal lengths must be positive"),
+])
+def test_capture_file_values_are_checked_at_the_boundary(tmp_path, static_scene, field, value, match):
+    path = tmp_path / "s.permo.json"
+    write_capture_file(path, static_scene, tmp_path / "s_assets", write_assets=True)
+    d = json.loads(path.read_text())
+    o = d
+    for k in field[:-1]:
+        o = o[k]
+    o[field[-1]] = value
+    path.write_text(json.dumps(d))
+    with pytest.raises(InputError, match=match):
+        read_capture_file(path)
 
 
 def test_capture_file_keeps_each_tracks_motion_model(tmp_path, moving_scene):

@@ -43,3 +43,14 @@ def test_eval_texture_cli_reports_every_region(synth_dir, capsys):
     assert abs(sum(r["regions"][k]["texel_fraction"] for k in ("visible", "part", "symmetric", "prior")) - 1) < 1e-6
     assert set(r["novel_views"]) == {"seen_side", "left_flank", "opposite_side", "right_flank"}
     assert r["time_per_vehicle_s_all"]["median"] > 0
+
+
+def test_video_fusion_scores_tracks_over_several_frames(tmp_path):
+    from benchmarks.texture.evaluate import evaluate_video
+    from perceive.vehicle_model import load_default_model
+    from synth.dataset import camera_rig
+    from synth.video import VideoConfig, make_clip
+
+    make_clip(tmp_path, VideoConfig(camera_rig("kitti"), seed=4, frames=3, fps=10.0, ego_motion=False), workers=1)
+    r = evaluate_video(tmp_path, load_default_model(), frames=2, min_visible_px=500, max_tracks=1)
+    assert r["tracks"] == 1, r

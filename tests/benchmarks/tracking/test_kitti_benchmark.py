@@ -158,6 +158,29 @@ def test_eval_track_kitti_end_to_end(tmp_path, capsys):
     assert "HOTA" in capsys.readouterr().out
 
 
+def test_eval_track_kitti_side_by_side_with_ab3dmot(tmp_path, capsys):
+    _trackeval()
+    _scene(tmp_path, miss=())
+    argv = ["eval", "track", "--kitti-detections", str(tmp_path / "det"), "--labels", str(tmp_path / "lab"),
+            "--seqmap", str(tmp_path / "seqmap"), "--baseline", "ab3dmot", "--online", "--json"]
+    assert _main(argv) == 0
+    rep = json.loads(capsys.readouterr().out)
+    names = [r["tracker"] for r in rep["table"]]
+    assert names[0] == "permo kitti --online" and names[1] == "permo kitti" and names[2].startswith("AB3DMOT")
+    assert rep["online"] and rep["MOTA"] == rep["table"][0]["mota"]
+    online, batch, ab = rep["table"]
+    # both cars in every frame: the batch output back-fills the frames before confirmation, the causal
+    # one cannot (2 cars x 2 frames missed); AB3DMOT reports its first 3 frames unconfirmed
+    assert batch["fn"] == 0 and online["fn"] == 4 and ab["fn"] == 0
+    assert batch["kitti_3d"]["samota"] > 0.9 and all(r["idsw"] == 0 for r in rep["table"])
+    # score 5 > 3.24 keeps AB3DMOT's tracks for the 2D protocol; the one-frame false positive never
+    # reaches its 3 hits
+    assert ab["tp"] == 60 and ab["fp"] == 0 and ab["kitti_3d"]["fp"] == 0
+    assert _main(argv[:-1]) == 0
+    out = capsys.readouterr().out
+    assert "sAMOTA" in out and "AB3DMOT" in out
+
+
 def test_eval_track_kitti_bad_input(tmp_path, capsys):
     _scene(tmp_path)
     base = ["eval", "track", "--kitti-detections", str(tmp_path / "det"), "--labels", str(tmp_path / "lab")]
@@ -171,18 +194,26 @@ def test_eval_track_kitti_bad_input(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "outside the sequence's 10 frames" in err and err.count("\n") == 1
     assert _main(base + ["--seqmap", str(tmp_path / "nope")]) == 2
+    capsys.readouterr()
+    assert _main(["eval", "track", "--pred", "p.txt", "--gt", "g.txt", "--online"]) == 2
+    assert "run a tracker" in capsys.readouterr().err
 
 
 @pytest.mark.external
 @pytest.mark.slow
 def test_beats_ab3dmot_on_kitti_val(testdata, capsys):
-    """AB3DMOT on the same 9 sequences and detections, same protocol: HOTA 0.690, MOTA 0.675, IDF1 0.806."""
+    """Side by side on the same 9 sequences and detections: AB3DMOT with its published score threshold
+    gives HOTA 0.751, MOTA 0.856, IDF1 0.891 (TrackEval KITTI 2D box) and sAMOTA 0.939 (its 3D
+    protocol); the kitti preset must beat every one of them."""
     _trackeval()
     d = testdata / "kitti_tracking_val"
     assert _main(["eval", "track", "--kitti-detections", str(d / "detections_pointrcnn_car"),
                   "--labels", str(d / "label_02"), "--seqmap", str(d / "evaluate_tracking.seqmap.val"),
-                  "--json"]) == 0
+                  "--baseline", "ab3dmot", "--json"]) == 0
     rep = json.loads(capsys.readouterr().out)
-    assert rep["frames"] == 3252 and rep["gt_dets"] > 5000
-    assert rep["HOTA"] > 0.690 and rep["MOTA"] > 0.675 and rep["IDF1"] > 0.806
-    assert rep["p2_residual_px"] < 0.01
+    assert rep["frames"] == 3252 and rep["gt_dets"] > 5000 and rep["p2_residual_px"] < 0.01
+    ours, _, ab = rep["table"]
+    assert ab["hota"] == pytest.approx(0.751, abs=0.002) and ab["mota"] == pytest.approx(0.856, abs=0.002)
+    for k in ("hota", "mota", "idf1"):
+        assert ours[k] > ab[k]
+    assert ours["kitti_3d"]["samota"] > ab["kitti_3d"]["samota"]
