@@ -63,10 +63,10 @@ class RefitConfig:
     """Whitening of a bound violation: residual = weight * excess / bound."""
 
     # --- solver and model selection -------------------------------------------------------------
-    max_nfev: int = 20
-    """Largest number of function evaluations per solve (``least_squares``' ``max_nfev``): on a
-    generated 40-frame turning track the moving solve's cost is within 0.1 % of its converged value
-    after 15 (trajectory RMS 0.16 m; 8 gave 0.33 m)."""
+    max_nfev: int = 10
+    """Largest number of function evaluations per solve (``least_squares``' ``max_nfev``): with
+    'dogbox' a generated 40-frame turning track comes out the same as with 20 (trajectory RMS 0.16 m),
+    and on three generated 40-frame clips the scores are the same to 0.005 m at two thirds of the time."""
     moving_method: str = "dogbox"
     """``least_squares``' method for the moving model: 'dogbox' (its few active bounds make it cheaper
     per iteration than 'trf' here: 0.37 against 0.66 s CPU on a generated 40-frame turning track, the
