@@ -36,6 +36,7 @@ def test_capture_arguments_become_the_tree_and_the_preset_names():
     assert online.tracker == TRACKER_PRESETS["default"].with_(online=True)
     assert not online.refit and not online.plausibility.enabled  # both use whole tracks
     assert cfg.refit and cfg.plausibility.enabled
+    assert not capture_config_from_args(build_parser().parse_args(["c.mp4", "--out", "s.usd", "--no-refit"])).refit
     with pytest.raises(InputError, match="--camera-height"):
         capture_config_from_args(build_parser().parse_args(["c.mp4", "--out", "s.usd", "--camera-height", "-1"]))
 
