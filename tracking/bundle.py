@@ -81,6 +81,12 @@ class BundleConfig:
     """... and if it triangulates closer than this."""
     max_nfev: int = 15
     """Solver evaluations per reweighting round."""
+    min_landmarks: int = 30
+    """A window with fewer corner landmarks keeps the odometry's poses."""
+    max_tilt_deg: float = 5.0
+    """A solution tilting the camera further from its starting pitch or roll is rejected."""
+    max_height_dev_m: float = 0.3
+    """... as is one moving a camera centre further from the camera height."""
 
 
 POSE_DOF = ("x", "y", "z", "yaw", "pitch", "roll")
@@ -507,10 +513,17 @@ class BundleEgoMotion:
                 "vobs_vehicle": np.array([row[o[1]] for o in obs]), "vobs_cam": np.array([o[2] for o in obs])}
 
     def _adjust(self, lo: int, hi: int, anchor_lo: int, height_free: bool = False,
-                cfg: BundleConfig | None = None) -> BundleSolution:
-        """Adjust frames ``lo``..``hi`` and write the result back; drop landmarks that do not fit."""
+                cfg: BundleConfig | None = None) -> BundleSolution | None:
+        """Adjust frames ``lo``..``hi`` and write the result back; drop landmarks that do not fit.
+        Returns None, leaving the poses as they were (the odometry's), when the window holds too few
+        landmarks or the solution tilts or lifts the camera implausibly (:meth:`_plausible`)."""
         pb, frames, ids = self.problem(lo, hi, anchor_lo, height_free)
+        if len(pb.points) < self.cfg.min_landmarks:
+            return None
         sol = adjust_bundle(pb, self.cam, cfg or self.cfg)
+        if not self._plausible(sol):
+            log.debug("bundle: window %d..%d rejected (tilt or height off), odometry kept", lo, hi)
+            return None
         for r, f in enumerate(frames):
             if f >= lo:
                 self.poses[f] = sol.poses[r]
@@ -525,6 +538,14 @@ class BundleEgoMotion:
         for v, x in zip(vids, sol.vehicles):
             self.vehicles[v] = x
         return sol
+
+    def _plausible(self, sol: BundleSolution) -> bool:
+        """The camera stays within ``max_tilt_deg`` of its starting pitch and roll over the road and
+        within ``max_height_dev_m`` of the camera height: a view filled by a vehicle or darkness
+        leaves corners that fit a camera pitched 20 degrees as well."""
+        tilt = np.degrees(np.abs(sol.poses[:, 4:6] - self._start[4:6]))
+        return bool(np.all(tilt <= self.cfg.max_tilt_deg)
+                    and np.all(np.abs(sol.poses[:, 2] - sol.height_m) <= self.cfg.max_height_dev_m))
 
     def calibrate_height(self, min_observations: int = 6) -> float | None:
         """Self-calibrate the camera height over all frames so far from the parked vehicles' metric
@@ -551,6 +572,8 @@ class BundleEgoMotion:
         self.height *= s
         cfg = BundleConfig(**{**self.cfg.__dict__, "max_nfev": 4 * self.cfg.max_nfev})
         sol = self._adjust(0, len(self.poses) - 1, 0, height_free=True, cfg=cfg)
+        if sol is None:
+            return None
         self.height, self.height_source = float(sol.height_m), "calibrated"
         log.info("camera height self-calibrated over %d frames from %d parked-vehicle sightings: %.3f m",
                  len(self.poses), len(self.vehicle_obs), self.height)
