@@ -186,3 +186,31 @@ def test_the_dashcam_drives_from_its_first_frame(testdata):
     # measured: 0 (no scale yet in the first pair), 1.25, 1.30, 0.83, 0.37, then 1.13-1.20 m
     assert (steps > 0.5).sum() >= 8 and 0.9 < float(np.median(steps)) < 1.5, steps
     assert ego.band_row is not None and 640 < ego.band_row < 700  # the bonnet's top edge, about 665
+
+
+@pytest.mark.slow
+def test_bundle_adjustment_drifts_less_than_the_odometry(tmp_path):
+    """``EgoMotionConfig.bundle``: the sliding-window bundle over the same frames ends closer to the
+    true camera than the frame-to-frame odometry (16 frames, about 15 m driven)."""
+    from synth.dataset import camera_rig
+    from synth.video import VideoConfig, make_clip
+    from tracking.ego_motion import EgoMotionConfig
+
+    rig = camera_rig("kitti")
+    make_clip(tmp_path, VideoConfig(rig, seed=3, frames=16, fps=5.0, ego_motion=True), workers=1)
+    P = np.loadtxt(tmp_path / "poses.txt").reshape(-1, 3, 4)
+    files = sorted(glob.glob(str(tmp_path / "image_2" / "*.png")))
+    imgs = [cv2.cvtColor(cv2.imread(f), cv2.COLOR_BGR2RGB) for f in files]
+    masks = [cv2.imread(f.replace("image_2", "instance"), cv2.IMREAD_UNCHANGED) > 0 for f in files]
+    g0, g1 = (np.vstack([P[i], [0, 0, 0, 1]]) for i in (0, -1))
+    truth = (invert_T(g0) @ g1)[:3, 3]
+    travelled = float(np.linalg.norm(truth))
+
+    def final_error(bundle: bool) -> float:
+        ego = EgoMotion(rig.intrinsics, rig.height_m, cfg=EgoMotionConfig(bundle=bundle))
+        est = [ego.update(im, m) for im, m in zip(imgs, masks)]
+        return float(np.linalg.norm((invert_T(est[0]) @ est[-1])[:3, 3] - truth))
+
+    e_bundle, e_odometry = final_error(True), final_error(False)
+    assert travelled > 10.0
+    assert e_bundle < 0.03 * travelled and e_bundle < e_odometry
