@@ -154,3 +154,19 @@ def test_outliers_are_absorbed():
     sol = adjust_bundle(pb, CAM, BundleConfig())
     assert path_error(sol.poses, truth) < 0.03
     assert np.all(np.isfinite(sol.point_error_px[kerb]))
+
+
+def test_trajectory_gives_the_road_plane_of_every_frame():
+    from tracking.bundle import BundleEgoMotion
+
+    b = BundleEgoMotion(CAM, camera_pose(HEIGHT, 0.01))
+    b.poses = [p.copy() for p in true_path(4)]
+    tr = b.trajectory()
+    assert tr.T_world_from_cam.shape == (4, 4, 4) and tr.height_source == "given"
+    assert tr.height_m == pytest.approx(HEIGHT, abs=1e-12)  # read from the start pose
+    np.testing.assert_allclose(tr.road_offset_m, HEIGHT)
+    np.testing.assert_allclose(tr.pitch_rad, true_path(4)[:, 4])
+    # A road point below each camera satisfies n . X + d = 0 in that camera's frame.
+    for T, n, d in zip(tr.T_world_from_cam, tr.road_normal_cam, tr.road_offset_m):
+        X_cam = np.linalg.inv(T) @ np.array([T[0, 3] + 5.0, T[1, 3], 0.0, 1.0])
+        assert n @ X_cam[:3] + d == pytest.approx(0.0, abs=1e-9)
