@@ -10,7 +10,7 @@ from typing import Literal
 
 from perceive.config import CameraConfig, PerceiveConfig
 from tracking.config import PRESETS as TRACKER_PRESETS
-from tracking.config import TrackerConfig
+from tracking.config import PlausibilityConfig, TrackerConfig
 
 TRACKER_DEFAULT = TRACKER_PRESETS["default"]
 """The tracker of :class:`CaptureConfig` by default (preset 'default')."""
@@ -50,11 +50,23 @@ class CaptureConfig:
     pose (scenes.track_priors). Off by default: on the demo clip (gt boxes, shipped dense network) it
     made the per-frame translation error worse (median 1.16 -> 1.82 m) and left the 180-degree flips
     as they were (58 -> 55 of 214 fits); on a 30-frame clip with fewer vehicles it helped a little."""
+    track_search: bool = False
+    """Where a confirmed track predicts a vehicle and no detection overlaps it, look again in that
+    region at twice the scale and, failing that, with the dense head's mask
+    (``perceive.detect.search``), so a car the detector misses for a few frames keeps its
+    observations. Not with the ``gt`` detector (its boxes are the labels)."""
     horizon_from_lanes: bool = True
     """Where the pitch is estimated: take it from the road's vanishing point (lane and road-edge lines,
     scenes.horizon) when the calibration frames show one consistently (3 or more frames within 3 px),
     and estimate the height from the vehicles with that pitch. On the demo clip the vanishing point
     is 0.6 px from the true horizon, the vehicles' plane 14 px (1.1 degrees) off."""
+    refit: bool = True
+    """Refit every finished track over all of its frames: one size, poses tied by a static or a moving
+    motion model chosen per track, robust to single-frame depth jumps (:mod:`tracking.refit`,
+    docs/design.md#track-level-refit). False: the tracker's smoothed tracks as they are."""
+    plausibility: PlausibilityConfig = PlausibilityConfig()
+    """Motion bounds every exported trajectory obeys, and how the export check enforces them
+    (:func:`scenes.plausible.plausible_scene`; off: tracks as tracked, figures still measured)."""
     texture_views: int | None = 3
     """Texture each track from its this many best views (scenes.best_views); None: texture every
     frame and fuse them all (slower)."""

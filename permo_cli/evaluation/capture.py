@@ -14,6 +14,7 @@ from permo_cli.common import add_verbosity_args
 from permo_cli.report import report_command
 from scenes.config import CAMERA_MOTIONS, CaptureConfig
 from tracking.config import PRESETS as TRACKER_PRESETS
+from tracking.config import PlausibilityConfig
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -46,6 +47,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     c.add_argument("--tracker-preset", default="default", choices=tuple(TRACKER_PRESETS),
                    help="tracker preset of tracking.config.PRESETS (default 'default')")
     c.add_argument("--texture", action="store_true", help="also extract textures (slower; not scored)")
+    c.add_argument("--no-refit", action="store_true",
+                   help="leave the tracks as the tracker smoothed them (no track-level refit)")
+    c.add_argument("--no-plausibility", action="store_true",
+                   help="score the tracks without the export's plausibility repair (figures still reported)")
     m = p.add_argument_group("scoring")
     m.add_argument("--threshold", type=float, default=2.0, metavar="M", help="BEV match distance, metres (default 2)")
     m.add_argument("--max-range", type=float, default=30.0, metavar="M",
@@ -54,17 +59,24 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--json", action="store_true", help="print JSON on stdout")
     p.add_argument("--out", metavar="FILE", help="also write the JSON report to FILE")
     add_verbosity_args(p)
-    p.set_defaults(func=report_command(run, eval_capture.format_report))
+    p.set_defaults(func=report_command(eval_capture.run, eval_capture.format_report, job=eval_capture_job))
 
 
 def capture_config_from_args(args: argparse.Namespace) -> CaptureConfig:
     """The capture of ``permo eval capture`` (the camera is the clip's: set by the evaluation)."""
     size = None if args.size_prior == "none" else args.size_prior
     pcfg = PerceiveConfig(detect=detect_settings(args.detector), fit=fit_config(args.fit, size), texture=args.texture)
-    return CaptureConfig(perceive=pcfg, tracker=TRACKER_PRESETS[args.tracker_preset], camera_motion=args.camera_motion)
+    return CaptureConfig(perceive=pcfg, tracker=TRACKER_PRESETS[args.tracker_preset], camera_motion=args.camera_motion,
+                         refit=not args.no_refit,
+                         plausibility=PlausibilityConfig(enabled=not args.no_plausibility))
 
 
-def run(args: argparse.Namespace) -> dict:
-    """``permo eval capture``: the arguments' configuration, then the evaluation
-    (:func:`benchmarks.capture.eval_capture.run`)."""
-    return eval_capture.run(args, capture_config_from_args(args))
+def eval_capture_job(args: argparse.Namespace) -> eval_capture.EvalCaptureJob:
+    """The typed job of ``permo eval capture``'s arguments: its configuration and the clip and scoring."""
+    from dataclasses import replace
+
+    from permo_cli.report import typed_job
+
+    # ``config`` is no argument: the placeholder is replaced at once by the resolved tree.
+    job = typed_job(eval_capture.EvalCaptureJob)(argparse.Namespace(**vars(args), config=None))
+    return replace(job, config=capture_config_from_args(args))

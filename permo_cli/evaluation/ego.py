@@ -15,4 +15,4 @@ def add_parser(evsub: argparse._SubParsersAction) -> None:
     p.add_argument("--bundle", choices=("on", "off"), default=None,
                    help="sliding-window bundle adjustment over the odometry (default: EgoMotionConfig.bundle)")
     p.add_argument("--json", action="store_true")
-    p.set_defaults(func=report_command(eval_ego.run))
+    p.set_defaults(func=report_command(eval_ego.run, job=eval_ego.EvalEgoJob))

@@ -49,6 +49,18 @@ def test_video_selection(tmp_path):
     assert len(list(FrameReader(path))) == 20
 
 
+def test_fps_overrides_the_container_rate(tmp_path):
+    path = write_video(tmp_path / "clip.mp4", 6, fps=20.0)
+    reader = FrameReader(path, stride=2, fps=2.0)
+    assert reader.info.fps == 2.0 and reader.info.source_fps == 20.0
+    assert [f[1] for f in reader] == pytest.approx([0.0, 1.0, 2.0])
+    assert FrameReader(path).info.source_fps is None
+    assert [f[1] for f in FrameReader(tmp_path / "clip.mp4", max_frames=2)] == pytest.approx([0.0, 0.05])
+    for bad in (0.0, -5.0, float("nan"), float("inf"), 5000.0):
+        with pytest.raises(InputError, match="--fps"):
+            FrameReader(path, fps=bad)
+
+
 def test_folder_and_image(tmp_path):
     for i in range(5):
         img = np.full((30, 40, 3), i * 40, np.uint8)
@@ -131,6 +143,18 @@ def test_intrinsics_size_mismatch(tmp_path):
     assert cam.fx == pytest.approx(200)
     with pytest.raises(InputError, match="not both"):
         resolve_intrinsics(100, 100, p, 60.0)
+
+
+def test_encoder_padding_keeps_the_intrinsics(tmp_path):
+    """A 1242x375 calibration on the 1242x376 frames an H.264 encoder makes of it: same K, no fy rescale."""
+    p = tmp_path / "cam.json"
+    p.write_text('{"fx": 721.5, "fy": 721.5, "cx": 609.6, "cy": 172.9, "width": 1242, "height": 375}')
+    cam, assumed = resolve_intrinsics(1242, 376, p)
+    assert (cam.fx, cam.fy, cam.cx, cam.cy) == (721.5, 721.5, 609.6, 172.9) and not assumed
+    assert (cam.width, cam.height) == (1242, 376)
+    # An even calibration one row short is not encoder padding: it is rescaled like any same-aspect size.
+    p.write_text('{"fx": 100, "fy": 100, "cx": 50, "cy": 50, "width": 100, "height": 100}')
+    assert resolve_intrinsics(100, 101, p)[0].fy == pytest.approx(101)
 
 
 @pytest.mark.slow

@@ -57,7 +57,7 @@ def test_implausible_calib_stops_the_capture_before_any_output(tmp_path, clip):
     ("dist", [1e6, 0, 0, 0], "implausibly large"),
     ("dist", [0.1, float("nan"), 0, 0], "finite"),
     ("fx", 1e300, "field of view"),
-    ("width", 1e400, "image size must be two integers"),  # json writes Infinity
+    ("width", 1e400, "Infinity is not a finite number"),  # json writes Infinity
 ])
 def test_implausible_json_intrinsics_are_refused(tmp_path, clip, field, value, expected):
     cam = {"fx": 50.0, "fy": 50.0, "cx": 31.5, "cy": 23.5, "width": 64, "height": 48, field: value}
@@ -258,7 +258,8 @@ def test_perceive_never_writes_over_its_inputs(tmp_path, image, case):
     argv = {"viz into the image folder": [str(images), "--out-dir", "out", "--viz", str(images)],
             "kitti onto the calib": [str(img), "--out", "r.json", "--kitti", "calib.txt"],
             "out onto the image": [str(img), "--out", str(img)]}[case]
-    expected = "is the intrinsics file" if case == "kitti onto the calib" else "is the input image"
+    expected = ("is --intrinsics" if case == "kitti onto the calib" else "is the input") + \
+        ": an output may not replace an input"
     before = {p: p.read_bytes() for p in tmp_path.rglob("*") if p.is_file()}
     r = run(["permo", "perceive", *argv, "--intrinsics", "calib.txt", "--overwrite"], tmp_path)
     assert_one_line_exit_2(r, expected)
