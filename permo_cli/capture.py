@@ -17,6 +17,7 @@ from perceive.fitting.config import fit_config
 from permo_cli.common import ArgumentParser, add_camera_args, add_selection_args, add_verbosity_args
 from scenes.capture_run import DEMO_FRAMES, CaptureJob
 from scenes.config import CAMERA_MOTIONS, TRACKER_DEFAULT, CaptureConfig
+from tracking.config import PlausibilityConfig
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -75,12 +76,20 @@ def add_capture_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--track-priors", action="store_true",
                    help="fit detections that match a track from the track's predicted pose (experimental: "
                         "not better on the demo clip, see the README)")
+    p.add_argument("--track-search", action="store_true",
+                   help="where a track predicts a vehicle and no detection comes, look again there at twice "
+                        "the scale and with the dense mask (not with --detector gt)")
     p.add_argument("--online", action="store_true",
                    help="causal tracking: each frame's poses use only that frame and earlier ones (no smoothing "
                         "over later frames, no back-fill of a track's first frames or gaps, no re-identification "
-                        "after the fact), as a live system would see them")
+                        "after the fact), as a live system would see them; so also no track-level refit and no "
+                        "plausibility repair at export (both use whole tracks; the plausibility figures are "
+                        "still reported)")
     p.add_argument("--no-refit", action="store_true",
                    help="leave the tracks as the tracker smoothed them (no track-level refit over all frames)")
+    p.add_argument("--no-plausibility", action="store_true",
+                   help="export the tracks without the plausibility repair (motion bounds, headings, overlaps); "
+                        "the plausibility figures are still reported")
     p.add_argument("--device", default="auto", choices=DEVICES, help="torch device")
     p.add_argument("--flatten", action="store_true", help="USD: write one flattened layer (best for Blender)")
 
@@ -125,8 +134,11 @@ def capture_config_from_args(args: argparse.Namespace) -> CaptureConfig:
         return CaptureConfig(perceive=perceive_config_from_args(args), camera=camera_config_from_args(args),
                              camera_motion=args.camera_motion, calibration_frames=args.calibration_frames,
                              calibration_max_frames=3 * args.calibration_frames,
-                             track_priors=args.track_priors, texture_views=args.texture_views or None,
-                             tracker=TRACKER_DEFAULT.with_(online=args.online), refit=not args.no_refit)
+                             track_priors=args.track_priors, track_search=args.track_search,
+                             texture_views=args.texture_views or None,
+                             tracker=TRACKER_DEFAULT.with_(online=args.online),
+                             refit=not (args.no_refit or args.online),
+                             plausibility=PlausibilityConfig(enabled=not (args.online or args.no_plausibility)))
     except ValueError as e:
         raise InputError(str(e)) from None
 

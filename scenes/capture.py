@@ -92,6 +92,8 @@ class CaptureSession:
         reused_ms = 0.0 if dense is None else dtimes.get("detect", 0.0) + dtimes.get("dense", 0.0)
         if dense is None:
             dense, dtimes = self.perceive.detect(frame)
+        if self.cfg.track_search:
+            dense = self.perceive.search(frame, dense, self.track.predicted_boxes(frame, self.motion.predicted()))
         priors = self.track.priors(frame, dense, self.motion.predicted()) if self.cfg.track_priors else None
         res = self.perceive.fit(frame, dense, self.calibration.plane, priors, dtimes)
         t_ego = time.perf_counter()
@@ -150,7 +152,8 @@ class CaptureSession:
                              T_world_from_cam=poses, tracks=tracks, source=str(self.reader.path))
         scene, plausibility = plausible_scene(scene, self.cfg.plausibility)
         med = self.timing.medians()
-        stats = {"fits_from_track_prior": self.track.n_prior, "fits": self.n_fits}
+        stats = {"fits_from_track_prior": self.track.n_prior, "fits": self.n_fits,
+                 "found_by_track_search": self.perceive.n_searched}
         if self.cfg.refit:
             # The refit runs once, when the tracks are done: its time spread over the frames, like texture's,
             # and counted in the frame time so that frames per second include it.

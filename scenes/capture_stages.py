@@ -185,10 +185,29 @@ class PerceiveStage:
         self.perceiver = perceiver
         # Per-frame texture only where the best-views texture stage is off.
         self.texture = cfg.perceive.texture and cfg.texture_views is None
+        self.n_searched = 0
+        """Vehicles found so far by the track-guided search."""
 
     def detect(self, frame: Frame) -> tuple[list, dict]:
         """(dense results of every detection, their timings in ms)."""
         return self.perceiver.detect_dense(frame)
+
+    def search(self, frame: Frame, dense: list, predicted_boxes: list) -> list:
+        """``dense`` plus the dense results of the vehicles the track-guided search finds where a
+        predicted box (image pixels) has no detection (:func:`perceive.detect.search.search_predicted`).
+        The ``gt`` detector's boxes are the labels: nothing to search."""
+        from perceive.detect.search import search_predicted
+
+        p = self.perceiver
+        if not predicted_boxes or p.detector.name == "gt":
+            return list(dense)
+        image = np.asarray(frame.image)
+        found = search_predicted(image, predicted_boxes, p.detector, [d.detection for d in dense],
+                                 dense_head=p.dense_head)
+        extra = [d for d in (p.dense_head.predict(image, found) if found else [])
+                 if int(d.mask.sum()) >= p.cfg.min_mask_cells]
+        self.n_searched += len(extra)
+        return list(dense) + extra
 
     def fit(self, frame: Frame, dense: list, plane: GroundPlane, priors, times: dict) -> FrameResult:
         """The vehicles of ``dense`` fitted on ``plane`` (``priors``: per detection, or None)."""
@@ -262,6 +281,20 @@ class TrackStage:
                               [d.box_xyxy for d in dense], frame.camera)
         self.n_prior += sum(p is not None for p in priors)
         return priors
+
+    def predicted_boxes(self, frame: Frame, T_pred: np.ndarray | None) -> list[np.ndarray]:
+        """(4,) image boxes (x1, y1, x2, y2) px of the confirmed tracks predicted to this frame (their
+        last fitted 3D boxes seen from the predicted camera pose ``T_pred``), those in view."""
+        from core.geometry import invert_T
+        from scenes.track_priors import projected_box
+
+        states = [s for s in self.tracker.predict(frame.index, frame.time_s) if s.track_id in self.dims_by_track]
+        if not states or T_pred is None:
+            return []
+        T_cw = invert_T(T_pred)
+        boxes = (projected_box(T_cw @ s.T_world_from_vehicle, self.dims_by_track[s.track_id], frame.camera)
+                 for s in states)
+        return [b for b in boxes if b is not None]
 
     def update(self, result: FrameResult, frame: Frame, T_wc: np.ndarray) -> tuple:
         """Track states after this frame's perception (``result``, posed at ``T_wc``)."""

@@ -34,6 +34,9 @@ def test_capture_arguments_become_the_tree_and_the_preset_names():
     assert cfg.camera == CameraConfig(height_m=None, pitch_rad=None)
     online = capture_config_from_args(build_parser().parse_args(["c.mp4", "--out", "s.usd", "--online"]))
     assert online.tracker == TRACKER_PRESETS["default"].with_(online=True)
+    assert not online.refit and not online.plausibility.enabled  # both use whole tracks
+    assert cfg.refit and cfg.plausibility.enabled
+    assert not capture_config_from_args(build_parser().parse_args(["c.mp4", "--out", "s.usd", "--no-refit"])).refit
     with pytest.raises(InputError, match="--camera-height"):
         capture_config_from_args(build_parser().parse_args(["c.mp4", "--out", "s.usd", "--camera-height", "-1"]))
 
@@ -59,8 +62,8 @@ def test_eval_capture_arguments_become_the_tree():
     from permo_cli.evaluation.capture import capture_config_from_args
 
     ns = argparse.Namespace(detector="gt", fit="lm", size_prior="none", texture=False, tracker_preset="kitti",
-                            camera_motion="static", no_refit=True)
+                            camera_motion="static", no_refit=True, no_plausibility=True)
     cfg = capture_config_from_args(ns)
-    assert not cfg.refit
+    assert not cfg.refit and not cfg.plausibility.enabled
     assert cfg.perceive.detect == GtBoxes() and cfg.perceive.fit == fit_config("lm", None)
     assert cfg.tracker == TRACKER_PRESETS["kitti"] and cfg.camera_motion == "static"
