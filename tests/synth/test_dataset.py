@@ -137,7 +137,7 @@ def test_forked_workers_same_bytes_and_resume(ds, tmp_path, small_camera):
         f"st = generate_dataset({str(out)!r}, {N}, cfg, workers=2, model_factory=StandinModel)\n"
         "assert st['made'] == 2 and st['skipped'] == 1, st\n"
         "assert can_fork_workers()  # the parent itself never rendered\n")
-    subprocess.run([sys.executable, "-c", code], check=True, cwd=Path(__file__).resolve().parents[3], timeout=300)
+    subprocess.run([sys.executable, "-c", code], check=True, cwd=Path(__file__).resolve().parents[2], timeout=300)
     m = json.loads((out / "manifest.json").read_text())
     assert m["count"] == N
     files = _files(out)

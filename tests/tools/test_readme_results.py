@@ -97,7 +97,7 @@ def test_section_names_are_unique_and_listed(capsys):
 
 def test_unknown_section_is_a_usage_error(capsys):
     with pytest.raises(SystemExit) as e:
-        rr.main(["--only", "no-such-section"])
+        rr.main(["--check", "--only", "no-such-section"])
     assert e.value.code == 2
     assert "no-such-section" in capsys.readouterr().err
 
