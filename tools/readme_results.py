@@ -153,6 +153,14 @@ SECTIONS: tuple[Section, ...] = (
     Section("texture", "Texture", 10, False,
             ("[ -f TEX/manifest.json ] || permo synth images --out TEX --count 20 --seed 7",
              "permo eval texture --data TEX", CLIP, "permo eval texture --video CLIP --frames 8")),
+    Section("texture-holdout", "Texture: held-out views of real and synthetic clips", 12, True,
+            ("permo-capture --demo --out demo/scene.usd -q --overwrite",
+             "permo eval texture --video demo/scene.permo.json --holdout-views",
+             "permo eval texture --video \"$(python -c 'from scenes.capture_run import demo_clip; "
+             "print(demo_clip().parent)')\" --holdout-views",
+             ("permo-capture $T/dashcam_udacity/test_video.mp4 --intrinsics $T/dashcam_udacity/camera_intrinsics.json "
+              "--out dash/scene.usd -q --overwrite"),
+             "permo eval texture --video dash/scene.permo.json --holdout-views")),
     Section("track", "Tracking", 2, False,
             ("permo eval track --synthetic", "permo eval track --synthetic --ego-speed 8")),
     Section("track-kitti", "Tracking: peer benchmark, KITTI tracking val on PointRCNN detections", 3, True,
@@ -164,7 +172,11 @@ SECTIONS: tuple[Section, ...] = (
                for d in ("gt", "ssd-mobilenet") for s in (0, 1) for drive in (False, True)),
              "permo eval capture --synthetic --frames 60 --seed 1",
              "permo eval capture --synthetic --frames 60 --seed 0 --ego-motion")),
-    Section("ego", "Tracking: ego-motion", 3, False, (CLIP, "permo eval ego --clip CLIP")),
+    Section("capture-steps", "Tracking: what the refit and the export check each do", 8, False,
+            tuple(f"permo eval capture --synthetic --frames 60 --seed 0 --detector gt --camera-motion static{extra}"
+                  for extra in ("", " --no-plausibility", " --no-refit --no-plausibility"))),
+    Section("ego", "Tracking: ego-motion", 4, False,
+            (CLIP, "permo eval ego --clip CLIP", "permo eval ego --clip CLIP --bundle on")),
     Section("fill", "Scene editing: background fill", 17, False,
             ("permo scene fill-psnr --seed 0 --frames 40", "permo scene fill-psnr --seed 0 --frames 40 --ego-motion")),
     Section("demo", "Capture end to end: demo", 2, False, (DEMO,), report="report.json"),
