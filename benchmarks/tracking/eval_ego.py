@@ -18,6 +18,8 @@ class EvalEgoJob:
 
     clip: str
     """A ``permo synth video --ego-motion`` folder."""
+    bundle: str | None = None
+    """'on' / 'off': the sliding-window bundle adjustment over the odometry; None: EgoMotionConfig's default."""
 
 
 def run(job: EvalEgoJob) -> dict:
@@ -35,8 +37,7 @@ def run(job: EvalEgoJob) -> dict:
                            height=meta["height"])
     gt = np.tile(np.eye(4), (len(P), 1, 1))
     gt[:, :3] = P
-    bundle = getattr(args, "bundle", None)
-    cfg = EgoMotionConfig() if bundle is None else EgoMotionConfig(bundle=bundle == "on")
+    cfg = EgoMotionConfig() if job.bundle is None else EgoMotionConfig(bundle=job.bundle == "on")
     ego = EgoMotion(cam, meta["height_m"], np.radians(meta.get("pitch_deg", 0.0)), cfg)
     frames = sorted((clip / "image_2").glob("*.png"))[: len(gt)]
     est = []
