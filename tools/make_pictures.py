@@ -89,15 +89,17 @@ def make(work: Path, frame: int) -> None:
     source = video_frame(clip, frame)
     write(IMAGES / "edit_before_after.jpg", stack(source, video_frame(work / "edited.mp4", frame)))
 
-    try:
-        import bpy  # noqa: F401
-    except ImportError:
+    import importlib.util
+
+    if importlib.util.find_spec("bpy") is None:
         print("bpy is not installed (make blender): captured_scene.png left as it is")
         return
     render = work / "blender.png"
     run(sys.executable, str(REPO / "scenes" / "blender_import.py"), str(scene), "--environment", "--frame",
         str(frame), "--render", str(render), "--resolution", str(source.shape[1]))
-    write(IMAGES / "captured_scene.png", stack(source, cv2.imread(str(render))))
+    both = stack(source, cv2.imread(str(render)))
+    write(IMAGES / "captured_scene.png", cv2.resize(both, (both.shape[1] * 3 // 4, both.shape[0] * 3 // 4),
+                                                    interpolation=cv2.INTER_AREA))
 
 
 def main() -> None:
