@@ -156,8 +156,8 @@ SECTIONS: tuple[Section, ...] = (
     Section("texture-holdout", "Texture: held-out views of real and synthetic clips", 12, True,
             ("permo-capture --demo --out demo/scene.usd -q --overwrite",
              "permo eval texture --video demo/scene.permo.json --holdout-views",
-             "permo eval texture --video \"$(python -c 'from scenes.capture_run import demo_clip; "
-             "print(demo_clip().parent)')\" --holdout-views",
+             ("permo eval texture --video \"$(python -c 'from scenes.capture_run import demo_clip; "
+              "print(demo_clip().parent)')\" --holdout-views"),
              ("permo-capture $T/dashcam_udacity/test_video.mp4 --intrinsics $T/dashcam_udacity/camera_intrinsics.json "
               "--out dash/scene.usd -q --overwrite"),
              "permo eval texture --video dash/scene.permo.json --holdout-views")),

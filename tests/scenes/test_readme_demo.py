@@ -6,13 +6,10 @@ from __future__ import annotations
 
 import importlib.util
 import json
-import subprocess
 import sys
 from pathlib import Path
 
 import pytest
-
-from tests.cli_probe import BIN
 
 ROOT = Path(__file__).resolve().parents[2]
 
