@@ -360,7 +360,7 @@ def render_block(s: Section, runs: list[Run], load_before: str) -> str:
 
 
 # Paths (the scratch folder's random name) and clock times carry digits that are no figures.
-_NOISE = re.compile(r"\S*/\S*|\d\d:\d\d(:\d\d)?|\d{4}-\d\d-\d\d")
+_NOISE = re.compile(r"\S*/\S*|\d\d:\d\d(:\d\d)?|\d{4}-\d\d-\d\d|load average \d+(\.\d+)?")
 _FIGURE = re.compile(r"(?<![\w.])[-+]?\d+(?:\.\d+)?(?:[eE][-+]?\d+)?")
 _TIMING = re.compile(r"\b(ms|s|min|wall|time|times|fps|frames/s|per frame|rss|memory|mb|gb|mib|load|cpu)\b", re.IGNORECASE)
 
@@ -378,18 +378,34 @@ def _agree(old: str, new: str, timing: bool) -> bool:
     return abs(a - b) <= 1.01 * 10.0 ** -decimals
 
 
+def _timing_columns(header: str, n: int) -> list[bool]:
+    """For a table row of ``n`` figures under ``header`` (a line of column names), which figures sit in
+    a timing column, the row's figures aligned with the header's last ``n`` names (rows start with a
+    name that may hold spaces, the figures fill the columns to the right)."""
+    names = header.split()[-n:] if n else []
+    return [False] * (n - len(names)) + [bool(_TIMING.search(w)) for w in names]
+
+
 def compare_outputs(recorded: str, fresh: str) -> list[str]:
     """Differences between a recorded command output and a fresh one, figure by figure and line by line
-    (timing and memory lines within :data:`TIMING_TOLERANCE`)."""
-    old = [ln for ln in recorded.splitlines() if figures(ln)]
-    new = [ln for ln in fresh.splitlines() if figures(ln)]
+    (timing and memory lines, and timing columns of a table, within :data:`TIMING_TOLERANCE`)."""
+    def with_headers(text: str) -> list[tuple[str, str]]:
+        rows, header = [], ""
+        for ln in text.splitlines():
+            if figures(ln):
+                rows.append((ln, header))
+            elif ln.strip():
+                header = ln
+        return rows
+
+    old, new = with_headers(recorded), with_headers(fresh)
     if len(old) != len(new):
         return [f"{len(old)} lines with figures recorded, {len(new)} now"]
     diffs = []
-    for lo, ln in zip(old, new):
+    for (lo, header), (ln, _) in zip(old, new):
         fo, fn = figures(lo), figures(ln)
-        timing = bool(_TIMING.search(lo))
-        if len(fo) != len(fn) or not all(_agree(a, b, timing) for a, b in zip(fo, fn)):
+        timing = [True] * len(fo) if _TIMING.search(lo) else _timing_columns(header, len(fo))
+        if len(fo) != len(fn) or not all(_agree(a, b, t) for a, b, t in zip(fo, fn, timing)):
             diffs.append(f"recorded: {lo.strip()}\n      now: {ln.strip()}")
     return diffs
 

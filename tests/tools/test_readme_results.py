@@ -66,6 +66,12 @@ def test_compare_outputs_tolerates_timings_only():
     assert rr.compare_outputs(old, old.replace("0.8435", "0.8436")) == []  # the last printed digit
     assert rr.compare_outputs(old, old.replace("0.8435", "0.8440")) != []
     assert rr.compare_outputs(old, old + "one more line 3\n") != []
+    # A table's timing column (under "fps") is a timing, its other columns are not; the load is no figure.
+    table = "tracker  HOTA  IDSW  fps\npermo kitti  0.7937  0  486\n"
+    assert rr.compare_outputs(table, table.replace("486", "900")) == []
+    assert rr.compare_outputs(table, table.replace("486", "1200")) != []
+    assert rr.compare_outputs(table, table.replace("  0  ", "  2  ")) != []
+    assert rr.compare_outputs("1.9 images/s, load average 5.9", "1.8 images/s, load average 2.4") == []
 
 
 def test_check_section_compares_a_generated_block():
