@@ -86,7 +86,8 @@ def batch_capture_job(args: argparse.Namespace) -> CaptureJob:
 def check_cameras(videos, options: dict) -> None:
     """Each video's camera (its list line's intrinsics, else --intrinsics or --fov) resolved from its first
     frame before Ray or any capture starts, so a bad file or value is one line and exit 2 up front rather
-    than one failure per video."""
+    than one failure per video. A video that cannot be read is left to fail on its own (one row of the
+    report), so one damaged file does not stop a batch of many."""
     import math
 
     from core.frames import FrameReader, resolve_intrinsics
@@ -95,7 +96,10 @@ def check_cameras(videos, options: dict) -> None:
     if fov is not None and not (math.isfinite(fov) and 1.0 <= fov <= 179.0):
         raise InputError(f"--fov must be between 1 and 179 degrees, got {fov}")
     for v in videos:
-        info = FrameReader(v.path, 0, 1, 1).info
+        try:
+            info = FrameReader(v.path, 0, 1, 1).info
+        except InputError:
+            continue
         resolve_intrinsics(info.width, info.height, v.intrinsics or options.get("intrinsics"),
                            None if v.intrinsics else fov)
 

@@ -154,14 +154,16 @@ def test_in_process_batch_reports_the_corrupt_video_and_retries_failures(clips, 
     import dataclasses
 
     from perceive.config import NetworkConfig
-    from permo_cli.batch import capture_defaults, capture_options
-    from permo_cli.capture import add_capture_options, capture_config_from_args
+    from permo_cli.batch import batch_capture_job
+    from permo_cli.capture import add_capture_options
 
     p = argparse.ArgumentParser()
     add_capture_options(p)
-    opts = capture_options(p.parse_args(OPTIONS))
-    cfg = capture_config_from_args(argparse.Namespace(**{**capture_defaults(), **opts}))
-    job = BatchJob(out_dir=tmp_path / "out", scenes=(SCENE,), options=opts, defaults=capture_defaults(), config=cfg)
+    args = p.parse_args(OPTIONS)
+    args.verbose = 0
+    capture = batch_capture_job(args)
+    cfg = capture.config
+    job = BatchJob(out_dir=tmp_path / "out", scenes=(SCENE,), capture=capture)
     videos = collect_videos([str(clips / "clip_b.mp4"), str(clips / "corrupt.mp4")])
     report = run_batch(videos, job, workers=1, retries=2)
     assert report["mode"] == "in-process"
@@ -176,8 +178,7 @@ def test_in_process_batch_reports_the_corrupt_video_and_retries_failures(clips, 
     # A failure that is not bad input (here a torch device name torch does not know, past the CLI's
     # choices) is tried 1 + retries times, then reported.
     odd = dataclasses.replace(cfg, perceive=dataclasses.replace(cfg.perceive, network=NetworkConfig(device="no-such-device")))
-    broken = BatchJob(out_dir=tmp_path / "broken", scenes=(SCENE,), options=opts, defaults=capture_defaults(),
-                      config=odd)
+    broken = BatchJob(out_dir=tmp_path / "broken", scenes=(SCENE,), capture=dataclasses.replace(capture, config=odd))
     report = run_batch(videos[:1], broken, workers=1, retries=2)
     row = report["videos"][0]
     assert row["status"] == "failed" and row["attempts"] == 3 and row["reason"].startswith("RuntimeError")
@@ -212,7 +213,7 @@ def test_ctrl_c_leaves_no_half_written_output(clips, tmp_path, workers):
     assert "interrupted" in err
     assert no_staging_left(out)
     # Whatever folder is there is complete; the report is only written by a finished batch.
-    job = BatchJob(out_dir=out, scenes=(SCENE,), options={})
+    job = BatchJob(out_dir=out, scenes=(SCENE,))
     for v in collect_videos([str(clips / "videos.txt")]):
         assert not (out / v.name).exists() or is_complete(job, v)
     assert not (out / "batch_report.json").exists()
