@@ -3,11 +3,17 @@
 from __future__ import annotations
 
 import os
+import signal
 from pathlib import Path
 
 import pytest
 
 os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
+
+# A test run started in the background by a non-interactive shell inherits SIGINT ignored, and every
+# process the interrupt tests start would inherit that too; those tests send SIGINT as Ctrl-C would.
+if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 # The tiny `clip` / `image` input fixtures of the bad-input and bad-output tests (a test module's own
 # fixture of the same name takes precedence).
