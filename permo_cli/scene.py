@@ -259,12 +259,13 @@ def _convert(args: argparse.Namespace) -> int:
     written = (export_scenes(scene, scenes_out, args.assets_dir, overwrite=args.overwrite, flatten=args.flatten,
                              existing_assets=src_assets) if scenes_out else [])
     shared = assets_dirs(scenes_out, args.assets_dir)
+    source_check = read_source_check(args.input) if captures else None
     for o in captures:
         adir = Path(args.assets_dir) if args.assets_dir else capture_assets_dir(o)
         there = adir in shared or (src_assets is not None and adir.resolve() == src_assets.resolve()
                                    and all(p.is_file() for p in export_asset_paths(scene, adir)))
         written += write_capture_file(o, scene, adir, overwrite=args.overwrite, write_assets=not there,
-                                      source_check=read_source_check(args.input))
+                                      source_check=source_check)
     print(f"{args.input}: {len(scene.tracks)} tracks, {len(scene.frame_indices)} frames -> "
           f"{', '.join(args.out)} ({len(written)} files)")
     return 0
@@ -301,10 +302,11 @@ def _edit(args: argparse.Namespace) -> int:
     written = (export_scenes(ed.scene, scenes_out, args.assets_dir, overwrite=args.overwrite, flatten=args.flatten)
                if scenes_out else [])
     shared = assets_dirs(scenes_out, args.assets_dir)
+    source_check = read_source_check(args.input) if captures else None
     for o in captures:
         adir = Path(args.assets_dir) if args.assets_dir else capture_assets_dir(o)
         written += write_capture_file(o, ed.scene, adir, overwrite=args.overwrite, write_assets=adir not in shared,
-                                      source_check=read_source_check(args.input))
+                                      source_check=source_check)
     if args.rerun is not None:
         from scenes.viz_rerun import RerunLogger
 
