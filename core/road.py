@@ -47,6 +47,26 @@ def ground_plane_from_pose(T_world_from_cam: np.ndarray, ground_z: float = 0.0) 
     return GroundPlane(R[2, :].copy(), float(t[2] - ground_z))
 
 
+def road_axes(plane: GroundPlane) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The camera's road frame in the camera frame: (foot, forward, left), each (3,) float64. ``foot``
+    is the road point below the camera centre; ``forward`` the optical axis projected on the road
+    (unit); ``left`` = normal x forward (unit, the camera's left on the road). A road point at lateral
+    offset t (left, metres) and distance b ahead is ``foot + t left + b forward``."""
+    n = np.asarray(plane.normal, dtype=np.float64)
+    n = n / np.linalg.norm(n)
+    forward = np.array([0.0, 0.0, 1.0]) - n[2] * n
+    forward /= np.linalg.norm(forward)
+    return -float(plane.offset) * n, forward, np.cross(n, forward)
+
+
+def road_points_in_camera(plane: GroundPlane, t: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(..., 3) camera-frame points of the road at lateral offsets ``t`` (left) and distances ``b``
+    ahead (metres; arrays broadcast together), in the frame of :func:`road_axes`."""
+    foot, forward, left = road_axes(plane)
+    t, b = np.broadcast_arrays(np.asarray(t, dtype=np.float64), np.asarray(b, dtype=np.float64))
+    return foot + t[..., None] * left + b[..., None] * forward
+
+
 def pitch_words(pitch_down_rad: float, std_rad: float | None = None) -> str:
     """'pitch 3.03 deg up' for a pitch of -3.03 degrees down (optionally '+- 0.10'): no sign to decode."""
     deg = math.degrees(pitch_down_rad)

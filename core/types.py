@@ -569,6 +569,52 @@ class SceneAsset:
     """Path of the .usd asset, relative to the scene file's folder."""
 
 
+LANE_WIDTH_RANGE_M: tuple[float, float] = (2.0, 5.5)
+"""Lane widths a measurement may give, metres (narrow urban lanes to wide motorway ones)."""
+
+
+@dataclass(frozen=True)
+class LaneEstimate:
+    """The lanes seen in a video (``perceive.lanes``): painted lines found on the road over many
+    frames, in the camera's road frame (lateral offset t on the road plane, positive to the camera's
+    left, measured where the line passes the camera; the camera drives along its lane, so the offsets
+    hold over a moving capture)."""
+
+    width_m: float
+    """Lane width, metres: the spacing of the lane lines (in :data:`LANE_WIDTH_RANGE_M`)."""
+    line_offsets_m: np.ndarray
+    """(L,) float64 lateral offsets of the lane lines found, metres, t to the left of the camera,
+    increasing; L >= 2."""
+    line_support: np.ndarray
+    """(L,) float64 per line: the mean share of the examined road rows on which it was found, [0, 1]."""
+    lanes_left: int
+    """Lanes seen left of the camera's lane (between lines found), >= 0."""
+    lanes_right: int
+    """Lanes seen right of the camera's lane, >= 0."""
+    camera_lane_m: tuple[float, float]
+    """(t_right, t_left): offsets of the camera lane's two lines, metres (t_right < 0 < t_left
+    where the camera is inside its lane)."""
+    frames: int
+    """Frames examined."""
+    frames_with_lines: int
+    """Frames in which at least two of the lines were found where the estimate puts them."""
+    confidence: float
+    """[0, 1]: ``frames_with_lines / frames`` times the share of the line evidence the lane spacing
+    explains; below ``RoadConfig.min_lane_confidence`` the road keeps its default width."""
+
+    def __post_init__(self) -> None:
+        _freeze_fields(self, {"line_offsets_m": np.float64, "line_support": np.float64})
+        lo, hi = LANE_WIDTH_RANGE_M
+        if not (np.isfinite(self.width_m) and lo <= self.width_m <= hi):
+            raise ValueError(f"lane width {self.width_m!r} m is outside {lo}-{hi} m")
+        if self.line_offsets_m.shape != self.line_support.shape or self.line_offsets_m.ndim != 1:
+            raise ValueError("line_offsets_m and line_support must be (L,) arrays of one length")
+        if not (np.all(np.isfinite(self.line_offsets_m)) and np.all(np.diff(self.line_offsets_m) > 0)):
+            raise ValueError("line_offsets_m must be finite and increasing")
+        if not 0.0 <= self.confidence <= 1.0 or min(self.lanes_left, self.lanes_right) < 0:
+            raise ValueError("lane confidence must be in [0, 1] and lane counts >= 0")
+
+
 @dataclass(frozen=True)
 class TrafficScene:
     """A captured traffic scene: the input of the exporters."""
@@ -587,6 +633,8 @@ class TrafficScene:
     """Height of the ground plane (z = ground_z) in the world frame, metres."""
     source: str = ""
     """Human-readable description of the input (file name)."""
+    lanes: LaneEstimate | None = None
+    """The lanes seen in the video (None: not measured or no lane lines found)."""
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "tracks", tuple(self.tracks))
