@@ -54,6 +54,10 @@ class LaneConfig:
     """Widest bright ridge taken for a painted line (lines are 0.10-0.30 m)."""
     min_contrast: float = 10.0
     """Least ridge height, grey levels (0-255), over the local road surface."""
+    noise_sigmas: float = 5.0
+    """Least ridge height in robust standard deviations of the frame's top-hat over the road."""
+    along_cells: int = 3
+    """Grid rows averaged along the road before the ridge filter (odd)."""
     box_margin: float = 0.1
     """Vehicle boxes grown by this share of their size before masking."""
     max_yaw_deg: float = 6.0
@@ -122,16 +126,26 @@ def birdseye(image_rgb: np.ndarray, cam: CameraIntrinsics, plane: GroundPlane, b
 
 
 def ridge_cells(bev: BirdsEye, cfg: LaneConfig = LaneConfig()) -> np.ndarray:
-    """(R, C) bool: cells on a bright ridge narrower than ``line_max_width_m`` (a painted line)."""
+    """(R, C) bool: cells on a bright ridge narrower than ``line_max_width_m`` (a painted line), at
+    least ``min_contrast`` and ``noise_sigmas`` robust deviations of the frame's top-hat above the
+    road around it (a coarse asphalt makes ridges of its own)."""
     k = round(cfg.line_max_width_m / cfg.lateral_step_m) | 1
     element = np.ones((1, k), np.uint8)
     # Invalid cells are set to the row's road level, so a box or the image edge makes no ridge.
     level = np.array([np.median(r[v]) if v.any() else 0.0 for r, v in zip(bev.grey, bev.valid)], np.float32)
     grey = np.where(bev.valid, bev.grey, level[:, None]).astype(np.float32)
+    # lines run along the road, the asphalt's grain does not: a short mean along it keeps the first
+    grey = cv2.blur(grey, (1, cfg.along_cells))
     tophat = cv2.morphologyEx(grey, cv2.MORPH_TOPHAT, element)
     # an eroded validity keeps the cells whose whole element lies on valid road
-    whole = cv2.erode(bev.valid.astype(np.uint8), element, borderType=cv2.BORDER_CONSTANT, borderValue=0) > 0
-    return whole & (tophat >= cfg.min_contrast)
+    whole = cv2.erode(bev.valid.astype(np.uint8), np.ones((cfg.along_cells, k), np.uint8),
+                      borderType=cv2.BORDER_CONSTANT, borderValue=0) > 0
+    if not whole.any():
+        return whole
+    th = tophat[whole]
+    med = float(np.median(th))
+    spread = 1.4826 * float(np.median(np.abs(th - med)))
+    return whole & (tophat >= max(cfg.min_contrast, med + cfg.noise_sigmas * spread))
 
 
 def _search_grid(cfg: LaneConfig) -> tuple[np.ndarray, np.ndarray]:
@@ -260,8 +274,17 @@ def estimate_lanes(profiles: np.ndarray, t: np.ndarray, cfg: LaneConfig = LaneCo
     if fit is None or not lo <= fit[0] <= hi:
         return None
     width, phase, inl = fit
-    k_lines = np.round((offs[inl] - phase) / width).astype(int)
     k_cam = int(np.floor(-phase / width))  # the camera's lane lies between lines k_cam and k_cam + 1
+    run = _contiguous(np.round((offs - phase) / width).astype(int), inl, k_cam)
+    if run.sum() < 2:
+        return None
+    refit = fit_comb(offs[run], heights[run], width, cfg.comb_tolerance_m)
+    if refit is None or not lo <= refit[0] <= hi:
+        return None
+    width, phase, _ = refit
+    inl = run
+    k_lines = np.round((offs[inl] - phase) / width).astype(int)
+    k_cam = int(np.floor(-phase / width))
     good = _frames_with_lines(profiles, t, offs[inl], cfg)
     explained = float(heights[inl].sum() / heights.sum())
     return LaneEstimate(
@@ -269,6 +292,22 @@ def estimate_lanes(profiles: np.ndarray, t: np.ndarray, cfg: LaneConfig = LaneCo
         lanes_left=max(0, int(k_lines.max()) - (k_cam + 1)), lanes_right=max(0, k_cam - int(k_lines.min())),
         camera_lane_m=(phase + k_cam * width, phase + (k_cam + 1) * width), frames=len(profiles),
         frames_with_lines=good, confidence=float(np.clip(good / len(profiles) * explained, 0.0, 1.0)))
+
+
+def _contiguous(k: np.ndarray, inliers: np.ndarray, k_cam: int) -> np.ndarray:
+    """Mask of the inlier lines on an unbroken run of comb positions ``k`` through the camera's lane
+    (lines ``k_cam``, ``k_cam + 1``): a line beyond a missing one is a kerb, a building's base or a
+    parking bay's edge at a lane-like distance more often than a lane line."""
+    present = set(k[inliers].tolist())
+    keep = set()
+    for start, stepk in ((k_cam, -1), (k_cam + 1, 1)):
+        j = start
+        if j not in present:  # one of the camera lane's lines unseen (a vehicle ahead): begin past it
+            j += stepk
+        while j in present:
+            keep.add(j)
+            j += stepk
+    return inliers & np.isin(k, sorted(keep))
 
 
 def _frames_with_lines(profiles: np.ndarray, t: np.ndarray, lines: np.ndarray, cfg: LaneConfig) -> int:

@@ -1,0 +1,1 @@
+"""Lane-line measurement against synthetic clips with known roads (``permo eval lanes``)."""
