@@ -31,7 +31,7 @@ from core.log import get_logger
 from core.types import SceneAsset, TrafficScene
 from scenes.gltf_scene import write_gltf_scene
 from scenes.kitti_tracking import write_scene_kitti_tracking
-from scenes.road_network import road_layout, write_xodr
+from scenes.road_network import lane_choice, road_layout, write_xodr
 from scenes.usd_scene import USD_SUFFIXES, write_usd_scene
 from scenes.xosc import write_xosc
 
@@ -197,6 +197,10 @@ def _write_scenes(scene: TrafficScene, outs: list[Path], by_dir: dict[Path, list
             assets_of[out] = {k: SceneAsset(track_id=k, glb_path=_rel(g, out.parent), usd_path=_rel(u, out.parent))
                               for k, (g, u) in assets.items()}
     road = road_layout(scene) if any(o.suffix.lower() in (".xosc", ".xodr") for o in outs) else None
+    if road is not None:
+        log.info("road: %d + %d lanes of %.2f m (%s)", road.lanes_left, road.lanes_right, road.lane_width_m,
+                 lane_choice(scene)["why"] if road.lane_source == "measured" else
+                 f"default width: {lane_choice(scene)['why']}")
     for out in outs:
         suffix = out.suffix.lower()
         if suffix == ".xodr":

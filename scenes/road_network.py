@@ -9,12 +9,16 @@ straight road along its viewing direction. The chain is written with scenariogen
 ``Line``/``Arc`` geometries and evaluated here in closed form (:func:`reference_points`), so a point's
 road coordinates (:func:`road_coordinates`) are those of the written file.
 
-Lanes: right-hand traffic; the camera drives in the centre of lane -1 (a ``laneOffset`` of half a
-lane moves the centre lane left of the reference line). Lane width: :attr:`RoadConfig.lane_width_m`,
-a documented default of 3.5 m (the EU and US motorway lane is 3.5 - 3.75 m): the video's lane lines
-are not measured yet. Lane count per side: as many lanes as it takes for every vehicle state to lie
-inside a lane (at least :attr:`RoadConfig.min_lanes_per_side`). The road's elevation is the scene's
-ground height. Revision: OpenDRIVE 1.8 (:data:`XODR_REV_MINOR`).
+Lanes: right-hand traffic; the camera drives in lane -1 (a ``laneOffset`` moves the centre lane left
+of the reference line: to the camera lane's left line where the lines were measured, half a lane
+otherwise). Lane width: the one measured from the video's lane lines (``TrafficScene.lanes``,
+:mod:`perceive.lanes`) where that estimate's confidence reaches :attr:`RoadConfig.min_lane_confidence`;
+otherwise :attr:`RoadConfig.lane_width_m`, a documented default of 3.5 m (the EU and US motorway lane
+is 3.5 - 3.75 m). Lane count per side: the lanes seen beside the camera's (the camera's own counted on
+the right) and as many more as it takes for every vehicle state to lie inside a lane (at least
+:attr:`RoadConfig.min_lanes_per_side`). Lanes seen left of the camera's are written as OpenDRIVE's left
+lanes whatever their direction (the lines do not say it). The road's elevation is the scene's ground
+height. Revision: OpenDRIVE 1.8 (:data:`XODR_REV_MINOR`).
 """
 
 from __future__ import annotations
@@ -29,7 +33,7 @@ from scipy.optimize import least_squares
 
 from core.fsio import check_output_file, write_bytes_atomic
 from core.road import STRAIGHT_CURVATURE, arc_chain_coordinates, arc_chain_points, arc_chain_world
-from core.types import TrafficScene
+from core.types import LaneEstimate, TrafficScene
 
 XODR_REV_MINOR = 8
 """OpenDRIVE 1.8, the newest revision. The ASAM checker bundle runs every check on it but one, a
@@ -43,7 +47,9 @@ class RoadConfig:
     """Options of the road built from a scene."""
 
     lane_width_m: float = 3.5
-    """Lane width, metres (default: the video's lane lines are not measured)."""
+    """Lane width, metres, where the video's lane lines were not measured (or not confidently)."""
+    min_lane_confidence: float = 0.3
+    """Least ``LaneEstimate.confidence`` for the measured lanes to be used."""
     segment_length_m: float = 20.0
     """Path length per arc of the reference line, metres."""
     margin_m: float = 15.0
@@ -60,6 +66,8 @@ class RoadConfig:
             value = getattr(self, name)
             if not (np.isfinite(value) and value >= 0) or (value == 0 and name != "margin_m"):
                 raise ValueError(f"RoadConfig.{name} must be a positive number of metres, got {value!r}")
+        if not 0.0 <= self.min_lane_confidence <= 1.0:
+            raise ValueError("RoadConfig.min_lane_confidence must be in [0, 1]")
         if not 1 <= self.min_lanes_per_side <= self.max_lanes_per_side:
             raise ValueError("RoadConfig needs 1 <= min_lanes_per_side <= max_lanes_per_side")
 
@@ -84,6 +92,9 @@ class RoadLayout:
     """Centre lane's offset left of the reference line, metres."""
     elevation_m: float
     """Road surface height (world z), metres."""
+    lane_source: str = "default"
+    """'measured': width, centre lane and the lanes seen from the video's lane lines; 'default': the
+    configured width, the camera in its lane's centre."""
 
     @property
     def length(self) -> float:
@@ -171,15 +182,48 @@ def _vehicle_xy(scene: TrafficScene) -> np.ndarray:
     return np.concatenate(rows) if rows else np.zeros((0, 2))
 
 
-def _lanes_for(offsets: np.ndarray, cfg: RoadConfig) -> int:
-    """Lanes of width ``lane_width_m`` that hold lateral offsets ``offsets`` (>= 0, metres)."""
-    need = int(np.ceil(offsets.max() / cfg.lane_width_m - 1e-9)) if len(offsets) else 0
+def _lanes_for(offsets: np.ndarray, width: float, cfg: RoadConfig) -> int:
+    """Lanes of width ``width`` that hold lateral offsets ``offsets`` (>= 0, metres)."""
+    need = int(np.ceil(offsets.max() / width - 1e-9)) if len(offsets) else 0
     return int(np.clip(need, cfg.min_lanes_per_side, cfg.max_lanes_per_side))
+
+
+def measured_lanes(scene: TrafficScene, cfg: RoadConfig = RoadConfig()) -> LaneEstimate | None:
+    """The scene's lane estimate where it is confident enough to shape the road, else None."""
+    est = scene.lanes
+    return est if est is not None and est.confidence >= cfg.min_lane_confidence else None
+
+
+def lane_choice(scene: TrafficScene, cfg: RoadConfig = RoadConfig()) -> dict:
+    """The road's lane width and where it came from, for the run's report and log: {'source':
+    'measured' | 'default', 'width_m', 'why', and the estimate's figures where there is one}."""
+    est, used = scene.lanes, measured_lanes(scene, cfg)
+    out = {"source": "measured" if used else "default", "width_m": used.width_m if used else cfg.lane_width_m}
+    if est is None:
+        out["why"] = "no lane lines found in the video"
+    else:
+        out.update(measured_width_m=est.width_m, confidence=est.confidence, lanes_seen_left=est.lanes_left,
+                   lanes_seen_right=est.lanes_right, lines_m=[float(t) for t in est.line_offsets_m],
+                   frames=est.frames, frames_with_lines=est.frames_with_lines)
+        out["why"] = ("lane lines measured" if used else
+                      f"lane lines too uncertain (confidence {est.confidence:.2f} < {cfg.min_lane_confidence})")
+    return out
+
+
+def _centre_lane_offset(est: LaneEstimate | None, width: float) -> float:
+    """Offset of the centre lane (the camera lane's left line) left of the camera's path, metres."""
+    if est is not None and 0.0 < est.camera_lane_m[1] < width:
+        return float(est.camera_lane_m[1])
+    return width / 2
 
 
 def road_layout(scene: TrafficScene, cfg: RoadConfig = RoadConfig()) -> RoadLayout:
     """The road of a scene: reference line along the camera's path, extended past every vehicle, and
-    lanes holding every vehicle state (see the module docstring)."""
+    lanes holding every vehicle state, of the measured width where the lines were found (see the
+    module docstring)."""
+    est = measured_lanes(scene, cfg)
+    width = est.width_m if est is not None else cfg.lane_width_m
+    offset = _centre_lane_offset(est, width)
     path, view_heading = camera_path(scene)
     _, s_path = _path_arclength(path)
     if s_path[-1] < cfg.min_path_length_m:
@@ -187,8 +231,8 @@ def road_layout(scene: TrafficScene, cfg: RoadConfig = RoadConfig()) -> RoadLayo
     else:
         start, heading, segs = fit_reference_line(path, cfg)
     core = RoadLayout(start_xy=tuple(start), start_heading=heading, segments=segs or ((0.0, 0.0),),
-                      lane_width_m=cfg.lane_width_m, lanes_left=1, lanes_right=1,
-                      lane_offset_m=cfg.lane_width_m / 2, elevation_m=float(scene.ground_z))
+                      lane_width_m=width, lanes_left=1, lanes_right=1, lane_offset_m=offset,
+                      elevation_m=float(scene.ground_z))
     along = road_coordinates(core, np.concatenate([path, _vehicle_xy(scene)]))[:, 0] if segs else None
     if along is None:  # a static camera: distances along its viewing direction
         pts = np.concatenate([path, _vehicle_xy(scene)]) - path[0]
@@ -198,12 +242,14 @@ def road_layout(scene: TrafficScene, cfg: RoadConfig = RoadConfig()) -> RoadLayo
     lead_in, lead_out = np.ceil(lead_in * 1000) / 1000, np.ceil(lead_out * 1000) / 1000  # whole millimetres
     start = np.asarray(core.start_xy) - lead_in * np.array([np.cos(heading), np.sin(heading)])
     road = RoadLayout(start_xy=(float(start[0]), float(start[1])), start_heading=float(heading),
-                      segments=merge_lines(((lead_in, 0.0), *segs, (lead_out, 0.0))), lane_width_m=cfg.lane_width_m,
-                      lanes_left=1, lanes_right=1, lane_offset_m=cfg.lane_width_m / 2,
-                      elevation_m=float(scene.ground_z))
+                      segments=merge_lines(((lead_in, 0.0), *segs, (lead_out, 0.0))), lane_width_m=width,
+                      lanes_left=1, lanes_right=1, lane_offset_m=offset, elevation_m=float(scene.ground_z),
+                      lane_source="measured" if est is not None else "default")
     t = road_coordinates(road, _vehicle_xy(scene))[:, 1] - road.lane_offset_m
-    return RoadLayout(**{**road.__dict__, "lanes_left": _lanes_for(np.maximum(t, 0.0), cfg),
-                         "lanes_right": _lanes_for(np.maximum(-t, 0.0), cfg)})
+    seen_left, seen_right = (est.lanes_left, 1 + est.lanes_right) if est is not None else (0, 0)
+    left = min(max(_lanes_for(np.maximum(t, 0.0), width, cfg), seen_left), cfg.max_lanes_per_side)
+    right = min(max(_lanes_for(np.maximum(-t, 0.0), width, cfg), seen_right), cfg.max_lanes_per_side)
+    return RoadLayout(**{**road.__dict__, "lanes_left": left, "lanes_right": right})
 
 
 def opendrive(layout: RoadLayout, name: str = "permo capture"):

@@ -91,3 +91,48 @@ def test_the_written_file_is_the_layout(tmp_path):
 def test_bad_road_options_are_refused(bad):
     with pytest.raises(ValueError, match="RoadConfig"):
         RoadConfig(**bad)
+
+
+def measured(width=3.2, left=2, right=1, t_left=1.4, confidence=0.8):
+    """A lane estimate: the camera's lane from t_left - width to t_left, ``left`` and ``right`` lanes
+    seen beside it."""
+    from core.types import LaneEstimate
+
+    lines = t_left + width * np.arange(-1 - right, left + 1)
+    return LaneEstimate(width_m=width, line_offsets_m=lines, line_support=np.full(len(lines), 0.3), lanes_left=left,
+                        lanes_right=right, camera_lane_m=(t_left - width, t_left), frames=20, frames_with_lines=18,
+                        confidence=confidence)
+
+
+def test_a_measured_lane_width_shapes_the_written_road(tmp_path):
+    import xml.etree.ElementTree as ET
+
+    from scenes.road_network import lane_choice
+
+    scene = replace(curved_scene(), lanes=measured())
+    road = road_layout(scene)
+    assert road.lane_source == "measured" and road.lane_width_m == 3.2 and road.lane_offset_m == pytest.approx(1.4)
+    assert (road.lanes_left, road.lanes_right) == (2, 2)  # the lanes seen (the camera's own on the right)
+    assert lane_choice(scene)["source"] == "measured"
+    path = write_xodr(road, tmp_path / "road.xodr")
+    root = ET.parse(path).getroot()
+    widths = {float(w.get("a")) for w in root.iter("width")}
+    assert widths == {3.2}
+    assert float(root.find("./road/lanes/laneOffset").get("a")) == pytest.approx(1.4)
+    from scenes.validate import asam_quality_check
+
+    try:
+        report = asam_quality_check(path)
+    except ImportError as e:
+        pytest.skip(str(e))
+    assert report.issues == () and len(report.skipped) == 1
+
+
+def test_no_or_uncertain_lane_lines_keep_the_default_width():
+    from scenes.road_network import lane_choice
+
+    for scene in (curved_scene(), replace(curved_scene(), lanes=measured(confidence=0.1))):
+        road = road_layout(scene)
+        assert road.lane_source == "default" and road.lane_width_m == 3.5 and road.lane_offset_m == 1.75
+        assert lane_choice(scene)["source"] == "default" and lane_choice(scene)["width_m"] == 3.5
+    assert "no lane lines" in lane_choice(curved_scene())["why"]
