@@ -54,7 +54,13 @@ class CaptureSession:
     def __init__(self, reader: FrameReader, cam: CameraIntrinsics, cfg: CaptureConfig, labels=None,
                  perceiver: Perceiver | None = None, observers: Sequence[CaptureObserver] = (),
                  refine: RefineFn = identity_refine) -> None:
-        from scenes.capture_stages import PerceiveStage, QualityObserver, TimingObserver, TrackStage
+        from scenes.capture_stages import (
+            LaneObserver,
+            PerceiveStage,
+            QualityObserver,
+            TimingObserver,
+            TrackStage,
+        )
 
         self.reader, self.cam, self.cfg, self.refine = reader, cam, cfg, refine
         self.perceiver = perceiver if perceiver is not None else Perceiver(cfg.perceive, labels=labels)
@@ -62,7 +68,8 @@ class CaptureSession:
         self.track = TrackStage(cfg)
         self.timing = TimingObserver()
         self.quality = QualityObserver(cam, len(reader) // 12)
-        self.observers: tuple[CaptureObserver, ...] = (self.timing, self.quality, *observers)
+        self.lanes = LaneObserver()
+        self.observers: tuple[CaptureObserver, ...] = (self.timing, self.quality, self.lanes, *observers)
         self.n_fits = 0
         self.indices: list[int] = []
         self.evidence: dict[int, list] = {}  # frame index -> what each fit saw, for the track-level refit
@@ -149,11 +156,12 @@ class CaptureSession:
         if self.texture is not None:
             tracks, tail_ms = self.texture.attach(tracks, self.track.tracker.confirmed)
         scene = TrafficScene(fps=self.reader.info.fps, frame_indices=np.asarray(self.indices), camera=self.cam,
-                             T_world_from_cam=poses, tracks=tracks, source=str(self.reader.path))
+                             T_world_from_cam=poses, tracks=tracks, source=str(self.reader.path),
+                             lanes=self.lanes.estimate())
         scene, plausibility = plausible_scene(scene, self.cfg.plausibility)
         med = self.timing.medians()
         stats = {"fits_from_track_prior": self.track.n_prior, "fits": self.n_fits,
-                 "found_by_track_search": self.perceive.n_searched}
+                 "found_by_track_search": self.perceive.n_searched, "lanes_total_ms": self.lanes.ms}
         if self.cfg.refit:
             # The refit runs once, when the tracks are done: its time spread over the frames, like texture's,
             # and counted in the frame time so that frames per second include it.
@@ -220,7 +228,9 @@ def report_json(result: CaptureResult, cfg: CaptureConfig, args: dict, weights_p
                "observed_frames": int(t.observed.sum()), "dimensions_lwh": [float(v) for v in t.dimensions_lwh],
                "mean_distance_m": float(np.mean(np.linalg.norm(t.translations[:, :2], axis=1))),
                "confidence": t.confidence, "motion": t.motion} for t in result.scene.tracks]
-    rep = {"frames": result.frames, "fps": result.scene.fps, "tracks": tracks,
+    from scenes.road_network import lane_choice
+
+    rep = {"frames": result.frames, "fps": result.scene.fps, "tracks": tracks, "road_lanes": lane_choice(result.scene),
            "timings_ms_per_frame_median": result.timings_ms, "peak_rss_mb": result.peak_rss_mb,
            "camera_ground": result.camera_ground, "stats": result.stats, "quality": result.quality,
            "python": platform.python_version(), "versions": versions, "hashes": hashes,

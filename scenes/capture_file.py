@@ -15,6 +15,13 @@ unit quaternions; world frame Z up, on the ground below the first camera centre)
         "frames": [0, 1, ...],           # (N,) frame indices of the capture, increasing
         "T_world_from_cam": [[16 numbers], ...]   # (N,) row-major 4x4, OpenCV camera (x right, y down, z forward)
       },
+      "lanes": {                         # the lanes seen in the video (core.types.LaneEstimate), or null
+        "width_m": 3.6,                  # lane width, 2.0-5.5
+        "line_offsets_m": [...],         # (L,) lane lines' lateral offsets, left of the camera, increasing
+        "line_support": [...],           # (L,) share of the examined road rows each line was found on
+        "camera_lane_m": [t_right, t_left], "lanes_left": 1, "lanes_right": 0,
+        "frames": 20, "frames_with_lines": 18, "confidence": 0.8
+      },                                 # absent in older files: read as null
       "tracks": [{
         "track_id": 1,
         "type": "sedan",                 # one of core.types.VEHICLE_TYPES
@@ -57,7 +64,7 @@ from assets_out.metadata import own_vehicle_class, vehicle_class
 from assets_out.vehicle_asset import planned_asset_files
 from core.errors import InputError
 from core.fsio import check_output_file, write_bytes_atomic, write_text_atomic
-from core.types import MOTION_MODELS, CameraIntrinsics, Track, TrafficScene, VehicleTexture
+from core.types import MOTION_MODELS, CameraIntrinsics, LaneEstimate, Track, TrafficScene, VehicleTexture
 
 FORMAT = "permo-capture/1"
 SUFFIX = ".permo.json"
@@ -148,7 +155,28 @@ def capture_dict(scene: TrafficScene, folder: Path, assets_dir: Path | None, sou
                                   "height": c.height, "dist": list(c.dist) if c.dist else None},
                    "frames": [int(f) for f in scene.frame_indices],
                    "T_world_from_cam": np.asarray(scene.T_world_from_cam, np.float64).reshape(-1, 16).tolist()},
-        "tracks": tracks, **({"source_check": source_check} if source_check else {})}
+        "lanes": lanes_dict(scene.lanes), "tracks": tracks, **({"source_check": source_check} if source_check else {})}
+
+
+def lanes_dict(est: LaneEstimate | None) -> dict | None:
+    """The capture file's ``lanes`` object of a lane estimate (None: null)."""
+    if est is None:
+        return None
+    return {"width_m": float(est.width_m), "line_offsets_m": _floats(est.line_offsets_m),
+            "line_support": _floats(est.line_support), "camera_lane_m": [float(v) for v in est.camera_lane_m],
+            "lanes_left": int(est.lanes_left), "lanes_right": int(est.lanes_right), "frames": int(est.frames),
+            "frames_with_lines": int(est.frames_with_lines), "confidence": float(est.confidence)}
+
+
+def lanes_from_dict(ld: dict | None) -> LaneEstimate | None:
+    """The lane estimate of a (checked) ``lanes`` object."""
+    if ld is None:
+        return None
+    return LaneEstimate(width_m=float(ld["width_m"]), line_offsets_m=np.asarray(ld["line_offsets_m"], np.float64),
+                        line_support=np.asarray(ld["line_support"], np.float64),
+                        camera_lane_m=tuple(float(v) for v in ld["camera_lane_m"]), lanes_left=int(ld["lanes_left"]),
+                        lanes_right=int(ld["lanes_right"]), frames=int(ld["frames"]),
+                        frames_with_lines=int(ld["frames_with_lines"]), confidence=float(ld["confidence"]))
 
 
 def write_capture_file(path: str | os.PathLike, scene: TrafficScene, assets_dir: str | os.PathLike | None = None,
@@ -270,7 +298,7 @@ def scene_from_dict(d: dict, folder: Path, where: str = "capture file") -> Traff
         return TrafficScene(fps=float(d["fps"]), frame_indices=frames, camera=cam,
                             T_world_from_cam=np.asarray(cam_d["T_world_from_cam"], np.float64).reshape(len(frames), 4, 4),
                             tracks=tuple(tracks), ground_z=float(d.get("ground_z", 0.0)),
-                            source=source_from_file(d.get("source", ""), folder))
+                            source=source_from_file(d.get("source", ""), folder), lanes=lanes_from_dict(d.get("lanes")))
     except (KeyError, TypeError, ValueError) as e:
         raise InputError(f"{where}: malformed capture file ({type(e).__name__}: {e})") from None
 

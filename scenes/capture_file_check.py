@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from core.errors import InputError
-from core.types import VEHICLE_TYPES, TrafficScene
+from core.types import LANE_WIDTH_RANGE_M, VEHICLE_TYPES, TrafficScene
 from core.validate import check_array, check_number, is_number
 
 MAX_FPS = 1000.0
@@ -30,6 +30,10 @@ MAX_TRACK_ID = 2**31 - 1
 """Largest track id (USD stores ids as int)."""
 MAX_FRAME = 2**31 - 1
 """Largest frame index."""
+MAX_LANE_OFFSET_M = 50.0
+"""Largest |lateral offset| of a lane line from the camera (the measurement reaches 12 m)."""
+MAX_LANES_SEEN = 20
+"""Most lanes seen on one side of the camera's."""
 RIGID_TOL = 1e-4
 """How far a camera rotation may be from orthonormal (the file stores 17 significant digits)."""
 
@@ -143,6 +147,29 @@ def check_capture_dict(d, where: str, fmt: str) -> None:
     for i, td in enumerate(_list(_field(d, "tracks", where), f"{where}: tracks")):
         _check_track(td, i, where, seen)
     check_source_check(d.get("source_check"), where)
+    check_lanes_dict(d.get("lanes"), f"{where}: lanes")
+
+
+def check_lanes_dict(ld, where: str) -> None:
+    """The optional ``lanes`` (a :class:`core.types.LaneEstimate`): the width in the lane-width range
+    (2.0-5.5 m), line offsets finite, increasing and within range, counts and confidence in range."""
+    if ld is None:
+        return
+    ld = _dict(ld, where)
+    check_number(_field(ld, "width_m", where), f"{where} width_m", *LANE_WIDTH_RANGE_M)
+    lines = check_array(_list(_field(ld, "line_offsets_m", where), f"{where} line_offsets_m"),
+                        f"{where} line_offsets_m", (None,), -MAX_LANE_OFFSET_M, MAX_LANE_OFFSET_M)
+    if len(lines) < 2 or np.any(np.diff(lines) <= 0):
+        raise InputError(f"{where} line_offsets_m must hold at least two increasing offsets")
+    check_array(_list(_field(ld, "line_support", where), f"{where} line_support"), f"{where} line_support",
+                (len(lines),), 0.0, 1.0)
+    check_array(_list(_field(ld, "camera_lane_m", where), f"{where} camera_lane_m"), f"{where} camera_lane_m",
+                (2,), -MAX_LANE_OFFSET_M, MAX_LANE_OFFSET_M)
+    for key in ("lanes_left", "lanes_right"):
+        check_number(_field(ld, key, where), f"{where} {key}", 0, MAX_LANES_SEEN, integer=True)
+    frames = check_number(_field(ld, "frames", where), f"{where} frames", 1, MAX_FRAME, integer=True)
+    check_number(_field(ld, "frames_with_lines", where), f"{where} frames_with_lines", 0, frames, integer=True)
+    check_number(_field(ld, "confidence", where), f"{where} confidence", 0.0, 1.0)
 
 
 def check_source_check(sc, where: str) -> None:

@@ -8,6 +8,9 @@
     texture    best views of each track -> fused textures (:class:`TextureStage`)
     export     scene -> files (:func:`scenes.capture_run.write_outputs`: it needs the job's paths)
 
+The lanes seen in the video (:class:`LaneObserver`, :mod:`perceive.lanes`) are gathered beside the
+stages, like the quality evidence, and go into the scene for its road.
+
 :class:`scenes.capture.CaptureSession` chains them; side concerns (timing, quality evidence, rerun
 logging) are :class:`CaptureObserver` objects it calls once per frame and once at the end, never code
 inside a stage.
@@ -474,6 +477,48 @@ class QualityObserver:
         quality["horizon"] = horizon_check(scene, self.horizon_vps, self.seen_cam)
         quality["ms"] = (time.perf_counter() - t_q) * 1e3
         self.figures = quality
+
+
+class LaneObserver:
+    """Lane-line evidence (:class:`perceive.lanes.LaneAccumulator`) of every ``every``-th frame, on the
+    frame's road plane (from its pose: the capture's world has its ground at z = 0), with every
+    detection's box kept out; :meth:`estimate` at the end."""
+
+    def __init__(self, every: int = 2) -> None:
+        from perceive.lanes import LaneAccumulator
+
+        self.acc = LaneAccumulator()
+        self.every = max(1, every)
+        self.n = 0
+        self.ms = 0.0
+        """Milliseconds spent so far."""
+
+    def on_frame(self, outcome: FrameOutcome) -> None:
+        """Examine the frame's road band (every ``every``-th frame)."""
+        from core.road import ground_plane_from_pose
+
+        if self.n % self.every == 0:
+            t0 = time.perf_counter()
+            frame = outcome.frame
+            self.acc.add(np.asarray(frame.image), frame.camera, ground_plane_from_pose(outcome.T_world_from_cam),
+                         [d.detection.box_xyxy for d in outcome.dense])
+            self.ms += (time.perf_counter() - t0) * 1e3
+        self.n += 1
+
+    def on_finish(self, scene: TrafficScene) -> None:
+        """Nothing to do at the end: the session asks :meth:`estimate` before the scene is built."""
+
+    def estimate(self):
+        """The lanes seen (:class:`core.types.LaneEstimate`), or None where no lane lines were found;
+        logged either way."""
+        est = self.acc.estimate()
+        if est is None:
+            log.info("no lane lines found in %d frames: the road gets the default lane width", len(self.acc.profiles))
+        else:
+            log.info("lane lines: %.2f m lanes, %d left and %d right of the camera's, in %d of %d frames "
+                     "(confidence %.2f)", est.width_m, est.lanes_left, est.lanes_right, est.frames_with_lines,
+                     est.frames, est.confidence)
+        return est
 
 
 class RerunObserver:

@@ -291,3 +291,38 @@ def test_capture_file_keeps_each_tracks_motion_model(tmp_path, moving_scene):
     path.write_text(json.dumps(d))
     with pytest.raises(InputError, match="motion"):
         read_capture_file(path)
+
+
+def _lanes():
+    from core.types import LaneEstimate
+
+    return LaneEstimate(width_m=3.4, line_offsets_m=np.array([-1.6, 1.8, 5.2]), line_support=np.array([0.3, 0.2, 0.4]),
+                        lanes_left=1, lanes_right=0, camera_lane_m=(-1.6, 1.8), frames=12, frames_with_lines=10,
+                        confidence=0.7)
+
+
+@pytest.mark.parametrize("field, value, match", [
+    ("width_m", 1.5, "width_m must be between 2 and 5.5"),
+    ("width_m", float("nan"), "NaN is not a finite number"),
+    ("line_offsets_m", [1.0, -1.0], "at least two increasing"),
+    ("line_support", [0.3, 0.2], "line_support must be 3 numbers"),
+    ("lanes_left", 1.5, "lanes_left must be an integer"),
+    ("confidence", 2.0, "confidence must be between 0 and 1"),
+    ("frames_with_lines", 13, "frames_with_lines must be between 0 and 12"),
+])
+def test_the_lanes_seen_round_trip_and_are_range_checked(tmp_path, static_scene, field, value, match):
+    import dataclasses
+
+    path = tmp_path / "s.permo.json"
+    write_capture_file(path, dataclasses.replace(static_scene, lanes=_lanes()), tmp_path / "s_assets", write_assets=True)
+    back = read_capture_file(path).lanes
+    assert back.width_m == 3.4 and back.camera_lane_m == (-1.6, 1.8) and back.frames_with_lines == 10
+    np.testing.assert_array_equal(back.line_offsets_m, [-1.6, 1.8, 5.2])
+    d = json.loads(path.read_text())
+    d["lanes"][field] = value
+    path.write_text(json.dumps(d))
+    with pytest.raises(InputError, match=match):
+        read_capture_file(path)
+    del d["lanes"]  # a file written before lanes were measured
+    path.write_text(json.dumps(d))
+    assert read_capture_file(path).lanes is None
