@@ -17,7 +17,7 @@ Per examined frame (:meth:`LaneAccumulator.add`):
    The frame's profile is the share of the grid's rows that voted for each ``t0`` bin.
 
 Over the frames (:meth:`LaneAccumulator.estimate`): the lane width is the lag, in the lane-width
-range, of the peak of the summed autocorrelations of the frames' profiles (shift-invariant, so a lane
+range searched (``width_range_m``), of the peak of the summed autocorrelations of the frames' profiles (shift-invariant, so a lane
 change does not blur it; lines are a comb of that period, with no line at half of it); the lines are
 the peaks of the mean profile, and a comb of that period fitted to them by weighted least squares
 (``t_k = phase + k width``) refines the width and keeps the peaks it explains. The camera's lane lies
@@ -41,6 +41,9 @@ from core.types import LANE_WIDTH_RANGE_M, CameraIntrinsics, GroundPlane, LaneEs
 class LaneConfig:
     """Options of the lane-line measurement (lengths in metres on the road)."""
 
+    width_range_m: tuple[float, float] = (2.5, 4.8)
+    """Lane widths searched, metres: narrow urban lanes to wide motorway ones (a parking strip or a
+    shoulder between two lines is often 5 m and more). Inside :data:`core.types.LANE_WIDTH_RANGE_M`."""
     half_width_m: float = 12.0
     """Lateral extent of the bird's-eye grid either side of the camera."""
     ahead_m: tuple[float, float] = (6.0, 30.0)
@@ -64,6 +67,9 @@ class LaneConfig:
     """Largest yaw of the camera to its lane searched, degrees."""
     max_curvature: float = 1.0 / 150.0
     """Largest curvature of the lane searched, 1/m."""
+    min_open_rows: float = 0.2
+    """Least share of the grid's rows a line's place is counted over (rows where it is in view and off
+    every vehicle, when more)."""
     min_line_share: float = 0.06
     """Least mean share of the rows on which a line is found for it to count."""
     comb_tolerance_m: float = 0.3
@@ -72,8 +78,11 @@ class LaneConfig:
     """Image rows below this share of the height are not road (a dashcam's bonnet)."""
 
     def __post_init__(self) -> None:
+        lo, hi = self.width_range_m
+        if not LANE_WIDTH_RANGE_M[0] <= lo < hi <= LANE_WIDTH_RANGE_M[1]:
+            raise ValueError(f"LaneConfig.width_range_m must lie in {LANE_WIDTH_RANGE_M} m")
         if not (0 < self.ahead_m[0] < self.ahead_m[1] and self.lateral_step_m > 0 and self.ahead_step_m > 0
-                and self.half_width_m > LANE_WIDTH_RANGE_M[1] and self.line_max_width_m > 2 * self.lateral_step_m):
+                and self.half_width_m > hi and self.line_max_width_m > 2 * self.lateral_step_m):
             raise ValueError("LaneConfig: the grid must be positive and wider than a lane")
 
 
@@ -155,21 +164,22 @@ def _search_grid(cfg: LaneConfig) -> tuple[np.ndarray, np.ndarray]:
 
 
 def line_profile(cells: np.ndarray, bev: BirdsEye, cfg: LaneConfig = LaneConfig()) -> np.ndarray:
-    """(C,) float64 in [0, 1]: per lateral bin of ``bev.t``, the share of the grid's rows with a ridge
-    cell within one bin of a line through that offset at the camera, for the sharpest yaw and
-    curvature (module docstring, step 3)."""
+    """(C,) float64 in [0, 1]: per lateral bin of ``bev.t``, the share of the rows where a line through
+    that offset at the camera is in view with a ridge cell within one bin of it, for the sharpest yaw
+    and curvature (module docstring, step 3)."""
     rows, cols = np.nonzero(cells)
     n_t = len(bev.t)
     if len(rows) == 0:
         return np.zeros(n_t)
-    b, t = bev.b[rows], bev.t[cols]
     step = bev.t[1] - bev.t[0]
 
-    def bins(tan_yaw: float, k: float) -> np.ndarray:
-        return np.round((t - b * tan_yaw - 0.5 * k * b * b - bev.t[0]) / step).astype(np.int64)
+    def bins(r: np.ndarray, c: np.ndarray, tan_yaw: float, k: float) -> np.ndarray:
+        """The t0 bin of cells (rows r, columns c) on the line model (yaw, curvature)."""
+        b = bev.b[r]
+        return np.round((bev.t[c] - b * tan_yaw - 0.5 * k * b * b - bev.t[0]) / step).astype(np.int64)
 
     def sharpness(tan_yaw: float, k: float) -> float:
-        idx = bins(tan_yaw, k)
+        idx = bins(rows, cols, tan_yaw, k)
         hist = np.bincount(idx[(idx >= 0) & (idx < n_t)], minlength=n_t).astype(np.float64)
         return float(np.sum((hist[1:] + hist[:-1]) ** 2))  # pairs of bins: a line on a bin edge scores whole
 
@@ -178,12 +188,20 @@ def line_profile(cells: np.ndarray, bev: BirdsEye, cfg: LaneConfig = LaneConfig(
     best = (float(yaws[int(np.argmax([sharpness(y, 0.0) for y in yaws]))]), 0.0)
     best = (best[0], float(curv[int(np.argmax([sharpness(best[0], k) for k in curv]))]))
     best = (float(yaws[int(np.argmax([sharpness(y, best[1]) for y in yaws]))]), best[1])
-    idx = bins(*best)
+    seen = _rows_per_bin(rows, bins(rows, cols, *best), len(bev.b), n_t)
+    # the rows on which the line's place was road in view: a line behind a vehicle in most rows but
+    # found on all the others is a line (over at least min_open_rows of them, so a few specks are not)
+    vrows, vcols = np.nonzero(bev.valid)
+    open_rows = _rows_per_bin(vrows, bins(vrows, vcols, *best), len(bev.b), n_t)
+    return seen / np.maximum(open_rows, cfg.min_open_rows * len(bev.b))
+
+
+def _rows_per_bin(rows: np.ndarray, idx: np.ndarray, n_rows: int, n_t: int) -> np.ndarray:
+    """(n_t,) per lateral bin, the rows with a cell of ``rows``, ``idx`` within one bin of it."""
     keep = (idx >= 0) & (idx < n_t)
-    occ = np.zeros((len(bev.b), n_t + 2), bool)
+    occ = np.zeros((n_rows, n_t + 2), bool)
     occ[rows[keep], idx[keep] + 1] = True
-    near = occ[:, :-2] | occ[:, 1:-1] | occ[:, 2:]  # a ridge cell within one bin
-    return near.sum(axis=0) / len(bev.b)
+    return (occ[:, :-2] | occ[:, 1:-1] | occ[:, 2:]).sum(axis=0).astype(np.float64)
 
 
 class LaneAccumulator:
@@ -208,12 +226,12 @@ class LaneAccumulator:
         return estimate_lanes(np.asarray(self.profiles, np.float64).reshape(-1, len(self.t)), self.t, self.cfg)
 
 
-def _width_from_autocorrelation(profiles: np.ndarray, step: float) -> float | None:
-    """The lag (metres, in the lane-width range) of the peak of the summed autocorrelations."""
+def _width_from_autocorrelation(profiles: np.ndarray, step: float, width_range: tuple[float, float]) -> float | None:
+    """The lag (metres, in ``width_range``) of the peak of the summed autocorrelations."""
     n = profiles.shape[1]
     spec = np.fft.rfft(profiles, 2 * n, axis=1)
     ac = np.fft.irfft(np.sum(np.abs(spec) ** 2, axis=0), 2 * n)[:n]
-    lo, hi = (int(np.ceil(LANE_WIDTH_RANGE_M[0] / step)), int(LANE_WIDTH_RANGE_M[1] / step))
+    lo, hi = (int(np.ceil(width_range[0] / step)), int(width_range[1] / step))
     if hi >= n - 1 or ac[lo:hi + 1].max() <= 0:
         return None
     i = lo + int(np.argmax(ac[lo:hi + 1]))
@@ -259,11 +277,11 @@ def fit_comb(offsets: np.ndarray, weights: np.ndarray, width: float, tol: float,
 
 def estimate_lanes(profiles: np.ndarray, t: np.ndarray, cfg: LaneConfig = LaneConfig()) -> LaneEstimate | None:
     """The lanes of the frames' line ``profiles`` (F, C) over lateral offsets ``t`` (module docstring)."""
-    lo, hi = LANE_WIDTH_RANGE_M
+    lo, hi = cfg.width_range_m
     if len(profiles) == 0:
         return None
     step = float(t[1] - t[0])
-    width0 = _width_from_autocorrelation(profiles, step)
+    width0 = _width_from_autocorrelation(profiles, step, cfg.width_range_m)
     if width0 is None:
         return None
     mean = profiles.mean(axis=0)

@@ -115,3 +115,13 @@ def test_frame_outcome_is_frozen():
     o = FrameOutcome(frame=None, dense=(), result=None, states=(), T_world_from_cam=np.eye(4), timings_ms={})
     with pytest.raises(dataclasses.FrozenInstanceError):
         o.states = (1,)
+
+
+def test_the_scene_carries_the_lanes_seen_in_the_clip(run, clip):
+    import json
+
+    result, _, _ = run
+    road = json.loads((clip / "labels" / "000000.json").read_text())["road"]
+    lanes = result.scene.lanes
+    assert lanes is not None and lanes.frames == 3  # every second frame of five
+    assert lanes.width_m == pytest.approx(road["lane_width"], abs=0.15)
