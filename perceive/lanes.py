@@ -259,11 +259,13 @@ def _peaks(profile: np.ndarray, t: np.ndarray, min_share: float, min_gap_m: floa
     return np.asarray(offs, np.float64), p[kept].astype(np.float64)
 
 
-def fit_comb(offsets: np.ndarray, weights: np.ndarray, width: float, tol: float, rounds: int = 3):
+def fit_comb(offsets: np.ndarray, weights: np.ndarray, width: float, tol: float, phase: float | None = None,
+             rounds: int = 3):
     """(width, phase, inlier mask) of the comb ``phase + k width`` fitted to line ``offsets`` by
-    weighted least squares over the lines within ``tol`` of it; None where fewer than two lines at
-    two different k fit."""
-    phase = width / (2 * np.pi) * np.angle(np.sum(weights * np.exp(2j * np.pi * offsets / width)))
+    weighted least squares over the lines within ``tol`` of it, from ``width`` and ``phase`` (None:
+    the weighted circular mean of the offsets); None where fewer than two lines at two different k fit."""
+    if phase is None:
+        phase = width / (2 * np.pi) * np.angle(np.sum(weights * np.exp(2j * np.pi * offsets / width)))
     inl = np.zeros(len(offsets), bool)
     for _ in range(rounds):
         k = np.round((offsets - phase) / width)
@@ -275,34 +277,53 @@ def fit_comb(offsets: np.ndarray, weights: np.ndarray, width: float, tol: float,
     return float(width), float(phase), inl
 
 
+def camera_lane_pair(offsets: np.ndarray, weights: np.ndarray, width_range: tuple[float, float]):
+    """(t_right, t_left): the pair of lines either side of the camera a lane width apart whose weaker
+    line is strongest (the camera's own lane: the nearest, sharpest lines, in view in every frame);
+    None where there is no such pair."""
+    best, best_w = None, 0.0
+    for i in np.flatnonzero(offsets < 0):
+        for j in np.flatnonzero(offsets > 0):
+            w = min(weights[i], weights[j])
+            if width_range[0] <= offsets[j] - offsets[i] <= width_range[1] and w > best_w:
+                best, best_w = (float(offsets[i]), float(offsets[j])), w
+    return best
+
+
 def estimate_lanes(profiles: np.ndarray, t: np.ndarray, cfg: LaneConfig = LaneConfig()) -> LaneEstimate | None:
     """The lanes of the frames' line ``profiles`` (F, C) over lateral offsets ``t`` (module docstring)."""
     lo, hi = cfg.width_range_m
     if len(profiles) == 0:
         return None
-    step = float(t[1] - t[0])
-    width0 = _width_from_autocorrelation(profiles, step, cfg.width_range_m)
-    if width0 is None:
-        return None
-    mean = profiles.mean(axis=0)
-    offs, heights = _peaks(mean, t, cfg.min_line_share, 0.5 * width0)
+    offs, heights = _peaks(profiles.mean(axis=0), t, cfg.min_line_share, 0.5 * lo)
     if len(offs) < 2:
         return None
-    fit = fit_comb(offs, heights, width0, cfg.comb_tolerance_m)
+    pair = camera_lane_pair(offs, heights, cfg.width_range_m)
+    if pair is not None:
+        width, phase = pair[1] - pair[0], pair[0]
+    else:
+        width, phase = _width_from_autocorrelation(profiles, float(t[1] - t[0]), cfg.width_range_m), None
+        if width is None:
+            return None
+    fit = fit_comb(offs, heights, width, cfg.comb_tolerance_m, phase)
     if fit is None or not lo <= fit[0] <= hi:
         return None
     width, phase, inl = fit
-    k_cam = int(np.floor(-phase / width))  # the camera's lane lies between lines k_cam and k_cam + 1
-    run = _contiguous(np.round((offs - phase) / width).astype(int), inl, k_cam)
-    if run.sum() < 2:
+    run = _contiguous(np.round((offs - phase) / width).astype(int), inl, int(np.floor(-phase / width)))
+    # without the camera's own lane, two lines are too little to tell a lane from a shoulder or a bay
+    if run.sum() < (2 if pair is not None else 3):
         return None
-    refit = fit_comb(offs[run], heights[run], width, cfg.comb_tolerance_m)
+    refit = fit_comb(offs[run], heights[run], width, cfg.comb_tolerance_m, phase)
     if refit is None or not lo <= refit[0] <= hi:
         return None
-    width, phase, _ = refit
-    inl = run
+    return _estimate(profiles, t, offs, heights, run, refit[:2], cfg)
+
+
+def _estimate(profiles, t, offs, heights, inl, comb: tuple[float, float], cfg: LaneConfig) -> LaneEstimate:
+    """The estimate of the lines ``offs[inl]`` on the fitted ``comb`` (width, phase)."""
+    width, phase = comb
     k_lines = np.round((offs[inl] - phase) / width).astype(int)
-    k_cam = int(np.floor(-phase / width))
+    k_cam = int(np.floor(-phase / width))  # the camera's lane lies between lines k_cam and k_cam + 1
     good = _frames_with_lines(profiles, t, offs[inl], cfg)
     explained = float(heights[inl].sum() / heights.sum())
     return LaneEstimate(
