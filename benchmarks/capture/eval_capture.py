@@ -403,6 +403,8 @@ class EvalCaptureJob:
 
 def run(job: EvalCaptureJob) -> dict:
     """``permo eval capture``: capture the clip of ``job`` with ``job.config`` (the camera: the clip's) and score it."""
+    from benchmarks.lanes.eval_lanes import capture_lane_score
+
     if bool(job.clip) == bool(job.synthetic):
         raise InputError("give --clip DIR (a `permo synth video` folder) or --synthetic, not both" if job.clip
                          else "give --clip DIR (a `permo synth video` folder) or --synthetic")
@@ -425,7 +427,8 @@ def run(job: EvalCaptureJob) -> dict:
            "camera_motion": job.camera_motion, "fit": job.fit, "size_prior": job.size_prior,
            "tracker_preset": job.tracker_preset, **rep,
            "ms_per_frame": result.timings_ms.get("frame"), "refit_ms_per_frame": result.timings_ms.get("refit"),
-           "static_tracks": result.stats.get("static_tracks"), "label_free": result.quality}
+           "static_tracks": result.stats.get("static_tracks"), "label_free": result.quality,
+           "lanes": capture_lane_score(clip, result.scene)}
     if job.dump:
         from perceive.formats.kitti_tracking import write_kitti_tracking
         from scenes.kitti_tracking import kitti_rows

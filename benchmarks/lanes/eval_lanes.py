@@ -94,6 +94,25 @@ def evaluate_clip(clip: str | Path) -> tuple[dict, LaneEstimate | None]:
     return rep, est
 
 
+def capture_lane_score(clip: str | Path, scene) -> dict:
+    """The lanes a capture of a synthetic clip measured (``scene.lanes``, through the capture's own
+    camera estimate) against the clip's road: ``permo eval capture``'s ``lanes``."""
+    from scenes.road_network import lane_choice
+
+    labels = sorted(Path(clip, "labels").glob("*.json"))
+    if not labels:
+        return {}
+    d = json.loads(labels[0].read_text())
+    left, right = true_lanes(d["road"], float(np.asarray(d["T_world_from_cam"])[1, 3]))
+    est = scene.lanes
+    rep = {"true_width_m": d["road"]["lane_width"], "true_lanes_left": left, "true_lanes_right": right,
+           "road": lane_choice(scene)["source"], "found": est is not None}
+    if est is not None:
+        rep.update(width_m=est.width_m, width_error_m=est.width_m - d["road"]["lane_width"],
+                   lanes_left=est.lanes_left, lanes_right=est.lanes_right, confidence=est.confidence)
+    return rep
+
+
 def run(job: EvalLanesJob) -> dict:
     """Every clip's report and the mean absolute width error over the clips with an estimate."""
     from core.road import ground_plane_from_pose
