@@ -115,20 +115,40 @@ def capture_lane_score(clip: str | Path, scene) -> dict:
 
 def run(job: EvalLanesJob) -> dict:
     """Every clip's report and the mean absolute width error over the clips with an estimate."""
+    from core.fsio import check_output_file, write_bytes_atomic
     from core.road import ground_plane_from_pose
 
+    out = check_output_file(job.picture) if job.picture else None
+    if out is not None and out.suffix.lower() != ".png":
+        raise InputError(f"--picture {out}: give a .png file name")
+    for clip in job.clip:
+        if not sorted(Path(clip, "labels").glob("*.json")):
+            raise InputError(f"{clip} is not a synthetic clip (no labels/*.json)")
     reports = []
     for i, clip in enumerate(job.clip):
         rep, est = evaluate_clip(clip)
         reports.append(rep)
-        if i == 0 and job.picture:
+        if i == 0 and out is not None:
             labels = sorted((Path(clip) / "labels").glob("*.json"))
             image, cam, T, boxes, _ = _frame(Path(clip), labels[len(labels) // 2])
-            pic = picture(image, cam, ground_plane_from_pose(T), boxes, est)
-            if not cv2.imwrite(str(job.picture), pic[..., ::-1]):
-                raise InputError(f"{job.picture}: cannot write the picture")
+            _, png = cv2.imencode(".png", picture(image, cam, ground_plane_from_pose(T), boxes, est)[..., ::-1])
+            write_bytes_atomic(out, png.tobytes())
     errs = [abs(r["width_error_m"]) for r in reports if r["found"]]
     counts = [r for r in reports if r["found"] and r["true_lanes_left"] is not None]
     return {"clips": reports, "found": len(errs), "mean_abs_width_error_m": float(np.mean(errs)) if errs else None,
             "lane_counts_right": sum(r["lanes_left"] == r["true_lanes_left"] and r["lanes_right"] == r["true_lanes_right"]
                                      for r in counts)}
+
+
+def format_report(rep: dict, job: EvalLanesJob | None = None) -> str:
+    """One line per clip, then the summary."""
+    lines = []
+    for r in rep["clips"]:
+        truth = (f"true {r['true_width_m']:.3f} m, lanes {r['true_lanes_left']} left / {r['true_lanes_right']} right")
+        lines.append(f"{r['clip']}: " + (f"{r['width_m']:.3f} m (error {r['width_error_m']:+.3f}), lanes seen "
+                                         f"{r['lanes_left']} left / {r['lanes_right']} right, confidence "
+                                         f"{r['confidence']:.2f}; {truth}" if r["found"] else f"no lane lines found; {truth}"))
+    mean = rep["mean_abs_width_error_m"]
+    lines.append(f"lanes found in {rep['found']} of {len(rep['clips'])} clips; mean |width error| "
+                 f"{'n/a' if mean is None else f'{mean:.3f} m'}; lane counts right in {rep['lane_counts_right']}")
+    return "\n".join(lines)

@@ -16,4 +16,4 @@ def add_parser(evsub: argparse._SubParsersAction) -> None:
     p.add_argument("--picture", metavar="PNG", help="bird's-eye picture of the first clip's middle frame")
     p.add_argument("--json", action="store_true")
     p.add_argument("--out", metavar="JSON", help="write the report here too")
-    p.set_defaults(func=report_command(eval_lanes.run, job=eval_lanes.EvalLanesJob))
+    p.set_defaults(func=report_command(eval_lanes.run, eval_lanes.format_report, job=eval_lanes.EvalLanesJob))
