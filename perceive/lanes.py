@@ -14,15 +14,20 @@ Per examined frame (:meth:`LaneAccumulator.add`):
    small grid of yaws and curvatures (the camera is not quite parallel to its lane, the road bends);
    the pair whose lateral histogram of ``t0`` is sharpest wins. ``t0`` is where the line passes the
    camera: offsets relative to the camera, which drives along its lane, so they hold while it moves.
-   The frame's profile is the share of the grid's rows that voted for each ``t0`` bin.
+   The frame's profile is, per ``t0`` bin, the share of the rows where that line is in view (at
+   least ``min_open_rows`` of them) with a ridge cell within one bin of it.
 
-Over the frames (:meth:`LaneAccumulator.estimate`): the lane width is the lag, in the lane-width
-range searched (``width_range_m``), of the peak of the summed autocorrelations of the frames' profiles (shift-invariant, so a lane
-change does not blur it; lines are a comb of that period, with no line at half of it); the lines are
-the peaks of the mean profile, and a comb of that period fitted to them by weighted least squares
-(``t_k = phase + k width``) refines the width and keeps the peaks it explains. The camera's lane lies
-between the comb's lines on either side of t = 0; lanes seen left and right are the comb's intervals
-out to the outermost line found. None where fewer than two lines fit a lane width in range.
+Over the frames (:meth:`LaneAccumulator.estimate`, :func:`estimate_lanes`): the lines are the peaks
+of the mean profile (at least ``min_line_share``). The width starts from the camera's own lane, the
+pair of lines either side of t = 0 a lane width (``width_range_m``) apart whose weaker line is
+strongest: the nearest, sharpest lines, in view in every frame. Without such a pair it starts from
+the lag of the peak of the summed autocorrelations of the frames' profiles (shift-invariant, so a
+lane change does not blur it; lines are a comb of that period, with no line at half of it), and three
+lines are needed. A comb ``t_k = phase + k width`` fitted to the lines by weighted least squares
+refines the width; only lines on an unbroken run of comb positions through the camera's lane are
+kept (a kerb, a barrier's foot or a parking bay's edge beyond a missing line is no lane line). The
+camera's lane lies between the comb's lines on either side of t = 0; lanes seen left and right are
+the comb's intervals out to the outermost line kept. None where the lines do not make a lane.
 """
 
 from __future__ import annotations
