@@ -10,9 +10,11 @@ Per examined frame (:meth:`LaneAccumulator.add`):
    row with an element of ``line_max_width_m`` keeps what is brighter than its surroundings and
    narrower than the element (wider bright areas, a zebra's stripes, a pale verge, drop out). Cells
    under a detected vehicle's box (grown) and outside the image never count.
-3. The ridge cells vote for the line they lie on, ``t = t0 + b tan(yaw) + curvature b^2 / 2``, over a
-   small grid of yaws and curvatures (the camera is not quite parallel to its lane, the road bends);
-   the pair whose lateral histogram of ``t0`` is sharpest wins. ``t0`` is where the line passes the
+3. The ridge cells vote for the line they lie on, ``t = t0 (1 + fan b) + b tan(yaw) + curvature b^2 / 2``,
+   over small grids of yaws, curvatures and fans (the camera is not quite parallel to its lane, the
+   road bends, and a road plane pitched a little wrong spreads or narrows parallel lines with the
+   distance while keeping where they pass the camera); the model whose lateral histogram of ``t0`` is
+   sharpest wins. ``t0`` is where the line passes the
    camera: offsets relative to the camera, which drives along its lane, so they hold while it moves.
    The frame's profile is, per ``t0`` bin, the share of the rows where that line is in view (at
    least ``min_open_rows`` of them) with a ridge cell within one bin of it.
@@ -72,6 +74,11 @@ class LaneConfig:
     """Largest yaw of the camera to its lane searched, degrees."""
     max_curvature: float = 1.0 / 150.0
     """Largest curvature of the lane searched, 1/m."""
+    max_fan: float = 0.0
+    """Largest fan of the lines searched, 1/m: a pitch error of the road plane (radians over the
+    camera height) spreads parallel lines by ``t0 fan b`` at distance b; 0.016 is about 1.5 degrees
+    at 1.65 m. Off (0) by default: with one strong line in view a fan and a yaw look alike, and the
+    search then bends the width (measured: 3.25 m for 3.66 m on a clip with true poses)."""
     min_open_rows: float = 0.2
     """Least share of the grid's rows a line's place is counted over (rows where it is in view and off
     every vehicle, when more)."""
@@ -162,42 +169,47 @@ def ridge_cells(bev: BirdsEye, cfg: LaneConfig = LaneConfig()) -> np.ndarray:
     return whole & (tophat >= max(cfg.min_contrast, med + cfg.noise_sigmas * spread))
 
 
-def _search_grid(cfg: LaneConfig) -> tuple[np.ndarray, np.ndarray]:
+def _search_grid(cfg: LaneConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The yaws (as tangents), curvatures (1/m) and fans (1/m) the line model is searched over."""
     yaws = np.tan(np.radians(np.arange(-cfg.max_yaw_deg, cfg.max_yaw_deg + 1e-9, 0.5)))
     curv = np.linspace(-cfg.max_curvature, cfg.max_curvature, 13)
-    return yaws, curv
+    fans = np.linspace(-cfg.max_fan, cfg.max_fan, 17) if cfg.max_fan > 0 else np.zeros(1)
+    return yaws, curv, fans
 
 
 def line_profile(cells: np.ndarray, bev: BirdsEye, cfg: LaneConfig = LaneConfig()) -> np.ndarray:
     """(C,) float64 in [0, 1]: per lateral bin of ``bev.t``, the share of the rows where a line through
-    that offset at the camera is in view with a ridge cell within one bin of it, for the sharpest yaw
-    and curvature (module docstring, step 3)."""
+    that offset at the camera is in view with a ridge cell within one bin of it, for the sharpest line
+    model (module docstring, step 3)."""
     rows, cols = np.nonzero(cells)
     n_t = len(bev.t)
     if len(rows) == 0:
         return np.zeros(n_t)
     step = bev.t[1] - bev.t[0]
 
-    def bins(r: np.ndarray, c: np.ndarray, tan_yaw: float, k: float) -> np.ndarray:
-        """The t0 bin of cells (rows r, columns c) on the line model (yaw, curvature)."""
+    def bins(r: np.ndarray, c: np.ndarray, model: tuple[float, float, float]) -> np.ndarray:
+        """The t0 bin of cells (rows r, columns c) on the line model (yaw tangent, curvature, fan)."""
+        tan_yaw, k, fan = model
         b = bev.b[r]
-        return np.round((bev.t[c] - b * tan_yaw - 0.5 * k * b * b - bev.t[0]) / step).astype(np.int64)
+        t0 = (bev.t[c] - b * tan_yaw - 0.5 * k * b * b) / (1.0 + fan * b)
+        return np.round((t0 - bev.t[0]) / step).astype(np.int64)
 
-    def sharpness(tan_yaw: float, k: float) -> float:
-        idx = bins(rows, cols, tan_yaw, k)
+    def sharpness(model: tuple[float, float, float]) -> float:
+        idx = bins(rows, cols, model)
         hist = np.bincount(idx[(idx >= 0) & (idx < n_t)], minlength=n_t).astype(np.float64)
         return float(np.sum((hist[1:] + hist[:-1]) ** 2))  # pairs of bins: a line on a bin edge scores whole
 
-    # yaw, then curvature at that yaw, then yaw again: the two barely interact over 30 m
-    yaws, curv = _search_grid(cfg)
-    best = (float(yaws[int(np.argmax([sharpness(y, 0.0) for y in yaws]))]), 0.0)
-    best = (best[0], float(curv[int(np.argmax([sharpness(best[0], k) for k in curv]))]))
-    best = (float(yaws[int(np.argmax([sharpness(y, best[1]) for y in yaws]))]), best[1])
-    seen = _rows_per_bin(rows, bins(rows, cols, *best), len(bev.b), n_t)
+    # one parameter at a time (yaw, fan, curvature, yaw again): they barely interact over 30 m
+    yaws, curv, fans = _search_grid(cfg)
+    best = (0.0, 0.0, 0.0)
+    for axis, values in ((0, yaws), (2, fans), (1, curv), (0, yaws)):
+        models = [tuple(float(v) if i == axis else best[i] for i in range(3)) for v in values]
+        best = models[int(np.argmax([sharpness(m) for m in models]))]
+    seen = _rows_per_bin(rows, bins(rows, cols, best), len(bev.b), n_t)
     # the rows on which the line's place was road in view: a line behind a vehicle in most rows but
     # found on all the others is a line (over at least min_open_rows of them, so a few specks are not)
     vrows, vcols = np.nonzero(bev.valid)
-    open_rows = _rows_per_bin(vrows, bins(vrows, vcols, *best), len(bev.b), n_t)
+    open_rows = _rows_per_bin(vrows, bins(vrows, vcols, best), len(bev.b), n_t)
     return seen / np.maximum(open_rows, cfg.min_open_rows * len(bev.b))
 
 
