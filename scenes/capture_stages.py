@@ -480,11 +480,12 @@ class QualityObserver:
 
 
 class LaneObserver:
-    """Lane-line evidence (:class:`perceive.lanes.LaneAccumulator`) of every ``every``-th frame, on the
-    frame's road plane, with every detection's box kept out; :meth:`estimate` at the end. The plane's
-    normal is the frame pose's (the capture's world has its ground at z = 0); its distance is the
-    calibrated camera height, the first pose's z (the world's origin lies on the ground below it):
-    the odometry's z drifts by several per cent over a clip, and every lateral distance with it."""
+    """Lane-line evidence (:class:`perceive.lanes.LaneAccumulator`) of every ``every``-th frame, with
+    every detection's box kept out; :meth:`estimate` at the end. Every frame is warped with the
+    calibrated road plane, the first frame's (the camera rides rigidly over a flat road, so the plane
+    in its frame holds while it drives and turns): lateral distances move about 14% per degree of
+    the plane's pitch, and the odometry's per-frame pitch (0.1-0.2 degrees of noise on the dashcam
+    clip) and z (a 7% drift on a synthetic clip) made the widths worse, not better."""
 
     def __init__(self, every: int = 2) -> None:
         from perceive.lanes import LaneAccumulator
@@ -494,21 +495,19 @@ class LaneObserver:
         self.n = 0
         self.ms = 0.0
         """Milliseconds spent so far."""
-        self.height_m: float | None = None
-        """The camera's height over the road (the first frame's), metres."""
+        self.plane: GroundPlane | None = None
+        """The road plane in the camera frame (the first frame's), set by the first frame."""
 
     def on_frame(self, outcome: FrameOutcome) -> None:
         """Examine the frame's road band (every ``every``-th frame)."""
         from core.road import ground_plane_from_pose
 
-        T = np.asarray(outcome.T_world_from_cam)
-        if self.height_m is None:
-            self.height_m = float(T[2, 3])
+        if self.plane is None:
+            self.plane = ground_plane_from_pose(np.asarray(outcome.T_world_from_cam))
         if self.n % self.every == 0:
             t0 = time.perf_counter()
             frame = outcome.frame
-            plane = GroundPlane(ground_plane_from_pose(T).normal, self.height_m)
-            self.acc.add(np.asarray(frame.image), frame.camera, plane, [d.detection.box_xyxy for d in outcome.dense])
+            self.acc.add(np.asarray(frame.image), frame.camera, self.plane, [d.detection.box_xyxy for d in outcome.dense])
             self.ms += (time.perf_counter() - t0) * 1e3
         self.n += 1
 
