@@ -11,11 +11,19 @@ from __future__ import annotations
 import argparse
 import atexit
 import gc
+import os
 import signal
 import sys
 from collections.abc import Callable
 
-from core.errors import EXIT_BAD_INPUT, EXIT_INTERRUPTED, EXIT_TERMINATED, InputError, Terminated
+from core.errors import (
+    EXIT_BAD_INPUT,
+    EXIT_BROKEN_PIPE,
+    EXIT_INTERRUPTED,
+    EXIT_TERMINATED,
+    InputError,
+    Terminated,
+)
 from core.log import quiet_library_warnings, setup_logging
 
 
@@ -117,6 +125,11 @@ def run_command(prog: str, func: Callable[[argparse.Namespace], int | None], arg
     except InputError as e:
         print(f"{prog}: error: {' '.join(str(e).split()) or type(e).__name__}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    except BrokenPipeError:
+        # The reader of stdout went away (`permo scene info ... | head`): stop quietly, as a shell tool does;
+        # stdout goes to /dev/null so the interpreter's final flush does not raise again.
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return EXIT_BROKEN_PIPE
     except KeyboardInterrupt as e:
         what = "terminated (SIGTERM)" if isinstance(e, Terminated) else "interrupted"
         print(f"{prog}: {what}; partial outputs were removed", file=sys.stderr)

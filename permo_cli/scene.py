@@ -187,6 +187,10 @@ def run_info(args: argparse.Namespace) -> int:
         print(json.dumps([dataclasses.asdict(r) for r in rows], indent=1))
         return 0
     print(f"{args.input}: {len(rows)} tracks, {len(scene.frame_indices)} frames at {scene.fps:g} fps")
+    lanes = scene.lanes
+    print("lanes: none found (the road takes the default width)" if lanes is None else
+          f"lanes: {lanes.width_m:.2f} m wide, {lanes.lanes_left} seen left and {lanes.lanes_right} right of the "
+          f"camera's lane, lines in {lanes.frames_with_lines} of {lanes.frames} frames, confidence {lanes.confidence:.2f}")
     print(f"{'track':>5}  {'type':10} {'motion':7} {'from_s':>6} {'to_s':>6} {'frames':>6} {'seen':>5} "
           f"{'closest_m':>9} {'length_m':>8}")
     for r in rows:

@@ -177,6 +177,13 @@ SECTIONS: tuple[Section, ...] = (
                   for extra in ("", " --no-plausibility", " --no-refit --no-plausibility"))),
     Section("ego", "Tracking: ego-motion", 4, False,
             (CLIP, "permo eval ego --clip CLIP", "permo eval ego --clip CLIP --bundle on")),
+    Section("lanes", "Scenario road: lanes from the video", 6, True,
+            (*(f"[ -f LANES{s}/manifest.json ] || permo synth video --out LANES{s} --frames 20 --fps 5 --seed {s}{m}"
+               for s, m in ((0, " --ego-motion"), (1, ""), (4, ""))),
+             "permo eval lanes --clip LANES0 --clip LANES1 --clip LANES4",
+             ("permo-capture $T/dashcam_udacity/test_video.mp4 --intrinsics $T/dashcam_udacity/camera_intrinsics.json "
+              "--no-texture --out lanes_dash/scene.xosc --report lanes_dash/report.json -q --overwrite"),
+             "permo scene info lanes_dash/scene.permo.json")),
     Section("fill", "Scene editing: background fill", 17, False,
             ("permo scene fill-psnr --seed 0 --frames 40", "permo scene fill-psnr --seed 0 --frames 40 --ego-motion")),
     Section("demo", "Capture end to end: demo", 2, False, (DEMO,), report="report.json"),

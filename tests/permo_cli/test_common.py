@@ -71,3 +71,24 @@ def _exit_collects(run_a_command: bool) -> bool:
 def test_a_command_skips_the_collection_at_exit():
     assert _exit_collects(run_a_command=False)  # plain Python walks the whole heap at exit
     assert not _exit_collects(run_a_command=True)
+
+
+def test_a_closed_stdout_ends_the_command_quietly():
+    """`permo scene info ... | head`: the reader goes away; the command stops with 141 (128 + SIGPIPE), no
+    traceback."""
+    code = textwrap.dedent("""
+        import sys
+        from permo_cli.common import run_command
+
+        def chatty(_args):
+            for i in range(100000):
+                print("row", i)
+
+        sys.exit(run_command("permo test", chatty, None))
+    """)
+    p = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    p.stdout.readline()
+    p.stdout.close()  # as `head -1` does
+    err = p.stderr.read().decode()
+    assert p.wait(timeout=60) == 141
+    assert "Traceback" not in err and "BrokenPipe" not in err

@@ -224,7 +224,8 @@ def test_scene_info_lists_what_edits_refer_to(tmp_path, moving_scene):
     near = min(track_summaries(moving_scene), key=lambda s: s.closest_m)
     assert near.track_id in select(moving_scene, Selection(max_distance_m=near.closest_m + 1e-6))
     r = run_permo(["scene", "info", "scene.usd"], tmp_path)
-    assert r.returncode == 0 and len(r.stdout.splitlines()) == len(rows) + 2
+    assert r.returncode == 0 and len(r.stdout.splitlines()) == len(rows) + 3
+    assert "lanes: none found" in r.stdout  # the fixture scene has no lane estimate
 
 
 def test_the_source_video_is_found_from_any_folder(tmp_path, static_scene, monkeypatch):
