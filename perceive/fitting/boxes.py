@@ -1,12 +1,23 @@
-"""Tight 2D boxes from instance masks, and how much each edge can be trusted.
+"""Tight 2D boxes from the dense head's instance mask and part layout, how much each edge can be
+trusted, and the amodal box of a fitted vehicle.
 
-A detector box (SSD) is often loose: IoU 0.40-0.49 with the labelled box of a car it found. The
-dense head's instance mask follows the car much more closely, so where the mask is confident the
-reported box is the box of the mask. Confident means: the mask is one solid blob (its largest
-connected component holds nearly all of it and fills a good share of its own box) and it agrees with
-the detector about where the car is (each mask edge within a margin of the detector's edge). An edge
-where the detector box touches the image border is truncated: the car continues outside, so the
-detector's edge (the border) is kept there and that edge carries no weight in the fit's box term.
+A detector box (SSD) is often loose or offset by a few pixels (on the shared KITTI frames the
+matched boxes' median IoU with their labels is about 0.75), and the box's bottom edge is what fixes a
+vehicle's depth on the road plane. The dense head's instance mask follows the vehicle more closely,
+so each edge of the reported box is the mask's where the mask is confident:
+
+- the vehicle is the connected component of the mask (8-connected cells) that covers most of the
+  detector box; blobs of other vehicles or of the background elsewhere in the square region are not
+  part of it, and a component holding too small a share of the mask cells inside the detector box
+  (a mask split in two) or filling too little of its own box (ragged, hollow) is not trusted at all;
+- its extent is the outer side of its outermost cells (a cell is on when its centre is on the
+  vehicle, so the edge lies half a cell beyond that centre, on average);
+- the part layout bounds the bottom edge: a vehicle stands on its wheels and bumpers, so component
+  cells far below the lowest wheel, chassis or bumper cell (the road, a shadow the mask took in) do not
+  move the bottom edge down;
+- an edge is the mask's only within a margin of the detector's edge (a mask edge farther away is an
+  occluder or a mask error), and never where the detector box touches the image border: there the
+  vehicle is truncated, the border stays the edge and carries no weight in the fit's box term.
 
 The amodal box (:func:`amodal_box`) is the full extent of the vehicle, also beyond the image border:
 the box of the fitted mesh's projection. The fit is driven by the visible parts only (truncated
@@ -23,7 +34,13 @@ import numpy as np
 
 from core.camera import project
 from core.geometry import transform_points
-from core.types import CameraIntrinsics, DenseCorrespondence, VehicleFit
+from core.types import PART_NAMES, CameraIntrinsics, DenseCorrespondence, VehicleFit
+
+GROUND_PARTS: tuple[str, ...] = ("front_face", "rear_face", "chassis", "wheel_front_left", "wheel_front_right",
+                                 "wheel_rear_left", "wheel_rear_right")
+"""Parts whose lowest pixel is the vehicle's lowest (bumpers, sills, wheels)."""
+GROUND_PART_IDS = np.array([PART_NAMES.index(p) + 1 for p in GROUND_PARTS], np.uint8)
+"""Their ids in per-pixel part maps (0 is background)."""
 
 
 @dataclass(frozen=True)
@@ -31,12 +48,17 @@ class TightBoxConfig:
     """When a mask's box replaces the detector's box."""
 
     min_component_frac: float = 0.85
-    """The largest connected component must hold this share of the mask's cells."""
+    """The vehicle's component must hold this share of the mask cells inside the detector box."""
     min_fill: float = 0.35
     """... and fill this share of its own box (a ragged or hollow mask is not trusted)."""
-    max_edge_shift_frac: float = 0.1
+    max_edge_shift_frac: float = 0.25
     """A mask edge farther than this fraction of the detector box's size (width for left/right,
-    height for top/bottom) from the detector's edge is not trusted: the detector's edge is kept."""
+    height for top/bottom) from the detector's edge is not trusted: the detector's edge is kept. On the
+    shared KITTI frames 0.1 kept the detector's bottom edge on most far cars, whose boxes are 3-5 px
+    (10-25%) too short; 0.25-0.4 measured the same."""
+    shadow_frac: float = 0.1
+    """Component cells more than this fraction of its height below its lowest wheel, chassis or bumper
+    cell do not move the bottom edge (road or shadow)."""
     border_px: float = 2.0
     """A detector edge this close to the image border is a truncated edge."""
     min_cells: int = 20
@@ -60,10 +82,43 @@ class TightBox:
         return np.where(self.truncated, 0.0, w).astype(np.float64)
 
 
+def vehicle_component(mask: np.ndarray, det_cells: np.ndarray, cfg: TightBoxConfig = TightBoxConfig()
+                      ) -> np.ndarray | None:
+    """(h, w) bool: the 8-connected component of ``mask`` that covers most of the detector box
+    ``det_cells`` (x1, y1, x2, y2 in cell units of the map); None when no component is trusted."""
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(np.asarray(mask, np.uint8), connectivity=8)
+    if n < 2:
+        return None
+    h, w = labels.shape
+    c0, r0, c1, r1 = np.clip(np.round(det_cells).astype(int), 0, [w, h, w, h])
+    inside = np.bincount(labels[r0:r1, c0:c1].ravel(), minlength=n)
+    inside[0] = 0
+    k = int(np.argmax(inside))
+    fill = stats[k, cv2.CC_STAT_AREA] / float(stats[k, cv2.CC_STAT_WIDTH] * stats[k, cv2.CC_STAT_HEIGHT])
+    if inside[k] == 0 or inside[k] < cfg.min_component_frac * inside.sum() or fill < cfg.min_fill:
+        return None
+    return labels == k
+
+
+def component_extent(component: np.ndarray, part: np.ndarray, cfg: TightBoxConfig = TightBoxConfig()
+                     ) -> np.ndarray:
+    """(4,) float64 (left, top, right, bottom) outer cell edges of a non-empty component, in cell
+    units, with the bottom edge bounded by its lowest wheel, chassis or bumper cell (``part``: the
+    (h, w) part map)."""
+    rows, cols = np.flatnonzero(component.any(axis=1)), np.flatnonzero(component.any(axis=0))
+    ext = np.array([cols[0], rows[0], cols[-1] + 1, rows[-1] + 1], np.float64)
+    ground_rows = np.flatnonzero((component & np.isin(part, GROUND_PART_IDS)).any(axis=1))
+    if len(ground_rows):
+        lowest = float(ground_rows[-1] + 1)
+        if ext[3] - lowest > cfg.shadow_frac * (ext[3] - ext[1]):
+            ext[3] = lowest
+    return ext
+
+
 def tight_box(dense: DenseCorrespondence, image_size_wh: tuple[int, int],
               cfg: TightBoxConfig = TightBoxConfig()) -> TightBox:
     """The mask-based box of a dense result where its mask is confident, edge by edge, in an image of
-    ``image_size_wh`` (width, height) pixels."""
+    ``image_size_wh`` (width, height) pixels (the rules in the module docstring)."""
     det = np.asarray(dense.detection.box_xyxy, np.float64)
     size = np.asarray(image_size_wh, np.float64)
     truncated = np.array([det[0] <= cfg.border_px, det[1] <= cfg.border_px,
@@ -72,22 +127,15 @@ def tight_box(dense: DenseCorrespondence, image_size_wh: tuple[int, int],
     mask = np.asarray(dense.mask, bool)
     if int(mask.sum()) < cfg.min_cells:
         return TightBox(det, none, truncated)
-    n, _, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
-    if n < 2:
-        return TightBox(det, none, truncated)
-    k = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
-    area = int(stats[k, cv2.CC_STAT_AREA])
-    c0, r0 = int(stats[k, cv2.CC_STAT_LEFT]), int(stats[k, cv2.CC_STAT_TOP])
-    cw, rh = int(stats[k, cv2.CC_STAT_WIDTH]), int(stats[k, cv2.CC_STAT_HEIGHT])
-    if area < cfg.min_component_frac * mask.sum() or area < cfg.min_fill * cw * rh:
-        return TightBox(det, none, truncated)
-    # A cell is on when its centre is on the vehicle, so the edge lies at the outer side of the
-    # last cell that is on (half a cell beyond its centre, on average).
     x1, y1, x2, y2 = (float(v) for v in dense.box_xyxy)
     h, w = mask.shape
-    sx, sy = (x2 - x1) / w, (y2 - y1) / h
-    mbox = np.array([x1 + c0 * sx, y1 + r0 * sy, x1 + (c0 + cw) * sx, y1 + (r0 + rh) * sy])
-    mbox = np.clip(mbox, [0, 0, 0, 0], [size[0] - 1, size[1] - 1, size[0] - 1, size[1] - 1])
+    cell = np.array([(x2 - x1) / w, (y2 - y1) / h] * 2)
+    origin = np.array([x1, y1, x1, y1])
+    component = vehicle_component(mask, (det - origin) / cell, cfg)
+    if component is None:
+        return TightBox(det, none, truncated)
+    mbox = origin + component_extent(component, np.asarray(dense.part), cfg) * cell
+    mbox = np.clip(mbox, 0, [size[0] - 1, size[1] - 1, size[0] - 1, size[1] - 1])
     dw, dh = det[2] - det[0], det[3] - det[1]
     tol = cfg.max_edge_shift_frac * np.array([dw, dh, dw, dh])
     from_mask = (np.abs(mbox - det) <= tol) & ~truncated

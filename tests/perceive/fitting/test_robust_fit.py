@@ -42,10 +42,10 @@ def test_tight_box_follows_a_confident_mask_and_keeps_truncated_edges():
     tb = tight_box(d, (1242, 375))
     assert np.allclose(tb.box_xyxy, [115.0, 125.0, 185.0, 175.0]) and tb.from_mask.all() and not tb.truncated.any()
     assert np.allclose(tb.edge_weights(), 1.0)
-    # A mask edge far from the detector's (25% of the box) is not trusted there.
-    d_far = _mask_dense((112, 122, 187, 192), (100, 100, 200, 200), mask)
+    # A mask edge far from the detector's (a third of the box) is not trusted there.
+    d_far = _mask_dense((112, 122, 187, 200), (100, 100, 200, 200), mask)
     tb_far = tight_box(d_far, (1242, 375))
-    assert tb_far.box_xyxy[3] == pytest.approx(192.0) and not tb_far.from_mask[3] and tb_far.from_mask[:3].all()
+    assert tb_far.box_xyxy[3] == pytest.approx(200.0) and not tb_far.from_mask[3] and tb_far.from_mask[:3].all()
     # At the image border the detector's edge stays and carries no weight.
     d_cut = _mask_dense((0, 122, 75, 177), (-12, 100, 88, 200), mask)
     tb_cut = tight_box(d_cut, (1242, 375))
