@@ -60,7 +60,7 @@ class TightBoxConfig:
     """Component cells more than this fraction of its height below its lowest wheel, chassis or bumper
     cell do not move the bottom edge (road or shadow)."""
     border_px: float = 2.0
-    """A detector edge this close to the image border is a truncated edge."""
+    """A detector edge, or a trusted mask edge, this close to the image border is a truncated edge."""
     min_cells: int = 20
     """Masks with fewer cells are not trusted at all."""
 
@@ -121,8 +121,7 @@ def tight_box(dense: DenseCorrespondence, image_size_wh: tuple[int, int],
     ``image_size_wh`` (width, height) pixels (the rules in the module docstring)."""
     det = np.asarray(dense.detection.box_xyxy, np.float64)
     size = np.asarray(image_size_wh, np.float64)
-    truncated = np.array([det[0] <= cfg.border_px, det[1] <= cfg.border_px,
-                          det[2] >= size[0] - 1 - cfg.border_px, det[3] >= size[1] - 1 - cfg.border_px])
+    truncated = _at_border(det, size, cfg.border_px)
     none = np.zeros(4, bool)
     mask = np.asarray(dense.mask, bool)
     if int(mask.sum()) < cfg.min_cells:
@@ -135,14 +134,23 @@ def tight_box(dense: DenseCorrespondence, image_size_wh: tuple[int, int],
     if component is None:
         return TightBox(det, none, truncated)
     mbox = origin + component_extent(component, np.asarray(dense.part), cfg) * cell
-    mbox = np.clip(mbox, 0, [size[0] - 1, size[1] - 1, size[0] - 1, size[1] - 1])
     dw, dh = det[2] - det[0], det[3] - det[1]
-    tol = cfg.max_edge_shift_frac * np.array([dw, dh, dw, dh])
-    from_mask = (np.abs(mbox - det) <= tol) & ~truncated
+    trusted = np.abs(mbox - det) <= cfg.max_edge_shift_frac * np.array([dw, dh, dw, dh])
+    # A mask that runs into the border cuts the vehicle there even where the detector stopped short.
+    cut = trusted & _at_border(mbox, size, cfg.border_px)
+    truncated |= cut
+    from_mask = trusted & ~truncated
     box = np.where(from_mask, mbox, det)
+    box = np.where(cut, np.clip(mbox, 0, np.array([size[0] - 1, size[1] - 1] * 2)), box)  # the border itself
     if box[2] - box[0] < 1.0 or box[3] - box[1] < 1.0:
         return TightBox(det, none, truncated)
     return TightBox(box, from_mask, truncated)
+
+
+def _at_border(box: np.ndarray, size_wh: np.ndarray, border_px: float) -> np.ndarray:
+    """(4,) bool: each edge of ``box`` is within ``border_px`` of (or beyond) the image border."""
+    return np.array([box[0] <= border_px, box[1] <= border_px,
+                     box[2] >= size_wh[0] - 1 - border_px, box[3] >= size_wh[1] - 1 - border_px])
 
 
 def amodal_box(fit: VehicleFit, cam: CameraIntrinsics) -> np.ndarray | None:
