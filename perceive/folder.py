@@ -320,7 +320,7 @@ def perceive_one(perceiver, job: Job, cams: dict, pjob: PerceiveJob, camera: Cam
     if is_kitti_calib(job.intrinsics):
         # KITTI labels live in the rectified camera-0 frame; our camera frame is camera 2's.
         offset = load_kitti_calib(job.intrinsics).t_cam2_from_rect
-    vehicles = [vehicle_json(tv.fit, d, offset, cam.fy) for tv, d in zip(res.perception.vehicles, res.dense)]
+    vehicles = [vehicle_json(tv.fit, d, offset, cam) for tv, d in zip(res.perception.vehicles, res.dense)]
     out = {"image": str(job.image),
            "camera": {"fx": cam.fx, "fy": cam.fy, "cx": cam.cx, "cy": cam.cy, "width": cam.width,
                       "height": cam.height, "assumed": assumed, **ground_info},
@@ -357,13 +357,20 @@ def write_textures(job: Job, frame, cam, res, debug_texture: bool, template) -> 
             write_texture_outputs(job.assets, i, tv.texture, debug_stages=stages[i] if stages else None, fit=tv.fit)
 
 
-def vehicle_json(fit, dense, offset: np.ndarray, fy: float) -> dict:
-    """The JSON record of one fitted vehicle (``fy``: the camera's focal length, pixels, for its class)."""
+def vehicle_json(fit, dense, offset: np.ndarray, cam) -> dict:
+    """The JSON record of one fitted vehicle seen by camera ``cam`` (``CameraIntrinsics``): the visible
+    box, and the amodal box (the fitted mesh's projection, beyond the image border for a vehicle cut by
+    it; None when the mesh reaches behind the camera) with the share of it outside the image."""
     from core.geometry import quat_from_matrix
     from core.types import VEHICLE_TYPES
+    from perceive.fitting.boxes import amodal_box, truncation
 
     T = fit.T_cam_from_vehicle
+    fy = cam.fy
+    full = amodal_box(fit, cam)
+    trunc = None if full is None else truncation(full, (cam.width, cam.height))
     return {"box_xyxy": [float(v) for v in fit.detection.box_xyxy], "score": float(fit.detection.score),
+            "box_amodal_xyxy": None if full is None else [float(v) for v in full], "truncation": trunc,
             "detector_label": fit.detection.label, "type": fit.vehicle_type, "class": fit_class(fit, fy),
             "type_probs": {name: float(p) for name, p in zip(VEHICLE_TYPES, dense.type_probs)},
             "translation_cam": [float(v) for v in T[:3, 3]],
@@ -371,7 +378,7 @@ def vehicle_json(fit, dense, offset: np.ndarray, fy: float) -> dict:
             "dimensions_lwh": [float(v) for v in fit.dimensions_lwh],
             "shape_coeffs": [float(v) for v in fit.shape_coeffs], "confidence": fit.confidence,
             "residuals": {} if fit.residuals is None else fit.residuals.as_dict(),
-            "mask_cells": int(dense.mask.sum()), "kitti": kitti_line(fit, offset, fy)}
+            "mask_cells": int(dense.mask.sum()), "kitti": kitti_line(fit, offset, fy, trunc)}
 
 
 def fit_class(fit, fy: float) -> str:
@@ -389,9 +396,10 @@ def fit_class(fit, fy: float) -> str:
     return reconstructed_class(fit.vehicle_type, dims, fit.detection.label)
 
 
-def kitti_line(fit, offset: np.ndarray, fy: float) -> str:
+def kitti_line(fit, offset: np.ndarray, fy: float, truncation: float | None = None) -> str:
     """A KITTI label line (type trunc occ alpha x1 y1 x2 y2 h w l x y z ry score) for one fit; the
-    type is the KITTI class of :func:`fit_class` (``fy``: focal length, pixels)."""
+    type is the KITTI class of :func:`fit_class` (``fy``: focal length, pixels), trunc the given share
+    of the amodal box outside the image (-1 when not given)."""
     from core.geometry import T_cam_from_vehicle_to_kitti
 
     loc, ry = T_cam_from_vehicle_to_kitti(fit.T_cam_from_vehicle)
@@ -401,5 +409,6 @@ def kitti_line(fit, offset: np.ndarray, fy: float) -> str:
     L, W, H = (float(v) for v in fit.dimensions_lwh)
     x1, y1, x2, y2 = (float(v) for v in fit.detection.box_xyxy)
     kt = KITTI_CLASS[fit_class(fit, fy)]
-    return (f"{kt} -1 -1 {alpha:.2f} {x1:.2f} {y1:.2f} {x2:.2f} {y2:.2f} {H:.2f} {W:.2f} {L:.2f} "
+    tr = "-1" if truncation is None else f"{truncation:.2f}"
+    return (f"{kt} {tr} -1 {alpha:.2f} {x1:.2f} {y1:.2f} {x2:.2f} {y2:.2f} {H:.2f} {W:.2f} {L:.2f} "
             f"{loc[0]:.2f} {loc[1]:.2f} {loc[2]:.2f} {ry:.2f} {fit.confidence:.4f}")

@@ -161,3 +161,15 @@ def amodal_box(fit: VehicleFit, cam: CameraIntrinsics) -> np.ndarray | None:
     if not np.all(z > 1e-3):
         return None
     return np.array([uv[:, 0].min(), uv[:, 1].min(), uv[:, 0].max(), uv[:, 1].max()])
+
+
+def truncation(amodal_xyxy: np.ndarray, image_size_wh: tuple[int, int]) -> float:
+    """Share of an amodal box's area outside an image of ``image_size_wh`` (width, height) pixels:
+    0 for a box inside the image, 1 for one wholly outside (KITTI's ``truncated``, by area)."""
+    b = np.asarray(amodal_xyxy, np.float64)
+    area = (b[2] - b[0]) * (b[3] - b[1])
+    if not np.all(np.isfinite(b)) or area <= 0.0:
+        raise ValueError(f"amodal box {b} has no finite positive area")
+    w, h = image_size_wh
+    inside = max(min(b[2], w - 1) - max(b[0], 0.0), 0.0) * max(min(b[3], h - 1) - max(b[1], 0.0), 0.0)
+    return float(np.clip(1.0 - inside / area, 0.0, 1.0))

@@ -40,6 +40,15 @@ def test_perceive_real_kitti_frame(testdata, tmp_path):
     gt_xz = np.array([float(gt[11]), float(gt[13])])
     err = min(np.linalg.norm(np.asarray(v["translation_cam"])[[0, 2]] - gt_xz) for v in res["vehicles"])
     assert err < 3.0
+    # The two cars cut by the border (KITTI truncation 0.88 left, 0.34 right) are reconstructed too, each
+    # within 2 m, with an amodal box that continues beyond its border and a KITTI truncation to match.
+    for gt in (c for c in cars if float(c[1]) > 0.3):
+        gt_xz = np.array([float(gt[11]), float(gt[13])])
+        v = min(res["vehicles"], key=lambda v: np.linalg.norm(np.asarray(v["translation_cam"])[[0, 2]] - gt_xz))
+        assert np.linalg.norm(np.asarray(v["translation_cam"])[[0, 2]] - gt_xz) < 2.0
+        b = v["box_amodal_xyxy"]
+        assert (b[0] < -10.0 if float(gt[4]) < 1.0 else b[2] > res["camera"]["width"] + 10.0), b
+        assert 0.05 < v["truncation"] < 1.0 and float(v["kitti"].split()[1]) == round(v["truncation"], 2)
 
 
 def _permo(*args, timeout=600):

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from core.types import PART_NAMES, DenseCorrespondence, Detection
-from perceive.fitting.boxes import tight_box
+from perceive.fitting.boxes import tight_box, truncation
 
 IMAGE_WH = (1242, 375)
 REGION = (100.0, 100.0, 228.0, 228.0)  # 64 cells of 2 px
@@ -70,3 +70,11 @@ def test_a_mask_running_into_the_border_is_truncated_there_even_if_the_detector_
     assert tb.truncated[0] and not tb.from_mask[0] and tb.box_xyxy[0] == 0.0
     assert tb.edge_weights()[0] == 0.0 and tb.from_mask[1:].all()
     assert tb.box_xyxy[2] == pytest.approx(92.0)  # the right edge: the mask's (cell 56 -> x = 92)
+
+
+def test_truncation_is_the_share_of_the_amodal_box_outside_the_image():
+    assert truncation(np.array([10.0, 10.0, 110.0, 60.0]), IMAGE_WH) == 0.0
+    assert truncation(np.array([-100.0, 10.0, 100.0, 60.0]), IMAGE_WH) == pytest.approx(0.5)
+    assert truncation(np.array([-300.0, 10.0, -100.0, 60.0]), IMAGE_WH) == 1.0
+    with pytest.raises(ValueError):
+        truncation(np.array([10.0, 10.0, 10.0, 60.0]), IMAGE_WH)
