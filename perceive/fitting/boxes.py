@@ -12,9 +12,10 @@ so each edge of the reported box is the mask's where the mask is confident:
   (a mask split in two) or filling too little of its own box (ragged, hollow) is not trusted at all;
 - its extent is the outer side of its outermost cells (a cell is on when its centre is on the
   vehicle, so the edge lies half a cell beyond that centre, on average);
-- the part layout bounds the bottom edge: a vehicle stands on its wheels and bumpers, so component
-  cells far below the lowest wheel, chassis or bumper cell (the road, a shadow the mask took in) do not
-  move the bottom edge down;
+- the part layout bounds the bottom and top edges: a vehicle stands on its wheels and bumpers, so
+  component cells far below the lowest wheel, chassis or bumper cell (the road, a shadow the mask
+  took in) do not move the bottom edge down, and its roof and windows are its top, so cells far
+  above them (background the mask took in) do not move the top edge up;
 - an edge is the mask's only within a margin of the detector's edge (a mask edge farther away is an
   occluder or a mask error), and never where the detector box touches the image border: there the
   vehicle is truncated, the border stays the edge and carries no weight in the fit's box term.
@@ -41,6 +42,11 @@ GROUND_PARTS: tuple[str, ...] = ("front_face", "rear_face", "chassis", "wheel_fr
 """Parts whose lowest pixel is the vehicle's lowest (bumpers, sills, wheels)."""
 GROUND_PART_IDS = np.array([PART_NAMES.index(p) + 1 for p in GROUND_PARTS], np.uint8)
 """Their ids in per-pixel part maps (0 is background)."""
+TOP_PARTS: tuple[str, ...] = ("roof", "front_windshield", "rear_windshield", "left_doors", "right_doors")
+"""Parts whose highest pixel is the vehicle's highest (the roof, the windows; side windows belong to
+the doors)."""
+TOP_PART_IDS = np.array([PART_NAMES.index(p) + 1 for p in TOP_PARTS], np.uint8)
+"""Their ids in per-pixel part maps."""
 
 
 @dataclass(frozen=True)
@@ -58,7 +64,8 @@ class TightBoxConfig:
     (10-25%) too short; 0.25-0.4 measured the same."""
     shadow_frac: float = 0.1
     """Component cells more than this fraction of its height below its lowest wheel, chassis or bumper
-    cell do not move the bottom edge (road or shadow)."""
+    cell do not move the bottom edge (road or shadow), nor those as far above its highest roof or
+    window cell the top edge."""
     border_px: float = 2.0
     """A detector edge, or a trusted mask edge, this close to the image border is a truncated edge."""
     min_cells: int = 20
@@ -103,15 +110,17 @@ def vehicle_component(mask: np.ndarray, det_cells: np.ndarray, cfg: TightBoxConf
 def component_extent(component: np.ndarray, part: np.ndarray, cfg: TightBoxConfig = TightBoxConfig()
                      ) -> np.ndarray:
     """(4,) float64 (left, top, right, bottom) outer cell edges of a non-empty component, in cell
-    units, with the bottom edge bounded by its lowest wheel, chassis or bumper cell (``part``: the
-    (h, w) part map)."""
+    units, with the bottom edge bounded by its lowest wheel, chassis or bumper cell and the top edge by
+    its highest roof or window cell (``part``: the (h, w) part map)."""
     rows, cols = np.flatnonzero(component.any(axis=1)), np.flatnonzero(component.any(axis=0))
     ext = np.array([cols[0], rows[0], cols[-1] + 1, rows[-1] + 1], np.float64)
+    height = ext[3] - ext[1]
     ground_rows = np.flatnonzero((component & np.isin(part, GROUND_PART_IDS)).any(axis=1))
-    if len(ground_rows):
-        lowest = float(ground_rows[-1] + 1)
-        if ext[3] - lowest > cfg.shadow_frac * (ext[3] - ext[1]):
-            ext[3] = lowest
+    if len(ground_rows) and ext[3] - (ground_rows[-1] + 1) > cfg.shadow_frac * height:
+        ext[3] = float(ground_rows[-1] + 1)
+    top_rows = np.flatnonzero((component & np.isin(part, TOP_PART_IDS)).any(axis=1))
+    if len(top_rows) and top_rows[0] - ext[1] > cfg.shadow_frac * height:
+        ext[1] = float(top_rows[0])
     return ext
 
 

@@ -59,6 +59,15 @@ def test_the_bottom_edge_is_the_lowest_wheel_not_the_road_below_it():
     assert tb.box_xyxy[3] == pytest.approx(192.0)
 
 
+def test_the_top_edge_is_the_roof_not_background_above_it():
+    mask, part = _side_view_car()
+    # Six rows over the roof taken into the mask as "hood": a quarter of the height, not the car.
+    mask[14:20, 18:46] = True
+    part[14:20, 18:46] = PART["hood"]
+    tb = tight_box(_dense((114, 128, 214, 190), mask, part), IMAGE_WH)
+    assert tb.box_xyxy[1] == pytest.approx(140.0) and tb.from_mask[1]
+
+
 def test_a_mask_running_into_the_border_is_truncated_there_even_if_the_detector_stopped_short():
     mask, part = _side_view_car()
     # The region starts left of the image: the car's cells 8..56 span x = -4..92.
