@@ -101,7 +101,7 @@ SECTIONS: tuple[Section, ...] = (
                   for p in ("default", "fast", "tiled", "multiscale"))),
     # The README measured the tight boxes with dense_v3.pt (the masks give the tight boxes).
     Section("tight-boxes", "Detection: tight boxes", 2, True,
-            tuple(f"permo eval detect --images $K/image_2 --labels $K/label_2 --iou {iou}{tight} {V3}"
+            tuple(f"permo eval detect --images $K/image_2 --labels $K/label_2 --iou {iou}{tight}"
                   for iou in ("0.5", "0.7") for tight in ("", " --tight-boxes"))),
     # v5 (shipped) column; the v3 and v4 columns are the same commands with their weights (the real-photo
     # rows of v3 and v4 were measured before and are not rerun here). The KITTI rows of that table come
