@@ -308,11 +308,13 @@ def retrack(rec: FitRecorder, scene, config):
 
 
 def capture_clip(truth: ClipTruth, cfg: CaptureConfig, max_frames: int | None = None,
-                 keep_observations: bool = False, labels: str | None = None):
+                 keep_observations: bool = False, labels: str | None = None, estimate_camera: bool = False):
     """Run :func:`scenes.capture.capture` with ``cfg`` on a clip's video with its intrinsics and camera
     height; returns (CaptureResult, FitRecorder). The camera of ``cfg`` is replaced by the clip's
-    height (pitch held level, as the capture of the clip always was); the gt detector reads the clip's
-    ``label_2`` boxes unless ``labels`` names others.
+    height (pitch held level, as the capture of the clip always was), or with ``estimate_camera`` left
+    to the capture's calibration (height, pitch and roll estimated, as ``permo-capture`` does on a
+    video without ``--camera-height``); the gt detector reads the clip's ``label_2`` boxes unless
+    ``labels`` names others.
 
     The configuration of ``permo eval capture`` (:func:`permo_cli.evaluation.capture.capture_config_from_args`)
     has no metric size prior by default, as in ``permo eval fit``: the synthetic vehicles come from the
@@ -334,12 +336,25 @@ def capture_clip(truth: ClipTruth, cfg: CaptureConfig, max_frames: int | None = 
         raise InputError(f"{truth.clip}/video.mp4 is {w}x{h}, the labels are for "
                          f"{truth.camera.width}x{truth.camera.height}")
     cam = dataclasses.replace(truth.camera, width=w, height=h)
-    cfg = dataclasses.replace(cfg, camera=CameraConfig(height_m=truth.height_m, pitch_rad=0.0))
+    camera = (CameraConfig(height_m=None, pitch_rad=None) if estimate_camera
+              else CameraConfig(height_m=truth.height_m, pitch_rad=0.0))
+    cfg = dataclasses.replace(cfg, camera=camera)
     rec = FitRecorder(keep_observations)
     if labels is None and isinstance(cfg.perceive.detect, GtBoxes):
         labels = str(truth.clip / "label_2")
     result = capture(reader, cam, cfg, rerun_logger=rec, labels=labels)
     return result, rec
+
+
+def score_camera_height(truth: ClipTruth, camera_ground: dict) -> dict:
+    """The camera height and pitch the capture used against the clip's rig: ``camera_height`` of the
+    report (error in percent of the true height; the pitch in degrees, down positive)."""
+    h = float(camera_ground["height_m"])
+    est = camera_ground.get("estimate") or {}
+    return {"truth_m": truth.height_m, "used_m": h, "source": camera_ground.get("height_source"),
+            "error_m": h - truth.height_m, "error_pct": 100.0 * (h - truth.height_m) / truth.height_m,
+            "std_m": est.get("height_std_m"), "pitch_deg": math.degrees(float(camera_ground["pitch_rad"])),
+            "pitch_truth_deg": truth.pitch_deg, "pitch_source": camera_ground.get("pitch_source")}
 
 
 def clip_cache_root() -> Path:
@@ -399,6 +414,9 @@ class EvalCaptureJob:
     """Scored range, metres."""
     dump: str | None
     """Folder for gt.txt and pred.txt of what was scored."""
+    camera_height: str = "truth"
+    """``truth``: the clip's rig height and a level pitch are given to the capture; ``estimate``: the
+    capture's calibration estimates them (and the report scores that estimate)."""
 
 
 def run(job: EvalCaptureJob) -> dict:
@@ -419,13 +437,16 @@ def run(job: EvalCaptureJob) -> dict:
         if not clip.is_dir():
             raise InputError(f"--clip {clip} is not a folder")
     truth = load_clip_truth(clip, job.max_range)
-    result, rec = capture_clip(truth, job.config, job.max_frames)
+    if job.camera_height not in ("truth", "estimate"):
+        raise InputError(f"--camera-height must be truth or estimate, got {job.camera_height!r}")
+    result, rec = capture_clip(truth, job.config, job.max_frames, estimate_camera=job.camera_height == "estimate")
     rep = score_capture(truth, result.scene, rec.fits, job.threshold, job.max_range, rec.inits)
     rep = {"clip": str(clip), "ego_motion": truth.ego_motion, "detector": job.detector,
            "camera_motion": job.camera_motion, "fit": job.fit, "size_prior": job.size_prior,
            "tracker_preset": job.tracker_preset, **rep,
            "ms_per_frame": result.timings_ms.get("frame"), "refit_ms_per_frame": result.timings_ms.get("refit"),
-           "static_tracks": result.stats.get("static_tracks"), "label_free": result.quality}
+           "static_tracks": result.stats.get("static_tracks"), "label_free": result.quality,
+           "camera_height": score_camera_height(truth, result.camera_ground)}
     if job.dump:
         from perceive.formats.kitti_tracking import write_kitti_tracking
         from scenes.kitti_tracking import kitti_rows
@@ -457,8 +478,15 @@ def format_report(rep: dict, job: EvalCaptureJob | None = None) -> str:
         f"(recall {_f(rep.get('init_recall'), '.3f')})"),
         (f"camera position error RMS {_f(rep['camera_rms_m'], '.3f', ' m')}, last frame "
         f"{_f(rep['camera_final_m'], '.3f', ' m')}"),
+        *([] if not rep.get("camera_height") else [format_camera_height(rep["camera_height"])]),
         *([] if not rep.get("label_free") else [format_label_free(rep["label_free"])]),
     ])
+
+
+def format_camera_height(c: dict) -> str:
+    return (f"camera height {_f(c['used_m'], '.3f', ' m')} ({c['source']}; truth {_f(c['truth_m'], '.3f', ' m')}, "
+            f"error {_f(c['error_pct'], '+.1f', ' %')}, +- {_f(c['std_m'], '.3f', ' m')}), pitch "
+            f"{_f(c['pitch_deg'], '.2f', ' deg')} ({c['pitch_source']}; truth {_f(c['pitch_truth_deg'], '.2f', ' deg')})")
 
 
 def format_label_free(q: dict) -> str:

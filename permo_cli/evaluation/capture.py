@@ -46,6 +46,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                         "(real cars, what permo-capture uses on video)")
     c.add_argument("--tracker-preset", default="default", choices=tuple(TRACKER_PRESETS),
                    help="tracker preset of tracking.config.PRESETS (default 'default')")
+    c.add_argument("--camera-height", default="truth", choices=("truth", "estimate"),
+                   help="truth (default): give the capture the clip's camera height and a level pitch; estimate: "
+                        "leave height, pitch and roll to the capture's calibration and report the estimate's error")
     c.add_argument("--texture", action="store_true", help="also extract textures (slower; not scored)")
     c.add_argument("--no-refit", action="store_true",
                    help="leave the tracks as the tracker smoothed them (no track-level refit)")
