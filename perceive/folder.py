@@ -280,7 +280,7 @@ def camera_ground(perceiver, frame, dense, job: Job, camera: CameraConfig | None
         return (ground_plane(KITTI_CAMERA_HEIGHT_M),
                 {"height_m": KITTI_CAMERA_HEIGHT_M, "pitch_deg": 0.0, "height_source": "KITTI rig (calib file)"})
     res = perceiver.fit_dense(frame, dense, ground=None, texture=False)
-    obs = observations_from_fits([v.fit for v in res.perception.vehicles], frame.index)
+    obs = observations_from_fits([v.fit for v in res.perception.vehicles], frame.index, camera=frame.camera)
     est = estimate_ground(obs, camera.height_m, camera.pitch_rad, camera.roll_rad)
     lo, hi = PLAUSIBLE_HEIGHT_M
     if est is not None and lo <= est.height_m <= hi:

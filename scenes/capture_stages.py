@@ -58,6 +58,7 @@ def estimate_camera_ground(perceiver: Perceiver, frames, cfg: CaptureConfig, fra
     buffered, obs = [], []
     est = None
     cam = cfg.camera
+    chain = _BoxChain()
 
     def confident(e) -> bool:
         return e is not None and e.height_std_m <= cfg.calibration_target_std_m
@@ -66,7 +67,8 @@ def estimate_camera_ground(perceiver: Perceiver, frames, cfg: CaptureConfig, fra
         dense, times = perceiver.detect_dense(frame)
         buffered.append((frame, dense, times))
         res = perceiver.fit_dense(frame, dense, ground=None, texture=False)
-        obs += observations_from_fits([v.fit for v in res.perception.vehicles], frame.index)
+        fits = [v.fit for v in res.perception.vehicles]
+        obs += observations_from_fits(fits, frame.index, camera=frame.camera, vehicle_ids=chain.ids(fits))
         n = len(buffered)
         if n >= cfg.calibration_frames and (n - cfg.calibration_frames) % 5 == 0:
             # A handful of vehicles can leave the plane badly determined (the bootstrap spread says
@@ -83,6 +85,36 @@ def estimate_camera_ground(perceiver: Perceiver, frames, cfg: CaptureConfig, fra
         log.warning("the camera height estimate is uncertain (+- %.2f m from %d vehicles in %d frames)",
                     est.height_std_m, len(obs), len(buffered))
     return est, buffered, len(obs), vp
+
+
+class _BoxChain:
+    """Which vehicle each fit of the calibration frames is: boxes overlapping the previous frame's
+    (IoU >= ``min_iou``, one-to-one) keep its vehicle's number, the others get new ones. Calibration
+    runs before the tracker; these numbers only tie one vehicle's frames to one size factor in
+    :func:`perceive.fitting.ground.estimate_ground` (a wrong link costs one factor, not a track)."""
+
+    def __init__(self, min_iou: float = 0.5) -> None:
+        self.min_iou = min_iou
+        self.boxes = np.zeros((0, 4))
+        self.numbers: list[int] = []
+        self.next = 0
+
+    def ids(self, fits: list) -> list[int]:
+        from core.geometry import box_iou
+        from scenes.scene_math import gated_matches
+
+        boxes = np.array([f.detection.box_xyxy if f.detection is not None else np.full(4, np.nan) for f in fits],
+                         np.float64).reshape(-1, 4)
+        out = [-1] * len(fits)
+        if len(boxes) and len(self.boxes):
+            iou = np.nan_to_num(box_iou(boxes, self.boxes))
+            for i, j in gated_matches(1.0 - iou, iou >= self.min_iou):
+                out[i] = self.numbers[j]
+        for i in range(len(out)):
+            if out[i] < 0:
+                out[i], self.next = self.next, self.next + 1
+        self.boxes, self.numbers = boxes, out
+        return out
 
 
 def _pitch_from_lanes(buffered, obs, est, cfg: CaptureConfig):

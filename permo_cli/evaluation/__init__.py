@@ -20,6 +20,7 @@ EVAL_COMMANDS: dict[str, str] = {
     "track": "permo_cli.evaluation.track",
     "ego": "permo_cli.evaluation.ego",
     "capture": "permo_cli.evaluation.capture",
+    "ground": "permo_cli.evaluation.ground",
 }
 """``permo eval`` subcommand -> the module that defines it."""
 

@@ -148,3 +148,87 @@ def test_pitch_words_say_up_or_down_without_a_sign():
 
     assert pitch_words(math.radians(-3.03)) == "pitch 3.03 deg up"
     assert pitch_words(math.radians(1.4), math.radians(0.1)) == "pitch 1.40 +- 0.10 deg down"
+
+
+def _box_mesh(l: float, w: float, h: float):
+    from core.types import VehicleMesh
+
+    xs, ys, zs = np.meshgrid([-l / 2, l / 2], [-w / 2, w / 2], [0.0, h], indexing="ij")
+    v = np.stack([xs.ravel(), ys.ravel(), zs.ravel()], axis=1)
+    quads = [(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3)]
+    faces = np.array([[a, b, c] for a, b, c, d in quads] + [[a, c, d] for a, b, c, d in quads])
+    return VehicleMesh(vertices=v, faces=faces, face_part=np.full(len(faces), 13),
+                       uv=np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0]]), uv_faces=np.zeros_like(faces))
+
+
+def _stream_of_fits(height_m: float, frames: int = 12, cars: int = 10, seed: int = 0, size_spread: float = 0.05):
+    """Per frame, the fits without the ground prior of ``cars`` cars of known size driving on a level
+    road, seen from a level camera ``height_m`` up (KITTI intrinsics, boxes: the true cars' exact
+    projections). Each car's true size is the KITTI Car prior's mean times its own factor (about 5 %
+    spread); its fit has the prior's mean size, so it sits at the depth that size gives (the true
+    depth over the car's factor), and the fitted box sinks 0-0.4 m below the road (a fitted shape too
+    tall), as fits of the dense maps do."""
+    from core.camera import project
+    from core.geometry import make_T, rot_z
+    from core.types import Detection, VehicleFit
+    from perceive.fitting.size_priors import KITTI_CAR_LWH_MEAN
+    from synth.dataset import KITTI_CAM
+
+    rng = np.random.default_rng(seed)
+    T_cw = invert_T(camera_pose(height_m))
+    prior = np.asarray(KITTI_CAR_LWH_MEAN)
+    factor = rng.normal(1.0, size_spread, cars)
+    start = np.stack([rng.uniform(8, 30, cars), rng.uniform(-7, 7, cars), rng.uniform(-np.pi, np.pi, cars)], 1)
+    speed = rng.uniform(0, 8, cars)
+    sink = rng.uniform(0.0, 0.4, (frames, cars))
+    out = []
+    for f in range(frames):
+        fits = []
+        for c in range(cars):
+            x, y, yaw = start[c]
+            x, y = x + 0.1 * f * speed[c] * np.cos(yaw), y + 0.1 * f * speed[c] * np.sin(yaw)
+            T = T_cw @ make_T(rot_z(yaw), [x, y, 0.0])
+            true_mesh = _box_mesh(*(prior * factor[c]))
+            uv, _ = project(KITTI_CAM, true_mesh.vertices @ T[:3, :3].T + T[:3, 3])
+            box = np.array([*uv.min(0), *uv.max(0)])
+            T_fit = T.copy()
+            T_fit[:3, 3] = T[:3, 3] / factor[c] - sink[f, c] * T[:3, 2]
+            fits.append(VehicleFit(T_cam_from_vehicle=T_fit, shape_coeffs=np.zeros(4), dimensions_lwh=prior,
+                                   vehicle_type="hatchback", mesh=_box_mesh(*prior), confidence=0.8,
+                                   detection=Detection(box, 0.9, "car", "gt")))
+        out.append(fits)
+    return out, KITTI_CAM
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+@pytest.mark.parametrize("height_m", [1.40, 1.90])
+def test_a_stream_of_cars_of_known_size_gives_the_height_within_3_percent(height_m, seed):
+    """Height, pitch and roll all estimated, sizes within 2 % of the prior (with 5 %, the size sample
+    itself moves the height by up to 3 % with the pitch held and 7 % with it free: measured)."""
+    from perceive.fitting.ground import observations_from_fits
+
+    stream, cam = _stream_of_fits(height_m, seed=seed, size_spread=0.02)
+    ids = list(range(len(stream[0])))
+    obs = [o for f, fits in enumerate(stream) for o in observations_from_fits(fits, f, camera=cam, vehicle_ids=ids)]
+    e = estimate_ground(obs)
+    assert abs(e.height_m - height_m) < 0.03 * height_m, e
+    assert abs(np.degrees(e.pitch_rad)) < 0.5 and abs(np.degrees(e.roll_rad)) < 0.5, e
+    # The fitted boxes' bottom centres (no camera: not anchored on the boxes' bottom rows) sink with
+    # the fitted shapes and put the camera too high.
+    centre = estimate_ground([o for f, fits in enumerate(stream) for o in observations_from_fits(fits, f)])
+    assert centre.height_m - height_m > 0.05 * height_m, centre
+
+
+def test_frames_of_one_vehicle_count_as_one_vehicle():
+    """Ten cars in twelve frames each: the estimate knows it saw ten vehicles, and its spread (whole
+    cars resampled) covers what their sizes leave (5 % of the height over ten cars, about 1.6 %)."""
+    from perceive.fitting.ground import observations_from_fits
+
+    stream, cam = _stream_of_fits(1.6, seed=1)
+    ids = list(range(len(stream[0])))
+    tied = estimate_ground([o for f, fits in enumerate(stream)
+                            for o in observations_from_fits(fits, f, camera=cam, vehicle_ids=ids)])
+    loose = estimate_ground([o for f, fits in enumerate(stream) for o in observations_from_fits(fits, f, camera=cam)])
+    assert tied.distinct_vehicles == 10 and loose.distinct_vehicles == tied.vehicles == 120
+    assert abs(tied.height_m - 1.6) < 3 * tied.height_std_m, tied
+    assert 0.005 < tied.height_std_m / 1.6 < 0.05, tied
