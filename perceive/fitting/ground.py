@@ -95,7 +95,8 @@ class GroundEstimationConfig:
     """Which vehicles count and how they are weighted."""
 
     min_vehicles: int = 3
-    """Fewer usable vehicles: no estimate (the caller falls back to its defaults)."""
+    """Fewer distinct usable vehicles: no estimate (the caller looks at more frames or falls back to
+    its defaults)."""
     max_depth_m: float = 50.0
     """Farther contact points are left out (their fitted depth is least certain)."""
     min_box_height_px: float = 20.0
@@ -285,7 +286,7 @@ def estimate_ground(obs: list[GroundObservation], height_m: float | None = None,
                     roll_rad: float | None = None, cfg: GroundEstimationConfig = GroundEstimationConfig(),
                     seed: int = 0) -> GroundEstimate | None:
     """Robust plane through the vehicles' road points, one size factor per vehicle
-    (:func:`_solve`); None with fewer than ``cfg.min_vehicles`` observations.
+    (:func:`_solve`); None with fewer than ``cfg.min_vehicles`` distinct vehicles.
 
     A given ``height_m`` / ``pitch_rad`` / ``roll_rad`` is held fixed; the others are estimated (roll
     is held at 0 when the pitch is given, since a camera whose pitch is known is usually levelled).
@@ -297,6 +298,8 @@ def estimate_ground(obs: list[GroundObservation], height_m: float | None = None,
     if len(obs) < cfg.min_vehicles or not free:
         return None
     ev = _Evidence.of(obs)
+    if ev.groups < cfg.min_vehicles:  # one vehicle in many frames is one vehicle's size
+        return None
     x, r = _solve(ev, free, fixed, cfg)
     # One round of outlier rejection, then the final solve.
     keep = _inliers(ev, r, x[0], cfg)
