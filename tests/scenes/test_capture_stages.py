@@ -115,3 +115,23 @@ def test_frame_outcome_is_frozen():
     o = FrameOutcome(frame=None, dense=(), result=None, states=(), T_world_from_cam=np.eye(4), timings_ms={})
     with pytest.raises(dataclasses.FrozenInstanceError):
         o.states = (1,)
+
+
+def test_calibration_chains_a_vehicles_boxes_over_frames():
+    """The calibration's vehicle numbers: a box overlapping one of the previous frame's keeps its
+    number, a new or far-moved one gets a new number, two boxes never share one."""
+    from core.types import Detection
+    from scenes.capture_stages import _BoxChain
+
+    class Fit:
+        def __init__(self, box):
+            self.detection = Detection(np.asarray(box, np.float32), 0.9, "car", "gt")
+
+    chain = _BoxChain()
+    assert chain.ids([Fit([0, 0, 100, 50]), Fit([200, 0, 260, 40])]) == [0, 1]
+    # Both cars moved 5 px (listed the other way round) and a third appeared; no box: a new number.
+    assert chain.ids([Fit([205, 0, 265, 40]), Fit([5, 0, 105, 50]), Fit([600, 0, 650, 30])]) == [1, 0, 2]
+    no_box = Fit([0, 0, 1, 1])
+    no_box.detection = None
+    assert chain.ids([Fit([5, 0, 105, 50]), Fit([900, 0, 950, 30]), no_box]) == [0, 3, 4]
+    assert chain.ids([]) == [] and chain.ids([Fit([5, 0, 105, 50])]) == [5]

@@ -213,3 +213,24 @@ def test_gated_matches_prefers_more_matches_within_the_gate():
     assert sorted(gated_matches(d, d <= 2.0)) == [(0, 1), (1, 0)]
     assert gated_matches(np.zeros((0, 3)), np.zeros((0, 3), bool)) == []
     assert gated_matches(d, d < 0) == []
+
+
+def test_the_camera_height_is_scored_against_the_rig_and_printed(truth):
+    from benchmarks.capture.eval_capture import format_camera_height, score_camera_height
+
+    c = score_camera_height(truth, {"height_m": truth.height_m * 1.1, "pitch_rad": np.radians(0.5),
+                                    "height_source": "estimated", "pitch_source": "estimated",
+                                    "estimate": {"height_std_m": 0.04}})
+    assert c["error_pct"] == pytest.approx(10.0) and c["error_m"] == pytest.approx(0.1 * truth.height_m)
+    assert c["pitch_deg"] == pytest.approx(0.5) and c["source"] == "estimated"
+    line = format_camera_height(c)
+    assert "error +10.0 %" in line and "+- 0.040 m" in line and "(estimated; truth 1.650 m" in line, line
+    given = score_camera_height(truth, {"height_m": truth.height_m, "pitch_rad": 0.0, "height_source": "given"})
+    assert given["error_m"] == 0.0 and given["std_m"] is None
+    assert "+- n/a" in format_camera_height(given)
+
+
+def test_eval_capture_camera_height_takes_truth_or_estimate(tmp_path):
+    r = subprocess.run([str(BIN / "permo"), "eval", "capture", "--clip", str(tmp_path), "--camera-height", "guess"],
+                       check=False, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "--camera-height" in r.stderr
