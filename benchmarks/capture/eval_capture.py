@@ -421,6 +421,8 @@ class EvalCaptureJob:
 
 def run(job: EvalCaptureJob) -> dict:
     """``permo eval capture``: capture the clip of ``job`` with ``job.config`` (the camera: the clip's) and score it."""
+    from benchmarks.lanes.eval_lanes import capture_lane_score
+
     if bool(job.clip) == bool(job.synthetic):
         raise InputError("give --clip DIR (a `permo synth video` folder) or --synthetic, not both" if job.clip
                          else "give --clip DIR (a `permo synth video` folder) or --synthetic")
@@ -446,7 +448,8 @@ def run(job: EvalCaptureJob) -> dict:
            "tracker_preset": job.tracker_preset, **rep,
            "ms_per_frame": result.timings_ms.get("frame"), "refit_ms_per_frame": result.timings_ms.get("refit"),
            "static_tracks": result.stats.get("static_tracks"), "label_free": result.quality,
-           "camera_height": score_camera_height(truth, result.camera_ground)}
+           "camera_height": score_camera_height(truth, result.camera_ground),
+           "lanes": capture_lane_score(clip, result.scene)}
     if job.dump:
         from perceive.formats.kitti_tracking import write_kitti_tracking
         from scenes.kitti_tracking import kitti_rows

@@ -117,6 +117,16 @@ def test_frame_outcome_is_frozen():
         o.states = (1,)
 
 
+def test_the_scene_carries_the_lanes_seen_in_the_clip(run, clip):
+    import json
+
+    result, _, _ = run
+    road = json.loads((clip / "labels" / "000000.json").read_text())["road"]
+    lanes = result.scene.lanes
+    assert lanes is not None and lanes.frames == 3  # every second frame of five
+    assert lanes.width_m == pytest.approx(road["lane_width"], abs=0.15)
+
+
 def test_calibration_chains_a_vehicles_boxes_over_frames():
     """The calibration's vehicle numbers: a box overlapping one of the previous frame's keeps its
     number, a new or far-moved one gets a new number, two boxes never share one."""
