@@ -21,6 +21,7 @@ EVAL_COMMANDS: dict[str, str] = {
     "ego": "permo_cli.evaluation.ego",
     "capture": "permo_cli.evaluation.capture",
     "lanes": "permo_cli.evaluation.lanes",
+    "ground": "permo_cli.evaluation.ground",
 }
 """``permo eval`` subcommand -> the module that defines it."""
 
