@@ -175,6 +175,11 @@ SECTIONS: tuple[Section, ...] = (
     Section("capture-steps", "Tracking: what the refit and the export check each do", 8, False,
             tuple(f"permo eval capture --synthetic --frames 60 --seed 0 --detector gt --camera-motion static{extra}"
                   for extra in ("", " --no-plausibility", " --no-refit --no-plausibility"))),
+    Section("camera-height", "Camera height self-calibration", 16, True,
+            (*(f"permo eval ground --kitti $T/kitti_object --detector {d}" for d in ("gt", "ssd-mobilenet")),
+             *(f"permo eval capture --synthetic --frames 60 --seed {s}{' --ego-motion' if drive else ''} --detector gt "
+               f"--camera-motion {'estimate' if drive else 'static'} --camera-height estimate"
+               for s in (0, 1) for drive in (False, True)))),
     Section("ego", "Tracking: ego-motion", 4, False,
             (CLIP, "permo eval ego --clip CLIP", "permo eval ego --clip CLIP --bundle on")),
     Section("lanes", "Scenario road: lanes from the video", 6, True,
