@@ -26,7 +26,7 @@ import numpy as np
 from core.geometry import transform_points
 from core.log import get_logger
 from core.types import CameraIntrinsics, VehicleFit
-from perceive.texture.layout import TexelLayout, face_normals, texel_points
+from perceive.texture.layout import TexelLayout, face_normals
 
 log = get_logger(__name__)
 
@@ -127,30 +127,42 @@ def visible_texels(image_rgb: np.ndarray, cam: CameraIntrinsics, fit: VehicleFit
     rgb = np.zeros((n, 3), np.float32)
     conf = np.zeros(n, np.float32)
     H, W = cam.height, cam.width
-    T = np.asarray(fit.T_cam_from_vehicle, np.float64)
-    verts = np.asarray(fit.mesh.vertices, np.float64)
-    pts = transform_points(T, texel_points(layout, verts, fit.mesh.faces))
-    nrm = face_normals(verts, fit.mesh.faces)[layout.face] @ T[:3, :3].T
+    faces = np.asarray(fit.mesh.faces, np.int64)
+    vc = transform_points(np.asarray(fit.T_cam_from_vehicle, np.float64), np.asarray(fit.mesh.vertices, np.float64))
+    fn = face_normals(vc, faces)
+    # Faces culled before any texel is posed: n . p is linear over a face, so a face none of whose
+    # corners faces the camera (or lies in front of it) has no texel that does.
+    corners = vc[faces]  # (F, 3, 3)
+    facing = (-np.einsum("fd,fkd->fk", fn, corners)).max(1) > 0
+    keep = facing & (corners[:, :, 2].max(1) > 0.05)
+    idx = np.flatnonzero(keep[layout.face])
+    pts = np.einsum("nk,nkd->nd", layout.bary[idx], vc[faces[layout.face[idx]]])
+    nrm = fn[layout.face[idx]]
     z = pts[:, 2]
-    front = z > 0.05
-    dist = np.linalg.norm(pts, axis=1)
+    dist = np.sqrt(np.einsum("ij,ij->i", pts, pts))
+    cos_i = -np.einsum("ij,ij->i", nrm, pts) / np.maximum(dist, 1e-9)
+    cand = (z > 0.05) & (cos_i > 0.05)
+    idx, pts, z, cos_i = idx[cand], pts[cand], z[cand], cos_i[cand]
     cosv = np.zeros(n)
-    cosv[front] = -np.einsum("ij,ij->i", nrm[front], pts[front]) / np.maximum(dist[front], 1e-9)
-    cand = front & (cosv > 0.05)
-    idx = np.flatnonzero(cand)
-    u = cam.fx * pts[idx, 0] / z[idx] + cam.cx
-    v = cam.fy * pts[idx, 1] / z[idx] + cam.cy
+    cosv[idx] = cos_i
+    u = cam.fx * pts[:, 0] / z + cam.cx
+    v = cam.fy * pts[:, 1] / z + cam.cy
+    zt = z
     c = np.round(u).astype(np.int64)
     r = np.round(v).astype(np.int64)
     inb = (c >= border_px) & (c < W - border_px) & (r >= border_px) & (r < H - border_px)
-    idx, u, v, c, r = idx[inb], u[inb], v[inb], c[inb], r[inb]
-    own = buffers.instance == k + 1
+    idx, u, v, c, r, zt = idx[inb], u[inb], v[inb], c[inb], r[inb], zt[inb]
+    if len(idx) == 0:
+        return VisibleTexels(rgb=rgb, confidence=conf)
+    # The silhouette test on the window the texels land in only (a vehicle is a small part of a frame).
+    r0, r1 = max(int(r.min()) - border_px - 1, 0), min(int(r.max()) + border_px + 2, H)
+    c0, c1 = max(int(c.min()) - border_px - 1, 0), min(int(c.max()) + border_px + 2, W)
+    own = buffers.instance[r0:r1, c0:c1] == k + 1
     if border_px > 0:
         own = cv2.erode(own.astype(np.uint8), np.ones((2 * border_px + 1,) * 2, np.uint8)).astype(bool)
-    ok = own[r, c]
+    ok = own[r - r0, c - c0]
     # Depth test: the pixel-centre depth differs from the texel's by the surface slope over at most
     # half a pixel, so the tolerance grows at grazing angles and with distance.
-    zt = z[idx]
     tol = depth_tol_m + 1.0 * (zt / cam.fx) / np.maximum(cosv[idx], 0.1)
     ok &= np.abs(buffers.depth[r, c] - zt) <= tol
     if instance_map is not None:
