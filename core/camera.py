@@ -301,6 +301,16 @@ def project(cam: CameraIntrinsics, points_cam: np.ndarray) -> tuple[np.ndarray, 
     return uv, z
 
 
+def crop_camera(cam: CameraIntrinsics, window: tuple[int, int, int, int]) -> CameraIntrinsics:
+    """The camera of the pixel window ``(row0, row1, col0, col1)`` (half-open) of ``cam``'s image:
+    the principal point shifted, the size the window's; a pixel (r, c) of the crop is (r + row0,
+    c + col0) of the frame."""
+    r0, r1, c0, c1 = (int(x) for x in window)
+    if not (0 <= r0 < r1 <= cam.height and 0 <= c0 < c1 <= cam.width):
+        raise ValueError(f"window {window} is not inside the {cam.width}x{cam.height} image")
+    return replace(cam, cx=cam.cx - c0, cy=cam.cy - r0, width=c1 - c0, height=r1 - r0)
+
+
 def back_project(cam: CameraIntrinsics, uv: np.ndarray, depth: np.ndarray) -> np.ndarray:
     """(N, 2) pixels with (N,) depths z -> (N, 3) camera-frame points. Inverse of :func:`project`."""
     uv = np.asarray(uv, dtype=np.float64).reshape(-1, 2)

@@ -1,12 +1,14 @@
 """Texture each track from its best few views instead of from every frame.
 
-Texturing a frame costs two things: sampling the visible texels through the fitted meshes (one
-z-buffer per frame, cheap) and completing the atlas (part, symmetric and Poisson prior filling,
-about a second per vehicle). Per frame completion is wasted in a video: the track's fused texture is
-completed again from the fused visible texels anyway. So capture keeps, per track, the visible texels
-of its ``n`` best views only (largest unoccluded, in-image mask area times fit confidence: the
-closest, least occluded, least truncated looks), fuses them when the track ends, and completes once.
-Memory stays bounded: at most ``n`` texel states per live track; an ended track keeps only its atlas.
+Texturing a view costs two things: sampling the visible texels through the fitted meshes (one
+z-buffer of the vehicles over the view) and completing the atlas (part, symmetric and Poisson prior
+filling). Per frame completion is wasted in a video: the track's fused texture is completed again
+from the fused visible texels anyway. So capture keeps, per track, its ``n`` best views (largest
+unoccluded, in-image mask area times fit confidence: the closest, least occluded, least truncated
+looks), chosen before anything is rendered; only when the track ends are those ``n`` views sampled,
+fused and completed once. A kept view holds the window of the frame the vehicle can cover (and the
+frame's fits, which may occlude it), so memory stays bounded: at most ``n`` windows per live track;
+an ended track keeps only its atlas.
 """
 
 from __future__ import annotations
@@ -21,18 +23,48 @@ from core.types import CameraIntrinsics, VehicleFit, VehicleTexture
 log = get_logger(__name__)
 
 
+@dataclass(frozen=True)
+class ViewCrop:
+    """One kept view of a vehicle: the window of its frame the fitted mesh can cover."""
+
+    image: np.ndarray
+    """(h, w, 3) uint8 RGB pixels of the window."""
+    instance_map: np.ndarray
+    """(h, w) int32 observed instance labels of the window (``j + 1`` for ``fits[j]``)."""
+    camera: CameraIntrinsics
+    """The window's camera (``core.camera.crop_camera`` of the frame's)."""
+    fits: tuple[VehicleFit, ...]
+    """Every fit of the frame (the others may occlude this one), camera frame."""
+    k: int
+    """This vehicle's index in ``fits``."""
+
+
+def crop_view(image_rgb: np.ndarray, cam: CameraIntrinsics, fits: list[VehicleFit], instance_map: np.ndarray,
+              k: int) -> ViewCrop | None:
+    """The window of one frame that fit ``k`` can cover (None when it projects outside the image);
+    sampling it gives the texels sampling the whole frame would."""
+    from core.camera import crop_camera
+    from perceive.texture.visible import view_window
+
+    w = view_window(cam, fits[k])
+    if w is None:
+        return None
+    r0, r1, c0, c1 = w
+    return ViewCrop(np.array(image_rgb[r0:r1, c0:c1], copy=True),
+                    np.array(instance_map[r0:r1, c0:c1], np.int32, copy=True), crop_camera(cam, w), tuple(fits), k)
+
+
 @dataclass
 class _View:
     score: float
     frame_index: int
     weight: float
-    state: object
-    """perceive.texture.complete.TexelState of this view's visible texels."""
+    crop: ViewCrop
 
 
 @dataclass
 class BestViews:
-    """Per-key (a tracker record) top-``n`` views; ``texture(key)`` fuses and completes them."""
+    """Per-key (a tracker record) top-``n`` views; ``texture(key)`` samples, fuses and completes them."""
 
     n: int
     template: object
@@ -40,9 +72,9 @@ class BestViews:
     min_gain: float = 1.25
     """Once ``n`` views are kept, a new one must score this much more than the worst kept one: a
     vehicle coming closer grows a little every frame, and without the margin nearly every frame
-    would be sampled only to be replaced by the next."""
+    would be copied only to be replaced by the next."""
     textured_views: int = 0
-    """Views whose visible texels were sampled (the cost that scales with frames)."""
+    """Views whose visible texels were sampled (at most ``n`` per track)."""
     completions: int = 0
     texture_ms: float = 0.0
     """Wall time spent on texture work so far, milliseconds."""
@@ -60,32 +92,24 @@ class BestViews:
     def offer_frame(self, image_rgb: np.ndarray, cam: CameraIntrinsics, fits: list[VehicleFit],
                     instance_map: np.ndarray, candidates: list[tuple[int, int]], frame_index: int = -1) -> None:
         """Consider one frame's views: ``candidates`` are (key, fit index) pairs; ``instance_map``
-        is the frame's observed instance map (fit k is label k + 1)."""
+        is the frame's observed instance map (fit k is label k + 1). Nothing is rendered here: a
+        view that enters a top ``n`` is kept as its window."""
         import time
-
-        from perceive.texture.api import visible_states
-        from perceive.texture.complete import TexelState
 
         t0 = time.perf_counter()
         im = np.asarray(instance_map)
         area = np.bincount(im.ravel(), minlength=len(fits) + 1)
-        chosen = []
         for key, k in candidates:
             score = float(area[k + 1]) * float(fits[k].confidence)
-            if score > 0 and self.wants(key, score):
-                chosen.append((key, k, score))
-        if chosen:
-            states = visible_states(image_rgb, cam, fits, self.template, im, only=[k for _, k, _ in chosen])
-            for (key, k, score), st in zip(chosen, states):
-                # Kept in float32 (about 2.8 MB a view instead of 5.4): n views of every live track
-                # are held at once, and sampled colours do not need more.
-                st = TexelState(rgb=st.rgb.astype(np.float32), confidence=st.confidence.astype(np.float32),
-                                source=st.source)
-                v = self._views.setdefault(key, [])
-                v.append(_View(score, int(frame_index), float(fits[k].confidence), st))
-                v.sort(key=lambda x: -x.score)
-                del v[self.n:]
-            self.textured_views += len(chosen)
+            if score <= 0 or not self.wants(key, score):
+                continue
+            crop = crop_view(image_rgb, cam, fits, im, k)
+            if crop is None:
+                continue
+            v = self._views.setdefault(key, [])
+            v.append(_View(score, int(frame_index), float(fits[k].confidence), crop))
+            v.sort(key=lambda x: -x.score)
+            del v[self.n:]
         self.texture_ms += (time.perf_counter() - t0) * 1e3
 
     def pending(self) -> list[int]:
@@ -99,16 +123,18 @@ class BestViews:
         """The fused, completed texture of ``key``'s kept views (and forget them); None without views."""
         import time
 
-        from perceive.texture.api import complete_state
-        from perceive.texture.complete import TexelState
+        from perceive.texture.api import complete_state, visible_states
         from perceive.texture.fuse import fuse_visible
 
         views = self._views.pop(key, [])
         if not views:
             return None
         t0 = time.perf_counter()
-        states = [TexelState(rgb=v.state.rgb.astype(np.float64), confidence=v.state.confidence.astype(np.float64),
-                             source=v.state.source) for v in views]
+        states = []
+        for v in views:
+            c = v.crop
+            states += visible_states(c.image, c.camera, list(c.fits), self.template, c.instance_map, only=[c.k])
+        self.textured_views += len(views)
         fused = states[0] if len(states) == 1 else fuse_visible(states, [v.weight for v in views])
         tex, _ = complete_state(fused, self.template)
         self.completions += 1

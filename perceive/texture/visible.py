@@ -103,6 +103,21 @@ def _splat_buffers(cam: CameraIntrinsics, fits: list[VehicleFit]) -> FrameBuffer
     return FrameBuffers(owner.reshape(H, W), np.where(d >= 1e9, np.inf, d).astype(np.float32))
 
 
+def view_window(cam: CameraIntrinsics, fit: VehicleFit, pad_px: int = 4) -> tuple[int, int, int, int] | None:
+    """(row0, row1, col0, col1) half-open pixel window of ``cam``'s image that holds every pixel the
+    fitted mesh can cover (its projected vertices' box, ``pad_px`` more on each side); the whole
+    image when a vertex is behind the camera, None when the mesh projects outside the image."""
+    vc = transform_points(np.asarray(fit.T_cam_from_vehicle, np.float64), np.asarray(fit.mesh.vertices, np.float64))
+    H, W = cam.height, cam.width
+    if (vc[:, 2] <= 0.05).any():
+        return 0, H, 0, W
+    u = cam.fx * vc[:, 0] / vc[:, 2] + cam.cx
+    v = cam.fy * vc[:, 1] / vc[:, 2] + cam.cy
+    c0, c1 = max(int(np.floor(u.min())) - pad_px, 0), min(int(np.ceil(u.max())) + pad_px + 1, W)
+    r0, r1 = max(int(np.floor(v.min())) - pad_px, 0), min(int(np.ceil(v.max())) + pad_px + 1, H)
+    return (r0, r1, c0, c1) if r0 < r1 and c0 < c1 else None
+
+
 def bilinear(image: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
     """(N, 3) float32 bilinear samples of an (H, W, 3) image at pixel coordinates (OpenCV centres)."""
     n = len(u)
