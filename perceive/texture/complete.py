@@ -135,6 +135,14 @@ def poisson_fill_coarse(fine: TexelLayout, coarse: TexelLayout, unknown: np.ndar
     return guide[U] + d
 
 
+def fill_offsets(layout: TexelLayout, unknown: np.ndarray, known: np.ndarray, values: np.ndarray, guide: np.ndarray,
+         eps: float = 1e-4, coarse: TexelLayout | None = None) -> np.ndarray:
+    """:func:`poisson_fill_coarse` where a ``coarse`` layout is given, else :func:`poisson_fill`."""
+    if coarse is not None:
+        return poisson_fill_coarse(layout, coarse, unknown, known, values, guide, eps)
+    return poisson_fill(layout, unknown, known, values, guide, eps)
+
+
 def _system(e: np.ndarray, unknown: np.ndarray, d_known: np.ndarray, eps: float):
     """(A, rhs): A = L_UU + eps I over the unknown nodes, rhs = -L_UK d_K."""
     n = len(unknown)
@@ -190,10 +198,14 @@ class CompletionConfig:
     prior_solve_scale: int = 2
     """The prior stage solves its offset field at 1 / this resolution (1: exact, at texel
     resolution; 2: half resolution plus smoothing, about 4x faster)."""
+    blend_solve_coarse: bool = True
+    """The part and symmetric stages' Poisson blends solved like the prior stage's, on the coarse
+    layout (where ``prior_solve_scale`` > 1 gives one) plus smoothing: their offset fields are
+    harmonic too, and the full-resolution factorisations were most of the completion's time."""
 
 
 def part_completion(state: TexelState, layout: TexelLayout, prior_rgb: np.ndarray,
-                    cfg: CompletionConfig = CompletionConfig()) -> TexelState:
+                    cfg: CompletionConfig = CompletionConfig(), coarse: TexelLayout | None = None) -> TexelState:
     """Stage 2: fill holes of partly seen parts from their own visible texels."""
     out = state.copy()
     seen = state.source == VISIBLE
@@ -229,7 +241,7 @@ def part_completion(state: TexelState, layout: TexelLayout, prior_rgb: np.ndarra
         return out
     # Seamless: guidance = colour-transferred prior of the part, boundary = the seen texels.
     guide = np.where(defined[:, None], target, state.rgb)
-    vals = poisson_fill(layout, fill, seen, state.rgb, guide, cfg.eps)
+    vals = fill_offsets(layout, fill, seen, state.rgb, guide, cfg.eps, coarse)
     out.rgb[fill] = np.clip(vals, 0, 255)
     out.confidence[fill] = conf_fill[fill]
     out.source[fill] = PART
@@ -237,7 +249,7 @@ def part_completion(state: TexelState, layout: TexelLayout, prior_rgb: np.ndarra
 
 
 def symmetric_completion(state: TexelState, layout: TexelLayout,
-                         cfg: CompletionConfig = CompletionConfig()) -> TexelState:
+                         cfg: CompletionConfig = CompletionConfig(), coarse: TexelLayout | None = None) -> TexelState:
     """Stage 3: copy seen mirror texels where they beat the current content."""
     out = state.copy()
     m = layout.mirror
@@ -257,7 +269,7 @@ def symmetric_completion(state: TexelState, layout: TexelLayout,
         S = state.rgb.copy()
         S[src_seen] = state.rgb[m[src_seen]]
         known = (state.source != EMPTY) & ~take
-        vals = poisson_fill(layout, take, known, state.rgb, S, cfg.eps)
+        vals = fill_offsets(layout, take, known, state.rgb, S, cfg.eps, coarse)
         out.rgb[take] = np.clip(vals, 0, 255)
     else:
         out.rgb[take] = copied[take]
@@ -297,10 +309,8 @@ def prior_completion(state: TexelState, layout: TexelLayout, prior_rgb: np.ndarr
         return out
     guide = transferred_prior(state, layout, prior_rgb)
     known = ~unknown
-    if cfg.prior_solve_scale > 1 and coarse is not None:
-        vals = poisson_fill_coarse(layout, coarse, unknown, known, state.rgb, guide, cfg.eps)
-    else:
-        vals = poisson_fill(layout, unknown, known, state.rgb, guide, cfg.eps)
+    vals = fill_offsets(layout, unknown, known, state.rgb, guide, cfg.eps,
+                        coarse if cfg.prior_solve_scale > 1 else None)
     out.rgb[unknown] = np.clip(vals, 0, 255)
     out.confidence[unknown] = 0.0
     out.source[unknown] = PRIOR
@@ -313,10 +323,11 @@ def complete(state: TexelState, layout: TexelLayout, prior_rgb: np.ndarray,
     """All stages in order; returns the final state and, with ``keep_stages``, the state after each
     stage (visible, part, symmetric, prior)."""
     stages = [state.copy()] if keep_stages else []
-    s = part_completion(state, layout, prior_rgb, cfg)
+    blend = coarse if cfg.blend_solve_coarse else None
+    s = part_completion(state, layout, prior_rgb, cfg, blend)
     if keep_stages:
         stages.append(s.copy())
-    s = symmetric_completion(s, layout, cfg)
+    s = symmetric_completion(s, layout, cfg, blend)
     if keep_stages:
         stages.append(s.copy())
     s = prior_completion(s, layout, prior_rgb, cfg, coarse)
