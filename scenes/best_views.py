@@ -73,11 +73,16 @@ class BestViews:
     """Once ``n`` views are kept, a new one must score this much more than the worst kept one: a
     vehicle coming closer grows a little every frame, and without the margin nearly every frame
     would be copied only to be replaced by the next."""
+    fusion: object = None
+    """perceive.texture.fuse.FusionConfig of the views' fusion (None: its defaults)."""
     textured_views: int = 0
     """Views whose visible texels were sampled (at most ``n`` per track)."""
     completions: int = 0
     texture_ms: float = 0.0
     """Wall time spent on texture work so far, milliseconds."""
+    texture_cpu_ms: float = 0.0
+    """CPU time of this process spent on texture work so far, milliseconds (on a loaded machine
+    the wall time says more about the load than about the work)."""
     _views: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -96,7 +101,7 @@ class BestViews:
         view that enters a top ``n`` is kept as its window."""
         import time
 
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         im = np.asarray(instance_map)
         area = np.bincount(im.ravel(), minlength=len(fits) + 1)
         for key, k in candidates:
@@ -111,6 +116,7 @@ class BestViews:
             v.sort(key=lambda x: -x.score)
             del v[self.n:]
         self.texture_ms += (time.perf_counter() - t0) * 1e3
+        self.texture_cpu_ms += (time.process_time() - c0) * 1e3
 
     def pending(self) -> list[int]:
         """Keys that hold views (a copy: :meth:`texture` and :meth:`drop` remove them)."""
@@ -124,19 +130,20 @@ class BestViews:
         import time
 
         from perceive.texture.api import complete_state, visible_states
-        from perceive.texture.fuse import fuse_visible
+        from perceive.texture.fuse import fuse_template_views
 
         views = self._views.pop(key, [])
         if not views:
             return None
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         states = []
         for v in views:
             c = v.crop
             states += visible_states(c.image, c.camera, list(c.fits), self.template, c.instance_map, only=[c.k])
         self.textured_views += len(views)
-        fused = states[0] if len(states) == 1 else fuse_visible(states, [v.weight for v in views])
+        fused = fuse_template_views(states, [v.weight for v in views], self.template, self.fusion)
         tex, _ = complete_state(fused, self.template)
         self.completions += 1
         self.texture_ms += (time.perf_counter() - t0) * 1e3
+        self.texture_cpu_ms += (time.process_time() - c0) * 1e3
         return tex

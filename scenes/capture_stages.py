@@ -364,7 +364,8 @@ class TextureStage:
         """Counters for report.json's ``stats``."""
         v = self.views
         return {"texture_views_per_track": self.n_views, "textured_views": v.textured_views,
-                "texture_completions": v.completions, "texture_total_ms": v.texture_ms}
+                "texture_completions": v.completions, "texture_total_ms": v.texture_ms,
+                "texture_cpu_ms": v.texture_cpu_ms}
 
 
 @dataclass(frozen=True)

@@ -30,7 +30,7 @@ from benchmarks.texture.synthdata import GTSample, gt_atlas, load_sample, sample
 from core.log import get_logger, progress
 from perceive.texture.api import TextureConfig, complete_state, visible_states
 from perceive.texture.complete import STAGE_NAMES, linear_to_srgb, srgb_to_linear
-from perceive.texture.fuse import fuse_visible
+from perceive.texture.fuse import fuse_template_views
 from perceive.texture.layout import texel_layout
 from perceive.texture.render import orbit_camera, orbit_pose, render_atlas
 
@@ -222,7 +222,7 @@ def evaluate_video(data: str | Path, model, frames: int = 8, min_visible_px: int
         truth = gt_atlas(template, v.appearance)
         tex1, _ = complete_state(sts[b], template, config)
         c0 = time.perf_counter()
-        fused = fuse_visible(sts, np.ones(len(sts)))
+        fused = fuse_template_views(sts, np.ones(len(sts)), template)
         texm, _ = complete_state(fused, template, config)
         tfuse.append(time.perf_counter() - c0)
         for tex, dst, cov in ((tex1, single, cover_s), (texm, multi, cover_m)):

@@ -51,15 +51,16 @@ TextureFn = Callable[[list, list], np.ndarray]
 """(training TexelStates, their weights) -> (S, S, 3) uint8 atlas."""
 
 
-def default_texture_fn(template, config=None) -> TextureFn:
-    """The capture's texturing: fuse the visible texels of the views, complete once."""
+def default_texture_fn(template, config=None, fusion=None) -> TextureFn:
+    """The capture's texturing: fuse the visible texels of the views (``fusion``: a
+    ``perceive.texture.fuse.FusionConfig``, the default where None), complete once."""
     from perceive.texture.api import TextureConfig, complete_state
-    from perceive.texture.fuse import fuse_visible
+    from perceive.texture.fuse import fuse_template_views
 
     cfg = config or TextureConfig()
 
     def fn(states: list, weights: list) -> np.ndarray:
-        fused = states[0] if len(states) == 1 else fuse_visible(states, weights)
+        fused = fuse_template_views(states, weights, template, fusion)
         return np.asarray(complete_state(fused, template, cfg)[0].atlas)
 
     return fn

@@ -38,6 +38,23 @@ class FusionConfig:
     median: bool = False
     """Per texel and channel, the median of the kept samples instead of the soft blend (robust to a
     view whose sample is off: a highlight, a shadow, a misregistered edge)."""
+    joint_exposure: bool = True
+    """Exposure gains solved jointly over every pair of overlapping views
+    (:func:`perceive.texture.best_pixels.least_squares_gains`) instead of each view against the
+    reference alone (with ``robust_exposure`` off)."""
+    sharpness_power: float = 0.0
+    """With a layout, each view's score on a part is multiplied by ``min(1, d / blur_ratio)`` to
+    this power, d its detail there relative to the sharpest view's
+    (:func:`perceive.texture.best_pixels.part_sharpness`); 0 ignores sharpness."""
+    blur_ratio: float = 1.0
+    """Relative detail under which a view counts as blurred on a part (1: any view less detailed
+    than the sharpest is down-weighted in proportion)."""
+    deshade: bool = False
+    """With surface normals, each view's samples are divided by its low-frequency shading estimate
+    (:func:`perceive.texture.best_pixels.shading_estimate`) before anything else."""
+    specular_ratio: float | None = None
+    """With ``deshade``, a de-shaded sample brighter than this times its material's median luminance
+    in that view is scaled down to it (specular highlights clamped). None keeps them."""
 
 
 HIGHLIGHT_SLACK = 8.0
@@ -75,10 +92,45 @@ def highlight_mask(rgb: np.ndarray, seen: np.ndarray, ratio: float) -> np.ndarra
         return seen & ~(lum > ratio * ref[None] + HIGHLIGHT_SLACK)
 
 
+def _exposure(rgb: np.ndarray, seen: np.ndarray, score: np.ndarray, cfg: FusionConfig) -> np.ndarray:
+    """(K, 3) gains onto the best-covered view."""
+    from perceive.texture.best_pixels import least_squares_gains
+
+    ref = int(np.argmax(score.sum(1)))
+    if cfg.joint_exposure and not cfg.robust_exposure:
+        return least_squares_gains(rgb, seen, ref)
+    return _exposure_gains(rgb, seen, ref, cfg.robust_exposure)
+
+
+def deshaded(rgb: np.ndarray, seen: np.ndarray, normals: np.ndarray, material: np.ndarray,
+             specular_ratio: float | None) -> np.ndarray:
+    """(K, N, 3) sRGB samples divided (in linear RGB) by each view's shading estimate; with
+    ``specular_ratio``, those brighter than that times their material's median luminance in the view
+    scaled down to it."""
+    from perceive.texture.best_pixels import LUMA, shading_estimate
+    from perceive.texture.complete import linear_to_srgb, srgb_to_linear
+
+    out = rgb.copy()
+    for k in range(len(rgb)):
+        lin = srgb_to_linear(rgb[k]) / shading_estimate(rgb[k], seen[k], normals, material)[:, None]
+        if specular_ratio is not None:
+            lum = lin @ LUMA
+            for m in np.unique(material[seen[k]]):
+                sel = seen[k] & (material == m)
+                cap = specular_ratio * float(np.median(lum[sel]))
+                hot = sel & (lum > cap)
+                lin[hot] *= (cap / lum[hot])[:, None]
+        out[k] = np.where(seen[k][:, None], linear_to_srgb(lin), rgb[k])
+    return out
+
+
 def fuse_visible(states: list[TexelState], weights, sharpness: float | None = None,
-                 match_exposure: bool | None = None, config: FusionConfig | None = None) -> TexelState:
+                 match_exposure: bool | None = None, config: FusionConfig | None = None,
+                 layout=None, normals: np.ndarray | None = None) -> TexelState:
     """Fused visible texels of several observations of one vehicle (completion not applied).
-    ``sharpness`` and ``match_exposure`` override ``config``'s."""
+    ``sharpness`` and ``match_exposure`` override ``config``'s. ``layout`` (the states'
+    :class:`perceive.texture.layout.TexelLayout`) enables the per-part sharpness weights,
+    ``normals`` ((N, 3) unit vehicle-frame surface normal per texel) with it the de-shading."""
     cfg = config or FusionConfig()
     sharp = cfg.sharpness if sharpness is None else sharpness
     w = np.clip(np.asarray(weights, np.float64).reshape(-1), 0, None)
@@ -92,10 +144,22 @@ def fuse_visible(states: list[TexelState], weights, sharpness: float | None = No
     conf = np.stack([s.confidence for s in states])
     score = conf * w[:, None] * seen
     rgb = np.stack([s.rgb for s in states]).astype(np.float64)  # (K, N, 3)
+    if cfg.deshade and layout is not None and normals is not None:
+        rgb = deshaded(rgb, seen, normals, layout.material, cfg.specular_ratio)
     if (cfg.match_exposure if match_exposure is None else match_exposure) and len(states) > 1:
-        rgb = rgb * _exposure_gains(rgb, seen, int(np.argmax(score.sum(1))), cfg.robust_exposure)[:, None]
+        rgb = rgb * _exposure(rgb, seen, score, cfg)[:, None]
+    if layout is not None and cfg.sharpness_power > 0 and len(states) > 1:
+        from perceive.texture.best_pixels import part_sharpness
+
+        rel = np.minimum(1.0, part_sharpness(rgb, seen, layout) / cfg.blur_ratio)
+        score = score * rel[:, layout.part] ** cfg.sharpness_power
     use = seen if cfg.highlight_ratio is None or len(states) < 2 else highlight_mask(rgb, seen, cfg.highlight_ratio)
-    score = score * use
+    return _blend(rgb, conf, score * use, use, sharp, cfg.median)
+
+
+def _blend(rgb: np.ndarray, conf: np.ndarray, score: np.ndarray, use: np.ndarray, sharp: float,
+           median: bool) -> TexelState:
+    """Per texel, the soft blend (weights ``(score / best)^sharp``) or the median of the used samples."""
     best = score.max(0)
     any_seen = best > 0
     rel = np.where(any_seen[None], score / np.maximum(best, 1e-12)[None], 0.0)
@@ -104,7 +168,7 @@ def fuse_visible(states: list[TexelState], weights, sharpness: float | None = No
     n = rgb.shape[1]
     out_rgb = np.zeros((n, 3))
     out_rgb[any_seen] = (ww[:, any_seen, None] * rgb[:, any_seen]).sum(0) / tot[any_seen, None]
-    if cfg.median and len(states) > 2:
+    if median and len(rgb) > 2:
         # Only where three or more views saw the texel: the median of two is their mean.
         many = any_seen & (use.sum(0) >= 3)
         out_rgb[many] = np.nanmedian(np.where(use[:, many, None], rgb[:, many], np.nan), axis=0)
@@ -113,6 +177,24 @@ def fuse_visible(states: list[TexelState], weights, sharpness: float | None = No
     out_conf[any_seen] = conf[k_best[any_seen], np.flatnonzero(any_seen)]
     return TexelState(rgb=np.clip(out_rgb, 0, 255), confidence=out_conf,
                       source=np.where(any_seen, VISIBLE, 0).astype(np.uint8))
+
+
+def template_normals(template, layout) -> np.ndarray:
+    """(N, 3) unit outward normal of each chart texel's face on the template (vehicle frame)."""
+    from perceive.texture.layout import face_normals
+
+    return face_normals(template.mesh.vertices, template.mesh.faces)[layout.face]
+
+
+def fuse_template_views(states: list[TexelState], weights, template, config: FusionConfig | None = None) -> TexelState:
+    """:func:`fuse_visible` with everything the template gives: its layout (per-part sharpness) and
+    surface normals (de-shading)."""
+    from perceive.texture.layout import texel_layout
+
+    if len(states) == 1 and not (config and config.deshade):
+        return states[0]
+    layout = texel_layout(template)
+    return fuse_visible(states, weights, config=config, layout=layout, normals=template_normals(template, layout))
 
 
 def fuse_textures(textures: list[VehicleTexture], weights, template, config=None) -> VehicleTexture:
@@ -128,7 +210,7 @@ def fuse_textures(textures: list[VehicleTexture], weights, template, config=None
         return textures[0]
     layout = texel_layout(template)
     states = [texture_to_state(t, layout) for t in textures]
-    fused = fuse_visible(states, weights)
+    fused = fuse_template_views(states, weights, template)
     tex, _ = complete_state(fused, template, config or TextureConfig())
     return tex
 
