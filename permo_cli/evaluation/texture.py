@@ -25,6 +25,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="with --video: per track, texture from every other view and score PSNR/SSIM of the "
                         "re-render in the held-out views, inside the vehicle's mask (and, on a synthetic clip, "
                         "the albedo PSNR of the same atlas)")
+    p.add_argument("--fusion", action="append", default=[], metavar="OPTION=VALUE",
+                   help="with --holdout-views: a field of the views' fusion (perceive.texture.fuse.FusionConfig), "
+                        "e.g. deshade=true, specular_ratio=1.5, sharpness_power=1, joint_exposure=false; repeatable")
     p.add_argument("--frames", type=int, default=8, metavar="K", help="frames fused per track (default 8)")
     p.add_argument("--limit", type=int, metavar="N", help="use the first N images only")
     p.add_argument("--min-visible-px", type=int, default=500, metavar="P",
@@ -51,12 +54,17 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"{args.video} is a capture file: give --holdout-views to score it")
     if args.holdout_views and args.frames < 2:
         raise InputError("--holdout-views needs --frames of at least 2 (one view to texture, one held out)")
+    if args.fusion and not args.holdout_views:
+        raise InputError("--fusion needs --holdout-views")
+    fusion = fusion_config(args.fusion)
     model = load_default_model()
     out = {}
     if args.data:
         out["images"] = evaluate_images(args.data, model, args.limit, args.min_visible_px, views=not args.no_views)
     if args.video and args.holdout_views:
-        out["holdout_views"] = _holdout(args, model, capture)
+        out["holdout_views"] = _holdout(args, model, capture, fusion)
+        if args.fusion:
+            out["holdout_views"]["fusion"] = list(args.fusion)
     elif args.video:
         out["video"] = evaluate_video(args.video, model, args.frames, args.min_visible_px)
 
@@ -77,11 +85,51 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _holdout(args: argparse.Namespace, model, capture: bool) -> dict:
+def fusion_config(options: list[str]):
+    """The FusionConfig of ``--fusion OPTION=VALUE`` arguments (None without any); a bad name or value
+    is an InputError."""
+    import dataclasses
+    import math
+
+    from perceive.texture.fuse import FusionConfig
+
+    if not options:
+        return None
+    fields = {f.name: f for f in dataclasses.fields(FusionConfig)}
+    values = {}
+    for opt in options:
+        name, sep, raw = opt.partition("=")
+        name = name.strip().replace("-", "_")
+        if not sep or name not in fields:
+            raise InputError(f"--fusion {opt!r}: expected OPTION=VALUE with OPTION one of {', '.join(fields)}")
+        default = getattr(FusionConfig(), name)
+        raw = raw.strip().lower()
+        if isinstance(default, bool):
+            if raw not in ("true", "false", "1", "0"):
+                raise InputError(f"--fusion {opt!r}: {name} is true or false")
+            values[name] = raw in ("true", "1")
+            continue
+        if raw == "none" and name in ("highlight_ratio", "specular_ratio"):
+            values[name] = None
+            continue
+        try:
+            v = float(raw)
+        except ValueError:
+            raise InputError(f"--fusion {opt!r}: {name} is a number") from None
+        if not math.isfinite(v) or v < 0:
+            raise InputError(f"--fusion {opt!r}: {name} must be a finite number >= 0")
+        values[name] = v
+    return FusionConfig(**values)
+
+
+def _holdout(args: argparse.Namespace, model, capture: bool, fusion=None) -> dict:
+    from benchmarks.texture.holdout import default_texture_fn
+
+    fn = default_texture_fn(model.template, fusion=fusion) if fusion is not None else None
     if capture:
         from benchmarks.texture.holdout_capture import evaluate_capture_holdout
 
-        return evaluate_capture_holdout(args.video, model, args.frames)
+        return evaluate_capture_holdout(args.video, model, args.frames, texture_fn=fn)
     from benchmarks.texture.evaluate import evaluate_video_holdout
 
-    return evaluate_video_holdout(args.video, model, args.frames, args.min_visible_px)
+    return evaluate_video_holdout(args.video, model, args.frames, args.min_visible_px, texture_fn=fn)

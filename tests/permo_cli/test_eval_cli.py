@@ -127,3 +127,22 @@ def test_masks_command(permo_eval, tmp_path, capsys):
     assert json.loads(capsys.readouterr().out)["mAP"] == pytest.approx(100.0)
     assert permo_eval(["masks", "--gt", str(tmp_path / "gt.json"), "--pred", str(tmp_path / "none.json")]) == 2
     assert capsys.readouterr().err.count("\n") == 1
+
+
+def test_texture_fusion_options_are_parsed_into_the_fusion_config():
+    from permo_cli.evaluation.texture import fusion_config
+
+    assert fusion_config([]) is None
+    cfg = fusion_config(["deshade=true", "specular-ratio=1.5", "sharpness_power=1", "joint_exposure=0"])
+    assert cfg.deshade and cfg.specular_ratio == 1.5 and cfg.sharpness_power == 1.0 and not cfg.joint_exposure
+    assert fusion_config(["highlight_ratio=none"]).highlight_ratio is None
+
+
+@pytest.mark.parametrize("opt", ["nonsense=1", "deshade=maybe", "sharpness_power=nan", "blur_ratio=-1", "deshade"])
+def test_bad_texture_fusion_option_is_one_line_exit_2(permo_eval, tmp_path, capsys, opt):
+    clip = tmp_path / "clip"
+    clip.mkdir()
+    rc = permo_eval(["texture", "--video", str(clip), "--holdout-views", "--fusion", opt])
+    err = capsys.readouterr().err
+    assert rc == 2
+    assert err.startswith("permo eval: error: ") and err.count("\n") == 1 and "--fusion" in err
