@@ -395,16 +395,26 @@ def mirror_texel_map(uv: np.ndarray, uv_faces: np.ndarray, faces: np.ndarray, mi
     in another order because mirroring flips the winding).
     """
     out = np.full((size, size, 2), np.nan, dtype=np.float32)
-    scale = np.array([size, size], dtype=np.float64)
     uvf = np.asarray(uv, np.float64)[uv_faces]  # (F, 3, 2)
-    for f in range(len(faces)):
-        tri = uvf[f] * scale
-        r, c = triangle_texels(tri, size, size)
-        if len(r) == 0:
-            continue
-        bary = texel_barycentrics(tri, r, c)
-        g = mirror_face[f]
-        # Corner of g holding the mirror of each corner of f.
-        order = [int(np.flatnonzero(faces[g] == mirror_vertex[v])[0]) for v in faces[f]]
-        out[r, c] = (bary @ uvf[g][order]).astype(np.float32)
+    faces = np.asarray(faces, np.int64)
+    mirror_face = np.asarray(mirror_face, np.int64)
+    # All texels at once: the face of each texel centre as rasterize_faces (and a per-face loop in
+    # face order) gives it, its barycentrics there, then the mirror face's corners reordered.
+    face_map = rasterize_faces(uvf, size, size)
+    r, c = np.nonzero(face_map >= 0)
+    if len(r) == 0:
+        return out
+    f = face_map[r, c].astype(np.int64)
+    tri = uvf[f] * size  # (n, 3, 2) texel units
+    e1, e2 = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
+    q = np.stack([c + 0.5, r + 0.5], axis=1) - tri[:, 0]
+    det = e1[:, 0] * e2[:, 1] - e2[:, 0] * e1[:, 1]
+    l1 = (q[:, 0] * e2[:, 1] - e2[:, 0] * q[:, 1]) / det
+    l2 = (e1[:, 0] * q[:, 1] - q[:, 0] * e1[:, 1]) / det
+    bary = np.stack([1 - l1 - l2, l1, l2], axis=1)
+    # Corner of the mirror face g holding the mirror of each corner of f.
+    g_corners = faces[mirror_face]  # (F, 3)
+    order = (g_corners[:, None, :] == np.asarray(mirror_vertex, np.int64)[faces][:, :, None]).argmax(2)  # (F, 3)
+    g_uv = np.take_along_axis(uvf[mirror_face], order[:, :, None], axis=1)  # (F, 3, 2)
+    out[r, c] = np.einsum("nk,nkd->nd", bary, g_uv[f]).astype(np.float32)
     return out
