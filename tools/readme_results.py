@@ -61,6 +61,13 @@ KITTI_TRACK = ("permo eval track --kitti-detections $T/kitti_tracking_val/detect
                "--labels $T/kitti_tracking_val/label_02 --seqmap $T/kitti_tracking_val/evaluate_tracking.seqmap.val")
 
 
+DEMO_CLIP_DIR = "\"$(python -c 'from scenes.capture_run import demo_clip; print(demo_clip().parent)')\""
+FUSION_OPTIONS = ("", " --fusion joint_exposure=false", " --fusion sharpness_power=1", " --fusion sharpness_power=2",
+                  " --fusion sharpness_power=1 --fusion blur_ratio=0.25", " --fusion deshade=true",
+                  " --fusion deshade=true --fusion specular_ratio=1.5")
+"""The texture-fusion section's option sets of ``permo eval texture --holdout-views``."""
+
+
 @dataclass(frozen=True)
 class Section:
     """One section of docs/results.md: its commands, whose outputs make its generated block."""
@@ -161,6 +168,12 @@ SECTIONS: tuple[Section, ...] = (
              ("permo-capture $T/dashcam_udacity/test_video.mp4 --intrinsics $T/dashcam_udacity/camera_intrinsics.json "
               "--out dash/scene.usd -q --overwrite"),
              "permo eval texture --video dash/scene.permo.json --holdout-views")),
+    Section("texture-fusion", "Texture: best pixels and speed", 25, True,
+            ("permo-capture --demo --out demo/scene.usd -q --overwrite",
+             ("permo-capture $T/dashcam_udacity/test_video.mp4 --intrinsics $T/dashcam_udacity/camera_intrinsics.json "
+              "--out dash/scene.usd -q --overwrite"),
+             *(f"permo eval texture --video {clip} --holdout-views{opts}" for opts in FUSION_OPTIONS
+               for clip in (DEMO_CLIP_DIR, "demo/scene.permo.json", "dash/scene.permo.json")))),
     Section("track", "Tracking", 2, False,
             ("permo eval track --synthetic", "permo eval track --synthetic --ego-speed 8")),
     Section("track-kitti", "Tracking: peer benchmark, KITTI tracking val on PointRCNN detections", 3, True,
