@@ -146,7 +146,9 @@ def _build(template, size: int) -> TexelLayout:
         seam_pairs = np.zeros((0, 2), np.int64)
     edges = np.concatenate([grid_pairs, seam_pairs]).astype(np.int64)
     edges = np.sort(edges, axis=1)
-    key = np.unique(edges[:, 0] * n + edges[:, 1])  # one integer per pair: far faster than unique(axis=0)
+    # One integer per pair, sorted and deduplicated: far faster than unique(axis=0).
+    key = np.sort(edges[:, 0] * n + edges[:, 1])
+    key = key[np.concatenate([[True], key[1:] != key[:-1]])]
     edges = np.stack([key // n, key % n], axis=1)
     lap = graph_laplacian(edges, n)
     return TexelLayout(size=size, rows=rows.astype(np.int64), cols=cols.astype(np.int64), index=index, face=face,
