@@ -265,7 +265,7 @@ def format_table(res: dict) -> str:
 
 def evaluate_video_holdout(data: str | Path, model, frames: int = 8, min_visible_px: int = 500,
                            config: TextureConfig | None = None, max_tracks: int | None = None,
-                           texture_fn=None) -> dict:
+                           texture_fn=None, relit: bool = False) -> dict:
     """Held-out-view PSNR/SSIM per track of a ``permo synth video`` clip (``benchmarks.texture.holdout``)
     beside the albedo PSNR of the same atlas against the true one, so the two can be compared where
     the truth is known. Up to ``frames`` observations per track (evenly spread), at least 2."""
@@ -288,7 +288,7 @@ def evaluate_video_holdout(data: str | Path, model, frames: int = 8, min_visible
         sel = np.unique(np.round(np.linspace(0, len(obs) - 1, min(frames, len(obs)))).astype(int))
         views = [TrackView(samples[i].image, samples[i].camera, tuple(v.fit for v in samples[i].vehicles), k,
                            _instance_map(samples[i])) for i, k in (obs[j] for j in sel)]
-        r = holdout_track(views, template, texture_fn, config)
+        r = holdout_track(views, template, texture_fn, config, relit=relit)
         if r is None:
             continue
         i0, k0 = obs[0]

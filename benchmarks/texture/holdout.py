@@ -102,11 +102,33 @@ def view_errors(image: np.ndarray, render: np.ndarray, mask: np.ndarray) -> tupl
     return ((a - b) ** 2)[mm], ssim_map(a, b)[mm]
 
 
+def relit_atlas(atlas: np.ndarray, view: TrackView, template, config=None) -> np.ndarray:
+    """(S, S, 3) uint8 ``atlas`` lit as ``view``'s frame is: every texel the view sees multiplied, in
+    linear RGB, by the view's own low-frequency shading estimate
+    (:func:`perceive.texture.best_pixels.shading_estimate`: 3 light parameters fitted on the frame,
+    as an exposure would be), so an albedo without shading is scored as a renderer would show it."""
+    from perceive.texture.api import TextureConfig, visible_states
+    from perceive.texture.best_pixels import shading_estimate
+    from perceive.texture.complete import VISIBLE, linear_to_srgb, srgb_to_linear
+    from perceive.texture.fuse import template_normals
+    from perceive.texture.layout import texel_layout
+
+    lay = texel_layout(template)
+    st = visible_states(view.image, view.camera, list(view.fits), template, view.instance_map,
+                        config or TextureConfig(), only=[view.k])[0]
+    shade = shading_estimate(st.rgb, st.source == VISIBLE, template_normals(template, lay), lay.material)
+    out = np.array(atlas, np.uint8, copy=True)
+    lin = srgb_to_linear(out[lay.rows, lay.cols]) * shade[:, None]
+    out[lay.rows, lay.cols] = np.clip(np.round(linear_to_srgb(lin)), 0, 255).astype(np.uint8)
+    return out
+
+
 def holdout_track(views: Sequence[TrackView], template, texture_fn: TextureFn | None = None,
-                  config=None, split: tuple[list[int], list[int]] | None = None) -> dict | None:
+                  config=None, split: tuple[list[int], list[int]] | None = None, relit: bool = False) -> dict | None:
     """Held-out-view PSNR/SSIM of one track; None when no held-out view has ``MIN_HELD_PX`` pixels.
     ``template``: the vehicle model's template the fits use; ``split``: (training, held-out) view
-    indices, :func:`split_views` by default."""
+    indices, :func:`split_views` by default; ``relit``: the atlas lit as each held-out frame is
+    (:func:`relit_atlas`) before it is rendered there."""
     from perceive.texture.api import TextureConfig, visible_states
 
     cfg = config or TextureConfig()
@@ -120,7 +142,7 @@ def holdout_track(views: Sequence[TrackView], template, texture_fn: TextureFn | 
     atlas = fn(states, weights)
     sq, ss, used = [], [], 0
     for i in held:
-        img, m = render_into(views[i], atlas)
+        img, m = render_into(views[i], relit_atlas(atlas, views[i], template, cfg) if relit else atlas)
         if m.sum() < MIN_HELD_PX:
             continue
         e, s = view_errors(views[i].image, img, m)

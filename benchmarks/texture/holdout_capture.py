@@ -55,7 +55,8 @@ def capture_views(capture: str | Path) -> tuple[dict[int, list[TrackView]], str]
     return views, video
 
 
-def evaluate_capture_holdout(capture: str | Path, model, frames: int = 8, texture_fn=None, config=None) -> dict:
+def evaluate_capture_holdout(capture: str | Path, model, frames: int = 8, texture_fn=None, config=None,
+                             relit: bool = False) -> dict:
     """Held-out-view PSNR/SSIM of every track of a capture seen in at least 2 frames; up to ``frames``
     views per track, evenly spread."""
     views, video = capture_views(capture)
@@ -65,7 +66,7 @@ def evaluate_capture_holdout(capture: str | Path, model, frames: int = 8, textur
         if len(v) < 2:
             continue
         sel = np.unique(np.round(np.linspace(0, len(v) - 1, min(frames, len(v)))).astype(int))
-        r = holdout_track([v[j] for j in sel], model.template, texture_fn, config)
+        r = holdout_track([v[j] for j in sel], model.template, texture_fn, config, relit=relit)
         if r is not None:
             r.pop("atlas")
             rows.append({"track_id": int(tid), **r})

@@ -28,6 +28,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--fusion", action="append", default=[], metavar="OPTION=VALUE",
                    help="with --holdout-views: a field of the views' fusion (perceive.texture.fuse.FusionConfig), "
                         "e.g. deshade=true, specular_ratio=1.5, sharpness_power=1, joint_exposure=false; repeatable")
+    p.add_argument("--relit", action="store_true",
+                   help="with --holdout-views: light the atlas as each held-out frame is (its own shading "
+                        "estimate, 3 light parameters) before scoring, the measure for an albedo without shading")
     p.add_argument("--frames", type=int, default=8, metavar="K", help="frames fused per track (default 8)")
     p.add_argument("--limit", type=int, metavar="N", help="use the first N images only")
     p.add_argument("--min-visible-px", type=int, default=500, metavar="P",
@@ -54,8 +57,8 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"{args.video} is a capture file: give --holdout-views to score it")
     if args.holdout_views and args.frames < 2:
         raise InputError("--holdout-views needs --frames of at least 2 (one view to texture, one held out)")
-    if args.fusion and not args.holdout_views:
-        raise InputError("--fusion needs --holdout-views")
+    if (args.fusion or args.relit) and not args.holdout_views:
+        raise InputError("--fusion and --relit need --holdout-views")
     fusion = fusion_config(args.fusion)
     model = load_default_model()
     out = {}
@@ -65,6 +68,7 @@ def run(args: argparse.Namespace) -> int:
         out["holdout_views"] = _holdout(args, model, capture, fusion)
         if args.fusion:
             out["holdout_views"]["fusion"] = list(args.fusion)
+        out["holdout_views"]["relit"] = bool(args.relit)
     elif args.video:
         out["video"] = evaluate_video(args.video, model, args.frames, args.min_visible_px)
 
@@ -129,7 +133,8 @@ def _holdout(args: argparse.Namespace, model, capture: bool, fusion=None) -> dic
     if capture:
         from benchmarks.texture.holdout_capture import evaluate_capture_holdout
 
-        return evaluate_capture_holdout(args.video, model, args.frames, texture_fn=fn)
+        return evaluate_capture_holdout(args.video, model, args.frames, texture_fn=fn, relit=args.relit)
     from benchmarks.texture.evaluate import evaluate_video_holdout
 
-    return evaluate_video_holdout(args.video, model, args.frames, args.min_visible_px, texture_fn=fn)
+    return evaluate_video_holdout(args.video, model, args.frames, args.min_visible_px, texture_fn=fn,
+                                  relit=args.relit)

@@ -146,3 +146,11 @@ def test_bad_texture_fusion_option_is_one_line_exit_2(permo_eval, tmp_path, caps
     err = capsys.readouterr().err
     assert rc == 2
     assert err.startswith("permo eval: error: ") and err.count("\n") == 1 and "--fusion" in err
+
+
+def test_relit_needs_holdout_views(permo_eval, tmp_path, capsys):
+    clip = tmp_path / "clip"
+    clip.mkdir()
+    assert permo_eval(["texture", "--video", str(clip), "--relit"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--relit need --holdout-views" in err

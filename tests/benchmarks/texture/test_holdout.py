@@ -127,3 +127,19 @@ def test_holdout_on_a_capture_file_reads_its_video_and_poses(clip, model, tmp_pa
     # True poses and shapes: the captured-pose path scores like the synthetic one (rendered masks
     # instead of the true instance map, so not identically).
     assert r["psnr_db"] > 20 and 0.5 < r["ssim"] <= 1, r
+
+
+def test_relit_scoring_favours_the_deshaded_albedo_and_agrees_with_the_albedo_psnr(clip, model):
+    from benchmarks.texture.evaluate import evaluate_video_holdout
+    from benchmarks.texture.holdout import default_texture_fn
+    from perceive.texture.fuse import FusionConfig
+
+    kw = {"frames": 3, "min_visible_px": 500, "max_tracks": 2}
+    baked = default_texture_fn(model.template)
+    flat = default_texture_fn(model.template, fusion=FusionConfig(deshade=True))
+    # Lit as the held-out frames are, an albedo with the training frames' shading baked in is shaded
+    # twice, the de-shaded one once: relit scoring ranks them as the albedo PSNR does.
+    b = evaluate_video_holdout(clip, model, texture_fn=baked, relit=True, **kw)
+    f = evaluate_video_holdout(clip, model, texture_fn=flat, relit=True, **kw)
+    assert f["psnr_db"] > b["psnr_db"], (b, f)
+    assert f["albedo_psnr_db"] > b["albedo_psnr_db"], (b, f)
