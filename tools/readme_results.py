@@ -168,11 +168,12 @@ SECTIONS: tuple[Section, ...] = (
              ("permo-capture $T/dashcam_udacity/test_video.mp4 --intrinsics $T/dashcam_udacity/camera_intrinsics.json "
               "--out dash/scene.usd -q --overwrite"),
              "permo eval texture --video dash/scene.permo.json --holdout-views")),
-    Section("texture-fusion", "Texture: best pixels and speed", 25, True,
+    Section("texture-fusion", "Texture: best pixels and speed", 35, True,
             ("permo-capture --demo --out demo/scene.usd -q --overwrite",
              ("permo-capture $T/dashcam_udacity/test_video.mp4 --intrinsics $T/dashcam_udacity/camera_intrinsics.json "
               "--out dash/scene.usd -q --overwrite"),
-             *(f"permo eval texture --video {clip} --holdout-views{opts}" for opts in FUSION_OPTIONS
+             *(f"permo eval texture --video {clip} --holdout-views{opts}"
+               for opts in (*FUSION_OPTIONS, *(f" --relit{o}" for o in FUSION_OPTIONS if o == "" or "deshade" in o))
                for clip in (DEMO_CLIP_DIR, "demo/scene.permo.json", "dash/scene.permo.json")))),
     Section("track", "Tracking", 2, False,
             ("permo eval track --synthetic", "permo eval track --synthetic --ego-speed 8")),
