@@ -108,7 +108,7 @@ SECTIONS: tuple[Section, ...] = (
                   for p in ("default", "fast", "tiled", "multiscale"))),
     # The README measured the tight boxes with dense_v3.pt (the masks give the tight boxes).
     Section("tight-boxes", "Detection: tight boxes", 2, True,
-            tuple(f"permo eval detect --images $K/image_2 --labels $K/label_2 --iou {iou}{tight} {V3}"
+            tuple(f"permo eval detect --images $K/image_2 --labels $K/label_2 --iou {iou}{tight}"
                   for iou in ("0.5", "0.7") for tight in ("", " --tight-boxes"))),
     # v5 (shipped) column; the v3 and v4 columns are the same commands with their weights (the real-photo
     # rows of v3 and v4 were measured before and are not rerun here). The KITTI rows of that table come
@@ -191,6 +191,13 @@ SECTIONS: tuple[Section, ...] = (
                   for extra in ("", " --no-plausibility", " --no-refit --no-plausibility"))),
     Section("ego", "Tracking: ego-motion", 4, False,
             (CLIP, "permo eval ego --clip CLIP", "permo eval ego --clip CLIP --bundle on")),
+    Section("lanes", "Scenario road: lanes from the video", 6, True,
+            (*(f"[ -f LANES{s}/manifest.json ] || permo synth video --out LANES{s} --frames 20 --fps 5 --seed {s}{m}"
+               for s, m in ((0, " --ego-motion"), (1, ""), (4, ""))),
+             "permo eval lanes --clip LANES0 --clip LANES1 --clip LANES4",
+             ("permo-capture $T/dashcam_udacity/test_video.mp4 --intrinsics $T/dashcam_udacity/camera_intrinsics.json "
+              "--no-texture --out lanes_dash/scene.xosc --report lanes_dash/report.json -q --overwrite"),
+             "permo scene info lanes_dash/scene.permo.json")),
     Section("fill", "Scene editing: background fill", 17, False,
             ("permo scene fill-psnr --seed 0 --frames 40", "permo scene fill-psnr --seed 0 --frames 40 --ego-motion")),
     Section("demo", "Capture end to end: demo", 2, False, (DEMO,), report="report.json"),
