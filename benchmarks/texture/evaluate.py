@@ -30,7 +30,7 @@ from benchmarks.texture.synthdata import GTSample, gt_atlas, load_sample, sample
 from core.log import get_logger, progress
 from perceive.texture.api import TextureConfig, complete_state, visible_states
 from perceive.texture.complete import STAGE_NAMES, linear_to_srgb, srgb_to_linear
-from perceive.texture.fuse import fuse_visible
+from perceive.texture.fuse import fuse_template_views
 from perceive.texture.layout import texel_layout
 from perceive.texture.render import orbit_camera, orbit_pose, render_atlas
 
@@ -222,7 +222,7 @@ def evaluate_video(data: str | Path, model, frames: int = 8, min_visible_px: int
         truth = gt_atlas(template, v.appearance)
         tex1, _ = complete_state(sts[b], template, config)
         c0 = time.perf_counter()
-        fused = fuse_visible(sts, np.ones(len(sts)))
+        fused = fuse_template_views(sts, np.ones(len(sts)), template)
         texm, _ = complete_state(fused, template, config)
         tfuse.append(time.perf_counter() - c0)
         for tex, dst, cov in ((tex1, single, cover_s), (texm, multi, cover_m)):
@@ -265,7 +265,7 @@ def format_table(res: dict) -> str:
 
 def evaluate_video_holdout(data: str | Path, model, frames: int = 8, min_visible_px: int = 500,
                            config: TextureConfig | None = None, max_tracks: int | None = None,
-                           texture_fn=None) -> dict:
+                           texture_fn=None, relit: bool = False) -> dict:
     """Held-out-view PSNR/SSIM per track of a ``permo synth video`` clip (``benchmarks.texture.holdout``)
     beside the albedo PSNR of the same atlas against the true one, so the two can be compared where
     the truth is known. Up to ``frames`` observations per track (evenly spread), at least 2."""
@@ -288,7 +288,7 @@ def evaluate_video_holdout(data: str | Path, model, frames: int = 8, min_visible
         sel = np.unique(np.round(np.linspace(0, len(obs) - 1, min(frames, len(obs)))).astype(int))
         views = [TrackView(samples[i].image, samples[i].camera, tuple(v.fit for v in samples[i].vehicles), k,
                            _instance_map(samples[i])) for i, k in (obs[j] for j in sel)]
-        r = holdout_track(views, template, texture_fn, config)
+        r = holdout_track(views, template, texture_fn, config, relit=relit)
         if r is None:
             continue
         i0, k0 = obs[0]
