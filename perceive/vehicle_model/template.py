@@ -531,17 +531,21 @@ def _top_profile(p: VehicleParams, topo: GridTopology, x_split: float) -> tuple[
     return xs, zs
 
 
-def vehicle_vertices(p: VehicleParams, topo: GridTopology) -> np.ndarray:
+def vehicle_vertices(p: VehicleParams, topo: GridTopology, door_rear_x: float | None = None) -> np.ndarray:
     """(V, 3) float64 vertices of the vehicle with parameters ``p`` on topology ``topo``.
 
     Vehicle frame: x forward, y left, z up, origin at the bottom-face centre of the body's box
     (ground level; wheel bottoms touch z = 0). The body's box is exactly ``length x width x
     height`` (mirrors excluded: see :func:`box_vertex_mask`).
+
+    ``door_rear_x``: x of the doors' trailing edge (and of the roof's split column); None puts it just
+    ahead of the rear arch, as on a car. A truck's cab ends far ahead of its rear axle
+    (``perceive.vehicle_model.heavy``).
     """
     bad = p.check()
     if bad:
         raise ValueError("invalid vehicle parameters: " + "; ".join(bad))
-    side = _side_grid(p, topo)
+    side = _side_grid(p, topo, door_rear_x)
     out = np.zeros((topo.n_vertices, 3))
     _place_body(out, p, topo, side)
     _place_wheels(out, p, topo, side.x_front_axle, side.x_rear_axle)
@@ -569,7 +573,7 @@ class _SideGrid:
     x_rear_axle: float
 
 
-def _lower_columns(p: VehicleParams, topo: GridTopology):
+def _lower_columns(p: VehicleParams, topo: GridTopology, door_rear_x: float | None = None):
     """(x per column, which columns span a wheel arch, arch outline height per column, x of the door's
     trailing edge, x of the front axle, x of the rear axle) of the side's lower band."""
     nx = topo.nx
@@ -587,7 +591,10 @@ def _lower_columns(p: VehicleParams, topo: GridTopology):
     # vertex never slides in or out of the wheel opening: the shape stays linear enough for PCA).
     cfg = topo.config
     x_door_front = min(x_fa - ra - 0.1, P[1, 0] + 0.05)
-    x_door_rear = x_ra + ra + 0.1
+    x_door_rear = x_ra + ra + 0.1 if door_rear_x is None else float(door_rear_x)
+    if not x_door_front > x_door_rear >= x_ra + ra + 0.1:
+        raise ValueError(f"door trailing edge x {x_door_rear:.2f} m is not between the rear arch and the "
+                         f"door's leading edge ({x_ra + ra + 0.1:.2f}..{x_door_front:.2f} m)")
     cf0 = cfg.n_front_overhang
     cr0 = a3 + cfg.n_arch_gap
     na = cfg.n_arch
@@ -607,7 +614,7 @@ def _lower_columns(p: VehicleParams, topo: GridTopology):
     return xl, arch_cols, z_split, x_door_rear, x_fa, x_ra
 
 
-def _side_grid(p: VehicleParams, topo: GridTopology) -> _SideGrid:
+def _side_grid(p: VehicleParams, topo: GridTopology, door_rear_x: float | None = None) -> _SideGrid:
     """The side grid: lower band sill -> beltline, upper band beltline -> top edge, wheel openings
     recessed, the door mirror pulled out."""
     nx, nz, kb = topo.nx, topo.nz, topo.kb
@@ -616,7 +623,7 @@ def _side_grid(p: VehicleParams, topo: GridTopology) -> _SideGrid:
     xf, xr = L / 2, -L / 2
     P = p.profile_points()
     cfg = topo.config
-    xl, arch_cols, z_split, x_door_rear, x_fa, x_ra = _lower_columns(p, topo)
+    xl, arch_cols, z_split, x_door_rear, x_fa, x_ra = _lower_columns(p, topo, door_rear_x)
     roof_len = P[2, 0] - P[3, 0]
     x_split = float(np.clip(x_door_rear - 0.05, P[3, 0] + 0.2 * roof_len, P[2, 0] - 0.2 * roof_len))
     xt, zt = _top_profile(p, topo, x_split)
