@@ -96,6 +96,11 @@ VEHICLE_CLASSES: tuple[str, ...] = ("car", "van", "truck", "bus")
 """Vehicle classes of the exports' semantic labels. Cars and vans follow from the body type; trucks
 and buses are classes of their own (``Track.vehicle_class``)."""
 
+VEHICLE_TEMPLATES: tuple[str, ...] = ("car", "box_truck", "tanker", "bus")
+"""Templates a vehicle is fitted with: the car template (all seven body types, one PCA shape space)
+and the heavy ones (``perceive.vehicle_model.heavy``), which share its topology, parts and atlas.
+A fit's ``shape_coeffs`` are coefficients of its template's shape space."""
+
 
 def _frozen_array(a: np.ndarray | None, dtype=None) -> np.ndarray | None:
     """Copy-free read-only view so a frozen dataclass is frozen all the way down."""
@@ -443,12 +448,16 @@ class VehicleFit:
     by :class:`perceive.fitting.fit.Fitter` (e.g. from labels)."""
     detection: Detection | None = None
     """The 2D detection this fit came from."""
+    template: str = "car"
+    """One of VEHICLE_TEMPLATES: the template (and shape space) the fit used."""
 
     def __post_init__(self) -> None:
         _freeze_fields(self, {"T_cam_from_vehicle": np.float64, "shape_coeffs": np.float32,
                               "dimensions_lwh": np.float32})
         if self.vehicle_type not in VEHICLE_TYPES:
             raise ValueError(f"unknown vehicle type {self.vehicle_type!r}")
+        if self.template not in VEHICLE_TEMPLATES:
+            raise ValueError(f"unknown template {self.template!r}; expected one of {VEHICLE_TEMPLATES}")
 
 
 @dataclass(frozen=True)

@@ -13,12 +13,17 @@ from __future__ import annotations
 
 import numpy as np
 
-from core.types import VEHICLE_TYPES
+from core.types import VEHICLE_TYPES, VehicleFit
 
 LARGE_LENGTH_M = 6.0
 """A vehicle at least this long (metres) is large: the longest vans and pickups are about 5.9 m."""
 LARGE_HEIGHT_M = 2.5
 """... or at least this tall (metres): high-roof vans reach about 2.5 m, box trucks and buses 3 m and more."""
+
+TEMPLATE_CLASS: dict[str, str] = {"box_truck": "truck", "tanker": "truck", "bus": "bus"}
+"""Class of a vehicle fitted with a heavy template (``core.types.VEHICLE_TEMPLATES`` other than car)."""
+CLASS_TEMPLATES: dict[str, tuple[str, ...]] = {"truck": ("box_truck", "tanker"), "bus": ("bus",)}
+"""The heavy templates a vehicle of a large class is (re)fitted with; the best fit is kept."""
 
 KITTI_CLASS: dict[str, str] = {"car": "Car", "van": "Van", "truck": "Truck", "bus": "Truck"}
 """KITTI object class of each of ``core.types.VEHICLE_CLASSES``. KITTI has no bus class; its large road vehicles are
@@ -56,3 +61,22 @@ def apparent_height_m(box_height_px: float, depth_m: float, fy_px: float) -> flo
     if not (np.isfinite(box_height_px) and np.isfinite(depth_m) and fy_px > 0):
         return float("nan")
     return float(box_height_px) * max(float(depth_m), 0.0) / float(fy_px)
+
+
+def fit_class(fit: VehicleFit, fy: float) -> str:
+    """The vehicle class of one fit. A fit with a heavy template is its template's class. A car-template
+    fit is :func:`reconstructed_class` of its body type and size, where, when the detector also says
+    truck or bus, the size is at least as tall as its box at its depth (a truck fitted with the car
+    template stays as tall as the image shows it). Not otherwise: far away the fitted depth is
+    uncertain, and on the KITTI frames a 23-px hatchback placed at 82 m came out 2.6 m tall by its
+    box. ``fy``: the camera's focal length, pixels."""
+    if fit.template in TEMPLATE_CLASS:
+        return TEMPLATE_CLASS[fit.template]
+    dims = np.asarray(fit.dimensions_lwh, np.float64).copy()
+    label = None if fit.detection is None else fit.detection.label
+    if label in ("truck", "bus"):
+        b = fit.detection.box_xyxy
+        h_img = apparent_height_m(float(b[3] - b[1]), float(fit.T_cam_from_vehicle[2, 3]), fy)
+        if np.isfinite(h_img):
+            dims[2] = max(dims[2], h_img)
+    return reconstructed_class(fit.vehicle_type, dims, label)

@@ -129,6 +129,9 @@ class PerceiveConfig:
     type's range, not converged; perceive.fitting.sanity) with a debug message, so they are never written."""
     max_range_m: float = 150.0
     """Farthest plausible vehicle, metres (sanity filter)."""
+    heavy_templates: bool = True
+    """Refit a vehicle whose class is truck or bus with that class's heavy templates
+    (perceive.fitting.heavy_refit), so its size is not pulled to a car's."""
 
     def __post_init__(self) -> None:
         if not isinstance(self.detect, (DetectorConfig, GtBoxes)):

@@ -25,7 +25,7 @@ from core.fsio import (
     write_text_atomic,
 )
 from core.log import get_logger
-from core.vehicle_class import KITTI_CLASS, apparent_height_m, reconstructed_class
+from core.vehicle_class import KITTI_CLASS, fit_class
 from perceive.config import CameraConfig, PerceiveConfig
 from perceive.runtime import loading_models
 
@@ -372,21 +372,6 @@ def vehicle_json(fit, dense, offset: np.ndarray, fy: float) -> dict:
             "shape_coeffs": [float(v) for v in fit.shape_coeffs], "confidence": fit.confidence,
             "residuals": {} if fit.residuals is None else fit.residuals.as_dict(),
             "mask_cells": int(dense.mask.sum()), "kitti": kitti_line(fit, offset, fy)}
-
-
-def fit_class(fit, fy: float) -> str:
-    """The vehicle class of one fit (:func:`core.vehicle_class.reconstructed_class`): its body type and
-    size; where the detector also says truck or bus, the size is at least as tall as its box at its
-    depth (a truck fitted with a car template stays as tall as the image shows it). Not otherwise: far
-    away the fitted depth is uncertain, and on the KITTI frames a 23-px hatchback placed at 82 m came
-    out 2.6 m tall by its box. ``fy``: the camera's focal length, pixels."""
-    b = fit.detection.box_xyxy
-    dims = np.asarray(fit.dimensions_lwh, np.float64).copy()
-    if fit.detection.label in ("truck", "bus"):
-        h_img = apparent_height_m(float(b[3] - b[1]), float(fit.T_cam_from_vehicle[2, 3]), fy)
-        if np.isfinite(h_img):
-            dims[2] = max(dims[2], h_img)
-    return reconstructed_class(fit.vehicle_type, dims, fit.detection.label)
 
 
 def kitti_line(fit, offset: np.ndarray, fy: float) -> str:

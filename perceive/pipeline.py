@@ -18,6 +18,7 @@ from perceive.config import CameraConfig, NetworkConfig, PerceiveConfig
 from perceive.dense_maps import instance_map_from_dense
 from perceive.fitting.fit import FitPrior, Fitter
 from perceive.fitting.ground import position_on_ground
+from perceive.fitting.heavy_refit import HeavyRefitter
 from perceive.fitting.sanity import SanityConfig, implausibility
 
 log = get_logger(__name__)
@@ -72,6 +73,7 @@ class Perceiver:
                                                 self.model.basis.mean_vertices, lookup=self.fitter.lookup)
         self._type_heights = np.asarray(self.model.basis.type_dims_mean)[:, 2]
         self._sanity_cfg = SanityConfig(max_range_m=cfg.max_range_m, size_source=cfg.fit.size_source or "kitti")
+        self.heavy = HeavyRefitter(cfg.fit) if cfg.heavy_templates else None
         self.texturer = None
         if cfg.texture:
             from perceive.texture import texture_vehicles
@@ -87,7 +89,10 @@ class Perceiver:
         """Whether a fit passes the sanity filter (always, with ``sanity`` off); says why not at debug level."""
         if not self.cfg.sanity:
             return True
-        reason = implausibility(fit, cam, plane, self._sanity_cfg, self.model)
+        if fit.template != "car" and self.heavy is not None:
+            reason = self.heavy.implausibility(fit, cam, plane, self._sanity_cfg)
+        else:
+            reason = implausibility(fit, cam, plane, self._sanity_cfg, self.model)
         if reason is not None:
             b = fit.detection.box_xyxy if fit.detection is not None else np.full(4, np.nan)
             log.debug("dropped the vehicle of box (%.0f, %.0f, %.0f, %.0f): %s", *b, reason)
@@ -139,6 +144,8 @@ class Perceiver:
         times["dense"] = times.get("dense", 0.0) + (time.perf_counter() - t0) * 1e3
         t0 = time.perf_counter()
         fits = self.fitter.fit_frame(dense, cam, ground=plane, priors=priors)
+        if self.heavy is not None:
+            fits = self.heavy.refit_frame(fits, dense, cam, ground=plane, priors=priors)
         kept = [(f, d) for f, d in zip(fits, dense) if f is not None and self._sane(f, cam, plane)]
         times["fit"] = (time.perf_counter() - t0) * 1e3
         t0 = time.perf_counter()

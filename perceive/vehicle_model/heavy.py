@@ -39,7 +39,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from core.types import VEHICLE_TYPES
+from core.types import VEHICLE_TEMPLATES, VEHICLE_TYPES
+from core.vehicle_class import TEMPLATE_CLASS
 from perceive.vehicle_model.basis import build_basis
 from perceive.vehicle_model.library import tyre_radius_width
 from perceive.vehicle_model.model import VehicleModel, build_template, topology
@@ -48,11 +49,11 @@ from perceive.vehicle_model.template import DEFAULT, GridTopology, VehicleParams
 HEAVY_KINDS: tuple[str, ...] = ("box_truck", "tanker", "bus")
 """The heavy templates, by name."""
 
-KIND_CLASS: dict[str, str] = {"box_truck": "truck", "tanker": "truck", "bus": "bus"}
-"""Vehicle class (``core.types.VEHICLE_CLASSES``) of each heavy template."""
+assert set(HEAVY_KINDS) == set(TEMPLATE_CLASS) and set(HEAVY_KINDS) < set(VEHICLE_TEMPLATES)
 
-CLASS_KINDS: dict[str, tuple[str, ...]] = {"truck": ("box_truck", "tanker"), "bus": ("bus",)}
-"""The heavy templates a vehicle of a large class is fitted with (the best fit is kept)."""
+DIMS_STD_FLOOR = 0.08
+"""Smallest size spread (fraction of the mean) of a heavy kind's size prior: a few models span less
+than the kind does on the road (body builders put 5 to 9 m boxes on the same chassis)."""
 
 # (model, length, width, height, wheelbase) in metres.
 KIND_EXAMPLES: dict[str, tuple[tuple[str, float, float, float, float], ...]] = {
@@ -248,9 +249,10 @@ def heavy_model(kind: str, count: int = 16, seed: int = 0, variance: float = 0.9
                         box_vertex_mask=template.box_vertex_mask)
     n_types, r = len(VEHICLE_TYPES), basis.num_components
     ti = VEHICLE_TYPES.index("van")
+    dims_mean = basis.type_dims_mean[ti:ti + 1]
+    dims_std = np.maximum(basis.type_dims_std[ti:ti + 1], DIMS_STD_FLOOR * dims_mean)
     basis = dataclasses.replace(
         basis, type_mean_coeffs=np.zeros((n_types, r)), type_std_coeffs=np.ones((n_types, r)),
-        type_dims_mean=np.repeat(basis.type_dims_mean[ti:ti + 1], n_types, 0),
-        type_dims_std=np.repeat(basis.type_dims_std[ti:ti + 1], n_types, 0))
+        type_dims_mean=np.repeat(dims_mean, n_types, 0), type_dims_std=np.repeat(dims_std, n_types, 0))
     mean_mesh = dataclasses.replace(template.mesh, vertices=basis.mean_vertices)
     return VehicleModel(dataclasses.replace(template, mesh=mean_mesh), basis)
