@@ -85,6 +85,14 @@ class Perceiver:
         """Whether this perceiver textures vehicles (``cfg.texture`` and a texturer could be loaded)."""
         return self.texturer is not None
 
+    def mesh(self, shape_coeffs: np.ndarray, template: str = "car"):
+        """The mesh of ``shape_coeffs`` in ``template``'s shape space (a ``tracking.finalize.MeshFn``)."""
+        if template == "car":
+            return self.model.mesh(shape_coeffs)
+        from perceive.vehicle_model.heavy import heavy_model
+
+        return heavy_model(template).mesh(shape_coeffs)
+
     def _sane(self, fit, cam, plane) -> bool:
         """Whether a fit passes the sanity filter (always, with ``sanity`` off); says why not at debug level."""
         if not self.cfg.sanity:

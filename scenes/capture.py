@@ -133,7 +133,7 @@ class CaptureSession:
 
             raise InputError(f"{self.reader.path}: no frame could be used")
         poses, cal = np.stack(self.motion.poses), self.calibration
-        tracks = self.track.tracks(self.perceiver.model.mesh, texture_fuser(self.perceiver.model.template))
+        tracks = self.track.tracks(self.perceiver.mesh, texture_fuser(self.perceiver.model.template))
         tracks = self.refine(tracks, RefineContext(camera=self.cam, frame_indices=np.asarray(self.indices),
                                                    T_world_from_cam=poses, fps=self.reader.info.fps,
                                                    plane=cal.plane, camera_ground=cal.ground))

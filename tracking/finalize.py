@@ -8,15 +8,18 @@ from collections.abc import Callable
 
 import numpy as np
 
-from core.types import Track, VehicleMesh
+from core.types import VEHICLE_TEMPLATES, Track, VehicleMesh
+from core.vehicle_class import TEMPLATE_CLASS
 from tracking.config import TrackerConfig
 from tracking.fusion import TextureFuser, fuse_dimensions, fuse_shape, fuse_texture, majority_type
 from tracking.heading import blend_heading, blend_weights, speed_and_std
 from tracking.smoothing import rts_smooth
 from tracking.tracker import Tracker, TrackRecord
 
-MeshFn = Callable[[np.ndarray], VehicleMesh]
-"""``mesh_fn(shape_coeffs) -> VehicleMesh`` (the vehicle model's ``model.mesh``)."""
+MeshFn = Callable[..., VehicleMesh]
+"""``mesh_fn(shape_coeffs) -> VehicleMesh`` for the car template (the vehicle model's ``model.mesh``);
+a track fitted with a heavy template calls ``mesh_fn(shape_coeffs, template)``
+(``perceive.vehicle_model.heavy.template_mesh`` answers both)."""
 
 DEFAULT_DIMS_LWH = np.array([4.5, 1.8, 1.5], dtype=np.float32)
 DEFAULT_TYPE = "notchback"
@@ -112,8 +115,11 @@ def finalize_record(record: TrackRecord, tracker: Tracker, mesh_fn: MeshFn,
 
     obs = [s.observation for s in h if s.observation is not None]
     conf = np.array([o.confidence for o in obs])
-    with_shape = [(o.shape_coeffs, o.confidence) for o in obs if o.shape_coeffs is not None]
-    with_dims = [(o.dimensions_lwh, o.confidence) for o in obs if o.dimensions_lwh is not None]
+    template = majority_template(obs)
+    # Coefficients of different templates live in different shape spaces: only the track's count.
+    same = [o for o in obs if o.template == template]
+    with_shape = [(o.shape_coeffs, o.confidence) for o in same if o.shape_coeffs is not None]
+    with_dims = [(o.dimensions_lwh, o.confidence) for o in same if o.dimensions_lwh is not None]
     shape = (fuse_shape([s for s, _ in with_shape], [c for _, c in with_shape]) if with_shape
              else np.zeros(0, np.float32))
     dims = (fuse_dimensions([d for d, _ in with_dims], [c for _, c in with_dims]) if with_dims
@@ -126,8 +132,18 @@ def finalize_record(record: TrackRecord, tracker: Tracker, mesh_fn: MeshFn,
         track_id=record.track_id, frame_indices=np.array([s.frame_index for s in h]),
         times_s=np.array([s.time_s for s in h]), translations=xs[:, :3].copy(),
         quaternions_xyzw=yaw_to_quaternions(yaw), observed=np.array([s.observation is not None for s in h]),
-        vehicle_type=vtype, shape_coeffs=shape, dimensions_lwh=dims, mesh=mesh_fn(shape), texture=texture,
-        confidence=float(np.clip(conf.mean(), 0.0, 1.0)))
+        vehicle_type=vtype, shape_coeffs=shape, dimensions_lwh=dims,
+        mesh=mesh_fn(shape) if template == "car" else mesh_fn(shape, template), texture=texture,
+        confidence=float(np.clip(conf.mean(), 0.0, 1.0)), vehicle_class=TEMPLATE_CLASS.get(template))
+
+
+def majority_template(observations) -> str:
+    """The template with the largest summed confidence over a track's observations (ties: the earlier
+    ``VEHICLE_TEMPLATES`` entry, the car template first); 'car' for none."""
+    votes = np.zeros(len(VEHICLE_TEMPLATES))
+    for o in observations:
+        votes[VEHICLE_TEMPLATES.index(o.template)] += max(float(o.confidence), 1e-6)
+    return VEHICLE_TEMPLATES[int(np.argmax(votes))]
 
 
 def finalize(tracker: Tracker, mesh_fn: MeshFn, texture_fuser: TextureFuser | None = None) -> tuple[Track, ...]:

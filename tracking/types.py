@@ -9,7 +9,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from core.types import VEHICLE_TYPES, FramePerception, VehicleTexture, _freeze_fields
+from core.types import VEHICLE_TEMPLATES, VEHICLE_TYPES, FramePerception, VehicleTexture, _freeze_fields
 
 
 def yaw_of_T(T: np.ndarray) -> float:
@@ -52,8 +52,12 @@ class TrackObservation:
     camera_xyz: np.ndarray | None = None
     """(3,) float64 world position of the camera that saw the vehicle, or None. With it the tracker
     models the position noise as larger along the line of sight (depth) than across it."""
+    template: str = "car"
+    """One of VEHICLE_TEMPLATES: the template ``shape_coeffs`` belong to."""
 
     def __post_init__(self) -> None:
+        if self.template not in VEHICLE_TEMPLATES:
+            raise ValueError(f"unknown template {self.template!r}; expected one of {VEHICLE_TEMPLATES}")
         _freeze_fields(self, {"T_world_from_vehicle": np.float64, "box_xyxy": np.float32,
                               "shape_coeffs": np.float32, "dimensions_lwh": np.float32,
                               "type_probs": np.float32, "camera_xyz": np.float64})
@@ -123,7 +127,8 @@ def observations_from_perception(fp: FramePerception, T_world_from_cam: np.ndarr
             T_world_from_vehicle=T_wc @ fit.T_cam_from_vehicle, confidence=fit.confidence,
             box_xyxy=None if fit.detection is None else fit.detection.box_xyxy,
             shape_coeffs=fit.shape_coeffs, dimensions_lwh=fit.dimensions_lwh,
-            vehicle_type=fit.vehicle_type, texture=tv.texture, payload=i, camera_xyz=T_wc[:3, 3]))
+            vehicle_type=fit.vehicle_type, texture=tv.texture, payload=i, camera_xyz=T_wc[:3, 3],
+            template=fit.template))
     return out
 
 

@@ -1,0 +1,39 @@
+"""A truck and a bus reconstructed with their heavy templates export as trucks and buses."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from export_fixtures import demo_scene
+from pxr import Usd, UsdGeom, UsdPhysics, UsdSemantics
+
+from assets_out.usd_asset import write_vehicle_usd
+from perceive.vehicle_model.heavy import heavy_model
+
+# Kerb masses of the kinds, kg: a 7.5 t box truck weighs 4-7 t empty, a rigid tanker 9-14 t, a 12 m bus 10-13 t.
+MASS_RANGE = {"box_truck": (4000, 9000), "tanker": (8000, 16000), "bus": (9000, 14000)}
+
+
+def labels(prim, taxonomy):
+    return list(UsdSemantics.LabelsAPI(prim, taxonomy).GetLabelsAttr().Get())
+
+
+@pytest.mark.parametrize("template, cls", [("box_truck", "truck"), ("tanker", "truck"), ("bus", "bus")])
+def test_heavy_usd_carries_its_class_its_parts_and_a_heavy_mass(tmp_path, template, cls):
+    model = heavy_model(template)
+    mesh = model.mesh()
+    track = replace(demo_scene().tracks[0], vehicle_type="van", vehicle_class=cls, mesh=mesh, texture=None,
+                    shape_coeffs=np.zeros(model.num_components, np.float32),
+                    dimensions_lwh=model.dimensions(mesh.vertices))
+    path = write_vehicle_usd(track, tmp_path / f"{template}.usda")[0]
+    stage = Usd.Stage.Open(str(path))
+    root = stage.GetDefaultPrim()
+    assert labels(root, "class") == ["vehicle", cls]
+    lo, hi = MASS_RANGE[template]
+    assert lo <= UsdPhysics.MassAPI(root).GetMassAttr().Get() <= hi
+    subsets = [UsdGeom.Subset(p) for p in Usd.PrimRange(root) if p.IsA(UsdGeom.Subset)]
+    part_classes = {labels(s.GetPrim(), "class")[0] for s in subsets}
+    assert {"wheel", "door", "window", "body", "chassis"} <= part_classes
+    extent = np.ptp(np.asarray(UsdGeom.Mesh(stage.GetPrimAtPath(root.GetPath().AppendChild("Body")))
+                               .GetPointsAttr().Get()), axis=0)
+    assert extent[0] > 6.0 and extent[2] > 3.0
