@@ -73,3 +73,30 @@ def _sanity():
     from perceive.fitting.sanity import SanityConfig
 
     return SanityConfig()
+
+
+@pytest.mark.slow
+def test_the_perceiver_keeps_a_rendered_box_truck_as_a_textured_truck():
+    """Through the single-frame pipeline (KITTI size priors, sanity filter on): the car fit alone
+    would be a van-sized vehicle; the refit is a box truck within 15% of its size, textured."""
+    import dataclasses
+
+    from core.types import Frame
+    from perceive.pipeline import PerceiveConfig, Perceiver
+
+    class NoDetector:
+        def detect(self, image, frame_id=None):
+            return []
+
+    model = heavy_model("box_truck")
+    mesh = model.mesh(model.sample_coeffs("van", np.random.default_rng(9)))
+    _, dense = render(mesh, (2.5, 1.65, 16.0), 0.6, "truck")
+    frame = Frame(index=0, time_s=0.0, image=np.full((CAM.height, CAM.width, 3), 90, np.uint8), camera=CAM)
+    cfg = PerceiveConfig(initial_position="geometric")
+    (vehicle,) = Perceiver(cfg, detector=NoDetector()).fit_dense(frame, [dense]).perception.vehicles
+    true = model.dimensions(mesh.vertices)
+    assert vehicle.fit.template == "box_truck" and vehicle.texture is not None
+    assert np.all(np.abs(vehicle.fit.dimensions_lwh - true) / true < 0.15)
+    without = Perceiver(dataclasses.replace(cfg, heavy_templates=False), detector=NoDetector())
+    kept = without.fit_dense(frame, [dense], texture=False).perception.vehicles
+    assert all(v.fit.template == "car" and v.fit.dimensions_lwh[0] < 0.9 * true[0] for v in kept)
