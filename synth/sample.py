@@ -59,14 +59,22 @@ class VehicleSpec:
     dims: np.ndarray
     appearance: appm.VehicleAppearance
     cad_source: str | None = None
+    template: str = "car"
+    """The template the mesh was sampled from (``core.types.VEHICLE_TEMPLATES``); ``coeffs`` are in its
+    shape space."""
 
 
 class ShapeSource:
     """Where vehicle shapes come from: the PCA model, optionally CAD meshes aligned to the template."""
 
-    def __init__(self, model, cad_vertices: list[tuple[str, str, np.ndarray]] | None = None):
+    def __init__(self, model, cad_vertices: list[tuple[str, str, np.ndarray]] | None = None,
+                 heavy_share: float = 0.0):
+        if not 0.0 <= heavy_share <= 1.0:
+            raise ValueError(f"heavy_share must be in [0, 1], got {heavy_share}")
         self.model = model
         self.cad = cad_vertices or []
+        self.heavy_share = float(heavy_share)
+        """Share of vehicles drawn from the heavy templates (box truck, tanker, bus) instead of cars."""
         t = model.template
         names = None
         if getattr(t, "face_material", None) is not None:
@@ -75,6 +83,9 @@ class ShapeSource:
 
     def sample(self, rng: np.random.Generator, night: bool) -> VehicleSpec:
         app = appm.sample_appearance(rng, night)
+        # No extra draw without heavy vehicles: the car-only datasets stay byte-identical.
+        if self.heavy_share > 0 and rng.random() < self.heavy_share:
+            return self._heavy(rng, app)
         if self.cad and rng.random() < 0.5:
             name, vtype, verts = self.cad[int(rng.integers(len(self.cad)))]
             m = self.model.template.mesh
@@ -85,6 +96,17 @@ class ShapeSource:
         coeffs = np.asarray(self.model.sample_coeffs(vtype, rng), np.float32)
         mesh = self.model.mesh(coeffs)
         return VehicleSpec(vtype, coeffs, mesh, np.asarray(self.model.dimensions(mesh.vertices), np.float64), app)
+
+    def _heavy(self, rng: np.random.Generator, app: appm.VehicleAppearance) -> VehicleSpec:
+        """A box truck, tanker or bus from its template's shape space (body type ``van``, the nearest)."""
+        from perceive.vehicle_model.heavy import HEAVY_KINDS, heavy_model
+
+        kind = HEAVY_KINDS[int(rng.integers(len(HEAVY_KINDS)))]
+        model = heavy_model(kind)
+        coeffs = np.asarray(model.sample_coeffs("van", rng), np.float32)
+        mesh = model.mesh(coeffs)
+        return VehicleSpec("van", coeffs, mesh, np.asarray(model.dimensions(mesh.vertices), np.float64), app,
+                           template=kind)
 
 
 @dataclass
@@ -341,7 +363,8 @@ def kitti_fields(v: VehicleLabel, cam: CameraIntrinsics) -> dict:
     x1, y1, x2, y2 = v.box_full
     bbox = (max(x1, 0.0), max(y1, 0.0), min(x2, cam.width - 1.0), min(y2, cam.height - 1.0))
     dims = hi - lo
-    return {"type": KITTI_CLASS[v.spec.vehicle_type], "truncated": v.truncation, "occluded": v.kitti_occluded,
+    kitti_type = KITTI_CLASS[v.spec.vehicle_type] if v.spec.template == "car" else "Truck"
+    return {"type": kitti_type, "truncated": v.truncation, "occluded": v.kitti_occluded,
             "alpha": alpha, "bbox": bbox, "dimensions": (float(dims[2]), float(dims[1]), float(dims[0])),
             "location": tuple(float(c) for c in loc), "rotation_y": ry}
 
@@ -384,7 +407,10 @@ def vehicle_json(v: VehicleLabel, cam: CameraIntrinsics, keypoint_names) -> dict
     kp3 = np.asarray(v.keypoints_3d, np.float64).reshape(-1, 3)
     kpc = transform_points(Tc, kp3) if len(kp3) else kp3
     kf = kitti_fields(v, cam)
+    # Only heavy vehicles name their template: the files of car-only datasets are unchanged.
+    heavy = {} if v.spec.template == "car" else {"template": v.spec.template}
     return {
+        **heavy,
         "instance_id": v.instance_id,
         "type": v.spec.vehicle_type,
         "kitti_type": kf["type"],

@@ -1,15 +1,19 @@
 """Trucks and buses refitted with their own templates (docs/design.md#heavy-vehicles).
 
-Every vehicle is first fitted with the car template. Where the class that fit implies
-(:func:`core.vehicle_class.fit_class`: body type, fitted size, and the box's height at the fitted
-depth where the detector says truck or bus) is truck or bus, the vehicle is fitted again with every
-heavy template (``core.vehicle_class.CLASS_TEMPLATES``: box truck and tanker for a truck, bus for a
-bus), on the same dense correspondences, with that template's shape space and its own size
-statistics as the size prior (``size_source='model'``: the KITTI priors know only cars and vans).
-The most confident heavy fit that is still large replaces the car fit, and its template sets the
-class; the templates of the class the car fit implied (where COCO's label chose truck or bus) get
-:data:`CLASS_MARGIN` of confidence ahead, so COCO only breaks near-ties. Where no heavy fit is
-large, the car fit stays.
+Every vehicle is first fitted with the car template. A vehicle is a candidate when the class that
+fit implies (:func:`core.vehicle_class.fit_class`: body type, fitted size, and the box's height at
+the fitted depth where the detector says truck or bus) is truck or bus, or when the detector says
+truck or bus: the car template's size prior squashes a truck to a van's size, so the car fit alone
+rarely says large (on shaded renders of heavy vehicles, 7 of 13 with COCO's label right, none
+without). A candidate is fitted again with every heavy template
+(``core.vehicle_class.CLASS_TEMPLATES``: box truck and tanker for a truck, bus for a bus) on the
+same dense correspondences, with that template's shape space and its own size statistics as the
+size prior (``size_source='model'``: the KITTI priors know only cars and vans). The templates of
+the preferred class (the car fit's where it is large, else COCO's) get :data:`CLASS_MARGIN` of
+confidence ahead, so between truck and bus the image decides unless it is a near-tie. The best heavy
+fit that is still large replaces the car fit, and its template sets the class, where the car fit was
+large already or where the heavy fit is at least as confident as the car fit: COCO's label alone
+never makes a vehicle large, only a heavy template that explains the image as well.
 """
 
 from __future__ import annotations
@@ -26,6 +30,15 @@ from perceive.fitting.sanity import SanityConfig, implausibility
 
 CLASS_MARGIN = 0.05
 """Confidence head start of the heavy templates of the class the car fit implied."""
+
+
+def is_candidate(fit: VehicleFit, cam: CameraIntrinsics) -> bool:
+    """Whether a car-template fit is refitted with the heavy templates: its class is truck or bus, or
+    the detector says truck or bus."""
+    if fit.template != "car":
+        return False
+    label = None if fit.detection is None else fit.detection.label
+    return label in CLASS_TEMPLATES or fit_class(fit, cam.fy) in CLASS_TEMPLATES
 
 
 class HeavyRefitter:
@@ -46,13 +59,14 @@ class HeavyRefitter:
     def refit(self, fit: VehicleFit, dense: DenseCorrespondence, cam: CameraIntrinsics,
               ignore: np.ndarray | None = None, ground: GroundPlane | None = None,
               prior: FitPrior | None = None) -> VehicleFit:
-        """``fit`` refitted with the heavy templates of its class, or ``fit`` itself where its class
-        is car or van, or no heavy fit succeeds and stays large."""
-        if fit.template != "car":
+        """``fit`` refitted with the heavy templates, or ``fit`` itself where it is no candidate or no
+        heavy fit wins (see the module docstring)."""
+        if not is_candidate(fit, cam):
             return fit
         cls = fit_class(fit, cam.fy)
-        if cls not in CLASS_TEMPLATES:
-            return fit
+        large = cls in CLASS_TEMPLATES
+        if not large:
+            cls = fit.detection.label
         best, best_score = None, -np.inf
         for heavy_cls, templates in CLASS_TEMPLATES.items():
             for template in templates:
@@ -62,19 +76,21 @@ class HeavyRefitter:
                 score = heavy.confidence + (CLASS_MARGIN if heavy_cls == cls else 0.0)
                 if score > best_score:
                     best, best_score = dataclasses.replace(heavy, template=template), score
-        return fit if best is None else best
+        if best is None or not (large or best.confidence >= fit.confidence):
+            return fit
+        return best
 
     def refit_frame(self, fits: list[VehicleFit | None], denses: list[DenseCorrespondence],
                     cam: CameraIntrinsics, ground: GroundPlane | None = None,
                     priors: list[FitPrior | None] | None = None) -> list[VehicleFit | None]:
         """:meth:`refit` over one frame's fits (None entries stay None); cells another vehicle's mask
         claims are ignored as in :meth:`Fitter.fit_frame`."""
-        large = [f is not None and fit_class(f, cam.fy) in CLASS_TEMPLATES for f in fits]
-        if not any(large):
+        todo = [f is not None and is_candidate(f, cam) for f in fits]
+        if not any(todo):
             return list(fits)
         ignores = occlusion_masks(denses)
         priors = priors or [None] * len(fits)
-        return [self.refit(f, d, cam, ignores[i], ground, priors[i]) if large[i] else f
+        return [self.refit(f, d, cam, ignores[i], ground, priors[i]) if todo[i] else f
                 for i, (f, d) in enumerate(zip(fits, denses, strict=True))]
 
     def implausibility(self, fit: VehicleFit, cam: CameraIntrinsics, plane: GroundPlane | None,

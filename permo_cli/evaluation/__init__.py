@@ -15,6 +15,7 @@ EVAL_COMMANDS: dict[str, str] = {
     "real-parts": "permo_cli.evaluation.real_parts",
     "detect": "permo_cli.evaluation.detect",
     "fit": "permo_cli.evaluation.fit",
+    "heavy": "permo_cli.evaluation.heavy",
     "dense": "permo_cli.evaluation.dense",
     "texture": "permo_cli.evaluation.texture",
     "track": "permo_cli.evaluation.track",
