@@ -4,8 +4,8 @@ Images are rendered by ``synth`` with every vehicle drawn from the heavy templat
 bus; ``ShapeSource(heavy_share=1)``), and, for the false-alarm side, car-only images. Each vehicle
 that is mostly visible (``min_px`` pixels or more, occluded at most 30%, truncated at most 10%) gets
 its exact visible box as the detection, with COCO's label set three ways: right (``truck``, or
-``bus`` for a bus), ``car`` (the detector wrong), and for the cars ``truck`` and ``bus`` (COCO calling
-a car large). The shipped dense head and the fit of ``Perceiver.fit_dense`` (road plane from the
+``bus`` for a bus) and ``car`` (the detector wrong); for the cars ``car``, ``truck`` and ``bus`` (COCO
+calling a car large). The shipped dense head and the fit of ``Perceiver.fit_dense`` (road plane from the
 image's true camera pose, the sanity filter on) run with the heavy templates and, for the baseline,
 without them (``PerceiveConfig.heavy_templates``).
 
@@ -115,7 +115,7 @@ def run(job: EvalHeavyJob) -> dict:
                   "car_only": Perceiver(dataclasses.replace(cfg, heavy_templates=False), detector=_NoDetector())}
     settings = {"heavy": (ShapeSource(model, heavy_share=1.0), job.seed, job.images,
                           lambda v: ("bus" if v.spec.template == "bus" else "truck", "car")),
-                "cars": (ShapeSource(model), job.seed + 1, job.car_images, lambda v: ("truck", "bus"))}
+                "cars": (ShapeSource(model), job.seed + 1, job.car_images, lambda v: ("car", "truck", "bus"))}
     rows: dict[str, list[dict]] = {}
     t0 = time.perf_counter()
     fits = 0

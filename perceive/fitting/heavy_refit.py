@@ -2,18 +2,19 @@
 
 Every vehicle is first fitted with the car template. A vehicle is a candidate when the class that
 fit implies (:func:`core.vehicle_class.fit_class`: body type, fitted size, and the box's height at
-the fitted depth where the detector says truck or bus) is truck or bus, or when the detector says
-truck or bus: the car template's size prior squashes a truck to a van's size, so the car fit alone
-rarely says large (on shaded renders of heavy vehicles, 7 of 13 with COCO's label right, none
-without). A candidate is fitted again with every heavy template
+the fitted depth where the detector says truck or bus) is truck or bus, when the detector says
+truck or bus, or when the car fit is van-sized: the car template's size prior squashes a truck to a
+van's size, so the car fit alone rarely says large (``permo eval heavy``: with the car template
+alone, half the rendered heavy vehicles get their class with COCO's label right, none without it).
+A candidate is fitted again with every heavy template
 (``core.vehicle_class.CLASS_TEMPLATES``: box truck and tanker for a truck, bus for a bus) on the
 same dense correspondences, with that template's shape space and its own size statistics as the
 size prior (``size_source='model'``: the KITTI priors know only cars and vans). The templates of
 the preferred class (the car fit's where it is large, else COCO's) get :data:`CLASS_MARGIN` of
 confidence ahead, so between truck and bus the image decides unless it is a near-tie. The best heavy
 fit that is still large replaces the car fit, and its template sets the class, where the car fit was
-large already or where the heavy fit is at least as confident as the car fit: COCO's label alone
-never makes a vehicle large, only a heavy template that explains the image as well.
+large already or where the heavy fit is at least as confident as the car fit: neither COCO's label
+nor a van's size makes a vehicle large, only a heavy template that explains the image as well.
 """
 
 from __future__ import annotations
@@ -32,13 +33,23 @@ CLASS_MARGIN = 0.05
 """Confidence head start of the heavy templates of the class the car fit implied."""
 
 
+CANDIDATE_LENGTH_M = 5.2
+"""A car-template fit at least this long (metres) is a candidate whatever COCO says: the KITTI size
+prior holds a truck fitted with the car template near the prior's largest family, the van (5.07 m)."""
+CANDIDATE_HEIGHT_M = 2.05
+"""... or at least this tall (metres; the KITTI van mean is 2.21 m)."""
+
+
 def is_candidate(fit: VehicleFit, cam: CameraIntrinsics) -> bool:
-    """Whether a car-template fit is refitted with the heavy templates: its class is truck or bus, or
-    the detector says truck or bus."""
+    """Whether a car-template fit is refitted with the heavy templates: its class is truck or bus,
+    the detector says truck or bus, or it is van-sized (:data:`CANDIDATE_LENGTH_M`,
+    :data:`CANDIDATE_HEIGHT_M`)."""
     if fit.template != "car":
         return False
     label = None if fit.detection is None else fit.detection.label
-    return label in CLASS_TEMPLATES or fit_class(fit, cam.fy) in CLASS_TEMPLATES
+    length, _, height = (float(v) for v in fit.dimensions_lwh)
+    return (label in CLASS_TEMPLATES or length >= CANDIDATE_LENGTH_M or height >= CANDIDATE_HEIGHT_M
+            or fit_class(fit, cam.fy) in CLASS_TEMPLATES)
 
 
 class HeavyRefitter:

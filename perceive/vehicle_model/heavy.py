@@ -13,8 +13,8 @@ need nothing new. Only the geometry differs:
 * :func:`cab_step`: ahead of the cab's back wall the greenhouse band (above the beltline) is
   lowered to the cab's height: the cargo box or tank stands taller than the cab behind it;
 * :func:`tank_waist`: on a tanker, below the tank's bottom and behind the cab, the body narrows to
-  the inner face of the tyres (the chassis frame under the tank), and the roof is crowned and
-  narrowed into the tank's round top.
+  the inner face of the tyres (the chassis frame under the tank); its envelope's roof is crowned
+  and narrowed (``roof_crown``, ``roof_width_ratio``) into the tank's round top.
 
 Parts, as the USD exporter labels them (``assets_out.simready.PART_CLASS``): cab = ``front_face``
 (grille, lamps, plate painted on the prior atlas), ``hood``, ``front_windshield`` (windscreen),
@@ -24,8 +24,10 @@ its doors); ``chassis``; the four wheels (front axle and one rear axle: the grid
 so a tandem rear axle is one axle at the tandem's centre). A bus is one body: the doors span the
 wheelbase, the side glass is the greenhouse band.
 
-Dimensions are the published figures of the models in :data:`KIND_EXAMPLES` (specification sheets,
-rounded to the centimetre); tyre radii follow the ISO designations in :data:`KIND_TYRES`. The shape
+Dimensions span the figures of the models in :data:`KIND_EXAMPLES`, compiled for this module from
+manufacturers' and body builders' published specifications and rounded to the centimetre (a box or
+tank body varies with the builder: re-check one model's figure against its sheet before quoting it);
+tyre radii follow the ISO designations in :data:`KIND_TYRES`. The shape
 space of each kind is a PCA over a small seeded library of that kind (:func:`heavy_model`): a
 handful of components, each kind's own, never the cars' basis (its type prior would pull a truck to
 a car's size).
