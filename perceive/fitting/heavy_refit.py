@@ -29,6 +29,11 @@ from perceive.fitting.config import FitConfig
 from perceive.fitting.fit import FitPrior, Fitter, occlusion_masks
 from perceive.fitting.sanity import SanityConfig, implausibility
 
+PRIOR_SIGMA_M = 1e3
+"""Standard deviation (metres) of the car fit's position as the heavy fits' pose prior: the prior
+starts their pose and skips the yaw hypotheses; a car's depth is no evidence for a truck's (held
+at 0.3 of the range it kept rendered buses 20% too close)."""
+
 CLASS_MARGIN = 0.05
 """Confidence head start of the heavy templates of the class the car fit implied."""
 
@@ -79,6 +84,10 @@ class HeavyRefitter:
         if not large:
             cls = fit.detection.label
         best, best_score = None, -np.inf
+        if prior is None:
+            # The car fit's heading starts the heavy fits, so the four yaw hypotheses are not solved
+            # again for every template; its position is a car's (too close), so it holds nothing.
+            prior = FitPrior(fit.T_cam_from_vehicle, sigma_t_m=PRIOR_SIGMA_M)
         for heavy_cls, templates in CLASS_TEMPLATES.items():
             for template in templates:
                 heavy = self.fitter(template).fit(dense, cam, ignore, ground, prior)
