@@ -9,7 +9,8 @@ alone, half the rendered heavy vehicles get their class with COCO's label right,
 A candidate is fitted again with every heavy template
 (``core.vehicle_class.CLASS_TEMPLATES``: box truck and tanker for a truck, bus for a bus) on the
 same dense correspondences, with that template's shape space and its own size statistics as the
-size prior (``size_source='model'``: the KITTI priors know only cars and vans). The templates of
+size prior (``size_source='model'``: the KITTI priors know only cars and vans), started from the car
+fit's heading (:data:`PRIOR_SIGMA_M`). The templates of
 the preferred class (the car fit's where it is large, else COCO's) get :data:`CLASS_MARGIN` of
 confidence ahead, so between truck and bus the image decides unless it is a near-tie. The best heavy
 fit that is still large replaces the car fit, and its template sets the class, where the car fit was
