@@ -47,6 +47,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     v.add_argument("--camera", default="kitti", metavar="kitti|apollo|apollo-full|FILE",
                    help="camera preset or intrinsics file (JSON/YAML with size; default kitti 1242x375)")
     v.add_argument("--ego-motion", action="store_true", help="the camera drives along its lane (default: it is parked)")
+    v.add_argument("--heavy-share", type=float, default=0.0, metavar="P",
+                   help="share of vehicles drawn from the truck and bus templates (default 0)")
     v.add_argument("--workers", type=int, default=2, help="parallel rendering processes (default 2)")
     v.add_argument("--preview", action="store_true", help="write preview/contact_sheet.png of a few frames")
     v.add_argument("--json", action="store_true", help="print run statistics as JSON")
@@ -99,8 +101,8 @@ def run_video(args: argparse.Namespace) -> int:
     from synth.preview import contact_sheet
     from synth.video import VideoConfig, make_clip
 
-    st = make_clip(args.out, VideoConfig(camera_rig(args.camera), args.seed, args.frames, args.fps, args.ego_motion),
-                   workers=args.workers)
+    st = make_clip(args.out, VideoConfig(camera_rig(args.camera), args.seed, args.frames, args.fps, args.ego_motion,
+                                         args.heavy_share), workers=args.workers)
     if args.preview:
         n = args.frames
         st["preview"] = str(contact_sheet(args.out, sorted({0, n // 3, (2 * n) // 3, n - 1})))

@@ -270,6 +270,8 @@ class VideoConfig:
     frames: int
     fps: float
     ego_motion: bool
+    heavy_share: float = 0.0
+    """Share of the clip's vehicles drawn from the heavy templates (trucks and buses)."""
 
 
 class ClipWorld:
@@ -277,7 +279,7 @@ class ClipWorld:
 
     def __init__(self, model, cfg: VideoConfig):
         self.cfg = cfg
-        self.shapes = ShapeSource(model)
+        self.shapes = ShapeSource(model, heavy_share=cfg.heavy_share)
         self.kp = tuple(getattr(model.template, "keypoint_names", ()))
         rng = sample_rng(cfg.seed, 10**9)
         (self.road, self.env, self.agents, self.states, self.ego_states,
@@ -369,9 +371,13 @@ def make_clip(out_dir: str | Path, cfg: VideoConfig, model_factory=default_model
         raise InputError("--frames must be at least 1")
     if not cfg.fps > 0:
         raise InputError("--fps must be positive")
+    if not 0.0 <= cfg.heavy_share <= 1.0:
+        raise InputError(f"--heavy-share must be in [0, 1], got {cfg.heavy_share}")
     out = ensure_dir(out_dir)
     man = {"format": LAYOUT_VERSION, "kind": "video", "seed": cfg.seed, "frames": cfg.frames, "fps": cfg.fps,
            "ego_motion": cfg.ego_motion, "camera": rig_json(cfg.rig)}
+    if cfg.heavy_share > 0:  # car-only clips keep the manifest (and resume) they always had
+        man["heavy_share"] = cfg.heavy_share
     mp_ = out / "manifest.json"
     if mp_.exists():
         try:

@@ -8,10 +8,17 @@ from collections.abc import Callable
 
 import numpy as np
 
-from core.types import VEHICLE_TEMPLATES, Track, VehicleMesh
+from core.types import Track, VehicleMesh
 from core.vehicle_class import TEMPLATE_CLASS
 from tracking.config import TrackerConfig
-from tracking.fusion import TextureFuser, fuse_dimensions, fuse_shape, fuse_texture, majority_type
+from tracking.fusion import (
+    TextureFuser,
+    fuse_dimensions,
+    fuse_shape,
+    fuse_texture,
+    majority_template,
+    majority_type,
+)
 from tracking.heading import blend_heading, blend_weights, speed_and_std
 from tracking.smoothing import rts_smooth
 from tracking.tracker import Tracker, TrackRecord
@@ -135,15 +142,6 @@ def finalize_record(record: TrackRecord, tracker: Tracker, mesh_fn: MeshFn,
         vehicle_type=vtype, shape_coeffs=shape, dimensions_lwh=dims,
         mesh=mesh_fn(shape) if template == "car" else mesh_fn(shape, template), texture=texture,
         confidence=float(np.clip(conf.mean(), 0.0, 1.0)), vehicle_class=TEMPLATE_CLASS.get(template))
-
-
-def majority_template(observations) -> str:
-    """The template with the largest summed confidence over a track's observations (ties: the earlier
-    ``VEHICLE_TEMPLATES`` entry, the car template first); 'car' for none."""
-    votes = np.zeros(len(VEHICLE_TEMPLATES))
-    for o in observations:
-        votes[VEHICLE_TEMPLATES.index(o.template)] += max(float(o.confidence), 1e-6)
-    return VEHICLE_TEMPLATES[int(np.argmax(votes))]
 
 
 def finalize(tracker: Tracker, mesh_fn: MeshFn, texture_fuser: TextureFuser | None = None) -> tuple[Track, ...]:

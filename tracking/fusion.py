@@ -6,7 +6,7 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from core.types import VEHICLE_TYPES, VehicleTexture
+from core.types import VEHICLE_TEMPLATES, VEHICLE_TYPES, VehicleTexture
 
 TextureFuser = Callable[[list[VehicleTexture], np.ndarray], VehicleTexture]
 """``fuser(textures, weights) -> VehicleTexture`` (supplied by ``perceive.texture.texture_fuser``)."""
@@ -70,3 +70,12 @@ def fuse_texture(textures: Sequence[VehicleTexture | None], weights: Sequence[fl
     if fuser is None or len(pairs) == 1:
         return max(pairs, key=lambda p: p[1])[0]
     return fuser([t for t, _ in pairs], np.asarray([w for _, w in pairs]))
+
+
+def majority_template(observations) -> str:
+    """The template with the largest summed confidence over a track's observations (ties: the earlier
+    ``VEHICLE_TEMPLATES`` entry, the car template first); 'car' for none."""
+    votes = np.zeros(len(VEHICLE_TEMPLATES))
+    for o in observations:
+        votes[VEHICLE_TEMPLATES.index(o.template)] += max(float(o.confidence), 1e-6)
+    return VEHICLE_TEMPLATES[int(np.argmax(votes))]

@@ -27,6 +27,7 @@ import numpy as np
 
 from tracking import kalman
 from tracking.config import TrackerConfig
+from tracking.fusion import majority_template
 from tracking.tracker import HistoryStep, TrackRecord
 
 HIST_BINS = 4
@@ -42,6 +43,8 @@ class _Summary:
     dims: np.ndarray | None
     shape: np.ndarray | None
     colour: np.ndarray | None
+    template: str = "car"
+    """The record's template (``tracking.fusion.majority_template``): ``shape`` is in its shape space."""
 
 
 def colour_histogram(textures) -> np.ndarray | None:
@@ -62,7 +65,10 @@ def colour_histogram(textures) -> np.ndarray | None:
 
 
 def _summary(r: TrackRecord) -> _Summary:
-    obs = [s.observation for s in r.history if s.observation is not None]
+    everything = [s.observation for s in r.history if s.observation is not None]
+    template = majority_template(everything)
+    # Coefficients of two templates live in two shape spaces: the record's template's observations only.
+    obs = [o for o in everything if o.template == template]
     conf = np.array([max(o.confidence, 1e-6) for o in obs])
     dims = [(o.dimensions_lwh, c) for o, c in zip(obs, conf) if o.dimensions_lwh is not None]
     shape = [(o.shape_coeffs, c) for o, c in zip(obs, conf) if o.shape_coeffs is not None]
@@ -74,7 +80,7 @@ def _summary(r: TrackRecord) -> _Summary:
         return np.tensordot(w / w.sum(), np.stack([np.asarray(v, np.float64) for v, _ in pairs]), axes=1)
 
     last = max(k for k, s in enumerate(r.history) if s.observation is not None)
-    return _Summary(0, last, mean(dims), mean(shape), colour_histogram(o.texture for o in obs))
+    return _Summary(0, last, mean(dims), mean(shape), colour_histogram(o.texture for o in everything), template)
 
 
 def _link_cost(a: TrackRecord, sa: _Summary, b: TrackRecord, sb: _Summary, cfg: TrackerConfig) -> float | None:
@@ -96,7 +102,8 @@ def _link_cost(a: TrackRecord, sa: _Summary, b: TrackRecord, sb: _Summary, cfg: 
         if dd > cfg.reid_max_dim_diff_m:
             return None
         cost += dd / cfg.reid_max_dim_diff_m
-    if sa.shape is not None and sb.shape is not None and len(sa.shape) == len(sb.shape) and len(sa.shape):
+    if (sa.shape is not None and sb.shape is not None and sa.template == sb.template
+            and len(sa.shape) == len(sb.shape) and len(sa.shape)):
         ds = float(np.linalg.norm(sa.shape - sb.shape))
         if ds > cfg.reid_max_shape_dist:
             return None

@@ -7,7 +7,8 @@ import pytest
 
 from benchmarks.tracking.scenario import box_mesh
 from tracking.config import DEFAULT
-from tracking.finalize import finalize, majority_template
+from tracking.finalize import finalize
+from tracking.fusion import majority_template
 from tracking.tracker import Tracker
 from tracking.types import T_from_xyz_yaw, TrackObservation
 
@@ -25,8 +26,8 @@ def run(observations_per_frame):
     return finalize(tr, mesh_fn), calls
 
 
-def observation(k, template, coeffs, conf):
-    return TrackObservation(T_world_from_vehicle=T_from_xyz_yaw(np.array([20.0 + k, 2.0, 0.0]), 0.0),
+def observation(k, template, coeffs, conf, y=2.0):
+    return TrackObservation(T_world_from_vehicle=T_from_xyz_yaw(np.array([20.0 + k, y, 0.0]), 0.0),
                             confidence=conf, shape_coeffs=np.asarray(coeffs, np.float32),
                             dimensions_lwh=np.array([7.4, 2.5, 3.3] if template != "car" else [5.0, 1.9, 2.2],
                                                     np.float32),
@@ -34,11 +35,14 @@ def observation(k, template, coeffs, conf):
 
 
 def test_a_truck_track_is_a_truck_with_its_templates_shape():
-    # Two early frames fitted with the car template, six with the box-truck template.
-    frames = [[observation(k, "car" if k < 2 else "box_truck", [5.0, 5.0] if k < 2 else [1.0, -1.0], 0.6)]
-              for k in range(8)]
-    (track,), calls = run(frames)
-    assert track.vehicle_class == "truck" and calls == ["box_truck"]
+    # Two early frames fitted with the car template (its shape space has another size), six with the
+    # box-truck template; a car drives beside it, so re-identification compares the two tracks.
+    frames = [[observation(k, "car" if k < 2 else "box_truck", [5.0, 5.0, 5.0] if k < 2 else [1.0, -1.0], 0.6),
+               observation(k, "car", [0.0, 0.0, 0.0], 0.8, y=-12.0)] for k in range(8)]
+    truck, car = sorted(run(frames)[0], key=lambda t: -t.translations[0, 1])
+    calls = run(frames)[1]
+    assert truck.vehicle_class == "truck" and car.vehicle_class is None and sorted(calls) == ["box_truck", "car"]
+    track = truck
     assert np.allclose(track.shape_coeffs, [1.0, -1.0]) and np.allclose(track.dimensions_lwh, [7.4, 2.5, 3.3])
 
 
