@@ -47,6 +47,7 @@ def asset_metadata(track: Track) -> dict:
         "track_id": int(track.track_id),
         "vehicle_type": track.vehicle_type,
         "vehicle_class": vehicle_class(track),
+        "template": track.template,
         "dimensions_lwh_m": [round(float(d), 6) for d in track.dimensions_lwh],
         "confidence": round(float(track.confidence), 6),
         "motion": track.motion,

@@ -547,8 +547,12 @@ class Track:
     vehicle_class: str | None = None
     """One of VEHICLE_CLASSES where the class is not the body type's (a truck or a bus reconstructed
     with the nearest body type); None: the body type's class (van for ``van``, car for the others)."""
+    template: str = "car"
+    """One of VEHICLE_TEMPLATES: the template whose shape space ``shape_coeffs`` belong to."""
 
     def __post_init__(self) -> None:
+        if self.template not in VEHICLE_TEMPLATES:
+            raise ValueError(f"unknown template {self.template!r}; expected one of {VEHICLE_TEMPLATES}")
         if self.vehicle_class is not None and self.vehicle_class not in VEHICLE_CLASSES:
             raise ValueError(f"unknown vehicle class {self.vehicle_class!r}; expected one of {VEHICLE_CLASSES}")
         if self.motion not in MOTION_MODELS:

@@ -57,7 +57,7 @@ from assets_out.metadata import own_vehicle_class, vehicle_class
 from assets_out.vehicle_asset import planned_asset_files
 from core.errors import InputError
 from core.fsio import check_output_file, write_bytes_atomic, write_text_atomic
-from core.types import MOTION_MODELS, CameraIntrinsics, Track, TrafficScene, VehicleTexture
+from core.types import MOTION_MODELS, VEHICLE_TEMPLATES, CameraIntrinsics, Track, TrafficScene, VehicleTexture
 
 FORMAT = "permo-capture/1"
 SUFFIX = ".permo.json"
@@ -136,7 +136,7 @@ def capture_dict(scene: TrafficScene, folder: Path, assets_dir: Path | None, sou
                 assets.update(atlas=_rel(files.texture, folder), atlas_confidence=_rel(conf_p, folder),
                               atlas_source=_rel(src_p, folder))
         tracks.append({
-            "track_id": int(t.track_id), "type": t.vehicle_type, "class": vehicle_class(t),
+            "track_id": int(t.track_id), "type": t.vehicle_type, "class": vehicle_class(t), "template": t.template,
             "dimensions_lwh": _floats(t.dimensions_lwh), "shape_coeffs": _floats(t.shape_coeffs),
             "confidence": float(t.confidence), "motion": t.motion, "assets": assets,
             "frames": [int(f) for f in t.frame_indices], "times_s": _floats(t.times_s),
@@ -192,14 +192,15 @@ def write_capture_file(path: str | os.PathLike, scene: TrafficScene, assets_dir:
     return written
 
 
-def _mesh_from_shape(shape: np.ndarray):
+def _mesh_from_shape(shape: np.ndarray, template: str = "car"):
     from perceive.vehicle_model import load_default_model
+    from perceive.vehicle_model.heavy import heavy_model
 
-    model = load_default_model()
+    model = load_default_model() if template == "car" else heavy_model(template)
     n = len(model.basis.stds)
     if len(shape) not in (0, n):
-        raise InputError(f"a track has {len(shape)} shape coefficients but the vehicle model has {n}, "
-                         "and its asset .usd is missing")
+        raise InputError(f"a track has {len(shape)} shape coefficients but the {template} template's shape "
+                         f"space has {n}, and its asset .usd is missing")
     return model.mesh(shape if len(shape) else None)
 
 
@@ -248,8 +249,12 @@ def scene_from_dict(d: dict, folder: Path, where: str = "capture file") -> Traff
             if assets.get("usd") and (folder / assets["usd"]).is_file():
                 mesh = read_asset_mesh(folder / assets["usd"], f"{where}: track {td['track_id']} asset")
             shape = np.asarray(td["shape_coeffs"], np.float32)
+            template = td.get("template", "car")  # files written before the heavy templates: cars
+            if template not in VEHICLE_TEMPLATES:
+                raise InputError(f"{where}: track {td.get('track_id')} has template {template!r}; expected one of "
+                                 f"{', '.join(VEHICLE_TEMPLATES)}")
             if mesh is None:
-                mesh = _mesh_from_shape(shape)
+                mesh = _mesh_from_shape(shape, template)
             if assets.get("atlas"):
                 texture = load_texture(folder / assets["atlas"])
             k = len(td["frames"])
@@ -265,7 +270,7 @@ def scene_from_dict(d: dict, folder: Path, where: str = "capture file") -> Traff
                 observed=np.asarray(td["observed"], bool).reshape(k), vehicle_type=td["type"],
                 vehicle_class=own_vehicle_class(td["type"], td.get("class")),
                 shape_coeffs=shape, dimensions_lwh=np.asarray(td["dimensions_lwh"], np.float32),
-                mesh=mesh, texture=texture, confidence=float(td["confidence"]), motion=motion))
+                mesh=mesh, texture=texture, confidence=float(td["confidence"]), motion=motion, template=template))
         frames = np.asarray(cam_d["frames"], np.int64)
         return TrafficScene(fps=float(d["fps"]), frame_indices=frames, camera=cam,
                             T_world_from_cam=np.asarray(cam_d["T_world_from_cam"], np.float64).reshape(len(frames), 4, 4),

@@ -36,7 +36,15 @@ from assets_out.usd_asset import set_stage_metadata
 from core.errors import InputError
 from core.fsio import atomic_path, check_output_file
 from core.geometry import make_T, matrix_from_quat, quat_from_matrix
-from core.types import PART_NAMES, CameraIntrinsics, Track, TrafficScene, VehicleMesh, VehicleTexture
+from core.types import (
+    PART_NAMES,
+    VEHICLE_TEMPLATES,
+    CameraIntrinsics,
+    Track,
+    TrafficScene,
+    VehicleMesh,
+    VehicleTexture,
+)
 from scenes.scene_math import T_CV_FROM_GLCAM, camera_is_static, film_camera, scene_extent_xy, visibility_keys
 
 USD_SUFFIXES = (".usd", ".usda", ".usdc")
@@ -320,6 +328,10 @@ def read_usd_scene(path: str | os.PathLike,
         ori = dict(_samples(prim.GetAttribute("xformOp:orient")))
         f_idx = np.asarray([round(t) for t, _ in tr], dtype=np.int64)
         atlas = vehicle_atlas_path(prim)
+        template = meta.get("template", "car")  # assets written before the heavy templates: cars
+        if template not in VEHICLE_TEMPLATES:
+            raise InputError(f"{prim.GetPath()}: unknown template {template!r}; expected one of "
+                             f"{', '.join(VEHICLE_TEMPLATES)}")
         tracks.append(Track(
             track_id=int(meta["track_id"]), frame_indices=f_idx, times_s=f_idx / fps,
             translations=np.asarray([v for _, v in tr], dtype=np.float64).reshape(-1, 3),
@@ -330,7 +342,7 @@ def read_usd_scene(path: str | os.PathLike,
             dimensions_lwh=np.asarray(meta["dimensions_lwh_m"], np.float32),
             mesh=read_vehicle_mesh(prim.GetPrimAtPath("Body")),
             texture=load_texture(atlas) if (atlas is not None and load_texture is not None) else None,
-            confidence=float(meta["confidence"]), motion=meta.get("motion", "moving")))
+            confidence=float(meta["confidence"]), motion=meta.get("motion", "moving"), template=template))
     source = world.GetCustomDataByKey("permo:source") or ""
     return TrafficScene(fps=fps, frame_indices=frames, camera=cam, T_world_from_cam=T_cam,
                         tracks=tuple(sorted(tracks, key=lambda t: t.track_id)), ground_z=ground_z, source=source)

@@ -141,7 +141,8 @@ def finalize_record(record: TrackRecord, tracker: Tracker, mesh_fn: MeshFn,
         quaternions_xyzw=yaw_to_quaternions(yaw), observed=np.array([s.observation is not None for s in h]),
         vehicle_type=vtype, shape_coeffs=shape, dimensions_lwh=dims,
         mesh=mesh_fn(shape) if template == "car" else mesh_fn(shape, template), texture=texture,
-        confidence=float(np.clip(conf.mean(), 0.0, 1.0)), vehicle_class=TEMPLATE_CLASS.get(template))
+        confidence=float(np.clip(conf.mean(), 0.0, 1.0)), vehicle_class=TEMPLATE_CLASS.get(template),
+        template=template)
 
 
 def finalize(tracker: Tracker, mesh_fn: MeshFn, texture_fuser: TextureFuser | None = None) -> tuple[Track, ...]:

@@ -37,3 +37,24 @@ def test_heavy_usd_carries_its_class_its_parts_and_a_heavy_mass(tmp_path, templa
     extent = np.ptp(np.asarray(UsdGeom.Mesh(stage.GetPrimAtPath(root.GetPath().AppendChild("Body")))
                                .GetPointsAttr().Get()), axis=0)
     assert extent[0] > 6.0 and extent[2] > 3.0
+
+
+def test_a_heavy_track_reads_back_with_its_template(tmp_path):
+    import json
+
+    from scenes.capture_file import capture_dict, scene_from_dict
+    from scenes.export import export_scene
+    from scenes.usd_scene import read_usd_scene
+
+    model = heavy_model("tanker")
+    shape = np.linspace(-1, 1, model.num_components).astype(np.float32)
+    scene = demo_scene()
+    truck = replace(scene.tracks[0], vehicle_type="van", vehicle_class="truck", template="tanker", texture=None,
+                    mesh=model.mesh(shape), shape_coeffs=shape, dimensions_lwh=model.dimensions(model.vertices(shape)))
+    scene = replace(scene, tracks=(truck,))
+    # Without its asset the mesh is rebuilt from the coefficients in the tanker's shape space.
+    back = scene_from_dict(json.loads(json.dumps(capture_dict(scene, tmp_path, None))), tmp_path)
+    assert back.tracks[0].template == "tanker" and back.tracks[0].vehicle_class == "truck"
+    assert np.allclose(back.tracks[0].mesh.vertices, truck.mesh.vertices, atol=1e-5)
+    path = export_scene(scene, tmp_path / "scene.usda")[-1]
+    assert read_usd_scene(path).tracks[0].template == "tanker"

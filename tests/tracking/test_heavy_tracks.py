@@ -42,6 +42,7 @@ def test_a_truck_track_is_a_truck_with_its_templates_shape():
     truck, car = sorted(run(frames)[0], key=lambda t: -t.translations[0, 1])
     calls = run(frames)[1]
     assert truck.vehicle_class == "truck" and car.vehicle_class is None and sorted(calls) == ["box_truck", "car"]
+    assert truck.template == "box_truck" and car.template == "car"
     track = truck
     assert np.allclose(track.shape_coeffs, [1.0, -1.0]) and np.allclose(track.dimensions_lwh, [7.4, 2.5, 3.3])
 
