@@ -66,7 +66,7 @@ class CaptureSession:
         self.n_fits = 0
         self.indices: list[int] = []
         self.evidence: dict[int, list] = {}  # frame index -> what each fit saw, for the track-level refit
-        self.calibration = self.motion = self.texture = None
+        self.calibration = self.motion = self.texture = self.finished = None
 
     def calibrate(self, frames) -> list:
         """The calibrate stage over the first frames of ``frames`` (where the camera is to be
@@ -79,7 +79,19 @@ class CaptureSession:
         self.motion = CameraMotionStage(self.cam, self.calibration, cfg.camera_motion)
         if cfg.perceive.texture and cfg.texture_views is not None and self.perceiver.makes_textures:
             self.texture = TextureStage(cfg.texture_views, self.perceiver.model.template)
+        self.finished = self._finished_tracks()
         return list(self.calibration.buffered)
+
+    def _finished_tracks(self):
+        """Where tracks go when they finish (:mod:`scenes.finished_tracks`): finalized, refitted and
+        textured there, and dropped from the tracker."""
+        from perceive.texture import texture_fuser
+        from scenes.finished_tracks import FinishedTracks
+        from tracking.refit import DEFAULT as REFIT
+
+        model = self.perceiver.model
+        return FinishedTracks(self.track.tracker, model.mesh, texture_fuser(model.template),
+                              self.evidence if self.cfg.refit else None, REFIT, self.texture)
 
     def step(self, frame, dense=None, dtimes=None) -> FrameOutcome:
         """One frame through perceive, camera motion, track and texture views (``dense``, ``dtimes``:
@@ -114,6 +126,7 @@ class CaptureSession:
         tex_ms = (self.texture.offer(frame, fits, inst, self.track.tracker.records) if self.texture is not None
                   else res.timings_ms.get("texture", 0.0))
         t3 = time.perf_counter()
+        self.finished.collect(frame.time_s)
         self.indices.append(frame.index)
         outcome = FrameOutcome(frame=frame, dense=tuple(dense), result=res, states=states, T_world_from_cam=T_wc,
                                timings_ms={**res.timings_ms, "texture": tex_ms, "ego_motion": (t1 - t_ego) * 1e3,
@@ -123,8 +136,8 @@ class CaptureSession:
         return outcome
 
     def finish(self) -> CaptureResult:
-        """Tracks from the tracker's history, refined and textured; the scene, timings and quality."""
-        from perceive.texture import texture_fuser
+        """The tracks (finished during the run, and those open at the end), refined; the scene, timings
+        and quality."""
         from scenes.capture_stages import RefineContext
         from scenes.plausible import plausible_scene
 
@@ -133,21 +146,11 @@ class CaptureSession:
 
             raise InputError(f"{self.reader.path}: no frame could be used")
         poses, cal = np.stack(self.motion.poses), self.calibration
-        tracks = self.track.tracks(self.perceiver.model.mesh, texture_fuser(self.perceiver.model.template))
+        tracks = self.finished.close()
         tracks = self.refine(tracks, RefineContext(camera=self.cam, frame_indices=np.asarray(self.indices),
                                                    T_world_from_cam=poses, fps=self.reader.info.fps,
                                                    plane=cal.plane, camera_ground=cal.ground))
-        refit_ms = 0.0
-        if self.cfg.refit:
-            from scenes.track_refit import refit_capture_tracks
-            from tracking.refit import DEFAULT as REFIT
-
-            t_r = time.perf_counter()
-            tracks = refit_capture_tracks(tracks, self.track.tracker, self.evidence, REFIT)
-            refit_ms = (time.perf_counter() - t_r) * 1e3
-        tail_ms = 0.0
-        if self.texture is not None:
-            tracks, tail_ms = self.texture.attach(tracks, self.track.tracker.confirmed)
+        refit_ms, tail_ms = self.finished.refit_ms, self.finished.texture_ms
         scene = TrafficScene(fps=self.reader.info.fps, frame_indices=np.asarray(self.indices), camera=self.cam,
                              T_world_from_cam=poses, tracks=tracks, source=str(self.reader.path))
         scene, plausibility = plausible_scene(scene, self.cfg.plausibility)

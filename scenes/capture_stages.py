@@ -347,7 +347,8 @@ class TextureStage:
 
     def attach(self, tracks: tuple[Track, ...], confirmed) -> tuple[tuple[Track, ...], float]:
         """``tracks`` with the textures of their records (``confirmed``: the tracker's confirmed
-        records), the views still pending fused now. Returns (tracks, milliseconds spent)."""
+        records the tracks were made from), the views still pending fused now; the textures attached
+        are forgotten here. Returns (tracks, milliseconds spent)."""
         import dataclasses
 
         views = self.views
@@ -356,7 +357,7 @@ class TextureStage:
         for key in views.pending():
             if key in by_key:
                 self.textures[key] = views.texture(key)
-        tex_by_id = {by_key[k].track_id: t for k, t in self.textures.items() if k in by_key}
+        tex_by_id = {by_key[k].track_id: self.textures.pop(k) for k in list(self.textures) if k in by_key}
         tracks = tuple(dataclasses.replace(t, texture=tex_by_id.get(t.track_id, t.texture)) for t in tracks)
         return tracks, views.texture_ms - before
 
@@ -384,8 +385,9 @@ class RefineContext:
 
 
 RefineFn = Callable[[tuple[Track, ...], RefineContext], tuple[Track, ...]]
-"""The refine stage: tracks after tracking -> tracks before texture and export. A track-level refit
-or a plausibility check plugs in here; it keeps ``track_id`` (textures are attached by it)."""
+"""The refine stage: every track of the capture (tracked, refitted, textured: each of these happens
+as the track finishes, :mod:`scenes.finished_tracks`) -> tracks before the export check and export.
+A scene-wide step that needs all tracks at once plugs in here."""
 
 
 def identity_refine(tracks: tuple[Track, ...], context: RefineContext) -> tuple[Track, ...]:

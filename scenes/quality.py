@@ -41,6 +41,27 @@ from core.types import CameraIntrinsics, DenseCorrespondence, TrafficScene
 
 
 @dataclass(frozen=True)
+class PackedMask:
+    """A bool mask kept at one bit a cell: a capture holds every frame's masks until its end."""
+
+    bits: np.ndarray
+    """np.packbits of the row-major flattened mask, uint8."""
+    shape: tuple[int, int]
+    """(h, w) of the mask."""
+
+    def unpack(self) -> np.ndarray:
+        """The (h, w) bool mask."""
+        h, w = self.shape
+        return np.unpackbits(self.bits, count=h * w).reshape(h, w).astype(bool)
+
+
+def pack_mask(mask: np.ndarray) -> PackedMask:
+    """The :class:`PackedMask` of an (h, w) bool mask."""
+    m = np.asarray(mask, bool)
+    return PackedMask(np.packbits(m.ravel()), (int(m.shape[0]), int(m.shape[1])))
+
+
+@dataclass(frozen=True)
 class FrameDetections:
     """What quality needs of one frame's detections (their dense maps dropped, to stay small)."""
 
@@ -52,8 +73,8 @@ class FrameDetections:
     """(D,) float32 detection scores."""
     regions: np.ndarray
     """(D, 4) float32 image regions the masks cover (DenseCorrespondence.box_xyxy)."""
-    masks: tuple[np.ndarray, ...]
-    """D (h, w) bool instance masks over their regions."""
+    masks: tuple[PackedMask, ...]
+    """D (h, w) instance masks over their regions (:func:`pack_mask`)."""
 
 
 def frame_detections(frame_index: int, dense: list[DenseCorrespondence], min_score: float = 0.5) -> FrameDetections:
@@ -64,7 +85,7 @@ def frame_detections(frame_index: int, dense: list[DenseCorrespondence], min_sco
         boxes=np.asarray([d.detection.box_xyxy for d in keep], np.float32).reshape(-1, 4),
         scores=np.asarray([d.detection.score for d in keep], np.float32),
         regions=np.asarray([d.box_xyxy for d in keep], np.float32).reshape(-1, 4),
-        masks=tuple(np.asarray(d.mask, bool) for d in keep))
+        masks=tuple(pack_mask(d.mask) for d in keep))
 
 
 class _Region:
@@ -149,7 +170,7 @@ def quality_figures(scene: TrafficScene, detections: list[FrameDetections], cam:
         det_union = np.zeros((cam.height, cam.width), bool)
         det_masks = []
         for k in range(nd):
-            m = paint_mask(dets.regions[k], dets.masks[k], cam)
+            m = paint_mask(dets.regions[k], dets.masks[k].unpack(), cam)
             det_masks.append(m)
             det_union |= m
         if inst is not None:

@@ -133,10 +133,17 @@ def finalize_record(record: TrackRecord, tracker: Tracker, mesh_fn: MeshFn,
 def finalize(tracker: Tracker, mesh_fn: MeshFn, texture_fuser: TextureFuser | None = None) -> tuple[Track, ...]:
     """Frozen tracks (ID order) of every confirmed track of ``tracker``, ended or still alive, whose
     score reaches ``min_track_score`` (with ``online``: whose score so far reaches it at some frame)."""
+    return finalize_records(tracker.confirmed, tracker, mesh_fn, texture_fuser)
+
+
+def finalize_records(records: list[TrackRecord], tracker: Tracker, mesh_fn: MeshFn,
+                     texture_fuser: TextureFuser | None = None) -> tuple[Track, ...]:
+    """:func:`finalize` of some of ``tracker``'s confirmed records (ID order): all of them, or a group
+    whose re-identification is settled (:func:`tracking.reid.settled_groups`)."""
     from tracking.reid import stitch
 
     cfg = tracker.config
-    records = tracker.confirmed if cfg.online else stitch(tracker.confirmed, cfg)
+    records = list(records) if cfg.online else stitch(list(records), cfg)
     tracks = (finalize_record(r, tracker, mesh_fn, texture_fuser) for r in records)
     return tuple(t for t in tracks if t is not None and (cfg.online or t.confidence >= cfg.min_track_score - 1e-12))
 

@@ -77,9 +77,10 @@ def _summary(r: TrackRecord) -> _Summary:
     return _Summary(0, last, mean(dims), mean(shape), colour_histogram(o.texture for o in obs))
 
 
-def _link_cost(a: TrackRecord, sa: _Summary, b: TrackRecord, sb: _Summary, cfg: TrackerConfig) -> float | None:
-    """Cost of continuing ``a`` with ``b``, or None where they cannot be one vehicle."""
-    ha, hb = a.history[sa.last], b.history[sb.first]
+def _gated_distance(ha: HistoryStep, hb: HistoryStep, cfg: TrackerConfig) -> float | None:
+    """Distance, in gates, of a later track's first step ``hb`` from an earlier one's last observed
+    step ``ha`` predicted to its time; None where ``hb`` is not after ``ha`` within the gap, or
+    outside the gate."""
     dt = hb.time_s - ha.time_s
     if hb.frame_index <= ha.frame_index or dt > cfg.reid_max_gap_s:
         return None
@@ -88,7 +89,13 @@ def _link_cost(a: TrackRecord, sa: _Summary, b: TrackRecord, sb: _Summary, cfg: 
     lam, vec = np.linalg.eigh(S)
     radius = np.clip(cfg.gate_sigma * np.sqrt(np.maximum(lam, 0.0)), cfg.reid_gate_min_m, cfg.reid_gate_max_m)
     d = float(np.linalg.norm((vec.T @ (hb.x_post[:2] - x[:2])) / radius))
-    if d > 1.0:
+    return None if d > 1.0 else d
+
+
+def _link_cost(a: TrackRecord, sa: _Summary, b: TrackRecord, sb: _Summary, cfg: TrackerConfig) -> float | None:
+    """Cost of continuing ``a`` with ``b``, or None where they cannot be one vehicle."""
+    d = _gated_distance(a.history[sa.last], b.history[sb.first], cfg)
+    if d is None:
         return None
     cost = d
     if sa.dims is not None and sb.dims is not None:
@@ -181,3 +188,53 @@ def stitch(records: list[TrackRecord], cfg: TrackerConfig) -> list[TrackRecord]:
             _append(head, records[k], cfg)
         out.append(head)
     return sorted(out, key=lambda r: r.track_id)
+
+
+def _last_observed(r: TrackRecord) -> HistoryStep:
+    return next(s for s in reversed(r.history) if s.observation is not None)
+
+
+def _may_join(ended: TrackRecord, other: TrackRecord, cfg: TrackerConfig) -> bool:
+    """Whether ``stitch`` could still pair an ended record with a live (or tentative) one, whatever the
+    live one's future observations: as its predecessor (the live one starts after the ended one's last
+    observation, within the gap and the gate) or as its successor (the live one has not been seen
+    since before the ended one started)."""
+    # The gate of the first pairing uses only steps that no longer change; the second is left open.
+    return (_gated_distance(_last_observed(ended), other.history[0], cfg) is not None
+            or _last_observed(other).frame_index < ended.history[0].frame_index)
+
+
+def settled_groups(records: list[TrackRecord], time_s: float, cfg: TrackerConfig) -> list[list[TrackRecord]]:
+    """The ended confirmed records of ``records`` (a tracker's, after its frame at ``time_s``) whose
+    re-identification is settled, in groups: :func:`stitch` of one group gives the records it would
+    give them in a stitch of every record of the whole stream, so each group can be finalized now
+    and dropped from the tracker.
+
+    Pairs are only ever joined within a connected group of possible pairs (``_link_cost``), so a group
+    is settled once no record that is live, or starts later, can pair with any of its members: each
+    member's last observation is ``reid_max_gap_s`` or more before ``time_s``, and no live record may
+    still pair with one (:func:`_may_join`). Without re-identification every ended record is a group
+    of its own."""
+    ended = [r for r in records if r.confirmed and not r.alive]
+    if cfg.online or cfg.reid_max_gap_s <= 0:
+        return [[r] for r in sorted(ended, key=lambda r: r.track_id)]
+    ended.sort(key=lambda r: r.track_id)
+    live = [r for r in records if r.alive]
+    summ = [_summary(r) for r in ended]
+    parent = list(range(len(ended)))
+
+    def root(i: int) -> int:
+        while parent[i] != i:
+            i = parent[i]
+        return i
+
+    for i, (a, sa) in enumerate(zip(ended, summ)):
+        for j, (b, sb) in enumerate(zip(ended, summ)):
+            if i != j and _link_cost(a, sa, b, sb, cfg) is not None:
+                parent[root(i)] = root(j)
+    groups: dict[int, list[TrackRecord]] = {}
+    for i, r in enumerate(ended):
+        groups.setdefault(root(i), []).append(r)
+    return [g for g in groups.values()
+            if all(time_s - _last_observed(r).time_s >= cfg.reid_max_gap_s for r in g)
+            and not any(_may_join(r, other, cfg) for r in g for other in live)]

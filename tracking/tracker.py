@@ -202,6 +202,14 @@ class Tracker:
         """Confirmed tracks, alive or ended, in ID order."""
         return sorted((r for r in self.records if r.confirmed), key=lambda r: r.track_id)
 
+    def release(self, records: Sequence[TrackRecord]) -> None:
+        """Forget ended records that were finalized elsewhere (see
+        :func:`tracking.reid.settled_groups`): they leave :attr:`records`, and so memory, on a long video."""
+        if any(r.alive for r in records):
+            raise ValueError("only ended tracks can be released")
+        gone = {id(r) for r in records}
+        self.records = [r for r in self.records if id(r) not in gone]
+
     def predict(self, frame_index: int, time_s: float, include_tentative: bool = False) -> list[TrackState]:
         """Predicted states of the live tracks at ``time_s`` (the fitting's pose prior); changes nothing."""
         out = []

@@ -10,9 +10,17 @@ lossless, read one at a time) and the KITTI ``label_2`` boxes (for ``--detector 
 
 Every measurement runs in a fresh process (peak memory is the process's peak RSS, which includes the
 models), ``--repeat`` times; the table shows medians over the runs of each run's per-frame median.
-The memory check streams a long video without holding frames: the bench clip is played forwards
-and backwards (frame k of the stream is clip frame k mod 2L read forwards, then backwards), frame
-by frame, so positions stay continuous and the tracker sees a stream as long as asked for.
+
+The memory check streams a long video in which vehicles keep coming and going, without holding
+frames: its clip (:func:`traffic_states`, same road, light and seed) is periodic traffic. N vehicles
+drive at :data:`TRAFFIC_SPEED_MPS` round the driving lanes (ego direction away from the camera,
+oncoming towards it), each on a loop of the clip's length in time: it enters the view (near the
+camera, or far ahead), crosses it and leaves (behind the camera, or far ahead), then comes round
+again out of view. After the clip's L frames every vehicle is back where it started, so the stream
+(frame k is clip frame k mod L) is continuous, and every vehicle is a new track on every pass: a
+1,000-frame stream of 4 vehicles sees some 40 tracks start and end. The timing clips' traffic
+stays in view; played forwards and backwards (:class:`PingPongReader`) they make a long stream in
+which few tracks come and go.
 
 The command line (``permo bench capture``) is :mod:`permo_cli.bench`.
 """
@@ -70,11 +78,42 @@ def bench_slots(road) -> list[tuple[float, float, float, float, bool]]:
 MAX_VEHICLES = 36
 
 
+TRAFFIC_SPEED_MPS = 8.0
+"""Speed of the memory check's traffic: a loop of 80 m over a 100-frame clip at 10 frames/s."""
+TRAFFIC_BEHIND_M = 12.0
+"""The traffic loop's near end, metres behind the camera (out of view: vehicles come round there)."""
+
+
+def traffic_states(road, n_vehicles: int, frames: int = BENCH_FRAMES) -> np.ndarray:
+    """(frames, N, 4) x, y, yaw, speed of the memory check's periodic traffic (see the module
+    docstring): vehicle j on driving lane j mod (number of lanes), its lane's vehicles evenly spaced
+    on a loop of length ``TRAFFIC_SPEED_MPS * frames / FPS`` from ``TRAFFIC_BEHIND_M`` behind the
+    camera; positions at frame ``frames`` are those of frame 0."""
+    lanes = [(road.lane_center(k), 1.0) for k in range(road.lanes_ego)]
+    lanes += [(road.lane_center(-(k + 1)), -1.0) for k in range(road.lanes_oncoming)]
+    period = TRAFFIC_SPEED_MPS * frames / FPS
+    t = np.arange(frames) / FPS
+    out = np.zeros((frames, n_vehicles, 4))
+    for j in range(n_vehicles):
+        lane = j % len(lanes)
+        y, d = lanes[lane]
+        in_lane = len(range(lane, n_vehicles, len(lanes)))
+        # lanes staggered so that vehicles do not enter the view together
+        phase = (j // len(lanes) + lane / len(lanes)) / in_lane
+        s = np.mod(phase * period + TRAFFIC_SPEED_MPS * t, period)
+        x = -TRAFFIC_BEHIND_M + (s if d > 0 else period - s)
+        out[:, j] = np.stack([x, np.full(frames, y), np.full(frames, 0.0 if d > 0 else np.pi),
+                              np.full(frames, TRAFFIC_SPEED_MPS)], 1)
+    return out
+
+
 class BenchWorld:
     """A :class:`synth.video.ClipWorld` (road, light, background and rendering of the seed)
-    whose traffic is replaced by N scripted vehicles at constant speed."""
+    whose traffic is replaced by N scripted vehicles at constant speed: in the slots of
+    :func:`bench_slots`, or (``traffic``) the periodic traffic of :func:`traffic_states`."""
 
-    def __init__(self, model, n_vehicles: int, frames: int = BENCH_FRAMES, seed: int = BENCH_SEED):
+    def __init__(self, model, n_vehicles: int, frames: int = BENCH_FRAMES, seed: int = BENCH_SEED,
+                 traffic: bool = False):
         from synth.dataset import camera_rig
         from synth.sample import sample_rng
         from synth.video import Agent, ClipWorld, VideoConfig
@@ -87,11 +126,15 @@ class BenchWorld:
         agents, states = [], np.zeros((frames, n_vehicles, 4))
         t = np.arange(frames) / FPS
         for k, (x0, y, yaw, v, parked) in enumerate(slots[:n_vehicles]):
-            spec = w.shapes.sample(rng, w.env.night)
-            agents.append(Agent(spec, np.array([[x0, y], [x0 + 1, y]]), x0, y, yaw, v, v, 0.6 * spec.dims[0],
-                                parked=parked))
             states[:, k] = np.stack([x0 + v * np.cos(yaw) * t, np.full(frames, y), np.full(frames, yaw),
                                      np.full(frames, v)], 1)
+        if traffic:
+            states = traffic_states(w.road, n_vehicles, frames)
+        for k in range(n_vehicles):
+            spec = w.shapes.sample(rng, w.env.night)
+            x0, y, yaw, v = states[0, k]
+            agents.append(Agent(spec, np.array([[x0, y], [x0 + 1, y]]), x0, y, yaw, v, v, 0.6 * spec.dims[0],
+                                parked=bool(v == 0.0)))
         w.agents, w.states = agents, states
         w.red_until = -1.0
 
@@ -102,13 +145,13 @@ class BenchWorld:
 _BW: dict = {}
 
 
-def _init_worker(n: int, frames: int, seed: int, out: str) -> None:
+def _init_worker(n: int, frames: int, seed: int, out: str, traffic: bool = False) -> None:
     import cv2
 
     from synth.dataset import default_model_factory
 
     cv2.setNumThreads(1)
-    _BW.update(world=BenchWorld(default_model_factory(), n, frames, seed), out=Path(out))
+    _BW.update(world=BenchWorld(default_model_factory(), n, frames, seed, traffic), out=Path(out))
 
 
 def _render(f: int) -> int:
@@ -127,15 +170,17 @@ def _render(f: int) -> int:
     return f
 
 
-def bench_clip(n_vehicles: int, frames: int = BENCH_FRAMES, seed: int = BENCH_SEED, workers: int = 2) -> Path:
+def bench_clip(n_vehicles: int, frames: int = BENCH_FRAMES, seed: int = BENCH_SEED, workers: int = 2,
+               traffic: bool = False) -> Path:
     """The cached bench clip with ``n_vehicles`` (rendered on first use): folder with image_2/ and
-    label_2/, complete when ``done.json`` exists."""
+    label_2/, complete when ``done.json`` exists. ``traffic``: the memory check's periodic traffic."""
     from benchmarks.capture.eval_capture import clip_cache_root
     from core.fsio import ensure_dir, write_text_atomic
     from synth import generator_fingerprint
     from synth.dataset import single_threaded_children, stem
 
-    d = clip_cache_root() / "bench" / f"kitti_n{n_vehicles}_f{frames}_s{seed}_{generator_fingerprint()}"
+    kind = "traffic" if traffic else "kitti"
+    d = clip_cache_root() / "bench" / f"{kind}_n{n_vehicles}_f{frames}_s{seed}_{generator_fingerprint()}"
     if (d / "done.json").is_file():
         return d
     ensure_dir(d)
@@ -147,11 +192,11 @@ def bench_clip(n_vehicles: int, frames: int = BENCH_FRAMES, seed: int = BENCH_SE
 
         with single_threaded_children(), mp.get_context("spawn").Pool(
                 max(1, min(workers, len(todo))), initializer=_init_worker,
-                initargs=(n_vehicles, frames, seed, str(d))) as pool:
+                initargs=(n_vehicles, frames, seed, str(d), traffic)) as pool:
             for _ in pool.imap_unordered(_render, todo):
                 pass
     write_text_atomic(d / "done.json", json.dumps({"vehicles": n_vehicles, "frames": frames, "seed": seed,
-                                                  "fps": FPS}) + "\n")
+                                                  "fps": FPS, "traffic": traffic}) + "\n")
     return d
 
 
@@ -162,9 +207,10 @@ def bench_clip(n_vehicles: int, frames: int = BENCH_FRAMES, seed: int = BENCH_SE
 
 class PingPongReader:
     """A :class:`core.frames.FrameReader` look-alike that streams ``length`` frames from a clip's
-    ``image_2`` PNGs by playing it forwards and backwards, decoding one frame at a time (nothing is held)."""
+    ``image_2`` PNGs by playing it forwards and backwards (``loop``: forwards, over and over, for a
+    periodic clip), decoding one frame at a time (nothing is held)."""
 
-    def __init__(self, clip: Path, length: int):
+    def __init__(self, clip: Path, length: int, loop: bool = False):
         from core.frames import FrameReader
 
         self._inner = FrameReader(Path(clip) / "image_2", folder_fps=FPS)
@@ -172,12 +218,15 @@ class PingPongReader:
         self.path = self._inner.path
         self.length = int(length)
         self.clip_len = len(self._inner)
+        self.loop = loop
 
     def __len__(self) -> int:
         return self.length
 
     def source_frame(self, k: int) -> int:
         """Clip frame shown as stream frame ``k``."""
+        if self.loop:
+            return k % self.clip_len
         period = 2 * self.clip_len - 2 if self.clip_len > 1 else 1
         j = k % period
         return j if j < self.clip_len else period - j
@@ -234,15 +283,17 @@ def capture_config(spec: dict, height_m: float):
 
 def measure(spec: dict) -> dict:
     """Run one capture as ``spec`` says: vehicles, frames, detector, texture, fit, camera_motion,
-    threads, and optionally clip_frames (length of the rendered clip, default :data:`BENCH_FRAMES`)."""
+    threads, and optionally clip_frames (length of the rendered clip, default :data:`BENCH_FRAMES`) and
+    traffic (stream the memory check's periodic traffic, looped forwards)."""
     import torch
 
     from scenes.capture import capture
     from synth.dataset import camera_rig
 
     torch.set_num_threads(int(spec.get("threads", 2)))
-    clip = bench_clip(spec["vehicles"], spec.get("clip_frames", BENCH_FRAMES))
-    reader = PingPongReader(clip, spec["frames"])
+    traffic = bool(spec.get("traffic", False))
+    clip = bench_clip(spec["vehicles"], spec.get("clip_frames", BENCH_FRAMES), traffic=traffic)
+    reader = PingPongReader(clip, spec["frames"], loop=traffic)
     rig = camera_rig("kitti")
     cam = rig.intrinsics
     labels = None
@@ -335,8 +386,10 @@ def run(job: CaptureBenchJob) -> dict:
         raise InputError("--frames must be at least 2, --repeat and --threads at least 1")
     if any(n > MAX_VEHICLES for n in counts + [job.memory_vehicles]):
         raise InputError(f"at most {MAX_VEHICLES} vehicles")
-    for n in sorted(set(counts + ([job.memory_vehicles] if mem_frames else []))):
+    for n in sorted(set(counts)):
         bench_clip(n)  # render (once) before timing anything
+    if mem_frames:
+        bench_clip(job.memory_vehicles, traffic=True)
     base = {"detector": job.detector, "fit": job.fit, "texture": job.texture, "camera_motion": job.camera_motion,
             "threads": job.threads}
     rows = []
@@ -353,7 +406,7 @@ def run(job: CaptureBenchJob) -> dict:
     for fr in mem_frames:
         load = _load()
         r = run_measurement({**base, "detector": job.memory_detector, "texture": False, "vehicles": job.memory_vehicles,
-                             "frames": fr})
+                             "frames": fr, "traffic": True})
         r["load_before"] = load
         mem.append(r)
     rep = {"config": base, "frames_per_run": job.frames, "repeat": job.repeat, "rows": rows, "memory": mem,
@@ -383,11 +436,13 @@ def format_table(rep: dict, job: CaptureBenchJob | None = None) -> str:
                      f"{m['fit']:.0f} | {m['texture']:.0f} | {m['ego_motion']:.0f} | {m['track']:.1f} | "
                      f"{m['refit']:.1f} | {m['frame']:.0f} | {r['fps']:.2f} | {r['peak_rss_mb']:.0f} |")
     if rep["memory"]:
-        lines += ["", "| stream frames | vehicles | detector | ms/frame | RSS at frame 100 MB | RSS at end MB | peak RSS MB |",
-                  "|---:|---:|---|---:|---:|---:|---:|"]
+        lines += ["", ("| stream frames | vehicles | tracks | detector | ms/frame | RSS at frame 100 MB "
+                       "| RSS at end MB | peak RSS MB |"),
+                  "|---:|---:|---:|---|---:|---:|---:|---:|"]
         for r in rep["memory"]:
             s = r["spec"]
-            lines.append(f"| {r['frames']} | {s['vehicles']} | {s['detector']} | {r['timings_ms']['frame']:.0f} | "
+            lines.append(f"| {r['frames']} | {s['vehicles']} | {r['tracks']} | {s['detector']} | "
+                         f"{r['timings_ms']['frame']:.0f} | "
                          f"{r['rss_at_frame_100_mb']:.0f} | {r['rss_last_mb']:.0f} | {r['peak_rss_mb']:.0f} |")
     lines.append(f"load average after: {rep['load_after']} on {rep['cpus']} CPUs")
     return "\n".join(lines)

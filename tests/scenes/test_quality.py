@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from scenes.preview import posed_vehicles, render_instances
-from scenes.quality import FrameDetections, format_quality, projected_box, quality_figures
+from scenes.quality import FrameDetections, format_quality, pack_mask, projected_box, quality_figures
 
 
 def perfect_detections(scene, score=0.9):
@@ -34,7 +34,7 @@ def perfect_detections(scene, score=0.9):
             masks.append(m)
         out.append(FrameDetections(int(f), np.asarray(boxes, np.float32).reshape(-1, 4),
                                    np.full(len(boxes), score, np.float32), np.asarray(boxes, np.float32).reshape(-1, 4),
-                                   tuple(masks)))
+                                   tuple(pack_mask(m) for m in masks)))
     return out
 
 
@@ -70,7 +70,7 @@ def test_low_scores_and_spurious_detections(moving_scene, dets):
     q = quality_figures(moving_scene, weak, moving_scene.camera)
     assert q["confident_detections"] == 0 and q["coverage"] is None
     extra = [replace(d, boxes=np.vstack([d.boxes, [[0, 0, 30, 30]]]), scores=np.append(d.scores, 0.9),
-                     regions=np.vstack([d.regions, [[0, 0, 30, 30]]]), masks=(*d.masks, np.ones((8, 8), bool)))
+                     regions=np.vstack([d.regions, [[0, 0, 30, 30]]]), masks=(*d.masks, pack_mask(np.ones((8, 8), bool))))
              for d in dets]
     q = quality_figures(moving_scene, extra, moving_scene.camera)
     n = q["confident_detections"]
@@ -79,7 +79,7 @@ def test_low_scores_and_spurious_detections(moving_scene, dets):
 
 def _frames(boxes_per_frame):
     return [FrameDetections(i, np.asarray(b, np.float32).reshape(-1, 4), np.full(len(b), 0.9, np.float32),
-                            np.asarray(b, np.float32).reshape(-1, 4), tuple(np.ones((4, 4), bool) for _ in b))
+                            np.asarray(b, np.float32).reshape(-1, 4), tuple(pack_mask(np.ones((4, 4), bool)) for _ in b))
             for i, b in enumerate(boxes_per_frame)]
 
 
@@ -115,3 +115,12 @@ def test_fragmentation_is_tracks_over_the_vehicles_seen(moving_scene, dets):
     q = quality_figures(split, dets, moving_scene.camera)
     assert q["tracks_per_vehicle"] == pytest.approx(4 / 3)
     assert "1.33 tracks per vehicle seen (3 confident-detection chains)" in format_quality(q)
+
+
+def test_packed_masks_come_back_as_they_were():
+    rng = np.random.default_rng(0)
+    for shape in [(1, 1), (7, 5), (64, 64)]:
+        m = rng.random(shape) > 0.5
+        p = pack_mask(m)
+        assert p.bits.nbytes == -(-m.size // 8)
+        np.testing.assert_array_equal(p.unpack(), m)
