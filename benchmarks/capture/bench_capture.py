@@ -210,6 +210,8 @@ class PingPongReader:
     ``image_2`` PNGs by playing it forwards and backwards (``loop``: forwards, over and over, for a
     periodic clip), decoding one frame at a time (nothing is held)."""
 
+    loop = False
+
     def __init__(self, clip: Path, length: int, loop: bool = False):
         from core.frames import FrameReader
 

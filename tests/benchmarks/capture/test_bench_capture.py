@@ -7,7 +7,16 @@ import json
 import numpy as np
 import pytest
 
-from benchmarks.capture.bench_capture import BenchWorld, PingPongReader, bench_clip, bench_slots, measure
+from benchmarks.capture.bench_capture import (
+    FPS,
+    TRAFFIC_SPEED_MPS,
+    BenchWorld,
+    PingPongReader,
+    bench_clip,
+    bench_slots,
+    measure,
+    traffic_states,
+)
 
 
 def test_slots_are_nearest_first_and_distinct():
@@ -28,6 +37,29 @@ def test_ping_pong_stream_is_continuous(tmp_path):
     r = PingPongReader.__new__(PingPongReader)
     r.clip_len = 4
     assert [r.source_frame(k) for k in range(10)] == [0, 1, 2, 3, 2, 1, 0, 1, 2, 3]
+
+
+def test_looped_stream_repeats_the_clip():
+    r = PingPongReader.__new__(PingPongReader)
+    r.clip_len, r.loop = 4, True
+    assert [r.source_frame(k) for k in range(10)] == [0, 1, 2, 3, 0, 1, 2, 3, 0, 1]
+
+
+def test_traffic_comes_round_to_its_first_frame():
+    from synth import layout as lay
+
+    road = lay.Road(lane_width=3.5, lanes_ego=2, lanes_oncoming=2, parking_right=2.4, parking_left=2.4,
+                    sidewalk=2.0, building_setback=1.0)
+    s = traffic_states(road, 5, 100)
+    x = s[:, :, 0]
+    step = np.diff(np.vstack([x, x[:1]]), axis=0)  # with the step from the last frame to the first
+    v, period = TRAFFIC_SPEED_MPS / FPS, TRAFFIC_SPEED_MPS * 100 / FPS
+    for k in range(5):
+        d = np.cos(s[0, k, 2])
+        jumps = np.flatnonzero(~np.isclose(step[:, k], d * v))
+        # one pass a loop: the vehicle comes round once, everywhere else it drives on
+        assert len(jumps) == 1 and step[jumps[0], k] == pytest.approx(d * (v - period))
+    assert len({round(y, 3) for y in s[0, :, 1]}) == 4  # every driving lane
 
 
 def test_bench_world_has_the_vehicles_asked_for():
