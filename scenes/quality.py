@@ -40,7 +40,7 @@ from core.geometry import box_iou
 from core.types import CameraIntrinsics, DenseCorrespondence, TrafficScene
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class PackedMask:
     """A bool mask kept at one bit a cell: a capture holds every frame's masks until its end."""
 
