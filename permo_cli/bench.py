@@ -95,10 +95,12 @@ def _capture(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--threads", type=int, default=2,
                    help="torch intra-op threads (default 2: what permo-capture gets from torch on a 2-core "
                         "machine, as it sets none). On a shared, oversubscribed machine 1 can be much faster")
-    m = p.add_argument_group("memory against video length")
+    m = p.add_argument_group("memory against video length",
+                             "a stream of periodic traffic: vehicles keep entering and leaving the view, each pass a new track")
     m.add_argument("--memory-frames", default="100,1000", metavar="N,N",
                    help="stream lengths of the memory check (default 100,1000; '' to skip it)")
-    m.add_argument("--memory-vehicles", type=int, default=5, help="vehicles in the memory check (default 5)")
+    m.add_argument("--memory-vehicles", type=int, default=5,
+                   help="vehicles driving round the memory check's traffic loop (default 5)")
     m.add_argument("--memory-detector", default="gt", choices=DETECTOR_NAMES,
                    help="detector of the memory check (default gt: cheap, so 1000 frames fit in minutes)")
     p.add_argument("--json", action="store_true", help="print JSON on stdout")
