@@ -3,9 +3,10 @@
     calibrate  frames -> :class:`Calibration` (camera height, pitch, roll over the road; ground plane)
     perceive   frame -> :class:`perceive.pipeline.FrameResult` (:class:`PerceiveStage`)
     motion     frame, detections -> T_world_from_cam (4, 4) (:class:`CameraMotionStage`)
-    track      frame perception, pose -> track states (:class:`TrackStage`), at the end frozen tracks
-    refine     tracks, :class:`RefineContext` -> tracks (:data:`RefineFn`; default :func:`identity_refine`)
+    track      frame perception, pose -> track states (:class:`TrackStage`); each finished track frozen,
+               refitted and textured (:class:`scenes.finished_tracks.FinishedTracks`)
     texture    best views of each track -> fused textures (:class:`TextureStage`)
+    refine     every track, :class:`RefineContext` -> tracks (:data:`RefineFn`; default :func:`identity_refine`)
     export     scene -> files (:func:`scenes.capture_run.write_outputs`: it needs the job's paths)
 
 :class:`scenes.capture.CaptureSession` chains them; side concerns (timing, quality evidence, rerun
@@ -306,12 +307,6 @@ class TrackStage:
             if st.observation_index is not None:
                 self.dims_by_track[st.track_id] = np.asarray(fits[st.observation_index].dimensions_lwh, np.float64)
         return tuple(states)
-
-    def tracks(self, mesh_fn, texture_fuser) -> tuple[Track, ...]:
-        """Frozen tracks (ID order) of every confirmed track, smoothed and stitched."""
-        from tracking.finalize import finalize
-
-        return finalize(self.tracker, mesh_fn, texture_fuser)
 
 
 class TextureStage:
