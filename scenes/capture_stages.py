@@ -3,9 +3,10 @@
     calibrate  frames -> :class:`Calibration` (camera height, pitch, roll over the road; ground plane)
     perceive   frame -> :class:`perceive.pipeline.FrameResult` (:class:`PerceiveStage`)
     motion     frame, detections -> T_world_from_cam (4, 4) (:class:`CameraMotionStage`)
-    track      frame perception, pose -> track states (:class:`TrackStage`), at the end frozen tracks
-    refine     tracks, :class:`RefineContext` -> tracks (:data:`RefineFn`; default :func:`identity_refine`)
+    track      frame perception, pose -> track states (:class:`TrackStage`); each finished track frozen,
+               refitted and textured (:class:`scenes.finished_tracks.FinishedTracks`)
     texture    best views of each track -> fused textures (:class:`TextureStage`)
+    refine     every track, :class:`RefineContext` -> tracks (:data:`RefineFn`; default :func:`identity_refine`)
     export     scene -> files (:func:`scenes.capture_run.write_outputs`: it needs the job's paths)
 
 The lanes seen in the video (:class:`LaneObserver`, :mod:`perceive.lanes`) are gathered beside the
@@ -342,12 +343,6 @@ class TrackStage:
                 self.dims_by_track[st.track_id] = np.asarray(fits[st.observation_index].dimensions_lwh, np.float64)
         return tuple(states)
 
-    def tracks(self, mesh_fn, texture_fuser) -> tuple[Track, ...]:
-        """Frozen tracks (ID order) of every confirmed track, smoothed and stitched."""
-        from tracking.finalize import finalize
-
-        return finalize(self.tracker, mesh_fn, texture_fuser)
-
 
 class TextureStage:
     """Texture of each track from its ``n`` best views (:class:`scenes.best_views.BestViews`), fused
@@ -382,7 +377,8 @@ class TextureStage:
 
     def attach(self, tracks: tuple[Track, ...], confirmed) -> tuple[tuple[Track, ...], float]:
         """``tracks`` with the textures of their records (``confirmed``: the tracker's confirmed
-        records), the views still pending fused now. Returns (tracks, milliseconds spent)."""
+        records the tracks were made from), the views still pending fused now; the textures attached
+        are forgotten here. Returns (tracks, milliseconds spent)."""
         import dataclasses
 
         views = self.views
@@ -391,7 +387,7 @@ class TextureStage:
         for key in views.pending():
             if key in by_key:
                 self.textures[key] = views.texture(key)
-        tex_by_id = {by_key[k].track_id: t for k, t in self.textures.items() if k in by_key}
+        tex_by_id = {by_key[k].track_id: self.textures.pop(k) for k in list(self.textures) if k in by_key}
         tracks = tuple(dataclasses.replace(t, texture=tex_by_id.get(t.track_id, t.texture)) for t in tracks)
         return tracks, views.texture_ms - before
 
@@ -420,8 +416,9 @@ class RefineContext:
 
 
 RefineFn = Callable[[tuple[Track, ...], RefineContext], tuple[Track, ...]]
-"""The refine stage: tracks after tracking -> tracks before texture and export. A track-level refit
-or a plausibility check plugs in here; it keeps ``track_id`` (textures are attached by it)."""
+"""The refine stage: every track of the capture (tracked, refitted, textured: each of these happens
+as the track finishes, :mod:`scenes.finished_tracks`) -> tracks before the export check and export.
+A scene-wide step that needs all tracks at once plugs in here."""
 
 
 def identity_refine(tracks: tuple[Track, ...], context: RefineContext) -> tuple[Track, ...]:
