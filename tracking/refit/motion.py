@@ -26,13 +26,18 @@ def unwrap_towards(yaw: np.ndarray, ref: np.ndarray) -> np.ndarray:
 
 
 def travel_heading(positions: np.ndarray, yaw: np.ndarray, times_s: np.ndarray, cfg: RefitConfig) -> np.ndarray:
-    """(K,) unwrapped yaws of a track to start the moving model from: turned round where the track's
-    motion runs against its heading faster than a car reverses (moving vehicles face their direction
-    of travel)."""
-    yaw = np.unwrap(np.asarray(yaw, np.float64))
+    """(K,) unwrapped yaws of a track to start the moving model from: the direction of travel where
+    the track moves faster than a car reverses, elsewhere its own yaw turned to agree (within a
+    quarter turn) with the nearest such state (moving vehicles face their direction of travel; a
+    start facing backwards would leave the solver reversing at its bound)."""
+    yaw = np.asarray(yaw, np.float64).copy()
     if len(times_s) > 1:
         vel = np.gradient(np.asarray(positions, np.float64)[:, :2], times_s, axis=0)
-        v = np.sum(vel * np.stack([np.cos(yaw), np.sin(yaw)], axis=1), axis=1)
-        if np.median(v) < -cfg.reverse_max:
-            yaw = yaw + np.pi
-    return yaw
+        fast = np.linalg.norm(vel, axis=1) > cfg.reverse_max
+        yaw[fast] = np.arctan2(vel[fast, 1], vel[fast, 0])
+        if fast.any() and not fast.all():
+            idx = np.flatnonzero(fast)
+            near = idx[np.argmin(np.abs(np.arange(len(yaw))[:, None] - idx[None, :]), axis=1)]
+            off = np.abs(np.mod(yaw - yaw[near] + np.pi, 2 * np.pi) - np.pi) > np.pi / 2
+            yaw = np.where(~fast & off, yaw + np.pi, yaw)
+    return np.unwrap(yaw)
