@@ -215,9 +215,8 @@ SECTIONS: tuple[Section, ...] = (
               "$T/dashcam_udacity/camera_intrinsics.json --max-frames 40 --out scene.usd --preview preview.mp4 "
               "--report report.json --overwrite"),
              "permo eval capture --synthetic --frames 40 --seed 0 --json")),
-    Section("bench-capture", "Capture end to end: benchmark", 30, False,
-            tuple(f"permo bench capture --frames 20 --repeat 3{extra} --memory-frames 100,1000"
-                  for extra in ("", " --detector gt", " --texture"))),
+    Section("bench-capture", "Capture end to end: benchmark", 20, False,
+            ("permo bench capture --frames 20 --repeat 3 --memory-frames 100,1000",)),
 )
 
 def table_key(header_row: str) -> str:
