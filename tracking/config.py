@@ -241,10 +241,8 @@ class PlausibilityConfig:
     predicted_weight: float = 0.2
     """Weight of a predicted (unobserved) state relative to an observed one in the repair smoother."""
     min_track_states: int = 5
-    """A 'moving' track needs at least this many states to be taken as static by its net speed."""
-    min_part_observed: int = 2
-    """A part of a split is kept when it has at least this many observed states (it is then re-solved
-    within the bounds); fewer are too little to tell a vehicle and are dropped."""
+    """A split keeps a part only when it has at least this many states; shorter tracks that break the
+    bounds are dropped."""
     static_max_speed_mps: float = 0.5
     """A track the refit left 'moving' is taken as static where its net speed (distance between the
     medians of its first and last thirds over the time between them) is below this, m/s, and it has
@@ -259,10 +257,6 @@ class PlausibilityConfig:
     max_push_frac: float = 0.1
     """... or up to this share of the weaker vehicle's ground distance to the camera, where more (two
     cars one behind the other at 20 m overlap by up to 2 m from monocular depth error alone)."""
-    duplicate_centre_m: float = 1.0
-    """Two detected vehicles whose ground centres are closer than this (metres) are one car tracked
-    twice: a deep overlap drops the weaker one's states; further apart they are two vehicles whose
-    overlap (a monocular depth error) is left rather than a true vehicle dropped."""
     push_ramp_s: float = 1.0
     """A push is faded in and out over this many seconds either side, so that it adds no jump."""
     rate_candidates: tuple[float, ...] = (1.0, 2.0, 5.0, 10.0, 12.5, 15.0, 20.0, 24.0, 25.0, 30.0, 50.0, 60.0)
@@ -275,8 +269,8 @@ class PlausibilityConfig:
         if min(self.max_speed_mps, self.max_accel_mps2, self.max_lateral_accel_mps2, self.min_turn_radius_m,
                self.smooth_pos_sigma_m, *self.smooth_accel_sigmas_mps2) <= 0 or not self.smooth_accel_sigmas_mps2:
             raise ValueError("plausibility bounds and smoother scales must be positive")
-        if self.min_track_states < 2 or self.min_part_observed < 1:
-            raise ValueError("min_track_states must be at least 2 and min_part_observed at least 1")
+        if self.min_track_states < 2:
+            raise ValueError("min_track_states must be at least 2")
         if not 0.0 <= self.smooth_max_moved_share <= 1.0 or not self.smooth_max_shift_m > 0:
             raise ValueError("smooth_max_shift_m must be positive and smooth_max_moved_share in [0, 1]")
         if not 0.0 < self.rate_check_quantile <= 1.0:

@@ -10,20 +10,18 @@ Pure functions on :class:`core.types.Track` (world frame Z up, metres, seconds; 
 2. moving tracks face their direction of travel: a heading against the motion is turned round, one
    that slips more than ``max_slip_deg`` from it is set to it, and the yaw rate is limited to what a
    car can turn at its speed;
-3. a moving track outside the bounds is re-solved with the bounded motion model of
-   :mod:`tracking.refit.bounded` (within the bounds by construction; soft-L1 on the positions, so a
-   single depth spike is absorbed), the repair kept where it stays near the observations
-   (``smooth_max_shift_m``); where no bounded motion does (an identity switch joined two vehicles)
-   the track is split at its worst step and each part repaired the same way, a part dropped only
-   with fewer than ``min_part_observed`` observed states;
+3. a moving track outside the speed or acceleration bounds is smoothed (a robust least-squares
+   trajectory: soft-L1 on the positions, so a single depth spike is absorbed, and an acceleration
+   prior), the repair kept only where it stays near the observations (``smooth_max_shift_m``); one
+   that is still outside is split at its worst step, a part shorter than ``min_track_states``
+   dropped;
 4. overlapping ground footprints (separating-axis test, :func:`core.geometry.footprint_penetration`)
    are pushed apart, the less confident vehicle moving (faded in and out), or, where deeper than
    ``max_push_m`` (or ``max_push_frac`` of its range), the less confident vehicle loses its
-   overlapping states, unless both vehicles were detected there and are not one car twice (two
-   detections are two vehicles: the overlap is left and counted, not a true vehicle dropped);
-5. what a push broke is re-solved again, a last overlap pass drops the states that still overlap,
-   and a last kinematic pass repairs whatever remains outside, so every exported track is within the
-   bounds.
+   overlapping states;
+5. what a push broke is smoothed again, a last overlap pass drops the states that still overlap, and
+   a last kinematic pass splits or drops whatever remains outside, so every exported track is within
+   the bounds and overlaps no other.
 """
 
 from __future__ import annotations
@@ -39,8 +37,6 @@ from scipy.spatial.transform import Rotation
 from core.geometry import footprint_corners, footprint_penetration, footprint_push_along
 from core.types import Track
 from tracking.config import PlausibilityConfig
-from tracking.refit.bounded import Priors, bounds_within, solve_bounded
-from tracking.refit.terms import robustify
 
 
 @dataclass(frozen=True)
@@ -86,12 +82,12 @@ class PlausibilityReport:
     """Share of the given tracks inside every bound (None without tracks)."""
     within_bounds_after: float | None
     """Share of the returned tracks inside every bound (1 when enabled)."""
-    repaired: int
-    """Tracks (or parts) brought within the bounds by re-solving them with the bounded motion model."""
+    smoothed: int
+    """Tracks brought within the bounds by the robust smoother."""
     split: int
-    """Splits made where no bounded motion stays near a track's states (two vehicles joined)."""
+    """Splits made at an offending step."""
     dropped: int
-    """Tracks, or parts of a split, dropped (the reasons in ``drop_reasons``)."""
+    """Tracks, or parts of a split, dropped: outside the bounds and shorter than ``min_track_states``."""
     static_tracks: int
     """Tracks given one world pose."""
     static_detected: int
@@ -115,14 +111,10 @@ class PlausibilityReport:
     """A candidate rate at which the speeds are plausible, where they are not at ``fps``; else None."""
     warnings: tuple[str, ...] = ()
     """One line each, also logged."""
-    drop_reasons: tuple[tuple[str, int], ...] = ()
-    """(reason, count) of the dropped tracks and parts: 'short_part' (a split part with fewer than
-    ``min_part_observed`` observed states), 'implausible' (no bounded motion explains it)."""
 
     def as_dict(self) -> dict:
         d = dataclasses.asdict(self)
         d["warnings"] = list(self.warnings)
-        d["drop_reasons"] = dict(self.drop_reasons)
         return d
 
 
@@ -361,99 +353,61 @@ def take_states(track: Track, keep: np.ndarray) -> Track:
 
 @dataclass
 class _Counts:
-    repaired: int = 0
+    smoothed: int = 0
     split: int = 0
     dropped: int = 0
-    reasons: dict = dataclasses.field(default_factory=dict)
 
 
-def motion_bounds(cfg: PlausibilityConfig):
-    """The bounded motion model's bounds that keep every solution inside the bounds of ``cfg``."""
-    return bounds_within(cfg.max_speed_mps, cfg.max_accel_mps2, cfg.max_lateral_accel_mps2, cfg.yaw_rate_floor_radps,
-                         cfg.min_turn_radius_m, cfg.slip_min_speed_mps)
+def _long_enough(track: Track, cfg: PlausibilityConfig) -> bool:
+    return len(track.frame_indices) >= cfg.min_track_states and bool(np.any(track.observed))
 
 
-def bounded_fit(track: Track, cfg: PlausibilityConfig) -> Track:
-    """``track`` re-solved with the bounded motion model (:mod:`tracking.refit.bounded`) against its own
-    states: soft-L1 on the positions at ``smooth_pos_sigma_m`` (a depth spike costs linearly),
-    predicted states weighted ``predicted_weight``, the heading modulo 180 degrees weakly (a slow car
-    keeps its orientation), the acceleration prior at the first of ``smooth_accel_sigmas_mps2``. The
-    result is within the bounds of ``cfg`` by construction; it starts from the robust smoother."""
-    t = np.asarray(track.times_s, np.float64)
-    xyz = np.asarray(track.translations, np.float64)
-    yaw = np.unwrap(track_yaws(track))
-    w = np.where(np.asarray(track.observed), 1.0, cfg.predicted_weight)
-
-    def data(rows, st):
-        r_pos = (st[:, :3] - xyz[rows]) / cfg.smooth_pos_sigma_m
-        r_yaw = (np.mod(st[:, 3] - yaw[rows] + np.pi / 2, np.pi) - np.pi / 2) / _BOUNDED_YAW_STD
-        return robustify(np.column_stack([r_pos, r_yaw]), "soft_l1", 1.0) * w[rows, None]
-
-    guess = dataclasses.replace(track, translations=smooth_positions(track, cfg))
-    guess_yaw = np.unwrap(track_yaws(face_travel(guess, cfg)[0]))
-    fit = solve_bounded(t, motion_bounds(cfg), Priors(cfg.smooth_accel_sigmas_mps2[0], 0.3, 0.05), data,
-                        np.arange(len(t)), guess.translations, guess_yaw, max_nfev=30, tol=1e-6)
-    return with_yaws(dataclasses.replace(track, translations=fit.states[:, :3]), fit.states[:, 3])
+def smoothed_within(track: Track, cfg: PlausibilityConfig, camera=None) -> Track | None:
+    """``track`` smoothed into the bounds with the weakest acceleration prior of
+    ``smooth_accel_sigmas_mps2`` that does it while staying near the observations (:func:`stays_near`,
+    ``camera`` as in :func:`camera_ranges`); None where none does."""
+    ranges = camera_ranges(track, camera)
+    for sigma in cfg.smooth_accel_sigmas_mps2:
+        smoothed = smooth_positions(track, cfg, sigma)
+        if not stays_near(track, smoothed, cfg, ranges):
+            return None  # a stronger prior only moves the states further
+        fixed, _, _ = face_travel(dataclasses.replace(track, translations=smoothed), cfg)
+        if kinematic_figures(fixed, cfg).within(cfg):
+            return fixed
+    return None
 
 
-_BOUNDED_YAW_STD = 0.5
-"""Heading noise of :func:`bounded_fit`'s data term, radians."""
-
-
-def repaired_within(track: Track, cfg: PlausibilityConfig, camera=None) -> Track | None:
-    """``track`` re-solved with the bounded motion model (:func:`bounded_fit`), kept where the
-    repair stays near the observations (:func:`stays_near`, ``camera`` as in :func:`camera_ranges`);
-    None where it does not (the states ask for a motion no vehicle makes: two objects)."""
-    if len(track.frame_indices) < 3:
-        return None
-    fixed = bounded_fit(track, cfg)
-    if not stays_near(track, fixed.translations, cfg, camera_ranges(track, camera)):
-        return None
-    return fixed if kinematic_figures(fixed, cfg).within(cfg) else None
-
-
-def _drop(counts: _Counts, reason: str) -> list[Track]:
-    counts.dropped += 1
-    counts.reasons[reason] = counts.reasons.get(reason, 0) + 1
-    return []
-
-
-def bounded_pieces(track: Track, cfg: PlausibilityConfig, counts: _Counts, camera=None) -> list[Track]:
-    """``track`` as a list of tracks inside the bounds: itself; re-solved with the bounded motion model
-    (:func:`repaired_within`); or, where no bounded motion stays near its states (an identity switch
-    joined two vehicles), split at its worst step into parts that are each made plausible the same
-    way. A part is dropped only where it has fewer than ``min_part_observed`` observed states
-    (too little to tell a vehicle) or cannot be made plausible; the reasons are counted. Split parts
-    keep the track id (renumbered by the caller)."""
+def bounded_pieces(track: Track, cfg: PlausibilityConfig, counts: _Counts, smooth: bool = True,
+                   camera=None) -> list[Track]:
+    """``track`` as a list of tracks inside the bounds: itself, smoothed (``smooth``,
+    :func:`smoothed_within`), or split at its worst step into parts that are each made plausible the
+    same way; a part too short is dropped (the other kept). Split parts keep the track id (renumbered
+    by the caller)."""
     figs = kinematic_figures(track, cfg)
     if figs.within(cfg):
         return [track]
-    if track.motion == "static":
-        return [make_static(track)]
-    fixed = repaired_within(track, cfg, camera)
-    if fixed is not None:
-        counts.repaired += 1
-        return [fixed]
+    if smooth and track.motion == "moving" and len(track.frame_indices) >= 3:
+        fixed = smoothed_within(track, cfg, camera)
+        if fixed is not None:
+            counts.smoothed += 1
+            return [fixed]
+        # The smoother spread the break over its neighbours: split where the data break, and let each
+        # part be smoothed on its own.
     s = figs.worst_step
     if s < 0:  # heading figures only: re-aim the heading (it obeys the bounds by construction)
-        fixed = face_travel(track, cfg)[0]
+        fixed = face_travel(track, cfg)[0] if track.motion == "moving" else make_static(track)
         if kinematic_figures(fixed, cfg).within(cfg):
             return [fixed]
-        fixed = bounded_fit(track, cfg) if len(track.frame_indices) >= 3 else None
-        if fixed is not None:
-            counts.repaired += 1
-            return [fixed]
-        return _drop(counts, "implausible")
-    idx = np.arange(len(track.frame_indices))
-    parts = [take_states(track, idx < s), take_states(track, idx >= s)]
-    kept = []
-    for p in parts:
-        if int(np.sum(p.observed)) < cfg.min_part_observed:
-            _drop(counts, "short_part")
-        else:
-            kept.append(p)
+        counts.dropped += 1
+        return []
+    parts = [take_states(track, np.arange(len(track.frame_indices)) < s),
+             take_states(track, np.arange(len(track.frame_indices)) >= s)]
+    # A part too short to be a track is dropped alone: a jump near either end costs the few states
+    # beyond it, not the whole track.
+    kept = [p for p in parts if _long_enough(p, cfg)]
+    counts.dropped += 1 if not kept else len(parts) - len(kept)  # a track, or one part of it
     counts.split += len(kept) == 2
-    return [q for p in kept for q in bounded_pieces(p, cfg, counts, camera)]
+    return [q for p in kept for q in bounded_pieces(p, cfg, counts, smooth, camera)]
 
 
 # --------------------------------------------------------------------------------------------
@@ -552,24 +506,11 @@ def _observed_share(track: Track, states: list[int]) -> float:
     return float(np.mean(np.asarray(track.observed)[states]))
 
 
-def _two_vehicles(strong: Track, weak: Track, i: int, j: int, cfg: PlausibilityConfig) -> bool:
-    """Whether state ``i`` of ``strong`` and ``j`` of ``weak`` are two vehicles, though they overlap:
-    both detected in that frame and their centres more than ``duplicate_centre_m`` apart (the
-    monocular depth of one is off; dropping either state would lose a true vehicle). Otherwise one is
-    a duplicate track of the other, or a prediction coasting through it."""
-    if not (strong.observed[i] and weak.observed[j]):
-        return False
-    gap = np.linalg.norm(np.asarray(strong.translations[i][:2]) - np.asarray(weak.translations[j][:2]))
-    return bool(gap > cfg.duplicate_centre_m)
-
-
 def resolve_overlaps(tracks: list[Track], cfg: PlausibilityConfig, rounds: int = 3,
                      camera=None) -> tuple[list[Track], int, int]:
     """No two vehicles overlap: shallow overlaps push the less confident vehicle apart (the one with
     fewer detections in the overlapping frames, else the less confident one; a few rounds,
-    since one push can make another), deep or remaining ones drop its overlapping states, except where
-    both were detected and they are not one car twice (:func:`_two_vehicles`: the overlap is then
-    left, and counted by :func:`count_overlaps`). Shallow:
+    since one push can make another), deep or remaining ones drop its overlapping states. Shallow:
     at most ``max_push_m`` deep, or ``max_push_frac`` of the weaker vehicle's ground distance to the
     camera where more (``camera`` as in :func:`camera_ranges`: monocular depth errors grow with range).
     Returns (tracks, pairs pushed, states dropped); tracks left too short are removed."""
@@ -595,7 +536,7 @@ def resolve_overlaps(tracks: list[Track], cfg: PlausibilityConfig, rounds: int =
                 pushed += 1
             else:
                 keep = np.ones(len(tracks[weak].frame_indices), bool)
-                keep[[j for i, j, _, _ in hits if not _two_vehicles(tracks[strong], tracks[weak], i, j, cfg)]] = False
+                keep[[j for _, j, _, _ in hits]] = False
                 dropped += int((~keep).sum())
                 tracks[weak] = take_states(tracks[weak], keep)
         tracks = [t for t in tracks if len(t.frame_indices) and np.any(t.observed)]
@@ -731,26 +672,25 @@ def make_plausible(tracks, config: PlausibilityConfig, fps: float | None = None,
     camera = None if camera_xy is None or camera_t is None else (camera_t, camera_xy)
     out = _renumber([bounded_pieces(t, cfg, counts, camera=camera) for t in out], first_new_id)
     out, pushed, dropped_states = resolve_overlaps(out, cfg, camera=camera)
-    # What a push broke is re-solved with the bounded model; that may move it back into another, so a
-    # last overlap pass only drops states, and what that breaks is re-solved once more.
+    # What a push broke is smoothed again; the smoother may move it back into another, so a last
+    # overlap pass only drops states, and what that breaks is split or dropped without smoothing.
     first_new_id = max([first_new_id - 1, *(t.track_id for t in out)]) + 1
     out = _renumber([bounded_pieces(t, cfg, counts, camera=camera) for t in out], first_new_id)
     out, _, more_dropped = resolve_overlaps(out, cfg, rounds=0)
     dropped_states += more_dropped
     first_new_id = max([first_new_id - 1, *(t.track_id for t in out)]) + 1
-    out = _renumber([bounded_pieces(t, cfg, counts) for t in out], first_new_id)
+    out = _renumber([bounded_pieces(t, cfg, counts, smooth=False) for t in out], first_new_id)
     out = sorted(out, key=lambda t: t.track_id)
     if counts.split or counts.dropped:
-        why = ", ".join(f"{n} {r.replace('_', ' ')}" for r, n in sorted(counts.reasons.items()))
-        warnings.insert(0, f"{counts.split} tracks split and {counts.dropped} dropped ({why or 'none'}): no motion "
-                           f"within the bounds ({cfg.max_speed_mps:g} m/s, {cfg.max_accel_mps2:g} m/s^2) stays near them")
+        warnings.insert(0, f"{counts.split} tracks split and {counts.dropped} dropped: outside the motion bounds "
+                           f"({cfg.max_speed_mps:g} m/s, {cfg.max_accel_mps2:g} m/s^2) even after smoothing")
     report = PlausibilityReport(
         tracks_in=len(tracks), tracks_out=len(out), within_bounds_before=before, within_bounds_after=_share(out, cfg),
-        repaired=counts.repaired, split=counts.split, dropped=counts.dropped, static_tracks=n_static,
+        smoothed=counts.smoothed, split=counts.split, dropped=counts.dropped, static_tracks=n_static,
         static_detected=n_detected, static_spread_median_m=float(np.median(spreads)) if spreads else None,
         headings_turned=turned, headings_to_motion=to_motion, overlaps_pushed=pushed,
         overlap_states_dropped=dropped_states, overlaps_left=count_overlaps(out, cfg), fps=fps,
-        suggested_fps=rate, warnings=tuple(warnings), drop_reasons=tuple(sorted(counts.reasons.items())))
+        suggested_fps=rate, warnings=tuple(warnings))
     return tuple(out), report
 
 
@@ -761,7 +701,7 @@ def format_plausibility(r: dict) -> str:
 
     return (f"tracks within the motion bounds {f(r['within_bounds_before'])} as tracked, "
             f"{f(r['within_bounds_after'])} exported ({r['tracks_in']} -> {r['tracks_out']} tracks: "
-            f"{r['repaired']} repaired, {r['split']} split, {r['dropped']} dropped); {r['static_tracks']} static "
+            f"{r['smoothed']} smoothed, {r['split']} split, {r['dropped']} dropped); {r['static_tracks']} static "
             f"(median world spread {f(r['static_spread_median_m'])} m before one pose); headings turned round "
             f"{r['headings_turned']}, set to the motion {r['headings_to_motion']}; overlaps pushed apart "
             f"{r['overlaps_pushed']}, states dropped {r['overlap_states_dropped']}, left {r['overlaps_left']}")

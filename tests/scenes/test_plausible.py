@@ -1,5 +1,5 @@
-"""The capture's export check on a whole scene: an implausible track is repaired, split or dropped
-before it is written, with its counts and reasons (report.json's quality.plausibility) and warnings."""
+"""The capture's export check on a whole scene: an implausible track is split or dropped before it is
+written, with its counts (report.json's quality.plausibility) and warnings."""
 
 from __future__ import annotations
 
@@ -24,27 +24,21 @@ def _jumped(track, at: int, dx: float):
     return dataclasses.replace(track, translations=xyz)
 
 
-def test_an_implausible_track_is_repaired_or_split_before_it_is_written(moving_scene, tmp_path, caplog):
+def test_an_implausible_track_is_split_or_dropped_before_it_is_written(moving_scene, tmp_path, caplog):
     straight, arc, van = moving_scene.tracks
-    # The van's 7 states: 4, a detection 25 m away (another vehicle), 2 more back on the road.
-    xyz = np.asarray(van.translations)[:7].copy()
-    xyz[4, 0] += 25.0
-    xyz[5:, 0] += 50.0
-    short = dataclasses.replace(van, frame_indices=van.frame_indices[:7], times_s=van.times_s[:7], translations=xyz,
+    short = dataclasses.replace(_jumped(van, 4, 25.0), frame_indices=van.frame_indices[:7],
+                                times_s=van.times_s[:7], translations=_jumped(van, 4, 25.0).translations[:7],
                                 quaternions_xyzw=van.quaternions_xyzw[:7], observed=van.observed[:7])
     scene = dataclasses.replace(moving_scene, tracks=(_jumped(straight, 15, 40.0), arc, short))
     with caplog.at_level(logging.WARNING):
         out, rep = plausible_scene(scene, CFG)
-    assert rep["tracks_in"] == 3 and rep["split"] == 2 and rep["repaired"] == 1 and rep["dropped"] == 0
-    assert rep["drop_reasons"] == {} and rep["tracks_out"] == 5
+    assert rep["tracks_in"] == 3 and rep["split"] == 1 and rep["dropped"] == 1 and rep["tracks_out"] == 3
     assert rep["within_bounds_before"] == pytest.approx(1 / 3) and rep["within_bounds_after"] == 1.0
-    assert any("2 tracks split" in r.getMessage() for r in caplog.records)
-    # The straight track is two tracks of 15 states, the van two of 5 and 2 (its lone detection
-    # absorbed by the bounded repair of the first part, as a depth spike is); the arc is kept.
-    assert sorted(len(t.frame_indices) for t in out.tracks if t.track_id != arc.track_id) == [2, 5, 15, 15]
-    # Later parts get new ids past every given one.
-    assert sorted(t.track_id for t in out.tracks) == [straight.track_id, arc.track_id, van.track_id,
-                                                      van.track_id + 1, van.track_id + 2]
+    assert any("split" in r.getMessage() and "dropped" in r.getMessage() for r in caplog.records)
+    # The straight track is two tracks of 15 states; the short van is gone; the arc is kept.
+    assert sorted(len(t.frame_indices) for t in out.tracks if t.track_id != arc.track_id) == [15, 15]
+    # The second part gets a new id past every given one: the dropped van's does not come back.
+    assert sorted(t.track_id for t in out.tracks) == [straight.track_id, arc.track_id, van.track_id + 1]
     assert all(kinematic_figures(t, CFG).within(CFG) for t in out.tracks)
     path = tmp_path / "scene.permo.json"
     write_capture_file(path, out, tmp_path / "scene_assets", write_assets=True)

@@ -79,44 +79,19 @@ def test_an_implausible_track_is_split_at_the_offending_step():
     assert all(kinematic_figures(t, CFG).within(CFG) for t in out) and rep.within_bounds_after == 1.0
 
 
-def test_a_short_track_joining_two_vehicles_is_split_and_both_parts_kept():
+def test_an_implausible_short_track_is_dropped():
     xy = _straight(1, n=8).translations[:, :2].copy()
-    xy[4:, 0] += 30.0  # parts of 4 states, each a vehicle of its own
+    xy[4:, 0] += 30.0  # parts of 4 states: too short to keep
     out, rep = make_plausible([_track(1, xy, 0.0), _straight(2, y=20.0)], CFG)
-    assert [len(t.frame_indices) for t in out if t.track_id != 2] == [4, 4]
-    assert rep.split == 1 and rep.dropped == 0 and rep.tracks_out == 3 and rep.within_bounds_after == 1.0
-
-
-def test_lone_detections_between_jumps_are_dropped_with_their_reason():
-    xy = _straight(1, n=10).translations[:, :2].copy()
-    xy[[4, 8], 1] += 30.0  # two detections on other vehicles: more than the repair may absorb
-    out, rep = make_plausible([_track(1, xy, 0.0)], CFG)
-    assert rep.split >= 1 and rep.dropped >= 2 and dict(rep.drop_reasons) == {"short_part": rep.dropped}
-    assert rep.as_dict()["drop_reasons"] == {"short_part": rep.dropped}
-    assert all(np.abs(t.translations[:, 1]).max() < 1.0 and t.observed.sum() >= CFG.min_part_observed for t in out)
-    assert all(kinematic_figures(t, CFG).within(CFG) for t in out)
-    assert any("short part" in w for w in rep.warnings)
-
-
-def test_an_implausible_track_is_repaired_not_dropped_when_a_bounded_motion_explains_it():
-    # A car braking from 12 m/s to a stop at 20 m/s^2 as tracked: more than any car can, but a
-    # bounded motion (braking earlier, at 6 m/s^2) stays within 2 m of every state.
-    t = np.arange(40) / 10.0
-    v = np.where(t < 1.5, 12.0, np.maximum(12.0 - 20.0 * (t - 1.5), 0.0))
-    x = np.r_[0.0, np.cumsum(v[:-1] * 0.1)]
-    tr = _track(1, np.c_[x, np.zeros(40)], 0.0)
-    assert kinematic_figures(tr, CFG).max_accel_mps2 > 19.0
-    out, rep = make_plausible([tr], CFG)
-    assert len(out) == 1 and rep.repaired == 1 and rep.split == rep.dropped == 0
-    assert kinematic_figures(out[0], CFG).within(CFG)
-    assert np.abs(out[0].translations[:, 0] - x).max() < 2.0
+    assert [t.track_id for t in out] == [2] and rep.dropped == 1 and rep.tracks_out == 1
+    assert any("dropped" in w for w in rep.warnings)
 
 
 def test_a_depth_spike_is_absorbed_by_the_smoother():
     xy = _straight(1).translations[:, :2].copy()
     xy[15, 0] += 4.0  # one frame's monocular depth 4 m off: 40 m/s and 800 m/s^2 as tracked
     out, rep = make_plausible([_track(1, xy, 0.0)], CFG)
-    assert rep.within_bounds_before == 0.0 and rep.repaired == 1 and len(out) == 1
+    assert rep.within_bounds_before == 0.0 and rep.smoothed == 1 and len(out) == 1
     assert abs(out[0].translations[15, 0] - 15.0) < 0.5
     assert kinematic_figures(out[0], CFG).within(CFG)
 
@@ -172,11 +147,11 @@ def test_overlapping_vehicles_are_pushed_apart():
     assert not pair_overlaps(by_id[1], by_id[2], CFG.overlap_tolerance_m)
 
 
-def test_a_jump_near_the_end_splits_off_the_states_beyond_it():
+def test_a_jump_near_the_end_costs_the_states_beyond_it_only():
     xy = _straight(1, n=30).translations[:, :2].copy()
-    xy[26:, 1] += 25.0  # the last 4 states on another car: more than a bounded motion stays near
+    xy[26:, 1] += 25.0  # the last 4 states on another car: more than the smoother may absorb
     out, rep = make_plausible([_track(1, xy, 0.0)], CFG)
-    assert [len(t.frame_indices) for t in out] == [26, 4] and rep.dropped == 0 and rep.split == 1
+    assert [len(t.frame_indices) for t in out] == [26] and rep.dropped == 1 and rep.split == 0
     np.testing.assert_allclose(out[0].translations[:, :2], xy[:26], atol=1e-6)
 
 
@@ -212,16 +187,6 @@ def test_a_duplicate_track_loses_its_overlapping_states():
     dup = _straight(2, n=10, x0=5.3, start=5, confidence=0.4)  # the same car, a second track
     out, rep = make_plausible([strong, dup], CFG)
     assert [t.track_id for t in out] == [1] and rep.overlap_states_dropped == 10 and rep.overlaps_left == 0
-
-
-def test_two_detected_vehicles_that_overlap_keep_their_states():
-    # One car 1.5 m into another, both detected, too deep to push: two vehicles (a depth error), so
-    # neither loses a state; the overlap is left and counted.
-    strong = _straight(1, confidence=0.9)
-    other = _straight(2, n=10, x0=5.0 + 2.5, start=5, confidence=0.4)
-    out, rep = make_plausible([strong, other], CFG.__class__(max_push_m=0.5, max_push_frac=0.0))
-    assert sorted(len(t.frame_indices) for t in out) == [10, 30]
-    assert rep.overlap_states_dropped == 0 and rep.overlaps_left > 0
 
 
 def test_a_wrong_frame_rate_is_suggested():

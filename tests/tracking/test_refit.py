@@ -208,24 +208,3 @@ def test_evidence_by_track_follows_the_association():
     for ev in got.values():
         ys = {round(float((e.T_world_from_cam @ e.T_cam_from_vehicle)[1, 3])) for e in ev}
         assert len(ys) == 1
-
-
-def test_observations_that_demand_20_mps2_come_out_within_the_bounds():
-    # A car 25 m ahead crossing at 12 m/s, then stopping at 20 m/s^2 (more than tyres give): its fits
-    # (10 % depth noise) ask for even more; the refit's bounded model cannot leave the bounds.
-    from tracking.config import PlausibilityConfig
-    from tracking.plausibility import kinematic_figures
-
-    k = 40
-    t = np.arange(k) * DT
-    v = np.where(t < 1.5, 12.0, np.maximum(12.0 - 20.0 * (t - 1.5), 0.0))
-    y = -8.0 + np.r_[0.0, np.cumsum(v[:-1] * DT)]
-    pos = np.column_stack([np.full(k, 25.0), y, np.zeros(k)])
-    track, ev = _track_and_evidence(pos, np.full(k, np.pi / 2), np.zeros((k, 3)), seed=4)
-    check = PlausibilityConfig()
-    assert kinematic_figures(track, check).max_accel_mps2 > 20.0
-    out = refit_track(track, ev)
-    assert out.motion == "moving"
-    assert kinematic_figures(out, check).within(check)
-    # Close to a motion it cannot follow exactly (the truth itself breaks the bounds).
-    assert np.sqrt(np.mean(np.sum((out.translations - pos)[:, :2] ** 2, axis=1))) < 2.0

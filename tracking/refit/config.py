@@ -6,8 +6,6 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from tracking.refit.bounded import MARGIN, MotionBounds
-
 
 @dataclass(frozen=True)
 class RefitConfig:
@@ -39,40 +37,40 @@ class RefitConfig:
     f_scale: float = 1.5
     """Whitened residual at which the robust loss turns linear (standard deviations)."""
 
-    # --- motion model (bounded controls: tracking.refit.bounded; velocity along the heading) ------
+    # --- motion model (per step: position, heading, speed, yaw rate; velocity along heading) ----
     accel_std: float = 1.0
-    """Standard deviation of the longitudinal acceleration (the controls' random-walk prior), m/s^2."""
+    """Standard deviation of the longitudinal acceleration, m/s^2."""
     accel_max: float = 6.0
-    """Bound on the longitudinal acceleration, m/s^2 (hard: the control's box bound)."""
+    """Acceleration beyond this is penalised hard (bound), m/s^2."""
     yaw_accel_std: float = 0.3
-    """Standard deviation of the change of the yaw rate per second, rad/s^2."""
+    """Standard deviation of the yaw acceleration, rad/s^2."""
     yaw_rate_max: float = 1.0
-    """Bound on the yaw rate at any speed, rad/s (hard)."""
-    yaw_rate_floor: float = 0.3
-    """Yaw rate allowed at low speed whatever the turning radius, rad/s (hard)."""
-    min_turn_radius_m: float = 5.0
-    """Smallest turning radius, metres: the yaw rate is at most speed / radius above the floor (hard)."""
+    """Bound on the yaw rate, rad/s."""
     lateral_accel_max: float = 6.0
-    """Bound on speed times yaw rate, m/s^2 (hard); with ``accel_max`` it bounds the magnitude of the
-    acceleration, so the defaults keep the export check's 12 m/s^2."""
-    speed_max: float = 40.0
-    """Bound on the speed, m/s (hard); speeds below ``-reverse_max`` are ruled out too."""
+    """Speed times yaw rate beyond this is penalised hard, m/s^2."""
+    slip_std: float = 0.2
+    """Standard deviation of the velocity across the heading (lateral slip), m/s."""
+    speed_max: float = 45.0
+    """Bound on the speed, m/s; speeds below ``-reverse_max`` are ruled out too."""
     reverse_max: float = 3.0
-    """Largest reversing speed, m/s (the export check tests the heading against the travel from 3 m/s)."""
+    """Largest reversing speed, m/s."""
+    step_std_m: float = 0.02
+    """Standard deviation of the along-heading position error of one step of the integration,
+    metres (the model's slack)."""
     z_step_std_m: float = 0.03
     """Standard deviation of the height change per step, metres."""
-    guess_sigma_m: float = 1.0
-    """The moving model starts from controls that follow the track's poses (soft-L1 at this scale,
-    metres), then is solved against the evidence."""
-    window_states: int = 120
-    """Longer tracks are solved in windows of this many states, each anchored at the state where it
-    takes over from the one before (the cost stays linear in the length)."""
-    window_overlap: int = 30
-    """States shared by consecutive windows (the earlier window's last ones are solved again)."""
+    bound_weight: float = 30.0
+    """Whitening of a bound violation: residual = weight * excess / bound."""
 
     # --- solver and model selection -------------------------------------------------------------
     max_nfev: int = 10
-    """Largest number of function evaluations per solve (``least_squares``' ``max_nfev``)."""
+    """Largest number of function evaluations per solve (``least_squares``' ``max_nfev``): with
+    'dogbox' a generated 40-frame turning track comes out the same as with 20 (trajectory RMS 0.16 m),
+    and on three generated 40-frame clips the scores are the same to 0.005 m at two thirds of the time."""
+    moving_method: str = "dogbox"
+    """``least_squares``' method for the moving model: 'dogbox' (its few active bounds make it cheaper
+    per iteration than 'trf' here: 0.37 against 0.66 s CPU on a generated 40-frame turning track, the
+    same trajectory error) or 'trf'."""
     tol: float = 1e-4
     """``least_squares``' ``ftol`` and ``xtol`` (relative change of the cost and of the parameters)."""
     static_min_observations: int = 10
@@ -92,24 +90,16 @@ class RefitConfig:
             raise ValueError("min_observations must be at least 2")
         positive = ("depth_frac", "lateral_frac", "position_floor_m", "yaw_std_deg", "box_std_px",
                     "ground_std_m", "f_scale", "static_max_speed", "accel_std", "accel_max", "yaw_accel_std", "yaw_rate_max",
-                    "lateral_accel_max", "speed_max", "z_step_std_m", "min_turn_radius_m", "guess_sigma_m")
+                    "lateral_accel_max", "slip_std", "speed_max", "step_std_m", "z_step_std_m", "bound_weight")
         bad = [n for n in positive if not getattr(self, n) > 0]
         if bad:
             raise ValueError(f"refit settings must be positive: {', '.join(bad)}")
         if self.loss not in ("linear", "soft_l1", "huber", "cauchy", "arctan"):
             raise ValueError(f"unknown robust loss {self.loss!r}")
-        if self.max_nfev < 1 or self.reverse_max < 0 or self.yaw_rate_floor < 0 or not self.tol > 0:
-            raise ValueError("max_nfev >= 1, reverse_max >= 0, yaw_rate_floor >= 0 and tol > 0 are required")
-        if not 2 <= self.window_overlap < self.window_states - 2:
-            raise ValueError("window_overlap must be at least 2 and leave more than 2 new states per window")
-
-    def motion_bounds(self) -> MotionBounds:
-        """The moving model's hard bounds (a hair inside these settings, for rounding)."""
-        m = MARGIN
-        return MotionBounds(speed_max=m * self.speed_max, reverse_max=m * self.reverse_max,
-                            accel_max=m * self.accel_max, lateral_accel_max=m * self.lateral_accel_max,
-                            yaw_rate_max=m * self.yaw_rate_max, yaw_rate_floor=m * self.yaw_rate_floor,
-                            min_turn_radius_m=self.min_turn_radius_m / m)
+        if self.moving_method not in ("trf", "dogbox"):
+            raise ValueError(f"moving_method must be 'trf' or 'dogbox', got {self.moving_method!r}")
+        if self.max_nfev < 1 or self.reverse_max < 0 or not self.tol > 0:
+            raise ValueError("max_nfev >= 1, reverse_max >= 0 and tol > 0 are required")
 
     @property
     def yaw_std(self) -> float:

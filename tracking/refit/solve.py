@@ -1,10 +1,11 @@
 """Joint solves of one track under each motion model, and the choice between them by BIC.
 
 Static: one pose (4 parameters) against every observed frame; the depth comes from all frames at
-once (under ego-motion the lines of sight of a parked car cross: parallax). Moving: the bounded
-controls of :mod:`tracking.refit.bounded` (every solution within the motion bounds); the prior fuses
-the depth over time. Both are solved with ``scipy.optimize.least_squares`` ('trf'; the moving model
-with its chained Jacobian, in windows for long tracks).
+once (under ego-motion the lines of sight of a parked car cross: parallax). Moving: per-step states
+tied by :mod:`tracking.refit.motion`; the prior fuses the depth over time. Both are solved with
+``scipy.optimize.least_squares`` (the static model by 'trf', the moving one by ``cfg.moving_method``
+with a sparse ``jac_sparsity``, so its finite-difference Jacobian costs a few dozen evaluations
+whatever the length).
 """
 
 from __future__ import annotations
@@ -13,11 +14,11 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.optimize import least_squares
+from scipy.sparse import lil_matrix, vstack
 
 from tracking.refit import motion
-from tracking.refit.bounded import Priors, solve_bounded
 from tracking.refit.config import RefitConfig
-from tracking.refit.terms import ObservationArrays, active_observation_terms, observation_residuals
+from tracking.refit.terms import OBS_TERMS, ObservationArrays, active_observation_terms, observation_residuals
 
 
 @dataclass(frozen=True)
@@ -71,9 +72,18 @@ def fit_static(obs: ObservationArrays, k: int, outline: np.ndarray, positions: n
                     active_observation_terms(obs), float(motion.STATIC_PARAMS))
 
 
-def _effective_dof(jac: np.ndarray, n_obs_rows: int) -> float:
+def _moving_sparsity(obs: ObservationArrays, k: int):
+    """Jacobian sparsity of the moving problem: the observation rows of a frame touch its step's
+    position and yaw; the prior rows as :func:`motion.moving_prior_sparsity`."""
+    S = lil_matrix((OBS_TERMS * len(obs), motion.MOVING_STATE * k), dtype=np.int8)
+    for i, step in enumerate(obs.steps):
+        S[OBS_TERMS * i:OBS_TERMS * (i + 1), motion.MOVING_STATE * step:motion.MOVING_STATE * step + 4] = 1
+    return vstack([S.tocsr(), motion.moving_prior_sparsity(k).tocsr()]).tocsr()
+
+
+def _effective_dof(jac, n_obs_rows: int) -> float:
     """Trace of the hat matrix restricted to the observation rows: ``tr((J^T J)^-1 J_o^T J_o)``."""
-    J = np.asarray(jac)
+    J = jac.toarray() if hasattr(jac, "toarray") else np.asarray(jac)
     Jo = J[:n_obs_rows]
     H = J.T @ J + 1e-9 * np.eye(J.shape[1])
     try:
@@ -84,26 +94,22 @@ def _effective_dof(jac: np.ndarray, n_obs_rows: int) -> float:
 
 def fit_moving(obs: ObservationArrays, times_s: np.ndarray, outline: np.ndarray, positions: np.ndarray,
                yaw: np.ndarray, cfg: RefitConfig) -> ModelFit:
-    """The moving model's solution (bounded controls over all K steps of the track, observed or not),
-    started from the track's poses."""
-    subsets: dict[tuple[int, int], ObservationArrays] = {}
+    """The moving model's solution (per-step states over all K steps of the track, observed or not)."""
+    k = len(times_s)
+    n_obs_rows = OBS_TERMS * len(obs)
 
-    def data(rows, states):
-        key = (int(rows[0]) if len(rows) else 0, len(rows))
-        sub = subsets.get(key)
-        if sub is None:
-            sub = subsets[key] = obs.take(rows)
-        return observation_residuals(states[:, :3], states[:, 3], outline, sub, cfg)
+    def fun(theta):
+        pos, y = motion.moving_poses(theta)
+        r_obs = observation_residuals(pos[obs.steps], y[obs.steps], outline, obs, cfg).ravel()
+        return np.concatenate([r_obs, motion.moving_prior_residuals(theta, times_s, cfg)])
 
-    t = np.asarray(times_s, np.float64)
-    fit = solve_bounded(t, cfg.motion_bounds(), Priors(cfg.accel_std, cfg.yaw_accel_std, cfg.z_step_std_m), data,
-                        obs.steps, positions, motion.travel_heading(positions, yaw, t, cfg), cfg.max_nfev, cfg.tol,
-                        cfg.window_states, cfg.window_overlap, guess_sigma_m=cfg.guess_sigma_m)
-    r = data(np.arange(len(obs)), fit.states[obs.steps]).ravel()
-    dof = sum(_effective_dof(w.jac, w.n_data_rows) for w in fit.windows)
-    pad = (lambda a: np.r_[a, a[-1:]]) if len(fit.speed) else (lambda a: np.zeros(len(t)))
-    return ModelFit("moving", fit.states[:, :3].copy(), fit.states[:, 3].copy(), pad(fit.speed), pad(fit.yaw_rate),
-                    float(r @ r), active_observation_terms(obs), dof)
+    x0 = motion.moving_initial(positions, yaw, times_s, cfg)
+    res = least_squares(fun, x0, jac_sparsity=_moving_sparsity(obs, k), bounds=motion.moving_bounds(k, cfg),
+                        method=cfg.moving_method, x_scale="jac", max_nfev=cfg.max_nfev, ftol=cfg.tol, xtol=cfg.tol)
+    s = res.x.reshape(k, motion.MOVING_STATE)
+    r = fun(res.x)[:n_obs_rows]
+    return ModelFit("moving", s[:, :3].copy(), s[:, 3].copy(), s[:, 4].copy(), s[:, 5].copy(), float(r @ r),
+                    active_observation_terms(obs), _effective_dof(res.jac, n_obs_rows))
 
 
 def select(static: ModelFit, moving: ModelFit, cfg: RefitConfig, observed: int, span_s: float) -> ModelFit:

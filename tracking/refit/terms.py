@@ -8,7 +8,7 @@ prior is not, so that a bad frame is absorbed by the data term instead of bendin
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -58,11 +58,6 @@ class ObservationArrays:
 
     def __len__(self) -> int:
         return len(self.steps)
-
-    def take(self, rows: np.ndarray) -> ObservationArrays:
-        """The observations ``rows`` (indices) only."""
-        rows = np.asarray(rows, np.int64)
-        return ObservationArrays(**{f.name: getattr(self, f.name)[rows] for f in fields(self)})
 
     @property
     def position_world(self) -> np.ndarray:
