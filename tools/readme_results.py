@@ -162,12 +162,12 @@ SECTIONS: tuple[Section, ...] = (
              "permo eval texture --data TEX", CLIP, "permo eval texture --video CLIP --frames 8")),
     Section("texture-holdout", "Texture: held-out views of real and synthetic clips", 12, True,
             ("permo-capture --demo --out demo/scene.usd -q --overwrite",
-             "permo eval texture --video demo/scene.permo.json --holdout-views",
-             ("permo eval texture --video \"$(python -c 'from scenes.capture_run import demo_clip; "
-              "print(demo_clip().parent)')\" --holdout-views"),
+             *(f"permo eval texture --video demo/scene.permo.json --holdout-views{r}" for r in ("", " --relit")),
+             *(("permo eval texture --video \"$(python -c 'from scenes.capture_run import demo_clip; "
+                f"print(demo_clip().parent)')\" --holdout-views{r}") for r in ("", " --relit")),
              ("permo-capture $T/dashcam_udacity/test_video.mp4 --intrinsics $T/dashcam_udacity/camera_intrinsics.json "
               "--out dash/scene.usd -q --overwrite"),
-             "permo eval texture --video dash/scene.permo.json --holdout-views")),
+             *(f"permo eval texture --video dash/scene.permo.json --holdout-views{r}" for r in ("", " --relit")))),
     Section("texture-fusion", "Texture: best pixels and speed", 35, True,
             ("permo-capture --demo --out demo/scene.usd -q --overwrite",
              ("permo-capture $T/dashcam_udacity/test_video.mp4 --intrinsics $T/dashcam_udacity/camera_intrinsics.json "

@@ -49,9 +49,12 @@ class FusionConfig:
     blur_ratio: float = 1.0
     """Relative detail under which a view counts as blurred on a part (1: any view less detailed
     than the sharpest is down-weighted in proportion)."""
-    deshade: bool = False
+    deshade: bool = True
     """With surface normals, each view's samples are divided by its low-frequency shading estimate
-    (:func:`perceive.texture.best_pixels.shading_estimate`) before anything else."""
+    (:func:`perceive.texture.best_pixels.shading_estimate`) before anything else, so the atlas is an
+    albedo that a renderer can light anew. On by default: it raises the synthetic albedo PSNR and the
+    held-out PSNR scored relit (`permo eval texture --holdout-views --relit`); the unlit held-out
+    score, which rewards shading left in the atlas, falls (docs/results.md#texture-fusion)."""
     specular_ratio: float | None = None
     """With ``deshade``, a de-shaded sample brighter than this times its material's median luminance
     in that view is scaled down to it (specular highlights clamped). None keeps them."""
@@ -191,7 +194,7 @@ def fuse_template_views(states: list[TexelState], weights, template, config: Fus
     surface normals (de-shading)."""
     from perceive.texture.layout import texel_layout
 
-    if len(states) == 1 and not (config and config.deshade):
+    if len(states) == 1 and not (config or FusionConfig()).deshade:
         return states[0]
     layout = texel_layout(template)
     return fuse_visible(states, weights, config=config, layout=layout, normals=template_normals(template, layout))

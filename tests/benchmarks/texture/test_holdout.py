@@ -54,9 +54,11 @@ def test_scored_mask_keeps_only_this_vehicle_inside_its_rim():
 def test_holdout_psnr_is_high_for_the_true_texture_and_drops_for_a_wrong_one(clip, model):
     from benchmarks.texture.evaluate import evaluate_video_holdout
     from benchmarks.texture.holdout import default_texture_fn
+    from perceive.texture.fuse import FusionConfig
 
-    right = default_texture_fn(model.template)
-    good = evaluate_video_holdout(clip, model, frames=3, min_visible_px=500, max_tracks=2)
+    # Scored unlit, the metric is compared with frames that show their shading: the atlas keeps it here.
+    right = default_texture_fn(model.template, fusion=FusionConfig(deshade=False))
+    good = evaluate_video_holdout(clip, model, frames=3, min_visible_px=500, max_tracks=2, texture_fn=right)
     bad = evaluate_video_holdout(clip, model, frames=3, min_visible_px=500, max_tracks=2,
                                  texture_fn=lambda s, w: right(s, w)[..., ::-1].copy())  # red and blue swapped
     assert good["tracks"] >= 1 and good["held_views"] >= 1, good
@@ -122,7 +124,12 @@ def test_holdout_on_a_capture_file_reads_its_video_and_poses(clip, model, tmp_pa
     from benchmarks.texture.holdout_capture import evaluate_capture_holdout
 
     path = _capture_of_clip(clip, model, tmp_path)
-    r = evaluate_capture_holdout(path, model, frames=3)
+    from benchmarks.texture.holdout import default_texture_fn
+    from perceive.texture.fuse import FusionConfig
+
+    # Unlit, with the shading kept in the atlas, as the synthetic-path test scores it.
+    baked = default_texture_fn(model.template, fusion=FusionConfig(deshade=False))
+    r = evaluate_capture_holdout(path, model, frames=3, texture_fn=baked)
     assert r["tracks"] >= 1 and r["held_views"] >= 1, r
     # True poses and shapes: the captured-pose path scores like the synthetic one (rendered masks
     # instead of the true instance map, so not identically).
@@ -135,7 +142,7 @@ def test_relit_scoring_favours_the_deshaded_albedo_and_agrees_with_the_albedo_ps
     from perceive.texture.fuse import FusionConfig
 
     kw = {"frames": 3, "min_visible_px": 500, "max_tracks": 2}
-    baked = default_texture_fn(model.template)
+    baked = default_texture_fn(model.template, fusion=FusionConfig(deshade=False))
     flat = default_texture_fn(model.template, fusion=FusionConfig(deshade=True))
     # Lit as the held-out frames are, an albedo with the training frames' shading baked in is shaded
     # twice, the de-shaded one once: relit scoring ranks them as the albedo PSNR does.
