@@ -57,12 +57,18 @@ def estimate_camera_ground(perceiver: Perceiver, frames, cfg: CaptureConfig, fra
     """Calibration pass: fit the first ``cfg.calibration_frames`` frames without the ground prior and
     estimate the ground plane from the vehicles. Returns (estimate or None, the consumed frames with
     their dense results, for reuse by the main pass)."""
+    from perceive.detect import GtBoxes
     from perceive.fitting.ground import estimate_ground, observations_from_fits
 
     buffered, obs = [], []
     est = None
     cam = cfg.camera
     chain = _BoxChain()
+    # The anchored road point (perceive.fitting.ground.anchored_contact) trusts the detection box's bottom
+    # row: right for exact boxes, but a learned detector's box bottom is looser than the fitted vehicle's
+    # own bottom (measured with the shipped detector: KITTI frames, pooled height error +0.5% from the
+    # fitted bottom centre against -3.2% anchored; the demo clip -1.2% against -8%).
+    exact_boxes = isinstance(cfg.perceive.detect, GtBoxes)
 
     def confident(e) -> bool:
         return e is not None and e.height_std_m <= cfg.calibration_target_std_m
@@ -72,7 +78,8 @@ def estimate_camera_ground(perceiver: Perceiver, frames, cfg: CaptureConfig, fra
         buffered.append((frame, dense, times))
         res = perceiver.fit_dense(frame, dense, ground=None, texture=False)
         fits = [v.fit for v in res.perception.vehicles]
-        obs += observations_from_fits(fits, frame.index, camera=frame.camera, vehicle_ids=chain.ids(fits))
+        obs += observations_from_fits(fits, frame.index, camera=frame.camera if exact_boxes else None,
+                                      vehicle_ids=chain.ids(fits))
         n = len(buffered)
         if n >= cfg.calibration_frames and (n - cfg.calibration_frames) % 5 == 0:
             # A handful of vehicles can leave the plane badly determined (the bootstrap spread says

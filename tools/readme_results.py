@@ -190,7 +190,9 @@ SECTIONS: tuple[Section, ...] = (
             tuple(f"permo eval capture --synthetic --frames 60 --seed 0 --detector gt --camera-motion static{extra}"
                   for extra in ("", " --no-plausibility", " --no-refit --no-plausibility"))),
     Section("camera-height", "Camera height self-calibration", 16, True,
-            (*(f"permo eval ground --kitti $T/kitti_object --detector {d}" for d in ("gt", "ssd-mobilenet")),
+            ("permo eval ground --kitti $T/kitti_object --detector gt",
+             "permo eval ground --kitti $T/kitti_object --detector ssd-mobilenet --contact centre",
+             "permo eval ground --kitti $T/kitti_object --detector ssd-mobilenet --contact anchored",
              *(f"permo eval capture --synthetic --frames 60 --seed {s}{' --ego-motion' if drive else ''} --detector gt "
                f"--camera-motion {'estimate' if drive else 'static'} --camera-height estimate"
                for s in (0, 1) for drive in (False, True)))),

@@ -65,7 +65,8 @@ def scene_boxes(scene, i, cam) -> tuple[np.ndarray, list[bool]]:
 def test_calibration_frames_are_in_the_scene(captured, clip):
     res, cam = captured
     assert res.camera_ground["height_source"] == "estimated"
-    assert res.camera_ground["estimate"]["frames"] == CALIBRATION_FRAMES
+    # At least the configured frames; more where the estimate's spread is not yet confident.
+    assert CALIBRATION_FRAMES <= res.camera_ground["estimate"]["frames"] <= 8
     scene = res.scene
     assert list(scene.frame_indices) == list(range(8))
     for i in range(CALIBRATION_FRAMES):

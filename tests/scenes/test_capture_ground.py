@@ -42,7 +42,7 @@ def test_capture_estimates_camera_height_and_pitch(pitched_clip, tmp_path):
     g = res.camera_ground
     assert g["height_source"] == "estimated" and g["pitch_source"] == "estimated"
     est = g["estimate"]
-    assert est["frames"] == 8 and est["vehicles"] >= 20
+    assert 8 <= est["frames"] <= 10 and est["vehicles"] >= 20
     assert abs(g["height_m"] - 1.35) < 0.30, g
     assert abs(math.degrees(g["pitch_rad"]) - 3.0) < 1.0, g
     assert 0 < est["height_std_m"] < 0.3 and 0 < est["pitch_std_deg"] < 1.5
