@@ -49,28 +49,32 @@ def _soft_ext(vals: np.ndarray, tau: float, sign: float) -> tuple[float, np.ndar
     return sign * (mx + tau * np.log(ssum)), idx, w / ssum
 
 
-_GRAM: dict[int, np.ndarray] = {}
-_HULL: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+# Keyed by the tensor's id, each entry holding the tensor itself: the id of a freed tensor can be reused
+# by another shape space's (a heavy template's basis after a car's), so an entry counts only while its
+# tensor is the one asked about; holding it keeps the id from being reused.
+_GRAM: dict[int, tuple[object, np.ndarray]] = {}
+_HULL: dict[int, tuple[object, tuple[np.ndarray, np.ndarray]]] = {}
 
 
 def _hull_arrays(space: ShapeSpace) -> tuple[np.ndarray, np.ndarray]:
     """(Vh, 3) mean hull vertices and their (Vh, 3, R) basis, contiguous, once per shape space
     (each problem of each hypothesis would otherwise gather them again)."""
     key = id(space.basis)
-    if key not in _HULL:
+    if key not in _HULL or _HULL[key][0] is not space.basis:
         mean, basis = space.mean.numpy(), space.basis.numpy()
-        _HULL[key] = (np.ascontiguousarray(mean[space.hull_index], np.float64),
-                      np.ascontiguousarray(np.transpose(basis[:, space.hull_index], (1, 2, 0)), np.float64))
-    return _HULL[key]
+        _HULL[key] = (space.basis, (np.ascontiguousarray(mean[space.hull_index], np.float64),
+                                    np.ascontiguousarray(np.transpose(basis[:, space.hull_index], (1, 2, 0)),
+                                                         np.float64)))
+    return _HULL[key][1]
 
 
 def _lap_gram(space: ShapeSpace) -> np.ndarray:
     """(r, r) Gram matrix of the Laplacian-applied basis, computed once per shape space."""
     key = id(space.lap_basis)
-    if key not in _GRAM:
+    if key not in _GRAM or _GRAM[key][0] is not space.lap_basis:
         lap = space.lap_basis.numpy().reshape(space.lap_basis.shape[0], -1)  # (r, 3V)
-        _GRAM[key] = lap @ lap.T
-    return _GRAM[key]
+        _GRAM[key] = (space.lap_basis, lap @ lap.T)
+    return _GRAM[key][1]
 
 
 @dataclass(frozen=True)
