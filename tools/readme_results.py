@@ -365,7 +365,9 @@ def run_section(s: Section, work: Path, testdata: Path | None) -> list[Run] | No
         t0 = time.perf_counter()
         r = subprocess.run(["bash", "-c", cmd], cwd=work, env=env, check=False, stdout=subprocess.PIPE, text=True)
         sys.stdout.write(r.stdout)
-        runs.append(Run(cmd, r.stdout, r.returncode, time.perf_counter() - t0))
+        # The evaluation data's folder is this machine's: the docs name it as the commands do, $T.
+        out = r.stdout if testdata is None else r.stdout.replace(str(testdata), "$T")
+        runs.append(Run(cmd, out, r.returncode, time.perf_counter() - t0))
         print(f"(exit {r.returncode}, {runs[-1].wall_s:.0f} s wall)", flush=True)
     if s.report and (work / s.report).is_file():
         row = demo_row(json.loads((work / s.report).read_text()))
