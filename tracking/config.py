@@ -251,12 +251,17 @@ class PlausibilityConfig:
     """Apply :attr:`static_max_speed_mps` (off: only the refit's 'static' tracks are static)."""
     overlap_tolerance_m: float = 0.1
     """Footprint penetration (metres) below which two vehicles count as touching, not overlapping."""
-    max_push_m: float = 1.0
-    """Overlaps up to this deep are resolved by pushing the less confident vehicle apart along the
-    ground; deeper ones (mostly two tracks of one car) drop its overlapping states."""
-    max_push_frac: float = 0.1
-    """... or up to this share of the weaker vehicle's ground distance to the camera, where more (two
-    cars one behind the other at 20 m overlap by up to 2 m from monocular depth error alone)."""
+    max_push_m: float = 0.5
+    """Overlaps are resolved by pushing the vehicles apart along the ground where each vehicle's part
+    of the push is at most this (metres); deeper ones drop the weaker vehicle's overlapping states. A
+    push moves a vehicle that was detected where it is, and a longer one (1 m, or 10% of the range)
+    moved more real vehicles off their place than it kept (docs/design.md#physically-plausible-output)."""
+    max_push_frac: float = 0.0
+    """... or up to this share of the pushed vehicle's ground distance to the camera, where more (0:
+    the bound is :attr:`max_push_m` at every range)."""
+    shared_push_min_observed: float = 0.5
+    """Where both vehicles of an overlap were detected in at least this share of the overlapping
+    frames, both move apart (the further one more); else the one detected less gives way alone."""
     push_ramp_s: float = 1.0
     """A push is faded in and out over this many seconds either side, so that it adds no jump."""
     rate_candidates: tuple[float, ...] = (1.0, 2.0, 5.0, 10.0, 12.5, 15.0, 20.0, 24.0, 25.0, 30.0, 50.0, 60.0)

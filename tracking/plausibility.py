@@ -506,14 +506,38 @@ def _observed_share(track: Track, states: list[int]) -> float:
     return float(np.mean(np.asarray(track.observed)[states]))
 
 
+def _push_shares(tracks: list[Track], weak: int, strong: int, hits, cfg: PlausibilityConfig, camera) -> tuple[float, float]:
+    """(share of the separating push the weak vehicle takes, the strong one's): all of it where the
+    strong one is parked or only predicted in the overlapping frames, else split by range where both
+    were detected there: two detections are two vehicles, each placed by monocular depth whose error
+    grows with the range, so the further one moves more (the two together move as far as one alone)."""
+    a, b = tracks[strong], tracks[weak]
+    if (a.motion == "static" or _observed_share(a, [h[0] for h in hits]) < cfg.shared_push_min_observed
+            or _observed_share(b, [h[1] for h in hits]) < cfg.shared_push_min_observed):
+        return 1.0, 0.0
+    ra, rb = camera_ranges(a, camera), camera_ranges(b, camera)
+    if ra is None or rb is None:
+        return 0.5, 0.5
+    fa, fb = float(np.mean(ra[[h[0] for h in hits]])), float(np.mean(rb[[h[1] for h in hits]]))
+    s = fb / max(fa + fb, 1e-6)
+    return s, 1.0 - s
+
+
+def _push_limit(track: Track, states: list[int], cfg: PlausibilityConfig, camera) -> list[float]:
+    ranges = camera_ranges(track, camera)
+    return [cfg.max_push_m if ranges is None else max(cfg.max_push_m, cfg.max_push_frac * ranges[k]) for k in states]
+
+
 def resolve_overlaps(tracks: list[Track], cfg: PlausibilityConfig, rounds: int = 3,
                      camera=None) -> tuple[list[Track], int, int]:
-    """No two vehicles overlap: shallow overlaps push the less confident vehicle apart (the one with
-    fewer detections in the overlapping frames, else the less confident one; a few rounds,
-    since one push can make another), deep or remaining ones drop its overlapping states. Shallow:
-    at most ``max_push_m`` deep, or ``max_push_frac`` of the weaker vehicle's ground distance to the
-    camera where more (``camera`` as in :func:`camera_ranges`: monocular depth errors grow with range).
-    Returns (tracks, pairs pushed, states dropped); tracks left too short are removed."""
+    """No two vehicles overlap: shallow overlaps push the vehicles apart (the less confident one, or
+    the one with fewer detections in the overlapping frames, alone where the other is parked or only
+    predicted there; both, each its share (:func:`_push_shares`), where both were detected; a few
+    rounds, since one push can make another), deep or remaining ones drop the weaker vehicle's
+    overlapping states. Shallow: each vehicle's part at most ``max_push_m``, or ``max_push_frac`` of
+    its ground distance to the camera where more (``camera`` as in :func:`camera_ranges`: monocular
+    depth errors grow with range). Returns (tracks, pairs pushed, states dropped); tracks left too
+    short are removed."""
     tracks = list(tracks)
     pushed = dropped = 0
     for r in range(rounds + 1):
@@ -527,12 +551,18 @@ def resolve_overlaps(tracks: list[Track], cfg: PlausibilityConfig, rounds: int =
                 weak, strong = strong, weak
                 hits = pair_overlaps(tracks[strong], tracks[weak], cfg.overlap_tolerance_m)
             changed = True
-            ranges = camera_ranges(tracks[weak], camera)
-            limit = [cfg.max_push_m if ranges is None else max(cfg.max_push_m, cfg.max_push_frac * ranges[j])
-                     for _, j, _, _ in hits]
-            pushes = {j: push_vector(tracks[strong], tracks[weak], i, j, d, ax, camera) for i, j, d, ax in hits}
-            if r < rounds and all(np.linalg.norm(pushes[h[1]]) <= lim for h, lim in zip(hits, limit)):
-                tracks[weak] = push_track(tracks[weak], pushes, cfg.push_ramp_s, 0.25 * cfg.max_accel_mps2)
+            pushes = {(i, j): push_vector(tracks[strong], tracks[weak], i, j, d, ax, camera) for i, j, d, ax in hits}
+            sw, ss = _push_shares(tracks, weak, strong, hits, cfg, camera)
+            fits = all(np.linalg.norm(sw * v) <= lim for v, lim in
+                       zip(pushes.values(), _push_limit(tracks[weak], [h[1] for h in hits], cfg, camera)))
+            fits &= all(np.linalg.norm(ss * v) <= lim for v, lim in
+                        zip(pushes.values(), _push_limit(tracks[strong], [h[0] for h in hits], cfg, camera)))
+            if r < rounds and fits:
+                budget = 0.25 * cfg.max_accel_mps2
+                tracks[weak] = push_track(tracks[weak], {j: sw * v for (_, j), v in pushes.items()}, cfg.push_ramp_s, budget)
+                if ss > 0:
+                    tracks[strong] = push_track(tracks[strong], {i: -ss * v for (i, _), v in pushes.items()},
+                                                cfg.push_ramp_s, budget)
                 pushed += 1
             else:
                 keep = np.ones(len(tracks[weak].frame_indices), bool)

@@ -140,11 +140,23 @@ def test_overlapping_vehicles_are_pushed_apart():
     strong = _straight(1, y=0.0, confidence=0.9)
     weak = _straight(2, y=1.2, confidence=0.5)  # driving alongside, 0.6 m into it
     out, rep = make_plausible([weak, strong], CFG)
-    assert rep.overlaps_pushed >= 1 and rep.overlaps_left == 0
+    assert rep.overlaps_pushed >= 1 and rep.overlaps_left == 0 and rep.overlap_states_dropped == 0
     by_id = {t.track_id: t for t in out}
-    np.testing.assert_allclose(by_id[1].translations, strong.translations)
-    assert by_id[2].translations[:, 1].min() >= 1.8 - 1e-6
+    # Both were detected: two vehicles, each moves its share (no camera: half each), apart just enough.
+    assert by_id[1].translations[:, 1].max() < -0.2 and by_id[2].translations[:, 1].min() > 1.4
+    gap = by_id[2].translations[:, 1] - by_id[1].translations[:, 1]
+    assert gap.min() >= 1.8 - CFG.overlap_tolerance_m and gap.max() < 2.0
+    np.testing.assert_allclose(by_id[1].translations[:, 0], strong.translations[:, 0])
     assert not pair_overlaps(by_id[1], by_id[2], CFG.overlap_tolerance_m)
+
+
+def test_a_deep_overlap_of_two_detected_vehicles_costs_the_weaker_its_states_there():
+    # 1.6 m into each other: more than either may be pushed, the less confident loses those states.
+    strong = _straight(1, y=0.0, confidence=0.9)
+    weak = _straight(2, n=10, y=0.2, x0=10.0, start=10, confidence=0.5)
+    out, rep = make_plausible([weak, strong], CFG)
+    assert [t.track_id for t in out] == [1] and rep.overlap_states_dropped == 10
+    np.testing.assert_allclose(out[0].translations, strong.translations)
 
 
 def test_a_jump_near_the_end_costs_the_states_beyond_it_only():
@@ -156,17 +168,21 @@ def test_a_jump_near_the_end_costs_the_states_beyond_it_only():
 
 
 def test_overlapping_vehicles_ahead_are_pushed_along_the_line_of_sight():
-    # Two cars in one lane 20 m ahead of a camera at the origin, the less confident 1 m into the other
-    # (a monocular depth error): it moves along the ray, so it stays where the image has it.
+    # Two cars in one lane 20 m ahead of a camera at the origin, 0.6 m into each other (a monocular
+    # depth error): both move along the ray, the further one more, so they stay where the image has them.
     strong = _straight(1, x0=20.0, speed=5.0, confidence=0.9)
-    weak = _straight(2, x0=23.4, speed=5.0, confidence=0.5)
+    weak = _straight(2, x0=23.8, speed=5.0, confidence=0.5)
     cam_t, cam_xy = np.arange(30) / 10.0, np.zeros((30, 2))
     out, rep = make_plausible([strong, weak], CFG, fps=10.0, camera_xy=cam_xy, camera_t=cam_t)
     by_id = {t.track_id: t for t in out}
     assert rep.overlaps_pushed >= 1 and rep.overlaps_left == 0 and rep.overlap_states_dropped == 0
-    np.testing.assert_allclose(by_id[2].translations[:, 1], 0.0, atol=1e-6)  # no sideways push
+    for t in out:
+        np.testing.assert_allclose(t.translations[:, 1], 0.0, atol=1e-6)  # no sideways push
+    nearer = strong.translations[:, 0] - by_id[1].translations[:, 0]
+    further = by_id[2].translations[:, 0] - weak.translations[:, 0]
+    assert nearer.min() > 0.2 and further.min() > nearer.max()
     gap = by_id[2].translations[:, 0] - by_id[1].translations[:, 0]
-    assert gap.min() >= 4.4 - CFG.overlap_tolerance_m and gap.max() < 4.6  # pushed further, just apart
+    assert gap.min() >= 4.4 - CFG.overlap_tolerance_m and gap.max() < 4.6  # pushed just apart
     assert not pair_overlaps(by_id[1], by_id[2], CFG.overlap_tolerance_m)
 
 
@@ -175,7 +191,7 @@ def test_a_coasting_vehicle_gives_way_to_a_detected_one():
     obs = np.ones(30, bool)
     obs[10:20] = False
     coasting = _straight(1, y=0.0, confidence=0.9, observed=obs)
-    seen = _straight(2, y=1.2, confidence=0.5)
+    seen = _straight(2, n=10, start=10, x0=10.0, y=1.5, confidence=0.5)  # 0.3 m into it, frames 10-19
     out, rep = make_plausible([coasting, seen], CFG)
     by_id = {t.track_id: t for t in out}
     assert rep.overlaps_left == 0 and rep.overlaps_pushed >= 1
