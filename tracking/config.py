@@ -232,9 +232,13 @@ class PlausibilityConfig:
     """The smoother's repair is kept only where it moves few observed states more than this (metres):
     a repair that moves many invents a trajectory (a jump of an identity switch smoothed into a
     drive the vehicle never made); the track is split instead."""
-    smooth_max_shift_frac: float = 0.1
-    """... or this share of the state's ground distance to the camera, where more (monocular depth
-    error grows with the range)."""
+    smooth_max_shift_frac: float = 0.15
+    """... along the camera's line of sight, or this share of the state's ground distance to the
+    camera where more: three times :attr:`depth_sigma_frac` (monocular depth error grows with the
+    range, the bearing is fixed by the image)."""
+    depth_sigma_frac: float = 0.05
+    """Monocular depth error of a state as a share of its ground distance to the camera (1 sigma): the
+    repair smoother holds a state with the noise max(:attr:`smooth_pos_sigma_m`, this * range)."""
     smooth_max_moved_share: float = 0.1
     """Share of a track's observed states (at least one) the smoother may move more than
     :attr:`smooth_max_shift_m` (the depth spikes it absorbs)."""
@@ -274,6 +278,8 @@ class PlausibilityConfig:
         if min(self.max_speed_mps, self.max_accel_mps2, self.max_lateral_accel_mps2, self.min_turn_radius_m,
                self.smooth_pos_sigma_m, *self.smooth_accel_sigmas_mps2) <= 0 or not self.smooth_accel_sigmas_mps2:
             raise ValueError("plausibility bounds and smoother scales must be positive")
+        if min(self.depth_sigma_frac, self.smooth_max_shift_frac, self.max_push_frac) < 0:
+            raise ValueError("depth_sigma_frac, smooth_max_shift_frac and max_push_frac must not be negative")
         if self.min_track_states < 2:
             raise ValueError("min_track_states must be at least 2")
         if not 0.0 <= self.smooth_max_moved_share <= 1.0 or not self.smooth_max_shift_m > 0:

@@ -238,16 +238,21 @@ def _smoothing_matrix(t: np.ndarray, weights: np.ndarray, cfg: PlausibilityConfi
     return sp.vstack([sp.diags(weights / cfg.smooth_pos_sigma_m), acc]).tocsr()
 
 
-def smooth_positions(track: Track, cfg: PlausibilityConfig, accel_sigma: float | None = None) -> np.ndarray:
+def smooth_positions(track: Track, cfg: PlausibilityConfig, accel_sigma: float | None = None,
+                     ranges: np.ndarray | None = None) -> np.ndarray:
     """(K, 3) robustly smoothed positions: least squares with a soft-L1 loss on the position
     residuals (an outlier costs linearly, so one frame's depth spike is absorbed) and a quadratic-
     then-linear acceleration prior of scale ``accel_sigma`` (m/s^2; default the config's first), each
-    coordinate solved with its sparse Jacobian."""
+    coordinate solved with its sparse Jacobian. With ``ranges`` ((K,) ground distances to the camera,
+    m) a state's position noise is its monocular depth error, ``depth_sigma_frac`` of its range where
+    more than ``smooth_pos_sigma_m``: a far state is held less tightly than a near one."""
     t = np.asarray(track.times_s, np.float64)
     z = np.asarray(track.translations, np.float64)
     if len(t) < 3:
         return z.copy()
     w = np.where(np.asarray(track.observed), 1.0, cfg.predicted_weight)
+    if ranges is not None:
+        w = w * cfg.smooth_pos_sigma_m / np.maximum(cfg.smooth_pos_sigma_m, cfg.depth_sigma_frac * np.asarray(ranges))
     A = _smoothing_matrix(t, w, cfg, cfg.smooth_accel_sigmas_mps2[0] if accel_sigma is None else accel_sigma)
     out = np.empty_like(z)
     for d in range(3):
@@ -275,29 +280,45 @@ def soft_l1_solve(A: sp.csr_matrix, b: np.ndarray, x0: np.ndarray, iterations: i
     return x
 
 
-def stays_near(track: Track, positions: np.ndarray, cfg: PlausibilityConfig, ranges: np.ndarray | None = None) -> bool:
+def stays_near(track: Track, positions: np.ndarray, cfg: PlausibilityConfig, camera=None) -> bool:
     """True where ``positions`` ((K, 3), a repair of ``track``) move at most a
     ``smooth_max_moved_share`` of its observed states (and at least one) further than their
-    tolerance from where they were observed: ``smooth_max_shift_m``, or ``smooth_max_shift_frac`` of
-    the state's ground distance to the camera (``ranges``, (K,) m) where more."""
+    tolerance from where they were observed: ``smooth_max_shift_m``, and along the camera's line of
+    sight (``camera`` as in :func:`camera_ranges`) ``smooth_max_shift_frac`` of the state's range
+    where more (monocular depth error grows with the range; the image fixes the bearing)."""
     obs = np.asarray(track.observed)
-    moved = np.linalg.norm(np.asarray(positions) - np.asarray(track.translations), axis=1)
-    tol = np.full(len(moved), cfg.smooth_max_shift_m)
-    if ranges is not None:
-        tol = np.maximum(tol, cfg.smooth_max_shift_frac * np.asarray(ranges))
+    moved = np.asarray(positions)[:, :2] - np.asarray(track.translations)[:, :2]
+    cam = camera_positions(track, camera)
+    if cam is None:
+        along, across = np.linalg.norm(moved, axis=1), np.zeros(len(moved))
+        tol = np.full(len(moved), cfg.smooth_max_shift_m)
+    else:
+        ray = np.asarray(track.translations)[:, :2] - cam
+        rng = np.linalg.norm(ray, axis=1)
+        ray = ray / np.maximum(rng, 1e-6)[:, None]
+        along = np.abs(np.sum(moved * ray, axis=1))
+        across = np.abs(moved[:, 0] * ray[:, 1] - moved[:, 1] * ray[:, 0])
+        tol = np.maximum(cfg.smooth_max_shift_m, cfg.smooth_max_shift_frac * rng)
+    far = (along > tol) | (across > cfg.smooth_max_shift_m)
     allowed = max(1, int(cfg.smooth_max_moved_share * int(obs.sum())))
-    return int(np.sum((moved > tol)[obs])) <= allowed
+    return int(np.sum(far[obs])) <= allowed
 
 
-def camera_ranges(track: Track, camera: tuple[np.ndarray, np.ndarray] | None) -> np.ndarray | None:
-    """(K,) ground distance (m) of each state from the camera at its time, the camera given as
-    (times (N,), ground positions (N, 2)) and interpolated; None without one."""
+def camera_positions(track: Track, camera: tuple[np.ndarray, np.ndarray] | None) -> np.ndarray | None:
+    """(K, 2) ground position of the camera at each state's time, the camera given as (times (N,),
+    ground positions (N, 2)) and interpolated; None without one."""
     if camera is None or len(camera[0]) == 0:
         return None
     ct, cxy = np.asarray(camera[0], np.float64), np.asarray(camera[1], np.float64)
     t = np.asarray(track.times_s, np.float64)
-    c = np.stack([np.interp(t, ct, cxy[:, 0]), np.interp(t, ct, cxy[:, 1])], axis=1)
-    return np.linalg.norm(np.asarray(track.translations)[:, :2] - c, axis=1)
+    return np.stack([np.interp(t, ct, cxy[:, 0]), np.interp(t, ct, cxy[:, 1])], axis=1)
+
+
+def camera_ranges(track: Track, camera: tuple[np.ndarray, np.ndarray] | None) -> np.ndarray | None:
+    """(K,) ground distance (m) of each state from the camera at its time (:func:`camera_positions`);
+    None without a camera."""
+    c = camera_positions(track, camera)
+    return None if c is None else np.linalg.norm(np.asarray(track.translations)[:, :2] - c, axis=1)
 
 
 def face_travel(track: Track, cfg: PlausibilityConfig) -> tuple[Track, int, int]:
@@ -365,11 +386,12 @@ def _long_enough(track: Track, cfg: PlausibilityConfig) -> bool:
 def smoothed_within(track: Track, cfg: PlausibilityConfig, camera=None) -> Track | None:
     """``track`` smoothed into the bounds with the weakest acceleration prior of
     ``smooth_accel_sigmas_mps2`` that does it while staying near the observations (:func:`stays_near`,
-    ``camera`` as in :func:`camera_ranges`); None where none does."""
+    ``camera`` as in :func:`camera_ranges`: each state held as tightly as its range allows); None
+    where none does."""
     ranges = camera_ranges(track, camera)
     for sigma in cfg.smooth_accel_sigmas_mps2:
-        smoothed = smooth_positions(track, cfg, sigma)
-        if not stays_near(track, smoothed, cfg, ranges):
+        smoothed = smooth_positions(track, cfg, sigma, ranges)
+        if not stays_near(track, smoothed, cfg, camera):
             return None  # a stronger prior only moves the states further
         fixed, _, _ = face_travel(dataclasses.replace(track, translations=smoothed), cfg)
         if kinematic_figures(fixed, cfg).within(cfg):

@@ -241,3 +241,21 @@ def test_the_robust_solver_is_scipys_soft_l1_and_stays_fast_when_ill_conditioned
     t0 = time.perf_counter()
     make_plausible([_track(1, xy, 0.0, fps=250.0)], CFG, fps=250.0)
     assert time.perf_counter() - t0 < 20.0
+
+
+def test_a_plausible_but_noisy_far_track_is_repaired_not_dropped():
+    # A car 50-60 m ahead at 8 m/s whose monocular depth is off by 6% of its range in each frame
+    # (along the line of sight): as tracked it breaks every bound, yet it is one vehicle, smoothly driven.
+    rng = np.random.default_rng(4)
+    truth = _straight(1, n=30, x0=50.0, speed=8.0, y=3.0)
+    xy = truth.translations[:, :2].copy()
+    ray = xy / np.linalg.norm(xy, axis=1, keepdims=True)
+    xy += ray * (0.06 * np.linalg.norm(xy, axis=1) * rng.standard_normal(30))[:, None]
+    cam_t, cam_xy = np.arange(30) / 10.0, np.zeros((30, 2))
+    out, rep = make_plausible([_track(1, xy, 0.0)], CFG, fps=10.0, camera_xy=cam_xy, camera_t=cam_t)
+    assert rep.within_bounds_before == 0.0 and rep.within_bounds_after == 1.0
+    assert len(out) == 1 and len(out[0].frame_indices) == 30 and rep.smoothed == 1
+    assert rep.split == 0 and rep.dropped == 0
+    err = np.linalg.norm(out[0].translations[:, :2] - truth.translations[:, :2], axis=1)
+    noisy = np.linalg.norm(xy - truth.translations[:, :2], axis=1)
+    assert np.sqrt(np.mean(err ** 2)) < 0.5 * np.sqrt(np.mean(noisy ** 2))
