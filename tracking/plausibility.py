@@ -10,15 +10,17 @@ Pure functions on :class:`core.types.Track` (world frame Z up, metres, seconds; 
 2. moving tracks face their direction of travel: a heading against the motion is turned round, one
    that slips more than ``max_slip_deg`` from it is set to it, and the yaw rate is limited to what a
    car can turn at its speed;
-3. a moving track outside the speed or acceleration bounds is smoothed (a robust least-squares
-   trajectory: soft-L1 on the positions, so a single depth spike is absorbed, and an acceleration
-   prior), the repair kept only where it stays near the observations (``smooth_max_shift_m``); one
-   that is still outside is split at its worst step, a part shorter than ``min_track_states``
-   dropped;
+3. a moving track outside the speed or acceleration bounds is repaired: re-solved by a robust
+   least-squares trajectory (soft-L1 on the positions, so a single depth spike is absorbed, each
+   state held with its range's depth noise, ``depth_sigma_frac``) with an acceleration prior made
+   stiffer step by step, the repair kept only where it stays near the observations (further along
+   the line of sight for a far car, ``smooth_max_shift_frac``, than across it,
+   ``smooth_max_shift_m``); one that is still outside is split at its worst step, a part shorter
+   than ``min_track_states`` dropped;
 4. overlapping ground footprints (separating-axis test, :func:`core.geometry.footprint_penetration`)
-   are pushed apart, the less confident vehicle moving (faded in and out), or, where deeper than
-   ``max_push_m`` (or ``max_push_frac`` of its range), the less confident vehicle loses its
-   overlapping states;
+   are pushed apart: both vehicles, each its share, where both were detected there, else the one
+   coasting or less confident (faded in and out); where a vehicle's part is more than
+   ``max_push_m``, the less confident vehicle loses its overlapping states;
 5. what a push broke is smoothed again, a last overlap pass drops the states that still overlap, and
    a last kinematic pass splits or drops whatever remains outside, so every exported track is within
    the bounds and overlaps no other.
