@@ -258,8 +258,8 @@ class PlausibilityConfig:
     max_push_m: float = 0.5
     """Overlaps are resolved by pushing the vehicles apart along the ground where each vehicle's part
     of the push is at most this (metres); deeper ones drop the weaker vehicle's overlapping states. A
-    push moves a vehicle that was detected where it is, and a longer one (1 m, or 10% of the range)
-    moved more real vehicles off their place than it kept (docs/design.md#physically-plausible-output)."""
+    push moves a detected vehicle away from where it was seen: longer ones (1 m, or 10% of the range)
+    moved more real vehicles off their place than they kept (docs/design.md#physically-plausible-output)."""
     max_push_frac: float = 0.0
     """... or up to this share of the pushed vehicle's ground distance to the camera, where more (0:
     the bound is :attr:`max_push_m` at every range)."""
