@@ -92,21 +92,47 @@ class BundleConfig:
 POSE_DOF = ("x", "y", "z", "yaw", "pitch", "roll")
 
 
+def _rz(a: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) rotations about Z by angles ``a`` (N,)."""
+    c, s = np.cos(a), np.sin(a)
+    R = np.zeros((len(a), 3, 3))
+    R[:, 0, 0], R[:, 0, 1], R[:, 1, 0], R[:, 1, 1], R[:, 2, 2] = c, -s, s, c, 1.0
+    return R
+
+
+def _drz(a: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) derivative of :func:`_rz` by its angle."""
+    c, s = np.cos(a), np.sin(a)
+    D = np.zeros((len(a), 3, 3))
+    D[:, 0, 0], D[:, 0, 1], D[:, 1, 0], D[:, 1, 1] = -s, -c, c, -s
+    return D
+
+
+def _rx_pitch(pitch: np.ndarray, derivative: bool = False) -> np.ndarray:
+    """(N, 3, 3) the pitch factor of :func:`rotations` (a rotation about camera x by -pitch), or its
+    derivative by the pitch."""
+    c, s = np.cos(-pitch), np.sin(-pitch)
+    R = np.zeros((len(pitch), 3, 3))
+    if derivative:
+        R[:, 1, 1], R[:, 1, 2], R[:, 2, 1], R[:, 2, 2] = s, c, -c, s
+    else:
+        R[:, 0, 0], R[:, 1, 1], R[:, 1, 2], R[:, 2, 1], R[:, 2, 2] = 1.0, c, -s, s, c
+    return R
+
+
 def rotations(params: np.ndarray) -> np.ndarray:
     """(N, 3, 3) R_world_from_cam of (N, 6) pose parameters: rot_z(yaw) @ camera_rotation(pitch, roll)."""
     p = np.asarray(params, np.float64).reshape(-1, 6)
-    n = len(p)
+    return _rz(p[:, 3]) @ R_WORLD_FROM_CAM_LEVEL @ _rx_pitch(p[:, 4]) @ _rz(p[:, 5])
 
-    def rz(a):
-        c, s = np.cos(a), np.sin(a)
-        R = np.zeros((n, 3, 3))
-        R[:, 0, 0], R[:, 0, 1], R[:, 1, 0], R[:, 1, 1], R[:, 2, 2] = c, -s, s, c, 1.0
-        return R
 
-    c, s = np.cos(-p[:, 4]), np.sin(-p[:, 4])
-    Rx = np.zeros((n, 3, 3))
-    Rx[:, 0, 0], Rx[:, 1, 1], Rx[:, 1, 2], Rx[:, 2, 1], Rx[:, 2, 2] = 1.0, c, -s, s, c
-    return rz(p[:, 3]) @ R_WORLD_FROM_CAM_LEVEL @ Rx @ rz(p[:, 5])
+def rotation_derivatives(params: np.ndarray) -> np.ndarray:
+    """(N, 3, 3, 3) derivatives of :func:`rotations` by yaw, pitch and roll (axis 1)."""
+    p = np.asarray(params, np.float64).reshape(-1, 6)
+    Y, X, Z = _rz(p[:, 3]), _rx_pitch(p[:, 4]), _rz(p[:, 5])
+    L = R_WORLD_FROM_CAM_LEVEL
+    return np.stack([_drz(p[:, 3]) @ L @ X @ Z, Y @ L @ _rx_pitch(p[:, 4], True) @ Z, Y @ L @ X @ _drz(p[:, 5])],
+                    axis=1)
 
 
 def T_from_params(params: np.ndarray) -> np.ndarray:
@@ -250,6 +276,89 @@ def _residuals(x, pb: BundleProblem, lay: _Layout, cam: CameraIntrinsics, cfg: B
     return np.concatenate(out)
 
 
+def _projection_jacobian(R: np.ndarray, dR: np.ndarray, c: np.ndarray, X: np.ndarray, cam: CameraIntrinsics):
+    """Derivatives of :func:`_project` of world points X (M, 3) in cameras (R (M, 3, 3), their
+    :func:`rotation_derivatives` dR (M, 3, 3, 3), centres c (M, 3)): (d uv / d pose (M, 2, 6) over
+    :data:`POSE_DOF`, d uv / d X (M, 2, 3), d depth / d pose (M, 6), d depth / d X (M, 3)); zero through
+    a depth clamped at 5 cm, as in :func:`_project`."""
+    d = X - c
+    Xc = np.einsum("mji,mj->mi", R, d)
+    clamped = Xc[:, 2] < 0.05
+    z = np.maximum(Xc[:, 2], 0.05)
+    A = np.zeros((len(X), 2, 3))  # d uv / d Xc
+    A[:, 0, 0], A[:, 1, 1] = cam.fx / z, cam.fy / z
+    A[:, 0, 2] = np.where(clamped, 0.0, -cam.fx * Xc[:, 0] / z ** 2)
+    A[:, 1, 2] = np.where(clamped, 0.0, -cam.fy * Xc[:, 1] / z ** 2)
+    Rt = np.transpose(R, (0, 2, 1))
+    dXc_dpose = np.concatenate([-Rt, np.einsum("mkji,mj->mik", dR, d)], axis=2)  # (M, 3, 6)
+    dz = np.where(clamped[:, None], 0.0, 1.0)
+    return A @ dXc_dpose, A @ Rt, dz * dXc_dpose[:, 2], dz * Rt[:, 2]
+
+
+def _jacobian(x, pb: BundleProblem, lay: _Layout, cam: CameraIntrinsics, cfg: BundleConfig):
+    """The analytic Jacobian of :func:`_residuals` (sparse CSR, rows in its order). Finite differences
+    over the sparsity pattern cost one residual evaluation per pose column (every landmark row touches
+    the window's poses), about 40 per Jacobian."""
+    poses, pts, h, veh = lay.unpack(x, pb)
+    R, dR = rotations(poses), rotation_derivatives(poses)
+    pc = lay.pose_col
+    rows, cols, vals = [], [], []
+    r0 = 0
+
+    def add(r, c, v):
+        r, c = np.asarray(r), np.asarray(c)
+        if c.ndim == 2:
+            r = np.repeat(r[:, None], c.shape[1], axis=1)
+        keep = c >= 0
+        rows.append(r[keep])
+        cols.append(c[keep])
+        vals.append(np.broadcast_to(v, c.shape)[keep])
+
+    def projection_rows(frames, X, point_cols, sigma):
+        J_pose, J_pt, Jz_pose, Jz_pt = _projection_jacobian(R[frames], dR[frames], poses[frames, :3], X, cam)
+        n = len(frames)
+        for k in range(2):
+            r = r0 + 2 * np.arange(n) + k
+            add(r, pc[frames], J_pose[:, k] / sigma)
+            add(r, point_cols, J_pt[:, k] / sigma)
+        return Jz_pose, Jz_pt
+
+    M = len(pb.obs_frame)
+    pt_cols = lay.point0 + 3 * np.asarray(pb.obs_point)[:, None] + np.arange(3)
+    projection_rows(pb.obs_frame, pts[pb.obs_point], pt_cols, cfg.sigma_px)
+    r0 += 2 * M
+    road = np.flatnonzero(pb.road)
+    add(r0 + np.arange(len(road)), lay.point0 + 3 * road + 2, np.full(len(road), 1.0 / cfg.sigma_road_m))
+    r0 += len(road)
+    F = len(poses)
+    add(r0 + np.arange(F), pc[:, 2], np.full(F, 1.0 / cfg.sigma_height_m))
+    add(r0 + np.arange(F), np.full(F, lay.h_col), np.full(F, -1.0 / cfg.sigma_height_m))
+    r0 += F
+    tr = _triplets(F)
+    sig = np.array([cfg.sigma_pos_acc_m] * 3 + [cfg.sigma_yaw_acc_rad] + [cfg.sigma_pitch_acc_rad] * 2)
+    for d in range(6):
+        r = r0 + 6 * np.arange(len(tr)) + d
+        for j, w in enumerate((1.0, -2.0, 1.0)):
+            add(r, pc[tr[:, j], d], np.full(len(tr), w / sig[d]))
+    r0 += 6 * len(tr)
+    if pb.vehicles is not None and len(pb.vehicles):
+        g, Q = pb.vobs_frame, len(pb.vobs_frame)
+        v_cols = lay.veh0 + 3 * np.asarray(pb.vobs_vehicle)[:, None] + np.arange(3)
+        Xv = veh[pb.vobs_vehicle]
+        Jz_pose, Jz_pt = projection_rows(g, Xv, v_cols, cfg.sigma_vehicle_px)
+        _, zv = _project(R[g], poses[g, :3], Xv, cam)
+        r = r0 + 2 * Q + np.arange(Q)
+        scale = 1.0 / (zv * cfg.sigma_vehicle_log_depth)
+        add(r, pc[g], Jz_pose * scale[:, None])
+        add(r, v_cols, Jz_pt * scale[:, None])
+        r0 += 3 * Q
+    if pb.height_free:
+        add(np.array([r0]), np.array([lay.h_col]), np.array([1.0 / cfg.sigma_height_prior_m]))
+        r0 += 1
+    r, c, v = np.concatenate(rows), np.concatenate(cols), np.concatenate(vals)
+    return coo_matrix((v, (r, c)), shape=(r0, lay.n)).tocsr()
+
+
 def _sparsity(pb: BundleProblem, lay: _Layout) -> coo_matrix:
     """Which unknowns each residual of :func:`_residuals` depends on."""
     rows, cols = [], []
@@ -334,7 +443,8 @@ def adjust_bundle(pb: BundleProblem, cam: CameraIntrinsics, cfg: BundleConfig = 
         w = np.ones(sparsity.shape[0])
         robust = _robust_rows(pb)
         for _ in range(cfg.reweight_rounds):
-            res = least_squares(lambda v, w=w: w * _residuals(v, pb, lay, cam, cfg), x, jac_sparsity=sparsity,
+            res = least_squares(lambda v, w=w: w * _residuals(v, pb, lay, cam, cfg), x,
+                                jac=lambda v, w=w: _jacobian(v, pb, lay, cam, cfg).multiply(w[:, None]).tocsr(),
                                 method="trf", x_scale="jac", max_nfev=cfg.max_nfev, tr_solver="lsmr")
             x = res.x
             r = _residuals(x, pb, lay, cam, cfg)

@@ -10,6 +10,9 @@ from core.road import camera_pose
 from core.types import CameraIntrinsics
 from tracking.bundle import (
     BundleConfig,
+    _jacobian,
+    _Layout,
+    _residuals,
     BundleProblem,
     T_from_params,
     adjust_bundle,
@@ -104,6 +107,25 @@ def test_pose_parameters_round_trip():
     np.testing.assert_allclose(params_from_T(T_from_params(p)), p, atol=1e-12)
     np.testing.assert_allclose(T_from_params(np.array([0, 0, 1.65, 0, 0.02, 0.01])), camera_pose(1.65, 0.02, 0.01),
                                atol=1e-12)
+
+
+@pytest.mark.parametrize("with_cars", [False, True])
+def test_analytic_jacobian_matches_finite_differences(with_cars):
+    rng = np.random.default_rng(4)
+    truth = true_path(6)
+    X, road = scene(rng)
+    start = odometry_start(truth, rng, scale=1.1)
+    pb, _ = problem(rng, truth, X, road, start, 1.8, with_cars=with_cars, height_free=with_cars)
+    cfg, lay = BundleConfig(), _Layout(pb)
+    x = lay.pack(pb) + rng.normal(0, 1e-3, lay.n)
+    J = _jacobian(x, pb, lay, CAM, cfg).toarray()
+    fd = np.zeros_like(J)
+    for j in range(lay.n):
+        e = np.zeros(lay.n)
+        e[j] = 1e-6
+        fd[:, j] = (_residuals(x + e, pb, lay, CAM, cfg) - _residuals(x - e, pb, lay, CAM, cfg)) / 2e-6
+    assert J.shape == fd.shape and np.abs(fd).max() > 1.0
+    np.testing.assert_allclose(J, fd, atol=1e-4 * np.abs(fd).max())
 
 
 def test_known_height_recovers_path_and_braking_pitch():
