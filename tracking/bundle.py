@@ -299,7 +299,7 @@ def _jacobian(x, pb: BundleProblem, lay: _Layout, cam: CameraIntrinsics, cfg: Bu
     """The analytic Jacobian of :func:`_residuals` (sparse CSR, rows in its order). Finite differences
     over the sparsity pattern cost one residual evaluation per pose column (every landmark row touches
     the window's poses), about 40 per Jacobian."""
-    poses, pts, h, veh = lay.unpack(x, pb)
+    poses, pts, _, veh = lay.unpack(x, pb)
     R, dR = rotations(poses), rotation_derivatives(poses)
     pc = lay.pose_col
     rows, cols, vals = [], [], []

@@ -10,11 +10,11 @@ from core.road import camera_pose
 from core.types import CameraIntrinsics
 from tracking.bundle import (
     BundleConfig,
+    BundleProblem,
+    T_from_params,
     _jacobian,
     _Layout,
     _residuals,
-    BundleProblem,
-    T_from_params,
     adjust_bundle,
     params_from_T,
     rotations,
