@@ -282,3 +282,54 @@ class PlausibilityConfig:
         v = np.abs(np.asarray(speed_mps, np.float64))
         turn = np.minimum(v / self.min_turn_radius_m, self.max_lateral_accel_mps2 / np.maximum(v, 1e-6))
         return np.maximum(turn, self.yaw_rate_floor_radps)
+
+
+@dataclass(frozen=True)
+class EgoMotionConfig:
+    """Settings of the visual odometry."""
+
+    max_corners: int = 800
+    """Corners tracked per frame pair."""
+    min_parallax_px: float = 2.0
+    """When three quarters of the road corners flow less than this, the camera is taken as standing
+    still (not the median: at speed, weakly textured asphalt gives many wrong, short LK tracks)."""
+    still_median_px: float = 1.0
+    """When half of all tracked corners (road and background) flow less than this, the camera is
+    taken as standing still too: undetected moving cars can fill the road band with flowing corners,
+    the buildings and trees around them stay put."""
+    min_inliers: int = 30
+    """Fewer essential-matrix inliers: keep the previous motion (constant velocity) for this frame."""
+    ransac_px: float = 1.0
+    """Essential-matrix RANSAC threshold, pixels."""
+    min_inlier_ratio: float = 0.5
+    """Below this fraction of essential-matrix inliers the frame pair is not trusted."""
+    ground_min_below_horizon_px: float = 20.0
+    """Ground candidates lie at least this far below the horizon row."""
+    road_corners: int = 300
+    """Extra corners detected in the road band with a low quality level (the road is weakly textured and
+    the strongest corners of the frame, on buildings and vehicles, would otherwise crowd it out)."""
+    max_heading_dev_deg: float = 20.0
+    """Frame pairs whose direction of travel (either sign) is further off the camera's forward axis on
+    the ground plane are not trusted (180: no check)."""
+    box_dilate: float = 0.15
+    """:func:`vehicle_box_mask` grows each detection box by this fraction of its size per side."""
+    fb_max_px: float = 1.0
+    """Forward-backward LK check: a track whose back-tracked point misses its start by more is dropped
+    (motion blur and occlusion edges)."""
+    static_band: bool = True
+    """Find a static band at the image bottom in each frame pair (the ego vehicle's bonnet or
+    dashboard in a dashcam's view, or a car ahead driving at the camera's speed: corners that stand
+    still under a road that flows) and track corners only above it (:meth:`EgoMotion._static_band`)."""
+    static_band_max_frac: float = 0.2
+    """The static band lies within this bottom fraction of the image (a bonnet, not a road)."""
+    static_band_min_frac: float = 0.03
+    """... and is at least this fraction of the image tall: corners in the last few rows cannot
+    follow the road out of the image and look static on any driving camera."""
+    bundle: bool = False
+    """Refine each new pose by the sliding-window bundle adjustment of :mod:`tracking.bundle` (corner
+    landmarks over several frames, road corners on the road plane, the camera height over it, the road
+    plane per frame), started from the frame-to-frame motion above."""
+
+
+EGO_DEFAULT = EgoMotionConfig()
+"""The odometry's settings when none are given."""

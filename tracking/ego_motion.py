@@ -12,8 +12,6 @@ distance below the camera is the known camera height. The world frame is the one
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import cv2
 import numpy as np
 
@@ -21,6 +19,7 @@ from core.geometry import invert_T, make_T
 from core.log import get_logger
 from core.road import camera_pose
 from core.types import CameraIntrinsics
+from tracking.config import EGO_DEFAULT, EgoMotionConfig
 
 log = get_logger(__name__)
 
@@ -34,53 +33,6 @@ def vehicle_box_mask(shape: tuple[int, int], boxes_xyxy, dilate: float = 0.15, p
         dx, dy = dilate * (x1 - x0) + pad_px, dilate * (y1 - y0) + pad_px
         m[max(0, int(y0 - dy)):max(0, int(y1 + dy) + 1), max(0, int(x0 - dx)):max(0, int(x1 + dx) + 1)] = True
     return m
-
-
-@dataclass(frozen=True)
-class EgoMotionConfig:
-    """Settings of the visual odometry."""
-
-    max_corners: int = 800
-    """Corners tracked per frame pair."""
-    min_parallax_px: float = 2.0
-    """When three quarters of the road corners flow less than this, the camera is taken as standing
-    still (not the median: at speed, weakly textured asphalt gives many wrong, short LK tracks)."""
-    still_median_px: float = 1.0
-    """When half of all tracked corners (road and background) flow less than this, the camera is
-    taken as standing still too: undetected moving cars can fill the road band with flowing corners,
-    the buildings and trees around them stay put."""
-    min_inliers: int = 30
-    """Fewer essential-matrix inliers: keep the previous motion (constant velocity) for this frame."""
-    ransac_px: float = 1.0
-    """Essential-matrix RANSAC threshold, pixels."""
-    min_inlier_ratio: float = 0.5
-    """Below this fraction of essential-matrix inliers the frame pair is not trusted."""
-    ground_min_below_horizon_px: float = 20.0
-    """Ground candidates lie at least this far below the horizon row."""
-    road_corners: int = 300
-    """Extra corners detected in the road band with a low quality level (the road is weakly textured and
-    the strongest corners of the frame, on buildings and vehicles, would otherwise crowd it out)."""
-    max_heading_dev_deg: float = 20.0
-    """Frame pairs whose direction of travel (either sign) is further off the camera's forward axis on
-    the ground plane are not trusted (180: no check)."""
-    box_dilate: float = 0.15
-    """:func:`vehicle_box_mask` grows each detection box by this fraction of its size per side."""
-    fb_max_px: float = 1.0
-    """Forward-backward LK check: a track whose back-tracked point misses its start by more is dropped
-    (motion blur and occlusion edges)."""
-    static_band: bool = True
-    """Find a static band at the image bottom in each frame pair (the ego vehicle's bonnet or
-    dashboard in a dashcam's view, or a car ahead driving at the camera's speed: corners that stand
-    still under a road that flows) and track corners only above it (:meth:`EgoMotion._static_band`)."""
-    static_band_max_frac: float = 0.2
-    """The static band lies within this bottom fraction of the image (a bonnet, not a road)."""
-    static_band_min_frac: float = 0.03
-    """... and is at least this fraction of the image tall: corners in the last few rows cannot
-    follow the road out of the image and look static on any driving camera."""
-    bundle: bool = False
-    """Refine each new pose by the sliding-window bundle adjustment of :mod:`tracking.bundle` (corner
-    landmarks over several frames, road corners on the road plane, the camera height over it, the road
-    plane per frame), started from the frame-to-frame motion above."""
 
 
 def _densest_half_median(x: np.ndarray) -> float:
@@ -98,7 +50,7 @@ class EgoMotion:
     """Thin state: the previous grey frame and the accumulated camera pose."""
 
     def __init__(self, cam: CameraIntrinsics, height_m: float, pitch_rad: float = 0.0,
-                 cfg: EgoMotionConfig = EgoMotionConfig(), T_world_from_cam: np.ndarray | None = None):
+                 cfg: EgoMotionConfig = EGO_DEFAULT, T_world_from_cam: np.ndarray | None = None):
         """``T_world_from_cam``: the (4, 4) start pose where it is known with more than height and
         pitch (a rolled camera, :func:`core.road.camera_pose`); default the level-roll pose of
         ``height_m`` and ``pitch_rad``."""

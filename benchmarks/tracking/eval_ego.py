@@ -25,7 +25,8 @@ class EvalEgoJob:
 def run(job: EvalEgoJob) -> dict:
     from core.geometry import invert_T
     from core.types import CameraIntrinsics
-    from tracking.ego_motion import EgoMotion, EgoMotionConfig
+    from tracking.config import EgoMotionConfig
+    from tracking.ego_motion import EgoMotion
 
     clip = Path(job.clip)
     try:

@@ -96,7 +96,7 @@ def test_a_static_bonnet_does_not_park_a_driving_camera(tmp_path):
     (``static_band=False``: under 10 % of the distance driven)."""
     from synth.dataset import camera_rig
     from synth.video import VideoConfig, make_clip
-    from tracking.ego_motion import EgoMotionConfig
+    from tracking.config import EgoMotionConfig
 
     rig = camera_rig("kitti")
     make_clip(tmp_path, VideoConfig(rig, seed=5, frames=8, fps=5.0, ego_motion=True), workers=1)
@@ -145,7 +145,7 @@ def test_a_parked_camera_stays_put_among_undetected_moving_cars(tmp_path):
     road corners alone (``still_median_px=0``) 2.9 m."""
     from synth.dataset import camera_rig
     from synth.video import VideoConfig, make_clip
-    from tracking.ego_motion import EgoMotionConfig
+    from tracking.config import EgoMotionConfig
 
     rig = camera_rig("kitti")
     make_clip(tmp_path, VideoConfig(rig, seed=1, frames=8, fps=10.0, ego_motion=False), workers=1)
@@ -192,7 +192,7 @@ def test_bundle_adjustment_drifts_less_than_the_odometry(tmp_path):
     true camera than the frame-to-frame odometry (16 frames, about 15 m driven)."""
     from synth.dataset import camera_rig
     from synth.video import VideoConfig, make_clip
-    from tracking.ego_motion import EgoMotionConfig
+    from tracking.config import EgoMotionConfig
 
     rig = camera_rig("kitti")
     make_clip(tmp_path, VideoConfig(rig, seed=3, frames=16, fps=5.0, ego_motion=True), workers=1)
