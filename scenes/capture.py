@@ -83,7 +83,7 @@ class CaptureSession:
 
         cfg = self.cfg
         self.calibration = calibrate(self.perceiver, frames, cfg)
-        self.motion = CameraMotionStage(self.cam, self.calibration, cfg.camera_motion)
+        self.motion = CameraMotionStage(self.cam, self.calibration, cfg.camera_motion, cfg.ego)
         if cfg.perceive.texture and cfg.texture_views is not None and self.perceiver.makes_textures:
             self.texture = TextureStage(cfg.texture_views, self.perceiver.model.template)
         self.finished = self._finished_tracks()

@@ -30,6 +30,7 @@ from core.log import get_logger
 from core.types import CameraIntrinsics, Frame, GroundPlane, Track, TrafficScene
 from perceive.config import DEFAULT_CAMERA_HEIGHT_M
 from scenes.config import CaptureConfig
+from tracking.config import EGO_DEFAULT, EgoMotionConfig
 
 if TYPE_CHECKING:  # the stages are light to import: the command line checks its input before any model loads
     from perceive.pipeline import FrameResult, Perceiver
@@ -261,12 +262,13 @@ class CameraMotionStage:
     """The camera pose of each frame: the calibrated one throughout for a static camera, visual
     odometry on the background (:class:`tracking.ego_motion.EgoMotion`) otherwise."""
 
-    def __init__(self, cam: CameraIntrinsics, calibration: Calibration, camera_motion: str) -> None:
+    def __init__(self, cam: CameraIntrinsics, calibration: Calibration, camera_motion: str,
+                 ego: EgoMotionConfig = EGO_DEFAULT) -> None:
         from tracking.ego_motion import EgoMotion
 
         self.T_wc = calibration.T_world_from_cam
         g = calibration.ground
-        self.ego = (EgoMotion(cam, g["height_m"], g["pitch_rad"], T_world_from_cam=self.T_wc)
+        self.ego = (EgoMotion(cam, g["height_m"], g["pitch_rad"], cfg=ego, T_world_from_cam=self.T_wc)
                     if camera_motion == "estimate" else None)
         self.poses: list[np.ndarray] = []
         """T_world_from_cam (4, 4) of every frame so far."""
@@ -291,7 +293,8 @@ class CameraMotionStage:
             # Every detection box (grown) is kept from the odometry, not only the reconstructed masks:
             # a detected but unreconstructed, or a moving, vehicle would otherwise feed it.
             self.T_wc = self.ego.update(np.asarray(frame.image),
-                                        (inst > 0) | vehicle_box_mask(inst.shape, boxes, self.ego.cfg.box_dilate))
+                                        (inst > 0) | vehicle_box_mask(inst.shape, boxes, self.ego.cfg.box_dilate),
+                                        time_s=frame.time_s)
         self.poses.append(self.T_wc)
         return self.T_wc
 

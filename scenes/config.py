@@ -9,8 +9,8 @@ from dataclasses import dataclass
 from typing import Literal
 
 from perceive.config import CameraConfig, PerceiveConfig
+from tracking.config import EGO_DEFAULT, EgoMotionConfig, PlausibilityConfig, TrackerConfig
 from tracking.config import PRESETS as TRACKER_PRESETS
-from tracking.config import PlausibilityConfig, TrackerConfig
 
 TRACKER_DEFAULT = TRACKER_PRESETS["default"]
 """The tracker of :class:`CaptureConfig` by default (preset 'default')."""
@@ -38,6 +38,9 @@ class CaptureConfig:
     holds a level camera 1.65 m up; ``permo-capture`` estimates what is not given."""
     camera_motion: Literal["estimate", "static"] = "estimate"
     """'estimate' (visual odometry on the background) or 'static'."""
+    ego: EgoMotionConfig = EGO_DEFAULT
+    """The visual odometry of ``camera_motion`` 'estimate' (and whether its poses are refined by the
+    sliding-window bundle adjustment, ``ego.bundle``)."""
     calibration_frames: int = 10
     """Frames whose vehicles estimate the camera height/pitch when one of them is None."""
     calibration_max_frames: int = 30

@@ -325,6 +325,17 @@ class EgoMotionConfig:
     static_band_min_frac: float = 0.03
     """... and is at least this fraction of the image tall: corners in the last few rows cannot
     follow the road out of the image and look static on any driving camera."""
+    bounds: PlausibilityConfig = PlausibilityConfig()
+    """The camera rides on a vehicle, which obeys the export check's bounds: a frame pair whose speed
+    differs from the previous pair's by more than ``max_accel_mps2`` times the frame interval is
+    clamped to it, and one that turns faster than ``max_yaw_rate`` allows at that speed is not
+    trusted (the previous pair's motion is kept). A near-zero baseline or a view full of traffic gives
+    steps of any length and turn: on a generated stop-and-go clip one pair's scale was 4x the truth
+    and its rotation 19 degrees, and constant velocity carried both on for four frames. Needs the
+    frame times (``EgoMotion.update``'s ``time_s``)."""
+    reverse: bool = False
+    """Accept frame pairs that drive backwards. Off: a backward direction of travel is the sign
+    ambiguity of a baseline lost in image noise (a stopping car), taken as standing still."""
     bundle: bool = False
     """Refine each new pose by the sliding-window bundle adjustment of :mod:`tracking.bundle` (corner
     landmarks over several frames, road corners on the road plane, the camera height over it, the road

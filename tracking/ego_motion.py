@@ -66,19 +66,31 @@ class EgoMotion:
             self.n_down_cam = -self.T_world_from_cam[2, :3].copy()
         self._prev = None
         self._last_motion = np.eye(4)
+        self._time_s: float | None = None
+        self._dt_s: float | None = None
+        """Interval of the current frame pair, seconds (None: frame times not given)."""
+        self._speed_mps: float | None = None
+        """Speed of the last frame pair, m/s (None before the first measured motion)."""
         self.band_row: float | None = None
         """Top row of the static band at the image bottom in the last frame pair, or None."""
         self.bundle = None
         """The :class:`tracking.bundle.BundleEgoMotion` refiner (``cfg.bundle``), made on the first
         frame from the start pose then in ``T_world_from_cam`` (a caller may set a rolled one)."""
 
-    def update(self, image_rgb: np.ndarray, vehicle_mask: np.ndarray | None = None) -> np.ndarray:
-        """Feed the next frame; returns its T_world_from_cam (4, 4)."""
+    def update(self, image_rgb: np.ndarray, vehicle_mask: np.ndarray | None = None,
+               time_s: float | None = None) -> np.ndarray:
+        """Feed the next frame (``time_s``: its time, seconds, for the speed bound
+        :attr:`EgoMotionConfig.max_accel_mps2`); returns its T_world_from_cam (4, 4)."""
         grey = cv2.cvtColor(np.asarray(image_rgb), cv2.COLOR_RGB2GRAY)
         mask = None if vehicle_mask is None else np.where(vehicle_mask, 0, 255).astype(np.uint8)
         T_cur_from_prev = None
+        self._dt_s = (None if time_s is None or self._time_s is None or time_s <= self._time_s
+                      else float(time_s - self._time_s))
+        self._time_s = None if time_s is None else float(time_s)
         if self._prev is not None:
-            T_cur_from_prev = self._relative(self._prev[0], grey, self._prev[1])
+            before = self._last_motion
+            T_cur_from_prev = self._bounded(self._relative(self._prev[0], grey, self._prev[1]), before)
+            self._last_motion = T_cur_from_prev
             self.T_world_from_cam = self.T_world_from_cam @ invert_T(T_cur_from_prev)
         if self.cfg.bundle:
             if self.bundle is None:
@@ -161,6 +173,45 @@ class EgoMotion:
             scale = prev_speed
         self._last_motion = make_T(R, t * scale)
         return self._last_motion
+
+    def _bounded(self, T_cur_from_prev: np.ndarray, before: np.ndarray) -> np.ndarray:
+        """The frame pair's motion within the camera vehicle's bounds (:attr:`EgoMotionConfig.bounds`):
+        backwards is standing still (:attr:`EgoMotionConfig.reverse`); a turn beyond the yaw-rate bound keeps the previous pair's motion ``before``; the speed is
+        clamped within the acceleration bound of the previous pair's (not before the first measured
+        motion). Unchanged without frame times."""
+        if not self.cfg.reverse and float(T_cur_from_prev[:3, 3] @ self._forward_cam()) > 1e-9:
+            # t is the previous camera's centre seen from the current one: ahead of it means backwards.
+            # Standing still, as when the flow is below the noise: no turn either (a car does not turn
+            # on the spot, and R of a near-zero baseline is as unreliable as t).
+            T_cur_from_prev = np.eye(4)
+        dt, b = self._dt_s, self.cfg.bounds
+        if dt is None:
+            return T_cur_from_prev
+        step = float(np.linalg.norm(T_cur_from_prev[:3, 3]))
+        speed = step / dt
+        turn = float(np.linalg.norm(cv2.Rodrigues(T_cur_from_prev[:3, :3])[0]))
+        fastest = max(speed, self._speed_mps or 0.0)
+        if turn > float(b.max_yaw_rate(np.array([fastest]))[0]) * dt:
+            T_cur_from_prev = before.copy()
+            step = float(np.linalg.norm(T_cur_from_prev[:3, 3]))
+            speed = step / dt
+        if self._speed_mps is not None:
+            dv = b.max_accel_mps2 * dt
+            bounded = float(np.clip(speed, max(0.0, self._speed_mps - dv), self._speed_mps + dv))
+            if step > 1e-9 and bounded != speed:
+                T_cur_from_prev = T_cur_from_prev.copy()
+                T_cur_from_prev[:3, 3] *= bounded / speed
+            elif step <= 1e-9 and bounded > 0.0:
+                # Standing still after driving: braking takes time too; the heading is the last one.
+                last = before[:3, 3]
+                n = float(np.linalg.norm(last))
+                if n > 1e-9:
+                    T_cur_from_prev = T_cur_from_prev.copy()
+                    T_cur_from_prev[:3, 3] = last / n * bounded * dt
+            speed = bounded
+        if step > 1e-9 or self._speed_mps is not None:
+            self._speed_mps = speed
+        return T_cur_from_prev
 
     def _static_band(self, a: np.ndarray, flow: np.ndarray, road: np.ndarray) -> float | None:
         """Top row of this frame pair's static band at the image bottom (EgoMotionConfig.static_band),

@@ -41,11 +41,12 @@ def run(job: EvalEgoJob) -> dict:
     cfg = EgoMotionConfig() if job.bundle is None else EgoMotionConfig(bundle=job.bundle == "on")
     ego = EgoMotion(cam, meta["height_m"], np.radians(meta.get("pitch_deg", 0.0)), cfg)
     frames = sorted((clip / "image_2").glob("*.png"))[: len(gt)]
+    fps = float(json.loads((clip / "manifest.json").read_text()).get("fps", 10.0))
     est = []
-    for f in frames:
+    for k, f in enumerate(frames):
         img = cv2.cvtColor(cv2.imread(str(f)), cv2.COLOR_BGR2RGB)
         inst = cv2.imread(str(clip / "instance" / f.name), cv2.IMREAD_UNCHANGED)
-        est.append(ego.update(img, inst > 0))
+        est.append(ego.update(img, inst > 0, time_s=k / fps))
     est = np.stack(est)
     # Compare camera positions relative to the first frame (both trajectories start there).
     g = np.stack([invert_T(gt[0]) @ T for T in gt[: len(est)]])[:, :3, 3]

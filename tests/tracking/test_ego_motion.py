@@ -212,3 +212,66 @@ def test_bundle_adjustment_drifts_less_than_the_odometry(tmp_path):
     e_bundle, e_odometry = final_error(True), final_error(False)
     assert travelled > 10.0
     assert e_bundle < 0.03 * travelled and e_bundle < e_odometry
+
+
+def scripted(motions, dt: float = 0.1, **cfg):
+    """Camera centres of an odometry whose frame-pair estimates are ``motions`` (T_cur_from_prev each):
+    what the speed and turn bounds let through."""
+    from core.types import CameraIntrinsics
+    from tracking.config import EgoMotionConfig
+
+    cam = CameraIntrinsics(fx=500.0, fy=500.0, cx=160.0, cy=60.0, width=320, height=120)
+    ego = EgoMotion(cam, 1.65, cfg=EgoMotionConfig(**cfg))
+    queue = list(motions)
+    ego._relative = lambda *a, **k: queue.pop(0)
+    img = np.zeros((120, 320, 3), np.uint8)
+    return np.stack([ego.update(img, time_s=k * dt)[:3, 3] for k in range(len(motions) + 1)])
+
+
+def forward(step_m: float, yaw_deg: float = 0.0) -> np.ndarray:
+    """T_cur_from_prev of a camera driving ``step_m`` along its optical axis while turning ``yaw_deg``
+    about its down axis."""
+    from core.geometry import make_T
+
+    R = cv2.Rodrigues(np.array([0.0, np.radians(yaw_deg), 0.0]))[0]
+    return make_T(R, np.array([0.0, 0.0, -step_m]))
+
+
+def test_a_frame_pair_four_times_too_long_is_held_to_the_acceleration_bound():
+    # 5 m/s (0.5 m per frame at 10 Hz), then one pair measured at 2 m: at most 12 m/s^2 * 0.1 s faster.
+    c = scripted([forward(0.5)] * 4 + [forward(2.0)] + [forward(0.5)] * 3)
+    steps = np.linalg.norm(np.diff(c, axis=0), axis=1)
+    np.testing.assert_allclose(steps[:4], 0.5, atol=1e-9)
+    assert steps[4] == pytest.approx(0.5 + 12.0 * 0.1 * 0.1)
+    # Without frame times nothing is bounded.
+    from core.types import CameraIntrinsics
+
+    ego = EgoMotion(CameraIntrinsics(fx=500.0, fy=500.0, cx=160.0, cy=60.0, width=320, height=120), 1.65)
+    queue = [forward(0.5), forward(2.0)]
+    ego._relative = lambda *a, **k: queue.pop(0)
+    img = np.zeros((120, 320, 3), np.uint8)
+    p = [ego.update(img)[:3, 3] for _ in range(3)]
+    assert np.linalg.norm(p[2] - p[1]) == pytest.approx(2.0)
+
+
+def test_a_turn_no_car_can_make_keeps_the_previous_motion():
+    # 19 degrees in 0.1 s at 5 m/s is 3.3 rad/s; the bound at 5 m/s is 1 rad/s (5 m turning radius).
+    from tracking.config import EgoMotionConfig
+
+    assert EgoMotionConfig().bounds.max_yaw_rate(np.array([5.0]))[0] == pytest.approx(1.0)
+    c = scripted([forward(0.5, 1.0)] * 3 + [forward(0.5, 19.0)] + [forward(0.5, 1.0)])
+    d = np.diff(c, axis=0)
+    heading = np.degrees(np.arctan2(d[:, 1], d[:, 0]))
+    turns = np.abs(np.diff(heading))
+    assert turns.max() < 1.5  # every step turned by the 1 degree of its neighbours, none by 19
+
+
+def test_a_stopping_car_does_not_drive_backwards():
+    # Slowing to a few centimetres per frame, the pair's direction comes out backwards: standing still,
+    # then (the bound) slowing at most 1.2 m/s per frame from the last speed.
+    c = scripted([forward(0.1)] * 3 + [forward(-0.5)] * 3, max_heading_dev_deg=180.0)
+    d = np.diff(c, axis=0)
+    along = d @ (d[0] / np.linalg.norm(d[0]))
+    assert np.all(along >= -1e-9)
+    np.testing.assert_allclose(along[3:], 0.0, atol=1e-9)  # 1 m/s brakes to a stop within a frame pair
+    assert scripted([forward(0.1)] * 3 + [forward(-0.5)], reverse=True)[-1] @ d[0] < c[3] @ d[0]
