@@ -24,10 +24,10 @@ def run_clip(tmp_path, ego_motion: bool, frames: int):
     gt[:, :3] = P
     ego = EgoMotion(rig.intrinsics, rig.height_m)
     est = []
-    for f in sorted(glob.glob(str(tmp_path / "image_2" / "*.png"))):
+    for k, f in enumerate(sorted(glob.glob(str(tmp_path / "image_2" / "*.png")))):
         img = cv2.cvtColor(cv2.imread(f), cv2.COLOR_BGR2RGB)
         inst = cv2.imread(f.replace("image_2", "instance"), cv2.IMREAD_UNCHANGED)
-        est.append(ego.update(img, inst > 0))
+        est.append(ego.update(img, inst > 0, time_s=k / 5.0))
     return gt, np.stack(est)
 
 
@@ -179,7 +179,7 @@ def test_the_dashcam_drives_from_its_first_frame(testdata):
     # the capture's estimate on this clip: 1.16 m, pitched 1.57 degrees up (lane vanishing point)
     ego = EgoMotion(frames[0].camera, 1.16, np.radians(-1.57))
     cars = vehicle_box_mask((720, 1280), [np.array([800.0, 405, 955, 500]), np.array([1000.0, 390, 1240, 505])])
-    poses = np.stack([ego.update(np.asarray(f.image), cars) for f in frames])
+    poses = np.stack([ego.update(np.asarray(f.image), cars, time_s=f.time_s) for f in frames])
     steps = np.linalg.norm(np.diff(poses[:, :3, 3], axis=0), axis=1)
     # measured: 0 (no scale yet in the first pair), 1.25, 1.30, 0.83, 0.37, then 1.13-1.20 m
     assert (steps > 0.5).sum() >= 8 and 0.9 < float(np.median(steps)) < 1.5, steps
