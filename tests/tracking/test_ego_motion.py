@@ -142,7 +142,7 @@ def test_a_parked_camera_with_a_bonnet_stays_put(tmp_path):
 def test_a_parked_camera_stays_put_among_undetected_moving_cars(tmp_path):
     """No vehicle mask at all (every car missed by the detector): the cars fill the road band with
     flowing corners, the background stands still. Measured on this clip: 0.00 m over 8 frames; by the
-    road corners alone (``still_median_px=0``) 2.9 m."""
+    road corners alone (``still_median_px=0``) and accepting backward motion 2.9 m."""
     from synth.dataset import camera_rig
     from synth.video import VideoConfig, make_clip
     from tracking.config import EgoMotionConfig
@@ -157,7 +157,10 @@ def test_a_parked_camera_stays_put_among_undetected_moving_cars(tmp_path):
         return float(np.linalg.norm(poses[:, :3, 3] - poses[0][:3, 3], axis=1).max())
 
     assert drift(EgoMotionConfig()) < 0.1
-    assert drift(EgoMotionConfig(still_median_px=0.0)) > 0.5
+    # Each of two checks alone holds it: the background's median flow, and (these cars drive towards
+    # the camera) the direction of travel, backwards, which no forward-driving camera takes.
+    assert drift(EgoMotionConfig(still_median_px=0.0)) < 0.1
+    assert drift(EgoMotionConfig(still_median_px=0.0, reverse=True)) > 0.5
 
 
 @pytest.mark.external
