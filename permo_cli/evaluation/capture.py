@@ -50,6 +50,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="truth (default): give the capture the clip's camera height and a level pitch; estimate: "
                         "leave height, pitch and roll to the capture's calibration and report the estimate's error")
     c.add_argument("--texture", action="store_true", help="also extract textures (slower; not scored)")
+    c.add_argument("--track-search", choices=("on", "off"), default=None,
+                   help="look again where a track predicts a vehicle and none was detected (default: the "
+                        "capture's, CaptureConfig.track_search; never with --detector gt)")
     c.add_argument("--no-refit", action="store_true",
                    help="leave the tracks as the tracker smoothed them (no track-level refit)")
     c.add_argument("--no-plausibility", action="store_true",
@@ -71,6 +74,8 @@ def capture_config_from_args(args: argparse.Namespace) -> CaptureConfig:
     pcfg = PerceiveConfig(detect=detect_settings(args.detector), fit=fit_config(args.fit, size), texture=args.texture)
     return CaptureConfig(perceive=pcfg, tracker=TRACKER_PRESETS[args.tracker_preset], camera_motion=args.camera_motion,
                          refit=not args.no_refit,
+                         track_search=(CaptureConfig.track_search if args.track_search is None
+                                       else args.track_search == "on"),
                          plausibility=PlausibilityConfig(enabled=not args.no_plausibility))
 
 

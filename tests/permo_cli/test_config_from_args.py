@@ -13,6 +13,7 @@ from perceive.config import CameraConfig, NetworkConfig, PerceiveConfig
 from perceive.detect import PRESETS as DETECTOR_PRESETS
 from perceive.detect import GtBoxes
 from perceive.fitting.config import fit_config
+from scenes.config import CaptureConfig
 from tracking.config import PRESETS as TRACKER_PRESETS
 
 
@@ -62,8 +63,11 @@ def test_eval_capture_arguments_become_the_tree():
     from permo_cli.evaluation.capture import capture_config_from_args
 
     ns = argparse.Namespace(detector="gt", fit="lm", size_prior="none", texture=False, tracker_preset="kitti",
-                            camera_motion="static", no_refit=True, no_plausibility=True)
+                            camera_motion="static", no_refit=True, no_plausibility=True, track_search=None)
     cfg = capture_config_from_args(ns)
     assert not cfg.refit and not cfg.plausibility.enabled
+    assert cfg.track_search == CaptureConfig.track_search
+    assert capture_config_from_args(argparse.Namespace(**{**vars(ns), "track_search": "on"})).track_search
+    assert not capture_config_from_args(argparse.Namespace(**{**vars(ns), "track_search": "off"})).track_search
     assert cfg.perceive.detect == GtBoxes() and cfg.perceive.fit == fit_config("lm", None)
     assert cfg.tracker == TRACKER_PRESETS["kitti"] and cfg.camera_motion == "static"
