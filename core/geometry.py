@@ -38,6 +38,13 @@ def transform_points(T: np.ndarray, points: np.ndarray) -> np.ndarray:
     return points @ T[:3, :3].T + T[:3, 3]
 
 
+def surface_points(vertices: np.ndarray, triangles: np.ndarray, faces: np.ndarray, bary: np.ndarray) -> np.ndarray:
+    """(N, 3) points of a triangle mesh ((V, 3) ``vertices``, (F, 3) ``triangles``) at (N,) ``faces``
+    with (N, 3) barycentric coordinates ``bary``."""
+    tri = np.asarray(vertices, np.float64)[np.asarray(triangles)[np.asarray(faces)]]  # (N, 3, 3)
+    return np.einsum("nk,nkd->nd", np.asarray(bary, np.float64), tri)
+
+
 def quat_from_matrix(R: np.ndarray) -> np.ndarray:
     """(4,) xyzw unit quaternion (w >= 0) of a (3, 3) rotation."""
     q = Rotation.from_matrix(R).as_quat()

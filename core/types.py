@@ -428,6 +428,33 @@ class FitDiagnostics:
 
 
 @dataclass(frozen=True)
+class SurfaceSamples:
+    """A few of a fit's dense correspondences, kept for the track-level refit: image pixels tied to
+    points of the vehicle's surface (face and barycentric coordinates in the fit's template)."""
+
+    pixels: np.ndarray
+    """(N, 2) float32 image pixel (u, v) of each sample (module-docstring pixel convention)."""
+    points_vehicle: np.ndarray
+    """(N, 3) float32 the matching point on the fitted mesh, vehicle frame, metres."""
+    faces: np.ndarray
+    """(N,) int32 face of the fit's template mesh the point lies on."""
+    bary: np.ndarray
+    """(N, 3) float32 barycentric coordinates of the point in that face."""
+
+    def __post_init__(self) -> None:
+        _freeze_fields(self, {"pixels": np.float32, "points_vehicle": np.float32, "faces": np.int32,
+                              "bary": np.float32})
+        n = len(self.faces)
+        if self.pixels.shape != (n, 2) or self.points_vehicle.shape != (n, 3) or self.bary.shape != (n, 3):
+            raise ValueError("surface samples need (N, 2) pixels, (N, 3) points and barycentrics, (N,) faces")
+        if not (np.all(np.isfinite(self.pixels)) and np.all(np.isfinite(self.points_vehicle))):
+            raise ValueError("surface samples must be finite")
+
+    def __len__(self) -> int:
+        return len(self.faces)
+
+
+@dataclass(frozen=True)
 class VehicleFit:
     """Pose and shape of one vehicle fitted in one image."""
 
@@ -450,6 +477,9 @@ class VehicleFit:
     """The 2D detection this fit came from."""
     template: str = "car"
     """One of VEHICLE_TEMPLATES: the template (and shape space) the fit used."""
+    samples: SurfaceSamples | None = None
+    """A few (tens) of the correspondences the fit was solved on, spread over the parts; None for a
+    pose not fitted from correspondences."""
 
     def __post_init__(self) -> None:
         _freeze_fields(self, {"T_cam_from_vehicle": np.float64, "shape_coeffs": np.float32,
@@ -665,7 +695,8 @@ class VehicleEvidence:
 
     Filled by the capture from the frame's fit; the refit uses the fitted pose with a range-dependent
     uncertainty (a monocular depth is good to about 10 %), the 2D box against the projection of the
-    vehicle's 3D box, and the frame's road plane for the ground contact."""
+    vehicle's 3D box, the frame's road plane for the ground contact and the fit's dense
+    correspondences (reprojected from the track's one shape)."""
 
     frame_index: int
     """Frame.index of the frame."""
@@ -686,6 +717,11 @@ class VehicleEvidence:
     """(4,) float32 detection box (x1, y1, x2, y2), image pixels, or None."""
     confidence: float = 1.0
     """In [0, 1]: the fit's confidence (weights the frame's terms)."""
+    samples: SurfaceSamples | None = None
+    """The fit's dense correspondences (:attr:`VehicleFit.samples`): pixels of this frame, surface
+    points in the vehicle frame; None where the fit kept none."""
+    template: str = "car"
+    """VEHICLE_TEMPLATES: the template whose faces ``samples`` index."""
 
     def __post_init__(self) -> None:
         _freeze_fields(self, {"T_world_from_cam": np.float64, "T_cam_from_vehicle": np.float64,

@@ -14,7 +14,8 @@ from tracking.tracker import Tracker
 
 def frame_evidence(perception: FramePerception, plane: GroundPlane) -> list[VehicleEvidence]:
     """One entry per vehicle of ``perception`` (in its order, so that an observation's ``payload``
-    indexes it): the fitted pose, the detection box and the frame's road plane."""
+    indexes it): the fitted pose, the detection box, the frame's road plane and the fit's dense
+    correspondences."""
     T_wc = perception.T_world_from_cam
     if T_wc is None:
         raise ValueError(f"frame {perception.frame_index}: the refit needs the camera pose")
@@ -26,7 +27,7 @@ def frame_evidence(perception: FramePerception, plane: GroundPlane) -> list[Vehi
             T_world_from_cam=T_wc, T_cam_from_vehicle=fit.T_cam_from_vehicle,
             ground_normal_cam=np.asarray(plane.normal, np.float64), ground_offset_m=plane.offset,
             box_xyxy=None if fit.detection is None else fit.detection.box_xyxy,
-            confidence=float(np.clip(fit.confidence, 0.0, 1.0))))
+            confidence=float(np.clip(fit.confidence, 0.0, 1.0)), samples=fit.samples, template=fit.template))
     return out
 
 

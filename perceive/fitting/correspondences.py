@@ -6,7 +6,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from core.types import DenseCorrespondence
+from core.geometry import surface_points
+from core.types import DenseCorrespondence, SurfaceSamples
 from perceive.fitting.surface import SurfaceLookup
 
 
@@ -38,3 +39,37 @@ def from_dense(dense: DenseCorrespondence, lookup: SurfaceLookup, max_points: in
         pix, part, uv = pix[idx], part[idx], uv[idx]
     faces, bary = lookup.lookup(part, uv)
     return Correspondences(pixels=pix, faces=faces, bary=bary, part=part)
+
+
+def spread_over_parts(part: np.ndarray, n: int) -> np.ndarray:
+    """Sorted indices of at most ``n`` of the entries with (N,) ``part`` labels: the same number from
+    every part where it has enough (the rest shared among the larger parts), evenly spaced within
+    each part (deterministic: a car's sides and wheels, not only its biggest panel)."""
+    labels, counts = np.unique(part, return_counts=True)
+    quota = np.zeros(len(labels), np.int64)
+    left = min(int(n), len(part))
+    while left > 0:
+        open_ = quota < counts
+        share = max(left // int(open_.sum()), 1)
+        add = np.where(open_, np.minimum(share, counts - quota), 0)
+        add[np.cumsum(add) > left] = 0
+        if not add.any():
+            add[np.flatnonzero(open_)[0]] = 1
+        quota += add
+        left -= int(add.sum())
+    out = []
+    for lab, c, q in zip(labels, counts, quota, strict=True):
+        idx = np.flatnonzero(part == lab)
+        out.append(idx[((np.arange(q) + 0.5) * c / max(q, 1)).astype(np.int64)])
+    return np.sort(np.concatenate(out)) if out else np.zeros(0, np.int64)
+
+
+def surface_samples(corr: Correspondences, used: np.ndarray, vertices: np.ndarray, triangles: np.ndarray,
+                    n: int) -> SurfaceSamples:
+    """At most ``n`` of the correspondences ``used`` (an (N,) bool mask) by a fit whose mesh is (V, 3)
+    ``vertices`` over (F, 3) ``triangles`` (:func:`spread_over_parts`), with their points on that mesh."""
+    idx = np.flatnonzero(used)
+    idx = idx[spread_over_parts(corr.part[idx], n)]
+    return SurfaceSamples(pixels=corr.pixels[idx], points_vehicle=surface_points(vertices, triangles, corr.faces[idx],
+                                                                                 corr.bary[idx]),
+                          faces=corr.faces[idx], bary=corr.bary[idx])

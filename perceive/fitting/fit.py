@@ -13,13 +13,14 @@ from core.types import (
     DenseCorrespondence,
     FitDiagnostics,
     GroundPlane,
+    SurfaceSamples,
     VehicleFit,
     YawChoice,
 )
 from perceive.fitting import lm
 from perceive.fitting.boxes import TightBox, tight_box
 from perceive.fitting.config import FitConfig
-from perceive.fitting.correspondences import from_dense
+from perceive.fitting.correspondences import from_dense, surface_samples
 from perceive.fitting.init_pose import pnp_init
 from perceive.fitting.optimize import FitProblem, ShapeSpace, optimize
 from perceive.fitting.size_priors import SizePrior, size_prior_from_probs
@@ -68,13 +69,12 @@ class Fitter:
         if len(corr) < cfg.min_correspondences:
             return None
         vtype = dense.vehicle_type
-        r = self.model.num_components
         ti = self.model.type_index(vtype)
         if cfg.use_type_prior:
             s0 = np.asarray(self.model.basis.type_mean_coeffs[ti], np.float64)
             sd = np.asarray(self.model.basis.type_std_coeffs[ti], np.float64)
         else:
-            s0, sd = np.zeros(r), np.ones(r)
+            s0, sd = np.zeros(self.model.num_components), np.ones(self.model.num_components)
         A0, Ad = self._points(corr.faces, corr.bary)
         X0 = A0 + Ad @ s0
         b = dense.detection.box_xyxy.astype(np.float64)
@@ -128,6 +128,7 @@ class Fitter:
                 R, t, s, energy = optimize(problem, self.space, cfg, R, t, s)
                 diag_fit = dataclasses.replace(diag_fit, silhouette=energy)
         vertices = self.model.vertices(s.astype(np.float32))
+        samples = self._samples(corr, keep if cfg.optimize else init.inliers, vertices, cfg)
         detection = dense.detection
         if tb is not None:
             detection = dataclasses.replace(detection, box_xyxy=tb.box_xyxy.astype(np.float32))
@@ -138,7 +139,13 @@ class Fitter:
         return VehicleFit(T_cam_from_vehicle=make_T(R, t), shape_coeffs=s.astype(np.float32),
                           dimensions_lwh=dims, vehicle_type=vtype,
                           mesh=self.model.mesh(s.astype(np.float32)), confidence=confidence,
-                          residuals=diag_fit, detection=detection)
+                          residuals=diag_fit, detection=detection, samples=samples)
+
+    def _samples(self, corr, used: np.ndarray, vertices: np.ndarray, cfg: FitConfig) -> SurfaceSamples | None:
+        """``cfg.evidence_points`` of the correspondences the fit was solved on, for the track-level refit."""
+        if cfg.evidence_points <= 0 or not used.any():
+            return None
+        return surface_samples(corr, used, vertices, self._faces, cfg.evidence_points)
 
     def _size_prior(self, dense: DenseCorrespondence, cfg: FitConfig) -> SizePrior | None:
         if cfg.size_source is None:

@@ -12,6 +12,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from core.geometry import surface_points
 from core.types import NUM_PARTS, VehicleMesh
 
 
@@ -67,5 +68,4 @@ class SurfaceLookup:
 
     def points(self, vertices: np.ndarray, faces: np.ndarray, bary: np.ndarray) -> np.ndarray:
         """(N, 3) surface points of (V, 3) vertices at (face, barycentric)."""
-        tri = np.asarray(vertices)[self.mesh.faces[faces]]  # (N, 3, 3)
-        return np.einsum("nk,nkd->nd", bary, tri)
+        return surface_points(vertices, self.mesh.faces, faces, bary)

@@ -37,7 +37,7 @@ def solve_track(track: Track, evidence: Sequence[VehicleEvidence], cfg: RefitCon
                 ) -> tuple[ModelFit, ModelFit] | None:
     """Both models' solutions (static, moving) of one track, or None where it has fewer than
     ``cfg.min_observations`` observed frames with evidence."""
-    obs = observation_arrays(evidence, track.frame_indices, cfg)
+    obs = observation_arrays(evidence, track.frame_indices, cfg, track.mesh, track.template)
     if len(obs) < cfg.min_observations:
         return None
     outline = outline_points(None if track.mesh is None else track.mesh.vertices, track.dimensions_lwh)

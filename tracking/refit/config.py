@@ -31,6 +31,19 @@ class RefitConfig:
     """Box edges this close to the image border are cut by it and left out."""
     ground_std_m: float = 0.05
     """Standard deviation of the vehicle's bottom face above the frame's road plane, metres."""
+    dense: bool = True
+    """Reproject each frame's dense correspondences (``VehicleEvidence.samples``) from the track's one
+    shape with the step's pose."""
+    dense_points: int = 40
+    """At most this many dense correspondences per frame."""
+    dense_std_px: float = 4.0
+    """Standard deviation of a dense correspondence's reprojection, pixels."""
+    dense_replaces_position: bool = False
+    """Leave out the fitted-position terms of frames with at least ``dense_min_points`` dense
+    correspondences (the fit's position came from the same correspondences)."""
+    dense_min_points: int = 6
+    """Fewer dense correspondences than this: the frame's fitted position is kept whatever
+    ``dense_replaces_position`` says."""
     loss: str = "soft_l1"
     """Robust loss of ``scipy.optimize.least_squares`` on the whitened residuals: a bad frame (a depth
     spike, a wrong association) costs linearly, not quadratically."""
@@ -89,7 +102,7 @@ class RefitConfig:
         if self.min_observations < 2:
             raise ValueError("min_observations must be at least 2")
         positive = ("depth_frac", "lateral_frac", "position_floor_m", "yaw_std_deg", "box_std_px",
-                    "ground_std_m", "f_scale", "static_max_speed", "accel_std", "accel_max", "yaw_accel_std", "yaw_rate_max",
+                    "ground_std_m", "dense_std_px", "f_scale", "static_max_speed", "accel_std", "accel_max", "yaw_accel_std", "yaw_rate_max",
                     "lateral_accel_max", "slip_std", "speed_max", "step_std_m", "z_step_std_m", "bound_weight")
         bad = [n for n in positive if not getattr(self, n) > 0]
         if bad:
@@ -98,6 +111,8 @@ class RefitConfig:
             raise ValueError(f"unknown robust loss {self.loss!r}")
         if self.moving_method not in ("trf", "dogbox"):
             raise ValueError(f"moving_method must be 'trf' or 'dogbox', got {self.moving_method!r}")
+        if self.dense_points < 0 or self.dense_min_points < 0:
+            raise ValueError("dense_points and dense_min_points must be at least 0")
         if self.max_nfev < 1 or self.reverse_max < 0 or not self.tol > 0:
             raise ValueError("max_nfev >= 1, reverse_max >= 0 and tol > 0 are required")
 

@@ -14,11 +14,11 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.optimize import least_squares
-from scipy.sparse import lil_matrix, vstack
+from scipy.sparse import csr_matrix, lil_matrix, vstack
 
 from tracking.refit import motion
 from tracking.refit.config import RefitConfig
-from tracking.refit.terms import OBS_TERMS, ObservationArrays, active_observation_terms, observation_residuals
+from tracking.refit.terms import ObservationArrays, active_observation_terms, observation_residuals
 
 
 @dataclass(frozen=True)
@@ -75,19 +75,20 @@ def fit_static(obs: ObservationArrays, k: int, outline: np.ndarray, positions: n
 def _moving_sparsity(obs: ObservationArrays, k: int):
     """Jacobian sparsity of the moving problem: the observation rows of a frame touch its step's
     position and yaw; the prior rows as :func:`motion.moving_prior_sparsity`."""
-    S = lil_matrix((OBS_TERMS * len(obs), motion.MOVING_STATE * k), dtype=np.int8)
+    rows = obs.rows_per_frame
+    S = lil_matrix((rows * len(obs), motion.MOVING_STATE * k), dtype=np.int8)
     for i, step in enumerate(obs.steps):
-        S[OBS_TERMS * i:OBS_TERMS * (i + 1), motion.MOVING_STATE * step:motion.MOVING_STATE * step + 4] = 1
+        S[rows * i:rows * (i + 1), motion.MOVING_STATE * step:motion.MOVING_STATE * step + 4] = 1
     return vstack([S.tocsr(), motion.moving_prior_sparsity(k).tocsr()]).tocsr()
 
 
 def _effective_dof(jac, n_obs_rows: int) -> float:
     """Trace of the hat matrix restricted to the observation rows: ``tr((J^T J)^-1 J_o^T J_o)``."""
-    J = jac.toarray() if hasattr(jac, "toarray") else np.asarray(jac)
+    J = csr_matrix(jac)
     Jo = J[:n_obs_rows]
-    H = J.T @ J + 1e-9 * np.eye(J.shape[1])
+    H = (J.T @ J).toarray() + 1e-9 * np.eye(J.shape[1])
     try:
-        return float(np.trace(np.linalg.solve(H, Jo.T @ Jo)))
+        return float(np.trace(np.linalg.solve(H, (Jo.T @ Jo).toarray())))
     except np.linalg.LinAlgError:
         return float(J.shape[1])
 
@@ -96,7 +97,7 @@ def fit_moving(obs: ObservationArrays, times_s: np.ndarray, outline: np.ndarray,
                yaw: np.ndarray, cfg: RefitConfig) -> ModelFit:
     """The moving model's solution (per-step states over all K steps of the track, observed or not)."""
     k = len(times_s)
-    n_obs_rows = OBS_TERMS * len(obs)
+    n_obs_rows = obs.rows_per_frame * len(obs)
 
     def fun(theta):
         pos, y = motion.moving_poses(theta)

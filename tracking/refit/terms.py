@@ -12,13 +12,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from core.geometry import invert_T
-from core.types import VehicleEvidence, _freeze_fields
+from core.geometry import invert_T, surface_points
+from core.types import VehicleEvidence, VehicleMesh, _freeze_fields
 from tracking.refit.config import RefitConfig
 
 OBS_TERMS = 9
-"""Residuals per observed frame: 3 position (along the line of sight, two across), 1 yaw, 4 box
-edges (x1, y1, x2, y2), 1 ground contact."""
+"""Residuals per observed frame before the dense ones: 3 position (along the line of sight, two
+across), 1 yaw, 4 box edges (x1, y1, x2, y2), 1 ground contact; then (u, v) of each dense
+correspondence (:attr:`ObservationArrays.rows_per_frame`)."""
 
 _MIN_DEPTH_M = 0.1
 _OUTLINE_DIRECTIONS = 64
@@ -49,15 +50,31 @@ class ObservationArrays:
     """(M,) float64 road plane offset, metres."""
     weight: np.ndarray
     """(M,) float64 square root of the fit confidence (scales the frame's residuals)."""
+    dense_pixels: np.ndarray
+    """(M, N, 2) float64 image pixels (u, v) of each frame's dense correspondences (N the most any
+    frame has, at most ``RefitConfig.dense_points``; 0 where unused)."""
+    dense_points: np.ndarray
+    """(M, N, 3) float64 their points on the track's one mesh, vehicle frame, metres."""
+    dense_used: np.ndarray
+    """(M, N) bool: the correspondence exists."""
+    position_used: np.ndarray
+    """(M,) bool: the frame's fitted-position terms count (False where the dense terms replace them,
+    ``RefitConfig.dense_replaces_position``)."""
 
     def __post_init__(self) -> None:
         _freeze_fields(self, {"steps": np.int64, "T_cam_from_world": np.float64, "intrinsics": np.float64,
                               "position_cam": np.float64, "yaw_world": np.float64, "box": np.float64,
                               "box_used": bool, "ground_normal_cam": np.float64, "ground_offset": np.float64,
-                              "weight": np.float64})
+                              "weight": np.float64, "dense_pixels": np.float64, "dense_points": np.float64,
+                              "dense_used": bool, "position_used": bool})
 
     def __len__(self) -> int:
         return len(self.steps)
+
+    @property
+    def rows_per_frame(self) -> int:
+        """Residuals per observed frame: OBS_TERMS, then two (u, v) per dense correspondence."""
+        return OBS_TERMS + 2 * self.dense_pixels.shape[1]
 
     @property
     def position_world(self) -> np.ndarray:
@@ -66,9 +83,37 @@ class ObservationArrays:
         return np.einsum("mij,mj->mi", T_wc[:, :3, :3], self.position_cam) + T_wc[:, :3, 3]
 
 
+def _dense_arrays(ev: Sequence[VehicleEvidence], mesh: VehicleMesh | None, template: str, cfg: RefitConfig
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(M, N, 2) pixels, (M, N, 3) vehicle-frame points and (M, N) mask of the evidence's dense
+    correspondences. A point is re-expressed on the track's ``mesh`` (same face, same barycentrics)
+    where the frame was fitted with the track's ``template``, so that one shape explains every frame;
+    otherwise the frame's own fitted point is used."""
+    n = 0 if not cfg.dense else min(cfg.dense_points, max((len(e.samples) for e in ev if e.samples is not None),
+                                                          default=0))
+    pix, pts, used = np.zeros((len(ev), n, 2)), np.zeros((len(ev), n, 3)), np.zeros((len(ev), n), bool)
+    if n == 0:
+        return pix, pts, used
+    for i, e in enumerate(ev):
+        smp = e.samples
+        if smp is None or len(smp) == 0:
+            continue
+        k = min(n, len(smp))
+        pix[i, :k] = smp.pixels[:k]
+        faces = smp.faces[:k].astype(np.int64)
+        if mesh is not None and e.template == template and faces.max() < len(mesh.faces):
+            pts[i, :k] = surface_points(mesh.vertices, mesh.faces, faces, smp.bary[:k])
+        else:
+            pts[i, :k] = smp.points_vehicle[:k]
+        used[i, :k] = True
+    return pix, pts, used
+
+
 def observation_arrays(evidence: Sequence[VehicleEvidence], frame_indices: np.ndarray,
-                       cfg: RefitConfig) -> ObservationArrays:
-    """Arrays of the evidence whose frame is one of the track's ``frame_indices`` (others are left out)."""
+                       cfg: RefitConfig, mesh: VehicleMesh | None = None, template: str = "car"
+                       ) -> ObservationArrays:
+    """Arrays of the evidence whose frame is one of the track's ``frame_indices`` (others are left out);
+    ``mesh`` and ``template``: the track's one shape, on which the dense correspondences are placed."""
     step_of = {int(f): k for k, f in enumerate(frame_indices)}
     ev = [e for e in evidence if int(e.frame_index) in step_of]
     m = len(ev)
@@ -82,6 +127,9 @@ def observation_arrays(evidence: Sequence[VehicleEvidence], frame_indices: np.nd
         box[i] = e.box_xyxy
         b, w, h = cfg.box_border_px, e.camera.width, e.camera.height
         used[i] = [box[i, 0] > b, box[i, 1] > b, box[i, 2] < w - 1 - b, box[i, 3] < h - 1 - b]
+    d_pix, d_pts, d_used = _dense_arrays(ev, mesh, template, cfg)
+    position_used = (np.ones(m, bool) if not cfg.dense_replaces_position
+                     else d_used.sum(axis=1) < cfg.dense_min_points)
     return ObservationArrays(
         steps=np.array([step_of[int(e.frame_index)] for e in ev], np.int64), T_cam_from_world=T_cw,
         intrinsics=np.array([[e.camera.fx, e.camera.fy, e.camera.cx, e.camera.cy] for e in ev]).reshape(m, 4),
@@ -89,7 +137,8 @@ def observation_arrays(evidence: Sequence[VehicleEvidence], frame_indices: np.nd
         yaw_world=np.array([np.arctan2(T[1, 0], T[0, 0]) for T in T_wv]), box=box, box_used=used,
         ground_normal_cam=np.array([e.ground_normal_cam for e in ev]).reshape(m, 3),
         ground_offset=np.array([e.ground_offset_m for e in ev]),
-        weight=np.sqrt(np.clip([e.confidence for e in ev], 0.05, 1.0)))
+        weight=np.sqrt(np.clip([e.confidence for e in ev], 0.05, 1.0)), dense_pixels=d_pix, dense_points=d_pts,
+        dense_used=d_used, position_used=position_used)
 
 
 def robustify(r: np.ndarray, loss: str, f_scale: float) -> np.ndarray:
@@ -148,7 +197,7 @@ def _wrap_half_turn(a: np.ndarray) -> np.ndarray:
 
 def observation_residuals(pos_w: np.ndarray, yaw: np.ndarray, outline: np.ndarray,
                           obs: ObservationArrays, cfg: RefitConfig) -> np.ndarray:
-    """(M, OBS_TERMS) whitened, robustified residuals of the poses (``pos_w`` (M, 3) vehicle origins in
+    """(M, ``obs.rows_per_frame``) whitened, robustified residuals of the poses (``pos_w`` (M, 3) vehicle origins in
     the world, ``yaw`` (M,) radians, one per observation) against the evidence; ``outline``: (P, 3)
     :func:`outline_points` of the vehicle."""
     R, t = obs.T_cam_from_world[:, :3, :3], obs.T_cam_from_world[:, :3, 3]
@@ -165,25 +214,36 @@ def observation_residuals(pos_w: np.ndarray, yaw: np.ndarray, outline: np.ndarra
     s_along = np.maximum(cfg.position_floor_m, cfg.depth_frac * rng)
     s_across = np.maximum(cfg.position_floor_m, cfg.lateral_frac * rng)
     r_pos = np.stack([along / s_along, np.sum(across * e1, 1) / s_across, np.sum(across * e2, 1) / s_across], 1)
+    r_pos = np.where(obs.position_used[:, None], r_pos, 0.0)
     r_yaw = _wrap_half_turn(yaw - obs.yaw_world) / cfg.yaw_std
     # Box: the detection box against the image box of the projected vehicle (its bottom edge on the road
     # gives the depth where the fitted depth is poor).
-    c, s = np.cos(yaw), np.sin(yaw)
-    cw = np.stack([c[:, None] * outline[:, 0] - s[:, None] * outline[:, 1],
-                   s[:, None] * outline[:, 0] + c[:, None] * outline[:, 1],
-                   np.broadcast_to(outline[:, 2], (len(yaw), len(outline)))], axis=2) + pos_w[:, None, :]
-    cc = np.einsum("mij,mkj->mki", R, cw) + t[:, None, :]
-    z = np.maximum(cc[..., 2], _MIN_DEPTH_M)
-    fx, fy, cx, cy = obs.intrinsics.T
-    u = fx[:, None] * cc[..., 0] / z + cx[:, None]
-    v = fy[:, None] * cc[..., 1] / z + cy[:, None]
+    u, v = _project(np.broadcast_to(outline, (len(yaw),) + outline.shape), pos_w, yaw, obs)
     pred = np.stack([u.min(1), v.min(1), u.max(1), v.max(1)], axis=1)
     r_box = np.where(obs.box_used, (pred - obs.box) / cfg.box_std_px, 0.0)
     r_ground = (np.sum(obs.ground_normal_cam * p_cam, axis=1) + obs.ground_offset) / cfg.ground_std_m
-    r = np.concatenate([r_pos, r_yaw[:, None], r_box, r_ground[:, None]], axis=1)
+    # Dense: every kept correspondence's point on the track's one shape reprojected with the step's pose.
+    du, dv = _project(obs.dense_points, pos_w, yaw, obs)
+    r_dense = np.where(obs.dense_used[..., None], np.stack([du, dv], axis=2) - obs.dense_pixels, 0.0)
+    r = np.concatenate([r_pos, r_yaw[:, None], r_box, r_ground[:, None],
+                        r_dense.reshape(len(yaw), -1) / cfg.dense_std_px], axis=1)
     return robustify(r, cfg.loss, cfg.f_scale) * obs.weight[:, None]
+
+
+def _project(points_v: np.ndarray, pos_w: np.ndarray, yaw: np.ndarray, obs: ObservationArrays
+             ) -> tuple[np.ndarray, np.ndarray]:
+    """(M, P) image u and v of (M, P, 3) vehicle-frame points under each frame's pose (``pos_w`` (M, 3),
+    ``yaw`` (M,) about world Z) and camera."""
+    c, s = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
+    pw = np.stack([c * points_v[..., 0] - s * points_v[..., 1], s * points_v[..., 0] + c * points_v[..., 1],
+                   points_v[..., 2]], axis=2) + pos_w[:, None, :]
+    pc = np.einsum("mij,mkj->mki", obs.T_cam_from_world[:, :3, :3], pw) + obs.T_cam_from_world[:, None, :3, 3]
+    z = np.maximum(pc[..., 2], _MIN_DEPTH_M)
+    fx, fy, cx, cy = obs.intrinsics.T
+    return fx[:, None] * pc[..., 0] / z + cx[:, None], fy[:, None] * pc[..., 1] / z + cy[:, None]
 
 
 def active_observation_terms(obs: ObservationArrays) -> int:
     """Number of observation residuals that carry evidence (the n of the BIC)."""
-    return int(len(obs) * (OBS_TERMS - 4) + obs.box_used.sum())
+    return int(len(obs) * (OBS_TERMS - 7) + 3 * obs.position_used.sum() + obs.box_used.sum()
+               + 2 * obs.dense_used.sum())

@@ -169,3 +169,28 @@ def test_recovery_rate_over_many_shapes(model, fitter):
     assert np.mean((rot < 3.0) & (rel < 0.02)) >= 0.9
     assert np.median(rot) < 1.0 and np.median(rel) < 0.01
     assert rot.max() < 10.0 and rel.max() < 0.05
+
+
+def test_fit_keeps_a_few_correspondences_spread_over_the_parts(model, fitter):
+    _, _, dense = render_case(model, "suv", (2.0, 1.65, 11.0), 0.7, 3)
+    fit = fitter.fit(dense, CAM, ground=ground_plane(1.65), cfg=PRESETS["lm"])
+    smp = fit.samples
+    assert smp is not None and len(smp) == PRESETS["lm"].evidence_points
+    # Each sample's point on the fitted mesh reprojects onto its pixel under the fitted pose.
+    uv, _ = project(CAM, transform_points(fit.T_cam_from_vehicle, smp.points_vehicle))
+    assert np.median(np.linalg.norm(uv - smp.pixels, axis=1)) < 1.5
+    corr = from_dense(dense, fitter.lookup, PRESETS["lm"].max_correspondences)
+    assert len(np.unique(model.template.mesh.face_part[smp.faces])) >= min(8, len(np.unique(corr.part)))
+    assert fitter.fit(dense, CAM, ground=ground_plane(1.65), cfg=PRESETS["lm"]).samples.faces.tolist() == smp.faces.tolist()
+
+
+def test_spread_over_parts_takes_the_same_number_from_every_part():
+    from perceive.fitting.correspondences import spread_over_parts
+
+    part = np.r_[np.zeros(300, int), np.ones(5, int), np.full(40, 2)]
+    idx = spread_over_parts(part, 40)
+    assert len(idx) == 40 and len(np.unique(idx)) == 40 and np.all(np.diff(idx) > 0)
+    counts = np.bincount(part[idx], minlength=3)
+    assert counts[1] == 5 and abs(int(counts[0]) - int(counts[2])) <= 1
+    assert len(spread_over_parts(part[:10], 40)) == 10
+    assert len(spread_over_parts(np.zeros(0, int), 40)) == 0
