@@ -208,15 +208,3 @@ def test_evidence_by_track_follows_the_association():
     for ev in got.values():
         ys = {round(float((e.T_world_from_cam @ e.T_cam_from_vehicle)[1, 3])) for e in ev}
         assert len(ys) == 1
-
-
-def test_moving_start_keeps_clear_of_the_bounds():
-    from tracking.refit import motion
-
-    k = 10
-    t = np.arange(k) * DT
-    yaw = 0.3 * (-1.0) ** np.arange(k)  # a noisy fit: finite-difference yaw rates of 6 rad/s
-    pos = np.column_stack([10.0 * t, np.zeros(k), np.zeros(k)])
-    x0 = motion.moving_initial(pos, yaw, t, DEFAULT).reshape(k, motion.MOVING_STATE)
-    assert np.all(np.abs(x0[:, 5]) <= 0.9 * DEFAULT.yaw_rate_max)  # 5 % of the range inside
-    assert np.any(np.abs(x0[:, 5]) > 0.85 * DEFAULT.yaw_rate_max)

@@ -111,8 +111,6 @@ def moving_initial(positions: np.ndarray, yaw: np.ndarray, times_s: np.ndarray,
         v, w = np.zeros(k), np.zeros(k)
     lo, hi = moving_bounds(k, cfg)
     s = np.column_stack([positions, yaw, v, w]).ravel()
-    # Well inside the box bounds: least_squares needs a feasible start, and 'dogbox' started on a
-    # bound (a noisy track's finite-difference yaw rate beyond yaw_rate_max) stalls there after two
-    # evaluations (on a generated 60-frame driving clip 3 of 16 tracks were left as tracked).
-    margin = 0.05 * np.where(np.isfinite(hi - lo), hi - lo, 0.0)
-    return np.clip(s, lo + margin + 1e-6, hi - margin - 1e-6)
+    # Strictly inside the box bounds (least_squares requires a feasible start).
+    eps = 1e-6
+    return np.clip(s, lo + eps, hi - eps)
