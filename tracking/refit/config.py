@@ -31,13 +31,16 @@ class RefitConfig:
     """Box edges this close to the image border are cut by it and left out."""
     ground_std_m: float = 0.05
     """Standard deviation of the vehicle's bottom face above the frame's road plane, metres."""
-    dense: bool = True
+    dense: bool = False
     """Reproject each frame's dense correspondences (``VehicleEvidence.samples``) from the track's one
-    shape with the step's pose."""
+    shape with the step's pose. Off by default: on the four exact-box 60-frame generated clips it
+    did not win (docs/design.md#track-level-refit has the table)."""
     dense_points: int = 40
     """At most this many dense correspondences per frame."""
-    dense_std_px: float = 4.0
-    """Standard deviation of a dense correspondence's reprojection, pixels."""
+    dense_std_px: float = 16.0
+    """Standard deviation of a dense correspondence's reprojection, pixels: far above the pixel noise,
+    because a frame's correspondences share its errors (part-map bias, the track's shape against the
+    frame's); at 4 px the refitted tracks followed each frame's fit and broke the motion bounds."""
     dense_replaces_position: bool = False
     """Leave out the fitted-position terms of frames with at least ``dense_min_points`` dense
     correspondences (the fit's position came from the same correspondences)."""
