@@ -34,10 +34,10 @@ class FitConfig:
     max_correspondences: int = 500
     """Dense correspondences used per vehicle (uniformly subsampled)."""
     min_correspondences: int = 12
+    """Fewer valid correspondences than this: the vehicle is not fitted."""
     evidence_points: int = 40
     """Correspondences kept with each fit (``VehicleFit.samples``, spread over the parts) for the
     track-level refit's reprojection terms; 0 keeps none."""
-    """Fewer valid correspondences than this: the vehicle is not fitted."""
     ransac_reproj_frac: float = 0.03
     """PnP-RANSAC inlier threshold as a fraction of the box diagonal."""
     ransac_iters: int = 200
