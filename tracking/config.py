@@ -232,9 +232,13 @@ class PlausibilityConfig:
     """The smoother's repair is kept only where it moves few observed states more than this (metres):
     a repair that moves many invents a trajectory (a jump of an identity switch smoothed into a
     drive the vehicle never made); the track is split instead."""
-    smooth_max_shift_frac: float = 0.1
-    """... or this share of the state's ground distance to the camera, where more (monocular depth
-    error grows with the range)."""
+    smooth_max_shift_frac: float = 0.15
+    """... along the camera's line of sight, or this share of the state's ground distance to the
+    camera where more: three times :attr:`depth_sigma_frac` (monocular depth error grows with the
+    range, the bearing is fixed by the image)."""
+    depth_sigma_frac: float = 0.05
+    """Monocular depth error of a state as a share of its ground distance to the camera (1 sigma): the
+    repair smoother holds a state with the noise max(:attr:`smooth_pos_sigma_m`, this * range)."""
     smooth_max_moved_share: float = 0.1
     """Share of a track's observed states (at least one) the smoother may move more than
     :attr:`smooth_max_shift_m` (the depth spikes it absorbs)."""
@@ -251,12 +255,17 @@ class PlausibilityConfig:
     """Apply :attr:`static_max_speed_mps` (off: only the refit's 'static' tracks are static)."""
     overlap_tolerance_m: float = 0.1
     """Footprint penetration (metres) below which two vehicles count as touching, not overlapping."""
-    max_push_m: float = 1.0
-    """Overlaps up to this deep are resolved by pushing the less confident vehicle apart along the
-    ground; deeper ones (mostly two tracks of one car) drop its overlapping states."""
-    max_push_frac: float = 0.1
-    """... or up to this share of the weaker vehicle's ground distance to the camera, where more (two
-    cars one behind the other at 20 m overlap by up to 2 m from monocular depth error alone)."""
+    max_push_m: float = 0.5
+    """Overlaps are resolved by pushing the vehicles apart along the ground where each vehicle's part
+    of the push is at most this (metres); deeper ones drop the weaker vehicle's overlapping states. A
+    push moves a detected vehicle away from where it was seen: longer ones (1 m, or 10% of the range)
+    moved more real vehicles off their place than they kept (docs/design.md#physically-plausible-output)."""
+    max_push_frac: float = 0.0
+    """... or up to this share of the pushed vehicle's ground distance to the camera, where more (0:
+    the bound is :attr:`max_push_m` at every range)."""
+    shared_push_min_observed: float = 0.5
+    """Where both vehicles of an overlap were detected in at least this share of the overlapping
+    frames, both move apart (the further one more); else the one detected less gives way alone."""
     push_ramp_s: float = 1.0
     """A push is faded in and out over this many seconds either side, so that it adds no jump."""
     rate_candidates: tuple[float, ...] = (1.0, 2.0, 5.0, 10.0, 12.5, 15.0, 20.0, 24.0, 25.0, 30.0, 50.0, 60.0)
@@ -269,6 +278,8 @@ class PlausibilityConfig:
         if min(self.max_speed_mps, self.max_accel_mps2, self.max_lateral_accel_mps2, self.min_turn_radius_m,
                self.smooth_pos_sigma_m, *self.smooth_accel_sigmas_mps2) <= 0 or not self.smooth_accel_sigmas_mps2:
             raise ValueError("plausibility bounds and smoother scales must be positive")
+        if min(self.depth_sigma_frac, self.smooth_max_shift_frac, self.max_push_frac) < 0:
+            raise ValueError("depth_sigma_frac, smooth_max_shift_frac and max_push_frac must not be negative")
         if self.min_track_states < 2:
             raise ValueError("min_track_states must be at least 2")
         if not 0.0 <= self.smooth_max_moved_share <= 1.0 or not self.smooth_max_shift_m > 0:
@@ -282,3 +293,65 @@ class PlausibilityConfig:
         v = np.abs(np.asarray(speed_mps, np.float64))
         turn = np.minimum(v / self.min_turn_radius_m, self.max_lateral_accel_mps2 / np.maximum(v, 1e-6))
         return np.maximum(turn, self.yaw_rate_floor_radps)
+
+
+@dataclass(frozen=True)
+class EgoMotionConfig:
+    """Settings of the visual odometry."""
+
+    max_corners: int = 800
+    """Corners tracked per frame pair."""
+    min_parallax_px: float = 2.0
+    """When three quarters of the road corners flow less than this, the camera is taken as standing
+    still (not the median: at speed, weakly textured asphalt gives many wrong, short LK tracks)."""
+    still_median_px: float = 1.0
+    """When half of all tracked corners (road and background) flow less than this, the camera is
+    taken as standing still too: undetected moving cars can fill the road band with flowing corners,
+    the buildings and trees around them stay put."""
+    min_inliers: int = 30
+    """Fewer essential-matrix inliers: keep the previous motion (constant velocity) for this frame."""
+    ransac_px: float = 1.0
+    """Essential-matrix RANSAC threshold, pixels."""
+    min_inlier_ratio: float = 0.5
+    """Below this fraction of essential-matrix inliers the frame pair is not trusted."""
+    ground_min_below_horizon_px: float = 20.0
+    """Ground candidates lie at least this far below the horizon row."""
+    road_corners: int = 300
+    """Extra corners detected in the road band with a low quality level (the road is weakly textured and
+    the strongest corners of the frame, on buildings and vehicles, would otherwise crowd it out)."""
+    max_heading_dev_deg: float = 20.0
+    """Frame pairs whose direction of travel (either sign) is further off the camera's forward axis on
+    the ground plane are not trusted (180: no check)."""
+    box_dilate: float = 0.15
+    """:func:`vehicle_box_mask` grows each detection box by this fraction of its size per side."""
+    fb_max_px: float = 1.0
+    """Forward-backward LK check: a track whose back-tracked point misses its start by more is dropped
+    (motion blur and occlusion edges)."""
+    static_band: bool = True
+    """Find a static band at the image bottom in each frame pair (the ego vehicle's bonnet or
+    dashboard in a dashcam's view, or a car ahead driving at the camera's speed: corners that stand
+    still under a road that flows) and track corners only above it (:meth:`EgoMotion._static_band`)."""
+    static_band_max_frac: float = 0.2
+    """The static band lies within this bottom fraction of the image (a bonnet, not a road)."""
+    static_band_min_frac: float = 0.03
+    """... and is at least this fraction of the image tall: corners in the last few rows cannot
+    follow the road out of the image and look static on any driving camera."""
+    bounds: PlausibilityConfig = PlausibilityConfig()
+    """The camera rides on a vehicle, which obeys the export check's bounds: a frame pair whose speed
+    differs from the previous pair's by more than ``max_accel_mps2`` times the frame interval is
+    clamped to it, and one that turns faster than ``max_yaw_rate`` allows at that speed is not
+    trusted (the previous pair's motion is kept). A near-zero baseline or a view full of traffic gives
+    steps of any length and turn: on a generated stop-and-go clip one pair's scale was 4x the truth
+    and its rotation 19 degrees, and constant velocity carried both on for four frames. Needs the
+    frame times (``EgoMotion.update``'s ``time_s``)."""
+    reverse: bool = False
+    """Accept frame pairs that drive backwards. Off: a backward direction of travel is the sign
+    ambiguity of a baseline lost in image noise (a stopping car), taken as standing still."""
+    bundle: bool = False
+    """Refine each new pose by the sliding-window bundle adjustment of :mod:`tracking.bundle` (corner
+    landmarks over several frames, road corners on the road plane, the camera height over it, the road
+    plane per frame), started from the frame-to-frame motion above."""
+
+
+EGO_DEFAULT = EgoMotionConfig()
+"""The odometry's settings when none are given."""

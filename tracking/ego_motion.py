@@ -12,8 +12,6 @@ distance below the camera is the known camera height. The world frame is the one
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import cv2
 import numpy as np
 
@@ -21,6 +19,7 @@ from core.geometry import invert_T, make_T
 from core.log import get_logger
 from core.road import camera_pose
 from core.types import CameraIntrinsics
+from tracking.config import EGO_DEFAULT, EgoMotionConfig
 
 log = get_logger(__name__)
 
@@ -34,53 +33,6 @@ def vehicle_box_mask(shape: tuple[int, int], boxes_xyxy, dilate: float = 0.15, p
         dx, dy = dilate * (x1 - x0) + pad_px, dilate * (y1 - y0) + pad_px
         m[max(0, int(y0 - dy)):max(0, int(y1 + dy) + 1), max(0, int(x0 - dx)):max(0, int(x1 + dx) + 1)] = True
     return m
-
-
-@dataclass(frozen=True)
-class EgoMotionConfig:
-    """Settings of the visual odometry."""
-
-    max_corners: int = 800
-    """Corners tracked per frame pair."""
-    min_parallax_px: float = 2.0
-    """When three quarters of the road corners flow less than this, the camera is taken as standing
-    still (not the median: at speed, weakly textured asphalt gives many wrong, short LK tracks)."""
-    still_median_px: float = 1.0
-    """When half of all tracked corners (road and background) flow less than this, the camera is
-    taken as standing still too: undetected moving cars can fill the road band with flowing corners,
-    the buildings and trees around them stay put."""
-    min_inliers: int = 30
-    """Fewer essential-matrix inliers: keep the previous motion (constant velocity) for this frame."""
-    ransac_px: float = 1.0
-    """Essential-matrix RANSAC threshold, pixels."""
-    min_inlier_ratio: float = 0.5
-    """Below this fraction of essential-matrix inliers the frame pair is not trusted."""
-    ground_min_below_horizon_px: float = 20.0
-    """Ground candidates lie at least this far below the horizon row."""
-    road_corners: int = 300
-    """Extra corners detected in the road band with a low quality level (the road is weakly textured and
-    the strongest corners of the frame, on buildings and vehicles, would otherwise crowd it out)."""
-    max_heading_dev_deg: float = 20.0
-    """Frame pairs whose direction of travel (either sign) is further off the camera's forward axis on
-    the ground plane are not trusted (180: no check)."""
-    box_dilate: float = 0.15
-    """:func:`vehicle_box_mask` grows each detection box by this fraction of its size per side."""
-    fb_max_px: float = 1.0
-    """Forward-backward LK check: a track whose back-tracked point misses its start by more is dropped
-    (motion blur and occlusion edges)."""
-    static_band: bool = True
-    """Find a static band at the image bottom in each frame pair (the ego vehicle's bonnet or
-    dashboard in a dashcam's view, or a car ahead driving at the camera's speed: corners that stand
-    still under a road that flows) and track corners only above it (:meth:`EgoMotion._static_band`)."""
-    static_band_max_frac: float = 0.2
-    """The static band lies within this bottom fraction of the image (a bonnet, not a road)."""
-    static_band_min_frac: float = 0.03
-    """... and is at least this fraction of the image tall: corners in the last few rows cannot
-    follow the road out of the image and look static on any driving camera."""
-    bundle: bool = False
-    """Refine each new pose by the sliding-window bundle adjustment of :mod:`tracking.bundle` (corner
-    landmarks over several frames, road corners on the road plane, the camera height over it, the road
-    plane per frame), started from the frame-to-frame motion above."""
 
 
 def _densest_half_median(x: np.ndarray) -> float:
@@ -98,7 +50,7 @@ class EgoMotion:
     """Thin state: the previous grey frame and the accumulated camera pose."""
 
     def __init__(self, cam: CameraIntrinsics, height_m: float, pitch_rad: float = 0.0,
-                 cfg: EgoMotionConfig = EgoMotionConfig(), T_world_from_cam: np.ndarray | None = None):
+                 cfg: EgoMotionConfig = EGO_DEFAULT, T_world_from_cam: np.ndarray | None = None):
         """``T_world_from_cam``: the (4, 4) start pose where it is known with more than height and
         pitch (a rolled camera, :func:`core.road.camera_pose`); default the level-roll pose of
         ``height_m`` and ``pitch_rad``."""
@@ -114,19 +66,31 @@ class EgoMotion:
             self.n_down_cam = -self.T_world_from_cam[2, :3].copy()
         self._prev = None
         self._last_motion = np.eye(4)
+        self._time_s: float | None = None
+        self._dt_s: float | None = None
+        """Interval of the current frame pair, seconds (None: frame times not given)."""
+        self._speed_mps: float | None = None
+        """Speed of the last frame pair, m/s (None before the first measured motion)."""
         self.band_row: float | None = None
         """Top row of the static band at the image bottom in the last frame pair, or None."""
         self.bundle = None
         """The :class:`tracking.bundle.BundleEgoMotion` refiner (``cfg.bundle``), made on the first
         frame from the start pose then in ``T_world_from_cam`` (a caller may set a rolled one)."""
 
-    def update(self, image_rgb: np.ndarray, vehicle_mask: np.ndarray | None = None) -> np.ndarray:
-        """Feed the next frame; returns its T_world_from_cam (4, 4)."""
+    def update(self, image_rgb: np.ndarray, vehicle_mask: np.ndarray | None = None,
+               time_s: float | None = None) -> np.ndarray:
+        """Feed the next frame (``time_s``: its time, seconds, for the speed bound
+        :attr:`EgoMotionConfig.max_accel_mps2`); returns its T_world_from_cam (4, 4)."""
         grey = cv2.cvtColor(np.asarray(image_rgb), cv2.COLOR_RGB2GRAY)
         mask = None if vehicle_mask is None else np.where(vehicle_mask, 0, 255).astype(np.uint8)
         T_cur_from_prev = None
+        self._dt_s = (None if time_s is None or self._time_s is None or time_s <= self._time_s
+                      else float(time_s - self._time_s))
+        self._time_s = None if time_s is None else float(time_s)
         if self._prev is not None:
-            T_cur_from_prev = self._relative(self._prev[0], grey, self._prev[1])
+            before = self._last_motion
+            T_cur_from_prev = self._bounded(self._relative(self._prev[0], grey, self._prev[1]), before)
+            self._last_motion = T_cur_from_prev
             self.T_world_from_cam = self.T_world_from_cam @ invert_T(T_cur_from_prev)
         if self.cfg.bundle:
             if self.bundle is None:
@@ -209,6 +173,45 @@ class EgoMotion:
             scale = prev_speed
         self._last_motion = make_T(R, t * scale)
         return self._last_motion
+
+    def _bounded(self, T_cur_from_prev: np.ndarray, before: np.ndarray) -> np.ndarray:
+        """The frame pair's motion within the camera vehicle's bounds (:attr:`EgoMotionConfig.bounds`):
+        backwards is standing still (:attr:`EgoMotionConfig.reverse`); a turn beyond the yaw-rate bound keeps the previous pair's motion ``before``; the speed is
+        clamped within the acceleration bound of the previous pair's (not before the first measured
+        motion). Unchanged without frame times."""
+        if not self.cfg.reverse and float(T_cur_from_prev[:3, 3] @ self._forward_cam()) > 1e-9:
+            # t is the previous camera's centre seen from the current one: ahead of it means backwards.
+            # Standing still, as when the flow is below the noise: no turn either (a car does not turn
+            # on the spot, and R of a near-zero baseline is as unreliable as t).
+            T_cur_from_prev = np.eye(4)
+        dt, b = self._dt_s, self.cfg.bounds
+        if dt is None:
+            return T_cur_from_prev
+        step = float(np.linalg.norm(T_cur_from_prev[:3, 3]))
+        speed = step / dt
+        turn = float(np.linalg.norm(cv2.Rodrigues(T_cur_from_prev[:3, :3])[0]))
+        fastest = max(speed, self._speed_mps or 0.0)
+        if turn > float(b.max_yaw_rate(np.array([fastest]))[0]) * dt:
+            T_cur_from_prev = before.copy()
+            step = float(np.linalg.norm(T_cur_from_prev[:3, 3]))
+            speed = step / dt
+        if self._speed_mps is not None:
+            dv = b.max_accel_mps2 * dt
+            bounded = float(np.clip(speed, max(0.0, self._speed_mps - dv), self._speed_mps + dv))
+            if step > 1e-9 and bounded != speed:
+                T_cur_from_prev = T_cur_from_prev.copy()
+                T_cur_from_prev[:3, 3] *= bounded / speed
+            elif step <= 1e-9 and bounded > 0.0:
+                # Standing still after driving: braking takes time too; the heading is the last one.
+                last = before[:3, 3]
+                n = float(np.linalg.norm(last))
+                if n > 1e-9:
+                    T_cur_from_prev = T_cur_from_prev.copy()
+                    T_cur_from_prev[:3, 3] = last / n * bounded * dt
+            speed = bounded
+        if step > 1e-9 or self._speed_mps is not None:
+            self._speed_mps = speed
+        return T_cur_from_prev
 
     def _static_band(self, a: np.ndarray, flow: np.ndarray, road: np.ndarray) -> float | None:
         """Top row of this frame pair's static band at the image bottom (EgoMotionConfig.static_band),

@@ -10,15 +10,17 @@ Pure functions on :class:`core.types.Track` (world frame Z up, metres, seconds; 
 2. moving tracks face their direction of travel: a heading against the motion is turned round, one
    that slips more than ``max_slip_deg`` from it is set to it, and the yaw rate is limited to what a
    car can turn at its speed;
-3. a moving track outside the speed or acceleration bounds is smoothed (a robust least-squares
-   trajectory: soft-L1 on the positions, so a single depth spike is absorbed, and an acceleration
-   prior), the repair kept only where it stays near the observations (``smooth_max_shift_m``); one
-   that is still outside is split at its worst step, a part shorter than ``min_track_states``
-   dropped;
+3. a moving track outside the speed or acceleration bounds is repaired: re-solved by a robust
+   least-squares trajectory (soft-L1 on the positions, so a single depth spike is absorbed, each
+   state held with its range's depth noise, ``depth_sigma_frac``) with an acceleration prior made
+   stiffer step by step, the repair kept only where it stays near the observations (further along
+   the line of sight for a far car, ``smooth_max_shift_frac``, than across it,
+   ``smooth_max_shift_m``); one that is still outside is split at its worst step, a part shorter
+   than ``min_track_states`` dropped;
 4. overlapping ground footprints (separating-axis test, :func:`core.geometry.footprint_penetration`)
-   are pushed apart, the less confident vehicle moving (faded in and out), or, where deeper than
-   ``max_push_m`` (or ``max_push_frac`` of its range), the less confident vehicle loses its
-   overlapping states;
+   are pushed apart: both vehicles, each its share, where both were detected there, else the one
+   coasting or less confident (faded in and out); where a vehicle's part is more than
+   ``max_push_m``, the less confident vehicle loses its overlapping states;
 5. what a push broke is smoothed again, a last overlap pass drops the states that still overlap, and
    a last kinematic pass splits or drops whatever remains outside, so every exported track is within
    the bounds and overlaps no other.
@@ -238,16 +240,21 @@ def _smoothing_matrix(t: np.ndarray, weights: np.ndarray, cfg: PlausibilityConfi
     return sp.vstack([sp.diags(weights / cfg.smooth_pos_sigma_m), acc]).tocsr()
 
 
-def smooth_positions(track: Track, cfg: PlausibilityConfig, accel_sigma: float | None = None) -> np.ndarray:
+def smooth_positions(track: Track, cfg: PlausibilityConfig, accel_sigma: float | None = None,
+                     ranges: np.ndarray | None = None) -> np.ndarray:
     """(K, 3) robustly smoothed positions: least squares with a soft-L1 loss on the position
     residuals (an outlier costs linearly, so one frame's depth spike is absorbed) and a quadratic-
     then-linear acceleration prior of scale ``accel_sigma`` (m/s^2; default the config's first), each
-    coordinate solved with its sparse Jacobian."""
+    coordinate solved with its sparse Jacobian. With ``ranges`` ((K,) ground distances to the camera,
+    m) a state's position noise is its monocular depth error, ``depth_sigma_frac`` of its range where
+    more than ``smooth_pos_sigma_m``: a far state is held less tightly than a near one."""
     t = np.asarray(track.times_s, np.float64)
     z = np.asarray(track.translations, np.float64)
     if len(t) < 3:
         return z.copy()
     w = np.where(np.asarray(track.observed), 1.0, cfg.predicted_weight)
+    if ranges is not None:
+        w = w * cfg.smooth_pos_sigma_m / np.maximum(cfg.smooth_pos_sigma_m, cfg.depth_sigma_frac * np.asarray(ranges))
     A = _smoothing_matrix(t, w, cfg, cfg.smooth_accel_sigmas_mps2[0] if accel_sigma is None else accel_sigma)
     out = np.empty_like(z)
     for d in range(3):
@@ -275,29 +282,45 @@ def soft_l1_solve(A: sp.csr_matrix, b: np.ndarray, x0: np.ndarray, iterations: i
     return x
 
 
-def stays_near(track: Track, positions: np.ndarray, cfg: PlausibilityConfig, ranges: np.ndarray | None = None) -> bool:
+def stays_near(track: Track, positions: np.ndarray, cfg: PlausibilityConfig, camera=None) -> bool:
     """True where ``positions`` ((K, 3), a repair of ``track``) move at most a
     ``smooth_max_moved_share`` of its observed states (and at least one) further than their
-    tolerance from where they were observed: ``smooth_max_shift_m``, or ``smooth_max_shift_frac`` of
-    the state's ground distance to the camera (``ranges``, (K,) m) where more."""
+    tolerance from where they were observed: ``smooth_max_shift_m``, and along the camera's line of
+    sight (``camera`` as in :func:`camera_ranges`) ``smooth_max_shift_frac`` of the state's range
+    where more (monocular depth error grows with the range; the image fixes the bearing)."""
     obs = np.asarray(track.observed)
-    moved = np.linalg.norm(np.asarray(positions) - np.asarray(track.translations), axis=1)
-    tol = np.full(len(moved), cfg.smooth_max_shift_m)
-    if ranges is not None:
-        tol = np.maximum(tol, cfg.smooth_max_shift_frac * np.asarray(ranges))
+    moved = np.asarray(positions)[:, :2] - np.asarray(track.translations)[:, :2]
+    cam = camera_positions(track, camera)
+    if cam is None:
+        along, across = np.linalg.norm(moved, axis=1), np.zeros(len(moved))
+        tol = np.full(len(moved), cfg.smooth_max_shift_m)
+    else:
+        ray = np.asarray(track.translations)[:, :2] - cam
+        rng = np.linalg.norm(ray, axis=1)
+        ray = ray / np.maximum(rng, 1e-6)[:, None]
+        along = np.abs(np.sum(moved * ray, axis=1))
+        across = np.abs(moved[:, 0] * ray[:, 1] - moved[:, 1] * ray[:, 0])
+        tol = np.maximum(cfg.smooth_max_shift_m, cfg.smooth_max_shift_frac * rng)
+    far = (along > tol) | (across > cfg.smooth_max_shift_m)
     allowed = max(1, int(cfg.smooth_max_moved_share * int(obs.sum())))
-    return int(np.sum((moved > tol)[obs])) <= allowed
+    return int(np.sum(far[obs])) <= allowed
 
 
-def camera_ranges(track: Track, camera: tuple[np.ndarray, np.ndarray] | None) -> np.ndarray | None:
-    """(K,) ground distance (m) of each state from the camera at its time, the camera given as
-    (times (N,), ground positions (N, 2)) and interpolated; None without one."""
+def camera_positions(track: Track, camera: tuple[np.ndarray, np.ndarray] | None) -> np.ndarray | None:
+    """(K, 2) ground position of the camera at each state's time, the camera given as (times (N,),
+    ground positions (N, 2)) and interpolated; None without one."""
     if camera is None or len(camera[0]) == 0:
         return None
     ct, cxy = np.asarray(camera[0], np.float64), np.asarray(camera[1], np.float64)
     t = np.asarray(track.times_s, np.float64)
-    c = np.stack([np.interp(t, ct, cxy[:, 0]), np.interp(t, ct, cxy[:, 1])], axis=1)
-    return np.linalg.norm(np.asarray(track.translations)[:, :2] - c, axis=1)
+    return np.stack([np.interp(t, ct, cxy[:, 0]), np.interp(t, ct, cxy[:, 1])], axis=1)
+
+
+def camera_ranges(track: Track, camera: tuple[np.ndarray, np.ndarray] | None) -> np.ndarray | None:
+    """(K,) ground distance (m) of each state from the camera at its time (:func:`camera_positions`);
+    None without a camera."""
+    c = camera_positions(track, camera)
+    return None if c is None else np.linalg.norm(np.asarray(track.translations)[:, :2] - c, axis=1)
 
 
 def face_travel(track: Track, cfg: PlausibilityConfig) -> tuple[Track, int, int]:
@@ -365,11 +388,12 @@ def _long_enough(track: Track, cfg: PlausibilityConfig) -> bool:
 def smoothed_within(track: Track, cfg: PlausibilityConfig, camera=None) -> Track | None:
     """``track`` smoothed into the bounds with the weakest acceleration prior of
     ``smooth_accel_sigmas_mps2`` that does it while staying near the observations (:func:`stays_near`,
-    ``camera`` as in :func:`camera_ranges`); None where none does."""
+    ``camera`` as in :func:`camera_ranges`: each state held as tightly as its range allows); None
+    where none does."""
     ranges = camera_ranges(track, camera)
     for sigma in cfg.smooth_accel_sigmas_mps2:
-        smoothed = smooth_positions(track, cfg, sigma)
-        if not stays_near(track, smoothed, cfg, ranges):
+        smoothed = smooth_positions(track, cfg, sigma, ranges)
+        if not stays_near(track, smoothed, cfg, camera):
             return None  # a stronger prior only moves the states further
         fixed, _, _ = face_travel(dataclasses.replace(track, translations=smoothed), cfg)
         if kinematic_figures(fixed, cfg).within(cfg):
@@ -506,14 +530,38 @@ def _observed_share(track: Track, states: list[int]) -> float:
     return float(np.mean(np.asarray(track.observed)[states]))
 
 
+def _push_shares(tracks: list[Track], weak: int, strong: int, hits, cfg: PlausibilityConfig, camera) -> tuple[float, float]:
+    """(share of the separating push the weak vehicle takes, the strong one's): all of it where the
+    strong one is parked or only predicted in the overlapping frames, else split by range where both
+    were detected there: two detections are two vehicles, each placed by monocular depth whose error
+    grows with the range, so the further one moves more (the two together move as far as one alone)."""
+    a, b = tracks[strong], tracks[weak]
+    if (a.motion == "static" or _observed_share(a, [h[0] for h in hits]) < cfg.shared_push_min_observed
+            or _observed_share(b, [h[1] for h in hits]) < cfg.shared_push_min_observed):
+        return 1.0, 0.0
+    ra, rb = camera_ranges(a, camera), camera_ranges(b, camera)
+    if ra is None or rb is None:
+        return 0.5, 0.5
+    fa, fb = float(np.mean(ra[[h[0] for h in hits]])), float(np.mean(rb[[h[1] for h in hits]]))
+    s = fb / max(fa + fb, 1e-6)
+    return s, 1.0 - s
+
+
+def _push_limit(track: Track, states: list[int], cfg: PlausibilityConfig, camera) -> list[float]:
+    ranges = camera_ranges(track, camera)
+    return [cfg.max_push_m if ranges is None else max(cfg.max_push_m, cfg.max_push_frac * ranges[k]) for k in states]
+
+
 def resolve_overlaps(tracks: list[Track], cfg: PlausibilityConfig, rounds: int = 3,
                      camera=None) -> tuple[list[Track], int, int]:
-    """No two vehicles overlap: shallow overlaps push the less confident vehicle apart (the one with
-    fewer detections in the overlapping frames, else the less confident one; a few rounds,
-    since one push can make another), deep or remaining ones drop its overlapping states. Shallow:
-    at most ``max_push_m`` deep, or ``max_push_frac`` of the weaker vehicle's ground distance to the
-    camera where more (``camera`` as in :func:`camera_ranges`: monocular depth errors grow with range).
-    Returns (tracks, pairs pushed, states dropped); tracks left too short are removed."""
+    """No two vehicles overlap: shallow overlaps push the vehicles apart (the less confident one, or
+    the one with fewer detections in the overlapping frames, alone where the other is parked or only
+    predicted there; both, each its share (:func:`_push_shares`), where both were detected; a few
+    rounds, since one push can make another), deep or remaining ones drop the weaker vehicle's
+    overlapping states. Shallow: each vehicle's part at most ``max_push_m``, or ``max_push_frac`` of
+    its ground distance to the camera where more (``camera`` as in :func:`camera_ranges`: monocular
+    depth errors grow with range). Returns (tracks, pairs pushed, states dropped); tracks left too
+    short are removed."""
     tracks = list(tracks)
     pushed = dropped = 0
     for r in range(rounds + 1):
@@ -527,12 +575,18 @@ def resolve_overlaps(tracks: list[Track], cfg: PlausibilityConfig, rounds: int =
                 weak, strong = strong, weak
                 hits = pair_overlaps(tracks[strong], tracks[weak], cfg.overlap_tolerance_m)
             changed = True
-            ranges = camera_ranges(tracks[weak], camera)
-            limit = [cfg.max_push_m if ranges is None else max(cfg.max_push_m, cfg.max_push_frac * ranges[j])
-                     for _, j, _, _ in hits]
-            pushes = {j: push_vector(tracks[strong], tracks[weak], i, j, d, ax, camera) for i, j, d, ax in hits}
-            if r < rounds and all(np.linalg.norm(pushes[h[1]]) <= lim for h, lim in zip(hits, limit)):
-                tracks[weak] = push_track(tracks[weak], pushes, cfg.push_ramp_s, 0.25 * cfg.max_accel_mps2)
+            pushes = {(i, j): push_vector(tracks[strong], tracks[weak], i, j, d, ax, camera) for i, j, d, ax in hits}
+            sw, ss = _push_shares(tracks, weak, strong, hits, cfg, camera)
+            fits = all(np.linalg.norm(sw * v) <= lim for v, lim in
+                       zip(pushes.values(), _push_limit(tracks[weak], [h[1] for h in hits], cfg, camera)))
+            fits &= all(np.linalg.norm(ss * v) <= lim for v, lim in
+                        zip(pushes.values(), _push_limit(tracks[strong], [h[0] for h in hits], cfg, camera)))
+            if r < rounds and fits:
+                budget = 0.25 * cfg.max_accel_mps2
+                tracks[weak] = push_track(tracks[weak], {j: sw * v for (_, j), v in pushes.items()}, cfg.push_ramp_s, budget)
+                if ss > 0:
+                    tracks[strong] = push_track(tracks[strong], {i: -ss * v for (i, _), v in pushes.items()},
+                                                cfg.push_ramp_s, budget)
                 pushed += 1
             else:
                 keep = np.ones(len(tracks[weak].frame_indices), bool)
