@@ -197,7 +197,9 @@ SECTIONS: tuple[Section, ...] = (
                f"--camera-motion {'estimate' if drive else 'static'} --camera-height estimate"
                for s in (0, 1) for drive in (False, True)))),
     Section("ego", "Tracking: ego-motion", 4, False,
-            (CLIP, "permo eval ego --clip CLIP", "permo eval ego --clip CLIP --bundle on")),
+            (CLIP, "permo eval ego --clip CLIP", "permo eval ego --clip CLIP --bundle on",
+             "[ -f STOPGO/manifest.json ] || permo synth video --out STOPGO --frames 60 --seed 1 --ego-motion",
+             "permo eval ego --clip STOPGO", "permo eval ego --clip STOPGO --bundle on")),
     Section("lanes", "Scenario road: lanes from the video", 6, True,
             (*(f"[ -f LANES{s}/manifest.json ] || permo synth video --out LANES{s} --frames 20 --fps 5 --seed {s}{m}"
                for s, m in ((0, " --ego-motion"), (1, ""), (4, ""))),
