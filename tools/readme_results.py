@@ -196,7 +196,7 @@ SECTIONS: tuple[Section, ...] = (
              *(f"permo eval capture --synthetic --frames 60 --seed {s}{' --ego-motion' if drive else ''} --detector gt "
                f"--camera-motion {'estimate' if drive else 'static'} --camera-height estimate"
                for s in (0, 1) for drive in (False, True)))),
-    Section("ego", "Tracking: ego-motion", 4, False,
+    Section("ego", "Tracking: ego-motion", 6, False,
             (CLIP, "permo eval ego --clip CLIP", "permo eval ego --clip CLIP --bundle on",
              "[ -f STOPGO/manifest.json ] || permo synth video --out STOPGO --frames 60 --seed 1 --ego-motion",
              "permo eval ego --clip STOPGO", "permo eval ego --clip STOPGO --bundle on")),
