@@ -1,8 +1,8 @@
 """Synthetic traffic clips: vehicles on kinematic-bicycle trajectories, optional moving ego camera.
 
 Each agent follows a path (lane centre line, a lane change, a turn at the crossing road) with a
-pure-pursuit steering controller and a speed controller (desired speed, car following, stopping at
-the stop line while the light is red), integrated with the kinematic bicycle model::
+pure-pursuit steering controller and a speed controller (desired speed, giving way to whatever
+vehicle its path runs into first, stopping at the stop line while the light is red), integrated with the kinematic bicycle model::
 
     x' = v cos(yaw), y' = v sin(yaw), yaw' = v tan(delta) / wheelbase, v' = a
     |delta| <= 0.55 rad, |delta'| <= 0.8 rad/s, -6 <= a <= 2.5 m/s^2
@@ -73,6 +73,9 @@ class Agent:
     """x of the stop line this agent obeys (ego-direction lanes), or None."""
     delta: float = 0.0
     history: list = field(default_factory=list)
+    centre_behind_m: float = 0.0
+    """How far the footprint's centre lies behind (x, y) along the heading (the ego: its position is
+    the camera's, ahead of the car's centre)."""
 
 
 def _lane_path(y0: float, x0: float, x1: float, direction: int, change_at: float | None = None,
@@ -108,25 +111,109 @@ def pure_pursuit(ag: Agent, lookahead: float) -> float:
     return float(np.arctan2(2 * ag.wheelbase * np.sin(alpha), max(lookahead, 1e-3)))
 
 
-def step(agents: list[Agent], dt: float, t: float, red: bool) -> None:
-    """Advance every agent by dt (sub-stepped)."""
+# Car following looks along each agent's own path: the first point of it where the agent's footprint
+# (half its width, plus CLEARANCE_M) would touch another vehicle's footprint is the conflict ahead.
+# A leader-in-my-lane rule let turning, lane-changing and crossing vehicles run into each other, and
+# the generated ground truth then had vehicles overlapping in 3D, which no capture may export.
+CLEARANCE_M = 0.3
+FOLLOW_GAP_M, FOLLOW_HEADWAY_S = 2.0, 1.5
+
+
+def rectangle_distance(points: np.ndarray, x: float, y: float, yaw: float, half_lw: np.ndarray) -> np.ndarray:
+    """(P,) distance (m) of BEV ``points`` (P, 2) from the rectangle of half length and width
+    ``half_lw`` centred at (x, y) with heading ``yaw``; 0 inside it."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    d = points - (x, y)
+    local = np.stack([d[:, 0] * c + d[:, 1] * s, -d[:, 0] * s + d[:, 1] * c], 1)
+    out = np.maximum(np.abs(local) - half_lw, 0.0)
+    return np.hypot(out[:, 0], out[:, 1])
+
+
+def _path_ahead(ag, length_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(points (P, 2), distance along (P,), heading (P,)) of the agent's path from its position on,
+    ``length_m`` of it (at least its position)."""
+    d = np.hypot(ag.path[:, 0] - ag.x, ag.path[:, 1] - ag.y)
+    j = int(np.argmin(d))
+    pts = np.concatenate([[[ag.x, ag.y]], ag.path[j + 1:]])
+    seg = np.diff(pts, axis=0)
+    along = np.concatenate([[0.0], np.cumsum(np.hypot(seg[:, 0], seg[:, 1]))])
+    heading = np.concatenate([[ag.yaw], np.arctan2(seg[:, 1], seg[:, 0])])
+    keep = along <= length_m
+    return pts[keep], along[keep], heading[keep]
+
+
+def _zone(ag, horizon_s: float, spacing_m: float = 1.0) -> list[tuple[float, float, float]]:
+    """Footprint centres (x, y, heading) the agent occupies now and over the next ``horizon_s`` at
+    its speed: where another vehicle must not plan to be."""
+    back = ag.centre_behind_m
+    here = [(ag.x - back * np.cos(ag.yaw), ag.y - back * np.sin(ag.yaw), ag.yaw)]
+    if ag.parked or ag.v * horizon_s < spacing_m:
+        return here
+    pts, along, heading = _path_ahead(ag, ag.v * horizon_s)
+    take = np.unique(np.searchsorted(along, np.arange(spacing_m, along[-1] + 1e-9, spacing_m)).clip(0, len(pts) - 1))
+    return here + [(float(pts[t, 0] - back * np.cos(heading[t])), float(pts[t, 1] - back * np.sin(heading[t])),
+                    float(heading[t])) for t in take]
+
+
+def conflict_distances(agents: list, lookahead_s: float = 2.5, lookahead_min_m: float = 8.0,
+                       horizon_s: float = 1.5) -> np.ndarray:
+    """(A, A) distance (m) along agent i's path, from its position, to where its centre line comes
+    within half its width (plus CLEARANCE_M) of where agent k is or will be over ``horizon_s`` at
+    its speed (:func:`_zone`); inf where it does not within i's lookahead (``lookahead_min_m`` +
+    ``lookahead_s`` x speed) or where i does not drive. Looking at where the other will be, not only
+    where it is, lets a vehicle give way before a crossing or turning one cuts in front of it."""
+    n = len(agents)
+    S = np.full((n, n), np.inf)
+    zones = [_zone(a, horizon_s) for a in agents]
+    for i, ag in enumerate(agents):
+        if ag.parked:
+            continue
+        ahead, along, _ = _path_ahead(ag, lookahead_min_m + lookahead_s * ag.v)
+        reach = float(ag.spec.dims[1]) / 2 + CLEARANCE_M
+        for k, other in enumerate(agents):
+            if k == i:
+                continue
+            half = np.asarray(other.spec.dims[:2], np.float64) / 2
+            first = np.inf
+            for ox, oy, oyaw in zones[k]:
+                if np.hypot(ox - ag.x, oy - ag.y) > along[-1] + half.sum() + reach:
+                    continue
+                hit = rectangle_distance(ahead, ox, oy, oyaw, half) < reach
+                if hit.any():
+                    first = min(first, float(along[int(np.argmax(hit))]))
+            S[i, k] = first
+    return S
+
+
+def front_m(ag) -> float:
+    """How far the agent's front lies ahead of its (x, y): a conflict at distance s along its path
+    leaves it a bumper gap of s minus this."""
+    return float(ag.spec.dims[0]) / 2 - ag.centre_behind_m
+
+
+def yields_to(S: np.ndarray, i: int, k: int) -> bool:
+    """Whether agent i gives way to agent k: k is in i's way and i is not nearer their conflict than
+    k is (k does not see i, or reaches the conflict first; a tie goes to the lower index)."""
+    if not np.isfinite(S[i, k]):
+        return False
+    return S[i, k] > S[k, i] or (S[i, k] == S[k, i] and i > k) or not np.isfinite(S[k, i])
+
+
+def step(agents: list[Agent], dt: float, t: float, red: bool, obstacles: list[Agent] = ()) -> None:
+    """Advance every agent by dt (sub-stepped); ``obstacles`` (a parked ego) are given way to and
+    not moved."""
     h = dt / SUBSTEPS
+    everyone = list(agents) + list(obstacles)
     for _ in range(SUBSTEPS):
-        pos = np.array([[a.x, a.y] for a in agents])
+        S = conflict_distances(everyone)
         for k, ag in enumerate(agents):
             if ag.parked:
                 continue
-            # Leader: nearest agent ahead within 1.6 m laterally.
-            c, s = np.cos(ag.yaw), np.sin(ag.yaw)
-            rel = pos - [ag.x, ag.y]
-            fwd = rel @ [c, s]
-            lat = rel @ [-s, c]
-            m = (fwd > 0.5) & (np.abs(lat) < 1.6)
-            m[k] = False
-            gap = float(fwd[m].min()) - ag.spec.dims[0] if m.any() else np.inf
+            ahead = [S[k, m] for m in range(len(everyone)) if yields_to(S, k, m)]
+            gap = min(ahead) - front_m(ag) if ahead else np.inf
             v_target = ag.v_des
             if np.isfinite(gap):
-                v_target = min(v_target, max(0.0, (gap - 2.0) / 1.5))
+                v_target = min(v_target, max(0.0, (gap - FOLLOW_GAP_M) / FOLLOW_HEADWAY_S))
             if red and ag.stops_at is not None:
                 dx = ag.stops_at - (ag.x + ag.spec.dims[0] / 2)
                 if -0.5 < dx < 40:
@@ -165,9 +252,21 @@ def simulate(rng: np.random.Generator, shapes: ShapeSource, frames: int, fps: fl
             agents.append(ag)
     agents = _without_overlaps(agents, ego_y)
     ego = Agent(_EgoShape(), _lane_path(ego_y, -5, 600, 1), 0.0, ego_y, 0.0, ego_v, ego_v, 2.8,
-                parked=not ego_motion, stops_at=road.stop_line_x)
+                parked=not ego_motion, stops_at=road.stop_line_x, centre_behind_m=1.5)
+    _able_to_stop(agents + [ego])
     states, ego_states = _integrate(agents, ego, frames, dt, red_until, ego_motion)
     return road, env, agents, states, ego_states, red_until
+
+
+def _able_to_stop(agents: list[Agent], decel_mps2: float = 3.0) -> None:
+    """Slow each agent's initial speed (in place) to what lets it stop, at ``decel_mps2``, short of
+    the first vehicle in its way: the clip starts in traffic that was already giving way."""
+    S = conflict_distances(agents)
+    for i, ag in enumerate(agents):
+        ahead = [S[i, k] for k in range(len(agents)) if yields_to(S, i, k)]
+        if ahead:
+            room = max(0.0, min(ahead) - front_m(ag) - FOLLOW_GAP_M)
+            ag.v = min(ag.v, float(np.sqrt(2 * decel_mps2 * room)))
 
 
 class _EgoShape:
@@ -259,7 +358,8 @@ def _integrate(agents: list[Agent], ego: Agent, frames: int, dt: float, red_unti
             states[f, k] = (ag.x, ag.y, ag.yaw, ag.v)
         ego_states[f] = (ego.x, ego.y, ego.yaw, ego.v)
         red = t < red_until
-        step(agents + ([ego] if ego_motion else []), dt, t, red)
+        # A parked ego is in the road all the same: the traffic behind the camera must not drive through it.
+        step(agents + ([ego] if ego_motion else []), dt, t, red, obstacles=[] if ego_motion else [ego])
     return states, ego_states
 
 

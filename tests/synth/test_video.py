@@ -112,3 +112,30 @@ def test_motion_blur_follows_camera_rotation(small_camera):
     b = w.sensor_setup(2).blur
     expect = dx * 0.03 * FPS
     assert b["kind"] == "motion" and abs(b["length_px"] - expect) <= 1.5 and abs(np.cos(b["angle_rad"])) > 0.95
+
+
+@pytest.mark.parametrize("seed,ego_motion", [(0, False), (0, True), (2, False), (4, False), (5, True)])
+def test_no_two_vehicles_overlap(seed, ego_motion):
+    """The generated traffic gives way: no two footprints (nor a footprint and the ego car, parked or
+    driving) overlap in any frame, so the ground truth is something a capture may export."""
+    import cv2
+
+    from synth import layout as lay
+    from synth.sample import ShapeSource, sample_rng
+    from synth.video import simulate
+
+    _, _, agents, states, ego_states, _ = simulate(sample_rng(seed, 10**9), ShapeSource(StandinModel()), 60, FPS,
+                                                   ego_motion)
+    moved = sum(float(np.hypot(*np.diff(states[:, k, :2], axis=0).T).sum()) for k in range(len(agents)))
+    assert moved > 50.0  # the traffic still drives
+    worst = 0.0
+    for f in range(len(states)):
+        polys = [lay.Placement(*states[f, k, :3], float(a.spec.dims[0]), float(a.spec.dims[1]), "agent").corners()
+                 for k, a in enumerate(agents)]
+        ego = ego_states[f]
+        polys.append(lay.Placement(ego[0] - 1.5 * np.cos(ego[2]), ego[1] - 1.5 * np.sin(ego[2]), ego[2], 4.6, 1.9,
+                                   "ego").corners())
+        for i in range(len(polys)):
+            for j in range(i + 1, len(polys)):
+                worst = max(worst, cv2.intersectConvexConvex(polys[i].astype(np.float32), polys[j].astype(np.float32))[0])
+    assert worst < 1e-3, f"vehicles overlap by {worst:.2f} m^2"
