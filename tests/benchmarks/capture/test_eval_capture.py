@@ -34,11 +34,12 @@ def truth(clip):
     return load_clip_truth(clip)
 
 
-def scene_from_truth(truth, B, drift=None, shift=(0.0, 0.0, 0.0), swap_after=None) -> TrafficScene:
+def scene_from_truth(truth, B, drift=None, shift=(0.0, 0.0, 0.0), swap_after=None, swap_ids=None) -> TrafficScene:
     """A scene whose tracks are the true vehicles, expressed in the world ``B @ gt_world`` (any rigid
     frame: a capture's world is not the simulator's). ``drift(f)`` (3,) moves the camera and every
     vehicle of frame f alike (what a wrong ego-motion does); ``shift`` moves every vehicle (a wrong
-    fit); ``swap_after`` swaps the IDs of the first two tracks from that frame on (an ID switch)."""
+    fit); ``swap_after`` swaps the IDs of two tracks (``swap_ids``, default the first two) from that
+    frame on (an ID switch)."""
     frames = sorted(truth.vehicles)
     off = {f: np.zeros(3) if drift is None else np.asarray(drift(f), float) for f in frames}
     per: dict[int, list] = {}
@@ -47,7 +48,7 @@ def scene_from_truth(truth, B, drift=None, shift=(0.0, 0.0, 0.0), swap_after=Non
             per.setdefault(v.row.track_id, []).append((f, v.world_xyz + off[f] + shift))
     ids = sorted(per)
     if swap_after is not None:
-        a, b = ids[0], ids[1]
+        a, b = swap_ids or (ids[0], ids[1])
         pa = {f: p for f, p in per[a]}
         pb = {f: p for f, p in per[b]}
         per[a] = [(f, pa[f] if f < swap_after else pb[f]) for f in sorted(pa) if f < swap_after or f in pb]
@@ -101,11 +102,24 @@ def test_a_position_error_costs_matches_and_shows_in_the_trajectory_error(truth)
     assert small["mota"] == pytest.approx(1.0)  # 0.8 m is inside the 2 m match distance
     assert small["traj_rms_world_m"] == pytest.approx(0.8, abs=1e-3)
     far = score_capture(truth, scene_from_truth(truth, B_CAPTURE, shift=(0.0, 3.0, 0.0)))
-    assert far["mota"] < 0.0 and far["num_misses"] == far["num_gt"] and far["traj_count"] == 0
+    # 3 m off is beyond the match distance; a shifted vehicle may still land within 2 m of the one in
+    # the next lane, so almost every vehicle-frame, not every one, is missed.
+    assert far["mota"] < 0.0 and far["num_misses"] >= 0.9 * far["num_gt"]
+    assert far["traj_count"] == far["num_gt"] - far["num_misses"]
 
 
 def test_an_id_switch_lowers_idf1(truth):
-    rep = score_capture(truth, scene_from_truth(truth, B_CAPTURE, swap_after=4))
+    # Two evaluated vehicles seen together both before a frame and from it on: their ids swap there.
+    seen = {}
+    for f, vs in truth.vehicles.items():
+        for v in vs:
+            if v.care:
+                seen.setdefault(v.row.track_id, set()).add(f)
+    cases = [(s, a, b) for s in sorted(truth.vehicles)[1:] for a in sorted(seen) for b in sorted(seen)
+             if a < b and any(f < s for f in seen[a] & seen[b]) and any(f >= s for f in seen[a] & seen[b])]
+    assert cases
+    at, a, b = cases[0]
+    rep = score_capture(truth, scene_from_truth(truth, B_CAPTURE, swap_after=at, swap_ids=(a, b)))
     ok = score_capture(truth, scene_from_truth(truth, B_CAPTURE))
     assert rep["num_switches"] >= 1 or rep["idf1"] < ok["idf1"]
     assert rep["idf1"] < ok["idf1"] and rep["hota"] < ok["hota"]
