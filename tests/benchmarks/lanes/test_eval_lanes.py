@@ -16,7 +16,8 @@ def clip(tmp_path_factory):
     from synth.video import VideoConfig, make_clip
 
     out = tmp_path_factory.mktemp("clip")
-    make_clip(out, VideoConfig(camera_rig("kitti"), seed=4, frames=5, fps=10.0, ego_motion=False), workers=1)
+    # 8 frames at 5 fps: the traffic moves on enough for the lines beyond it to be seen in some frames.
+    make_clip(out, VideoConfig(camera_rig("kitti"), seed=4, frames=8, fps=5.0, ego_motion=False), workers=1)
     return out
 
 
