@@ -191,30 +191,32 @@ def test_the_dashcam_drives_from_its_first_frame(testdata):
 
 @pytest.mark.slow
 def test_bundle_adjustment_drifts_less_than_the_odometry(tmp_path):
-    """``EgoMotionConfig.bundle``: the sliding-window bundle over the same frames ends closer to the
-    true camera than the frame-to-frame odometry (16 frames, about 15 m driven)."""
+    """``EgoMotionConfig.bundle``: the sliding-window bundle over the same frames stays closer to the
+    true camera path than the frame-to-frame odometry (20 frames, about 20 m driven; the RMS over the
+    path, as ``permo eval ego`` reports it, not one frame's error)."""
     from synth.dataset import camera_rig
     from synth.video import VideoConfig, make_clip
     from tracking.config import EgoMotionConfig
 
     rig = camera_rig("kitti")
-    make_clip(tmp_path, VideoConfig(rig, seed=3, frames=16, fps=5.0, ego_motion=True), workers=1)
+    make_clip(tmp_path, VideoConfig(rig, seed=3, frames=20, fps=5.0, ego_motion=True), workers=1)
     P = np.loadtxt(tmp_path / "poses.txt").reshape(-1, 3, 4)
     files = sorted(glob.glob(str(tmp_path / "image_2" / "*.png")))
     imgs = [cv2.cvtColor(cv2.imread(f), cv2.COLOR_BGR2RGB) for f in files]
     masks = [cv2.imread(f.replace("image_2", "instance"), cv2.IMREAD_UNCHANGED) > 0 for f in files]
-    g0, g1 = (np.vstack([P[i], [0, 0, 0, 1]]) for i in (0, -1))
-    truth = (invert_T(g0) @ g1)[:3, 3]
-    travelled = float(np.linalg.norm(truth))
+    G = [np.vstack([p, [0, 0, 0, 1]]) for p in P]
+    truth = np.stack([(invert_T(G[0]) @ T)[:3, 3] for T in G])
+    travelled = float(np.linalg.norm(truth[-1]))
 
-    def final_error(bundle: bool) -> float:
+    def errors(bundle: bool) -> np.ndarray:
         ego = EgoMotion(rig.intrinsics, rig.height_m, cfg=EgoMotionConfig(bundle=bundle))
         est = [ego.update(im, m) for im, m in zip(imgs, masks)]
-        return float(np.linalg.norm((invert_T(est[0]) @ est[-1])[:3, 3] - truth))
+        return np.linalg.norm(np.stack([(invert_T(est[0]) @ T)[:3, 3] for T in est]) - truth, axis=1)
 
-    e_bundle, e_odometry = final_error(True), final_error(False)
-    assert travelled > 10.0
-    assert e_bundle < 0.03 * travelled and e_bundle < e_odometry
+    e_bundle, e_odometry = errors(True), errors(False)
+    assert travelled > 15.0
+    assert e_bundle[-1] < 0.03 * travelled
+    assert np.sqrt(np.mean(e_bundle ** 2)) < np.sqrt(np.mean(e_odometry ** 2))
 
 
 def scripted(motions, dt: float = 0.1, **cfg):
