@@ -19,6 +19,7 @@ linear least squares, exact to about 0.01 px on these files.
 
 from __future__ import annotations
 
+import math
 import os
 import time
 from collections.abc import Callable
@@ -281,15 +282,28 @@ def load_sequences(det_dir: str | os.PathLike, seqmap: list[tuple[str, int]],
 
 def run_sequences(loaded: list[tuple[SequenceDetections, Projection]], track_fn: TrackFn,
                   out_dir: str | os.PathLike,
-                  output_filter: Callable[[list[KittiTrackingRow]], list[KittiTrackingRow]] | None = None
-                  ) -> BenchmarkRun:
-    """Track every loaded sequence and write ``out_dir/SEQ.txt`` (the rows ``output_filter`` keeps)."""
+                  output_filter: Callable[[list[KittiTrackingRow]], list[KittiTrackingRow]] | None = None,
+                  timing_repeats: int = 3) -> BenchmarkRun:
+    """Track every loaded sequence and write ``out_dir/SEQ.txt`` (the rows ``output_filter`` keeps).
+
+    Each sequence is tracked ``timing_repeats`` times and the fastest run's CPU and wall time count:
+    a tracker takes a few milliseconds a frame, so one run's time is mostly the machine's jitter (two
+    single runs on the idle development machine differed by a factor of 2). The rows are the first
+    run's (the trackers are deterministic)."""
+    if timing_repeats < 1:
+        raise ValueError("timing_repeats must be at least 1")
     cpu, wall, frames, rows_by_seq = 0.0, 0.0, 0, {}
     for dets, proj in loaded:
-        c0, t0 = time.process_time(), time.perf_counter()
-        rows_by_seq[dets.name] = track_fn(dets, proj)
-        cpu += time.process_time() - c0
-        wall += time.perf_counter() - t0
+        best_cpu = best_wall = math.inf
+        for k in range(timing_repeats):
+            c0, t0 = time.process_time(), time.perf_counter()
+            rows = track_fn(dets, proj)
+            best_cpu = min(best_cpu, time.process_time() - c0)
+            best_wall = min(best_wall, time.perf_counter() - t0)
+            if k == 0:
+                rows_by_seq[dets.name] = rows
+        cpu += best_cpu
+        wall += best_wall
         frames += dets.n_frames
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)

@@ -217,3 +217,21 @@ def test_beats_ab3dmot_on_kitti_val(testdata, capsys):
     for k in ("hota", "mota", "idf1"):
         assert ours[k] > ab[k]
     assert ours["kitti_3d"]["samota"] > ab["kitti_3d"]["samota"]
+
+
+def test_the_tracker_time_is_the_fastest_of_the_repeats_and_the_rows_the_first(tmp_path):
+    from benchmarks.tracking.kitti_benchmark import load_sequences, run_sequences
+
+    _scene(tmp_path)
+    loaded = load_sequences(tmp_path / "det", [("0003", 30)])
+    calls = []
+
+    def track_fn(dets, proj):
+        calls.append(dets.name)
+        return [] if len(calls) > 1 else ["first"]  # what a later repeat returns must not count
+
+    run = run_sequences(loaded, track_fn, tmp_path / "out", output_filter=lambda rows: [], timing_repeats=3)
+    assert calls == ["0003"] * 3 and run.rows == {"0003": ["first"]} and run.frames == 30
+    assert run.tracker_seconds >= 0.0 and run.tracker_wall_seconds >= 0.0
+    with pytest.raises(ValueError, match="timing_repeats"):
+        run_sequences(loaded, track_fn, tmp_path / "out", timing_repeats=0)
