@@ -56,6 +56,9 @@ class Road:
         return {k: (round(float(v), 6) if isinstance(v, float) else v) for k, v in self.__dict__.items()}
 
 
+# The camera sits at the windscreen: the ego car's footprint centre is this far behind it.
+EGO_CENTRE_BEHIND_CAMERA_M = 1.5
+
 @dataclass
 class Placement:
     """A vehicle's pose on the ground: position (x, y) of its bottom-centre and yaw about Z."""
@@ -116,7 +119,7 @@ class Placer:
 
     def __init__(self, ego_xy: tuple[float, float], ego_yaw: float = 0.0, margin: float = 0.25):
         self.margin = margin
-        ego = Placement(ego_xy[0] - 1.5, ego_xy[1], ego_yaw, 4.6, 2.0, "ego")
+        ego = Placement(ego_xy[0] - EGO_CENTRE_BEHIND_CAMERA_M, ego_xy[1], ego_yaw, 4.6, 2.0, "ego")
         self._polys = [ego.corners(margin)]
         self.placed: list[Placement] = []
 

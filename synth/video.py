@@ -191,6 +191,13 @@ def front_m(ag) -> float:
     return float(ag.spec.dims[0]) / 2 - ag.centre_behind_m
 
 
+def gap_ahead(S: np.ndarray, i: int, ag) -> float:
+    """Bumper gap (m) of agent ``ag`` (index i of ``S``, :func:`conflict_distances`) to the nearest
+    conflict it gives way at (:func:`yields_to`); inf where there is none."""
+    ahead = [S[i, k] for k in range(len(S)) if yields_to(S, i, k)]
+    return min(ahead) - front_m(ag) if ahead else np.inf
+
+
 def yields_to(S: np.ndarray, i: int, k: int) -> bool:
     """Whether agent i gives way to agent k: k is in i's way and i is not nearer their conflict than
     k is (k does not see i, or reaches the conflict first; a tie goes to the lower index)."""
@@ -209,8 +216,7 @@ def step(agents: list[Agent], dt: float, t: float, red: bool, obstacles: list[Ag
         for k, ag in enumerate(agents):
             if ag.parked:
                 continue
-            ahead = [S[k, m] for m in range(len(everyone)) if yields_to(S, k, m)]
-            gap = min(ahead) - front_m(ag) if ahead else np.inf
+            gap = gap_ahead(S, k, ag)
             v_target = ag.v_des
             if np.isfinite(gap):
                 v_target = min(v_target, max(0.0, (gap - FOLLOW_GAP_M) / FOLLOW_HEADWAY_S))
@@ -252,7 +258,7 @@ def simulate(rng: np.random.Generator, shapes: ShapeSource, frames: int, fps: fl
             agents.append(ag)
     agents = _without_overlaps(agents, ego_y)
     ego = Agent(_EgoShape(), _lane_path(ego_y, -5, 600, 1), 0.0, ego_y, 0.0, ego_v, ego_v, 2.8,
-                parked=not ego_motion, stops_at=road.stop_line_x, centre_behind_m=1.5)
+                parked=not ego_motion, stops_at=road.stop_line_x, centre_behind_m=lay.EGO_CENTRE_BEHIND_CAMERA_M)
     _able_to_stop(agents + [ego])
     states, ego_states = _integrate(agents, ego, frames, dt, red_until, ego_motion)
     return road, env, agents, states, ego_states, red_until
@@ -263,10 +269,9 @@ def _able_to_stop(agents: list[Agent], decel_mps2: float = 3.0) -> None:
     the first vehicle in its way: the clip starts in traffic that was already giving way."""
     S = conflict_distances(agents)
     for i, ag in enumerate(agents):
-        ahead = [S[i, k] for k in range(len(agents)) if yields_to(S, i, k)]
-        if ahead:
-            room = max(0.0, min(ahead) - front_m(ag) - FOLLOW_GAP_M)
-            ag.v = min(ag.v, float(np.sqrt(2 * decel_mps2 * room)))
+        gap = gap_ahead(S, i, ag)
+        if np.isfinite(gap):
+            ag.v = min(ag.v, float(np.sqrt(2 * decel_mps2 * max(0.0, gap - FOLLOW_GAP_M))))
 
 
 class _EgoShape:

@@ -133,7 +133,8 @@ def test_no_two_vehicles_overlap(seed, ego_motion):
         polys = [lay.Placement(*states[f, k, :3], float(a.spec.dims[0]), float(a.spec.dims[1]), "agent").corners()
                  for k, a in enumerate(agents)]
         ego = ego_states[f]
-        polys.append(lay.Placement(ego[0] - 1.5 * np.cos(ego[2]), ego[1] - 1.5 * np.sin(ego[2]), ego[2], 4.6, 1.9,
+        back = lay.EGO_CENTRE_BEHIND_CAMERA_M
+        polys.append(lay.Placement(ego[0] - back * np.cos(ego[2]), ego[1] - back * np.sin(ego[2]), ego[2], 4.6, 1.9,
                                    "ego").corners())
         for i in range(len(polys)):
             for j in range(i + 1, len(polys)):
