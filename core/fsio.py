@@ -33,6 +33,12 @@ _USER_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPE
                 errno.EFBIG}
 
 
+def user_cache_root() -> Path:
+    """The user cache of rendered clips (the demo, the evaluation and benchmark clips): ``$PERMO_CACHE``,
+    by default ``~/.cache/permo-capture``."""
+    return Path(os.environ.get("PERMO_CACHE", Path.home() / ".cache" / "permo-capture"))
+
+
 def _why(e: OSError) -> str:
     return e.strerror or str(e) or type(e).__name__
 

@@ -18,6 +18,7 @@ from core.fsio import (
     part_path,
     remove_stale_parts,
     undo_on_failure,
+    user_cache_root,
 )
 from core.log import get_logger
 from scenes.config import CaptureConfig
@@ -79,7 +80,7 @@ def demo_clip(frames: int = DEMO_FRAMES) -> Path:
     from synth import generator_fingerprint
     from synth.video import make_demo_clip
 
-    cache = Path(os.environ.get("PERMO_CACHE", Path.home() / ".cache" / "permo-capture")) / f"demo_{frames}_{DEMO_SEED}_{generator_fingerprint()}"
+    cache = user_cache_root() / f"demo_{frames}_{DEMO_SEED}_{generator_fingerprint()}"
     mp4 = cache / "video.mp4"
     if mp4.is_file():
         return mp4

@@ -32,6 +32,8 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from core.fsio import user_cache_root
+
 ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
 
@@ -367,8 +369,10 @@ def run_section(s: Section, work: Path, testdata: Path | None) -> list[Run] | No
         t0 = time.perf_counter()
         r = subprocess.run(["bash", "-c", cmd], cwd=work, env=env, check=False, stdout=subprocess.PIPE, text=True)
         sys.stdout.write(r.stdout)
-        # The evaluation data's folder is this machine's: the docs name it as the commands do, $T.
+        # The evaluation data's folder and the user cache are this machine's: the docs name them as
+        # the commands do, $T, and as the variable that moves the cache, $PERMO_CACHE.
         out = r.stdout if testdata is None else r.stdout.replace(str(testdata), "$T")
+        out = out.replace(str(user_cache_root()), "$PERMO_CACHE")
         runs.append(Run(cmd, out, r.returncode, time.perf_counter() - t0))
         print(f"(exit {r.returncode}, {runs[-1].wall_s:.0f} s wall)", flush=True)
     if s.report and (work / s.report).is_file():

@@ -174,13 +174,12 @@ def bench_clip(n_vehicles: int, frames: int = BENCH_FRAMES, seed: int = BENCH_SE
                traffic: bool = False) -> Path:
     """The cached bench clip with ``n_vehicles`` (rendered on first use): folder with image_2/ and
     label_2/, complete when ``done.json`` exists. ``traffic``: the memory check's periodic traffic."""
-    from benchmarks.capture.eval_capture import clip_cache_root
-    from core.fsio import ensure_dir, write_text_atomic
+    from core.fsio import ensure_dir, user_cache_root, write_text_atomic
     from synth import generator_fingerprint
     from synth.dataset import single_threaded_children, stem
 
     kind = "traffic" if traffic else "kitti"
-    d = clip_cache_root() / "bench" / f"{kind}_n{n_vehicles}_f{frames}_s{seed}_{generator_fingerprint()}"
+    d = user_cache_root() / "bench" / f"{kind}_n{n_vehicles}_f{frames}_s{seed}_{generator_fingerprint()}"
     if (d / "done.json").is_file():
         return d
     ensure_dir(d)

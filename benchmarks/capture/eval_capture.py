@@ -39,6 +39,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from core.errors import InputError
+from core.fsio import user_cache_root
 from core.log import get_logger
 
 if TYPE_CHECKING:
@@ -357,10 +358,6 @@ def score_camera_height(truth: ClipTruth, camera_ground: dict) -> dict:
             "pitch_truth_deg": truth.pitch_deg, "pitch_source": camera_ground.get("pitch_source")}
 
 
-def clip_cache_root() -> Path:
-    return Path(os.environ.get("PERMO_CACHE", Path.home() / ".cache" / "permo-capture"))
-
-
 def cached_synthetic_clip(frames: int, seed: int, ego_motion: bool, workers: int = 2) -> Path:
     """A ``permo synth video`` clip in the user cache, keyed by its parameters and the generator's
     source (made once; resumable)."""
@@ -368,7 +365,7 @@ def cached_synthetic_clip(frames: int, seed: int, ego_motion: bool, workers: int
     from synth.dataset import camera_rig
     from synth.video import VideoConfig, make_clip
 
-    d = clip_cache_root() / "clips" / f"kitti_f{frames}_s{seed}_{'ego' if ego_motion else 'static'}_{generator_fingerprint()}"
+    d = user_cache_root() / "clips" / f"kitti_f{frames}_s{seed}_{'ego' if ego_motion else 'static'}_{generator_fingerprint()}"
     if not (d / "video.mp4").is_file():
         log.info("rendering synthetic clip into %s (once)", d)
         make_clip(d, VideoConfig(camera_rig("kitti"), seed, frames, 10.0, ego_motion), workers=workers)
